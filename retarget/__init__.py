@@ -1,0 +1,1 @@
+"""Human hand to robot hand retargeting and wrist-to-arm IK; robot-agnostic, configured by files."""

@@ -1,0 +1,1 @@
+"""DexGen Teleop application: the `dexgen` CLI, the Zenoh bus and the nodes that wire controller, retarget and web."""

@@ -1,0 +1,1 @@
+"""The Viser operator console: scene, ghost hands, GUI panels and plots."""
