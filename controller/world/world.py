@@ -1,0 +1,391 @@
+"""The simulated world as a plain class: reset, joint targets in, physics steps, keypoints and proprioception out."""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+
+import mujoco
+import numpy as np
+
+from . import allegro, panda
+from .allegro import (
+    FINGERTIP_GEOM_NAMES,
+    HAND_ACTUATOR_NAMES,
+    HAND_BASE_BODY,
+    HAND_JOINT_NAMES,
+    HAND_Q_LOWER,
+    HAND_Q_UPPER,
+    KEYPOINT_SITE_NAMES,
+    PALM_CENTER_M,
+    PALM_GEOM,
+    PALM_SIZE_M,
+)
+from .kinematics import HandKinematics
+from .objects import OBJECT_BODY, OBJECT_JOINT, TABLE_TOP_GEOM, TableSpec, get_object
+from .panda import ARM_ACTUATOR_NAMES, ARM_HOME_Q, ARM_JOINT_NAMES, ARM_Q_LOWER, ARM_Q_UPPER, FLANGE_SITE
+from .proprio import ProprioHistory
+from .randomization import EpisodeParams, ModelRandomizer, RandomForce, RandomizationConfig, sample_episode
+from .scene import DEFAULT_PHYSICS_DT_S, WRIST_MOCAP_BODY, SceneConfig, build_scene
+from .transforms import matrix_to_quat, quat_conjugate, quat_multiply, quat_to_matrix
+
+log = logging.getLogger(__name__)
+
+DEFAULT_HAND_Q = np.clip(np.zeros(16), HAND_Q_LOWER, HAND_Q_UPPER)  # open, flat hand (thumb at its lower limit)
+# Mocap default: palm up (hand +x = world +z), fingers pointing along world +x, above the table.
+PALM_UP_QUAT = matrix_to_quat(np.array([[0, 0, 1], [0, -1, 0], [1, 0, 0]], dtype=float))
+DEFAULT_WRIST_POS = np.array([0.45, 0.0, 0.50])
+_PALM_SURFACE_X = PALM_CENTER_M[0] + PALM_SIZE_M[0] / 2  # palm face (base frame x) the fingers close towards
+
+
+@dataclass
+class WorldConfig:
+    """Everything that makes one World: scene content, timing, PD gains, history length, seed, randomization."""
+
+    object_name: str | None = "cube_large"
+    with_arm: bool = True
+    physics_dt_s: float = DEFAULT_PHYSICS_DT_S
+    control_dt_s: float = 0.1
+    hand_kp: float = allegro.HAND_DEFAULT_KP
+    hand_kd: float = allegro.HAND_DEFAULT_KD
+    history_len: int = 4
+    seed: int = 0
+    integrator: str = "implicitfast"
+    table: TableSpec = field(default_factory=TableSpec)
+    randomization: RandomizationConfig = field(default_factory=RandomizationConfig)
+
+    def scene_config(self) -> SceneConfig:
+        return SceneConfig(
+            with_arm=self.with_arm,
+            object_name=self.object_name,
+            physics_dt_s=self.physics_dt_s,
+            integrator=self.integrator,
+            hand_kp=self.hand_kp,
+            hand_kd=self.hand_kd,
+            table=self.table,
+        )
+
+
+def _as_vector(value, n: int, what: str) -> np.ndarray:
+    arr = np.asarray(value, dtype=np.float64).reshape(-1)
+    if arr.shape != (n,):
+        raise ValueError(f"{what}: expected {n} values, got shape {np.shape(value)}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{what}: non-finite values {arr}")
+    return arr
+
+
+class World:
+    """Allegro hand (on a Panda or a mocap wrist) with a table and one object; no bus, no threads."""
+
+    def __init__(self, cfg: WorldConfig | None = None) -> None:
+        self.cfg = cfg or WorldConfig()
+        self.model = build_scene(self.cfg.scene_config())
+        self.data = mujoco.MjData(self.model)
+        m = self.model
+        self.substeps_per_control = max(1, round(self.cfg.control_dt_s / m.opt.timestep))
+        self._hand_qadr = np.array([m.joint(n).qposadr[0] for n in HAND_JOINT_NAMES])
+        self._hand_dadr = np.array([m.joint(n).dofadr[0] for n in HAND_JOINT_NAMES])
+        self._hand_act = np.array([m.actuator(n).id for n in HAND_ACTUATOR_NAMES])
+        self._sites = np.array([m.site(n).id for n in KEYPOINT_SITE_NAMES])
+        self._hand_base = m.body(HAND_BASE_BODY).id
+        hand_bodies = [b for b in range(m.nbody) if m.body(b).name.startswith(allegro.PREFIX)]
+        self._hand_geoms = np.flatnonzero(np.isin(m.geom_bodyid, hand_bodies))
+        self._tip_geoms = np.array([m.geom(n).id for n in FINGERTIP_GEOM_NAMES])
+        self._palm_geom = m.geom(PALM_GEOM).id
+        self._table_geom = m.geom(TABLE_TOP_GEOM).id
+        if self.cfg.with_arm:
+            self._arm_qadr = np.array([m.joint(n).qposadr[0] for n in ARM_JOINT_NAMES])
+            self._arm_dadr = np.array([m.joint(n).dofadr[0] for n in ARM_JOINT_NAMES])
+            self._arm_act = np.array([m.actuator(n).id for n in ARM_ACTUATOR_NAMES])
+            self._mocap = None
+        else:
+            self._mocap = int(m.body_mocapid[m.body(WRIST_MOCAP_BODY).id])
+        if self.cfg.object_name:
+            self.object_spec = get_object(self.cfg.object_name)
+            self._obj_body = m.body(OBJECT_BODY).id
+            self._obj_qadr = m.joint(OBJECT_JOINT).qposadr[0]
+            self._obj_dadr = m.joint(OBJECT_JOINT).dofadr[0]
+            self._obj_geoms = np.flatnonzero(m.geom_bodyid == self._obj_body)
+        else:
+            self.object_spec, self._obj_body = None, None
+            self._obj_geoms = np.array([], dtype=int)
+        self.randomizer = ModelRandomizer(m, self._obj_body, self._hand_geoms, self._hand_act, self._hand_dadr)
+        self.episode: EpisodeParams | None = None
+        self.kinematics = HandKinematics()
+        self.history = ProprioHistory(self.cfg.history_len)
+        self._random_force = RandomForce()
+        self._wrist_path: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
+        self.rng = np.random.default_rng(self.cfg.seed)
+        self.reset()
+
+    # ---- episode -------------------------------------------------------------------------------
+    def reset(self, seed: int | None = None, hand_q=None, object_pose=None, wrist_pose=None) -> None:
+        """Start an episode: restore (and, if enabled, re-randomize) the model, then set the initial state.
+
+        object_pose / wrist_pose are (pos(3), quat_wxyz(4)) in the world; defaults: the object on the table under
+        the hand (arm) or resting on the palm of a palm-up wrist (mocap).
+        """
+        if seed is not None:
+            self.rng = np.random.default_rng(seed)
+        m, d = self.model, self.data
+        dr = self.cfg.randomization
+        if dr.enabled:
+            self.episode = sample_episode(dr, self.rng, has_object=self._obj_body is not None)
+            self.randomizer.apply(self.episode, d)
+        else:
+            self.episode = None
+            self.randomizer.restore(d)
+        mujoco.mj_resetData(m, d)
+        self._random_force.reset()
+        self._wrist_path = None
+        if self.cfg.with_arm:
+            d.qpos[self._arm_qadr] = ARM_HOME_Q
+            self._arm_target = ARM_HOME_Q.copy()
+            d.ctrl[self._arm_act] = ARM_HOME_Q
+        else:
+            pos, quat = wrist_pose if wrist_pose is not None else (DEFAULT_WRIST_POS, PALM_UP_QUAT)
+            d.mocap_pos[self._mocap] = _as_vector(pos, 3, "wrist pos")
+            d.mocap_quat[self._mocap] = self._unit_quat(quat)
+        q0 = DEFAULT_HAND_Q.copy() if hand_q is None else _as_vector(hand_q, 16, "hand_q")
+        if dr.enabled:
+            q0 = q0 + self.rng.uniform(*dr.hand_init_joint_noise, size=16)
+        q0 = np.clip(q0, HAND_Q_LOWER, HAND_Q_UPPER)
+        d.qpos[self._hand_qadr] = q0
+        self._hand_target = q0.copy()
+        d.ctrl[self._hand_act] = q0
+        mujoco.mj_kinematics(m, d)
+        if self._obj_body is not None:
+            pos, quat = object_pose if object_pose is not None else self._default_object_pose()
+            d.qpos[self._obj_qadr : self._obj_qadr + 3] = _as_vector(pos, 3, "object pos")
+            d.qpos[self._obj_qadr + 3 : self._obj_qadr + 7] = self._unit_quat(quat)
+        mujoco.mj_forward(m, d)
+        self._update_payload_compensation()
+        self.history.reset(self.observation())
+
+    def _default_object_pose(self) -> tuple[np.ndarray, np.ndarray]:
+        lift = self.object_spec.resting_height() * self._object_scale() + 0.002
+        if self.cfg.with_arm:
+            top = self.cfg.table.top_center()
+            xy = self.data.xpos[self._hand_base][:2]  # under the hand at home
+            return np.array([xy[0], xy[1], top[2] + lift]), np.array([1.0, 0, 0, 0])
+        # On the palm: the palm face's centre, raised by the object's resting height along the palm normal.
+        rot = self.data.xmat[self._hand_base].reshape(3, 3)
+        local = np.array([_PALM_SURFACE_X, 0.0, PALM_CENTER_M[2]])
+        pos = self.data.xpos[self._hand_base] + rot @ local + rot[:, 0] * lift
+        return pos, np.array([1.0, 0, 0, 0])
+
+    def _object_scale(self) -> float:
+        return self.episode.object_scale if self.episode and self.episode.object_scale else 1.0
+
+    # ---- commands ------------------------------------------------------------------------------
+    def set_hand_target(self, q_target) -> np.ndarray:
+        """Joint targets q̃ (16,), clamped to the joint limits; non-finite raises ValueError and keeps the old target."""
+        q = np.clip(_as_vector(q_target, 16, "hand target"), HAND_Q_LOWER, HAND_Q_UPPER)
+        self._hand_target = q
+        self.data.ctrl[self._hand_act] = q
+        return q.copy()
+
+    def set_arm_target(self, q_target) -> np.ndarray:
+        """Arm joint targets (7,), clamped to the joint limits (arm variant only)."""
+        if not self.cfg.with_arm:
+            raise RuntimeError("this World has no arm (with_arm=False); use set_wrist_pose")
+        q = np.clip(_as_vector(q_target, 7, "arm target"), ARM_Q_LOWER, ARM_Q_UPPER)
+        self._arm_target = q
+        self.data.ctrl[self._arm_act] = q
+        return q.copy()
+
+    def set_wrist_pose(self, pos, quat_wxyz, interpolate: bool = False) -> None:
+        """Move the mocap wrist (hand base) to a world pose: at once, or linearly over the next step() if `interpolate`."""
+        if self.cfg.with_arm:
+            raise RuntimeError("this World has an arm (with_arm=True); use set_arm_target")
+        pos = _as_vector(pos, 3, "wrist pos")
+        quat = self._unit_quat(quat_wxyz)
+        d = self.data
+        if interpolate:
+            self._wrist_path = (d.mocap_pos[self._mocap].copy(), d.mocap_quat[self._mocap].copy(), pos, quat)
+        else:
+            self._wrist_path = None
+            d.mocap_pos[self._mocap] = pos
+            d.mocap_quat[self._mocap] = quat
+            mujoco.mj_kinematics(self.model, d)
+
+    @staticmethod
+    def _unit_quat(quat) -> np.ndarray:
+        q = _as_vector(quat, 4, "quaternion")
+        n = np.linalg.norm(q)
+        if n < 1e-9:
+            raise ValueError("quaternion has zero norm")
+        return q / n
+
+    # ---- physics -------------------------------------------------------------------------------
+    def step(self, duration_s: float | None = None) -> None:
+        """Advance physics by `duration_s` (default: one control period); DR forces/action noise are drawn once per call."""
+        duration = self.cfg.control_dt_s if duration_s is None else float(duration_s)
+        n = max(1, round(duration / self.model.opt.timestep))
+        m, d, dr = self.model, self.data, self.cfg.randomization
+        if dr.enabled:
+            noisy = self._hand_target + self.rng.normal(0.0, dr.action_noise_std, size=16)
+            d.ctrl[self._hand_act] = np.clip(noisy, HAND_Q_LOWER, HAND_Q_UPPER)
+            if self._obj_body is not None:
+                force = self._random_force.update(
+                    dr, self.rng, self.episode.random_force_scale, float(m.body_mass[self._obj_body]), duration
+                )
+                d.xfrc_applied[self._obj_body, :3] = force
+        if self._wrist_path is None:
+            mujoco.mj_step(m, d, nstep=n)
+        else:
+            p0, q0, p1, q1 = self._wrist_path
+            for k in range(1, n + 1):
+                d.mocap_pos[self._mocap] = p0 + (p1 - p0) * (k / n)
+                d.mocap_quat[self._mocap] = _slerp(q0, q1, k / n)
+                mujoco.mj_step(m, d)
+            self._wrist_path = None
+        # Derived quantities (sites, contacts, actuator forces) refer to the state after the last substep.
+        mujoco.mj_forward(m, d)
+        self._update_payload_compensation()
+        self.history.push(self.observation())
+
+    def _update_payload_compensation(self) -> None:
+        """Arm torques that carry the hand's weight, like the Franka controller's end-effector load setting.
+
+        Arm links use MuJoCo gravcomp; the hand cannot (gravcomp would also float the fingers on their own
+        joints), so its weight at its current centre of mass is cancelled on the arm joints only, once per
+        control period. The object's weight is not compensated.
+        """
+        if not self.cfg.with_arm:
+            return
+        m, d = self.model, self.data
+        jac = np.zeros((3, m.nv))
+        mujoco.mj_jacSubtreeCom(m, d, jac, self._hand_base)
+        weight = m.body_subtreemass[self._hand_base] * m.opt.gravity
+        d.qfrc_applied[self._arm_dadr] = -jac[:, self._arm_dadr].T @ weight
+
+    @property
+    def sim_time_s(self) -> float:
+        return float(self.data.time)
+
+    # ---- state ---------------------------------------------------------------------------------
+    @property
+    def hand_q(self) -> np.ndarray:
+        return self.data.qpos[self._hand_qadr].copy()
+
+    @property
+    def hand_qd(self) -> np.ndarray:
+        return self.data.qvel[self._hand_dadr].copy()
+
+    @property
+    def hand_target(self) -> np.ndarray:
+        """The commanded (clamped, noise-free) hand target."""
+        return self._hand_target.copy()
+
+    @property
+    def hand_torque(self) -> np.ndarray:
+        """Actuator torques (N·m) of the last physics step, clipped to the effort limit."""
+        return self.data.actuator_force[self._hand_act].copy()
+
+    @property
+    def arm_q(self) -> np.ndarray:
+        self._require_arm()
+        return self.data.qpos[self._arm_qadr].copy()
+
+    @property
+    def arm_qd(self) -> np.ndarray:
+        self._require_arm()
+        return self.data.qvel[self._arm_dadr].copy()
+
+    @property
+    def arm_target(self) -> np.ndarray:
+        self._require_arm()
+        return self._arm_target.copy()
+
+    def _require_arm(self) -> None:
+        if not self.cfg.with_arm:
+            raise RuntimeError("this World has no arm (with_arm=False)")
+
+    def keypoints(self) -> np.ndarray:
+        """(8, 3) keypoints in the hand base frame, order KEYPOINT_NAMES (4 middle links, then 4 tips)."""
+        d = self.data
+        rot = d.xmat[self._hand_base].reshape(3, 3)
+        return (d.site_xpos[self._sites] - d.xpos[self._hand_base]) @ rot
+
+    def hand_base_pose(self) -> tuple[np.ndarray, np.ndarray]:
+        """World pose of the hand base frame: pos (3,), quat_wxyz (4,)."""
+        return self.data.xpos[self._hand_base].copy(), self.data.xquat[self._hand_base].copy()
+
+    def flange_pose(self) -> tuple[np.ndarray, np.ndarray]:
+        """World pose of the Panda flange (arm variant)."""
+        self._require_arm()
+        sid = self.model.site(FLANGE_SITE).id
+        return self.data.site_xpos[sid].copy(), matrix_to_quat(self.data.site_xmat[sid].reshape(3, 3))
+
+    def object_pose(self) -> tuple[np.ndarray, np.ndarray]:
+        """World pose of the object: pos (3,), quat_wxyz (4,)."""
+        self._require_object()
+        q = self.data.qpos[self._obj_qadr : self._obj_qadr + 7]
+        return q[:3].copy(), q[3:].copy() / np.linalg.norm(q[3:])
+
+    def object_velocity(self) -> np.ndarray:
+        """Object (linear world velocity, angular velocity in the body frame), (6,) as MuJoCo's free joint stores it."""
+        self._require_object()
+        return self.data.qvel[self._obj_dadr : self._obj_dadr + 6].copy()
+
+    def object_pose_in_hand(self) -> tuple[np.ndarray, np.ndarray]:
+        """Object pose in the hand base frame."""
+        p_o, q_o = self.object_pose()
+        p_b, q_b = self.hand_base_pose()
+        rot = quat_to_matrix(q_b)
+        q = quat_multiply(quat_conjugate(q_b), q_o)
+        return rot.T @ (p_o - p_b), q / np.linalg.norm(q)
+
+    def _require_object(self) -> None:
+        if self._obj_body is None:
+            raise RuntimeError("this World has no object (object_name=None)")
+
+    def contacts_summary(self) -> dict:
+        """Counts and flags from the current contacts (object vs fingertips / palm / table, hand vs table)."""
+        d = self.data
+        g1 = d.contact.geom1[: d.ncon]
+        g2 = d.contact.geom2[: d.ncon]
+        obj1, obj2 = np.isin(g1, self._obj_geoms), np.isin(g2, self._obj_geoms)
+        other = np.where(obj1, g2, g1)[obj1 | obj2]  # the geom touching the object
+        hand1, hand2 = np.isin(g1, self._hand_geoms), np.isin(g2, self._hand_geoms)
+        return {
+            "n_contacts": int(d.ncon),
+            "n_object_contacts": int(other.size),
+            "fingertip_contact": [bool(np.any(other == t)) for t in self._tip_geoms],
+            "palm_contact": bool(np.any(other == self._palm_geom)),
+            "hand_object_contact": bool(np.any(np.isin(other, self._hand_geoms))),
+            "object_on_table": bool(np.any(other == self._table_geom)),
+            "hand_on_table": bool(np.any((hand1 & (g2 == self._table_geom)) | (hand2 & (g1 == self._table_geom)))),
+        }
+
+    def observation(self) -> dict:
+        """Proprioception (joint noise added when DR is enabled); keypoints are FK of the observed joint positions."""
+        q = self.hand_q
+        dr = self.cfg.randomization
+        if dr.enabled:
+            q = q + self.episode.joint_obs_bias + self.rng.normal(0.0, dr.joint_obs_noise_white_std, size=16)
+        obs = {
+            "hand_q": q,
+            "hand_qd": self.hand_qd,
+            "hand_target": self.hand_target,
+            "control_error": self.hand_target - q,
+            "keypoints": self.kinematics.keypoints(q),
+            "sim_time_s": self.sim_time_s,
+        }
+        if self.cfg.with_arm:
+            obs["arm_q"] = self.arm_q
+            obs["arm_target"] = self.arm_target
+        return obs
+
+
+def _slerp(q0: np.ndarray, q1: np.ndarray, t: float) -> np.ndarray:
+    dot = float(np.dot(q0, q1))
+    if dot < 0:
+        q1, dot = -q1, -dot
+    if dot > 0.9995:
+        q = q0 + t * (q1 - q0)
+        return q / np.linalg.norm(q)
+    theta = np.arccos(dot)
+    return (np.sin((1 - t) * theta) * q0 + np.sin(t * theta) * q1) / np.sin(theta)

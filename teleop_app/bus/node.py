@@ -1,0 +1,327 @@
+"""`Bus`: one Zenoh session with schema-checked publishers, counted and fault-tolerant subscribers, latest-value readers and a heartbeat."""
+from __future__ import annotations
+
+import logging
+import os
+import threading
+import time
+from collections.abc import Callable
+from typing import Any
+
+import zenoh
+
+from . import keys
+from .codec import CodecError, decode, encode
+from .config import BusConfig, open_session
+from .counters import Counters, RateLimitedLog, merge_counts
+from .schemas import SchemaError, get_schema, make, validate
+
+log = logging.getLogger(__name__)
+
+# Loss is unacceptable for settings and the trial log (a missed "stop" corrupts a study), and they are rare,
+# so their publishers BLOCK. Streams where only the newest value matters DROP under congestion instead of
+# stalling the producer: a late command is worse than a missing one.
+DEFAULT_BLOCK_TOPICS: frozenset[str] = frozenset({keys.APP_CONFIG, keys.TRIAL_EVENT})
+
+Callback = Callable[[dict[str, Any]], None]
+TopicCallback = Callable[[str, dict[str, Any]], None]
+# Returns None to accept a valid message, or a rejection reason (LatestValue's freshness check).
+Gate = Callable[[str, dict[str, Any]], "str | None"]
+
+
+class Publisher:
+    """Publishes schema-valid dict messages on one topic; raises at the sender on an invalid message (a bug there)."""
+
+    def __init__(self, bus: Bus, topic: str, reliable_block: bool) -> None:
+        schema_name = keys.schema_for(topic)
+        if schema_name is None or keys.is_pattern(topic):
+            raise ValueError(f"topic {topic!r} has no schema; cannot publish on it")
+        self.topic = topic
+        self.key = keys.key(topic, bus.rig)
+        self.schema = get_schema(schema_name)
+        self.reliable_block = reliable_block
+        self._has_seq = self.schema.field("seq") is not None
+        self._seq = 0
+        self._matched = threading.Event()
+        self._pub = bus.session.declare_publisher(
+            self.key,
+            congestion_control=zenoh.CongestionControl.BLOCK if reliable_block else zenoh.CongestionControl.DROP,
+            reliability=zenoh.Reliability.RELIABLE,
+        )
+        self._listener = self._pub.declare_matching_listener(self._on_matching)
+        if self._pub.matching_status.matching:
+            self._matched.set()
+
+    def _on_matching(self, status: zenoh.MatchingStatus) -> None:
+        if status.matching:
+            self._matched.set()
+        else:
+            self._matched.clear()
+
+    @property
+    def matched(self) -> bool:
+        """True while at least one subscriber matches this topic."""
+        return bool(self._pub.matching_status.matching)
+
+    def wait_matched(self, timeout_s: float = 5.0) -> bool:
+        """Wait until a subscriber matches; call before a burst, or its head is sent to nobody."""
+        return self._matched.wait(timeout_s) or self.matched
+
+    def put(self, msg: dict[str, Any]) -> None:
+        """Validate and send a complete message (as built by schemas.make)."""
+        self._pub.put(encode(validate(self.schema.name, msg)))
+
+    def publish(self, **fields: Any) -> dict[str, Any]:
+        """Build, validate and send a message; fills t_s (time.time()) and seq (this publisher's counter) if absent."""
+        fields.setdefault("t_s", time.time())
+        if self._has_seq and "seq" not in fields:
+            fields["seq"] = self._seq
+            self._seq += 1
+        msg = make(self.schema.name, **fields)
+        self._pub.put(encode(msg))
+        return msg
+
+    def put_raw(self, payload: bytes) -> None:
+        """Send bytes unchecked: for tests and tools that must produce malformed traffic."""
+        self._pub.put(payload)
+
+    def close(self) -> None:
+        for h in (self._listener, self._pub):
+            try:
+                h.undeclare()
+            except zenoh.ZError:  # session already closed
+                pass
+
+
+class Subscription:
+    """Decodes and validates every sample of one topic or pattern; delivers only valid messages and counts the rest per topic."""
+
+    def __init__(self, bus: Bus, topic: str, deliver: TopicCallback, gate: Gate | None = None) -> None:
+        self.topic = topic
+        self._rig = bus.rig
+        self._deliver = deliver
+        self._gate = gate
+        self._fixed_schema = None if keys.is_pattern(topic) else keys.schema_for(topic)
+        if not keys.is_pattern(topic) and self._fixed_schema is None:
+            raise ValueError(f"topic {topic!r} has no schema; cannot subscribe to it")
+        self._counters: dict[str, Counters] = {}
+        self._lock = threading.Lock()
+        self._ratelog = bus._ratelog
+        self._sub = bus.session.declare_subscriber(keys.key(topic, bus.rig), self._on_sample)
+
+    def _counter(self, topic: str) -> Counters:
+        c = self._counters.get(topic)
+        if c is None:
+            with self._lock:
+                c = self._counters.setdefault(topic, Counters())
+        return c
+
+    def _reject(self, c: Counters, topic: str, reason: str, detail: str) -> None:
+        c.count_rejected(reason)
+        self._ratelog.log(f"reject:{topic}:{reason}", "bus: rejected message on %s: %s (%s)", topic, reason, detail)
+
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        # Everything here is guarded: an exception escaping into zenoh's thread would lose the sample silently.
+        try:
+            topic = keys.topic_of(str(sample.key_expr), self._rig) or str(sample.key_expr)
+            c = self._counter(topic)
+            c.count_received()
+            if sample.kind != zenoh.SampleKind.PUT:
+                self._reject(c, topic, "not_put", str(sample.kind))
+                return
+            schema_name = self._fixed_schema or keys.schema_for(topic)
+            if schema_name is None:
+                self._reject(c, topic, "no_schema", "topic carries no schema")
+                return
+            try:
+                msg = validate(schema_name, decode(sample.payload.to_bytes()))
+            except CodecError as e:
+                self._reject(c, topic, f"codec.{e.code}", e.reason)
+                return
+            except SchemaError as e:
+                self._reject(c, topic, f"schema.{e.code}", e.reason)
+                return
+            if self._gate is not None:
+                reason = self._gate(topic, msg)
+                if reason is not None:
+                    self._reject(c, topic, reason, f"seq={msg.get('seq')} t_s={msg.get('t_s')}")
+                    return
+            c.count_accepted()
+        except Exception:  # noqa: BLE001 - a bug in our own checks must not kill the subscriber
+            log.exception("bus: internal error handling a sample on %s", self.topic)
+            return
+        try:
+            self._deliver(topic, msg)
+        except Exception as e:  # noqa: BLE001 - the callback's faults are counted, never fatal
+            c.count_callback_error()
+            self._ratelog.log(f"callback:{topic}", "bus: callback for %s raised %s: %s", topic, type(e).__name__, e)
+
+    def counters(self) -> dict[str, dict[str, object]]:
+        """{topic: Counters.as_dict()} for every concrete topic seen."""
+        with self._lock:
+            items = list(self._counters.items())
+        return {t: c.as_dict() for t, c in items}
+
+    def close(self) -> None:
+        try:
+            self._sub.undeclare()
+        except zenoh.ZError:
+            pass
+
+
+class LatestValue:
+    """Keeps the newest valid message of a topic; rejects messages older than it by seq or going back in t_s."""
+
+    def __init__(self, bus: Bus, topic: str, restart_after_s: float = 1.0) -> None:
+        # After restart_after_s of silence a lower seq is taken as a restarted publisher, not a stale message.
+        self.restart_after_s = restart_after_s
+        self._lock = threading.Lock()
+        self._msg: dict[str, Any] | None = None
+        self._arrival = 0.0
+        self._sub = Subscription(bus, topic, self._store, gate=self._fresh)
+
+    def _fresh(self, topic: str, msg: dict[str, Any]) -> str | None:
+        with self._lock:
+            prev, arrival = self._msg, self._arrival
+        if prev is None or time.monotonic() - arrival > self.restart_after_s:
+            return None
+        if "seq" in msg and "seq" in prev and msg["seq"] <= prev["seq"]:
+            return "stale.seq"
+        if msg["t_s"] < prev["t_s"]:
+            return "stale.time"
+        return None
+
+    def _store(self, topic: str, msg: dict[str, Any]) -> None:
+        with self._lock:
+            self._msg, self._arrival = msg, time.monotonic()
+
+    def get(self, max_age_s: float | None = None) -> dict[str, Any] | None:
+        """The newest message, or None if there is none or it arrived more than max_age_s ago."""
+        with self._lock:
+            msg, arrival = self._msg, self._arrival
+        if msg is None or (max_age_s is not None and time.monotonic() - arrival > max_age_s):
+            return None
+        return msg
+
+    @property
+    def age_s(self) -> float | None:
+        """Seconds since the newest message arrived (local monotonic clock); None if none yet."""
+        with self._lock:
+            return None if self._msg is None else time.monotonic() - self._arrival
+
+    def counters(self) -> dict[str, dict[str, object]]:
+        return self._sub.counters()
+
+    def close(self) -> None:
+        self._sub.close()
+
+
+class Heartbeat:
+    """Publishes `heartbeat` on health/<node> at rate_hz from a daemon thread, with the bus's counters."""
+
+    def __init__(self, bus: Bus, node: str, rate_hz: float = 2.0, status: Callable[[], str] | None = None) -> None:
+        if rate_hz <= 0:
+            raise ValueError("rate_hz must be > 0")
+        self.rate_hz = rate_hz
+        self._bus = bus
+        self._node = node
+        self._status = status or (lambda: "ok")
+        self._pub = bus.publisher(keys.health(node), reliable_block=False)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name=f"heartbeat-{node}", daemon=True)
+        self._thread.start()
+
+    def beat(self) -> dict[str, Any]:
+        return self._pub.publish(
+            node=self._node, pid=os.getpid(), status=self._status(), rate_hz=self.rate_hz,
+            counters=self._bus.counters(),
+        )
+
+    def _run(self) -> None:
+        period = 1.0 / self.rate_hz
+        while not self._stop.is_set():
+            try:
+                self.beat()
+            except Exception:  # noqa: BLE001 - a failed beat is logged; the next one may succeed
+                log.exception("bus: heartbeat of %s failed", self._node)
+            self._stop.wait(period)
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not threading.current_thread():
+            self._thread.join(timeout=2.0)
+        self._pub.close()
+
+
+class Bus:
+    """One Zenoh session for one node; create publishers, subscriptions, latest-value readers and a heartbeat from it."""
+
+    def __init__(self, cfg: BusConfig | None = None, node: str = "node", session: zenoh.Session | None = None) -> None:
+        self.cfg = cfg or BusConfig()
+        self.rig = self.cfg.rig
+        self.node = node
+        self._own_session = session is None
+        self.session = session if session is not None else open_session(self.cfg)
+        self._ratelog = RateLimitedLog(log)
+        self._publishers: list[Publisher] = []
+        self._subs: list[Subscription | LatestValue] = []
+        self._heartbeat: Heartbeat | None = None
+
+    def publisher(self, topic: str, reliable_block: bool | None = None) -> Publisher:
+        """Publisher for topic; reliable_block=None takes DEFAULT_BLOCK_TOPICS (BLOCK for app/config, trial/event)."""
+        if reliable_block is None:
+            reliable_block = topic in DEFAULT_BLOCK_TOPICS
+        p = Publisher(self, topic, reliable_block)
+        self._publishers.append(p)
+        return p
+
+    def subscribe(self, topic: str, callback: Callback) -> Subscription:
+        """Call callback(msg) with every valid message on topic (runs on a Zenoh thread: keep it short)."""
+        s = Subscription(self, topic, lambda _t, m: callback(m))
+        self._subs.append(s)
+        return s
+
+    def subscribe_all(self, callback: TopicCallback, pattern: str = keys.ALL) -> Subscription:
+        """Call callback(topic, msg) with every valid message on every topic matching pattern (the recorder)."""
+        s = Subscription(self, pattern, callback)
+        self._subs.append(s)
+        return s
+
+    def latest(self, topic: str, restart_after_s: float = 1.0) -> LatestValue:
+        """A LatestValue reader on topic."""
+        lv = LatestValue(self, topic, restart_after_s)
+        self._subs.append(lv)
+        return lv
+
+    def start_heartbeat(self, rate_hz: float = 2.0, status: Callable[[], str] | None = None) -> Heartbeat:
+        """Start publishing this node's heartbeat (once per Bus)."""
+        if self._heartbeat is None:
+            self._heartbeat = Heartbeat(self, self.node, rate_hz, status)
+        return self._heartbeat
+
+    def counters(self) -> dict[str, dict[str, object]]:
+        """{topic: counts} summed over this node's subscriptions (two subscriptions on a topic count a sample twice)."""
+        per_topic: dict[str, list[dict[str, object]]] = {}
+        for s in self._subs:
+            for t, d in s.counters().items():
+                per_topic.setdefault(t, []).append(d)
+        return {t: merge_counts(ds) for t, ds in per_topic.items()}
+
+    def close(self) -> None:
+        if self._heartbeat is not None:
+            self._heartbeat.stop()
+            self._heartbeat = None
+        for s in self._subs:
+            s.close()
+        for p in self._publishers:
+            p.close()
+        self._subs.clear()
+        self._publishers.clear()
+        if self._own_session:
+            self.session.close()
+
+    def __enter__(self) -> Bus:
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        self.close()

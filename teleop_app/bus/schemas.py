@@ -1,0 +1,285 @@
+"""Versioned message schemas as small declarative field specs, with `make` (build + validate) and `validate` (check a received map)."""
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+ANY = -1  # a dimension that may take any length >= 1, e.g. T in (T, 8, 3)
+ARRAY_DTYPES = (np.dtype("<f4"), np.dtype("<f8"))  # float arrays may travel as float32 or float64
+MAX_MAP_DEPTH = 8
+
+
+class SchemaError(ValueError):
+    """A message that does not fit its schema; `code` is a short category for counters, `reason` the detail."""
+
+    def __init__(self, code: str, reason: str) -> None:
+        super().__init__(f"{code}: {reason}")
+        self.code = code
+        self.reason = reason
+
+
+@dataclass(frozen=True)
+class Field:
+    """One field: kind is float | int | str | bool | array | map; shape only for arrays (ANY = any length >= 1)."""
+
+    name: str
+    kind: str
+    shape: tuple[int, ...] | None = None
+    required: bool = True
+    min: float | None = None
+    choices: tuple[str, ...] | None = None
+    doc: str = ""
+
+
+@dataclass(frozen=True)
+class Schema:
+    name: str
+    version: int
+    topic: str
+    fields: tuple[Field, ...]
+    doc: str = ""
+
+    def field(self, name: str) -> Field | None:
+        return next((f for f in self.fields if f.name == name), None)
+
+
+def _f(name: str, doc: str = "", **kw: Any) -> Field:
+    return Field(name, "float", doc=doc, **kw)
+
+
+def _i(name: str, doc: str = "", **kw: Any) -> Field:
+    return Field(name, "int", doc=doc, **kw)
+
+
+def _a(name: str, shape: tuple[int, ...], doc: str = "", **kw: Any) -> Field:
+    return Field(name, "array", shape=shape, doc=doc, **kw)
+
+
+def _s(name: str, doc: str = "", **kw: Any) -> Field:
+    return Field(name, "str", doc=doc, **kw)
+
+
+def _b(name: str, doc: str = "", **kw: Any) -> Field:
+    return Field(name, "bool", doc=doc, **kw)
+
+
+def _m(name: str, doc: str = "", **kw: Any) -> Field:
+    return Field(name, "map", doc=doc, **kw)
+
+
+T_S = _f("t_s", "source timestamp, seconds (time.time() of the producer)")
+SEQ = _i("seq", "per-publisher sequence number, increasing", min=0)
+
+SCHEMAS: dict[str, Schema] = {
+    s.name: s
+    for s in (
+        Schema("glove_frame", 1, "glove/frame", (
+            T_S, SEQ,
+            _s("source", "adapter that produced the frame (synthetic, replay, live, ...)"),
+            _a("keypoints", (21, 3), "21 human keypoints, MANO/MediaPipe order, wrist frame, metres"),
+            _a("wrist_pos", (3,), "wrist position in the world, metres"),
+            _a("wrist_quat", (4,), "wrist orientation in the world, wxyz"),
+            _a("joint_angles", (ANY,), "human joint angles if the glove gives them, radians", required=False),
+        ), "one frame of the operator's hand"),
+        Schema("teleop_command", 1, "teleop/command", (
+            T_S, SEQ,
+            _i("glove_seq", "seq of the glove frame this was retargeted from", min=0),
+            _a("hand_q_target", (16,), "Allegro joint targets, radians"),
+            _a("keypoints", (8, 3), "commanded robot keypoints, hand frame, metres"),
+            _a("wrist_pos", (3,), "commanded wrist position, world, metres"),
+            _a("wrist_quat", (4,), "commanded wrist orientation, world, wxyz"),
+            _a("arm_q_target", (7,), "Panda joint targets from IK, radians", required=False),
+            _f("glove_t_s", "t_s of the source glove frame", required=False),
+        ), "retargeted coarse command"),
+        Schema("controller_action", 1, "controller/action", (
+            T_S, SEQ,
+            _i("command_seq", "seq of the teleop command this action answers", min=0),
+            _a("hand_q_target", (16,), "joint targets to execute, radians"),
+            _a("keypoint_offsets", (ANY, 8, 3), "guided future keypoint offsets Δx, hand frame, metres"),
+            _a("input_offsets", (ANY, 8, 3), "the operator's offsets Δx_input the guidance pulled toward"),
+            _b("assist", "False: raw teleop passed through"),
+            _f("guidance_strength", "α of the guided sampling", min=0.0),
+            _i("ddim_steps", "DDIM steps used", min=0),
+            _f("latency_ms", "time from command receipt to action", min=0.0),
+            _a("arm_q_target", (7,), "Panda joint targets, radians", required=False),
+        ), "DexGen controller output"),
+        Schema("robot_state", 1, "robot/state", (
+            T_S, SEQ,
+            _f("sim_time_s", "simulation time, seconds"),
+            _a("hand_q", (16,)), _a("hand_qd", (16,)), _a("hand_q_target", (16,)),
+            _a("keypoints", (8, 3), "robot keypoints, hand frame, metres"),
+            _a("arm_q", (7,)), _a("arm_q_target", (7,)),
+            _s("object_name"),
+            _a("object_pos", (3,), "world, metres"), _a("object_quat", (4,), "world, wxyz"),
+            _m("contacts", "str -> scalars/lists, e.g. per-fingertip force"),
+            _s("command_source", "hold | teleop | controller | scripted"),
+            _b("stale", "the robot is holding because its command stream went stale"),
+        ), "state of the simulated robot and object"),
+        Schema("app_config", 1, "app/config", (
+            T_S, SEQ,
+            _b("assist"), _f("guidance_strength", min=0.0), _i("ddim_steps", min=0),
+            _s("mode"), _s("input_source"), _s("object_name"), _b("estop"),
+            _m("extra", required=False),
+        ), "operator settings from the console"),
+        Schema("trial_event", 1, "trial/event", (
+            T_S,
+            _s("trial_id"), _s("participant"), _s("condition"), _s("task"),
+            _s("event", choices=("start", "stop", "success", "failure", "fall", "note")),
+            _m("data", required=False),
+        ), "user-study trial log entry"),
+        Schema("heartbeat", 1, "health/<node>", (
+            T_S, SEQ,
+            _s("node"), _i("pid", min=0), _s("status"), _f("rate_hz", min=0.0),
+            _m("counters", required=False),
+        ), "node liveness and counters"),
+    )
+}
+
+_RESERVED = ("schema", "v")
+
+
+def get_schema(schema_name: str) -> Schema:
+    try:
+        return SCHEMAS[schema_name]
+    except (KeyError, TypeError):
+        raise SchemaError("unknown_schema", f"no schema named {schema_name!r}") from None
+
+
+def _is_num(x: Any) -> bool:
+    return isinstance(x, (int, float, np.integer, np.floating)) and not isinstance(x, (bool, np.bool_))
+
+
+def _check_plain(value: Any, where: str, depth: int = 0) -> Any:
+    """Validate a free-form map value: str keys, plain scalars/lists/arrays, every float finite."""
+    if depth > MAX_MAP_DEPTH:
+        raise SchemaError("too_deep", f"{where}: nested deeper than {MAX_MAP_DEPTH}")
+    if value is None or isinstance(value, (bool, str, int)):
+        return value
+    if isinstance(value, float):
+        if not math.isfinite(value):
+            raise SchemaError("non_finite", f"{where} is {value}")
+        return value
+    if isinstance(value, (np.bool_, np.integer, np.floating)):
+        return _check_plain(value.item(), where, depth)
+    if isinstance(value, (list, tuple)):
+        return [_check_plain(v, f"{where}[{i}]", depth + 1) for i, v in enumerate(value)]
+    if isinstance(value, Mapping):
+        out = {}
+        for k, v in value.items():
+            if not isinstance(k, str):
+                raise SchemaError("wrong_type", f"{where} has a non-str key {k!r}"[:120])
+            out[k] = _check_plain(v, f"{where}.{k}", depth + 1)
+        return out
+    if isinstance(value, np.ndarray):
+        if value.dtype.kind not in "biuf":
+            raise SchemaError("wrong_dtype", f"{where} has dtype {value.dtype}")
+        if value.dtype.kind == "f" and not np.isfinite(value).all():
+            raise SchemaError("non_finite", f"{where} has NaN/inf")
+        return value
+    raise SchemaError("wrong_type", f"{where} has type {type(value).__name__}")
+
+
+def _check_field(f: Field, value: Any, coerce: bool) -> Any:
+    where = f.name
+    if f.kind == "float":
+        if not _is_num(value):
+            raise SchemaError("wrong_type", f"{where} must be a number, got {type(value).__name__}")
+        value = float(value)
+        if not math.isfinite(value):
+            raise SchemaError("non_finite", f"{where} is {value}")
+    elif f.kind == "int":
+        if isinstance(value, np.integer) and not isinstance(value, np.bool_):
+            value = int(value)
+        if type(value) is not int:
+            raise SchemaError("wrong_type", f"{where} must be an int, got {type(value).__name__}")
+    elif f.kind == "bool":
+        if isinstance(value, np.bool_):
+            value = bool(value)
+        if type(value) is not bool:
+            raise SchemaError("wrong_type", f"{where} must be a bool, got {type(value).__name__}")
+    elif f.kind == "str":
+        if not isinstance(value, str):
+            raise SchemaError("wrong_type", f"{where} must be a str, got {type(value).__name__}")
+        if f.choices is not None and value not in f.choices:
+            raise SchemaError("bad_value", f"{where}={value[:40]!r} not in {f.choices}")
+    elif f.kind == "map":
+        if not isinstance(value, Mapping):
+            raise SchemaError("wrong_type", f"{where} must be a map, got {type(value).__name__}")
+        value = _check_plain(value, where)
+    elif f.kind == "array":
+        value = _check_array(f, value, coerce)
+    else:  # pragma: no cover - a typo in SCHEMAS
+        raise AssertionError(f"unknown field kind {f.kind}")
+    if f.min is not None and f.kind in ("float", "int") and value < f.min:
+        raise SchemaError("out_of_range", f"{where}={value} < {f.min}")
+    return value
+
+
+def _check_array(f: Field, value: Any, coerce: bool) -> np.ndarray:
+    where = f.name
+    if coerce and isinstance(value, (list, tuple)):
+        try:
+            value = np.asarray(value, dtype=np.float64)
+        except (ValueError, TypeError) as e:
+            raise SchemaError("wrong_type", f"{where}: {e}"[:160]) from None
+    if not isinstance(value, np.ndarray):
+        raise SchemaError("wrong_type", f"{where} must be an array, got {type(value).__name__}")
+    if coerce and value.dtype.kind in "iu":
+        value = value.astype(np.float64)
+    if value.dtype not in ARRAY_DTYPES:
+        raise SchemaError("wrong_dtype", f"{where} has dtype {value.dtype}, need float32 or float64")
+    shape = f.shape
+    assert shape is not None
+    # Exact shapes compare as tuples (the common, fast case); only ANY dimensions need the loop.
+    if value.shape != shape and (
+        ANY not in shape
+        or value.ndim != len(shape)
+        or any((want == ANY and got < 1) or (want != ANY and got != want) for want, got in zip(shape, value.shape))
+    ):
+        shown = tuple("N" if s == ANY else s for s in shape)
+        raise SchemaError("wrong_shape", f"{where} has shape {value.shape}, need {shown}")
+    if not np.isfinite(value).all():
+        raise SchemaError("non_finite", f"{where} has NaN/inf")
+    return value
+
+
+def _validate(schema_name: str, msg: Any, coerce: bool) -> dict[str, Any]:
+    schema = get_schema(schema_name)
+    if not isinstance(msg, Mapping):
+        raise SchemaError("not_a_map", f"message is {type(msg).__name__}, not a map")
+    got_name = msg.get("schema")
+    if got_name != schema.name:
+        raise SchemaError("wrong_schema", f"schema is {str(got_name)[:40]!r}, expected {schema.name!r}")
+    v = msg.get("v")
+    if type(v) is not int or v != schema.version:
+        raise SchemaError("wrong_version", f"{schema.name} v={str(v)[:20]!r}, this build speaks v{schema.version}")
+    out: dict[str, Any] = {"schema": schema.name, "v": schema.version}
+    known = {f.name for f in schema.fields}
+    # Unknown fields are an error, not ignored: a typo in a producer would otherwise pass silently.
+    extra = [k for k in msg if k not in known and k not in _RESERVED]
+    if extra:
+        raise SchemaError("unknown_field", f"{schema.name} has unknown fields {[str(k)[:30] for k in extra[:5]]}")
+    for f in schema.fields:
+        if f.name not in msg or msg[f.name] is None:
+            if f.required:
+                raise SchemaError("missing_field", f"{schema.name} lacks {f.name!r}")
+            continue
+        out[f.name] = _check_field(f, msg[f.name], coerce)
+    return out
+
+
+def validate(schema_name: str, msg: Any) -> dict[str, Any]:
+    """Check a received map against its schema; returns a normalised copy (floats as float, arrays as numpy)."""
+    return _validate(schema_name, msg, coerce=False)
+
+
+def make(schema_name: str, **fields: Any) -> dict[str, Any]:
+    """Build a message: fills `schema` and `v`, turns number lists into float64 arrays, and validates."""
+    if "schema" in fields or "v" in fields:
+        raise SchemaError("reserved_field", "`schema` and `v` are filled by make()")
+    msg = {"schema": schema_name, "v": get_schema(schema_name).version, **fields}
+    return _validate(schema_name, msg, coerce=True)

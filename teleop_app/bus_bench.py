@@ -1,0 +1,236 @@
+"""Bus benchmark: round-trip latency and a BLOCK burst between this process and a spawned echo process over real Zenoh on loopback."""
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import multiprocessing as mp
+import os
+import sys
+import threading
+import time
+from importlib import metadata
+from typing import Any
+
+import numpy as np
+
+from teleop_app.bus import Bus, BusConfig, decode, encode, find_free_base_port, keys, make
+
+log = logging.getLogger(__name__)
+
+RTT_P99_TARGET_US = 1000.0
+NODES = ("bench", "echo")
+_WARMUP = 100
+
+
+def robot_state_msg(seq: int) -> dict[str, Any]:
+    """A realistic robot/state message (float32 arrays, as the robot node sends them)."""
+    f32 = np.float32
+    q = np.linspace(-0.5, 0.5, 16, dtype=f32)
+    return make(
+        "robot_state", t_s=time.time(), seq=seq, sim_time_s=seq * 0.01,
+        hand_q=q, hand_qd=q * 0.1, hand_q_target=q + 0.01,
+        keypoints=np.full((8, 3), 0.05, f32), arm_q=np.zeros(7, f32), arm_q_target=np.zeros(7, f32),
+        object_name="cube", object_pos=np.array([0.0, 0.0, 0.1], f32), object_quat=np.array([1, 0, 0, 0], f32),
+        contacts={"thumb": 0.0, "index": 0.2}, command_source="controller", stale=False,
+    )
+
+
+def _echo_main(cfg: dict[str, Any]) -> None:
+    """Echo side: pings come back as pongs (decoded, validated, re-encoded); burst messages are counted."""
+    bus = Bus(BusConfig.from_dict(cfg), node="echo")
+    ctl_key, report_key = keys.key(keys.BENCH_CTL, bus.rig), keys.key(keys.BENCH_REPORT, bus.rig)
+    pong = bus.publisher(keys.BENCH_PONG, reliable_block=True)
+    report = bus.session.declare_publisher(report_key, congestion_control=_block())
+    state = {"expected": -1, "count": 0, "t_first": 0.0, "t_last": 0.0}
+    lock, done = threading.Lock(), threading.Event()
+
+    def send_report(kind: str) -> None:
+        with lock:
+            body = {"kind": kind, "count": state["count"], "span_s": state["t_last"] - state["t_first"]}
+        report.put(encode(body))
+
+    def on_burst(_msg: dict[str, Any]) -> None:
+        now = time.perf_counter()
+        with lock:
+            if state["count"] == 0:
+                state["t_first"] = now
+            state["count"] += 1
+            state["t_last"] = now
+            complete = state["count"] == state["expected"]
+        if complete:
+            send_report("complete")
+
+    def on_ctl(sample: Any) -> None:
+        cmd = decode(sample.payload.to_bytes())
+        if cmd.get("cmd") == "arm":
+            with lock:
+                state.update(expected=int(cmd["n"]), count=0, t_first=0.0, t_last=0.0)
+            send_report("armed")
+        elif cmd.get("cmd") == "report":
+            send_report("partial")
+        elif cmd.get("cmd") == "quit":
+            done.set()
+
+    bus.subscribe(keys.BENCH_PING, pong.put)
+    bus.subscribe(keys.BENCH_BURST, on_burst)
+    ctl_sub = bus.session.declare_subscriber(ctl_key, on_ctl)
+    done.wait(120.0)
+    ctl_sub.undeclare()
+    report.undeclare()
+    bus.close()
+
+
+def _block() -> Any:
+    import zenoh
+
+    return zenoh.CongestionControl.BLOCK
+
+
+def _percentile_us(ns: list[int], q: float) -> float:
+    return float(np.percentile(np.asarray(ns, dtype=np.float64), q) / 1000.0)
+
+
+def run_bench(n_rtt: int = 2000, burst: int = 10000, timeout_s: float = 60.0) -> dict[str, Any]:
+    """Round-trip latency (n_rtt ping/pongs) and a BLOCK burst of `burst` messages against an echo process."""
+    base = find_free_base_port(len(NODES))
+    rig = f"bench{os.getpid()}"  # a rig of its own so a running app never sees bench traffic
+    echo_cfg = BusConfig.for_node("echo", NODES, base_port=base, rig=rig)
+    ctx = mp.get_context("spawn")
+    echo = ctx.Process(target=_echo_main, args=(echo_cfg.to_dict(),), daemon=True)
+    echo.start()
+    bus = Bus(BusConfig.for_node("bench", NODES, base_port=base, rig=rig), node="bench")
+    try:
+        return _measure(bus, n_rtt, burst, timeout_s)
+    finally:
+        try:
+            bus.session.put(keys.key(keys.BENCH_CTL, rig), encode({"cmd": "quit"}), congestion_control=_block())
+        finally:
+            bus.close()
+            echo.join(timeout=5.0)
+            if echo.is_alive():
+                echo.terminate()
+
+
+def _measure(bus: Bus, n_rtt: int, burst: int, timeout_s: float) -> dict[str, Any]:
+    deadline = time.monotonic() + timeout_s
+    pong_seq = [-1]
+    pong_evt = threading.Event()
+
+    def on_pong(msg: dict[str, Any]) -> None:
+        pong_seq[0] = msg["seq"]
+        pong_evt.set()
+
+    reports: list[dict[str, Any]] = []
+    report_evt = threading.Event()
+
+    def on_report(sample: Any) -> None:
+        reports.append(decode(sample.payload.to_bytes()))
+        report_evt.set()
+
+    bus.subscribe(keys.BENCH_PONG, on_pong)
+    report_sub = bus.session.declare_subscriber(keys.key(keys.BENCH_REPORT, bus.rig), on_report)
+    ping = bus.publisher(keys.BENCH_PING, reliable_block=True)
+    if not ping.wait_matched(timeout_s):
+        raise RuntimeError("echo process never subscribed")
+
+    # Until the echo's pong publisher has matched us, pongs go nowhere: retry the first ping until one returns.
+    seq = 0
+    while True:
+        pong_evt.clear()
+        ping.put(robot_state_msg(seq))
+        if pong_evt.wait(0.05) and pong_seq[0] == seq:
+            break
+        seq += 1
+        if time.monotonic() > deadline:
+            raise RuntimeError("no pong from the echo process")
+
+    msg_bytes = len(encode(robot_state_msg(0)))
+    rtts: list[int] = []
+    for i in range(_WARMUP + n_rtt):
+        seq += 1
+        msg = robot_state_msg(seq)  # built before the clock starts: we time the bus and codec, not make()
+        pong_evt.clear()
+        t0 = time.perf_counter_ns()
+        ping.put(msg)
+        while not (pong_evt.wait(1.0) and pong_seq[0] == seq):
+            pong_evt.clear()
+            if time.monotonic() > deadline:
+                raise RuntimeError(f"pong {seq} never came back")
+        if i >= _WARMUP:
+            rtts.append(time.perf_counter_ns() - t0)
+
+    # Burst: arm the counter, wait for the ack, then send everything as fast as BLOCK lets us.
+    ctl = bus.session.declare_publisher(keys.key(keys.BENCH_CTL, bus.rig), congestion_control=_block())
+    report_evt.clear()
+    ctl.put(encode({"cmd": "arm", "n": burst}))
+    if not report_evt.wait(5.0):
+        raise RuntimeError("echo never armed the burst")
+    pub = bus.publisher(keys.BENCH_BURST, reliable_block=True)
+    if not pub.wait_matched(5.0):
+        raise RuntimeError("echo never subscribed to the burst")
+    msgs = [encode(robot_state_msg(i)) for i in range(burst)]  # pre-encoded: the burst measures the bus
+    report_evt.clear()
+    reports.clear()
+    t0 = time.perf_counter()
+    for payload in msgs:
+        pub.put_raw(payload)
+    t_sent = time.perf_counter()
+    got_all = report_evt.wait(max(1.0, deadline - time.monotonic()))
+    t_done = time.perf_counter()
+    if not got_all:
+        ctl.put(encode({"cmd": "report"}))
+        report_evt.wait(2.0)
+    received = int(reports[-1]["count"]) if reports else 0
+    ctl.undeclare()
+    report_sub.undeclare()
+
+    p99 = _percentile_us(rtts, 99)
+    lost = burst - received
+    return {
+        "transport": "zenoh peer, tcp loopback, two processes",
+        "zenoh_version": _version("eclipse-zenoh"),
+        "msg_schema": "robot_state",
+        "msg_bytes": msg_bytes,
+        "n_rtt": n_rtt,
+        "rtt_p50_us": round(_percentile_us(rtts, 50), 1),
+        "rtt_p90_us": round(_percentile_us(rtts, 90), 1),
+        "rtt_p99_us": round(p99, 1),
+        "rtt_max_us": round(max(rtts) / 1000.0, 1),
+        "burst": burst,
+        "burst_congestion_control": "BLOCK",
+        "received": received,
+        "lost": lost,
+        "burst_send_s": round(t_sent - t0, 4),
+        "burst_s": round(t_done - t0, 4),
+        "burst_msgs_per_s": round(received / (t_done - t0), 1) if received else 0.0,
+        "targets": {"rtt_p99_us_max": RTT_P99_TARGET_US, "lost_max": 0},
+        "ok": bool(p99 <= RTT_P99_TARGET_US and lost == 0),
+    }
+
+
+def _version(dist: str) -> str | None:
+    try:
+        return metadata.version(dist)
+    except metadata.PackageNotFoundError:
+        return None
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--n-rtt", type=int, default=2000)
+    parser.add_argument("--burst", type=int, default=10000)
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.WARNING)
+    result = run_bench(args.n_rtt, args.burst)
+    if args.json:
+        sys.stdout.write(json.dumps(result) + "\n")
+    else:
+        for k, v in result.items():
+            sys.stdout.write(f"{k}: {v}\n")
+    return 0 if result["ok"] else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

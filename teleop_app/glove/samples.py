@@ -1,0 +1,87 @@
+"""The sample glove recordings in `recordings/`, regenerated deterministically: `python -m teleop_app.glove.samples [DIR]`."""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import logging
+import sys
+from pathlib import Path
+
+from teleop_app.glove.frame import GLOVE_TOPIC
+from teleop_app.glove.synthetic import GloveScript, SyntheticGloveConfig, SyntheticSource
+from teleop_app.recording import SUFFIX, RecordingHeader, RecordingWriter
+from teleop_app.recording.paths import DEFAULT_RECORDINGS_ROOT
+
+log = logging.getLogger(__name__)
+
+# A mildly imperfect operator and tracker: 30 ms latency, 1 % drops, a hand 5 % larger than the model.
+_OPERATOR = dict(rate_hz=60.0, latency_s=0.03, drop_prob=0.01, scale=1.05, bone_jitter=0.02)
+
+SAMPLES: dict[str, tuple[str, GloveScript, SyntheticGloveConfig]] = {
+    "cube_rotate_palm_up": (
+        "reorient a cube held palm up: grasp, roll it, gait the fingers around it, release",
+        GloveScript((("open", 2.0), ("cube_grasp", 2.0), ("rolling", 10.0), ("finger_gaiting", 10.0),
+                     ("rolling", 6.0), ("release", 1.5), ("open", 0.5)), wrist_motion="palm_up"),
+        SyntheticGloveConfig(seed=1, **_OPERATOR),
+    ),
+    "cube_rotate_palm_down": (
+        "reorient a cube held palm down (gravity pulls it out of the hand): grasp, gait, roll, release",
+        GloveScript((("open", 2.0), ("cube_grasp", 2.0), ("finger_gaiting", 12.0), ("rolling", 10.0),
+                     ("cube_grasp", 2.0), ("release", 1.5), ("open", 2.5)), wrist_motion="palm_down"),
+        SyntheticGloveConfig(seed=2, **_OPERATOR),
+    ),
+    "pinch_regrasp": (
+        "pick with a precision pinch while reaching, regrasp to a tripod and a power grasp, release, repeat",
+        GloveScript((("open", 2.0), ("precision_pinch", 4.0), ("tripod", 4.0), ("power_grasp", 4.0),
+                     ("release", 1.5), ("open", 1.5), ("precision_pinch", 4.0), ("release", 1.5),
+                     ("tripod", 4.0), ("power_grasp", 3.0), ("release", 1.5), ("open", 1.0)), wrist_motion="reaching"),
+        SyntheticGloveConfig(seed=3, **_OPERATOR),
+    ),
+}
+
+
+def write_synthetic_recording(path: str | Path, script: GloveScript, config: SyntheticGloveConfig,
+                              description: str = "", created_unix_s: float | None = None) -> int:
+    """Record one pass of `script` to `path` (overwrites); returns the number of frames written."""
+    source = SyntheticSource(script, config)
+    header = RecordingHeader(
+        source=config.source, rate_hz=config.rate_hz, hand_model=source.hand_model.to_dict(), topics=[GLOVE_TOPIC],
+        meta={"description": description, "generator": "teleop_app.glove.samples",
+              "script": dataclasses.asdict(script), "synthetic_config": dataclasses.asdict(config)},
+    )
+    if created_unix_s is not None:
+        header.created_unix_s = created_unix_s
+    n = 0
+    Path(path).unlink(missing_ok=True)  # the writer refuses to overwrite by default
+    with RecordingWriter(path, header) as writer:
+        for recv_s, frame in source.frames(script.duration_s):
+            writer.write(GLOVE_TOPIC, frame.to_message(), recv_s=recv_s)
+            n += 1
+    return n
+
+
+def make_sample_recordings(out_dir: str | Path = DEFAULT_RECORDINGS_ROOT) -> dict[str, Path]:
+    """Regenerate every sample recording into `out_dir`; the same code and numpy give the same frames."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    paths: dict[str, Path] = {}
+    for name, (description, script, config) in SAMPLES.items():
+        path = out / f"{name}{SUFFIX}"
+        # A fixed creation time keeps the files byte-stable across regenerations.
+        n = write_synthetic_recording(path, script, config, description, created_unix_s=0.0)
+        log.info("wrote %s: %d frames, %.1f s, %d bytes", path, n, script.duration_s, path.stat().st_size)
+        paths[name] = path
+    return paths
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("out_dir", nargs="?", default=str(DEFAULT_RECORDINGS_ROOT))
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    make_sample_recordings(args.out_dir)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,176 @@
+"""The recording reader: streams records, and on damage reports the byte offset where it begins and keeps the good part."""
+from __future__ import annotations
+
+import dataclasses
+import logging
+import mmap
+import zlib
+from pathlib import Path
+from typing import Any, Iterator
+
+from teleop_app.recording.format import (
+    FRAME_HEAD, MAGIC, MAX_RECORD_BYTES, RECORD_MARKER, RecordingFormatError, RecordingHeader, unpack,
+)
+
+log = logging.getLogger(__name__)
+
+
+@dataclasses.dataclass(frozen=True)
+class RecordingIssue:
+    """Damage found while reading: `truncated` (the file ends inside a record) or `corrupt` (bytes that fail a check)."""
+
+    kind: str
+    offset: int  # byte offset of the first byte not accepted: the start of the damaged record
+    detail: str
+    resumed_at: int | None = None  # with resync: offset of the next good record read after the damage
+
+    def __str__(self) -> str:
+        return f"{self.kind} at byte {self.offset}: {self.detail}"
+
+
+@dataclasses.dataclass
+class Record:
+    topic: str
+    recv_s: float
+    message: dict[str, Any]
+    offset: int  # byte offset of the record's marker in the file
+
+
+@dataclasses.dataclass
+class Recording:
+    """A whole recording read into memory: its header, the good records, and what was wrong, if anything."""
+
+    path: Path
+    header: RecordingHeader
+    records: list[Record]
+    issues: list[RecordingIssue]
+    good_end: int  # bytes [0, good_end) are an intact recording (the prefix before any damage)
+    size: int
+
+    @property
+    def ok(self) -> bool:
+        return not self.issues
+
+    def messages(self, topic: str) -> list[Record]:
+        return [r for r in self.records if r.topic == topic]
+
+
+class _Damage(Exception):
+    def __init__(self, kind: str, detail: str) -> None:
+        super().__init__(detail)
+        self.kind, self.detail = kind, detail
+
+
+class RecordingReader:
+    """Iterate the records of a recording; after the loop, `issues` and `good_end` tell what was intact.
+
+    Without `resync` reading stops at the first damage (the good prefix is returned). With `resync` it scans
+    for the next record marker whose record passes its checksum and goes on from there.
+    """
+
+    def __init__(self, path: str | Path, *, resync: bool = False) -> None:
+        self.path = Path(path)
+        self.resync = resync
+        self.issues: list[RecordingIssue] = []
+        with open(self.path, "rb") as f:
+            self.size = f.seek(0, 2)
+            if self.size < len(MAGIC):
+                raise RecordingFormatError(f"{self.path} is too short to be a recording ({self.size} bytes)")
+            self._map = mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ)
+        if self._map[: len(MAGIC)] != MAGIC:
+            self.close()
+            raise RecordingFormatError(f"{self.path} is not a dexgen recording (bad magic bytes)")
+        try:
+            payload, end = self._parse(len(MAGIC))
+            head = unpack(payload)
+            if not isinstance(head, dict) or head.get("kind") != "header":
+                raise _Damage("corrupt", "first record is not a header")
+            self.header = RecordingHeader.from_payload(head)
+        except _Damage as exc:
+            self.close()
+            raise RecordingFormatError(f"{self.path}: unreadable header at byte {len(MAGIC)}: {exc.detail}") from None
+        except Exception as exc:  # a checksum-valid header that does not decode: not ours
+            self.close()
+            raise RecordingFormatError(f"{self.path}: header does not decode: {exc}") from None
+        self._data_start = end
+        self.good_end = end
+
+    def _parse(self, offset: int) -> tuple[bytes, int]:
+        """The checked payload of the record at `offset` and the offset after it; raises _Damage."""
+        head_size = FRAME_HEAD.size
+        left = self.size - offset
+        if left < head_size:
+            raise _Damage("truncated", f"file ends {left} bytes into a record frame header")
+        marker, length, crc = FRAME_HEAD.unpack_from(self._map, offset)
+        if marker != RECORD_MARKER:
+            raise _Damage("corrupt", f"no record marker (found {bytes(marker)!r})")
+        if length > MAX_RECORD_BYTES:
+            raise _Damage("corrupt", f"implausible record length {length}")
+        end = offset + head_size + length
+        if end > self.size:
+            # A damaged length field also points past the end: it is truncation only if no good record follows.
+            if self._find_next(offset + 1) is not None:
+                raise _Damage("corrupt", f"record length {length} runs past a later intact record")
+            raise _Damage("truncated", f"record of {length} bytes cut off after {self.size - offset - head_size}")
+        payload = self._map[offset + head_size: end]  # a copy: no view may outlive close()
+        if zlib.crc32(payload) != crc:
+            raise _Damage("corrupt", f"checksum mismatch in the record spanning bytes {offset}..{end}")
+        return payload, end
+
+    def _find_next(self, start: int) -> int | None:
+        """Offset of the next record at or after `start` that passes its checks, if any."""
+        pos = start
+        while True:
+            pos = self._map.find(RECORD_MARKER, pos)
+            if pos < 0:
+                return None
+            head_size = FRAME_HEAD.size
+            if pos + head_size <= self.size:
+                _, length, crc = FRAME_HEAD.unpack_from(self._map, pos)
+                end = pos + head_size + length
+                if length <= MAX_RECORD_BYTES and end <= self.size and zlib.crc32(self._map[pos + head_size: end]) == crc:
+                    return pos
+            pos += 1
+
+    def __iter__(self) -> Iterator[Record]:
+        offset = self._data_start
+        damaged = False
+        while offset < self.size:
+            try:
+                payload, end = self._parse(offset)
+                try:
+                    rec = unpack(payload)
+                    record = Record(str(rec["topic"]), float(rec["recv_s"]), rec["msg"], offset)
+                except Exception as exc:  # checksum fine but not a record: a writer bug, treat as corrupt
+                    raise _Damage("corrupt", f"record does not decode: {exc}") from None
+            except _Damage as exc:
+                nxt = self._find_next(offset + 1) if self.resync and exc.kind == "corrupt" else None
+                issue = RecordingIssue(exc.kind, offset, exc.detail, nxt)
+                self.issues.append(issue)
+                log.warning("%s: %s%s", self.path, issue, f"; resuming at byte {nxt}" if nxt is not None else "")
+                if nxt is None:
+                    return
+                damaged = True
+                offset = nxt
+                continue
+            if not damaged:
+                self.good_end = end
+            offset = end
+            yield record
+
+    def close(self) -> None:
+        if not self._map.closed:
+            self._map.close()
+
+    def __enter__(self) -> RecordingReader:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def read_recording(path: str | Path, *, resync: bool = False) -> Recording:
+    """Read a whole recording; damage is reported in `issues`, never raised (only a missing header raises)."""
+    with RecordingReader(path, resync=resync) as reader:
+        records = list(reader)
+        return Recording(reader.path, reader.header, records, reader.issues, reader.good_end, reader.size)

@@ -1,0 +1,130 @@
+import os
+import time
+
+import numpy as np
+import pytest
+
+from teleop_app.recording import (
+    MAGIC, RecordingFormatError, RecordingHeader, RecordingReader, RecordingWriter, read_recording,
+)
+from teleop_app.recording.format import FRAME_HEAD
+
+
+def _write(path, n=20, **kw):
+    header = RecordingHeader(source="test", rate_hz=50.0, topics=["a", "b"], meta={"operator": "x"})
+    with RecordingWriter(path, header, **kw) as w:
+        for i in range(n):
+            w.write("a" if i % 2 else "b", {"i": i, "x": np.arange(6, dtype=np.float32).reshape(2, 3) * i,
+                                            "q": np.array([i], dtype=np.int64), "s": "text"}, recv_s=i * 0.02)
+    return read_recording(path)
+
+
+def test_round_trip(tmp_path):
+    rec = _write(tmp_path / "r.dgrec")
+    assert rec.ok and rec.good_end == rec.size
+    assert rec.header.source == "test" and rec.header.meta == {"operator": "x"} and rec.header.rate_hz == 50.0
+    assert [r.message["i"] for r in rec.records] == list(range(20))
+    r = rec.records[7]
+    assert r.topic == "a" and r.recv_s == pytest.approx(0.14)
+    assert r.message["x"].dtype == np.float32 and r.message["x"].shape == (2, 3)
+    np.testing.assert_array_equal(r.message["x"], np.arange(6).reshape(2, 3) * 7)
+    assert r.message["q"].dtype == np.int64 and len(rec.messages("b")) == 10
+
+
+def test_arrays_are_little_endian_and_big_endian_input_is_converted(tmp_path):
+    path = tmp_path / "be.dgrec"
+    with RecordingWriter(path, RecordingHeader(source="t")) as w:
+        w.write("a", {"x": np.arange(3, dtype=">f8")})
+    x = read_recording(path).records[0].message["x"]
+    assert x.dtype.str == "<f8" and list(x) == [0.0, 1.0, 2.0]
+
+
+def test_truncated_tail_is_accepted_and_reported(tmp_path):
+    path = tmp_path / "t.dgrec"
+    full = _write(path)
+    cut = full.records[-1].offset + 9  # inside the last record's frame head + payload
+    os.truncate(path, cut)
+    rec = read_recording(path)
+    assert len(rec.records) == 19 and [i.kind for i in rec.issues] == ["truncated"]
+    assert rec.issues[0].offset == full.records[-1].offset == rec.good_end
+    os.truncate(path, full.records[-1].offset + FRAME_HEAD.size + 3)  # cut inside the payload
+    rec = read_recording(path)
+    assert len(rec.records) == 19 and rec.issues[0].kind == "truncated"
+
+
+def test_corrupted_byte_is_reported_with_its_offset_and_prefix_kept(tmp_path):
+    path = tmp_path / "c.dgrec"
+    full = _write(path)
+    bad = full.records[10].offset + FRAME_HEAD.size + 20  # a byte inside record 10's payload
+    data = bytearray(path.read_bytes())
+    data[bad] ^= 0xFF
+    path.write_bytes(bytes(data))
+    rec = read_recording(path)
+    assert [r.message["i"] for r in rec.records] == list(range(10))
+    (issue,) = rec.issues
+    assert issue.kind == "corrupt" and issue.offset == full.records[10].offset == rec.good_end
+    assert issue.offset <= bad < full.records[11].offset
+    # With resync the reader skips the damaged record and returns the rest too.
+    rec = read_recording(path, resync=True)
+    assert [r.message["i"] for r in rec.records] == [i for i in range(20) if i != 10]
+    assert rec.issues[0].resumed_at == full.records[11].offset and rec.good_end == full.records[10].offset
+
+
+def test_corrupted_length_field_is_corruption_not_truncation(tmp_path):
+    path = tmp_path / "l.dgrec"
+    full = _write(path)
+    data = bytearray(path.read_bytes())
+    data[full.records[5].offset + 6] = 0x7F  # length's third byte: now points past the end of the file
+    path.write_bytes(bytes(data))
+    rec = read_recording(path)
+    assert len(rec.records) == 5 and rec.issues[0].kind == "corrupt" and rec.issues[0].offset == full.records[5].offset
+
+
+def test_not_a_recording_raises(tmp_path):
+    path = tmp_path / "x.dgrec"
+    path.write_bytes(b"hello world, not a recording")
+    with pytest.raises(RecordingFormatError, match="magic"):
+        read_recording(path)
+    path.write_bytes(MAGIC + b"\x00" * 30)
+    with pytest.raises(RecordingFormatError, match="header"):
+        read_recording(path)
+
+
+def test_writer_refuses_to_overwrite_and_appends_after_a_torn_tail(tmp_path):
+    path = tmp_path / "a.dgrec"
+    full = _write(path, n=4)
+    with pytest.raises(FileExistsError):
+        RecordingWriter(path, RecordingHeader(source="other"))
+    os.truncate(path, full.size - 5)  # a crash mid-record
+    with RecordingWriter(path, RecordingHeader(source="ignored"), append=True) as w:
+        assert w.header.source == "test"
+        w.write("a", {"i": 99})
+    rec = read_recording(path)
+    assert rec.ok and [r.message["i"] for r in rec.records] == [0, 1, 2, 99]
+
+
+def test_writer_flushes_within_100_ms_without_close(tmp_path):
+    path = tmp_path / "f.dgrec"
+    w = RecordingWriter(path, RecordingHeader(source="t"), flush_interval_s=0.1)
+    try:
+        size0 = path.stat().st_size
+        w.write("a", {"i": 1})
+        deadline = time.monotonic() + 0.5
+        while path.stat().st_size == size0 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        waited = 0.5 - (deadline - time.monotonic())
+        assert path.stat().st_size > size0 and waited < 0.15
+        # What is on disk now is already a complete recording (as a killed process would leave it).
+        assert [r.message["i"] for r in read_recording(path).records] == [1]
+    finally:
+        w.close()
+
+
+def test_streaming_reader_can_stop_early(tmp_path):
+    path = tmp_path / "s.dgrec"
+    _write(path)
+    with RecordingReader(path) as reader:
+        for r in reader:
+            if r.message["i"] == 3:
+                break
+    assert reader.issues == []

@@ -1,0 +1,52 @@
+import pytest
+
+from teleop_app.recording import DEFAULT_RECORDINGS_ROOT, UnsafePathError, resolve_recording_path
+from teleop_app.glove.replay import ReplaySource
+
+
+@pytest.fixture
+def root(tmp_path):
+    r = tmp_path / "recs"
+    r.mkdir()
+    (r / "ok.dgrec").write_bytes(b"x")
+    (r / "sub").mkdir()
+    (r / "sub" / "deep.dgrec").write_bytes(b"x")
+    (tmp_path / "secret.dgrec").write_bytes(b"x")
+    return r
+
+
+def test_paths_inside_the_root_resolve(root):
+    assert resolve_recording_path("ok.dgrec", root) == (root / "ok.dgrec").resolve()
+    assert resolve_recording_path(root / "sub" / "deep.dgrec", root) == (root / "sub" / "deep.dgrec").resolve()
+    assert resolve_recording_path("new.dgrec", root, must_exist=False).parent == root.resolve()
+
+
+def test_dotdot_is_refused_even_when_it_would_land_inside(root):
+    with pytest.raises(UnsafePathError, match=r"'\.\.'"):
+        resolve_recording_path("../secret.dgrec", root)
+    with pytest.raises(UnsafePathError, match=r"'\.\.'"):
+        resolve_recording_path("sub/../ok.dgrec", root)
+
+
+def test_absolute_paths_and_symlinks_out_of_the_root_are_refused(root, tmp_path):
+    with pytest.raises(UnsafePathError, match="outside the recordings folder"):
+        resolve_recording_path(tmp_path / "secret.dgrec", root)
+    (root / "link.dgrec").symlink_to(tmp_path / "secret.dgrec")
+    with pytest.raises(UnsafePathError, match="outside the recordings folder"):
+        resolve_recording_path("link.dgrec", root)
+    (root / "linkdir").symlink_to(tmp_path)
+    with pytest.raises(UnsafePathError):
+        resolve_recording_path("linkdir/secret.dgrec", root)
+
+
+def test_missing_file_is_a_clear_error(root):
+    with pytest.raises(FileNotFoundError, match="no recording"):
+        resolve_recording_path("nope.dgrec", root)
+
+
+def test_replay_refuses_a_path_outside_the_recordings_root(tmp_path):
+    with pytest.raises(UnsafePathError):
+        ReplaySource.from_file("/etc/passwd")
+    with pytest.raises(UnsafePathError):
+        ReplaySource.from_file(tmp_path / "secret.dgrec")
+    assert DEFAULT_RECORDINGS_ROOT.name == "recordings"
