@@ -51,8 +51,9 @@ def turn_sideways(world: World, seconds: float = 1.0) -> None:
     for k in range(1, n + 1):
         world.set_wrist_pose(pos, quat_multiply(axis_angle_to_quat([1, 0, 0], np.pi / 2 * k / n), quat), interpolate=True)
         world.step()
+    world.step(0.2)  # the weld lets the hand lag the mocap target by ~1° while turning; let it catch up
     palm_normal = quat_to_matrix(world.hand_base_pose()[1])[:, 0]
-    assert abs(palm_normal[2]) < 1e-6  # horizontal
+    assert abs(palm_normal[2]) < 1e-3  # horizontal
 
 
 def distance_from_palm(world: World) -> float:

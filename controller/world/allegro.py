@@ -145,14 +145,17 @@ def _finger_xml(finger: str, finger_index: int, indent: str, kd: float) -> str:
     return "\n".join(lines)
 
 
-def hand_body_xml(pos=(0, 0, 0), quat=(1, 0, 0, 0), indent: str = "    ", kd: float = HAND_DEFAULT_KD) -> str:
+def hand_body_xml(pos=(0, 0, 0), quat=(1, 0, 0, 0), indent: str = "    ", kd: float = HAND_DEFAULT_KD,
+                  free_joint: str | None = None) -> str:
     """The hand base body (palm frame = the keypoints' frame) with its four fingers, to nest in any parent.
 
+    `free_joint` names a free joint for the base (a floating hand driven by a weld to a mocap wrist).
     The PD's D term is the joints' damping `kd` (see hand_actuator_xml for why it sits outside the torque clip).
     """
     inner = indent + "  "
     parts = [
         f'{indent}<body name="{HAND_BASE_BODY}" pos="{fmt(pos)}" quat="{fmt(quat)}">',
+        *([f'{inner}<freejoint name="{free_joint}"/>'] if free_joint else []),
         f'{inner}<site name="{PREFIX}hand_base" size="0.005" rgba="1 1 0 1"/>',
         f'{inner}<geom name="{PALM_GEOM}" type="box" size="{fmt(np.array(PALM_SIZE_M) / 2)}" '
         f'pos="{fmt(PALM_CENTER_M)}" mass="{PALM_MASS_KG}" friction="{fmt(LINK_FRICTION)}" rgba="0.2 0.2 0.2 1"/>',

@@ -144,7 +144,7 @@ def object_body_xml(spec: ObjectSpec, pos=(0.0, 0.0, 0.5), indent: str = "    ")
         orient = ' zaxis="1 0 0"' if g.along_x and g.type in ("capsule", "cylinder") else ""
         lines.append(
             f'{indent}  <geom name="object/geom{i}" type="{g.type}" size="{fmt(g.size)}" pos="{fmt(g.pos)}"{orient} '
-            f'mass="{mass:.6g}" friction="{fmt(OBJECT_FRICTION)}" condim="4" rgba="{fmt(g.rgba)}"/>'
+            f'mass="{mass:.10g}" friction="{fmt(OBJECT_FRICTION)}" condim="4" rgba="{fmt(g.rgba)}"/>'
         )
     lines.append(f"{indent}</body>")
     return "\n".join(lines)

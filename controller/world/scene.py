@@ -9,10 +9,16 @@ import mujoco
 
 from . import allegro, panda
 from .objects import TableSpec, get_object, object_body_xml, table_body_xml
+from .transforms import fmt
 
 log = logging.getLogger(__name__)
 
 WRIST_MOCAP_BODY = "wrist_mocap"
+WRIST_FREE_JOINT = "allegro/wrist_free"
+# Weld between the mocap wrist and the floating hand base: time constant 2.5 physics steps (MuJoCo wants
+# ≥ 2) and impedance 0.99–0.999, measured to leave < 0.01 mm / 0.2 mrad of sag with a 120 g cube in the grasp.
+WRIST_WELD_SOLREF = (0.005, 1.0)
+WRIST_WELD_SOLIMP = (0.99, 0.999, 0.001)
 INTEGRATORS = ("implicitfast", "implicit", "Euler", "RK4")
 # 2 ms: 50 substeps per 0.1 s control period. Stable because the PD damping enters implicitly
 # (implicitfast) and ω = sqrt(kp / I_min) ≈ 160 rad/s for the hand gives ω·dt ≈ 0.3 ≪ 2; see docs/world.md.
@@ -47,12 +53,19 @@ def scene_mjcf(cfg: SceneConfig) -> str:
         robot = panda.arm_body_xml(hand, base_pos=cfg.arm_base_pos)
         actuators = panda.arm_actuator_xml() + "\n" + allegro.hand_actuator_xml(cfg.hand_kp)
         excludes = f'    <exclude body1="{panda.HAND_MOUNT_BODY}" body2="{allegro.HAND_BASE_BODY}"/>'
+        equality = ""
     else:
-        # The hand base rides on a mocap body, so the wrist pose is set directly (pretraining, as in the paper).
-        hand = allegro.hand_body_xml(indent="      ", kd=cfg.hand_kd)
-        robot = f'    <body name="{WRIST_MOCAP_BODY}" mocap="true" pos="0.5 0 0.6">\n{hand}\n    </body>'
+        # A floating hand welded to a mocap body: the wrist pose is set directly (pretraining, as in the paper),
+        # and because the hand is a dynamic body its velocity enters the contacts (a mocap parent would not
+        # have one, so a fast-moving palm would sink into the object instead of pushing it).
+        hand = allegro.hand_body_xml(pos=(0.5, 0, 0.6), indent="    ", kd=cfg.hand_kd, free_joint=WRIST_FREE_JOINT)
+        robot = f'    <body name="{WRIST_MOCAP_BODY}" mocap="true" pos="0.5 0 0.6"/>\n{hand}'
         actuators = allegro.hand_actuator_xml(cfg.hand_kp)
         excludes = ""
+        equality = (
+            f'  <equality>\n    <weld name="wrist_weld" body1="{WRIST_MOCAP_BODY}" body2="{allegro.HAND_BASE_BODY}" '
+            f'relpose="0 0 0 1 0 0 0" solref="{fmt(WRIST_WELD_SOLREF)}" solimp="{fmt(WRIST_WELD_SOLIMP)}"/>\n  </equality>'
+        )
     obj = object_body_xml(get_object(cfg.object_name)) if cfg.object_name else ""
     return f"""<mujoco model="dexgen_world">
   <compiler angle="radian" autolimits="true"/>
@@ -69,6 +82,7 @@ def scene_mjcf(cfg: SceneConfig) -> str:
 {allegro.hand_contact_xml()}
 {excludes}
   </contact>
+{equality}
   <actuator>
 {actuators}
   </actuator>

@@ -26,7 +26,7 @@ from .objects import OBJECT_BODY, OBJECT_JOINT, TABLE_TOP_GEOM, TableSpec, get_o
 from .panda import ARM_ACTUATOR_NAMES, ARM_HOME_Q, ARM_JOINT_NAMES, ARM_Q_LOWER, ARM_Q_UPPER, FLANGE_SITE
 from .proprio import ProprioHistory
 from .randomization import EpisodeParams, ModelRandomizer, RandomForce, RandomizationConfig, sample_episode
-from .scene import DEFAULT_PHYSICS_DT_S, WRIST_MOCAP_BODY, SceneConfig, build_scene
+from .scene import DEFAULT_PHYSICS_DT_S, WRIST_FREE_JOINT, WRIST_MOCAP_BODY, SceneConfig, build_scene
 from .transforms import matrix_to_quat, quat_conjugate, quat_multiply, quat_to_matrix
 
 log = logging.getLogger(__name__)
@@ -101,6 +101,8 @@ class World:
             self._mocap = None
         else:
             self._mocap = int(m.body_mocapid[m.body(WRIST_MOCAP_BODY).id])
+            self._wrist_qadr = m.joint(WRIST_FREE_JOINT).qposadr[0]
+            self._wrist_dadr = m.joint(WRIST_FREE_JOINT).dofadr[0]
         if self.cfg.object_name:
             self.object_spec = get_object(self.cfg.object_name)
             self._obj_body = m.body(OBJECT_BODY).id
@@ -140,13 +142,14 @@ class World:
         self._random_force.reset()
         self._wrist_path = None
         if self.cfg.with_arm:
+            if wrist_pose is not None:
+                raise ValueError("wrist_pose is for the mocap wrist (with_arm=False); the arm starts at ARM_HOME_Q")
             d.qpos[self._arm_qadr] = ARM_HOME_Q
             self._arm_target = ARM_HOME_Q.copy()
             d.ctrl[self._arm_act] = ARM_HOME_Q
         else:
             pos, quat = wrist_pose if wrist_pose is not None else (DEFAULT_WRIST_POS, PALM_UP_QUAT)
-            d.mocap_pos[self._mocap] = _as_vector(pos, 3, "wrist pos")
-            d.mocap_quat[self._mocap] = self._unit_quat(quat)
+            self._teleport_wrist(_as_vector(pos, 3, "wrist pos"), self._unit_quat(quat))
         q0 = DEFAULT_HAND_Q.copy() if hand_q is None else _as_vector(hand_q, 16, "hand_q")
         if dr.enabled:
             q0 = q0 + self.rng.uniform(*dr.hand_init_joint_noise, size=16)
@@ -196,7 +199,8 @@ class World:
         return q.copy()
 
     def set_wrist_pose(self, pos, quat_wxyz, interpolate: bool = False) -> None:
-        """Move the mocap wrist (hand base) to a world pose: at once, or linearly over the next step() if `interpolate`."""
+        """Move the wrist (hand base) to a world pose: teleport now, or if `interpolate` move the mocap target
+        linearly over the next step() and let the weld drag the hand (contacts then see the hand's velocity)."""
         if self.cfg.with_arm:
             raise RuntimeError("this World has an arm (with_arm=True); use set_arm_target")
         pos = _as_vector(pos, 3, "wrist pos")
@@ -206,9 +210,16 @@ class World:
             self._wrist_path = (d.mocap_pos[self._mocap].copy(), d.mocap_quat[self._mocap].copy(), pos, quat)
         else:
             self._wrist_path = None
-            d.mocap_pos[self._mocap] = pos
-            d.mocap_quat[self._mocap] = quat
-            mujoco.mj_kinematics(self.model, d)
+            self._teleport_wrist(pos, quat)
+            mujoco.mj_forward(self.model, d)
+
+    def _teleport_wrist(self, pos: np.ndarray, quat: np.ndarray) -> None:
+        d = self.data
+        d.mocap_pos[self._mocap] = pos
+        d.mocap_quat[self._mocap] = quat
+        d.qpos[self._wrist_qadr : self._wrist_qadr + 3] = pos
+        d.qpos[self._wrist_qadr + 3 : self._wrist_qadr + 7] = quat
+        d.qvel[self._wrist_dadr : self._wrist_dadr + 6] = 0.0
 
     @staticmethod
     def _unit_quat(quat) -> np.ndarray:

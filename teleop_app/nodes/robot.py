@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import logging
-import signal
 import threading
 import time
 from dataclasses import dataclass, field
@@ -12,6 +11,7 @@ import numpy as np
 
 from controller.world import World, WorldConfig
 from teleop_app.bus import Bus, keys
+from teleop_app.nodes.lifecycle import stop_on_signals
 
 log = logging.getLogger(__name__)
 
@@ -178,12 +178,5 @@ class RobotNode:
 def serve(cfg: RobotNodeConfig, bus: Bus) -> None:
     """Run a robot node until SIGINT/SIGTERM (or duration_s)."""
     node = RobotNode(cfg, bus)
-    _stop_on_signals(node.stop)
+    stop_on_signals(node.stop)
     node.run()
-
-
-def _stop_on_signals(stop) -> None:
-    if threading.current_thread() is not threading.main_thread():
-        return
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop())

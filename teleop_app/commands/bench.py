@@ -1,0 +1,45 @@
+"""`dexgen bench WHAT`: benchmarks that print their figures (`--json` for machines)."""
+from __future__ import annotations
+
+import argparse
+import json
+
+BENCHES = ("sim", "bus")
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("what", choices=BENCHES + ("all",), help="which benchmark")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--seconds", type=float, default=5.0, help="sim: wall seconds to simulate for")
+    p.add_argument("--no-arm", action="store_true", help="sim: mocap wrist instead of the Panda")
+    p.add_argument("--n-rtt", type=int, default=2000, help="bus: round trips to time")
+    p.add_argument("--burst", type=int, default=10000, help="bus: messages in the BLOCK burst")
+
+
+def run(what: str, args: argparse.Namespace) -> dict:
+    if what == "sim":
+        from controller.bench_sim import run_bench
+
+        return run_bench(seconds=args.seconds, with_arm=not args.no_arm)
+    if what == "bus":
+        from teleop_app.bus_bench import run_bench
+
+        return run_bench(n_rtt=args.n_rtt, burst=args.burst)
+    raise ValueError(what)
+
+
+def main(args: argparse.Namespace) -> int:
+    import torch
+
+    torch.set_num_threads(1)  # benchmarks run on one pinned thread so figures compare across runs
+    names = BENCHES if args.what == "all" else (args.what,)
+    results = {name: run(name, args) for name in names}
+    out = results if args.what == "all" else results[args.what]
+    if args.json:
+        print(json.dumps(out))
+    else:
+        for name, res in results.items():
+            print(f"[{name}]")
+            for k, v in res.items():
+                print(f"  {k}: {v}")
+    return 0

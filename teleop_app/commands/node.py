@@ -1,0 +1,58 @@
+"""`dexgen node NAME`: start one node alone, with endpoints that may point at other machines."""
+from __future__ import annotations
+
+import argparse
+import logging
+
+from teleop_app.topology import NODE_TABLE, TopologyConfig, parse_hosts
+
+log = logging.getLogger(__name__)
+
+NODES = ("robot", "driver")
+
+
+def add_topology_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--rig", default="default", help="rig name (key-expression prefix dexgen/<rig>/)")
+    p.add_argument("--base-port", type=int, default=None, help="first port of the node table (default 7450)")
+    p.add_argument("--host", action="append", metavar="NODE=IP",
+                   help=f"a node that runs on another machine (nodes: {', '.join(NODE_TABLE)}); repeatable")
+
+
+def topology_from_args(args: argparse.Namespace) -> TopologyConfig:
+    topo = TopologyConfig(rig=args.rig, hosts=parse_hosts(args.host))
+    if args.base_port is not None:
+        topo.base_port = args.base_port
+    return topo
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("name", choices=NODES, help="which node")
+    add_topology_arguments(p)
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a field of the node's config (e.g. world.object_name=ball, speed=0)")
+
+
+def main(args: argparse.Namespace) -> int:
+    run_node(args.name, topology_from_args(args), args.set)
+    return 0
+
+
+def run_node(name: str, topo: TopologyConfig, overrides: list[str]) -> None:
+    """Build node `name` from its default config plus overrides and run it until stopped."""
+    from teleop_app.bus import Bus
+    from teleop_app.overrides import apply_overrides
+
+    with Bus(topo.bus_for(name), node=name) as bus:
+        if name == "robot":
+            from teleop_app.nodes.robot import RobotNodeConfig, serve
+
+            serve(apply_overrides(RobotNodeConfig(), overrides), bus)
+        elif name == "driver":
+            from teleop_app.nodes.lifecycle import stop_on_signals
+            from teleop_app.nodes.scripted_driver import ScriptedDriver, ScriptedDriverConfig
+
+            driver = ScriptedDriver(apply_overrides(ScriptedDriverConfig(), overrides), bus)
+            stop_on_signals(driver.stop)
+            driver.run()
+        else:  # argparse choices keep us from here
+            raise ValueError(f"unknown node {name!r}")

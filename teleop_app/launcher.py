@@ -1,0 +1,124 @@
+"""Launcher: starts nodes as separate processes over Zenoh, restarts a crashed one, shuts all down on Ctrl-C."""
+from __future__ import annotations
+
+import logging
+import signal
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+
+from teleop_app.topology import TopologyConfig
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class NodeSpec:
+    """One node process: its table name and `--set` overrides of its config."""
+
+    name: str
+    overrides: list[str] = field(default_factory=list)
+
+
+@dataclass
+class LaunchConfig:
+    nodes: list[NodeSpec]
+    topology: TopologyConfig = field(default_factory=TopologyConfig)
+    restart: bool = True
+    # A node that crashes more often than this within restart_window_s is given up on (a real bug, not a hiccup).
+    max_restarts: int = 5
+    restart_window_s: float = 60.0
+    log_level: str = "INFO"
+
+
+class Launcher:
+    """Supervises one process per NodeSpec."""
+
+    def __init__(self, cfg: LaunchConfig) -> None:
+        self.cfg = cfg
+        self.procs: dict[str, subprocess.Popen] = {}
+        self.restarts: dict[str, list[float]] = {n.name: [] for n in cfg.nodes}
+        self._stop = threading.Event()
+
+    def _command(self, spec: NodeSpec) -> list[str]:
+        topo = self.cfg.topology
+        cmd = [sys.executable, "-m", "teleop_app.cli", "--log-level", self.cfg.log_level, "node", spec.name,
+               "--rig", topo.rig, "--base-port", str(topo.base_port)]
+        for node, ip in topo.hosts.items():
+            cmd += ["--host", f"{node}={ip}"]
+        for item in spec.overrides:
+            cmd += ["--set", item]
+        return cmd
+
+    def _spawn(self, spec: NodeSpec) -> None:
+        self.procs[spec.name] = subprocess.Popen(self._command(spec))
+        log.info("launcher: started %s (pid %d)", spec.name, self.procs[spec.name].pid)
+
+    def start(self) -> None:
+        for spec in self.cfg.nodes:
+            self._spawn(spec)
+
+    def stop(self) -> None:
+        self._stop.set()
+
+    def poll(self) -> bool:
+        """Restart crashed nodes; False once every node has exited for good."""
+        alive = False
+        now = time.monotonic()
+        for spec in self.cfg.nodes:
+            p = self.procs.get(spec.name)
+            if p is None:
+                continue
+            rc = p.poll()
+            if rc is None:
+                alive = True
+                continue
+            if rc == 0 or not self.cfg.restart:
+                log.info("launcher: %s exited (rc %d)", spec.name, rc)
+                del self.procs[spec.name]
+                continue
+            recent = [t for t in self.restarts[spec.name] if now - t < self.cfg.restart_window_s]
+            if len(recent) >= self.cfg.max_restarts:
+                log.error("launcher: %s crashed %d times in %.0f s; not restarting", spec.name, len(recent),
+                          self.cfg.restart_window_s)
+                del self.procs[spec.name]
+                continue
+            recent.append(now)
+            self.restarts[spec.name] = recent
+            log.warning("launcher: %s crashed (rc %d); restarting", spec.name, rc)
+            self._spawn(spec)
+            alive = True
+        return alive
+
+    def shutdown(self, timeout_s: float = 5.0) -> None:
+        for p in self.procs.values():
+            if p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+        deadline = time.monotonic() + timeout_s
+        for name, p in self.procs.items():
+            try:
+                p.wait(max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                log.warning("launcher: %s did not stop in %.0f s; killing it", name, timeout_s)
+                p.kill()
+                p.wait()
+        self.procs.clear()
+        log.info("launcher: all nodes stopped")
+
+    def run(self, duration_s: float = 0.0, on_tick=None) -> None:
+        """Start all nodes and supervise until stop(), Ctrl-C, duration_s, or every node has exited."""
+        start = time.monotonic()
+        self.start()
+        try:
+            while not self._stop.is_set():
+                if not self.poll():
+                    break
+                if duration_s and time.monotonic() - start >= duration_s:
+                    break
+                if on_tick is not None:
+                    on_tick()
+                self._stop.wait(0.2)
+        finally:
+            self.shutdown()

@@ -1,0 +1,121 @@
+"""Robot node in a second process over a real Zenoh session: command in -> state out; stale stream -> hold; bad input survives."""
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from controller.world import HAND_Q_LOWER, HAND_Q_UPPER, HandKinematics
+from teleop_app.bus import Bus, find_free_base_port, keys
+from teleop_app.nodes.robot import decide
+from teleop_app.topology import NODE_TABLE, TopologyConfig
+
+
+def wait_for(pred, timeout_s=10.0, period_s=0.02):
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        value = pred()
+        if value:
+            return value
+        time.sleep(period_s)
+    return None
+
+
+@pytest.fixture(scope="module")
+def rig():
+    topo = TopologyConfig(base_port=find_free_base_port(len(NODE_TABLE)))
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "teleop_app.cli", "node", "robot", "--base-port", str(topo.base_port),
+         "--set", "world.with_arm=true"],
+    )
+    bus = Bus(topo.bus_for("driver"), node="driver")
+    state = bus.latest(keys.ROBOT_STATE)
+    health = bus.latest(keys.health("robot"))
+    pub = bus.publisher(keys.TELEOP_COMMAND)
+    try:
+        assert wait_for(lambda: state.get(0.5), 30.0) is not None, "robot node never published state"
+        yield topo, bus, state, health, pub, proc
+    finally:
+        bus.close()
+        proc.terminate()
+        proc.wait(10)
+
+
+def command(q, arm_q=None):
+    kin = HandKinematics()
+    fields = dict(glove_seq=0, hand_q_target=q, keypoints=kin.keypoints(np.clip(q, HAND_Q_LOWER, HAND_Q_UPPER)),
+                  wrist_pos=np.array([0.4, 0.0, 0.5]), wrist_quat=np.array([1.0, 0, 0, 0]))
+    if arm_q is not None:
+        fields["arm_q_target"] = arm_q
+    return fields
+
+
+def test_command_in_state_out_then_stale_hold(rig):
+    _, _, state, _, pub, proc = rig
+    assert pub.wait_matched(5.0)
+    target = np.linspace(0.1, 0.5, 16)
+    target = np.clip(target, HAND_Q_LOWER + 0.05, HAND_Q_UPPER - 0.05)
+    deadline = time.monotonic() + 5.0
+    seen = None
+    while time.monotonic() < deadline:  # a live stream at 50 Hz
+        pub.publish(**command(target))
+        s = state.get(0.2)
+        if s is not None and s["command_source"] == "teleop" and np.allclose(s["hand_q_target"], target, atol=1e-6):
+            seen = s
+            break
+        time.sleep(0.02)
+    assert seen is not None, "the commanded target never showed up in robot/state"
+    assert seen["stale"] is False
+    # The hand moves toward the target.
+    moved = wait_for(lambda: (s := state.get(0.2)) is not None and np.abs(s["hand_q"] - target).max() < 0.15, 5.0)
+    assert moved
+    # Stop publishing: within ~200 ms the node reports stale and holds the last target.
+    time.sleep(0.4)
+    s = state.get(0.2)
+    assert s["stale"] is True and s["command_source"] == "hold"
+    assert np.allclose(s["hand_q_target"], target, atol=1e-6)
+    assert proc.poll() is None
+
+
+def test_saturated_command_is_clamped(rig):
+    _, _, state, _, pub, _ = rig
+    crazy = np.full(16, 10.0)
+    for _ in range(100):
+        pub.publish(**command(crazy))
+        s = state.get(0.2)
+        if s is not None and s["command_source"] == "teleop" and np.allclose(s["hand_q_target"], HAND_Q_UPPER):
+            break
+        time.sleep(0.02)
+    assert np.allclose(s["hand_q_target"], HAND_Q_UPPER)
+    assert np.all(s["hand_q"] <= HAND_Q_UPPER + 0.02)
+
+
+def test_garbage_is_counted_and_node_survives(rig):
+    _, _, state, health, pub, proc = rig
+    for payload in (b"\x00garbage", b"\x81\xa6schema\xa4nope", b""):
+        pub.put_raw(payload)
+    def rejected():
+        hb = health.get(2.0)
+        if hb is None:
+            return None
+        c = hb["counters"].get(keys.TELEOP_COMMAND, {})
+        return c if c.get("rejected_total", 0) >= 3 else None
+    counts = wait_for(rejected, 10.0)
+    assert counts is not None, f"heartbeat never counted the rejections: {health.get()}"
+    assert proc.poll() is None
+    assert state.get(0.5) is not None  # still publishing
+
+
+def test_decide_rules():
+    teleop = {"hand_q_target": np.ones(16), "wrist_pos": np.zeros(3), "wrist_quat": np.array([1.0, 0, 0, 0])}
+    action = {"hand_q_target": np.full(16, 2.0)}
+    cfg = {"assist": True, "estop": False}
+    d = decide(teleop, action, cfg, default_assist=False)
+    assert d.source == "controller" and d.hand_q[0] == 2.0
+    d = decide(teleop, None, cfg, default_assist=False)  # assist on, controller silent -> hold, not raw teleop
+    assert d.source == "hold" and d.stale and d.hand_q is None
+    d = decide(teleop, action, {"assist": False, "estop": False}, default_assist=True)
+    assert d.source == "teleop" and d.hand_q[0] == 1.0
+    d = decide(teleop, action, {"assist": False, "estop": True}, default_assist=False)
+    assert d.source == "estop" and d.hand_q is None and d.arm_q is None and d.wrist_pose is None
