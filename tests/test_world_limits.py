@@ -2,7 +2,6 @@
 
 import dataclasses
 
-import mujoco
 import numpy as np
 import pytest
 
@@ -147,4 +146,3 @@ def test_stable_under_extreme_dr_gains():
     assert np.abs(w.hand_qd).max() < 0.05
     # Gravity sag with a soft kp is a few hundredths of a radian at most.
     assert np.abs(w.hand_q - HAND_Q_LOWER).max() < 0.05
-    assert mujoco.mj_energyPos is not None

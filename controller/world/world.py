@@ -8,7 +8,7 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
-from . import allegro, panda
+from . import allegro
 from .allegro import (
     FINGERTIP_GEOM_NAMES,
     HAND_ACTUATOR_NAMES,
@@ -128,6 +128,8 @@ class World:
         object_pose / wrist_pose are (pos(3), quat_wxyz(4)) in the world; defaults: the object on the table under
         the hand (arm) or resting on the palm of a palm-up wrist (mocap).
         """
+        if self.cfg.with_arm and wrist_pose is not None:
+            raise ValueError("wrist_pose is for the mocap wrist (with_arm=False); the arm starts at ARM_HOME_Q")
         if seed is not None:
             self.rng = np.random.default_rng(seed)
         m, d = self.model, self.data
@@ -135,6 +137,7 @@ class World:
         if dr.enabled:
             self.episode = sample_episode(dr, self.rng, has_object=self._obj_body is not None)
             self.randomizer.apply(self.episode, d)
+            log.debug("randomized episode: %s", self.episode)
         else:
             self.episode = None
             self.randomizer.restore(d)
@@ -142,8 +145,6 @@ class World:
         self._random_force.reset()
         self._wrist_path = None
         if self.cfg.with_arm:
-            if wrist_pose is not None:
-                raise ValueError("wrist_pose is for the mocap wrist (with_arm=False); the arm starts at ARM_HOME_Q")
             d.qpos[self._arm_qadr] = ARM_HOME_Q
             self._arm_target = ARM_HOME_Q.copy()
             d.ctrl[self._arm_act] = ARM_HOME_Q

@@ -10,7 +10,7 @@ BENCHES = ("sim", "bus")
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("what", choices=BENCHES + ("all",), help="which benchmark")
     p.add_argument("--json", action="store_true", help="print one JSON object")
-    p.add_argument("--seconds", type=float, default=5.0, help="sim: wall seconds to simulate for")
+    p.add_argument("--seconds", type=float, default=10.0, help="sim: simulated seconds per round (7 rounds)")
     p.add_argument("--no-arm", action="store_true", help="sim: mocap wrist instead of the Panda")
     p.add_argument("--n-rtt", type=int, default=2000, help="bus: round trips to time")
     p.add_argument("--burst", type=int, default=10000, help="bus: messages in the BLOCK burst")

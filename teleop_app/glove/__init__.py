@@ -1,13 +1,13 @@
 """Glove input: the human hand model, the glove frame, and the interchangeable sources (synthetic, replay, live)."""
 from teleop_app.glove.base import GloveSource
-from teleop_app.glove.frame import GLOVE_TOPIC, GloveFrame
+from teleop_app.glove.frame import GloveFrame
 from teleop_app.glove.hand_model import JOINT_NAMES, HandModel
 from teleop_app.glove.live import LiveSource, LiveSourceConfig
 from teleop_app.glove.replay import ReplayConfig, ReplaySource, load_glove_recording
 from teleop_app.glove.synthetic import GloveScript, SyntheticGloveConfig, SyntheticSource
 
 __all__ = [
-    "GLOVE_TOPIC", "JOINT_NAMES", "GloveFrame", "GloveScript", "GloveSource", "HandModel", "LiveSource",
+    "JOINT_NAMES", "GloveFrame", "GloveScript", "GloveSource", "HandModel", "LiveSource",
     "LiveSourceConfig", "ReplayConfig", "ReplaySource", "SyntheticGloveConfig", "SyntheticSource",
     "load_glove_recording",
 ]

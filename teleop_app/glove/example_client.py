@@ -12,6 +12,10 @@ synthetic adapter; a real driver replaces `read_device()` and keeps the rest:
    (gaps tell the receiver about drops), and name the device in `source`.
 4. Publish `GloveFrame(...).to_message()` on the `glove/frame` topic at the device rate (60–120 Hz).
    Nothing else is needed: the retargeter subscribes to that topic, whichever program publishes.
+
+The program takes the rig's `input` slot of the node table (`TopologyConfig(...).bus_for("input")`): it *is*
+the input node, so the app runs without its own input node, and a second glove publisher on the same rig
+fails at start (the slot's port is taken) instead of interleaving two hands.
 """
 from __future__ import annotations
 
@@ -20,17 +24,16 @@ import logging
 import sys
 import time
 
-from teleop_app.glove.frame import GLOVE_TOPIC, GloveFrame
-from teleop_app.glove.synthetic import GloveScript, SyntheticGloveConfig, SyntheticSource
+from teleop_app.glove.frame import GloveFrame
+from teleop_app.glove.scripts import DEMO
+from teleop_app.glove.synthetic import SyntheticGloveConfig, SyntheticSource
 
 log = logging.getLogger("glove.example_client")
 
 
 def make_device(rate_hz: float) -> SyntheticSource:
     """The stand-in device; a real driver opens its SDK / socket here."""
-    script = GloveScript((("open", 2.0), ("precision_pinch", 3.0), ("power_grasp", 3.0), ("release", 1.0)),
-                         wrist_motion="turning", loop=True)
-    return SyntheticSource(script, SyntheticGloveConfig(rate_hz=rate_hz, source="example-client"))
+    return SyntheticSource(DEMO, SyntheticGloveConfig(rate_hz=rate_hz, source="example-client"))
 
 
 def read_device(device: SyntheticSource, now_s: float) -> GloveFrame | None:
@@ -43,22 +46,29 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--rate-hz", type=float, default=60.0)
     parser.add_argument("--seconds", type=float, default=10.0, help="how long to publish (0 = until Ctrl-C)")
     parser.add_argument("--dry-run", action="store_true", help="do not open the bus; log the frames instead")
+    parser.add_argument("--rig", default="default", help="rig name (key prefix dexgen/<rig>/)")
+    parser.add_argument("--base-port", type=int, default=None, help="first port of the rig's node table")
+    parser.add_argument("--host", action="append", default=[], metavar="NODE=IP", help="a node on another machine")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
 
-    publish = None
+    bus = publisher = None
     if not args.dry_run:
-        # ---- PLUG-IN POINT: the bus. Imported here so the example (and the glove package) need no bus to load.
-        # Assumed API of teleop_app.bus (provided by the bus engineer): a config, a session, a publisher on a
-        # topic suffix, and one codec that turns the message dict into bytes.
-        from teleop_app.bus.config import BusConfig, open_session  # noqa: PLC0415
+        # ---- PLUG-IN POINT: the bus. Imported here so the dry run needs no Zenoh session.
+        from teleop_app.bus import Bus, keys  # noqa: PLC0415
+        from teleop_app.topology import TopologyConfig, parse_hosts  # noqa: PLC0415
 
-        session = open_session(BusConfig())
-        publisher = session.publisher(GLOVE_TOPIC)
-        publish = publisher.put  # put(message_dict): encodes with the bus codec and sends
+        topology = TopologyConfig(rig=args.rig, hosts=parse_hosts(args.host))
+        if args.base_port is not None:
+            topology.base_port = args.base_port
+        bus = Bus(topology.bus_for("input"), node="input")  # the input slot: this program is the rig's glove
+        publisher = bus.publisher(keys.GLOVE_FRAME)
+        bus.start_heartbeat(status=lambda: "live")
         # ---- end of plug-in point
 
     device = make_device(args.rate_hz)
+    # Stamps are wall-clock (like every bus message) while the loop runs on the monotonic clock, which never jumps.
+    wall_offset = time.time() - time.monotonic()
     period = 1.0 / args.rate_hz
     start = time.monotonic()
     sent = 0
@@ -67,8 +77,9 @@ def main(argv: list[str] | None = None) -> int:
             now = time.monotonic()
             frame = read_device(device, now)
             if frame is not None:
-                if publish is not None:
-                    publish(frame.to_message())
+                frame.t_s += wall_offset
+                if publisher is not None:
+                    publisher.put(frame.to_message())  # validated against glove_frame v1, then sent
                 elif sent % int(args.rate_hz) == 0:
                     log.info("frame seq=%d index tip (wrist frame) = %s m", frame.seq, frame.keypoints[8].round(3))
                 sent += 1
@@ -77,9 +88,9 @@ def main(argv: list[str] | None = None) -> int:
         pass
     finally:
         device.close()
-        if publish is not None:
-            session.close()
-    log.info("published %d glove frames", sent)
+        if bus is not None:
+            bus.close()
+    log.info("%s %d glove frames", "logged" if args.dry_run else "published", sent)
     return 0
 
 

@@ -9,8 +9,6 @@ import numpy as np
 SCHEMA = "glove_frame"
 VERSION = 1
 NUM_KEYPOINTS = 21
-# Topic suffix (after `dexgen/<rig>/`) under which glove frames travel and are recorded; must match the bus's key table.
-GLOVE_TOPIC = "glove/frame"
 
 
 def _array(value: Any, shape: tuple[int, ...], name: str) -> np.ndarray:

@@ -9,7 +9,8 @@ from typing import Sequence
 
 import numpy as np
 
-from teleop_app.glove.frame import GLOVE_TOPIC, GloveFrame
+from teleop_app.bus import keys, validate
+from teleop_app.glove.frame import SCHEMA, GloveFrame
 from teleop_app.recording import Recording, read_recording, resolve_recording_path
 
 log = logging.getLogger(__name__)
@@ -26,16 +27,22 @@ class ReplayConfig:
     source: str | None = None  # `source` of emitted frames; default "replay:<recorded source>"
 
 
-def load_glove_recording(path: str | Path, root: str | Path | None = None) -> tuple[list[GloveFrame], list[float], Recording]:
-    """Glove frames and their receive times from a recording inside `root`; damage is logged and the good part kept."""
-    rec = read_recording(resolve_recording_path(path, root))
+def load_glove_recording(path: str | Path, root: str | Path | None = None, *,
+                         resync: bool = True) -> tuple[list[GloveFrame], list[float], Recording]:
+    """Glove frames and their receive times from a recording inside `root`.
+
+    Damage is logged with its byte offset and never raised: with `resync` (default) every intact record before
+    and after a corrupt stretch is kept; records that decode but are not valid glove frames are skipped.
+    """
+    rec = read_recording(resolve_recording_path(path, root), resync=resync)
     for issue in rec.issues:
-        log.warning("recording %s is damaged (%s); replaying the %d good records", rec.path, issue, len(rec.records))
+        log.warning("recording %s is damaged: %s; replaying the %d intact records", rec.path, issue, len(rec.records))
     frames, recv = [], []
     bad = 0
-    for r in rec.messages(GLOVE_TOPIC):
+    for r in rec.messages(keys.GLOVE_FRAME):
         try:
-            frames.append(GloveFrame.from_message(r.message))
+            # The bus schema first: a frame that would be refused on the bus is refused here, with its offset.
+            frames.append(GloveFrame.from_message(validate(SCHEMA, r.message)))
             recv.append(r.recv_s)
         except ValueError as exc:
             bad += 1
@@ -64,6 +71,7 @@ class ReplaySource:
         self._rel = list(times[order] - times[order[0]])
         self.duration_s = self._rel[-1]
         dt = float(np.median(np.diff(self._rel))) if len(self._rel) > 1 else 0.0
+        self.frame_period_s = dt  # median spacing of the frames (recorded time)
         self._period = self.duration_s + dt  # a loop restarts one frame period after the last frame, not on it
         seqs = [f.seq for f in self._frames]
         self._seq0, self._seq_span = min(seqs), max(seqs) - min(seqs) + 1
@@ -78,8 +86,14 @@ class ReplaySource:
         self._closed = False
         self.recording: Recording | None = None  # set by from_file: header, issues
 
+    @property
+    def rate_hz(self) -> float:
+        """Nominal frame rate of the recording (from the median frame spacing); 0 for a single frame."""
+        return 1.0 / self.frame_period_s if self.frame_period_s > 0 else 0.0
+
     @classmethod
     def from_file(cls, path: str | Path, root: str | Path | None = None, config: ReplayConfig | None = None) -> ReplaySource:
+        """Replay the glove frames of a recording inside `root` (damage is logged, the intact part plays)."""
         frames, recv, rec = load_glove_recording(path, root)
         cfg = config or ReplayConfig()
         src = cls(frames, cfg, times_s=recv if cfg.clock == "recv" else None)

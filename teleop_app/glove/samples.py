@@ -7,7 +7,9 @@ import logging
 import sys
 from pathlib import Path
 
-from teleop_app.glove.frame import GLOVE_TOPIC
+from tqdm import tqdm
+
+from teleop_app.bus import keys
 from teleop_app.glove.synthetic import GloveScript, SyntheticGloveConfig, SyntheticSource
 from teleop_app.recording import SUFFIX, RecordingHeader, RecordingWriter
 from teleop_app.recording.paths import DEFAULT_RECORDINGS_ROOT
@@ -41,22 +43,35 @@ SAMPLES: dict[str, tuple[str, GloveScript, SyntheticGloveConfig]] = {
 
 
 def write_synthetic_recording(path: str | Path, script: GloveScript, config: SyntheticGloveConfig,
-                              description: str = "", created_unix_s: float | None = None) -> int:
-    """Record one pass of `script` to `path` (overwrites); returns the number of frames written."""
+                              description: str = "", created_unix_s: float | None = None, *,
+                              duration_s: float | None = None, overwrite: bool = True, progress: bool = False) -> int:
+    """Record `duration_s` (default: one pass) of `script` to `path`; returns the number of frames written.
+
+    `overwrite=False` refuses an existing file (FileExistsError); `progress` shows a tqdm bar on a terminal.
+    """
     source = SyntheticSource(script, config)
+    duration = script.duration_s if duration_s is None else float(duration_s)
     header = RecordingHeader(
-        source=config.source, rate_hz=config.rate_hz, hand_model=source.hand_model.to_dict(), topics=[GLOVE_TOPIC],
-        meta={"description": description, "generator": "teleop_app.glove.samples",
+        source=config.source, rate_hz=config.rate_hz, hand_model=source.hand_model.to_dict(), topics=[keys.GLOVE_FRAME],
+        meta={"description": description, "generator": "teleop_app.glove.samples", "duration_s": duration,
               "script": dataclasses.asdict(script), "synthetic_config": dataclasses.asdict(config)},
     )
     if created_unix_s is not None:
         header.created_unix_s = created_unix_s
     n = 0
-    Path(path).unlink(missing_ok=True)  # the writer refuses to overwrite by default
-    with RecordingWriter(path, header) as writer:
-        for recv_s, frame in source.frames(script.duration_s):
-            writer.write(GLOVE_TOPIC, frame.to_message(), recv_s=recv_s)
+    if overwrite:
+        Path(path).unlink(missing_ok=True)  # the writer itself never overwrites
+    total = int(round(duration * config.rate_hz))
+    # disable=None: the bar shows on a terminal only, so logs and CI output stay clean.
+    with RecordingWriter(path, header) as writer, tqdm(total=total, unit="frame", disable=None if progress else True,
+                                                       desc=Path(path).name) as bar:
+        last_k = -1
+        for recv_s, frame in source.frames(duration):
+            writer.write(keys.GLOVE_FRAME, frame.to_message(), recv_s=recv_s)
             n += 1
+            bar.update(frame.seq - last_k)  # dropped frames count as done too
+            last_k = frame.seq
+        bar.update(total - 1 - last_k)
     return n
 
 

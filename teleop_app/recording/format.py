@@ -1,4 +1,4 @@
-"""Byte-level constants and the array/record encoding of the recording format (`recordings/FORMAT.md` is the spec)."""
+"""Byte-level constants, the header and the framing of the recording format (`recordings/FORMAT.md` is the spec)."""
 from __future__ import annotations
 
 import dataclasses
@@ -7,17 +7,17 @@ import time
 import zlib
 from typing import Any
 
-import msgpack
-import numpy as np
+from teleop_app.bus import codec
 
 MAGIC = b"\x89DGR\r\n\x1a\n"  # PNG-style: catches text-mode mangling and a truncated first line
 RECORD_MARKER = b"\xd7REC"
 FRAME_HEAD = struct.Struct("<4sII")  # marker, payload length, CRC-32 of the payload
 FORMAT_NAME = "dexgen-recording"
-FORMAT_VERSION = 1
+# v2: payloads use the bus codec (arrays as `__nd__` maps); v1 had its own `__ndarray__` maps.
+FORMAT_VERSION = 2
 SUFFIX = ".dgrec"
-MAX_RECORD_BYTES = 64 * 1024 * 1024  # a longer length field is corruption, not a record
-_ND = "__ndarray__"
+# One bus message plus the record's envelope (topic, recv_s); a longer length field is corruption, not a record.
+MAX_RECORD_BYTES = codec.MAX_MESSAGE_BYTES + 4096
 
 
 class RecordingFormatError(ValueError):
@@ -49,29 +49,14 @@ class RecordingHeader:
         return cls(**{k: v for k, v in d.items() if k in names})
 
 
-def _default(obj: Any) -> Any:
-    if isinstance(obj, np.ndarray):
-        if obj.dtype.kind not in "biuf":
-            raise TypeError(f"cannot record an array of dtype {obj.dtype}")
-        arr = np.ascontiguousarray(obj, dtype=obj.dtype.newbyteorder("<"))
-        return {_ND: True, "dtype": arr.dtype.str, "shape": list(arr.shape), "data": arr.tobytes()}
-    if isinstance(obj, np.generic):
-        return obj.item()
-    raise TypeError(f"cannot record a {type(obj).__name__}")
-
-
-def _object_hook(d: dict[Any, Any]) -> Any:
-    if d.get(_ND) is True:
-        return np.frombuffer(d["data"], dtype=np.dtype(d["dtype"])).reshape(d["shape"]).copy()
-    return d
-
-
 def pack(obj: Any) -> bytes:
-    return msgpack.packb(obj, default=_default, use_bin_type=True)
+    """A record payload as bytes: the bus codec, so arrays are the bus's `__nd__` maps (one codec everywhere)."""
+    return codec.encode(obj)
 
 
 def unpack(data: bytes | memoryview) -> Any:
-    return msgpack.unpackb(data, object_hook=_object_hook, raw=False, strict_map_key=False)
+    """Inverse of pack; raises codec.CodecError on anything malformed."""
+    return codec.decode(data)
 
 
 def frame_record(payload: bytes) -> bytes:

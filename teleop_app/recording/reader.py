@@ -54,6 +54,13 @@ class Recording:
     def messages(self, topic: str) -> list[Record]:
         return [r for r in self.records if r.topic == topic]
 
+    def topic_counts(self) -> dict[str, int]:
+        """{topic: number of records}, for the topics that occur (a bus recording's header names only patterns)."""
+        counts: dict[str, int] = {}
+        for r in self.records:
+            counts[r.topic] = counts.get(r.topic, 0) + 1
+        return counts
+
 
 class _Damage(Exception):
     def __init__(self, kind: str, detail: str) -> None:

@@ -1,0 +1,94 @@
+"""`dexgen record OUT`: record the rig's bus (every topic by default) to a file, or a synthetic glove straight to a file."""
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+
+log = logging.getLogger("dexgen.record")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("out", metavar="OUT", help="recording to write (relative paths are inside --root)")
+    parser.add_argument("--duration", type=float, default=None, metavar="S",
+                        help="seconds to record (bus: default until Ctrl-C; --synthetic: default one script pass)")
+    parser.add_argument("--topics", nargs="+", default=None, metavar="TOPIC",
+                        help="topics or key patterns to record, e.g. glove/frame 'health/*' (default: all)")
+    parser.add_argument("--synthetic", metavar="SCRIPT", default=None,
+                        help="no bus: write the synthetic glove performing SCRIPT (demo, a sample name, a gesture)")
+    parser.add_argument("--seed", type=int, default=0, help="--synthetic: the operator's random seed")
+    parser.add_argument("--rate-hz", type=float, default=60.0, help="--synthetic: frame rate")
+    parser.add_argument("--root", default=None, metavar="DIR", help="folder recordings must stay in (default: recordings/)")
+    parser.add_argument("--overwrite", action="store_true", help="replace an existing file")
+    parser.add_argument("--rig", default="default", help="rig name (key prefix dexgen/<rig>/)")
+    parser.add_argument("--base-port", type=int, default=None, help="first port of the rig's node table")
+    parser.add_argument("--host", action="append", default=[], metavar="NODE=IP", help="a node on another machine")
+    parser.add_argument("--join", action="store_true",
+                        help="join as a tool (ephemeral port) instead of taking the rig's `recorder` slot")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                        help="override a RecorderNodeConfig field, e.g. --set flush_interval_s=0.05")
+
+
+def _record_synthetic(args: argparse.Namespace) -> int:
+    from teleop_app.glove.samples import write_synthetic_recording
+    from teleop_app.glove.scripts import named_script
+    from teleop_app.glove.synthetic import SyntheticGloveConfig
+    from teleop_app.recording import resolve_recording_path
+
+    path = resolve_recording_path(args.out, args.root, must_exist=False)
+    if path.exists() and not args.overwrite:
+        log.error("record: %s exists (use --overwrite to replace it)", path)
+        return 2
+    base = named_script(args.synthetic)
+    # Longer than one pass: the script repeats rather than freezing on its last gesture.
+    duration = base.duration_s if args.duration is None else args.duration
+    script = named_script(args.synthetic, loop=duration > base.duration_s or base.loop)
+    config = SyntheticGloveConfig(seed=args.seed, rate_hz=args.rate_hz, source=f"synthetic:{args.synthetic}")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    n = write_synthetic_recording(path, script, config, f"dexgen record --synthetic {args.synthetic}",
+                                  duration_s=duration, overwrite=args.overwrite, progress=True)
+    log.info("record: wrote %d synthetic glove frames (%.1f s of %r at %.0f Hz) to %s (%d bytes)", n, duration,
+             args.synthetic, args.rate_hz, path, path.stat().st_size)
+    return 0
+
+
+def _record_bus(args: argparse.Namespace) -> int:
+    import zenoh
+
+    from teleop_app.bus import Bus
+    from teleop_app.nodes.recorder import RecorderNodeConfig, serve
+    from teleop_app.overrides import apply_overrides
+    from teleop_app.topology import TopologyConfig, parse_hosts
+
+    cfg = RecorderNodeConfig(out=args.out, root=args.root or "", topics=list(args.topics or []),
+                             duration_s=args.duration or 0.0, overwrite=args.overwrite)
+    cfg = apply_overrides(cfg, args.set)
+    topology = TopologyConfig(rig=args.rig, hosts=parse_hosts(args.host))
+    if args.base_port is not None:
+        topology.base_port = args.base_port
+    try:
+        bus = Bus(topology.bus_joining() if args.join else topology.bus_for("recorder"), node="recorder")
+    except zenoh.ZError as exc:
+        log.error("record: cannot open the bus (%s); is a recorder already running? --join records alongside it",
+                  str(exc).split(" at /")[0])
+        return 2
+    with bus:
+        serve(cfg, bus)
+    return 0
+
+
+def main(args: argparse.Namespace) -> int:
+    from teleop_app.recording import UnsafePathError
+
+    try:
+        return _record_synthetic(args) if args.synthetic else _record_bus(args)
+    except (UnsafePathError, FileExistsError, ValueError) as exc:
+        log.error("record: %s", exc)
+        return 2
+
+
+if __name__ == "__main__":  # `python -m teleop_app.commands.record`: the same command without the whole CLI
+    _parser = argparse.ArgumentParser(prog="dexgen record", description=__doc__)
+    add_arguments(_parser)
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    sys.exit(main(_parser.parse_args()))

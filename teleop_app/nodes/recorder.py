@@ -1,0 +1,167 @@
+"""Recorder node: writes every (or the chosen) topic of the rig to one recording file, flushed at least every 100 ms."""
+from __future__ import annotations
+
+import dataclasses
+import logging
+import signal
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from teleop_app.bus import Bus, keys
+from teleop_app.bus.counters import RateLimitedLog
+from teleop_app.recording import RecordingHeader, RecordingWriter, resolve_recording_path
+from teleop_app.recording.format import SUFFIX
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class RecorderNodeConfig:
+    """Where the recorder writes, what it subscribes to and how often it flushes."""
+
+    out: str = ""  # recording path, relative paths inside root ("" = session-<UTC time>.dgrec)
+    root: str = ""  # the folder recordings must stay in ("" = the repository's recordings/)
+    topics: list[str] = field(default_factory=list)  # topics or key patterns ("health/*"); [] = every topic ("**")
+    duration_s: float = 0.0  # stop after this much wall time (0 = until stopped)
+    flush_interval_s: float = 0.1  # what a killed recorder may lose at most
+    fsync: bool = False  # also survive power loss (costs a disk sync per flush)
+    overwrite: bool = False
+    heartbeat_hz: float = 2.0
+
+
+@dataclass
+class TopicCount:
+    """Per topic: records written, seq gaps seen (messages lost upstream, e.g. DROP under congestion), write errors."""
+
+    written: int = 0
+    seq_gaps: int = 0
+    missing: int = 0  # sum of the gap sizes
+    errors: int = 0
+    last_seq: int | None = None
+
+
+@dataclass
+class RecorderStats:
+    path: Path
+    duration_s: float = 0.0
+    topics: dict[str, TopicCount] = field(default_factory=dict)
+
+    @property
+    def written(self) -> int:
+        return sum(c.written for c in self.topics.values())
+
+
+def default_recording_name(now_unix_s: float | None = None) -> str:
+    return time.strftime("session-%Y%m%d-%H%M%S", time.gmtime(now_unix_s)) + SUFFIX
+
+
+class RecorderNode:
+    """Subscribes to the rig's topics and appends each valid message as a record (topic, wall-clock recv_s, msg)."""
+
+    def __init__(self, cfg: RecorderNodeConfig, bus: Bus) -> None:
+        self.cfg = cfg
+        self.bus = bus
+        self.patterns = list(cfg.topics) or [keys.ALL]
+        path = resolve_recording_path(cfg.out or default_recording_name(), cfg.root or None, must_exist=False)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        if cfg.overwrite:
+            path.unlink(missing_ok=True)
+        header = RecordingHeader(
+            source="recorder",
+            topics=self.patterns,  # patterns, not a list of concrete topics: Recording.topic_counts() has those
+            meta={"rig": bus.rig, "node": bus.node, "recv_clock": "time.time", "patterns": self.patterns},
+        )
+        self.writer = RecordingWriter(path, header, flush_interval_s=cfg.flush_interval_s, fsync=cfg.fsync)
+        self.stats = RecorderStats(path)
+        self._lock = threading.Lock()
+        self._ratelog = RateLimitedLog(log)
+        self._stop = threading.Event()
+        self._closed = False
+        self._subs = [bus.subscribe_all(self._on_message, pattern=p) for p in self.patterns]
+        if cfg.heartbeat_hz > 0:
+            bus.start_heartbeat(cfg.heartbeat_hz, status=lambda: "recording")
+
+    def _on_message(self, topic: str, msg: dict[str, Any]) -> None:
+        # Runs on Zenoh's threads: nothing may escape (the bus would count it, but our per-topic counts would lie).
+        recv_s = time.time()
+        with self._lock:
+            count = self.stats.topics.setdefault(topic, TopicCount())
+        try:
+            self.writer.write(topic, msg, recv_s=recv_s)
+        except Exception as exc:  # noqa: BLE001 - too large, disk full, closed: count, log, keep recording
+            with self._lock:
+                count.errors += 1
+            self._ratelog.log(f"write:{topic}", "recorder: cannot write a %s message: %s: %s", topic,
+                              type(exc).__name__, exc)
+            return
+        seq = msg.get("seq")
+        with self._lock:
+            count.written += 1
+            if isinstance(seq, int):
+                # A jump forward is loss upstream; a jump back is a restarted publisher, not loss.
+                if count.last_seq is not None and seq > count.last_seq + 1:
+                    count.seq_gaps += 1
+                    count.missing += seq - count.last_seq - 1
+                count.last_seq = seq
+
+    def counts(self) -> dict[str, TopicCount]:
+        """A snapshot of the per-topic counts."""
+        with self._lock:
+            return {t: dataclasses.replace(c) for t, c in self.stats.topics.items()}
+
+    def stop(self) -> None:
+        self._stop.set()
+
+    def run(self, progress_every_s: float = 10.0) -> RecorderStats:
+        """Record until stop() or duration_s, logging the totals every progress_every_s; closes the file."""
+        start = time.monotonic()
+        log.info("recorder: recording %s of rig %r to %s", ", ".join(self.patterns), self.bus.rig, self.stats.path)
+        next_report = start + progress_every_s
+        try:
+            while not self._stop.is_set():
+                now = time.monotonic()
+                if self.cfg.duration_s and now - start >= self.cfg.duration_s:
+                    break
+                if now >= next_report:
+                    log.info("recorder: %d records so far (%.0f s)", self.writer.records_written, now - start)
+                    next_report += progress_every_s
+                wait = min(next_report - now, 0.5)
+                if self.cfg.duration_s:
+                    wait = min(wait, start + self.cfg.duration_s - now)
+                self._stop.wait(max(wait, 0.0))
+        finally:
+            self.stats.duration_s = time.monotonic() - start
+            self.close()
+        self.log_summary()
+        return self.stats
+
+    def log_summary(self) -> None:
+        counts = self.counts()
+        log.info("recorder: wrote %d records in %.2f s to %s", sum(c.written for c in counts.values()),
+                 self.stats.duration_s, self.stats.path)
+        for topic in sorted(counts):
+            c = counts[topic]
+            extra = f", {c.seq_gaps} seq gaps ({c.missing} missing)" if c.seq_gaps else ""
+            extra += f", {c.errors} write errors" if c.errors else ""
+            log.info("recorder:   %-20s %7d%s", topic, c.written, extra)
+
+    def close(self) -> None:
+        """Unsubscribe first, so no callback writes into a closed file, then flush and close it."""
+        if self._closed:
+            return
+        self._closed = True
+        for s in self._subs:
+            s.close()
+        self.writer.close()
+
+
+def serve(cfg: RecorderNodeConfig, bus: Bus) -> RecorderStats:
+    """Run a recorder node until SIGINT/SIGTERM or duration_s."""
+    node = RecorderNode(cfg, bus)
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, lambda *_: node.stop())
+    return node.run()
