@@ -49,9 +49,10 @@ class SolverSpec:
 
     huber_delta_m: float = 0.02
     reg_weight: float = 5e-5
-    damping: float = 1e-6  # Levenberg–Marquardt μ added to the normal matrix; keeps it positive definite
+    damping: float = 1e-4  # smallest Levenberg–Marquardt μ; ≈ 1% of the normal matrix diagonal, saves rejected steps
     max_iterations: int = 8
-    tol_rad: float = 1e-4  # stop when the largest joint step is below this
+    tol_rad: float = 1e-3  # stop when the largest joint step is below this (≈ 0.1 mm at a fingertip)
+    rtol: float = 3e-3  # ... or when a step lowered the objective by less than this fraction
     max_step_rad: float = 0.5  # a trust region: GN steps from a cold start can overshoot far past a minimum
 
 
@@ -75,6 +76,7 @@ class RetargetConfig:
     vectors: tuple[VectorSpec, ...]
     pinch: PinchSpec = PinchSpec()
     solver: SolverSpec = SolverSpec()
+    kinematics: str = "mujoco"  # "mujoco" (mj_kinematics + mj_jacSite) or "numpy" (retarget.kinematics chains)
     lowpass_alpha: float = 0.5  # q_cmd ← q_cmd + α (q_solved − q_cmd) per frame; 1 disables the filter
     source_dir: str = "."  # where relative model paths are resolved (the config file's folder)
 
@@ -117,6 +119,7 @@ class RetargetConfig:
                 tip_sites=tuple(d.pop("tip_sites")), human_tips=tuple(int(i) for i in d.pop("human_tips")),
                 scale=float(d.pop("scale")), robot_wrist_m=tuple(float(x) for x in d.pop("robot_wrist_m")),
                 vectors=vectors, pinch=pinch, solver=solver,
+                kinematics=str(d.pop("kinematics", "mujoco")),
                 lowpass_alpha=float(d.pop("lowpass_alpha", 0.5)), source_dir=str(source_dir),
                 **_no_extra(d),
             )

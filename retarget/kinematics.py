@@ -47,7 +47,7 @@ class ChainKinematics:
         self.q_lower = np.empty(n)
         self.q_upper = np.empty(n)
         for i, jid in enumerate(joint_ids):
-            if model.jnt_type[jid] != mujoco.mjtJoint.mjJNT_HINGE:
+            if int(model.jnt_type[jid]) != int(mujoco.mjtJoint.mjJNT_HINGE):
                 raise ValueError(f"joint {self.joint_names[i]!r} is not a hinge; only revolute chains are supported")
             lo, hi = model.jnt_range[jid] if model.jnt_limited[jid] else (-np.pi, np.pi)
             self.q_lower[i], self.q_upper[i] = lo, hi
@@ -198,6 +198,13 @@ class ChainKinematics:
         J[self._rows, :, self._site_cols] = cross
         return X, J[:, :, : self.n_joints]
 
+    def joint_origins(self, q: np.ndarray) -> np.ndarray:
+        """Joint anchor positions (n, 3) in the base frame, in q order (for calibration and viewers)."""
+        T = self._frames(q)
+        out = np.empty((self.n_joints + 1, 3))
+        out[self._qidx.ravel()] = T[..., :3, 3].reshape(-1, 3)
+        return out[: self.n_joints]
+
     def site_rotations(self, q: np.ndarray) -> np.ndarray:
         """Site orientations (S, 3, 3) in the base frame (for tests and viewers; the solver uses positions)."""
         T = self._frames(q)
@@ -223,3 +230,77 @@ def _named(model: mujoco.MjModel, obj: mujoco.mjtObj, name: str) -> int:
 def load_model(xml_or_path: str, is_path: bool) -> mujoco.MjModel:
     """A MuJoCo model from MJCF text or from an MJCF/URDF file."""
     return mujoco.MjModel.from_xml_path(xml_or_path) if is_path else mujoco.MjModel.from_xml_string(xml_or_path)
+
+
+class MujocoKinematics:
+    """The same interface as ChainKinematics, computed by MuJoCo (mj_kinematics + mj_jacSite): measured ~3×
+    faster for FK + Jacobians of 8 sites than our batched numpy chain (docs/retarget.md), and any joint type.
+
+    Joints of the model not in `joint_names` stay at the model's qpos0. Positions are in the base body's frame.
+    """
+
+    def __init__(self, model: mujoco.MjModel, base_body: str, joint_names: tuple[str, ...] | list[str],
+                 sites: tuple[str, ...] | list[str]) -> None:
+        self.model = model
+        self.data = mujoco.MjData(model)
+        self.joint_names = tuple(joint_names)
+        self.site_names = tuple(sites)
+        self.n_joints = len(self.joint_names)
+        jids = [_named(model, mujoco.mjtObj.mjOBJ_JOINT, j) for j in self.joint_names]
+        for name, jid in zip(self.joint_names, jids):
+            if int(model.jnt_type[jid]) not in (int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE)):
+                raise ValueError(f"joint {name!r} is not a hinge or slide joint")
+        self._qadr = np.array([model.jnt_qposadr[j] for j in jids], dtype=np.intp)
+        self._dadr = np.array([model.jnt_dofadr[j] for j in jids], dtype=np.intp)
+        self._identity_dofs = model.nv == self.n_joints and np.array_equal(self._dadr, np.arange(model.nv))
+        limited = model.jnt_limited[jids].astype(bool)
+        rng = model.jnt_range[jids]
+        self.q_lower = np.where(limited, rng[:, 0], -np.pi)
+        self.q_upper = np.where(limited, rng[:, 1], np.pi)
+        self._sites = np.array([_named(model, mujoco.mjtObj.mjOBJ_SITE, s) for s in self.site_names], dtype=np.intp)
+        self._base = _named(model, mujoco.mjtObj.mjOBJ_BODY, base_body)
+        self._J = np.zeros((len(self._sites), 3, model.nv))
+        self.data.qpos[:] = model.qpos0
+        mujoco.mj_kinematics(model, self.data)
+        # A base welded at the world origin (the standalone hand) needs no frame change per call.
+        self._base_is_world = (np.allclose(self.data.xpos[self._base], 0.0)
+                               and np.allclose(self.data.xmat[self._base], np.eye(3).ravel()))
+
+    def _set(self, q: np.ndarray) -> None:
+        self.data.qpos[self._qadr] = q
+        mujoco.mj_kinematics(self.model, self.data)
+
+    def _to_base(self, X: np.ndarray) -> np.ndarray:
+        if self._base_is_world:
+            return X
+        R = self.data.xmat[self._base].reshape(3, 3)
+        return (X - self.data.xpos[self._base]) @ R
+
+    def forward(self, q: np.ndarray) -> np.ndarray:
+        """Site positions (S, 3) in the base frame at joint positions q (n,)."""
+        self._set(q)
+        return self._to_base(self.data.site_xpos[self._sites])
+
+    def forward_jacobian(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Site positions (S, 3) and their Jacobians (S, 3, n): d x_s / d q."""
+        self._set(q)
+        mujoco.mj_comPos(self.model, self.data)  # mj_jacSite reads the com-based frames this computes
+        J = self._J
+        for i, s in enumerate(self._sites):
+            mujoco.mj_jacSite(self.model, self.data, J[i], None, int(s))
+        X = self.data.site_xpos[self._sites]
+        Jq = J.copy() if self._identity_dofs else J[:, :, self._dadr]
+        if not self._base_is_world:
+            R = self.data.xmat[self._base].reshape(3, 3)
+            Jq = np.einsum("ji,sjk->sik", R, Jq)
+        return self._to_base(X), Jq
+
+
+def make_kinematics(backend: str, model: mujoco.MjModel, base_body: str, joint_names: tuple[str, ...],
+                    sites: list[str] | tuple[str, ...]) -> ChainKinematics | MujocoKinematics:
+    """"mujoco" (the default, fastest here) or "numpy" (our closed-form chains)."""
+    if backend == "mujoco":
+        return MujocoKinematics(model, base_body, joint_names, sites)
+    if backend == "numpy":
+        return ChainKinematics(model, base_body, joint_names, sites)
+    raise ValueError(f"unknown kinematics backend {backend!r} (mujoco or numpy)")

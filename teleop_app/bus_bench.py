@@ -37,7 +37,7 @@ def robot_state_msg(seq: int) -> dict[str, Any]:
 
 
 def _echo_main(cfg: dict[str, Any]) -> None:
-    """Echo side: pings come back as pongs (decoded, validated, re-encoded); burst messages are counted."""
+    """Echo side: pings come back as pongs (decoded, validated, re-encoded); burst messages are decoded, validated, counted."""
     bus = Bus(BusConfig.from_dict(cfg), node="echo")
     ctl_key, report_key = keys.key(keys.BENCH_CTL, bus.rig), keys.key(keys.BENCH_REPORT, bus.rig)
     pong = bus.publisher(keys.BENCH_PONG, reliable_block=True)
@@ -72,7 +72,8 @@ def _echo_main(cfg: dict[str, Any]) -> None:
         elif cmd.get("cmd") == "quit":
             done.set()
 
-    bus.subscribe(keys.BENCH_PING, pong.put)
+    # The subscription already decoded and validated the ping; a node would now act on it and encode its answer.
+    bus.subscribe(keys.BENCH_PING, lambda msg: pong.put_raw(encode(msg)))
     bus.subscribe(keys.BENCH_BURST, on_burst)
     ctl_sub = bus.session.declare_subscriber(ctl_key, on_ctl)
     done.wait(120.0)
@@ -152,7 +153,7 @@ def _measure(bus: Bus, n_rtt: int, burst: int, timeout_s: float) -> dict[str, An
         msg = robot_state_msg(seq)  # built before the clock starts: we time the bus and codec, not make()
         pong_evt.clear()
         t0 = time.perf_counter_ns()
-        ping.put(msg)
+        ping.put_raw(encode(msg))
         while not (pong_evt.wait(1.0) and pong_seq[0] == seq):
             pong_evt.clear()
             if time.monotonic() > deadline:

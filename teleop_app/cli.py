@@ -12,6 +12,8 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "sim": ("teleop_app.commands.sim", "run the robot node with a scripted target driver"),
     "node": ("teleop_app.commands.node", "start one node alone"),
     "bench": ("teleop_app.commands.bench", "benchmarks that print their figures (--json for machines)"),
+    "record": ("teleop_app.commands.record", "record the bus to a file (or a synthetic glove, no bus)"),
+    "replay": ("teleop_app.commands.replay", "publish a recording's glove frames on the bus in real time"),
 }
 
 

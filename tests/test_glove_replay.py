@@ -1,12 +1,14 @@
 import numpy as np
 import pytest
 
+from teleop_app.bus import keys
 from teleop_app.glove.base import GloveSource
-from teleop_app.glove.frame import GLOVE_TOPIC, GloveFrame
+from teleop_app.glove.frame import GloveFrame
 from teleop_app.glove.replay import ReplayConfig, ReplaySource, load_glove_recording
 from teleop_app.glove.synthetic import GloveScript, SyntheticGloveConfig
 from teleop_app.glove.samples import write_synthetic_recording
-from teleop_app.recording import RecordingHeader, RecordingWriter
+from teleop_app.recording import RecordingHeader, RecordingWriter, read_recording
+from teleop_app.recording.format import FRAME_HEAD
 
 RATE = 10.0
 
@@ -105,9 +107,42 @@ def test_replays_a_recording_file_and_keeps_the_good_part_of_a_damaged_one(tmp_p
 
 def test_malformed_glove_records_are_skipped(tmp_path):
     path = tmp_path / "m.dgrec"
-    with RecordingWriter(path, RecordingHeader(source="t", topics=[GLOVE_TOPIC])) as w:
-        w.write(GLOVE_TOPIC, _frames(1)[0].to_message(), recv_s=0.0)
-        w.write(GLOVE_TOPIC, {"schema": "glove_frame", "v": 1, "t_s": 1.0}, recv_s=1.0)
+    with RecordingWriter(path, RecordingHeader(source="t", topics=[keys.GLOVE_FRAME])) as w:
+        w.write(keys.GLOVE_FRAME, _frames(1)[0].to_message(), recv_s=0.0)
+        w.write(keys.GLOVE_FRAME, {"schema": "glove_frame", "v": 1, "t_s": 1.0}, recv_s=1.0)
         w.write("robot/state", {"q": np.zeros(16)}, recv_s=1.0)
     frames, _, _ = load_glove_recording(path, root=tmp_path)
     assert len(frames) == 1
+
+
+def test_a_corrupt_record_is_reported_with_its_offset_and_the_rest_still_plays(tmp_path, caplog):
+    path = tmp_path / "c.dgrec"
+    with RecordingWriter(path, RecordingHeader(source="t", topics=[keys.GLOVE_FRAME])) as w:
+        for f in _frames():
+            w.write(keys.GLOVE_FRAME, f.to_message(), recv_s=f.t_s)
+    intact = read_recording(path)
+    bad = intact.records[4].offset
+    data = bytearray(path.read_bytes())
+    data[bad + FRAME_HEAD.size + 30] ^= 0xFF
+    path.write_bytes(bytes(data))
+    with caplog.at_level("WARNING"):
+        src = ReplaySource.from_file("c.dgrec", root=tmp_path)
+    assert f"corrupt at byte {bad}" in caplog.text
+    assert src.recording.issues[0].offset == bad and src.recording.issues[0].resumed_at == intact.records[5].offset
+    played = [_k(f) for t in np.arange(0.0, 1.2, 0.05) if (f := src.next_frame(t)) is not None]
+    assert played == [0, 1, 2, 3, 5, 6, 7, 8, 9, 10]  # the frames before and after the damage
+
+
+def test_frames_due_skips_nothing_however_coarse_the_polls():
+    src = ReplaySource(_frames(), ReplayConfig(loop=True))
+    polls = [src.frames_due(t) for t in (0.0, 0.35, 0.36, 1.25, 3.0)]
+    ks = [[_k(f) for f in p] for p in polls]
+    assert ks[:4] == [[0], [1, 2, 3], [], [4, 5, 6, 7, 8, 9, 10, 0, 1]]
+    assert ks[4] == [9, 10, 0, 1, 2, 3, 4, 5, 6, 7, 8]  # a stall longer than a loop: the newest loop's worth
+    assert len(src.frames_due(10.0)) == 11
+    seqs = [f.seq for p in polls for f in p]
+    assert all(b > a for a, b in zip(seqs, seqs[1:]))
+    late = polls[1]
+    assert [f.t_s for f in late] == pytest.approx([0.35 - 0.25, 0.35 - 0.15, 0.35 - 0.05])  # stamped when due
+    once = ReplaySource(_frames())
+    assert [_k(f) for f in once.frames_due(0.0) + once.frames_due(5.0)] == list(range(11)) and once.finished

@@ -128,3 +128,29 @@ def test_streaming_reader_can_stop_early(tmp_path):
             if r.message["i"] == 3:
                 break
     assert reader.issues == []
+
+
+def test_payloads_use_the_bus_codec(tmp_path):
+    import msgpack
+
+    from teleop_app.bus import codec
+
+    path = tmp_path / "codec.dgrec"
+    msg = {"x": np.arange(4, dtype=np.float32)}
+    with RecordingWriter(path, RecordingHeader(source="t")) as w:
+        w.write("a", msg, recv_s=1.0)
+    rec = read_recording(path)
+    payload = path.read_bytes()[rec.records[0].offset + FRAME_HEAD.size:]
+    raw = msgpack.unpackb(payload, raw=False)  # no hooks: see the on-disk array map itself
+    assert raw["msg"]["x"][codec.ND_TAG] == codec.ND_VERSION and raw["msg"]["x"]["dtype"] == "<f4"
+    assert payload == codec.encode({"topic": "a", "recv_s": 1.0, "msg": msg})
+
+
+def test_a_version_1_recording_is_refused_clearly(tmp_path):
+    from teleop_app.recording.format import FORMAT_NAME, frame_record, pack
+
+    path = tmp_path / "v1.dgrec"
+    path.write_bytes(MAGIC + frame_record(pack({"kind": "header", "format": FORMAT_NAME, "format_version": 1,
+                                                "source": "old"})))
+    with pytest.raises(RecordingFormatError, match="version 1"):
+        read_recording(path)

@@ -8,7 +8,7 @@ from teleop_app.topology import NODE_TABLE, TopologyConfig, parse_hosts
 
 log = logging.getLogger(__name__)
 
-NODES = ("robot", "driver")
+NODES = ("robot", "input", "recorder", "driver")
 
 
 def add_topology_arguments(p: argparse.ArgumentParser) -> None:
@@ -47,6 +47,16 @@ def run_node(name: str, topo: TopologyConfig, overrides: list[str]) -> None:
             from teleop_app.nodes.robot import RobotNodeConfig, serve
 
             serve(apply_overrides(RobotNodeConfig(), overrides), bus)
+        elif name == "input":
+            from teleop_app.nodes.input import InputNodeConfig
+            from teleop_app.nodes.input import serve as serve_input
+
+            serve_input(apply_overrides(InputNodeConfig(), overrides), bus)
+        elif name == "recorder":
+            from teleop_app.nodes.recorder import RecorderNodeConfig
+            from teleop_app.nodes.recorder import serve as serve_recorder
+
+            serve_recorder(apply_overrides(RecorderNodeConfig(), overrides), bus)
         elif name == "driver":
             from teleop_app.nodes.lifecycle import stop_on_signals
             from teleop_app.nodes.scripted_driver import ScriptedDriver, ScriptedDriverConfig

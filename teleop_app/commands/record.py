@@ -5,6 +5,8 @@ import argparse
 import logging
 import sys
 
+from teleop_app.commands.node import add_topology_arguments, topology_from_args
+
 log = logging.getLogger("dexgen.record")
 
 
@@ -20,9 +22,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--rate-hz", type=float, default=60.0, help="--synthetic: frame rate")
     parser.add_argument("--root", default=None, metavar="DIR", help="folder recordings must stay in (default: recordings/)")
     parser.add_argument("--overwrite", action="store_true", help="replace an existing file")
-    parser.add_argument("--rig", default="default", help="rig name (key prefix dexgen/<rig>/)")
-    parser.add_argument("--base-port", type=int, default=None, help="first port of the rig's node table")
-    parser.add_argument("--host", action="append", default=[], metavar="NODE=IP", help="a node on another machine")
+    add_topology_arguments(parser)
     parser.add_argument("--join", action="store_true",
                         help="join as a tool (ephemeral port) instead of taking the rig's `recorder` slot")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
@@ -37,7 +37,7 @@ def _record_synthetic(args: argparse.Namespace) -> int:
 
     path = resolve_recording_path(args.out, args.root, must_exist=False)
     if path.exists() and not args.overwrite:
-        log.error("record: %s exists (use --overwrite to replace it)", path)
+        log.error("%s exists (use --overwrite to replace it)", path)
         return 2
     base = named_script(args.synthetic)
     # Longer than one pass: the script repeats rather than freezing on its last gesture.
@@ -47,7 +47,7 @@ def _record_synthetic(args: argparse.Namespace) -> int:
     path.parent.mkdir(parents=True, exist_ok=True)
     n = write_synthetic_recording(path, script, config, f"dexgen record --synthetic {args.synthetic}",
                                   duration_s=duration, overwrite=args.overwrite, progress=True)
-    log.info("record: wrote %d synthetic glove frames (%.1f s of %r at %.0f Hz) to %s (%d bytes)", n, duration,
+    log.info("wrote %d synthetic glove frames (%.1f s of %r at %.0f Hz) to %s (%d bytes)", n, duration,
              args.synthetic, args.rate_hz, path, path.stat().st_size)
     return 0
 
@@ -56,20 +56,23 @@ def _record_bus(args: argparse.Namespace) -> int:
     import zenoh
 
     from teleop_app.bus import Bus
-    from teleop_app.nodes.recorder import RecorderNodeConfig, serve
+    from teleop_app.nodes.recorder import RecorderNodeConfig, check_patterns, serve
     from teleop_app.overrides import apply_overrides
-    from teleop_app.topology import TopologyConfig, parse_hosts
+    from teleop_app.recording import resolve_recording_path
 
     cfg = RecorderNodeConfig(out=args.out, root=args.root or "", topics=list(args.topics or []),
                              duration_s=args.duration or 0.0, overwrite=args.overwrite)
     cfg = apply_overrides(cfg, args.set)
-    topology = TopologyConfig(rig=args.rig, hosts=parse_hosts(args.host))
-    if args.base_port is not None:
-        topology.base_port = args.base_port
+    check_patterns(cfg.topics)
+    if cfg.out:  # fail on a bad path before the bus is up (the node checks again)
+        path = resolve_recording_path(cfg.out, cfg.root or None, must_exist=False)
+        if path.exists() and not cfg.overwrite:
+            raise FileExistsError(f"{path} exists (use --overwrite to replace it)")
+    topology = topology_from_args(args)
     try:
         bus = Bus(topology.bus_joining() if args.join else topology.bus_for("recorder"), node="recorder")
     except zenoh.ZError as exc:
-        log.error("record: cannot open the bus (%s); is a recorder already running? --join records alongside it",
+        log.error("cannot open the bus (%s); is a recorder already running? --join records alongside it",
                   str(exc).split(" at /")[0])
         return 2
     with bus:
@@ -83,7 +86,7 @@ def main(args: argparse.Namespace) -> int:
     try:
         return _record_synthetic(args) if args.synthetic else _record_bus(args)
     except (UnsafePathError, FileExistsError, ValueError) as exc:
-        log.error("record: %s", exc)
+        log.error("%s", exc)
         return 2
 
 

@@ -160,34 +160,58 @@ class ReplaySource:
 
     # -- the GloveSource interface ------------------------------------------------------------------------
 
-    def next_frame(self, now_s: float) -> GloveFrame | None:
-        if self._closed:
-            return None
+    def _advance(self, now_s: float) -> tuple[int, int, float]:
+        """Anchor on the first call; (loop index, index of the newest due frame, unwrapped position) at now_s."""
         if self._anchor_now is None:
             self._anchor_now = now_s
         self._last_now = now_s
-        p = self._position(now_s)
+        p_abs = p = self._position(now_s)
         loop_index = 0
         if self.config.loop and self._period > 0:
             loop_index = int(p // self._period)
             p -= loop_index * self._period
-        i = bisect.bisect_right(self._rel, p + _DUE_EPS_S) - 1
-        key = (loop_index, i)
-        if i < 0 or key <= self._last_key:
-            return None
+        return loop_index, bisect.bisect_right(self._rel, p + _DUE_EPS_S) - 1, p_abs
+
+    def _emit(self, loop_index: int, i: int, now_s: float, p_abs: float) -> GloveFrame:
+        """Frame i of loop `loop_index`, restamped as captured (p_abs - its position) / speed before now_s."""
         if i <= self._last_index:
             self._epoch += 1  # a loop wrap: frames come again
-        self._last_key, self._last_index = key, i
+        self._last_key, self._last_index = (loop_index, i), i
         frame = self._frames[i]
         if not self.config.restamp:
             return frame
-        late_s = 0.0 if self._paused else max(0.0, p - self._rel[i]) / self._speed
+        due_pos = loop_index * self._period + self._rel[i] if self.config.loop else self._rel[i]
+        late_s = 0.0 if self._paused else max(0.0, p_abs - due_pos) / self._speed
         return dataclasses.replace(
             frame,
             t_s=now_s - late_s,
             seq=self._epoch * self._seq_span + frame.seq - self._seq0,
             source=self.config.source or f"replay:{frame.source}",
         )
+
+    def next_frame(self, now_s: float) -> GloveFrame | None:
+        if self._closed:
+            return None
+        loop_index, i, p_abs = self._advance(now_s)
+        if i < 0 or (loop_index, i) <= self._last_key:
+            return None
+        return self._emit(loop_index, i, now_s, p_abs)
+
+    def frames_due(self, now_s: float) -> list[GloveFrame]:
+        """Every frame that became due since the last call, oldest first: a replay that skips none (onto the bus).
+
+        After a stall longer than a whole loop only the newest loop's worth of frames is returned.
+        """
+        if self._closed:
+            return []
+        loop_index, i, p_abs = self._advance(now_s)
+        target = (loop_index, i)
+        if i < 0 or target <= self._last_key:
+            return []
+        # Frames numbered across loops (g = loop * n + index); after a long stall at most one loop's worth.
+        n = len(self._frames)
+        last_g, target_g = self._last_key[0] * n + self._last_key[1], loop_index * n + i
+        return [self._emit(g // n, g % n, now_s, p_abs) for g in range(max(last_g + 1, target_g - n + 1), target_g + 1)]
 
     def close(self) -> None:
         self._closed = True

@@ -3,7 +3,6 @@ from __future__ import annotations
 
 import dataclasses
 import logging
-import signal
 import threading
 import time
 from collections.abc import Callable
@@ -15,6 +14,7 @@ from teleop_app.glove.frame import GloveFrame
 from teleop_app.glove.replay import ReplayConfig, ReplaySource
 from teleop_app.glove.scripts import named_script
 from teleop_app.glove.synthetic import SyntheticGloveConfig, SyntheticSource
+from teleop_app.nodes.lifecycle import stop_on_signals
 
 log = logging.getLogger(__name__)
 
@@ -109,6 +109,15 @@ class InputNode:
     def _finished(self) -> bool:
         return bool(getattr(self.source, "finished", False))
 
+    def _poll(self, now_s: float) -> list[GloveFrame]:
+        # A replay hands over every due frame (two recorded frames may fall between polls); a live-like source
+        # only its newest one, by the GloveSource contract.
+        frames_due = getattr(self.source, "frames_due", None)
+        if frames_due is not None:
+            return frames_due(now_s)
+        frame = self.source.next_frame(now_s)
+        return [] if frame is None else [frame]
+
     def _publish(self, frame: GloveFrame, wall_offset_s: float) -> None:
         msg = frame.to_message()
         msg["t_s"] = frame.t_s + wall_offset_s
@@ -141,10 +150,10 @@ class InputNode:
             now = clock()
             if cfg.duration_s and now - start >= cfg.duration_s:
                 break
-            frame = self.source.next_frame(now)
-            if frame is not None:
+            frames = self._poll(now)
+            for frame in frames:
                 self._publish(frame, wall_offset_s)
-            elif self._finished():
+            if not frames and self._finished():
                 self._status = "finished"
                 break
             next_poll += poll_s
@@ -175,9 +184,7 @@ class InputNode:
 def serve(cfg: InputNodeConfig, bus: Bus) -> InputNodeStats:
     """Run an input node until SIGINT/SIGTERM, duration_s or the end of a replay."""
     node = InputNode(cfg, bus)
-    if threading.current_thread() is threading.main_thread():
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(sig, lambda *_: node.stop())
+    stop_on_signals(node.stop)
     try:
         return node.run()
     finally:

@@ -3,7 +3,6 @@ from __future__ import annotations
 
 import dataclasses
 import logging
-import signal
 import threading
 import time
 from dataclasses import dataclass, field
@@ -12,6 +11,7 @@ from typing import Any
 
 from teleop_app.bus import Bus, keys
 from teleop_app.bus.counters import RateLimitedLog
+from teleop_app.nodes.lifecycle import stop_on_signals
 from teleop_app.recording import RecordingHeader, RecordingWriter, resolve_recording_path
 from teleop_app.recording.format import SUFFIX
 
@@ -54,6 +54,15 @@ class RecorderStats:
         return sum(c.written for c in self.topics.values())
 
 
+def check_patterns(topics: list[str]) -> list[str]:
+    """The key patterns to subscribe ([] = every topic); raises ValueError on a concrete topic without a schema."""
+    for t in topics:
+        if not keys.is_pattern(t) and keys.schema_for(t) is None:
+            raise ValueError(f"topic {t!r} carries no schema, so nothing valid can arrive on it; "
+                             f"known topics: {', '.join(keys.TOPICS)}, health/<node>, or a pattern like 'health/*'")
+    return list(topics) or [keys.ALL]
+
+
 def default_recording_name(now_unix_s: float | None = None) -> str:
     return time.strftime("session-%Y%m%d-%H%M%S", time.gmtime(now_unix_s)) + SUFFIX
 
@@ -64,7 +73,7 @@ class RecorderNode:
     def __init__(self, cfg: RecorderNodeConfig, bus: Bus) -> None:
         self.cfg = cfg
         self.bus = bus
-        self.patterns = list(cfg.topics) or [keys.ALL]
+        self.patterns = check_patterns(cfg.topics)  # before the file exists: a typo leaves no empty recording
         path = resolve_recording_path(cfg.out or default_recording_name(), cfg.root or None, must_exist=False)
         path.parent.mkdir(parents=True, exist_ok=True)
         if cfg.overwrite:
@@ -161,7 +170,5 @@ class RecorderNode:
 def serve(cfg: RecorderNodeConfig, bus: Bus) -> RecorderStats:
     """Run a recorder node until SIGINT/SIGTERM or duration_s."""
     node = RecorderNode(cfg, bus)
-    if threading.current_thread() is threading.main_thread():
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(sig, lambda *_: node.stop())
+    stop_on_signals(node.stop)
     return node.run()

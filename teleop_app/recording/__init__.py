@@ -1,4 +1,4 @@
-"""Recordings: a framed msgpack stream of bus messages (any topic) after a header, with a damage-tolerant reader."""
+"""Recordings: framed bus-codec records of bus messages (any topic) after a header, with a damage-tolerant reader."""
 from teleop_app.recording.format import (
     FORMAT_VERSION, MAGIC, SUFFIX, RecordingFormatError, RecordingHeader,
 )

@@ -78,7 +78,9 @@ class RecordingWriter:
 
     def _flush_loop(self) -> None:
         # Writes may stop (a paused stream): without this thread their tail would sit in the buffer indefinitely.
-        while not self._stop.wait(self.flush_interval_s / 2):
+        # Checking 4x per interval keeps a record's time in the buffer near interval/4, leaving the rest of the
+        # interval as margin for a loaded machine that wakes this thread late.
+        while not self._stop.wait(self.flush_interval_s / 4):
             with self._lock:
                 if self._dirty and not self._file.closed:
                     self._flush_locked()

@@ -1,0 +1,160 @@
+"""DexGenPolicy: state + mode + optional command -> (joint targets q̃, keypoint offsets Δx) by guided sampling."""
+
+from __future__ import annotations
+
+import copy
+import logging
+import warnings
+from collections.abc import Sequence
+
+import numpy as np
+import torch
+from torch import nn
+
+from controller.world import HAND_Q_LOWER, HAND_Q_UPPER
+
+from .config import DexGenConfig
+from .network import DexGenNetwork
+from .normalizer import Normalizer
+from .sampling import DDIMPlan, build_ddim_plan, guided_ddim
+
+log = logging.getLogger(__name__)
+
+PRECISIONS: tuple[str, ...] = ("fp32", "bf16", "int8")
+
+
+class DexGenPolicy:
+    """Inference wrapper holding the network, its normalizer and per-step-count DDIM plans.
+
+    precision: "fp32"; "bf16" (weights and activations of the large Linear stacks in bfloat16, guidance in fp32);
+    "int8" (dynamic int8 quantization of the Linear layers of the state encoder, U-Net and inverse dynamics).
+    """
+
+    def __init__(self, network: DexGenNetwork, normalizer: Normalizer, *, precision: str = "fp32",
+                 seed: int | None = None) -> None:
+        if precision not in PRECISIONS:
+            raise ValueError(f"precision must be one of {PRECISIONS}, got {precision!r}")
+        self.config: DexGenConfig = network.config
+        self.normalizer = normalizer
+        self.precision = precision
+        self.net = _prepare(network, precision)
+        self._dtype = torch.bfloat16 if precision == "bf16" else torch.float32
+        self._plans: dict[int, DDIMPlan] = {}
+        self.generator = torch.Generator()
+        self.reseed(seed)
+        self._q_lower = torch.as_tensor(HAND_Q_LOWER, dtype=torch.float32)
+        self._q_upper = torch.as_tensor(HAND_Q_UPPER, dtype=torch.float32)
+
+    @property
+    def modes(self) -> tuple[str, ...]:
+        return self.config.modes
+
+    def reseed(self, seed: int | None) -> None:
+        """Restart the sampling noise stream (None: from OS entropy)."""
+        if seed is None:
+            self.generator.seed()
+        else:
+            self.generator.manual_seed(int(seed))
+
+    def plan(self, ddim_steps: int) -> DDIMPlan:
+        """The cached DDIM plan for a step count (built on first use: the timestep FiLM terms per step)."""
+        if ddim_steps not in self._plans:
+            self._plans[ddim_steps] = build_ddim_plan(self.net.unet, self.net.schedule, ddim_steps, self._dtype)
+        return self._plans[ddim_steps]
+
+    def act(self, state: np.ndarray, mode: str | int = "default", input_offsets: np.ndarray | None = None,
+            guidance_strength: float = 0.0, ddim_steps: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """One action: state (288,), command offsets (T, K, 3) or (K, 3) metres or None -> (q̃ (16,), Δx (T, K, 3)).
+
+        guidance_strength α = 0 (or no command) samples the prior. q̃ is the inverse dynamics mean, clamped to the
+        joint limits. Non-finite inputs raise ValueError.
+        """
+        state = np.asarray(state, dtype=np.float32)
+        if state.shape != (self.config.state_dim,):
+            raise ValueError(f"state must have shape ({self.config.state_dim},), got {state.shape}")
+        offsets = None if input_offsets is None else np.asarray(input_offsets, dtype=np.float32)[None]
+        q, dx = self.sample(state[None], [mode], offsets, guidance_strength, ddim_steps)
+        return q[0], dx[0]
+
+    def sample(self, state: np.ndarray, mode: Sequence[str | int] | str | int = "default",
+               input_offsets: np.ndarray | None = None, guidance_strength: float = 0.0,
+               ddim_steps: int | None = None, noise: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Batched `act`: state (B, 288), mode per row (or one for all), input_offsets (B, T, K, 3) / (B, K, 3).
+
+        noise: optional initial x_T (B, T·K·3) in normalized units, instead of drawing from the policy's generator.
+        Returns float64 arrays q̃ (B, 16) and Δx (B, T, K, 3).
+        """
+        cfg = self.config
+        state_t = torch.as_tensor(np.asarray(state, dtype=np.float32))
+        if state_t.ndim != 2 or state_t.shape[1] != cfg.state_dim:
+            raise ValueError(f"state must have shape (B, {cfg.state_dim}), got {tuple(state_t.shape)}")
+        if not torch.isfinite(state_t).all():
+            raise ValueError("state contains non-finite values")
+        b = state_t.shape[0]
+        modes = [mode] * b if isinstance(mode, (str, int, np.integer)) else list(mode)
+        if len(modes) != b:
+            raise ValueError(f"got {len(modes)} modes for a batch of {b}")
+        mode_t = torch.tensor([cfg.mode_index(m) for m in modes], dtype=torch.long)
+        alpha = float(guidance_strength)
+        if not np.isfinite(alpha) or alpha < 0:
+            raise ValueError(f"guidance_strength must be finite and >= 0, got {guidance_strength}")
+        steps = cfg.ddim_steps if ddim_steps is None else int(ddim_steps)
+        target = None if input_offsets is None else self._check_offsets(input_offsets, b)
+        if noise is None:
+            x = torch.randn((b, cfg.offset_dim), generator=self.generator)
+        else:
+            x = torch.as_tensor(np.asarray(noise, dtype=np.float32)).reshape(b, cfg.offset_dim).clone()
+        plan = self.plan(steps)
+        norm = self.normalizer
+        with torch.inference_mode():
+            state_n = norm.normalize("state", state_t)
+            cond = self.net.encode_condition(state_n.to(self._dtype), mode_t)
+            film_cond = self.net.unet.film_from_condition(cond)
+            x0_n = guided_ddim(self.net.unet, plan, film_cond, x,
+                               offset_mean=norm.mean["keypoint_offsets"], offset_std=norm.std["keypoint_offsets"],
+                               clip_sample=cfg.clip_sample, input_offsets=target, guidance_strength=alpha,
+                               dtype=self._dtype)
+            q_n = self.net.inverse_dynamics.mean(state_n.to(self._dtype), x0_n.to(self._dtype)).float()
+            q = torch.maximum(torch.minimum(norm.unnormalize("hand_q_target", q_n), self._q_upper), self._q_lower)
+            dx = norm.unnormalize("keypoint_offsets", x0_n)
+        return (q.double().numpy(),
+                dx.double().numpy().reshape(b, cfg.horizon, cfg.num_keypoints, 3))
+
+    def _check_offsets(self, input_offsets: np.ndarray, b: int) -> torch.Tensor:
+        cfg = self.config
+        arr = np.asarray(input_offsets, dtype=np.float32)
+        if arr.shape == (b, cfg.num_keypoints, 3):  # one target offset for every future step, as in the paper
+            arr = np.repeat(arr[:, None], cfg.horizon, axis=1)
+        if arr.shape != (b, cfg.horizon, cfg.num_keypoints, 3):
+            raise ValueError(f"input_offsets must have shape ({cfg.horizon}, {cfg.num_keypoints}, 3) per sample, "
+                             f"got {arr.shape}")
+        if not np.all(np.isfinite(arr)):
+            raise ValueError("input_offsets contains non-finite values")
+        return torch.from_numpy(arr.reshape(b, cfg.offset_dim))
+
+
+def _prepare(network: DexGenNetwork, precision: str) -> DexGenNetwork:
+    """An eval-mode copy converted for inference; the caller's network is left untouched."""
+    net = copy.deepcopy(network).eval()
+    for p in net.parameters():
+        p.requires_grad_(False)
+    if precision == "bf16":
+        net.to(torch.bfloat16)
+        # The timestep terms are tabulated once per plan: compute them in fp32, then the plan casts them.
+        net.unet.time_embedding.float()
+        for blk in net.unet.blocks():
+            blk.film_time.float()
+    elif precision == "int8":
+        with warnings.catch_warnings():
+            # torch.ao dynamic quantization is deprecated in favour of torchao, but is what torch 2.13 ships.
+            warnings.simplefilter("ignore")
+            from torch.ao.quantization import quantize_dynamic
+
+            net.state_encoder = quantize_dynamic(net.state_encoder, {nn.Linear}, dtype=torch.qint8)
+            net.inverse_dynamics = quantize_dynamic(net.inverse_dynamics, {nn.Linear}, dtype=torch.qint8)
+            for blk in net.unet.blocks():
+                for name in ("fc1", "fc2", "skip", "film_cond"):
+                    if isinstance(getattr(blk, name), nn.Linear):
+                        setattr(blk, name, quantize_dynamic(nn.Sequential(getattr(blk, name)), {nn.Linear},
+                                                            dtype=torch.qint8)[0])
+    return net

@@ -1,0 +1,83 @@
+"""Guided DDIM: deterministic DDIM over normalized Δx, with x̂₀ pulled toward the command by −α Σ_t ∇Dist in metres."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from .schedule import NoiseSchedule
+from .unet import FiLMUNet
+
+
+def keypoint_distance(keypoint_offsets: torch.Tensor, input_offsets: torch.Tensor) -> torch.Tensor:
+    """Dist(Δx, Δx_input) = Σ_i ‖Δx_i − Δx_input,i‖² over the flattened (…, T·K·3) offsets, in m²."""
+    d = keypoint_offsets - input_offsets
+    return (d * d).sum(-1)
+
+
+def keypoint_distance_grad(keypoint_offsets: torch.Tensor, input_offsets: torch.Tensor) -> torch.Tensor:
+    """∇_Δx Dist = 2 (Δx − Δx_input): Dist is a quadratic, so no autograd."""
+    return 2.0 * (keypoint_offsets - input_offsets)
+
+
+@dataclass
+class DDIMPlan:
+    """Everything about a DDIM step set that does not depend on the state: scalars and FiLM time terms per step."""
+
+    timesteps: tuple[int, ...]
+    sqrt_ab: tuple[float, ...]          # √ᾱ_t
+    sqrt_1mab: tuple[float, ...]        # √(1−ᾱ_t)
+    sqrt_ab_prev: tuple[float, ...]     # √ᾱ of the next (less noisy) step; 1 after the last
+    sqrt_1mab_prev: tuple[float, ...]
+    guidance_var: tuple[float, ...]     # Σ_t = 1 − ᾱ_t, the noise variance at that step
+    film_time: list[list[torch.Tensor]]  # [step][block] -> (1, 2H)
+
+
+@torch.inference_mode()
+def build_ddim_plan(unet: FiLMUNet, schedule: NoiseSchedule, num_steps: int,
+                    dtype: torch.dtype = torch.float32) -> DDIMPlan:
+    ts = schedule.ddim_timesteps(num_steps)
+    ab = schedule.alphas_cumprod
+    ab_prev = [float(ab[t]) for t in ts[1:]] + [1.0]
+    t_emb = unet.time_embedding(torch.tensor(ts))
+    per_block = unet.film_from_time(t_emb)  # [block] -> (K, 2H)
+    film_time = [[blk[k:k + 1].to(dtype).contiguous() for blk in per_block] for k in range(num_steps)]
+    return DDIMPlan(
+        timesteps=tuple(ts),
+        sqrt_ab=tuple(float(ab[t]) ** 0.5 for t in ts),
+        sqrt_1mab=tuple((1.0 - float(ab[t])) ** 0.5 for t in ts),
+        sqrt_ab_prev=tuple(a ** 0.5 for a in ab_prev),
+        sqrt_1mab_prev=tuple((1.0 - a) ** 0.5 for a in ab_prev),
+        guidance_var=tuple(1.0 - float(ab[t]) for t in ts),
+        film_time=film_time,
+    )
+
+
+def guidance_fraction(guidance_strength: float, guidance_var: float) -> float:
+    """How far one step moves x̂₀ toward the command: 2αΣ_t, capped at 1 so a step never overshoots the minimiser."""
+    return min(2.0 * guidance_strength * guidance_var, 1.0)
+
+
+def guided_ddim(unet: FiLMUNet, plan: DDIMPlan, film_cond: list[torch.Tensor], x: torch.Tensor, *,
+                offset_mean: torch.Tensor, offset_std: torch.Tensor, clip_sample: float,
+                input_offsets: torch.Tensor | None = None, guidance_strength: float = 0.0,
+                dtype: torch.dtype = torch.float32) -> torch.Tensor:
+    """Run the DDIM steps of `plan` from noise x (B, D) (normalized); returns normalized x̂₀ (B, D), float32.
+
+    film_cond: per block the condition part of FiLM, (B, 2H), already in `dtype`. input_offsets: (B, D) metres.
+    At each step x̂₀ is clipped, then (if guided) moved in metres by −α Σ_t ∇Dist, re-normalized and clipped again
+    so the next iterate stays where the denoiser was trained; ε̂ is kept, giving x_{t−1} = √ᾱ' x̂₀ + √(1−ᾱ') ε̂.
+    """
+    guided = input_offsets is not None and guidance_strength > 0.0
+    for k in range(len(plan.timesteps)):
+        films = [c + s for c, s in zip(film_cond, plan.film_time[k])]
+        eps = unet.forward_with_film(x.to(dtype), films).float()
+        x0 = ((x - plan.sqrt_1mab[k] * eps) / plan.sqrt_ab[k]).clamp_(-clip_sample, clip_sample)
+        if guided:
+            x0_m = x0 * offset_std + offset_mean
+            step = 0.5 * guidance_fraction(guidance_strength, plan.guidance_var[k])  # α Σ_t, capped
+            x0_m = x0_m - step * keypoint_distance_grad(x0_m, input_offsets)
+            x0 = ((x0_m - offset_mean) / offset_std).clamp_(-clip_sample, clip_sample)
+        x = plan.sqrt_ab_prev[k] * x0 + plan.sqrt_1mab_prev[k] * eps
+    return x

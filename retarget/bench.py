@@ -1,0 +1,194 @@
+"""Retargeter benchmark: per-frame latency and accuracy over human keypoint streams, with an optional SLSQP baseline."""
+
+from __future__ import annotations
+
+import logging
+import time
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+from .config import RetargetConfig
+from .kinematics import ChainKinematics, MujocoKinematics
+from .retargeter import Retargeter
+from .solver import vector_loss, vector_loss_grad
+
+log = logging.getLogger(__name__)
+
+PINCH_HUMAN_M = 0.02  # a frame counts as a pinch when the human thumb–index tip distance is below this
+
+
+def _as_streams(frames: np.ndarray | Sequence[np.ndarray] | Sequence[Sequence[np.ndarray]]) -> list[np.ndarray]:
+    """One (N, 21, 3) array, a list of (21, 3) frames, or a list of such streams (each restarts the solver)."""
+    if isinstance(frames, np.ndarray):
+        arr = np.asarray(frames, dtype=np.float64)
+        return [arr.reshape(-1, 21, 3)] if arr.ndim == 3 else [arr.reshape(1, 21, 3)]
+    items = list(frames)
+    if items and np.asarray(items[0]).ndim == 2:
+        return [np.stack([np.asarray(f, dtype=np.float64) for f in items])]
+    return [np.asarray(s, dtype=np.float64).reshape(-1, 21, 3) for s in items]
+
+
+def _pinch_distances(rt: Retargeter, streams: list[np.ndarray], keypoints: list[np.ndarray]) -> np.ndarray:
+    """Robot thumb–index tip distance over the frames where the human pinches."""
+    names = rt.config.keypoint_sites
+    try:
+        i_idx = next(i for i, n in enumerate(names) if n.endswith("index_tip"))
+        i_th = next(i for i, n in enumerate(names) if n.endswith("thumb_tip"))
+    except StopIteration:
+        return np.zeros(0)
+    out = []
+    for kps, rk in zip(streams, keypoints):
+        pinch = np.linalg.norm(kps[:, 4] - kps[:, 8], axis=1) < PINCH_HUMAN_M
+        out.append(np.linalg.norm(rk[pinch, i_idx] - rk[pinch, i_th], axis=1))
+    return np.concatenate(out) if out else np.zeros(0)
+
+
+def run_bench(frames: np.ndarray | Sequence[np.ndarray] | Sequence[Sequence[np.ndarray]],
+              config: str | Path | RetargetConfig = "allegro_right", baseline: bool = True,
+              baseline_max_frames: int = 600, warmup_frames: int = 20) -> dict[str, Any]:
+    """Retarget every frame (one thread) and report latency (p50/p99/hz of retarget()), accuracy and iterations.
+
+    `frames`: (N, 21, 3), a list of (21, 3) frames, or a list of streams (e.g. one per recording). With
+    `baseline`, scipy's SLSQP minimises the same objective (exact gradient, same warm start and limits) on the
+    first `baseline_max_frames` frames of every stream, if scipy is importable; skipped otherwise.
+    """
+    streams = _as_streams(frames)
+    rt = Retargeter.from_config(config)
+    warm = streams[0][: min(warmup_frames, len(streams[0]))]
+    for k in warm:  # first calls pay for lazy numpy/linalg set-up; not part of the steady state
+        rt.retarget(k)
+    times, iters, tip_err, tip_err_solved, losses, robot_kps = [], [], [], [], [], []
+    for kps in streams:
+        rt.reset()
+        rk = np.empty((len(kps), len(rt.config.keypoint_sites), 3))
+        for i, k in enumerate(kps):
+            q_prev = rt._q_solved
+            res = rt.retarget(k)
+            times.append(res.solve_ms)
+            iters.append(res.iterations)
+            tip_err.append(res.tip_error_m)
+            rk[i] = res.robot_keypoints
+            if i < baseline_max_frames:
+                losses.append(rt.loss(k, res.q_solved, q_prev))
+                tip_err_solved.append(_tip_error(rt, k, res.q_solved))
+        robot_kps.append(rk)
+    ms = np.asarray(times)
+    te = np.asarray(tip_err) * 1e3
+    pinch = _pinch_distances(rt, streams, robot_kps) * 1e3
+    out: dict[str, Any] = {
+        "n_frames": int(len(ms)),
+        "p50_ms": float(np.percentile(ms, 50)),
+        "p99_ms": float(np.percentile(ms, 99)),
+        "hz": float(1e3 / ms.mean()),
+        "iterations_mean": float(np.mean(iters)),
+        "tip_err_mm_median": float(np.median(te)),
+        "tip_err_mm_median_per_finger": {n.rsplit("/", 1)[-1]: float(v)
+                                        for n, v in zip(rt.config.tip_sites, np.median(te, axis=0))},
+        "pinch_frames": int(len(pinch)),
+        "pinch_robot_dist_mm_median": float(np.median(pinch)) if len(pinch) else None,
+        "pinch_robot_dist_mm_p95": float(np.percentile(pinch, 95)) if len(pinch) else None,
+        "loss_mean": float(np.mean(losses)),
+        "tip_err_mm_median_unfiltered": float(np.median(np.asarray(tip_err_solved) * 1e3)),
+    }
+    if baseline:
+        out["baseline"] = _slsqp_baseline(rt, streams, baseline_max_frames)
+        if out["baseline"] is not None:
+            out["baseline"]["speed_ratio"] = out["baseline"]["mean_ms"] / float(ms.mean())
+    return out
+
+
+def _tip_error(rt: Retargeter, kp: np.ndarray, q: np.ndarray) -> np.ndarray:
+    X = rt.kinematics.forward(q)
+    wanted = np.asarray(rt.config.robot_wrist_m) + rt.config.scale * (kp[list(rt.config.human_tips)] - kp[0])
+    return np.linalg.norm(X[rt._tip_rows] - wanted, axis=1)
+
+
+def _slsqp_baseline(rt: Retargeter, streams: list[np.ndarray], max_frames: int) -> dict[str, Any] | None:
+    """SLSQP (scipy) on the identical objective: the speed and loss a generic NLP solver reaches."""
+    try:
+        from scipy.optimize import minimize
+    except ImportError:
+        log.info("scipy not importable; skipping the SLSQP baseline")
+        return None
+    kin, A, spec = rt.kinematics, rt.terms.A, rt.config.solver
+    bounds = list(zip(rt.q_lower, rt.q_upper))
+    times, losses, tip_err = [], [], []
+    for kps in streams:
+        q_prev = rt.q_default.copy()
+        for k in kps[:max_frames]:
+            t0 = time.perf_counter()
+            t, w = rt.terms.targets(k)
+            res = minimize(lambda q: vector_loss_grad(kin, A, t, w, q, q_prev, spec), q_prev, jac=True,
+                           method="SLSQP", bounds=bounds, options={"ftol": 1e-10, "maxiter": 200})
+            q = np.clip(res.x, rt.q_lower, rt.q_upper)
+            times.append((time.perf_counter() - t0) * 1e3)
+            losses.append(vector_loss(kin, A, t, w, q, q_prev, spec))
+            tip_err.append(_tip_error(rt, k, q))
+            q_prev = q
+    ms = np.asarray(times)
+    return {
+        "solver": "scipy SLSQP on the same objective, exact gradient (same kinematics backend), ftol 1e-10",
+        "n_frames": int(len(ms)),
+        "p50_ms": float(np.percentile(ms, 50)),
+        "p99_ms": float(np.percentile(ms, 99)),
+        "mean_ms": float(ms.mean()),
+        "loss_mean": float(np.mean(losses)),
+        "tip_err_mm_median_unfiltered": float(np.median(np.asarray(tip_err) * 1e3)),
+    }
+
+
+def fk_timings(n_calls: int = 2000, seed: int = 0) -> dict[str, float]:
+    """Per-call time (µs) at one configuration: FK (and FK + Jacobians) of the solver's sites with our numpy
+    chains and with MuJoCo, and FK of the 8 keypoints with pytorch-kinematics (torch, one thread, no grad)."""
+    import mujoco
+
+    rt = Retargeter.from_config("allegro_right")
+    xml, is_path = rt.config.model_xml_or_path()
+    model = mujoco.MjModel.from_xml_path(xml) if is_path else mujoco.MjModel.from_xml_string(xml)
+    data = mujoco.MjData(model)
+    sites = [model.site(s).id for s in rt.config.keypoint_sites]
+    q = np.random.default_rng(seed).uniform(rt.q_lower, rt.q_upper)
+    out: dict[str, float] = {}
+
+    def timed(name: str, fn) -> None:
+        for _ in range(20):
+            fn()
+        t0 = time.perf_counter()
+        for _ in range(n_calls):
+            fn()
+        out[name] = (time.perf_counter() - t0) / n_calls * 1e6
+
+    sites_all = rt.kinematics.site_names
+    chain = ChainKinematics(model, rt.config.base_body, rt.config.joint_names, sites_all)
+    mj_kin = MujocoKinematics(model, rt.config.base_body, rt.config.joint_names, sites_all)
+    timed("numpy_fk_us", lambda: chain.forward(q))
+    timed("numpy_fk_jacobian_us", lambda: chain.forward_jacobian(q))
+
+    def mj() -> np.ndarray:
+        data.qpos[:] = q
+        mujoco.mj_kinematics(model, data)
+        return data.site_xpos[sites].copy()
+
+    timed("mujoco_fk_us", mj)
+    timed("mujoco_fk_jacobian_us", lambda: mj_kin.forward_jacobian(q))
+    try:
+        import torch
+
+        from .pk_chain import build_pk_chain
+    except ImportError:
+        return out
+    torch.set_num_threads(1)
+    pk_chain = build_pk_chain(xml if not is_path else Path(xml).read_text()).to(dtype=torch.float64)
+    order = pk_chain.get_joint_parameter_names()
+    qt = torch.tensor(q[[rt.config.joint_names.index(j) for j in order]], dtype=torch.float64)
+    names = list(rt.config.keypoint_sites)
+
+    def pk() -> object:
+        with torch.no_grad():
+            fk = pk_chain.forward_kinematics(qt)
+            return torch.stack([fk[n].get_matrix()[0, :3, 3] for n in names])
+
+    timed("pytorch_kinematics_fk_us", pk)
+    return out

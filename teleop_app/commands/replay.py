@@ -1,0 +1,82 @@
+"""`dexgen replay FILE`: publish a recording's glove frames on the bus in real time (the rig's input node)."""
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import sys
+import threading
+
+from teleop_app.commands.node import add_topology_arguments, topology_from_args
+
+log = logging.getLogger("dexgen.replay")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("file", metavar="FILE", help="recording to play (relative paths are inside --root)")
+    parser.add_argument("--speed", type=float, default=1.0, metavar="X", help="playback rate (2 = twice as fast)")
+    parser.add_argument("--loop", action="store_true", help="start over after the last frame (until Ctrl-C)")
+    parser.add_argument("--start", type=float, default=0.0, metavar="S", help="start S seconds into the recording")
+    parser.add_argument("--duration", type=float, default=0.0, metavar="S", help="stop after S seconds (0 = at the end)")
+    parser.add_argument("--wait", type=float, default=2.0, metavar="S",
+                        help="wait up to S seconds for a subscriber before the first frame")
+    parser.add_argument("--root", default=None, metavar="DIR", help="folder recordings must stay in (default: recordings/)")
+    add_topology_arguments(parser)
+    parser.add_argument("--join", action="store_true",
+                        help="join as a tool (ephemeral port) instead of taking the rig's `input` slot")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                        help="override an InputNodeConfig field, e.g. --set heartbeat_hz=0")
+
+
+def main(args: argparse.Namespace) -> int:
+    import zenoh
+
+    from teleop_app.bus import Bus
+    from teleop_app.nodes.input import InputNode, InputNodeConfig
+    from teleop_app.nodes.lifecycle import stop_on_signals
+    from teleop_app.overrides import apply_overrides
+    from teleop_app.recording import RecordingFormatError, UnsafePathError, resolve_recording_path
+
+    try:
+        cfg = apply_overrides(InputNodeConfig(
+            source="replay", recording=args.file, root=args.root or "", speed=args.speed, loop=args.loop,
+            start_s=args.start, duration_s=args.duration, wait_subscriber_s=args.wait,
+        ), args.set)
+        resolve_recording_path(cfg.recording, cfg.root or None)  # refuse a bad path before the bus is up
+        topology = topology_from_args(args)
+    except (UnsafePathError, FileNotFoundError, ValueError) as exc:
+        log.error("%s", exc)
+        return 2
+    try:
+        bus = Bus(topology.bus_joining() if args.join else topology.bus_for("input"), node="input")
+    except zenoh.ZError as exc:
+        log.error("cannot open the bus (%s); is an input node already running? --join plays alongside it",
+                  str(exc).split(" at /")[0])
+        return 2
+    with bus:
+        try:
+            node = InputNode(cfg, bus)
+        except (RecordingFormatError, UnsafePathError, FileNotFoundError, ValueError) as exc:
+            log.error("%s", exc)
+            return 2
+        # Ctrl-C ends the replay cleanly, with its summary; the caller's handlers come back afterwards.
+        previous = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+        stop_on_signals(node.stop)
+        try:
+            stats = node.run()
+        finally:
+            node.close()
+            if threading.current_thread() is threading.main_thread():
+                for sig, handler in previous.items():
+                    signal.signal(sig, handler)
+    log.info("%s: %d frames published in %.2f s (%.1f Hz, speed %g)%s", args.file, stats.published,
+             stats.duration_s, stats.rate_hz, cfg.speed,
+             f"; recording damaged: {'; '.join(stats.recording_issues)}" if stats.recording_issues else "")
+    return 0
+
+
+if __name__ == "__main__":  # `python -m teleop_app.commands.replay`: the same command without the whole CLI
+    _parser = argparse.ArgumentParser(prog="dexgen replay", description=__doc__)
+    add_arguments(_parser)
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    sys.exit(main(_parser.parse_args()))

@@ -1,0 +1,118 @@
+import argparse
+import bisect
+import logging
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from teleop_app.bus import Bus, find_free_base_port, keys
+from teleop_app.commands import replay as replay_cmd
+from teleop_app.glove import example_client
+from teleop_app.glove.replay import load_glove_recording
+from teleop_app.nodes.input import InputNode, InputNodeConfig, make_source
+from teleop_app.recording import DEFAULT_RECORDINGS_ROOT
+from teleop_app.topology import NODE_TABLE, TopologyConfig
+
+SAMPLE = "pinch_regrasp.dgrec"
+
+
+@pytest.fixture
+def topology() -> TopologyConfig:
+    return TopologyConfig(base_port=find_free_base_port(len(NODE_TABLE)))
+
+
+class _Collector:
+    """Glove frames received by a subscriber, with their arrival times."""
+
+    def __init__(self, bus: Bus) -> None:
+        self.msgs: list[dict] = []
+        self.arrivals: list[float] = []
+        self._lock = threading.Lock()
+        bus.subscribe(keys.GLOVE_FRAME, self._on)
+
+    def _on(self, msg: dict) -> None:
+        with self._lock:
+            self.msgs.append(msg)
+            self.arrivals.append(time.monotonic())
+
+
+def _replay_args(*argv: str) -> argparse.Namespace:
+    parser = argparse.ArgumentParser()
+    replay_cmd.add_arguments(parser)
+    return parser.parse_args(list(argv))
+
+
+def test_input_node_publishes_frames_at_the_configured_rate(topology):
+    with Bus(topology.bus_for("retargeter"), node="retargeter") as sub_bus, \
+            Bus(topology.bus_for("input"), node="input") as bus:
+        got = _Collector(sub_bus)
+        cfg = InputNodeConfig(script="precision_pinch", rate_hz=50.0, duration_s=1.2, wait_subscriber_s=5.0,
+                              heartbeat_hz=0)
+        stats = InputNode(cfg, bus).run()
+        time.sleep(0.05)
+    n = len(got.msgs)
+    assert stats.published == n and stats.invalid == 0
+    assert 0.9 * 50 * 1.2 <= n <= 1.1 * 50 * 1.2 + 1
+    rate = (n - 1) / (got.arrivals[-1] - got.arrivals[0])
+    assert rate == pytest.approx(50.0, rel=0.1)
+    seqs = [m["seq"] for m in got.msgs]
+    assert seqs == sorted(seqs) and len(set(seqs)) == n
+    assert got.msgs[0]["source"] == "synthetic:precision_pinch" and got.msgs[0]["keypoints"].shape == (21, 3)
+    assert abs(got.msgs[-1]["t_s"] - time.time()) < 1.0  # stamped with the wall clock, like every bus message
+
+
+def test_replay_command_publishes_a_sample_on_the_bus_in_real_time(topology, caplog):
+    frames, _, _ = load_glove_recording(SAMPLE)
+    start_s, speed = 28.0, 4.0
+    t0 = frames[0].t_s
+    first = bisect.bisect_right([f.t_s - t0 for f in frames], start_s + 1e-9) - 1  # seek: the frame at-or-before
+    expected = frames[first:]
+    args = _replay_args(SAMPLE, "--speed", str(speed), "--start", str(start_s), "--wait", "5",
+                        "--base-port", str(topology.base_port), "--set", "heartbeat_hz=0")
+    with Bus(topology.bus_for("retargeter"), node="retargeter") as sub_bus, caplog.at_level(logging.INFO):
+        got = _Collector(sub_bus)
+        t = time.monotonic()
+        assert replay_cmd.main(args) == 0
+        wall = time.monotonic() - t
+        time.sleep(0.05)
+    duration = (frames[-1].t_s - t0 - start_s) / speed
+    assert wall >= duration - 0.05 and got.arrivals[-1] - got.arrivals[0] == pytest.approx(duration, abs=0.15)
+    # Every frame from the start position to the end, in order, unchanged but for the restamped t_s/seq/source.
+    assert len(got.msgs) == len(expected)
+    np.testing.assert_array_equal(got.msgs[-1]["keypoints"], expected[-1].keypoints)
+    np.testing.assert_array_equal(np.stack([m["wrist_pos"] for m in got.msgs[-50:]]),
+                                  np.stack([f.wrist_pos for f in expected[-50:]]))
+    assert got.msgs[0]["source"].startswith("replay:")
+    assert f"{len(got.msgs)} frames published" in caplog.text
+
+
+def test_replay_command_refuses_a_path_outside_the_recordings_root(tmp_path, caplog):
+    outside = tmp_path / "elsewhere.dgrec"
+    outside.write_bytes(b"x")
+    with caplog.at_level(logging.ERROR):
+        assert replay_cmd.main(_replay_args(str(outside))) == 2
+        assert replay_cmd.main(_replay_args("../secret.dgrec")) == 2
+    assert "outside the recordings folder" in caplog.text and "'..'" in caplog.text
+    # --root moves the allowed folder: the same file is now accepted as far as the path goes (it is no recording).
+    with pytest.raises(Exception, match="magic|too short"):
+        make_source(InputNodeConfig(source="replay", recording=outside.name, root=str(tmp_path)))
+    assert DEFAULT_RECORDINGS_ROOT.name == "recordings"
+
+
+def test_live_and_unknown_sources_are_refused_with_a_hint():
+    with pytest.raises(ValueError, match="example_client"):
+        make_source(InputNodeConfig(source="live"))
+    with pytest.raises(ValueError, match="unknown input source"):
+        make_source(InputNodeConfig(source="camera"))
+    with pytest.raises(ValueError, match="unknown glove script"):
+        make_source(InputNodeConfig(script="juggle"))
+
+
+def test_example_client_really_publishes_in_the_input_slot(topology):
+    with Bus(topology.bus_for("retargeter"), node="retargeter") as sub_bus:
+        got = _Collector(sub_bus)
+        assert example_client.main(["--seconds", "1.0", "--rate-hz", "40", "--base-port", str(topology.base_port)]) == 0
+        time.sleep(0.05)
+    assert len(got.msgs) >= 10 and {m["source"] for m in got.msgs} == {"example-client"}
