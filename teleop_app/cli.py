@@ -8,7 +8,7 @@ import sys
 
 # name -> (module, help). The module provides `add_arguments(parser)` and `main(args) -> int`.
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
-    "run": ("teleop_app.commands.run", "start the application (robot node and drivers)"),
+    "run": ("teleop_app.commands.run", "start the application: robot, input, retargeter (and recorder) nodes"),
     "sim": ("teleop_app.commands.sim", "run the robot node with a scripted target driver"),
     "node": ("teleop_app.commands.node", "start one node alone"),
     "bench": ("teleop_app.commands.bench", "benchmarks that print their figures (--json for machines)"),

@@ -3,20 +3,21 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
 from controller.world import HAND_Q_LOWER, HAND_Q_UPPER
 
-from .config import DexGenConfig
+from .config import DexGenConfig, config_by_name
 
 
 @dataclass
 class ToyMixture:
     """Δx = scale · (u_j + shift · s₀ · v) + noise, j uniform over `num_modes` fixed ±1 patterns u_j.
 
-    The state s is standard normal (only s₀ matters, the rest is distractor noise), so the mode centres slide
-    along a fixed ±1 direction v with the state. Rows with mode 1 ("precision_rotation") only use centre 0. q̃ is a fixed linear
+    The state s is standard normal in its first `state_dims` dimensions and zero elsewhere; only s₀ moves the mode
+    centres (along a fixed ±1 direction v), s₁…s₁₅ are distractors that only enter q̃. Rows with mode 1 ("precision_rotation") only use centre 0. q̃ is a fixed linear
     map of (s, Δx) squashed into the joint limits, so the inverse dynamics has something exact to learn.
     """
 
@@ -26,6 +27,7 @@ class ToyMixture:
     shift: float = 0.5
     noise: float = 0.05
     special_mode_fraction: float = 0.2
+    state_dims: int = 16
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -49,10 +51,35 @@ class ToyMixture:
 
     def sample(self, n: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
         cfg = self.config
-        state = rng.standard_normal((n, cfg.state_dim)).astype(np.float32)
+        state = np.zeros((n, cfg.state_dim), dtype=np.float32)
+        state[:, :self.state_dims] = rng.standard_normal((n, self.state_dims))
         mode = (rng.random(n) < self.special_mode_fraction).astype(np.int64)
         which = np.where(mode == 1, 0, rng.integers(0, self.num_modes, size=n))
         centres = self.centres(state)[np.arange(n), which]
         offsets = centres + self.scale_m * self.noise * rng.standard_normal(centres.shape)
         return {"state": state, "mode": mode, "keypoint_offsets": offsets.astype(np.float32),
                 "hand_q_target": self.hand_q(state, offsets).astype(np.float32), "which": which}
+
+
+def train_toy_policy(steps: int = 800, batch_size: int = 256, lr: float = 3e-3, num_samples: int = 8192,
+                     seed: int = 0, precision: str = "fp32"):
+    """Train the `toy` config on ToyMixture for a few hundred steps (seconds on one core); returns (policy, toy, result).
+
+    Results are cached per argument set, so tests in one process train once.
+    """
+    return _train_toy_cached(steps, batch_size, lr, num_samples, seed, precision)
+
+
+@lru_cache(maxsize=4)
+def _train_toy_cached(steps: int, batch_size: int, lr: float, num_samples: int, seed: int, precision: str):
+    from .data import InMemoryDataset
+    from .train import TrainConfig, train
+
+    cfg = config_by_name("toy")
+    toy = ToyMixture(cfg, seed=seed)
+    data = toy.sample(num_samples, np.random.default_rng(seed))
+    data.pop("which")
+    result = train(cfg, InMemoryDataset(data, batch_size=batch_size, seed=seed),
+                   train_config=TrainConfig(steps=steps, lr=lr, warmup_steps=50, ema_decay=0.99, progress=False,
+                                            seed=seed))
+    return result.policy(seed=seed, precision=precision), toy, result

@@ -172,9 +172,10 @@ class Subscription:
 class LatestValue:
     """Keeps the newest valid message of a topic; rejects messages older than it by seq or going back in t_s."""
 
-    def __init__(self, bus: Bus, topic: str, restart_after_s: float = 1.0) -> None:
+    def __init__(self, bus: Bus, topic: str, restart_after_s: float = 1.0, gate: Gate | None = None) -> None:
         # After restart_after_s of silence a lower seq is taken as a restarted publisher, not a stale message.
         self.restart_after_s = restart_after_s
+        self._extra_gate = gate  # a node's own plausibility check, run after the freshness check
         self._lock = threading.Lock()
         self._msg: dict[str, Any] | None = None
         self._arrival = 0.0
@@ -184,12 +185,12 @@ class LatestValue:
         with self._lock:
             prev, arrival = self._msg, self._arrival
         if prev is None or time.monotonic() - arrival > self.restart_after_s:
-            return None
+            return None if self._extra_gate is None else self._extra_gate(topic, msg)
         if "seq" in msg and "seq" in prev and msg["seq"] <= prev["seq"]:
             return "stale.seq"
         if msg["t_s"] < prev["t_s"]:
             return "stale.time"
-        return None
+        return None if self._extra_gate is None else self._extra_gate(topic, msg)
 
     def _store(self, topic: str, msg: dict[str, Any]) -> None:
         with self._lock:
@@ -287,9 +288,9 @@ class Bus:
         self._subs.append(s)
         return s
 
-    def latest(self, topic: str, restart_after_s: float = 1.0) -> LatestValue:
-        """A LatestValue reader on topic."""
-        lv = LatestValue(self, topic, restart_after_s)
+    def latest(self, topic: str, restart_after_s: float = 1.0, gate: Gate | None = None) -> LatestValue:
+        """A LatestValue reader on topic; `gate(topic, msg)` may reject a message by returning a reason (counted)."""
+        lv = LatestValue(self, topic, restart_after_s, gate)
         self._subs.append(lv)
         return lv
 

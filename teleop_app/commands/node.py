@@ -8,7 +8,7 @@ from teleop_app.topology import NODE_TABLE, TopologyConfig, parse_hosts
 
 log = logging.getLogger(__name__)
 
-NODES = ("robot", "input", "recorder", "driver")
+NODES = ("robot", "input", "retargeter", "recorder", "driver")
 
 
 def add_topology_arguments(p: argparse.ArgumentParser) -> None:
@@ -52,6 +52,11 @@ def run_node(name: str, topo: TopologyConfig, overrides: list[str]) -> None:
             from teleop_app.nodes.input import serve as serve_input
 
             serve_input(apply_overrides(InputNodeConfig(), overrides), bus)
+        elif name == "retargeter":
+            from teleop_app.nodes.retargeter import RetargeterNodeConfig
+            from teleop_app.nodes.retargeter import serve as serve_retargeter
+
+            serve_retargeter(apply_overrides(RetargeterNodeConfig(), overrides), bus)
         elif name == "recorder":
             from teleop_app.nodes.recorder import RecorderNodeConfig
             from teleop_app.nodes.recorder import serve as serve_recorder

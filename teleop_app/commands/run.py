@@ -1,16 +1,65 @@
-"""`dexgen run`: start the application's nodes as supervised processes and shut them down on Ctrl-C."""
+"""`dexgen run`: start the application's nodes as supervised processes, print where to look, stop on Ctrl-C."""
 from __future__ import annotations
 
 import argparse
+import logging
 
-from teleop_app.commands import sim
+from teleop_app.commands.node import add_topology_arguments, topology_from_args
+
+log = logging.getLogger(__name__)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    sim.add_arguments(p)
-    p.add_argument("--headless", action="store_true", help="no web console (the console is not built yet)")
+    add_topology_arguments(p)
+    p.add_argument("--input", choices=("synthetic", "replay", "live", "scripted"), default="synthetic",
+                   help="glove input: a synthetic operator, a recording, an external live publisher, "
+                        "or the scripted joint-target driver (no retargeting)")
+    p.add_argument("input_file", nargs="?", default="", help="recording to replay (with --input replay)")
+    p.add_argument("--script", default="demo", help="synthetic operator script (gesture or sample name)")
+    p.add_argument("--speed", type=float, default=1.0, help="replay speed")
+    p.add_argument("--object", default="cube_large", help="object name (see controller.world.OBJECTS)")
+    p.add_argument("--no-arm", action="store_true", help="a mocap wrist instead of the Panda arm")
+    p.add_argument("--record", default="", metavar="FILE", help="also record every bus topic to FILE")
+    p.add_argument("--headless", action="store_true", help="no web console")
+    p.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds (0 = until Ctrl-C)")
+
+
+def build_nodes(args: argparse.Namespace) -> list:
+    from teleop_app.launcher import NodeSpec
+
+    arm = not args.no_arm
+    nodes = [NodeSpec("robot", [f"world.object_name={args.object}", f"world.with_arm={arm}"])]
+    if args.input == "scripted":
+        nodes.append(NodeSpec("driver"))
+    else:
+        if args.input == "synthetic":
+            nodes.append(NodeSpec("input", ["source=synthetic", f"script={args.script}"]))
+        elif args.input == "replay":
+            if not args.input_file:
+                raise SystemExit("dexgen run --input replay needs a recording file (see recordings/)")
+            nodes.append(NodeSpec("input", ["source=replay", f"recording={args.input_file}",
+                                            f"speed={args.speed}", "loop=true"]))
+        # live: the glove program publishes glove/frame itself (teleop_app/glove/example_client.py).
+        nodes.append(NodeSpec("retargeter", [f"with_arm={arm}"]))
+    if args.record:
+        nodes.append(NodeSpec("recorder", [f"out={args.record}"]))
+    return nodes
 
 
 def main(args: argparse.Namespace) -> int:
-    # Until the input chain and the console exist, the app is the robot node driven by the scripted driver.
-    return sim.main(args)
+    from teleop_app.commands.sim import StateMonitor
+    from teleop_app.launcher import Launcher, LaunchConfig
+    from teleop_app.nodes.lifecycle import stop_on_signals
+
+    if not args.headless:
+        log.warning("run: the web console is not built yet; running headless")
+    topo = topology_from_args(args)
+    launcher = Launcher(LaunchConfig(nodes=build_nodes(args), topology=topo,
+                                     log_level=logging.getLevelName(logging.getLogger().level)))
+    stop_on_signals(launcher.stop)
+    monitor = StateMonitor(topo)
+    try:
+        launcher.run(args.duration, on_tick=monitor.report)
+    finally:
+        monitor.close()
+    return 0

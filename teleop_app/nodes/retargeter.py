@@ -1,0 +1,160 @@
+"""Retargeter node: glove frames in, teleop commands out — hand joint targets by vector retargeting, arm by wrist IK."""
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from controller.world import ARM_HOME_Q, PALM_UP_QUAT
+from controller.world.world import DEFAULT_WRIST_POS
+from retarget import Retargeter
+from retarget.wrist_ik import DifferentialIK, WristCalibration, WristCalibrationConfig
+from teleop_app.bus import Bus, keys
+from teleop_app.nodes.lifecycle import stop_on_signals
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class RetargeterNodeConfig:
+    """How glove frames become teleop commands."""
+
+    retarget_config: str = "allegro_right"  # a name under retarget/configs or a JSON path
+    with_arm: bool = True  # True: publish arm joint targets by wrist IK; False: the robot's mocap wrist takes the pose
+    rate_hz: float = 100.0  # command (and wrist IK) rate; the hand is retargeted once per new glove frame
+    stale_after_s: float = 0.2  # no glove frame for this long: stop commanding, so the robot holds
+    # A frame whose wrist or any keypoint moved more than this since the last good frame is a glitch (≈ a hand length).
+    max_jump_m: float = 0.18
+    # After this long without a good frame the next one re-anchors (new wrist calibration) instead of being a jump.
+    reanchor_after_s: float = 0.5
+    robot_wait_s: float = 2.0  # arm: wait this long for robot state to calibrate against (else assume home)
+    position_scale: float = 1.0  # operator wrist translation -> robot hand-base translation
+    heartbeat_hz: float = 2.0
+
+
+class RetargeterNode:
+    """Owns a Retargeter, a WristCalibration and (with an arm) a DifferentialIK; runs a fixed-rate command loop."""
+
+    def __init__(self, cfg: RetargeterNodeConfig, bus: Bus) -> None:
+        self.cfg = cfg
+        self.bus = bus
+        self.retargeter = Retargeter.from_config(cfg.retarget_config)
+        self.calibration = WristCalibration(WristCalibrationConfig(position_scale=cfg.position_scale))
+        self.ik = DifferentialIK.panda_allegro() if cfg.with_arm else None
+        self._last_good: dict[str, Any] | None = None
+        self._last_good_wall = 0.0
+        self._glove = bus.latest(keys.GLOVE_FRAME, gate=self._plausible)
+        self._robot = bus.latest(keys.ROBOT_STATE)
+        self._pub = bus.publisher(keys.TELEOP_COMMAND)
+        self._stop = threading.Event()
+        self._hand = None
+        self._arm_q: np.ndarray | None = None
+        self._wrist: tuple[np.ndarray, np.ndarray] | None = None
+        self._glove_seq = -1
+        self._glove_t_s = 0.0
+        self.published = 0
+        bus.start_heartbeat(cfg.heartbeat_hz, status=self._status)
+
+    def _status(self) -> str:
+        return "ok" if self._glove.get(self.cfg.stale_after_s) is not None else "waiting for glove"
+
+    def stop(self) -> None:
+        self._stop.set()
+
+    def _plausible(self, _topic: str, frame: dict[str, Any]) -> str | None:
+        """Bus gate: reject a frame that jumps more than max_jump_m from the last good one (a tracking glitch)."""
+        prev = self._last_good
+        if prev is None or time.monotonic() - self._last_good_wall > self.cfg.reanchor_after_s:
+            return None
+        if np.linalg.norm(frame["wrist_pos"] - prev["wrist_pos"]) > self.cfg.max_jump_m:
+            return "jump.wrist"
+        if np.max(np.linalg.norm(frame["keypoints"] - prev["keypoints"], axis=1)) > self.cfg.max_jump_m:
+            return "jump.keypoints"
+        return None
+
+    def _robot_hand_base(self) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        """The robot hand base pose to calibrate against (and the arm joints it came from)."""
+        if self.ik is None:
+            return DEFAULT_WRIST_POS, PALM_UP_QUAT, None
+        deadline = time.monotonic() + self.cfg.robot_wait_s
+        state = self._robot.get(0.5)
+        while state is None and time.monotonic() < deadline and not self._stop.is_set():
+            time.sleep(0.02)
+            state = self._robot.get(0.5)
+        if state is None:
+            log.warning("retargeter: no robot state; calibrating against the arm's home pose")
+            arm_q = ARM_HOME_Q.copy()
+        else:
+            arm_q = np.asarray(state["arm_q"], dtype=float)
+        pos, quat = self.ik.fk(arm_q)
+        return pos, quat, arm_q
+
+    def _on_frame(self, frame: dict[str, Any]) -> None:
+        """A new good glove frame: retarget the hand, update the wrist target (calibrating first if needed)."""
+        now = time.monotonic()
+        reanchor = self._last_good is None or now - self._last_good_wall > self.cfg.reanchor_after_s
+        try:
+            self._hand = self.retargeter.retarget(frame["keypoints"])
+        except ValueError as exc:
+            log.warning("retargeter: frame %d not retargeted: %s", frame["seq"], exc)
+            return
+        if reanchor:
+            pos, quat, arm_q = self._robot_hand_base()
+            self.calibration.calibrate(frame["wrist_pos"], frame["wrist_quat"], pos, quat)
+            if arm_q is not None:
+                self._arm_q = arm_q
+            if self._last_good is not None:
+                log.info("retargeter: glove back after %.1f s; wrist re-anchored", now - self._last_good_wall)
+        self._wrist = self.calibration.target(frame["wrist_pos"], frame["wrist_quat"])
+        self._last_good, self._last_good_wall = frame, now
+        self._glove_seq, self._glove_t_s = int(frame["seq"]), float(frame["t_s"])
+
+    def tick(self, dt_s: float) -> dict[str, Any] | None:
+        """One command period: take the newest fresh frame, step the wrist IK, publish; None when the glove is stale."""
+        frame = self._glove.get(self.cfg.stale_after_s)
+        if frame is None:
+            return None
+        if int(frame["seq"]) != self._glove_seq or float(frame["t_s"]) != self._glove_t_s:
+            self._on_frame(frame)
+        if self._hand is None or self._wrist is None:
+            return None
+        fields: dict[str, Any] = dict(
+            glove_seq=max(self._glove_seq, 0), glove_t_s=self._glove_t_s,
+            hand_q_target=self._hand.q, keypoints=self._hand.robot_keypoints,
+            wrist_pos=self._wrist[0], wrist_quat=self._wrist[1],
+        )
+        if self.ik is not None and self._arm_q is not None:
+            result = self.ik.solve(self._wrist[0], self._wrist[1], self._arm_q, dt_s)
+            self._arm_q = result.q
+            fields["arm_q_target"] = result.q
+        msg = self._pub.publish(**fields)
+        self.published += 1
+        return msg
+
+    def run(self) -> None:
+        period = 1.0 / self.cfg.rate_hz
+        log.info("retargeter: running at %.0f Hz (%s, config %s)", self.cfg.rate_hz,
+                 "arm IK" if self.ik is not None else "mocap wrist", self.cfg.retarget_config)
+        was_fresh = False
+        next_t = time.monotonic()
+        while not self._stop.is_set():
+            fresh = self.tick(period) is not None
+            if fresh != was_fresh:
+                log.info("retargeter: %s", "commanding" if fresh else "glove stale or absent: not commanding")
+                was_fresh = fresh
+            next_t += period
+            delay = next_t - time.monotonic()
+            if delay > 0:
+                self._stop.wait(delay)
+            else:
+                next_t = time.monotonic()  # behind: don't try to catch up with a burst
+
+
+def serve(cfg: RetargeterNodeConfig, bus: Bus) -> None:
+    node = RetargeterNode(cfg, bus)
+    stop_on_signals(node.stop)
+    node.run()
