@@ -40,8 +40,10 @@ class DexGenConfig:
     num_train_timesteps: int = 100
     beta_schedule: str = "cosine"
     ddim_steps: int = 10
-    # x̂₀ is clipped to ±clip_sample standard deviations of the data (normalized units) at every DDIM step.
+    # x̂₀ is clipped at every DDIM step to the per-dimension range seen in training, widened by clip_margin data
+    # standard deviations, and never beyond ±clip_sample: the prior never proposes motion outside its data.
     clip_sample: float = 5.0
+    clip_margin: float = 0.25
 
     @property
     def state_dim(self) -> int:

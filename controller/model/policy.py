@@ -42,6 +42,8 @@ class DexGenPolicy:
         self._plans: dict[int, DDIMPlan] = {}
         self.generator = torch.Generator()
         self.reseed(seed)
+        self._clip_lo, self._clip_hi = normalizer.normalized_bounds("keypoint_offsets", self.config.clip_margin,
+                                                                    self.config.clip_sample)
         self._q_lower = torch.as_tensor(HAND_Q_LOWER, dtype=torch.float32)
         self._q_upper = torch.as_tensor(HAND_Q_UPPER, dtype=torch.float32)
 
@@ -112,7 +114,7 @@ class DexGenPolicy:
             film_cond = self.net.unet.film_from_condition(cond)
             x0_n = guided_ddim(self.net.unet, plan, film_cond, x,
                                offset_mean=norm.mean["keypoint_offsets"], offset_std=norm.std["keypoint_offsets"],
-                               clip_sample=cfg.clip_sample, input_offsets=target, guidance_strength=alpha,
+                               clip_lo=self._clip_lo, clip_hi=self._clip_hi, input_offsets=target, guidance_strength=alpha,
                                dtype=self._dtype)
             q_n = self.net.inverse_dynamics.mean(state_n.to(self._dtype), x0_n.to(self._dtype)).float()
             q = torch.maximum(torch.minimum(norm.unnormalize("hand_q_target", q_n), self._q_upper), self._q_lower)

@@ -60,12 +60,13 @@ def guidance_fraction(guidance_strength: float, guidance_var: float) -> float:
 
 
 def guided_ddim(unet: FiLMUNet, plan: DDIMPlan, film_cond: list[torch.Tensor], x: torch.Tensor, *,
-                offset_mean: torch.Tensor, offset_std: torch.Tensor, clip_sample: float,
+                offset_mean: torch.Tensor, offset_std: torch.Tensor, clip_lo: torch.Tensor, clip_hi: torch.Tensor,
                 input_offsets: torch.Tensor | None = None, guidance_strength: float = 0.0,
                 dtype: torch.dtype = torch.float32) -> torch.Tensor:
     """Run the DDIM steps of `plan` from noise x (B, D) (normalized); returns normalized x̂₀ (B, D), float32.
 
     film_cond: per block the condition part of FiLM, (B, 2H), already in `dtype`. input_offsets: (B, D) metres.
+    clip_lo/clip_hi: (D,) bounds for x̂₀ in normalized units.
     At each step x̂₀ is clipped, then (if guided) moved in metres by −α Σ_t ∇Dist, re-normalized and clipped again
     so the next iterate stays where the denoiser was trained; ε̂ is kept, giving x_{t−1} = √ᾱ' x̂₀ + √(1−ᾱ') ε̂.
     """
@@ -73,11 +74,11 @@ def guided_ddim(unet: FiLMUNet, plan: DDIMPlan, film_cond: list[torch.Tensor], x
     for k in range(len(plan.timesteps)):
         films = [c + s for c, s in zip(film_cond, plan.film_time[k])]
         eps = unet.forward_with_film(x.to(dtype), films).float()
-        x0 = ((x - plan.sqrt_1mab[k] * eps) / plan.sqrt_ab[k]).clamp_(-clip_sample, clip_sample)
+        x0 = torch.clamp((x - plan.sqrt_1mab[k] * eps) / plan.sqrt_ab[k], clip_lo, clip_hi)
         if guided:
             x0_m = x0 * offset_std + offset_mean
             step = 0.5 * guidance_fraction(guidance_strength, plan.guidance_var[k])  # α Σ_t, capped
             x0_m = x0_m - step * keypoint_distance_grad(x0_m, input_offsets)
-            x0 = ((x0_m - offset_mean) / offset_std).clamp_(-clip_sample, clip_sample)
+            x0 = torch.clamp((x0_m - offset_mean) / offset_std, clip_lo, clip_hi)
         x = plan.sqrt_ab_prev[k] * x0 + plan.sqrt_1mab_prev[k] * eps
     return x

@@ -4,7 +4,7 @@ from __future__ import annotations
 import argparse
 import json
 
-BENCHES = ("sim", "bus")
+BENCHES = ("sim", "bus", "retarget", "wrist_ik")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -14,6 +14,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-arm", action="store_true", help="sim: mocap wrist instead of the Panda")
     p.add_argument("--n-rtt", type=int, default=2000, help="bus: round trips to time")
     p.add_argument("--burst", type=int, default=10000, help="bus: messages in the BLOCK burst")
+    p.add_argument("--no-baseline", action="store_true", help="retarget: skip the SLSQP baseline")
+    p.add_argument("--n-ik", type=int, default=10000, help="wrist_ik: IK calls on a moving target")
 
 
 def run(what: str, args: argparse.Namespace) -> dict:
@@ -25,7 +27,30 @@ def run(what: str, args: argparse.Namespace) -> dict:
         from teleop_app.bus_bench import run_bench
 
         return run_bench(n_rtt=args.n_rtt, burst=args.burst)
+    if what == "retarget":
+        from retarget.bench import fk_timings, run_bench
+
+        result = run_bench(sample_glove_streams(), baseline=not args.no_baseline)
+        result["fk_timings"] = fk_timings()
+        return result
+    if what == "wrist_ik":
+        from retarget.wrist_ik import run_bench
+
+        return run_bench(n=args.n_ik)
     raise ValueError(what)
+
+
+def sample_glove_streams() -> list:
+    """Keypoint streams (N, 21, 3) of every sample recording in recordings/."""
+    import numpy as np
+
+    from teleop_app.glove.replay import load_glove_recording
+    from teleop_app.recording import DEFAULT_RECORDINGS_ROOT
+
+    paths = sorted(DEFAULT_RECORDINGS_ROOT.glob("*.dgrec"))
+    if not paths:
+        raise SystemExit(f"no sample recordings in {DEFAULT_RECORDINGS_ROOT}")
+    return [np.stack([f.keypoints for f in load_glove_recording(p.name)[0]]) for p in paths]
 
 
 def main(args: argparse.Namespace) -> int:

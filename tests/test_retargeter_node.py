@@ -1,0 +1,78 @@
+"""Retargeter node on a real Zenoh session: good frames become commands; NaN, time going back and jumps are rejected
+and counted while the last good command holds; a silent glove stops the commands (so the robot holds)."""
+import time
+
+import numpy as np
+import pytest
+
+from controller.world import HAND_Q_LOWER, HAND_Q_UPPER
+from teleop_app.bus import Bus, encode, find_free_base_port, keys
+from teleop_app.glove.scripts import named_script
+from teleop_app.glove.synthetic import SyntheticSource
+from teleop_app.nodes.retargeter import RetargeterNode, RetargeterNodeConfig
+from teleop_app.topology import NODE_TABLE, TopologyConfig
+
+
+@pytest.fixture
+def rig():
+    topo = TopologyConfig(base_port=find_free_base_port(len(NODE_TABLE)))
+    node_bus = Bus(topo.bus_for("retargeter"), node="retargeter")
+    glove_bus = Bus(topo.bus_for("input"), node="input")
+    node = RetargeterNode(RetargeterNodeConfig(with_arm=False), node_bus)
+    pub = glove_bus.publisher(keys.GLOVE_FRAME)
+    assert pub.wait_matched(5.0)
+    source = SyntheticSource(named_script("power_grasp"))
+    yield node, pub, source
+    node_bus.close()
+    glove_bus.close()
+
+
+def send_until_seen(node, pub, msg, timeout_s=3.0):
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        pub.put(msg)
+        time.sleep(0.02)
+        out = node.tick(0.01)
+        if out is not None and out["glove_seq"] == msg["seq"]:
+            return out
+    return None
+
+
+def rejected(node, reason):
+    return node.bus.counters().get(keys.GLOVE_FRAME, {}).get("rejected", {}).get(reason, 0)
+
+
+def test_good_then_bad_frames(rig):
+    node, pub, source = rig
+    now = time.time()
+    good = source.sample(1.0, seq=1, t_s=now).to_message()
+    out = send_until_seen(node, pub, good)
+    assert out is not None, "a good glove frame never became a teleop command"
+    assert np.all(out["hand_q_target"] >= HAND_Q_LOWER) and np.all(out["hand_q_target"] <= HAND_Q_UPPER)
+    assert out["keypoints"].shape == (8, 3)
+    last_q = out["hand_q_target"].copy()
+
+    # NaN keypoints, a frame from the past, and a 50 cm wrist jump: all rejected, all counted.
+    nan = source.sample(1.1, seq=2, t_s=now + 0.1).to_message()
+    nan["keypoints"] = nan["keypoints"].copy()
+    nan["keypoints"][3, 1] = np.nan
+    pub.put_raw(encode(nan))
+    past = source.sample(1.1, seq=3, t_s=now - 5.0).to_message()
+    pub.put(past)
+    jump = source.sample(1.1, seq=4, t_s=now + 0.2).to_message()
+    jump["wrist_pos"] = jump["wrist_pos"] + np.array([0.5, 0.0, 0.0], dtype=np.float32)
+    pub.put(jump)
+    deadline = time.monotonic() + 3.0
+    while time.monotonic() < deadline and not (
+        rejected(node, "schema.non_finite") and rejected(node, "stale.time") and rejected(node, "jump.wrist")
+    ):
+        time.sleep(0.02)
+    counts = node.bus.counters()[keys.GLOVE_FRAME]["rejected"]
+    assert counts.get("stale.time") == 1 and counts.get("jump.wrist") == 1, counts
+    assert sum(v for k, v in counts.items() if k.startswith("schema.")) == 1, counts
+    out = node.tick(0.01)  # the last good command holds
+    assert out is not None and out["glove_seq"] == 1 and np.allclose(out["hand_q_target"], last_q)
+
+    # The glove goes silent: after stale_after_s the node stops commanding.
+    time.sleep(node.cfg.stale_after_s + 0.05)
+    assert node.tick(0.01) is None
