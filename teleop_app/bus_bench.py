@@ -13,10 +13,10 @@ from importlib import metadata
 from typing import Any
 
 import numpy as np
+import zenoh
 
 from teleop_app.bus import Bus, BusConfig, decode, encode, find_free_base_port, keys, make
 
-log = logging.getLogger(__name__)
 
 RTT_P99_TARGET_US = 1000.0
 NODES = ("bench", "echo")
@@ -75,16 +75,16 @@ def _echo_main(cfg: dict[str, Any]) -> None:
     # The subscription already decoded and validated the ping; a node would now act on it and encode its answer.
     bus.subscribe(keys.BENCH_PING, lambda msg: pong.put_raw(encode(msg)))
     bus.subscribe(keys.BENCH_BURST, on_burst)
+    raw_pong = bus.session.declare_publisher(keys.key(keys.BENCH_RAW_PONG, bus.rig), congestion_control=_block())
+    raw_sub = bus.session.declare_subscriber(keys.key(keys.BENCH_RAW_PING, bus.rig), lambda s: raw_pong.put(s.payload))
     ctl_sub = bus.session.declare_subscriber(ctl_key, on_ctl)
     done.wait(120.0)
-    ctl_sub.undeclare()
-    report.undeclare()
+    for h in (ctl_sub, raw_sub, raw_pong, report):
+        h.undeclare()
     bus.close()
 
 
-def _block() -> Any:
-    import zenoh
-
+def _block() -> zenoh.CongestionControl:
     return zenoh.CongestionControl.BLOCK
 
 
@@ -111,6 +111,66 @@ def run_bench(n_rtt: int = 2000, burst: int = 10000, timeout_s: float = 60.0) ->
             echo.join(timeout=5.0)
             if echo.is_alive():
                 echo.terminate()
+
+
+def _raw_rtts(bus: Bus, n: int, payload: bytes, deadline: float) -> list[int]:
+    """Ping/pong of opaque bytes on the same session and peer: what Zenoh and Python callbacks cost without our codec."""
+    evt = threading.Event()
+    sub = bus.session.declare_subscriber(keys.key(keys.BENCH_RAW_PONG, bus.rig), lambda _s: evt.set())
+    pub = bus.session.declare_publisher(keys.key(keys.BENCH_RAW_PING, bus.rig), congestion_control=_block())
+    out: list[int] = []
+    try:
+        while True:  # first pong proves both directions are matched
+            evt.clear()
+            pub.put(payload)
+            if evt.wait(0.05):
+                break
+            if time.monotonic() > deadline:
+                raise RuntimeError("no raw pong from the echo process")
+        for i in range(_WARMUP + n):
+            evt.clear()
+            t0 = time.perf_counter_ns()
+            pub.put(payload)
+            if not evt.wait(1.0):
+                raise RuntimeError("raw pong lost")
+            if i >= _WARMUP:
+                out.append(time.perf_counter_ns() - t0)
+    finally:
+        sub.undeclare()
+        pub.undeclare()
+    return out
+
+
+def _burst(ctl: Any, pub: Any, msgs: list[bytes], reports: list[dict[str, Any]], evt: threading.Event) -> tuple[int, float, float]:
+    """Arm the echo's counter, send every message, wait until the count completes or stops growing.
+
+    Returns (received, seconds to send, seconds until the echo had them all or stopped receiving).
+    """
+    evt.clear()
+    ctl.put(encode({"cmd": "arm", "n": len(msgs)}))
+    if not evt.wait(5.0):
+        raise RuntimeError("echo never armed the burst")
+    if not pub.wait_matched(5.0):
+        raise RuntimeError("echo never subscribed to the burst")
+    evt.clear()
+    reports.clear()
+    t0 = time.perf_counter()
+    for payload in msgs:
+        pub.put_raw(payload)
+    t_send = time.perf_counter() - t0
+    last = -1
+    while True:
+        if evt.wait(0.5) and reports and reports[-1]["kind"] == "complete":
+            return len(msgs), t_send, time.perf_counter() - t0
+        evt.clear()
+        ctl.put(encode({"cmd": "report"}))
+        evt.wait(1.0)
+        count = int(reports[-1]["count"]) if reports else 0
+        if reports and reports[-1]["kind"] == "complete":
+            return len(msgs), t_send, time.perf_counter() - t0
+        if count == last:  # stopped growing: the rest were dropped
+            return count, t_send, float(reports[-1]["span_s"])
+        last = count
 
 
 def _measure(bus: Bus, n_rtt: int, burst: int, timeout_s: float) -> dict[str, Any]:
@@ -161,28 +221,14 @@ def _measure(bus: Bus, n_rtt: int, burst: int, timeout_s: float) -> dict[str, An
         if i >= _WARMUP:
             rtts.append(time.perf_counter_ns() - t0)
 
-    # Burst: arm the counter, wait for the ack, then send everything as fast as BLOCK lets us.
+    raw = _raw_rtts(bus, n_rtt, encode(robot_state_msg(0)), deadline)
+
     ctl = bus.session.declare_publisher(keys.key(keys.BENCH_CTL, bus.rig), congestion_control=_block())
-    report_evt.clear()
-    ctl.put(encode({"cmd": "arm", "n": burst}))
-    if not report_evt.wait(5.0):
-        raise RuntimeError("echo never armed the burst")
-    pub = bus.publisher(keys.BENCH_BURST, reliable_block=True)
-    if not pub.wait_matched(5.0):
-        raise RuntimeError("echo never subscribed to the burst")
     msgs = [encode(robot_state_msg(i)) for i in range(burst)]  # pre-encoded: the burst measures the bus
-    report_evt.clear()
-    reports.clear()
-    t0 = time.perf_counter()
-    for payload in msgs:
-        pub.put_raw(payload)
-    t_sent = time.perf_counter()
-    got_all = report_evt.wait(max(1.0, deadline - time.monotonic()))
-    t_done = time.perf_counter()
-    if not got_all:
-        ctl.put(encode({"cmd": "report"}))
-        report_evt.wait(2.0)
-    received = int(reports[-1]["count"]) if reports else 0
+    block_pub = bus.publisher(keys.BENCH_BURST, reliable_block=True)
+    drop_pub = bus.publisher(keys.BENCH_BURST, reliable_block=False)
+    received, t_send, t_burst = _burst(ctl, block_pub, msgs, reports, report_evt)
+    drop_received, _, _ = _burst(ctl, drop_pub, msgs, reports, report_evt)
     ctl.undeclare()
     report_sub.undeclare()
 
@@ -198,13 +244,16 @@ def _measure(bus: Bus, n_rtt: int, burst: int, timeout_s: float) -> dict[str, An
         "rtt_p90_us": round(_percentile_us(rtts, 90), 1),
         "rtt_p99_us": round(p99, 1),
         "rtt_max_us": round(max(rtts) / 1000.0, 1),
+        "raw_rtt_p50_us": round(_percentile_us(raw, 50), 1),
+        "raw_rtt_p99_us": round(_percentile_us(raw, 99), 1),
         "burst": burst,
         "burst_congestion_control": "BLOCK",
         "received": received,
         "lost": lost,
-        "burst_send_s": round(t_sent - t0, 4),
-        "burst_s": round(t_done - t0, 4),
-        "burst_msgs_per_s": round(received / (t_done - t0), 1) if received else 0.0,
+        "burst_send_s": round(t_send, 4),
+        "burst_s": round(t_burst, 4),
+        "burst_msgs_per_s": round(received / t_burst, 1) if received else 0.0,
+        "drop_burst_lost": burst - drop_received,
         "targets": {"rtt_p99_us_max": RTT_P99_TARGET_US, "lost_max": 0},
         "ok": bool(p99 <= RTT_P99_TARGET_US and lost == 0),
     }

@@ -228,8 +228,7 @@ def test_malformed_wire_messages_counted_and_subscriber_survives() -> None:
         bus.close()
 
 
-@pytest.mark.parametrize("n", [1])
-def test_publisher_refuses_invalid_and_schema_less_topics(n: int) -> None:
+def test_publisher_refuses_invalid_and_schema_less_topics() -> None:
     bus = Bus(BusConfig(rig=_rig()), node="solo")
     try:
         pub = bus.publisher(keys.APP_CONFIG)
@@ -246,3 +245,35 @@ def test_publisher_refuses_invalid_and_schema_less_topics(n: int) -> None:
         assert not pub.matched
     finally:
         bus.close()
+
+
+def test_gossip_off_means_no_transitive_links() -> None:
+    """b and c dial only a: with gossip off they never meet, and peers do not route, so c never hears b."""
+    base, rig = find_free_base_port(3), _rig()
+    a = Bus(BusConfig(rig=rig, listen=[f"tcp/127.0.0.1:{base}"]), node="a")
+    b = Bus(BusConfig(rig=rig, listen=[f"tcp/127.0.0.1:{base + 1}"], connect=[f"tcp/127.0.0.1:{base}"]), node="b")
+    c = Bus(BusConfig(rig=rig, listen=[f"tcp/127.0.0.1:{base + 2}"], connect=[f"tcp/127.0.0.1:{base}"]), node="c")
+    got = {"a": 0, "c": 0}
+    try:
+        a.subscribe(keys.ROBOT_STATE, lambda m: got.__setitem__("a", got["a"] + 1))
+        c.subscribe(keys.ROBOT_STATE, lambda m: got.__setitem__("c", got["c"] + 1))
+        pub = b.publisher(keys.ROBOT_STATE)
+        assert pub.wait_matched(5.0)
+        time.sleep(0.3)
+        for i in range(10):
+            pub.put(example("robot_state", seq=i))
+        assert _wait(lambda: got["a"] == 10, 5.0)
+        time.sleep(0.1)
+        assert got["c"] == 0
+        assert len(list(c.session.info.peers_zid())) == 1
+    finally:
+        for x in (a, b, c):
+            x.close()
+
+
+def test_bench_smoke() -> None:
+    from teleop_app.bus_bench import run_bench
+
+    r = run_bench(n_rtt=200, burst=2000)
+    assert r["lost"] == 0 and r["received"] == 2000
+    assert 0 < r["rtt_p50_us"] <= r["rtt_p99_us"] and r["burst_msgs_per_s"] > 0

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 
 @dataclass
@@ -17,6 +17,7 @@ class GraspGenConfig:
     max_aperture_m: float = 0.13  # thumb-to-finger contact distance the hand can span
     finger_spread_m: float = 0.09  # finger contacts lie within this of the first finger contact
     pose_tries: int = 24  # random orientations tried per contact set before giving up on it
+    ik_tries: int = 4  # of those, the best-reaching few get IK + the collision check
     reach_tol_m: float = 0.012  # a pose is worth IK only if every tip target is this close to the reach cloud
     reach_cloud_size: int = 6000  # random joint samples per finger for the reach cloud (nearest-q IK seeds)
     # --- GraspAnalysis (net force optimization) -----------------------------------------------------
@@ -39,6 +40,12 @@ class GraspGenConfig:
     metric_w_rot: float = 1.0  # per rad of object rotation angle
     max_attempts_factor: int = 200  # give up after this many attempts per requested grasp (each stage)
 
+    def __post_init__(self) -> None:
+        if not self.n_contacts_choices or not set(self.n_contacts_choices) <= {2, 3, 4}:
+            raise ValueError(f"n_contacts_choices must be drawn from 2, 3, 4 (thumb + 1-3 fingers), got {self.n_contacts_choices}")
+        if not 0.0 < self.heuristic_fraction <= 1.0:
+            raise ValueError(f"heuristic_fraction must be in (0, 1], got {self.heuristic_fraction}")
+
 
 @dataclass
 class HoldCheckConfig:
@@ -47,7 +54,15 @@ class HoldCheckConfig:
     duration_s: float = 1.0
     wrist_orientation: str = "random"  # random | palm_up
     wrist_pos: tuple[float, float, float] = (0.45, 0.0, 0.6)  # high above the table so a drop is a drop
-    tip_squeeze_m: float = 0.015  # assigned tips are aimed this far inside the object along -n
+    tip_squeeze_m: float = 0.02  # assigned tips are aimed this far inside the object along -n
     joint_squeeze_rad: float = 0.0  # fingers with no contact: flexion targets + this (0 = hold still)
     max_drift_m: float = 0.03  # held: object within this of its start in the hand frame ...
     min_tips_touching: int = 2  # ... and touching at least this many fingertips at the end
+
+
+@dataclass
+class GraspPipelineConfig:
+    """What `dexgen grasps` runs: generation, then optionally the hold check (override as gen.x=… / hold.x=…)."""
+
+    gen: GraspGenConfig = field(default_factory=GraspGenConfig)
+    hold: HoldCheckConfig = field(default_factory=HoldCheckConfig)

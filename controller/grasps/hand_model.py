@@ -78,13 +78,16 @@ class GraspKinematics:
             tips[i] = self.data.site_xpos[self._tip_sites]
         self.reach_q = [q[:, finger_joints(f)].copy() for f in range(N_FINGERS)]
         self.reach_tips = [tips[:, f].copy() for f in range(N_FINGERS)]
+        self._reach_sq = [(t**2).sum(axis=1) for t in self.reach_tips]
 
     def nearest_reach(self, finger: int, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """For (k, 3) targets: distance to the finger's nearest reach-cloud tip, that tip, and its 4 joint values."""
         pts = np.atleast_2d(points)
-        d2 = ((self.reach_tips[finger][None, :, :] - pts[:, None, :]) ** 2).sum(axis=2)
+        # |a - b|^2 = |a|^2 - 2 a.b + |b|^2 as one matrix product: this search is the hot loop of RandomPose.
+        d2 = self._reach_sq[finger][None, :] - 2.0 * pts @ self.reach_tips[finger].T
         idx = d2.argmin(axis=1)
-        return np.sqrt(d2[np.arange(len(pts)), idx]), self.reach_tips[finger][idx], self.reach_q[finger][idx]
+        best = np.maximum(d2[np.arange(len(pts)), idx] + (pts**2).sum(axis=1), 0.0)
+        return np.sqrt(best), self.reach_tips[finger][idx], self.reach_q[finger][idx]
 
     # ---- IK --------------------------------------------------------------------------------------------
     def solve_ik(
@@ -105,11 +108,15 @@ class GraspKinematics:
         q = np.clip(np.asarray(q0, dtype=float).copy(), HAND_Q_LOWER, HAND_Q_UPPER)
         fingers = np.flatnonzero(mask)
         err = np.zeros((N_FINGERS, 3))
-        for _ in range(iters + 1):
+        history: list[float] = []
+        for it in range(iters + 1):
             self.set_state(q)
             err[fingers] = targets[fingers] - d.site_xpos[self._tip_sites[fingers]]
-            active = [f for f in fingers if np.linalg.norm(err[f]) > tol_m]
-            if not active or _ == iters:
+            norms = np.linalg.norm(err, axis=1)
+            active = [f for f in fingers if norms[f] > tol_m]
+            history.append(float(norms.max()))
+            # Stop when done, out of iterations, or stalled (a target beyond reach or pinned by a joint limit).
+            if not active or it == iters or (it >= 8 and history[-1] > 0.95 * history[-8]):
                 break
             mujoco.mj_comPos(m, d)  # mj_jac needs the com-based quantities
             for f in active:

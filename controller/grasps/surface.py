@@ -11,6 +11,7 @@ from controller.world.objects import GeomSpec, ObjectSpec
 # MuJoCo's zaxis="1 0 0" (capsules/cylinders along the body x axis): the geom's local z becomes body x.
 _ALONG_X = np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]])
 _INSIDE_EPS_M = 1e-6
+_OUTWARD_STEP_M = 1e-5
 
 
 @dataclass(frozen=True)
@@ -143,7 +144,9 @@ class ObjectSurface:
                     continue
                 p, nn = prim.sample_local(int(k), rng)
                 p_obj, n_obj = p @ prim.rot.T + prim.pos, nn @ prim.rot.T
-                keep = self.sdf(p_obj) > -_INSIDE_EPS_M  # on the union's boundary, not buried in a neighbour
+                # On the union's boundary, not buried in a neighbour nor on a face two geoms share (where a step
+                # along the normal enters the neighbour).
+                keep = (self.sdf(p_obj) > -_INSIDE_EPS_M) & (self.sdf(p_obj + _OUTWARD_STEP_M * n_obj) > 0.0)
                 pts_out.append(p_obj[keep])
                 nrm_out.append(n_obj[keep])
                 have += int(keep.sum())

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 from controller.world import NUM_KEYPOINTS, PROPRIO_STEP_DIM
 

@@ -16,6 +16,7 @@ from controller.world import HAND_Q_LOWER, HAND_Q_UPPER
 from .config import DexGenConfig
 from .network import DexGenNetwork
 from .normalizer import Normalizer
+from .fast_unet import FastUNet
 from .sampling import DDIMPlan, build_ddim_plan, guided_ddim
 
 log = logging.getLogger(__name__)
@@ -38,8 +39,9 @@ class DexGenPolicy:
         self.normalizer = normalizer
         self.precision = precision
         self.net = _prepare(network, precision)
+        self.fast_unet = FastUNet(network.unet, precision)
         self._dtype = torch.bfloat16 if precision == "bf16" else torch.float32
-        self._plans: dict[int, DDIMPlan] = {}
+        self._plans: dict[int, tuple[DDIMPlan, torch.Tensor]] = {}
         self.generator = torch.Generator()
         self.reseed(seed)
         self._clip_lo, self._clip_hi = normalizer.normalized_bounds("keypoint_offsets", self.config.clip_margin,
@@ -58,10 +60,12 @@ class DexGenPolicy:
         else:
             self.generator.manual_seed(int(seed))
 
-    def plan(self, ddim_steps: int) -> DDIMPlan:
-        """The cached DDIM plan for a step count (built on first use: the timestep FiLM terms per step)."""
+    def plan(self, ddim_steps: int) -> tuple[DDIMPlan, torch.Tensor]:
+        """The cached DDIM plan for a step count and its FiLM time table (K, blocks·2H), built on first use."""
         if ddim_steps not in self._plans:
-            self._plans[ddim_steps] = build_ddim_plan(self.net.unet, self.net.schedule, ddim_steps, self._dtype)
+            with torch.inference_mode():
+                plan = build_ddim_plan(self.net.unet, self.net.schedule, ddim_steps)
+                self._plans[ddim_steps] = (plan, self.fast_unet.time_table(plan.time_emb))
         return self._plans[ddim_steps]
 
     def act(self, state: np.ndarray, mode: str | int = "default", input_offsets: np.ndarray | None = None,
@@ -106,16 +110,18 @@ class DexGenPolicy:
             x = torch.randn((b, cfg.offset_dim), generator=self.generator)
         else:
             x = torch.as_tensor(np.asarray(noise, dtype=np.float32)).reshape(b, cfg.offset_dim).clone()
-        plan = self.plan(steps)
+        if not 1 <= steps <= cfg.num_train_timesteps:
+            raise ValueError(f"ddim_steps must be in 1..{cfg.num_train_timesteps}, got {steps}")
+        plan, time_table = self.plan(steps)
         norm = self.normalizer
         with torch.inference_mode():
             state_n = norm.normalize("state", state_t)
             cond = self.net.encode_condition(state_n.to(self._dtype), mode_t)
-            film_cond = self.net.unet.film_from_condition(cond)
-            x0_n = guided_ddim(self.net.unet, plan, film_cond, x,
+            mods = self.fast_unet.modulation(cond, time_table)
+            fast = self.fast_unet
+            x0_n = guided_ddim(lambda x_k, k: fast(x_k, mods[k]), plan, x,
                                offset_mean=norm.mean["keypoint_offsets"], offset_std=norm.std["keypoint_offsets"],
-                               clip_lo=self._clip_lo, clip_hi=self._clip_hi, input_offsets=target, guidance_strength=alpha,
-                               dtype=self._dtype)
+                               clip_lo=self._clip_lo, clip_hi=self._clip_hi, input_offsets=target, guidance_strength=alpha)
             q_n = self.net.inverse_dynamics.mean(state_n.to(self._dtype), x0_n.to(self._dtype)).float()
             q = torch.maximum(torch.minimum(norm.unnormalize("hand_q_target", q_n), self._q_upper), self._q_lower)
             dx = norm.unnormalize("keypoint_offsets", x0_n)
@@ -141,11 +147,9 @@ def _prepare(network: DexGenNetwork, precision: str) -> DexGenNetwork:
     for p in net.parameters():
         p.requires_grad_(False)
     if precision == "bf16":
-        net.to(torch.bfloat16)
-        # The timestep terms are tabulated once per plan: compute them in fp32, then the plan casts them.
-        net.unet.time_embedding.float()
-        for blk in net.unet.blocks():
-            blk.film_time.float()
+        # The U-Net runs through FastUNet (its own bf16 copy); its timestep MLP runs once per plan, in fp32.
+        for module in (net.state_encoder, net.mode_encoder, net.inverse_dynamics):
+            module.to(torch.bfloat16)
     elif precision == "int8":
         with warnings.catch_warnings():
             # torch.ao dynamic quantization is deprecated in favour of torchao, but is what torch 2.13 ships.
@@ -154,9 +158,4 @@ def _prepare(network: DexGenNetwork, precision: str) -> DexGenNetwork:
 
             net.state_encoder = quantize_dynamic(net.state_encoder, {nn.Linear}, dtype=torch.qint8)
             net.inverse_dynamics = quantize_dynamic(net.inverse_dynamics, {nn.Linear}, dtype=torch.qint8)
-            for blk in net.unet.blocks():
-                for name in ("fc1", "fc2", "skip", "film_cond"):
-                    if isinstance(getattr(blk, name), nn.Linear):
-                        setattr(blk, name, quantize_dynamic(nn.Sequential(getattr(blk, name)), {nn.Linear},
-                                                            dtype=torch.qint8)[0])
     return net

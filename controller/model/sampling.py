@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import torch
@@ -23,7 +24,7 @@ def keypoint_distance_grad(keypoint_offsets: torch.Tensor, input_offsets: torch.
 
 @dataclass
 class DDIMPlan:
-    """Everything about a DDIM step set that does not depend on the state: scalars and FiLM time terms per step."""
+    """Everything about a DDIM step set that does not depend on the state: per-step scalars and time embeddings."""
 
     timesteps: tuple[int, ...]
     sqrt_ab: tuple[float, ...]          # √ᾱ_t
@@ -31,18 +32,14 @@ class DDIMPlan:
     sqrt_ab_prev: tuple[float, ...]     # √ᾱ of the next (less noisy) step; 1 after the last
     sqrt_1mab_prev: tuple[float, ...]
     guidance_var: tuple[float, ...]     # Σ_t = 1 − ᾱ_t, the noise variance at that step
-    film_time: list[list[torch.Tensor]]  # [step][block] -> (1, 2H)
+    time_emb: torch.Tensor              # (K, time_dim) timestep embeddings, fp32
 
 
 @torch.inference_mode()
-def build_ddim_plan(unet: FiLMUNet, schedule: NoiseSchedule, num_steps: int,
-                    dtype: torch.dtype = torch.float32) -> DDIMPlan:
+def build_ddim_plan(unet: FiLMUNet, schedule: NoiseSchedule, num_steps: int) -> DDIMPlan:
     ts = schedule.ddim_timesteps(num_steps)
     ab = schedule.alphas_cumprod
     ab_prev = [float(ab[t]) for t in ts[1:]] + [1.0]
-    t_emb = unet.time_embedding(torch.tensor(ts))
-    per_block = unet.film_from_time(t_emb)  # [block] -> (K, 2H)
-    film_time = [[blk[k:k + 1].to(dtype).contiguous() for blk in per_block] for k in range(num_steps)]
     return DDIMPlan(
         timesteps=tuple(ts),
         sqrt_ab=tuple(float(ab[t]) ** 0.5 for t in ts),
@@ -50,8 +47,20 @@ def build_ddim_plan(unet: FiLMUNet, schedule: NoiseSchedule, num_steps: int,
         sqrt_ab_prev=tuple(a ** 0.5 for a in ab_prev),
         sqrt_1mab_prev=tuple((1.0 - a) ** 0.5 for a in ab_prev),
         guidance_var=tuple(1.0 - float(ab[t]) for t in ts),
-        film_time=film_time,
+        time_emb=unet.time_embedding(torch.tensor(ts)).float(),
     )
+
+
+Denoiser = Callable[[torch.Tensor, int], torch.Tensor]
+
+
+def reference_denoiser(unet: FiLMUNet, cond: torch.Tensor, plan: DDIMPlan) -> Denoiser:
+    """ε̂(x, step k) through the nn.Module path (FiLMUNet.forward); the fast path must match it."""
+    def eps(x: torch.Tensor, k: int) -> torch.Tensor:
+        t = torch.full((x.shape[0],), plan.timesteps[k], dtype=torch.long)
+        return unet(x, t, cond)
+
+    return eps
 
 
 def guidance_fraction(guidance_strength: float, guidance_var: float) -> float:
@@ -59,21 +68,19 @@ def guidance_fraction(guidance_strength: float, guidance_var: float) -> float:
     return min(2.0 * guidance_strength * guidance_var, 1.0)
 
 
-def guided_ddim(unet: FiLMUNet, plan: DDIMPlan, film_cond: list[torch.Tensor], x: torch.Tensor, *,
+def guided_ddim(denoise: Denoiser, plan: DDIMPlan, x: torch.Tensor, *,
                 offset_mean: torch.Tensor, offset_std: torch.Tensor, clip_lo: torch.Tensor, clip_hi: torch.Tensor,
-                input_offsets: torch.Tensor | None = None, guidance_strength: float = 0.0,
-                dtype: torch.dtype = torch.float32) -> torch.Tensor:
+                input_offsets: torch.Tensor | None = None, guidance_strength: float = 0.0) -> torch.Tensor:
     """Run the DDIM steps of `plan` from noise x (B, D) (normalized); returns normalized x̂₀ (B, D), float32.
 
-    film_cond: per block the condition part of FiLM, (B, 2H), already in `dtype`. input_offsets: (B, D) metres.
+    denoise(x, k): ε̂ at the plan's k-th step (the condition is bound in). input_offsets: (B, D) metres.
     clip_lo/clip_hi: (D,) bounds for x̂₀ in normalized units.
     At each step x̂₀ is clipped, then (if guided) moved in metres by −α Σ_t ∇Dist, re-normalized and clipped again
     so the next iterate stays where the denoiser was trained; ε̂ is kept, giving x_{t−1} = √ᾱ' x̂₀ + √(1−ᾱ') ε̂.
     """
     guided = input_offsets is not None and guidance_strength > 0.0
     for k in range(len(plan.timesteps)):
-        films = [c + s for c, s in zip(film_cond, plan.film_time[k])]
-        eps = unet.forward_with_film(x.to(dtype), films).float()
+        eps = denoise(x, k)
         x0 = torch.clamp((x - plan.sqrt_1mab[k] * eps) / plan.sqrt_ab[k], clip_lo, clip_hi)
         if guided:
             x0_m = x0 * offset_std + offset_mean

@@ -1,6 +1,7 @@
 """The bus's one codec: msgpack with numpy arrays as tagged maps {"__nd__": 1, "dtype", "shape", "data"} of little-endian bytes."""
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import msgpack
@@ -17,6 +18,9 @@ MAX_CONTAINER_LEN = 100_000
 ALLOWED_DTYPES: frozenset[str] = frozenset(
     ["|b1", "|i1", "<i2", "<i4", "<i8", "|u1", "<u2", "<u4", "<u8", "<f2", "<f4", "<f8"]
 )
+
+
+_DTYPES: dict[str, np.dtype] = {s: np.dtype(s) for s in ALLOWED_DTYPES}
 
 
 class CodecError(ValueError):
@@ -54,26 +58,19 @@ def _array_hook(d: dict[str, Any]) -> Any:
     if ND_TAG not in d:
         return d
     if len(d) != 4 or d[ND_TAG] != ND_VERSION or "dtype" not in d or "shape" not in d or "data" not in d:
-        raise CodecError("bad_array", f"malformed array map with keys {sorted(d)[:6]}")
+        raise CodecError("bad_array", f"malformed array map with keys {sorted(map(str, d))[:6]}")
     dtype, shape, data = d["dtype"], d["shape"], d["data"]
-    if not isinstance(dtype, str) or dtype not in ALLOWED_DTYPES:
-        raise CodecError("bad_dtype", f"array dtype {dtype!r} not allowed")
-    if (
-        not isinstance(shape, list)
-        or len(shape) > MAX_NDIM
-        or not all(type(s) is int and s >= 0 for s in shape)
-    ):
-        raise CodecError("bad_array", f"array shape {shape!r} invalid")
-    if not isinstance(data, bytes):
+    dt = _DTYPES.get(dtype) if isinstance(dtype, str) else None
+    if dt is None:
+        raise CodecError("bad_dtype", f"array dtype {str(dtype)[:20]!r} not allowed")
+    if type(shape) is not list or len(shape) > MAX_NDIM or not all(type(s) is int and s >= 0 for s in shape):
+        raise CodecError("bad_array", f"array shape {str(shape)[:40]} invalid")
+    if type(data) is not bytes:
         raise CodecError("bad_array", "array data is not bytes")
-    dt = np.dtype(dtype)
-    n = 1
-    for s in shape:
-        n *= s
-    if n * dt.itemsize != len(data):
-        raise CodecError("bad_array", f"array data is {len(data)} bytes, shape {shape} x {dtype} needs {n * dt.itemsize}")
-    # Copy so receivers get ordinary writable arrays, not views of the network buffer.
-    return np.frombuffer(data, dtype=dt).reshape(shape).copy()
+    if math.prod(shape) * dt.itemsize != len(data):
+        raise CodecError("bad_array", f"array data is {len(data)} bytes, shape {shape} x {dtype} does not fit")
+    # bytearray copy: receivers get ordinary writable arrays, not read-only views of the network buffer.
+    return np.frombuffer(bytearray(data), dtype=dt).reshape(shape)
 
 
 def encode(obj: Any) -> bytes:

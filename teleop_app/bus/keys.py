@@ -20,6 +20,8 @@ BENCH_PONG = "bench/pong"
 BENCH_BURST = "bench/burst"
 BENCH_CTL = "bench/ctl"  # bench control, schema-less: the bench's own {"cmd": ...} maps
 BENCH_REPORT = "bench/report"  # the echo side's replies to BENCH_CTL, schema-less
+BENCH_RAW_PING = "bench/raw_ping"  # bytes echoed untouched: the Zenoh floor under our codec
+BENCH_RAW_PONG = "bench/raw_pong"
 
 _SCHEMA_OF_TOPIC: dict[str, str] = {
     GLOVE_FRAME: "glove_frame",

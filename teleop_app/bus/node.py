@@ -42,6 +42,7 @@ class Publisher:
         self.reliable_block = reliable_block
         self._has_seq = self.schema.field("seq") is not None
         self._seq = 0
+        self._closed = False
         self._matched = threading.Event()
         self._pub = bus.session.declare_publisher(
             self.key,
@@ -86,6 +87,9 @@ class Publisher:
         self._pub.put(payload)
 
     def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
         for h in (self._listener, self._pub):
             try:
                 h.undeclare()
@@ -267,6 +271,7 @@ class Bus:
         self._publishers: list[Publisher] = []
         self._subs: list[Subscription | LatestValue] = []
         self._heartbeat: Heartbeat | None = None
+        self._closed = False
 
     def publisher(self, topic: str, reliable_block: bool | None = None) -> Publisher:
         """Publisher for topic; reliable_block=None takes DEFAULT_BLOCK_TOPICS (BLOCK for app/config, trial/event)."""
@@ -309,6 +314,10 @@ class Bus:
         return {t: merge_counts(ds) for t, ds in per_topic.items()}
 
     def close(self) -> None:
+        """Stop the heartbeat, undeclare everything and close the session (if this Bus opened it); idempotent."""
+        if self._closed:
+            return
+        self._closed = True
         if self._heartbeat is not None:
             self._heartbeat.stop()
             self._heartbeat = None

@@ -8,7 +8,7 @@ from teleop_app.topology import NODE_TABLE, TopologyConfig, parse_hosts
 
 log = logging.getLogger(__name__)
 
-NODES = ("robot", "input", "retargeter", "recorder", "driver")
+NODES = ("robot", "input", "retargeter", "recorder", "console", "driver")
 
 
 def add_topology_arguments(p: argparse.ArgumentParser) -> None:
@@ -62,6 +62,11 @@ def run_node(name: str, topo: TopologyConfig, overrides: list[str]) -> None:
             from teleop_app.nodes.recorder import serve as serve_recorder
 
             serve_recorder(apply_overrides(RecorderNodeConfig(), overrides), bus)
+        elif name == "console":
+            from teleop_app.nodes.console import ConsoleNodeConfig
+            from teleop_app.nodes.console import serve as serve_console
+
+            serve_console(apply_overrides(ConsoleNodeConfig(), overrides), bus)
         elif name == "driver":
             from teleop_app.nodes.lifecycle import stop_on_signals
             from teleop_app.nodes.scripted_driver import ScriptedDriver, ScriptedDriverConfig

@@ -21,6 +21,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-arm", action="store_true", help="a mocap wrist instead of the Panda arm")
     p.add_argument("--record", default="", metavar="FILE", help="also record every bus topic to FILE")
     p.add_argument("--headless", action="store_true", help="no web console")
+    p.add_argument("--port", type=int, default=8080, help="web console port (served on 127.0.0.1)")
+    p.add_argument("--on-disconnect", choices=("continue", "hold"), default="continue",
+                   help="when the last browser tab closes: change nothing, or e-stop (hold hand and arm)")
     p.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds (0 = until Ctrl-C)")
 
 
@@ -43,6 +46,10 @@ def build_nodes(args: argparse.Namespace) -> list:
         nodes.append(NodeSpec("retargeter", [f"with_arm={arm}"]))
     if args.record:
         nodes.append(NodeSpec("recorder", [f"out={args.record}"]))
+    if not args.headless:
+        nodes.append(NodeSpec("console", [f"port={args.port}", f"with_arm={arm}", f"object_name={args.object}",
+                                          f"on_disconnect={args.on_disconnect}",
+                                          f"settings.object_name={args.object}"]))
     return nodes
 
 
@@ -52,7 +59,8 @@ def main(args: argparse.Namespace) -> int:
     from teleop_app.nodes.lifecycle import stop_on_signals
 
     if not args.headless:
-        log.warning("run: the web console is not built yet; running headless")
+        # The console node logs the address it actually bound (the next free port if this one is taken).
+        log.info("run: web console at http://127.0.0.1:%d", args.port)
     topo = topology_from_args(args)
     launcher = Launcher(LaunchConfig(nodes=build_nodes(args), topology=topo,
                                      log_level=logging.getLevelName(logging.getLogger().level)))

@@ -1,0 +1,306 @@
+"""Console node: serves the web console (`web.ConsoleApp`) from the bus's newest state, commands and actions, and publishes the operator's settings as app_config."""
+from __future__ import annotations
+
+import dataclasses
+import json
+import logging
+import os
+import threading
+import time
+import uuid
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from controller.world import OBJECTS, SceneConfig, build_scene
+from teleop_app.bus import Bus, keys
+from teleop_app.nodes.lifecycle import stop_on_signals
+from teleop_app.recording import DEFAULT_RECORDINGS_ROOT, RecordingFormatError, read_recording
+from teleop_app.recording.format import SUFFIX
+from web import ConsoleApp, ConsoleAppConfig, ConsoleSettings, NodeStatusRow, PanelConfig, RecordingEntry
+
+log = logging.getLogger(__name__)
+
+ON_DISCONNECT = ("continue", "hold")
+# Nodes listed in the status table even before their first heartbeat, so a missing one shows as "not seen".
+CORE_NODES: tuple[str, ...] = ("robot", "input", "retargeter", "guidance")
+
+
+@dataclass
+class ConsoleNodeConfig:
+    """Where the console is served, how often it draws and republishes, and what a browser disconnect does."""
+
+    host: str = "127.0.0.1"
+    port: int = 8080
+    with_arm: bool = True  # must match the robot node's world (the console builds the same model to draw it)
+    object_name: str = "cube_large"
+    render_hz: float = 40.0  # scene frames per second pushed to the page (robot state arrives at 100 Hz)
+    # app_config goes out on every change and again at this rate, so a node that starts late still gets it.
+    config_republish_hz: float = 1.0
+    # "continue": a closed tab changes nothing (the glove, not the browser, drives the robot);
+    # "hold": when the last tab closes the console publishes estop, and the hand and arm hold.
+    on_disconnect: str = "continue"
+    state_fresh_s: float = 0.5  # robot state / teleop command older than this (by arrival) is not drawn
+    controller_fresh_s: float = 1.0  # no controller/action for this long: the page says "no controller"
+    heartbeat_stale_s: float = 2.5  # a node silent this long is marked stale
+    status_hz: float = 2.0
+    heartbeat_hz: float = 2.0
+    recordings_root: str = ""  # "" = the repository's recordings/
+    # Settings are saved here on every change and restored if the file is younger than restore_within_s, so a
+    # console restarted by the launcher does not flip assist or release an e-stop behind the operator's back.
+    state_file: str = "runs/console_settings.json"
+    restore_within_s: float = 120.0
+    adopt_wait_s: float = 1.0  # at start, first listen this long for an app_config already on the bus
+    duration_s: float = 0.0  # stop after this much wall time (0 = until stopped)
+    settings: ConsoleSettings = field(default_factory=ConsoleSettings)
+
+
+def list_recordings(root: Path) -> list[RecordingEntry]:
+    """Every recording under root, readable or not; damage is described, never raised."""
+    out: list[RecordingEntry] = []
+    if not root.is_dir():
+        return out
+    for path in sorted(root.rglob(f"*{SUFFIX}")):
+        name = str(path.relative_to(root))
+        try:
+            rec = read_recording(path, resync=True)
+        except (RecordingFormatError, OSError, ValueError) as exc:
+            out.append(RecordingEntry(name, ok=False, status=f"unreadable: {str(exc)[:80]}"))
+            continue
+        frames = rec.messages(keys.GLOVE_FRAME)
+        ts = [float(r.message.get("t_s", 0.0)) for r in frames]
+        duration = max(ts) - min(ts) if len(ts) > 1 else 0.0
+        if not frames:
+            out.append(RecordingEntry(name, ok=False, status="no glove frames"))
+        elif rec.issues:
+            # The replay source skips damaged stretches, so the file still plays; the operator is told.
+            out.append(RecordingEntry(name, ok=True, status=f"damaged ({rec.issues[0]}); plays {len(frames)} intact "
+                                                            "frames", duration_s=duration, frames=len(frames)))
+        else:
+            out.append(RecordingEntry(name, ok=True, status="ok", duration_s=duration, frames=len(frames)))
+    return out
+
+
+class _HeartbeatTracker:
+    """Newest heartbeat per node, its arrival time, and the accepted-message rate between the last two."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._nodes: dict[str, dict[str, Any]] = {}
+
+    def on_heartbeat(self, msg: dict[str, Any]) -> None:
+        now_mono, now_wall = time.monotonic(), time.time()
+        counters = msg.get("counters") or {}
+        accepted = sum(int(c.get("accepted", 0)) for c in counters.values() if isinstance(c, dict))
+        rejected = sum(int(c.get("rejected_total", 0)) for c in counters.values() if isinstance(c, dict))
+        with self._lock:
+            prev = self._nodes.get(msg["node"])
+            rate = 0.0
+            if prev is not None and now_mono > prev["arrival"] and accepted >= prev["accepted"]:
+                rate = (accepted - prev["accepted"]) / (now_mono - prev["arrival"])
+            self._nodes[msg["node"]] = dict(msg=msg, arrival=now_mono, accepted=accepted, rejected=rejected,
+                                            in_rate=rate, delay_ms=(now_wall - float(msg["t_s"])) * 1e3)
+
+    def rows(self, stale_s: float, always: tuple[str, ...] = CORE_NODES) -> list[NodeStatusRow]:
+        now = time.monotonic()
+        with self._lock:
+            nodes = dict(self._nodes)
+        rows = []
+        for name in [*always, *sorted(n for n in nodes if n not in always)]:
+            n = nodes.get(name)
+            if n is None:
+                rows.append(NodeStatusRow(name))
+                continue
+            age = now - n["arrival"]
+            rows.append(NodeStatusRow(
+                node=name, status=str(n["msg"]["status"]), rate_hz=float(n["msg"]["rate_hz"]),
+                in_rate_hz=n["in_rate"], age_s=age, delay_ms=n["delay_ms"], stale=age > stale_s,
+                rejected=n["rejected"], pid=int(n["msg"]["pid"])))
+        return rows
+
+
+class ConsoleNode:
+    """Owns the Bus readers, the app_config publisher and one ConsoleApp; `run()` is the render loop."""
+
+    def __init__(self, cfg: ConsoleNodeConfig, bus: Bus) -> None:
+        if cfg.on_disconnect not in ON_DISCONNECT:
+            raise ValueError(f"on_disconnect must be one of {ON_DISCONNECT}, got {cfg.on_disconnect!r}")
+        if cfg.render_hz <= 0 or cfg.config_republish_hz <= 0:
+            raise ValueError("render_hz and config_republish_hz must be > 0")
+        self.cfg = cfg
+        self.bus = bus
+        self.origin = f"console:{os.getpid()}:{uuid.uuid4().hex[:8]}"
+        self._stop = threading.Event()
+        self._pub_lock = threading.Lock()
+        self._state = bus.latest(keys.ROBOT_STATE)
+        self._teleop = bus.latest(keys.TELEOP_COMMAND)
+        self._action = bus.latest(keys.CONTROLLER_ACTION)
+        self._config_pub = bus.publisher(keys.APP_CONFIG)  # BLOCK: a lost e-stop is not an option
+        self._heartbeats = _HeartbeatTracker()
+        self._had_clients = False
+        self.published = 0
+        root = Path(cfg.recordings_root) if cfg.recordings_root else DEFAULT_RECORDINGS_ROOT
+        gestures = _gesture_names()
+        initial = self._initial_settings()
+        panel = PanelConfig(gestures=tuple(gestures), objects=tuple(OBJECTS))
+        app_cfg = ConsoleAppConfig(host=cfg.host, port=cfg.port, panel=panel)
+        self.app = ConsoleApp(
+            app_cfg, self._model_for, self._on_settings, object_name=cfg.object_name,
+            list_recordings=lambda: list_recordings(root), initial_settings=initial,
+            on_clients_changed=self._on_clients,
+        )
+        # Subscribe to app_config only now: what arrives from here on is shown in the page.
+        bus.subscribe(keys.APP_CONFIG, self._on_app_config)
+        bus.subscribe(keys.HEALTH_ALL, self._heartbeats.on_heartbeat)
+        bus.start_heartbeat(cfg.heartbeat_hz, status=self._status)
+        self.publish()
+
+    # ---- settings -------------------------------------------------------------------------------
+    def _initial_settings(self) -> ConsoleSettings:
+        """An app_config already on the bus wins, then a recent saved state, then the configured defaults."""
+        seen = self.bus.latest(keys.APP_CONFIG, restart_after_s=float("inf"))
+        deadline = time.monotonic() + self.cfg.adopt_wait_s
+        while time.monotonic() < deadline and seen.get() is None:
+            time.sleep(0.02)
+        msg = seen.get()
+        if msg is not None:
+            log.info("console: adopting the app_config already on the bus")
+            return ConsoleSettings.from_app_config(msg, base=self.cfg.settings)
+        restored = self._restore()
+        return restored if restored is not None else dataclasses.replace(self.cfg.settings)
+
+    def _restore(self) -> ConsoleSettings | None:
+        path = Path(self.cfg.state_file) if self.cfg.state_file else None
+        if path is None or not path.is_file():
+            return None
+        try:
+            if time.time() - path.stat().st_mtime > self.cfg.restore_within_s:
+                return None
+            data = json.loads(path.read_text())
+            s = ConsoleSettings.from_app_config(data, base=self.cfg.settings)
+        except (OSError, ValueError, TypeError, AttributeError) as exc:
+            log.warning("console: ignoring unreadable saved settings %s: %s", path, exc)
+            return None
+        log.info("console: restored the settings saved %.0f s ago in %s", time.time() - path.stat().st_mtime, path)
+        return s
+
+    def _save(self, s: ConsoleSettings) -> None:
+        if not self.cfg.state_file:
+            return
+        path = Path(self.cfg.state_file)
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            tmp = path.with_suffix(".tmp")
+            tmp.write_text(json.dumps(s.app_config_fields()))
+            tmp.replace(path)  # atomic: a crash mid-write never leaves half a file to restore
+        except OSError as exc:
+            log.warning("console: cannot save settings to %s: %s", path, exc)
+
+    def publish(self) -> dict[str, Any]:
+        """Send the current settings as app_config."""
+        s = self.app.panel.settings
+        with self._pub_lock:
+            msg = self._config_pub.publish(**s.app_config_fields(self.origin))
+            self.published += 1
+        return msg
+
+    def _on_settings(self, s: ConsoleSettings) -> None:
+        log.info("console: settings changed: assist=%s α=%g steps=%d mode=%s source=%s estop=%s", s.assist,
+                 s.guidance_strength, s.ddim_steps, s.mode, s.input_source, s.estop)
+        self._save(s)
+        self.publish()
+
+    def _on_app_config(self, msg: dict[str, Any]) -> None:
+        if (msg.get("extra") or {}).get("origin") == self.origin:
+            return  # our own message coming back
+        s = ConsoleSettings.from_app_config(msg, base=self.app.panel.settings)
+        self.app.apply_settings(s)
+        self._save(self.app.panel.settings)
+
+    def _on_clients(self, n: int) -> None:
+        if n > 0:
+            self._had_clients = True
+            return
+        if not self._had_clients:
+            return
+        if self.cfg.on_disconnect == "hold" and not self.app.panel.settings.estop:
+            log.warning("console: last browser tab closed; on_disconnect=hold: e-stop (hand and arm held)")
+            s = dataclasses.replace(self.app.panel.settings, estop=True)
+            self.app.apply_settings(s)
+            self._save(s)
+            self.publish()
+        else:
+            log.info("console: last browser tab closed; on_disconnect=%s: settings unchanged", self.cfg.on_disconnect)
+
+    def _model_for(self, object_name: str):
+        if object_name and object_name not in OBJECTS:
+            raise KeyError(f"unknown object {object_name!r}")
+        return build_scene(SceneConfig(with_arm=self.cfg.with_arm, object_name=object_name or None))
+
+    def _status(self) -> str:
+        return f"ok, {self.app.clients} tab(s), {self.app.fps:.0f} fps"
+
+    # ---- loop -----------------------------------------------------------------------------------
+    @property
+    def url(self) -> str:
+        return self.app.url
+
+    def stop(self) -> None:
+        self._stop.set()
+
+    def tick(self) -> bool:
+        """Draw one frame from the newest fresh messages."""
+        return self.app.frame(self._state.get(self.cfg.state_fresh_s), self._teleop.get(self.cfg.state_fresh_s),
+                              self._action.get(self.cfg.controller_fresh_s))
+
+    def run(self) -> None:
+        period = 1.0 / self.cfg.render_hz
+        start = time.monotonic()
+        next_frame = start
+        next_status = start
+        next_publish = start + 1.0 / self.cfg.config_republish_hz
+        log.info("console: open %s in a browser (render %.0f Hz, on_disconnect=%s)", self.url, self.cfg.render_hz,
+                 self.cfg.on_disconnect)
+        while not self._stop.is_set():
+            now = time.monotonic()
+            if self.cfg.duration_s and now - start >= self.cfg.duration_s:
+                break
+            try:
+                self.tick()
+                if now >= next_status:
+                    self.app.update_status(self._heartbeats.rows(self.cfg.heartbeat_stale_s))
+                    next_status = now + 1.0 / self.cfg.status_hz
+            except Exception:  # noqa: BLE001 - a drawing bug must not stop the e-stop and config from working
+                log.exception("console: frame failed")
+            if now >= next_publish:
+                self.publish()
+                next_publish = now + 1.0 / self.cfg.config_republish_hz
+            next_frame += period
+            delay = next_frame - time.monotonic()
+            if delay > 0:
+                self._stop.wait(delay)
+            else:
+                next_frame = time.monotonic()  # behind: drop frames rather than burst
+
+    def close(self) -> None:
+        self.app.close()
+
+
+def _gesture_names() -> list[str]:
+    try:
+        from teleop_app.glove.scripts import script_names
+
+        return list(script_names())
+    except Exception as exc:  # noqa: BLE001 - the picker can live without the list
+        log.warning("console: no gesture list (%s)", exc)
+        return ["demo"]
+
+
+def serve(cfg: ConsoleNodeConfig, bus: Bus) -> None:
+    """Run a console node until SIGINT/SIGTERM (or duration_s)."""
+    node = ConsoleNode(cfg, bus)
+    stop_on_signals(node.stop)
+    try:
+        node.run()
+    finally:
+        node.close()

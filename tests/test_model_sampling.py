@@ -1,0 +1,120 @@
+"""Guided sampling on a toy conditional mixture with known modes: coverage, monotone guidance, magnetic behaviour."""
+
+import numpy as np
+import pytest
+import torch
+
+from controller.model.toy import train_toy_policy
+from controller.world import HAND_Q_LOWER, HAND_Q_UPPER
+
+B = 200
+
+
+@pytest.fixture(scope="module")
+def toy_setup():
+    torch.set_num_threads(1)
+    policy, toy, result = train_toy_policy()
+    rng = np.random.default_rng(123)
+    state = toy.sample(1, rng)["state"]
+    state[0, 0] = 0.5
+    states = np.repeat(state, B, 0)
+    centres = toy.centres(state)[0]                      # (M, T, K, 3)
+    noise = rng.standard_normal((B, policy.config.offset_dim)).astype(np.float32)
+    return policy, toy, states, centres, noise
+
+
+def _nearest(dx: np.ndarray, centres: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    d = np.linalg.norm(dx.reshape(len(dx), 1, -1) - centres.reshape(1, len(centres), -1), axis=-1)
+    return d.argmin(1), d.min(1)
+
+
+def _separation(centres: np.ndarray) -> float:
+    flat = centres.reshape(len(centres), -1)
+    return min(np.linalg.norm(a - b) for i, a in enumerate(flat) for b in flat[i + 1:])
+
+
+def test_prior_samples_cover_all_modes(toy_setup):
+    policy, toy, states, centres, noise = toy_setup
+    _, dx = policy.sample(states, "default", noise=noise)
+    which, dist = _nearest(dx, centres)
+    counts = np.bincount(which, minlength=toy.num_modes)
+    assert counts.min() >= 0.15 * B, counts
+    assert np.median(dist) < 0.25 * _separation(centres)
+
+
+def test_prior_follows_the_state(toy_setup):
+    policy, toy, states, centres, noise = toy_setup
+    moved = states.copy()
+    moved[:, 0] = -1.5
+    _, dx = policy.sample(moved, "default", noise=noise)
+    _, dist = _nearest(dx, toy.centres(moved[:1])[0])
+    _, dist_old = _nearest(dx, centres)
+    assert np.median(dist) < 0.5 * np.median(dist_old)
+
+
+def test_mode_conditioning_selects_its_mode(toy_setup):
+    policy, toy, states, centres, noise = toy_setup
+    _, dx = policy.sample(states, "precision_rotation", noise=noise)
+    which, _ = _nearest(dx, centres)
+    assert np.mean(which == 0) > 0.6  # the toy's precision_rotation rows only use centre 0 (default: 1/3)
+
+
+def test_guidance_moves_toward_command_monotonically(toy_setup):
+    policy, toy, states, centres, noise = toy_setup
+    command = np.repeat(centres[1][None], B, 0)
+    mean_dist = []
+    for alpha in (0.0, 0.05, 0.1, 0.2, 0.5, 2.0):
+        _, dx = policy.sample(states, "default", command, guidance_strength=alpha, noise=noise)
+        mean_dist.append(np.linalg.norm((dx - command).reshape(B, -1), axis=1).mean())
+    assert all(b <= a + 1e-4 for a, b in zip(mean_dist, mean_dist[1:])), mean_dist
+    assert mean_dist[-1] < 0.1 * mean_dist[0]
+
+
+def test_far_command_lands_near_closest_mode(toy_setup):
+    """The paper's protective ("magnetic") behaviour in miniature: a command far off the data is not followed."""
+    policy, toy, states, centres, noise = toy_setup
+    flat = centres.reshape(len(centres), -1)
+    outward = flat[0] - flat.mean(0)
+    rng = np.random.default_rng(7)
+    basis, _ = np.linalg.qr((flat - flat.mean(0)).T)  # the plane of the modes: leave it, so mode 0 stays closest
+    sideways = rng.standard_normal(flat.shape[1])
+    sideways -= basis @ (basis.T @ sideways)
+    for far in (flat[0] + 3.0 * outward, flat[0] + 0.6 * sideways / np.linalg.norm(sideways)):
+        command = np.repeat(far.reshape(centres.shape[1:])[None], B, 0)
+        _, dx = policy.sample(states, "default", command, guidance_strength=0.2, noise=noise)
+        which, _ = _nearest(dx, centres)
+        to_mode = np.linalg.norm(dx.reshape(B, -1) - flat[0], axis=1)
+        to_command = np.linalg.norm(dx.reshape(B, -1) - far, axis=1)
+        assert np.all(which == 0)
+        assert np.median(to_mode) < np.median(to_command)
+
+
+def test_joint_targets_within_limits_and_match_inverse_dynamics(toy_setup):
+    policy, toy, states, centres, noise = toy_setup
+    q, dx = policy.sample(states, "default", noise=noise)
+    assert np.all(q >= HAND_Q_LOWER) and np.all(q <= HAND_Q_UPPER)
+    expected = toy.hand_q(states, dx)
+    assert np.abs(q - expected).mean() < 0.25 * np.abs(expected - expected.mean(0)).mean() + 0.05
+
+
+def test_act_single_and_alpha_zero_ignores_command(toy_setup):
+    policy, toy, states, centres, noise = toy_setup
+    policy.reseed(5)
+    q0, dx0 = policy.act(states[0], "default")
+    policy.reseed(5)
+    q1, dx1 = policy.act(states[0], "default", centres[2], guidance_strength=0.0, ddim_steps=policy.config.ddim_steps)
+    assert q0.shape == (16,) and dx0.shape == (2, 8, 3)
+    np.testing.assert_array_equal(dx0, dx1)
+    np.testing.assert_array_equal(q0, q1)
+
+
+@pytest.mark.parametrize("precision", ["bf16", "int8"])
+def test_reduced_precision_close_to_fp32(toy_setup, precision):
+    from controller.model import DexGenPolicy
+
+    policy, toy, states, centres, noise = toy_setup
+    low = DexGenPolicy(policy.net, policy.normalizer, precision=precision)
+    _, dx = policy.sample(states[:50], "default", noise=noise[:50])
+    _, dx_low = low.sample(states[:50], "default", noise=noise[:50])
+    err = np.linalg.norm((dx - dx_low).reshape(50, -1), axis=1)
+    assert np.median(err) < 0.1 * _separation(centres)

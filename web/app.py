@@ -1,0 +1,212 @@
+"""The operator console page: one Viser server holding the scene, the panels and the plots, fed plain message dicts."""
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections import deque
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import mujoco
+import numpy as np
+import viser
+
+from controller.world import PALM_UP_QUAT
+from controller.world.world import DEFAULT_WRIST_POS
+from web.panels import ConsoleSettings, ControlPanel, NodeStatusRow, PanelConfig, RecordingEntry, StatusPanel
+from web.plots import HoldTimer, LivePlots, PlotConfig, correction_size_mm
+from web.scene import GHOST_GUIDED, GHOST_TELEOP, RobotPose, SceneView, SceneViewConfig
+
+log = logging.getLogger(__name__)
+
+Message = Mapping[str, Any]
+
+
+@dataclass
+class ConsoleAppConfig:
+    """Where the page is served and how it looks."""
+
+    host: str = "127.0.0.1"  # loopback by default: the console controls a robot, so it is not offered to the LAN
+    port: int = 8080
+    scene: SceneViewConfig = field(default_factory=SceneViewConfig)
+    panel: PanelConfig = field(default_factory=PanelConfig)
+    plots: PlotConfig = field(default_factory=PlotConfig)
+    # Hand base pose for a model whose hand floats (mocap wrist) when no teleop command says where the wrist is.
+    default_hand_base_pos: tuple[float, ...] = tuple(DEFAULT_WRIST_POS)
+    default_hand_base_quat: tuple[float, ...] = tuple(PALM_UP_QUAT)
+    camera_position: tuple[float, float, float] = (1.3, -0.9, 0.95)
+    camera_look_at: tuple[float, float, float] = (0.5, 0.0, 0.4)
+
+
+def ghost_labels(settings: ConsoleSettings, teleop: Message | None, action: Message | None) -> tuple[str, str]:
+    """Texts of the two ghost labels: where each ghost's joint targets come from right now."""
+    teleop_text = "raw teleop command" if teleop is not None else "raw teleop: no command"
+    if action is None:
+        guided = "DexGen: no controller"
+        if settings.assist:
+            guided += " (assist ON: robot holds)"
+    elif action.get("assist"):
+        guided = (f"DexGen-guided (α={float(action['guidance_strength']):g}, {int(action['ddim_steps'])} steps, "
+                  f"{float(action['latency_ms']):.0f} ms)")
+    else:
+        guided = "controller passthrough (assist OFF)"
+    return teleop_text, guided
+
+
+class ConsoleApp:
+    """Scene + controls + plots on one Viser server; the caller feeds it the newest fresh messages (None = none/stale)."""
+
+    def __init__(
+        self,
+        cfg: ConsoleAppConfig,
+        model_factory: Callable[[str], mujoco.MjModel],
+        on_settings: Callable[[ConsoleSettings], None],
+        *,
+        object_name: str = "cube_large",
+        list_recordings: Callable[[], list[RecordingEntry]] = lambda: [],
+        initial_settings: ConsoleSettings | None = None,
+        on_clients_changed: Callable[[int], None] | None = None,
+    ) -> None:
+        self.cfg = cfg
+        self._model_factory = model_factory
+        self._on_clients_changed = on_clients_changed
+        self.server = viser.ViserServer(host=cfg.host, port=cfg.port, label="DexGen Teleop", verbose=False)
+        if cfg.port and self.server.get_port() != cfg.port:
+            log.warning("console: port %d is taken; serving on %d instead", cfg.port, self.server.get_port())
+        self.server.initial_camera.up = (0.0, 0.0, 1.0)
+        self.server.initial_camera.position = cfg.camera_position
+        self.server.initial_camera.look_at = cfg.camera_look_at
+        self.object_name = object_name
+        self._bad_objects: set[str] = set()
+        self.scene = SceneView(self.server, model_factory(object_name), cfg.scene)
+        self.server.gui.add_markdown("## DexGen Teleop")
+        self.panel = ControlPanel(self.server, cfg.panel, on_settings, list_recordings, initial_settings,
+                                  legend_html=self.scene.legend_html())
+        self.status = StatusPanel(self.server)
+        self.plots = LivePlots(self.server, cfg.plots)
+        self._hold = HoldTimer()
+        self._last_state_seq: int | None = None
+        self._last_action_seq: int | None = None
+        self._frame_times: deque[float] = deque(maxlen=120)
+        self._lock = threading.Lock()
+        self._clients = 0
+        self.server.on_client_connect(self._client_connected)
+        self.server.on_client_disconnect(self._client_disconnected)
+
+    @property
+    def url(self) -> str:
+        host = self.server.get_host()
+        return f"http://{'127.0.0.1' if host in ('0.0.0.0', '') else host}:{self.server.get_port()}"
+
+    # ---- clients ----------------------------------------------------------------------------------
+    def _client_connected(self, client: viser.ClientHandle) -> None:
+        with self._lock:
+            self._clients += 1
+            n = self._clients
+        log.info("console: browser connected (client %d, %d open)", client.client_id, n)
+        if self._on_clients_changed is not None:
+            self._on_clients_changed(n)
+
+    def _client_disconnected(self, client: viser.ClientHandle) -> None:
+        with self._lock:
+            self._clients = max(0, self._clients - 1)
+            n = self._clients
+        log.info("console: browser disconnected (client %d, %d open)", client.client_id, n)
+        if self._on_clients_changed is not None:
+            self._on_clients_changed(n)
+
+    @property
+    def clients(self) -> int:
+        with self._lock:
+            return self._clients
+
+    # ---- per frame --------------------------------------------------------------------------------
+    def _ensure_object(self, name: str) -> None:
+        """Load another object's model when the robot reports one (the only time meshes are rebuilt)."""
+        if name == self.object_name or name in self._bad_objects:
+            return
+        try:
+            model = self._model_factory(name)
+        except (ValueError, KeyError) as exc:
+            log.warning("console: cannot show object %r (%s); keeping %r", name, exc, self.object_name)
+            self._bad_objects.add(name)
+            return
+        log.info("console: object changed %r -> %r; rebuilding the scene", self.object_name, name)
+        self.scene.set_model(model)
+        self.object_name = name
+
+    def _robot_pose(self, state: Message, teleop: Message | None) -> RobotPose:
+        if teleop is not None:
+            base_pos, base_quat = teleop["wrist_pos"], teleop["wrist_quat"]
+        else:
+            base_pos = np.asarray(self.cfg.default_hand_base_pos)
+            base_quat = np.asarray(self.cfg.default_hand_base_quat)
+        return RobotPose(
+            hand_q=state["hand_q"], arm_q=state.get("arm_q"),
+            object_pos=state.get("object_pos"), object_quat=state.get("object_quat"),
+            hand_base_pos=base_pos, hand_base_quat=base_quat,
+        )
+
+    def frame(self, state: Message | None, teleop: Message | None, action: Message | None,
+              now_s: float | None = None) -> bool:
+        """Show one frame from the newest fresh messages; False (nothing drawn) until there is robot state."""
+        now_s = time.time() if now_s is None else now_s
+        settings = self.panel.settings
+        teleop_label, guided_label = ghost_labels(settings, teleop, action)
+        self.scene.set_label(GHOST_TELEOP, teleop_label)
+        self.scene.set_label(GHOST_GUIDED, guided_label)
+        executing = "—" if state is None else str(state.get("command_source", "?"))
+        self.panel.set_ghost_sources(
+            f"**Guided ghost:** {guided_label}  \n**Teleop ghost:** {teleop_label}  \n"
+            f"**Robot executes:** {executing} · assist setting {'ON' if settings.assist else 'OFF'}")
+        self._plot(state, action, now_s)
+        if state is None:
+            return False
+        if state.get("object_name"):
+            self._ensure_object(str(state["object_name"]))
+        self.scene.update(
+            self._robot_pose(state, teleop),
+            teleop_q=None if teleop is None else teleop["hand_q_target"],
+            guided_q=None if action is None else action["hand_q_target"],
+            keypoints=state.get("keypoints"),
+            input_offsets=None if action is None else action["input_offsets"],
+            guided_offsets=None if action is None else action["keypoint_offsets"],
+        )
+        self._frame_times.append(time.monotonic())
+        return True
+
+    def _plot(self, state: Message | None, action: Message | None, now_s: float) -> None:
+        if state is not None and state.get("seq") != self._last_state_seq:
+            self._last_state_seq = state.get("seq")
+            contacts = state.get("contacts") or {}
+            held = bool(contacts.get("hand_object_contact")) and not bool(contacts.get("object_on_table"))
+            self.plots.push(now_s, hold_s=self._hold.update(float(state.get("sim_time_s", now_s)), held))
+        if action is not None and action.get("seq") != self._last_action_seq:
+            self._last_action_seq = action.get("seq")
+            try:
+                corr = correction_size_mm(action["keypoint_offsets"], action["input_offsets"])
+            except ValueError:
+                corr = None
+            self.plots.push(now_s, correction_mm=corr, latency_ms=float(action["latency_ms"]))
+        self.plots.refresh()
+
+    @property
+    def fps(self) -> float:
+        """Scene frames per second over the last ~120 frames (what the page receives)."""
+        t = self._frame_times
+        if len(t) < 2 or t[-1] - t[0] <= 0:
+            return 0.0
+        if time.monotonic() - t[-1] > 1.0:  # no fresh state for a second: not rendering
+            return 0.0
+        return (len(t) - 1) / (t[-1] - t[0])
+
+    def apply_settings(self, settings: ConsoleSettings) -> None:
+        self.panel.apply(settings)
+
+    def update_status(self, rows: list[NodeStatusRow]) -> None:
+        self.status.update(rows, f"console: {self.fps:.0f} scene fps · {self.clients} browser tab(s) · {self.url}")
+
+    def close(self) -> None:
+        self.server.stop()
