@@ -88,6 +88,7 @@ def test_a_trial_over_zenoh_logs_a_row_and_a_recording_that_reads_back(topology,
     assert rec.ok and row["recording_records"] == len(rec.records)
     counts = rec.topic_counts()
     assert counts[keys.ROBOT_STATE] > 100
+    assert rec.records[0].topic == keys.APP_CONFIG and rec.records[0].message["assist"] is True  # settings at its head
     events = [r.message["event"] for r in rec.messages(keys.TRIAL_EVENT)]
     assert events == ["start", "fall", "stop"]
     assert rec.messages(keys.TRIAL_EVENT)[0].message["trial_id"] == tid

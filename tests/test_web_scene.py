@@ -71,7 +71,7 @@ def test_scene_holds_robot_object_table_and_both_ghosts(server, model):
                      if k.startswith(("robot/", "static/")) and hasattr(h, "batched_positions"))
         n_caps = int(np.sum(model.geom_type == mujoco.mjtGeom.mjGEOM_CAPSULE))
         assert n_inst == model.ngeom + 2 * n_caps
-        # Ghosts hold only the hand: 21 geoms, 16 of them... whatever the model says, but fewer than the robot.
+        # Ghosts hold only the hand's geoms.
         hand_geoms = sum(model.body(int(model.geom_bodyid[g])).name.startswith("allegro/") for g in range(model.ngeom))
         n_ghost = sum(len(view.nodes[f"ghost_teleop/{p}"].batched_positions) for p in ("box", "sphere", "cylinder"))
         hand_caps = sum(model.body(int(model.geom_bodyid[g])).name.startswith("allegro/")

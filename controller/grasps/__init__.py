@@ -1,4 +1,4 @@
-"""Grasp generation for the Anygrasp-to-Anygrasp task: surface sampling, HeuristicSample, GraspAnalysis, GraspRRTExpand, the cache, the physics hold check."""
+"""Grasp sets for Anygrasp-to-Anygrasp: HeuristicSample, GraspAnalysis, GraspRRTExpand, the cache, the hold check."""
 
 from .analysis import contact_matrix, grasp_analysis, net_force_residual, nnls
 from .cache import CACHE_FORMAT_VERSION, GraspCache, GraspCacheError, sidecar_path

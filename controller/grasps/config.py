@@ -42,7 +42,8 @@ class GraspGenConfig:
 
     def __post_init__(self) -> None:
         if not self.n_contacts_choices or not set(self.n_contacts_choices) <= {2, 3, 4}:
-            raise ValueError(f"n_contacts_choices must be drawn from 2, 3, 4 (thumb + 1-3 fingers), got {self.n_contacts_choices}")
+            raise ValueError(f"n_contacts_choices must come from 2, 3, 4 (thumb + 1-3 fingers), "
+                             f"got {self.n_contacts_choices}")
         if not 0.0 < self.heuristic_fraction <= 1.0:
             raise ValueError(f"heuristic_fraction must be in (0, 1], got {self.heuristic_fraction}")
 

@@ -54,7 +54,8 @@ class GraspKinematics:
         self._build_reach_cloud(reach_cloud_size, np.random.default_rng(seed))
 
     # ---- state and FK ------------------------------------------------------------------------------
-    def set_state(self, hand_q: np.ndarray, object_pos: np.ndarray | None = None, object_quat: np.ndarray | None = None) -> None:
+    def set_state(self, hand_q: np.ndarray, object_pos: np.ndarray | None = None,
+                  object_quat: np.ndarray | None = None) -> None:
         d = self.data
         d.qpos[self._hand_qadr] = hand_q
         if object_pos is not None:

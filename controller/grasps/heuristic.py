@@ -44,7 +44,8 @@ def sample_contact_set(pool: SurfaceSamples, n_contacts: int, cfg: GraspGenConfi
     return np.array(chosen)
 
 
-def random_pose_and_assign(kin: GraspKinematics, contacts: SurfaceSamples, cfg: GraspGenConfig, rng: np.random.Generator, stats: dict | None = None) -> Grasp | None:
+def random_pose_and_assign(kin: GraspKinematics, contacts: SurfaceSamples, cfg: GraspGenConfig,
+                           rng: np.random.Generator, stats: dict | None = None) -> Grasp | None:
     """RandomPose + Assign for one contact set (contacts[0] is the thumb's).
 
     The paper draws a random object pose and assigns fingers by IK. A uniformly random position rarely puts

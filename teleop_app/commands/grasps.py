@@ -14,7 +14,8 @@ DEFAULT_OUT = "data/grasps"
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--object", required=True, metavar="NAME", help="object name (see controller.world.OBJECTS)")
     parser.add_argument("--n", type=int, required=True, help="number of grasps to generate")
-    parser.add_argument("--out", default=DEFAULT_OUT, metavar="DIR", help=f"folder for NAME.npz + NAME.json (default {DEFAULT_OUT})")
+    parser.add_argument("--out", default=DEFAULT_OUT, metavar="DIR",
+                        help=f"folder for NAME.npz + NAME.json (default {DEFAULT_OUT})")
     parser.add_argument("--seed", type=int, default=0, help="random seed (generation and hold check)")
     parser.add_argument("--hold-check", type=int, default=0, metavar="K",
                         help="simulate K random grasps afterwards and report the fraction that holds")

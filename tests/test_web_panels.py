@@ -1,0 +1,141 @@
+"""web.panels and web.app without a browser: settings round-trip through app_config, clamping, recordings, ghost labels."""
+import dataclasses
+
+import numpy as np
+import pytest
+import viser
+
+from controller.world import SceneConfig, build_scene
+from web import (
+    ConsoleApp, ConsoleAppConfig, ConsoleSettings, ControlPanel, HoldTimer, NodeStatusRow, PanelConfig,
+    RecordingEntry, clamp_settings, correction_size_mm, ghost_labels, status_markdown,
+)
+from web.scene import GHOST_GUIDED
+
+
+@pytest.fixture()
+def server():
+    srv = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    yield srv
+    srv.stop()
+
+
+def test_settings_round_trip_through_app_config():
+    s = ConsoleSettings(assist=True, guidance_strength=2.5, ddim_steps=8, mode="precision_rotation",
+                        input_source="replay", recording="a.dgrec", replay_speed=2.0, reset_seq=3, estop=True)
+    fields = s.app_config_fields(origin="me")
+    assert set(fields) == {"assist", "guidance_strength", "ddim_steps", "mode", "input_source", "object_name",
+                           "estop", "extra"}
+    assert fields["extra"]["origin"] == "me" and fields["extra"]["replay_speed"] == 2.0
+    back = ConsoleSettings.from_app_config(fields)
+    assert back == s
+    # A message from an older or foreign publisher: missing or mistyped extras keep the base values.
+    partial = {**fields, "extra": {"replay_speed": "fast", "gesture": "open"}}
+    base = ConsoleSettings(replay_speed=1.5)
+    got = ConsoleSettings.from_app_config(partial, base=base)
+    assert got.replay_speed == 1.5 and got.gesture == "open" and got.assist is True
+
+
+def test_app_config_fields_pass_the_bus_schema():
+    from teleop_app.bus import make
+
+    make("app_config", t_s=0.0, seq=0, **ConsoleSettings().app_config_fields("x"))
+
+
+def test_clamp_settings_reports_each_change():
+    cfg = PanelConfig(guidance_range=(0.0, 10.0), ddim_steps_range=(1, 50))
+    s, notes = clamp_settings(ConsoleSettings(guidance_strength=99.0, ddim_steps=0, mode="bogus"), cfg)
+    assert s.guidance_strength == 10.0 and s.ddim_steps == 1 and s.mode == "default"
+    assert len(notes) == 3 and "clamped to 10" in notes[0]
+    same, none = clamp_settings(ConsoleSettings(), cfg)
+    assert none == [] and same == ConsoleSettings()
+
+
+def test_gui_edit_is_clamped_shown_and_published_once(server):
+    got = []
+    panel = ControlPanel(server, PanelConfig(), got.append)
+    panel.guidance.value = 42.0  # as if typed in the page
+    assert got and got[-1].guidance_strength == 10.0
+    assert panel.guidance.value == 10.0, "the clamped value is written back to the widget"
+    assert panel.notice.visible and "clamped" in panel.notice.content
+    n = len(got)
+    panel.assist.value = True
+    assert len(got) == n + 1 and got[-1].assist is True
+    # A received config is shown without being published again.
+    panel.apply(dataclasses.replace(panel.settings, assist=False, ddim_steps=7))
+    assert panel.assist.value is False and panel.ddim_steps.value == 7 and len(got) == n + 1
+    # E-stop toggles.
+    panel.estop_button.value = True  # a click (a button's callbacks run on every assignment)
+    assert got[-1].estop is True and "RELEASE" in panel.estop_button.label
+
+
+def test_recording_picker_shows_damaged_and_missing_without_selecting_them(server):
+    entries = [RecordingEntry("good.dgrec", duration_s=12.0, frames=700),
+               RecordingEntry("broken.dgrec", ok=False, status="unreadable: bad magic")]
+    got = []
+    panel = ControlPanel(server, PanelConfig(), got.append, list_recordings=lambda: entries,
+                         initial=ConsoleSettings(recording="gone.dgrec"))
+    labels = panel.recording.options
+    assert any("broken.dgrec" in x and "unreadable" in x for x in labels)
+    assert any("gone.dgrec" in x and "missing" in x for x in labels)
+    panel.recording.value = next(x for x in labels if "broken" in x)
+    assert not got, "a damaged recording must not be sent to the input node"
+    assert "not selected" in panel.notice.content
+    panel.recording.value = next(x for x in labels if x.startswith("good.dgrec"))
+    assert got[-1].recording == "good.dgrec" and got[-1].input_source == "replay"
+    assert panel.seek.max == 12.0
+
+
+def test_recording_listing_failure_is_shown(server):
+    def boom():
+        raise OSError("disk on fire")
+    panel = ControlPanel(server, PanelConfig(), lambda s: None, list_recordings=boom)
+    assert "disk on fire" in panel.notice.content
+
+
+def test_ghost_labels_say_where_each_ghost_comes_from():
+    on, off = ConsoleSettings(assist=True), ConsoleSettings(assist=False)
+    assert ghost_labels(on, None, None) == ("raw teleop: no command", "DexGen: no controller (assist ON: robot holds)")
+    assert ghost_labels(off, {}, None)[1] == "DexGen: no controller"
+    action = {"assist": True, "guidance_strength": 2.0, "ddim_steps": 10, "latency_ms": 21.0}
+    assert ghost_labels(on, {}, action)[1] == "DexGen-guided (α=2, 10 steps, 21 ms)"
+    assert "passthrough" in ghost_labels(off, {}, {**action, "assist": False})[1]
+
+
+def test_helpers():
+    a = np.zeros((2, 8, 3))
+    b = np.zeros((2, 8, 3))
+    b[0, 0] = [0.003, 0.004, 0.0]
+    assert correction_size_mm(a, b) == pytest.approx(5.0)
+    h = HoldTimer()
+    assert h.update(1.0, True) == 0.0 and h.update(3.5, True) == 2.5 and h.update(4.0, False) == 0.0
+    md = status_markdown([NodeStatusRow("robot", "ok", 2.0, 95.0, 0.2, 1.0, False, 3), NodeStatusRow("guidance")])
+    assert "| robot | ok | 95 |" in md and "**STALE** (not seen)" in md
+
+
+def test_console_app_frame_and_object_change(server):
+    settings_seen = []
+    app = ConsoleApp(ConsoleAppConfig(port=0), lambda name: build_scene(SceneConfig(object_name=name)),
+                     settings_seen.append, object_name="cube_large")
+    try:
+        from controller.world import ARM_HOME_Q, DEFAULT_HAND_Q
+        state = dict(seq=1, sim_time_s=1.0, hand_q=DEFAULT_HAND_Q, arm_q=ARM_HOME_Q, object_name="cube_large",
+                     object_pos=np.array([0.55, 0, 0.3]), object_quat=np.array([1.0, 0, 0, 0]),
+                     keypoints=np.zeros((8, 3)), command_source="teleop",
+                     contacts={"hand_object_contact": True, "object_on_table": False})
+        assert app.frame(None, None, None) is False
+        assert app.frame(state, None, None) is True
+        assert app.scene.label(GHOST_GUIDED) == "DexGen: no controller"
+        action = dict(seq=0, hand_q_target=DEFAULT_HAND_Q, keypoint_offsets=np.zeros((2, 8, 3)),
+                      input_offsets=np.full((2, 8, 3), 0.001), assist=True, guidance_strength=1.0, ddim_steps=10,
+                      latency_ms=12.0)
+        app.frame({**state, "seq": 2, "sim_time_s": 2.0}, None, action)
+        assert app.scene.ghost_visible(GHOST_GUIDED) and app.scene.label(GHOST_GUIDED).startswith("DexGen-guided")
+        assert app.plots.latest("latency_ms") == 12.0 and app.plots.latest("hold_s") == 1.0
+        created = app.scene.stats.meshes_created
+        app.frame({**state, "seq": 3, "object_name": "ball"}, None, None)
+        assert app.object_name == "ball" and app.scene.stats.meshes_created > created
+        app.frame({**state, "seq": 4, "object_name": "no_such_object"}, None, None)  # logged, old model kept
+        assert app.object_name == "ball"
+    finally:
+        app.close()
