@@ -331,6 +331,10 @@ class World:
         sid = self.model.site(FLANGE_SITE).id
         return self.data.site_xpos[sid].copy(), matrix_to_quat(self.data.site_xmat[sid].reshape(3, 3))
 
+    def palm_position(self) -> np.ndarray:
+        """World position of the palm box's centre."""
+        return self.data.geom_xpos[self._palm_geom].copy()
+
     def object_pose(self) -> tuple[np.ndarray, np.ndarray]:
         """World pose of the object: pos (3,), quat_wxyz (4,)."""
         self._require_object()

@@ -147,6 +147,7 @@ class RobotNode:
         else:
             fields.update(object_name="", object_pos=np.zeros(3), object_quat=np.array([1.0, 0, 0, 0]))
         fields["contacts"]["rejected_commands"] = self._rejected_commands
+        fields["contacts"]["palm_pos"] = w.palm_position().tolist()  # lets a fall detector measure object-to-palm
         return self._state_pub.publish(**fields)
 
     def run(self) -> None:
