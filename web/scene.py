@@ -312,8 +312,8 @@ class SceneView:
             for name, offsets in ((GHOST_TELEOP, input_offsets), (GHOST_GUIDED, guided_offsets)):
                 self._pose_arrows(name, keypoints, offsets, base_pos, base_R)
             # Labels float beside the hand, on the side away from the arm, one above the other.
-            self._labels[GHOST_TELEOP].position = base_pos + np.array([0.0, -0.16, 0.10])
-            self._labels[GHOST_GUIDED].position = base_pos + np.array([0.0, -0.16, 0.06])
+            self._labels[GHOST_TELEOP].position = base_pos + np.array([0.0, -0.22, 0.12])
+            self._labels[GHOST_GUIDED].position = base_pos + np.array([0.0, -0.22, 0.08])
         self.stats.frames += 1
         self.stats.last_update_ms = (time.perf_counter() - t0) * 1e3
 

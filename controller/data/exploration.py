@@ -20,7 +20,7 @@ from controller.world import (
 )
 from controller.world.transforms import axis_angle_to_quat, quat_multiply
 
-from .held import HandObjectProbe, HeldTestConfig, Verdict, check_held
+from .held import HandObjectProbe, HeldTestConfig, Verdict, check_held, grasp_ok
 from .seeds import GraspSeed
 
 log = logging.getLogger(__name__)
@@ -202,8 +202,6 @@ class Explorer:
         return None
 
     def _settled_ok(self) -> bool:
-        from .held import grasp_ok
-
         bits, touching = self.probe.contact_bits()
         pos, _ = self.probe.object_in_hand()
         return touching and grasp_ok(bits, self.cfg.held) and self.probe.palm_distance(pos) < self.cfg.held.max_palm_distance_m
@@ -384,8 +382,6 @@ class Explorer:
     def hold_check(self, tree: Tree, nodes: np.ndarray, seconds: float = 1.0) -> dict[str, float]:
         """How strict the held test is: from kept nodes, keep the same targets (wrist still, no new random force)
         for `seconds` and report the fraction still held (strict contacts) and still in hand (within 2 cm, touching)."""
-        from .held import grasp_ok
-
         m, d, p = self.model, self.data, self.probe
         strict = loose = 0
         for node in nodes:

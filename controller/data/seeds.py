@@ -38,7 +38,8 @@ class GraspSeed:
 def load_grasp_cache(path: str | Path) -> list[GraspSeed]:
     """Seeds from a grasp-cache `.npz`: `hand_q` (N,16) and `object_pose_in_hand` (N,7 pos + wxyz).
 
-    Accepted aliases: `object_pose` for the pose, and an optional `hand_target` (N,16). ValueError names the file.
+    Also reads `dexgen grasps` caches (`object_pos` (N,3) + `object_quat` (N,4)), the alias `object_pose`, and an
+    optional `hand_target` (N,16). ValueError names the file.
     """
     path = Path(path)
     try:
@@ -48,6 +49,8 @@ def load_grasp_cache(path: str | Path) -> list[GraspSeed]:
         raise ValueError(f"{path}: cannot read grasp cache ({exc})") from exc
     q = arrays.get("hand_q")
     pose = arrays.get("object_pose_in_hand", arrays.get("object_pose"))
+    if pose is None and "object_pos" in arrays and "object_quat" in arrays:  # a controller.grasps GraspCache
+        pose = np.concatenate([arrays["object_pos"], arrays["object_quat"]], axis=-1)
     if q is None or pose is None:
         raise ValueError(f"{path}: grasp cache needs 'hand_q' and 'object_pose_in_hand', has {sorted(arrays)}")
     q, pose = np.asarray(q, dtype=float), np.asarray(pose, dtype=float)

@@ -4,7 +4,7 @@ from __future__ import annotations
 import argparse
 import json
 
-BENCHES = ("sim", "bus", "retarget", "wrist_ik")
+BENCHES = ("sim", "bus", "retarget", "wrist_ik", "datagen", "controller")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -16,6 +16,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--burst", type=int, default=10000, help="bus: messages in the BLOCK burst")
     p.add_argument("--no-baseline", action="store_true", help="retarget: skip the SLSQP baseline")
     p.add_argument("--n-ik", type=int, default=10000, help="wrist_ik: IK calls on a moving target")
+    p.add_argument("--datagen-seconds", type=float, default=30.0, help="datagen: wall seconds of collection")
+    p.add_argument("--workers", type=int, default=2, help="datagen: worker processes")
+    p.add_argument("--config", default="default", help="controller: model configuration (default | paper | toy)")
+    p.add_argument("--steps", type=int, default=10, help="controller: DDIM steps")
+    p.add_argument("--threads", type=int, default=1, help="controller: torch threads")
+    p.add_argument("--precision", default="fp32", help="controller: fp32 | bf16 | int8")
+    p.add_argument("--n-calls", type=int, default=200, help="controller: timed act() calls")
 
 
 def run(what: str, args: argparse.Namespace) -> dict:
@@ -37,6 +44,15 @@ def run(what: str, args: argparse.Namespace) -> dict:
         from retarget.wrist_ik import run_bench
 
         return run_bench(n=args.n_ik)
+    if what == "datagen":
+        from controller.data.bench import run_bench
+
+        return run_bench(seconds=args.datagen_seconds, workers=args.workers)
+    if what == "controller":
+        from controller.bench_controller import run_bench
+
+        return run_bench(config=args.config, steps=args.steps, n=args.n_calls, threads=args.threads,
+                         precision=args.precision)
     raise ValueError(what)
 
 

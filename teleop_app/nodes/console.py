@@ -55,30 +55,44 @@ class ConsoleNodeConfig:
     settings: ConsoleSettings = field(default_factory=ConsoleSettings)
 
 
+_SCAN_CACHE: dict[tuple[str, float, int], RecordingEntry] = {}
+
+
 def list_recordings(root: Path) -> list[RecordingEntry]:
-    """Every recording under root, readable or not; damage is described, never raised."""
+    """Every recording under root, readable or not; damage is described, never raised (cached by mtime and size)."""
     out: list[RecordingEntry] = []
     if not root.is_dir():
         return out
     for path in sorted(root.rglob(f"*{SUFFIX}")):
-        name = str(path.relative_to(root))
         try:
-            rec = read_recording(path, resync=True)
-        except (RecordingFormatError, OSError, ValueError) as exc:
-            out.append(RecordingEntry(name, ok=False, status=f"unreadable: {str(exc)[:80]}"))
+            st = path.stat()
+        except OSError as exc:
+            out.append(RecordingEntry(str(path.relative_to(root)), ok=False, status=f"unreadable: {exc}"))
             continue
-        frames = rec.messages(keys.GLOVE_FRAME)
-        ts = [float(r.message.get("t_s", 0.0)) for r in frames]
-        duration = max(ts) - min(ts) if len(ts) > 1 else 0.0
-        if not frames:
-            out.append(RecordingEntry(name, ok=False, status="no glove frames"))
-        elif rec.issues:
-            # The replay source skips damaged stretches, so the file still plays; the operator is told.
-            out.append(RecordingEntry(name, ok=True, status=f"damaged ({rec.issues[0]}); plays {len(frames)} intact "
-                                                            "frames", duration_s=duration, frames=len(frames)))
-        else:
-            out.append(RecordingEntry(name, ok=True, status="ok", duration_s=duration, frames=len(frames)))
+        key = (str(path), st.st_mtime, st.st_size)
+        if key not in _SCAN_CACHE:
+            # Whole-session recordings can be large; reading each one once per change is enough.
+            _SCAN_CACHE[key] = _scan(path, str(path.relative_to(root)))
+        out.append(_SCAN_CACHE[key])
     return out
+
+
+def _scan(path: Path, name: str) -> RecordingEntry:
+    """One recording's picker entry."""
+    try:
+        rec = read_recording(path, resync=True)
+    except (RecordingFormatError, OSError, ValueError) as exc:
+        return RecordingEntry(name, ok=False, status=f"unreadable: {str(exc)[:80]}")
+    frames = rec.messages(keys.GLOVE_FRAME)
+    ts = [float(r.message.get("t_s", 0.0)) for r in frames]
+    duration = max(ts) - min(ts) if len(ts) > 1 else 0.0
+    if not frames:
+        return RecordingEntry(name, ok=False, status="no glove frames")
+    if rec.issues:
+        # The replay source skips damaged stretches, so the file still plays; the operator is told.
+        return RecordingEntry(name, ok=True, status=f"damaged ({rec.issues[0]}); plays {len(frames)} intact frames",
+                              duration_s=duration, frames=len(frames))
+    return RecordingEntry(name, ok=True, status="ok", duration_s=duration, frames=len(frames))
 
 
 class _HeartbeatTracker:

@@ -1,0 +1,199 @@
+"""Console node over a real Zenoh session (no browser): app_config out and republished, adopted and synced in, disconnect policy, recordings, CLI wiring."""
+import argparse
+import dataclasses
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from teleop_app.bus import Bus, find_free_base_port, keys
+from teleop_app.nodes.console import ConsoleNode, ConsoleNodeConfig, list_recordings
+from teleop_app.topology import NODE_TABLE, TopologyConfig
+from web import ConsoleSettings
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def wait_for(pred, timeout_s=10.0, period_s=0.02):
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        value = pred()
+        if value:
+            return value
+        time.sleep(period_s)
+    return None
+
+
+class Collector:
+    def __init__(self) -> None:
+        self.msgs: list[dict] = []
+        self.lock = threading.Lock()
+
+    def __call__(self, msg: dict) -> None:
+        with self.lock:
+            self.msgs.append(msg)
+
+    def snapshot(self) -> list[dict]:
+        with self.lock:
+            return list(self.msgs)
+
+
+@pytest.fixture()
+def rig():
+    topo = TopologyConfig(base_port=find_free_base_port(len(NODE_TABLE)))
+    test_bus = Bus(topo.bus_for("driver"), node="driver")
+    console_bus = Bus(topo.bus_for("console"), node="console")
+    yield topo, test_bus, console_bus
+    console_bus.close()
+    test_bus.close()
+
+
+def make_node(console_bus, **kw) -> ConsoleNode:
+    cfg = ConsoleNodeConfig(port=0, state_file="", adopt_wait_s=0.3, config_republish_hz=4.0, **kw)
+    return ConsoleNode(cfg, console_bus)
+
+
+def run_in_thread(node: ConsoleNode) -> threading.Thread:
+    t = threading.Thread(target=node.run, daemon=True)
+    t.start()
+    return t
+
+
+def test_publishes_and_republishes_app_config(rig):
+    _, test_bus, console_bus = rig
+    got = Collector()
+    test_bus.subscribe(keys.APP_CONFIG, got)
+    node = make_node(console_bus)
+    thread = run_in_thread(node)
+    try:
+        assert wait_for(lambda: len(got.snapshot()) >= 3, 5.0), "app_config is not republished"
+        msg = got.snapshot()[-1]
+        assert msg["estop"] is False and msg["extra"]["origin"] == node.origin
+        # A GUI change goes out at once.
+        n = len(got.snapshot())
+        node.app.panel.assist.value = True
+        assert wait_for(lambda: any(m["assist"] for m in got.snapshot()[n:]), 2.0)
+    finally:
+        node.stop()
+        thread.join(5)
+        node.close()
+
+
+def test_adopts_config_on_the_bus_and_follows_other_publishers(rig):
+    _, test_bus, console_bus = rig
+    pub = test_bus.publisher(keys.APP_CONFIG)
+    other = ConsoleSettings(assist=True, guidance_strength=3.0, estop=True)
+    stop = threading.Event()
+
+    def keep_publishing():  # like another console's 1 Hz republish, faster
+        while not stop.is_set():
+            pub.publish(**other.app_config_fields("someone-else"))
+            stop.wait(0.05)
+
+    t = threading.Thread(target=keep_publishing, daemon=True)
+    t.start()
+    node = make_node(console_bus)
+    try:
+        s = node.app.panel.settings
+        assert s.assist is True and s.estop is True and s.guidance_strength == 3.0, "a running estop must survive"
+        stop.set()
+        t.join(2)
+        # A later change from elsewhere is shown (a second console, a trial logger).
+        pub.publish(**dataclasses.replace(other, ddim_steps=7, estop=False).app_config_fields("someone-else"))
+        assert wait_for(lambda: node.app.panel.ddim_steps.value == 7, 3.0)
+        assert node.app.panel.settings.estop is False
+    finally:
+        stop.set()
+        node.close()
+
+
+def test_disconnect_policy(rig):
+    _, test_bus, console_bus = rig
+    got = Collector()
+    test_bus.subscribe(keys.APP_CONFIG, got)
+    node = make_node(console_bus, on_disconnect="hold")
+    try:
+        node._on_clients(0)  # no tab ever opened: nothing happens
+        assert node.app.panel.settings.estop is False
+        node._on_clients(1)
+        node._on_clients(2)
+        node._on_clients(1)  # one of two tabs closed: still nothing
+        assert node.app.panel.settings.estop is False
+        node._on_clients(0)
+        assert node.app.panel.settings.estop is True
+        assert wait_for(lambda: any(m["estop"] for m in got.snapshot()), 3.0), "estop was not published"
+    finally:
+        node.close()
+    node = make_node(console_bus, on_disconnect="continue")
+    try:
+        node._on_clients(1)
+        node._on_clients(0)
+        assert node.app.panel.settings.estop is False
+    finally:
+        node.close()
+    with pytest.raises(ValueError):
+        ConsoleNode(ConsoleNodeConfig(on_disconnect="panic"), console_bus)
+
+
+def test_restores_recent_settings_after_a_restart(rig, tmp_path):
+    _, _, console_bus = rig
+    state = tmp_path / "console.json"
+    node = make_node(console_bus)
+    node.cfg.state_file = str(state)
+    node.app.panel.assist.value = True
+    node.app.panel.estop_button.value = True
+    node.close()
+    assert state.is_file()
+    node = ConsoleNode(ConsoleNodeConfig(port=0, state_file=str(state), adopt_wait_s=0.1), console_bus)
+    try:
+        assert node.app.panel.settings.assist is True and node.app.panel.settings.estop is True
+    finally:
+        node.close()
+
+
+def test_list_recordings_marks_damage(tmp_path):
+    good = (REPO / "recordings" / "pinch_regrasp.dgrec").read_bytes()
+    (tmp_path / "good.dgrec").write_bytes(good)
+    (tmp_path / "truncated.dgrec").write_bytes(good[: len(good) // 2])
+    (tmp_path / "garbage.dgrec").write_bytes(b"not a recording at all")
+    (tmp_path / "sub").mkdir()
+    (tmp_path / "sub" / "empty.dgrec").write_bytes(b"")
+    entries = {e.name: e for e in list_recordings(tmp_path)}
+    assert entries["good.dgrec"].ok and entries["good.dgrec"].status == "ok" and entries["good.dgrec"].frames > 100
+    assert entries["truncated.dgrec"].ok and "damaged" in entries["truncated.dgrec"].status
+    assert not entries["garbage.dgrec"].ok and "unreadable" in entries["garbage.dgrec"].status
+    assert not entries["sub/empty.dgrec"].ok
+    assert list_recordings(tmp_path / "nope") == []
+
+
+def test_run_adds_the_console_unless_headless():
+    from teleop_app.commands.run import add_arguments, build_nodes
+
+    p = argparse.ArgumentParser()
+    add_arguments(p)
+    nodes = {n.name: n for n in build_nodes(p.parse_args(["--port", "8123", "--on-disconnect", "hold"]))}
+    assert "console" in nodes
+    assert "port=8123" in nodes["console"].overrides and "on_disconnect=hold" in nodes["console"].overrides
+    assert "console" not in {n.name for n in build_nodes(p.parse_args(["--headless"]))}
+
+
+def test_dexgen_node_console_starts_and_beats(rig):
+    topo, test_bus, _ = rig
+    health = test_bus.latest(keys.health("console"))
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "teleop_app.cli", "node", "console", "--base-port", str(topo.base_port),
+         "--set", "port=0", "--set", "state_file=", "--set", "adopt_wait_s=0"],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+    )
+    try:
+        hb = wait_for(lambda: health.get(2.0), 40.0)
+        assert hb is not None, "the console node never sent a heartbeat"
+        assert hb["status"].startswith("ok")
+    finally:
+        proc.terminate()
+        out, _ = proc.communicate(timeout=15)
+    assert "console: open http://127.0.0.1:" in out
+    assert proc.returncode == 0, out[-2000:]
