@@ -180,8 +180,9 @@ def test_run_adds_the_console_unless_headless():
     assert "console" not in {n.name for n in build_nodes(p.parse_args(["--headless"]))}
 
 
-def test_dexgen_node_console_starts_and_beats(rig):
-    topo, test_bus, _ = rig
+def test_dexgen_node_console_starts_and_beats():
+    topo = TopologyConfig(base_port=find_free_base_port(len(NODE_TABLE)))
+    test_bus = Bus(topo.bus_for("driver"), node="driver")
     health = test_bus.latest(keys.health("console"))
     proc = subprocess.Popen(
         [sys.executable, "-m", "teleop_app.cli", "node", "console", "--base-port", str(topo.base_port),
@@ -195,5 +196,6 @@ def test_dexgen_node_console_starts_and_beats(rig):
     finally:
         proc.terminate()
         out, _ = proc.communicate(timeout=15)
+        test_bus.close()
     assert "console: open http://127.0.0.1:" in out
     assert proc.returncode == 0, out[-2000:]

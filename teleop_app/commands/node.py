@@ -8,7 +8,7 @@ from teleop_app.topology import NODE_TABLE, TopologyConfig, parse_hosts
 
 log = logging.getLogger(__name__)
 
-NODES = ("robot", "input", "retargeter", "recorder", "console", "driver")
+NODES = ("robot", "input", "retargeter", "guidance", "recorder", "console", "driver")
 
 
 def add_topology_arguments(p: argparse.ArgumentParser) -> None:
@@ -57,6 +57,11 @@ def run_node(name: str, topo: TopologyConfig, overrides: list[str]) -> None:
             from teleop_app.nodes.retargeter import serve as serve_retargeter
 
             serve_retargeter(apply_overrides(RetargeterNodeConfig(), overrides), bus)
+        elif name == "guidance":
+            from teleop_app.nodes.guidance import GuidanceNodeConfig
+            from teleop_app.nodes.guidance import serve as serve_guidance
+
+            serve_guidance(apply_overrides(GuidanceNodeConfig(), overrides), bus)
         elif name == "recorder":
             from teleop_app.nodes.recorder import RecorderNodeConfig
             from teleop_app.nodes.recorder import serve as serve_recorder

@@ -1,0 +1,139 @@
+"""Guidance service: at 10 Hz turns the newest teleop command into a DexGen-guided action (controller/action)."""
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from controller.world import ProprioHistory
+from teleop_app.bus import Bus, keys
+from teleop_app.nodes.lifecycle import stop_on_signals
+
+log = logging.getLogger(__name__)
+
+REPO_ROOT = Path(__file__).resolve().parents[2]
+DEFAULT_CHECKPOINT = REPO_ROOT / "controller" / "checkpoints" / "default"
+
+
+@dataclass
+class GuidanceNodeConfig:
+    """Which checkpoint, how often, and the sampling settings used until app/config says otherwise."""
+
+    checkpoint: str = str(DEFAULT_CHECKPOINT)
+    rate_hz: float = 10.0  # the controller's control rate (T = 2 future steps = 0.2 s)
+    precision: str = "fp32"  # fp32 | bf16 | int8
+    threads: int = 1
+    stale_after_s: float = 0.2  # teleop command or robot state older than this: no action (the robot holds)
+    guidance_strength: float = 1.0  # α, until app/config sets it
+    ddim_steps: int = 10
+    mode: str = "default"
+    seed: int = 0
+    heartbeat_hz: float = 2.0
+
+
+class GuidanceNode:
+    """Owns one DexGenPolicy and a proprioception history rebuilt from robot state at the control rate."""
+
+    def __init__(self, cfg: GuidanceNodeConfig, bus: Bus) -> None:
+        import torch
+
+        torch.set_num_threads(cfg.threads)
+        self.cfg = cfg
+        self.bus = bus
+        self.policy = None
+        self._status = "no checkpoint"
+        self._load_policy()
+        self.history = ProprioHistory(4)
+        self._history_started = False
+        self._robot = bus.latest(keys.ROBOT_STATE)
+        self._teleop = bus.latest(keys.TELEOP_COMMAND)
+        self._config = bus.latest(keys.APP_CONFIG, restart_after_s=float("inf"))
+        self._pub = bus.publisher(keys.CONTROLLER_ACTION)
+        self._stop = threading.Event()
+        self.actions = 0
+        bus.start_heartbeat(cfg.heartbeat_hz, status=lambda: self._status)
+
+    def _load_policy(self) -> None:
+        from controller.model import load_policy
+
+        path = Path(self.cfg.checkpoint)
+        try:
+            self.policy = load_policy(path, precision=self.cfg.precision, seed=self.cfg.seed)
+        except Exception as exc:  # noqa: BLE001 - a missing/corrupt checkpoint is reported; the node stays up, safe
+            log.error("guidance: cannot load checkpoint %s (%s); no actions will be published", path, exc)
+            self._status = f"no checkpoint: {exc}"[:200]
+            return
+        self._status = "ok"
+        log.info("guidance: loaded %s (%s)", path, self.cfg.precision)
+
+    def stop(self) -> None:
+        self._stop.set()
+
+    def _settings(self) -> tuple[bool, float, int, str]:
+        c = self._config.get()
+        if c is None:
+            return True, self.cfg.guidance_strength, self.cfg.ddim_steps, self.cfg.mode
+        return bool(c["assist"]), float(c["guidance_strength"]), int(c["ddim_steps"]), str(c["mode"])
+
+    def tick(self) -> dict[str, Any] | None:
+        """One control period: update the history from robot state, sample a guided action, publish it."""
+        state = self._robot.get(self.cfg.stale_after_s)
+        if state is None:
+            self._history_started = False  # a gap in the robot stream: the history must start afresh
+            return None
+        obs = {
+            "keypoints": state["keypoints"], "hand_q": state["hand_q"], "hand_target": state["hand_q_target"],
+            "control_error": state["hand_q_target"] - state["hand_q"],
+        }
+        if self._history_started:
+            self.history.push(obs)
+        else:
+            self.history.reset(obs)
+            self._history_started = True
+        command = self._teleop.get(self.cfg.stale_after_s)
+        if command is None or self.policy is None:
+            return None
+        from controller.model import command_keypoint_offsets
+
+        assist, alpha, steps, mode = self._settings()
+        t0 = time.perf_counter()
+        try:
+            input_offsets = command_keypoint_offsets(command["hand_q_target"], state["keypoints"],
+                                                     horizon=self.policy.config.horizon)
+            q, dx = self.policy.act(self.history.flat(), mode, input_offsets, alpha, steps)
+        except ValueError as exc:  # bad settings (e.g. an unknown mode) or non-finite state: skip, robot holds
+            log.warning("guidance: no action this tick: %s", exc)
+            return None
+        latency_ms = (time.perf_counter() - t0) * 1e3
+        fields: dict[str, Any] = dict(
+            command_seq=int(command["seq"]), hand_q_target=q, keypoint_offsets=dx, input_offsets=input_offsets,
+            assist=assist, guidance_strength=alpha, ddim_steps=steps, latency_ms=latency_ms,
+        )
+        if command.get("arm_q_target") is not None:
+            fields["arm_q_target"] = command["arm_q_target"]  # DexGen guides the fingers; the arm passes through
+        self.actions += 1
+        return self._pub.publish(**fields)
+
+    def run(self) -> None:
+        period = 1.0 / self.cfg.rate_hz
+        log.info("guidance: running at %.0f Hz", self.cfg.rate_hz)
+        next_t = time.monotonic()
+        while not self._stop.is_set():
+            self.tick()
+            next_t += period
+            delay = next_t - time.monotonic()
+            if delay > 0:
+                self._stop.wait(delay)
+            else:
+                next_t = time.monotonic()
+
+
+def serve(cfg: GuidanceNodeConfig, bus: Bus) -> None:
+    node = GuidanceNode(cfg, bus)
+    stop_on_signals(node.stop)
+    node.run()

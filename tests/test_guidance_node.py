@@ -1,0 +1,87 @@
+"""Guidance service on a real Zenoh session: robot state + teleop command in, a guided controller action out;
+a missing checkpoint leaves the node up and silent (so the robot holds)."""
+import time
+
+import numpy as np
+import pytest
+
+from controller.model import DexGenNetwork, Normalizer, config_by_name, save_checkpoint
+from controller.world import HAND_Q_LOWER, HAND_Q_UPPER, DEFAULT_HAND_Q, HandKinematics
+from teleop_app.bus import Bus, find_free_base_port, keys
+from teleop_app.nodes.guidance import GuidanceNode, GuidanceNodeConfig
+from teleop_app.topology import NODE_TABLE, TopologyConfig
+
+
+@pytest.fixture(scope="module")
+def checkpoint(tmp_path_factory):
+    import torch
+
+    torch.manual_seed(0)
+    cfg = config_by_name("toy")
+    net = DexGenNetwork(cfg)
+    dims = {"state": cfg.state_dim, "keypoint_offsets": cfg.offset_dim, "hand_q_target": 16}
+    out = tmp_path_factory.mktemp("ckpt")
+    save_checkpoint(out, net, Normalizer.identity(dims))
+    return out
+
+
+def robot_state(q):
+    kin = HandKinematics()
+    return dict(sim_time_s=0.0, hand_q=q, hand_qd=np.zeros(16), hand_q_target=q, keypoints=kin.keypoints(q),
+                arm_q=np.zeros(7), arm_q_target=np.zeros(7), object_name="cube_large", object_pos=np.zeros(3),
+                object_quat=np.array([1.0, 0, 0, 0]), contacts={}, command_source="teleop", stale=False)
+
+
+def teleop_command(q):
+    return dict(glove_seq=0, hand_q_target=q, keypoints=HandKinematics().keypoints(q),
+                wrist_pos=np.zeros(3), wrist_quat=np.array([1.0, 0, 0, 0]))
+
+
+def make_rig(ckpt):
+    topo = TopologyConfig(base_port=find_free_base_port(len(NODE_TABLE)))
+    node_bus = Bus(topo.bus_for("guidance"), node="guidance")
+    other = Bus(topo.bus_for("robot"), node="robot")
+    node = GuidanceNode(GuidanceNodeConfig(checkpoint=str(ckpt), guidance_strength=0.5, ddim_steps=8), node_bus)
+    return node, node_bus, other
+
+
+def feed(other, node, n=30):
+    state_pub = other.publisher(keys.ROBOT_STATE)
+    cmd_pub = other.publisher(keys.TELEOP_COMMAND)
+    state_pub.wait_matched(5.0)
+    cmd_pub.wait_matched(5.0)
+    q = np.clip(DEFAULT_HAND_Q + 0.3, HAND_Q_LOWER, HAND_Q_UPPER)
+    outs = []
+    for _ in range(n):
+        state_pub.publish(**robot_state(DEFAULT_HAND_Q))
+        cmd_pub.publish(**teleop_command(q))
+        time.sleep(0.02)
+        outs.append(node.tick())
+    return [o for o in outs if o is not None]
+
+
+def test_action_from_state_and_command(checkpoint):
+    node, node_bus, other = make_rig(checkpoint)
+    try:
+        actions = feed(other, node)
+        assert actions, "no controller action was produced"
+        a = actions[-1]
+        assert a["keypoint_offsets"].shape == (2, 8, 3) and a["input_offsets"].shape == (2, 8, 3)
+        assert np.all(a["hand_q_target"] >= HAND_Q_LOWER - 1e-9) and np.all(a["hand_q_target"] <= HAND_Q_UPPER + 1e-9)
+        assert a["guidance_strength"] == 0.5 and a["ddim_steps"] == 8 and a["latency_ms"] > 0
+        # The command asks the fingers to move: its keypoint offsets are not zero.
+        assert np.abs(a["input_offsets"]).max() > 1e-3
+    finally:
+        node_bus.close()
+        other.close()
+
+
+def test_missing_checkpoint_stays_up_and_silent(tmp_path):
+    node, node_bus, other = make_rig(tmp_path / "nothing-here")
+    try:
+        assert node.policy is None
+        assert feed(other, node, n=10) == []
+        assert node._status.startswith("no checkpoint")
+    finally:
+        node_bus.close()
+        other.close()
