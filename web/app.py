@@ -75,6 +75,8 @@ class ConsoleApp:
         self.server = viser.ViserServer(host=cfg.host, port=cfg.port, label="DexGen Teleop", verbose=False)
         if cfg.port and self.server.get_port() != cfg.port:
             log.warning("console: port %d is taken; serving on %d instead", cfg.port, self.server.get_port())
+        self.server.scene.configure_default_lights(enabled=True, cast_shadow=cfg.scene.shadows)
+        self.server.scene.configure_fog(near=10.0, far=50.0, enabled=False)
         self.server.initial_camera.up = (0.0, 0.0, 1.0)
         self.server.initial_camera.position = cfg.camera_position
         self.server.initial_camera.look_at = cfg.camera_look_at

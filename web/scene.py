@@ -30,6 +30,8 @@ class SceneViewConfig:
     """How the scene looks and which model names it reads (defaults: the controller.world model)."""
 
     ghost_opacity: float = 0.35
+    # Shadow maps double the rendering cost; a software-rendered browser (or a weak laptop) can't spare it.
+    shadows: bool = False
     teleop_color: Rgb = (255, 140, 0)  # raw teleop command: orange
     guided_color: Rgb = (30, 110, 255)  # DexGen-guided command: blue
     # Δx over the 0.2 s lookahead is a few millimetres: drawn this many times longer so it can be seen.
@@ -124,7 +126,8 @@ class _Layer:
     """A set of geoms drawn as one batched mesh per primitive; `pose(data)` re-poses every instance."""
 
     def __init__(self, server: viser.ViserServer, name: str, model: mujoco.MjModel, geoms: list[int],
-                 data: mujoco.MjData, color: Rgb | None, opacity: float | None, stats: SceneStats) -> None:
+                 data: mujoco.MjData, color: Rgb | None, opacity: float | None, stats: SceneStats,
+                 shadows: bool = False) -> None:
         self.name = name
         self.instances = _primitive_instances(model, geoms)
         self.handles: dict[str, viser.BatchedMeshHandle] = {}
@@ -135,7 +138,8 @@ class _Layer:
                 f"{name}/{p}", mesh.vertices, mesh.faces,
                 batched_wxyzs=wxyzs[p], batched_positions=positions[p], batched_scales=inst.scale.astype(np.float32),
                 batched_colors=inst.color if color is None else np.asarray(color, np.uint8),
-                opacity=opacity, lod="off", cast_shadow=opacity is None, receive_shadow=opacity is None,
+                opacity=opacity, lod="off", cast_shadow=shadows and opacity is None,
+                receive_shadow=shadows and opacity is None,
                 flat_shading=p == "box",
             )
             stats.meshes_created += 1
@@ -220,8 +224,9 @@ class SceneView:
         hand = [g for g in moving if model.body(int(body_of[g])).name.startswith(cfg.hand_body_prefix)]
         r = cfg.root
         rd = self._data[ROBOT]
-        self._static = _Layer(self.server, f"{r}/static", model, static, rd, None, None, self.stats)
-        self._layers[ROBOT] = _Layer(self.server, f"{r}/robot", model, moving, rd, None, None, self.stats)
+        self._static = _Layer(self.server, f"{r}/static", model, static, rd, None, None, self.stats, cfg.shadows)
+        self._layers[ROBOT] = _Layer(self.server, f"{r}/robot", model, moving, rd, None, None, self.stats,
+                                     cfg.shadows)
         for name, color in ((GHOST_TELEOP, cfg.teleop_color), (GHOST_GUIDED, cfg.guided_color)):
             self._layers[name] = _Layer(self.server, f"{r}/{name}", model, hand, self._data[name], color,
                                         cfg.ghost_opacity, self.stats)

@@ -1,4 +1,4 @@
-"""Training core: ε-prediction diffusion loss + inverse dynamics MSE/NLL, AdamW, EMA, validation, resumable."""
+"""Training core: ε-prediction diffusion loss + inverse dynamics MSE/NLL, AdamW, EMA, validation, resumable, DDP."""
 
 from __future__ import annotations
 
@@ -6,16 +6,21 @@ import copy
 import logging
 import math
 import os
+import time
 from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+import numpy as np
 import torch
+from torch.nn.parallel import DistributedDataParallel
 from tqdm import tqdm
 
 from .checkpoint import META_FILE, load_checkpoint, save_checkpoint
 from .config import DexGenConfig
 from .data import batch_to_tensors
+from .distributed import (DistContext, all_gather_object, all_reduce_mean, all_reduce_sum_int, barrier,
+                          broadcast_object, current_context, parameter_hash)
 from .network import DexGenNetwork, count_parameters
 from .normalizer import Normalizer
 
@@ -46,6 +51,18 @@ class TrainConfig:
 
 
 @dataclass
+class TrainRunConfig:
+    """What `dexgen train` runs, overridable as `--set key=value` (`model=toy`, `train.lr=1e-3`, `batch_size=64`)."""
+
+    model: str = "default"                                  # DexGen config name: default | paper | toy
+    model_overrides: dict = field(default_factory=dict)     # DexGenConfig fields, e.g. {"unet_hidden": 128}
+    train: TrainConfig = field(default_factory=TrainConfig)
+    batch_size: int = 256                                   # per process: the global batch is world_size × this
+    val_fraction: float = 0.05                              # of the shards (or rows, for small datasets) held out
+    buffer_shards: int = 4                                  # shards in memory per process while streaming
+
+
+@dataclass
 class TrainResult:
     step: int
     network: DexGenNetwork            # the raw (non-EMA) network, train mode off
@@ -54,6 +71,11 @@ class TrainResult:
     last_losses: dict[str, float]
     val_history: list[tuple[int, float]] = field(default_factory=list)
     checkpoint_dir: Path | None = None
+    loss_history: list[tuple[int, float]] = field(default_factory=list)   # (step, train loss, mean over ranks)
+    start_step: int = 0                # 0, or the step this run resumed from
+    transitions_seen: int = 0          # rows trained on by all ranks, summed over resumed runs
+    wall_time_s: float = 0.0           # this run only
+    world_size: int = 1
 
     def policy(self, *, use_ema: bool = True, precision: str = "fp32", seed: int | None = None):
         from .policy import DexGenPolicy
@@ -65,27 +87,37 @@ class TrainResult:
 def train(config: DexGenConfig, train_data: Iterable[Mapping], *, train_config: TrainConfig | None = None,
           out_dir: str | os.PathLike | None = None, val_data: Iterable[Mapping] | None = None,
           normalizer: Normalizer | None = None, data_manifest_hash: str | None = None,
-          resume: bool = True) -> TrainResult:
+          resume: bool = True, dist_context: DistContext | None = None,
+          device: str | torch.device | None = None) -> TrainResult:
     """Train DexGen on re-iterable dict batches (see data.batch_to_tensors); checkpoints go to out_dir if given.
 
     With resume and an existing checkpoint in out_dir, weights, EMA, optimizer, step and normalizer come from it.
-    DDP (torchrun, gloo on CPU) is a small change: init the process group, shard train_data per rank, set
-    `forward_module = DistributedDataParallel(network)` below (forward() is the loss, so DDP's hooks see every
-    parameter), and gate logging, validation and save_checkpoint on rank 0.
+    Data-parallel: when a process group is initialized (see distributed.init_distributed, run under torchrun),
+    `train_data` must be this rank's disjoint part; the network is wrapped in DistributedDataParallel, rank 0's
+    normalizer is broadcast, every rank updates the same EMA from the same all-reduced step, and only rank 0
+    validates (on `val_data`), logs and writes checkpoints. `device` defaults to the context's (CPU alone).
     """
     tc = train_config or TrainConfig()
+    ctx = dist_context or current_context(device)
+    dev = torch.device(device) if device is not None else ctx.device
     if tc.num_threads:
         torch.set_num_threads(tc.num_threads)
-    torch.manual_seed(tc.seed)
-    generator = torch.Generator().manual_seed(tc.seed)
+    torch.manual_seed(tc.seed)  # same initial weights on every rank (DDP broadcasts rank 0's anyway)
     out = Path(out_dir) if out_dir is not None else None
+    t_start = time.monotonic()
 
-    network = DexGenNetwork(config)
+    network = DexGenNetwork(config).to(dev)
     # fused: one kernel over all parameters instead of ~10 small ops per tensor (CPU supports it since torch 2.4).
     optimizer = torch.optim.AdamW(network.parameters(), lr=tc.lr, betas=tc.betas, weight_decay=tc.weight_decay,
                                   fused=True)
     step = 0
-    if resume and out is not None and (out / META_FILE).is_file():
+    prior_extra: dict = {}
+    # Rank 0 decides whether this is a resume, so ranks that see the directory differently fail loudly.
+    has_checkpoint = broadcast_object(bool(resume and out is not None and (out / META_FILE).is_file()), ctx)
+    if has_checkpoint:
+        if not (out / META_FILE).is_file():
+            raise FileNotFoundError(f"rank {ctx.rank}: rank 0 resumes from {out} but this rank cannot read it; "
+                                    "--out must be on storage every node sees")
         ckpt = load_checkpoint(out)
         if ckpt.config != config:
             raise ValueError(f"checkpoint in {out} has a different model config; refusing to resume")
@@ -94,57 +126,105 @@ def train(config: DexGenConfig, train_data: Iterable[Mapping], *, train_config: 
             optimizer.load_state_dict(ckpt.optimizer_state)
         normalizer = ckpt.normalizer
         step = ckpt.step
+        prior_extra = dict(ckpt.meta.get("extra") or {})
         ema_network = copy.deepcopy(network)
         if ckpt.ema_weights is not None:
             ema_network.load_state_dict(ckpt.ema_weights)
         log.info("resumed from %s at step %d", out, step)
     else:
-        if normalizer is None:
+        if normalizer is None and ctx.is_main:
             normalizer = Normalizer.fit(train_data, max_batches=tc.normalizer_batches)
         ema_network = copy.deepcopy(network)
+    # One normalizer for all ranks: rank 0's (fitted on its part, or the checkpoint's), sent as its JSON form.
+    if ctx.is_distributed:
+        normalizer = Normalizer.from_json(broadcast_object(normalizer.to_json() if ctx.is_main else None, ctx))
+    if broadcast_object(step, ctx) != step:
+        raise RuntimeError(f"rank {ctx.rank} resumed at step {step}, rank 0 at another step")
     ema_network.eval().requires_grad_(False)
-    forward_module = network  # DDP: wrap here
-    log.info("training %s (%d parameters) from step %d to %d", config.name, count_parameters(network), step,
-             tc.steps)
+    start_step = step
+    forward_module: torch.nn.Module = network
+    if ctx.is_distributed:
+        # forward() is the whole loss, so DDP's hooks see every parameter; the only buffers are the fixed noise
+        # schedule, so there is nothing to broadcast per step.
+        forward_module = DistributedDataParallel(network, device_ids=[dev.index] if dev.type == "cuda" else None,
+                                                 forward_sync_buffers=False)
+    # Different noise (timesteps, ε) on each rank and a fresh stream after a resume; a fresh one-process run keeps
+    # plain `seed`, so its results match those of earlier versions.
+    noise_seed = tc.seed if (ctx.rank == 0 and step == 0) else _noise_seed(tc.seed, ctx.rank, step)
+    generator = torch.Generator(device=dev).manual_seed(noise_seed)
+    if ctx.is_main:
+        log.info("training %s (%d parameters) on %d × %s from step %d to %d", config.name,
+                 count_parameters(network), ctx.world_size, dev, step, tc.steps)
 
     batches = _forever(train_data)
-    val_history: list[tuple[int, float]] = []
+    val_history: list[tuple[int, float]] = [tuple(v) for v in prior_extra.get("val_history", [])]
+    loss_history: list[tuple[int, float]] = [tuple(v) for v in prior_extra.get("loss_history", [])]
+    transitions_before = int(prior_extra.get("transitions_seen", 0))
+    local_rows = 0
     last: dict[str, float] = {}
-    bar = tqdm(total=tc.steps, initial=step, disable=not tc.progress, desc="dexgen train", dynamic_ncols=True)
+    bar = tqdm(total=tc.steps, initial=step, disable=not (tc.progress and ctx.is_main), desc="dexgen train",
+               dynamic_ncols=True)
     network.train()
     while step < tc.steps:
         batch = _normalized(batch_to_tensors(next(batches), config), normalizer)
+        batch = {k: v.to(dev, non_blocking=True) for k, v in batch.items()}
+        local_rows += int(batch["mode"].shape[0])
         for group in optimizer.param_groups:
             group["lr"] = _lr(tc, step)
         losses = forward_module(batch["state"], batch["mode"], batch["keypoint_offsets"], batch["hand_q_target"],
                                 nll_weight=tc.nll_weight, generator=generator)
         optimizer.zero_grad(set_to_none=True)
-        losses["loss"].backward()
+        losses["loss"].backward()  # under DDP the gradients are averaged over ranks here
         if tc.grad_clip_norm:
             torch.nn.utils.clip_grad_norm_(network.parameters(), tc.grad_clip_norm)
         optimizer.step()
         step += 1
+        # Same all-reduced gradients -> same parameters on every rank -> the same EMA, with no communication.
         _ema_update(ema_network, network, min(tc.ema_decay, (1.0 + step) / (10.0 + step)))
         last = {k: float(v.detach()) for k, v in losses.items()}
         if not math.isfinite(last["loss"]):
-            raise FloatingPointError(f"non-finite training loss at step {step}: {last}")
+            raise FloatingPointError(f"non-finite training loss at step {step} on rank {ctx.rank}: {last}")
         bar.update(1)
         if step % tc.log_every == 0 or step == tc.steps:
+            last = all_reduce_mean(last, ctx)  # collective: every rank reaches this at the same steps
+            loss_history.append((step, last["loss"]))
             bar.set_postfix({k: f"{v:.4f}" for k, v in last.items()})
             log.debug("step %d %s", step, last)
-        if val_data is not None and (step % tc.val_every == 0 or step == tc.steps):
+        if ctx.is_main and val_data is not None and (step % tc.val_every == 0 or step == tc.steps):
             val = validation_loss(ema_network, val_data, normalizer, max_batches=tc.val_batches,
                                   nll_weight=tc.nll_weight, seed=tc.seed)
             val_history.append((step, val))
             log.info("step %d: train loss %.4f, val loss (EMA) %.4f", step, last["loss"], val)
             network.train()
         if out is not None and (step % tc.checkpoint_every == 0 or step == tc.steps):
-            save_checkpoint(out, network, normalizer, ema_network=ema_network, optimizer=optimizer, step=step,
-                            data_manifest_hash=data_manifest_hash, train_config=_jsonable(tc))
+            transitions = transitions_before + all_reduce_sum_int(local_rows, ctx)
+            rank_hashes = _check_ranks_agree(network, ema_network, ctx, step)
+            if ctx.is_main:
+                extra = {"world_size": ctx.world_size, "rank_param_sha256": rank_hashes,
+                         "transitions_seen": transitions, "loss_history": loss_history, "val_history": val_history}
+                save_checkpoint(out, network, normalizer, ema_network=ema_network, optimizer=optimizer, step=step,
+                                data_manifest_hash=data_manifest_hash, train_config=_jsonable(tc), extra=extra)
     bar.close()
+    transitions = transitions_before + all_reduce_sum_int(local_rows, ctx)
+    barrier(ctx)  # nobody leaves (and tears down the group) while rank 0 still writes
     network.eval()
     return TrainResult(step=step, network=network, ema_network=ema_network, normalizer=normalizer,
-                       last_losses=last, val_history=val_history, checkpoint_dir=out)
+                       last_losses=last, val_history=val_history, checkpoint_dir=out, loss_history=loss_history,
+                       start_step=start_step, transitions_seen=transitions, wall_time_s=time.monotonic() - t_start,
+                       world_size=ctx.world_size)
+
+
+def _check_ranks_agree(network: torch.nn.Module, ema_network: torch.nn.Module, ctx: DistContext,
+                       step: int) -> list[str]:
+    """Every rank's hash of (weights, EMA); ranks that drifted apart are a bug, so training stops."""
+    hashes = all_gather_object(parameter_hash(network, ema_network), ctx)
+    if len(set(hashes)) != 1:
+        raise RuntimeError(f"step {step}: ranks' parameters differ (sha256 {[h[:12] for h in hashes]})")
+    return hashes
+
+
+def _noise_seed(seed: int, rank: int, step: int) -> int:
+    return int(np.random.SeedSequence([seed, rank, step]).generate_state(1, dtype=np.uint64)[0] >> 1)
 
 
 @torch.no_grad()
@@ -153,12 +233,14 @@ def validation_loss(network: DexGenNetwork, data: Iterable[Mapping], normalizer:
     """Mean total loss over the first max_batches batches with fixed noise draws (comparable across calls)."""
     was_training = network.training
     network.eval()
-    generator = torch.Generator().manual_seed(seed + 1)
+    device = next(network.parameters()).device
+    generator = torch.Generator(device=device).manual_seed(seed + 1)
     total, n = 0.0, 0
     for i, raw in enumerate(data):
         if i >= max_batches:
             break
         batch = _normalized(batch_to_tensors(raw, network.config), normalizer)
+        batch = {k: v.to(device) for k, v in batch.items()}
         losses = network(batch["state"], batch["mode"], batch["keypoint_offsets"], batch["hand_q_target"],
                          nll_weight=nll_weight, generator=generator)
         total += float(losses["loss"])

@@ -21,6 +21,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-arm", action="store_true", help="a mocap wrist instead of the Panda arm")
     p.add_argument("--record", default="", metavar="FILE", help="also record every bus topic to FILE")
     p.add_argument("--headless", action="store_true", help="no web console")
+    p.add_argument("--checkpoint", default="", help="DexGen checkpoint folder (default: the shipped one)")
+    p.add_argument("--no-guidance", action="store_true", help="don't start the DexGen guidance service")
     p.add_argument("--port", type=int, default=8080, help="web console port (served on 127.0.0.1)")
     p.add_argument("--on-disconnect", choices=("continue", "hold"), default="continue",
                    help="when the last browser tab closes: change nothing, or e-stop (hold hand and arm)")
@@ -44,6 +46,8 @@ def build_nodes(args: argparse.Namespace) -> list:
                                             f"speed={args.speed}", "loop=true"]))
         # live: the glove program publishes glove/frame itself (teleop_app/glove/example_client.py).
         nodes.append(NodeSpec("retargeter", [f"with_arm={arm}"]))
+        if not args.no_guidance:  # without a checkpoint it stays up and says so; assist then holds the hand
+            nodes.append(NodeSpec("guidance", [f"checkpoint={args.checkpoint}"] if args.checkpoint else []))
     if args.record:
         nodes.append(NodeSpec("recorder", [f"out={args.record}"]))
     if not args.headless:

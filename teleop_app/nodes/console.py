@@ -164,8 +164,9 @@ class ConsoleNode:
             on_clients_changed=self._on_clients,
         )
         # Subscribe to app_config only now: what arrives from here on is shown in the page.
-        bus.subscribe(keys.APP_CONFIG, self._on_app_config)
-        bus.subscribe(keys.HEALTH_ALL, self._heartbeats.on_heartbeat)
+        self._subs = [bus.subscribe(keys.APP_CONFIG, self._on_app_config),
+                      bus.subscribe(keys.HEALTH_ALL, self._heartbeats.on_heartbeat),
+                      self._state, self._teleop, self._action]
         bus.start_heartbeat(cfg.heartbeat_hz, status=self._status)
         self.publish()
 
@@ -177,6 +178,7 @@ class ConsoleNode:
         while time.monotonic() < deadline and seen.get() is None:
             time.sleep(0.02)
         msg = seen.get()
+        seen.close()
         if msg is not None:
             log.info("console: adopting the app_config already on the bus")
             return ConsoleSettings.from_app_config(msg, base=self.cfg.settings)
@@ -297,6 +299,8 @@ class ConsoleNode:
                 next_frame = time.monotonic()  # behind: drop frames rather than burst
 
     def close(self) -> None:
+        for sub in self._subs:  # first, so no bus callback writes to a stopped page
+            sub.close()
         self.app.close()
 
 

@@ -1,0 +1,36 @@
+"""Two-process CPU data-parallel training under torchrun (gloo): one checkpoint, identical ranks, a falling loss."""
+
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+
+from test_train_cli import write_toy_dataset
+
+
+def test_torchrun_two_processes(tmp_path):
+    data = write_toy_dataset(tmp_path / "data", shards=5, rows_per_shard=96)
+    out = tmp_path / "run"
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2",
+           "-m", "teleop_app.commands.train", "--data", str(data), "--out", str(out), "--config", "toy",
+           "--steps", "20", "--batch-size", "32", "--json",
+           "--set", "train.lr=2e-3", "--set", "train.warmup_steps=2", "--set", "train.log_every=1",
+           "--set", "train.val_every=10", "--set", "train.progress=false", "--set", "val_fraction=0.2"]
+    proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=240)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+
+    assert [p.relative_to(out).as_posix() for p in out.rglob("checkpoint.json")] == ["checkpoint.json"]
+    meta = json.loads((out / "checkpoint.json").read_text())
+    extra = meta["extra"]
+    assert meta["step"] == 20 and extra["world_size"] == 2
+    hashes = extra["rank_param_sha256"]  # each rank hashed its own weights + EMA at the save
+    assert len(hashes) == 2 and hashes[0] == hashes[1]
+    assert extra["transitions_seen"] == 20 * 2 * 32
+    losses = np.array([loss for _, loss in extra["loss_history"]])
+    assert len(losses) == 20 and losses[-5:].mean() < 0.8 * losses[:3].mean(), losses
+    summary = json.loads(proc.stdout.strip().splitlines()[-1])  # only rank 0 prints it
+    assert summary["world_size"] == 2 and summary["steps"] == 20 and summary["val_loss"] is not None
+    assert proc.stdout.count('"steps"') == 1

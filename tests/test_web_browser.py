@@ -1,0 +1,215 @@
+"""The console in a real browser (headless Debian Chromium via Playwright): connects, draws the hand and both ghosts, assist toggles over the bus, tabs stay in sync."""
+import io
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from teleop_app.bus import Bus, find_free_base_port, keys
+
+CHROMIUM = "/usr/bin/chromium"
+ARGS = ["--enable-unsafe-swiftshader", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
+        "--disable-component-update", "--disable-sync", "--no-first-run"]
+# Small: SwiftShader renders on the CPU, and this machine's two cores are shared.
+VIEWPORT = {"width": 760, "height": 540}
+ARTIFACTS = Path(__file__).resolve().parents[1] / "artifacts"
+
+if not Path(CHROMIUM).exists():
+    pytest.skip(f"{CHROMIUM} is not installed (make browser-deps)", allow_module_level=True)
+sync_api = pytest.importorskip("playwright.sync_api", reason="playwright is not installed (pip install -e '.[dev]')")
+
+from controller.world import ARM_HOME_Q, DEFAULT_HAND_Q, HandKinematics  # noqa: E402
+from teleop_app.nodes.console import ConsoleNode, ConsoleNodeConfig  # noqa: E402
+from teleop_app.topology import NODE_TABLE, TopologyConfig  # noqa: E402
+from web.scene import GHOST_GUIDED, GHOST_TELEOP  # noqa: E402
+
+
+FLEXION = np.tile([0.0, 1.0, 1.0, 1.0], 4)  # curl the fingers, leave abduction alone
+
+
+def wait_for(pred, timeout_s=10.0, period_s=0.05):
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        value = pred()
+        if value:
+            return value
+        time.sleep(period_s)
+    return None
+
+
+class FakeRig:
+    """Robot state and teleop commands at 50 Hz, and a stand-in controller that answers with assist as configured."""
+
+    def __init__(self, bus: Bus) -> None:
+        self.bus = bus
+        self.state = bus.publisher(keys.ROBOT_STATE)
+        self.teleop = bus.publisher(keys.TELEOP_COMMAND)
+        self.action = bus.publisher(keys.CONTROLLER_ACTION)
+        self.config = bus.latest(keys.APP_CONFIG, restart_after_s=float("inf"))
+        self.configs: list[dict] = []
+        self._lock = threading.Lock()
+        bus.subscribe(keys.APP_CONFIG, self._on_config)
+        self.kin = HandKinematics()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _on_config(self, msg: dict) -> None:
+        with self._lock:
+            self.configs.append(msg)
+
+    def configs_since(self, n: int) -> list[dict]:
+        with self._lock:
+            return self.configs[n:]
+
+    def _run(self) -> None:
+        i = 0
+        while not self._stop.is_set():
+            t = 0.02 * i
+            q = DEFAULT_HAND_Q + 0.25 * (1 + np.sin(t)) * FLEXION
+            q_cmd = q + 0.35
+            kp = self.kin.keypoints(q)
+            self.state.publish(
+                sim_time_s=t, hand_q=q, hand_qd=np.zeros(16), hand_q_target=q_cmd, keypoints=kp, arm_q=ARM_HOME_Q,
+                arm_q_target=ARM_HOME_Q, object_name="cube_large", object_pos=np.array([0.55, 0.0, 0.305]),
+                object_quat=np.array([1.0, 0, 0, 0]), contacts={"hand_object_contact": False},
+                command_source="teleop", stale=False)
+            self.teleop.publish(glove_seq=i, hand_q_target=q_cmd, keypoints=kp, wrist_pos=np.array([0.55, 0, 0.5]),
+                                wrist_quat=np.array([1.0, 0, 0, 0]), arm_q_target=ARM_HOME_Q)
+            if i % 5 == 0:
+                cfg = self.config.get()
+                assist = bool(cfg["assist"]) if cfg is not None else False
+                dx_in = np.zeros((2, 8, 3))
+                dx_in[:, 4:, 0] = 0.01
+                self.action.publish(
+                    command_seq=i, hand_q_target=q + (0.15 if assist else 0.35), keypoint_offsets=dx_in * 0.4,
+                    input_offsets=dx_in, assist=assist, guidance_strength=1.0, ddim_steps=10, latency_ms=20.0)
+            i += 1
+            self._stop.wait(0.02)
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(2)
+
+
+@pytest.fixture(scope="module")
+def rig():
+    topo = TopologyConfig(base_port=find_free_base_port(len(NODE_TABLE)))
+    console_bus = Bus(topo.bus_for("console"), node="console")
+    node = ConsoleNode(ConsoleNodeConfig(port=0, state_file="", adopt_wait_s=0.1, render_hz=40.0), console_bus)
+    thread = threading.Thread(target=node.run, daemon=True)
+    thread.start()
+    test_bus = Bus(topo.bus_for("driver"), node="driver")
+    fake = FakeRig(test_bus)
+    with sync_api.sync_playwright() as pw:
+        browser = pw.chromium.launch(executable_path=CHROMIUM, headless=True, args=ARGS)
+        try:
+            yield node, fake, browser
+        finally:
+            browser.close()
+            fake.close()
+            node.stop()
+            thread.join(5)
+            node.close()
+            test_bus.close()
+            console_bus.close()
+
+
+@pytest.fixture(scope="module")
+def page(rig):
+    node, _, browser = rig
+    p = browser.new_page(viewport=VIEWPORT)
+    p.goto(node.url)
+    yield p
+    if not p.is_closed():
+        p.close()
+
+
+def canvas_png(page) -> bytes:
+    return page.locator("canvas").first.screenshot()
+
+
+def test_page_connects_and_draws_hand_and_both_ghosts(rig, page):
+    node, _, _ = rig
+    page.wait_for_selector("#dexgen-assist-banner", timeout=30000)
+    assert wait_for(lambda: node.app.clients >= 1, 10.0), "the server never saw the browser connect"
+    # Server side: the hand and both ghosts exist and are shown.
+    scene = node.app.scene
+    for name in ("robot/sphere", "robot/cylinder", "robot/box", "ghost_teleop/sphere", "ghost_guided/sphere"):
+        assert name in scene.nodes, name
+    assert wait_for(lambda: scene.ghost_visible(GHOST_TELEOP) and scene.ghost_visible(GHOST_GUIDED), 10.0)
+    assert wait_for(lambda: node.app.fps >= 30, 10.0), f"scene fps {node.app.fps:.0f} < 30"
+    # Page side: the canvas is not blank (many colours, real contrast) once the scene has faded in.
+    from PIL import Image
+
+    def rendered():
+        img = np.asarray(Image.open(io.BytesIO(canvas_png(page))).convert("RGB")).reshape(-1, 3)
+        colours = len(np.unique(img[::7], axis=0))
+        return (colours, float(img.std())) if colours > 200 and img.std() > 10 else None
+
+    time.sleep(1.0)  # the client fades the scene in
+    got = wait_for(rendered, 20.0, 1.0)
+    assert got is not None, "the canvas stayed blank"
+    page.get_by_text("Guided ghost:").wait_for(timeout=10000)
+    ARTIFACTS.mkdir(exist_ok=True)
+    page.screenshot(path=str(ARTIFACTS / "console.png"))
+
+
+def test_assist_toggle_goes_over_the_bus_and_changes_the_guided_source(rig, page):
+    node, fake, _ = rig
+    page.wait_for_selector("#dexgen-assist-banner", timeout=30000)
+    assert wait_for(lambda: "passthrough" in node.app.scene.label(GHOST_GUIDED), 10.0), node.app.scene.label(
+        GHOST_GUIDED)
+    n = len(fake.configs)
+    page.get_by_label("DexGen assist").check()
+    msg = wait_for(lambda: next((m for m in fake.configs_since(n) if m["assist"]), None), 5.0)
+    assert msg is not None, "clicking assist published no app_config with assist on"
+    assert msg["extra"]["origin"] == node.origin
+    # The stand-in controller now answers with assist on: the guided ghost's source changes, server and page.
+    assert wait_for(lambda: node.app.scene.label(GHOST_GUIDED).startswith("DexGen-guided"), 5.0)
+    page.get_by_text("DexGen-guided (α=1").first.wait_for(timeout=5000)
+    assert page.locator("#dexgen-assist-banner").inner_text() == "DexGen assist ON"
+    ARTIFACTS.mkdir(exist_ok=True)
+    page.screenshot(path=str(ARTIFACTS / "console_assist_on.png"))
+
+
+def test_second_tab_sees_and_changes_the_same_state(rig, page):
+    node, fake, browser = rig
+    other = browser.new_page(viewport=VIEWPORT)
+    # Freeze the first tab's rendering while the second works: SwiftShader draws on the shared CPU cores.
+    # Its websocket messages queue up and are handled when it thaws, which is what the sync check needs.
+    cdp = page.context.new_cdp_session(page)
+    cdp.send("Page.setWebLifecycleState", {"state": "frozen"})
+    try:
+        other.goto(node.url)
+        other.wait_for_selector("#dexgen-assist-banner", timeout=30000)
+        assert wait_for(lambda: other.get_by_label("DexGen assist").is_checked(), 5.0)
+        n = len(fake.configs)
+        other.get_by_label("DexGen assist").uncheck()
+        assert wait_for(lambda: any(not m["assist"] for m in fake.configs_since(n)), 5.0)
+        # A typed α beyond the range is clamped and the clamp is shown.
+        box = other.get_by_label("Guidance strength α")
+        box.fill("99")
+        box.press("Enter")
+        assert wait_for(lambda: node.app.panel.settings.guidance_strength == 10.0, 5.0)
+        other.get_by_text("clamped to 10").first.wait_for(timeout=5000)
+        other.close()
+        cdp.send("Page.setWebLifecycleState", {"state": "active"})
+        assert wait_for(lambda: not page.get_by_label("DexGen assist").is_checked(), 10.0), "the first tab kept ON"
+        assert page.get_by_label("Guidance strength α").input_value() == "10"
+    finally:
+        if not other.is_closed():
+            other.close()
+        cdp.send("Page.setWebLifecycleState", {"state": "active"})
+
+
+def test_closing_the_last_tab_holds_when_configured(rig, page):
+    node, fake, _ = rig
+    node.cfg.on_disconnect = "hold"
+    n = len(fake.configs)
+    page.close()
+    msg = wait_for(lambda: next((m for m in fake.configs_since(n) if m["estop"]), None), 10.0)
+    assert msg is not None, "closing the last tab did not publish an e-stop"
+    assert node.app.panel.settings.estop is True
