@@ -36,8 +36,8 @@ class ConsoleAppConfig:
     # Hand base pose for a model whose hand floats (mocap wrist) when no teleop command says where the wrist is.
     default_hand_base_pos: tuple[float, ...] = tuple(DEFAULT_WRIST_POS)
     default_hand_base_quat: tuple[float, ...] = tuple(PALM_UP_QUAT)
-    camera_position: tuple[float, float, float] = (1.0, -0.7, 0.8)
-    camera_look_at: tuple[float, float, float] = (0.5, 0.0, 0.4)
+    camera_position: tuple[float, float, float] = (1.0, -0.6, 0.75)
+    camera_look_at: tuple[float, float, float] = (0.55, 0.0, 0.42)
 
 
 def ghost_labels(settings: ConsoleSettings, teleop: Message | None, action: Message | None) -> tuple[str, str]:

@@ -49,7 +49,7 @@ def paper_config() -> PPOConfig:
 
 def cpu_config() -> PPOConfig:
     """Small enough to learn something on a CPU in minutes: [256, 128], 8 envs x 128 steps = batch 1024."""
-    return PPOConfig(actor_hidden=(256, 128), critic_hidden=(256, 128), lr=3e-4, n_envs=8, rollout_steps=128,
+    return PPOConfig(actor_hidden=(256, 128), critic_hidden=(256, 128), lr=5e-4, n_envs=8, rollout_steps=128,
                      minibatch_size=256, epochs=5)
 
 

@@ -17,7 +17,7 @@ class RewardConfig:
     # r_goal = exp(-alpha_pos |dp|^2 - alpha_orn d(R, R*)) - alpha_hand |q - q*|^2 + alpha_bonus 1(reached)
     alpha_pos: float = 1000.0  # 1/m^2: 1 cm costs exp(-0.1), 3 cm exp(-0.9)
     alpha_orn: float = 2.0  # 1/rad
-    alpha_hand: float = 0.5  # 1/rad^2 over the 16 joints
+    alpha_hand: float = 0.1  # 1/rad^2 over the 16 joints (small: at 0.5 the step reward was < 0 and PPO learnt to drop)
     alpha_bonus: float = 10.0  # per goal reached
     # r_style = -sum_i alpha_tip_i |v_tip_i| (the paper's fingertip-velocity penalty; w_style >= 0 sets its strength)
     alpha_tip: tuple[float, float, float, float] = (1.0, 1.0, 1.0, 1.0)  # s/m, fingers index, middle, ring, thumb
@@ -26,8 +26,8 @@ class RewardConfig:
     alpha_action: float = 0.01  # per unit of the normalized action in [-1, 1]^16
     alpha_tau: float = 0.01  # 1/(N m)^2
     # Our addition (not in the paper's formula): a one-off penalty when the episode ends in a drop, so that
-    # ending an episode is never cheaper than carrying on with negative regularization terms.
-    drop_penalty: float = 10.0
+    # ending an episode early is never cheaper than carrying on through steps with negative terms.
+    drop_penalty: float = 50.0
 
 
 def goal_reward(pos_err_m: float, rot_err_rad: float, hand_q_err: np.ndarray, reached: bool, cfg: RewardConfig) -> float:

@@ -1,6 +1,6 @@
 """DexGen model: diffusion prior over keypoint offsets, inverse dynamics, guided DDIM, training and checkpoints."""
 
-from .checkpoint import SCHEMA_VERSION, Checkpoint, load_checkpoint, load_policy, save_checkpoint
+from .checkpoint import SCHEMA_VERSION, Checkpoint, export_checkpoint, load_checkpoint, load_policy, save_checkpoint
 from .command import command_keypoint_offsets, current_keypoints_from_state
 from .config import MODES, DexGenConfig, config_by_name, config_names
 from .data import BATCH_FIELDS, InMemoryDataset, batch_to_tensors
@@ -15,6 +15,6 @@ __all__ = [
     "BATCH_FIELDS", "Checkpoint", "DexGenConfig", "DexGenNetwork", "DexGenPolicy", "InMemoryDataset", "MODES",
     "NoiseSchedule", "Normalizer", "PRECISIONS", "SCHEMA_VERSION", "TrainConfig", "TrainResult", "batch_to_tensors",
     "command_keypoint_offsets", "config_by_name", "config_names", "count_parameters", "current_keypoints_from_state",
-    "keypoint_distance", "keypoint_distance_grad", "load_checkpoint", "load_policy", "save_checkpoint", "train",
+    "export_checkpoint", "keypoint_distance", "keypoint_distance_grad", "load_checkpoint", "load_policy", "save_checkpoint", "train",
     "validation_loss",
 ]

@@ -140,3 +140,20 @@ def _unflatten_optimizer(tensors: dict[str, torch.Tensor], groups: list[dict]) -
         state.setdefault(int(pid), {})[key] = value
     param_groups = [{k: (tuple(v) if k == "betas" else v) for k, v in g.items()} for g in groups]
     return {"state": state, "param_groups": param_groups}
+
+
+def export_checkpoint(src: str | os.PathLike, dst: str | os.PathLike, *, use_ema: bool = True,
+                      extra: dict | None = None) -> Path:
+    """A deployable copy of a training checkpoint: one set of weights (EMA by default), no optimizer state.
+
+    This is what ships in the repository: a third of the training checkpoint's size, same config, normalizer and
+    data manifest hash; `extra` records where it came from.
+    """
+    ckpt = load_checkpoint(src)
+    net = ckpt.network(use_ema=use_ema)
+    info = {"exported_from_step": ckpt.step, "weights": "ema" if use_ema and ckpt.ema_weights is not None else "raw",
+            "train_extra": {k: v for k, v in ckpt.meta.get("extra", {}).items() if k in ("transitions_seen",
+                                                                                        "world_size")},
+            **(extra or {})}
+    return save_checkpoint(dst, net, ckpt.normalizer, step=ckpt.step, data_manifest_hash=ckpt.data_manifest_hash,
+                           train_config=ckpt.meta.get("train_config"), extra=info)
