@@ -52,6 +52,7 @@ def rig():
 
 
 def make_node(console_bus, **kw) -> ConsoleNode:
+    kw.setdefault("study", "")  # no trial panel unless a test asks for one (the default writes under studies/)
     cfg = ConsoleNodeConfig(port=0, state_file="", adopt_wait_s=0.3, config_republish_hz=4.0, **kw)
     return ConsoleNode(cfg, console_bus)
 
@@ -180,13 +181,13 @@ def test_run_adds_the_console_unless_headless():
     assert "console" not in {n.name for n in build_nodes(p.parse_args(["--headless"]))}
 
 
-def test_dexgen_node_console_starts_and_beats():
+def test_dexgen_node_console_starts_and_beats(tmp_path):
     topo = TopologyConfig(base_port=find_free_base_port(len(NODE_TABLE)))
     test_bus = Bus(topo.bus_for("driver"), node="driver")
     health = test_bus.latest(keys.health("console"))
     proc = subprocess.Popen(
         [sys.executable, "-m", "teleop_app.cli", "node", "console", "--base-port", str(topo.base_port),
-         "--set", "port=0", "--set", "state_file=", "--set", "adopt_wait_s=0"],
+         "--set", "port=0", "--set", "state_file=", "--set", "adopt_wait_s=0", "--set", f"study={tmp_path / 'st'}"],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
     )
     try:
@@ -199,3 +200,43 @@ def test_dexgen_node_console_starts_and_beats():
         test_bus.close()
     assert "console: open http://127.0.0.1:" in out
     assert proc.returncode == 0, out[-2000:]
+    assert (tmp_path / "st" / "study.json").is_file(), "the missing study was not created"
+
+
+def test_trial_panel_sets_assist_for_the_blinded_label_and_refuses_a_second_start(rig, tmp_path):
+    from teleop_app.trials import Study, StudyConfig, read_log
+
+    _, test_bus, console_bus = rig
+    got = Collector()
+    test_bus.subscribe(keys.APP_CONFIG, got)
+    study = Study.create(tmp_path / "blind", StudyConfig(name="blind", tasks=["regrasp_ball", "screwdriver_use"],
+                                                         participants=["P01"], blinded=True))
+    node = make_node(console_bus, study=str(study.dir))
+    panel = node.trial_panel
+    try:
+        assert tuple(panel.condition.options) == ("A", "B")  # labels only: the key stays in study.json
+        dexgen = next(lab for lab, c in study.config.blind_key.items() if c == "teleop+dexgen")
+        for label in (dexgen, next(lab for lab in ("A", "B") if lab != dexgen)):
+            panel.condition.value = label
+            panel.task.value = "screwdriver_use"
+            n = len(got.snapshot())
+            panel._do(None, "start", panel._start)
+            assert node.trials.running, panel.message
+            want = label == dexgen
+            assert node.app.panel.settings.assist is want and node.app.panel.settings.task == "screwdriver_use"
+            assert wait_for(lambda: any(m["assist"] is want for m in got.snapshot()[n:]), 3.0)
+            # A second start (another tab: the GUI is shared) is refused with the running trial's name.
+            running = node.trials.status().trial_id
+            panel.condition.value = "B" if label == "A" else "A"
+            panel._do(None, "start", panel._start)
+            assert "refused" in panel.message and running in panel.message
+            assert node.app.panel.settings.assist is want, "a refused start changed assist"
+            panel._do(None, "mark", lambda: node.trial_panel.cb.mark("success"))
+            assert not node.trials.running
+        node._refresh_trial_panel()
+        assert "success" in panel.status_box.content and "teleop" not in panel.status_box.content
+        trials = read_log(study.log_path).trials
+        assert [t["outcome"] for t in trials] == ["success", "success"]
+        assert not any(t["settings"]["assist_mismatch"] for t in trials)
+    finally:
+        node.close()

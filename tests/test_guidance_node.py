@@ -46,8 +46,9 @@ def make_rig(ckpt):
 
 
 def feed(other, node, n=30):
-    state_pub = other.publisher(keys.ROBOT_STATE)
-    cmd_pub = other.publisher(keys.TELEOP_COMMAND)
+    if not hasattr(other, "test_pubs"):  # one publisher per topic: a new one would restart seq and look stale
+        other.test_pubs = (other.publisher(keys.ROBOT_STATE), other.publisher(keys.TELEOP_COMMAND))
+    state_pub, cmd_pub = other.test_pubs
     state_pub.wait_matched(5.0)
     cmd_pub.wait_matched(5.0)
     q = np.clip(DEFAULT_HAND_Q + 0.3, HAND_Q_LOWER, HAND_Q_UPPER)
@@ -82,6 +83,30 @@ def test_missing_checkpoint_stays_up_and_silent(tmp_path):
         assert node.policy is None
         assert feed(other, node, n=10) == []
         assert node._status.startswith("no checkpoint")
+    finally:
+        node_bus.close()
+        other.close()
+
+
+def test_assist_off_passes_raw_and_nonfinite_output_is_withheld(checkpoint):
+    node, node_bus, other = make_rig(checkpoint)
+    try:
+        cfg_pub = other.publisher(keys.APP_CONFIG)
+        cfg_pub.wait_matched(5.0)
+        cfg_pub.publish(assist=False, guidance_strength=0.5, ddim_steps=8, mode="default", input_source="synthetic",
+                        object_name="cube_large", estop=False)
+        time.sleep(0.2)
+        actions = feed(other, node, n=10)
+        assert actions and actions[-1]["assist"] is False
+        q_cmd = np.clip(DEFAULT_HAND_Q + 0.3, HAND_Q_LOWER, HAND_Q_UPPER)
+        assert np.allclose(actions[-1]["hand_q_target"], q_cmd)
+        assert np.allclose(actions[-1]["keypoint_offsets"], actions[-1]["input_offsets"])
+        cfg_pub.publish(assist=True, guidance_strength=0.5, ddim_steps=8, mode="default", input_source="synthetic",
+                        object_name="cube_large", estop=False)
+        time.sleep(0.2)
+        node.policy.act = lambda *a, **k: (np.full(16, np.nan), np.zeros((2, 8, 3)))
+        assert feed(other, node, n=5) == []
+        assert node.nonfinite > 0 and node._status.startswith("non-finite")
     finally:
         node_bus.close()
         other.close()

@@ -116,3 +116,94 @@ def test_example_client_really_publishes_in_the_input_slot(topology):
         assert example_client.main(["--seconds", "1.0", "--rate-hz", "40", "--base-port", str(topology.base_port)]) == 0
         time.sleep(0.05)
     assert len(got.msgs) >= 10 and {m["source"] for m in got.msgs} == {"example-client"}
+
+
+def _wait(pred, timeout_s=5.0):
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        value = pred()
+        if value:
+            return value
+        time.sleep(0.02)
+    return None
+
+
+def test_input_node_follows_the_consoles_source_gesture_and_replay_transport(topology, tmp_path):
+    good = (DEFAULT_RECORDINGS_ROOT / SAMPLE).read_bytes()
+    (tmp_path / "good.dgrec").write_bytes(good)
+    (tmp_path / "garbage.dgrec").write_bytes(b"not a recording at all")
+    with Bus(topology.bus_for("retargeter"), node="retargeter") as sub_bus, \
+            Bus(topology.bus_for("input"), node="input") as bus:
+        got = _Collector(sub_bus)
+        health = sub_bus.latest(keys.health("input"))
+        config = sub_bus.publisher(keys.APP_CONFIG)
+        node = InputNode(InputNodeConfig(script="demo", rate_hz=50.0, root=str(tmp_path), heartbeat_hz=10.0), bus)
+        thread = threading.Thread(target=node.run, daemon=True)
+        thread.start()
+        assert config.wait_matched(5.0)
+        base = dict(assist=False, guidance_strength=1.0, ddim_steps=10, mode="default", object_name="cube_large",
+                    estop=False)
+        transport = dict(replay_playing=True, replay_speed=1.0, replay_loop=True, replay_seek_s=0.0,
+                         replay_seek_seq=0)
+
+        def send(source, **extra):
+            config.publish(**base, input_source=source, extra={**transport, **extra})
+
+        def sources_since(n):
+            with got._lock:
+                return {m["source"] for m in got.msgs[n:]}
+
+        try:
+            assert _wait(lambda: len(got.msgs) > 5)
+            send("synthetic", gesture="power_grasp")
+            n = len(got.msgs)
+            assert _wait(lambda: "synthetic:power_grasp" in sources_since(n)), sources_since(n)
+            send("replay", recording="good.dgrec", gesture="power_grasp")
+            n = len(got.msgs)
+            assert _wait(lambda: any(s.startswith("replay:") for s in sources_since(n)))
+            assert node.status.startswith("ok: replay of good.dgrec") and "playing" in node.status
+            # Pause: the stream stops; a seek while paused moves the position and sends the frame there.
+            send("replay", recording="good.dgrec", replay_playing=False)
+            assert _wait(lambda: node.source.paused)
+            time.sleep(0.1)
+            n = len(got.msgs)
+            time.sleep(0.3)
+            assert len(got.msgs) == n, "a paused replay kept publishing"
+            send("replay", recording="good.dgrec", replay_playing=False, replay_seek_s=10.0, replay_seek_seq=1)
+            assert _wait(lambda: abs(node.source.position_s() - 10.0) < 0.05)
+            assert _wait(lambda: len(got.msgs) == n + 1), "the seek did not send the frame at its position"
+            send("replay", recording="good.dgrec", replay_playing=True, replay_speed=2.0, replay_seek_seq=1)
+            assert _wait(lambda: node.source.speed == 2.0 and not node.source.paused)
+            # A file that is no recording, and one that is gone: reported in the heartbeat, no crash, no frames.
+            for name in ("garbage.dgrec", "missing.dgrec"):
+                send("replay", recording=name)
+                hb = _wait(lambda: (h := health.get(1.0)) is not None and name in h["status"] and h, 5.0)
+                assert hb and hb["status"].startswith("error"), hb
+                time.sleep(0.1)
+                n = len(got.msgs)
+                time.sleep(0.2)
+                assert len(got.msgs) == n and thread.is_alive()
+            # Live: the external program publishes, so the node publishes nothing.
+            send("live")
+            assert _wait(lambda: node.status.startswith("live"))
+            send("synthetic", gesture="open")
+            n = len(got.msgs)
+            assert _wait(lambda: "synthetic:open" in sources_since(n))
+            seqs = [m["seq"] for m in got.msgs]
+            assert seqs == sorted(seqs) and len(set(seqs)) == len(seqs), "seq went back across source switches"
+        finally:
+            node.stop()
+            thread.join(5)
+            node.close()
+    assert not thread.is_alive()
+
+
+def test_a_bad_initial_recording_is_reported_by_a_rig_node_not_fatal(topology, tmp_path):
+    (tmp_path / "garbage.dgrec").write_bytes(b"not a recording at all")
+    cfg = InputNodeConfig(source="replay", recording="garbage.dgrec", root=str(tmp_path), heartbeat_hz=0)
+    with Bus(topology.bus_for("input"), node="input") as bus:
+        with pytest.raises(Exception, match="magic|too short"):
+            InputNode(cfg, bus)  # `dexgen replay FILE`: the operator is told at once
+        node = InputNode(cfg, bus, lenient=True)  # `dexgen node input` in a rig: shown, waits for the console
+        assert node.status.startswith("error: replay 'garbage.dgrec'") and node.source is None
+        node.close()

@@ -119,3 +119,54 @@ def test_decide_rules():
     assert d.source == "teleop" and d.hand_q[0] == 1.0
     d = decide(teleop, action, {"assist": False, "estop": True}, default_assist=False)
     assert d.source == "estop" and d.hand_q is None and d.arm_q is None and d.wrist_pose is None
+
+
+def test_follows_the_consoles_object_and_reset_without_jumping_the_hand():
+    from teleop_app.nodes.robot import RobotNode, RobotNodeConfig
+    from controller.world import DEFAULT_HAND_Q, WorldConfig
+
+    topo = TopologyConfig(base_port=find_free_base_port(len(NODE_TABLE)))
+    with Bus(topo.bus_for("robot"), node="robot") as robot_bus, Bus(topo.bus_for("driver"), node="driver") as bus:
+        node = RobotNode(RobotNodeConfig(world=WorldConfig(with_arm=False, object_name="cube_large"),
+                                         heartbeat_hz=0.5, reset_hold_s=0.2), robot_bus)
+        config = bus.publisher(keys.APP_CONFIG)
+        teleop = bus.publisher(keys.TELEOP_COMMAND)
+        assert config.wait_matched(5.0) and teleop.wait_matched(5.0)
+        base = dict(assist=False, guidance_strength=1.0, ddim_steps=10, mode="default", input_source="synthetic",
+                    estop=False)
+
+        def send(object_name, reset_seq):
+            sent = config.publish(**base, object_name=object_name, extra={"reset_seq": reset_seq})
+            assert wait_for(lambda: (m := node._config.get()) is not None and m["seq"] == sent["seq"], 5.0)
+
+        send("cube_large", 3)  # the first config is the baseline: no reset
+        s = node.tick()
+        assert node.resets == 0 and s["object_name"] == "cube_large"
+        # The mocap wrist's pose travels in the state (the console draws the hand there).
+        np.testing.assert_allclose(s["hand_base_pos"], node.world.hand_base_pose()[0])
+        assert s["hand_base_quat"].shape == (4,)
+        curled = np.clip(DEFAULT_HAND_Q + 0.6, HAND_Q_LOWER, HAND_Q_UPPER)
+        teleop.publish(**command(curled))
+        assert wait_for(lambda: node._teleop.get(0.2) is not None, 5.0)
+        s = node.tick()
+        assert s["command_source"] == "teleop" and np.allclose(s["hand_q_target"], curled)
+        # Another object: the world is rebuilt with it, in its reset pose, and holds it for reset_hold_s.
+        send("ball", 3)
+        s = node.tick()
+        assert s["object_name"] == "ball" and node.world.cfg.object_name == "ball" and node.resets == 1
+        assert s["command_source"] == "reset" and np.allclose(s["hand_q_target"], DEFAULT_HAND_Q)
+        assert np.abs(s["hand_q"] - DEFAULT_HAND_Q).max() < 0.05, "the hand jumped away from the reset pose"
+        # Reset (reset_seq goes up): same object, reset again; an unknown object is refused and kept.
+        for _ in range(30):  # past the hold: the command applies again
+            teleop.publish(**command(curled))
+            s = node.tick()
+        assert s["command_source"] == "teleop"
+        send("ball", 4)
+        s = node.tick()
+        assert node.resets == 2 and s["command_source"] == "reset" and np.allclose(s["hand_q_target"], DEFAULT_HAND_Q)
+        send("no_such_object", 4)
+        s = node.tick()
+        assert s["object_name"] == "ball" and node.resets == 2
+        send("ball", 0)  # a fresh console counting from 0: not a reset
+        node.tick()
+        assert node.resets == 2

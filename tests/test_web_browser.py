@@ -1,4 +1,4 @@
-"""The console in a real browser (headless Debian Chromium via Playwright): connects, draws the hand and both ghosts, assist toggles over the bus, tabs stay in sync."""
+"""The console in a real browser (headless Debian Chromium via Playwright): connects, draws the hand and both ghosts, assist toggles over the bus, tabs stay in sync, trials run from the page."""
 import io
 import threading
 import time
@@ -22,7 +22,9 @@ sync_api = pytest.importorskip("playwright.sync_api", reason="playwright is not 
 
 from controller.world import ARM_HOME_Q, DEFAULT_HAND_Q, HandKinematics  # noqa: E402
 from teleop_app.nodes.console import ConsoleNode, ConsoleNodeConfig  # noqa: E402
+from teleop_app.recording import read_recording  # noqa: E402
 from teleop_app.topology import NODE_TABLE, TopologyConfig  # noqa: E402
+from teleop_app.trials import Study, StudyConfig, read_log  # noqa: E402
 from web.scene import GHOST_GUIDED, GHOST_TELEOP  # noqa: E402
 
 
@@ -95,10 +97,13 @@ class FakeRig:
 
 
 @pytest.fixture(scope="module")
-def rig():
+def rig(tmp_path_factory):
     topo = TopologyConfig(base_port=find_free_base_port(len(NODE_TABLE)))
     console_bus = Bus(topo.bus_for("console"), node="console")
-    node = ConsoleNode(ConsoleNodeConfig(port=0, state_file="", adopt_wait_s=0.1, render_hz=40.0), console_bus)
+    study = Study.create(tmp_path_factory.mktemp("studies") / "pilot", StudyConfig(
+        name="pilot", tasks=["regrasp_ball", "screwdriver_use"], participants=["P01", "P02"], blinded=True))
+    node = ConsoleNode(ConsoleNodeConfig(port=0, state_file="", adopt_wait_s=0.1, render_hz=40.0,
+                                         study=str(study.dir)), console_bus)
     thread = threading.Thread(target=node.run, daemon=True)
     thread.start()
     test_bus = Bus(topo.bus_for("driver"), node="driver")
@@ -125,6 +130,28 @@ def page(rig):
     yield p
     if not p.is_closed():
         p.close()
+
+
+@pytest.fixture(scope="module")
+def second_tab(rig, page):
+    """One second tab for the tests that need two: a tab costs ~20 s of SwiftShader start-up on this machine."""
+    _, _, browser = rig
+    other = browser.new_page(viewport=VIEWPORT)
+    yield other
+    if not other.is_closed():
+        other.close()
+
+
+_CDP: dict[int, object] = {}
+
+
+def set_frozen(tab, frozen: bool) -> None:
+    """Freeze a tab's rendering (CDP) while another works: SwiftShader draws on the shared CPU cores. A frozen
+    tab's websocket messages queue up and are handled when it thaws."""
+    if tab.is_closed():
+        return
+    cdp = _CDP.setdefault(id(tab), tab.context.new_cdp_session(tab))
+    cdp.send("Page.setWebLifecycleState", {"state": "frozen" if frozen else "active"})
 
 
 def canvas_png(page) -> bytes:
@@ -175,13 +202,10 @@ def test_assist_toggle_goes_over_the_bus_and_changes_the_guided_source(rig, page
     page.screenshot(path=str(ARTIFACTS / "console_assist_on.png"))
 
 
-def test_second_tab_sees_and_changes_the_same_state(rig, page):
-    node, fake, browser = rig
-    other = browser.new_page(viewport=VIEWPORT)
-    # Freeze the first tab's rendering while the second works: SwiftShader draws on the shared CPU cores.
-    # Its websocket messages queue up and are handled when it thaws, which is what the sync check needs.
-    cdp = page.context.new_cdp_session(page)
-    cdp.send("Page.setWebLifecycleState", {"state": "frozen"})
+def test_second_tab_sees_and_changes_the_same_state(rig, page, second_tab):
+    node, fake, _ = rig
+    other = second_tab
+    set_frozen(page, True)
     try:
         other.goto(node.url)
         other.wait_for_selector("#dexgen-assist-banner", timeout=30000)
@@ -195,14 +219,53 @@ def test_second_tab_sees_and_changes_the_same_state(rig, page):
         box.press("Enter")
         assert wait_for(lambda: node.app.panel.settings.guidance_strength == 10.0, 5.0)
         other.get_by_text("clamped to 10").first.wait_for(timeout=5000)
-        other.close()
-        cdp.send("Page.setWebLifecycleState", {"state": "active"})
+        set_frozen(other, True)  # kept open (frozen) for the trial test
+        set_frozen(page, False)
         assert wait_for(lambda: not page.get_by_label("DexGen assist").is_checked(), 10.0), "the first tab kept ON"
         assert page.get_by_label("Guidance strength α").input_value() == "10"
     finally:
-        if not other.is_closed():
-            other.close()
-        cdp.send("Page.setWebLifecycleState", {"state": "active"})
+        set_frozen(page, False)
+
+
+def test_a_trial_runs_from_the_page_and_a_second_tab_cannot_start_another(rig, page, second_tab):
+    node, fake, _ = rig
+    other = second_tab
+    study = node.trials.study
+    page.get_by_role("button", name="Start trial").click()
+    assert wait_for(lambda: node.trials.running, 10.0), node.trial_panel.message
+    status = node.trials.status()
+    tid, label = status.trial_id, status.label
+    assert label in ("A", "B")
+    # Assist follows the (blinded) condition, through app_config like any setting.
+    want = node.trials.assist_for(label)
+    assert wait_for(lambda: any(m["assist"] is want for m in fake.configs[-5:]), 5.0)
+    page.locator("#dexgen-trial-status[data-state=running]").wait_for(timeout=10000)
+    set_frozen(page, True)
+    try:
+        if other.is_closed() or other.url != node.url + "/":
+            other = rig[2].new_page(viewport=VIEWPORT)  # the tab test did not leave one (it failed or was skipped)
+            other.goto(node.url)
+        set_frozen(other, False)
+        other.locator("#dexgen-trial-status[data-state=running]").wait_for(timeout=30000)
+        other.get_by_role("button", name="Start trial").click()
+        other.get_by_text("start refused").first.wait_for(timeout=10000)
+        assert node.trials.running and node.trials.status().trial_id == tid
+        assert tid in node.trial_panel.message
+        other.get_by_role("button", name="Stop trial").click()
+        assert wait_for(lambda: not node.trials.running, 10.0)
+        other.locator("#dexgen-trial-status[data-state=idle]").wait_for(timeout=10000)
+        ARTIFACTS.mkdir(exist_ok=True)
+        other.screenshot(path=str(ARTIFACTS / "console_trial.png"))
+    finally:
+        other.close()  # the last test needs this page to be the only tab
+        set_frozen(page, False)
+    # The log row, and the trial's recording beside it that reads back with the robot's states in it.
+    rows = [t for t in read_log(study.log_path).trials if t["trial_id"] == tid]
+    assert len(rows) == 1 and rows[0]["outcome"] == "aborted" and rows[0]["end_reason"] == "stopped"
+    assert rows[0]["label"] == label and rows[0]["settings"]["assist_mismatch"] is False
+    rec = read_recording(study.dir / rows[0]["recording"])
+    assert not rec.issues and rec.records[0].topic == keys.APP_CONFIG
+    assert len(rec.messages(keys.ROBOT_STATE)) > 10 and rec.messages(keys.TRIAL_EVENT)
 
 
 def test_closing_the_last_tab_holds_when_configured(rig, page):

@@ -140,7 +140,11 @@ class ConsoleApp:
         self.object_name = name
 
     def _robot_pose(self, state: Message, teleop: Message | None) -> RobotPose:
-        if teleop is not None:
+        # A mocap-wrist hand is drawn where the robot says it is; the operator's command is only a fallback for
+        # robots that do not report it (the wrist lags the command, and holds it on e-stop).
+        if state.get("hand_base_pos") is not None and state.get("hand_base_quat") is not None:
+            base_pos, base_quat = state["hand_base_pos"], state["hand_base_quat"]
+        elif teleop is not None:
             base_pos, base_quat = teleop["wrist_pos"], teleop["wrist_quat"]
         else:
             base_pos = np.asarray(self.cfg.default_hand_base_pos)

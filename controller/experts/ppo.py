@@ -248,6 +248,63 @@ class PPO:
         return {k: v / max(count, 1) for k, v in totals.items()}
 
 
+def behavior_clone(ppo: PPO, env: AnygraspEnv, expert, steps: int, epochs: int = 30, lr: float = 1e-3) -> Rollout:
+    """Warm start: run `expert` (anything with act(obs, goal) -> targets) for `steps` batched steps, fit the actor mean
+    to its normalized actions and the critic to the discounted returns; returns the expert's rollout (for the curve).
+
+    Why: 5 minutes of CPU PPO (~5e4 steps) barely moves a policy from scratch; starting from a scripted expert
+    lets PPO fine-tune something that already reaches goals.
+    """
+    from .anygrasp_env import LAST_HAND_TARGET, PROPRIO_DIM
+
+    if ppo._obs is None:
+        ppo._obs = env.reset()
+    scale = env.cfg.action_scale_rad
+    obs_a, obs_c, acts, rewards, dones, episodes, goals = [], [], [], [], [], [], 0
+    term_sums: dict[str, float] = {}
+    for _ in range(steps):
+        actor_obs, critic_obs = ppo._obs
+        proprio, goal = actor_obs[:, :PROPRIO_DIM], actor_obs[:, PROPRIO_DIM:]
+        action = np.clip((expert.act(proprio, goal) - proprio[:, LAST_HAND_TARGET]) / scale, -1.0, 1.0)
+        out = env.step(action)
+        obs_a.append(actor_obs)
+        obs_c.append(critic_obs)
+        acts.append(action)
+        rewards.append(out.reward)
+        dones.append(out.terminated | out.truncated)
+        episodes += out.episodes
+        goals += int(out.goal_reached.sum())
+        for name, val in out.reward_terms.items():
+            term_sums[name] = term_sums.get(name, 0.0) + float(np.sum(val))
+        ppo._obs = (out.actor_obs, out.critic_obs)
+    m, cfg = ppo.model, ppo.cfg
+    ta, tc = torch.as_tensor(np.stack(obs_a), dtype=torch.float32), torch.as_tensor(np.stack(obs_c), dtype=torch.float32)
+    m.actor_norm.update(ta)
+    m.critic_norm.update(tc)
+    r = torch.as_tensor(np.stack(rewards), dtype=torch.float32)
+    d = torch.as_tensor(np.stack(dones), dtype=torch.float32)
+    zeros = torch.zeros_like(r)
+    _, returns = gae(r, zeros, d, torch.zeros(r.shape[1]), cfg.gamma, 1.0)  # Monte Carlo returns within the rollout
+    xa, xc = m.actor_norm(ta).flatten(0, 1), m.critic_norm(tc).flatten(0, 1)
+    ya, yv = torch.as_tensor(np.stack(acts), dtype=torch.float32).flatten(0, 1), returns.flatten()
+    opt = torch.optim.Adam(list(m.actor.parameters()) + list(m.critic.parameters()), lr=lr)
+    n, mb = xa.shape[0], min(cfg.minibatch_size, xa.shape[0])
+    for epoch in range(epochs):
+        order = torch.randperm(n, generator=ppo.generator)
+        for start in range(0, n - mb + 1, mb):
+            idx = order[start : start + mb]
+            actor_loss = (m.actor(xa[idx]) - ya[idx]).pow(2).mean()
+            value_loss = 0.5 * (m.value(xc[idx]) - yv[idx]).pow(2).mean()
+            opt.zero_grad()
+            (actor_loss + value_loss).backward()
+            opt.step()
+    log.info("behaviour cloning: %d transitions, action MSE %.4f, value loss %.3f", n, actor_loss.item(), value_loss.item())
+    with torch.no_grad():
+        logp = m.distribution(xa).log_prob(ya).sum(-1)
+    return Rollout(xa, xc, ya, logp, zeros.flatten(), r, d, torch.zeros(r.shape[1]), episodes, goals,
+                   {k: v / r.numel() for k, v in term_sums.items()})
+
+
 def curve_row(iteration: int, env_steps: int, wall_s: float, rollout: Rollout, stats: dict[str, float],
               n_envs: int) -> dict[str, float]:
     """One learning-curve row: rollout reward, goals and episode statistics, and the update's diagnostics."""
@@ -272,8 +329,13 @@ def curve_row(iteration: int, env_steps: int, wall_s: float, rollout: Rollout, s
 
 
 def train(env: AnygraspEnv, cfg: PPOConfig, minutes: float | None = None, iterations: int | None = None,
-          on_iteration: Callable[[dict], None] | None = None) -> tuple[PPO, list[dict]]:
-    """Train until `minutes` of wall time or `iterations` pass (whichever first); returns the trainer and the curve."""
+          on_iteration: Callable[[dict], None] | None = None, warm_start=None,
+          warm_start_steps: int = 0) -> tuple[PPO, list[dict]]:
+    """Train until `minutes` of wall time or `iterations` pass (whichever first); returns the trainer and the curve.
+
+    With `warm_start` (an expert), the actor is first cloned from `warm_start_steps` batched steps of it; that time
+    counts in the budget and the curve's row 0 is the expert's own rollout.
+    """
     if minutes is None and iterations is None:
         raise ValueError("give minutes or iterations")
     actor_obs, critic_obs = env.reset()
@@ -281,12 +343,16 @@ def train(env: AnygraspEnv, cfg: PPOConfig, minutes: float | None = None, iterat
     ppo._obs = (actor_obs, critic_obs)
     curve: list[dict] = []
     t0 = time.perf_counter()
+    if warm_start is not None and warm_start_steps > 0:
+        bc = behavior_clone(ppo, env, warm_start, warm_start_steps)
+        curve.append(curve_row(0, warm_start_steps * env.n_envs, time.perf_counter() - t0, bc, {}, env.n_envs))
     it = 0
     while True:
         rollout = ppo.collect(env)
         stats = ppo.update(rollout)
         it += 1
-        row = curve_row(it, it * cfg.rollout_steps * env.n_envs, time.perf_counter() - t0, rollout, stats, env.n_envs)
+        steps_done = (curve[-1]["env_steps"] if curve else 0) + cfg.rollout_steps * env.n_envs
+        row = curve_row(it, steps_done, time.perf_counter() - t0, rollout, stats, env.n_envs)
         curve.append(row)
         log.info("it %d  steps %d  %.0fs  r/step %.3f  goals/100 %.2f  ep %d ret %.1f goals %.2f dur %.1fs drop %.2f",
                  it, row["env_steps"], row["wall_s"], row["reward_per_step"], row["goals_per_100_steps"],

@@ -118,6 +118,8 @@ SCHEMAS: dict[str, Schema] = {
             _m("contacts", "str -> scalars/lists, e.g. per-fingertip force"),
             _s("command_source", "hold | teleop | controller | scripted"),
             _b("stale", "the robot is holding because its command stream went stale"),
+            _a("hand_base_pos", (3,), "hand base (wrist) position, world, metres", required=False),
+            _a("hand_base_quat", (4,), "hand base (wrist) orientation, world, wxyz", required=False),
         ), "state of the simulated robot and object"),
         Schema("app_config", 1, "app/config", (
             T_S, SEQ,

@@ -42,6 +42,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     train.add_argument("--out", default="runs/expert", metavar="DIR")
     train.add_argument("--config", default="cpu", choices=["cpu", "paper"], help="PPO size (default cpu)")
     train.add_argument("--style", default="default", help="default | fast | slow (controller.experts.STYLES)")
+    train.add_argument("--warm-start", choices=["none", "scripted"], default="none",
+                       help="clone the scripted expert before PPO (its rollout is the curve's row 0)")
+    train.add_argument("--warm-start-steps", type=int, default=256, help="batched steps of the warm-start expert")
     train.add_argument("--eval-episodes", type=int, default=20, help="evaluate the result on this many episodes (0: skip)")
     _common(train)
     ev = sub.add_parser("eval", help="goal success rate, hold duration and goals per episode of an expert")
@@ -83,7 +86,7 @@ def _cache(args: argparse.Namespace, object_name: str, save_dir: Path | None):
 
 
 def _train(args: argparse.Namespace) -> int:
-    from controller.experts import PPO_CONFIGS, AnygraspEnv, ExpertPolicy, evaluate, get_style, train
+    from controller.experts import PPO_CONFIGS, AnygraspEnv, ExpertPolicy, ScriptedExpert, evaluate, get_style, train
     from controller.experts.styles import apply_style
     from controller.world import get_object
     from teleop_app.overrides import apply_overrides
@@ -102,15 +105,18 @@ def _train(args: argparse.Namespace) -> int:
     log.info("grasp cache: %d grasps of %s; PPO %s, style %s, %d envs x %d steps", len(cache), args.object,
              args.config, style.name, cfg.ppo.n_envs, cfg.ppo.rollout_steps)
     env = AnygraspEnv(cfg.task, cache, n_envs=cfg.ppo.n_envs)
-    ppo, curve = train(env, cfg.ppo, minutes=None if args.iterations else args.minutes, iterations=args.iterations)
+    warm = ScriptedExpert(args.object) if args.warm_start == "scripted" else None
+    ppo, curve = train(env, cfg.ppo, minutes=None if args.iterations else args.minutes, iterations=args.iterations,
+                       warm_start=warm, warm_start_steps=args.warm_start_steps)
+    n_iterations = sum(1 for row in curve if row["iteration"] > 0)
     write_curve(curve, out / "curve.csv")
     plot_curve(curve, out / "curve.png")
     policy = ExpertPolicy.from_actor_critic(ppo.model, cfg.task, style=style.name,
-                                            extra={"ppo": dataclasses.asdict(cfg.ppo), "train_iterations": len(curve),
+                                            extra={"ppo": dataclasses.asdict(cfg.ppo), "train_iterations": n_iterations,
                                                    "train_env_steps": curve[-1]["env_steps"],
                                                    "train_wall_s": curve[-1]["wall_s"]})
     policy.save(out)
-    summary = {"out": str(out), "iterations": len(curve), "env_steps": curve[-1]["env_steps"],
+    summary = {"out": str(out), "iterations": n_iterations, "env_steps": curve[-1]["env_steps"],
                "wall_s": curve[-1]["wall_s"], "env_steps_per_s": curve[-1]["env_steps"] / max(curve[-1]["wall_s"], 1e-9),
                "first": curve[0], "last": curve[-1]}
     if args.eval_episodes > 0:

@@ -1,10 +1,12 @@
-"""Console node: serves the web console (`web.ConsoleApp`) from the bus's newest state, commands and actions, and publishes the operator's settings as app_config."""
+"""Console node: serves the web console (`web.ConsoleApp`) from the bus's newest state, commands and actions, publishes the operator's settings as app_config, and runs the study's trials."""
 from __future__ import annotations
 
 import dataclasses
+import fcntl
 import json
 import logging
 import os
+import re
 import threading
 import time
 import uuid
@@ -17,7 +19,14 @@ from teleop_app.bus import Bus, keys
 from teleop_app.nodes.lifecycle import stop_on_signals
 from teleop_app.recording import DEFAULT_RECORDINGS_ROOT, RecordingFormatError, read_recording
 from teleop_app.recording.format import SUFFIX
-from web import ConsoleApp, ConsoleAppConfig, ConsoleSettings, NodeStatusRow, PanelConfig, RecordingEntry
+from teleop_app.trials import Study, StudyConfig, StudyError, TrialError, TrialSession, resolve_study_dir
+from teleop_app.trials.session import LOCK_FILE
+from teleop_app.trials.study import STUDY_FILE
+from web import (
+    ConsoleApp, ConsoleAppConfig, ConsoleSettings, NodeStatusRow, PanelConfig, RecordingEntry, TrialCallbacks,
+    TrialChoices, TrialPanel,
+)
+from web.panels import TASKS
 
 log = logging.getLogger(__name__)
 
@@ -52,6 +61,10 @@ class ConsoleNodeConfig:
     restore_within_s: float = 120.0
     adopt_wait_s: float = 1.0  # at start, first listen this long for an app_config already on the bus
     duration_s: float = 0.0  # stop after this much wall time (0 = until stopped)
+    # The user study the trial panel runs: a name under studies/ or a folder path; created with the operator
+    # tasks if it does not exist yet; "" = no trial panel.
+    study: str = "default"
+    trial_status_hz: float = 4.0
     settings: ConsoleSettings = field(default_factory=ConsoleSettings)
 
 
@@ -167,6 +180,10 @@ class ConsoleNode:
         self._subs = [bus.subscribe(keys.APP_CONFIG, self._on_app_config),
                       bus.subscribe(keys.HEALTH_ALL, self._heartbeats.on_heartbeat),
                       self._state, self._teleop, self._action]
+        self.trials: TrialSession | None = None
+        self.trial_panel: TrialPanel | None = None
+        if cfg.study:
+            self._open_trials(cfg.study)
         bus.start_heartbeat(cfg.heartbeat_hz, status=self._status)
         self.publish()
 
@@ -254,7 +271,90 @@ class ConsoleNode:
         return build_scene(SceneConfig(with_arm=self.cfg.with_arm, object_name=object_name or None))
 
     def _status(self) -> str:
-        return f"ok, {self.app.clients} tab(s), {self.app.fps:.0f} fps"
+        trial = ""
+        if self.trials is not None and self.trials.running:
+            trial = f", trial {self.trials.status().trial_id} running"
+        return f"ok, {self.app.clients} tab(s), {self.app.fps:.0f} fps{trial}"
+
+    # ---- trials ---------------------------------------------------------------------------------
+    def _open_trials(self, spec: str) -> None:
+        """One TrialSession on this console's bus and the panel for it; a broken study leaves the rest working."""
+        try:
+            study = open_study(spec)
+        except (StudyError, OSError, ValueError) as exc:
+            log.error("console: no trial panel: cannot open study %r: %s", spec, exc)
+            self.app.server.gui.add_markdown(f"⚠️ Trials unavailable: study `{spec}`: {exc}")
+            return
+        self.trials = TrialSession(study, self.bus)
+        c = study.config
+        choices = TrialChoices(study=f"{c.name} ({study.dir})", participants=tuple(c.participants),
+                               labels=tuple(study.labels), tasks=tuple(c.tasks), blinded=c.blinded,
+                               familiarization_s=c.familiarization_s)
+        self.trial_panel = TrialPanel(self.app.server, choices, TrialCallbacks(
+            start=self._start_trial, stop=lambda: self._session().stop(),
+            mark=self._mark_trial, note=lambda text: self._session().add_note(text),
+            familiarize=lambda p, label: self._session().start_familiarization(p, label),
+            stop_familiarization=lambda: self._session().stop_familiarization(),
+            add_participant=self._add_participant, next_slot=self._next_slot))
+        self.trials.add_listener(self._on_trial_event)
+        if c.participants:
+            slot = self._next_slot(c.participants[0])
+            if slot is not None:
+                self.trial_panel.suggest(*slot)
+        log.info("console: trials of study %r (%s)", c.name, study.dir)
+
+    def _session(self) -> TrialSession:
+        if self.trials is None:
+            raise TrialError("no study is open")
+        return self.trials
+
+    def _start_trial(self, participant: str, task: str, label: str) -> str:
+        """Set assist for the condition (app_config, as the operator would), then start; refusals raise."""
+        session = self._session()
+        if session.running or _study_locked(session.study):
+            # Refuse before touching assist: flipping it would change the trial that is running.
+            return session.start(participant, task, label)  # raises TrialError naming the running trial
+        session.study.condition_of(label)  # an unknown label is refused before the settings change too
+        s = dataclasses.replace(self.app.panel.settings, assist=session.assist_for(label), task=task)
+        self.app.apply_settings(s)
+        self._save(self.app.panel.settings)
+        # The trial logs the settings in force: hand it the message now rather than wait for the bus echo.
+        session.feed_config(self.publish())
+        slot = session.next_slot(participant)
+        index = slot.index if slot is not None and (slot.task, slot.label) == (task, label) else None
+        return session.start(participant, task, label, slot_index=index, settings={"console": self.origin})
+
+    def _mark_trial(self, outcome: str) -> Any:
+        session = self._session()
+        return session.mark_success() if outcome == "success" else session.mark_failure()
+
+    def _add_participant(self, participant: str) -> list[str]:
+        study = self._session().study
+        study.add_participant(participant)
+        return list(study.config.participants)
+
+    def _next_slot(self, participant: str) -> tuple[str, str] | None:
+        slot = self._session().next_slot(participant)
+        return None if slot is None else (slot.task, slot.label)
+
+    def _on_trial_event(self, event: dict[str, Any]) -> None:
+        self._refresh_trial_panel()
+        if event.get("event") == "stop" and self.trial_panel is not None:
+            data = event.get("data") or {}
+            self.trial_panel.show_message(f"trial {event.get('trial_id')} ended: {data.get('outcome')} "
+                                          f"({data.get('end_reason')})")
+            slot = self._next_slot(str(event.get("participant")))
+            if slot is not None:
+                self.trial_panel.suggest(*slot)
+
+    def _refresh_trial_panel(self) -> None:
+        if self.trials is None or self.trial_panel is None:
+            return
+        status = dataclasses.asdict(self.trials.status())
+        if status.get("last_result"):
+            # The panel shows labels only: with a blinded study the condition stays out of the page.
+            status["last_result"] = {k: v for k, v in status["last_result"].items() if k != "condition"}
+        self.trial_panel.update(status)
 
     # ---- loop -----------------------------------------------------------------------------------
     @property
@@ -274,6 +374,7 @@ class ConsoleNode:
         start = time.monotonic()
         next_frame = start
         next_status = start
+        next_trial = start
         next_publish = start + 1.0 / self.cfg.config_republish_hz
         log.info("console: open %s in a browser (render %.0f Hz, on_disconnect=%s)", self.url, self.cfg.render_hz,
                  self.cfg.on_disconnect)
@@ -286,6 +387,9 @@ class ConsoleNode:
                 if now >= next_status:
                     self.app.update_status(self._heartbeats.rows(self.cfg.heartbeat_stale_s))
                     next_status = now + 1.0 / self.cfg.status_hz
+                if now >= next_trial:
+                    self._refresh_trial_panel()
+                    next_trial = now + 1.0 / self.cfg.trial_status_hz
             except Exception:  # noqa: BLE001 - a drawing bug must not stop the e-stop and config from working
                 log.exception("console: frame failed")
             if now >= next_publish:
@@ -299,9 +403,41 @@ class ConsoleNode:
                 next_frame = time.monotonic()  # behind: drop frames rather than burst
 
     def close(self) -> None:
+        if self.trials is not None:
+            self.trials.close()  # before the bus: a running trial is logged as aborted, its recording closed
         for sub in self._subs:  # first, so no bus callback writes to a stopped page
             sub.close()
         self.app.close()
+
+
+def open_study(spec: str) -> Study:
+    """The study named (under studies/) or at a path; a missing one is created with the paper's operator tasks."""
+    directory = resolve_study_dir(spec)
+    if not (directory / STUDY_FILE).is_file():
+        name = re.sub(r"[^A-Za-z0-9_\-.+]", "_", directory.name) or "study"
+        cfg = StudyConfig(name=name, tasks=[t for t in TASKS if t != "free"], participants=["P01"])
+        try:
+            Study.create(directory, cfg)
+            log.info("console: created study %r at %s (add participants in the trial panel)", name, directory)
+        except FileExistsError:
+            pass  # another console created it a moment ago
+    return Study.load(directory)
+
+
+def _study_locked(study: Study) -> bool:
+    """Whether another process holds the study's trial lock (a trial running elsewhere); does not take it."""
+    path = study.dir / LOCK_FILE
+    if not path.exists():
+        return False
+    fd = os.open(path, os.O_RDWR)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        fcntl.flock(fd, fcntl.LOCK_UN)
+        return False
+    except BlockingIOError:
+        return True
+    finally:
+        os.close(fd)
 
 
 def _gesture_names() -> list[str]:

@@ -56,6 +56,7 @@ class GuidanceNode:
         self._pub = bus.publisher(keys.CONTROLLER_ACTION)
         self._stop = threading.Event()
         self.actions = 0
+        self.nonfinite = 0
         bus.start_heartbeat(cfg.heartbeat_hz, status=lambda: self._status)
 
     def _load_policy(self) -> None:
@@ -105,9 +106,17 @@ class GuidanceNode:
         try:
             input_offsets = command_keypoint_offsets(command["hand_q_target"], state["keypoints"],
                                                      horizon=self.policy.config.horizon)
-            q, dx = self.policy.act(self.history.flat(), mode, input_offsets, alpha, steps)
+            if assist:
+                q, dx = self.policy.act(self.history.flat(), mode, input_offsets, alpha, steps)
+            else:  # assist off: the raw command passes through (the paper releases objects this way)
+                q, dx = np.asarray(command["hand_q_target"], dtype=float), input_offsets
         except ValueError as exc:  # bad settings (e.g. an unknown mode) or non-finite state: skip, robot holds
             log.warning("guidance: no action this tick: %s", exc)
+            return None
+        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(dx))):
+            self.nonfinite += 1
+            self._status = f"non-finite model output ({self.nonfinite}x)"
+            log.error("guidance: the model produced non-finite output; no action (the robot holds)")
             return None
         latency_ms = (time.perf_counter() - t0) * 1e3
         fields: dict[str, Any] = dict(

@@ -1,4 +1,4 @@
-"""Input node: wraps one glove source (a synthetic operator or a recording) and publishes its frames on glove/frame."""
+"""Input node: wraps one glove source (a synthetic operator or a recording), switched by the console's app_config, and publishes its frames on glove/frame."""
 from __future__ import annotations
 
 import dataclasses
@@ -7,6 +7,7 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 from teleop_app.bus import Bus, SchemaError, keys
 from teleop_app.glove.base import GloveSource
@@ -15,10 +16,14 @@ from teleop_app.glove.replay import ReplayConfig, ReplaySource
 from teleop_app.glove.scripts import named_script
 from teleop_app.glove.synthetic import SyntheticGloveConfig, SyntheticSource
 from teleop_app.nodes.lifecycle import stop_on_signals
+from teleop_app.recording import RecordingFormatError
 
 log = logging.getLogger(__name__)
 
 SOURCES = ("synthetic", "replay")
+# What a source that cannot be loaded may raise: a bad name, a missing, unsafe or corrupt file.
+LOAD_ERRORS = (ValueError, OSError, RecordingFormatError)
+IDLE_POLL_HZ = 20.0  # with nothing to play, the loop still reads app_config this often
 # Polls per frame period: a replayed frame (recorded with jitter) waits at most a quarter period to go out.
 POLLS_PER_FRAME = 4
 LIVE_HINT = (
@@ -44,6 +49,9 @@ class InputNodeConfig:
     duration_s: float = 0.0  # stop after this much wall time (0 = until stopped, or the end of a replay)
     wait_subscriber_s: float = 0.0  # wait up to this long for a subscriber first, so the head is not sent to nobody
     heartbeat_hz: float = 2.0
+    # Follow app_config: input_source, extra.gesture / extra.recording and the replay transport (extra.replay_*).
+    # Once an app_config has arrived the console is in charge: the end of a replay no longer ends the node.
+    follow_config: bool = True
 
 
 @dataclass
@@ -81,35 +89,168 @@ def make_source(cfg: InputNodeConfig) -> tuple[GloveSource, float]:
 
 
 class InputNode:
-    """Polls its GloveSource on the monotonic clock and publishes each new frame, stamped with wall-clock t_s."""
+    """Polls its GloveSource on the monotonic clock and publishes each new frame, stamped with wall-clock t_s.
+
+    With `follow_config` it also switches source on app_config (synthetic gesture, replay of a recording, live =
+    publish nothing) and drives the replay transport; a source that cannot be loaded is logged and shown in the
+    heartbeat status, and the node keeps running with nothing to play.
+    """
 
     def __init__(self, cfg: InputNodeConfig, bus: Bus, source: GloveSource | None = None,
-                 rate_hz: float | None = None) -> None:
+                 rate_hz: float | None = None, *, lenient: bool = False) -> None:
         self.cfg = cfg
         self.bus = bus
-        if source is None:
-            source, rate_hz = make_source(cfg)
-        self.source = source
-        self.rate_hz = float(rate_hz or cfg.rate_hz)
+        self.stats = InputNodeStats()
+        self.source: GloveSource | None = None
+        self.kind = cfg.source  # synthetic | replay | live | none
+        self.name = cfg.script if cfg.source == "synthetic" else cfg.recording
+        self.rate_hz = float(cfg.rate_hz)
+        self.error = ""
+        self._status = "starting"
+        self._seq_offset = 0
+        self._rebase_seq = False
+        self._wanted: tuple[str, str] | None = None  # the (source, name) app_config asked for last
+        self._seek_seq: int | None = None
+        self._seen_config: dict[str, Any] | None = None
+        self._console_seen = False
+        if source is not None:
+            self._use(source, rate_hz or cfg.rate_hz)
+        else:
+            try:
+                self._use(*make_source(cfg))
+            except LOAD_ERRORS as exc:
+                if not lenient:
+                    raise
+                self._fail(cfg.source, self.name, exc)
         if self.rate_hz <= 0:
             raise ValueError("input rate must be positive")
-        self.stats = InputNodeStats()
-        recording = getattr(source, "recording", None)
-        if recording is not None:
-            self.stats.recording_issues = [str(i) for i in recording.issues]
         self._pub = bus.publisher(keys.GLOVE_FRAME)
+        self._config = bus.latest(keys.APP_CONFIG, restart_after_s=float("inf")) if cfg.follow_config else None
         self._stop = threading.Event()
-        self._status = "starting"
         if cfg.heartbeat_hz > 0:
             bus.start_heartbeat(cfg.heartbeat_hz, status=lambda: self._status)
 
     def stop(self) -> None:
         self._stop.set()
 
+    @property
+    def status(self) -> str:
+        """What the heartbeat reports: ok (what plays), live, finished, or error (why nothing plays)."""
+        return self._status
+
+    # ---- the source -------------------------------------------------------------------------------------
+    def _use(self, source: GloveSource, rate_hz: float) -> None:
+        if self.source is not None:
+            self.source.close()
+            self._rebase_seq = True  # a new source counts from 0: keep seq increasing on the bus
+        self.source = source
+        self.rate_hz = float(rate_hz)
+        self.error = ""
+        recording = getattr(source, "recording", None)
+        self.stats.recording_issues = [str(i) for i in recording.issues] if recording is not None else []
+        self._status = f"ok: {self._describe()}"
+
+    def _idle(self, kind: str, status: str) -> None:
+        if self.source is not None:
+            self.source.close()
+            self._rebase_seq = True
+        self.source = None
+        self.kind = kind
+        self._status = status
+
+    def _fail(self, kind: str, name: str, exc: BaseException) -> None:
+        if kind == "live":
+            self._idle("live", "live: the glove program publishes glove/frame")
+            return
+        error = f"{kind} {name!r}: {str(exc)[:160]}"
+        log.error("input: cannot play %s; publishing nothing until another input is chosen", error)
+        self._idle("none", f"error: {error}")
+        self.error = error
+
+    def _switch(self, kind: str, name: str) -> None:
+        """Load another source; on failure the old one stops too (the operator chose something else)."""
+        cfg = dataclasses.replace(self.cfg, source=kind, start_s=0.0,
+                                  **({"script": name} if kind == "synthetic" else {"recording": name}))
+        try:
+            source, rate_hz = make_source(cfg)
+        except LOAD_ERRORS as exc:
+            self._fail(kind, name, exc)
+            return
+        self.kind, self.name = kind, name
+        self._use(source, rate_hz)
+        self._seek_seq = None
+        issues = self.stats.recording_issues
+        if issues:
+            self._status += f" (damaged: {issues[0]})"
+        log.info("input: now playing %s", self._describe())
+
+    # ---- following app_config ---------------------------------------------------------------------------
+    def follow_config(self, msg: dict[str, Any] | None, now_s: float) -> None:
+        """Act on one app_config (once per message): the source it names, then the replay transport."""
+        if msg is None or msg is self._seen_config:
+            return
+        self._seen_config = msg
+        self._console_seen = True
+        extra = msg.get("extra") or {}
+        src = str(msg.get("input_source", ""))
+        if src == "live":
+            wanted = ("live", "")
+        elif src == "synthetic":
+            wanted = ("synthetic", str(extra.get("gesture") or self.cfg.script))
+        elif src == "replay":
+            wanted = ("replay", str(extra.get("recording") or ""))
+        else:
+            wanted = ("unknown", src)
+        if wanted != self._wanted:
+            # Act on a change of choice only, so a file that failed to load is not retried 20 times a second.
+            self._wanted = wanted
+            kind, name = wanted
+            if kind == "live":
+                log.info("input: source live: stopping (%s)", LIVE_HINT)
+                self._idle("live", "live: the glove program publishes glove/frame")
+            elif kind == "unknown":
+                self._fail("source", name, ValueError(f"unknown input source; choose one of {SOURCES} or live"))
+            elif kind == "replay" and not name:
+                self._idle("none", "replay: no recording chosen")
+            elif (kind, name) != (self.kind, self.name) or self.source is None:
+                self._switch(kind, name)
+        if self.kind == "replay" and isinstance(self.source, ReplaySource):
+            self._transport(self.source, extra, now_s)
+
+    def _transport(self, src: ReplaySource, extra: dict[str, Any], now_s: float) -> None:
+        playing = extra.get("replay_playing")
+        if isinstance(playing, bool) and playing == src.paused:
+            (src.resume if playing else src.pause)(now_s)
+        speed = extra.get("replay_speed")
+        if isinstance(speed, (int, float)) and not isinstance(speed, bool) and speed > 0 and speed != src.speed:
+            src.set_speed(float(speed), now_s)
+            self.rate_hz = (src.rate_hz or 60.0) * float(speed)
+        loop = extra.get("replay_loop")
+        if isinstance(loop, bool) and loop != src.config.loop:
+            # Re-anchor at the current position, since a looping position counts loops and a single pass does not.
+            pos = src.position_s(now_s)
+            src.config.loop = loop
+            src.seek(pos, now_s)
+        seek_seq = extra.get("replay_seek_seq")
+        if isinstance(seek_seq, int) and not isinstance(seek_seq, bool):
+            # The first seq seen for a source is only the baseline: an old seek does not apply to a new file.
+            if self._seek_seq is not None and seek_seq != self._seek_seq:
+                target = extra.get("replay_seek_s")
+                if isinstance(target, (int, float)) and not isinstance(target, bool):
+                    src.seek(float(target), now_s)
+                    log.info("input: replay seek to %.2f s", float(target))
+            self._seek_seq = seek_seq
+        state = "paused" if src.paused else "playing"
+        self._status = f"ok: {self._describe()}, {state}" + (
+            f" (damaged: {self.stats.recording_issues[0]})" if self.stats.recording_issues else "")
+
+    # ---- publishing -------------------------------------------------------------------------------------
     def _finished(self) -> bool:
         return bool(getattr(self.source, "finished", False))
 
     def _poll(self, now_s: float) -> list[GloveFrame]:
+        if self.source is None:
+            return []
         # A replay hands over every due frame (two recorded frames may fall between polls); a live-like source
         # only its newest one, by the GloveSource contract.
         frames_due = getattr(self.source, "frames_due", None)
@@ -121,6 +262,10 @@ class InputNode:
     def _publish(self, frame: GloveFrame, wall_offset_s: float) -> None:
         msg = frame.to_message()
         msg["t_s"] = frame.t_s + wall_offset_s
+        if self._rebase_seq:
+            self._seq_offset = 0 if self.stats.last_seq is None else self.stats.last_seq + 1 - frame.seq
+            self._rebase_seq = False
+        msg["seq"] = frame.seq + self._seq_offset
         try:
             self._pub.put(msg)
         except SchemaError as exc:  # a source bug or an odd recorded frame: count it, keep streaming
@@ -131,32 +276,44 @@ class InputNode:
             return
         self.stats.published += 1
         if self.stats.first_seq is None:
-            self.stats.first_seq = frame.seq
-        self.stats.last_seq = frame.seq
+            self.stats.first_seq = msg["seq"]
+        self.stats.last_seq = msg["seq"]
+
+    def _poll_period_s(self) -> float:
+        if self.source is None or self.rate_hz <= 0:
+            return 1.0 / IDLE_POLL_HZ
+        return 1.0 / (POLLS_PER_FRAME * self.rate_hz)
 
     def run(self, clock: Callable[[], float] = time.monotonic) -> InputNodeStats:
-        """Publish until stop(), duration_s, or the end of a non-looping replay; returns the stats."""
+        """Publish until stop(), duration_s, or the end of a non-looping replay no console is driving; returns the stats."""
         cfg = self.cfg
         if cfg.wait_subscriber_s > 0 and not self._pub.wait_matched(cfg.wait_subscriber_s):
             log.warning("input: no subscriber on %s after %.1f s; publishing anyway", keys.GLOVE_FRAME,
                         cfg.wait_subscriber_s)
         # Sources run on the monotonic clock (it never jumps); bus stamps are wall-clock, like Publisher.publish.
         wall_offset_s = time.time() - clock()
-        poll_s = 1.0 / (POLLS_PER_FRAME * self.rate_hz)
         start = next_poll = clock()
-        self._status = "ok"
         log.info("input: publishing %s on %s (%.1f Hz)", self._describe(), keys.GLOVE_FRAME, self.rate_hz)
         while not self._stop.is_set():
             now = clock()
             if cfg.duration_s and now - start >= cfg.duration_s:
                 break
+            if self._config is not None:
+                try:
+                    self.follow_config(self._config.get(), now)
+                except Exception:  # noqa: BLE001 - a bad setting must not stop the glove stream
+                    log.exception("input: applying app_config failed")
             frames = self._poll(now)
             for frame in frames:
                 self._publish(frame, wall_offset_s)
-            if not frames and self._finished():
-                self._status = "finished"
-                break
-            next_poll += poll_s
+            if not frames and self.source is not None and self._finished():
+                if not self._console_seen:
+                    self._status = "finished"
+                    break
+                if not self._status.startswith("finished"):
+                    log.info("input: end of %s; waiting for a seek or another input", self._describe())
+                    self._status = f"finished: {self._describe()}"
+            next_poll += self._poll_period_s()
             delay = next_poll - clock()
             if delay < -1.0:  # far behind (a stalled machine): skip the missed polls instead of racing
                 next_poll = clock()
@@ -170,20 +327,26 @@ class InputNode:
         return self.stats
 
     def _describe(self) -> str:
-        cfg = self.cfg
-        if isinstance(self.source, ReplaySource):
-            return f"replay of {cfg.recording} (speed {cfg.speed}{', loop' if cfg.loop else ''})"
-        if isinstance(self.source, SyntheticSource):
-            return f"synthetic script {cfg.script!r}{' (loop)' if cfg.loop else ''}"
-        return type(self.source).__name__
+        src = self.source
+        if isinstance(src, ReplaySource):
+            return f"replay of {self.name} (speed {src.speed:g}{', loop' if src.config.loop else ''})"
+        if isinstance(src, SyntheticSource):
+            return f"synthetic script {self.name!r}{' (loop)' if src.script.loop else ''}"
+        if src is None:
+            return f"nothing ({self.kind})"
+        return type(src).__name__
 
     def close(self) -> None:
-        self.source.close()
+        if self._config is not None:
+            self._config.close()
+        if self.source is not None:
+            self.source.close()
 
 
 def serve(cfg: InputNodeConfig, bus: Bus) -> InputNodeStats:
     """Run an input node until SIGINT/SIGTERM, duration_s or the end of a replay."""
-    node = InputNode(cfg, bus)
+    # As a rig node, a bad initial choice is reported (heartbeat) rather than fatal: the console can fix it.
+    node = InputNode(cfg, bus, lenient=cfg.follow_config)
     stop_on_signals(node.stop)
     try:
         return node.run()

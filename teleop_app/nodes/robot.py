@@ -1,6 +1,7 @@
-"""Robot node: runs the MuJoCo world in real time (or faster), applies fresh, safe commands and publishes robot state."""
+"""Robot node: runs the MuJoCo world in real time (or faster), applies fresh, safe commands, follows the console's object and reset, and publishes robot state."""
 from __future__ import annotations
 
+import dataclasses
 import logging
 import threading
 import time
@@ -9,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from controller.world import World, WorldConfig
+from controller.world import OBJECTS, World, WorldConfig
 from teleop_app.bus import Bus, keys
 from teleop_app.nodes.lifecycle import stop_on_signals
 
@@ -31,6 +32,11 @@ class RobotNodeConfig:
     # Stop after this much sim time (0 = run until stopped).
     duration_s: float = 0.0
     heartbeat_hz: float = 2.0
+    # Act on app_config's object_name and extra.reset_seq (the console's object picker and Reset button).
+    follow_config: bool = True
+    # After a reset, hold the reset pose this long (sim s) before commands apply again, so the object settles
+    # and the published targets show the reset pose rather than the last command.
+    reset_hold_s: float = 0.5
 
 
 @dataclass
@@ -88,8 +94,17 @@ class RobotNode:
         self._was_stale = True
         self._source = "hold"
         self._rejected_commands = 0
+        self._seen_config: dict[str, Any] | None = None
+        self._reset_seq: int | None = None  # the last reset_seq seen; None until the first app_config
+        self._bad_objects: set[str] = set()
+        self._hold_until_s = -1.0  # sim time until which a reset holds the reset pose
+        self.resets = 0
         self.ticks = 0
-        bus.start_heartbeat(cfg.heartbeat_hz, status=lambda: self._source)
+        bus.start_heartbeat(cfg.heartbeat_hz, status=self._status)
+
+    def _status(self) -> str:
+        obj = self.world.cfg.object_name or "no object"
+        return f"{self._source}, {obj}, {self.resets} reset(s)"
 
     def stop(self) -> None:
         self._stop.set()
@@ -117,12 +132,60 @@ class RobotNode:
             self._was_stale = decision.stale
         self._source = decision.source
 
+    # ---- the console's object and reset ------------------------------------------------------------
+    def follow_config(self, msg: dict[str, Any] | None) -> None:
+        """Rebuild the world for another object_name, reset it when extra.reset_seq went up; once per message."""
+        if msg is None or msg is self._seen_config:
+            return
+        self._seen_config = msg
+        extra = msg.get("extra") or {}
+        seq = extra.get("reset_seq")
+        want_reset = False
+        if isinstance(seq, int) and not isinstance(seq, bool):
+            # Only an increase is a request: the first config sets the baseline (the node has just been reset
+            # anyway), and a lower number is a fresh console counting from 0 again.
+            want_reset = self._reset_seq is not None and seq > self._reset_seq
+            self._reset_seq = seq
+        name = str(msg.get("object_name") or "")
+        if name and name != (self.world.cfg.object_name or "") and name not in self._bad_objects:
+            if name not in OBJECTS:
+                self._bad_objects.add(name)  # warn once, not 100 times a second
+                log.warning("robot: app_config asks for unknown object %r; keeping %r", name,
+                            self.world.cfg.object_name)
+            else:
+                self._rebuild(name)
+                return
+        if want_reset:
+            self._reset(f"reset requested (reset_seq {seq})")
+
+    def _rebuild(self, object_name: str) -> None:
+        # Building the world takes ~10-20 ms: done between two ticks, so every published state comes from one
+        # whole world, the old one up to here and the new one (in its reset pose) from the next tick on.
+        old = self.world.cfg.object_name
+        self.world = World(dataclasses.replace(self.world.cfg, object_name=object_name))
+        self.cfg.world = self.world.cfg
+        self._after_reset(f"object {old!r} -> {object_name!r}")
+
+    def _reset(self, why: str) -> None:
+        self.world.reset()
+        self._after_reset(why)
+
+    def _after_reset(self, why: str) -> None:
+        self.resets += 1
+        self._hold_until_s = self.world.sim_time_s + self.cfg.reset_hold_s
+        log.info("robot: world reset (%s); holding the reset pose for %.2f s", why, self.cfg.reset_hold_s)
+
+    # ---- loop ---------------------------------------------------------------------------------------
     def tick(self) -> dict[str, Any]:
-        """One state period: choose and apply the command, step physics, publish state."""
+        """One state period: follow the console's object/reset, choose and apply the command, step, publish state."""
         max_age = self.cfg.stale_after_s
-        decision = decide(
-            self._teleop.get(max_age), self._action.get(max_age), self._config.get(), self.cfg.assist
-        )
+        config = self._config.get()
+        if self.cfg.follow_config:
+            self.follow_config(config)
+        decision = decide(self._teleop.get(max_age), self._action.get(max_age), config, self.cfg.assist)
+        if self.world.sim_time_s < self._hold_until_s and decision.source != "estop":
+            # Right after a reset the targets stay the reset pose: a command from before it must not yank the hand.
+            decision = CommandDecision(None, None, None, "reset", False)
         self._apply(decision)
         self.world.step(1.0 / self.cfg.state_rate_hz)
         self.ticks += 1
@@ -148,6 +211,8 @@ class RobotNode:
             fields.update(object_name="", object_pos=np.zeros(3), object_quat=np.array([1.0, 0, 0, 0]))
         fields["contacts"]["rejected_commands"] = self._rejected_commands
         fields["contacts"]["palm_pos"] = w.palm_position().tolist()  # lets a fall detector measure object-to-palm
+        # The console draws a mocap-wrist hand where it really is, not where the operator's command wants it.
+        fields["hand_base_pos"], fields["hand_base_quat"] = w.hand_base_pose()
         return self._state_pub.publish(**fields)
 
     def run(self) -> None:
