@@ -18,6 +18,8 @@ from .normalizer import Normalizer
 log = logging.getLogger(__name__)
 
 SCHEMA_VERSION = 1
+# The checkpoint that ships in the repository (made by `dexgen train`, see its MODEL_CARD.md).
+DEFAULT_CHECKPOINT_DIR = Path(__file__).resolve().parents[1] / "checkpoints" / "default"
 META_FILE = "checkpoint.json"
 WEIGHTS_FILE = "weights.safetensors"
 EMA_FILE = "ema.safetensors"

@@ -10,21 +10,20 @@ from typing import Any
 
 import numpy as np
 
+from controller.model.checkpoint import DEFAULT_CHECKPOINT_DIR
 from controller.world import ProprioHistory
 from teleop_app.bus import Bus, keys
 from teleop_app.nodes.lifecycle import stop_on_signals
 
 log = logging.getLogger(__name__)
 
-REPO_ROOT = Path(__file__).resolve().parents[2]
-DEFAULT_CHECKPOINT = REPO_ROOT / "controller" / "checkpoints" / "default"
 
 
 @dataclass
 class GuidanceNodeConfig:
     """Which checkpoint, how often, and the sampling settings used until app/config says otherwise."""
 
-    checkpoint: str = str(DEFAULT_CHECKPOINT)
+    checkpoint: str = str(DEFAULT_CHECKPOINT_DIR)
     rate_hz: float = 10.0  # the controller's control rate (T = 2 future steps = 0.2 s)
     precision: str = "fp32"  # fp32 | bf16 | int8
     threads: int = 1
