@@ -15,6 +15,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "datagen": ("teleop_app.commands.datagen", "collect physics-verified manipulation transitions into dataset shards"),
     "train": ("teleop_app.commands.train", "train the DexGen model on a dataset folder (one process, --nproc N, or under torchrun)"),
     "eval": ("teleop_app.commands.eval", "evaluations in simulation (noisy: noisy expert raw vs DexGen)"),
+    "expert": ("teleop_app.commands.expert", "Anygrasp-to-Anygrasp PPO expert: train, or evaluate it / the scripted expert"),
     "trials": ("teleop_app.commands.trials", "user-study trials: new study, order, summary, CSV export"),
     "bench": ("teleop_app.commands.bench", "benchmarks that print their figures (--json for machines)"),
     "record": ("teleop_app.commands.record", "record the bus to a file (or a synthetic glove, no bus)"),
