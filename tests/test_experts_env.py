@@ -106,3 +106,14 @@ def test_styles_fast_and_slow_differ():
     assert set(STYLES) >= {"fast", "slow"}
     with pytest.raises(ValueError, match="unknown style"):
         get_style("medium")
+
+
+def test_history_holds_the_squeezed_targets_after_reset(cache):
+    """Experts act relative to the newest hand target in the history: after reset it must be the squeezed target."""
+    from controller.experts.anygrasp_env import LAST_HAND_TARGET
+
+    task = AnygraspTask(AnygraspConfig(), cache, seed=3)
+    for _ in range(3):
+        task.reset()
+        np.testing.assert_allclose(task.world.history.flat()[LAST_HAND_TARGET], task.world.hand_target, atol=1e-6)
+        np.testing.assert_allclose(task.actor_obs()[LAST_HAND_TARGET], task.world.hand_target, atol=1e-6)

@@ -143,6 +143,9 @@ class AnygraspTask:
         self.world.reset(seed=int(self.rng.integers(2**31)), hand_q=grasp.hand_q, object_pose=(obj_pos, obj_quat),
                          wrist_pose=(wrist_pos, wrist_quat))
         self.world.set_hand_target(squeeze_targets(self.kin, grasp, self._squeeze))
+        # World.reset filled the history with the unsqueezed targets; the policy's first action is relative to the
+        # newest hand target in the history, so it must be the squeezed one (else step 1 loosens the grasp).
+        self.world.history.reset(self.world.observation())
         self.steps, self.goals_reached, self.episode_return, self._no_contact = 0, 0, 0.0, 0
         self._wrist_lin = np.zeros(3)
         self._wrist_ang = np.zeros(3)
