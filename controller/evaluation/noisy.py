@@ -9,12 +9,12 @@ from __future__ import annotations
 
 import dataclasses
 import logging
-import multiprocessing as mp
 import time
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
+
+from .rollout import NoisyExpert, grasp_cache, init_torch_worker, load_expert, run_pool, run_trial, task_config
 
 log = logging.getLogger(__name__)
 
@@ -42,69 +42,36 @@ _WORKER: dict = {}
 
 
 def _init_worker(cfg: NoisyEvalConfig) -> None:
-    import torch
-
-    torch.set_num_threads(1)
-    from controller.experts.policy import ExpertPolicy, ScriptedExpert
     from controller.model import load_policy
     from controller.model.checkpoint import DEFAULT_CHECKPOINT_DIR
 
+    init_torch_worker()
     _WORKER["cfg"] = cfg
     _WORKER["policy"] = load_policy(cfg.checkpoint or DEFAULT_CHECKPOINT_DIR, seed=cfg.seed)
-    _WORKER["expert"] = (ScriptedExpert(cfg.object_name) if cfg.expert == "scripted"
-                         else ExpertPolicy.load(cfg.expert))
+    _WORKER["expert"] = load_expert(cfg.expert, cfg.object_name)
     _WORKER["cache"] = _grasp_cache(cfg)
 
 
 def _grasp_cache(cfg: NoisyEvalConfig):
-    """`<grasp_cache_dir>/<object>.npz`, generated, hold-filtered and saved there on first use."""
-    from controller.experts.policy import default_cache
-    from controller.grasps import GraspCache
-
-    path = Path(cfg.grasp_cache_dir) / f"{cfg.object_name}.npz"
-    if path.is_file():
-        return GraspCache.load(path)
-    return default_cache(cfg.object_name, cfg.seed, save_dir=cfg.grasp_cache_dir)
+    return grasp_cache(cfg.object_name, cfg.grasp_cache_dir, cfg.seed)
 
 
 def _task_config(cfg: NoisyEvalConfig, episode: int):
-    from controller.experts.anygrasp_env import AnygraspConfig, WristConfig
-
-    return AnygraspConfig(object_name=cfg.object_name, episode_len_s=cfg.episode_len_s,
-                          domain_randomization=cfg.domain_randomization, seed=cfg.seed + episode,
-                          wrist=WristConfig(orientation=cfg.wrist_orientation))
+    return task_config(cfg.object_name, cfg.episode_len_s, cfg.domain_randomization, cfg.wrist_orientation,
+                       cfg.seed + episode)
 
 
 def run_episode(episode: int, alpha: float | None) -> dict:
     """One episode; alpha None = raw noisy expert, else through DexGen at guidance strength alpha."""
-    from controller.experts.anygrasp_env import AnygraspTask, goal_features
-    from controller.model import command_keypoint_offsets
+    from controller.experts.anygrasp_env import AnygraspTask
 
-    cfg, policy, expert = _WORKER["cfg"], _WORKER["policy"], _WORKER["expert"]
+    cfg, policy = _WORKER["cfg"], _WORKER["policy"]
     task = AnygraspTask(_task_config(cfg, episode), _WORKER["cache"], seed=cfg.seed + episode)
-    noise_rng = np.random.default_rng([cfg.seed, episode, 7])
+    noisy = NoisyExpert(_WORKER["expert"], cfg.noise_rad, np.random.default_rng([cfg.seed, episode, 7]))
     policy.reseed(cfg.seed + episode)
-    task.reset()
-    t0 = time.perf_counter()
-    correction = []
-    while True:
-        world = task.world
-        obs = world.history.flat()
-        pos, quat = world.object_pose_in_hand()
-        targets = expert.act(obs, goal_features(obs, pos, quat, *task.goal))
-        noisy = targets + noise_rng.uniform(-cfg.noise_rad, cfg.noise_rad, size=16)
-        if alpha is not None:
-            dx_in = command_keypoint_offsets(noisy, world.keypoints())
-            q, dx = policy.act(obs, "default", dx_in, guidance_strength=alpha, ddim_steps=cfg.ddim_steps)
-            correction.append(float(np.linalg.norm(dx - dx_in, axis=-1).mean()))
-        else:
-            q = noisy
-        info = task.step_targets(q)
-        if info.dropped or info.timeout:
-            break
-    return {"episode": episode, "alpha": alpha, "duration_s": task.steps * task.cfg.control_dt_s,
-            "dropped": bool(info.dropped), "goals": task.goals_reached, "wall_s": time.perf_counter() - t0,
-            "correction_m": float(np.mean(correction)) if correction else 0.0}
+    r = run_trial(task, noisy, policy, alpha, cfg.ddim_steps)
+    return {"episode": episode, "alpha": alpha, "duration_s": r["duration_s"], "dropped": r["dropped"],
+            "goals": r["goals"], "wall_s": r["wall_s"], "correction_m": r["correction_m"]}
 
 
 def _run_job(job: tuple[int, float | None]) -> dict:
@@ -113,17 +80,11 @@ def _run_job(job: tuple[int, float | None]) -> dict:
 
 def run_noisy_eval(cfg: NoisyEvalConfig, progress: bool = True) -> dict:
     """Every episode raw and at each α; the headline ratio is at the best α (mean duration assisted / raw)."""
-    from tqdm import tqdm
-
     _grasp_cache(cfg)  # build the cache once here, not in every worker
     jobs = [(e, None) for e in range(cfg.episodes)] + [(e, a) for a in cfg.guidance_strengths
                                                        for e in range(cfg.episodes)]
     t0 = time.perf_counter()
-    results = []
-    ctx = mp.get_context("spawn")
-    with ctx.Pool(max(1, cfg.workers), initializer=_init_worker, initargs=(cfg,)) as pool:
-        for r in tqdm(pool.imap_unordered(_run_job, jobs), total=len(jobs), desc="eval noisy", disable=not progress):
-            results.append(r)
+    results = run_pool(_init_worker, (cfg,), _run_job, jobs, cfg.workers, "eval noisy", progress)
     raw = [r for r in results if r["alpha"] is None]
     raw_mean = float(np.mean([r["duration_s"] for r in raw]))
     per_alpha = {}

@@ -1,26 +1,31 @@
-"""`dexgen eval WHAT`: evaluations in simulation (`noisy`: the paper's noisy-expert experiment, raw vs DexGen)."""
+"""`dexgen eval WHAT`: evaluations in simulation.
+
+noisy: the noisy-expert experiment at one a, raw vs DexGen. sim: the paper's simulated experiment, noisy and slow
+experts over a and α, CSV + PNG. Each evaluation is one entry of EVALUATIONS: (help, add_arguments, main).
+"""
 from __future__ import annotations
 
 import argparse
 import json
 import logging
+import sys
 
 log = logging.getLogger(__name__)
 
 
-def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("what", choices=("noisy",), help="which evaluation")
-    p.add_argument("--json", action="store_true", help="print the result as one JSON object")
-    p.add_argument("--out", default="", help="also write the full result (every episode) to this JSON file")
-    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+# ---- noisy --------------------------------------------------------------------------------------
+def add_noisy_arguments(p: argparse.ArgumentParser, default=None) -> None:
+    p.add_argument("--json", action="store_true", default=default, help="print the result as one JSON object")
+    p.add_argument("--out", default=default, help="also write the full result (every episode) to this JSON file")
+    p.add_argument("--set", action="append", default=default, metavar="KEY=VALUE",
                    help="override NoisyEvalConfig, e.g. noise_rad=0.4 episodes=20 guidance_strengths=[0.02,0.05]")
 
 
-def main(args: argparse.Namespace) -> int:
+def main_noisy(args: argparse.Namespace) -> int:
     from controller.evaluation import NoisyEvalConfig, run_noisy_eval
     from teleop_app.overrides import apply_overrides
 
-    cfg = apply_overrides(NoisyEvalConfig(), args.set)
+    cfg = apply_overrides(NoisyEvalConfig(), args.set or [])
     cfg.guidance_strengths = tuple(float(a) for a in cfg.guidance_strengths)
     result = run_noisy_eval(cfg, progress=not args.json)
     if args.out:
@@ -37,3 +42,97 @@ def main(args: argparse.Namespace) -> int:
             print(f"  DexGen α={a}: {row['assisted_duration_s']:.2f} s  (×{row['ratio']:.2f}, "
                   f"correction {row['correction_mm']:.1f} mm)")
     return 0
+
+
+# ---- sim ----------------------------------------------------------------------------------------
+def _floats(text: str) -> tuple[float, ...]:
+    try:
+        return tuple(float(x) for x in text.split(",") if x.strip())
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got {text!r}") from None
+
+
+def _names(text: str) -> tuple[str, ...]:
+    return tuple(x.strip() for x in text.split(",") if x.strip())
+
+
+def add_sim_arguments(p: argparse.ArgumentParser, default=None) -> None:
+    p.add_argument("--out", required=True, metavar="DIR", help="writes eval_sim.csv, eval_sim.png, eval_sim.json")
+    p.add_argument("--json", action="store_true", help="print the summary (headline ratio at the best α) as JSON")
+    p.add_argument("--objects", type=_names, help="comma-separated (default cube_large,cube_medium)")
+    p.add_argument("--noisy", type=_floats, metavar="A,...", help="noise levels a (rad) of π+U(−a,a) ('' = none)")
+    p.add_argument("--slow", type=_floats, metavar="A,...", help="levels a of U(0,a)·π ('' = none)")
+    p.add_argument("--alphas", type=_floats, metavar="α,...", help="guidance strengths (0 = plain prior)")
+    p.add_argument("--minutes", type=float, help="simulated minutes per setting (default 3; the paper: 20)")
+    p.add_argument("--lanes", type=int, help="independent trial sequences per setting (default 1)")
+    p.add_argument("--workers", type=int, help="processes (default 2)")
+    p.add_argument("--seed", type=int)
+    p.add_argument("--expert", metavar="DIR", help="a trained ExpertPolicy folder (default: the scripted expert)")
+    p.add_argument("--checkpoint", metavar="DIR", help="DexGen checkpoint (default: controller/checkpoints/default)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override SimEvalConfig, e.g. trial_cap_s=60 ddim_steps=8 wrist_orientation=tilted")
+
+
+def main_sim(args: argparse.Namespace) -> int:
+    from controller.evaluation import SimEvalConfig, run_sim_eval
+    from teleop_app.overrides import apply_overrides
+
+    try:
+        cfg = apply_overrides(SimEvalConfig(), args.set)
+        flags = {"objects": args.objects, "noisy_levels": args.noisy, "slow_levels": args.slow,
+                 "guidance_strengths": args.alphas, "lanes": args.lanes, "workers": args.workers, "seed": args.seed,
+                 "expert": args.expert, "checkpoint": args.checkpoint,
+                 "budget_s": None if args.minutes is None else 60.0 * args.minutes}
+        for k, v in flags.items():
+            if v is not None:
+                setattr(cfg, k, v)
+        for k in ("noisy_levels", "slow_levels", "guidance_strengths"):
+            setattr(cfg, k, tuple(float(a) for a in getattr(cfg, k)))
+        cfg.objects = tuple(cfg.objects)
+        from controller.evaluation.sim import validate
+
+        validate(cfg)
+    except ValueError as e:
+        print(f"dexgen eval sim: {e}", file=sys.stderr)
+        return 2
+    result = run_sim_eval(cfg, args.out, progress=not args.json)
+    summary = {k: v for k, v in result.items() if k not in ("rows", "config")}
+    if args.json:
+        print(json.dumps(summary))
+        return 0
+    print(f"{len(result['rows'])} settings, {cfg.budget_s:.0f} s simulated each, {result['wall_s']:.0f} s wall")
+    print(f"{'kind':6} {'a':>5} {'object':12} {'raw s':>7} " + " ".join(f"{'α=' + format(a, 'g'):>8}"
+                                                                        for a in cfg.guidance_strengths))
+    rows = result["rows"]
+    for r in (r for r in rows if r["condition"] == "raw"):
+        same = [x for x in rows if x["condition"] == "dexgen" and (x["expert_kind"], x["a"], x["object"]) ==
+                (r["expert_kind"], r["a"], r["object"])]
+        print(f"{r['expert_kind']:6} {r['a']:5g} {r['object']:12} {r['mean_duration_s']:7.1f} "
+              + " ".join(f"{x['mean_duration_s']:8.1f}" for x in same))
+    print(f"headline: ×{result['headline_ratio']:.2f} mean duration (geometric mean over settings) at the best "
+          f"common α = {result['best_alpha']:g}; files in {args.out}")
+    return 0
+
+
+EVALUATIONS = {
+    "noisy": ("the noisy-expert experiment at one a: raw vs DexGen", add_noisy_arguments, main_noisy),
+    "sim": ("the paper's simulated experiment: noisy and slow experts over a and α, CSV + plots", add_sim_arguments,
+            main_sim),
+}
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    # The noisy options are also accepted before the evaluation's name (`dexgen eval --json noisy`), as they were
+    # when `what` was a positional; SUPPRESS keeps the subparser from overwriting them.
+    add_noisy_arguments(p, default=None)
+    sub = p.add_subparsers(dest="what", required=True, metavar="WHAT")
+    for name, (help_text, add, _) in EVALUATIONS.items():
+        sp = sub.add_parser(name, help=help_text, description=help_text)
+        if name == "noisy":
+            add(sp, default=argparse.SUPPRESS)
+        else:
+            add(sp)
+
+
+def main(args: argparse.Namespace) -> int:
+    return EVALUATIONS[args.what][2](args)
