@@ -17,6 +17,7 @@ from teleop_app.bus.schemas import ANY, SCHEMAS
 TOPIC_OF_SCHEMA = {
     "glove_frame": keys.GLOVE_FRAME, "teleop_command": keys.TELEOP_COMMAND,
     "controller_action": keys.CONTROLLER_ACTION, "robot_state": keys.ROBOT_STATE,
+    "robot_applied": keys.ROBOT_APPLIED,
     "app_config": keys.APP_CONFIG, "trial_event": keys.TRIAL_EVENT, "heartbeat": keys.health("robot"),
 }
 

@@ -9,6 +9,7 @@ GLOVE_FRAME = "glove/frame"
 TELEOP_COMMAND = "teleop/command"
 CONTROLLER_ACTION = "controller/action"
 ROBOT_STATE = "robot/state"
+ROBOT_APPLIED = "robot/applied"  # diagnostic, opt-in (RobotNodeConfig.publish_applied): each hand target applied
 APP_CONFIG = "app/config"
 TRIAL_EVENT = "trial/event"
 HEALTH_ALL = "health/*"
@@ -28,6 +29,7 @@ _SCHEMA_OF_TOPIC: dict[str, str] = {
     TELEOP_COMMAND: "teleop_command",
     CONTROLLER_ACTION: "controller_action",
     ROBOT_STATE: "robot_state",
+    ROBOT_APPLIED: "robot_applied",
     APP_CONFIG: "app_config",
     TRIAL_EVENT: "trial_event",
     BENCH_PING: "robot_state",

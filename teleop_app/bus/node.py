@@ -176,13 +176,16 @@ class Subscription:
 class LatestValue:
     """Keeps the newest valid message of a topic; rejects messages older than it by seq or going back in t_s."""
 
-    def __init__(self, bus: Bus, topic: str, restart_after_s: float = 1.0, gate: Gate | None = None) -> None:
+    def __init__(self, bus: Bus, topic: str, restart_after_s: float = 1.0, gate: Gate | None = None,
+                 on_update: Callable[[], None] | None = None) -> None:
         # After restart_after_s of silence a lower seq is taken as a restarted publisher, not a stale message.
         self.restart_after_s = restart_after_s
         self._extra_gate = gate  # a node's own plausibility check, run after the freshness check
+        self._on_update = on_update  # called (no arguments, on the Zenoh thread) after each new message is stored
         self._lock = threading.Lock()
         self._msg: dict[str, Any] | None = None
         self._arrival = 0.0
+        self._arrival_ns = 0
         self._sub = Subscription(bus, topic, self._store, gate=self._fresh)
 
     def _fresh(self, topic: str, msg: dict[str, Any]) -> str | None:
@@ -197,8 +200,19 @@ class LatestValue:
         return None if self._extra_gate is None else self._extra_gate(topic, msg)
 
     def _store(self, topic: str, msg: dict[str, Any]) -> None:
+        now_ns = time.monotonic_ns()
         with self._lock:
-            self._msg, self._arrival = msg, time.monotonic()
+            self._msg, self._arrival, self._arrival_ns = msg, now_ns / 1e9, now_ns
+        if self._on_update is not None:
+            self._on_update()  # e.g. set an Event that wakes the node's loop (a wake-up, not work)
+
+    def get_stamped(self, max_age_s: float | None = None) -> tuple[dict[str, Any] | None, int]:
+        """(newest message or None, its arrival as time.monotonic_ns()) — read together, so they belong together."""
+        with self._lock:
+            msg, arrival, arrival_ns = self._msg, self._arrival, self._arrival_ns
+        if msg is None or (max_age_s is not None and time.monotonic() - arrival > max_age_s):
+            return None, 0
+        return msg, arrival_ns
 
     def get(self, max_age_s: float | None = None) -> dict[str, Any] | None:
         """The newest message, or None if there is none or it arrived more than max_age_s ago."""
@@ -293,9 +307,11 @@ class Bus:
         self._subs.append(s)
         return s
 
-    def latest(self, topic: str, restart_after_s: float = 1.0, gate: Gate | None = None) -> LatestValue:
-        """A LatestValue reader on topic; `gate(topic, msg)` may reject a message by returning a reason (counted)."""
-        lv = LatestValue(self, topic, restart_after_s, gate)
+    def latest(self, topic: str, restart_after_s: float = 1.0, gate: Gate | None = None,
+               on_update: Callable[[], None] | None = None) -> LatestValue:
+        """A LatestValue reader on topic; `gate(topic, msg)` may reject a message by returning a reason (counted);
+        `on_update()` is called after each accepted message is stored (wake a loop with it; keep it tiny)."""
+        lv = LatestValue(self, topic, restart_after_s, gate, on_update)
         self._subs.append(lv)
         return lv
 

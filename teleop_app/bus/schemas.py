@@ -94,6 +94,8 @@ SCHEMAS: dict[str, Schema] = {
             _a("wrist_quat", (4,), "commanded wrist orientation, world, wxyz"),
             _a("arm_q_target", (7,), "Panda joint targets from IK, radians", required=False),
             _f("glove_t_s", "t_s of the source glove frame", required=False),
+            _m("trace", "provenance: time.monotonic_ns() stamps along the path (glove_rx_ns, command_ns)",
+               required=False),
         ), "retargeted coarse command"),
         Schema("controller_action", 1, "controller/action", (
             T_S, SEQ,
@@ -106,6 +108,8 @@ SCHEMAS: dict[str, Schema] = {
             _i("ddim_steps", "DDIM steps used", min=0),
             _f("latency_ms", "time from command receipt to action", min=0.0),
             _a("arm_q_target", (7,), "Panda joint targets, radians", required=False),
+            _m("trace", "provenance: the command's trace plus command_seq, command_rx_ns, tick_ns, action_ns",
+               required=False),
         ), "DexGen controller output"),
         Schema("robot_state", 1, "robot/state", (
             T_S, SEQ,
@@ -121,6 +125,12 @@ SCHEMAS: dict[str, Schema] = {
             _a("hand_base_pos", (3,), "hand base (wrist) position, world, metres", required=False),
             _a("hand_base_quat", (4,), "hand base (wrist) orientation, world, wxyz", required=False),
         ), "state of the simulated robot and object"),
+        Schema("robot_applied", 1, "robot/applied", (
+            T_S, SEQ,
+            _s("source", "teleop | controller: which stream's hand target was applied"),
+            _i("msg_seq", "seq of the teleop command or controller action applied", min=0),
+            _m("trace", "the applied message's trace plus rx_ns, applied_ns, step_ns (time.monotonic_ns())"),
+        ), "diagnostic: one hand target the robot node applied (RobotNodeConfig.publish_applied)"),
         Schema("app_config", 1, "app/config", (
             T_S, SEQ,
             _b("assist"), _f("guidance_strength", min=0.0), _i("ddim_steps", min=0),

@@ -2,27 +2,50 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
+import os
+import sys
 
-BENCHES = ("sim", "bus", "retarget", "wrist_ik", "datagen", "controller")
+BENCHES = ("sim", "bus", "retarget", "wrist_ik", "datagen", "controller", "e2e")
+
+# Defaults for one benchmark run alone, and the shorter ones `bench all` uses (a few minutes in all) for every option
+# not given on the command line. Options default to None so the two can be told apart.
+DEFAULTS = {"seconds": 10.0, "n_rtt": 2000, "burst": 10000, "n_ik": 10000, "datagen_seconds": 30.0,
+            "n_calls": 200, "e2e_raw_seconds": 20.0, "e2e_assisted_seconds": 30.0}
+ALL_DEFAULTS = {"seconds": 3.0, "n_rtt": 1000, "burst": 5000, "n_ik": 5000, "datagen_seconds": 20.0,
+                "n_calls": 100, "e2e_raw_seconds": 10.0, "e2e_assisted_seconds": 20.0}
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("what", choices=BENCHES + ("all",), help="which benchmark")
     p.add_argument("--json", action="store_true", help="print one JSON object")
-    p.add_argument("--seconds", type=float, default=10.0, help="sim: simulated seconds per round (7 rounds)")
-    p.add_argument("--no-arm", action="store_true", help="sim: mocap wrist instead of the Panda")
-    p.add_argument("--n-rtt", type=int, default=2000, help="bus: round trips to time")
-    p.add_argument("--burst", type=int, default=10000, help="bus: messages in the BLOCK burst")
+    p.add_argument("--seconds", type=float, default=None, help="sim: simulated seconds per round (7 rounds)")
+    p.add_argument("--no-arm", action="store_true", help="sim, e2e: mocap wrist instead of the Panda")
+    p.add_argument("--n-rtt", type=int, default=None, help="bus: round trips to time")
+    p.add_argument("--burst", type=int, default=None, help="bus: messages in the BLOCK burst")
     p.add_argument("--no-baseline", action="store_true", help="retarget: skip the SLSQP baseline")
-    p.add_argument("--n-ik", type=int, default=10000, help="wrist_ik: IK calls on a moving target")
-    p.add_argument("--datagen-seconds", type=float, default=30.0, help="datagen: wall seconds of collection")
+    p.add_argument("--n-ik", type=int, default=None, help="wrist_ik: IK calls on a moving target")
+    p.add_argument("--datagen-seconds", type=float, default=None, help="datagen: wall seconds of collection")
     p.add_argument("--workers", type=int, default=2, help="datagen: worker processes")
     p.add_argument("--config", default="default", help="controller: model configuration (default | paper | toy)")
     p.add_argument("--steps", type=int, default=10, help="controller: DDIM steps")
     p.add_argument("--threads", type=int, default=1, help="controller: torch threads")
     p.add_argument("--precision", default="fp32", help="controller: fp32 | bf16 | int8")
-    p.add_argument("--n-calls", type=int, default=200, help="controller: timed act() calls")
+    p.add_argument("--n-calls", type=int, default=None, help="controller: timed act() calls")
+    p.add_argument("--e2e-raw-seconds", type=float, default=None, help="e2e: measured seconds, assist off")
+    p.add_argument("--e2e-assisted-seconds", type=float, default=None, help="e2e: measured seconds, assist on")
+    p.add_argument("--checkpoint", default="", help="e2e: guidance checkpoint folder (default: the shipped one)")
+    p.epilog = (f"alone: {DEFAULTS}; with `all`: {ALL_DEFAULTS} (for options not given)")
+
+
+def resolve_defaults(args: argparse.Namespace) -> argparse.Namespace:
+    """Fill every option left at None with its default for this run (`all` takes the short ones)."""
+    table = ALL_DEFAULTS if args.what == "all" else DEFAULTS
+    for k, v in table.items():
+        if getattr(args, k, None) is None:
+            setattr(args, k, v)
+    return args
 
 
 def run(what: str, args: argparse.Namespace) -> dict:
@@ -53,7 +76,29 @@ def run(what: str, args: argparse.Namespace) -> dict:
 
         return run_bench(config=args.config, steps=args.steps, n=args.n_calls, threads=args.threads,
                          precision=args.precision)
+    if what == "e2e":
+        from teleop_app.e2e_bench import run_bench
+
+        return run_bench(seconds_raw=args.e2e_raw_seconds, seconds_assisted=args.e2e_assisted_seconds,
+                         with_arm=not args.no_arm, checkpoint=args.checkpoint)
     raise ValueError(what)
+
+
+@contextlib.contextmanager
+def _stdout_to_stderr(enabled: bool):
+    """Send file descriptor 1 (this process's and any child's prints) to stderr while the benchmarks run."""
+    if not enabled:
+        yield
+        return
+    sys.stdout.flush()
+    saved = os.dup(1)
+    os.dup2(2, 1)
+    try:
+        yield
+    finally:
+        sys.stdout.flush()
+        os.dup2(saved, 1)
+        os.close(saved)
 
 
 def sample_glove_streams() -> list:
@@ -73,8 +118,10 @@ def main(args: argparse.Namespace) -> int:
     import torch
 
     torch.set_num_threads(1)  # benchmarks run on one pinned thread so figures compare across runs
+    resolve_defaults(args)
     names = BENCHES if args.what == "all" else (args.what,)
-    results = {name: run(name, args) for name in names}
+    with _stdout_to_stderr(args.json):  # --json: stdout carries the one JSON object, nothing else
+        results = {name: run(name, args) for name in names}
     out = results if args.what == "all" else results[args.what]
     if args.json:
         print(json.dumps(out))

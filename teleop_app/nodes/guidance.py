@@ -95,7 +95,8 @@ class GuidanceNode:
         else:
             self.history.reset(obs)
             self._history_started = True
-        command = self._teleop.get(self.cfg.stale_after_s)
+        command, command_rx_ns = self._teleop.get_stamped(self.cfg.stale_after_s)
+        tick_ns = time.monotonic_ns()  # work on this command starts now (the 10 Hz tick's wait ends here)
         if command is None or self.policy is None:
             return None
         from controller.model import command_keypoint_offsets
@@ -122,6 +123,9 @@ class GuidanceNode:
             command_seq=int(command["seq"]), hand_q_target=q, keypoint_offsets=dx, input_offsets=input_offsets,
             assist=assist, guidance_strength=alpha, ddim_steps=steps, latency_ms=latency_ms,
         )
+        # Provenance (dexgen bench e2e): the command's trace, extended; time.monotonic_ns(), one host.
+        fields["trace"] = {**(command.get("trace") or {}), "glove_seq": int(command["glove_seq"]),
+                           "command_rx_ns": command_rx_ns, "tick_ns": tick_ns, "action_ns": time.monotonic_ns()}
         if command.get("arm_q_target") is not None:
             fields["arm_q_target"] = command["arm_q_target"]  # DexGen guides the fingers; the arm passes through
         self.actions += 1

@@ -25,7 +25,9 @@ class RetargeterNodeConfig:
 
     retarget_config: str = "allegro_right"  # a name under retarget/configs or a JSON path
     with_arm: bool = True  # True: publish arm joint targets by wrist IK; False: the robot's mocap wrist takes the pose
-    rate_hz: float = 100.0  # command (and wrist IK) rate; the hand is retargeted once per new glove frame
+    # Command (and wrist IK) rate between glove frames. A new glove frame is retargeted and its command published as
+    # soon as it arrives (the loop wakes on it), so the rate adds no wait to the glove -> command latency.
+    rate_hz: float = 100.0
     stale_after_s: float = 0.2  # no glove frame for this long: stop commanding, so the robot holds
     # A frame whose wrist or any keypoint moved more than this since the last good frame is a glitch (≈ a hand length).
     max_jump_m: float = 0.18
@@ -47,7 +49,8 @@ class RetargeterNode:
         self.ik = DifferentialIK.panda_allegro() if cfg.with_arm else None
         self._last_good: dict[str, Any] | None = None
         self._last_good_wall = 0.0
-        self._glove = bus.latest(keys.GLOVE_FRAME, gate=self._plausible)
+        self._wake = threading.Event()  # set by each new glove frame (and by stop)
+        self._glove = bus.latest(keys.GLOVE_FRAME, gate=self._plausible, on_update=self._wake.set)
         self._robot = bus.latest(keys.ROBOT_STATE)
         self._pub = bus.publisher(keys.TELEOP_COMMAND)
         self._stop = threading.Event()
@@ -56,6 +59,8 @@ class RetargeterNode:
         self._wrist: tuple[np.ndarray, np.ndarray] | None = None
         self._glove_seq = -1
         self._glove_t_s = 0.0
+        self._glove_rx_ns = 0
+        self._frame_command_ns = 0  # when the first command from the current glove frame was built
         self.published = 0
         bus.start_heartbeat(cfg.heartbeat_hz, status=self._status)
 
@@ -64,6 +69,7 @@ class RetargeterNode:
 
     def stop(self) -> None:
         self._stop.set()
+        self._wake.set()
 
     def _plausible(self, _topic: str, frame: dict[str, Any]) -> str | None:
         """Bus gate: reject a frame that jumps more than max_jump_m from the last good one (a tracking glitch)."""
@@ -115,11 +121,12 @@ class RetargeterNode:
 
     def tick(self, dt_s: float) -> dict[str, Any] | None:
         """One command period: take the newest fresh frame, step the wrist IK, publish; None when the glove is stale."""
-        frame = self._glove.get(self.cfg.stale_after_s)
+        frame, rx_ns = self._glove.get_stamped(self.cfg.stale_after_s)
         if frame is None:
             return None
         if int(frame["seq"]) != self._glove_seq or float(frame["t_s"]) != self._glove_t_s:
             self._on_frame(frame)
+            self._glove_rx_ns, self._frame_command_ns = rx_ns, 0
         if self._hand is None or self._wrist is None:
             return None
         fields: dict[str, Any] = dict(
@@ -131,6 +138,11 @@ class RetargeterNode:
             result = self.ik.solve(self._wrist[0], self._wrist[1], self._arm_q, dt_s)
             self._arm_q = result.q
             fields["arm_q_target"] = result.q
+        # Provenance for latency measurement (dexgen bench e2e): monotonic clock, comparable across processes on a host.
+        now_ns = time.monotonic_ns()
+        self._frame_command_ns = self._frame_command_ns or now_ns
+        fields["trace"] = {"glove_rx_ns": self._glove_rx_ns, "frame_command_ns": self._frame_command_ns,
+                           "command_ns": now_ns}
         msg = self._pub.publish(**fields)
         self.published += 1
         return msg
@@ -141,17 +153,24 @@ class RetargeterNode:
                  "arm IK" if self.ik is not None else "mocap wrist", self.cfg.retarget_config)
         was_fresh = False
         next_t = time.monotonic()
+        last_t: float | None = None
         while not self._stop.is_set():
-            fresh = self.tick(period) is not None
+            now = time.monotonic()
+            # The IK steps by the real time since the last command (a glove frame may wake the loop early).
+            dt = period if last_t is None else min(max(now - last_t, 1e-4), 2 * period)
+            fresh = self.tick(dt) is not None
+            last_t = now
             if fresh != was_fresh:
                 log.info("retargeter: %s", "commanding" if fresh else "glove stale or absent: not commanding")
                 was_fresh = fresh
             next_t += period
             delay = next_t - time.monotonic()
-            if delay > 0:
-                self._stop.wait(delay)
-            else:
+            if delay <= 0:
                 next_t = time.monotonic()  # behind: don't try to catch up with a burst
+                delay = 0.0
+            if self._wake.wait(delay):  # a new glove frame: command it now, the next filler a period later
+                self._wake.clear()
+                next_t = time.monotonic()
 
 
 def serve(cfg: RetargeterNodeConfig, bus: Bus) -> None:

@@ -37,6 +37,9 @@ class RobotNodeConfig:
     # After a reset, hold the reset pose this long (sim s) before commands apply again, so the object settles
     # and the published targets show the reset pose rather than the last command.
     reset_hold_s: float = 0.5
+    # Diagnostics: publish robot/applied for each new hand target applied (its trace + rx/applied/step stamps),
+    # for `dexgen bench e2e`. Off by default: it is one more message per command.
+    publish_applied: bool = False
 
 
 @dataclass
@@ -48,6 +51,7 @@ class CommandDecision:
     wrist_pose: tuple[np.ndarray, np.ndarray] | None
     source: str
     stale: bool
+    hand_msg: dict[str, Any] | None = None  # the teleop command or controller action the hand target came from
 
 
 def decide(
@@ -74,7 +78,7 @@ def decide(
     if action is not None and assist and action.get("arm_q_target") is not None:
         arm_q = action["arm_q_target"]
     stale = hand_msg is None
-    return CommandDecision(hand_q, arm_q, wrist, "hold" if stale else source, stale)
+    return CommandDecision(hand_q, arm_q, wrist, "hold" if stale else source, stale, hand_msg)
 
 
 class RobotNode:
@@ -86,10 +90,15 @@ class RobotNode:
         self.cfg = cfg
         self.bus = bus
         self.world = World(cfg.world)
-        self._teleop = bus.latest(keys.TELEOP_COMMAND)
-        self._action = bus.latest(keys.CONTROLLER_ACTION)
+        # A new command wakes the pacing wait and is applied at once (the physics takes it at its next step).
+        self._wake = threading.Event()
+        self._teleop = bus.latest(keys.TELEOP_COMMAND, on_update=self._wake.set)
+        self._action = bus.latest(keys.CONTROLLER_ACTION, on_update=self._wake.set)
         self._config = bus.latest(keys.APP_CONFIG, restart_after_s=float("inf"))
         self._state_pub = bus.publisher(keys.ROBOT_STATE)
+        self._applied_pub = bus.publisher(keys.ROBOT_APPLIED) if cfg.publish_applied else None
+        self._last_applied: tuple[str, int] | None = None
+        self._pending_applied: list[dict[str, Any]] = []
         self._stop = threading.Event()
         self._was_stale = True
         self._source = "hold"
@@ -108,6 +117,7 @@ class RobotNode:
 
     def stop(self) -> None:
         self._stop.set()
+        self._wake.set()
 
     def _apply(self, decision: CommandDecision) -> None:
         w = self.world
@@ -176,20 +186,49 @@ class RobotNode:
         log.info("robot: world reset (%s); holding the reset pose for %.2f s", why, self.cfg.reset_hold_s)
 
     # ---- loop ---------------------------------------------------------------------------------------
-    def tick(self) -> dict[str, Any]:
-        """One state period: follow the console's object/reset, choose and apply the command, step, publish state."""
+    def decide_and_apply(self) -> CommandDecision:
+        """Follow the console's object/reset, choose the command from the freshest messages and apply it."""
         max_age = self.cfg.stale_after_s
         config = self._config.get()
         if self.cfg.follow_config:
             self.follow_config(config)
-        decision = decide(self._teleop.get(max_age), self._action.get(max_age), config, self.cfg.assist)
+        teleop, teleop_rx = self._teleop.get_stamped(max_age)
+        action, action_rx = self._action.get_stamped(max_age)
+        decision = decide(teleop, action, config, self.cfg.assist)
         if self.world.sim_time_s < self._hold_until_s and decision.source != "estop":
             # Right after a reset the targets stay the reset pose: a command from before it must not yank the hand.
             decision = CommandDecision(None, None, None, "reset", False)
         self._apply(decision)
+        if self._applied_pub is not None and decision.hand_msg is not None and decision.source in ("teleop",
+                                                                                                     "controller"):
+            self._note_applied(decision, teleop_rx if decision.hand_msg is teleop else action_rx)
+        return decision
+
+    def _note_applied(self, decision: CommandDecision, rx_ns: int) -> None:
+        msg = decision.hand_msg
+        assert msg is not None
+        key = (decision.source, int(msg["seq"]))
+        if key == self._last_applied:
+            return  # the same message again (a later tick): only its first application counts
+        self._last_applied = key
+        trace = {**(msg.get("trace") or {}), "rx_ns": rx_ns, "applied_ns": time.monotonic_ns()}
+        if decision.source == "teleop":
+            trace.setdefault("glove_seq", int(msg["glove_seq"]))
+        self._pending_applied.append({"source": decision.source, "msg_seq": key[1], "trace": trace})
+
+    def tick(self) -> dict[str, Any]:
+        """One state period: follow the console's object/reset, choose and apply the command, step, publish state."""
+        decision = self.decide_and_apply()
+        step_ns = time.monotonic_ns()
         self.world.step(1.0 / self.cfg.state_rate_hz)
         self.ticks += 1
-        return self._publish_state(decision)
+        state = self._publish_state(decision)
+        if self._applied_pub is not None and self._pending_applied:
+            for item in self._pending_applied:  # step_ns: when the physics step that integrates the target began
+                item["trace"]["step_ns"] = step_ns
+                self._applied_pub.publish(**item)
+            self._pending_applied.clear()
+        return state
 
     def _publish_state(self, decision: CommandDecision) -> dict[str, Any]:
         w = self.world
@@ -233,12 +272,23 @@ class RobotNode:
             if speed > 0:
                 lag = time.monotonic() - (start_wall + elapsed_sim / speed)
                 if lag < 0:
-                    self._stop.wait(-lag)
+                    self._wait_applying(time.monotonic() - lag)
                 elif lag > 10 * period_sim:
                     overruns += 1
                     if overruns in (1, 10, 100) or overruns % 1000 == 0:
                         log.warning("robot: %.0f ms behind real time (%d overruns)", lag * 1e3, overruns)
         log.info("robot: stopped after %.2f s sim time, %d ticks", self.world.sim_time_s - start_sim, self.ticks)
+
+
+    def _wait_applying(self, until: float) -> None:
+        """Wait until `until` (monotonic s); a command arriving meanwhile is applied at once (no physics step)."""
+        while not self._stop.is_set():
+            remaining = until - time.monotonic()
+            if remaining <= 0 or not self._wake.wait(remaining):
+                return
+            self._wake.clear()
+            if not self._stop.is_set():
+                self.decide_and_apply()
 
 
 def serve(cfg: RobotNodeConfig, bus: Bus) -> None:

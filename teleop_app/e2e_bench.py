@@ -1,0 +1,261 @@
+"""End-to-end latency: a glove frame published on the bus -> the hand target applied in the robot node.
+
+The real nodes run as separate processes over Zenoh (robot, retargeter, guidance, started by the Launcher on a
+rig and ports of their own); this process is the glove program, in the rig's `input` slot, publishing synthetic
+glove frames at 60 Hz. Two phases on the same processes:
+
+* raw (app_config assist off): glove -> retargeter -> robot. For each glove frame: the first robot/applied record
+  whose teleop command came from it.
+* assisted (assist on): glove -> retargeter -> guidance (10 Hz, DexGen act()) -> robot. For each controller action
+  applied: the glove frame its command came from. The wait for the next 10 Hz guidance tick is measured and
+  subtracted (see docs/benchmarks.md for exactly which stamps).
+
+Every stamp is time.monotonic_ns() (CLOCK_MONOTONIC is one clock for all processes on a host): this process
+stamps the glove frame just before `put`; the nodes carry a `trace` map through teleop_command and
+controller_action; the robot node (publish_applied=true) publishes robot/applied with the trace plus its own
+arrival, applied and physics-step stamps.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import sys
+import threading
+import time
+from typing import Any
+
+import numpy as np
+
+from teleop_app.bus import Bus, find_free_base_port, keys
+from teleop_app.launcher import Launcher, LaunchConfig, NodeSpec
+from teleop_app.topology import NODE_TABLE, TopologyConfig
+
+log = logging.getLogger(__name__)
+
+RAW_P99_TARGET_MS = 5.0
+ASSISTED_P99_TARGET_MS = 30.0
+GLOVE_RATE_HZ = 60.0
+OBJECT = "cube_large"
+
+
+def _stats(values_ns: list[int] | np.ndarray) -> dict[str, float]:
+    a = np.asarray(values_ns, dtype=np.float64) / 1e6
+    if a.size == 0:
+        return {"n": 0, "p50_ms": None, "p99_ms": None, "max_ms": None}
+    return {"n": int(a.size), "p50_ms": round(float(np.percentile(a, 50)), 3),
+            "p99_ms": round(float(np.percentile(a, 99)), 3), "max_ms": round(float(a.max()), 3)}
+
+
+def _glove_frames(rate_hz: float):
+    """Synthetic operator frames (the demo script, looping) as bus messages without t_s/seq."""
+    from teleop_app.glove.scripts import named_script
+    from teleop_app.glove.synthetic import SyntheticGloveConfig, SyntheticSource
+
+    src = SyntheticSource(named_script("demo", loop=True), SyntheticGloveConfig(rate_hz=rate_hz, source="bench:e2e"))
+    k = 0
+    while True:
+        yield src.sample(k / rate_hz, seq=k, t_s=0.0).to_message()
+        k += 1
+
+
+class _Glove:
+    """Publishes glove frames at rate_hz from a thread; remembers each frame's publish stamp and phase."""
+
+    def __init__(self, bus: Bus, rate_hz: float) -> None:
+        self.pub = bus.publisher(keys.GLOVE_FRAME)
+        self.rate_hz = rate_hz
+        self.sent_ns: dict[int, int] = {}
+        self.phase: dict[int, str] = {}
+        self.current_phase = "warmup"
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="e2e-glove", daemon=True)
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def _run(self) -> None:
+        frames = _glove_frames(self.rate_hz)
+        period = 1.0 / self.rate_hz
+        next_t = time.monotonic()
+        seq = 0
+        while not self._stop.is_set():
+            msg = next(frames)
+            msg["seq"], msg["t_s"] = seq, time.time()
+            self.phase[seq] = self.current_phase
+            t0 = time.monotonic_ns()
+            self.pub.put(msg)
+            self.sent_ns[seq] = t0
+            seq += 1
+            next_t += period
+            delay = next_t - time.monotonic()
+            if delay > 0:
+                self._stop.wait(delay)
+            else:
+                next_t = time.monotonic()
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2.0)
+
+
+def run_bench(seconds_raw: float = 20.0, seconds_assisted: float = 30.0, warmup_s: float = 2.0,
+              start_timeout_s: float = 90.0, rate_hz: float = GLOVE_RATE_HZ, with_arm: bool = True,
+              checkpoint: str = "") -> dict[str, Any]:
+    """Start robot, retargeter and guidance processes, publish glove frames, time both paths; returns figures."""
+    topo = TopologyConfig(rig=f"e2e{os.getpid()}", base_port=find_free_base_port(len(NODE_TABLE)))
+    arm = "true" if with_arm else "false"
+    nodes = [
+        NodeSpec("robot", [f"world.object_name={OBJECT}", f"world.with_arm={arm}", "publish_applied=true"]),
+        NodeSpec("retargeter", [f"with_arm={arm}"]),
+        NodeSpec("guidance", [f"checkpoint={checkpoint}"] if checkpoint else []),
+    ]
+    launcher = Launcher(LaunchConfig(nodes=nodes, topology=topo, restart=False, log_level="WARNING"))
+    applied: list[tuple[str, dict[str, Any]]] = []
+    lock = threading.Lock()
+
+    def on_applied(msg: dict[str, Any]) -> None:
+        with lock:
+            applied.append((msg["source"], msg["trace"]))
+
+    launcher.start()
+    bus = Bus(topo.bus_for("input"), node="input")  # the glove program's slot in the rig's table
+    glove = _Glove(bus, rate_hz)
+    t_start = time.monotonic()
+    try:
+        bus.subscribe(keys.ROBOT_APPLIED, on_applied)
+        cfg_pub = bus.publisher(keys.APP_CONFIG)
+
+        def config(assist: bool) -> None:
+            cfg_pub.publish(assist=assist, guidance_strength=1.0, ddim_steps=10, mode="default",
+                            input_source="live", object_name=OBJECT, estop=False)
+
+        def wait_for(source: str, what: str) -> None:
+            deadline = time.monotonic() + start_timeout_s
+            while time.monotonic() < deadline:
+                config(source == "controller")  # re-sent: a node that started late still gets it
+                with lock:
+                    if any(s == source for s, _ in applied[-50:]):
+                        return
+                if not launcher.poll():
+                    raise RuntimeError("the node processes exited")
+                time.sleep(0.25)
+            raise RuntimeError(f"no {what} applied by the robot within {start_timeout_s:.0f} s")
+
+        glove.start()
+        wait_for("teleop", "raw teleop command")
+        startup_s = time.monotonic() - t_start
+        for phase, assist, seconds in (("raw", False, seconds_raw), ("assisted", True, seconds_assisted)):
+            glove.current_phase = "warmup"
+            config(assist)
+            wait_for("controller" if assist else "teleop", f"{phase} command")
+            time.sleep(warmup_s)
+            glove.current_phase = phase
+            t_end = time.monotonic() + seconds
+            while time.monotonic() < t_end:
+                time.sleep(0.5)
+                config(assist)
+            glove.current_phase = "cooldown"
+            time.sleep(0.5)  # let the last frames of the phase arrive
+    finally:
+        glove.stop()
+        bus.close()
+        launcher.shutdown()
+    with lock:
+        records = list(applied)
+    result = {
+        "transport": "zenoh peer, tcp loopback; robot, retargeter, guidance each its own process",
+        "clock": "time.monotonic_ns() (one host)",
+        "glove_rate_hz": rate_hz,
+        "with_arm": with_arm,
+        "startup_s": round(startup_s, 2),
+        "raw": _raw(records, glove, seconds_raw),
+        "assisted": _assisted(records, glove, seconds_assisted),
+        "targets": {"raw_p99_ms_max": RAW_P99_TARGET_MS, "assisted_p99_ms_max": ASSISTED_P99_TARGET_MS},
+    }
+    raw_p99, assisted_p99 = result["raw"]["total"]["p99_ms"], result["assisted"]["total"]["p99_ms"]
+    result["ok"] = bool(raw_p99 is not None and assisted_p99 is not None
+                        and raw_p99 <= RAW_P99_TARGET_MS and assisted_p99 <= ASSISTED_P99_TARGET_MS)
+    return result
+
+
+def _raw(records: list[tuple[str, dict[str, Any]]], glove: _Glove, seconds: float) -> dict[str, Any]:
+    first: dict[int, dict[str, Any]] = {}  # glove seq -> trace of its first application
+    for source, tr in records:
+        g = tr.get("glove_seq")
+        if source != "teleop" or g is None or glove.phase.get(g) != "raw" or g not in glove.sent_ns:
+            continue
+        if g not in first or tr["applied_ns"] < first[g]["applied_ns"]:
+            first[g] = tr
+    sent = sum(1 for p in glove.phase.values() if p == "raw")
+    t0 = {g: glove.sent_ns[g] for g in first}
+    col = {k: [] for k in ("total", "glove_to_command", "glove_transit", "retarget", "command_to_applied",
+                           "command_transit", "applied_to_step")}
+    for g, tr in first.items():
+        col["total"].append(tr["applied_ns"] - t0[g])
+        col["glove_to_command"].append(tr["command_ns"] - t0[g])
+        col["glove_transit"].append(tr["glove_rx_ns"] - t0[g])
+        col["retarget"].append(tr["command_ns"] - tr["glove_rx_ns"])
+        col["command_to_applied"].append(tr["applied_ns"] - tr["command_ns"])
+        col["command_transit"].append(tr["rx_ns"] - tr["command_ns"])
+        col["applied_to_step"].append(tr["step_ns"] - tr["applied_ns"])
+    out: dict[str, Any] = {"path": "glove -> retargeter -> robot (assist off)", "seconds": seconds,
+                           "frames_sent": sent, "frames_applied": len(first)}
+    out.update({k: _stats(v) for k, v in col.items()})
+    return out
+
+
+def _assisted(records: list[tuple[str, dict[str, Any]]], glove: _Glove, seconds: float) -> dict[str, Any]:
+    col = {k: [] for k in ("total", "total_with_tick_wait", "from_tick", "glove_to_command", "command_transit",
+                           "tick_wait", "command_to_action", "action_to_applied", "applied_to_step")}
+    for source, tr in records:
+        g = tr.get("glove_seq")
+        if source != "controller" or g is None or glove.phase.get(g) != "assisted" or g not in glove.sent_ns:
+            continue
+        t0 = glove.sent_ns[g]
+        # The frame's first command was ready at frame_command_ns; the guidance picked up a command carrying it at
+        # tick_ns. Waiting = time a repeat command sat before the tick + (tick start - that command's arrival).
+        wait = (tr["command_ns"] - tr["frame_command_ns"]) + (tr["tick_ns"] - tr["command_rx_ns"])
+        col["total_with_tick_wait"].append(tr["applied_ns"] - t0)
+        col["total"].append(tr["applied_ns"] - t0 - wait)
+        col["tick_wait"].append(wait)
+        col["from_tick"].append(tr["applied_ns"] - tr["tick_ns"])
+        col["glove_to_command"].append(tr["frame_command_ns"] - t0)
+        col["command_transit"].append(tr["command_rx_ns"] - tr["command_ns"])
+        col["command_to_action"].append(tr["action_ns"] - tr["tick_ns"])
+        col["action_to_applied"].append(tr["applied_ns"] - tr["action_ns"])
+        col["applied_to_step"].append(tr["step_ns"] - tr["applied_ns"])
+    out: dict[str, Any] = {"path": "glove -> retargeter -> guidance (10 Hz) -> robot (assist on)",
+                           "seconds": seconds, "actions_applied": len(col["total"])}
+    out.update({k: _stats(v) for k, v in col.items()})
+    return out
+
+
+def format_text(result: dict[str, Any]) -> str:
+    lines = [f"startup {result['startup_s']} s, glove {result['glove_rate_hz']} Hz, arm {result['with_arm']}"]
+    for path in ("raw", "assisted"):
+        r = result[path]
+        n = r.get("frames_applied", r.get("actions_applied"))
+        lines.append(f"[{path}] {r['path']}: {n} samples")
+        for k, v in r.items():
+            if isinstance(v, dict):
+                lines.append(f"  {k:22s} p50 {v['p50_ms']}  p99 {v['p99_ms']}  max {v['max_ms']} ms")
+    lines.append(f"targets {result['targets']}  ok {result['ok']}")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seconds-raw", type=float, default=20.0)
+    parser.add_argument("--seconds-assisted", type=float, default=30.0)
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.WARNING)
+    result = run_bench(args.seconds_raw, args.seconds_assisted)
+    sys.stdout.write((json.dumps(result) if args.json else format_text(result)) + "\n")
+    return 0 if result["ok"] else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
