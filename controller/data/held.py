@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import enum
+import math
 from dataclasses import dataclass
 
 import mujoco
@@ -51,7 +52,12 @@ class HeldTestConfig:
 
 def quat_angle(q0: np.ndarray, q1: np.ndarray) -> float:
     """Rotation angle (rad) between two unit quaternions."""
-    return 2.0 * float(np.arccos(min(1.0, abs(float(np.dot(q0, q1))))))
+    return 2.0 * math.acos(min(1.0, abs(float(q0.dot(q1)))))
+
+
+def _norm(v: np.ndarray) -> float:
+    """‖v‖ for a small 1-D float64 vector: sqrt(v·v), bit for bit what np.linalg.norm computes, without its overhead."""
+    return math.sqrt(float(v.dot(v)))
 
 
 class HandObjectProbe:
@@ -76,6 +82,8 @@ class HandObjectProbe:
         for i, name in enumerate(FINGERTIP_GEOM_NAMES):
             self.role[m.geom(name).id] = 2 << i
         self._palm_center = np.asarray(PALM_CENTER_M, dtype=float)
+        self._is_obj_list, self._role_list = self.is_obj.tolist(), self.role.tolist()
+        self._is_hand_list = self.is_hand.tolist()
         self._mat = np.empty(9)
         self._qbuf = np.empty(4)
         self._qconj = np.empty(4)
@@ -88,37 +96,40 @@ class HandObjectProbe:
     def object_in_hand(self) -> tuple[np.ndarray, np.ndarray]:
         """Object (pos, quat wxyz) in the hand base frame from the current qpos."""
         qp = self.data.qpos
-        hp = qp[self.wrist_qadr : self.wrist_qadr + 3]
-        hq = qp[self.wrist_qadr + 3 : self.wrist_qadr + 7]
-        op = qp[self.obj_qadr : self.obj_qadr + 3]
-        oq = qp[self.obj_qadr + 3 : self.obj_qadr + 7]
+        w, o = self.wrist_qadr, self.obj_qadr
+        hq = qp[w + 3 : w + 7]
         mujoco.mju_quat2Mat(self._mat, hq)
-        pos = self._mat.reshape(3, 3).T @ (op - hp) / float(np.dot(hq, hq))
+        pos = self._mat.reshape(3, 3).T @ (qp[o : o + 3] - qp[w : w + 3]) / float(hq.dot(hq))
         mujoco.mju_negQuat(self._qconj, hq)
-        mujoco.mju_mulQuat(self._qbuf, self._qconj, oq)
-        quat = self._qbuf / np.linalg.norm(self._qbuf)
-        return pos, quat.copy()
+        mujoco.mju_mulQuat(self._qbuf, self._qconj, qp[o + 3 : o + 7])
+        return pos, self._qbuf / _norm(self._qbuf)  # a new array (the division), safe to keep
 
     def contact_bits(self) -> tuple[int, bool]:
         """(OR of role bits of hand geoms touching the object, any hand geom touching the object)."""
         d = self.data
         if d.ncon == 0:
             return 0, False
-        geom = d.contact.geom
-        g1, g2 = geom[:, 0], geom[:, 1]
-        o1, o2 = self.is_obj[g1], self.is_obj[g2]
-        other = np.where(o1, g2, g1)[o1 ^ o2]
-        if other.size == 0:
-            return 0, False
-        return int(np.bitwise_or.reduce(self.role[other])), bool(self.is_hand[other].any())
+        # A handful of contacts: a Python loop over plain lists beats a chain of small numpy calls here.
+        bits, touching = 0, False
+        is_obj, role, is_hand = self._is_obj_list, self._role_list, self._is_hand_list
+        for g1, g2 in d.contact.geom.tolist():
+            if is_obj[g1] == is_obj[g2]:
+                continue
+            other = g2 if is_obj[g1] else g1
+            bits |= role[other]
+            touching = touching or is_hand[other]
+        return bits, touching
 
     def palm_distance(self, obj_pos_in_hand: np.ndarray) -> float:
-        return float(np.linalg.norm(obj_pos_in_hand - self._palm_center))
+        return _norm(obj_pos_in_hand - self._palm_center)
+
+
+_TIP_COUNT = tuple(bin(b >> 1 & 0xF).count("1") for b in range(32))  # fingertip count per 5-bit contact mask
 
 
 def grasp_ok(bits: int, cfg: HeldTestConfig) -> bool:
     """The contact part of the held test: ≥ min_fingertips fingertips, or a fingertip and the palm."""
-    n_tips = int(np.count_nonzero(bits & _TIP_BITS))
+    n_tips = _TIP_COUNT[bits & 0x1F]
     if n_tips >= cfg.min_fingertips:
         return True
     return cfg.allow_fingertip_and_palm and n_tips >= 1 and bool(bits & PALM_BIT)
@@ -139,12 +150,12 @@ def check_held(
     bits, touching = probe.contact_bits()
     if not touching or probe.palm_distance(pos) > cfg.max_palm_distance_m:
         return Verdict.DROPPED, pos, quat, bits
-    moved = float(np.linalg.norm(pos - start_pos))
+    moved = _norm(pos - start_pos)
     if moved > cfg.max_step_translation_m or quat_angle(quat, start_quat) > cfg.max_step_rotation_rad:
         return (Verdict.DROPPED if moved > cfg.drop_translation_m else Verdict.DRIFT), pos, quat, bits
     if not grasp_ok(bits, cfg):
         return Verdict.CONTACTS, pos, quat, bits
-    speed = float(np.linalg.norm(pos - prev_pos)) / dt_s
+    speed = _norm(pos - prev_pos) / dt_s
     spin = quat_angle(quat, prev_quat) / dt_s
     max_v = cfg.max_final_speed_mps if final else cfg.max_speed_mps
     max_w = cfg.max_final_angular_speed_rps if final else cfg.max_angular_speed_rps
