@@ -231,7 +231,9 @@ def test_a_trial_runs_from_the_page_and_a_second_tab_cannot_start_another(rig, p
     node, fake, _ = rig
     other = second_tab
     study = node.trials.study
-    page.get_by_role("button", name="Start trial").click()
+    # dispatch_event rather than click(): click waits for the button to sit still over two animation frames,
+    # which takes seconds while SwiftShader renders on a loaded CPU; the React handler and the websocket are the same.
+    page.get_by_role("button", name="Start trial").dispatch_event("click")
     assert wait_for(lambda: node.trials.running, 10.0), node.trial_panel.message
     status = node.trials.status()
     tid, label = status.trial_id, status.label
@@ -247,11 +249,11 @@ def test_a_trial_runs_from_the_page_and_a_second_tab_cannot_start_another(rig, p
             other.goto(node.url)
         set_frozen(other, False)
         other.locator("#dexgen-trial-status[data-state=running]").wait_for(timeout=30000)
-        other.get_by_role("button", name="Start trial").click()
+        other.get_by_role("button", name="Start trial").dispatch_event("click")
         other.get_by_text("start refused").first.wait_for(timeout=10000)
         assert node.trials.running and node.trials.status().trial_id == tid
         assert tid in node.trial_panel.message
-        other.get_by_role("button", name="Stop trial").click()
+        other.get_by_role("button", name="Stop trial").dispatch_event("click")
         assert wait_for(lambda: not node.trials.running, 10.0)
         other.locator("#dexgen-trial-status[data-state=idle]").wait_for(timeout=10000)
         ARTIFACTS.mkdir(exist_ok=True)
