@@ -87,7 +87,9 @@ class TrialPanel:
         self.server = server
         self.choices = choices
         self.cb = callbacks
-        self._lock = threading.Lock()  # two tabs clicking at once are served one after the other
+        # Two tabs clicking at once are served one after the other; re-entrant because setting a dropdown value
+        # inside an action fires its on_update (which takes the lock again) on the same thread.
+        self._lock = threading.RLock()
         self.message = ""
         gui = server.gui
         c = choices
