@@ -221,8 +221,8 @@ def test_malformed_wire_messages_counted_and_subscriber_survives() -> None:
         rej = sub_counts["rejected"]
         assert rej["schema.wrong_version"] == 10 and rej["schema.non_finite"] == 10 and rej["schema.wrong_shape"] == 10
         assert rej.get("codec.malformed", 0) + rej.get("schema.not_a_map", 0) >= 10
-        latest = lv.get(max_age_s=5.0)
-        assert latest is not None and latest["seq"] == 109
+        # lv is its own subscription: it may still be storing the last messages when `good` has all ten.
+        assert _wait(lambda: (lv.get(max_age_s=5.0) or {}).get("seq") == 109, 5.0), lv.get(max_age_s=5.0)
     finally:
         child.close()
         bus.close()
