@@ -189,8 +189,8 @@ def summarize(rows: list[dict], guidance_strengths: tuple[float, ...]) -> dict:
     """The headline: the one α > 0 (common to every setting) with the largest geometric-mean duration ratio."""
     raw = {(r["expert_kind"], r["a"], r["object"]): r for r in rows if r["condition"] == "raw"}
 
-    def ratios(alpha: float, pred=lambda r: True) -> list[float]:
-        return [r["mean_duration_s"] / raw[(r["expert_kind"], r["a"], r["object"])]["mean_duration_s"]
+    def ratios(alpha: float, pred=lambda r: True, metric: str = "mean_duration_s") -> list[float]:
+        return [r[metric] / raw[(r["expert_kind"], r["a"], r["object"])][metric]
                 for r in rows if r["condition"] == "dexgen" and r["alpha"] == alpha and pred(r)]
 
     def goals(cond_rows: list[dict]) -> float:
@@ -202,6 +202,8 @@ def summarize(rows: list[dict], guidance_strengths: tuple[float, ...]) -> dict:
         per_alpha[str(alpha)] = {
             "ratio_geomean": _geomean(ratios(alpha)),
             "ratio_min": float(min(ratios(alpha))), "ratio_max": float(max(ratios(alpha))),
+            # the same on median trial durations: less swayed by the one long trial a short budget may hold
+            "median_ratio_geomean": _geomean(ratios(alpha, metric="median_duration_s")),
             "mean_duration_s": float(np.mean([r["mean_duration_s"] for r in sel])), "goals_per_trial": goals(sel),
             **{f"ratio_{s}": _geomean(ratios(alpha, lambda r, s=s: r["split"] == s))
                for s in sorted({r["split"] for r in rows})},
@@ -214,6 +216,7 @@ def summarize(rows: list[dict], guidance_strengths: tuple[float, ...]) -> dict:
     return {
         "headline_ratio": per_alpha[str(best)]["ratio_geomean"],
         "best_alpha": float(best),
+        "headline_median_ratio": per_alpha[str(best)]["median_ratio_geomean"],
         "raw_mean_duration_s": float(np.mean([r["mean_duration_s"] for r in raw_rows])),
         "assisted_mean_duration_s": per_alpha[str(best)]["mean_duration_s"],
         "raw_goals_per_trial": goals(raw_rows),
