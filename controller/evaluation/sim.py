@@ -211,16 +211,19 @@ def summarize(rows: list[dict], guidance_strengths: tuple[float, ...]) -> dict:
                for k in sorted({r["expert_kind"] for r in rows})},
         }
     candidates = [a for a in guidance_strengths if a > 0] or list(guidance_strengths)
-    best = max(candidates, key=lambda a: per_alpha[str(a)]["ratio_geomean"])
     raw_rows = list(raw.values())
+    best_row = {}
+    if candidates:  # else a raw-only run: no headline
+        best = max(candidates, key=lambda a: per_alpha[str(a)]["ratio_geomean"])
+        best_row = {**per_alpha[str(best)], "alpha": float(best)}
     return {
-        "headline_ratio": per_alpha[str(best)]["ratio_geomean"],
-        "best_alpha": float(best),
-        "headline_median_ratio": per_alpha[str(best)]["median_ratio_geomean"],
+        "headline_ratio": best_row.get("ratio_geomean"),
+        "best_alpha": best_row.get("alpha"),
+        "headline_median_ratio": best_row.get("median_ratio_geomean"),
         "raw_mean_duration_s": float(np.mean([r["mean_duration_s"] for r in raw_rows])),
-        "assisted_mean_duration_s": per_alpha[str(best)]["mean_duration_s"],
+        "assisted_mean_duration_s": best_row.get("mean_duration_s"),
         "raw_goals_per_trial": goals(raw_rows),
-        "assisted_goals_per_trial": per_alpha[str(best)]["goals_per_trial"],
+        "assisted_goals_per_trial": best_row.get("goals_per_trial"),
         "prior_ratio": per_alpha["0.0"]["ratio_geomean"] if "0.0" in per_alpha else None,
         "per_alpha": per_alpha,
     }

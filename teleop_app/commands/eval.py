@@ -62,7 +62,7 @@ def add_sim_arguments(p: argparse.ArgumentParser, default=None) -> None:
     p.add_argument("--objects", type=_names, help="comma-separated (default cube_large,cube_medium)")
     p.add_argument("--noisy", type=_floats, metavar="A,...", help="noise levels a (rad) of π+U(−a,a) ('' = none)")
     p.add_argument("--slow", type=_floats, metavar="A,...", help="levels a of U(0,a)·π ('' = none)")
-    p.add_argument("--alphas", type=_floats, metavar="α,...", help="guidance strengths (0 = plain prior)")
+    p.add_argument("--alphas", type=_floats, metavar="α,...", help="guidance strengths (0 = plain prior; '' = raw only)")
     p.add_argument("--minutes", type=float, help="simulated minutes per setting (default 3; the paper: 20)")
     p.add_argument("--lanes", type=int, help="independent trial sequences per setting (default 1)")
     p.add_argument("--workers", type=int, help="processes (default 2)")
@@ -109,8 +109,10 @@ def main_sim(args: argparse.Namespace) -> int:
                 (r["expert_kind"], r["a"], r["object"])]
         print(f"{r['expert_kind']:6} {r['a']:5g} {r['object']:12} {r['mean_duration_s']:7.1f} "
               + " ".join(f"{x['mean_duration_s']:8.1f}" for x in same))
-    print(f"headline: ×{result['headline_ratio']:.2f} mean duration (geometric mean over settings) at the best "
-          f"common α = {result['best_alpha']:g}; files in {args.out}")
+    if result["headline_ratio"] is not None:
+        print(f"headline: ×{result['headline_ratio']:.2f} mean duration (geometric mean over settings) at the best "
+              f"common α = {result['best_alpha']:g}")
+    print(f"files in {args.out}")
     return 0
 
 
