@@ -1,0 +1,66 @@
+"""`dexgen eval tasks`: the paper's operator tasks in simulation with a synthetic operator, teleop vs teleop + DexGen.
+
+Registered in teleop_app/commands/eval.py's EVALUATIONS; the work is in teleop_app/eval_tasks (docs/eval_tasks.md).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+
+def _names(values: list[str] | None) -> tuple[str, ...] | None:
+    if values is None:
+        return None
+    return tuple(x.strip() for v in values for x in v.split(",") if x.strip())
+
+
+def add_tasks_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--out", metavar="DIR", help="writes eval_tasks.csv, eval_tasks.md, eval_tasks.json")
+    p.add_argument("--json", action="store_true", help="print the table rows as one JSON object")
+    p.add_argument("--tasks", nargs="+", metavar="TASK", help="task names (space- or comma-separated; default all)")
+    p.add_argument("--trials", type=int, help="trials per task × condition (default 20)")
+    p.add_argument("--workers", type=int, help="processes (default 2)")
+    p.add_argument("--seed", type=int, help="base seed (trial seeds are shared between the conditions)")
+    p.add_argument("--alpha", type=float, help="DexGen guidance strength α (default 0.05)")
+    p.add_argument("--episode-s", type=float, help="episode length L in seconds (default 8)")
+    p.add_argument("--checkpoint", metavar="DIR", help="DexGen checkpoint (default controller/checkpoints/default)")
+    p.add_argument("--list", action="store_true", help="list the tasks and exit")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override TasksEvalConfig, e.g. operator.latency_s=0.1 operator.pose_jitter_rad=0 "
+                        "domain_randomization=false")
+
+
+def main_tasks(args: argparse.Namespace) -> int:
+    from teleop_app.eval_tasks.runner import TasksEvalConfig, run_tasks_eval, validate
+    from teleop_app.eval_tasks.tasks import TASKS
+    from teleop_app.overrides import apply_overrides
+
+    if args.list:
+        for t in TASKS.values():
+            print(f"{t.name:24} {t.split:8} {t.object_name:12} {t.description}")
+        return 0
+    if not args.out:
+        print("dexgen eval tasks: --out DIR is required", file=sys.stderr)
+        return 2
+    try:
+        cfg = apply_overrides(TasksEvalConfig(), args.set)
+        flags = {"tasks": _names(args.tasks), "trials": args.trials, "workers": args.workers, "seed": args.seed,
+                 "guidance_strength": args.alpha, "episode_s": args.episode_s, "checkpoint": args.checkpoint}
+        for k, v in flags.items():
+            if v is not None:
+                setattr(cfg, k, v)
+        cfg.tasks = tuple(cfg.tasks)
+        validate(cfg)
+    except ValueError as e:
+        print(f"dexgen eval tasks: {e}", file=sys.stderr)
+        return 2
+    result = run_tasks_eval(cfg, args.out, progress=not args.json)
+    if args.json:
+        print(json.dumps({"rows": result["rows"], "wall_s": result["wall_s"]}))
+        return 0
+    print(result["table"])
+    print()
+    print(result["markdown"])
+    print(f"{len(result['episodes'])} episodes in {result['wall_s']:.0f} s wall; files in {args.out}")
+    return 0

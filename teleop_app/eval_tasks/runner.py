@@ -1,0 +1,433 @@
+"""`dexgen eval tasks`: the operator tasks with a synthetic operator, teleop vs teleop + DexGen.
+
+One episode, in one process, in simulated time (no bus, no wall clock pacing):
+
+  intent (ScriptedExpert's update rule, open loop, from the start grasp's to the target grasp's squeezed targets)
+    → InverseRetargeter (human joint angles h(t)) → OperatorGlove (the synthetic adapter's imperfections) → glove
+    frames at `rate_hz` → the RetargeterNode's own tick (hand retargeting + wrist calibration, mocap wrist) →
+    teleop/command → [teleop + DexGen: the GuidanceNode's own tick at 10 Hz → controller/action] → the robot
+    node's `decide` → World (mocap wrist, DR on), one physics step per glove frame → fall detector + criterion.
+
+The nodes are the real classes with an in-memory bus (`_MemoryBus`: latest value per topic, a publisher that
+returns its message), so their code runs unchanged; `tests/test_eval_tasks.py` runs the same operator through the
+retargeter and guidance nodes over Zenoh. Both conditions of trial k of a task share its seed: the same start and
+target grasp, operator (hand size, pose offset, tremor, noise, drops), domain randomization and DexGen noise.
+"""
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import logging
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .operator import InverseRetargeter, OperatorConfig, OperatorGlove
+from .tasks import DEFAULT_TASKS, NOT_IMPLEMENTED, PAPER_TABLE, TASKS, WRIST_POS, WRIST_QUATS, get_task, select_grasps, snapshot
+
+log = logging.getLogger(__name__)
+
+CONDITIONS = ("teleop", "teleop+dexgen")
+CSV_FIELDS = ("task", "split", "object", "condition", "n", "successes", "success_rate", "falls", "ttf_norm_mean",
+              "ttf_norm_std", "paper_teleop_sr", "paper_teleop_ttf", "paper_dexgen_sr", "paper_dexgen_ttf")
+
+
+@dataclass
+class TasksEvalConfig:
+    tasks: tuple[str, ...] = DEFAULT_TASKS
+    trials: int = 20  # per task × condition
+    episode_s: float = 8.0  # the episode length L (TTF is normalised by it)
+    hold_start_s: float = 1.0  # the operator holds the start grasp this long before moving
+    success_hold_s: float = 0.5  # the criterion must hold this long in a row
+    warmup_s: float = 0.5  # glove frames retargeted before t = 0 (the stream was running already)
+    seed: int = 0
+    workers: int = 2
+    guidance_strength: float = 0.05  # α (the console's default is 1.0; docs/eval_tasks.md)
+    ddim_steps: int = 10
+    mode: str = "default"
+    checkpoint: str = ""  # "" = controller/checkpoints/default
+    domain_randomization: bool = True
+    grasp_cache_dir: str = "data/grasps"
+    operator: OperatorConfig = field(default_factory=OperatorConfig)
+    expert_gain: float = 0.5  # ScriptedExpertConfig.gain / max_step_rad: how the intent moves to the target
+    expert_max_step_rad: float = 0.1
+
+
+def validate(cfg: TasksEvalConfig) -> None:
+    for name in cfg.tasks:
+        get_task(name)
+    if not cfg.tasks:
+        raise ValueError("no tasks given")
+    if cfg.trials < 1:
+        raise ValueError(f"trials must be >= 1, got {cfg.trials}")
+    if cfg.episode_s <= 0 or cfg.operator.rate_hz <= 0:
+        raise ValueError("episode_s and operator.rate_hz must be positive")
+    if cfg.guidance_strength < 0:
+        raise ValueError("guidance_strength must be >= 0")
+
+
+# ---- an in-memory stand-in for the bus, so the node classes run unchanged -----------------------------------------
+class _Latest:
+    def __init__(self) -> None:
+        self.value: dict[str, Any] | None = None
+
+    def get(self, max_age_s: float | None = None):
+        return self.value
+
+    def get_stamped(self, max_age_s: float | None = None):
+        return self.value, 0
+
+
+class _Publisher:
+    def __init__(self) -> None:
+        self.seq = 0
+        self.last: dict[str, Any] | None = None
+
+    def publish(self, **fields):
+        self.seq += 1
+        self.last = {**fields, "seq": self.seq}
+        return self.last
+
+
+class _MemoryBus:
+    def __init__(self) -> None:
+        self.readers: dict[str, _Latest] = {}
+        self.publishers: dict[str, _Publisher] = {}
+
+    def latest(self, topic: str, **_kw) -> _Latest:
+        return self.readers.setdefault(topic, _Latest())
+
+    def publisher(self, topic: str, **_kw) -> _Publisher:
+        return self.publishers.setdefault(topic, _Publisher())
+
+    def start_heartbeat(self, *_a, **_kw) -> None:
+        return None
+
+
+def robot_state(world) -> dict[str, Any]:
+    """The fields of the robot node's robot/state message that the guidance node and the fall detector read."""
+    contacts = world.contacts_summary()
+    contacts["palm_pos"] = world.palm_position().tolist()
+    pos, quat = world.object_pose()
+    return {"keypoints": world.keypoints(), "hand_q": world.hand_q, "hand_q_target": world.hand_target,
+            "hand_qd": world.hand_qd, "object_pos": pos, "object_quat": quat, "contacts": contacts,
+            "sim_time_s": world.sim_time_s}
+
+
+# ---- the operator's intent ----------------------------------------------------------------------------------------
+def intent_path(q_start: np.ndarray, q_goal: np.ndarray, cfg: TasksEvalConfig, dt: float = 0.1
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """Times (N,) and intended robot targets (N, 16): hold q_start, then the ScriptedExpert's rule
+    q ← q + clip(gain (q_goal − q), ±max_step) each 0.1 s, open loop, until it settles (then held)."""
+    from controller.world import HAND_Q_LOWER, HAND_Q_UPPER
+
+    times, path = [0.0], [np.asarray(q_start, dtype=float)]
+    q = path[0].copy()
+    t = cfg.hold_start_s
+    times.append(t)
+    path.append(q.copy())
+    while np.abs(q_goal - q).max() > 2e-3 and t < cfg.episode_s:
+        q = np.clip(q + np.clip(cfg.expert_gain * (q_goal - q), -cfg.expert_max_step_rad, cfg.expert_max_step_rad),
+                    HAND_Q_LOWER, HAND_Q_UPPER)
+        t += dt
+        times.append(t)
+        path.append(q.copy())
+    return np.array(times), np.array(path)
+
+
+# ---- worker state -------------------------------------------------------------------------------------------------
+_W: dict[str, Any] = {}
+
+
+def _init_worker(cfg: TasksEvalConfig) -> None:
+    from controller.evaluation.rollout import init_torch_worker
+
+    init_torch_worker()
+    _W.clear()
+    _W["cfg"] = cfg
+    _W["inverse"] = InverseRetargeter()
+    _W["caches"], _W["worlds"], _W["kin"] = {}, {}, {}
+    _W["guidance"] = None
+
+
+def _cache(name: str, cfg: TasksEvalConfig):
+    from controller.evaluation.rollout import grasp_cache
+
+    if name not in _W["caches"]:
+        _W["caches"][name] = grasp_cache(name, cfg.grasp_cache_dir, cfg.seed)
+    return _W["caches"][name]
+
+
+def _world(name: str, cfg: TasksEvalConfig):
+    from controller.grasps import GraspKinematics
+    from controller.world import World, WorldConfig, get_object
+    from controller.world.randomization import RandomizationConfig
+
+    if name not in _W["worlds"]:
+        _W["worlds"][name] = World(WorldConfig(object_name=name, with_arm=False, control_dt_s=0.1,
+                                               randomization=RandomizationConfig(enabled=cfg.domain_randomization)))
+        _W["kin"][name] = GraspKinematics(get_object(name), reach_cloud_size=0)
+    return _W["worlds"][name], _W["kin"][name]
+
+
+def _guidance(cfg: TasksEvalConfig):
+    from controller.model.checkpoint import DEFAULT_CHECKPOINT_DIR
+    from teleop_app.nodes.guidance import GuidanceNode, GuidanceNodeConfig
+
+    if _W["guidance"] is None:
+        gcfg = GuidanceNodeConfig(checkpoint=cfg.checkpoint or str(DEFAULT_CHECKPOINT_DIR), threads=1,
+                                  guidance_strength=cfg.guidance_strength, ddim_steps=cfg.ddim_steps, mode=cfg.mode,
+                                  seed=cfg.seed)
+        bus = _MemoryBus()
+        node = GuidanceNode(gcfg, bus)
+        if node.policy is None:
+            raise RuntimeError(f"guidance: cannot load checkpoint {gcfg.checkpoint}")
+        _W["guidance"] = (node, bus)
+    return _W["guidance"]
+
+
+def trial_seed(cfg: TasksEvalConfig, task_name: str, trial: int) -> int:
+    """Shared by both conditions; independent of which other tasks run."""
+    return cfg.seed * 1_000_003 + (sum(map(ord, task_name)) * 7919) % 100_000 * 1000 + trial
+
+
+def run_episode(task_name: str, trial: int, condition: str, max_frames: int | None = None) -> dict[str, Any]:
+    """One trial of one task under one condition (in a worker set up by `_init_worker`)."""
+    from controller.grasps import HoldCheckConfig, squeeze_targets
+    from controller.world.transforms import quat_multiply, quat_to_matrix
+    from teleop_app.bus import keys
+    from teleop_app.nodes.retargeter import RetargeterNode, RetargeterNodeConfig
+    from teleop_app.nodes.robot import decide
+    from teleop_app.trials.fall import FallDetector, FallDetectorConfig
+
+    cfg: TasksEvalConfig = _W["cfg"]
+    task = get_task(task_name)
+    assisted = condition == "teleop+dexgen"
+    if condition not in CONDITIONS:
+        raise ValueError(f"unknown condition {condition!r}")
+    seed = trial_seed(cfg, task_name, trial)
+    rng = np.random.default_rng([seed, 1])
+    cache = _cache(task.object_name, cfg)
+    world, kin = _world(task.object_name, cfg)
+    t0 = time.perf_counter()
+
+    # Start and target grasps; the robot starts holding the start grasp with squeezed targets.
+    i, j = select_grasps(task, cache, rng)
+    start, goal = cache.grasp(i), cache.grasp(j)
+    squeeze = HoldCheckConfig(tip_squeeze_m=0.02)
+    q_start, q_goal = squeeze_targets(kin, start, squeeze), squeeze_targets(kin, goal, squeeze)
+    wrist_pos, wrist_quat = np.asarray(WRIST_POS, dtype=float), WRIST_QUATS[task.wrist]
+    obj_pos = wrist_pos + quat_to_matrix(wrist_quat) @ start.object_pos
+    obj_quat = quat_multiply(wrist_quat, start.object_quat)
+    world.reset(seed=seed, hand_q=start.hand_q, object_pose=(obj_pos, obj_quat), wrist_pose=(wrist_pos, wrist_quat))
+    world.set_hand_target(q_start)
+    target = (goal.object_pos, goal.object_quat, goal.hand_q)
+
+    # The operator: intent -> human hand -> glove (imperfections from the synthetic adapter).
+    times, path = intent_path(q_start, q_goal, cfg)
+    inverse: InverseRetargeter = _W["inverse"]
+    angles, h = [], None
+    for k, q in enumerate(path):
+        if h is None or np.abs(q - path[k - 1]).max() > 1e-9:
+            h = inverse.solve(q, h)
+        angles.append(h)
+    op = cfg.operator
+    glove = OperatorGlove(times, np.array(angles), op.glove_config(seed), wrist_motion="palm_up")
+
+    # The retargeter node (mocap wrist), calibrated against the robot hand's start pose.
+    bus = _MemoryBus()
+    node = RetargeterNode(RetargeterNodeConfig(with_arm=False, reanchor_after_s=math.inf), bus)
+    start_pose = world.hand_base_pose()
+    node._robot_hand_base = lambda: (start_pose[0], start_pose[1], None)  # what robot/state would say at start
+    glove_in = bus.latest(keys.GLOVE_FRAME)
+    app_config = {"assist": assisted, "guidance_strength": cfg.guidance_strength, "ddim_steps": cfg.ddim_steps,
+                  "mode": cfg.mode, "estop": False}
+    if assisted:
+        gnode, gbus = _guidance(cfg)
+        gnode._history_started = False
+        gnode.policy.reseed(seed)
+        gbus.latest(keys.APP_CONFIG).value = app_config
+
+    rate = op.rate_hz
+    dt = 1.0 / rate
+    lag = int(round(op.latency_s * rate))
+    warm = int(round(cfg.warmup_s * rate))
+    guidance_every = max(1, int(round(rate / 10.0)))  # the guidance node's 10 Hz
+    n_frames = int(round(cfg.episode_s * rate)) if max_frames is None else int(max_frames)
+    fall = FallDetector(FallDetectorConfig(armed_at_start=True))
+    action = None
+    hold_needed = max(1, int(round(cfg.success_hold_s * rate)))
+    streak, success_t, fall_t, best = 0, None, None, {"pos_err_m": np.inf, "rot_err_rad": np.inf}
+    corrections = []
+
+    def deliver(k: int) -> None:
+        """Frame k of the glove stream (capture time k/rate − warmup) arrives `lag` frames later, unless dropped."""
+        kc = k - lag
+        if kc < 0 or glove.dropped(kc):
+            return
+        frame = glove.sample(kc / rate - cfg.warmup_s, seq=kc)
+        msg = frame.to_message()
+        if node._plausible("glove/frame", msg) is None:  # the bus gate of the node's glove reader
+            glove_in.value = msg
+
+    for k in range(warm):  # the stream was running before the trial started: the filter has settled
+        deliver(k)
+        node.tick(dt)
+    for f in range(n_frames):
+        deliver(warm + f)
+        command = node.tick(dt)
+        if assisted and f % guidance_every == 0:
+            state = robot_state(world)
+            gnode._robot.value = state
+            gnode._teleop.value = command
+            out = gnode.tick()
+            if out is not None:
+                action = out
+                corrections.append(float(np.linalg.norm(out["keypoint_offsets"] - out["input_offsets"], axis=-1).mean()))
+        decision = decide(command, action, app_config, default_assist=assisted)
+        if decision.hand_q is not None:
+            world.set_hand_target(decision.hand_q)
+        if decision.wrist_pose is not None:
+            world.set_wrist_pose(*decision.wrist_pose, interpolate=True)
+        world.step(dt)
+        t = (f + 1) * dt
+        snap = snapshot(world, target)
+        best = {k2: min(best[k2], snap[k2]) for k2 in best}
+        streak = streak + 1 if task.success(snap) else 0
+        if success_t is None and streak >= hold_needed:
+            success_t = t
+        if fall.update(_fall_state(world), t) is not None:
+            fall_t = fall.fall.t_s
+            break
+    episode_len = cfg.episode_s
+    ttf = fall_t
+    return {
+        "task": task_name, "trial": trial, "condition": condition, "seed": seed, "start": i, "target": j,
+        "success": success_t is not None, "success_t_s": success_t, "fell": fall_t is not None,
+        "time_to_fall_s": ttf, "ttf_norm": 1.0 if ttf is None else min(max(ttf / episode_len, 0.0), 1.0),
+        "episode_s": episode_len, "best_pos_err_m": float(best["pos_err_m"]), "best_rot_err_rad": float(best["rot_err_rad"]),
+        "correction_mm": 1e3 * float(np.mean(corrections)) if corrections else 0.0,
+        "operator_scale": glove.config.scale, "wall_s": time.perf_counter() - t0,
+    }
+
+
+def _fall_state(world) -> dict[str, Any]:
+    contacts = world.contacts_summary()
+    contacts["palm_pos"] = world.palm_position().tolist()
+    return {"object_pos": world.object_pose()[0], "contacts": contacts}
+
+
+def _job(job: tuple[str, int, str]) -> dict[str, Any]:
+    return run_episode(*job)
+
+
+# ---- the table --------------------------------------------------------------------------------------------------
+def summarize(cfg: TasksEvalConfig, episodes: list[dict[str, Any]]):
+    """A teleop_app.trials StudySummary (cells per task × condition) from the episode records."""
+    from teleop_app.trials.summary import CellSummary, StudySummary
+
+    cells = []
+    for t in cfg.tasks:
+        for c in CONDITIONS:
+            eps = [e for e in episodes if e["task"] == t and e["condition"] == c]
+            cell = CellSummary(t, c, c, n=len(eps), n_success=sum(e["success"] for e in eps),
+                               n_fall=sum(e["fell"] for e in eps), ttf_norm=[e["ttf_norm"] for e in eps])
+            if eps:
+                cell.success_rate = cell.n_success / cell.n
+                cell.ttf_norm_mean = float(np.mean(cell.ttf_norm))
+                cell.ttf_norm_std = float(np.std(cell.ttf_norm))
+            cells.append(cell)
+    return StudySummary("eval tasks (synthetic operator)", list(cfg.tasks), list(CONDITIONS), cells, len(episodes), [],
+                        [])
+
+
+def rows(cfg: TasksEvalConfig, summary) -> list[dict[str, Any]]:
+    out = []
+    for cell in summary.cells:
+        spec = TASKS[cell.task]
+        paper = PAPER_TABLE.get(spec.paper or "", ("", "", "", ""))
+        out.append({"task": cell.task, "split": spec.split, "object": spec.object_name, "condition": cell.condition,
+                    "n": cell.n, "successes": cell.n_success, "success_rate": cell.success_rate, "falls": cell.n_fall,
+                    "ttf_norm_mean": cell.ttf_norm_mean, "ttf_norm_std": cell.ttf_norm_std,
+                    "paper_teleop_sr": paper[0], "paper_teleop_ttf": paper[1], "paper_dexgen_sr": paper[2],
+                    "paper_dexgen_ttf": paper[3]})
+    return out
+
+
+def markdown_table(cfg: TasksEvalConfig, summary) -> str:
+    """The paper's layout, a row per task: SR (k/n) and TTF (mean of time-to-fall / L) per condition, paper beside."""
+    lines = []
+    for split, title in (("train", "Training objects"), ("held_out", "Held-out objects (controller.world.HELD_OUT_OBJECTS)")):
+        names = [t for t in cfg.tasks if TASKS[t].split == split]
+        if not names:
+            continue
+        lines += [f"**{title}**", "",
+                  "| task | object | teleop SR | teleop TTF | teleop + DexGen SR | teleop + DexGen TTF | paper teleop SR / TTF "
+                  "| paper teleop + DexGen SR / TTF |",
+                  "|---|---|---|---|---|---|---|---|"]
+        for t in names:
+            spec = TASKS[t]
+            a, b = summary.cell(t, "teleop"), summary.cell(t, "teleop+dexgen")
+            paper = PAPER_TABLE.get(spec.paper or "")
+            ptxt = (f"{paper[0]} / {paper[1]}", f"{paper[2]} / {paper[3]}") if paper else ("—", "—")
+
+            def ttf(c) -> str:
+                return "—" if c.ttf_norm_mean is None else f"{100 * c.ttf_norm_mean:.0f}%"
+
+            lines.append(f"| {t} | {spec.object_name} | {a.n_success}/{a.n} | {ttf(a)} | {b.n_success}/{b.n} | {ttf(b)} "
+                         f"| {ptxt[0]} | {ptxt[1]} |")
+        lines.append("")
+    lines.append(f"SR: trials whose success criterion held {cfg.success_hold_s:g} s before any fall; TTF: mean of "
+                 f"time-to-fall / episode length ({cfg.episode_s:g} s; 1.0 = held to the end). Not implemented: "
+                 + "; ".join(NOT_IMPLEMENTED) + ".")
+    return "\n".join(lines) + "\n"
+
+
+def run_tasks_eval(cfg: TasksEvalConfig, out_dir: str | Path, progress: bool = True) -> dict[str, Any]:
+    """Every task × condition × trial over `workers` processes; writes eval_tasks.{csv,md,json} into out_dir."""
+    from controller.evaluation.rollout import grasp_cache, run_pool
+    from teleop_app.trials.summary import format_table
+
+    validate(cfg)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    for name in dict.fromkeys(TASKS[t].object_name for t in cfg.tasks):
+        grasp_cache(name, cfg.grasp_cache_dir, cfg.seed)  # build missing caches once here, not in every worker
+    # Assisted episodes first: they are the slow ones, so the pool's tail is short.
+    jobs = [(t, k, c) for c in reversed(CONDITIONS) for t in cfg.tasks for k in range(cfg.trials)]
+    t0 = time.perf_counter()
+    if cfg.workers <= 1:
+        _init_worker(cfg)
+        episodes = [_job(j) for j in jobs]
+    else:
+        episodes = run_pool(_init_worker, (cfg,), _job, jobs, cfg.workers, "eval tasks", progress)
+    episodes.sort(key=lambda e: (e["task"], e["condition"], e["trial"]))
+    summary = summarize(cfg, episodes)
+    table_rows = rows(cfg, summary)
+    with open(out / "eval_tasks.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=CSV_FIELDS)
+        w.writeheader()
+        for r in table_rows:
+            w.writerow({k: ("" if v is None else f"{v:.4g}" if isinstance(v, float) else v) for k, v in r.items()})
+    md = markdown_table(cfg, summary)
+    (out / "eval_tasks.md").write_text(md)
+    text = format_table(summary)
+    result = {"table": text, "markdown": md, "rows": table_rows, "episodes": episodes,
+              "config": dataclasses.asdict(cfg), "wall_s": time.perf_counter() - t0}
+    (out / "eval_tasks.json").write_text(json.dumps(result, indent=1, default=_json_default))
+    return result
+
+
+def _json_default(o):
+    if isinstance(o, (np.generic,)):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, tuple):
+        return list(o)
+    raise TypeError(type(o).__name__)
