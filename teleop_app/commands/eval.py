@@ -116,10 +116,14 @@ def main_sim(args: argparse.Namespace) -> int:
     return 0
 
 
+from teleop_app.commands.eval_tasks import add_tasks_arguments, main_tasks  # noqa: E402  (tasks: its own module)
+
 EVALUATIONS = {
     "noisy": ("the noisy-expert experiment at one a: raw vs DexGen", add_noisy_arguments, main_noisy),
     "sim": ("the paper's simulated experiment: noisy and slow experts over a and α, CSV + plots", add_sim_arguments,
             main_sim),
+    "tasks": ("the operator tasks with a synthetic operator: teleop vs teleop + DexGen, SR / TTF table",
+              add_tasks_arguments, main_tasks),
 }
 
 
