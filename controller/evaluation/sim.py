@@ -299,11 +299,12 @@ def plot(rows: list[dict], path: str | Path, budget_s: float | None = None) -> P
                              f"\n{', '.join(objs)}", fontsize=7)
                 ax.set_xlabel("a (rad)" if kind == "noisy" else "a", fontsize=7)
                 ax.set_ylabel(label, fontsize=7)
+                ax.set_xticks(levels, [f"{a:g}" for a in levels])
                 ax.tick_params(labelsize=6)
                 ax.grid(alpha=0.3, lw=0.5)
     axes[0][0].legend(fontsize=6, frameon=False)
     fig.tight_layout()
     path = Path(path)
-    fig.savefig(path, dpi=90)
+    fig.savefig(path, dpi=80)
     plt.close(fig)
     return path
