@@ -22,9 +22,11 @@ def add_tasks_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--trials", type=int, help="trials per task × condition (default 20)")
     p.add_argument("--workers", type=int, help="processes (default 2)")
     p.add_argument("--seed", type=int, help="base seed (trial seeds are shared between the conditions)")
-    p.add_argument("--alpha", type=float, help="DexGen guidance strength α (default 0.05)")
+    p.add_argument("--alpha", type=float, help="DexGen guidance strength α (default 0.2)")
     p.add_argument("--episode-s", type=float, help="episode length L in seconds (default 8)")
     p.add_argument("--checkpoint", metavar="DIR", help="DexGen checkpoint (default controller/checkpoints/default)")
+    p.add_argument("--operator", choices=("default", "perfect"), default="default",
+                   help="the synthetic operator's imperfections: the default coarse operator, or none at all")
     p.add_argument("--list", action="store_true", help="list the tasks and exit")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override TasksEvalConfig, e.g. operator.latency_s=0.1 operator.pose_jitter_rad=0 "
@@ -32,6 +34,7 @@ def add_tasks_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def main_tasks(args: argparse.Namespace) -> int:
+    from teleop_app.eval_tasks.operator import OperatorConfig
     from teleop_app.eval_tasks.runner import TasksEvalConfig, run_tasks_eval, validate
     from teleop_app.eval_tasks.tasks import TASKS
     from teleop_app.overrides import apply_overrides
@@ -44,7 +47,10 @@ def main_tasks(args: argparse.Namespace) -> int:
         print("dexgen eval tasks: --out DIR is required", file=sys.stderr)
         return 2
     try:
-        cfg = apply_overrides(TasksEvalConfig(), args.set)
+        base = TasksEvalConfig()
+        if args.operator == "perfect":
+            base.operator = OperatorConfig.perfect()
+        cfg = apply_overrides(base, args.set)
         flags = {"tasks": _names(args.tasks), "trials": args.trials, "workers": args.workers, "seed": args.seed,
                  "guidance_strength": args.alpha, "episode_s": args.episode_s, "checkpoint": args.checkpoint}
         for k, v in flags.items():
