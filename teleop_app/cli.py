@@ -14,7 +14,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "grasps": ("teleop_app.commands.grasps", "generate an object's grasp cache (HeuristicSample + RRT), optionally physics-checked"),
     "datagen": ("teleop_app.commands.datagen", "collect physics-verified manipulation transitions into dataset shards"),
     "train": ("teleop_app.commands.train", "train the DexGen model on a dataset folder (one process, --nproc N, or under torchrun)"),
-    "eval": ("teleop_app.commands.eval", "evaluations in simulation (noisy: noisy expert raw vs DexGen)"),
+    "eval": ("teleop_app.commands.eval", "evaluations in simulation: noisy (one noise level), sim (the paper's noisy/slow sweep), tasks (operator tasks)"),
     "expert": ("teleop_app.commands.expert", "Anygrasp-to-Anygrasp PPO expert: train, or evaluate it / the scripted expert"),
     "trials": ("teleop_app.commands.trials", "user-study trials: new study, order, summary, CSV export"),
     "bench": ("teleop_app.commands.bench", "benchmarks that print their figures (--json for machines)"),
