@@ -14,6 +14,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "grasps": ("teleop_app.commands.grasps", "generate an object's grasp cache (HeuristicSample + RRT), optionally physics-checked"),
     "datagen": ("teleop_app.commands.datagen", "collect physics-verified manipulation transitions into dataset shards"),
     "train": ("teleop_app.commands.train", "train the DexGen model on a dataset folder (one process, --nproc N, or under torchrun)"),
+    "export": ("teleop_app.commands.export", "a deployable copy of a training checkpoint (EMA weights, no optimizer)"),
     "eval": ("teleop_app.commands.eval",
              "evaluations in simulation: noisy (one noise level), sim (noisy/slow sweep), tasks (operator tasks)"),
     "expert": ("teleop_app.commands.expert", "Anygrasp-to-Anygrasp PPO expert: train, or evaluate it / the scripted expert"),
