@@ -32,7 +32,7 @@ class ConsoleSettings:
     """Everything the operator sets; `app_config_fields()` is the app_config message (core fields + `extra`)."""
 
     assist: bool = False
-    guidance_strength: float = 1.0
+    guidance_strength: float = 0.05  # the best α of `dexgen eval noisy` (MODEL_CARD.md)
     ddim_steps: int = 10
     mode: str = "default"
     input_source: str = "synthetic"
@@ -202,7 +202,7 @@ class ControlPanel:
             self.assist = gui.add_checkbox("DexGen assist", s.assist,
                                            hint="On: the hand executes the DexGen-guided action; off: raw teleop")
             lo, hi = c.guidance_range
-            self.guidance = gui.add_number("Guidance strength α", s.guidance_strength, min=lo, max=hi, step=0.1)
+            self.guidance = gui.add_number("Guidance strength α", s.guidance_strength, min=lo, max=hi, step=0.01)
             lo, hi = c.ddim_steps_range
             self.ddim_steps = gui.add_number("DDIM steps", s.ddim_steps, min=lo, max=hi, step=1)
             self.mode = gui.add_dropdown("Mode", c.modes, initial_value=s.mode)
