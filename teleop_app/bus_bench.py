@@ -141,6 +141,9 @@ def _raw_rtts(bus: Bus, n: int, payload: bytes, deadline: float) -> list[int]:
     return out
 
 
+STOPPED_AFTER_S = 3.0  # a burst whose count has not grown for this long (in fresh reports) is over
+
+
 def _burst(ctl: Any, pub: Any, msgs: list[bytes], reports: list[dict[str, Any]], evt: threading.Event) -> tuple[int, float, float]:
     """Arm the echo's counter, send every message, wait until the count completes or stops growing.
 
@@ -158,19 +161,28 @@ def _burst(ctl: Any, pub: Any, msgs: list[bytes], reports: list[dict[str, Any]],
     for payload in msgs:
         pub.put_raw(payload)
     t_send = time.perf_counter() - t0
-    last = -1
+    # "Stopped growing" must be seen in fresh answers over a few seconds: on a loaded machine the echo can stall for
+    # a second, and a stale report (or none) is not evidence that messages were dropped.
+    last, unchanged_since = -1, time.perf_counter()
     while True:
         if evt.wait(0.5) and reports and reports[-1]["kind"] == "complete":
             return len(msgs), t_send, time.perf_counter() - t0
         evt.clear()
+        n_reports = len(reports)
         ctl.put(encode({"cmd": "report"}))
-        evt.wait(1.0)
-        count = int(reports[-1]["count"]) if reports else 0
+        answered = evt.wait(5.0) and len(reports) > n_reports
         if reports and reports[-1]["kind"] == "complete":
             return len(msgs), t_send, time.perf_counter() - t0
-        if count == last:  # stopped growing: the rest were dropped
+        if not answered:
+            if time.perf_counter() - unchanged_since > 30.0:
+                raise RuntimeError("the echo process stopped answering during the burst")
+            continue  # the echo is busy (or stalled): ask again
+        count = int(reports[-1]["count"])
+        now = time.perf_counter()
+        if count != last:
+            last, unchanged_since = count, now
+        elif now - unchanged_since >= STOPPED_AFTER_S:  # no growth in fresh answers: the rest were dropped
             return count, t_send, float(reports[-1]["span_s"])
-        last = count
 
 
 def _measure(bus: Bus, n_rtt: int, burst: int, timeout_s: float) -> dict[str, Any]:
