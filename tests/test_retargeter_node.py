@@ -76,3 +76,31 @@ def test_good_then_bad_frames(rig):
     # The glove goes silent: after stale_after_s the node stops commanding.
     time.sleep(node.cfg.stale_after_s + 0.05)
     assert node.tick(0.01) is None
+
+
+def test_mocap_wrist_is_anchored_at_the_robots_reported_hand_pose():
+    """No arm: the first frame calibrates against the hand base pose in robot/state (palm down stays palm down)."""
+    from teleop_app.bus.examples import example
+
+    topo = TopologyConfig(base_port=find_free_base_port(len(NODE_TABLE)))
+    node_bus, glove_bus = Bus(topo.bus_for("retargeter"), node="retargeter"), Bus(topo.bus_for("input"), node="input")
+    robot_bus = Bus(topo.bus_for("robot"), node="robot")
+    try:
+        node = RetargeterNode(RetargeterNodeConfig(with_arm=False), node_bus)
+        pub, state_pub = glove_bus.publisher(keys.GLOVE_FRAME), robot_bus.publisher(keys.ROBOT_STATE)
+        assert pub.wait_matched(5.0) and state_pub.wait_matched(5.0)
+        base_pos, palm_down = np.array([0.5, 0.1, 0.7]), np.array([0.0, 1.0, 0.0, 0.0])  # 180° about x
+        deadline = time.monotonic() + 5.0
+        while node._robot.get(0.5) is None and time.monotonic() < deadline:
+            msg = dict(example("robot_state"), seq=int(time.monotonic() * 1e3), t_s=time.time(),
+                       hand_base_pos=base_pos, hand_base_quat=palm_down)
+            state_pub.put(msg)
+            time.sleep(0.05)
+        source = SyntheticSource(named_script("power_grasp"))
+        out = send_until_seen(node, pub, source.sample(1.0, seq=1, t_s=time.time()).to_message())
+        assert out is not None
+        np.testing.assert_allclose(out["wrist_pos"], base_pos, atol=1e-6)
+        assert abs(abs(float(np.dot(out["wrist_quat"], palm_down))) - 1.0) < 1e-6
+    finally:
+        for b in (node_bus, glove_bus, robot_bus):
+            b.close()

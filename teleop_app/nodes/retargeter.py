@@ -83,11 +83,19 @@ class RetargeterNode:
         return None
 
     def _robot_hand_base(self) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
-        """The robot hand base pose to calibrate against (and the arm joints it came from)."""
-        if self.ik is None:
+        """The robot hand base pose to calibrate against (and the arm joints it came from).
+
+        With the arm: FK of the reported arm joints. Without it (mocap wrist): the reported hand base pose, so a
+        robot started palm down is anchored palm down; the default palm-up pose only when the robot says nothing.
+        """
+        state = self._robot.get(0.5)
+        if self.ik is None:  # no wait: the mocap wrist holds any pose, so the default is safe to start from
+            if state is not None and state.get("hand_base_pos") is not None and state.get("hand_base_quat") is not None:
+                return (np.asarray(state["hand_base_pos"], dtype=float), np.asarray(state["hand_base_quat"], dtype=float),
+                        None)
+            log.warning("retargeter: no hand base pose from the robot; calibrating against the default palm-up pose")
             return DEFAULT_WRIST_POS, PALM_UP_QUAT, None
         deadline = time.monotonic() + self.cfg.robot_wait_s
-        state = self._robot.get(0.5)
         while state is None and time.monotonic() < deadline and not self._stop.is_set():
             time.sleep(0.02)
             state = self._robot.get(0.5)
