@@ -24,6 +24,8 @@ def add_tasks_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, help="base seed (trial seeds are shared between the conditions)")
     p.add_argument("--alpha", type=float, help="DexGen guidance strength α (default 0.2)")
     p.add_argument("--episode-s", type=float, help="episode length L in seconds (default 8)")
+    p.add_argument("--stage-s", type=float,
+                   help="staged tasks (screwdriver, syringe): time share per stage (default 4)")
     p.add_argument("--checkpoint", metavar="DIR", help="DexGen checkpoint (default controller/checkpoints/default)")
     p.add_argument("--operator", choices=("default", "perfect"), default="default",
                    help="the synthetic operator's imperfections: the default coarse operator, or none at all")
@@ -36,12 +38,15 @@ def add_tasks_arguments(p: argparse.ArgumentParser) -> None:
 def main_tasks(args: argparse.Namespace) -> int:
     from teleop_app.eval_tasks.operator import OperatorConfig
     from teleop_app.eval_tasks.runner import TasksEvalConfig, run_tasks_eval, validate
+    from teleop_app.eval_tasks.staged import STAGED_TASKS
     from teleop_app.eval_tasks.tasks import TASKS
     from teleop_app.overrides import apply_overrides
 
     if args.list:
         for t in TASKS.values():
             print(f"{t.name:24} {t.split:8} {t.object_name:12} {t.description}")
+        for t in STAGED_TASKS.values():
+            print(f"{t.name:24} {'staged':8} {t.object_name:12} {' -> '.join(t.stage_names)}: {t.description}")
         return 0
     if not args.out:
         print("dexgen eval tasks: --out DIR is required", file=sys.stderr)
@@ -52,7 +57,8 @@ def main_tasks(args: argparse.Namespace) -> int:
             base.operator = OperatorConfig.perfect()
         cfg = apply_overrides(base, args.set)
         flags = {"tasks": _names(args.tasks), "trials": args.trials, "workers": args.workers, "seed": args.seed,
-                 "guidance_strength": args.alpha, "episode_s": args.episode_s, "checkpoint": args.checkpoint}
+                 "guidance_strength": args.alpha, "episode_s": args.episode_s, "stage_s": args.stage_s,
+                 "checkpoint": args.checkpoint}
         for k, v in flags.items():
             if v is not None:
                 setattr(cfg, k, v)
@@ -63,10 +69,13 @@ def main_tasks(args: argparse.Namespace) -> int:
         return 2
     result = run_tasks_eval(cfg, args.out, progress=not args.json)
     if args.json:
-        print(json.dumps({"rows": result["rows"], "wall_s": result["wall_s"]}))
+        staged = result.get("staged")
+        print(json.dumps({"rows": result["rows"], "wall_s": result["wall_s"],
+                          **({"staged_rows": staged["rows"]} if staged else {})}))
         return 0
-    print(result["table"])
-    print()
+    if result["table"]:
+        print(result["table"])
+        print()
     print(result["markdown"])
     print(f"{len(result['episodes'])} episodes in {result['wall_s']:.0f} s wall; files in {args.out}")
     return 0

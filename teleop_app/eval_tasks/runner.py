@@ -42,6 +42,7 @@ class TasksEvalConfig:
     tasks: tuple[str, ...] = DEFAULT_TASKS
     trials: int = 20  # per task × condition
     episode_s: float = 8.0  # the episode length L (TTF is normalised by it)
+    stage_s: float = 4.0  # staged tasks (screwdriver, syringe): each stage's time share; L = stages x stage_s
     hold_start_s: float = 1.0  # the operator holds the start grasp this long before moving
     success_hold_s: float = 0.5  # the criterion must hold this long in a row
     warmup_s: float = 0.5  # glove frames retargeted before t = 0 (the stream was running already)
@@ -59,8 +60,11 @@ class TasksEvalConfig:
 
 
 def validate(cfg: TasksEvalConfig) -> None:
+    from .staged import STAGED_TASKS
+
     for name in cfg.tasks:
-        get_task(name)
+        if name not in STAGED_TASKS:
+            get_task(name)
     if not cfg.tasks:
         raise ValueError("no tasks given")
     if cfg.trials < 1:
@@ -69,6 +73,8 @@ def validate(cfg: TasksEvalConfig) -> None:
         raise ValueError("episode_s and operator.rate_hz must be positive")
     if cfg.guidance_strength < 0:
         raise ValueError("guidance_strength must be >= 0")
+    if cfg.stage_s <= 0:
+        raise ValueError("stage_s must be positive")
 
 
 # ---- an in-memory stand-in for the bus, so the node classes run unchanged -----------------------------------------
@@ -389,11 +395,26 @@ def markdown_table(cfg: TasksEvalConfig, summary) -> str:
 
 
 def run_tasks_eval(cfg: TasksEvalConfig, out_dir: str | Path, progress: bool = True) -> dict[str, Any]:
-    """Every task × condition × trial over `workers` processes; writes eval_tasks.{csv,md,json} into out_dir."""
+    """Every task × condition × trial over `workers` processes; writes eval_tasks.{csv,md,json} into out_dir.
+
+    Staged tasks (screwdriver, syringe: teleop_app.eval_tasks.staged) among cfg.tasks run first (their own pool) and
+    write eval_staged.{csv,md,json}; their result is under "staged" (or is the whole result when only they ran)."""
     from controller.evaluation.rollout import grasp_cache, run_pool
     from teleop_app.trials.summary import format_table
 
+    from .staged import STAGED_TASKS, run_staged_eval
+
     validate(cfg)
+    staged = tuple(t for t in cfg.tasks if t in STAGED_TASKS)
+    if staged:
+        single = tuple(t for t in cfg.tasks if t not in STAGED_TASKS)
+        staged_result = run_staged_eval(dataclasses.replace(cfg, tasks=staged), out_dir, progress)
+        if not single:
+            return {**staged_result, "staged": staged_result, "table": "", "markdown": staged_result["markdown"]}
+        result = run_tasks_eval(dataclasses.replace(cfg, tasks=single), out_dir, progress)
+        result["staged"] = staged_result
+        result["markdown"] += "\n" + staged_result["markdown"]
+        return result
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     for name in dict.fromkeys(TASKS[t].object_name for t in cfg.tasks):

@@ -126,9 +126,10 @@ PAPER_TABLE: dict[str, tuple[str, str, str, str]] = {
     "Regrasp (Ball)": ("0/10", "<5.0%", "5/10", "78%"),
     "Regrasp (Cylinder)": ("0/10", "<5.0%", "5/10", "74%"),
 }
-# The paper's long-horizon tasks, not implemented here (docs/eval_tasks.md says why).
-NOT_IMPLEMENTED = ("screwdriver: reorient, regrasp, align, use (tighten a bolt)",
-                   "syringe: reorient, regrasp, use (inject into a target region)")
+# What of the paper's long-horizon tool tasks is still missing; the tasks themselves run as the staged tasks
+# `screwdriver` and `syringe` (teleop_app.eval_tasks.staged, docs/eval_tasks.md).
+NOT_IMPLEMENTED = ("the tool tasks' pick-up from the table with the arm, a bolt to tighten, plunger travel "
+                   "(screwdriver and syringe run as staged tasks, table eval_staged.md)",)
 
 
 def get_task(name: str) -> TaskSpec:
