@@ -315,8 +315,12 @@ def staged_seed(cfg, task_name: str, trial: int) -> int:
     return trial_seed(cfg, task_name, trial)
 
 
-def run_staged_episode(task_name: str, trial: int, condition: str, max_frames: int | None = None) -> dict[str, Any]:
-    """One trial of a staged task under one condition (in a worker set up by runner._init_worker)."""
+def run_staged_episode(task_name: str, trial: int, condition: str, max_frames: int | None = None,
+                       direct_intent: bool = False) -> dict[str, Any]:
+    """One trial of a staged task under one condition (in a worker set up by runner._init_worker).
+
+    direct_intent (a diagnostic, teleop condition only): the intent's joint targets go straight to the hand, no
+    glove, no retargeting (the wrist stays at the start pose but for the align move) — is the chain feasible at all?"""
     from controller.grasps import HoldCheckConfig, squeeze_targets
     from controller.world.transforms import quat_multiply as qmul
     from teleop_app.bus import keys
@@ -451,6 +455,7 @@ def run_staged_episode(task_name: str, trial: int, condition: str, max_frames: i
         deliver(k)
         node.tick(dt)
     for f in range(n_frames):
+        t_now = f * dt
         deliver(warm + f)
         command = node.tick(dt)
         if assisted and f % guidance_every == 0:
@@ -462,6 +467,10 @@ def run_staged_episode(task_name: str, trial: int, condition: str, max_frames: i
                 offsets = out["keypoint_offsets"] - out["input_offsets"]
                 corrections.append(float(np.linalg.norm(offsets, axis=-1).mean()))
         decision = decide(command, action, app_config, default_assist=assisted)
+        if direct_intent:
+            q_int = np.array([np.interp(t_now, r_times_ref[0], r_path_ref[0][:, j]) for j in range(16)])
+            off = np.array([np.interp(t_now, glove._w_times, glove._w_offsets[:, j]) for j in range(3)])
+            decision = dataclasses.replace(decision, hand_q=q_int, wrist_pose=(base_pos + off, base_quat))
         if decision.hand_q is not None:
             world.set_hand_target(decision.hand_q)
         if decision.wrist_pose is not None:
@@ -496,6 +505,8 @@ def run_staged_episode(task_name: str, trial: int, condition: str, max_frames: i
             "fell": fall_t is not None, "time_to_fall_s": fall_t,
             "ttf_norm": 1.0 if fall_t is None else min(max(fall_t / L, 0.0), 1.0), "episode_s": L,
             "best": {k: float(v) for k, v in best.items()},
+            "final_object_pos_in_hand_m": world.object_pose_in_hand()[0].tolist(),  # hand x = palm normal
+            "final_palm_contact": bool(world.contacts_summary()["palm_contact"]),
             "correction_mm": 1e3 * float(np.mean(corrections)) if corrections else 0.0,
             "operator_scale": glove.config.scale, "wall_s": time.perf_counter() - t0w}
 
