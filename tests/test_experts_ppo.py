@@ -80,3 +80,31 @@ def test_deterministic_for_a_seed(cache):
     torch.testing.assert_close(results[0][0], results[1][0])
     for a, b in zip(results[0][1], results[1][1]):
         torch.testing.assert_close(a, b)
+
+
+def test_critic_only_update_keeps_the_actor(cache):
+    ppo, rollout = _run(cache)
+    actor = [p.detach().clone() for p in ppo.model.actor.parameters()] + [ppo.model.log_std.detach().clone()]
+    critic = [p.detach().clone() for p in ppo.model.critic.parameters()]
+    before = _batch_loss(ppo, rollout)
+    stats = ppo.update(rollout, critic_only=True)
+    assert stats["critic_only"] == 1.0
+    assert all(torch.equal(w, p) for w, p in zip(actor, list(ppo.model.actor.parameters()) + [ppo.model.log_std]))
+    assert any(not torch.equal(w, p) for w, p in zip(critic, ppo.model.critic.parameters()))
+    assert _batch_loss(ppo, rollout)["value_loss"] < before["value_loss"]
+
+
+def test_train_critic_warmup_iterations(cache):
+    from controller.experts import train
+
+    env = AnygraspEnv(AnygraspConfig(seed=0, wrist=WristConfig(moving=False)), cache, n_envs=2)
+    cfg = dataclasses.replace(tiny_config(), critic_warmup_iterations=2)
+    ppo, curve = train(env, cfg, iterations=3)
+    assert [row["critic_only"] for row in curve] == [1.0, 1.0, 0.0]
+    # Two critic-only iterations leave the actor at its (seeded) initial weights.
+    ppo, curve = train(env, cfg, iterations=2)
+    fresh = PPO(env.actor_dim, env.critic_dim, cfg).model
+    for a, b in zip(ppo.model.actor.parameters(), fresh.actor.parameters()):
+        torch.testing.assert_close(a, b)
+    torch.testing.assert_close(ppo.model.log_std, fresh.log_std)
+    assert cpu_config().critic_warmup_iterations == 0 == paper_config().critic_warmup_iterations

@@ -35,6 +35,7 @@ class PPOConfig:
     max_grad_norm: float = 1.0
     init_log_std: float = -1.0  # std e^-1 = 0.37 of the action range: explores without throwing the object
     obs_clip: float = 5.0  # normalized observations are clipped to +-this
+    critic_warmup_iterations: int = 0  # the first this-many iterations update only the critic (actor, log std frozen)
     seed: int = 0
 
     @property
@@ -201,8 +202,12 @@ class PPO:
 
     # ---- update --------------------------------------------------------------------------------
     def loss(self, actor_obs: torch.Tensor, critic_obs: torch.Tensor, actions: torch.Tensor, old_log_probs: torch.Tensor,
-             advantages: torch.Tensor, returns: torch.Tensor) -> tuple[torch.Tensor, dict[str, float]]:
-        """Clipped surrogate + value_coef x squared value error - entropy_coef x entropy, with diagnostics."""
+             advantages: torch.Tensor, returns: torch.Tensor,
+             critic_only: bool = False) -> tuple[torch.Tensor, dict[str, float]]:
+        """Clipped surrogate + value_coef x squared value error - entropy_coef x entropy, with diagnostics.
+
+        `critic_only`: the loss is the value term alone (the actor and log std get no gradient).
+        """
         cfg, m = self.cfg, self.model
         dist = m.distribution(actor_obs)
         log_probs = dist.log_prob(actions).sum(-1)
@@ -211,15 +216,22 @@ class PPO:
         policy_loss = -surrogate.mean()
         value_loss = 0.5 * (m.value(critic_obs) - returns).pow(2).mean()
         entropy = dist.entropy().sum(-1).mean()
-        loss = policy_loss + cfg.value_coef * value_loss - cfg.entropy_coef * entropy
+        if critic_only:
+            loss = cfg.value_coef * value_loss
+        else:
+            loss = policy_loss + cfg.value_coef * value_loss - cfg.entropy_coef * entropy
         with torch.no_grad():
             stats = {"loss": float(loss), "policy_loss": float(policy_loss), "value_loss": float(value_loss),
                      "entropy": float(entropy), "approx_kl": float((old_log_probs - log_probs).mean()),
                      "clip_fraction": float(((ratio - 1).abs() > cfg.clip).float().mean())}
         return loss, stats
 
-    def update(self, rollout: Rollout) -> dict[str, float]:
-        """cfg.epochs passes of minibatch Adam steps on the rollout; returns the mean diagnostics."""
+    def update(self, rollout: Rollout, critic_only: bool = False) -> dict[str, float]:
+        """cfg.epochs passes of minibatch Adam steps on the rollout; returns the mean diagnostics.
+
+        `critic_only`: fit the value function only (a warm-up, so the first policy updates after behaviour cloning
+        are not driven by the advantages of an untrained critic).
+        """
         cfg = self.cfg
         adv, ret = gae(rollout.rewards, rollout.values, rollout.dones, rollout.last_value, cfg.gamma, cfg.gae_lambda)
         flat = {
@@ -237,7 +249,7 @@ class PPO:
             order = torch.randperm(n, generator=self.generator)
             for start in range(0, n - mb + 1, mb):
                 idx = order[start : start + mb]
-                loss, stats = self.loss(**{k: v[idx] for k, v in flat.items()})
+                loss, stats = self.loss(**{k: v[idx] for k, v in flat.items()}, critic_only=critic_only)
                 self.optimizer.zero_grad()
                 loss.backward()
                 nn.utils.clip_grad_norm_(self.model.parameters(), cfg.max_grad_norm)
@@ -245,7 +257,9 @@ class PPO:
                 for k, v in stats.items():
                     totals[k] = totals.get(k, 0.0) + v
                 count += 1
-        return {k: v / max(count, 1) for k, v in totals.items()}
+        out = {k: v / max(count, 1) for k, v in totals.items()}
+        out["critic_only"] = float(critic_only)
+        return out
 
 
 def behavior_clone(ppo: PPO, env: AnygraspEnv, expert, steps: int, epochs: int = 30, lr: float = 1e-3) -> Rollout:
@@ -324,7 +338,8 @@ def curve_row(iteration: int, env_steps: int, wall_s: float, rollout: Rollout, s
     }
     for name in ("goal", "style", "reg", "drop"):
         row[f"r_{name}"] = rollout.reward_terms.get(name, 0.0)
-    row.update({k: stats.get(k, float("nan")) for k in ("policy_loss", "value_loss", "entropy", "approx_kl")})
+    row.update({k: stats.get(k, float("nan")) for k in ("policy_loss", "value_loss", "entropy", "approx_kl",
+                                                        "critic_only")})
     return row
 
 
@@ -334,7 +349,8 @@ def train(env: AnygraspEnv, cfg: PPOConfig, minutes: float | None = None, iterat
     """Train until `minutes` of wall time or `iterations` pass (whichever first); returns the trainer and the curve.
 
     With `warm_start` (an expert), the actor is first cloned from `warm_start_steps` batched steps of it; that time
-    counts in the budget and the curve's row 0 is the expert's own rollout.
+    counts in the budget and the curve's row 0 is the expert's own rollout. The first `cfg.critic_warmup_iterations`
+    iterations update only the critic (their rows have critic_only = 1).
     """
     if minutes is None and iterations is None:
         raise ValueError("give minutes or iterations")
@@ -349,7 +365,7 @@ def train(env: AnygraspEnv, cfg: PPOConfig, minutes: float | None = None, iterat
     it = 0
     while True:
         rollout = ppo.collect(env)
-        stats = ppo.update(rollout)
+        stats = ppo.update(rollout, critic_only=it < cfg.critic_warmup_iterations)
         it += 1
         steps_done = (curve[-1]["env_steps"] if curve else 0) + cfg.rollout_steps * env.n_envs
         row = curve_row(it, steps_done, time.perf_counter() - t0, rollout, stats, env.n_envs)
