@@ -30,6 +30,7 @@ import numpy as np
 
 from teleop_app.bus import Bus, find_free_base_port, keys
 from teleop_app.launcher import Launcher, LaunchConfig, NodeSpec
+from teleop_app.nodes.lifecycle import Pacer
 from teleop_app.topology import NODE_TABLE, TopologyConfig
 
 log = logging.getLogger(__name__)
@@ -77,8 +78,7 @@ class _Glove:
 
     def _run(self) -> None:
         frames = _glove_frames(self.rate_hz)
-        period = 1.0 / self.rate_hz
-        next_t = time.monotonic()
+        pacer = Pacer(self.rate_hz)
         seq = 0
         while not self._stop.is_set():
             msg = next(frames)
@@ -88,12 +88,7 @@ class _Glove:
             self.pub.put(msg)
             self.sent_ns[seq] = t0
             seq += 1
-            next_t += period
-            delay = next_t - time.monotonic()
-            if delay > 0:
-                self._stop.wait(delay)
-            else:
-                next_t = time.monotonic()
+            self._stop.wait(pacer.delay())
 
     def stop(self) -> None:
         self._stop.set()

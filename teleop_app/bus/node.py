@@ -216,11 +216,7 @@ class LatestValue:
 
     def get(self, max_age_s: float | None = None) -> dict[str, Any] | None:
         """The newest message, or None if there is none or it arrived more than max_age_s ago."""
-        with self._lock:
-            msg, arrival = self._msg, self._arrival
-        if msg is None or (max_age_s is not None and time.monotonic() - arrival > max_age_s):
-            return None
-        return msg
+        return self.get_stamped(max_age_s)[0]
 
     @property
     def age_s(self) -> float | None:

@@ -13,7 +13,7 @@ import numpy as np
 from controller.model.checkpoint import DEFAULT_CHECKPOINT_DIR
 from controller.world import ProprioHistory
 from teleop_app.bus import Bus, keys
-from teleop_app.nodes.lifecycle import stop_on_signals
+from teleop_app.nodes.lifecycle import Pacer, stop_on_signals
 
 log = logging.getLogger(__name__)
 
@@ -132,17 +132,11 @@ class GuidanceNode:
         return self._pub.publish(**fields)
 
     def run(self) -> None:
-        period = 1.0 / self.cfg.rate_hz
         log.info("guidance: running at %.0f Hz", self.cfg.rate_hz)
-        next_t = time.monotonic()
+        pacer = Pacer(self.cfg.rate_hz)
         while not self._stop.is_set():
             self.tick()
-            next_t += period
-            delay = next_t - time.monotonic()
-            if delay > 0:
-                self._stop.wait(delay)
-            else:
-                next_t = time.monotonic()
+            self._stop.wait(pacer.delay())
 
 
 def serve(cfg: GuidanceNodeConfig, bus: Bus) -> None:

@@ -1,9 +1,31 @@
-"""Process lifecycle shared by nodes: stop cleanly on SIGINT/SIGTERM."""
+"""Process lifecycle shared by nodes: stop cleanly on SIGINT/SIGTERM; pace a fixed-rate loop."""
 from __future__ import annotations
 
 import signal
 import threading
+import time
 from collections.abc import Callable
+
+
+class Pacer:
+    """Fixed-rate loop timing: `delay()` is the wait until the next tick. A loop that falls behind restarts from
+    now instead of catching up with a burst of ticks."""
+
+    def __init__(self, rate_hz: float) -> None:
+        self.period = 1.0 / rate_hz
+        self._next = time.monotonic()
+
+    def delay(self) -> float:
+        self._next += self.period
+        delay = self._next - time.monotonic()
+        if delay <= 0:
+            self._next = time.monotonic()
+            return 0.0
+        return delay
+
+    def restart(self) -> None:
+        """The next tick is a period from now (e.g. after an event woke the loop early)."""
+        self._next = time.monotonic()
 
 
 def stop_on_signals(stop: Callable[[], None]) -> None:

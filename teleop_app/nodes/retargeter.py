@@ -14,7 +14,7 @@ from controller.world.world import DEFAULT_WRIST_POS
 from retarget import Retargeter
 from retarget.wrist_ik import DifferentialIK, WristCalibration, WristCalibrationConfig
 from teleop_app.bus import Bus, keys
-from teleop_app.nodes.lifecycle import stop_on_signals
+from teleop_app.nodes.lifecycle import Pacer, stop_on_signals
 
 log = logging.getLogger(__name__)
 
@@ -160,7 +160,7 @@ class RetargeterNode:
         log.info("retargeter: running at %.0f Hz (%s, config %s)", self.cfg.rate_hz,
                  "arm IK" if self.ik is not None else "mocap wrist", self.cfg.retarget_config)
         was_fresh = False
-        next_t = time.monotonic()
+        pacer = Pacer(self.cfg.rate_hz)
         last_t: float | None = None
         while not self._stop.is_set():
             now = time.monotonic()
@@ -171,14 +171,9 @@ class RetargeterNode:
             if fresh != was_fresh:
                 log.info("retargeter: %s", "commanding" if fresh else "glove stale or absent: not commanding")
                 was_fresh = fresh
-            next_t += period
-            delay = next_t - time.monotonic()
-            if delay <= 0:
-                next_t = time.monotonic()  # behind: don't try to catch up with a burst
-                delay = 0.0
-            if self._wake.wait(delay):  # a new glove frame: command it now, the next filler a period later
+            if self._wake.wait(pacer.delay()):  # a new glove frame: command it now, the next filler a period later
                 self._wake.clear()
-                next_t = time.monotonic()
+                pacer.restart()
 
 
 def serve(cfg: RetargeterNodeConfig, bus: Bus) -> None:
