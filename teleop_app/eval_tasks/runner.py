@@ -394,12 +394,37 @@ def markdown_table(cfg: TasksEvalConfig, summary) -> str:
     return "\n".join(lines) + "\n"
 
 
+def run_episodes(cfg, tasks, object_names, job, label: str, progress: bool) -> list[dict[str, Any]]:
+    """Every task × condition × trial through `job`, in a process pool; episodes sorted by task, condition, trial."""
+    from controller.evaluation.rollout import grasp_cache, run_pool
+
+    for name in dict.fromkeys(object_names):
+        grasp_cache(name, cfg.grasp_cache_dir, cfg.seed)  # build missing caches once here, not in every worker
+    # Assisted episodes first: they are the slow ones, so the pool's tail is short.
+    jobs = [(t, k, c) for c in reversed(CONDITIONS) for t in tasks for k in range(cfg.trials)]
+    if cfg.workers <= 1:
+        _init_worker(cfg)
+        episodes = [job(j) for j in jobs]
+    else:
+        episodes = run_pool(_init_worker, (cfg,), job, jobs, cfg.workers, label, progress)
+    episodes.sort(key=lambda e: (e["task"], e["condition"], e["trial"]))
+    return episodes
+
+
+def write_csv(path, fields, table_rows) -> None:
+    """The table rows as CSV: floats to 4 significant digits, None as empty."""
+    with open(path, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=fields)
+        w.writeheader()
+        for r in table_rows:
+            w.writerow({k: ("" if v is None else f"{v:.4g}" if isinstance(v, float) else v) for k, v in r.items()})
+
+
 def run_tasks_eval(cfg: TasksEvalConfig, out_dir: str | Path, progress: bool = True) -> dict[str, Any]:
     """Every task × condition × trial over `workers` processes; writes eval_tasks.{csv,md,json} into out_dir.
 
     Staged tasks (screwdriver, syringe: teleop_app.eval_tasks.staged) among cfg.tasks run first (their own pool) and
     write eval_staged.{csv,md,json}; their result is under "staged" (or is the whole result when only they ran)."""
-    from controller.evaluation.rollout import grasp_cache, run_pool
     from teleop_app.trials.summary import format_table
 
     from .staged import STAGED_TASKS, run_staged_eval
@@ -417,24 +442,11 @@ def run_tasks_eval(cfg: TasksEvalConfig, out_dir: str | Path, progress: bool = T
         return result
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    for name in dict.fromkeys(TASKS[t].object_name for t in cfg.tasks):
-        grasp_cache(name, cfg.grasp_cache_dir, cfg.seed)  # build missing caches once here, not in every worker
-    # Assisted episodes first: they are the slow ones, so the pool's tail is short.
-    jobs = [(t, k, c) for c in reversed(CONDITIONS) for t in cfg.tasks for k in range(cfg.trials)]
     t0 = time.perf_counter()
-    if cfg.workers <= 1:
-        _init_worker(cfg)
-        episodes = [_job(j) for j in jobs]
-    else:
-        episodes = run_pool(_init_worker, (cfg,), _job, jobs, cfg.workers, "eval tasks", progress)
-    episodes.sort(key=lambda e: (e["task"], e["condition"], e["trial"]))
+    episodes = run_episodes(cfg, cfg.tasks, [TASKS[t].object_name for t in cfg.tasks], _job, "eval tasks", progress)
     summary = summarize(cfg, episodes)
     table_rows = rows(cfg, summary)
-    with open(out / "eval_tasks.csv", "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=CSV_FIELDS)
-        w.writeheader()
-        for r in table_rows:
-            w.writerow({k: ("" if v is None else f"{v:.4g}" if isinstance(v, float) else v) for k, v in r.items()})
+    write_csv(out / "eval_tasks.csv", CSV_FIELDS, table_rows)
     md = markdown_table(cfg, summary)
     (out / "eval_tasks.md").write_text(md)
     text = format_table(summary)

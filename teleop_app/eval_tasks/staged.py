@@ -16,7 +16,6 @@ modelled either: `align`'s target is a point and a direction in the world (no co
 """
 from __future__ import annotations
 
-import csv
 import dataclasses
 import json
 import math
@@ -28,7 +27,7 @@ import numpy as np
 from controller.grasps import GraspCache
 from controller.world.transforms import quat_conjugate, quat_multiply, quat_to_matrix
 
-from .tasks import (FUNCTIONAL_ROT_RAD, REORIENT_POS_M, WRIST_POS, WRIST_QUATS, _PALM, _metric, functional_success)
+from .tasks import (REORIENT_POS_M, WRIST_POS, WRIST_QUATS, _PALM, _metric, functional_success)
 
 # ---- stage criteria: pure functions of a stage snapshot -----------------------------------------------------------
 # Snapshot fields: pos_err_m, rot_err_rad (object vs the stage's target grasp, hand frame), axis_err_rad (tool axis =
@@ -572,29 +571,16 @@ def run_staged_eval(cfg, out_dir, progress: bool = True) -> dict[str, Any]:
     """Every staged task × condition × trial; writes eval_staged.{csv,md,json} into out_dir."""
     from pathlib import Path
 
-    from controller.evaluation.rollout import grasp_cache, run_pool
-
-    from .runner import CONDITIONS, _init_worker, _json_default
+    from .runner import _json_default, run_episodes, write_csv
 
     tasks = tuple(t for t in cfg.tasks if t in STAGED_TASKS)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    for name in dict.fromkeys(STAGED_TASKS[t].object_name for t in tasks):
-        grasp_cache(name, cfg.grasp_cache_dir, cfg.seed)
-    jobs = [(t, k, c) for c in reversed(CONDITIONS) for t in tasks for k in range(cfg.trials)]
     t0 = time.perf_counter()
-    if cfg.workers <= 1:
-        _init_worker(cfg)
-        episodes = [_staged_job(j) for j in jobs]
-    else:
-        episodes = run_pool(_init_worker, (cfg,), _staged_job, jobs, cfg.workers, "eval staged tasks", progress)
-    episodes.sort(key=lambda e: (e["task"], e["condition"], e["trial"]))
+    episodes = run_episodes(cfg, tasks, [STAGED_TASKS[t].object_name for t in tasks], _staged_job,
+                            "eval staged tasks", progress)
     rows = staged_rows(tasks, episodes)
-    with open(out / "eval_staged.csv", "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=STAGED_CSV_FIELDS)
-        w.writeheader()
-        for r in rows:
-            w.writerow({k: ("" if v is None else f"{v:.4g}" if isinstance(v, float) else v) for k, v in r.items()})
+    write_csv(out / "eval_staged.csv", STAGED_CSV_FIELDS, rows)
     md = staged_markdown(cfg, tasks, rows)
     (out / "eval_staged.md").write_text(md)
     result = {"markdown": md, "rows": rows, "episodes": episodes, "config": dataclasses.asdict(cfg),
