@@ -14,13 +14,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .rollout import NoisyExpert, grasp_cache, init_torch_worker, load_expert, run_pool, run_trial, task_config
+from .rollout import NoisyExpert, RolloutSettings, grasp_cache, init_torch_worker, load_expert, run_pool, run_trial, task_config
 
 log = logging.getLogger(__name__)
 
 
 @dataclass
-class NoisyEvalConfig:
+class NoisyEvalConfig(RolloutSettings):
     """One noisy-expert evaluation: object, noise level a, episodes, the DexGen settings, the expert."""
 
     object_name: str = "cube_large"
@@ -29,13 +29,6 @@ class NoisyEvalConfig:
     episode_len_s: float = 60.0  # cap: an episode that never drops counts this long
     seed: int = 0
     guidance_strengths: tuple[float, ...] = (0.05,)  # α values to run assisted episodes at
-    ddim_steps: int = 10
-    checkpoint: str = ""  # "" = the shipped default checkpoint
-    expert: str = "scripted"  # "scripted" or a folder with a trained ExpertPolicy (dexgen expert train)
-    wrist_orientation: str = "random"  # random | palm_up | tilted (AnygraspConfig.wrist.orientation)
-    domain_randomization: bool = True
-    grasp_cache_dir: str = "data/grasps"  # <object>.npz reused, or generated (and saved here) on first use
-    workers: int = 2
 
 
 _WORKER: dict = {}

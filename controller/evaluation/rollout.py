@@ -8,10 +8,24 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Iterable, Protocol
 
 import numpy as np
+
+
+@dataclass
+class RolloutSettings:
+    """What every evaluation here shares: the DexGen settings, the expert, the task variant, caches, processes."""
+
+    ddim_steps: int = 10
+    checkpoint: str = ""  # "" = the shipped default checkpoint
+    expert: str = "scripted"  # "scripted" or a folder with a trained ExpertPolicy (dexgen expert train)
+    wrist_orientation: str = "random"  # random | palm_up | tilted (AnygraspConfig.wrist.orientation)
+    domain_randomization: bool = True
+    grasp_cache_dir: str = "data/grasps"  # <object>.npz reused, or generated (and saved here) on first use
+    workers: int = 2
 
 
 class SuboptimalExpert(Protocol):

@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .rollout import (PlainExpert, SUBOPTIMAL_KINDS, grasp_cache, init_torch_worker, load_expert, make_suboptimal,
+from .rollout import (PlainExpert, RolloutSettings, SUBOPTIMAL_KINDS, grasp_cache, init_torch_worker, load_expert, make_suboptimal,
                       run_pool, run_trial, task_config)
 
 log = logging.getLogger(__name__)
@@ -36,7 +36,7 @@ CSV_FIELDS = ("expert_kind", "a", "condition", "alpha", "object", "split", "epis
 
 
 @dataclass
-class SimEvalConfig:
+class SimEvalConfig(RolloutSettings):
     """The sweep: objects × expert kinds × levels a × (raw, α ...), each for `budget_s` simulated seconds."""
 
     objects: tuple[str, ...] = ("cube_large", "cube_medium")  # split (train / held-out) from controller.world
@@ -47,13 +47,6 @@ class SimEvalConfig:
     lanes: int = 1  # the budget is split into this many independent trial sequences (more jobs to spread)
     trial_cap_s: float = 0.0  # > 0: a trial that has not dropped after this long ends (and counts this long)
     seed: int = 0
-    ddim_steps: int = 10
-    checkpoint: str = ""  # "" = the shipped default checkpoint
-    expert: str = "scripted"  # "scripted" or a folder with a trained ExpertPolicy (dexgen expert train)
-    wrist_orientation: str = "random"  # random | palm_up | tilted (AnygraspConfig.wrist.orientation)
-    domain_randomization: bool = True
-    grasp_cache_dir: str = "data/grasps"  # <object>.npz reused, or generated (and saved here) on first use
-    workers: int = 2
 
     def levels(self) -> dict[str, tuple[float, ...]]:
         return {k: v for k, v in (("noisy", self.noisy_levels), ("slow", self.slow_levels)) if v}
