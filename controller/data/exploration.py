@@ -43,6 +43,9 @@ class ExplorationConfig:
     p_precision_target: float = 0.5  # precision objects: RRT target = a node's pose turned about the object axis
     max_chain: int = 20  # consecutive expansions from one chosen node before choosing again
     max_node_failures: int = 4  # a node whose expansions failed this often is no longer chosen
+    max_roots: int = 50  # a tree whose nodes all died restarts from another seed grasp, up to this many roots
+    seed_tries: int = 32  # seed grasps tried (placed and settled) for a tree start or restart
+    failure_scale_decay: float = 0.5  # after each failed expansion of a node, its next actions are this much smaller
     wrist_angular_speed_rps: float = 0.2  # std of the random wrist angular velocity, per axis
     wrist_linear_speed_mps: float = 0.02  # std of the random wrist velocity, per axis
     max_wrist_tilt_rad: float = 0.5  # wrist stays within this of the tree's palm orientation
@@ -131,7 +134,8 @@ class Tree:
         self.failures = np.zeros(capacity, np.int64)
         self.alive = np.zeros(capacity, bool)
         self.drop_flag = np.zeros(capacity, bool)
-        self.stats: dict[str, int] = {"attempts": 0, "kept": 0, "drops": 0, "chains": 0, "chains_dropped": 0}
+        self.stats: dict[str, int] = {"attempts": 0, "kept": 0, "drops": 0, "chains": 0, "chains_dropped": 0,
+                                      "roots": 1}
         for v in Verdict:
             self.stats[f"reject_{v.name.lower()}"] = 0
         self.object_name = ""
@@ -177,7 +181,7 @@ class Explorer:
         self._seed_targets = np.array([s.target(self.cfg.seed_squeeze_rad) for s in self.seeds]).reshape(-1, 16)
 
     # ---- tree start ----------------------------------------------------------------------------
-    def start_tree(self, seed: int, orientation: str, capacity: int, max_seed_tries: int = 8) -> Tree | None:
+    def start_tree(self, seed: int, orientation: str, capacity: int, max_seed_tries: int | None = None) -> Tree | None:
         """Randomize the world (`seed`), place a seed grasp at the palm orientation, settle, check it holds.
 
         Returns a tree holding the root, or None if no seed held at this orientation after `max_seed_tries`.
@@ -185,38 +189,56 @@ class Explorer:
         if not self.seeds:
             raise ValueError(f"{self.object_name}: no grasp seeds to start from")
         rng = self.rng = np.random.default_rng(seed)
-        w, cfg = self.world, self.cfg
-        for _ in range(max_seed_tries):
-            quat = palm_quat(orientation, rng, cfg.initial_tilt_rad)
+        for _ in range(max_seed_tries or self.cfg.seed_tries):
+            quat = palm_quat(orientation, rng, self.cfg.initial_tilt_rad)
             wrist_pos = np.array([0.45, 0.0, 0.55]) + rng.uniform(-0.02, 0.02, size=3)
-            grasp = self.seeds[int(rng.integers(len(self.seeds)))]
-            rot = np.empty(9)
-            mujoco.mju_quat2Mat(rot, quat)
-            obj_pos = wrist_pos + rot.reshape(3, 3) @ grasp.object_pos_in_hand
-            obj_quat = _qmul(quat, grasp.object_quat_in_hand)
-            w.reset(seed=int(rng.integers(2**31)), hand_q=grasp.hand_q, object_pose=(obj_pos, obj_quat),
-                    wrist_pose=(wrist_pos, quat))
-            target = w.set_hand_target(grasp.target(cfg.seed_squeeze_rad))
-            self.data.xfrc_applied[:] = 0.0  # settle without the random force; exploration steps add it
-            ok = True
-            for _ in range(max(1, round(cfg.settle_s / w.cfg.control_dt_s))):
-                w.step()
-                if not self._settled_ok():
-                    ok = False
-                    break
-            if not ok:
+            target = self._place_seed(wrist_pos, quat, randomize=True)
+            if target is None:
                 continue
             tree = Tree(capacity, self.nstate)
             tree.object_name, tree.orientation, tree.palm_quat = self.object_name, orientation, quat
             tree.start_wrist_pos = wrist_pos
+            w = self.world
             self._obs_bias = w.episode.joint_obs_bias if w.episode is not None else np.zeros(16)
             self._force_scale = w.episode.random_force_scale if w.episode is not None else 0.0
-            i = tree.add()
-            self._record_node(tree, i, target, target, np.zeros(3))
-            tree.hist[i] = w.history.flat()
-            tree.alive[i] = True
+            self._add_root(tree, target)
             return tree
         return None
+
+    def restart(self, tree: Tree, max_seed_tries: int | None = None) -> bool:
+        """Add a new root to a tree whose nodes all died: another seed grasp at the tree's wrist pose, with the same
+        domain-randomization draw (so every node of the tree was simulated with one model). False if none held."""
+        for _ in range(max_seed_tries or self.cfg.seed_tries):
+            target = self._place_seed(tree.start_wrist_pos, tree.palm_quat, randomize=False)
+            if target is not None:
+                self._add_root(tree, target)
+                tree.stats["roots"] += 1
+                return True
+        return False
+
+    def _place_seed(self, wrist_pos: np.ndarray, quat: np.ndarray, randomize: bool) -> np.ndarray | None:
+        """Put a random seed grasp in the hand at this wrist pose and settle it; its targets if it holds, else None."""
+        w, cfg, rng = self.world, self.cfg, self.rng
+        grasp = self.seeds[int(rng.integers(len(self.seeds)))]
+        rot = np.empty(9)
+        mujoco.mju_quat2Mat(rot, quat)
+        obj_pos = wrist_pos + rot.reshape(3, 3) @ grasp.object_pos_in_hand
+        obj_quat = _qmul(quat, grasp.object_quat_in_hand)
+        w.reset(seed=int(rng.integers(2**31)), hand_q=grasp.hand_q, object_pose=(obj_pos, obj_quat),
+                wrist_pose=(wrist_pos, quat), randomize=randomize)
+        target = w.set_hand_target(grasp.target(cfg.seed_squeeze_rad))
+        self.data.xfrc_applied[:] = 0.0  # settle without the random force; exploration steps add it
+        for _ in range(max(1, round(cfg.settle_s / w.cfg.control_dt_s))):
+            w.step()
+            if not self._settled_ok():
+                return None
+        return target
+
+    def _add_root(self, tree: Tree, target: np.ndarray) -> None:
+        i = tree.add()
+        self._record_node(tree, i, target, target, np.zeros(3))
+        tree.hist[i] = self.world.history.flat()
+        tree.alive[i] = True
 
     def _settled_ok(self) -> bool:
         bits, touching = self.probe.contact_bits()
@@ -250,7 +272,10 @@ class Explorer:
             if chain_node < 0 or len(chain) >= cfg.max_chain:
                 chain_node = self._select(tree)
                 if chain_node < 0:
-                    break
+                    # Every node is retired (fragile grasps, e.g. the tools): start again from another seed.
+                    if tree.stats["roots"] >= cfg.max_roots or not self.restart(tree):
+                        break
+                    chain_node = tree.n - 1
                 chain = []
                 tree.stats["chains"] += 1
             child, verdict = self.expand(tree, chain_node)
@@ -293,7 +318,7 @@ class Explorer:
     def _sample_action(self, tree: Tree, node: int) -> np.ndarray:
         cfg, rng = self.cfg, self.rng
         base = tree.target[node]
-        scale = cfg.action_scale_rad
+        scale = cfg.action_scale_rad * cfg.failure_scale_decay ** tree.failures[node]
         if len(self._seed_targets) and rng.random() < cfg.p_grasp_bias:
             # Toward one of the three seed grasps nearest the current targets: explores between known grasps.
             dist = np.linalg.norm(self._seed_targets - base, axis=1)

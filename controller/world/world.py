@@ -122,11 +122,13 @@ class World:
         self.reset()
 
     # ---- episode -------------------------------------------------------------------------------
-    def reset(self, seed: int | None = None, hand_q=None, object_pose=None, wrist_pose=None) -> None:
+    def reset(self, seed: int | None = None, hand_q=None, object_pose=None, wrist_pose=None,
+              randomize: bool = True) -> None:
         """Start an episode: restore (and, if enabled, re-randomize) the model, then set the initial state.
 
         object_pose / wrist_pose are (pos(3), quat_wxyz(4)) in the world; defaults: the object on the table under
-        the hand (arm) or resting on the palm of a palm-up wrist (mocap).
+        the hand (arm) or resting on the palm of a palm-up wrist (mocap). `randomize=False` keeps the current
+        episode's model (the same domain-randomization draw) and only resets the state.
         """
         if self.cfg.with_arm and wrist_pose is not None:
             raise ValueError("wrist_pose is for the mocap wrist (with_arm=False); the arm starts at ARM_HOME_Q")
@@ -134,7 +136,9 @@ class World:
             self.rng = np.random.default_rng(seed)
         m, d = self.model, self.data
         dr = self.cfg.randomization
-        if dr.enabled:
+        if not (randomize or (dr.enabled and self.episode is None)):
+            log.debug("reset keeps the model of the last episode")
+        elif dr.enabled:
             self.episode = sample_episode(dr, self.rng, has_object=self._obj_body is not None)
             self.randomizer.apply(self.episode, d)
             log.debug("randomized episode: %s", self.episode)
