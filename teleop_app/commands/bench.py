@@ -7,7 +7,7 @@ import json
 import os
 import sys
 
-BENCHES = ("sim", "bus", "retarget", "wrist_ik", "datagen", "controller", "e2e")
+BENCHES = ("sim", "bus", "retarget", "round_trip", "wrist_ik", "datagen", "controller", "e2e")
 
 # Defaults for one benchmark run alone, and the shorter ones `bench all` uses (a few minutes in all) for every option
 # not given on the command line. Options default to None so the two can be told apart.
@@ -63,6 +63,10 @@ def run(what: str, args: argparse.Namespace) -> dict:
         result = run_bench(sample_glove_streams(), baseline=not args.no_baseline)
         result["fk_timings"] = fk_timings()
         return result
+    if what == "round_trip":
+        from teleop_app.round_trip_bench import run_bench
+
+        return run_bench(sample_glove_streams())
     if what == "wrist_ik":
         from retarget.wrist_ik import run_bench
 
