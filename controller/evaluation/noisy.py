@@ -71,6 +71,20 @@ def _run_job(job: tuple[int, float | None]) -> dict:
     return run_episode(*job)
 
 
+def ratio_ci(assisted: np.ndarray, raw: np.ndarray, n_boot: int = 5000, seed: int = 0) -> list[float]:
+    """95 % paired-bootstrap interval of mean(assisted) / mean(raw) over episodes (the same seeds in both).
+
+    Hold times are heavy-tailed (a few 60 s episodes carry a mean), so 20 episodes can give a ratio far from what
+    100 give; the interval says how far."""
+    if len(raw) != len(assisted) or len(raw) == 0:
+        raise ValueError("ratio_ci needs the same, non-zero number of raw and assisted episodes")
+    idx = np.random.default_rng(seed).integers(0, len(raw), size=(n_boot, len(raw)))
+    den = raw[idx].mean(axis=1)
+    ratios = assisted[idx].mean(axis=1) / np.where(den > 0, den, np.nan)
+    lo, hi = np.nanpercentile(ratios, [2.5, 97.5])
+    return [float(lo), float(hi)]
+
+
 def run_noisy_eval(cfg: NoisyEvalConfig, progress: bool = True) -> dict:
     """Every episode raw and at each α; the headline ratio is at the best α (mean duration assisted / raw)."""
     _grasp_cache(cfg)  # build the cache once here, not in every worker
@@ -78,14 +92,18 @@ def run_noisy_eval(cfg: NoisyEvalConfig, progress: bool = True) -> dict:
                                                        for e in range(cfg.episodes)]
     t0 = time.perf_counter()
     results = run_pool(_init_worker, (cfg,), _run_job, jobs, cfg.workers, "eval noisy", progress)
-    raw = [r for r in results if r["alpha"] is None]
-    raw_mean = float(np.mean([r["duration_s"] for r in raw]))
+    raw = sorted((r for r in results if r["alpha"] is None), key=lambda r: r["episode"])
+    raw_d = np.array([r["duration_s"] for r in raw])
+    raw_mean = float(raw_d.mean())
     per_alpha = {}
     for a in cfg.guidance_strengths:
-        rows = [r for r in results if r["alpha"] == a]
-        d = float(np.mean([r["duration_s"] for r in rows]))
+        rows = sorted((r for r in results if r["alpha"] == a), key=lambda r: r["episode"])
+        dur = np.array([r["duration_s"] for r in rows])
+        d = float(dur.mean())
         per_alpha[str(a)] = {
             "assisted_duration_s": d, "ratio": d / raw_mean if raw_mean > 0 else float("inf"),
+            "ratio_ci95": ratio_ci(dur, raw_d, seed=cfg.seed),
+            "median_duration_s": float(np.median(dur)),
             "drop_rate": float(np.mean([r["dropped"] for r in rows])),
             "goals_per_episode": float(np.mean([r["goals"] for r in rows])),
             "correction_mm": 1e3 * float(np.mean([r["correction_m"] for r in rows])),
@@ -93,6 +111,7 @@ def run_noisy_eval(cfg: NoisyEvalConfig, progress: bool = True) -> dict:
     best = max(per_alpha, key=lambda a: per_alpha[a]["assisted_duration_s"])
     return {
         "raw_duration_s": raw_mean,
+        "raw_median_duration_s": float(np.median(raw_d)),
         "assisted_duration_s": per_alpha[best]["assisted_duration_s"],
         "ratio": per_alpha[best]["ratio"],
         "best_guidance_strength": float(best),

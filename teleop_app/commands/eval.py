@@ -37,10 +37,11 @@ def main_noisy(args: argparse.Namespace) -> int:
     else:
         print(f"noisy expert a={cfg.noise_rad} rad, {cfg.episodes} episodes of <= {cfg.episode_len_s:.0f} s, "
               f"{cfg.object_name}")
-        print(f"  raw:      {result['raw_duration_s']:.2f} s mean hold")
+        print(f"  raw:      {result['raw_duration_s']:.2f} s mean hold, median {result['raw_median_duration_s']:.2f} s")
         for a, row in result["per_alpha"].items():
-            print(f"  DexGen α={a}: {row['assisted_duration_s']:.2f} s  (×{row['ratio']:.2f}, "
-                  f"correction {row['correction_mm']:.1f} mm)")
+            lo, hi = row["ratio_ci95"]
+            print(f"  DexGen α={a}: {row['assisted_duration_s']:.2f} s, median {row['median_duration_s']:.2f} s  "
+                  f"(×{row['ratio']:.2f}, 95% CI ×{lo:.2f}–{hi:.2f}, correction {row['correction_mm']:.1f} mm)")
     return 0
 
 
