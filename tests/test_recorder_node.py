@@ -83,6 +83,43 @@ def test_recorder_writes_every_topic_and_the_file_reads_back(topology, tmp_path)
     assert abs(recv[-1] - time.time()) < 5.0  # wall clock, comparable with the messages' t_s
 
 
+def test_head_records_come_first_while_a_stream_is_running(topology, tmp_path):
+    """A trial's recording starts with the settings in force, even when other topics are streaming already."""
+    import threading
+
+    head = {"schema": "x", "assist": True}
+    with Bus(topology.bus_for("recorder"), node="recorder") as rec_bus, \
+            Bus(topology.bus_for("input"), node="input") as bus:
+        glove = bus.publisher(keys.GLOVE_FRAME)
+        probe = RecorderNode(RecorderNodeConfig(out="probe.dgrec", root=str(tmp_path), heartbeat_hz=0.0), rec_bus)
+        assert glove.wait_matched(5.0)
+        stop = threading.Event()
+
+        def stream():
+            s = 0
+            while not stop.is_set():
+                glove.put(_frame(s))
+                s += 1
+                time.sleep(0.0005)
+
+        t = threading.Thread(target=stream, daemon=True)
+        t.start()
+        try:
+            assert _wait_for(lambda: probe.counts().get(keys.GLOVE_FRAME, None) is not None, 5.0)
+            nodes = [RecorderNode(RecorderNodeConfig(out=f"r{i}.dgrec", root=str(tmp_path), heartbeat_hz=0.0),
+                                  rec_bus, head=[(keys.APP_CONFIG, head)]) for i in range(5)]
+            time.sleep(0.1)
+        finally:
+            stop.set()
+            t.join(2.0)
+        for n in nodes + [probe]:
+            n.close()
+    for i in range(5):
+        rec = read_recording(tmp_path / f"r{i}.dgrec")
+        assert rec.ok and rec.records[0].topic == keys.APP_CONFIG and rec.records[0].message["assist"] is True
+        assert rec.topic_counts()[keys.GLOVE_FRAME] > 0
+
+
 def test_a_killed_recorder_loses_at_most_100_ms(topology, tmp_path):
     out = tmp_path / "killed.dgrec"
     cmd = [sys.executable, "-m", "teleop_app.commands.record", out.name, "--root", str(tmp_path),

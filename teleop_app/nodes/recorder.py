@@ -7,6 +7,7 @@ import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from collections.abc import Sequence
 from typing import Any
 
 from teleop_app.bus import Bus, keys
@@ -70,7 +71,9 @@ def default_recording_name(now_unix_s: float | None = None) -> str:
 class RecorderNode:
     """Subscribes to the rig's topics and appends each valid message as a record (topic, wall-clock recv_s, msg)."""
 
-    def __init__(self, cfg: RecorderNodeConfig, bus: Bus) -> None:
+    def __init__(self, cfg: RecorderNodeConfig, bus: Bus, head: Sequence[tuple[str, dict[str, Any]]] = ()) -> None:
+        """`head`: (topic, message) records written first, before any subscription can deliver (e.g. the
+        settings in force when the recording starts)."""
         self.cfg = cfg
         self.bus = bus
         self.patterns = check_patterns(cfg.topics)  # before the file exists: a typo leaves no empty recording
@@ -89,6 +92,9 @@ class RecorderNode:
         self._ratelog = RateLimitedLog(log)
         self._stop = threading.Event()
         self._closed = False
+        for topic, msg in head:
+            self.writer.write(topic, msg, recv_s=time.time())
+            self.stats.topics.setdefault(topic, TopicCount()).written += 1
         self._subs = [bus.subscribe_all(self._on_message, pattern=p) for p in self.patterns]
         if cfg.heartbeat_hz > 0:
             bus.start_heartbeat(cfg.heartbeat_hz, status=lambda: "recording")

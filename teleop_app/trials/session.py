@@ -439,13 +439,13 @@ class TrialSession:
             from teleop_app.nodes.recorder import RecorderNode, RecorderNodeConfig
 
             self.study.recordings_dir.mkdir(parents=True, exist_ok=True)
+            # The settings in force were published before the recording began: put them at its head (before
+            # the recorder subscribes, so no other message can come first), so the recording alone replays
+            # the trial as it was run.
             recorder = RecorderNode(RecorderNodeConfig(
                 out=f"{trial_id}.dgrec", root=str(self.study.recordings_dir), heartbeat_hz=0.0,
-                flush_interval_s=self.cfg.recording_flush_interval_s), self.bus)
-            if app is not None:
-                # The settings in force were published before the recording began: put them at its head, so
-                # the recording alone replays the trial as it was run.
-                recorder.writer.write(keys.APP_CONFIG, app[0], recv_s=now_wall)
+                flush_interval_s=self.cfg.recording_flush_interval_s), self.bus,
+                head=[(keys.APP_CONFIG, app[0])] if app is not None else ())
         trial = _Trial(trial_id, participant, task, cond, self.study.label_of(cond), slot_index, now_wall, now_mono,
                        clock, trial_settings, FallDetector(self.fall_cfg), recorder, lock_fd)
         if clock == "sim" and fresh:
