@@ -197,6 +197,82 @@ def _guidance(cfg: TasksEvalConfig):
     return _W["guidance"]
 
 
+class OperatorChain:
+    """One episode's teleop chain after the glove, the real node classes on an in-memory bus: glove frames (with the
+    operator's latency and drops) → RetargeterNode tick → [GuidanceNode tick at 10 Hz] → the robot node's `decide`.
+    Shared by the single-stage and the staged episodes."""
+
+    def __init__(self, cfg: TasksEvalConfig, glove, assisted: bool, seed: int,
+                 hand_base: tuple[np.ndarray, np.ndarray]) -> None:
+        from teleop_app.bus import keys
+        from teleop_app.nodes.retargeter import RetargeterNode, RetargeterNodeConfig
+
+        self.cfg, self.glove, self.assisted = cfg, glove, assisted
+        bus = _MemoryBus()
+        self.node = RetargeterNode(RetargeterNodeConfig(with_arm=False, reanchor_after_s=math.inf), bus)
+        base_pos, base_quat = hand_base
+        self.node._robot_hand_base = lambda: (base_pos, base_quat, None)  # what robot/state would say at start
+        self._glove_in = bus.latest(keys.GLOVE_FRAME)
+        self.app_config = {"assist": assisted, "guidance_strength": cfg.guidance_strength,
+                           "ddim_steps": cfg.ddim_steps, "mode": cfg.mode, "estop": False}
+        self.gnode = None
+        if assisted:
+            self.gnode, gbus = _guidance(cfg)
+            self.gnode._history_started = False
+            self.gnode.policy.reseed(seed)
+            gbus.latest(keys.APP_CONFIG).value = self.app_config
+        op = cfg.operator
+        self.rate = op.rate_hz
+        self.dt = 1.0 / self.rate
+        self.lag = int(round(op.latency_s * self.rate))
+        self.warm = int(round(cfg.warmup_s * self.rate))
+        self.guidance_every = max(1, int(round(self.rate / 10.0)))  # the guidance node's 10 Hz
+        self.action = None
+        self.corrections: list[float] = []  # mean ‖Δx − Δx_input‖ per keypoint of each DexGen action
+
+    def deliver(self, k: int) -> None:
+        """Frame k of the glove stream (capture time k/rate − warmup) arrives `lag` frames later, unless dropped."""
+        kc = k - self.lag
+        if kc < 0 or self.glove.dropped(kc):
+            return
+        msg = self.glove.sample(kc / self.rate - self.cfg.warmup_s, seq=kc).to_message()
+        if self.node._plausible("glove/frame", msg) is None:  # the bus gate of the node's glove reader
+            self._glove_in.value = msg
+
+    def warm_up(self) -> None:
+        """The stream was running before the trial started: the retargeter's filter has settled."""
+        for k in range(self.warm):
+            self.deliver(k)
+            self.node.tick(self.dt)
+
+    def decide(self, f: int, world):
+        """Frame f of the trial through the chain: the robot node's decision for this physics step."""
+        from teleop_app.nodes.robot import decide
+
+        self.deliver(self.warm + f)
+        command = self.node.tick(self.dt)
+        if self.gnode is not None and f % self.guidance_every == 0:
+            self.gnode._robot.value = robot_state(world)
+            self.gnode._teleop.value = command
+            out = self.gnode.tick()
+            if out is not None:
+                self.action = out
+                offsets = out["keypoint_offsets"] - out["input_offsets"]
+                self.corrections.append(float(np.linalg.norm(offsets, axis=-1).mean()))
+        return decide(command, self.action, self.app_config, default_assist=self.assisted)
+
+    def apply(self, world, decision) -> None:
+        """The decision into the world, then one physics step of a frame."""
+        if decision.hand_q is not None:
+            world.set_hand_target(decision.hand_q)
+        if decision.wrist_pose is not None:
+            world.set_wrist_pose(*decision.wrist_pose, interpolate=True)
+        world.step(self.dt)
+
+    def correction_mm(self) -> float:
+        return 1e3 * float(np.mean(self.corrections)) if self.corrections else 0.0
+
+
 def trial_seed(cfg: TasksEvalConfig, task_name: str, trial: int) -> int:
     """Shared by both conditions; independent of which other tasks run."""
     return cfg.seed * 1_000_003 + (sum(map(ord, task_name)) * 7919) % 100_000 * 1000 + trial
@@ -206,9 +282,6 @@ def run_episode(task_name: str, trial: int, condition: str, max_frames: int | No
     """One trial of one task under one condition (in a worker set up by `_init_worker`)."""
     from controller.grasps import HoldCheckConfig, squeeze_targets
     from controller.world.transforms import quat_multiply, quat_to_matrix
-    from teleop_app.bus import keys
-    from teleop_app.nodes.retargeter import RetargeterNode, RetargeterNodeConfig
-    from teleop_app.nodes.robot import decide
     from teleop_app.trials.fall import FallDetector, FallDetectorConfig
 
     cfg: TasksEvalConfig = _W["cfg"]
@@ -245,63 +318,17 @@ def run_episode(task_name: str, trial: int, condition: str, max_frames: int | No
     op = cfg.operator
     glove = OperatorGlove(times, np.array(angles), op.glove_config(seed), wrist_motion="palm_up")
 
-    # The retargeter node (mocap wrist), calibrated against the robot hand's start pose.
-    bus = _MemoryBus()
-    node = RetargeterNode(RetargeterNodeConfig(with_arm=False, reanchor_after_s=math.inf), bus)
-    start_pose = world.hand_base_pose()
-    node._robot_hand_base = lambda: (start_pose[0], start_pose[1], None)  # what robot/state would say at start
-    glove_in = bus.latest(keys.GLOVE_FRAME)
-    app_config = {"assist": assisted, "guidance_strength": cfg.guidance_strength, "ddim_steps": cfg.ddim_steps,
-                  "mode": cfg.mode, "estop": False}
-    if assisted:
-        gnode, gbus = _guidance(cfg)
-        gnode._history_started = False
-        gnode.policy.reseed(seed)
-        gbus.latest(keys.APP_CONFIG).value = app_config
-
-    rate = op.rate_hz
-    dt = 1.0 / rate
-    lag = int(round(op.latency_s * rate))
-    warm = int(round(cfg.warmup_s * rate))
-    guidance_every = max(1, int(round(rate / 10.0)))  # the guidance node's 10 Hz
-    n_frames = int(round(cfg.episode_s * rate)) if max_frames is None else int(max_frames)
+    # The chain after the glove; the retargeter (mocap wrist) is calibrated against the robot hand's start pose.
+    chain = OperatorChain(cfg, glove, assisted, seed, world.hand_base_pose())
+    n_frames = int(round(cfg.episode_s * chain.rate)) if max_frames is None else int(max_frames)
     fall = FallDetector(FallDetectorConfig(armed_at_start=True))
-    action = None
-    hold_needed = max(1, int(round(cfg.success_hold_s * rate)))
+    hold_needed = max(1, int(round(cfg.success_hold_s * chain.rate)))
     streak, success_t, fall_t, best = 0, None, None, {"pos_err_m": np.inf, "rot_err_rad": np.inf}
-    corrections = []
 
-    def deliver(k: int) -> None:
-        """Frame k of the glove stream (capture time k/rate − warmup) arrives `lag` frames later, unless dropped."""
-        kc = k - lag
-        if kc < 0 or glove.dropped(kc):
-            return
-        frame = glove.sample(kc / rate - cfg.warmup_s, seq=kc)
-        msg = frame.to_message()
-        if node._plausible("glove/frame", msg) is None:  # the bus gate of the node's glove reader
-            glove_in.value = msg
-
-    for k in range(warm):  # the stream was running before the trial started: the filter has settled
-        deliver(k)
-        node.tick(dt)
+    chain.warm_up()
     for f in range(n_frames):
-        deliver(warm + f)
-        command = node.tick(dt)
-        if assisted and f % guidance_every == 0:
-            state = robot_state(world)
-            gnode._robot.value = state
-            gnode._teleop.value = command
-            out = gnode.tick()
-            if out is not None:
-                action = out
-                corrections.append(float(np.linalg.norm(out["keypoint_offsets"] - out["input_offsets"], axis=-1).mean()))
-        decision = decide(command, action, app_config, default_assist=assisted)
-        if decision.hand_q is not None:
-            world.set_hand_target(decision.hand_q)
-        if decision.wrist_pose is not None:
-            world.set_wrist_pose(*decision.wrist_pose, interpolate=True)
-        world.step(dt)
-        t = (f + 1) * dt
+        chain.apply(world, chain.decide(f, world))
+        t = (f + 1) * chain.dt
         snap = snapshot(world, target)
         best = {k2: min(best[k2], snap[k2]) for k2 in best}
         streak = streak + 1 if task.success(snap) else 0
@@ -317,7 +344,7 @@ def run_episode(task_name: str, trial: int, condition: str, max_frames: int | No
         "success": success_t is not None, "success_t_s": success_t, "fell": fall_t is not None,
         "time_to_fall_s": ttf, "ttf_norm": 1.0 if ttf is None else min(max(ttf / episode_len, 0.0), 1.0),
         "episode_s": episode_len, "best_pos_err_m": float(best["pos_err_m"]), "best_rot_err_rad": float(best["rot_err_rad"]),
-        "correction_mm": 1e3 * float(np.mean(corrections)) if corrections else 0.0,
+        "correction_mm": chain.correction_mm(),
         "operator_scale": glove.config.scale, "wall_s": time.perf_counter() - t0,
     }
 

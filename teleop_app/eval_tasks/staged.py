@@ -322,12 +322,9 @@ def run_staged_episode(task_name: str, trial: int, condition: str, max_frames: i
     glove, no retargeting (the wrist stays at the start pose but for the align move) — is the chain feasible at all?"""
     from controller.grasps import HoldCheckConfig, squeeze_targets
     from controller.world.transforms import quat_multiply as qmul
-    from teleop_app.bus import keys
-    from teleop_app.nodes.retargeter import RetargeterNode, RetargeterNodeConfig
-    from teleop_app.nodes.robot import decide
     from teleop_app.trials.fall import FallDetector, FallDetectorConfig
 
-    from .runner import CONDITIONS, _W, _MemoryBus, _cache, _fall_state, _guidance, _world, robot_state
+    from .runner import CONDITIONS, _W, OperatorChain, _cache, _fall_state, _world
 
     cfg = _W["cfg"]
     task = STAGED_TASKS[task_name]
@@ -381,34 +378,10 @@ def run_staged_episode(task_name: str, trial: int, condition: str, max_frames: i
     glove = StagedGlove(r_times, np.concatenate([h_start[None], h_start[None], seg_h]), op.glove_config(seed),
                         wrist_motion="palm_up")
 
-    bus = _MemoryBus()
-    node = RetargeterNode(RetargeterNodeConfig(with_arm=False, reanchor_after_s=math.inf), bus)
-    node._robot_hand_base = lambda: (base_pos, base_quat, None)
-    glove_in = bus.latest(keys.GLOVE_FRAME)
-    app_config = {"assist": assisted, "guidance_strength": cfg.guidance_strength, "ddim_steps": cfg.ddim_steps,
-                  "mode": cfg.mode, "estop": False}
-    if assisted:
-        gnode, gbus = _guidance(cfg)
-        gnode._history_started = False
-        gnode.policy.reseed(seed)
-        gbus.latest(keys.APP_CONFIG).value = app_config
-
-    rate = op.rate_hz
-    dt = 1.0 / rate
-    lag = int(round(op.latency_s * rate))
-    warm = int(round(cfg.warmup_s * rate))
-    guidance_every = max(1, int(round(rate / 10.0)))
-    n_frames = int(round(L * rate)) if max_frames is None else int(max_frames)
-    hold_needed = max(1, int(round(cfg.success_hold_s * rate)))
+    chain = OperatorChain(cfg, glove, assisted, seed, (base_pos, base_quat))
+    n_frames = int(round(L * chain.rate)) if max_frames is None else int(max_frames)
+    hold_needed = max(1, int(round(cfg.success_hold_s * chain.rate)))
     fall = FallDetector(FallDetectorConfig(armed_at_start=True))
-
-    def deliver(k: int) -> None:
-        kc = k - lag
-        if kc < 0 or glove.dropped(kc):
-            return
-        msg = glove.sample(kc / rate - cfg.warmup_s, seq=kc).to_message()
-        if node._plausible("glove/frame", msg) is None:
-            glove_in.value = msg
 
     def make_target(stage: str) -> StageTarget:
         g = cache.grasp(goal_of[stage])
@@ -424,7 +397,7 @@ def run_staged_episode(task_name: str, trial: int, condition: str, max_frames: i
     results: list[dict[str, Any]] = [dict(stage=s.split("_")[0], success=False, t_s=None, ended="not_started")
                                      for s in task.stages]
     results[0]["ended"] = "running"
-    fall_t, action, corrections = None, None, []
+    fall_t = None
     best: dict[str, float] = {}
 
     def next_stage(t: float, ended: str) -> None:
@@ -450,32 +423,16 @@ def run_staged_episode(task_name: str, trial: int, condition: str, max_frames: i
         target = make_target(stage)
 
     r_times_ref, r_path_ref = [r_times], [r_path]
-    for k in range(warm):
-        deliver(k)
-        node.tick(dt)
+    chain.warm_up()
     for f in range(n_frames):
-        t_now = f * dt
-        deliver(warm + f)
-        command = node.tick(dt)
-        if assisted and f % guidance_every == 0:
-            gnode._robot.value = robot_state(world)
-            gnode._teleop.value = command
-            out = gnode.tick()
-            if out is not None:
-                action = out
-                offsets = out["keypoint_offsets"] - out["input_offsets"]
-                corrections.append(float(np.linalg.norm(offsets, axis=-1).mean()))
-        decision = decide(command, action, app_config, default_assist=assisted)
+        t_now = f * chain.dt
+        decision = chain.decide(f, world)
         if direct_intent:
             q_int = np.array([np.interp(t_now, r_times_ref[0], r_path_ref[0][:, j]) for j in range(16)])
             off = np.array([np.interp(t_now, glove._w_times, glove._w_offsets[:, j]) for j in range(3)])
             decision = dataclasses.replace(decision, hand_q=q_int, wrist_pose=(base_pos + off, base_quat))
-        if decision.hand_q is not None:
-            world.set_hand_target(decision.hand_q)
-        if decision.wrist_pose is not None:
-            world.set_wrist_pose(*decision.wrist_pose, interpolate=True)
-        world.step(dt)
-        t = (f + 1) * dt
+        chain.apply(world, decision)
+        t = (f + 1) * chain.dt
         if fall.update(_fall_state(world), t) is not None:
             fall_t = fall.fall.t_s
             results[stage_i]["ended"] = "fall"
@@ -506,7 +463,7 @@ def run_staged_episode(task_name: str, trial: int, condition: str, max_frames: i
             "best": {k: float(v) for k, v in best.items()},
             "final_object_pos_in_hand_m": world.object_pose_in_hand()[0].tolist(),  # hand x = palm normal
             "final_palm_contact": bool(world.contacts_summary()["palm_contact"]),
-            "correction_mm": 1e3 * float(np.mean(corrections)) if corrections else 0.0,
+            "correction_mm": chain.correction_mm(),
             "operator_scale": glove.config.scale, "wall_s": time.perf_counter() - t0w}
 
 
