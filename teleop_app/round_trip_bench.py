@@ -18,7 +18,7 @@ SETTLE_FRAMES = 10  # a held hand: frames for the warm-started solve to settle
 TIP_SLICE = slice(4, 8)  # fingertip keypoints in KEYPOINT_NAMES order (the first four are the link keypoints)
 
 
-def _tip_errors_mm(poses: np.ndarray) -> np.ndarray:
+def tip_errors_mm(poses: np.ndarray) -> np.ndarray:
     """(N, 4) fingertip errors in mm of the round trip of each robot pose."""
     from controller.world import HandKinematics
     from retarget import RetargetConfig, Retargeter
@@ -61,10 +61,10 @@ def run_bench(streams: list[np.ndarray], n_random: int = 100, every: int = 40, s
     from controller.world import HAND_Q_LOWER, HAND_Q_UPPER
 
     t0 = time.perf_counter()
-    on_streams = _summary(_tip_errors_mm(stream_poses(streams, every)))
+    on_streams = _summary(tip_errors_mm(stream_poses(streams, every)))
     rng = np.random.default_rng(seed)
     random_poses = rng.uniform(HAND_Q_LOWER, HAND_Q_UPPER, size=(n_random, 16))
-    on_random = _summary(_tip_errors_mm(random_poses)) if n_random else None
+    on_random = _summary(tip_errors_mm(random_poses)) if n_random else None
     result = {"streams": on_streams, "random": on_random, "every_nth_frame": every, "seconds": round(time.perf_counter() - t0, 1)}
     log.info("round trip: %s", result)
     return result

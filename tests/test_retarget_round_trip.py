@@ -6,25 +6,13 @@ vectors). Uniformly random Allegro poses are not used: many (wide abduction, the
 """
 import numpy as np
 
-from controller.world import HandKinematics
-from retarget import RetargetConfig, Retargeter
-from teleop_app.eval_tasks.operator import InverseConfig, InverseRetargeter
 from teleop_app.glove.replay import load_glove_recording
+from teleop_app.round_trip_bench import stream_poses, tip_errors_mm
 
 
 def test_round_trip_through_the_hand_model_recovers_the_fingertips():
-    cfg = RetargetConfig.load("allegro_right").replace(lowpass_alpha=1.0)
     frames, _, _ = load_glove_recording("cube_rotate_palm_up.dgrec", root="recordings")
-    rt = Retargeter(cfg)
-    poses = [rt.retarget(np.asarray(f.keypoints)).q.copy() for f in frames][::60]
+    poses = stream_poses([np.stack([f.keypoints for f in frames])], every=60)
     assert len(poses) >= 25
-    inv, fk = InverseRetargeter(cfg=InverseConfig(feedback_rounds=0)), HandKinematics()
-    errors = []
-    for q in poses:
-        kp_human = inv.hand.forward(inv.solve(q))
-        rt = Retargeter(cfg)
-        for _ in range(10):  # a held hand: a few frames for the warm-started solve to settle
-            res = rt.retarget(kp_human)
-        errors.append(np.linalg.norm(res.robot_keypoints[4:] - fk.keypoints(q)[4:], axis=1))
-    errors_mm = 1000 * np.array(errors)
+    errors_mm = tip_errors_mm(poses)
     assert np.median(errors_mm) <= 5.0, np.median(errors_mm, axis=0)
