@@ -50,9 +50,13 @@ def test_a_dead_tree_restarts_from_a_new_root_with_the_same_model(explorer):
     # The new root's subtree replays like any other (same model as the one that grew it).
     for child in range(first_n + 1, tree.n, 6):
         np.testing.assert_allclose(ex.replay(tree, child), tree.state[child], rtol=0, atol=1e-9)
-    # Rows never span the two roots: every row's grandparent lies in the same subtree as the row's node.
+    # Rows never span the two roots: every row's grandparent lies in the same subtree as the row's node, and the
+    # second subtree gives rows (its nodes chain back to the new root, not into the first tree).
     rows = ex.samples(tree, tree_id=0, object_id=0)
-    assert np.all((rows["node_id"] > first_n) | (rows["node_id"] < first_n))
+    c = rows["node_id"].astype(int)
+    g = tree.parent[tree.parent[c]]
+    assert np.all((c >= first_n) == (g >= first_n))
+    assert np.count_nonzero(c > first_n) >= 30 - first_n - 2
 
 
 def test_restarts_are_bounded(explorer):
