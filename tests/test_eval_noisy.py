@@ -17,7 +17,14 @@ def test_noisy_eval_small(tmp_path):
     cfg = NoisyEvalConfig(episodes=2, episode_len_s=1.0, workers=1, guidance_strengths=(0.05,),
                           checkpoint=str(tmp_path / "ckpt"), grasp_cache_dir=str(tmp_path / "grasps"), ddim_steps=4)
     result = run_noisy_eval(cfg, progress=False)
-    assert len(result["episodes"]) == 4
+    assert len(result["episodes"]) == 8  # noisy, expert, hold raw + assisted, 2 episodes each
+    assert set(result["references"]) == {"expert", "noisy", "hold"}
+    for ref in result["references"].values():
+        assert set(ref) >= {"duration_s", "median_duration_s", "goals_per_episode"}
+    assert np.isclose(result["references"]["noisy"]["duration_s"], result["raw_duration_s"])
+    assert result["assisted_goals_per_episode"] == result["per_alpha"]["0.05"]["goals_per_episode"]
+    assert result["ratio_ci95"] == result["per_alpha"]["0.05"]["ratio_ci95"]
+    assert np.isclose(result["vs_hold"], result["assisted_duration_s"] / result["references"]["hold"]["duration_s"])
     assert 0 < result["raw_duration_s"] <= 1.0 + 1e-9
     assert 0 < result["assisted_duration_s"] <= 1.0 + 1e-9
     assert np.isclose(result["ratio"], result["assisted_duration_s"] / result["raw_duration_s"])
@@ -25,6 +32,26 @@ def test_noisy_eval_small(tmp_path):
     assert all(r["correction_m"] >= 0 for r in assisted)
     lo, hi = result["per_alpha"]["0.05"]["ratio_ci95"]
     assert lo <= result["ratio"] * (1 + 1e-9) and hi >= result["ratio"] * (1 - 1e-9)
+
+
+def test_hold_reference_keeps_the_targets_and_headline_alpha_is_the_one_asked_for(tmp_path):
+    from controller.evaluation.rollout import HoldStill
+
+    current = np.linspace(0.0, 0.5, 16)
+    assert np.array_equal(HoldStill().act(np.zeros(288), np.zeros(25), current), current)
+    cfg_m = config_by_name("toy")
+    dims = {"state": cfg_m.state_dim, "keypoint_offsets": cfg_m.offset_dim, "hand_q_target": 16}
+    save_checkpoint(tmp_path / "ckpt", DexGenNetwork(cfg_m), Normalizer.identity(dims))
+    generate_grasps("cube_large", 12, seed=0).save(tmp_path / "grasps" / "cube_large.npz")
+    cfg = NoisyEvalConfig(episodes=1, episode_len_s=0.5, workers=1, guidance_strengths=(0.0, 0.05),
+                          headline_alpha=0.0, references=("hold",), checkpoint=str(tmp_path / "ckpt"),
+                          grasp_cache_dir=str(tmp_path / "grasps"), ddim_steps=2)
+    result = run_noisy_eval(cfg, progress=False)
+    assert result["best_guidance_strength"] == 0.0
+    assert result["headline_alpha_chosen_on"] == "other seeds"
+    assert set(result["references"]) == {"noisy", "hold"}
+    with pytest.raises(ValueError, match="headline_alpha"):
+        run_noisy_eval(NoisyEvalConfig(guidance_strengths=(0.05,), headline_alpha=0.1), progress=False)
 
 
 def test_ratio_ci_brackets_the_ratio_and_narrows_with_episodes():

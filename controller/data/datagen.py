@@ -16,6 +16,7 @@ import numpy as np
 from controller.world import OBJECTS, TRAIN_OBJECTS
 
 from .exploration import ORIENTATIONS, ExplorationConfig, Explorer
+from .expert_rollouts import ExpertDataConfig, ExpertRecorder
 from .seeds import GraspSeed, build_fallback_seeds, find_grasp_cache, load_grasp_cache, save_grasp_cache
 from .shards import (
     JOB_CONFIG_NAME,
@@ -36,6 +37,7 @@ class DatagenConfig:
     """One dataset job: which objects and palm orientations, how many trees of what size, where to write."""
 
     job: str = "explore"
+    source: str = "explore"  # explore: physics-verified exploration trees; expert: goal-directed expert episodes
     out_dir: str = "data/explore"
     objects: tuple[str, ...] = TRAIN_OBJECTS
     orientations: tuple[str, ...] = ORIENTATIONS
@@ -46,6 +48,7 @@ class DatagenConfig:
     fallback_seeds: int = 6
     keep_dropped: bool = False  # write rows with drop_flag=1 too (the reader skips them by default)
     exploration: ExplorationConfig = field(default_factory=ExplorationConfig)
+    expert: ExpertDataConfig = field(default_factory=ExpertDataConfig)
 
     @property
     def num_units(self) -> int:
@@ -143,6 +146,8 @@ class UnitResult:
 def run_unit(cfg: DatagenConfig, unit: WorkUnit, worker_index: int, explorers: dict[str, Explorer],
              seeds: SeedProvider, deadline: float | None = None, write: bool = True) -> UnitResult:
     """Grow the unit's tree and write its shard (an empty shard if no seed held: the unit is still done)."""
+    if cfg.source == "expert":
+        return _run_expert_unit(cfg, unit, worker_index, explorers, deadline, write)
     t0 = time.monotonic()
     explorer = explorers.get(unit.object_name)
     if explorer is None:
@@ -172,6 +177,46 @@ def run_unit(cfg: DatagenConfig, unit: WorkUnit, worker_index: int, explorers: d
                 "orientation": unit.orientation, "seed": unit.seed, "stats": stats}
         write_shard(Path(cfg.out_dir) / shard_name(cfg.job, worker_index, unit.index), rows, meta)
     return UnitResult(unit.index, unit.object_name, unit.orientation, n, stats, seconds)
+
+
+def expert_cache_dir(cfg: DatagenConfig) -> str:
+    return cfg.grasp_cache_dir or "data/grasps"
+
+
+def _run_expert_unit(cfg: DatagenConfig, unit: WorkUnit, worker_index: int, recorders: dict,
+                     deadline: float | None, write: bool) -> UnitResult:
+    """One unit of expert episodes on the unit's object (the palm orientation is the task's random wrist)."""
+    t0 = time.monotonic()
+    key = ("expert", unit.object_name)
+    if key not in recorders:
+        recorders[key] = ExpertRecorder(unit.object_name, cfg.expert, expert_cache_dir(cfg), seed=cfg.seed)
+    rows, stats = recorders[key].run(unit.seed, tree_id=unit.index, object_id=list(OBJECTS).index(unit.object_name),
+                                     deadline=deadline)
+    stats["rows_before_filter"] = len(rows["mode"])
+    stats["drop_filtered"] = int(rows["drop_flag"].sum())
+    stats["attempts"] = stats["kept"] = stats["steps"]
+    if not cfg.keep_dropped:
+        keep = rows["drop_flag"] == 0
+        rows = {k: v[keep] for k, v in rows.items()}
+    n = len(rows["mode"])
+    stats["mode1"] = int(np.count_nonzero(rows["mode"] == 1))
+    seconds = time.monotonic() - t0
+    stats["seconds"] = round(seconds, 3)
+    if write:
+        meta = {"job": cfg.job, "unit": unit.index, "worker": worker_index, "object": unit.object_name,
+                "orientation": "random", "seed": unit.seed, "source": "expert", "stats": stats}
+        write_shard(Path(cfg.out_dir) / shard_name(cfg.job, worker_index, unit.index), rows, meta)
+    return UnitResult(unit.index, unit.object_name, "random", n, stats, seconds)
+
+
+def prepare_expert_caches(cfg: DatagenConfig) -> None:
+    """Build missing grasp caches once, before workers start (two workers must not write the same cache)."""
+    if cfg.source != "expert":
+        return
+    from controller.evaluation.rollout import grasp_cache
+
+    for name in cfg.objects:
+        grasp_cache(name, expert_cache_dir(cfg), cfg.seed)
 
 
 def run_worker(cfg: DatagenConfig, worker_index: int = 0, num_workers: int = 1, progress=None,
@@ -214,7 +259,10 @@ def run_local(cfg: DatagenConfig, workers: int = 2, deadline: float | None = Non
     """Run workers 0..n-1 as local processes (the same partition a cluster array uses), then rebuild the manifest."""
     from tqdm import tqdm
 
+    if cfg.source not in ("explore", "expert"):
+        raise ValueError(f"source must be explore or expert, got {cfg.source!r}")
     prepare_job(cfg)
+    prepare_expert_caches(cfg)
     ctx = mp.get_context("fork" if hasattr(os, "fork") else "spawn")
     queue = ctx.Queue()
     t0 = time.monotonic()

@@ -25,6 +25,15 @@ def _to_batch(rows: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     }
 
 
+def dataset_roots(root: str | Path | list) -> list[Path]:
+    """One dataset folder, several as a list, or several in one comma-separated string (`--data A,B`)."""
+    items = root if isinstance(root, (list, tuple)) else str(root).split(",")
+    roots = [Path(str(r).strip()) for r in items if str(r).strip()]
+    if not roots:
+        raise ValueError(f"no dataset folder in {root!r}")
+    return roots
+
+
 class ShardDataset:
     """Re-iterable: each `iter()` is one epoch of dict batches {state, mode, keypoint_offsets, hand_q_target}.
 
@@ -33,13 +42,18 @@ class ShardDataset:
     `buffer_shards` shards whatever the dataset size. Every row (with drop_flag 0, unless `skip_dropped=False`) is
     yielded exactly once per epoch; the last batch is partial unless `drop_last`.
     `rank`/`world_size` give each training process (or DataLoader worker) a disjoint subset of the shards.
+    `root` may name several dataset folders (a list, or "A,B"): their shards are read as one dataset (e.g.
+    exploration and expert episodes mixed).
     """
 
     def __init__(self, root: str | Path, batch_size: int = 256, shuffle: bool = True, seed: int = 0,
                  buffer_shards: int = 4, drop_last: bool = False, skip_dropped: bool = True, verify: bool = True,
                  rank: int = 0, world_size: int = 1) -> None:
-        self.root = Path(root)
+        self.roots = dataset_roots(root)
+        self.root = self.roots[0]
         self.manifest, shards = load_manifest(self.root)
+        for extra in self.roots[1:]:
+            shards = shards + load_manifest(extra)[1]
         self.shards: list[ShardInfo] = [s for i, s in enumerate(shards) if i % world_size == rank and s.rows > 0]
         self.batch_size = batch_size
         self.shuffle = shuffle

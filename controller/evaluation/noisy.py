@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .rollout import NoisyExpert, RolloutSettings, grasp_cache, init_torch_worker, load_expert, run_pool, run_trial, task_config
+from .rollout import HoldStill, NoisyExpert, PlainExpert, RolloutSettings, grasp_cache, init_torch_worker, load_expert, run_pool, run_trial, task_config
 
 log = logging.getLogger(__name__)
 
@@ -29,6 +29,10 @@ class NoisyEvalConfig(RolloutSettings):
     episode_len_s: float = 60.0  # cap: an episode that never drops counts this long
     seed: int = 0
     guidance_strengths: tuple[float, ...] = (0.05,)  # α values to run assisted episodes at
+    # The headline α, chosen beforehand on other seeds; None: the best α of this run (chosen on the seeds it reports).
+    headline_alpha: float | None = None
+    # Raw reference conditions run beside the assisted ones: the clean expert, the noisy expert, hold still.
+    references: tuple[str, ...] = ("expert", "noisy", "hold")
 
 
 _WORKER: dict = {}
@@ -54,21 +58,43 @@ def _task_config(cfg: NoisyEvalConfig, episode: int):
                        cfg.seed + episode)
 
 
-def run_episode(episode: int, alpha: float | None) -> dict:
-    """One episode; alpha None = raw noisy expert, else through DexGen at guidance strength alpha."""
+REFERENCES: tuple[str, ...] = ("expert", "noisy", "hold")
+
+
+def _command(kind: str, cfg: NoisyEvalConfig, episode: int):
+    """The command of a condition: the noisy expert (also what DexGen is guided by), the clean one, or hold still."""
+    if kind == "noisy":
+        return NoisyExpert(_WORKER["expert"], cfg.noise_rad, np.random.default_rng([cfg.seed, episode, 7]))
+    if kind == "expert":
+        return PlainExpert(_WORKER["expert"])
+    if kind == "hold":
+        return HoldStill()
+    raise ValueError(f"unknown reference {kind!r}; known: {REFERENCES}")
+
+
+def run_episode(episode: int, alpha: float | None, kind: str = "noisy") -> dict:
+    """One episode; alpha None = the raw command of `kind`, else the noisy expert through DexGen at strength alpha."""
     from controller.experts.anygrasp_env import AnygraspTask
 
     cfg, policy = _WORKER["cfg"], _WORKER["policy"]
     task = AnygraspTask(_task_config(cfg, episode), _WORKER["cache"], seed=cfg.seed + episode)
-    noisy = NoisyExpert(_WORKER["expert"], cfg.noise_rad, np.random.default_rng([cfg.seed, episode, 7]))
+    command = _command("noisy" if alpha is not None else kind, cfg, episode)
     policy.reseed(cfg.seed + episode)
-    r = run_trial(task, noisy, policy, alpha, cfg.ddim_steps)
-    return {"episode": episode, "alpha": alpha, "duration_s": r["duration_s"], "dropped": r["dropped"],
-            "goals": r["goals"], "wall_s": r["wall_s"], "correction_m": r["correction_m"]}
+    r = run_trial(task, command, policy, alpha, cfg.ddim_steps)
+    return {"episode": episode, "alpha": alpha, "condition": kind if alpha is None else "assisted",
+            "duration_s": r["duration_s"], "dropped": r["dropped"], "goals": r["goals"], "wall_s": r["wall_s"],
+            "correction_m": r["correction_m"]}
 
 
-def _run_job(job: tuple[int, float | None]) -> dict:
+def _run_job(job: tuple[int, float | None, str]) -> dict:
     return run_episode(*job)
+
+
+def _condition_summary(rows: list[dict]) -> dict:
+    dur = np.array([r["duration_s"] for r in rows])
+    return {"duration_s": float(dur.mean()), "median_duration_s": float(np.median(dur)),
+            "goals_per_episode": float(np.mean([r["goals"] for r in rows])),
+            "drop_rate": float(np.mean([r["dropped"] for r in rows]))}
 
 
 def ratio_ci(assisted: np.ndarray, raw: np.ndarray, n_boot: int = 5000, seed: int = 0) -> list[float]:
@@ -86,13 +112,24 @@ def ratio_ci(assisted: np.ndarray, raw: np.ndarray, n_boot: int = 5000, seed: in
 
 
 def run_noisy_eval(cfg: NoisyEvalConfig, progress: bool = True) -> dict:
-    """Every episode raw and at each α; the headline ratio is at the best α (mean duration assisted / raw)."""
+    """Every episode in each reference condition and at each α, on shared seeds.
+
+    The headline ratio is mean duration assisted / noisy raw at `headline_alpha` (else at the best α of this run).
+    `references` holds the clean expert, the noisy expert and hold still, so the ratio can be read against them.
+    """
+    unknown = [k for k in cfg.references if k not in REFERENCES]
+    if unknown:
+        raise ValueError(f"unknown references {unknown}; known: {REFERENCES}")
+    if cfg.headline_alpha is not None and float(cfg.headline_alpha) not in [float(a) for a in cfg.guidance_strengths]:
+        raise ValueError(f"headline_alpha {cfg.headline_alpha} is not among guidance_strengths {cfg.guidance_strengths}")
     _grasp_cache(cfg)  # build the cache once here, not in every worker
-    jobs = [(e, None) for e in range(cfg.episodes)] + [(e, a) for a in cfg.guidance_strengths
-                                                       for e in range(cfg.episodes)]
+    kinds = ("noisy",) + tuple(k for k in cfg.references if k != "noisy")  # the noisy raw runs are the baseline
+    jobs = [(e, None, k) for k in kinds for e in range(cfg.episodes)]
+    jobs += [(e, a, "assisted") for a in cfg.guidance_strengths for e in range(cfg.episodes)]
     t0 = time.perf_counter()
     results = run_pool(_init_worker, (cfg,), _run_job, jobs, cfg.workers, "eval noisy", progress)
-    raw = sorted((r for r in results if r["alpha"] is None), key=lambda r: r["episode"])
+    references = {k: _condition_summary([r for r in results if r["condition"] == k]) for k in kinds}
+    raw = sorted((r for r in results if r["condition"] == "noisy"), key=lambda r: r["episode"])
     raw_d = np.array([r["duration_s"] for r in raw])
     raw_mean = float(raw_d.mean())
     per_alpha = {}
@@ -108,17 +145,28 @@ def run_noisy_eval(cfg: NoisyEvalConfig, progress: bool = True) -> dict:
             "goals_per_episode": float(np.mean([r["goals"] for r in rows])),
             "correction_mm": 1e3 * float(np.mean([r["correction_m"] for r in rows])),
         }
-    best = max(per_alpha, key=lambda a: per_alpha[a]["assisted_duration_s"])
+    if cfg.headline_alpha is not None:
+        best = next(a for a in per_alpha if float(a) == float(cfg.headline_alpha))
+    else:
+        best = max(per_alpha, key=lambda a: per_alpha[a]["assisted_duration_s"])
+    hold = references.get("hold")
     return {
         "raw_duration_s": raw_mean,
         "raw_median_duration_s": float(np.median(raw_d)),
         "assisted_duration_s": per_alpha[best]["assisted_duration_s"],
         "ratio": per_alpha[best]["ratio"],
+        "ratio_ci95": per_alpha[best]["ratio_ci95"],
+        "assisted_median_duration_s": per_alpha[best]["median_duration_s"],
+        "assisted_goals_per_episode": per_alpha[best]["goals_per_episode"],
+        "vs_hold": (None if hold is None or hold["duration_s"] <= 0
+                    else per_alpha[best]["assisted_duration_s"] / hold["duration_s"]),
+        "headline_alpha_chosen_on": "other seeds" if cfg.headline_alpha is not None else "these seeds (best α)",
         "best_guidance_strength": float(best),
+        "references": references,
         "raw_drop_rate": float(np.mean([r["dropped"] for r in raw])),
         "raw_goals_per_episode": float(np.mean([r["goals"] for r in raw])),
         "per_alpha": per_alpha,
         "config": dataclasses.asdict(cfg),
         "wall_s": time.perf_counter() - t0,
-        "episodes": sorted(results, key=lambda r: (r["alpha"] is not None, r["alpha"] or 0, r["episode"])),
+        "episodes": sorted(results, key=lambda r: (r["condition"], r["alpha"] or 0, r["episode"])),
     }

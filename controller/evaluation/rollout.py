@@ -44,6 +44,13 @@ class PlainExpert:
         return self.expert.act(obs, goal)
 
 
+class HoldStill:
+    """The *hold* reference: keep the joint targets now applied, whatever the task asks (no command at all)."""
+
+    def act(self, obs: np.ndarray, goal: np.ndarray, current_target: np.ndarray) -> np.ndarray:
+        return np.array(current_target, dtype=float)
+
+
 class NoisyExpert:
     """π_noisy = π_exp + U(−a, a): uniform noise of half-width a (rad) on every joint target, drawn each step."""
 

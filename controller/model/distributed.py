@@ -147,7 +147,12 @@ def manifest_hash(root: str | os.PathLike) -> str:
     own = getattr(shards, "manifest_hash", None)
     if callable(own):
         return str(own(root))
-    path = Path(root)
+    from controller.data.loader import dataset_roots
+
+    roots = dataset_roots(root)
+    if len(roots) > 1:  # several folders: a hash of their manifests' hashes, in the order given
+        return hashlib.sha256("".join(manifest_hash(r) for r in roots).encode()).hexdigest()
+    path = roots[0]
     if path.is_dir():
         path = path / shards.MANIFEST_NAME
     return hashlib.sha256(path.read_bytes()).hexdigest()
@@ -180,7 +185,6 @@ def folder_datasets(root: str | os.PathLike, ctx: DistContext, *, batch_size: in
     """
     from controller.data import ShardDataset
 
-    root = Path(root)
     digest = manifest_hash(root)
     probe = ShardDataset(root, batch_size=batch_size, verify=False)
     shards = list(probe.shards)

@@ -37,11 +37,16 @@ def main_noisy(args: argparse.Namespace) -> int:
     else:
         print(f"noisy expert a={cfg.noise_rad} rad, {cfg.episodes} episodes of <= {cfg.episode_len_s:.0f} s, "
               f"{cfg.object_name}")
-        print(f"  raw:      {result['raw_duration_s']:.2f} s mean hold, median {result['raw_median_duration_s']:.2f} s")
+        for name, ref in result["references"].items():
+            print(f"  {name:<8} {ref['duration_s']:.2f} s mean hold, median {ref['median_duration_s']:.2f} s, "
+                  f"{ref['goals_per_episode']:.2f} goals/episode")
         for a, row in result["per_alpha"].items():
             lo, hi = row["ratio_ci95"]
             print(f"  DexGen α={a}: {row['assisted_duration_s']:.2f} s, median {row['median_duration_s']:.2f} s  "
-                  f"(×{row['ratio']:.2f}, 95% CI ×{lo:.2f}–{hi:.2f}, correction {row['correction_mm']:.1f} mm)")
+                  f"(×{row['ratio']:.2f}, 95% CI ×{lo:.2f}–{hi:.2f}, correction {row['correction_mm']:.1f} mm), "
+                  f"{row['goals_per_episode']:.2f} goals/episode")
+        print(f"  headline α={result['best_guidance_strength']} (chosen on {result['headline_alpha_chosen_on']}); "
+              f"vs hold ×{result['vs_hold'] or float('nan'):.2f}")
     return 0
 
 

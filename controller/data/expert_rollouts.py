@@ -1,0 +1,172 @@
+"""Goal-directed training rows: Anygrasp-to-Anygrasp episodes of an expert, with hold and slow segments.
+
+Exploration rows are random safe perturbations; a prior trained on them alone learns to jiggle safely, not to go
+anywhere. These rows carry purpose: each episode starts from a cached grasp and the expert moves the hand toward a
+chain of goal grasps (the paper's data source, its RL experts, here the scripted expert or a trained PPO actor).
+Styles switch every few seconds within an episode, so the data also holds still, slow and small-noise motion:
+
+- ``expert``: the expert's joint targets;
+- ``slow``: each step goes a random fraction U(0, 1) of the expert's step (the paper's slow policies);
+- ``hold``: the current targets kept (settling, the operator pausing);
+- ``jitter``: the expert plus U(±jitter_rad) per joint (states a little off the expert's path).
+
+A row is (state at t, keypoint offsets x_{t+1} − x_t and x_{t+2} − x_t on the true keypoints, executed targets of
+steps t and t+1), the exploration shards' schema. An episode that ends in a drop flags its last 2 s (the paper's
+filter); the reader skips flagged rows.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+
+from controller.world import HAND_Q_LOWER, HAND_Q_UPPER
+from controller.world.transforms import quat_to_matrix
+
+log = logging.getLogger(__name__)
+
+STYLES: tuple[str, ...] = ("expert", "slow", "hold", "jitter")
+
+
+@dataclass
+class ExpertDataConfig:
+    """What the expert episodes of one work unit look like."""
+
+    expert: str = "scripted"  # "scripted" or a folder with a trained ExpertPolicy (dexgen expert train)
+    rows_per_unit: int = 2000  # control steps simulated per work unit (≈ rows per shard before the drop filter)
+    episode_len_s: float = 60.0
+    wrist_orientation: str = "random"  # AnygraspConfig.wrist.orientation
+    domain_randomization: bool = True
+    style_weights: tuple[float, ...] = (0.55, 0.15, 0.15, 0.15)  # per STYLES
+    segment_s: tuple[float, float] = (1.0, 4.0)  # a style lasts U(lo, hi) seconds
+    jitter_rad: float = 0.05
+    drop_filter_steps: int = 20  # 2 s at 10 Hz
+
+
+def palm_class(wrist_quat: np.ndarray) -> int:
+    """0 up, 1 side, 2 down (ORIENTATIONS order) from the palm normal (hand +x) against world z."""
+    nz = float(quat_to_matrix(np.asarray(wrist_quat, dtype=float))[2, 0])
+    return 0 if nz > 0.5 else (2 if nz < -0.5 else 1)
+
+
+class StyleSchedule:
+    """Piecewise-constant styles over control steps, drawn from `weights` with segment lengths in `segment_s`."""
+
+    def __init__(self, cfg: ExpertDataConfig, rng: np.random.Generator, control_dt_s: float) -> None:
+        w = np.asarray(cfg.style_weights, dtype=float)
+        if w.shape != (len(STYLES),) or np.any(w < 0) or w.sum() <= 0:
+            raise ValueError(f"style_weights must be {len(STYLES)} non-negative weights for {STYLES}, got {cfg.style_weights}")
+        self.p, self.cfg, self.rng, self.dt = w / w.sum(), cfg, rng, control_dt_s
+        self.style, self._left = "expert", 0
+
+    def next(self) -> str:
+        if self._left <= 0:
+            self.style = STYLES[int(self.rng.choice(len(STYLES), p=self.p))]
+            lo, hi = self.cfg.segment_s
+            self._left = max(1, round(self.rng.uniform(lo, hi) / self.dt))
+        self._left -= 1
+        return self.style
+
+
+def styled_targets(style: str, expert_targets: np.ndarray, current: np.ndarray, rng: np.random.Generator,
+                   jitter_rad: float) -> np.ndarray:
+    """The joint targets a style commands, from the expert's and the current ones."""
+    if style == "expert":
+        q = expert_targets
+    elif style == "slow":
+        q = current + rng.uniform(0.0, 1.0) * (expert_targets - current)
+    elif style == "hold":
+        q = current
+    elif style == "jitter":
+        q = expert_targets + rng.uniform(-jitter_rad, jitter_rad, size=16)
+    else:
+        raise ValueError(f"unknown style {style!r}; known: {STYLES}")
+    return np.clip(q, HAND_Q_LOWER, HAND_Q_UPPER)
+
+
+class ExpertRecorder:
+    """Runs expert episodes on one object and turns them into shard rows."""
+
+    def __init__(self, object_name: str, cfg: ExpertDataConfig, grasp_cache_dir: str, seed: int = 0) -> None:
+        from controller.evaluation.rollout import grasp_cache, load_expert, task_config
+        from controller.experts.anygrasp_env import AnygraspTask
+
+        self.object_name, self.cfg = object_name, cfg
+        self.cache = grasp_cache(object_name, grasp_cache_dir, seed)  # generated and saved there on first use
+        self.expert = load_expert(cfg.expert, object_name)
+        self._task_cfg = task_config(object_name, cfg.episode_len_s, cfg.domain_randomization,
+                                     cfg.wrist_orientation, seed)
+        self._task_cls = AnygraspTask
+
+    def run(self, seed: int, tree_id: int, object_id: int, deadline: float | None = None) -> tuple[dict, dict]:
+        """Episodes until `rows_per_unit` steps are simulated (or the deadline): (rows, stats)."""
+        import time
+
+        from controller.experts.anygrasp_env import goal_features
+
+        from .exploration import MODE_DEFAULT
+
+        cfg = self.cfg
+        rng = np.random.default_rng([seed, 11])
+        task = self._task_cls(self._task_cfg, self.cache, seed=seed)
+        parts: list[dict] = []
+        stats = {"episodes": 0, "steps": 0, "drops": 0, "goals": 0, **{f"style_{s}": 0 for s in STYLES}}
+        while stats["steps"] < cfg.rows_per_unit and (deadline is None or time.monotonic() < deadline):
+            task.reset()
+            schedule = StyleSchedule(cfg, rng, task.cfg.control_dt_s)
+            w = task.world
+            hist, kp, tgt, wrist, obj = [w.history.flat().copy()], [w.kinematics.keypoints(w.hand_q)], [], [], []
+            dropped = False
+            while True:
+                obs = w.history.flat()
+                pos, quat = w.object_pose_in_hand()
+                wrist.append(np.concatenate(w.hand_base_pose()))
+                obj.append(np.concatenate([pos, quat]))
+                style = schedule.next()
+                stats[f"style_{style}"] += 1
+                q = styled_targets(style, self.expert.act(obs, goal_features(obs, pos, quat, *task.goal)),
+                                   w.hand_target, rng, cfg.jitter_rad)
+                info = task.step_targets(q)
+                tgt.append(w.hand_target.copy())  # what was executed (step_targets limits the step)
+                hist.append(w.history.flat().copy())
+                kp.append(w.kinematics.keypoints(w.hand_q))
+                stats["steps"] += 1
+                if info.dropped or info.timeout or stats["steps"] >= cfg.rows_per_unit:
+                    dropped = bool(info.dropped)
+                    break
+            stats["episodes"] += 1
+            stats["drops"] += int(dropped)
+            stats["goals"] += task.goals_reached
+            parts.append(self._rows(np.array(hist), np.array(kp), np.array(tgt), np.array(wrist), np.array(obj),
+                                    dropped, tree_id, object_id, stats["episodes"], MODE_DEFAULT))
+        rows = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]} if parts else _empty()
+        return rows, stats
+
+    def _rows(self, hist, kp, tgt, wrist, obj, dropped, tree_id, object_id, episode, mode) -> dict:
+        """Rows t = 0..n−2 of one episode of n steps (hist/kp have n + 1 entries, tgt/wrist/obj n)."""
+        n = len(tgt)
+        t = np.arange(max(n - 1, 0))
+        flag = np.zeros(n + 1, bool)
+        if dropped:
+            flag[max(0, n + 1 - self.cfg.drop_filter_steps):] = True
+        return {
+            "state": hist[t].astype(np.float32),
+            "mode": np.full(len(t), mode, np.int8),
+            "keypoint_offsets": np.stack([kp[t + 1] - kp[t], kp[t + 2] - kp[t]], axis=1).astype(np.float32),
+            "hand_q_target": np.stack([tgt[t], tgt[t + 1]], axis=1).astype(np.float32),
+            "object_id": np.full(len(t), object_id, np.int16),
+            "tree_id": np.full(len(t), tree_id, np.int64),
+            "node_id": (episode * 100_000 + t + 2).astype(np.int32),
+            "wrist_pose": wrist[t].astype(np.float32),
+            "object_pose_in_hand": obj[t].astype(np.float32),
+            "palm_orientation": np.array([palm_class(w[3:]) for w in wrist[t]], np.int8),
+            "drop_flag": (flag[t] | flag[t + 1] | flag[t + 2]).astype(np.uint8),
+        }
+
+
+def _empty() -> dict:
+    from .shards import FIELDS
+
+    return {k: np.zeros((0, *shape), dtype) for k, (dtype, shape) in FIELDS.items()}

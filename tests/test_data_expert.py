@@ -1,0 +1,108 @@
+"""Expert-episode rows: goal-directed motion in the exploration schema, styles, the drop filter, mixed folders."""
+import numpy as np
+import pytest
+
+from controller.data import DatagenConfig, ShardDataset, build_manifest, read_shard, run_local
+from controller.data.expert_rollouts import STYLES, ExpertDataConfig, StyleSchedule, palm_class, styled_targets
+from controller.data.shards import FIELDS
+from controller.grasps import generate_grasps
+from controller.world import PALM_UP_QUAT
+from controller.world.transforms import axis_angle_to_quat, quat_multiply
+
+
+@pytest.fixture(scope="module")
+def grasp_dir(tmp_path_factory):
+    d = tmp_path_factory.mktemp("grasps")
+    generate_grasps("cube_large", 16, seed=0).save(d / "cube_large.npz")
+    return d
+
+
+def test_styles_command_what_they_say():
+    rng = np.random.default_rng(0)
+    current, expert = np.full(16, 0.3), np.full(16, 0.4)
+    assert np.allclose(styled_targets("expert", expert, current, rng, 0.05), expert)
+    assert np.allclose(styled_targets("hold", expert, current, rng, 0.05), current)
+    slow = styled_targets("slow", expert, current, rng, 0.05)
+    assert np.all(slow >= current - 1e-12) and np.all(slow <= expert + 1e-12) and np.ptp(slow) == 0
+    jit = styled_targets("jitter", expert, current, rng, 0.05)
+    assert np.all(np.abs(jit - expert) <= 0.05 + 1e-12) and not np.allclose(jit, expert)
+    with pytest.raises(ValueError, match="unknown style"):
+        styled_targets("sprint", expert, current, rng, 0.05)
+
+
+def test_style_schedule_follows_weights_and_holds_segments():
+    cfg = ExpertDataConfig(style_weights=(0.0, 0.0, 1.0, 0.0), segment_s=(1.0, 1.0))
+    sched = StyleSchedule(cfg, np.random.default_rng(0), 0.1)
+    assert {sched.next() for _ in range(50)} == {"hold"}
+    cfg = ExpertDataConfig(segment_s=(2.0, 2.0))
+    sched = StyleSchedule(cfg, np.random.default_rng(1), 0.1)
+    seq = [sched.next() for _ in range(2000)]
+    assert set(seq) == set(STYLES)
+    assert all(len(set(seq[i:i + 20])) == 1 for i in range(0, 2000, 20))  # 2 s segments of one style
+    with pytest.raises(ValueError, match="style_weights"):
+        StyleSchedule(ExpertDataConfig(style_weights=(1.0, 1.0)), np.random.default_rng(0), 0.1)
+
+
+def test_palm_class():
+    assert palm_class(PALM_UP_QUAT) == 0
+    assert palm_class(quat_multiply(axis_angle_to_quat([1, 0, 0], np.pi), PALM_UP_QUAT)) == 2
+    assert palm_class(quat_multiply(axis_angle_to_quat([1, 0, 0], np.pi / 2), PALM_UP_QUAT)) == 1
+
+
+def test_expert_datagen_writes_goal_directed_rows_that_train_reads(tmp_path, grasp_dir):
+    cfg = DatagenConfig(job="expert", source="expert", out_dir=str(tmp_path / "exp"), objects=("cube_large",),
+                        trees_per_object=2, grasp_cache_dir=str(grasp_dir), keep_dropped=True,
+                        expert=ExpertDataConfig(rows_per_unit=60, episode_len_s=3.0, style_weights=(1, 0, 0, 0)))
+    summary = run_local(cfg, workers=1, show_progress=False)
+    assert summary["units"] == 2 and summary["dataset_shards"] == 2
+    files = sorted((tmp_path / "exp").glob("expert-*.npz"))
+    arrays, meta = read_shard(files[0])
+    assert meta["source"] == "expert" and meta["stats"]["steps"] == 60
+    assert set(arrays) == set(FIELDS)
+    n = len(arrays["mode"])
+    assert 0 < n <= 60
+    # Consecutive rows of an episode: the state of row t+1 is the history one step on, and its first offset is
+    # the difference of consecutive offsets of row t (x_{t+2} − x_{t+1}), i.e. rows chain like a trajectory.
+    kp_now = arrays["state"][:, -72:-48]
+    same_ep = np.flatnonzero(np.diff(arrays["node_id"]) == 1)
+    assert len(same_ep) > 10
+    t = same_ep[0]
+    assert np.allclose(arrays["state"][t + 1, :-72], arrays["state"][t, 72:])
+    step2 = arrays["keypoint_offsets"][t, 1] - arrays["keypoint_offsets"][t, 0]
+    assert np.allclose(step2, arrays["keypoint_offsets"][t + 1, 0], atol=1e-6)
+    # the executed target of step t is the newest target in the state of t+1
+    assert np.allclose(arrays["hand_q_target"][t, 0], arrays["state"][t + 1, -72 + 40:-72 + 56], atol=1e-6)
+    # the expert moves: targets change between steps (hold-only rows would not)
+    assert np.abs(np.diff(arrays["hand_q_target"][:, 0], axis=0)).max() > 1e-3
+    assert np.all(np.isfinite(kp_now))
+
+
+def test_drop_filter_flags_the_last_two_seconds(tmp_path, grasp_dir):
+    from controller.data.expert_rollouts import ExpertRecorder
+
+    rec = ExpertRecorder("cube_large", ExpertDataConfig(drop_filter_steps=5), str(grasp_dir))
+    n = 12
+    hist, kp = np.zeros((n + 1, 288)), np.zeros((n + 1, 8, 3))
+    tgt, wrist, obj = np.zeros((n, 16)), np.tile(np.r_[0, 0, 0, PALM_UP_QUAT], (n, 1)), np.zeros((n, 7))
+    rows = rec._rows(hist, kp, tgt, wrist, obj, True, 0, 0, 1, 0)
+    # states n−4..n are flagged; a row touches states t..t+2, so rows from t = n−6 on are flagged
+    assert rows["drop_flag"].tolist() == [0] * (n - 1 - 5) + [1] * 5
+    kept = rec._rows(hist, kp, tgt, wrist, obj, False, 0, 0, 1, 0)
+    assert kept["drop_flag"].sum() == 0
+
+
+def test_loader_reads_several_folders_as_one(tmp_path):
+    from test_data_shards import fake_rows
+    from controller.data.shards import shard_name, write_shard
+    from controller.model.distributed import manifest_hash
+
+    for name, n, off in (("a", 30, 0), ("b", 20, 1000)):
+        (tmp_path / name).mkdir()
+        write_shard(tmp_path / name / shard_name(name, 0, 0), fake_rows(n, off), {})
+        build_manifest(tmp_path / name, name)
+    both = ShardDataset(f"{tmp_path / 'a'},{tmp_path / 'b'}", batch_size=8, shuffle=False)
+    ids = [int(x) for b in both for x in b["state"][:, 0]]
+    assert len(ids) == 50 and max(ids) >= 1000
+    assert manifest_hash(f"{tmp_path / 'a'},{tmp_path / 'b'}") != manifest_hash(tmp_path / "a")
+    with pytest.raises(ValueError):
+        ShardDataset(",", batch_size=8)
