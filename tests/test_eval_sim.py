@@ -40,13 +40,22 @@ def test_tiny_sweep_writes_csv_and_png(assets, tmp_path):
     with open(tmp_path / "out" / "eval_sim.csv") as f:
         rows = list(csv.DictReader(f))
     assert tuple(rows[0]) == sim.CSV_FIELDS
-    # kinds 2 x levels 1 x objects 2 x (raw + 2 alphas)
-    assert len(rows) == 2 * 2 * 3
+    # kinds 2 x levels 1 x objects 2 x (raw + 2 alphas), + the expert and hold references per object
+    assert len(rows) == 2 * 2 * 3 + 2 * 2
+    refs = [r for r in rows if r["condition"] == "reference"]
+    assert {(r["expert_kind"], r["object"]) for r in refs} == {(k, o) for k in ("expert", "hold")
+                                                               for o in ("cube_large", "cube_medium")}
+    assert set(result["references"]) == {"expert", "hold"}
+    hold = {r["object"]: float(r["mean_duration_s"]) for r in refs if r["expert_kind"] == "hold"}
+    dex = [r for r in result["rows"] if r["condition"] == "dexgen" and r["alpha"] == 0.05]
+    assert np.isclose(result["per_alpha"]["0.05"]["vs_hold_geomean"],
+                      np.exp(np.mean(np.log([r["mean_duration_s"] / hold[r["object"]] for r in dex]))))
+    rows = [r for r in rows if r["condition"] != "reference"]
     keys = {(r["expert_kind"], float(r["a"]), r["condition"], r["alpha"], r["object"]) for r in rows}
     assert ("noisy", 0.2, "raw", "", "cube_large") in keys and ("slow", 0.5, "dexgen", "0.05", "cube_medium") in keys
     assert {r["split"] for r in rows if r["object"] == "cube_medium"} == {"held_out"}
     assert {r["split"] for r in rows if r["object"] == "cube_large"} == {"train"}
-    for r in rows:  # every setting spends exactly its budget
+    for r in rows + refs:  # every setting spends exactly its budget
         assert np.isclose(float(r["sim_time_s"]), 1.0) and int(r["episodes"]) >= 1
         assert 0 < float(r["mean_duration_s"]) <= 1.0 + 1e-9 and float(r["goals_per_trial"]) >= 0
     # α = 0 ignores the command: one run per object, the same row for every kind and a

@@ -25,11 +25,12 @@ from pathlib import Path
 
 import numpy as np
 
-from .rollout import (PlainExpert, RolloutSettings, SUBOPTIMAL_KINDS, grasp_cache, init_torch_worker, load_expert, make_suboptimal,
+from .rollout import (HoldStill, PlainExpert, RolloutSettings, SUBOPTIMAL_KINDS, grasp_cache, init_torch_worker, load_expert, make_suboptimal,
                       run_pool, run_trial, task_config)
 
 log = logging.getLogger(__name__)
 
+REFERENCE_KINDS: tuple[str, ...] = ("expert", "hold")
 CONTROL_DT_S = 0.1  # AnygraspConfig.control_dt_s: the budget is counted in these steps
 CSV_FIELDS = ("expert_kind", "a", "condition", "alpha", "object", "split", "episodes", "drops", "mean_duration_s",
               "median_duration_s", "goals_per_trial", "sim_time_s", "correction_mm", "wall_s")
@@ -47,6 +48,7 @@ class SimEvalConfig(RolloutSettings):
     lanes: int = 1  # the budget is split into this many independent trial sequences (more jobs to spread)
     trial_cap_s: float = 0.0  # > 0: a trial that has not dropped after this long ends (and counts this long)
     seed: int = 0
+    references: tuple[str, ...] = ("expert", "hold")  # raw reference runs per object: the clean expert, hold still
 
     def levels(self) -> dict[str, tuple[float, ...]]:
         return {k: v for k, v in (("noisy", self.noisy_levels), ("slow", self.slow_levels)) if v}
@@ -76,6 +78,9 @@ def validate(cfg: SimEvalConfig) -> None:
     if not cfg.budget_s > 0 or cfg.lanes < 1 or cfg.trial_cap_s < 0:
         raise ValueError(f"need budget_s > 0, lanes >= 1, trial_cap_s >= 0 (got {cfg.budget_s}, {cfg.lanes}, "
                          f"{cfg.trial_cap_s})")
+    unknown = [r for r in cfg.references if r not in REFERENCE_KINDS]
+    if unknown:
+        raise ValueError(f"unknown references {unknown}; known: {REFERENCE_KINDS}")
     if cfg.budget_s / cfg.lanes < CONTROL_DT_S:
         raise ValueError(f"budget_s / lanes = {cfg.budget_s / cfg.lanes} s is less than one control step")
 
@@ -116,7 +121,12 @@ def run_lane(object_name: str, kind: str, a: float | None, alpha: float | None, 
         episode = k * cfg.lanes + lane
         task.rng = np.random.default_rng(cfg.seed + episode)  # = a fresh AnygraspTask(seed=seed + episode)
         rng = np.random.default_rng([cfg.seed, episode, 7])
-        sub = PlainExpert(expert) if kind == "prior" else make_suboptimal(kind, expert, a, rng)
+        if kind in ("prior", "expert"):
+            sub = PlainExpert(expert)
+        elif kind == "hold":
+            sub = HoldStill()
+        else:
+            sub = make_suboptimal(kind, expert, a, rng)
         policy.reseed(cfg.seed + episode)
         r = run_trial(task, sub, policy, alpha, cfg.ddim_steps, max_steps=lane_steps - used)
         r["episode"] = episode
@@ -142,13 +152,15 @@ def _jobs(cfg: SimEvalConfig) -> list[tuple]:
                 assisted += [(obj, kind, a, alpha, lane) for alpha in cfg.guidance_strengths if alpha > 0
                              for lane in range(cfg.lanes)]
                 raw += [(obj, kind, a, None, lane) for lane in range(cfg.lanes)]
+        raw += [(obj, ref, None, None, lane) for ref in cfg.references for lane in range(cfg.lanes)]
     return assisted + raw
 
 
 def _row(kind: str, a: float, alpha: float | None, obj: str, trials: list[dict]) -> dict:
     d = np.array([t["duration_s"] for t in trials])
     corr = [t["correction_m"] for t in trials if t["steps"] > 0]
-    return {"expert_kind": kind, "a": a, "condition": "raw" if alpha is None else "dexgen",
+    condition = "reference" if kind in REFERENCE_KINDS else ("raw" if alpha is None else "dexgen")
+    return {"expert_kind": kind, "a": a, "condition": condition,
             "alpha": "" if alpha is None else alpha, "object": obj, "split": split_of(obj), "episodes": len(trials),
             "drops": int(sum(t["dropped"] for t in trials)), "mean_duration_s": float(d.mean()),
             "median_duration_s": float(np.median(d)),
@@ -171,6 +183,9 @@ def _rows(cfg: SimEvalConfig, lanes: list[dict]) -> list[dict]:
                 for alpha in cfg.guidance_strengths:
                     key = (obj, "prior", None, 0.0) if alpha == 0 else (obj, kind, a, alpha)
                     rows.append(_row(kind, a, alpha, obj, by_key[key]))
+    for ref in cfg.references:
+        for obj in cfg.objects:
+            rows.append(_row(ref, "", None, obj, by_key[(obj, ref, None, None)]))
     return rows
 
 
@@ -189,15 +204,19 @@ def summarize(rows: list[dict], guidance_strengths: tuple[float, ...]) -> dict:
     def goals(cond_rows: list[dict]) -> float:
         return float(np.mean([r["goals_per_trial"] for r in cond_rows])) if cond_rows else float("nan")
 
+    refs = {(r["expert_kind"], r["object"]): r for r in rows if r["condition"] == "reference"}
     per_alpha = {}
     for alpha in guidance_strengths:
         sel = [r for r in rows if r["condition"] == "dexgen" and r["alpha"] == alpha]
+        vs_hold = [r["mean_duration_s"] / refs[("hold", r["object"])]["mean_duration_s"] for r in sel
+                   if ("hold", r["object"]) in refs and refs[("hold", r["object"])]["mean_duration_s"] > 0]
         per_alpha[str(alpha)] = {
             "ratio_geomean": _geomean(ratios(alpha)),
             "ratio_min": float(min(ratios(alpha))), "ratio_max": float(max(ratios(alpha))),
             # the same on median trial durations: less swayed by the one long trial a short budget may hold
             "median_ratio_geomean": _geomean(ratios(alpha, metric="median_duration_s")),
             "mean_duration_s": float(np.mean([r["mean_duration_s"] for r in sel])), "goals_per_trial": goals(sel),
+            "vs_hold_geomean": _geomean(vs_hold) if vs_hold else None,
             **{f"ratio_{s}": _geomean(ratios(alpha, lambda r, s=s: r["split"] == s))
                for s in sorted({r["split"] for r in rows})},
             **{f"ratio_{k}": _geomean(ratios(alpha, lambda r, k=k: r["expert_kind"] == k))
@@ -218,6 +237,12 @@ def summarize(rows: list[dict], guidance_strengths: tuple[float, ...]) -> dict:
         "raw_goals_per_trial": goals(raw_rows),
         "assisted_goals_per_trial": best_row.get("goals_per_trial"),
         "prior_ratio": per_alpha["0.0"]["ratio_geomean"] if "0.0" in per_alpha else None,
+        "assisted_vs_hold": best_row.get("vs_hold_geomean"),
+        "references": {kind: {"mean_duration_s": float(np.mean([r["mean_duration_s"] for r in sel])),
+                              "median_duration_s": float(np.mean([r["median_duration_s"] for r in sel])),
+                              "goals_per_trial": goals(sel)}
+                       for kind in REFERENCE_KINDS
+                       if (sel := [r for r in rows if r["condition"] == "reference" and r["expert_kind"] == kind])},
         "per_alpha": per_alpha,
     }
 

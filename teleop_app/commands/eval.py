@@ -115,6 +115,9 @@ def main_sim(args: argparse.Namespace) -> int:
                 (r["expert_kind"], r["a"], r["object"])]
         print(f"{r['expert_kind']:6} {r['a']:5g} {r['object']:12} {r['mean_duration_s']:7.1f} "
               + " ".join(f"{x['mean_duration_s']:8.1f}" for x in same))
+    for r in (r for r in rows if r["condition"] == "reference"):
+        print(f"{r['expert_kind']:6} {'':>5} {r['object']:12} {r['mean_duration_s']:7.1f}   "
+              f"(reference, {r['goals_per_trial']:.2f} goals/trial)")
     if result["headline_ratio"] is not None:
         print(f"headline: ×{result['headline_ratio']:.2f} mean duration (geometric mean over settings) at the best "
               f"common α = {result['best_alpha']:g}")
