@@ -30,6 +30,8 @@ def test_noisy_eval_small(tmp_path):
     assert np.isclose(result["ratio"], result["assisted_duration_s"] / result["raw_duration_s"])
     assisted = [r for r in result["episodes"] if r["alpha"] is not None]
     assert all(r["correction_m"] >= 0 for r in assisted)
+    assert all(r["id_error_m"] > 0 and r["sampled_motion_m"] > 0 for r in assisted)  # measured every step
+    assert all(r["id_error_m"] == 0 for r in result["episodes"] if r["alpha"] is None)
     lo, hi = result["per_alpha"]["0.05"]["ratio_ci95"]
     assert lo <= result["ratio"] * (1 + 1e-9) and hi >= result["ratio"] * (1 - 1e-9)
 

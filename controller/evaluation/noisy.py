@@ -83,7 +83,7 @@ def run_episode(episode: int, alpha: float | None, kind: str = "noisy") -> dict:
     r = run_trial(task, command, policy, alpha, cfg.ddim_steps)
     return {"episode": episode, "alpha": alpha, "condition": kind if alpha is None else "assisted",
             "duration_s": r["duration_s"], "dropped": r["dropped"], "goals": r["goals"], "wall_s": r["wall_s"],
-            "correction_m": r["correction_m"]}
+            "correction_m": r["correction_m"], "id_error_m": r["id_error_m"], "sampled_motion_m": r["sampled_motion_m"]}
 
 
 def _run_job(job: tuple[int, float | None, str]) -> dict:
@@ -144,6 +144,9 @@ def run_noisy_eval(cfg: NoisyEvalConfig, progress: bool = True) -> dict:
             "drop_rate": float(np.mean([r["dropped"] for r in rows])),
             "goals_per_episode": float(np.mean([r["goals"] for r in rows])),
             "correction_mm": 1e3 * float(np.mean([r["correction_m"] for r in rows])),
+            # closed loop: how far the keypoints' achieved motion is from the sampled Δx_1, and its size
+            "id_error_mm": 1e3 * float(np.mean([r["id_error_m"] for r in rows])),
+            "sampled_motion_mm": 1e3 * float(np.mean([r["sampled_motion_m"] for r in rows])),
         }
     if cfg.headline_alpha is not None:
         best = next(a for a in per_alpha if float(a) == float(cfg.headline_alpha))

@@ -126,24 +126,30 @@ def run_trial(task, expert: SuboptimalExpert, policy, alpha: float | None, ddim_
 
     task.reset()
     t0 = time.perf_counter()
-    correction = []
+    correction, id_error, sampled = [], [], []
     while True:
         world = task.world
         obs = world.history.flat()
         pos, quat = world.object_pose_in_hand()
         command = expert.act(obs, goal_features(obs, pos, quat, *task.goal), world.hand_target)
+        kp_before = world.keypoints()
         if alpha is not None:
-            dx_in = command_keypoint_offsets(command, world.keypoints())
+            dx_in = command_keypoint_offsets(command, kp_before)
             q, dx = policy.act(obs, "default", dx_in, guidance_strength=alpha, ddim_steps=ddim_steps)
             correction.append(float(np.linalg.norm(dx - dx_in, axis=-1).mean()))
         else:
             q = command
         info = task.step_targets(q)
+        if alpha is not None:  # closed-loop inverse dynamics: the keypoints' motion against the sampled Δx_1
+            id_error.append(float(np.linalg.norm(world.keypoints() - kp_before - dx[0], axis=-1).mean()))
+            sampled.append(float(np.linalg.norm(dx[0], axis=-1).mean()))
         if info.dropped or info.timeout or (max_steps is not None and task.steps >= max_steps):
             break
     return {"duration_s": task.steps * task.cfg.control_dt_s, "steps": task.steps, "dropped": bool(info.dropped),
             "goals": task.goals_reached, "wall_s": time.perf_counter() - t0,
-            "correction_m": float(np.mean(correction)) if correction else 0.0}
+            "correction_m": float(np.mean(correction)) if correction else 0.0,
+            "id_error_m": float(np.mean(id_error)) if id_error else 0.0,
+            "sampled_motion_m": float(np.mean(sampled)) if sampled else 0.0}
 
 
 def run_pool(init: Callable, initargs: tuple, job: Callable, jobs: Iterable, workers: int, desc: str,
