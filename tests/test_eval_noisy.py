@@ -66,3 +66,23 @@ def test_ratio_ci_brackets_the_ratio_and_narrows_with_episodes():
     assert hi400 - lo400 < hi20 - lo20
     with pytest.raises(ValueError):
         ratio_ci(assisted[:5], raw[:6])
+
+
+def test_prior_diagnostics_follow_a_perfect_command_closer_as_alpha_grows(tmp_path):
+    """Guided by each row's own recorded Δx, the sample lands nearer to it at large α than the prior alone."""
+    from controller.data.shards import build_manifest, shard_name, write_shard
+    from controller.evaluation.diagnostics import DiagnosticsConfig, run_diagnostics
+    from test_data_shards import fake_rows
+
+    cfg_m = config_by_name("toy")
+    dims = {"state": cfg_m.state_dim, "keypoint_offsets": cfg_m.offset_dim, "hand_q_target": 16}
+    save_checkpoint(tmp_path / "ckpt", DexGenNetwork(cfg_m), Normalizer.identity(dims))
+    (tmp_path / "d").mkdir()
+    rows = fake_rows(64, 0)
+    rows["keypoint_offsets"] = np.random.default_rng(0).normal(0, 0.5, rows["keypoint_offsets"].shape).astype(np.float32)
+    write_shard(tmp_path / "d" / shard_name("t", 0, 0), rows, {})
+    build_manifest(tmp_path / "d", "t")
+    out = run_diagnostics(DiagnosticsConfig(data=str(tmp_path / "d"), checkpoint=str(tmp_path / "ckpt"), rows=32,
+                                            guidance_strengths=(0.0, 5.0), ddim_steps=4, batch=16))
+    assert out["rows"] == 32 and out["data_motion_mm"] > 0
+    assert out["per_alpha"]["5.0"]["to_command_mm"] < 0.5 * out["per_alpha"]["0.0"]["to_command_mm"]

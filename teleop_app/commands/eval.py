@@ -125,6 +125,36 @@ def main_sim(args: argparse.Namespace) -> int:
     return 0
 
 
+# ---- prior ---------------------------------------------------------------------------------------
+def add_prior_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--data", required=True, help="dataset folder(s), comma-separated")
+    p.add_argument("--json", action="store_true", help="print the result as one JSON object")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override DiagnosticsConfig, e.g. rows=1024 checkpoint=DIR guidance_strengths=[0,0.2]")
+
+
+def main_prior(args: argparse.Namespace) -> int:
+    from controller.evaluation.diagnostics import DiagnosticsConfig, run_diagnostics
+    from controller.data import DataFormatError
+    from teleop_app.overrides import apply_overrides
+
+    try:
+        cfg = apply_overrides(DiagnosticsConfig(data=args.data), args.set)
+        cfg.guidance_strengths = tuple(float(a) for a in cfg.guidance_strengths)
+        result = run_diagnostics(cfg)
+    except (ValueError, DataFormatError) as e:
+        print(f"dexgen eval prior: {e}", file=sys.stderr)
+        return 2
+    if args.json:
+        print(json.dumps(result))
+        return 0
+    print(f"{result['rows']} rows of {cfg.data}: recorded motion |Δx| {result['data_motion_mm']:.2f} mm")
+    for a, r in result["per_alpha"].items():
+        print(f"  α={a}: sampled |Δx| {r['sample_motion_mm']:.2f} mm, {r['to_command_mm']:.2f} mm from the recorded "
+              f"Δx, joint targets {r['q_error_rad']:.3f} rad from the recorded")
+    return 0
+
+
 from teleop_app.commands.eval_tasks import add_tasks_arguments, main_tasks  # noqa: E402  (tasks: its own module)
 
 EVALUATIONS = {
@@ -133,6 +163,8 @@ EVALUATIONS = {
             main_sim),
     "tasks": ("the operator tasks with a synthetic operator: teleop vs teleop + DexGen, SR / TTF table",
               add_tasks_arguments, main_tasks),
+    "prior": ("open-loop diagnostics on dataset rows: prior motion vs the data's, guidance following per α",
+              add_prior_arguments, main_prior),
 }
 
 
