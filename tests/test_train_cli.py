@@ -117,3 +117,24 @@ def test_nproc_reruns_itself_under_torchrun(tmp_path, monkeypatch):
     assert argv[1:6] == ["-m", "torch.distributed.run", "--standalone", "--nproc_per_node=2", "-m"]
     assert argv[6] == "teleop_app.commands.train" and "--nproc" not in argv
     assert argv[argv.index("--steps") + 1] == "5" and "train.log_every=1" in argv and "--json" in argv
+
+
+def test_init_checkpoint_starts_from_its_weights_and_normalizer(dataset, tmp_path):
+    """A fine-tuning run starts at the init checkpoint's EMA weights and keeps its normalizer; a mismatched
+    model config is refused."""
+    import torch
+
+    base = tmp_path / "base"
+    assert train_cmd.main(_args(dataset, base, "--steps", "3")) == 0
+    ft = tmp_path / "ft"
+    assert train_cmd.main(_args(dataset, ft, "--steps", "1", "--set", f"train.init_checkpoint={base}",
+                                "--set", "train.lr=0", "--set", "train.weight_decay=0")) == 0
+    a, b = load_checkpoint(base), load_checkpoint(ft)
+    assert b.step == 1 and b.meta["extra"]["init_checkpoint"] == str(base) and b.meta["extra"]["init_step"] == 3
+    for k, v in a.ema_weights.items():  # lr 0: one step changes nothing, so the weights are the init's EMA
+        assert torch.equal(b.weights[k], v), k
+    for name in ("state", "keypoint_offsets", "hand_q_target"):
+        assert (a.normalizer.mean[name] == b.normalizer.mean[name]).all()
+    bad = tmp_path / "bad"
+    assert train_cmd.main(_args(dataset, bad, "--steps", "1", "--set", f"train.init_checkpoint={base}",
+                                "--set", 'model_overrides={"unet_hidden": 24}')) != 0

@@ -48,6 +48,9 @@ class TrainConfig:
     seed: int = 0
     progress: bool = True
     num_threads: int | None = None
+    # Start a fresh run from this checkpoint's weights and normalizer (fine-tuning); "" = random initial weights.
+    # Ignored when out_dir holds a checkpoint to resume from.
+    init_checkpoint: str = ""
 
 
 @dataclass
@@ -131,6 +134,17 @@ def train(config: DexGenConfig, train_data: Iterable[Mapping], *, train_config: 
         if ckpt.ema_weights is not None:
             ema_network.load_state_dict(ckpt.ema_weights)
         log.info("resumed from %s at step %d", out, step)
+    elif tc.init_checkpoint:
+        init = load_checkpoint(tc.init_checkpoint)
+        if init.config != config:
+            raise ValueError(f"init checkpoint {tc.init_checkpoint} has a different model config "
+                             f"({init.config.name}) from the one being trained ({config.name})")
+        # The EMA weights are what the checkpoint deploys; its normalizer stays, so the inputs mean the same.
+        network.load_state_dict(init.ema_weights if init.ema_weights is not None else init.weights)
+        normalizer = init.normalizer
+        prior_extra = {"init_checkpoint": str(tc.init_checkpoint), "init_step": init.step}
+        ema_network = copy.deepcopy(network)
+        log.info("initialised from %s (its step %d)", tc.init_checkpoint, init.step)
     else:
         if normalizer is None and ctx.is_main:
             normalizer = Normalizer.fit(train_data, max_batches=tc.normalizer_batches)
@@ -201,7 +215,8 @@ def train(config: DexGenConfig, train_data: Iterable[Mapping], *, train_config: 
             rank_hashes = _check_ranks_agree(network, ema_network, ctx, step)
             if ctx.is_main:
                 extra = {"world_size": ctx.world_size, "rank_param_sha256": rank_hashes,
-                         "transitions_seen": transitions, "loss_history": loss_history, "val_history": val_history}
+                         "transitions_seen": transitions, "loss_history": loss_history, "val_history": val_history,
+                         **{k: prior_extra[k] for k in ("init_checkpoint", "init_step") if k in prior_extra}}
                 save_checkpoint(out, network, normalizer, ema_network=ema_network, optimizer=optimizer, step=step,
                                 data_manifest_hash=data_manifest_hash, train_config=_jsonable(tc), extra=extra)
     bar.close()
