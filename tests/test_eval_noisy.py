@@ -86,3 +86,35 @@ def test_prior_diagnostics_follow_a_perfect_command_closer_as_alpha_grows(tmp_pa
                                             guidance_strengths=(0.0, 5.0), ddim_steps=4, batch=16))
     assert out["rows"] == 32 and out["data_motion_mm"] > 0
     assert out["per_alpha"]["5.0"]["to_command_mm"] < 0.5 * out["per_alpha"]["0.0"]["to_command_mm"]
+
+
+def test_command_step_limit_guides_by_what_the_hand_would_execute(tmp_path):
+    """With command_step_limit the guidance target is FK of the command clipped to the step the raw hand takes."""
+    from controller.evaluation.rollout import grasp_cache, run_trial, task_config
+    from controller.experts.anygrasp_env import AnygraspTask
+    from controller.model import command_keypoint_offsets
+
+    generate_grasps("cube_large", 12, seed=0).save(tmp_path / "grasps" / "cube_large.npz")
+    task = AnygraspTask(task_config("cube_large", 0.3, False, "palm_up", 0),
+                        grasp_cache("cube_large", tmp_path / "grasps", 0), seed=0)
+
+    class Far:  # commands every joint 1 rad past its current target
+        def act(self, obs, goal, current):
+            return current + 1.0
+
+    class Spy:  # records the guidance target, returns the current targets
+        def __init__(self):
+            self.seen = []
+
+        def act(self, obs, mode, dx_in, guidance_strength, ddim_steps):
+            world = task.world
+            self.seen.append((dx_in, world.hand_target.copy(), world.keypoints()))
+            return world.hand_target.copy(), np.zeros((2, 8, 3))
+
+    for limit in (False, True):
+        spy = Spy()
+        run_trial(task, Far(), spy, 0.1, 2, max_steps=2, command_step_limit=limit)
+        dx_in, target, kp = spy.seen[0]
+        q = np.clip(target + 1.0, target - 0.1, target + 0.1) if limit else target + 1.0
+        assert np.allclose(dx_in, command_keypoint_offsets(q, kp))
+    assert np.abs(spy.seen[0][0]).max() < 0.05  # a 0.1 rad step moves no keypoint 5 cm

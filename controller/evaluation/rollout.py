@@ -26,6 +26,9 @@ class RolloutSettings:
     domain_randomization: bool = True
     grasp_cache_dir: str = "data/grasps"  # <object>.npz reused, or generated (and saved here) on first use
     workers: int = 2
+    # Guide by the command as the hand would execute it this step (limited to the task's ±action_scale_rad around
+    # the current targets, as the raw condition is), instead of the command's full, unreachable offset.
+    command_step_limit: bool = False
 
 
 class SuboptimalExpert(Protocol):
@@ -116,7 +119,7 @@ def task_config(object_name: str, episode_len_s: float, domain_randomization: bo
 
 
 def run_trial(task, expert: SuboptimalExpert, policy, alpha: float | None, ddim_steps: int,
-              max_steps: int | None = None) -> dict:
+              max_steps: int | None = None, command_step_limit: bool = False) -> dict:
     """Reset `task` (its rng decides the start) and run until a drop, the task's time limit or max_steps.
 
     alpha None = raw: the expert's targets go to the hand; else through DexGen at guidance strength alpha.
@@ -134,6 +137,9 @@ def run_trial(task, expert: SuboptimalExpert, policy, alpha: float | None, ddim_
         command = expert.act(obs, goal_features(obs, pos, quat, *task.goal), world.hand_target)
         kp_before = world.keypoints()
         if alpha is not None:
+            if command_step_limit:
+                step = task.cfg.action_scale_rad
+                command = np.clip(command, world.hand_target - step, world.hand_target + step)
             dx_in = command_keypoint_offsets(command, kp_before)
             q, dx = policy.act(obs, "default", dx_in, guidance_strength=alpha, ddim_steps=ddim_steps)
             correction.append(float(np.linalg.norm(dx - dx_in, axis=-1).mean()))
