@@ -117,4 +117,14 @@ def test_command_step_limit_guides_by_what_the_hand_would_execute(tmp_path):
         dx_in, target, kp = spy.seen[0]
         q = np.clip(target + 1.0, target - 0.1, target + 0.1) if limit else target + 1.0
         assert np.allclose(dx_in, command_keypoint_offsets(q, kp))
-    assert np.abs(spy.seen[0][0]).max() < 0.05  # a 0.1 rad step moves no keypoint 5 cm
+    # measured from FK of the targets: a command equal to the current targets asks for no motion at all
+    class Stay:
+        def act(self, obs, goal, current):
+            return current.copy()
+
+    for reference, still in (("keypoints", False), ("targets", True)):
+        spy = Spy()
+        run_trial(task, Stay(), spy, 0.1, 2, max_steps=2, command_reference=reference)
+        assert np.allclose(spy.seen[0][0], 0.0, atol=1e-9) == still  # the squeezed grasp: targets past the keypoints
+    with pytest.raises(ValueError, match="command_reference"):
+        run_trial(task, Stay(), spy, 0.1, 2, max_steps=1, command_reference="elsewhere")

@@ -29,6 +29,10 @@ class RolloutSettings:
     # Guide by the command as the hand would execute it this step (limited to the task's ±action_scale_rad around
     # the current targets, as the raw condition is), instead of the command's full, unreachable offset.
     command_step_limit: bool = False
+    # What the command's keypoint offsets are measured from: "keypoints" (the measured keypoints now) or "targets"
+    # (FK of the joint targets now applied). A held object stops the fingers short of their targets, so measured
+    # from the keypoints the offset carries that standing gap as if it were motion the command asked for.
+    command_reference: str = "keypoints"
 
 
 class SuboptimalExpert(Protocol):
@@ -118,8 +122,12 @@ def task_config(object_name: str, episode_len_s: float, domain_randomization: bo
                           wrist=WristConfig(orientation=wrist_orientation))
 
 
+COMMAND_REFERENCES: tuple[str, ...] = ("keypoints", "targets")
+
+
 def run_trial(task, expert: SuboptimalExpert, policy, alpha: float | None, ddim_steps: int,
-              max_steps: int | None = None, command_step_limit: bool = False) -> dict:
+              max_steps: int | None = None, command_step_limit: bool = False,
+              command_reference: str = "keypoints") -> dict:
     """Reset `task` (its rng decides the start) and run until a drop, the task's time limit or max_steps.
 
     alpha None = raw: the expert's targets go to the hand; else through DexGen at guidance strength alpha.
@@ -127,6 +135,8 @@ def run_trial(task, expert: SuboptimalExpert, policy, alpha: float | None, ddim_
     from controller.experts.anygrasp_env import goal_features
     from controller.model import command_keypoint_offsets
 
+    if command_reference not in COMMAND_REFERENCES:
+        raise ValueError(f"command_reference must be one of {COMMAND_REFERENCES}, got {command_reference!r}")
     task.reset()
     t0 = time.perf_counter()
     correction, id_error, sampled = [], [], []
@@ -140,7 +150,8 @@ def run_trial(task, expert: SuboptimalExpert, policy, alpha: float | None, ddim_
             if command_step_limit:
                 step = task.cfg.action_scale_rad
                 command = np.clip(command, world.hand_target - step, world.hand_target + step)
-            dx_in = command_keypoint_offsets(command, kp_before)
+            reference = kp_before if command_reference == "keypoints" else world.kinematics.keypoints(world.hand_target)
+            dx_in = command_keypoint_offsets(command, reference)
             q, dx = policy.act(obs, "default", dx_in, guidance_strength=alpha, ddim_steps=ddim_steps)
             correction.append(float(np.linalg.norm(dx - dx_in, axis=-1).mean()))
         else:

@@ -129,7 +129,8 @@ def run_lane(object_name: str, kind: str, a: float | None, alpha: float | None, 
             sub = make_suboptimal(kind, expert, a, rng)
         policy.reseed(cfg.seed + episode)
         r = run_trial(task, sub, policy, alpha, cfg.ddim_steps, max_steps=lane_steps - used,
-                      command_step_limit=cfg.command_step_limit)
+                      command_step_limit=cfg.command_step_limit,
+                      command_reference=cfg.command_reference)
         r["episode"] = episode
         trials.append(r)
         used += r["steps"]
