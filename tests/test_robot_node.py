@@ -33,8 +33,14 @@ def rig():
     state = bus.latest(keys.ROBOT_STATE)
     health = bus.latest(keys.health("robot"))
     pub = bus.publisher(keys.TELEOP_COMMAND)
+    config = bus.publisher(keys.APP_CONFIG)
     try:
         assert wait_for(lambda: state.get(0.5), 30.0) is not None, "robot node never published state"
+        # A robot holds until it has an app/config (see tests/faults): give it one, assist off.
+        assert config.wait_matched(5.0)
+        config.publish(assist=False, guidance_strength=1.0, ddim_steps=10, mode="default", input_source="live",
+                       object_name="cube_large", estop=False)
+        assert wait_for(lambda: (s := state.get(0.5)) is not None and s["safety"]["config"] == "current", 5.0)
         yield topo, bus, state, health, pub, proc
     finally:
         bus.close()
@@ -148,7 +154,11 @@ def test_follows_the_consoles_object_and_reset_without_jumping_the_hand():
         curled = np.clip(DEFAULT_HAND_Q + 0.6, HAND_Q_LOWER, HAND_Q_UPPER)
         teleop.publish(**command(curled))
         assert wait_for(lambda: node._teleop.get(0.2) is not None, 5.0)
-        s = node.tick()
+        for _ in range(60):  # the target eases there at the hand's rated speed (tests/faults/test_limits.py)
+            teleop.publish(**command(curled))
+            s = node.tick()
+            if np.allclose(s["hand_q_target"], curled):
+                break
         assert s["command_source"] == "teleop" and np.allclose(s["hand_q_target"], curled)
         # Another object: the world is rebuilt with it, in its reset pose, and holds it for reset_hold_s.
         send("ball", 3)

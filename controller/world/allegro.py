@@ -90,6 +90,7 @@ HAND_ACTUATOR_NAMES: tuple[str, ...] = tuple(f"{PREFIX}a{i}" for i in range(16))
 HAND_Q_LOWER = np.array([j.lower for f in FINGERS for j in FINGER_FACTS[f].joints])
 HAND_Q_UPPER = np.array([j.upper for f in FINGERS for j in FINGER_FACTS[f].joints])
 HAND_EFFORT_LIMIT = np.full(16, HAND_EFFORT_NM)
+HAND_QD_MAX = np.full(16, 6.28)  # rated joint speed (robot-facts: ≈ 6.28 rad/s); the robot node enforces it
 # Keypoint order: the 4 middle-link points (between PIP and DIP; thumb: its third link), then the 4 tips.
 KEYPOINT_NAMES: tuple[str, ...] = tuple(f"{f}_mid" for f in FINGERS) + tuple(f"{f}_tip" for f in FINGERS)
 KEYPOINT_SITE_NAMES: tuple[str, ...] = tuple(PREFIX + n for n in KEYPOINT_NAMES)

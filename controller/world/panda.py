@@ -45,6 +45,9 @@ ARM_ACTUATOR_NAMES: tuple[str, ...] = tuple(f"{PREFIX}a{i + 1}" for i in range(7
 ARM_Q_LOWER = np.array([r.lower for r in PANDA_DH])
 ARM_Q_UPPER = np.array([r.upper for r in PANDA_DH])
 ARM_EFFORT_LIMIT = np.array([r.tau_max for r in PANDA_DH])
+# Rated joint speed and acceleration (Franka's "Robot and interface specifications"); the robot node enforces them.
+ARM_QD_MAX = np.array([2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61])
+ARM_QDD_MAX = np.array([15.0, 7.5, 10.0, 12.5, 15.0, 20.0, 20.0])
 ARM_HOME_Q = np.array([0.0, 0.0, 0.0, -np.pi / 2, 0.0, np.pi / 2, -np.pi / 4])
 FLANGE_SITE = PREFIX + "flange"
 HAND_MOUNT_BODY = PREFIX + "hand_mount"

@@ -75,6 +75,18 @@ def axis_angle_to_quat(axis: np.ndarray, angle: float) -> np.ndarray:
     return np.concatenate([[np.cos(angle / 2)], np.sin(angle / 2) * axis])
 
 
+def quat_slerp(q0: np.ndarray, q1: np.ndarray, t: float) -> np.ndarray:
+    """Spherical interpolation from unit quaternion q0 (t = 0) to q1 (t = 1) along the shorter arc (wxyz)."""
+    dot = float(np.dot(q0, q1))
+    if dot < 0:
+        q1, dot = -q1, -dot
+    if dot > 0.9995:
+        q = q0 + t * (q1 - q0)
+        return q / np.linalg.norm(q)
+    theta = np.arccos(dot)
+    return (np.sin((1 - t) * theta) * q0 + np.sin(t * theta) * q1) / np.sin(theta)
+
+
 def fmt(values) -> str:
     """Numbers as an MJCF attribute string, enough digits for sub-micron frames."""
     return " ".join(f"{float(v):.10g}" for v in np.atleast_1d(values))

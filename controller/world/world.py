@@ -27,7 +27,7 @@ from .panda import ARM_ACTUATOR_NAMES, ARM_HOME_Q, ARM_JOINT_NAMES, ARM_Q_LOWER,
 from .proprio import ProprioHistory
 from .randomization import EpisodeParams, ModelRandomizer, RandomForce, RandomizationConfig, sample_episode
 from .scene import DEFAULT_PHYSICS_DT_S, WRIST_FREE_JOINT, WRIST_MOCAP_BODY, SceneConfig, build_scene
-from .transforms import matrix_to_quat, quat_conjugate, quat_multiply, quat_to_matrix
+from .transforms import matrix_to_quat, quat_conjugate, quat_multiply, quat_slerp, quat_to_matrix
 
 log = logging.getLogger(__name__)
 
@@ -254,7 +254,7 @@ class World:
             p0, q0, p1, q1 = self._wrist_path
             for k in range(1, n + 1):
                 d.mocap_pos[self._mocap] = p0 + (p1 - p0) * (k / n)
-                d.mocap_quat[self._mocap] = _slerp(q0, q1, k / n)
+                d.mocap_quat[self._mocap] = quat_slerp(q0, q1, k / n)
                 mujoco.mj_step(m, d)
             self._wrist_path = None
         # Derived quantities (sites, contacts, actuator forces) refer to the state after the last substep.
@@ -398,14 +398,3 @@ class World:
             obs["arm_q"] = self.arm_q
             obs["arm_target"] = self.arm_target
         return obs
-
-
-def _slerp(q0: np.ndarray, q1: np.ndarray, t: float) -> np.ndarray:
-    dot = float(np.dot(q0, q1))
-    if dot < 0:
-        q1, dot = -q1, -dot
-    if dot > 0.9995:
-        q = q0 + t * (q1 - q0)
-        return q / np.linalg.norm(q)
-    theta = np.arccos(dot)
-    return (np.sin((1 - t) * theta) * q0 + np.sin(t * theta) * q1) / np.sin(theta)

@@ -173,36 +173,62 @@ class Subscription:
             pass
 
 
+MAX_ORDERING_SESSIONS = 32  # publisher sessions whose ordering a LatestValue remembers (oldest forgotten first)
+
+
+def publisher_session(msg: dict[str, Any]) -> str:
+    """The publisher session a message belongs to: its `extra.origin` (a console sets a new one per process start),
+    "" for a publisher that names none. Ordering (seq, t_s) is judged only within one session."""
+    extra = msg.get("extra")
+    origin = extra.get("origin") if isinstance(extra, dict) else None
+    return origin if isinstance(origin, str) else ""
+
+
 class LatestValue:
-    """Keeps the newest valid message of a topic; rejects messages older than it by seq or going back in t_s."""
+    """Keeps the newest valid message of a topic; rejects a message older, by seq or t_s, than the last one of the
+    same publisher session (`publisher_session`): a restarted publisher (new session) is never locked out, and a peer
+    with a huge seq or a future t_s holds back only its own later messages."""
 
     def __init__(self, bus: Bus, topic: str, restart_after_s: float = 1.0, gate: Gate | None = None,
-                 on_update: Callable[[], None] | None = None) -> None:
-        # After restart_after_s of silence a lower seq is taken as a restarted publisher, not a stale message.
+                 on_update: Callable[[], None] | None = None,
+                 overrides_order: Callable[[dict[str, Any]], bool] | None = None,
+                 on_message: Callable[[dict[str, Any]], None] | None = None) -> None:
+        # After restart_after_s of silence from a session a lower seq is taken as a restarted publisher (one that
+        # names no session of its own), not a stale message.
         self.restart_after_s = restart_after_s
         self._extra_gate = gate  # a node's own plausibility check, run after the freshness check
         self._on_update = on_update  # called (no arguments, on the Zenoh thread) after each new message is stored
+        self._on_message = on_message  # called with each stored message (on the Zenoh thread), none skipped
+        self._overrides_order = overrides_order  # a message for which this is True is taken whatever its order
         self._lock = threading.Lock()
         self._msg: dict[str, Any] | None = None
         self._arrival = 0.0
         self._arrival_ns = 0
+        self._sessions: dict[str, tuple[dict[str, Any], float]] = {}  # session -> (its newest message, arrival)
         self._sub = Subscription(bus, topic, self._store, gate=self._fresh)
 
     def _fresh(self, topic: str, msg: dict[str, Any]) -> str | None:
-        with self._lock:
-            prev, arrival = self._msg, self._arrival
-        if prev is None or time.monotonic() - arrival > self.restart_after_s:
-            return None if self._extra_gate is None else self._extra_gate(topic, msg)
-        if "seq" in msg and "seq" in prev and msg["seq"] <= prev["seq"]:
-            return "stale.seq"
-        if msg["t_s"] < prev["t_s"]:
-            return "stale.time"
+        if self._overrides_order is None or not self._overrides_order(msg):
+            with self._lock:
+                prev, arrival = self._sessions.get(publisher_session(msg), (None, 0.0))
+            if prev is not None and time.monotonic() - arrival <= self.restart_after_s:
+                if "seq" in msg and "seq" in prev and msg["seq"] <= prev["seq"]:
+                    return "stale.seq"
+                if msg["t_s"] < prev["t_s"]:
+                    return "stale.time"
         return None if self._extra_gate is None else self._extra_gate(topic, msg)
 
     def _store(self, topic: str, msg: dict[str, Any]) -> None:
         now_ns = time.monotonic_ns()
         with self._lock:
             self._msg, self._arrival, self._arrival_ns = msg, now_ns / 1e9, now_ns
+            session = publisher_session(msg)
+            self._sessions.pop(session, None)
+            self._sessions[session] = (msg, now_ns / 1e9)  # re-inserted: dict order is arrival order
+            if len(self._sessions) > MAX_ORDERING_SESSIONS:
+                del self._sessions[next(iter(self._sessions))]
+        if self._on_message is not None:
+            self._on_message(msg)
         if self._on_update is not None:
             self._on_update()  # e.g. set an Event that wakes the node's loop (a wake-up, not work)
 
@@ -304,10 +330,14 @@ class Bus:
         return s
 
     def latest(self, topic: str, restart_after_s: float = 1.0, gate: Gate | None = None,
-               on_update: Callable[[], None] | None = None) -> LatestValue:
+               on_update: Callable[[], None] | None = None,
+               overrides_order: Callable[[dict[str, Any]], bool] | None = None,
+               on_message: Callable[[dict[str, Any]], None] | None = None) -> LatestValue:
         """A LatestValue reader on topic; `gate(topic, msg)` may reject a message by returning a reason (counted);
-        `on_update()` is called after each accepted message is stored (wake a loop with it; keep it tiny)."""
-        lv = LatestValue(self, topic, restart_after_s, gate, on_update)
+        `on_update()` is called after each accepted message is stored (wake a loop with it; keep it tiny);
+        `on_message(msg)` with each accepted message; `overrides_order(msg)` True accepts a message out of order
+        (an e-stop)."""
+        lv = LatestValue(self, topic, restart_after_s, gate, on_update, overrides_order, on_message)
         self._subs.append(lv)
         return lv
 

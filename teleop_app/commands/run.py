@@ -33,7 +33,10 @@ def build_nodes(args: argparse.Namespace) -> list:
     from teleop_app.launcher import NodeSpec
 
     arm = not args.no_arm
-    nodes = [NodeSpec("robot", [f"world.object_name={args.object}", f"world.with_arm={arm}"])]
+    robot = [f"world.object_name={args.object}", f"world.with_arm={arm}"]
+    if args.headless:  # no console to send app/config: the robot runs on its own defaults instead of holding
+        robot.append("require_config=false")
+    nodes = [NodeSpec("robot", robot)]
     if args.input == "scripted":
         nodes.append(NodeSpec("driver"))
     else:

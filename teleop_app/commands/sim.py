@@ -23,7 +23,8 @@ def main(args: argparse.Namespace) -> int:
     from teleop_app.nodes.lifecycle import stop_on_signals
 
     topo = topology_from_args(args)
-    robot = [f"world.object_name={args.object}", f"world.with_arm={args.with_arm}", *args.set]
+    # No console here: the robot runs on its own defaults rather than holding for an app/config.
+    robot = [f"world.object_name={args.object}", f"world.with_arm={args.with_arm}", "require_config=false", *args.set]
     launcher = Launcher(LaunchConfig(
         nodes=[NodeSpec("robot", robot), NodeSpec("driver")], topology=topo,
         log_level=logging.getLevelName(logging.getLogger().level),

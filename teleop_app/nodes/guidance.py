@@ -51,7 +51,7 @@ class GuidanceNode:
         self._history_started = False
         self._robot = bus.latest(keys.ROBOT_STATE)
         self._teleop = bus.latest(keys.TELEOP_COMMAND)
-        self._config = bus.latest(keys.APP_CONFIG, restart_after_s=float("inf"))
+        self._config = bus.latest(keys.APP_CONFIG)  # ordered per publisher session (a restarted console is new)
         self._pub = bus.publisher(keys.CONTROLLER_ACTION)
         self._stop = threading.Event()
         self.actions = 0
@@ -128,6 +128,9 @@ class GuidanceNode:
                            "command_rx_ns": command_rx_ns, "tick_ns": tick_ns, "action_ns": time.monotonic_ns()}
         if command.get("arm_q_target") is not None:
             fields["arm_q_target"] = command["arm_q_target"]  # DexGen guides the fingers; the arm passes through
+        # The operator's frame ages while we sample: the robot judges staleness from that frame, not from this action.
+        fields["glove_age_s"] = float(command.get("glove_age_s") or 0.0) + max(0, time.monotonic_ns()
+                                                                                 - command_rx_ns) / 1e9
         self.actions += 1
         return self._pub.publish(**fields)
 

@@ -125,7 +125,8 @@ class InputNode:
         if self.rate_hz <= 0:
             raise ValueError("input rate must be positive")
         self._pub = bus.publisher(keys.GLOVE_FRAME)
-        self._config = bus.latest(keys.APP_CONFIG, restart_after_s=float("inf")) if cfg.follow_config else None
+        # Ordered per publisher session: a restarted console (a new session) is heard at once.
+        self._config = bus.latest(keys.APP_CONFIG) if cfg.follow_config else None
         self._stop = threading.Event()
         if cfg.heartbeat_hz > 0:
             bus.start_heartbeat(cfg.heartbeat_hz, status=lambda: self._status)

@@ -61,6 +61,8 @@ class RetargeterNode:
         self._glove_t_s = 0.0
         self._glove_rx_ns = 0
         self._frame_command_ns = 0  # when the first command from the current glove frame was built
+        self._robot_sim_s: float | None = None  # the robot's sim time in its last state (it goes back on a restart)
+        self._reanchor_pending = False
         self.published = 0
         bus.start_heartbeat(cfg.heartbeat_hz, status=self._status)
 
@@ -127,14 +129,40 @@ class RetargeterNode:
         self._last_good, self._last_good_wall = frame, now
         self._glove_seq, self._glove_t_s = int(frame["seq"]), float(frame["t_s"])
 
+    def _watch_robot(self) -> None:
+        """A robot whose sim time went back was restarted or reset (its arm is at home again): re-anchor on it."""
+        state = self._robot.get(0.5)
+        if state is None:
+            return
+        t = float(state["sim_time_s"])
+        if self._robot_sim_s is not None and t < self._robot_sim_s:
+            self._reanchor_pending = True
+        self._robot_sim_s = t
+
+    def _reanchor_on_robot(self) -> None:
+        """Calibrate the current glove wrist against the robot's pose now, so the command starts where the robot is."""
+        self._reanchor_pending = False
+        frame = self._last_good
+        if frame is None:
+            return
+        pos, quat, arm_q = self._robot_hand_base()
+        self.calibration.calibrate(frame["wrist_pos"], frame["wrist_quat"], pos, quat)
+        if arm_q is not None:
+            self._arm_q = arm_q
+        self._wrist = self.calibration.target(frame["wrist_pos"], frame["wrist_quat"])
+        log.info("retargeter: robot restarted or reset; wrist re-anchored on its new pose")
+
     def tick(self, dt_s: float) -> dict[str, Any] | None:
         """One command period: take the newest fresh frame, step the wrist IK, publish; None when the glove is stale."""
+        self._watch_robot()
         frame, rx_ns = self._glove.get_stamped(self.cfg.stale_after_s)
         if frame is None:
             return None
         if int(frame["seq"]) != self._glove_seq or float(frame["t_s"]) != self._glove_t_s:
             self._on_frame(frame)
             self._glove_rx_ns, self._frame_command_ns = rx_ns, 0
+        if self._reanchor_pending:
+            self._reanchor_on_robot()
         if self._hand is None or self._wrist is None:
             return None
         fields: dict[str, Any] = dict(
@@ -148,6 +176,8 @@ class RetargeterNode:
             fields["arm_q_target"] = result.q
         # Provenance for latency measurement (dexgen bench e2e): monotonic clock, comparable across processes on a host.
         now_ns = time.monotonic_ns()
+        # How old the operator's frame is: the robot holds 200 ms after the frame, not after this command.
+        fields["glove_age_s"] = max(0, now_ns - self._glove_rx_ns) / 1e9
         self._frame_command_ns = self._frame_command_ns or now_ns
         fields["trace"] = {"glove_rx_ns": self._glove_rx_ns, "frame_command_ns": self._frame_command_ns,
                            "command_ns": now_ns}

@@ -1,4 +1,5 @@
-"""Robot node: runs the MuJoCo world in real time (or faster), applies fresh, safe commands, follows the console's object and reset, and publishes robot state."""
+"""Robot node: runs the MuJoCo world in real time (or faster), applies fresh commands through its safety layer (limits,
+e-stop latch, hold until configured), follows the console's object and reset, and publishes robot state."""
 from __future__ import annotations
 
 import dataclasses
@@ -11,8 +12,9 @@ from typing import Any
 import numpy as np
 
 from controller.world import OBJECTS, World, WorldConfig
-from teleop_app.bus import Bus, keys
+from teleop_app.bus import Bus, keys, publisher_session
 from teleop_app.nodes.lifecycle import stop_on_signals
+from teleop_app.nodes.robot_safety import EstopLatch, RobotLimits, SafetyConfig, stream_age_s
 
 log = logging.getLogger(__name__)
 
@@ -25,9 +27,13 @@ class RobotNodeConfig:
     state_rate_hz: float = 100.0
     # Sim seconds per wall second: 1 = real time, 5 = five times faster (tests), 0 = as fast as possible.
     speed: float = 1.0
-    # A command stream older than this (wall clock, by arrival) is stale: hold the last safe target.
+    # A command is stale when the operator's glove frame behind it (its glove_age_s plus the time since it arrived)
+    # or, without glove_age_s, its own arrival is older than this: hold the last safe target.
     stale_after_s: float = 0.2
-    # Initial assist setting, until an app/config message says otherwise.
+    # Hold (hand and arm) until the first app/config arrives, so a (re)started robot never runs on defaults while the
+    # console has e-stop or assist on. False only for rigs without a console (`dexgen sim`, `dexgen run --headless`).
+    require_config: bool = True
+    # Assist setting used when require_config is False, until an app/config message says otherwise.
     assist: bool = False
     # Stop after this much sim time (0 = run until stopped).
     duration_s: float = 0.0
@@ -40,11 +46,16 @@ class RobotNodeConfig:
     # Diagnostics: publish robot/applied for each new hand target applied (its trace + rx/applied/step stamps),
     # for `dexgen bench e2e`. Off by default: it is one more message per command.
     publish_applied: bool = False
+    safety: SafetyConfig = field(default_factory=SafetyConfig)
 
 
 @dataclass
 class CommandDecision:
-    """What one tick applies: hand/arm targets (None = hold), the source name and whether the stream was stale."""
+    """What one tick applies: hand/arm targets (None = hold), the source name and whether the stream was stale.
+
+    `source` is the hand's (hold | teleop | controller | estop | reset | no_config); `arm_source` the arm's or mocap
+    wrist's. A held hand holds the arm too.
+    """
 
     hand_q: np.ndarray | None
     arm_q: np.ndarray | None
@@ -52,6 +63,11 @@ class CommandDecision:
     source: str
     stale: bool
     hand_msg: dict[str, Any] | None = None  # the teleop command or controller action the hand target came from
+    arm_source: str = ""
+
+    def __post_init__(self) -> None:
+        if not self.arm_source:
+            self.arm_source = self.source if self.hand_q is None else "hold"
 
 
 def decide(
@@ -63,22 +79,25 @@ def decide(
     """Pick the command to apply from the newest *fresh* messages (None = missing or stale).
 
     Assist on: the hand follows the controller's action; off: the raw teleop command. The arm (or mocap wrist)
-    always follows the teleop command, since DexGen guides only the fingers. E-stop holds everything.
+    follows the teleop command (the action's pass-through arm target when assist is on), since DexGen guides only
+    the fingers. No fresh hand command holds hand *and* arm ("hold" means both). E-stop holds everything.
     """
     assist = bool(config["assist"]) if config is not None else default_assist
     if config is not None and config["estop"]:
         return CommandDecision(None, None, None, "estop", False)
     hand_msg = action if assist else teleop
+    if hand_msg is None:
+        return CommandDecision(None, None, None, "hold", True)
     source = "controller" if assist else "teleop"
-    hand_q = None if hand_msg is None else hand_msg["hand_q_target"]
     arm_q = wrist = None
+    arm_source = "hold"
     if teleop is not None:
         arm_q = teleop.get("arm_q_target")
         wrist = (teleop["wrist_pos"], teleop["wrist_quat"])
+        arm_source = "teleop"
     if action is not None and assist and action.get("arm_q_target") is not None:
-        arm_q = action["arm_q_target"]
-    stale = hand_msg is None
-    return CommandDecision(hand_q, arm_q, wrist, "hold" if stale else source, stale, hand_msg)
+        arm_q, arm_source = action["arm_q_target"], "controller"
+    return CommandDecision(hand_msg["hand_q_target"], arm_q, wrist, source, False, hand_msg, arm_source)
 
 
 class RobotNode:
@@ -94,7 +113,13 @@ class RobotNode:
         self._wake = threading.Event()
         self._teleop = bus.latest(keys.TELEOP_COMMAND, on_update=self._wake.set)
         self._action = bus.latest(keys.CONTROLLER_ACTION, on_update=self._wake.set)
-        self._config = bus.latest(keys.APP_CONFIG, restart_after_s=float("inf"))
+        # Every app_config reaches the e-stop latch (none skipped between two ticks); an e-stop is taken whatever
+        # its order, and it wakes the loop so the hold starts at once.
+        self._estop = EstopLatch()
+        self._config = bus.latest(keys.APP_CONFIG, overrides_order=lambda m: bool(m["estop"]),
+                                  on_message=self._estop.update, on_update=self._wake.set)
+        self._limits = RobotLimits(cfg.safety, self.world, 1.0 / cfg.state_rate_hz)
+        self._input_age_s: float | None = None  # age of the operator's input behind the hand target last applied
         self._state_pub = bus.publisher(keys.ROBOT_STATE)
         self._applied_pub = bus.publisher(keys.ROBOT_APPLIED) if cfg.publish_applied else None
         self._last_applied: tuple[str, int] | None = None
@@ -120,22 +145,24 @@ class RobotNode:
         self._wake.set()
 
     def _apply(self, decision: CommandDecision) -> None:
+        """Apply a decision through the safety layer (limits, resume ramp); targets of a hold are the last ones."""
         w = self.world
         try:
-            if decision.hand_q is not None:
-                w.set_hand_target(decision.hand_q)
-            if w.cfg.with_arm and decision.arm_q is not None:
-                w.set_arm_target(decision.arm_q)
-            if not w.cfg.with_arm and decision.wrist_pose is not None:
-                w.set_wrist_pose(*decision.wrist_pose, interpolate=True)
-        except ValueError as exc:  # schema checks make this rare; the world's own checks are the last line
+            safe = self._limits.apply(decision.hand_q, decision.arm_q, decision.wrist_pose, w.cfg.with_arm,
+                                      w.sim_time_s)
+        except ValueError as exc:  # schema checks make this rare; the limits' own checks are the last line
             self._rejected_commands += 1
             log.warning("robot: command rejected (%s); holding the last safe target", exc)
-            decision.source = "hold"
-        if decision.stale != self._was_stale:
+            decision.source = decision.arm_source = "hold"
+            safe = self._limits.apply(None, None, None, w.cfg.with_arm, w.sim_time_s)
+        w.set_hand_target(safe.hand_q)
+        if safe.arm_q is not None:
+            w.set_arm_target(safe.arm_q)
+        if safe.wrist_pose is not None:
+            w.set_wrist_pose(*safe.wrist_pose, interpolate=True)
+        if decision.stale != self._was_stale and (decision.stale or decision.hand_q is not None):
             if decision.stale:
-                log.warning("robot: no fresh %s command for %.0f ms: holding the last safe target",
-                            "controller" if decision.source == "hold" else decision.source,
+                log.warning("robot: no fresh hand command (operator input older than %.0f ms): hand and arm held",
                             self.cfg.stale_after_s * 1e3)
             else:
                 log.info("robot: commands fresh again (%s)", decision.source)
@@ -181,6 +208,7 @@ class RobotNode:
         self._after_reset(why)
 
     def _after_reset(self, why: str) -> None:
+        self._limits.reset(self.world)  # the limits start from the reset pose, not from the old targets
         self.resets += 1
         self._hold_until_s = self.world.sim_time_s + self.cfg.reset_hold_s
         log.info("robot: world reset (%s); holding the reset pose for %.2f s", why, self.cfg.reset_hold_s)
@@ -192,17 +220,37 @@ class RobotNode:
         config = self._config.get()
         if self.cfg.follow_config:
             self.follow_config(config)
-        teleop, teleop_rx = self._teleop.get_stamped(max_age)
-        action, action_rx = self._action.get_stamped(max_age)
-        decision = decide(teleop, action, config, self.cfg.assist)
+        now_ns = time.monotonic_ns()
+        teleop, teleop_rx = self._fresh(self._teleop, now_ns)
+        action, action_rx = self._fresh(self._action, now_ns)
+        estop = self._estop.snapshot()[0]
+        if estop:
+            decision = CommandDecision(None, None, None, "estop", False)
+        elif config is None and self.cfg.require_config:
+            # A (re)started robot does not know whether e-stop or assist is on: it holds until it is told.
+            decision = CommandDecision(None, None, None, "no_config", False)
+        else:
+            decision = decide(teleop, action, None if config is None else {**config, "estop": False},
+                              self.cfg.assist)
         if self.world.sim_time_s < self._hold_until_s and decision.source != "estop":
             # Right after a reset the targets stay the reset pose: a command from before it must not yank the hand.
             decision = CommandDecision(None, None, None, "reset", False)
+        msg = decision.hand_msg
+        if msg is not None:
+            self._input_age_s = stream_age_s(msg, teleop_rx if msg is teleop else action_rx, now_ns)
         self._apply(decision)
         if self._applied_pub is not None and decision.hand_msg is not None and decision.source in ("teleop",
                                                                                                      "controller"):
             self._note_applied(decision, teleop_rx if decision.hand_msg is teleop else action_rx)
         return decision
+
+    def _fresh(self, reader, now_ns: int) -> tuple[dict[str, Any] | None, int]:
+        """The newest message of a command stream if fresh: arrived within stale_after_s and, when it says how old
+        the operator's glove frame behind it is, that frame no older than stale_after_s either."""
+        msg, rx_ns = reader.get_stamped(self.cfg.stale_after_s)
+        if msg is None or stream_age_s(msg, rx_ns, now_ns) > self.cfg.stale_after_s:
+            return None, 0
+        return msg, rx_ns
 
     def _note_applied(self, decision: CommandDecision, rx_ns: int) -> None:
         msg = decision.hand_msg
@@ -221,8 +269,9 @@ class RobotNode:
         decision = self.decide_and_apply()
         step_ns = time.monotonic_ns()
         self.world.step(1.0 / self.cfg.state_rate_hz)
+        acted = self._limits.commit()
         self.ticks += 1
-        state = self._publish_state(decision)
+        state = self._publish_state(decision, acted)
         if self._applied_pub is not None and self._pending_applied:
             for item in self._pending_applied:  # step_ns: when the physics step that integrates the target began
                 item["trace"]["step_ns"] = step_ns
@@ -230,7 +279,23 @@ class RobotNode:
             self._pending_applied.clear()
         return state
 
-    def _publish_state(self, decision: CommandDecision) -> dict[str, Any]:
+    def _safety_report(self, decision: CommandDecision, acted: set[str]) -> dict[str, Any]:
+        """robot/state's `safety` map (documented in docs/bus.md)."""
+        engaged, origin, refused = self._estop.snapshot()
+        config = self._config.get()
+        report: dict[str, Any] = dict(
+            estop=engaged, estop_origin=origin, estop_releases_refused=refused,
+            config="current" if config is not None else "none",
+            config_origin=publisher_session(config) if config is not None else "",
+            config_seq=int(config["seq"]) if config is not None else -1,
+            hand=decision.source, arm=decision.arm_source,
+            limited=sorted(acted), limit_counts=dict(self._limits.counts),
+        )
+        if decision.hand_msg is not None and self._input_age_s is not None:
+            report["input_age_ms"] = round(self._input_age_s * 1e3, 3)
+        return report
+
+    def _publish_state(self, decision: CommandDecision, acted: set[str] = frozenset()) -> dict[str, Any]:
         w = self.world
         fields: dict[str, Any] = dict(
             sim_time_s=w.sim_time_s,
@@ -252,6 +317,7 @@ class RobotNode:
         fields["contacts"]["palm_pos"] = w.palm_position().tolist()  # lets a fall detector measure object-to-palm
         # The console draws a mocap-wrist hand where it really is, not where the operator's command wants it.
         fields["hand_base_pos"], fields["hand_base_quat"] = w.hand_base_pose()
+        fields["safety"] = self._safety_report(decision, set(acted))
         return self._state_pub.publish(**fields)
 
     def run(self) -> None:

@@ -1,0 +1,273 @@
+"""The robot node's safety layer: joint position/speed/acceleration limits, the mocap wrist's workspace and speed,
+the resume ramp after a hold, and the e-stop latch — applied to every target whatever its source.
+
+Numbers (public sources in docs/world.md, "Limits the robot node enforces"): Panda rated joint speeds and
+accelerations (`ARM_QD_MAX`, `ARM_QDD_MAX`), the Allegro's rated joint speed (`HAND_QD_MAX`), and for the mocap
+wrist the Panda's Cartesian limits (1.7 m/s, 2.5 rad/s).
+"""
+from __future__ import annotations
+
+import logging
+import threading
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from controller.world import (
+    ARM_Q_LOWER, ARM_Q_UPPER, ARM_QD_MAX, ARM_QDD_MAX, HAND_Q_LOWER, HAND_Q_UPPER, HAND_QD_MAX, World,
+)
+from controller.world.transforms import quat_conjugate, quat_multiply, quat_slerp
+from teleop_app.bus import publisher_session
+
+log = logging.getLogger(__name__)
+
+# Limit names as robot/state's safety.limited and safety.limit_counts report them.
+LIMITS: tuple[str, ...] = ("hand_position", "hand_speed", "arm_position", "arm_speed", "arm_acceleration",
+                           "wrist_workspace", "wrist_speed", "wrist_turn_speed")
+
+
+@dataclass
+class SafetyConfig:
+    """Limits the robot node enforces beyond the robot's rated ones, and the resume ramp."""
+
+    # Mocap wrist (hand base) workspace, world frame, metres: above the table top (z 0.25) and within the Panda's
+    # reach around the table; and the Panda's rated Cartesian speeds.
+    wrist_min_m: tuple[float, float, float] = (0.0, -0.6, 0.3)
+    wrist_max_m: tuple[float, float, float] = (0.9, 0.6, 1.0)
+    wrist_speed_m_s: float = 1.7
+    wrist_turn_speed_rad_s: float = 2.5
+    # After any hold (stale stream, e-stop, no config, reset) the speed limits start at resume_min_fraction of the
+    # rated speed and grow linearly to it over resume_ramp_s: a resumed stream eases back instead of jumping.
+    resume_ramp_s: float = 0.5
+    resume_min_fraction: float = 0.1
+
+
+class JointLimiter:
+    """Position, speed and (optionally) acceleration limits on a joint target, per physics step of dt seconds.
+
+    `limit()` may run several times between two steps (a command applied as it arrives); each time it starts from
+    the target the last step integrated, so the bound holds per step. `commit()` after the step moves that base.
+    """
+
+    def __init__(self, lower: np.ndarray, upper: np.ndarray, qd_max: np.ndarray,
+                 qdd_max: np.ndarray | None = None) -> None:
+        self.lower, self.upper = np.asarray(lower, float), np.asarray(upper, float)
+        self.qd_max = np.asarray(qd_max, float)
+        self.qdd_max = None if qdd_max is None else np.asarray(qdd_max, float)
+        self.base = np.clip(np.zeros_like(self.lower), self.lower, self.upper)
+        self.target = self.base.copy()
+        self.velocity = np.zeros_like(self.lower)  # of the target over the last step
+
+    def reset(self, q: np.ndarray) -> None:
+        self.base = np.clip(np.asarray(q, float), self.lower, self.upper)
+        self.target = self.base.copy()
+        self.velocity = np.zeros_like(self.base)
+
+    def limit(self, desired: np.ndarray, dt: float, speed_fraction: float = 1.0) -> tuple[np.ndarray, set[str]]:
+        """The target to apply for the next step and the limits that acted ("position", "speed", "acceleration")."""
+        desired = np.asarray(desired, float)
+        if desired.shape != self.lower.shape or not np.all(np.isfinite(desired)):
+            raise ValueError(f"joint target of shape {desired.shape} with non-finite values or the wrong length")
+        acted: set[str] = set()
+        want = np.clip(desired, self.lower, self.upper)
+        if not np.array_equal(want, desired):
+            acted.add("position")
+        err = want - self.base
+        qd_max = self.qd_max * speed_fraction
+        v = err / dt
+        if np.any(np.abs(v) > qd_max + 1e-12):
+            acted.add("speed")
+        v = np.clip(v, -qd_max, qd_max)
+        if self.qdd_max is not None:
+            # Brake in time: never faster than the speed from which the acceleration limit still stops at the goal.
+            v = np.sign(v) * np.minimum(np.abs(v), np.sqrt(2.0 * self.qdd_max * np.abs(err)))
+            lo, hi = self.velocity - self.qdd_max * dt, self.velocity + self.qdd_max * dt
+            if np.any(v < lo - 1e-12) or np.any(v > hi + 1e-12):
+                acted.add("acceleration")
+            v = np.clip(v, lo, hi)
+        self.target = np.clip(self.base + v * dt, self.lower, self.upper)
+        return self.target.copy(), acted
+
+    def hold(self) -> np.ndarray:
+        """Keep the target the last step integrated (a hold stops the target at once)."""
+        self.target = self.base.copy()
+        return self.target.copy()
+
+    def commit(self, dt: float) -> None:
+        self.velocity = (self.target - self.base) / dt
+        self.base = self.target.copy()
+
+
+class WristLimiter:
+    """Workspace box and linear/angular speed limits on the mocap wrist's target pose, per physics step."""
+
+    def __init__(self, cfg: SafetyConfig) -> None:
+        self.lo, self.hi = np.asarray(cfg.wrist_min_m, float), np.asarray(cfg.wrist_max_m, float)
+        self.speed, self.turn_speed = cfg.wrist_speed_m_s, cfg.wrist_turn_speed_rad_s
+        self.base_pos, self.base_quat = np.zeros(3), np.array([1.0, 0, 0, 0])
+        self.pos, self.quat = self.base_pos.copy(), self.base_quat.copy()
+
+    def reset(self, pos: np.ndarray, quat: np.ndarray) -> None:
+        self.base_pos, self.base_quat = np.asarray(pos, float).copy(), np.asarray(quat, float).copy()
+        self.pos, self.quat = self.base_pos.copy(), self.base_quat.copy()
+
+    def limit(self, pos: np.ndarray, quat: np.ndarray, dt: float,
+              speed_fraction: float = 1.0) -> tuple[tuple[np.ndarray, np.ndarray], set[str]]:
+        pos = np.asarray(pos, float)
+        if pos.shape != (3,) or not np.all(np.isfinite(pos)) or not np.all(np.isfinite(quat)):
+            raise ValueError("wrist pose with non-finite values or the wrong shape")
+        acted: set[str] = set()
+        want = np.clip(pos, self.lo, self.hi)
+        if not np.array_equal(want, pos):
+            acted.add("wrist_workspace")
+        step = want - self.base_pos
+        dist, max_dist = float(np.linalg.norm(step)), self.speed * speed_fraction * dt
+        if dist > max_dist:
+            acted.add("wrist_speed")
+            step *= max_dist / dist
+        q = np.asarray(quat, float)
+        norm = float(np.linalg.norm(q))
+        if norm < 1e-9:  # no orientation to go to: keep the current one (the world would refuse it)
+            q = self.base_quat
+        else:
+            q = q / norm
+        rel = quat_multiply(quat_conjugate(self.base_quat), q)
+        angle = 2.0 * np.arccos(min(1.0, abs(float(rel[0]))))
+        max_angle = self.turn_speed * speed_fraction * dt
+        if angle > max_angle:
+            acted.add("wrist_turn_speed")
+            q = quat_slerp(self.base_quat, q, max_angle / angle)
+        self.pos, self.quat = self.base_pos + step, q
+        return (self.pos.copy(), self.quat.copy()), acted
+
+    def hold(self) -> tuple[np.ndarray, np.ndarray]:
+        self.pos, self.quat = self.base_pos.copy(), self.base_quat.copy()
+        return self.pos.copy(), self.quat.copy()
+
+    def commit(self) -> None:
+        self.base_pos, self.base_quat = self.pos.copy(), self.quat.copy()
+
+
+@dataclass
+class SafeTargets:
+    """Targets to apply this step (None: the world keeps its own, e.g. no wrist on an arm) and what limited them."""
+
+    hand_q: np.ndarray
+    arm_q: np.ndarray | None
+    wrist_pose: tuple[np.ndarray, np.ndarray] | None
+    acted: set[str]
+
+
+class RobotLimits:
+    """Every target the robot applies goes through here: hand and arm joint limits or the wrist's box and speed."""
+
+    def __init__(self, cfg: SafetyConfig, world: World, dt: float) -> None:
+        self.cfg = cfg
+        self.dt = dt
+        self.hand = JointLimiter(HAND_Q_LOWER, HAND_Q_UPPER, HAND_QD_MAX)
+        self.arm = JointLimiter(ARM_Q_LOWER, ARM_Q_UPPER, ARM_QD_MAX, ARM_QDD_MAX)
+        self.wrist = WristLimiter(cfg)
+        self.counts = {name: 0 for name in LIMITS}
+        self.acted: set[str] = set()  # limits that acted on the targets of the current step
+        self._held = True
+        self._resume_sim_s = 0.0
+        self.reset(world)
+
+    def reset(self, world: World) -> None:
+        """Start from the world's own targets (a new or reset world)."""
+        self.hand.reset(world.hand_target)
+        if world.cfg.with_arm:
+            self.arm.reset(world.arm_target)
+        else:
+            self.wrist.reset(*world.hand_base_pose())
+        self._held = True
+
+    def _fraction(self, sim_time_s: float) -> float:
+        if self.cfg.resume_ramp_s <= 0:
+            return 1.0
+        ramp = (sim_time_s - self._resume_sim_s) / self.cfg.resume_ramp_s
+        return float(np.clip(ramp, self.cfg.resume_min_fraction, 1.0))
+
+    def apply(self, hand_q: np.ndarray | None, arm_q: np.ndarray | None,
+              wrist_pose: tuple[np.ndarray, np.ndarray] | None, with_arm: bool, sim_time_s: float) -> SafeTargets:
+        """Limited targets for a decision; None for the hand means hold (hand and arm both, see `decide`)."""
+        if hand_q is None:
+            self._held = True
+        elif self._held:
+            self._held = False
+            self._resume_sim_s = sim_time_s
+        frac = self._fraction(sim_time_s)
+        acted: set[str] = set()
+        if hand_q is None:
+            hand = self.hand.hold()
+        else:
+            hand, a = self.hand.limit(hand_q, self.dt, frac)
+            acted |= {f"hand_{x}" for x in a}
+        arm = wrist = None
+        if with_arm:
+            if arm_q is None or hand_q is None:
+                arm = self.arm.hold()
+            else:
+                arm, a = self.arm.limit(arm_q, self.dt, frac)
+                acted |= {f"arm_{x}" for x in a}
+        else:
+            if wrist_pose is None or hand_q is None:
+                wrist = self.wrist.hold()
+            else:
+                wrist, a = self.wrist.limit(*wrist_pose, self.dt, frac)
+                acted |= a
+        self.acted = acted
+        return SafeTargets(hand, arm, wrist, acted)
+
+    def commit(self) -> set[str]:
+        """After the physics step: the applied targets become the base of the next; returns the limits that acted."""
+        self.hand.commit(self.dt)
+        self.arm.commit(self.dt)
+        self.wrist.commit()
+        for name in self.acted:
+            self.counts[name] += 1
+        acted, self.acted = self.acted, set()
+        return acted
+
+
+class EstopLatch:
+    """An e-stop from any publisher engages at once and stays engaged until a publisher that has itself sent an
+    e-stop since (it saw and acknowledged it) sends estop=False. A console that never saw the e-stop — a stale
+    republish, or one restarted without its settings — cannot release it by accident."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self.engaged = False
+        self.origin = ""  # the publisher session that engaged it
+        self._acked: set[str] = set()
+        self.refused_releases = 0
+
+    def update(self, msg: dict[str, Any]) -> None:
+        """One app_config message (every one, in arrival order)."""
+        origin = publisher_session(msg)
+        with self._lock:
+            if msg["estop"]:
+                if not self.engaged:
+                    log.warning("robot: E-STOP from %s: hand and arm held", origin or "an unnamed publisher")
+                    self.engaged, self.origin, self._acked = True, origin, set()
+                self._acked.add(origin)
+            elif self.engaged:
+                if origin in self._acked:
+                    log.info("robot: e-stop released by %s", origin or "an unnamed publisher")
+                    self.engaged, self.origin, self._acked = False, "", set()
+                else:
+                    self.refused_releases += 1
+                    if self.refused_releases in (1, 10, 100) or self.refused_releases % 1000 == 0:
+                        log.warning("robot: release of the e-stop by %s refused: it has not sent the e-stop itself "
+                                    "(%d refused)", origin or "an unnamed publisher", self.refused_releases)
+
+    def snapshot(self) -> tuple[bool, str, int]:
+        with self._lock:
+            return self.engaged, self.origin, self.refused_releases
+
+
+def stream_age_s(msg: dict[str, Any], rx_ns: int, now_ns: int) -> float:
+    """Age of the operator's input behind a command: its glove frame's age when sent plus the time since arrival
+    (no cross-host clocks). A message without glove_age_s is judged by its arrival alone."""
+    return float(msg.get("glove_age_s") or 0.0) + max(0, now_ns - rx_ns) / 1e9
