@@ -15,7 +15,9 @@ import viser
 
 from controller.world import PALM_UP_QUAT
 from controller.world.world import DEFAULT_WRIST_POS
-from web.panels import ConsoleSettings, ControlPanel, NodeStatusRow, PanelConfig, RecordingEntry, StatusPanel
+from web.panels import (
+    ConsoleSettings, ControlPanel, NodeStatusRow, PanelConfig, RecordingEntry, StatusPanel, estop_banner_text,
+)
 from web.plots import HoldTimer, LivePlots, PlotConfig, correction_size_mm
 from web.scene import GHOST_GUIDED, GHOST_TELEOP, RobotPose, SceneView, SceneViewConfig
 
@@ -163,6 +165,7 @@ class ConsoleApp:
         teleop_label, guided_label = ghost_labels(settings, teleop, action)
         self.scene.set_label(GHOST_TELEOP, teleop_label)
         self.scene.set_label(GHOST_GUIDED, guided_label)
+        self.panel.set_estop_banner(estop_banner_text(settings.estop, state))
         executing = "—" if state is None else str(state.get("command_source", "?"))
         self.panel.set_ghost_sources(
             f"**Guided ghost:** {guided_label}  \n**Teleop ghost:** {teleop_label}  \n"

@@ -338,7 +338,6 @@ class ControlPanel:
                 self.object.value = s.object_name
                 self.estop_button.label = "RELEASE E-STOP" if s.estop else "E-STOP (hold hand and arm)"
                 self.estop_button.color = "orange" if s.estop else "red"
-                self.estop_banner.content = "### 🛑 E-STOP: hand and arm held" if s.estop else ""
                 on = s.assist
                 self.assist_banner.content = (
                     '<div id="dexgen-assist-banner" style="font-size:1.3em;font-weight:bold;padding:4px 8px;'
@@ -371,10 +370,34 @@ class ControlPanel:
             self.seek.max = float(e.duration_s)
         self.seek.value = min(max(s.replay_seek_s, self.seek.min), self.seek.max)
 
+    def set_estop_banner(self, markdown: str) -> None:
+        """The e-stop banner (`estop_banner_text`): what the robot reports, not what this console sent."""
+        if self.estop_banner.content != markdown:
+            self.estop_banner.content = markdown
+
     def set_ghost_sources(self, markdown: str) -> None:
         """The legend's live line saying where each ghost's data comes from."""
         if self.ghost_sources.content != markdown:
             self.ghost_sources.content = markdown
+
+
+def estop_banner_text(sent_estop: bool, state: Mapping[str, Any] | None) -> str:
+    """The e-stop banner from the robot's own report (robot/state `safety`), so a refused or lost e-stop shows."""
+    if state is None:
+        return "### 🛑 E-STOP sent; the robot is not reporting, so it is not confirmed" if sent_estop else ""
+    safety = state.get("safety") or {}
+    held = bool(safety.get("estop")) if "estop" in safety else state.get("command_source") == "estop"
+    if held:
+        if sent_estop:
+            return "### 🛑 E-STOP: hand and arm held (robot reports)"
+        by = safety.get("estop_origin") or "another publisher"
+        return (f"### 🛑 E-STOP: hand and arm held (robot reports; set by {by}). "
+                "Press E-STOP, then RELEASE, to release it from here")
+    if sent_estop:
+        return "### ⚠️ E-STOP sent; the robot does not report it (yet)"
+    if safety.get("config") == "none":
+        return "### ⏸ Robot holds hand and arm: it has no settings from a console yet"
+    return ""
 
 
 class StatusPanel:

@@ -219,6 +219,8 @@ class LatestValue:
         return None if self._extra_gate is None else self._extra_gate(topic, msg)
 
     def _store(self, topic: str, msg: dict[str, Any]) -> None:
+        if self._on_message is not None:
+            self._on_message(msg)  # before the store: a reader who sees this message sees its effect too
         now_ns = time.monotonic_ns()
         with self._lock:
             self._msg, self._arrival, self._arrival_ns = msg, now_ns / 1e9, now_ns
@@ -227,8 +229,6 @@ class LatestValue:
             self._sessions[session] = (msg, now_ns / 1e9)  # re-inserted: dict order is arrival order
             if len(self._sessions) > MAX_ORDERING_SESSIONS:
                 del self._sessions[next(iter(self._sessions))]
-        if self._on_message is not None:
-            self._on_message(msg)
         if self._on_update is not None:
             self._on_update()  # e.g. set an Event that wakes the node's loop (a wake-up, not work)
 

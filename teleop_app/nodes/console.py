@@ -166,6 +166,7 @@ class ConsoleNode:
         self._heartbeats = _HeartbeatTracker()
         self._had_clients = False
         self.published = 0
+        self._last_sent_seq = -1
         root = Path(cfg.recordings_root) if cfg.recordings_root else DEFAULT_RECORDINGS_ROOT
         gestures = _gesture_names()
         initial = self._initial_settings()
@@ -235,6 +236,7 @@ class ConsoleNode:
         with self._pub_lock:
             msg = self._config_pub.publish(**s.app_config_fields(self.origin))
             self.published += 1
+            self._last_sent_seq = int(msg["seq"])
         return msg
 
     def _on_settings(self, s: ConsoleSettings) -> None:
@@ -366,8 +368,26 @@ class ConsoleNode:
 
     def tick(self) -> bool:
         """Draw one frame from the newest fresh messages."""
-        return self.app.frame(self._state.get(self.cfg.state_fresh_s), self._teleop.get(self.cfg.state_fresh_s),
+        state = self._state.get(self.cfg.state_fresh_s)
+        self._follow_robot_estop(state)
+        return self.app.frame(state, self._teleop.get(self.cfg.state_fresh_s),
                               self._action.get(self.cfg.controller_fresh_s))
+
+    def _follow_robot_estop(self, state: dict[str, Any] | None) -> None:
+        """The robot has taken our newest settings and still holds an e-stop (set by another publisher, or before this
+        console started): show it engaged here and send it, which the robot takes as acknowledged, so one RELEASE
+        from this console releases it."""
+        safety = (state or {}).get("safety") or {}
+        if not safety.get("estop") or self.app.panel.settings.estop:
+            return
+        if safety.get("config_origin") != self.origin or int(safety.get("config_seq", -1)) < self._last_sent_seq:
+            return  # the robot has not seen our newest message yet (e.g. a release on its way)
+        log.warning("console: the robot holds an e-stop set by %s; showing it engaged here",
+                    safety.get("estop_origin") or "another publisher")
+        s = dataclasses.replace(self.app.panel.settings, estop=True)
+        self.app.apply_settings(s)
+        self._save(s)
+        self.publish()
 
     def run(self) -> None:
         period = 1.0 / self.cfg.render_hz
