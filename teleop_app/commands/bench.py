@@ -7,7 +7,7 @@ import json
 import os
 import sys
 
-BENCHES = ("sim", "bus", "retarget", "round_trip", "wrist_ik", "datagen", "controller", "e2e")
+BENCHES = ("sim", "bus", "retarget", "round_trip", "wrist_ik", "datagen", "controller", "e2e", "faults")
 
 # Defaults for one benchmark run alone, and the shorter ones `bench all` uses (a few minutes in all) for every option
 # not given on the command line. Options default to None so the two can be told apart.
@@ -21,7 +21,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("what", choices=BENCHES + ("all",), help="which benchmark")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--seconds", type=float, default=None, help="sim: simulated seconds per round (7 rounds)")
-    p.add_argument("--no-arm", action="store_true", help="sim, e2e: mocap wrist instead of the Panda")
+    p.add_argument("--no-arm", action="store_true",
+                   help="sim, e2e: mocap wrist instead of the Panda; faults: skip the mocap-wrist rig")
     p.add_argument("--n-rtt", type=int, default=None, help="bus: round trips to time")
     p.add_argument("--burst", type=int, default=None, help="bus: messages in the BLOCK burst")
     p.add_argument("--no-baseline", action="store_true", help="retarget: skip the SLSQP baseline")
@@ -85,6 +86,10 @@ def run(what: str, args: argparse.Namespace) -> dict:
 
         return run_bench(seconds_raw=args.e2e_raw_seconds, seconds_assisted=args.e2e_assisted_seconds,
                          with_arm=not args.no_arm, checkpoint=args.checkpoint)
+    if what == "faults":
+        from teleop_app.faults_bench import run_bench
+
+        return run_bench(with_wrist=not args.no_arm)
     raise ValueError(what)
 
 
@@ -134,4 +139,5 @@ def main(args: argparse.Namespace) -> int:
             print(f"[{name}]")
             for k, v in res.items():
                 print(f"  {k}: {v}")
-    return 0
+    # faults: a promise that did not hold is a failure of the run, not just a figure.
+    return 1 if "faults" in results and not results["faults"]["ok"] else 0

@@ -1,0 +1,67 @@
+"""Items 1, 2 and 14 of issue 16 the way a user meets them: node processes under the Launcher (as `dexgen run`
+starts them), killed with SIGKILL; the glove stopping and resuming; a console process killed and relaunched.
+The measurements are `dexgen bench faults`'s own (teleop_app/faults_bench.py), asserted here."""
+import os
+import signal
+import subprocess
+import sys
+
+import pytest
+
+from conftest import faults_rig, wait_for
+from teleop_app import faults_bench
+from teleop_app.bus import Bus
+
+
+@pytest.fixture(scope="module")
+def rig():
+    with faults_rig(with_arm=True) as r:
+        yield r
+
+
+def _check(results):
+    for r in results:
+        assert r["held"], f"{r['fault']}: {r['promise']} — measured {r}"
+
+
+def test_glove_stop_holds_200ms_after_the_last_frame_and_resume_ramps(rig):
+    _check(faults_bench.fault_glove_stops(rig, repeats=2, stop_s=1.0))
+
+
+def test_robot_killed_and_respawned_holds_until_configured_and_the_retargeter_reanchors(rig):
+    _check(faults_bench.fault_robot_restart(rig, observe_s=2.0))
+
+
+def test_console_killed_and_relaunched_estop_is_honoured(rig, tmp_path):
+    """A console process runs a while, is killed with SIGKILL and relaunched (here: in this process, so the test can
+    press its E-STOP); the robot takes the relaunched console's E-STOP and the console shows the robot's report."""
+    from teleop_app.nodes.console import ConsoleNode, ConsoleNodeConfig
+
+    topo = rig.topo
+    state_file = tmp_path / "console_settings.json"
+    overrides = ["port=0", f"state_file={state_file}", "adopt_wait_s=0", "study=", "config_republish_hz=20"]
+    cmd = [sys.executable, "-m", "teleop_app.cli", "--log-level", "WARNING", "node", "console", "--rig", topo.rig,
+           "--base-port", str(topo.base_port)]
+    for item in overrides:
+        cmd += ["--set", item]
+    proc = subprocess.Popen(cmd)
+    try:
+        # It publishes its settings (20 Hz here, so its seq is well above 0 when it dies).
+        assert wait_for(lambda: (s := rig.log.latest()) is not None and s["safety"]["config_seq"] >= 20, 60.0)
+    finally:
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(10)
+    cfg = ConsoleNodeConfig(port=0, state_file=str(state_file), adopt_wait_s=0.0, study="")
+    node = ConsoleNode(cfg, Bus(topo.bus_for("console"), node="console"))
+    try:
+        assert node._config_pub.wait_matched(10.0)  # connected to the robot (a click before that is republished)
+        node.app.panel._edit(estop=True)  # what the E-STOP button's click does
+        assert wait_for(lambda: (s := rig.log.latest()) is not None and s["command_source"] == "estop", 2.0), \
+            "the relaunched console's E-STOP was refused"
+        node.tick()
+        assert "robot reports" in node.app.panel.estop_banner.content
+        node.app.panel._edit(estop=False)
+        assert wait_for(lambda: rig.log.latest()["command_source"] != "estop", 2.0)
+    finally:
+        node.close()
+        node.bus.close()
