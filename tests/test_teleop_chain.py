@@ -16,7 +16,8 @@ DEMO_PERIOD_S = 9.0  # demo script: open 2 s, pinch 3 s, power grasp 3 s, releas
 def test_hand_closes_when_the_glove_closes():
     topo = TopologyConfig(base_port=find_free_base_port(len(NODE_TABLE)))
     launcher = Launcher(LaunchConfig(
-        nodes=[NodeSpec("robot", ["world.with_arm=true"]),
+        # No console here (as `dexgen run --headless`): the robot runs on its defaults instead of holding for a config.
+        nodes=[NodeSpec("robot", ["world.with_arm=true", "require_config=false"]),
                NodeSpec("input", ["source=synthetic", "script=demo"]),
                NodeSpec("retargeter", ["with_arm=true"])],
         topology=topo, restart=False,

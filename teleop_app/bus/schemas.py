@@ -124,7 +124,7 @@ SCHEMAS: dict[str, Schema] = {
             _s("object_name"),
             _a("object_pos", (3,), "world, metres"), _a("object_quat", (4,), "world, wxyz"),
             _m("contacts", "str -> scalars/lists, e.g. per-fingertip force"),
-            _s("command_source", "hold | teleop | controller | scripted"),
+            _s("command_source", "what the hand follows: teleop | controller | hold | estop | no_config | reset"),
             _b("stale", "the robot is holding because its command stream went stale"),
             _a("hand_base_pos", (3,), "hand base (wrist) position, world, metres", required=False),
             _a("hand_base_quat", (4,), "hand base (wrist) orientation, world, wxyz", required=False),

@@ -88,9 +88,9 @@ def test_hold_with_assist_on_and_no_controller_holds_the_arm_too(robot_rig):
         rig.send_teleop(np.zeros(16), arm_q=ARM_HOME_Q + 0.5 * np.sin(k / 8.0))
         states.append(rig.node.tick())
     assert {s["command_source"] for s in states} == {"hold"}
-    assert {(s["safety"]["hand"], s["safety"]["arm"]) for s in states} == {("hold", "hold")}
     drift = np.abs(np.array([s["arm_q_target"] for s in states]) - states[0]["arm_q_target"]).max()
     assert drift < 1e-9, f"the arm followed teleop by {drift:.3f} rad while the state said hold"
+    assert {(s["safety"]["hand"], s["safety"]["arm"]) for s in states} == {("hold", "hold")}
 
 
 def test_resume_after_a_stale_hold_ramps_back(robot_rig):

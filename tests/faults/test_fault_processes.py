@@ -10,7 +10,7 @@ import pytest
 
 from conftest import faults_rig, wait_for
 from teleop_app import faults_bench
-from teleop_app.bus import Bus
+from teleop_app.bus import Bus, keys
 
 
 @pytest.fixture(scope="module")
@@ -44,10 +44,12 @@ def test_console_killed_and_relaunched_estop_is_honoured(rig, tmp_path):
            "--base-port", str(topo.base_port)]
     for item in overrides:
         cmd += ["--set", item]
+    seqs = []
+    sub = rig.bus.subscribe(keys.APP_CONFIG, lambda m: seqs.append(m["seq"]))
     proc = subprocess.Popen(cmd)
     try:
         # It publishes its settings (20 Hz here, so its seq is well above 0 when it dies).
-        assert wait_for(lambda: (s := rig.log.latest()) is not None and s["safety"]["config_seq"] >= 20, 60.0)
+        assert wait_for(lambda: seqs and seqs[-1] >= 20, 60.0), "the console process published no settings"
     finally:
         os.kill(proc.pid, signal.SIGKILL)
         proc.wait(10)
@@ -65,3 +67,4 @@ def test_console_killed_and_relaunched_estop_is_honoured(rig, tmp_path):
     finally:
         node.close()
         node.bus.close()
+        sub.close()
