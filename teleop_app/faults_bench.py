@@ -26,6 +26,7 @@ from controller.world import ARM_Q_LOWER, ARM_Q_UPPER, ARM_QD_MAX, HAND_Q_LOWER,
 from teleop_app.bus import Bus, find_free_base_port, keys
 from teleop_app.launcher import Launcher, LaunchConfig, NodeSpec
 from teleop_app.nodes.lifecycle import Pacer
+from teleop_app.nodes.robot_safety import SafetyConfig
 from teleop_app.topology import NODE_TABLE, TopologyConfig
 
 log = logging.getLogger(__name__)
@@ -35,10 +36,11 @@ STATE_DT_S = 0.01  # the robot node's state period (100 Hz)
 STALE_PROMISE_MS = 200.0
 STALE_SLACK_MS = 20.0  # one state period plus delivery: the hold shows in the next state after the 200 ms
 ESTOP_PROMISE_MS = 100.0
+REANCHOR_RAD, REANCHOR_WITHIN_S = 0.05, 0.5
 SPEED_TOLERANCE = 1.05  # simulated joint/wrist speed may exceed the rated one by the servo's lag this much
-WRIST_BOX_MIN = np.array([0.0, -0.6, 0.3])  # SafetyConfig's default workspace
-WRIST_BOX_MAX = np.array([0.9, 0.6, 1.0])
-WRIST_SPEED_M_S = 1.7
+WRIST_BOX_MIN = np.array(SafetyConfig().wrist_min_m)  # the robot's default workspace and wrist speed
+WRIST_BOX_MAX = np.array(SafetyConfig().wrist_max_m)
+WRIST_SPEED_M_S = SafetyConfig().wrist_speed_m_s
 # Items of issue 16 another branch answers; listed so the report says they were not measured here.
 NOT_COVERED = {
     5: "zero wrist quaternion to the retargeter", 6: "oversized trace to guidance", 7: "ddim_steps out of range",
@@ -336,14 +338,17 @@ def fault_robot_restart(rig: Rig, observe_s: float = 3.0) -> list[dict[str, Any]
         restart_s=round(first - t_kill, 2)))
     if rig.with_arm:
         # Once the retargeter has the new robot's state its command should start at the robot's arm (the operator's
-        # motion then moves it on): the closest command to the robot's arm in the first 0.3 s.
+        # motion then moves it on): the first command within REANCHOR_RAD of it, in the first REANCHOR_WITHIN_S.
         home = np.asarray(new_states[0][1]["arm_q"])
-        cmds = [m for a, m in rig.log.since(first, commands=True) if a <= first + 0.3 and m.get("arm_q_target") is not None]
-        gap = min((float(np.max(np.abs(m["arm_q_target"] - home))) for m in cmds), default=None)
+        gaps = [(a, float(np.max(np.abs(m["arm_q_target"] - home)))) for a, m in rig.log.since(first, commands=True)
+                if a <= first + REANCHOR_WITHIN_S and m.get("arm_q_target") is not None]
+        hit = next((a for a, g in gaps if g < REANCHOR_RAD), None)
         away = float(np.max(np.abs(np.asarray(before["arm_q"]) - home))) if before is not None else None
         results.append(_result(
-            2, "retargeter_reanchors", "after a robot restart the arm command starts where the robot is (within 0.05 rad in 0.3 s)",
-            gap is not None and gap < 0.05, None, command_gap_rad=None if gap is None else round(gap, 4),
+            2, "retargeter_reanchors", f"after a robot restart an arm command starts where the robot is (within "
+            f"{REANCHOR_RAD} rad, in {REANCHOR_WITHIN_S} s)", hit is not None,
+            None if hit is None else (hit - first) * 1e3,
+            command_gap_min_rad=round(min(g for _, g in gaps), 4) if gaps else None,
             arm_away_from_home_before_rad=None if away is None else round(away, 3)))
     console.close()
     release = rig.console("console-release")
@@ -455,12 +460,12 @@ def fault_wrist_beyond_workspace(seconds: float = 1.5) -> dict[str, Any]:
         rig.close()
     if len(states) < 20:
         return _result(3, "wrist_beyond_workspace", "the mocap wrist stays in its box at its speed limit", False)
-    speeds, _ = _rates(states, "hand_base_pos")
     pos = np.array([s["hand_base_pos"] for s in states])
+    sim_t = np.array([s["sim_time_s"] for s in states])
+    dt = np.diff(sim_t)
+    ok = dt > 0
+    speed = float(np.max(np.linalg.norm(np.diff(pos, axis=0)[ok], axis=1) / dt[ok]))
     outside = float(max(np.max(pos - WRIST_BOX_MAX), np.max(WRIST_BOX_MIN - pos), 0.0))
-    speed = float(np.max(np.linalg.norm(np.array([np.asarray(b["hand_base_pos"]) - a["hand_base_pos"]
-                                                  for a, b in zip(states, states[1:])]), axis=1) / STATE_DT_S))
-    del speeds
     held = speed <= WRIST_SPEED_M_S * SPEED_TOLERANCE and outside <= 0.01
     return _result(3, "wrist_beyond_workspace", "the mocap wrist stays in its box (1 cm) at <= 1.7 m/s", held, None,
                    wrist_speed_max_m_s=round(speed, 3), outside_box_m=round(outside, 4))

@@ -51,7 +51,8 @@ class RetargeterNode:
         self._last_good_wall = 0.0
         self._wake = threading.Event()  # set by each new glove frame (and by stop)
         self._glove = bus.latest(keys.GLOVE_FRAME, gate=self._plausible, on_update=self._wake.set)
-        self._robot = bus.latest(keys.ROBOT_STATE)
+        # Robot state comes at 100 Hz: 0.25 s of silence and a lower seq is a restarted robot, to re-anchor on at once.
+        self._robot = bus.latest(keys.ROBOT_STATE, restart_after_s=0.25)
         self._pub = bus.publisher(keys.TELEOP_COMMAND)
         self._stop = threading.Event()
         self._hand = None

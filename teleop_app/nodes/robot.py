@@ -216,7 +216,6 @@ class RobotNode:
     # ---- loop ---------------------------------------------------------------------------------------
     def decide_and_apply(self) -> CommandDecision:
         """Follow the console's object/reset, choose the command from the freshest messages and apply it."""
-        max_age = self.cfg.stale_after_s
         config = self._config.get()
         if self.cfg.follow_config:
             self.follow_config(config)

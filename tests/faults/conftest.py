@@ -1,62 +1,10 @@
-"""Shared helpers of the fault suite (issue 16): a robot node in this process on a real bus, commands and configs."""
-import time
-from contextlib import contextmanager
-
-import numpy as np
+"""Fixtures of the fault suite (issue 16): a robot node in this process on a real bus."""
 import pytest
 
-from controller.world import HAND_Q_LOWER, HAND_Q_UPPER, HandKinematics, WorldConfig
-from teleop_app.bus import Bus, find_free_base_port, keys
+from controller.world import WorldConfig
+from faults_helpers import RobotRig
+from teleop_app.bus import Bus, find_free_base_port
 from teleop_app.topology import NODE_TABLE, TopologyConfig
-
-
-def wait_for(pred, timeout_s=10.0, period_s=0.005):
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        value = pred()
-        if value:
-            return value
-        time.sleep(period_s)
-    return None
-
-
-def config_fields(estop=False, assist=False, origin=""):
-    fields = dict(assist=assist, guidance_strength=1.0, ddim_steps=10, mode="default", input_source="live",
-                  object_name="cube_large", estop=estop)
-    if origin:
-        fields["extra"] = {"origin": origin}
-    return fields
-
-
-def command_fields(hand_q, arm_q=None, wrist_pos=(0.45, 0.0, 0.5), wrist_quat=(1.0, 0.0, 0.0, 0.0), **extra):
-    kin = HandKinematics()
-    fields = dict(glove_seq=0, hand_q_target=np.asarray(hand_q, float),
-                  keypoints=kin.keypoints(np.clip(hand_q, HAND_Q_LOWER, HAND_Q_UPPER)),
-                  wrist_pos=np.asarray(wrist_pos, float), wrist_quat=np.asarray(wrist_quat, float), **extra)
-    if arm_q is not None:
-        fields["arm_q_target"] = np.asarray(arm_q, float)
-    return fields
-
-
-class RobotRig:
-    """A RobotNode on its own bus slot, ticked by the test, and a driver bus publishing to it."""
-
-    def __init__(self, robot_bus, bus, node):
-        self.robot_bus, self.bus, self.node = robot_bus, bus, node
-        self.teleop = bus.publisher(keys.TELEOP_COMMAND)
-        self.action = bus.publisher(keys.CONTROLLER_ACTION)
-        self.config = bus.publisher(keys.APP_CONFIG)
-        assert self.teleop.wait_matched(5.0) and self.config.wait_matched(5.0) and self.action.wait_matched(5.0)
-
-    def send_config(self, **kw):
-        sent = self.config.publish(**config_fields(**kw))
-        assert wait_for(lambda: (m := self.node._config.get()) is not None and m["seq"] == sent["seq"], 5.0)
-        return sent
-
-    def send_teleop(self, *args, **kw):
-        sent = self.teleop.publish(**command_fields(*args, **kw))
-        assert wait_for(lambda: (m := self.node._teleop.get()) is not None and m["seq"] == sent["seq"], 5.0)
-        return sent
 
 
 @pytest.fixture
@@ -78,15 +26,3 @@ def robot_rig():
     yield make
     for b in opened:
         b.close()
-
-
-@contextmanager
-def faults_rig(**kw):
-    """The fault bench's rig (robot and retargeter processes under a Launcher); closed on exit."""
-    from teleop_app.faults_bench import Rig
-
-    rig = Rig(**kw)
-    try:
-        yield rig
-    finally:
-        rig.close()

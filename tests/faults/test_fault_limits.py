@@ -5,7 +5,7 @@ import time
 
 import numpy as np
 
-from conftest import config_fields, wait_for
+from faults_helpers import config_fields, wait_for
 from controller.world import (
     ARM_HOME_Q, ARM_Q_LOWER, ARM_Q_UPPER, ARM_QD_MAX, ARM_QDD_MAX, HAND_Q_LOWER, HAND_Q_UPPER, HAND_QD_MAX,
 )

@@ -3,7 +3,7 @@ an e-stop is taken whatever its order, a peer's huge seq or future t_s locks nob
 seen an e-stop can release it. A RobotNode on a real bus, ticked here; consoles are app/config publisher sessions."""
 import time
 
-from conftest import config_fields, wait_for
+from faults_helpers import config_fields, wait_for
 from teleop_app.bus import keys
 
 

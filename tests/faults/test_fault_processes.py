@@ -8,7 +8,7 @@ import sys
 
 import pytest
 
-from conftest import faults_rig, wait_for
+from faults_helpers import faults_rig, wait_for
 from teleop_app import faults_bench
 from teleop_app.bus import Bus, keys
 
