@@ -60,8 +60,8 @@ def test_console_killed_and_relaunched_estop_is_honoured(rig, tmp_path):
         node.app.panel._edit(estop=True)  # what the E-STOP button's click does
         assert wait_for(lambda: (s := rig.log.latest()) is not None and s["command_source"] == "estop", 2.0), \
             "the relaunched console's E-STOP was refused"
-        node.tick()
-        assert "robot reports" in node.app.panel.estop_banner.content
+        # The console's banner follows the robot's own report (its state reader gets it a moment later).
+        assert wait_for(lambda: node.tick() is not None and "robot reports" in node.app.panel.estop_banner.content, 2.0)
         node.app.panel._edit(estop=False)
         assert wait_for(lambda: rig.log.latest()["command_source"] != "estop", 2.0)
     finally:
