@@ -238,10 +238,10 @@ def test_publisher_refuses_invalid_and_schema_less_topics() -> None:
             bus.publisher(keys.BENCH_CTL)
         with pytest.raises(ValueError):
             bus.publisher(keys.ALL)
-        from teleop_app.bus import SchemaError
-
-        with pytest.raises(SchemaError):
-            pub.publish(assist=True)
+        # An invalid message is a failed publish, counted and logged, never an exception that kills the node.
+        assert pub.publish(assist=True) is None
+        assert pub.counts()["publish_failed"] == {"schema.missing_field": 1}
+        assert bus.counters()[keys.APP_CONFIG]["publish_failed_total"] == 1
         assert not pub.matched
     finally:
         bus.close()

@@ -17,14 +17,18 @@ _STR_EXAMPLES = {
 
 def _value(f: Field, rng: np.random.Generator, dtype: type, t_len: int) -> Any:
     if f.kind == "float":
-        return float(abs(rng.normal())) if f.min is not None else float(rng.normal())
+        x = float(abs(rng.normal())) if f.min is not None else float(rng.normal())
+        return x if f.max is None else min(x, f.max)
     if f.kind == "int":
-        return int(rng.integers(0, 1000))
+        lo = 0 if f.min is None else int(f.min)
+        return int(rng.integers(lo, 1000 if f.max is None else int(f.max) + 1))
     if f.kind == "bool":
         return bool(rng.integers(0, 2))
     if f.kind == "str":
         return _STR_EXAMPLES.get(f.name, f.name)
     if f.kind == "map":
+        if f.numeric_values:
+            return {"glove_rx_ns": 123456789, "command_ns": 123456790}
         return {"thumb": 0.5, "index": [0.1, 0.2], "ok": True}
     assert f.shape is not None
     shape = tuple(t_len if s == ANY else s for s in f.shape)

@@ -30,7 +30,12 @@ Gate = Callable[[str, dict[str, Any]], "str | None"]
 
 
 class Publisher:
-    """Publishes schema-valid dict messages on one topic; raises at the sender on an invalid message (a bug there)."""
+    """Publishes schema-valid dict messages on one topic.
+
+    A message that cannot be sent (invalid, over the codec's size limit, a closed session) is counted per reason
+    and logged, never raised: a node must not die from what it publishes (e.g. a field copied from its input).
+    `publish`/`put` return None then; `counts()` says how many went out and how many failed, and why.
+    """
 
     def __init__(self, bus: Bus, topic: str, reliable_block: bool) -> None:
         schema_name = keys.schema_for(topic)
@@ -43,6 +48,10 @@ class Publisher:
         self._has_seq = self.schema.field("seq") is not None
         self._seq = 0
         self._closed = False
+        self._ratelog = bus._ratelog
+        self._count_lock = threading.Lock()
+        self.published = 0
+        self.failed: dict[str, int] = {}
         self._matched = threading.Event()
         self._pub = bus.session.declare_publisher(
             self.key,
@@ -68,19 +77,48 @@ class Publisher:
         """Wait until a subscriber matches; call before a burst, or its head is sent to nobody."""
         return self._matched.wait(timeout_s) or self.matched
 
-    def put(self, msg: dict[str, Any]) -> None:
-        """Validate and send a complete message (as built by schemas.make)."""
-        self._pub.put(encode(validate(self.schema.name, msg)))
+    def _fail(self, reason: str, exc: Exception) -> None:
+        with self._count_lock:
+            self.failed[reason] = self.failed.get(reason, 0) + 1
+        self._ratelog.log(f"publish:{self.topic}:{reason}", "bus: cannot publish on %s: %s (%s)", self.topic,
+                          reason, str(exc)[:200])
 
-    def publish(self, **fields: Any) -> dict[str, Any]:
-        """Build, validate and send a message; fills t_s (time.time()) and seq (this publisher's counter) if absent."""
+    def _send(self, build: Callable[[], dict[str, Any]]) -> dict[str, Any] | None:
+        try:
+            msg = build()
+            self._pub.put(encode(msg))
+        except SchemaError as e:
+            self._fail(f"schema.{e.code}", e)
+            return None
+        except CodecError as e:
+            self._fail(f"codec.{e.code}", e)
+            return None
+        except zenoh.ZError as e:
+            self._fail("zenoh", e)
+            return None
+        with self._count_lock:
+            self.published += 1
+        return msg
+
+    def put(self, msg: dict[str, Any]) -> dict[str, Any] | None:
+        """Validate and send a complete message (as built by schemas.make); the sent message, or None (counted)."""
+        return self._send(lambda: validate(self.schema.name, msg))
+
+    def publish(self, **fields: Any) -> dict[str, Any] | None:
+        """Build, validate and send a message; fills t_s (time.time()) and seq (this publisher's counter) if absent.
+
+        Returns the message sent, or None when it could not be sent (counted in `counts()` and logged)."""
         fields.setdefault("t_s", time.time())
         if self._has_seq and "seq" not in fields:
             fields["seq"] = self._seq
             self._seq += 1
-        msg = make(self.schema.name, **fields)
-        self._pub.put(encode(msg))
-        return msg
+        return self._send(lambda: make(self.schema.name, **fields))
+
+    def counts(self) -> dict[str, object]:
+        """{"published": n, "publish_failed": {reason: n}, "publish_failed_total": n}."""
+        with self._count_lock:
+            return {"published": self.published, "publish_failed": dict(self.failed),
+                    "publish_failed_total": sum(self.failed.values())}
 
     def put_raw(self, payload: bytes) -> None:
         """Send bytes unchecked: for tests and tools that must produce malformed traffic."""
@@ -318,12 +356,24 @@ class Bus:
         return self._heartbeat
 
     def counters(self) -> dict[str, dict[str, object]]:
-        """{topic: counts} summed over this node's subscriptions (two subscriptions on a topic count a sample twice)."""
+        """{topic: counts} summed over this node's subscriptions (two subscriptions on a topic count a sample twice),
+        plus `published` / `publish_failed` for the topics it publishes."""
         per_topic: dict[str, list[dict[str, object]]] = {}
         for s in self._subs:
             for t, d in s.counters().items():
                 per_topic.setdefault(t, []).append(d)
-        return {t: merge_counts(ds) for t, ds in per_topic.items()}
+        out: dict[str, dict[str, object]] = {t: merge_counts(ds) for t, ds in per_topic.items()}
+        for p in self._publishers:  # what this node sent, and what it could not send
+            mine = out.setdefault(p.topic, {})
+            for k, v in p.counts().items():
+                if isinstance(v, dict):
+                    merged: dict[str, int] = dict(mine.get(k) or {})  # type: ignore[call-overload]
+                    for r, n in v.items():
+                        merged[r] = merged.get(r, 0) + n
+                    mine[k] = merged
+                else:
+                    mine[k] = int(mine.get(k, 0)) + int(v)  # type: ignore[call-overload]
+        return out
 
     def close(self) -> None:
         """Stop the heartbeat, undeclare everything and close the session (if this Bus opened it); idempotent."""

@@ -11,6 +11,13 @@ import numpy as np
 ANY = -1  # a dimension that may take any length >= 1, e.g. T in (T, 8, 3)
 ARRAY_DTYPES = (np.dtype("<f4"), np.dtype("<f8"))  # float arrays may travel as float32 or float64
 MAX_MAP_DEPTH = 8
+# A quaternion whose norm is this far from 1 is not a rotation a producer meant (a zero one from a tracker that
+# lost the hand); closer ones are normalised by the consumer.
+UNIT_NORM_TOL = 0.05
+# Provenance stamps per trace map. Each hop copies the trace it received and adds a few stamps, so each
+# downstream schema allows a few more: a received trace always fits in the message built from it.
+MAX_BOUNDED_KEY_LEN = 64  # key length in a map with max_items
+TRACE_MAX_ITEMS = {"teleop_command": 16, "controller_action": 24, "robot_applied": 32}
 
 
 class SchemaError(ValueError):
@@ -31,8 +38,13 @@ class Field:
     shape: tuple[int, ...] | None = None
     required: bool = True
     min: float | None = None
+    max: float | None = None
     choices: tuple[str, ...] | None = None
     doc: str = ""
+    # Degenerate-but-well-typed values a consumer cannot use are refused here, once, for every consumer.
+    unit_norm: bool = False  # a quaternion: its norm must be within UNIT_NORM_TOL of 1
+    max_items: int | None = None  # a map: at most this many entries
+    numeric_values: bool = False  # a map: values are numbers only (no strings, lists or maps)
 
 
 @dataclass(frozen=True)
@@ -71,6 +83,19 @@ def _m(name: str, doc: str = "", **kw: Any) -> Field:
     return Field(name, "map", doc=doc, **kw)
 
 
+def _q(name: str, doc: str = "", **kw: Any) -> Field:
+    return Field(name, "array", shape=(4,), doc=doc, unit_norm=True, **kw)
+
+
+def _trace(schema_name: str, doc: str, **kw: Any) -> Field:
+    return Field("trace", "map", doc=doc, max_items=TRACE_MAX_ITEMS[schema_name], numeric_values=True, **kw)
+
+
+# app_config ranges: the console's own control ranges; beyond them no action could come in time (a 10 Hz controller
+# cannot run 1000 DDIM steps) or the guidance swamps the prior.
+MAX_GUIDANCE_STRENGTH = 10.0
+MAX_DDIM_STEPS = 50
+
 T_S = _f("t_s", "source timestamp, seconds (time.time() of the producer)")
 SEQ = _i("seq", "per-publisher sequence number, increasing", min=0)
 
@@ -82,7 +107,7 @@ SCHEMAS: dict[str, Schema] = {
             _s("source", "adapter that produced the frame (synthetic, replay, live, ...)"),
             _a("keypoints", (21, 3), "21 human keypoints, MANO/MediaPipe order, wrist frame, metres"),
             _a("wrist_pos", (3,), "wrist position in the world, metres"),
-            _a("wrist_quat", (4,), "wrist orientation in the world, wxyz"),
+            _q("wrist_quat", "wrist orientation in the world, wxyz, unit"),
             _a("joint_angles", (ANY,), "human joint angles if the glove gives them, radians", required=False),
         ), "one frame of the operator's hand"),
         Schema("teleop_command", 1, "teleop/command", (
@@ -91,11 +116,11 @@ SCHEMAS: dict[str, Schema] = {
             _a("hand_q_target", (16,), "Allegro joint targets, radians"),
             _a("keypoints", (8, 3), "commanded robot keypoints, hand frame, metres"),
             _a("wrist_pos", (3,), "commanded wrist position, world, metres"),
-            _a("wrist_quat", (4,), "commanded wrist orientation, world, wxyz"),
+            _q("wrist_quat", "commanded wrist orientation, world, wxyz, unit"),
             _a("arm_q_target", (7,), "Panda joint targets from IK, radians", required=False),
             _f("glove_t_s", "t_s of the source glove frame", required=False),
-            _m("trace", "provenance: time.monotonic_ns() stamps along the path (glove_rx_ns, command_ns)",
-               required=False),
+            _trace("teleop_command", "provenance: time.monotonic_ns() stamps along the path (glove_rx_ns, command_ns)",
+                   required=False),
         ), "retargeted coarse command"),
         Schema("controller_action", 1, "controller/action", (
             T_S, SEQ,
@@ -108,8 +133,8 @@ SCHEMAS: dict[str, Schema] = {
             _i("ddim_steps", "DDIM steps used", min=0),
             _f("latency_ms", "time from command receipt to action", min=0.0),
             _a("arm_q_target", (7,), "Panda joint targets, radians", required=False),
-            _m("trace", "provenance: the command's trace plus command_seq, command_rx_ns, tick_ns, action_ns",
-               required=False),
+            _trace("controller_action", "provenance: the command's trace plus glove_seq, command_rx_ns, tick_ns, action_ns",
+                   required=False),
         ), "DexGen controller output"),
         Schema("robot_state", 1, "robot/state", (
             T_S, SEQ,
@@ -118,22 +143,24 @@ SCHEMAS: dict[str, Schema] = {
             _a("keypoints", (8, 3), "robot keypoints, hand frame, metres"),
             _a("arm_q", (7,)), _a("arm_q_target", (7,)),
             _s("object_name"),
-            _a("object_pos", (3,), "world, metres"), _a("object_quat", (4,), "world, wxyz"),
+            _a("object_pos", (3,), "world, metres"), _q("object_quat", "world, wxyz, unit"),
             _m("contacts", "str -> scalars/lists, e.g. per-fingertip force"),
             _s("command_source", "hold | teleop | controller | scripted"),
             _b("stale", "the robot is holding because its command stream went stale"),
             _a("hand_base_pos", (3,), "hand base (wrist) position, world, metres", required=False),
-            _a("hand_base_quat", (4,), "hand base (wrist) orientation, world, wxyz", required=False),
+            _q("hand_base_quat", "hand base (wrist) orientation, world, wxyz, unit", required=False),
         ), "state of the simulated robot and object"),
         Schema("robot_applied", 1, "robot/applied", (
             T_S, SEQ,
             _s("source", "teleop | controller: which stream's hand target was applied"),
             _i("msg_seq", "seq of the teleop command or controller action applied", min=0),
-            _m("trace", "the applied message's trace plus rx_ns, applied_ns, step_ns (time.monotonic_ns())"),
+            _trace("robot_applied", "the applied message's trace plus rx_ns, applied_ns, step_ns (time.monotonic_ns())"),
         ), "diagnostic: one hand target the robot node applied (RobotNodeConfig.publish_applied)"),
         Schema("app_config", 1, "app/config", (
             T_S, SEQ,
-            _b("assist"), _f("guidance_strength", min=0.0), _i("ddim_steps", min=0),
+            _b("assist"),
+            _f("guidance_strength", "α of the guided sampling", min=0.0, max=MAX_GUIDANCE_STRENGTH),
+            _i("ddim_steps", "DDIM steps per action", min=1, max=MAX_DDIM_STEPS),
             _s("mode"), _s("input_source"), _s("object_name"), _b("estop"),
             _m("extra", required=False),
         ), "operator settings from the console"),
@@ -221,13 +248,29 @@ def _check_field(f: Field, value: Any, coerce: bool) -> Any:
     elif f.kind == "map":
         if not isinstance(value, Mapping):
             raise SchemaError("wrong_type", f"{where} must be a map, got {type(value).__name__}")
+        if f.max_items is not None:
+            if len(value) > f.max_items:
+                raise SchemaError("too_large", f"{where} has {len(value)} entries > {f.max_items}")
+            if any(isinstance(k, str) and len(k) > MAX_BOUNDED_KEY_LEN for k in value):
+                raise SchemaError("too_large", f"{where} has a key longer than {MAX_BOUNDED_KEY_LEN} characters")
         value = _check_plain(value, where)
+        if f.numeric_values:
+            bad = next((k for k, v in value.items() if not _is_num(v)), None)
+            if bad is not None:
+                raise SchemaError("wrong_type", f"{where}.{bad[:40]} must be a number")
     elif f.kind == "array":
         value = _check_array(f, value, coerce)
+        if f.unit_norm:
+            with np.errstate(over="ignore"):  # an overflowing norm is inf: refused like any other non-unit one
+                norm = float(np.linalg.norm(value.astype(np.float64)))
+            if abs(norm - 1.0) > UNIT_NORM_TOL:
+                raise SchemaError("not_unit", f"{where} has norm {norm:.3g}, need a unit quaternion (1 ± {UNIT_NORM_TOL})")
     else:  # pragma: no cover - a typo in SCHEMAS
         raise AssertionError(f"unknown field kind {f.kind}")
     if f.min is not None and f.kind in ("float", "int") and value < f.min:
         raise SchemaError("out_of_range", f"{where}={value} < {f.min}")
+    if f.max is not None and f.kind in ("float", "int") and value > f.max:
+        raise SchemaError("out_of_range", f"{where}={value} > {f.max}")
     return value
 
 

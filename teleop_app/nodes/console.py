@@ -229,8 +229,8 @@ class ConsoleNode:
         except OSError as exc:
             log.warning("console: cannot save settings to %s: %s", path, exc)
 
-    def publish(self) -> dict[str, Any]:
-        """Send the current settings as app_config."""
+    def publish(self) -> dict[str, Any] | None:
+        """Send the current settings as app_config (None if it could not be sent: counted and logged by the bus)."""
         s = self.app.panel.settings
         with self._pub_lock:
             msg = self._config_pub.publish(**s.app_config_fields(self.origin))
@@ -319,7 +319,9 @@ class ConsoleNode:
         self.app.apply_settings(s)
         self._save(self.app.panel.settings)
         # The trial logs the settings in force: hand it the message now rather than wait for the bus echo.
-        session.feed_config(self.publish())
+        sent = self.publish()
+        if sent is not None:
+            session.feed_config(sent)
         slot = session.next_slot(participant)
         index = slot.index if slot is not None and (slot.task, slot.label) == (task, label) else None
         return session.start(participant, task, label, slot_index=index, settings={"console": self.origin})

@@ -13,6 +13,7 @@ import numpy as np
 from controller.model.checkpoint import DEFAULT_CHECKPOINT_DIR
 from controller.world import ProprioHistory
 from teleop_app.bus import Bus, keys
+from teleop_app.bus.counters import RateLimitedLog
 from teleop_app.nodes.lifecycle import Pacer, stop_on_signals
 
 log = logging.getLogger(__name__)
@@ -56,6 +57,8 @@ class GuidanceNode:
         self._stop = threading.Event()
         self.actions = 0
         self.nonfinite = 0
+        self.skipped = 0  # ticks with a command but no action (bad settings or state)
+        self._ratelog = RateLimitedLog(log)
         bus.start_heartbeat(cfg.heartbeat_hz, status=lambda: self._status)
 
     def _load_policy(self) -> None:
@@ -111,7 +114,10 @@ class GuidanceNode:
             else:  # assist off: the raw command passes through (the paper releases objects this way)
                 q, dx = np.asarray(command["hand_q_target"], dtype=float), input_offsets
         except ValueError as exc:  # bad settings (e.g. an unknown mode) or non-finite state: skip, robot holds
-            log.warning("guidance: no action this tick: %s", exc)
+            self.skipped += 1
+            # Health tells the console why no action comes; the log says it at most every few seconds.
+            self._status = f"degraded: no action: {exc}"[:200]
+            self._ratelog.log("no_action", "guidance: no action this tick: %s", exc)
             return None
         if not (np.all(np.isfinite(q)) and np.all(np.isfinite(dx))):
             self.nonfinite += 1
@@ -128,8 +134,13 @@ class GuidanceNode:
                            "command_rx_ns": command_rx_ns, "tick_ns": tick_ns, "action_ns": time.monotonic_ns()}
         if command.get("arm_q_target") is not None:
             fields["arm_q_target"] = command["arm_q_target"]  # DexGen guides the fingers; the arm passes through
-        self.actions += 1
-        return self._pub.publish(**fields)
+        sent = self._pub.publish(**fields)
+        if sent is not None:
+            self.actions += 1
+            if self._status.startswith("degraded"):
+                log.info("guidance: actions again (%s resolved)", self._status)
+                self._status = "ok"
+        return sent
 
     def run(self) -> None:
         log.info("guidance: running at %.0f Hz", self.cfg.rate_hz)

@@ -14,6 +14,7 @@ from controller.world.world import DEFAULT_WRIST_POS
 from retarget import Retargeter
 from retarget.wrist_ik import DifferentialIK, WristCalibration, WristCalibrationConfig
 from teleop_app.bus import Bus, keys
+from teleop_app.bus.counters import RateLimitedLog
 from teleop_app.nodes.lifecycle import Pacer, stop_on_signals
 
 log = logging.getLogger(__name__)
@@ -62,6 +63,8 @@ class RetargeterNode:
         self._glove_rx_ns = 0
         self._frame_command_ns = 0  # when the first command from the current glove frame was built
         self.published = 0
+        self.unusable_frames = 0  # schema-valid frames the wrist calibration could not use
+        self._ratelog = RateLimitedLog(log)
         bus.start_heartbeat(cfg.heartbeat_hz, status=self._status)
 
     def _status(self) -> str:
@@ -116,14 +119,20 @@ class RetargeterNode:
         except ValueError as exc:
             log.warning("retargeter: frame %d not retargeted: %s", frame["seq"], exc)
             return
-        if reanchor:
-            pos, quat, arm_q = self._robot_hand_base()
-            self.calibration.calibrate(frame["wrist_pos"], frame["wrist_quat"], pos, quat)
-            if arm_q is not None:
-                self._arm_q = arm_q
-            if self._last_good is not None:
-                log.info("retargeter: glove back after %.1f s; wrist re-anchored", now - self._last_good_wall)
-        self._wrist = self.calibration.target(frame["wrist_pos"], frame["wrist_quat"])
+        try:
+            if reanchor:
+                pos, quat, arm_q = self._robot_hand_base()
+                self.calibration.calibrate(frame["wrist_pos"], frame["wrist_quat"], pos, quat)
+                if arm_q is not None:
+                    self._arm_q = arm_q
+                if self._last_good is not None:
+                    log.info("retargeter: glove back after %.1f s; wrist re-anchored", now - self._last_good_wall)
+            wrist = self.calibration.target(frame["wrist_pos"], frame["wrist_quat"])
+        except ValueError as exc:  # a degenerate wrist pose the schema let through: skip the frame, keep the last
+            self.unusable_frames += 1
+            self._ratelog.log("wrist", "retargeter: frame %d has an unusable wrist pose: %s", frame["seq"], exc)
+            return
+        self._wrist = wrist
         self._last_good, self._last_good_wall = frame, now
         self._glove_seq, self._glove_t_s = int(frame["seq"]), float(frame["t_s"])
 
@@ -152,7 +161,8 @@ class RetargeterNode:
         fields["trace"] = {"glove_rx_ns": self._glove_rx_ns, "frame_command_ns": self._frame_command_ns,
                            "command_ns": now_ns}
         msg = self._pub.publish(**fields)
-        self.published += 1
+        if msg is not None:
+            self.published += 1
         return msg
 
     def run(self) -> None:
