@@ -16,10 +16,12 @@ log = logging.getLogger(__name__)
 
 @dataclass
 class NodeSpec:
-    """One node process: its table name and `--set` overrides of its config."""
+    """One node process: its table name, `--set` overrides of its config, and extra overrides for a restart
+    (e.g. the recorder's `append=true`: a restarted recorder continues its file instead of failing on it)."""
 
     name: str
     overrides: list[str] = field(default_factory=list)
+    restart_overrides: list[str] = field(default_factory=list)
 
 
 @dataclass
@@ -40,20 +42,21 @@ class Launcher:
         self.cfg = cfg
         self.procs: dict[str, subprocess.Popen] = {}
         self.restarts: dict[str, list[float]] = {n.name: [] for n in cfg.nodes}
+        self.given_up: list[str] = []  # nodes that crashed too often and were not restarted
         self._stop = threading.Event()
 
-    def _command(self, spec: NodeSpec) -> list[str]:
+    def _command(self, spec: NodeSpec, restart: bool = False) -> list[str]:
         topo = self.cfg.topology
         cmd = [sys.executable, "-m", "teleop_app.cli", "--log-level", self.cfg.log_level, "node", spec.name,
                "--rig", topo.rig, "--base-port", str(topo.base_port)]
         for node, ip in topo.hosts.items():
             cmd += ["--host", f"{node}={ip}"]
-        for item in spec.overrides:
+        for item in [*spec.overrides, *(spec.restart_overrides if restart else [])]:
             cmd += ["--set", item]
         return cmd
 
-    def _spawn(self, spec: NodeSpec) -> None:
-        self.procs[spec.name] = subprocess.Popen(self._command(spec))
+    def _spawn(self, spec: NodeSpec, restart: bool = False) -> None:
+        self.procs[spec.name] = subprocess.Popen(self._command(spec, restart))
         log.info("launcher: started %s (pid %d)", spec.name, self.procs[spec.name].pid)
 
     def start(self) -> None:
@@ -84,11 +87,12 @@ class Launcher:
                 log.error("launcher: %s crashed %d times in %.0f s; not restarting", spec.name, len(recent),
                           self.cfg.restart_window_s)
                 del self.procs[spec.name]
+                self.given_up.append(spec.name)
                 continue
             recent.append(now)
             self.restarts[spec.name] = recent
             log.warning("launcher: %s crashed (rc %d); restarting", spec.name, rc)
-            self._spawn(spec)
+            self._spawn(spec, restart=True)
             alive = True
         return alive
 

@@ -100,7 +100,7 @@ def test_replays_a_recording_file_and_keeps_the_good_part_of_a_damaged_one(tmp_p
     src = ReplaySource.from_file("g.dgrec", root=tmp_path, config=ReplayConfig(clock="recv"))
     assert _k(src.next_frame(0.0)) is not None and src.duration_s == pytest.approx(0.95)
     data = path.read_bytes()
-    path.write_bytes(data[: len(data) - 10])
+    path.write_bytes(data[: rec.records[-1].offset + 10])  # a writer killed inside its last frame
     frames, _, rec = load_glove_recording(path, root=tmp_path)
     assert len(frames) == 19 and rec.issues[0].kind == "truncated"
 

@@ -143,7 +143,8 @@ def test_a_killed_recorder_loses_at_most_100_ms(topology, tmp_path):
             proc.kill()
     assert proc.returncode == -signal.SIGKILL
     rec = read_recording(out)
-    assert all(i.kind == "truncated" for i in rec.issues)  # at worst a torn last record, never corruption
+    # At worst a torn last record, never corruption; and never "ok": a killed recorder writes no close record.
+    assert rec.issues and all(i.kind in ("truncated", "unclosed") for i in rec.issues)
     last = rec.records[-1]
     assert len(rec.records) > 30
     assert t_kill - last.recv_s <= 0.1, f"lost {1e3 * (t_kill - last.recv_s):.0f} ms"

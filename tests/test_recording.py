@@ -95,7 +95,7 @@ def test_writer_refuses_to_overwrite_and_appends_after_a_torn_tail(tmp_path):
     full = _write(path, n=4)
     with pytest.raises(FileExistsError):
         RecordingWriter(path, RecordingHeader(source="other"))
-    os.truncate(path, full.size - 5)  # a crash mid-record
+    os.truncate(path, full.records[-1].offset + 5)  # a crash mid-record
     with RecordingWriter(path, RecordingHeader(source="ignored"), append=True) as w:
         assert w.header.source == "test"
         w.write("a", {"i": 99})
@@ -140,7 +140,9 @@ def test_payloads_use_the_bus_codec(tmp_path):
     with RecordingWriter(path, RecordingHeader(source="t")) as w:
         w.write("a", msg, recv_s=1.0)
     rec = read_recording(path)
-    payload = path.read_bytes()[rec.records[0].offset + FRAME_HEAD.size:]
+    start = rec.records[0].offset + FRAME_HEAD.size
+    _, length, _ = FRAME_HEAD.unpack_from(path.read_bytes(), rec.records[0].offset)
+    payload = path.read_bytes()[start:start + length]
     raw = msgpack.unpackb(payload, raw=False)  # no hooks: see the on-disk array map itself
     assert raw["msg"]["x"][codec.ND_TAG] == codec.ND_VERSION and raw["msg"]["x"]["dtype"] == "<f4"
     assert payload == codec.encode({"topic": "a", "recv_s": 1.0, "msg": msg})

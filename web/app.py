@@ -211,8 +211,10 @@ class ConsoleApp:
     def apply_settings(self, settings: ConsoleSettings) -> None:
         self.panel.apply(settings)
 
-    def update_status(self, rows: list[NodeStatusRow]) -> None:
-        self.status.update(rows, f"console: {self.fps:.0f} scene fps · {self.clients} browser tab(s) · {self.url}")
+    def update_status(self, rows: list[NodeStatusRow], warning: str = "") -> None:
+        """The node table and its status line; `warning` (e.g. a stopped recording) goes first on that line."""
+        line = f"console: {self.fps:.0f} scene fps · {self.clients} browser tab(s) · {self.url}"
+        self.status.update(rows, f"{warning}  \n{line}" if warning else line)
 
     def close(self) -> None:
         self.server.stop()

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import uuid
 
 from teleop_app.commands.node import add_topology_arguments, topology_from_args
 
@@ -49,7 +50,10 @@ def build_nodes(args: argparse.Namespace) -> list:
         if not args.no_guidance:  # without a checkpoint it stays up and says so; assist then holds the hand
             nodes.append(NodeSpec("guidance", [f"checkpoint={args.checkpoint}"] if args.checkpoint else []))
     if args.record:
-        nodes.append(NodeSpec("recorder", [f"out={args.record}"]))
+        # A crashed recorder is restarted onto the same file: it continues this session's recording (append).
+        session = uuid.uuid4().hex[:12]
+        nodes.append(NodeSpec("recorder", [f"out={args.record}", f"session={session}"],
+                              restart_overrides=["append=true"]))
     if not args.headless:
         nodes.append(NodeSpec("console", [f"port={args.port}", f"with_arm={arm}", f"object_name={args.object}",
                                           f"on_disconnect={args.on_disconnect}",
@@ -65,6 +69,12 @@ def main(args: argparse.Namespace) -> int:
     if not args.headless:
         # The console node logs the address it actually bound (the next free port if this one is taken).
         log.info("run: web console at http://127.0.0.1:%d", args.port)
+    if args.record:
+        from teleop_app.recording import resolve_recording_path
+
+        path = resolve_recording_path(args.record, must_exist=False)
+        if path.exists():  # refused here, not by a recorder that would crash on it until it is given up
+            raise SystemExit(f"dexgen run --record: {path} exists; choose another name")
     topo = topology_from_args(args)
     launcher = Launcher(LaunchConfig(nodes=build_nodes(args), topology=topo,
                                      log_level=logging.getLevelName(logging.getLogger().level)))

@@ -146,6 +146,15 @@ class _HeartbeatTracker:
         return rows
 
 
+def recording_warning(rows: list[NodeStatusRow]) -> str:
+    """A warning for the page when a recorder that was recording has gone silent ("" otherwise)."""
+    rec = next((r for r in rows if r.node == "recorder"), None)
+    if rec is None or not rec.stale or rec.age_s is None:
+        return ""
+    return (f"⚠️ **Recording stopped**: no heartbeat from the recorder for {rec.age_s:.0f} s "
+            f"(last: {rec.status}); this part of the session is not being recorded.")
+
+
 class ConsoleNode:
     """Owns the Bus readers, the app_config publisher and one ConsoleApp; `run()` is the render loop."""
 
@@ -387,7 +396,8 @@ class ConsoleNode:
             try:
                 self.tick()
                 if now >= next_status:
-                    self.app.update_status(self._heartbeats.rows(self.cfg.heartbeat_stale_s))
+                    rows = self._heartbeats.rows(self.cfg.heartbeat_stale_s)
+                    self.app.update_status(rows, warning=recording_warning(rows))
                     next_status = now + 1.0 / self.cfg.status_hz
                 if now >= next_trial:
                     self._refresh_trial_panel()

@@ -13,7 +13,9 @@ from typing import Any
 from teleop_app.bus import Bus, keys
 from teleop_app.bus.counters import RateLimitedLog
 from teleop_app.nodes.lifecycle import stop_on_signals
-from teleop_app.recording import RecordingHeader, RecordingWriter, resolve_recording_path
+from teleop_app.recording import (
+    RecordingFormatError, RecordingHeader, RecordingReader, RecordingWriter, resolve_recording_path,
+)
 from teleop_app.recording.format import SUFFIX
 
 log = logging.getLogger(__name__)
@@ -30,6 +32,11 @@ class RecorderNodeConfig:
     flush_interval_s: float = 0.1  # what a killed recorder may lose at most
     fsync: bool = False  # also survive power loss (costs a disk sync per flush)
     overwrite: bool = False
+    # A restarted recorder continues its session's file instead of failing on it: with `append`, an existing `out`
+    # whose header names the same `session` is appended to (a torn last record cut off first); any other existing
+    # file is refused. The launcher sets both for `dexgen run --record` (session at start, append on a restart).
+    append: bool = False
+    session: str = ""
     heartbeat_hz: float = 2.0
 
 
@@ -64,6 +71,19 @@ def check_patterns(topics: list[str]) -> list[str]:
     return list(topics) or [keys.ALL]
 
 
+def _same_session(path: Path, session: str) -> bool:
+    """Whether the recording at path was started by recorder session `session`; raises FileExistsError if not."""
+    try:
+        with RecordingReader(path) as reader:
+            theirs = reader.header.meta.get("session")
+    except RecordingFormatError as exc:
+        raise FileExistsError(f"{path} exists and is not a recording to continue: {exc}") from None
+    if not session or theirs != session:
+        raise FileExistsError(f"{path} exists and belongs to another recording session ({theirs!r}); "
+                              "choose another name")
+    return True
+
+
 def default_recording_name(now_unix_s: float | None = None) -> str:
     return time.strftime("session-%Y%m%d-%H%M%S", time.gmtime(now_unix_s)) + SUFFIX
 
@@ -81,12 +101,19 @@ class RecorderNode:
         path.parent.mkdir(parents=True, exist_ok=True)
         if cfg.overwrite:
             path.unlink(missing_ok=True)
+        meta = {"rig": bus.rig, "node": bus.node, "recv_clock": "time.time", "patterns": self.patterns}
+        if cfg.session:
+            meta["session"] = cfg.session
         header = RecordingHeader(
             source="recorder",
             topics=self.patterns,  # patterns, not a list of concrete topics: Recording.topic_counts() has those
-            meta={"rig": bus.rig, "node": bus.node, "recv_clock": "time.time", "patterns": self.patterns},
+            meta=meta,
         )
-        self.writer = RecordingWriter(path, header, flush_interval_s=cfg.flush_interval_s, fsync=cfg.fsync)
+        append = cfg.append and path.exists() and _same_session(path, cfg.session)
+        self.writer = RecordingWriter(path, header, append=append, flush_interval_s=cfg.flush_interval_s,
+                                      fsync=cfg.fsync)
+        if append:
+            log.info("recorder: continuing session %s in %s (restarted)", cfg.session, path)
         self.stats = RecorderStats(path)
         self._lock = threading.Lock()
         self._ratelog = RateLimitedLog(log)
@@ -97,7 +124,7 @@ class RecorderNode:
             self.stats.topics.setdefault(topic, TopicCount()).written += 1
         self._subs = [bus.subscribe_all(self._on_message, pattern=p) for p in self.patterns]
         if cfg.heartbeat_hz > 0:
-            bus.start_heartbeat(cfg.heartbeat_hz, status=lambda: "recording")
+            bus.start_heartbeat(cfg.heartbeat_hz, status=lambda: f"recording {self.stats.path.name}")
 
     def _on_message(self, topic: str, msg: dict[str, Any]) -> None:
         # Runs on Zenoh's threads: nothing may escape (the bus would count it, but our per-topic counts would lie).

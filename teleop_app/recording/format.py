@@ -16,6 +16,9 @@ FORMAT_NAME = "dexgen-recording"
 # v2: payloads use the bus codec (arrays as `__nd__` maps); v1 had its own `__ndarray__` maps.
 FORMAT_VERSION = 2
 SUFFIX = ".dgrec"
+# The last record of a cleanly closed file, {"kind": "close", "records": n}: without it the reader reports the
+# file `unclosed` (a writer killed between two records leaves no torn bytes, so nothing else would tell).
+CLOSE_KIND = "close"
 # One bus message plus the record's envelope (topic, recv_s); a longer length field is corruption, not a record.
 MAX_RECORD_BYTES = codec.MAX_MESSAGE_BYTES + 4096
 

@@ -9,7 +9,7 @@ from pathlib import Path
 from typing import Any, Iterator
 
 from teleop_app.recording.format import (
-    FRAME_HEAD, MAGIC, MAX_RECORD_BYTES, RECORD_MARKER, RecordingFormatError, RecordingHeader, unpack,
+    CLOSE_KIND, FRAME_HEAD, MAGIC, MAX_RECORD_BYTES, RECORD_MARKER, RecordingFormatError, RecordingHeader, unpack,
 )
 
 log = logging.getLogger(__name__)
@@ -17,7 +17,9 @@ log = logging.getLogger(__name__)
 
 @dataclasses.dataclass(frozen=True)
 class RecordingIssue:
-    """Damage found while reading: `truncated` (the file ends inside a record) or `corrupt` (bytes that fail a check)."""
+    """Damage found while reading: `truncated` (the file ends inside a record), `corrupt` (bytes that fail a check)
+    or `unclosed` (the file ends at a record boundary but without the close record: a killed writer, or a file
+    cut cleanly; records may be missing at the end)."""
 
     kind: str
     offset: int  # byte offset of the first byte not accepted: the start of the damaged record
@@ -46,6 +48,7 @@ class Recording:
     issues: list[RecordingIssue]
     good_end: int  # bytes [0, good_end) are an intact recording (the prefix before any damage)
     size: int
+    closed: bool = False  # the writer's close record ends the file: nothing was lost at the end
 
     @property
     def ok(self) -> bool:
@@ -79,6 +82,8 @@ class RecordingReader:
         self.path = Path(path)
         self.resync = resync
         self.issues: list[RecordingIssue] = []
+        self.closed = False  # set when the file ends with the writer's close record
+        self.close_offset: int | None = None  # where that record starts (an appending writer cuts it off)
         with open(self.path, "rb") as f:
             self.size = f.seek(0, 2)
             if self.size < len(MAGIC):
@@ -147,7 +152,10 @@ class RecordingReader:
                 payload, end = self._parse(offset)
                 try:
                     rec = unpack(payload)
-                    record = Record(str(rec["topic"]), float(rec["recv_s"]), rec["msg"], offset)
+                    if isinstance(rec, dict) and rec.get("kind") == CLOSE_KIND:
+                        record = None
+                    else:
+                        record = Record(str(rec["topic"]), float(rec["recv_s"]), rec["msg"], offset)
                 except Exception as exc:  # checksum fine but not a record: a writer bug, treat as corrupt
                     raise _Damage("corrupt", f"record does not decode: {exc}") from None
             except _Damage as exc:
@@ -162,8 +170,18 @@ class RecordingReader:
                 continue
             if not damaged:
                 self.good_end = end
+            if record is None:  # the close record; anything after it (an append) reopens the file
+                self.closed, self.close_offset = True, offset
+                offset = end
+                continue
+            self.closed = False
             offset = end
             yield record
+        if not self.closed and not any(i.kind == "truncated" for i in self.issues):
+            issue = RecordingIssue("unclosed", self.size, "the file ends without its close record (the writer was "
+                                                          "killed, or the file was cut at a record boundary)")
+            self.issues.append(issue)
+            log.warning("%s: %s", self.path, issue)
 
     def close(self) -> None:
         if not self._map.closed:
@@ -180,4 +198,5 @@ def read_recording(path: str | Path, *, resync: bool = False) -> Recording:
     """Read a whole recording; damage is reported in `issues`, never raised (only a missing header raises)."""
     with RecordingReader(path, resync=resync) as reader:
         records = list(reader)
-        return Recording(reader.path, reader.header, records, reader.issues, reader.good_end, reader.size)
+        return Recording(reader.path, reader.header, records, reader.issues, reader.good_end, reader.size,
+                         reader.closed)

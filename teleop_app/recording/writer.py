@@ -8,7 +8,9 @@ import time
 from pathlib import Path
 from typing import Any, Callable, Mapping
 
-from teleop_app.recording.format import MAGIC, RecordingFormatError, RecordingHeader, frame_record, pack
+from teleop_app.recording.format import (
+    CLOSE_KIND, MAGIC, RecordingFormatError, RecordingHeader, frame_record, pack,
+)
 
 log = logging.getLogger(__name__)
 
@@ -18,7 +20,8 @@ class RecordingWriter:
 
     A background thread flushes buffered records to the OS every `flush_interval_s` (no fsync: the OS keeps
     them through a killed process; `fsync=True` also survives power loss, at a cost).
-    `append=True` continues an existing recording (a torn last record from a crash is cut off first).
+    `append=True` continues an existing recording (a torn last record from a crash, or the close record of a
+    closed one, is cut off first). `close()` writes the close record that tells a reader nothing is missing.
     """
 
     def __init__(self, path: str | Path, header: RecordingHeader, *, append: bool = False,
@@ -30,6 +33,7 @@ class RecordingWriter:
         self._clock = clock
         self._lock = threading.Lock()
         self.records_written = 0
+        self._records_before = 0  # data records already in an appended file (for the close record's count)
         if append and self.path.exists() and self.path.stat().st_size > 0:
             self.header = self._prepare_append()
             self._file = open(self.path, "ab")
@@ -48,14 +52,17 @@ class RecordingWriter:
         from teleop_app.recording.reader import RecordingReader  # the reader decides where the good data ends
 
         with RecordingReader(self.path) as reader:
-            for _ in reader:
-                pass
+            self._records_before = sum(1 for _ in reader)
             header, issues, good_end = reader.header, reader.issues, reader.good_end
+            closed, close_offset = reader.closed, reader.close_offset
         if any(i.kind == "corrupt" for i in issues):
             raise RecordingFormatError(f"cannot append to {self.path}: {issues[0]}")
-        if issues:
-            log.warning("appending to %s: cutting a torn tail at byte %d (%s)", self.path, good_end, issues[0].detail)
+        torn = [i for i in issues if i.kind == "truncated"]
+        if torn:
+            log.warning("appending to %s: cutting a torn tail at byte %d (%s)", self.path, good_end, torn[0].detail)
             os.truncate(self.path, good_end)
+        elif closed and close_offset is not None:
+            os.truncate(self.path, close_offset)  # the new close record goes after the appended records
         return header
 
     def write(self, topic: str, message: Mapping[str, Any], recv_s: float | None = None) -> None:
@@ -94,6 +101,8 @@ class RecordingWriter:
         self._flusher.join(timeout=1.0)
         with self._lock:
             if not self._file.closed:
+                total = self._records_before + self.records_written
+                self._file.write(frame_record(pack({"kind": CLOSE_KIND, "records": total})))
                 self._flush_locked()
                 self._file.close()
 

@@ -1,0 +1,93 @@
+"""The launcher supervising real node processes (issue 16, items 8 and 10): a killed node is restarted, one that
+keeps crashing is given up, and a killed recorder is restarted onto its own file and continues it."""
+from __future__ import annotations
+
+import os
+import signal
+import threading
+import time
+
+from teleop_app.bus import Bus, find_free_base_port, keys
+from teleop_app.bus.examples import example
+from teleop_app.launcher import LaunchConfig, Launcher, NodeSpec
+from teleop_app.recording import read_recording
+from teleop_app.topology import NODE_TABLE, TopologyConfig
+
+from node_process import Heartbeats, wait_for
+
+
+def _start(launcher: Launcher) -> threading.Thread:
+    t = threading.Thread(target=launcher.run, daemon=True)
+    t.start()
+    return t
+
+
+def _pid(launcher: Launcher, name: str) -> int | None:
+    p = launcher.procs.get(name)
+    return None if p is None or p.poll() is not None else p.pid
+
+
+def test_a_node_that_keeps_crashing_is_given_up_after_max_restarts(tmp_path):
+    # A recorder asked for a topic without a schema exits with an error at start, every time.
+    spec = NodeSpec("recorder", ["topics=[\"no/such/topic\"]", f"root={tmp_path}", "out=x.dgrec"])
+    launcher = Launcher(LaunchConfig(nodes=[spec], topology=TopologyConfig(base_port=find_free_base_port(len(NODE_TABLE))),
+                                     max_restarts=2, restart_window_s=120.0))
+    t = _start(launcher)
+    t.join(90.0)
+    assert not t.is_alive(), "the launcher kept restarting a node that always crashes"
+    assert launcher.given_up == ["recorder"]
+    assert len(launcher.restarts["recorder"]) == 2  # started once, restarted twice, then given up
+    assert not (tmp_path / "x.dgrec").exists()  # the refused topic left no empty recording
+
+
+def test_killed_recorder_is_restarted_onto_its_file_and_continues_it(tmp_path):
+    """`dexgen run --record`'s recorder spec: kill -9 it mid-session; the restart appends, nothing is lost
+    before the kill, and the file ends closed when the session ends."""
+    from teleop_app.commands.run import build_nodes
+
+    topo = TopologyConfig(base_port=find_free_base_port(len(NODE_TABLE)))
+    args = type("Args", (), dict(no_arm=True, input="scripted", input_file="", script="demo", speed=1.0,
+                                 object="cube_large", record="session.dgrec", headless=True, no_guidance=True,
+                                 port=0, on_disconnect="continue"))()
+    spec = next(n for n in build_nodes(args) if n.name == "recorder")
+    assert any(o == "append=true" for o in spec.restart_overrides)
+    spec.overrides.append(f"root={tmp_path}")
+    launcher = Launcher(LaunchConfig(nodes=[spec], topology=topo, max_restarts=3))
+    bus = Bus(topo.bus_joining(), node="faults")
+    t = _start(launcher)
+    try:
+        beats = Heartbeats(bus, "recorder")
+        pub = bus.publisher(keys.ROBOT_STATE)
+        assert pub.wait_matched(30.0), "the recorder never subscribed"
+        seq = 0
+
+        def send(n: int) -> None:
+            nonlocal seq
+            for _ in range(n):
+                pub.put(example("robot_state", seq=seq))
+                seq += 1
+                time.sleep(0.01)
+
+        send(50)
+        time.sleep(0.5)  # past the recorder's 100 ms flush: what it received is in the file
+        first = _pid(launcher, "recorder")
+        assert first is not None
+        os.kill(first, signal.SIGKILL)
+        assert wait_for(lambda: (_pid(launcher, "recorder") or first) != first, 15.0), "the recorder was not restarted"
+        assert wait_for(lambda: (beats.get() or {}).get("pid") not in (None, first), 30.0), "no heartbeat after restart"
+        assert wait_for(lambda: pub.matched, 10.0)
+        time.sleep(0.3)
+        send(50)
+        time.sleep(0.5)
+        assert _pid(launcher, "recorder") is not None, "the restarted recorder died (FileExistsError?)"
+        assert launcher.given_up == []
+    finally:
+        launcher.stop()
+        t.join(30.0)
+        bus.close()
+    rec = read_recording(tmp_path / "session.dgrec")
+    assert rec.ok and rec.closed, rec.issues
+    seqs = [r.message["seq"] for r in rec.messages(keys.ROBOT_STATE)]
+    assert seqs == sorted(seqs)
+    assert set(range(0, 45)) <= set(seqs), "records from before the kill were lost"
+    assert max(seqs) >= 90, "nothing was recorded after the restart"

@@ -1,0 +1,110 @@
+"""Recording under faults (issue 16, items 8 and 9): a file cut at a record boundary reads as unclosed, not "ok";
+appending keeps one close record at the end; the console says when the recorder stops."""
+from __future__ import annotations
+
+import os
+import threading
+import time
+
+from teleop_app.bus import Bus, find_free_base_port, keys
+from teleop_app.bus.examples import example
+from teleop_app.nodes.console import ConsoleNode, ConsoleNodeConfig
+from teleop_app.recording import RecordingHeader, RecordingReader, RecordingWriter, read_recording
+from teleop_app.topology import NODE_TABLE, TopologyConfig
+
+from node_process import start_node, stop_node, wait_for
+
+
+def _write(path, n: int) -> list[int]:
+    """A closed recording of n robot_state records; returns each record's start offset."""
+    with RecordingWriter(path, RecordingHeader(source="test")) as w:
+        for i in range(n):
+            w.write(keys.ROBOT_STATE, example("robot_state", seq=i))
+    return [r.offset for r in read_recording(path).records]
+
+
+def test_closed_file_reads_ok_and_a_cleanly_cut_one_reads_unclosed(tmp_path):
+    path = tmp_path / "a.dgrec"
+    offsets = _write(path, 10)
+    rec = read_recording(path)
+    assert rec.ok and rec.closed and len(rec.records) == 10
+    # Cut exactly at a record boundary (what a killed writer leaves between two records): no torn bytes at all.
+    os.truncate(path, offsets[7])
+    rec = read_recording(path)
+    assert len(rec.records) == 7 and not rec.closed
+    assert not rec.ok and [i.kind for i in rec.issues] == ["unclosed"]
+    assert "close record" in str(rec.issues[0])
+    # Cut without the close record only (the whole data intact): still not ok, the reader cannot know.
+    path2 = tmp_path / "b.dgrec"
+    _write(path2, 3)
+    with RecordingReader(path2) as reader:
+        list(reader)
+        close_at = reader.close_offset
+    assert close_at is not None and close_at < path2.stat().st_size
+    os.truncate(path2, close_at)
+    rec2 = read_recording(path2)
+    assert len(rec2.records) == 3 and [i.kind for i in rec2.issues] == ["unclosed"]
+
+
+def test_append_to_a_closed_file_moves_its_close_record_to_the_end(tmp_path):
+    path = tmp_path / "a.dgrec"
+    _write(path, 5)
+    with RecordingWriter(path, RecordingHeader(source="other"), append=True) as w:
+        assert w.header.source == "test"  # the file's own header is kept
+        for i in range(5, 8):
+            w.write(keys.ROBOT_STATE, example("robot_state", seq=i))
+    rec = read_recording(path)
+    assert rec.ok and rec.closed
+    assert [r.message["seq"] for r in rec.records] == list(range(8))
+
+
+def test_killed_recorder_process_leaves_an_unclosed_file_and_a_stopped_one_a_closed_file(tmp_path):
+    base = find_free_base_port(len(NODE_TABLE))
+    bus = Bus(TopologyConfig(base_port=base).bus_joining(), node="faults")
+    try:
+        pub = bus.publisher(keys.ROBOT_STATE)
+        for name, stop in (("killed.dgrec", "kill"), ("stopped.dgrec", "term")):
+            proc = start_node("recorder", base, [f"root={tmp_path}", f"out={name}"], tmp_path / f"{name}.log")
+            assert pub.wait_matched(30.0)
+            for i in range(30):
+                pub.put(example("robot_state", seq=i))
+                time.sleep(0.01)
+            time.sleep(0.5)
+            if stop == "kill":
+                proc.kill()
+                proc.wait()
+            else:
+                stop_node(proc)
+            assert wait_for(lambda: not pub.matched, 10.0)
+            rec = read_recording(tmp_path / name)
+            assert len(rec.records) >= 25
+            if stop == "kill":
+                assert not rec.ok and not rec.closed and rec.issues[-1].kind in ("unclosed", "truncated")
+            else:
+                assert rec.ok and rec.closed
+    finally:
+        bus.close()
+
+
+def test_console_shows_that_recording_stopped(tmp_path):
+    topo = TopologyConfig(base_port=find_free_base_port(len(NODE_TABLE)))
+    console_bus = Bus(topo.bus_for("console"), node="console")
+    cfg = ConsoleNodeConfig(port=0, state_file="", adopt_wait_s=0.1, study="", heartbeat_stale_s=1.0, status_hz=10.0)
+    node = ConsoleNode(cfg, console_bus)
+    t = threading.Thread(target=node.run, daemon=True)
+    t.start()
+    proc = start_node("recorder", topo.base_port, [f"root={tmp_path}", "out=s.dgrec"], tmp_path / "rec.log")
+    try:
+        line = lambda: node.app.status.line.content  # noqa: E731
+        assert wait_for(lambda: "recorder" in node.app.status.table.content, 30.0), "no recorder heartbeat seen"
+        assert "Recording stopped" not in line()
+        proc.kill()
+        proc.wait()
+        assert wait_for(lambda: "Recording stopped" in line(), 10.0), line()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        node.stop()
+        t.join(5)
+        node.close()
+        console_bus.close()
