@@ -15,6 +15,7 @@ import viser
 
 from controller.world import PALM_UP_QUAT
 from controller.world.world import DEFAULT_WRIST_POS
+from web.access import TOKEN_PARAM, AccessPolicy, guarded_viser_server
 from web.panels import ConsoleSettings, ControlPanel, NodeStatusRow, PanelConfig, RecordingEntry, StatusPanel
 from web.plots import HoldTimer, LivePlots, PlotConfig, correction_size_mm
 from web.scene import GHOST_GUIDED, GHOST_TELEOP, RobotPose, SceneView, SceneViewConfig
@@ -30,6 +31,9 @@ class ConsoleAppConfig:
 
     host: str = "127.0.0.1"  # loopback by default: the console controls a robot, so it is not offered to the LAN
     port: int = 8080
+    # Access token every request must carry (web.access): required to bind beyond loopback; None = no token.
+    token: str | None = None
+    hosts: tuple[str, ...] = ()  # further names/addresses the console is reached by (beyond loopback)
     scene: SceneViewConfig = field(default_factory=SceneViewConfig)
     panel: PanelConfig = field(default_factory=PanelConfig)
     plots: PlotConfig = field(default_factory=PlotConfig)
@@ -72,7 +76,10 @@ class ConsoleApp:
         self.cfg = cfg
         self._model_factory = model_factory
         self._on_clients_changed = on_clients_changed
-        self.server = viser.ViserServer(host=cfg.host, port=cfg.port, label="DexGen Teleop", verbose=False)
+        # Refuses a non-loopback host without a token before anything is bound.
+        self.access = AccessPolicy(cfg.host, cfg.token, tuple(cfg.hosts))
+        with guarded_viser_server(self.access):
+            self.server = viser.ViserServer(host=cfg.host, port=cfg.port, label="DexGen Teleop", verbose=False)
         if cfg.port and self.server.get_port() != cfg.port:
             log.warning("console: port %d is taken; serving on %d instead", cfg.port, self.server.get_port())
         self.server.scene.configure_default_lights(enabled=True, cast_shadow=cfg.scene.shadows)
@@ -99,8 +106,10 @@ class ConsoleApp:
 
     @property
     def url(self) -> str:
+        """The address to open, with the access token if there is one (like Jupyter's)."""
         host = self.server.get_host()
-        return f"http://{'127.0.0.1' if host in ('0.0.0.0', '') else host}:{self.server.get_port()}"
+        url = f"http://{'127.0.0.1' if host in ('0.0.0.0', '') else host}:{self.server.get_port()}"
+        return f"{url}/?{TOKEN_PARAM}={self.cfg.token}" if self.cfg.token else url
 
     # ---- clients ----------------------------------------------------------------------------------
     def _client_connected(self, client: viser.ClientHandle) -> None:

@@ -5,6 +5,7 @@ import logging
 import os
 import threading
 import time
+import uuid
 from collections.abc import Callable
 from typing import Any
 
@@ -46,6 +47,7 @@ class Publisher:
         self.schema = get_schema(schema_name)
         self.reliable_block = reliable_block
         self._has_seq = self.schema.field("seq") is not None
+        self._session = bus.session_id if self.schema.field("session") is not None else None
         self._seq = 0
         self._closed = False
         self._ratelog = bus._ratelog
@@ -102,13 +104,18 @@ class Publisher:
 
     def put(self, msg: dict[str, Any]) -> dict[str, Any] | None:
         """Validate and send a complete message (as built by schemas.make); the sent message, or None (counted)."""
+        if self._session is not None and "session" not in msg:
+            msg = {**msg, "session": self._session}
         return self._send(lambda: validate(self.schema.name, msg))
 
     def publish(self, **fields: Any) -> dict[str, Any] | None:
-        """Build, validate and send a message; fills t_s (time.time()) and seq (this publisher's counter) if absent.
+        """Build, validate and send a message; fills t_s (time.time()), seq (this publisher's counter) and, where
+        the schema has one, session (this Bus's id) if absent.
 
         Returns the message sent, or None when it could not be sent (counted in `counts()` and logged)."""
         fields.setdefault("t_s", time.time())
+        if self._session is not None:
+            fields.setdefault("session", self._session)
         if self._has_seq and "seq" not in fields:
             fields["seq"] = self._seq
             self._seq += 1
@@ -313,6 +320,9 @@ class Bus:
         self.cfg = cfg or BusConfig()
         self.rig = self.cfg.rig
         self.node = node
+        # Names this Bus's publishers in messages whose schema has a `session` field (glove frames): a consumer
+        # follows one publisher and counts frames from any other, and a restarted publisher gets a new one.
+        self.session_id = uuid.uuid4().hex[:12]
         self._own_session = session is None
         self.session = session if session is not None else open_session(self.cfg)
         self._ratelog = RateLimitedLog(log)

@@ -105,6 +105,8 @@ SCHEMAS: dict[str, Schema] = {
         Schema("glove_frame", 1, "glove/frame", (
             T_S, SEQ,
             _s("source", "adapter that produced the frame (synthetic, replay, live, ...)"),
+            _s("session", "id of the publishing process (filled by the bus Publisher); a consumer follows one",
+               required=False),
             _a("keypoints", (21, 3), "21 human keypoints, MANO/MediaPipe order, wrist frame, metres"),
             _a("wrist_pos", (3,), "wrist position in the world, metres"),
             _q("wrist_quat", "wrist orientation in the world, wxyz, unit"),

@@ -17,7 +17,9 @@ from typing import Any
 from controller.world import OBJECTS, SceneConfig, build_scene
 from teleop_app.bus import Bus, keys
 from teleop_app.nodes.lifecycle import stop_on_signals
-from teleop_app.recording import DEFAULT_RECORDINGS_ROOT, RecordingFormatError, read_recording
+from teleop_app.recording import (
+    DEFAULT_RECORDINGS_ROOT, RecordingFormatError, UnsafePathError, read_recording, resolve_recording_path,
+)
 from teleop_app.recording.format import SUFFIX
 from teleop_app.trials import Study, StudyConfig, StudyError, TrialError, TrialSession, resolve_study_dir
 from teleop_app.trials.session import LOCK_FILE
@@ -26,6 +28,7 @@ from web import (
     ConsoleApp, ConsoleAppConfig, ConsoleSettings, NodeStatusRow, PanelConfig, RecordingEntry, TrialCallbacks,
     TrialChoices, TrialPanel,
 )
+from web.access import is_loopback, load_or_create_token, new_token
 from web.panels import TASKS
 
 log = logging.getLogger(__name__)
@@ -41,6 +44,11 @@ class ConsoleNodeConfig:
 
     host: str = "127.0.0.1"
     port: int = 8080
+    # Access token (web/access.py): "auto" = one when host is beyond loopback, "on" = always, "off" = none (refused
+    # beyond loopback). The token is kept in token_file, so a restarted console keeps the operator's tab working.
+    access_token: str = "auto"
+    token_file: str = "runs/console_token"
+    hosts: list[str] = field(default_factory=list)  # further names/addresses the console is reached by
     with_arm: bool = True  # must match the robot node's world (the console builds the same model to draw it)
     object_name: str = "cube_large"
     render_hz: float = 40.0  # scene frames per second pushed to the page (robot state arrives at 100 Hz)
@@ -68,24 +76,32 @@ class ConsoleNodeConfig:
     settings: ConsoleSettings = field(default_factory=ConsoleSettings)
 
 
-_SCAN_CACHE: dict[tuple[str, float, int], RecordingEntry] = {}
+_SCAN_CACHE: dict[tuple[str, float, int, str], RecordingEntry] = {}
 
 
 def list_recordings(root: Path) -> list[RecordingEntry]:
-    """Every recording under root, readable or not; damage is described, never raised (cached by mtime and size)."""
+    """Every recording under root that replay would open, readable or not; damage is described, never raised
+    (cached by mtime and size). A path that resolves outside root (a symlink pointing out) is not listed:
+    replay refuses it (`resolve_recording_path`), so the picker must not offer it."""
     out: list[RecordingEntry] = []
     if not root.is_dir():
         return out
     for path in sorted(root.rglob(f"*{SUFFIX}")):
+        name = str(path.relative_to(root))
+        try:
+            path = resolve_recording_path(name, root, must_exist=False)
+        except UnsafePathError as exc:
+            log.debug("console: not listing %s: %s", name, exc)
+            continue
         try:
             st = path.stat()
         except OSError as exc:
-            out.append(RecordingEntry(str(path.relative_to(root)), ok=False, status=f"unreadable: {exc}"))
+            out.append(RecordingEntry(name, ok=False, status=f"unreadable: {exc}"))
             continue
-        key = (str(path), st.st_mtime, st.st_size)
+        key = (str(path), st.st_mtime, st.st_size, name)
         if key not in _SCAN_CACHE:
             # Whole-session recordings can be large; reading each one once per change is enough.
-            _SCAN_CACHE[key] = _scan(path, str(path.relative_to(root)))
+            _SCAN_CACHE[key] = _scan(path, name)
         out.append(_SCAN_CACHE[key])
     return out
 
@@ -146,6 +162,15 @@ class _HeartbeatTracker:
         return rows
 
 
+def _access_token(cfg: ConsoleNodeConfig) -> str | None:
+    """The console's access token by cfg.access_token (auto | on | off)."""
+    if cfg.access_token not in ("auto", "on", "off"):
+        raise ValueError(f"access_token must be auto, on or off, got {cfg.access_token!r}")
+    if cfg.access_token == "off" or (cfg.access_token == "auto" and is_loopback(cfg.host)):
+        return None
+    return load_or_create_token(cfg.token_file) if cfg.token_file else new_token()
+
+
 def recording_warning(rows: list[NodeStatusRow]) -> str:
     """A warning for the page when a recorder that was recording has gone silent ("" otherwise)."""
     rec = next((r for r in rows if r.node == "recorder"), None)
@@ -179,7 +204,8 @@ class ConsoleNode:
         gestures = _gesture_names()
         initial = self._initial_settings()
         panel = PanelConfig(gestures=tuple(gestures), objects=tuple(OBJECTS))
-        app_cfg = ConsoleAppConfig(host=cfg.host, port=cfg.port, panel=panel)
+        app_cfg = ConsoleAppConfig(host=cfg.host, port=cfg.port, panel=panel, token=_access_token(cfg),
+                                   hosts=tuple(cfg.hosts))
         self.app = ConsoleApp(
             app_cfg, self._model_for, self._on_settings, object_name=cfg.object_name,
             list_recordings=lambda: list_recordings(root), initial_settings=initial,

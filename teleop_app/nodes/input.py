@@ -9,7 +9,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
-from teleop_app.bus import Bus, SchemaError, keys
+from teleop_app.bus import Bus, keys
 from teleop_app.glove.base import GloveSource
 from teleop_app.glove.frame import GloveFrame
 from teleop_app.glove.replay import ReplayConfig, ReplaySource
@@ -266,13 +266,11 @@ class InputNode:
             self._seq_offset = 0 if self.stats.last_seq is None else self.stats.last_seq + 1 - frame.seq
             self._rebase_seq = False
         msg["seq"] = frame.seq + self._seq_offset
-        try:
-            self._pub.put(msg)
-        except SchemaError as exc:  # a source bug or an odd recorded frame: count it, keep streaming
+        if self._pub.put(msg) is None:  # a source bug or an odd recorded frame: the bus counted and logged why
             self.stats.invalid += 1
             if self.stats.invalid in (1, 10, 100) or self.stats.invalid % 1000 == 0:
-                log.warning("input: frame seq=%d refused by the glove_frame schema (%d so far): %s",
-                            frame.seq, self.stats.invalid, exc)
+                log.warning("input: frame seq=%d could not be published (%d so far; reasons: %s)",
+                            frame.seq, self.stats.invalid, self._pub.counts()["publish_failed"])
             return
         self.stats.published += 1
         if self.stats.first_seq is None:

@@ -34,6 +34,12 @@ class RetargeterNodeConfig:
     max_jump_m: float = 0.18
     # After this long without a good frame the next one re-anchors (new wrist calibration) instead of being a jump.
     reanchor_after_s: float = 0.5
+    # Glove frames are taken from one publisher only: the first one heard (its `session`), and only with this
+    # `source` name if set ("" = any name). Frames from any other publisher are refused and counted
+    # (foreign.session / foreign.source); another publisher is followed only after the current one has been
+    # silent for source_switch_after_s (a restarted glove program has a new session).
+    glove_source: str = ""
+    source_switch_after_s: float = 1.0
     robot_wait_s: float = 2.0  # arm: wait this long for robot state to calibrate against (else assume home)
     position_scale: float = 1.0  # operator wrist translation -> robot hand-base translation
     heartbeat_hz: float = 2.0
@@ -50,6 +56,8 @@ class RetargeterNode:
         self.ik = DifferentialIK.panda_allegro() if cfg.with_arm else None
         self._last_good: dict[str, Any] | None = None
         self._last_good_wall = 0.0
+        self._glove_session: str | None = None  # the glove publisher followed (its frames' `session`)
+        self._glove_session_seen = 0.0
         self._wake = threading.Event()  # set by each new glove frame (and by stop)
         self._glove = bus.latest(keys.GLOVE_FRAME, gate=self._plausible, on_update=self._wake.set)
         self._robot = bus.latest(keys.ROBOT_STATE)
@@ -74,8 +82,28 @@ class RetargeterNode:
         self._stop.set()
         self._wake.set()
 
-    def _plausible(self, _topic: str, frame: dict[str, Any]) -> str | None:
-        """Bus gate: reject a frame that jumps more than max_jump_m from the last good one (a tracking glitch)."""
+    def _from_our_glove(self, frame: dict[str, Any]) -> str | None:
+        """Bus gate, part 1: refuse frames that are not from the configured source and the publisher followed."""
+        if self.cfg.glove_source and frame["source"] != self.cfg.glove_source:
+            return "foreign.source"
+        session = str(frame.get("session", ""))
+        now = time.monotonic()
+        if self._glove_session != session:
+            if self._glove_session is not None and now - self._glove_session_seen <= self.cfg.source_switch_after_s:
+                return "foreign.session"
+            if self._glove_session is not None:
+                log.warning("retargeter: glove publisher %r silent for %.1f s; now following %r (source %r)",
+                            self._glove_session, now - self._glove_session_seen, session, frame["source"])
+            self._glove_session = session
+        self._glove_session_seen = now
+        return None
+
+    def _plausible(self, topic: str, frame: dict[str, Any]) -> str | None:
+        """Bus gate: our glove only, and no frame that jumps more than max_jump_m from the last good one (a
+        tracking glitch)."""
+        foreign = self._from_our_glove(frame)
+        if foreign is not None:
+            return foreign
         prev = self._last_good
         if prev is None or time.monotonic() - self._last_good_wall > self.cfg.reanchor_after_s:
             return None
