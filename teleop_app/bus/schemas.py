@@ -263,8 +263,7 @@ def _check_field(f: Field, value: Any, coerce: bool) -> Any:
     elif f.kind == "array":
         value = _check_array(f, value, coerce)
         if f.unit_norm:
-            with np.errstate(over="ignore"):  # an overflowing norm is inf: refused like any other non-unit one
-                norm = float(np.linalg.norm(value.astype(np.float64)))
+            norm = math.hypot(*value.tolist())  # 4 Python floats: fast, and no overflow for finite entries
             if abs(norm - 1.0) > UNIT_NORM_TOL:
                 raise SchemaError("not_unit", f"{where} has norm {norm:.3g}, need a unit quaternion (1 ± {UNIT_NORM_TOL})")
     else:  # pragma: no cover - a typo in SCHEMAS

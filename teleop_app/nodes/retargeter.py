@@ -58,6 +58,7 @@ class RetargeterNode:
         self._last_good_wall = 0.0
         self._glove_session: str | None = None  # the glove publisher followed (its frames' `session`)
         self._glove_session_seen = 0.0
+        self._source_lock = threading.Lock()
         self._wake = threading.Event()  # set by each new glove frame (and by stop)
         self._glove = bus.latest(keys.GLOVE_FRAME, gate=self._plausible, on_update=self._wake.set)
         self._robot = bus.latest(keys.ROBOT_STATE)
@@ -88,17 +89,19 @@ class RetargeterNode:
             return "foreign.source"
         session = str(frame.get("session", ""))
         now = time.monotonic()
-        if self._glove_session != session:
-            if self._glove_session is not None and now - self._glove_session_seen <= self.cfg.source_switch_after_s:
-                return "foreign.session"
-            if self._glove_session is not None:
-                log.warning("retargeter: glove publisher %r silent for %.1f s; now following %r (source %r)",
-                            self._glove_session, now - self._glove_session_seen, session, frame["source"])
-            self._glove_session = session
-        self._glove_session_seen = now
+        with self._source_lock:  # Zenoh may deliver two publishers' frames on two threads at once
+            previous, seen = self._glove_session, self._glove_session_seen
+            if previous != session:
+                if previous is not None and now - seen <= self.cfg.source_switch_after_s:
+                    return "foreign.session"
+                self._glove_session = session
+            self._glove_session_seen = now
+        if previous is not None and previous != session:
+            log.warning("retargeter: glove publisher %r silent for %.1f s; now following %r (source %r)",
+                        previous, now - seen, session, frame["source"])
         return None
 
-    def _plausible(self, topic: str, frame: dict[str, Any]) -> str | None:
+    def _plausible(self, _topic: str, frame: dict[str, Any]) -> str | None:
         """Bus gate: our glove only, and no frame that jumps more than max_jump_m from the last good one (a
         tracking glitch)."""
         foreign = self._from_our_glove(frame)
@@ -143,7 +146,7 @@ class RetargeterNode:
         now = time.monotonic()
         reanchor = self._last_good is None or now - self._last_good_wall > self.cfg.reanchor_after_s
         try:
-            self._hand = self.retargeter.retarget(frame["keypoints"])
+            hand = self.retargeter.retarget(frame["keypoints"])
         except ValueError as exc:
             log.warning("retargeter: frame %d not retargeted: %s", frame["seq"], exc)
             return
@@ -160,7 +163,7 @@ class RetargeterNode:
             self.unusable_frames += 1
             self._ratelog.log("wrist", "retargeter: frame %d has an unusable wrist pose: %s", frame["seq"], exc)
             return
-        self._wrist = wrist
+        self._hand, self._wrist = hand, wrist
         self._last_good, self._last_good_wall = frame, now
         self._glove_seq, self._glove_t_s = int(frame["seq"]), float(frame["t_s"])
 
