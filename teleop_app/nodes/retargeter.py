@@ -73,11 +73,21 @@ class RetargeterNode:
         self._frame_command_ns = 0  # when the first command from the current glove frame was built
         self.published = 0
         self.unusable_frames = 0  # schema-valid frames the wrist calibration could not use
+        self._rejected_seen: dict[str, int] = {}  # glove rejections by reason at the last heartbeat
         self._ratelog = RateLimitedLog(log)
         bus.start_heartbeat(cfg.heartbeat_hz, status=self._status)
 
     def _status(self) -> str:
-        return "ok" if self._glove.get(self.cfg.stale_after_s) is not None else "waiting for glove"
+        if self._glove.get(self.cfg.stale_after_s) is not None:
+            return "ok"
+        # Frames that arrive but are all refused are a fault to show, not an absent glove.
+        rejected = dict(self._glove.counters().get(keys.GLOVE_FRAME, {}).get("rejected", {}))
+        new = {r: n - self._rejected_seen.get(r, 0) for r, n in rejected.items() if n > self._rejected_seen.get(r, 0)}
+        self._rejected_seen = rejected
+        if new:
+            reasons = ", ".join(f"{r} {n}" for r, n in sorted(new.items(), key=lambda kv: -kv[1])[:3])
+            return f"degraded: glove frames refused ({reasons})"
+        return "waiting for glove"
 
     def stop(self) -> None:
         self._stop.set()

@@ -70,11 +70,15 @@ def test_retargeter_process_survives_zero_wrist_quaternions(tmp_path):
             pub.put(frame())
             time.sleep(0.02)
         assert wait_for(lambda: commands, 10.0), "good frames after degenerate ones produced no command"
-        for _ in range(5):
+        # A tracker that keeps sending them: the node's health says why nothing is commanded.
+        statuses: set[str] = set()
+        deadline = time.monotonic() + 3.0
+        while time.monotonic() < deadline and not any("schema.not_unit" in st for st in statuses):
             for quat in DEGENERATE_QUATS.values():
                 pub.put_raw(encode(frame(quat)))
-            time.sleep(0.02)
-        time.sleep(0.5)
+            time.sleep(0.05)
+            statuses.add(str((beats.get() or {}).get("status")))
+        assert any(st.startswith("degraded: glove frames refused (schema.not_unit") for st in statuses), statuses
         assert proc.poll() is None, (tmp_path / "retargeter.log").read_text()[-3000:]
         n_bad = 10 * len(DEGENERATE_QUATS)
         assert wait_for(lambda: beats.rejected(keys.GLOVE_FRAME, "schema.not_unit") >= n_bad, 5.0), beats.get()
