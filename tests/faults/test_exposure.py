@@ -128,7 +128,7 @@ def test_refuses_to_bind_beyond_loopback_without_a_token():
 def test_a_foreign_web_page_in_the_browser_cannot_open_the_console_websocket(consoles):
     """The attack as it happens: the operator's browser opens some other page, whose script dials the console."""
     sync_api = pytest.importorskip("playwright.sync_api")
-    plain, _, _ = consoles
+    plain, guarded, _ = consoles
     console_port = urlsplit(plain.url).port
     page_html = f"""<html><body><script>
       window.result = "pending";
@@ -158,6 +158,11 @@ def test_a_foreign_web_page_in_the_browser_cannot_open_the_console_websocket(con
                 page.goto(f"http://127.0.0.1:{evil.server_address[1]}/")
                 page.wait_for_function("window.result !== 'pending'", timeout=15000)
                 assert page.evaluate("window.result") == "refused"
+                # The console's own page, opened with its token URL, connects (the cookie reaches the websocket).
+                n = guarded.app.clients
+                own = browser.new_page()
+                own.goto(guarded.url)
+                assert wait_for(lambda: guarded.app.clients > n, 30.0), "the console's own page did not connect"
             finally:
                 browser.close()
     finally:
