@@ -132,7 +132,7 @@ def _app_config(seq, **kw):
 def _command_just_under_the_limit(q) -> bytes:
     """A teleop command whose trace brings it 300 bytes under the codec's 4 MiB: it decodes, but the action built
     from it (the trace plus the action's own arrays) would not fit."""
-    trace = {f"stamp_{i:06d}_" + "x" * 48: i for i in range(50_000)}
+    trace = {f"stamp_{i:02d}_" + "x" * 200_000: i for i in range(20)}  # few, long keys: quick to decode
     trace["pad"] = 0
     for _ in range(3):
         size = len(encode({"schema": "teleop_command", "v": 1, **_command(q, 1, trace)}))
