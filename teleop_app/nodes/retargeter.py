@@ -14,6 +14,7 @@ from controller.world.world import DEFAULT_WRIST_POS
 from retarget import Retargeter
 from retarget.wrist_ik import DifferentialIK, WristCalibration, WristCalibrationConfig
 from teleop_app.bus import Bus, keys
+from teleop_app.bus.counters import RateLimitedLog
 from teleop_app.nodes.lifecycle import Pacer, stop_on_signals
 
 log = logging.getLogger(__name__)
@@ -33,6 +34,12 @@ class RetargeterNodeConfig:
     max_jump_m: float = 0.18
     # After this long without a good frame the next one re-anchors (new wrist calibration) instead of being a jump.
     reanchor_after_s: float = 0.5
+    # Glove frames are taken from one publisher only: the first one heard (its `session`), and only with this
+    # `source` name if set ("" = any name). Frames from any other publisher are refused and counted
+    # (foreign.session / foreign.source); another publisher is followed only after the current one has been
+    # silent for source_switch_after_s (a restarted glove program has a new session).
+    glove_source: str = ""
+    source_switch_after_s: float = 1.0
     robot_wait_s: float = 2.0  # arm: wait this long for robot state to calibrate against (else assume home)
     position_scale: float = 1.0  # operator wrist translation -> robot hand-base translation
     heartbeat_hz: float = 2.0
@@ -49,6 +56,9 @@ class RetargeterNode:
         self.ik = DifferentialIK.panda_allegro() if cfg.with_arm else None
         self._last_good: dict[str, Any] | None = None
         self._last_good_wall = 0.0
+        self._glove_session: str | None = None  # the glove publisher followed (its frames' `session`)
+        self._glove_session_seen = 0.0
+        self._source_lock = threading.Lock()
         self._wake = threading.Event()  # set by each new glove frame (and by stop)
         self._glove = bus.latest(keys.GLOVE_FRAME, gate=self._plausible, on_update=self._wake.set)
         # Robot state comes at 100 Hz: 0.25 s of silence and a lower seq is a restarted robot, to re-anchor on at once.
@@ -65,17 +75,51 @@ class RetargeterNode:
         self._robot_sim_s: float | None = None  # the robot's sim time in its last state (it goes back on a restart)
         self._reanchor_pending = False
         self.published = 0
+        self.unusable_frames = 0  # schema-valid frames the wrist calibration could not use
+        self._rejected_seen: dict[str, int] = {}  # glove rejections by reason at the last heartbeat
+        self._ratelog = RateLimitedLog(log)
         bus.start_heartbeat(cfg.heartbeat_hz, status=self._status)
 
     def _status(self) -> str:
-        return "ok" if self._glove.get(self.cfg.stale_after_s) is not None else "waiting for glove"
+        if self._glove.get(self.cfg.stale_after_s) is not None:
+            return "ok"
+        # Frames that arrive but are all refused are a fault to show, not an absent glove.
+        rejected = dict(self._glove.counters().get(keys.GLOVE_FRAME, {}).get("rejected", {}))
+        new = {r: n - self._rejected_seen.get(r, 0) for r, n in rejected.items() if n > self._rejected_seen.get(r, 0)}
+        self._rejected_seen = rejected
+        if new:
+            reasons = ", ".join(f"{r} {n}" for r, n in sorted(new.items(), key=lambda kv: -kv[1])[:3])
+            return f"degraded: glove frames refused ({reasons})"
+        return "waiting for glove"
 
     def stop(self) -> None:
         self._stop.set()
         self._wake.set()
 
+    def _from_our_glove(self, frame: dict[str, Any]) -> str | None:
+        """Bus gate, part 1: refuse frames that are not from the configured source and the publisher followed."""
+        if self.cfg.glove_source and frame["source"] != self.cfg.glove_source:
+            return "foreign.source"
+        session = str(frame.get("session", ""))
+        now = time.monotonic()
+        with self._source_lock:  # Zenoh may deliver two publishers' frames on two threads at once
+            previous, seen = self._glove_session, self._glove_session_seen
+            if previous != session:
+                if previous is not None and now - seen <= self.cfg.source_switch_after_s:
+                    return "foreign.session"
+                self._glove_session = session
+            self._glove_session_seen = now
+        if previous is not None and previous != session:
+            log.warning("retargeter: glove publisher %r silent for %.1f s; now following %r (source %r)",
+                        previous, now - seen, session, frame["source"])
+        return None
+
     def _plausible(self, _topic: str, frame: dict[str, Any]) -> str | None:
-        """Bus gate: reject a frame that jumps more than max_jump_m from the last good one (a tracking glitch)."""
+        """Bus gate: our glove only, and no frame that jumps more than max_jump_m from the last good one (a
+        tracking glitch)."""
+        foreign = self._from_our_glove(frame)
+        if foreign is not None:
+            return foreign
         prev = self._last_good
         if prev is None or time.monotonic() - self._last_good_wall > self.cfg.reanchor_after_s:
             return None
@@ -115,18 +159,24 @@ class RetargeterNode:
         now = time.monotonic()
         reanchor = self._last_good is None or now - self._last_good_wall > self.cfg.reanchor_after_s
         try:
-            self._hand = self.retargeter.retarget(frame["keypoints"])
+            hand = self.retargeter.retarget(frame["keypoints"])
         except ValueError as exc:
             log.warning("retargeter: frame %d not retargeted: %s", frame["seq"], exc)
             return
-        if reanchor:
-            pos, quat, arm_q = self._robot_hand_base()
-            self.calibration.calibrate(frame["wrist_pos"], frame["wrist_quat"], pos, quat)
-            if arm_q is not None:
-                self._arm_q = arm_q
-            if self._last_good is not None:
-                log.info("retargeter: glove back after %.1f s; wrist re-anchored", now - self._last_good_wall)
-        self._wrist = self.calibration.target(frame["wrist_pos"], frame["wrist_quat"])
+        try:
+            if reanchor:
+                pos, quat, arm_q = self._robot_hand_base()
+                self.calibration.calibrate(frame["wrist_pos"], frame["wrist_quat"], pos, quat)
+                if arm_q is not None:
+                    self._arm_q = arm_q
+                if self._last_good is not None:
+                    log.info("retargeter: glove back after %.1f s; wrist re-anchored", now - self._last_good_wall)
+            wrist = self.calibration.target(frame["wrist_pos"], frame["wrist_quat"])
+        except ValueError as exc:  # a degenerate wrist pose the schema let through: skip the frame, keep the last
+            self.unusable_frames += 1
+            self._ratelog.log("wrist", "retargeter: frame %d has an unusable wrist pose: %s", frame["seq"], exc)
+            return
+        self._hand, self._wrist = hand, wrist
         self._last_good, self._last_good_wall = frame, now
         self._glove_seq, self._glove_t_s = int(frame["seq"]), float(frame["t_s"])
 
@@ -183,7 +233,8 @@ class RetargeterNode:
         fields["trace"] = {"glove_rx_ns": self._glove_rx_ns, "frame_command_ns": self._frame_command_ns,
                            "command_ns": now_ns}
         msg = self._pub.publish(**fields)
-        self.published += 1
+        if msg is not None:
+            self.published += 1
         return msg
 
     def run(self) -> None:
