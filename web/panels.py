@@ -32,7 +32,7 @@ class ConsoleSettings:
     """Everything the operator sets; `app_config_fields()` is the app_config message (core fields + `extra`)."""
 
     assist: bool = False
-    guidance_strength: float = 0.05  # the best α of `dexgen eval noisy` (MODEL_CARD.md)
+    guidance_strength: float = 0.2  # α chosen by `dexgen eval noisy` on seeds 0-99 (MODEL_CARD.md)
     ddim_steps: int = 10
     mode: str = "default"
     input_source: str = "synthetic"

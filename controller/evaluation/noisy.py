@@ -28,7 +28,7 @@ class NoisyEvalConfig(RolloutSettings):
     episodes: int = 20
     episode_len_s: float = 60.0  # cap: an episode that never drops counts this long
     seed: int = 0
-    guidance_strengths: tuple[float, ...] = (0.05,)  # α values to run assisted episodes at
+    guidance_strengths: tuple[float, ...] = (0.2,)  # α values to run assisted episodes at (0.2: the shipped default)
     # The headline α, chosen beforehand on other seeds; None: the best α of this run (chosen on the seeds it reports).
     headline_alpha: float | None = None
     # Raw reference conditions run beside the assisted ones: the clean expert, the noisy expert, hold still.

@@ -48,7 +48,7 @@ class TasksEvalConfig:
     warmup_s: float = 0.5  # glove frames retargeted before t = 0 (the stream was running already)
     seed: int = 0
     workers: int = 2
-    guidance_strength: float = 0.2  # α: picked by a pilot on other seeds (docs/eval_tasks.md); the app uses 0.05
+    guidance_strength: float = 0.2  # α: picked by a pilot on other seeds (docs/eval_tasks.md); the app uses the same
     ddim_steps: int = 10
     mode: str = "default"
     checkpoint: str = ""  # "" = controller/checkpoints/default

@@ -29,7 +29,7 @@ class GuidanceNodeConfig:
     precision: str = "fp32"  # fp32 | bf16 | int8
     threads: int = 1
     stale_after_s: float = 0.2  # teleop command or robot state older than this: no action (the robot holds)
-    guidance_strength: float = 0.05  # α until app/config sets it; the best of `dexgen eval noisy`
+    guidance_strength: float = 0.2  # α until app/config sets it: chosen by `dexgen eval noisy` on seeds 0-99 (MODEL_CARD.md)
     ddim_steps: int = 10
     mode: str = "default"
     seed: int = 0
