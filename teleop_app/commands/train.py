@@ -15,7 +15,8 @@ log = logging.getLogger(MODULE)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--data", required=True, help="dataset folder with manifest.json (dexgen datagen --out)")
+    p.add_argument("--data", required=True,
+                   help="dataset folder with manifest.json (dexgen datagen --out); several as A,B are read as one")
     p.add_argument("--config", default=None, help="model config: default | paper | toy (default: default)")
     p.add_argument("--out", required=True, help="run folder: the checkpoint goes here, and training resumes from it")
     p.add_argument("--steps", type=int, default=None, help="total optimizer steps, including those before a resume")
