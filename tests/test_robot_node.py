@@ -170,3 +170,35 @@ def test_follows_the_consoles_object_and_reset_without_jumping_the_hand():
         send("ball", 0)  # a fresh console counting from 0: not a reset
         node.tick()
         assert node.resets == 2
+
+
+def test_reset_mid_run_keeps_real_time():
+    """A reset sets sim time back to 0; the pacing must re-anchor, not run flat out to catch up (issue 15, item 3)."""
+    import threading
+
+    from teleop_app.nodes.robot import RobotNode, RobotNodeConfig
+    from controller.world import WorldConfig
+
+    topo = TopologyConfig(base_port=find_free_base_port(len(NODE_TABLE)))
+    with Bus(topo.bus_for("robot"), node="robot") as robot_bus, Bus(topo.bus_for("driver"), node="driver") as bus:
+        node = RobotNode(RobotNodeConfig(world=WorldConfig(with_arm=False, object_name="cube_large"),
+                                         heartbeat_hz=0.5, speed=1.0), robot_bus)
+        config = bus.publisher(keys.APP_CONFIG)
+        assert config.wait_matched(5.0)
+        base = dict(assist=False, guidance_strength=1.0, ddim_steps=10, mode="default", input_source="synthetic",
+                    estop=False, object_name="cube_large")
+        config.publish(**base, extra={"reset_seq": 0})
+        runner = threading.Thread(target=node.run, daemon=True)
+        runner.start()
+        try:
+            time.sleep(2.5)  # 2.5 s of sim time to "catch up" on after the reset, on the old pacing
+            assert node.resets == 0
+            config.publish(**base, extra={"reset_seq": 1})
+            assert wait_for(lambda: node.resets == 1, 5.0)
+            wall0, sim0 = time.monotonic(), node.world.sim_time_s
+            time.sleep(1.5)
+            rtf = (node.world.sim_time_s - sim0) / (time.monotonic() - wall0)
+        finally:
+            node.stop()
+            runner.join(10)
+        assert 0.8 < rtf < 1.2, f"real-time factor {rtf:.2f} after a reset (sim time fast-forwarded)"

@@ -107,6 +107,9 @@ class RobotNode:
         self._reset_seq: int | None = None  # the last reset_seq seen; None until the first app_config
         self._bad_objects: set[str] = set()
         self._hold_until_s = -1.0  # sim time until which a reset holds the reset pose
+        # Pacing anchor (wall s, sim s): sim time t is due at wall + (t - sim) / speed. A reset or rebuild sets the
+        # sim clock back to 0, so it moves the anchor too; otherwise the loop would run flat out to "catch up".
+        self._pace_anchor = (time.monotonic(), self.world.sim_time_s)
         self.resets = 0
         self.ticks = 0
         bus.start_heartbeat(cfg.heartbeat_hz, status=self._status)
@@ -182,6 +185,7 @@ class RobotNode:
 
     def _after_reset(self, why: str) -> None:
         self.resets += 1
+        self._pace_anchor = (time.monotonic(), self.world.sim_time_s)
         self._hold_until_s = self.world.sim_time_s + self.cfg.reset_hold_s
         log.info("robot: world reset (%s); holding the reset pose for %.2f s", why, self.cfg.reset_hold_s)
 
@@ -255,30 +259,32 @@ class RobotNode:
         return self._state_pub.publish(**fields)
 
     def run(self) -> None:
-        """Run until stop() or duration_s of sim time; paced to `speed` × real time."""
+        """Run until stop() or duration_s of sim time; paced to `speed` × real time (re-anchored at each reset)."""
         period_sim = 1.0 / self.cfg.state_rate_hz
         speed = self.cfg.speed
-        start_wall = time.monotonic()
-        start_sim = self.world.sim_time_s
+        self._pace_anchor = (time.monotonic(), self.world.sim_time_s)
+        ran_sim = 0.0  # sim time stepped by this loop, across resets
         log.info("robot: running (%s, object %s, %.0f Hz state, speed %s)",
                  "arm" if self.world.cfg.with_arm else "mocap wrist", self.world.cfg.object_name,
                  self.cfg.state_rate_hz, speed or "max")
         overruns = 0
         while not self._stop.is_set():
+            before = self.world.sim_time_s
             self.tick()
-            elapsed_sim = self.world.sim_time_s - start_sim
-            if self.cfg.duration_s and elapsed_sim >= self.cfg.duration_s:
+            # A reset inside the tick (sim time went back) happened before its step: count only the step.
+            ran_sim += period_sim if self.world.sim_time_s < before else self.world.sim_time_s - before
+            if self.cfg.duration_s and ran_sim >= self.cfg.duration_s:
                 break
             if speed > 0:
-                lag = time.monotonic() - (start_wall + elapsed_sim / speed)
+                anchor_wall, anchor_sim = self._pace_anchor
+                lag = time.monotonic() - (anchor_wall + (self.world.sim_time_s - anchor_sim) / speed)
                 if lag < 0:
                     self._wait_applying(time.monotonic() - lag)
                 elif lag > 10 * period_sim:
                     overruns += 1
                     if overruns in (1, 10, 100) or overruns % 1000 == 0:
                         log.warning("robot: %.0f ms behind real time (%d overruns)", lag * 1e3, overruns)
-        log.info("robot: stopped after %.2f s sim time, %d ticks", self.world.sim_time_s - start_sim, self.ticks)
-
+        log.info("robot: stopped after %.2f s sim time, %d ticks", ran_sim, self.ticks)
 
     def _wait_applying(self, until: float) -> None:
         """Wait until `until` (monotonic s); a command arriving meanwhile is applied at once (no physics step)."""
