@@ -55,6 +55,19 @@ def ghost_labels(settings: ConsoleSettings, teleop: Message | None, action: Mess
     return teleop_text, guided
 
 
+def task_target(state: Message) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """The task's target grasp from robot state's scene (object pos, quat in the hand frame, hand q); None = no task."""
+    scene = state.get("scene") or {}
+    try:
+        t = (np.asarray(scene["target_object_pos"], float), np.asarray(scene["target_object_quat"], float),
+             np.asarray(scene["target_hand_q"], float))
+    except (KeyError, TypeError, ValueError):
+        return None
+    if t[0].shape != (3,) or t[1].shape != (4,) or t[2].shape != (16,) or not all(np.isfinite(x).all() for x in t):
+        return None
+    return t
+
+
 class ConsoleApp:
     """Scene + controls + plots on one Viser server; the caller feeds it the newest fresh messages (None = none/stale)."""
 
@@ -179,6 +192,7 @@ class ConsoleApp:
             keypoints=state.get("keypoints"),
             input_offsets=None if action is None else action["input_offsets"],
             guided_offsets=None if action is None else action["keypoint_offsets"],
+            target=task_target(state),
         )
         self._frame_times.append(time.monotonic())
         return True

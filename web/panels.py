@@ -14,13 +14,9 @@ log = logging.getLogger(__name__)
 
 MODES: tuple[str, ...] = ("default", "precision_rotation")
 INPUT_SOURCES: tuple[str, ...] = ("synthetic", "replay", "live")
-# The paper's operator tasks (docs: DESIGN.md, "Operator tasks").
-TASKS: tuple[str, ...] = (
-    "free", "reorient_large_palm_up", "reorient_large_palm_down", "reorient_small_palm_up",
-    "reorient_small_palm_down", "functional_grasp_normal", "functional_grasp_horizontal", "regrasp_ball",
-    "regrasp_cylinder", "screwdriver_reorient", "screwdriver_regrasp", "screwdriver_align", "screwdriver_use",
-    "syringe_reorient", "syringe_regrasp", "syringe_use",
-)
+# No task: the object as picked, the hand as the operator moves it. The task list itself is the application's
+# (teleop_app.eval_tasks.tasks.TASKS): it is passed in through PanelConfig, so there is one task vocabulary.
+FREE_TASK = "free"
 NO_RECORDING = "(none)"
 
 # app_config's own fields; everything else of ConsoleSettings travels in its `extra` map.
@@ -46,7 +42,7 @@ class ConsoleSettings:
     replay_seek_s: float = 0.0
     # Counters, not flags: a consumer acts when the number changes, so a repeated seek or reset is not lost.
     replay_seek_seq: int = 0
-    task: str = "free"
+    task: str = FREE_TASK
     reset_seq: int = 0
 
     def app_config_fields(self, origin: str = "") -> dict[str, Any]:
@@ -89,7 +85,9 @@ class PanelConfig:
     input_sources: tuple[str, ...] = INPUT_SOURCES
     gestures: tuple[str, ...] = ("demo",)
     objects: tuple[str, ...] = ("cube_large",)
-    tasks: tuple[str, ...] = TASKS
+    tasks: tuple[str, ...] = (FREE_TASK,)
+    # Each task's object: choosing a task sets it (and picking another object leaves the task: "free").
+    task_objects: Mapping[str, str] = dataclasses.field(default_factory=dict)
 
 
 @dataclass
@@ -245,8 +243,8 @@ class ControlPanel:
                                                   replay_seek_seq=self.settings.replay_seek_seq + 1))
         self.speed.on_update(lambda _e: self._edit(replay_speed=float(self.speed.value)))
         self.loop.on_update(lambda _e: self._edit(replay_loop=bool(self.loop.value)))
-        self.task.on_update(lambda _e: self._edit(task=str(self.task.value)))
-        self.object.on_update(lambda _e: self._edit(object_name=str(self.object.value)))
+        self.task.on_update(lambda _e: self._pick_task(str(self.task.value)))
+        self.object.on_update(lambda _e: self._pick_object(str(self.object.value)))
         self.reset.on_click(lambda _e: self._edit(reset_seq=self.settings.reset_seq + 1))
         self._show(self.settings)
 
@@ -264,6 +262,17 @@ class ControlPanel:
             self._show(new)  # writes clamped values back into the widgets, for every tab
             self._show_notes()
         self._on_change(new)
+
+    def _pick_task(self, task: str) -> None:
+        """A task brings its object (the robot then starts it: the object in the hand in a start grasp)."""
+        self._edit(task=task, object_name=self.cfg.task_objects.get(task, self.settings.object_name))
+
+    def _pick_object(self, name: str) -> None:
+        """Another object than the task's ends the task: the page never shows a task the robot is not running."""
+        task = self.settings.task
+        if task != FREE_TASK and self.cfg.task_objects.get(task) not in (None, name):
+            task = FREE_TASK
+        self._edit(object_name=name, task=task)
 
     def _pick_recording(self, label: str) -> None:
         with self._lock:
@@ -395,5 +404,5 @@ class StatusPanel:
 
 __all__ = [
     "ConsoleSettings", "ControlPanel", "INPUT_SOURCES", "MODES", "NO_RECORDING", "NodeStatusRow", "PanelConfig",
-    "RecordingEntry", "StatusPanel", "TASKS", "clamp_settings", "status_markdown",
+    "FREE_TASK", "RecordingEntry", "StatusPanel", "clamp_settings", "status_markdown",
 ]

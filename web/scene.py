@@ -1,4 +1,4 @@
-"""The 3D scene: the MuJoCo model's geoms as batched Viser meshes created once, re-posed each frame from mj_kinematics, plus two ghost hands and fingertip arrows."""
+"""The 3D scene: the MuJoCo model's geoms as batched Viser meshes created once, re-posed each frame from mj_kinematics, plus the ghost hands (teleop, guided, the task's target grasp with its object) and fingertip arrows."""
 from __future__ import annotations
 
 import logging
@@ -10,6 +10,8 @@ import numpy as np
 import viser
 
 from controller.world import ARM_JOINT_NAMES, HAND_JOINT_NAMES
+from controller.world.allegro import FINGERTIP_GEOM_NAMES
+from controller.world.transforms import quat_to_matrix
 from web.geometry import TriMesh, mat_to_quat, unit_box, unit_cylinder, unit_sphere
 
 log = logging.getLogger(__name__)
@@ -20,6 +22,7 @@ ROBOT = "robot"
 GHOST_TELEOP = "ghost_teleop"
 GHOST_GUIDED = "ghost_guided"
 GHOSTS = (GHOST_TELEOP, GHOST_GUIDED)
+GHOST_TARGET = "ghost_target"  # the task's target grasp: hand and object, where the operator must bring them
 PRIMITIVES = ("box", "sphere", "cylinder")
 _INFINITE_PLANE_HALF_M = 2.0  # MuJoCo's size 0 plane is infinite; draw it this big
 _PLANE_THICKNESS_M = 0.002
@@ -34,6 +37,8 @@ class SceneViewConfig:
     shadows: bool = False
     teleop_color: Rgb = (255, 140, 0)  # raw teleop command: orange
     guided_color: Rgb = (30, 110, 255)  # DexGen-guided command: blue
+    target_color: Rgb = (40, 190, 90)  # the task's target grasp: green
+    target_opacity: float = 0.25
     # Δx over the 0.2 s lookahead is a few millimetres: drawn this many times longer so it can be seen.
     arrow_scale: float = 3.0
     arrow_thickness_m: float = 0.002
@@ -44,6 +49,11 @@ class SceneViewConfig:
     arm_joint_names: tuple[str, ...] = ARM_JOINT_NAMES
     hand_free_joint: str = "allegro/wrist_free"  # only in the mocap-wrist model
     object_free_joint: str = "object/freejoint"
+    object_body_prefix: str = "object"
+    # Each ghost's label sits just off one of its own fingertips (index for teleop, ring for guided), so it moves
+    # with that ghost and the two never overlap.
+    label_tips: tuple[str, str] = (FINGERTIP_GEOM_NAMES[0], FINGERTIP_GEOM_NAMES[2])
+    label_offset_m: float = 0.025
     tip_keypoints: tuple[int, ...] = (4, 5, 6, 7)  # fingertip rows of the (8, 3) keypoints
 
 
@@ -215,7 +225,7 @@ class SceneView:
         self._object_adr = _free_address(model, cfg.object_free_joint)
         self._hand_base = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, cfg.hand_base_body)
         # One MjData per pose set: the robot, and each ghost (robot pose with other finger joints).
-        self._data = {n: mujoco.MjData(model) for n in (ROBOT, *GHOSTS)}
+        self._data = {n: mujoco.MjData(model) for n in (ROBOT, *GHOSTS, GHOST_TARGET)}
         for d in self._data.values():
             mujoco.mj_kinematics(model, d)
         body_of = model.geom_bodyid
@@ -230,6 +240,12 @@ class SceneView:
         for name, color in ((GHOST_TELEOP, cfg.teleop_color), (GHOST_GUIDED, cfg.guided_color)):
             self._layers[name] = _Layer(self.server, f"{r}/{name}", model, hand, self._data[name], color,
                                         cfg.ghost_opacity, self.stats)
+        obj = [g for g in moving if model.body(int(body_of[g])).name.startswith(cfg.object_body_prefix)]
+        self._layers[GHOST_TARGET] = _Layer(self.server, f"{r}/{GHOST_TARGET}", model, hand + obj,
+                                            self._data[GHOST_TARGET], cfg.target_color, cfg.target_opacity, self.stats)
+        self._layers[GHOST_TARGET].visible = False
+        self._label_geoms = {ghost: mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, n)
+                             for ghost, n in zip(GHOSTS, cfg.label_tips)}
         empty = np.zeros((1, 2, 3), np.float32)
         self._arrows = {
             GHOST_TELEOP: self.server.scene.add_line_segments(
@@ -289,8 +305,12 @@ class SceneView:
         keypoints: np.ndarray | None = None,
         input_offsets: np.ndarray | None = None,
         guided_offsets: np.ndarray | None = None,
+        target: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
     ) -> None:
         """Re-pose everything for one frame; a ghost (or arrow set) given None is hidden.
+
+        target: the task's target grasp (object pos, quat wxyz in the hand base frame, hand q), drawn as a third
+        ghost (hand and object) on the robot's hand base.
 
         keypoints (8, 3) and offsets (T, 8, 3) are in the hand base frame; the arrows run from each fingertip to
         fingertip + arrow_scale · Δx at the end of the lookahead.
@@ -314,13 +334,43 @@ class SceneView:
                 mujoco.mj_kinematics(m, d)
                 layer.pose(d)
                 layer.visible = True
+            self._pose_target(target, rd, base_pos, base_R)
             for name, offsets in ((GHOST_TELEOP, input_offsets), (GHOST_GUIDED, guided_offsets)):
                 self._pose_arrows(name, keypoints, offsets, base_pos, base_R)
-            # Labels float beside the hand, on the side away from the arm, one above the other.
-            self._labels[GHOST_TELEOP].position = base_pos + np.array([0.0, -0.22, 0.12])
-            self._labels[GHOST_GUIDED].position = base_pos + np.array([0.0, -0.22, 0.08])
+            for name, q in ((GHOST_TELEOP, teleop_q), (GHOST_GUIDED, guided_q)):
+                self._labels[name].position = self.label_anchor(name if q is not None else ROBOT, name)
         self.stats.frames += 1
         self.stats.last_update_ms = (time.perf_counter() - t0) * 1e3
+
+    def label_anchor(self, data_of: str, ghost: str) -> np.ndarray:
+        """Where a ghost's label goes: just off its fingertip (label_tips), away from the palm; on the robot hand's
+        fingertip while the ghost is hidden."""
+        d = self._data[data_of]
+        g = self._label_geoms[ghost]
+        if g < 0:
+            return self.hand_base_pose()[0]
+        tip = d.geom_xpos[g]
+        base = d.xpos[self._hand_base]
+        away = tip - base
+        n = np.linalg.norm(away)
+        return tip + (self.cfg.label_offset_m * away / n if n > 1e-9 else 0.0)
+
+    def _pose_target(self, target, rd: mujoco.MjData, base_pos: np.ndarray, base_R: np.ndarray) -> None:
+        layer = self._layers[GHOST_TARGET]
+        if target is None:
+            layer.visible = False
+            return
+        obj_pos, obj_quat, hand_q = (np.asarray(x, float).reshape(-1) for x in target)
+        d = self._data[GHOST_TARGET]
+        d.qpos[:] = rd.qpos
+        d.qpos[self._hand_adr] = hand_q[: len(self._hand_adr)]
+        if self._object_adr is not None:
+            R = base_R @ quat_to_matrix(_unit_quat(obj_quat))
+            d.qpos[self._object_adr: self._object_adr + 3] = base_pos + base_R @ obj_pos
+            d.qpos[self._object_adr + 3: self._object_adr + 7] = mat_to_quat(R[None])[0]
+        mujoco.mj_kinematics(self.model, d)
+        layer.pose(d)
+        layer.visible = True
 
     def _pose_arrows(self, name: str, keypoints: np.ndarray | None, offsets: np.ndarray | None,
                      base_pos: np.ndarray, base_R: np.ndarray) -> None:
@@ -351,6 +401,11 @@ class SceneView:
     def ghost_visible(self, ghost: str) -> bool:
         return self._layers[ghost].visible
 
+    def ghost_geom_positions(self, ghost: str) -> np.ndarray:
+        """World positions of a ghost's geoms as last posed (tests measure label-to-ghost distances with it)."""
+        layer = self._layers[ghost]
+        return np.concatenate([self._data[ghost].geom_xpos[inst.geom] for inst in layer.instances.values()])
+
     def legend_html(self) -> str:
         """HTML for the GUI legend: which colour is which."""
         def swatch(rgb: Rgb, alpha: float = 1.0) -> str:
@@ -361,6 +416,7 @@ class SceneView:
             (swatch((60, 60, 60)), "robot hand (simulated, what is executed)"),
             (swatch(c.teleop_color, 0.6), "ghost: raw teleop command (retargeter output)"),
             (swatch(c.guided_color, 0.6), "ghost: DexGen-guided command (controller/action)"),
+            (swatch(c.target_color, 0.6), "ghost: the task's target grasp (hand and object)"),
             (f'<span style="color:rgb{c.teleop_color};margin-right:0.4em">━</span>',
              f"fingertip motion commanded, Δx_input × {c.arrow_scale:g}"),
             (f'<span style="color:rgb{c.guided_color};margin-right:0.4em">━</span>',

@@ -123,15 +123,19 @@ class World:
 
     # ---- episode -------------------------------------------------------------------------------
     def reset(self, seed: int | None = None, hand_q=None, object_pose=None, wrist_pose=None,
-              randomize: bool = True) -> None:
+              randomize: bool = True, arm_q=None) -> None:
         """Start an episode: restore (and, if enabled, re-randomize) the model, then set the initial state.
 
         object_pose / wrist_pose are (pos(3), quat_wxyz(4)) in the world; defaults: the object on the table under
         the hand (arm) or resting on the palm of a palm-up wrist (mocap). `randomize=False` keeps the current
-        episode's model (the same domain-randomization draw) and only resets the state.
+        episode's model (the same domain-randomization draw) and only resets the state. arm_q (arm only): the
+        arm's start joints (default ARM_HOME_Q), e.g. from IK for a task's wrist pose.
         """
         if self.cfg.with_arm and wrist_pose is not None:
-            raise ValueError("wrist_pose is for the mocap wrist (with_arm=False); the arm starts at ARM_HOME_Q")
+            raise ValueError("wrist_pose is for the mocap wrist (with_arm=False); give the arm arm_q instead")
+        if not self.cfg.with_arm and arm_q is not None:
+            raise ValueError("arm_q needs the arm (with_arm=True); give the mocap wrist wrist_pose instead")
+        arm0 = ARM_HOME_Q if arm_q is None else np.clip(_as_vector(arm_q, 7, "arm_q"), ARM_Q_LOWER, ARM_Q_UPPER)
         if seed is not None:
             self.rng = np.random.default_rng(seed)
         m, d = self.model, self.data
@@ -149,9 +153,9 @@ class World:
         self._random_force.reset()
         self._wrist_path = None
         if self.cfg.with_arm:
-            d.qpos[self._arm_qadr] = ARM_HOME_Q
-            self._arm_target = ARM_HOME_Q.copy()
-            d.ctrl[self._arm_act] = ARM_HOME_Q
+            d.qpos[self._arm_qadr] = arm0
+            self._arm_target = arm0.copy()
+            d.ctrl[self._arm_act] = arm0
         else:
             pos, quat = wrist_pose if wrist_pose is not None else (DEFAULT_WRIST_POS, PALM_UP_QUAT)
             self._teleport_wrist(_as_vector(pos, 3, "wrist pos"), self._unit_quat(quat))

@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 
 from .operator import InverseRetargeter, OperatorConfig, OperatorGlove
-from .tasks import DEFAULT_TASKS, NOT_IMPLEMENTED, PAPER_TABLE, TASKS, WRIST_POS, WRIST_QUATS, get_task, select_grasps, snapshot
+from .tasks import DEFAULT_TASKS, NOT_IMPLEMENTED, PAPER_TABLE, TASKS, get_task, snapshot, task_start
 
 log = logging.getLogger(__name__)
 
@@ -281,7 +281,6 @@ def trial_seed(cfg: TasksEvalConfig, task_name: str, trial: int) -> int:
 def run_episode(task_name: str, trial: int, condition: str, max_frames: int | None = None) -> dict[str, Any]:
     """One trial of one task under one condition (in a worker set up by `_init_worker`)."""
     from controller.grasps import HoldCheckConfig, squeeze_targets
-    from controller.world.transforms import quat_multiply, quat_to_matrix
     from teleop_app.trials.fall import FallDetector, FallDetectorConfig
 
     cfg: TasksEvalConfig = _W["cfg"]
@@ -296,16 +295,14 @@ def run_episode(task_name: str, trial: int, condition: str, max_frames: int | No
     t0 = time.perf_counter()
 
     # Start and target grasps; the robot starts holding the start grasp with squeezed targets.
-    i, j = select_grasps(task, cache, rng)
-    start, goal = cache.grasp(i), cache.grasp(j)
-    squeeze = HoldCheckConfig(tip_squeeze_m=0.02)
-    q_start, q_goal = squeeze_targets(kin, start, squeeze), squeeze_targets(kin, goal, squeeze)
-    wrist_pos, wrist_quat = np.asarray(WRIST_POS, dtype=float), WRIST_QUATS[task.wrist]
-    obj_pos = wrist_pos + quat_to_matrix(wrist_quat) @ start.object_pos
-    obj_quat = quat_multiply(wrist_quat, start.object_quat)
-    world.reset(seed=seed, hand_q=start.hand_q, object_pose=(obj_pos, obj_quat), wrist_pose=(wrist_pos, wrist_quat))
+    start = task_start(task, cache, kin, rng)
+    i, j = start.start_index, start.target_index
+    q_start = start.hand_q_target
+    q_goal = squeeze_targets(kin, cache.grasp(j), HoldCheckConfig(tip_squeeze_m=0.02))
+    world.reset(seed=seed, hand_q=start.hand_q, object_pose=start.object_pose_world(),
+                wrist_pose=(start.wrist_pos, start.wrist_quat))
     world.set_hand_target(q_start)
-    target = (goal.object_pos, goal.object_quat, goal.hand_q)
+    target = start.target
 
     # The operator: intent -> human hand -> glove (imperfections from the synthetic adapter).
     times, path = intent_path(q_start, q_goal, cfg)

@@ -199,3 +199,52 @@ def snapshot(world, target: tuple[np.ndarray, np.ndarray, np.ndarray]) -> dict[s
 
 
 SuccessFn = Callable[[Mapping[str, float]], bool]
+
+
+# ---- a task's start: shared by `dexgen eval tasks` and the app's robot node --------------------------------------
+@dataclasses.dataclass(frozen=True)
+class TaskStart:
+    """Where one trial of a task starts: the object in the hand in the start grasp (squeezed targets so the PD
+    presses), the wrist at the task's palm orientation, and the target grasp the operator must reach."""
+
+    task: str
+    object_name: str
+    wrist: str
+    start_index: int
+    target_index: int
+    hand_q: np.ndarray  # the start grasp's joints
+    hand_q_target: np.ndarray  # its squeezed targets
+    object_pos_hand: np.ndarray  # start object pose in the hand base frame
+    object_quat_hand: np.ndarray
+    wrist_pos: np.ndarray  # world
+    wrist_quat: np.ndarray
+    target: tuple[np.ndarray, np.ndarray, np.ndarray]  # target grasp: object pos, quat (hand frame), hand q
+
+    def object_pose_world(self, wrist_pos: np.ndarray | None = None, wrist_quat: np.ndarray | None = None
+                          ) -> tuple[np.ndarray, np.ndarray]:
+        """The start object pose in the world for a hand base at (wrist_pos, wrist_quat) (default: the task's)."""
+        from controller.world.transforms import quat_multiply, quat_to_matrix
+
+        p = self.wrist_pos if wrist_pos is None else np.asarray(wrist_pos, dtype=float)
+        q = self.wrist_quat if wrist_quat is None else np.asarray(wrist_quat, dtype=float)
+        return p + quat_to_matrix(q) @ self.object_pos_hand, quat_multiply(q, self.object_quat_hand)
+
+    def summary(self) -> dict[str, object]:
+        """Plain fields for a message or a log row: what the trial simulated."""
+        gp, gq, gh = self.target
+        return {"task": self.task, "object_name": self.object_name, "wrist": self.wrist,
+                "start_index": self.start_index, "target_index": self.target_index,
+                "target_object_pos": [float(x) for x in gp], "target_object_quat": [float(x) for x in gq],
+                "target_hand_q": [float(x) for x in gh]}
+
+
+def task_start(task: TaskSpec, cache: GraspCache, kin, rng: np.random.Generator) -> TaskStart:
+    """Choose a trial's start and target grasps (`select_grasps`) and the start's squeezed targets."""
+    from controller.grasps import HoldCheckConfig, squeeze_targets
+
+    i, j = select_grasps(task, cache, rng)
+    start, goal = cache.grasp(i), cache.grasp(j)
+    return TaskStart(task.name, task.object_name, task.wrist, i, j, start.hand_q,
+                     squeeze_targets(kin, start, HoldCheckConfig(tip_squeeze_m=0.02)), start.object_pos,
+                     start.object_quat, np.asarray(WRIST_POS, dtype=float), WRIST_QUATS[task.wrist],
+                     (goal.object_pos, goal.object_quat, goal.hand_q))

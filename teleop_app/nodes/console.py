@@ -16,6 +16,7 @@ from typing import Any
 
 from controller.world import OBJECTS, SceneConfig, build_scene
 from teleop_app.bus import Bus, keys
+from teleop_app.eval_tasks.tasks import TASKS
 from teleop_app.nodes.lifecycle import stop_on_signals
 from teleop_app.recording import DEFAULT_RECORDINGS_ROOT, RecordingFormatError, read_recording
 from teleop_app.recording.format import SUFFIX
@@ -26,7 +27,7 @@ from web import (
     ConsoleApp, ConsoleAppConfig, ConsoleSettings, NodeStatusRow, PanelConfig, RecordingEntry, TrialCallbacks,
     TrialChoices, TrialPanel,
 )
-from web.panels import TASKS
+from web.panels import FREE_TASK
 
 log = logging.getLogger(__name__)
 
@@ -65,6 +66,9 @@ class ConsoleNodeConfig:
     # tasks if it does not exist yet; "" = no trial panel.
     study: str = "default"
     trial_status_hz: float = 4.0
+    # A trial starts once the robot reports the trial's task set up (object in the hand, new start grasp); it is
+    # refused, saying why, when that takes longer than this (a grasp cache still being generated).
+    scene_wait_s: float = 5.0
     settings: ConsoleSettings = field(default_factory=ConsoleSettings)
 
 
@@ -169,7 +173,8 @@ class ConsoleNode:
         root = Path(cfg.recordings_root) if cfg.recordings_root else DEFAULT_RECORDINGS_ROOT
         gestures = _gesture_names()
         initial = self._initial_settings()
-        panel = PanelConfig(gestures=tuple(gestures), objects=tuple(OBJECTS))
+        panel = PanelConfig(gestures=tuple(gestures), objects=tuple(OBJECTS), tasks=(FREE_TASK, *TASKS),
+                            task_objects={name: t.object_name for name, t in TASKS.items()})
         app_cfg = ConsoleAppConfig(host=cfg.host, port=cfg.port, panel=panel)
         self.app = ConsoleApp(
             app_cfg, self._model_for, self._on_settings, object_name=cfg.object_name,
@@ -315,14 +320,49 @@ class ConsoleNode:
             # Refuse before touching assist: flipping it would change the trial that is running.
             return session.start(participant, task, label)  # raises TrialError naming the running trial
         session.study.condition_of(label)  # an unknown label is refused before the settings change too
-        s = dataclasses.replace(self.app.panel.settings, assist=session.assist_for(label), task=task)
+        # The task sets the scene: its object in the hand in a new start grasp (reset_seq up), its palm orientation.
+        cur = self.app.panel.settings
+        s = dataclasses.replace(cur, assist=session.assist_for(label), task=task, reset_seq=cur.reset_seq + 1,
+                                object_name=TASKS[task].object_name if task in TASKS else cur.object_name)
+        before = self._scene_reset_count()
         self.app.apply_settings(s)
         self._save(self.app.panel.settings)
         # The trial logs the settings in force: hand it the message now rather than wait for the bus echo.
         session.feed_config(self.publish())
+        if task in TASKS:
+            self._wait_for_scene(task, before)
         slot = session.next_slot(participant)
         index = slot.index if slot is not None and (slot.task, slot.label) == (task, label) else None
         return session.start(participant, task, label, slot_index=index, settings={"console": self.origin})
+
+    def _scene_reset_count(self) -> int | None:
+        state = self._state.get(self.cfg.state_fresh_s)
+        count = ((state or {}).get("scene") or {}).get("reset_count")
+        return count if isinstance(count, int) else None
+
+    def _wait_for_scene(self, task: str, before: int | None) -> None:
+        """Wait until the robot reports `task` started anew (its reset counter moved on); TrialError if it does not."""
+        state = self._state.get(self.cfg.state_fresh_s)
+        if state is None or "scene" not in state:
+            # No robot, or one that does not report its scene (a real hand): nothing to wait for; the trial records
+            # what the robot state says it simulates, if anything.
+            log.warning("console: the robot does not report its scene; task %s starts without waiting for it", task)
+            return
+        deadline = time.monotonic() + self.cfg.scene_wait_s
+        why = "no robot state"
+        while time.monotonic() < deadline:
+            state = self._state.get(self.cfg.state_fresh_s)
+            scene = (state or {}).get("scene") or {}
+            count = scene.get("reset_count")
+            if scene.get("task") == task and isinstance(count, int) and (before is None or count > before) \
+                    and not scene.get("pending"):
+                return
+            if state is not None:
+                why = f"the robot reports task {scene.get('task', '?')!r}" + \
+                      (" (its grasps are still loading)" if scene.get("pending") else "")
+            time.sleep(0.02)
+        raise TrialError(f"the robot did not set up task {task!r} within {self.cfg.scene_wait_s:g} s ({why}): "
+                         f"not started; try again in a moment")
 
     def _mark_trial(self, outcome: str) -> Any:
         session = self._session()
@@ -415,7 +455,7 @@ def open_study(spec: str) -> Study:
     directory = resolve_study_dir(spec)
     if not (directory / STUDY_FILE).is_file():
         name = re.sub(r"[^A-Za-z0-9_\-.+]", "_", directory.name) or "study"
-        cfg = StudyConfig(name=name, tasks=[t for t in TASKS if t != "free"], participants=["P01"])
+        cfg = StudyConfig(name=name, tasks=list(TASKS), participants=["P01"])
         try:
             Study.create(directory, cfg)
             log.info("console: created study %r at %s (add participants in the trial panel)", name, directory)

@@ -61,6 +61,7 @@ class RetargeterNode:
         self._glove_t_s = 0.0
         self._glove_rx_ns = 0
         self._frame_command_ns = 0  # when the first command from the current glove frame was built
+        self._robot_resets: int | None = None  # robot/state scene.reset_count last seen
         self.published = 0
         bus.start_heartbeat(cfg.heartbeat_hz, status=self._status)
 
@@ -107,10 +108,24 @@ class RetargeterNode:
         pos, quat = self.ik.fk(arm_q)
         return pos, quat, arm_q
 
+    def _robot_was_reset(self) -> bool:
+        """Whether the robot reset (a task start, Reset, another object) since the last frame: its hand is somewhere
+        new, so the wrist is anchored again there rather than driven back to where the old anchor puts it."""
+        state = self._robot.get(0.5)
+        count = ((state or {}).get("scene") or {}).get("reset_count")
+        if not isinstance(count, int) or count == self._robot_resets:
+            return False
+        first = self._robot_resets is None
+        self._robot_resets = count
+        if not first:
+            log.info("retargeter: the robot reset (reset %d); wrist re-anchored to its new pose", count)
+        return not first
+
     def _on_frame(self, frame: dict[str, Any]) -> None:
         """A new good glove frame: retarget the hand, update the wrist target (calibrating first if needed)."""
         now = time.monotonic()
-        reanchor = self._last_good is None or now - self._last_good_wall > self.cfg.reanchor_after_s
+        reanchor = (self._last_good is None or now - self._last_good_wall > self.cfg.reanchor_after_s
+                    or self._robot_was_reset())
         try:
             self._hand = self.retargeter.retarget(frame["keypoints"])
         except ValueError as exc:

@@ -12,6 +12,7 @@ import numpy as np
 
 from controller.world import OBJECTS, World, WorldConfig
 from teleop_app.bus import Bus, keys
+from teleop_app.eval_tasks.scenes import TaskScenes, TaskScenesConfig
 from teleop_app.nodes.lifecycle import stop_on_signals
 
 log = logging.getLogger(__name__)
@@ -40,6 +41,10 @@ class RobotNodeConfig:
     # Diagnostics: publish robot/applied for each new hand target applied (its trace + rx/applied/step stamps),
     # for `dexgen bench e2e`. Off by default: it is one more message per command.
     publish_applied: bool = False
+    # app_config's extra.task names an operator task (teleop_app.eval_tasks.tasks.TASKS): its object, palm
+    # orientation and start grasp are set up as `dexgen eval tasks` starts a trial; "free" (or "") = no task.
+    task: str = "free"
+    scenes: TaskScenesConfig = field(default_factory=TaskScenesConfig)
 
 
 @dataclass
@@ -107,6 +112,12 @@ class RobotNode:
         self._reset_seq: int | None = None  # the last reset_seq seen; None until the first app_config
         self._bad_objects: set[str] = set()
         self._hold_until_s = -1.0  # sim time until which a reset holds the reset pose
+        self.scenes = TaskScenes(cfg.scenes)
+        self._task = "free"  # the task the console asks for
+        self._task_pending = False  # a task start is due (waiting for its grasp cache)
+        self._bad_tasks: set[str] = set()
+        self.scene = None  # the TaskStart simulated now (None: free)
+        self._want_task(cfg.task)
         # Pacing anchor (wall s, sim s): sim time t is due at wall + (t - sim) / speed. A reset or rebuild sets the
         # sim clock back to 0, so it moves the anchor too; otherwise the loop would run flat out to "catch up".
         self._pace_anchor = (time.monotonic(), self.world.sim_time_s)
@@ -116,7 +127,12 @@ class RobotNode:
 
     def _status(self) -> str:
         obj = self.world.cfg.object_name or "no object"
-        return f"{self._source}, {obj}, {self.resets} reset(s)"
+        task = ""
+        if self._task_pending:
+            task = f", task {self._task}: {self.scenes.status(self._task)}"
+        elif self.scene is not None:
+            task = f", task {self.scene.task}"
+        return f"{self._source}, {obj}{task}, {self.resets} reset(s)"
 
     def stop(self) -> None:
         self._stop.set()
@@ -159,6 +175,15 @@ class RobotNode:
             # anyway), and a lower number is a fresh console counting from 0 again.
             want_reset = self._reset_seq is not None and seq > self._reset_seq
             self._reset_seq = seq
+        task = extra.get("task")
+        if isinstance(task, str) and task != self._task:
+            self._want_task(task)
+            if self._task != "free":
+                return
+        if self._task != "free":  # a task sets the object; a reset starts a new trial of it (new grasps)
+            if want_reset:
+                self._task_pending = True
+            return
         name = str(msg.get("object_name") or "")
         if name and name != (self.world.cfg.object_name or "") and name not in self._bad_objects:
             if name not in OBJECTS:
@@ -170,6 +195,50 @@ class RobotNode:
                 return
         if want_reset:
             self._reset(f"reset requested (reset_seq {seq})")
+
+    def _want_task(self, task: str) -> None:
+        """Switch to another task (or "free"); its start is applied once its grasp cache is ready."""
+        if task in ("", "free"):
+            self._task, self._task_pending, self.scene = "free", False, None
+            return
+        if not self.scenes.known(task):
+            if task not in self._bad_tasks:
+                self._bad_tasks.add(task)
+                log.warning("robot: app_config asks for unknown task %r; keeping %r", task, self._task)
+            return
+        self._task, self._task_pending = task, True
+        self.scenes.request(task)
+
+    def _start_task(self) -> bool:
+        """Apply the pending task's start (object in the hand in a start grasp, the task's wrist); False if not ready."""
+        seed = self.cfg.world.seed * 1_000_003 + self.resets
+        try:
+            start = self.scenes.start(self._task, np.random.default_rng([seed, 15]))
+        except ValueError as exc:  # no start/target pair in the cache, or the arm cannot reach the pose
+            log.error("robot: cannot start task %s: %s; keeping the current scene", self._task, exc)
+            self._task_pending = False
+            return False
+        if start is None:
+            return False
+        self._task_pending = False
+        old = self.world.cfg.object_name
+        if start.object_name != old:
+            self.world = World(dataclasses.replace(self.world.cfg, object_name=start.object_name))
+            self.cfg.world = self.world.cfg
+        w = self.world
+        if w.cfg.with_arm:
+            arm_q = self.scenes.arm_q(start.wrist)
+            w.reset(seed=seed, arm_q=arm_q)  # places the hand base; the object goes where it is, from its FK
+            base = w.hand_base_pose()
+            w.reset(hand_q=start.hand_q, object_pose=start.object_pose_world(*base), arm_q=arm_q, randomize=False)
+        else:
+            w.reset(seed=seed, hand_q=start.hand_q, object_pose=start.object_pose_world(),
+                    wrist_pose=(start.wrist_pos, start.wrist_quat))
+        w.set_hand_target(start.hand_q_target)
+        self.scene = start
+        self._after_reset(f"task {start.task}: {start.object_name} in grasp {start.start_index}, target grasp "
+                          f"{start.target_index}, wrist {start.wrist}")
+        return True
 
     def _rebuild(self, object_name: str) -> None:
         # Building the world takes ~10-20 ms: done between two ticks, so every published state comes from one
@@ -196,6 +265,8 @@ class RobotNode:
         config = self._config.get()
         if self.cfg.follow_config:
             self.follow_config(config)
+        if self._task_pending:
+            self._start_task()
         teleop, teleop_rx = self._teleop.get_stamped(max_age)
         action, action_rx = self._action.get_stamped(max_age)
         decision = decide(teleop, action, config, self.cfg.assist)
@@ -252,11 +323,19 @@ class RobotNode:
             fields.update(object_name=w.object_spec.name, object_pos=pos, object_quat=quat)
         else:
             fields.update(object_name="", object_pos=np.zeros(3), object_quat=np.array([1.0, 0, 0, 0]))
+        fields["scene"] = self._scene_fields()
         fields["contacts"]["rejected_commands"] = self._rejected_commands
         fields["contacts"]["palm_pos"] = w.palm_position().tolist()  # lets a fall detector measure object-to-palm
         # The console draws a mocap-wrist hand where it really is, not where the operator's command wants it.
         fields["hand_base_pos"], fields["hand_base_quat"] = w.hand_base_pose()
         return self._state_pub.publish(**fields)
+
+    def _scene_fields(self) -> dict[str, Any]:
+        """What is simulated: the task (its start and target grasp) or "free", and a reset counter that lets the
+        retargeter re-anchor the wrist and a trial know the scene it asked for is in place."""
+        if self.scene is None:
+            return {"task": "free", "object_name": self.world.cfg.object_name or "", "reset_count": self.resets}
+        return {**self.scene.summary(), "reset_count": self.resets, "pending": self._task_pending}
 
     def run(self) -> None:
         """Run until stop() or duration_s of sim time; paced to `speed` × real time (re-anchored at each reset)."""

@@ -92,6 +92,7 @@ class _Trial:
     started_mono: float
     clock: str
     settings: dict[str, Any]
+    simulated: dict[str, Any] | None
     detector: FallDetector
     recorder: RecorderNode | None
     lock_fd: int | None
@@ -447,7 +448,8 @@ class TrialSession:
                 flush_interval_s=self.cfg.recording_flush_interval_s), self.bus,
                 head=[(keys.APP_CONFIG, app[0])] if app is not None else ())
         trial = _Trial(trial_id, participant, task, cond, self.study.label_of(cond), slot_index, now_wall, now_mono,
-                       clock, trial_settings, FallDetector(self.fall_cfg), recorder, lock_fd)
+                       clock, trial_settings, _simulated(latest[0] if fresh else None, task),  # type: ignore[index]
+                       FallDetector(self.fall_cfg), recorder, lock_fd)
         if clock == "sim" and fresh:
             trial.sim_last = float(latest[0]["sim_time_s"])  # type: ignore[index]
         return trial
@@ -526,6 +528,7 @@ class TrialSession:
             "clock": t.clock, "duration_s": duration, "episode_length_s": ep, "outcome": outcome,
             "end_reason": reason, "fell": t.fall is not None, "time_to_fall_s": ttf, "ttf_norm": ttf_norm,
             "fall": dataclasses.asdict(t.fall) if t.fall else None, "marks": t.marks, "notes": t.notes,
+            "object_name": (t.simulated or {}).get("object_name"), "simulated": t.simulated,
             "recording": recording, "recording_records": n_records, "settings": t.settings,
             "software": software_info(),
         }
@@ -576,3 +579,16 @@ class TrialSession:
                 self.poll()
             except Exception:  # noqa: BLE001 - keep monitoring; the next poll may succeed
                 log.exception("trial monitor: poll failed")
+
+
+def _simulated(state: Mapping[str, Any] | None, task: str) -> dict[str, Any] | None:
+    """What the robot simulated when the trial began (its robot/state: object, and the task scene when it reports
+    one); None without fresh robot state. `task_matches` False flags a trial whose scene is not its task's."""
+    if state is None:
+        return None
+    scene = {k: v for k, v in dict(state.get("scene") or {}).items()
+             if k in ("task", "wrist", "start_index", "target_index", "reset_count")}
+    out = {"object_name": str(state.get("object_name") or ""), **to_jsonable(scene)}
+    if "task" in scene:
+        out["task_matches"] = scene["task"] == task
+    return out

@@ -154,7 +154,9 @@ def export_csv(study_dir: str | Path, out: str | Path) -> int:
             row = {k: trial.get(k) for k in CSV_COLUMNS}
             row.update(
                 condition=cond, assist=app.get("assist"), guidance_strength=app.get("guidance_strength"),
-                ddim_steps=app.get("ddim_steps"), mode=app.get("mode"), object_name=app.get("object_name"),
+                ddim_steps=app.get("ddim_steps"), mode=app.get("mode"),
+                # What the robot simulated; the console's request only for a log from before robots reported it.
+                object_name=trial.get("object_name") or app.get("object_name"),
                 version=sw.get("version"), commit=sw.get("commit"), notes=" | ".join(tl.notes_of(trial["trial_id"])),
             )
             w.writerow({k: "" if v is None else v for k, v in row.items()})
