@@ -88,3 +88,17 @@ def test_palm_position_and_floor_are_used_when_configured():
     assert det.update(_state(0.2, 0.05, False), 0.2).reason == "below_min_z"
     with pytest.raises(ValueError):
         FallDetectorConfig(away_m=0.0)
+
+
+def test_an_object_against_the_back_of_the_hand_is_not_held():
+    """The grasp test (palm or two fingertips), not any contact (issue 15, item 2)."""
+    from teleop_app.trials.fall import grasped
+
+    back = {"hand_object_contact": True, "palm_contact": False, "fingertip_contact": [False, False, True, False]}
+    assert not grasped(back)
+    assert grasped(dict(back, palm_contact=True)) and grasped(dict(back, fingertip_contact=[True, False, True, False]))
+    assert grasped({"hand_object_contact": True})  # a robot that reports no palm/fingertip contacts
+    det = FallDetector()
+    states = [{"sim_time_s": i / RATE_HZ, "object_pos": np.array([0.45, 0.0, HELD_Z]), "contacts": back}
+              for i in range(200)]
+    assert _run(det, states) is None and not det.armed and not det.ever_held

@@ -170,3 +170,35 @@ def test_log_writer_fsyncs_and_reports_garbage(tmp_path):
     tl = read_log(tmp_path / "l.jsonl")
     assert len(tl.events) == 1 and tl.events[0]["v"] == 1.5 and [i.kind for i in tl.issues] == ["corrupt"] * 2
     assert read_log(tmp_path / "missing.jsonl").ok
+
+
+def test_a_trial_whose_object_was_never_held_is_no_grasp_and_left_out_of_the_summary(study):
+    """Issue 15, item 2: never grasping is "not started / no grasp", not a perfect hold (TTF 1.0)."""
+    from teleop_app.trials import format_table, summarize
+
+    clock = FakeClock()
+    with TrialSession(study, cfg=TrialSessionConfig(clock="sim"), clock=clock, wall=lambda: 1.7e9 + clock.t) as s:
+        # Trial 1: the object lies wedged against the back of the hand the whole time (contact, but neither the
+        # palm nor two fingertips: not a grasp), then the trial runs out.
+        s.start("P1", "reorient", "A")
+        wedged = {"hand_object_contact": True, "palm_contact": False, "fingertip_contact": [False, True, False, False],
+                  "object_on_table": False}
+        for i in range(1100):
+            s.feed_state({"sim_time_s": 0.01 * i, "object_pos": np.array([0.45, 0.0, 0.5]), "contacts": wedged})
+            clock.t += 0.01
+        rec = s.poll()
+        assert rec["end_reason"] == "timeout"
+        assert rec["grasped"] is False and rec["ttf_norm"] is None and rec["time_to_fall_s"] is None
+        # Trial 2: held by the palm the whole episode: a hold to the end (TTF 1.0), counted.
+        s.start("P1", "reorient", "B")
+        held = dict(wedged, palm_contact=True)
+        for i in range(1100):
+            s.feed_state({"sim_time_s": 20 + 0.01 * i, "object_pos": np.array([0.45, 0.0, 0.5]), "contacts": held})
+            clock.t += 0.01
+        rec = s.poll()
+        assert rec["grasped"] is True and rec["ttf_norm"] == 1.0
+    summary = summarize(study)
+    a, b = summary.cell("reorient", study.condition_of("A")), summary.cell("reorient", study.condition_of("B"))
+    assert (a.n, a.n_no_grasp, a.ttf_norm_mean) == (0, 1, None)
+    assert (b.n, b.n_no_grasp, b.ttf_norm_mean) == (1, 0, 1.0)
+    assert "1 trials excluded: not started / no grasp" in format_table(summary)

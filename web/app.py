@@ -201,7 +201,9 @@ class ConsoleApp:
         if state is not None and state.get("seq") != self._last_state_seq:
             self._last_state_seq = state.get("seq")
             contacts = state.get("contacts") or {}
-            held = bool(contacts.get("hand_object_contact")) and not bool(contacts.get("object_on_table"))
+            # The robot's grasp test (palm or fingertips) when it reports one; any hand contact otherwise.
+            grasp = contacts.get("grasped", contacts.get("hand_object_contact"))
+            held = bool(grasp) and not bool(contacts.get("object_on_table"))
             self.plots.push(now_s, hold_s=self._hold.update(float(state.get("sim_time_s", now_s)), held))
         if action is not None and action.get("seq") != self._last_action_seq:
             self._last_action_seq = action.get("seq")

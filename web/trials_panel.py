@@ -72,9 +72,10 @@ def status_html(status: Mapping[str, Any]) -> str:
     last = status.get("last_result")
     if last:
         ttf = last.get("time_to_fall_s")
+        held = ("not started / no grasp (the object was never held)" if last.get("grasped") is False
+                else f"time to fall {'—' if ttf is None else _clock(ttf)}")
         lines.append(f"last: {esc(str(last.get('trial_id', '')))} {esc(str(last.get('outcome', '')))} "
-                     f"({esc(str(last.get('end_reason', '')))}), time to fall "
-                     f"{'—' if ttf is None else _clock(ttf)}")
+                     f"({esc(str(last.get('end_reason', '')))}), {held}")
     return (f'<div id="{STATUS_ID}" data-state="{esc(state)}" style="border-left:4px solid {colour};'
             f'padding:2px 6px">' + "<br>".join(lines) + "</div>")
 

@@ -14,6 +14,7 @@ from controller.world import OBJECTS, World, WorldConfig
 from teleop_app.bus import Bus, keys
 from teleop_app.eval_tasks.scenes import TaskScenes, TaskScenesConfig
 from teleop_app.nodes.lifecycle import stop_on_signals
+from teleop_app.trials.fall import grasped
 
 log = logging.getLogger(__name__)
 
@@ -325,6 +326,7 @@ class RobotNode:
             fields.update(object_name="", object_pos=np.zeros(3), object_quat=np.array([1.0, 0, 0, 0]))
         fields["scene"] = self._scene_fields()
         fields["contacts"]["rejected_commands"] = self._rejected_commands
+        fields["contacts"]["grasped"] = grasped(fields["contacts"])  # the fall detector's grasp test, for the page
         fields["contacts"]["palm_pos"] = w.palm_position().tolist()  # lets a fall detector measure object-to-palm
         # The console draws a mocap-wrist hand where it really is, not where the operator's command wants it.
         fields["hand_base_pos"], fields["hand_base_quat"] = w.hand_base_pose()

@@ -1,4 +1,4 @@
-"""Automatic fall detection from `robot_state`: the object has left the hand (no contact, and dropped or away) for a while."""
+"""Automatic fall detection from `robot_state`: the object has left the hand (no grasp, and dropped or away) for a while."""
 from __future__ import annotations
 
 from collections.abc import Mapping
@@ -8,12 +8,28 @@ from typing import Any
 import numpy as np
 
 
+GRASP_MIN_TIPS = 2
+
+
+def grasped(contacts: Mapping[str, Any], min_tips: int = GRASP_MIN_TIPS) -> bool:
+    """The grasp test: the object touches the palm or at least `min_tips` fingertips. Any other contact (the back
+    of the hand, a finger's side) is not holding it. A robot that reports neither palm nor fingertip contacts is
+    judged by its hand–object contact flag."""
+    tips, palm = contacts.get("fingertip_contact"), contacts.get("palm_contact")
+    if tips is None and palm is None:
+        return bool(contacts.get("hand_object_contact", False))
+    n_tips = sum(bool(t) for t in tips) if isinstance(tips, (list, tuple)) else 0
+    return bool(palm) or n_tips >= min_tips
+
+
 @dataclass
 class FallDetectorConfig:
     """When an object counts as fallen; times are in the trial clock (robot sim time by default)."""
 
-    # No hand–object contact for longer than this: shorter gaps are regrasps and contact flicker, not falls.
+    # Not grasped (see `grasped`) for longer than this: shorter gaps are regrasps and contact flicker, not falls.
     out_of_hand_s: float = 0.3
+    # The grasp test: palm contact or at least this many fingertips on the object.
+    grasp_min_tips: int = GRASP_MIN_TIPS
     # "Away" from the hand: farther than this from the palm (contacts.palm_pos, when the robot reports it) or
     # from where the object last was while held. A dropped object has fallen 5 cm within ~0.1 s.
     away_m: float = 0.05
@@ -21,7 +37,7 @@ class FallDetectorConfig:
     table_counts_as_away: bool = True
     # Below this world height is "away" regardless of the rest (None = no floor check).
     min_z_m: float | None = None
-    # Only an object that was held can fall: armed after this much continuous hand contact off the table,
+    # Only an object that was held can fall: armed after this much continuous grasp off the table,
     # so a trial that starts with the object on the table (a grasp task) does not "fall" before the grasp.
     arm_after_contact_s: float = 0.2
     armed_at_start: bool = False
@@ -60,6 +76,9 @@ class FallDetector:
 
     def reset(self) -> None:
         self.armed = self.cfg.armed_at_start
+        # Whether the object was ever held (the grasp test, arm_after_contact_s off the table): a trial without
+        # it never started the task ("no grasp"), whatever armed_at_start says.
+        self.ever_held = False
         self.fall: FallEvent | None = None
         self._held_since: float | None = None
         self._lost_at: float | None = None  # first sample without hand contact of the current gap
@@ -71,7 +90,7 @@ class FallDetector:
             return None
         contacts = state.get("contacts") or {}
         pos = np.asarray(state["object_pos"], dtype=np.float64)
-        in_hand = bool(contacts.get("hand_object_contact", False))
+        in_hand = grasped(contacts, self.cfg.grasp_min_tips)
         on_table = bool(contacts.get("object_on_table", False))
         if in_hand:
             self._lost_at = None
@@ -79,8 +98,8 @@ class FallDetector:
             if not on_table:
                 if self._held_since is None:
                     self._held_since = t_s
-                if not self.armed and t_s - self._held_since >= self.cfg.arm_after_contact_s:
-                    self.armed = True
+                if not self.ever_held and t_s - self._held_since >= self.cfg.arm_after_contact_s:
+                    self.armed = self.ever_held = True
             else:
                 self._held_since = None
             return None

@@ -98,6 +98,7 @@ class _Trial:
     lock_fd: int | None
     sim_last: float | None = None
     sim_elapsed_s: float = 0.0
+    states_seen: int = 0  # robot states the fall detector saw (0: no robot, nothing to judge a grasp by)
     fall: FallEvent | None = None
     mark: str | None = None
     marks: list[dict[str, Any]] = field(default_factory=list)
@@ -272,6 +273,9 @@ class TrialSession:
                 self._end_familiarization("trial_started")
             self._trial = trial
             self._write_lock_info(trial)
+            if trial.simulated is not None and trial.simulated.get("task_matches") is False:
+                log.warning("trial %s: task %s, but the robot simulates task %s (object %s)", trial.trial_id, task,
+                            trial.simulated.get("task"), trial.simulated.get("object_name"))
             if trial.settings["assist_mismatch"]:
                 log.warning("trial %s: condition %s wants assist %s but app/config has assist %s",
                             trial.trial_id, trial.label, trial.settings["assist_expected"],
@@ -476,6 +480,7 @@ class TrialSession:
                 now = t.sim_elapsed_s
             else:
                 now = arrival - t.started_mono
+            t.states_seen += 1
             fall = t.detector.update(msg, now) if t.fall is None else None
             if fall is not None:
                 t.fall = fall
@@ -505,10 +510,14 @@ class TrialSession:
         ep = self.study.config.episode_length_s
         duration = min(self._elapsed(t), ep) if reason == "timeout" else self._elapsed(t)
         ttf = t.fall.t_s if t.fall is not None else None
-        ttf_norm = min(max(ttf / ep, 0.0), 1.0) if ttf is not None else 1.0
+        # Never held (the grasp test): the task never started, so there is no time-to-fall to report ("no grasp"),
+        # not a hold to the end. Summaries leave such trials out and count them. Without robot states there is
+        # nothing to judge by: None, and the trial counts as before (held to the end unless marked otherwise).
+        held = t.detector.ever_held if t.states_seen else None
+        ttf_norm = None if held is False else (min(max(ttf / ep, 0.0), 1.0) if ttf is not None else 1.0)
         self._emit(t.trial_id, t.participant, t.condition, t.task, "stop",
                    {"outcome": outcome, "end_reason": reason, "time_to_fall_s": ttf, "ttf_norm": ttf_norm,
-                    "duration_s": duration})
+                    "duration_s": duration, "grasped": held})
         self._trial = None
         recording, n_records = None, None
         try:
@@ -526,7 +535,8 @@ class TrialSession:
             "slot_index": t.slot_index, "started_t_s": t.started_t_s, "ended_t_s": self._wall(),
             "started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime(t.started_t_s)),
             "clock": t.clock, "duration_s": duration, "episode_length_s": ep, "outcome": outcome,
-            "end_reason": reason, "fell": t.fall is not None, "time_to_fall_s": ttf, "ttf_norm": ttf_norm,
+            "end_reason": reason, "grasped": held, "fell": t.fall is not None, "time_to_fall_s": ttf,
+            "ttf_norm": ttf_norm,
             "fall": dataclasses.asdict(t.fall) if t.fall else None, "marks": t.marks, "notes": t.notes,
             "object_name": (t.simulated or {}).get("object_name"), "simulated": t.simulated,
             "recording": recording, "recording_records": n_records, "settings": t.settings,
@@ -537,9 +547,11 @@ class TrialSession:
         finally:
             self._release_study_lock(t.lock_fd)
         self._last_result = {k: record[k] for k in ("trial_id", "participant", "task", "condition", "label",
-                                                     "outcome", "end_reason", "time_to_fall_s", "ttf_norm")}
-        log.info("trial %s ended: %s (%s), time to fall %s", t.trial_id, outcome, reason,
-                 "none" if ttf is None else f"{ttf:.2f} s")
+                                                     "outcome", "end_reason", "grasped", "time_to_fall_s",
+                                                     "ttf_norm")}
+        log.info("trial %s ended: %s (%s), %s", t.trial_id, outcome, reason,
+                 "no grasp (the object was never held)" if held is False else
+                 f"time to fall {'none' if ttf is None else f'{ttf:.2f} s'}")
         return record
 
     def _emit(self, trial_id: str, participant: str, condition: str, task: str, event: str,

@@ -15,7 +15,7 @@ log = logging.getLogger(__name__)
 
 CSV_COLUMNS = (
     "trial_id", "participant", "task", "condition", "label", "slot_index", "started_utc", "duration_s",
-    "episode_length_s", "outcome", "end_reason", "fell", "time_to_fall_s", "ttf_norm", "assist",
+    "episode_length_s", "outcome", "end_reason", "grasped", "fell", "time_to_fall_s", "ttf_norm", "assist",
     "guidance_strength", "ddim_steps", "mode", "object_name", "version", "commit", "recording", "notes",
 )
 
@@ -31,6 +31,7 @@ class CellSummary:
     n_success: int = 0
     n_fall: int = 0
     n_aborted: int = 0  # finished but aborted: listed, not counted
+    n_no_grasp: int = 0  # the object was never held ("not started / no grasp"): listed, not counted
     success_rate: float | None = None
     ttf_norm_mean: float | None = None
     ttf_norm_std: float | None = None
@@ -86,6 +87,9 @@ def summarize(study: Study, trial_log: TrialLog | None = None) -> StudySummary:
         if trial.get("outcome") == "aborted":
             cell.n_aborted += 1
             continue
+        if trial.get("grasped") is False:  # logs from before the grasp test have no such field: counted as before
+            cell.n_no_grasp += 1
+            continue
         cell.n += 1
         cell.n_success += trial.get("outcome") == "success"
         cell.n_fall += bool(trial.get("fell"))
@@ -124,6 +128,9 @@ def format_table(summary: StudySummary) -> str:
     aborted = sum(c.n_aborted for c in summary.cells)
     if aborted:
         foot.append(f"{aborted} aborted trials not counted.")
+    no_grasp = sum(c.n_no_grasp for c in summary.cells)
+    if no_grasp:
+        foot.append(f"{no_grasp} trials excluded: not started / no grasp (the object was never held).")
     if summary.incomplete_trials:
         foot.append(f"{len(summary.incomplete_trials)} trials never finished (not counted): "
                     f"{', '.join(summary.incomplete_trials[:5])}")
