@@ -8,6 +8,13 @@ from teleop_app.commands.node import add_topology_arguments, topology_from_args
 
 log = logging.getLogger(__name__)
 
+# `make run` starts in this task, so the hand holds the object from the first second and the synthetic operator
+# (script "task") manipulates it. The names come from teleop_app.eval_tasks.tasks (kept in step by a test).
+DEFAULT_TASK = "reorient_large_up"
+TASK_NAMES = ("free", "reorient_large_up", "reorient_small_up", "reorient_large_down", "reorient_small_down",
+              "func_grasp", "func_grasp_horizontal", "func_grasp_pen", "regrasp_ball", "regrasp_cylinder",
+              "reorient_medium_up", "reorient_medium_down", "regrasp_capsule", "reorient_box_flat_up")
+
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     add_topology_arguments(p)
@@ -15,7 +22,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="glove input: a synthetic operator, a recording, an external live publisher, "
                         "or the scripted joint-target driver (no retargeting)")
     p.add_argument("input_file", nargs="?", default="", help="recording to replay (with --input replay)")
-    p.add_argument("--script", default="demo", help="synthetic operator script (gesture or sample name)")
+    p.add_argument("--script", default="task",
+                   help="synthetic operator script: 'task' (operates on the robot's task: start grasp -> target "
+                        "grasp and back), 'demo', a sample or a gesture name")
+    p.add_argument("--task", default=DEFAULT_TASK, choices=TASK_NAMES, metavar="TASK",
+                   help="operator task the robot starts in (its object in the hand in a cached grasp); 'free' = "
+                        "--object on the table or palm. Tasks: " + ", ".join(TASK_NAMES))
     p.add_argument("--speed", type=float, default=1.0, help="replay speed")
     p.add_argument("--object", default="cube_large", help="object name (see controller.world.OBJECTS)")
     p.add_argument("--no-arm", action="store_true", help="a mocap wrist instead of the Panda arm")
@@ -33,7 +45,8 @@ def build_nodes(args: argparse.Namespace) -> list:
     from teleop_app.launcher import NodeSpec
 
     arm = not args.no_arm
-    nodes = [NodeSpec("robot", [f"world.object_name={args.object}", f"world.with_arm={arm}"])]
+    task = getattr(args, "task", "free")
+    nodes = [NodeSpec("robot", [f"world.object_name={args.object}", f"world.with_arm={arm}", f"task={task}"])]
     if args.input == "scripted":
         nodes.append(NodeSpec("driver"))
     else:
@@ -53,7 +66,8 @@ def build_nodes(args: argparse.Namespace) -> list:
     if not args.headless:
         nodes.append(NodeSpec("console", [f"port={args.port}", f"with_arm={arm}", f"object_name={args.object}",
                                           f"on_disconnect={args.on_disconnect}",
-                                          f"settings.object_name={args.object}"]))
+                                          f"settings.object_name={args.object}", f"settings.task={task}",
+                                          f"settings.gesture={args.script}"]))
     return nodes
 
 

@@ -188,7 +188,8 @@ class OperatorGlove(SyntheticSource):
     """
 
     def __init__(self, times: np.ndarray, angles: np.ndarray, config: SyntheticGloveConfig,
-                 wrist_motion: str = "palm_up") -> None:
+                 wrist_motion: str = "palm_up", loop: bool = False) -> None:
+        self._loop = loop  # start the trajectory over after its last sample (the app's demo operator)
         self._times = np.asarray(times, dtype=np.float64)
         self._angles = np.asarray(angles, dtype=np.float64)
         if self._angles.shape != (len(self._times), NUM_JOINTS):
@@ -198,5 +199,29 @@ class OperatorGlove(SyntheticSource):
 
     def joint_angles(self, t: float) -> np.ndarray:
         ts, a = self._times, self._angles
+        if self._loop and len(ts) and ts[-1] > 0:
+            t = t % float(ts[-1])
         q = np.array([np.interp(t, ts, a[:, j]) for j in range(NUM_JOINTS)])
         return q + self._pose_offsets[0]
+
+
+def task_demo_glove(q_start: np.ndarray, q_goal: np.ndarray, seed: int = 0, rate_hz: float = 60.0,
+                    inverse: InverseRetargeter | None = None, hold_s: float = 1.5) -> OperatorGlove:
+    """The app's synthetic operator for a task (`dexgen run`'s default script "task"): the evaluation's operator
+    (`dexgen eval tasks`: the ScriptedExpert's intent through the inverse retargeter and the glove's imperfections)
+    going from the start grasp's to the target grasp's targets, holding there, and back, over and over."""
+    from .runner import TasksEvalConfig, intent_path
+
+    cfg = TasksEvalConfig(hold_start_s=hold_s)
+    times, path = intent_path(np.asarray(q_start, float), np.asarray(q_goal, float), cfg)
+    back_t, back = intent_path(path[-1], np.asarray(q_start, float), cfg)
+    times = np.concatenate([times, times[-1] + back_t[1:], [times[-1] + back_t[-1] + hold_s]])
+    path = np.concatenate([path, back[1:], back[-1:]])
+    inverse = inverse or InverseRetargeter()
+    angles, h = [], None
+    for k, q in enumerate(path):
+        if h is None or np.abs(q - path[k - 1]).max() > 1e-9:
+            h = inverse.solve(q, h)
+        angles.append(h)
+    glove_cfg = dataclasses.replace(OperatorConfig(rate_hz=rate_hz).glove_config(seed), source="synthetic:task")
+    return OperatorGlove(times, np.array(angles), glove_cfg, wrist_motion="palm_up", loop=True)

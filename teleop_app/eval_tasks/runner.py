@@ -280,7 +280,6 @@ def trial_seed(cfg: TasksEvalConfig, task_name: str, trial: int) -> int:
 
 def run_episode(task_name: str, trial: int, condition: str, max_frames: int | None = None) -> dict[str, Any]:
     """One trial of one task under one condition (in a worker set up by `_init_worker`)."""
-    from controller.grasps import HoldCheckConfig, squeeze_targets
     from teleop_app.trials.fall import FallDetector, FallDetectorConfig
 
     cfg: TasksEvalConfig = _W["cfg"]
@@ -298,7 +297,7 @@ def run_episode(task_name: str, trial: int, condition: str, max_frames: int | No
     start = task_start(task, cache, kin, rng)
     i, j = start.start_index, start.target_index
     q_start = start.hand_q_target
-    q_goal = squeeze_targets(kin, cache.grasp(j), HoldCheckConfig(tip_squeeze_m=0.02))
+    q_goal = start.target_hand_q_target
     world.reset(seed=seed, hand_q=start.hand_q, object_pose=start.object_pose_world(),
                 wrist_pose=(start.wrist_pos, start.wrist_quat))
     world.set_hand_target(q_start)

@@ -219,6 +219,7 @@ class TaskStart:
     wrist_pos: np.ndarray  # world
     wrist_quat: np.ndarray
     target: tuple[np.ndarray, np.ndarray, np.ndarray]  # target grasp: object pos, quat (hand frame), hand q
+    target_hand_q_target: np.ndarray  # the target grasp's squeezed targets (where an operator's intent goes)
 
     def object_pose_world(self, wrist_pos: np.ndarray | None = None, wrist_quat: np.ndarray | None = None
                           ) -> tuple[np.ndarray, np.ndarray]:
@@ -235,7 +236,9 @@ class TaskStart:
         return {"task": self.task, "object_name": self.object_name, "wrist": self.wrist,
                 "start_index": self.start_index, "target_index": self.target_index,
                 "target_object_pos": [float(x) for x in gp], "target_object_quat": [float(x) for x in gq],
-                "target_hand_q": [float(x) for x in gh]}
+                "target_hand_q": [float(x) for x in gh],
+                "start_hand_q_target": [float(x) for x in self.hand_q_target],
+                "target_hand_q_target": [float(x) for x in self.target_hand_q_target]}
 
 
 def task_start(task: TaskSpec, cache: GraspCache, kin, rng: np.random.Generator) -> TaskStart:
@@ -244,7 +247,8 @@ def task_start(task: TaskSpec, cache: GraspCache, kin, rng: np.random.Generator)
 
     i, j = select_grasps(task, cache, rng)
     start, goal = cache.grasp(i), cache.grasp(j)
+    squeeze = HoldCheckConfig(tip_squeeze_m=0.02)
     return TaskStart(task.name, task.object_name, task.wrist, i, j, start.hand_q,
-                     squeeze_targets(kin, start, HoldCheckConfig(tip_squeeze_m=0.02)), start.object_pos,
+                     squeeze_targets(kin, start, squeeze), start.object_pos,
                      start.object_quat, np.asarray(WRIST_POS, dtype=float), WRIST_QUATS[task.wrist],
-                     (goal.object_pos, goal.object_quat, goal.hand_q))
+                     (goal.object_pos, goal.object_quat, goal.hand_q), squeeze_targets(kin, goal, squeeze))

@@ -484,7 +484,7 @@ def _gesture_names() -> list[str]:
     try:
         from teleop_app.glove.scripts import script_names
 
-        return list(script_names())
+        return ["task", *script_names()]  # "task": operate on the robot's task (the input node's TASK_SCRIPT)
     except Exception as exc:  # noqa: BLE001 - the picker can live without the list
         log.warning("console: no gesture list (%s)", exc)
         return ["demo"]

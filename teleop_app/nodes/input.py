@@ -9,6 +9,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
+
 from teleop_app.bus import Bus, SchemaError, keys
 from teleop_app.glove.base import GloveSource
 from teleop_app.glove.frame import GloveFrame
@@ -26,6 +28,9 @@ LOAD_ERRORS = (ValueError, OSError, RecordingFormatError)
 IDLE_POLL_HZ = 20.0  # with nothing to play, the loop still reads app_config this often
 # Polls per frame period: a replayed frame (recorded with jitter) waits at most a quarter period to go out.
 POLLS_PER_FRAME = 4
+# The synthetic script that operates on the robot's task scene: the evaluation's synthetic operator from the start
+# grasp to the target grasp and back (teleop_app.eval_tasks.operator.task_demo_glove), rebuilt at every reset.
+TASK_SCRIPT = "task"
 LIVE_HINT = (
     "a live glove needs no input node: the device program publishes glove/frame itself in the rig's `input` "
     "slot (see teleop_app/glove/example_client.py and recordings/FORMAT.md, 'Plugging in a real glove')"
@@ -73,6 +78,9 @@ class InputNodeStats:
 def make_source(cfg: InputNodeConfig) -> tuple[GloveSource, float]:
     """The configured glove source and its frame rate as played (Hz); raises ValueError on a bad config."""
     if cfg.source == "synthetic":
+        if cfg.script == TASK_SCRIPT:  # until the robot reports a task scene, the demo plays
+            synth = SyntheticGloveConfig(seed=cfg.seed, rate_hz=cfg.rate_hz, source="synthetic:demo")
+            return SyntheticSource(named_script("demo", loop=True), synth), cfg.rate_hz
         script = named_script(cfg.script, loop=cfg.loop, wrist_motion=cfg.wrist_motion or None)
         synth = SyntheticGloveConfig(seed=cfg.seed, rate_hz=cfg.rate_hz, source=f"synthetic:{cfg.script}")
         return SyntheticSource(script, synth), cfg.rate_hz
@@ -125,6 +133,9 @@ class InputNode:
         if self.rate_hz <= 0:
             raise ValueError("input rate must be positive")
         self._pub = bus.publisher(keys.GLOVE_FRAME)
+        self._robot = None  # robot/state, read for the "task" script only (subscribed on first use)
+        self._scene_count: int | None = None
+        self._inverse = None
         self._config = bus.latest(keys.APP_CONFIG, restart_after_s=float("inf")) if cfg.follow_config else None
         self._stop = threading.Event()
         if cfg.heartbeat_hz > 0:
@@ -179,10 +190,37 @@ class InputNode:
         self.kind, self.name = kind, name
         self._use(source, rate_hz)
         self._seek_seq = None
+        self._scene_count = None  # the "task" script starts on the current scene
         issues = self.stats.recording_issues
         if issues:
             self._status += f" (damaged: {issues[0]})"
         log.info("input: now playing %s", self._describe())
+
+    # ---- the "task" script ---------------------------------------------------------------------------------
+    def follow_scene(self, now_s: float) -> bool:
+        """With the "task" script: at each robot reset into a task, operate on it (start grasp -> target grasp and
+        back); in a free scene (or with no robot) the demo script plays. True when the source changed."""
+        if self._robot is None:
+            self._robot = self.bus.latest(keys.ROBOT_STATE)
+        scene = ((self._robot.get(1.0) or {}).get("scene")) or {}
+        count = scene.get("reset_count")
+        if not isinstance(count, int) or count == self._scene_count or scene.get("pending"):
+            return False
+        self._scene_count = count
+        start, goal = scene.get("start_hand_q_target"), scene.get("target_hand_q_target")
+        if scene.get("task", "free") == "free" or start is None or goal is None:
+            source, _ = make_source(dataclasses.replace(self.cfg, source="synthetic", script=TASK_SCRIPT))
+            self._use(source, self.cfg.rate_hz)
+            return True
+        from teleop_app.eval_tasks.operator import InverseRetargeter, task_demo_glove
+
+        self._inverse = self._inverse or InverseRetargeter()
+        glove = task_demo_glove(np.asarray(start, float), np.asarray(goal, float), seed=self.cfg.seed + count,
+                                rate_hz=self.cfg.rate_hz, inverse=self._inverse)
+        self._use(glove, self.cfg.rate_hz)
+        log.info("input: operating on task %s (start grasp %s -> target grasp %s and back)", scene.get("task"),
+                 scene.get("start_index"), scene.get("target_index"))
+        return True
 
     # ---- following app_config ---------------------------------------------------------------------------
     def follow_config(self, msg: dict[str, Any] | None, now_s: float) -> None:
@@ -303,6 +341,11 @@ class InputNode:
                     self.follow_config(self._config.get(), now)
                 except Exception:  # noqa: BLE001 - a bad setting must not stop the glove stream
                     log.exception("input: applying app_config failed")
+            if self.kind == "synthetic" and self.name == TASK_SCRIPT:
+                try:
+                    self.follow_scene(now)
+                except Exception:  # noqa: BLE001 - the demo keeps playing
+                    log.exception("input: following the robot's task scene failed")
             frames = self._poll(now)
             for frame in frames:
                 self._publish(frame, wall_offset_s)
@@ -330,6 +373,8 @@ class InputNode:
         src = self.source
         if isinstance(src, ReplaySource):
             return f"replay of {self.name} (speed {src.speed:g}{', loop' if src.config.loop else ''})"
+        if isinstance(src, SyntheticSource) and self.name == TASK_SCRIPT:
+            return f"synthetic operator on the robot's task ({src.config.source})"
         if isinstance(src, SyntheticSource):
             return f"synthetic script {self.name!r}{' (loop)' if src.script.loop else ''}"
         if src is None:
@@ -339,6 +384,8 @@ class InputNode:
     def close(self) -> None:
         if self._config is not None:
             self._config.close()
+        if self._robot is not None:
+            self._robot.close()
         if self.source is not None:
             self.source.close()
 
