@@ -84,3 +84,68 @@ def test_unknown_task_or_missing_grasps_keep_the_scene_and_say_so(scenes, tmp_pa
     s = node.tick()
     assert s["object_name"] == "cube_large" and node.scenes.status("regrasp_ball").startswith("error")
     assert "regrasp_ball: error" in node._status()
+
+
+def test_the_task_demo_manipulates_the_object_in_the_hand(scenes):
+    """Issue 15, item 11: the default synthetic script ("task") operates on the robot's task: the object stays held
+    while the hand turns it toward the target grasp (robot, input and retargeter nodes over Zenoh)."""
+    import threading
+    import time
+
+    from controller.world.transforms import quat_conjugate, quat_multiply
+    from teleop_app.bus import Bus, find_free_base_port
+    from teleop_app.nodes.input import InputNode, InputNodeConfig
+    from teleop_app.nodes.retargeter import RetargeterNode, RetargeterNodeConfig
+    from teleop_app.topology import NODE_TABLE, TopologyConfig
+
+    topo = TopologyConfig(base_port=find_free_base_port(len(NODE_TABLE)))
+    buses = [Bus(topo.bus_for(n), node=n) for n in ("robot", "input", "retargeter")]
+    robot = RobotNode(RobotNodeConfig(world=WorldConfig(with_arm=False, object_name="cube_large"),
+                                      task="reorient_small_up", scenes=scenes, heartbeat_hz=0.5), buses[0])
+    assert robot.scenes.wait("reorient_small_up", 30.0)
+    glove = InputNode(InputNodeConfig(script="task", follow_config=False, heartbeat_hz=0.0), buses[1])
+    retarget = RetargeterNode(RetargeterNodeConfig(with_arm=False), buses[2])
+    threads = [threading.Thread(target=n.run, daemon=True) for n in (robot, glove, retarget)]
+    for t in threads:
+        t.start()
+    states = buses[2].latest(keys.ROBOT_STATE)  # read what the robot publishes, not its world (another thread's)
+
+    def in_hand_quat(st):
+        return quat_multiply(quat_conjugate(st["hand_base_quat"]), st["object_quat"])
+
+    try:
+        assert wait_until(lambda: ((states.get(0.5) or {}).get("scene") or {}).get("task") == "reorient_small_up",
+                          10.0)
+        start_quat = in_hand_quat(states.get(0.5))
+        turned, held, sources = [], [], set()
+        deadline = time.monotonic() + 10.0
+        while time.monotonic() < deadline:
+            time.sleep(0.1)
+            st = states.get(0.5)
+            rel = quat_multiply(quat_conjugate(start_quat), in_hand_quat(st))
+            turned.append(2 * np.arccos(min(1.0, abs(rel[0]))))
+            held.append(st["contacts"]["hand_object_contact"] and not st["contacts"]["object_on_table"])
+            sources.add(st["command_source"])
+            described = glove._describe()
+    finally:
+        for n in (robot, glove, retarget):
+            n.stop()
+        for t in threads:
+            t.join(10)
+        for b in buses:
+            b.close()
+    assert "teleop" in sources, f"the glove never drove the hand ({sources}, {glove.stats.published} frames, {retarget.published} commands, {glove.status})"
+    assert glove.stats.published > 50 and "robot's task" in described
+    assert all(held), "the object left the hand during the demo"
+    assert max(turned) > 0.15, f"the object never turned in the hand (max {max(turned):.2f} rad)"
+
+
+def wait_until(pred, timeout_s):
+    import time
+
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if pred():
+            return True
+        time.sleep(0.05)
+    return False

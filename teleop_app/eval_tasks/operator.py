@@ -206,22 +206,26 @@ class OperatorGlove(SyntheticSource):
 
 
 def task_demo_glove(q_start: np.ndarray, q_goal: np.ndarray, seed: int = 0, rate_hz: float = 60.0,
-                    inverse: InverseRetargeter | None = None, hold_s: float = 1.5) -> OperatorGlove:
+                    inverse: InverseRetargeter | None = None, hold_s: float = 1.5,
+                    keyframes: int = 16) -> OperatorGlove:
     """The app's synthetic operator for a task (`dexgen run`'s default script "task"): the evaluation's operator
     (`dexgen eval tasks`: the ScriptedExpert's intent through the inverse retargeter and the glove's imperfections)
-    going from the start grasp's to the target grasp's targets, holding there, and back, over and over."""
+    going from the start grasp's to the target grasp's targets, holding there, and back the same way, over and over.
+    Only `keyframes` poses of the way there are inverse-retargeted (~65 ms each here); the glove interpolates."""
     from .runner import TasksEvalConfig, intent_path
 
-    cfg = TasksEvalConfig(hold_start_s=hold_s)
-    times, path = intent_path(np.asarray(q_start, float), np.asarray(q_goal, float), cfg)
-    back_t, back = intent_path(path[-1], np.asarray(q_start, float), cfg)
-    times = np.concatenate([times, times[-1] + back_t[1:], [times[-1] + back_t[-1] + hold_s]])
-    path = np.concatenate([path, back[1:], back[-1:]])
+    times, path = intent_path(np.asarray(q_start, float), np.asarray(q_goal, float), TasksEvalConfig(hold_start_s=hold_s))
+    keep = np.unique(np.round(np.linspace(0, len(path) - 1, min(keyframes, len(path)))).astype(int))
+    times, path = times[keep], path[keep]
     inverse = inverse or InverseRetargeter()
     angles, h = [], None
     for k, q in enumerate(path):
         if h is None or np.abs(q - path[k - 1]).max() > 1e-9:
             h = inverse.solve(q, h)
         angles.append(h)
+    there = np.array(angles)
+    end = times[-1] + hold_s  # hold the target grasp, then retrace the way back and hold the start again
+    times = np.concatenate([times, end + (times[-1] - times[::-1])])
+    angles = np.concatenate([there, there[::-1]])
     glove_cfg = dataclasses.replace(OperatorConfig(rate_hz=rate_hz).glove_config(seed), source="synthetic:task")
-    return OperatorGlove(times, np.array(angles), glove_cfg, wrist_motion="palm_up", loop=True)
+    return OperatorGlove(times, angles, glove_cfg, wrist_motion="palm_up", loop=True)
