@@ -1,5 +1,6 @@
 """web.panels and web.app without a browser: settings round-trip through app_config, clamping, recordings, ghost labels."""
 import dataclasses
+import time
 
 import numpy as np
 import pytest
@@ -56,6 +57,9 @@ def test_gui_edit_is_clamped_shown_and_published_once(server):
     panel = ControlPanel(server, PanelConfig(), got.append)
     panel.guidance.value = 42.0  # as if typed in the page
     assert got and got[-1].guidance_strength == 10.0
+    # The clamped value is written back once typing pauses, not mid-keystroke (issue 15, item 4).
+    assert panel.guidance.value == 42.0
+    time.sleep(panel.cfg.settle_s + 0.3)
     assert panel.guidance.value == 10.0, "the clamped value is written back to the widget"
     assert panel.notice.visible and "clamped" in panel.notice.content
     n = len(got)

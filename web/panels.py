@@ -86,6 +86,8 @@ class PanelConfig:
     gestures: tuple[str, ...] = ("demo",)
     objects: tuple[str, ...] = ("cube_large",)
     tasks: tuple[str, ...] = (FREE_TASK,)
+    # A typed field shows the value in force this long after the last keystroke (not while typing).
+    settle_s: float = 0.4
     # Each task's object: choosing a task sets it (and picking another object leaves the task: "free").
     task_objects: Mapping[str, str] = dataclasses.field(default_factory=dict)
 
@@ -180,6 +182,7 @@ class ControlPanel:
         self._list_recordings = list_recordings
         self._lock = threading.RLock()
         self._syncing = 0
+        self._typing: dict[str, threading.Timer] = {}  # fields being typed into: no write-back until they settle
         self.settings, notes = clamp_settings(initial or ConsoleSettings(), cfg)
         self.notes: list[str] = list(notes)
         self.recordings: dict[str, RecordingEntry] = {}
@@ -200,7 +203,9 @@ class ControlPanel:
             self.assist = gui.add_checkbox("DexGen assist", s.assist,
                                            hint="On: the hand executes the DexGen-guided action; off: raw teleop")
             lo, hi = c.guidance_range
-            self.guidance = gui.add_number("Guidance strength α", s.guidance_strength, min=lo, max=hi, step=0.01)
+            # A slider with its number box (the paper's knob); typing goes to the box, dragging to the track.
+            self.guidance = gui.add_slider("Guidance strength α", min=lo, max=hi, step=0.01,
+                                           initial_value=s.guidance_strength)
             lo, hi = c.ddim_steps_range
             self.ddim_steps = gui.add_number("DDIM steps", s.ddim_steps, min=lo, max=hi, step=1)
             self.mode = gui.add_dropdown("Mode", c.modes, initial_value=s.mode)
@@ -230,7 +235,7 @@ class ControlPanel:
 
         self.estop_button.on_click(lambda _e: self._edit(estop=not self.settings.estop))
         self.assist.on_update(lambda _e: self._edit(assist=bool(self.assist.value)))
-        self.guidance.on_update(lambda _e: self._edit(guidance_strength=float(self.guidance.value)))
+        self.guidance.on_update(lambda _e: self._edit_typed("guidance", guidance_strength=float(self.guidance.value)))
         self.ddim_steps.on_update(lambda _e: self._edit(ddim_steps=int(round(float(self.ddim_steps.value)))))
         self.mode.on_update(lambda _e: self._edit(mode=str(self.mode.value)))
         self.input_source.on_update(lambda _e: self._edit(input_source=str(self.input_source.value)))
@@ -249,6 +254,26 @@ class ControlPanel:
         self._show(self.settings)
 
     # ---- changes from the GUI -------------------------------------------------------------------
+    def _edit_typed(self, widget: str, **changes: Any) -> None:
+        """A change from a field the operator types into: applied (clamped) at once, but the value in force is
+        written back into the field only once typing pauses (settle_s). Writing it back mid-typing raced the
+        keystrokes: typing 50 then 0.05 left "10" in the box while α = 0.05 was in force, or made "100.05"."""
+        with self._lock:
+            timer = self._typing.pop(widget, None)
+            if timer is not None:
+                timer.cancel()
+            timer = threading.Timer(self.cfg.settle_s, self._settle, args=(widget,))
+            timer.daemon = True
+            self._typing[widget] = timer
+        timer.start()
+        self._edit(**changes)
+
+    def _settle(self, widget: str) -> None:
+        with self._lock:
+            self._typing.pop(widget, None)
+            self._show(self.settings)  # now the field shows the value in force
+
+
     def _edit(self, **changes: Any) -> None:
         with self._lock:
             if self._syncing:  # a widget moved because apply() moved it: not the operator's doing
@@ -330,7 +355,8 @@ class ControlPanel:
             self._syncing += 1
             try:
                 self.assist.value = s.assist
-                self.guidance.value = s.guidance_strength
+                if "guidance" not in self._typing:
+                    self.guidance.value = s.guidance_strength
                 self.ddim_steps.value = s.ddim_steps
                 self.mode.value = s.mode
                 self.input_source.value = s.input_source

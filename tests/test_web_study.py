@@ -1,0 +1,207 @@
+"""A study run from the console page against the real robot node (mocap wrist, in this process): a task sets its
+scene, the α field ends equal to the value in force, the labels sit on their ghosts, the keyboard e-stop, and a
+scripted 3-trial study whose summary has the right objects and time-to-fall (issue 15)."""
+import csv
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from teleop_app.bus import Bus, find_free_base_port, keys
+
+CHROMIUM = "/usr/bin/chromium"
+ARGS = ["--enable-unsafe-swiftshader", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
+        "--disable-component-update", "--disable-sync", "--no-first-run"]
+VIEWPORT = {"width": 760, "height": 540}
+
+if not Path(CHROMIUM).exists():
+    pytest.skip(f"{CHROMIUM} is not installed (make browser-deps)", allow_module_level=True)
+sync_api = pytest.importorskip("playwright.sync_api", reason="playwright is not installed (pip install -e '.[dev]')")
+
+from controller.grasps import GraspGenConfig, generate_grasps  # noqa: E402
+from controller.world import DEFAULT_HAND_Q, HandKinematics, WorldConfig  # noqa: E402
+from teleop_app.eval_tasks.scenes import TaskScenesConfig  # noqa: E402
+from teleop_app.nodes.console import ConsoleNode, ConsoleNodeConfig  # noqa: E402
+from teleop_app.nodes.robot import RobotNode, RobotNodeConfig  # noqa: E402
+from teleop_app.topology import NODE_TABLE, TopologyConfig  # noqa: E402
+from teleop_app.trials import Study, StudyConfig, export_csv, format_table, read_log, summarize  # noqa: E402
+from web.scene import GHOST_GUIDED, GHOST_TARGET, GHOST_TELEOP  # noqa: E402
+
+TASKS = ["reorient_small_up", "reorient_small_down", "regrasp_ball"]
+EPISODE_S = 3.0
+
+
+def wait_for(pred, timeout_s=10.0, period_s=0.05):
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        value = pred()
+        if value:
+            return value
+        time.sleep(period_s)
+    return None
+
+
+class Hand:
+    """The operator's stand-in: publishes nothing (the robot holds) or an open hand at the robot's wrist pose."""
+
+    def __init__(self, bus: Bus) -> None:
+        self.teleop = bus.publisher(keys.TELEOP_COMMAND)
+        self.state = bus.latest(keys.ROBOT_STATE)
+        self.kin = HandKinematics()
+        self.opening = threading.Event()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while not self._stop.wait(0.02):
+            s = self.state.get(0.5)
+            if not self.opening.is_set() or s is None:
+                continue
+            self.teleop.publish(glove_seq=0, hand_q_target=DEFAULT_HAND_Q, keypoints=self.kin.keypoints(DEFAULT_HAND_Q),
+                                wrist_pos=s["hand_base_pos"], wrist_quat=s["hand_base_quat"])
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(2)
+
+
+@pytest.fixture(scope="module")
+def rig(tmp_path_factory):
+    root = tmp_path_factory.mktemp("grasps")
+    for name in ("cube_small", "ball"):  # unfiltered, to keep set-up quick
+        generate_grasps(name, 300, GraspGenConfig(heuristic_fraction=0.1), seed=0, progress=False).save(
+            root / f"{name}.npz")
+    scenes = TaskScenesConfig(grasp_cache_dir=str(root), app_cache_dir=str(root / "app"))
+    topo = TopologyConfig(base_port=find_free_base_port(len(NODE_TABLE)))
+    buses = {n: Bus(topo.bus_for(n), node=n) for n in ("robot", "console", "driver")}
+    robot = RobotNode(RobotNodeConfig(world=WorldConfig(with_arm=False, object_name="cube_large"), scenes=scenes,
+                                      heartbeat_hz=1.0), buses["robot"])
+    for task in TASKS:
+        assert robot.scenes.wait(task, 60.0)
+    study = Study.create(tmp_path_factory.mktemp("studies") / "pilot", StudyConfig(
+        name="pilot", tasks=list(TASKS), participants=["P01"], blinded=False, episode_length_s=EPISODE_S))
+    console = ConsoleNode(ConsoleNodeConfig(port=0, state_file="", adopt_wait_s=0.1, render_hz=20.0, with_arm=False,
+                                            study=str(study.dir)), buses["console"])
+    hand = Hand(buses["driver"])
+    threads = [threading.Thread(target=n.run, daemon=True) for n in (robot, console)]
+    for t in threads:
+        t.start()
+    with sync_api.sync_playwright() as pw:
+        browser = pw.chromium.launch(executable_path=CHROMIUM, headless=True, args=ARGS)
+        page = browser.new_page(viewport=VIEWPORT)
+        page.goto(console.url)
+        page.wait_for_selector("#dexgen-assist-banner", timeout=60000)
+        try:
+            yield robot, console, hand, page, study
+        finally:
+            browser.close()
+            hand.close()
+            robot.stop()
+            console.stop()
+            for t in threads:
+                t.join(10)
+            console.close()
+            for b in buses.values():
+                b.close()
+
+
+def choose(page, label: str, option: str) -> None:
+    """Pick an option of a Viser dropdown (a Mantine Select) as a user does."""
+    page.get_by_label(label, exact=True).click()
+    page.get_by_role("option", name=option, exact=True).click()
+
+
+def state_of(robot_or_console):
+    return robot_or_console._state.get(0.5)
+
+
+def test_choosing_a_task_in_the_page_sets_object_palm_and_target_ghost(rig):
+    robot, console, _, page, _ = rig
+    choose(page, "Task", "reorient_small_down")
+    s = wait_for(lambda: (st := state_of(console)) is not None and (st.get("scene") or {}).get("task")
+                 == "reorient_small_down" and st, 20.0)
+    assert s, "the robot never set up the task chosen in the page"
+    assert s["object_name"] == "cube_small" and s["scene"]["wrist"] == "palm_down"
+    assert console.app.panel.settings.object_name == "cube_small"  # the Object picker follows the task
+    scene = console.app.scene
+    assert wait_for(lambda: scene.ghost_visible(GHOST_TARGET), 10.0), "no target-grasp ghost"
+    assert wait_for(lambda: console.app.object_name == "cube_small", 10.0)
+    # Each label sits on its own ghost hand (within 5 cm of its geometry), not 20-30 cm away from it.
+    for ghost, label in ((GHOST_TELEOP, "labels/teleop"), (GHOST_GUIDED, "labels/guided")):
+        pos = np.asarray(scene.nodes[label].position)
+        data_of = ghost if scene.ghost_visible(ghost) else "robot"
+        geoms = scene._data[data_of].geom_xpos[np.concatenate([i.geom for i in scene._layers[ghost].instances.values()])]
+        assert np.min(np.linalg.norm(geoms - pos, axis=1)) < 0.05, f"{label} floats away from its hand"
+
+
+def guidance_box(page, console):
+    uuid = console.app.panel.guidance._impl.uuid
+    return page.locator(f'div:has(> [id="{uuid}"]) input.mantine-NumberInput-input')
+
+
+def test_alpha_field_ends_equal_to_the_value_in_force_when_typed_quickly(rig):
+    _, console, _, page, _ = rig
+    box = guidance_box(page, console)
+    box.click()
+    box.press("Control+a")
+    box.press_sequentially("50", delay=30)  # over the range: clamped to 10 ...
+    box.press("Control+a")
+    box.press_sequentially("0.05", delay=30)  # ... and at once the value meant
+    assert wait_for(lambda: console.app.panel.settings.guidance_strength == 0.05, 5.0)
+    time.sleep(console.app.panel.cfg.settle_s + 0.5)
+    assert wait_for(lambda: box.input_value() == "0.05", 5.0), f"field shows {box.input_value()!r}, α = 0.05"
+    box.press("Control+a")
+    box.press_sequentially("99", delay=30)
+    box.press("Tab")
+    assert wait_for(lambda: console.app.panel.settings.guidance_strength == 10.0, 5.0)
+    assert wait_for(lambda: box.input_value() == "10", 5.0), f"field shows {box.input_value()!r}, α = 10"
+    page.get_by_text("clamped to 10").first.wait_for(timeout=5000)
+    box.press("Control+a")
+    box.press_sequentially("0.05", delay=30)
+    box.press("Tab")
+    assert wait_for(lambda: console.app.panel.settings.guidance_strength == 0.05 and box.input_value() == "0.05", 5.0)
+
+
+def test_a_scripted_three_trial_study_from_the_page(rig, tmp_path):
+    robot, console, hand, page, study = rig
+    started = []
+    # Trial 1: cube, palm up, assist on (no controller runs here, so the robot holds): held to the end (TTF 1.0).
+    # Trial 2: cube, palm down, raw teleop, the operator opens the hand: the cube drops (TTF < 1).
+    # Trial 3: ball, palm up, the operator holds still: held to the end.
+    for task, label, drop in (("reorient_small_up", "teleop+dexgen", False), ("reorient_small_down", "teleop", True),
+                              ("regrasp_ball", "teleop", False)):
+        choose(page, "Trial task", task)
+        choose(page, "Condition", label)
+        page.get_by_role("button", name="Start trial").dispatch_event("click")
+        assert wait_for(lambda: console.trials.running, 15.0), console.trial_panel.message
+        started.append(console.trials.status().trial_id)
+        if drop:
+            time.sleep(0.8)  # past the reset hold: commands apply again
+            hand.opening.set()
+        assert wait_for(lambda: not console.trials.running, 3 * EPISODE_S + 10.0), "the trial never ended"
+        hand.opening.clear()
+        # The row is written once the trial's recording is closed, a moment after the trial stops running.
+        assert wait_for(lambda: any(t["trial_id"] == started[-1] for t in read_log(study.log_path).trials), 10.0)
+    rows = {t["trial_id"]: t for t in read_log(study.log_path).trials}
+    assert set(started) <= set(rows), (started, [(t["trial_id"], t["task"], t["end_reason"]) for t in rows.values()])
+    got = [rows[tid] for tid in started]
+    assert [r["object_name"] for r in got] == ["cube_small", "cube_small", "ball"]
+    assert [r["simulated"]["task"] for r in got] == [t for t in ("reorient_small_up", "reorient_small_down",
+                                                                   "regrasp_ball")]
+    assert all(r["grasped"] for r in got)
+    assert got[0]["ttf_norm"] == 1.0 and got[0]["end_reason"] == "timeout"
+    assert got[1]["fell"] and got[1]["end_reason"] == "fall" and 0.0 < got[1]["ttf_norm"] < 1.0
+    assert got[1]["time_to_fall_s"] < EPISODE_S
+    assert got[2]["ttf_norm"] == 1.0
+    summary = summarize(study)
+    assert summary.cell("reorient_small_up", "teleop+dexgen").ttf_norm_mean == 1.0
+    assert summary.cell("reorient_small_down", "teleop").ttf_norm_mean == pytest.approx(got[1]["ttf_norm"])
+    assert summary.cell("regrasp_ball", "teleop").n == 1
+    assert "reorient_small_down" in format_table(summary)
+    out = tmp_path / "trials.csv"
+    export_csv(study.dir, out)
+    objects = {r["trial_id"]: r["object_name"] for r in csv.DictReader(open(out))}
+    assert [objects[t] for t in started] == ["cube_small", "cube_small", "ball"]
