@@ -68,9 +68,13 @@ def test_gui_edit_is_clamped_shown_and_published_once(server):
     # A received config is shown without being published again.
     panel.apply(dataclasses.replace(panel.settings, assist=False, ddim_steps=7))
     assert panel.assist.value is False and panel.ddim_steps.value == 7 and len(got) == n + 1
-    # E-stop toggles.
+    # The e-stop button engages only (a second click keeps it on); the release button releases it.
     panel.estop_button.value = True  # a click (a button's callbacks run on every assignment)
-    assert got[-1].estop is True and "RELEASE" in panel.estop_button.label
+    assert got[-1].estop is True and "ON" in panel.estop_button.label and panel.release_button.visible
+    panel.estop_button.value = True
+    assert panel.settings.estop is True
+    panel.release_button.value = True
+    assert got[-1].estop is False and not panel.release_button.visible
 
 
 def test_recording_picker_shows_damaged_and_missing_without_selecting_them(server):

@@ -205,3 +205,25 @@ def test_a_scripted_three_trial_study_from_the_page(rig, tmp_path):
     export_csv(study.dir, out)
     objects = {r["trial_id"]: r["object_name"] for r in csv.DictReader(open(out))}
     assert [objects[t] for t in started] == ["cube_small", "cube_small", "ball"]
+
+
+def test_space_engages_the_e_stop_and_the_button_releases_it(rig):
+    robot, console, _, page, _ = rig
+    page.get_by_text("Space").first.wait_for(timeout=10000)  # the shortcuts are listed on the page
+    page.evaluate("document.activeElement && document.activeElement.blur()")
+    page.keyboard.press("Space")
+    assert wait_for(lambda: console.app.panel.settings.estop, 5.0), "Space did not engage the e-stop"
+    assert wait_for(lambda: robot._source == "estop", 5.0)
+    page.keyboard.press("Space")  # a second press never releases it
+    time.sleep(0.5)
+    assert console.app.panel.settings.estop
+    release = page.get_by_role("button", name="Release e-stop")
+    release.wait_for(timeout=30000)  # the page follows the server with a lag under load
+    release.dispatch_event("click")
+    assert wait_for(lambda: not console.app.panel.settings.estop, 10.0)
+    # Typing a space into a field is the field's, not an e-stop.
+    box = guidance_box(page, console)
+    box.click()
+    box.press("Space")
+    time.sleep(0.5)
+    assert not console.app.panel.settings.estop

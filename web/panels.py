@@ -19,6 +19,30 @@ INPUT_SOURCES: tuple[str, ...] = ("synthetic", "replay", "live")
 FREE_TASK = "free"
 NO_RECORDING = "(none)"
 
+# Keyboard shortcuts, installed in the page once by an <img onerror> in an HTML element (Viser runs no <script>):
+# Space engages the e-stop (never releases it: that takes the button), R resets the scene. Keys typed into a field
+# are the field's.
+SHORTCUTS: tuple[tuple[str, str], ...] = (("Space", "E-STOP (engage; release with its button)"),
+                                          ("R", "Reset the scene (a new start of the task)"))
+_KEYS_JS = (
+    "if(!window.__dexgenKeys){window.__dexgenKeys=1;"
+    "function typing(t){var n=t&&t.tagName;return n==='INPUT'||n==='TEXTAREA'||n==='SELECT'||(t&&t.isContentEditable);}"
+    "function b(p,exact){return Array.prototype.find.call(document.querySelectorAll('button'),"
+    "function(x){var t=x.textContent.trim();return exact?t===p:t.indexOf(p)===0;});}"
+    # A focused button would also be clicked by Space (on key-up): that could release the e-stop, so Space
+    # outside a field is ours on both key events.
+    "document.addEventListener('keyup',function(e){if((e.key===' '||e.key==='Spacebar')&&!typing(e.target))"
+    "{e.preventDefault();e.stopPropagation();}},true);"
+    "document.addEventListener('keydown',function(e){if(typing(e.target)||e.ctrlKey||e.metaKey||e.altKey)return;"
+    "var k=e.key;if(k===' '||k==='Spacebar'){e.preventDefault();e.stopPropagation();var s=b('E-STOP');if(s)s.click();}"
+    "else if(k==='r'||k==='R'){var r=b('Reset',true);if(r)r.click();}},true);}"
+)
+SHORTCUTS_HTML = (
+    '<div id="dexgen-shortcuts" style="font-size:0.8em;color:#555">⌨ '
+    + " · ".join(f"<b>{k}</b>: {v}" for k, v in SHORTCUTS)
+    + f'<img src="data:," alt="" style="display:none" onerror="{_KEYS_JS}"></div>'
+)
+
 # app_config's own fields; everything else of ConsoleSettings travels in its `extra` map.
 _CORE_FIELDS = ("assist", "guidance_strength", "ddim_steps", "mode", "input_source", "object_name", "estop")
 
@@ -196,7 +220,12 @@ class ControlPanel:
         # The e-stop sits above everything, red, so it is the first thing the operator's eye finds.
         self.estop_button = gui.add_button("E-STOP (hold hand and arm)", color="red", icon=None,
                                            hint="Hold the hand and arm where they are")
+        # The red button only engages (a double click, or Space pressed while the page lags, must never release
+        # it); releasing is a separate button, shown while the e-stop is on.
+        self.release_button = gui.add_button("Release e-stop", color="orange", visible=False,
+                                             hint="Let the hand and arm follow commands again")
         self.estop_banner = gui.add_markdown("")
+        self.shortcuts = gui.add_html(SHORTCUTS_HTML)
         self.notice = gui.add_markdown("", visible=False)
         with gui.add_folder("DexGen"):
             self.assist_banner = gui.add_html("")
@@ -233,7 +262,8 @@ class ControlPanel:
             self.object = gui.add_dropdown("Object", objects, initial_value=s.object_name)
             self.reset = gui.add_button("Reset")
 
-        self.estop_button.on_click(lambda _e: self._edit(estop=not self.settings.estop))
+        self.estop_button.on_click(lambda _e: self._edit(estop=True))
+        self.release_button.on_click(lambda _e: self._edit(estop=False))
         self.assist.on_update(lambda _e: self._edit(assist=bool(self.assist.value)))
         self.guidance.on_update(lambda _e: self._edit_typed("guidance", guidance_strength=float(self.guidance.value)))
         self.ddim_steps.on_update(lambda _e: self._edit(ddim_steps=int(round(float(self.ddim_steps.value)))))
@@ -371,8 +401,8 @@ class ControlPanel:
                 if s.object_name not in self.object.options:
                     self.object.options = (s.object_name, *self.object.options)
                 self.object.value = s.object_name
-                self.estop_button.label = "RELEASE E-STOP" if s.estop else "E-STOP (hold hand and arm)"
-                self.estop_button.color = "orange" if s.estop else "red"
+                self.estop_button.label = "E-STOP ON (hand and arm held)" if s.estop else "E-STOP (hold hand and arm)"
+                self.release_button.visible = s.estop
                 self.estop_banner.content = "### 🛑 E-STOP: hand and arm held" if s.estop else ""
                 on = s.assist
                 self.assist_banner.content = (
