@@ -8,7 +8,9 @@ import sys
 
 # name -> (module, help). The module provides `add_arguments(parser)` and `main(args) -> int`.
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
-    "run": ("teleop_app.commands.run", "start the application: robot, input, retargeter (and recorder) nodes"),
+    "run": ("teleop_app.commands.run",
+            "start the application's nodes: robot, input, retargeter, guidance (DexGen), console (web page), "
+            "and recorder with --record"),
     "sim": ("teleop_app.commands.sim", "run the robot node with a scripted target driver"),
     "node": ("teleop_app.commands.node", "start one node alone"),
     "grasps": ("teleop_app.commands.grasps", "generate an object's grasp cache (HeuristicSample + RRT), optionally physics-checked"),

@@ -240,3 +240,20 @@ def test_trial_panel_sets_assist_for_the_blinded_label_and_refuses_a_second_star
         assert not any(t["settings"]["assist_mismatch"] for t in trials)
     finally:
         node.close()
+
+
+def test_a_one_off_node_leaves_the_status_table_once_it_is_gone(monkeypatch):
+    """`dexgen record` run once must not stay in the Nodes table as STALE forever (issue 15, item 5)."""
+    from teleop_app.nodes import console as console_mod
+
+    now = [1000.0]
+    monkeypatch.setattr(console_mod.time, "monotonic", lambda: now[0])
+    tracker = console_mod._HeartbeatTracker()
+    for node in ("robot", "record-cli"):
+        tracker.on_heartbeat({"node": node, "t_s": time.time(), "status": "ok", "rate_hz": 2.0, "pid": 1})
+    now[0] += 5.0
+    rows = {r.node: r for r in tracker.rows(2.5)}
+    assert rows["record-cli"].stale and rows["robot"].stale
+    now[0] += 30.0
+    names = [r.node for r in tracker.rows(2.5)]
+    assert "record-cli" not in names and "robot" in names  # core nodes stay, marked stale

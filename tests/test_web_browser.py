@@ -154,6 +154,12 @@ def set_frozen(tab, frozen: bool) -> None:
     cdp.send("Page.setWebLifecycleState", {"state": "frozen" if frozen else "active"})
 
 
+def guidance_box(tab, node):
+    """The number box of the α slider."""
+    uuid = node.app.panel.guidance._impl.uuid
+    return tab.locator(f'div:has(> [id="{uuid}"]) input.mantine-NumberInput-input')
+
+
 def canvas_png(page) -> bytes:
     return page.locator("canvas").first.screenshot()
 
@@ -214,7 +220,7 @@ def test_second_tab_sees_and_changes_the_same_state(rig, page, second_tab):
         other.get_by_label("DexGen assist").uncheck()
         assert wait_for(lambda: any(not m["assist"] for m in fake.configs_since(n)), 5.0)
         # A typed α beyond the range is clamped and the clamp is shown.
-        box = other.get_by_label("Guidance strength α")
+        box = guidance_box(other, node)
         box.fill("99")
         box.press("Enter")
         assert wait_for(lambda: node.app.panel.settings.guidance_strength == 10.0, 5.0)
@@ -222,7 +228,7 @@ def test_second_tab_sees_and_changes_the_same_state(rig, page, second_tab):
         set_frozen(other, True)  # kept open (frozen) for the trial test
         set_frozen(page, False)
         assert wait_for(lambda: not page.get_by_label("DexGen assist").is_checked(), 10.0), "the first tab kept ON"
-        assert page.get_by_label("Guidance strength α").input_value() == "10"
+        assert wait_for(lambda: guidance_box(page, node).input_value() == "10", 10.0)
     finally:
         set_frozen(page, False)
 

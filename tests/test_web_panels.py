@@ -118,7 +118,11 @@ def test_helpers():
     h = HoldTimer()
     assert h.update(1.0, True) == 0.0 and h.update(3.5, True) == 2.5 and h.update(4.0, False) == 0.0
     md = status_markdown([NodeStatusRow("robot", "ok", 2.0, 95.0, 0.2, 1.0, False, 3), NodeStatusRow("guidance")])
-    assert "| robot | ok | 95 |" in md and "**STALE** (not seen)" in md
+    assert "| robot | ok | 95 |" in md and "| guidance | **STALE** |" in md and "- **guidance**: not seen" in md
+    # Readable at the panel's default width: no table line longer than the panel holds (~60 characters).
+    long = NodeStatusRow("recorder", "recording " * 10, 2.0, 1234.0, 12.3, 1234.0, False, 12345)
+    table = [ln for ln in status_markdown([long]).splitlines() if ln.startswith("|")]
+    assert max(len(ln) for ln in table) <= 60, table
 
 
 def test_console_app_frame_and_object_change(server):

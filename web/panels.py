@@ -174,14 +174,17 @@ class NodeStatusRow:
 
 
 def status_markdown(rows: Sequence[NodeStatusRow]) -> str:
-    """The node status table as markdown."""
-    lines = ["| node | status | in msg/s | heartbeat | age | delay | rejected |", "|---|---|---|---|---|---|---|"]
+    """The node status table as markdown: short columns that fit the panel's default width, each node's own status
+    line under the table (a status is often longer than the whole panel is wide)."""
+    lines = ["| node | state | msg/s | beat | age | delay | rej |", "|---|---|---|---|---|---|---|"]
+    notes = []
     for r in rows:
-        age = "—" if r.age_s is None else f"{r.age_s:.1f} s"
-        delay = "—" if r.delay_ms is None else f"{r.delay_ms:.0f} ms"
-        state = f"**STALE** ({r.status})" if r.stale else r.status
-        lines.append(f"| {r.node} | {state} | {r.in_rate_hz:.0f} | {r.rate_hz:.1f} Hz | {age} | {delay} | {r.rejected} |")
-    return "\n".join(lines)
+        age = "—" if r.age_s is None else f"{r.age_s:.1f}s"
+        delay = "—" if r.delay_ms is None else f"{r.delay_ms:.0f}ms"
+        state = "**STALE**" if r.stale else "ok"
+        lines.append(f"| {r.node} | {state} | {r.in_rate_hz:.0f} | {r.rate_hz:.1f}Hz | {age} | {delay} | {r.rejected} |")
+        notes.append(f"- **{r.node}**: {r.status}")
+    return "\n".join(lines) + "\n\n" + "\n".join(notes)
 
 
 class ControlPanel:

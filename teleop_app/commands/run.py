@@ -9,14 +9,20 @@ from teleop_app.commands.node import add_topology_arguments, topology_from_args
 log = logging.getLogger(__name__)
 
 # `make run` starts in this task, so the hand holds the object from the first second and the synthetic operator
-# (script "task") manipulates it. The names come from teleop_app.eval_tasks.tasks (kept in step by a test).
+# (script "task") manipulates it. Task and object names are those of teleop_app.eval_tasks.tasks.TASKS and
+# controller.world.OBJECTS, written out so `dexgen --help` imports neither (a test keeps them in step).
 DEFAULT_TASK = "reorient_large_up"
+OBJECT_NAMES = ("cube_large", "cube_small", "ball", "cylinder", "long_box", "pen", "screwdriver", "syringe",
+                "cube_medium", "capsule", "box_flat")  # controller.world.OBJECTS, in its order
 TASK_NAMES = ("free", "reorient_large_up", "reorient_small_up", "reorient_large_down", "reorient_small_down",
               "func_grasp", "func_grasp_horizontal", "func_grasp_pen", "regrasp_ball", "regrasp_cylinder",
               "reorient_medium_up", "reorient_medium_down", "regrasp_capsule", "reorient_box_flat_up")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.description = ("Start the application's nodes as supervised processes: robot (MuJoCo sim), input (synthetic "
+                     "or replayed glove), retargeter, guidance (DexGen), console (the web page; not with --headless) "
+                     "and, with --record, the recorder. The console's address is logged once it is listening.")
     add_topology_arguments(p)
     p.add_argument("--input", choices=("synthetic", "replay", "live", "scripted"), default="synthetic",
                    help="glove input: a synthetic operator, a recording, an external live publisher, "
@@ -29,7 +35,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="operator task the robot starts in (its object in the hand in a cached grasp); 'free' = "
                         "--object on the table or palm. Tasks: " + ", ".join(TASK_NAMES))
     p.add_argument("--speed", type=float, default=1.0, help="replay speed")
-    p.add_argument("--object", default="cube_large", help="object name (see controller.world.OBJECTS)")
+    p.add_argument("--object", default="cube_large", choices=OBJECT_NAMES, metavar="OBJECT",
+                   help="object (with --task free; a task brings its own): " + ", ".join(OBJECT_NAMES))
     p.add_argument("--no-arm", action="store_true", help="a mocap wrist instead of the Panda arm")
     p.add_argument("--record", default="", metavar="FILE", help="also record every bus topic to FILE")
     p.add_argument("--headless", action="store_true", help="no web console")
@@ -71,14 +78,37 @@ def build_nodes(args: argparse.Namespace) -> list:
     return nodes
 
 
+def record_path_problem(path: str) -> str:
+    """Why the recorder could not write `path` (checked before any node starts), or "" when it can."""
+    import os
+    from pathlib import Path
+
+    from teleop_app.recording import resolve_recording_path
+    from teleop_app.recording.paths import DEFAULT_RECORDINGS_ROOT, UnsafePathError
+
+    try:
+        resolved = resolve_recording_path(path, None, must_exist=False)
+    except UnsafePathError:
+        return (f"recordings are written inside {DEFAULT_RECORDINGS_ROOT} (a path relative to it, e.g. "
+                f"--record {Path(path).name})")
+    if resolved.exists():
+        return f"{resolved} already exists (the recorder never overwrites a recording)"
+    parent = next((p for p in (resolved.parent, *resolved.parent.parents) if p.exists()), None)
+    if parent is None or not parent.is_dir() or not os.access(parent, os.W_OK | os.X_OK):
+        return f"cannot create {resolved} ({parent} is not a writable folder)"
+    return ""
+
+
 def main(args: argparse.Namespace) -> int:
     from teleop_app.commands.sim import StateMonitor
     from teleop_app.launcher import Launcher, LaunchConfig
     from teleop_app.nodes.lifecycle import stop_on_signals
 
-    if not args.headless:
-        # The console node logs the address it actually bound (the next free port if this one is taken).
-        log.info("run: web console at http://127.0.0.1:%d", args.port)
+    if args.record:
+        problem = record_path_problem(args.record)
+        if problem:
+            log.error("run: --record %s: %s; nothing started", args.record, problem)
+            return 2
     topo = topology_from_args(args)
     launcher = Launcher(LaunchConfig(nodes=build_nodes(args), topology=topo,
                                      log_level=logging.getLevelName(logging.getLogger().level)))

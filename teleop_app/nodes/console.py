@@ -132,9 +132,14 @@ class _HeartbeatTracker:
             self._nodes[msg["node"]] = dict(msg=msg, arrival=now_mono, accepted=accepted, rejected=rejected,
                                             in_rate=rate, delay_ms=(now_wall - float(msg["t_s"])) * 1e3)
 
-    def rows(self, stale_s: float, always: tuple[str, ...] = CORE_NODES) -> list[NodeStatusRow]:
+    def rows(self, stale_s: float, always: tuple[str, ...] = CORE_NODES,
+             forget_after_s: float = 30.0) -> list[NodeStatusRow]:
+        """A row per core node (seen or not) and per other node heard from; a non-core node silent for
+        forget_after_s (a one-off `dexgen record` or `dexgen replay` that finished) leaves the table."""
         now = time.monotonic()
         with self._lock:
+            for name in [n for n, v in self._nodes.items() if n not in always and now - v["arrival"] > forget_after_s]:
+                del self._nodes[name]
             nodes = dict(self._nodes)
         rows = []
         for name in [*always, *sorted(n for n in nodes if n not in always)]:
