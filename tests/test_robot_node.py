@@ -75,6 +75,7 @@ def test_command_in_state_out_then_stale_hold(rig):
     s = state.get(0.2)
     assert s["stale"] is True and s["command_source"] == "hold"
     assert np.allclose(s["hand_q_target"], target, atol=1e-6)
+    assert s["stale_holds"] >= 1 and s["stale_holds"] > seen["stale_holds"]  # counted for the console's warning
     assert proc.poll() is None
 
 

@@ -151,3 +151,24 @@ def test_console_app_frame_and_object_change(server):
         assert app.object_name == "ball"
     finally:
         app.close()
+
+
+def test_repeated_stale_holds_are_counted_and_warned_about(server):
+    """Issue 15, item 7: the robot's "no fresh controller command: holding" shows on the page, not only in the log."""
+    app = ConsoleApp(ConsoleAppConfig(port=0), lambda name: build_scene(SceneConfig(object_name=name)),
+                     lambda s: None, object_name="cube_large")
+    try:
+        from controller.world import ARM_HOME_Q, DEFAULT_HAND_Q
+        state = dict(seq=1, sim_time_s=1.0, hand_q=DEFAULT_HAND_Q, arm_q=ARM_HOME_Q, object_name="cube_large",
+                     object_pos=np.array([0.55, 0, 0.3]), object_quat=np.array([1.0, 0, 0, 0]),
+                     keypoints=np.zeros((8, 3)), command_source="hold", contacts={}, stale_holds=0)
+        app.frame(state, None, None, now_s=100.0)
+        assert app.panel.hold_warning.content == ""
+        app.frame({**state, "seq": 2, "stale_holds": 1}, None, None, now_s=110.0)
+        assert "1 in all" in app.panel.hold_warning.content and "⚠️" not in app.panel.hold_warning.content
+        app.frame({**state, "seq": 3, "stale_holds": 5}, None, None, now_s=130.0)
+        assert "⚠️" in app.panel.hold_warning.content and "5×" in app.panel.hold_warning.content
+        app.frame({**state, "seq": 4, "stale_holds": 5}, None, None, now_s=400.0)  # quiet for minutes: no warning
+        assert "⚠️" not in app.panel.hold_warning.content and "5 in all" in app.panel.hold_warning.content
+    finally:
+        app.close()

@@ -105,6 +105,7 @@ class ConsoleApp:
         self._last_state_seq: int | None = None
         self._last_action_seq: int | None = None
         self._frame_times: deque[float] = deque(maxlen=120)
+        self._holds: deque[tuple[float, int]] = deque()  # (time, robot's stale_holds) over the last minute
         self._lock = threading.Lock()
         self._clients = 0
         self.server.on_client_connect(self._client_connected)
@@ -183,6 +184,7 @@ class ConsoleApp:
         self._plot(state, action, now_s)
         if state is None:
             return False
+        self._count_holds(state.get("stale_holds"), now_s)
         if state.get("object_name"):
             self._ensure_object(str(state["object_name"]))
         self.scene.update(
@@ -196,6 +198,18 @@ class ConsoleApp:
         )
         self._frame_times.append(time.monotonic())
         return True
+
+    def _count_holds(self, total: Any, now_s: float) -> None:
+        """Samples of the robot's stale-hold counter over the last minute, shown (and warned about) in the panel."""
+        if not isinstance(total, int) or isinstance(total, bool):
+            return
+        h = self._holds
+        if h and total < h[-1][1]:
+            h.clear()  # the robot restarted: its counter starts over
+        h.append((now_s, total))
+        while len(h) > 1 and h[1][0] <= now_s - 60.0:
+            h.popleft()
+        self.panel.set_stale_holds(total, total - h[0][1])
 
     def _plot(self, state: Message | None, action: Message | None, now_s: float) -> None:
         if state is not None and state.get("seq") != self._last_state_seq:

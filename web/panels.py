@@ -232,6 +232,7 @@ class ControlPanel:
         self.notice = gui.add_markdown("", visible=False)
         with gui.add_folder("DexGen"):
             self.assist_banner = gui.add_html("")
+            self.hold_warning = gui.add_markdown("")
             self.assist = gui.add_checkbox("DexGen assist", s.assist,
                                            hint="On: the hand executes the DexGen-guided action; off: raw teleop")
             lo, hi = c.guidance_range
@@ -438,6 +439,19 @@ class ControlPanel:
         if e is not None and e.duration_s > 0 and self.seek.max != e.duration_s:
             self.seek.max = float(e.duration_s)
         self.seek.value = min(max(s.replay_seek_s, self.seek.min), self.seek.max)
+
+    def set_stale_holds(self, total: int, last_minute: int, warn_at: int = 3) -> None:
+        """The robot's "no fresh command: holding" count; a warning when it keeps happening (warn_at a minute)."""
+        if total <= 0:
+            text = ""
+        elif last_minute >= warn_at:
+            text = (f"⚠️ **The robot held {last_minute}× in the last minute: no fresh "
+                    f"{'controller' if self.settings.assist else 'teleop'} command** (the controller or input is too "
+                    f"slow or stopped; {total} holds in all)")
+        else:
+            text = f"robot holds for want of a fresh command: {total} in all, {last_minute} in the last minute"
+        if self.hold_warning.content != text:
+            self.hold_warning.content = text
 
     def set_ghost_sources(self, markdown: str) -> None:
         """The legend's live line saying where each ghost's data comes from."""

@@ -124,6 +124,8 @@ SCHEMAS: dict[str, Schema] = {
             _b("stale", "the robot is holding because its command stream went stale"),
             _a("hand_base_pos", (3,), "hand base (wrist) position, world, metres", required=False),
             _a("hand_base_quat", (4,), "hand base (wrist) orientation, world, wxyz", required=False),
+            _i("stale_holds", "times the robot began holding for want of a fresh command (since it started)",
+               min=0, required=False),
             _m("scene", "what is simulated: task (or free), object_name, wrist, start_index, target_index, "
                "target_object_pos/quat (hand frame), target_hand_q, reset_count", required=False),
         ), "state of the simulated robot and object"),

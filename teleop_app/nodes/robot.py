@@ -123,6 +123,7 @@ class RobotNode:
         # sim clock back to 0, so it moves the anchor too; otherwise the loop would run flat out to "catch up".
         self._pace_anchor = (time.monotonic(), self.world.sim_time_s)
         self.resets = 0
+        self.stale_holds = 0
         self.ticks = 0
         bus.start_heartbeat(cfg.heartbeat_hz, status=self._status)
 
@@ -154,6 +155,7 @@ class RobotNode:
             decision.source = "hold"
         if decision.stale != self._was_stale:
             if decision.stale:
+                self.stale_holds += 1  # published: the console counts them and warns when they keep happening
                 log.warning("robot: no fresh %s command for %.0f ms: holding the last safe target",
                             "controller" if decision.source == "hold" else decision.source,
                             self.cfg.stale_after_s * 1e3)
@@ -325,6 +327,7 @@ class RobotNode:
         else:
             fields.update(object_name="", object_pos=np.zeros(3), object_quat=np.array([1.0, 0, 0, 0]))
         fields["scene"] = self._scene_fields()
+        fields["stale_holds"] = self.stale_holds
         fields["contacts"]["rejected_commands"] = self._rejected_commands
         fields["contacts"]["grasped"] = grasped(fields["contacts"])  # the fall detector's grasp test, for the page
         fields["contacts"]["palm_pos"] = w.palm_position().tolist()  # lets a fall detector measure object-to-palm
