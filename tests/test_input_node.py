@@ -172,6 +172,8 @@ def test_input_node_follows_the_consoles_source_gesture_and_replay_transport(top
             send("replay", recording="good.dgrec", replay_playing=False, replay_seek_s=10.0, replay_seek_seq=1)
             assert _wait(lambda: abs(node.source.position_s() - 10.0) < 0.05)
             assert _wait(lambda: len(got.msgs) == n + 1), "the seek did not send the frame at its position"
+            # Replayed frames carry their position in the recording (the console's Seek slider shows it).
+            assert got.msgs[-1]["replay_t_s"] == pytest.approx(10.0, abs=0.05)
             send("replay", recording="good.dgrec", replay_playing=True, replay_speed=2.0, replay_seek_seq=1)
             assert _wait(lambda: node.source.speed == 2.0 and not node.source.paused)
             # A file that is no recording, and one that is gone: reported in the heartbeat, no crash, no frames.

@@ -94,6 +94,24 @@ def test_recording_picker_shows_damaged_and_missing_without_selecting_them(serve
     assert panel.seek.max == 12.0
 
 
+def test_seek_slider_follows_the_replay_and_ends_at_a_round_duration(server):
+    """Issue 15, item 6: the Seek slider shows the playback position; its end label is not "31.983333"."""
+    entries = [RecordingEntry("cube.dgrec", duration_s=31.983333, frames=1900)]
+    got = []
+    panel = ControlPanel(server, PanelConfig(), got.append, list_recordings=lambda: entries,
+                         initial=ConsoleSettings(recording="cube.dgrec", input_source="replay"))
+    assert panel.seek.max == 32.0
+    panel.set_replay_position(12.34)
+    assert panel.seek.value == 12.3 and "12.3 s / 32 s" in panel.replay_status.content and not got  # not a seek
+    panel.seek.value = 20.0  # the operator drags: a seek, and the position no longer moves the thumb meanwhile
+    assert got[-1].replay_seek_s == 20.0 and got[-1].replay_seek_seq == 1
+    panel.set_replay_position(12.5)
+    assert panel.seek.value == 20.0
+    time.sleep(panel.cfg.settle_s + 0.3)
+    panel.set_replay_position(20.1)
+    assert panel.seek.value == 20.1 and len(got) == 1
+
+
 def test_recording_listing_failure_is_shown(server):
     def boom():
         raise OSError("disk on fire")

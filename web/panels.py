@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import math
 import threading
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
@@ -210,6 +211,7 @@ class ControlPanel:
         self._lock = threading.RLock()
         self._syncing = 0
         self._typing: dict[str, threading.Timer] = {}  # fields being typed into: no write-back until they settle
+        self.replay_position_s: float | None = None  # the replay's position, when one is playing
         self.settings, notes = clamp_settings(initial or ConsoleSettings(), cfg)
         self.notes: list[str] = list(notes)
         self.recordings: dict[str, RecordingEntry] = {}
@@ -278,8 +280,8 @@ class ControlPanel:
         self.refresh.on_click(lambda _e: self.refresh_recordings())
         self.play.on_click(lambda _e: self._edit(replay_playing=True))
         self.pause.on_click(lambda _e: self._edit(replay_playing=False))
-        self.seek.on_update(lambda _e: self._edit(replay_seek_s=float(self.seek.value),
-                                                  replay_seek_seq=self.settings.replay_seek_seq + 1))
+        self.seek.on_update(lambda _e: self._edit_typed("seek", replay_seek_s=float(self.seek.value),
+                                                        replay_seek_seq=self.settings.replay_seek_seq + 1))
         self.speed.on_update(lambda _e: self._edit(replay_speed=float(self.speed.value)))
         self.loop.on_update(lambda _e: self._edit(replay_loop=bool(self.loop.value)))
         self.task.on_update(lambda _e: self._pick_task(str(self.task.value)))
@@ -436,9 +438,32 @@ class ControlPanel:
         if bad:
             lines.append("damaged: " + ", ".join(f"`{x.name}` ({x.status})" for x in bad))
         self.recording_status.content = "\n\n".join(lines) or f"{len(entries)} recordings"
-        if e is not None and e.duration_s > 0 and self.seek.max != e.duration_s:
-            self.seek.max = float(e.duration_s)
-        self.seek.value = min(max(s.replay_seek_s, self.seek.min), self.seek.max)
+        # The track ends at the duration rounded up to 0.1 s: its end label reads "32", not "31.983333".
+        top = math.ceil(e.duration_s * 10.0) / 10.0 if e is not None and e.duration_s > 0 else None
+        if top is not None and self.seek.max != top:
+            self.seek.max = top
+        if "seek" not in self._typing and self.replay_position_s is None:
+            self.seek.value = min(max(s.replay_seek_s, self.seek.min), self.seek.max)
+
+    def set_replay_position(self, position_s: float | None) -> None:
+        """Where the replay is (from its glove frames): the Seek slider follows it, except while being dragged."""
+        with self._lock:
+            self.replay_position_s = position_s
+            if position_s is None or "seek" in self._typing:
+                return
+            self._syncing += 1
+            try:
+                pos = round(min(max(float(position_s), self.seek.min), self.seek.max), 1)
+                if self.seek.value != pos:
+                    self.seek.value = pos
+            finally:
+                self._syncing -= 1
+            s = self.settings
+            play = "playing" if s.replay_playing else "paused"
+            text = (f"{play} at {position_s:.1f} s / {self.seek.max:g} s, ×{s.replay_speed:g}, "
+                    f"{'loop' if s.replay_loop else 'once'}")
+            if self.replay_status.content != text:
+                self.replay_status.content = text
 
     def set_stale_holds(self, total: int, last_minute: int, warn_at: int = 3) -> None:
         """The robot's "no fresh command: holding" count; a warning when it keeps happening (warn_at a minute)."""

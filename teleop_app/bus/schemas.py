@@ -84,6 +84,7 @@ SCHEMAS: dict[str, Schema] = {
             _a("wrist_pos", (3,), "wrist position in the world, metres"),
             _a("wrist_quat", (4,), "wrist orientation in the world, wxyz"),
             _a("joint_angles", (ANY,), "human joint angles if the glove gives them, radians", required=False),
+            _f("replay_t_s", "replay only: this frame's position in the recording, seconds", min=0.0, required=False),
         ), "one frame of the operator's hand"),
         Schema("teleop_command", 1, "teleop/command", (
             T_S, SEQ,

@@ -171,6 +171,7 @@ class ConsoleNode:
         self._state = bus.latest(keys.ROBOT_STATE)
         self._teleop = bus.latest(keys.TELEOP_COMMAND)
         self._action = bus.latest(keys.CONTROLLER_ACTION)
+        self._glove = bus.latest(keys.GLOVE_FRAME)  # a replay's position (replay_t_s) for the Seek slider
         self._config_pub = bus.publisher(keys.APP_CONFIG)  # BLOCK: a lost e-stop is not an option
         self._heartbeats = _HeartbeatTracker()
         self._had_clients = False
@@ -189,7 +190,7 @@ class ConsoleNode:
         # Subscribe to app_config only now: what arrives from here on is shown in the page.
         self._subs = [bus.subscribe(keys.APP_CONFIG, self._on_app_config),
                       bus.subscribe(keys.HEALTH_ALL, self._heartbeats.on_heartbeat),
-                      self._state, self._teleop, self._action]
+                      self._state, self._teleop, self._action, self._glove]
         self.trials: TrialSession | None = None
         self.trial_panel: TrialPanel | None = None
         if cfg.study:
@@ -431,6 +432,8 @@ class ConsoleNode:
                 self.tick()
                 if now >= next_status:
                     self.app.update_status(self._heartbeats.rows(self.cfg.heartbeat_stale_s))
+                    frame = self._glove.get(1.0)
+                    self.app.panel.set_replay_position(None if frame is None else frame.get("replay_t_s"))
                     next_status = now + 1.0 / self.cfg.status_hz
                 if now >= next_trial:
                     self._refresh_trial_panel()

@@ -297,9 +297,11 @@ class InputNode:
         frame = self.source.next_frame(now_s)
         return [] if frame is None else [frame]
 
-    def _publish(self, frame: GloveFrame, wall_offset_s: float) -> None:
+    def _publish(self, frame: GloveFrame, wall_offset_s: float, replay_t_s: float | None = None) -> None:
         msg = frame.to_message()
         msg["t_s"] = frame.t_s + wall_offset_s
+        if replay_t_s is not None:  # the console's Seek slider follows the playback with it
+            msg["replay_t_s"] = max(float(replay_t_s), 0.0)
         if self._rebase_seq:
             self._seq_offset = 0 if self.stats.last_seq is None else self.stats.last_seq + 1 - frame.seq
             self._rebase_seq = False
@@ -347,8 +349,9 @@ class InputNode:
                 except Exception:  # noqa: BLE001 - the demo keeps playing
                     log.exception("input: following the robot's task scene failed")
             frames = self._poll(now)
+            position = self.source.position_s(now) if isinstance(self.source, ReplaySource) else None
             for frame in frames:
-                self._publish(frame, wall_offset_s)
+                self._publish(frame, wall_offset_s, position)
             if not frames and self.source is not None and self._finished():
                 if not self._console_seen:
                     self._status = "finished"
