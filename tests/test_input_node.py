@@ -209,3 +209,54 @@ def test_a_bad_initial_recording_is_reported_by_a_rig_node_not_fatal(topology, t
         node = InputNode(cfg, bus, lenient=True)  # `dexgen node input` in a rig: shown, waits for the console
         assert node.status.startswith("error: replay 'garbage.dgrec'") and node.source is None
         node.close()
+
+
+def test_live_relays_the_device_program_while_an_input_node_holds_the_slot(topology, caplog):
+    """Issue 15, item 8: with `dexgen run`'s input node up, the documented device program still works: it joins the
+    rig, and its frames reach glove/frame only while the console's source is live."""
+    with Bus(topology.bus_for("retargeter"), node="retargeter") as sub_bus, \
+            Bus(topology.bus_for("input"), node="input") as bus:
+        got = _Collector(sub_bus)
+        config = sub_bus.publisher(keys.APP_CONFIG)
+        node = InputNode(InputNodeConfig(script="demo", rate_hz=30.0, heartbeat_hz=0.0), bus)
+        thread = threading.Thread(target=node.run, daemon=True)
+        thread.start()
+        base = dict(assist=False, guidance_strength=1.0, ddim_steps=10, mode="default", object_name="cube_large",
+                    estop=False)
+
+        def device(seconds):
+            out = []
+            t = threading.Thread(target=lambda: out.append(example_client.main(
+                ["--seconds", str(seconds), "--rate-hz", "40", "--base-port", str(topology.base_port)])))
+            t.start()
+            return t, out
+
+        def sources_since(n):
+            with got._lock:
+                return [m["source"] for m in got.msgs[n:]]
+
+        try:
+            assert config.wait_matched(5.0)
+            config.publish(**base, input_source="synthetic", extra={"gesture": "demo"})
+            assert _wait(lambda: len(got.msgs) > 5)
+            # Synthetic selected: the device program runs (no traceback: the slot is taken, it joins) but is not relayed.
+            with caplog.at_level(logging.INFO):
+                t, out = device(1.5)
+                t.join(20)
+            assert out == [0] and "input slot is taken" in caplog.text
+            assert "example-client" not in sources_since(0)
+            # Live selected: the input node stops its own source and relays the device's frames.
+            config.publish(**base, input_source="live", extra={})
+            assert _wait(lambda: node.kind == "live")
+            n = len(got.msgs)
+            t, out = device(3.0)
+            t.join(20)
+            live = sources_since(n)
+            assert out == [0] and live.count("example-client") >= 20 and set(live) == {"example-client"}
+            seqs = [m["seq"] for m in got.msgs]
+            assert seqs == sorted(seqs), "the relayed stream's seq went back"
+            assert node.relayed >= 20 and node.status.startswith("live: relaying")
+        finally:
+            node.stop()
+            thread.join(5)
+            node.close()

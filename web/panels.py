@@ -111,6 +111,8 @@ class PanelConfig:
     gestures: tuple[str, ...] = ("demo",)
     objects: tuple[str, ...] = ("cube_large",)
     tasks: tuple[str, ...] = (FREE_TASK,)
+    # Shown in the Input folder while the source is live: what to run (the application's text).
+    live_hint: str = "Live input: run the glove's device program (it publishes the glove frames)."
     # A typed field shows the value in force this long after the last keystroke (not while typing).
     settle_s: float = 0.4
     # Each task's object: choosing a task sets it (and picking another object leaves the task: "free").
@@ -254,6 +256,7 @@ class ControlPanel:
             self.recording = gui.add_dropdown("Recording", (NO_RECORDING,), initial_value=NO_RECORDING)
             self.refresh = gui.add_button("Rescan recordings/")
             self.recording_status = gui.add_markdown("")
+            self.live_status = gui.add_markdown(c.live_hint, visible=s.input_source == "live")
         with gui.add_folder("Replay"):
             self.play = gui.add_button("Play")
             self.pause = gui.add_button("Pause")
@@ -396,6 +399,7 @@ class ControlPanel:
                 self.ddim_steps.value = s.ddim_steps
                 self.mode.value = s.mode
                 self.input_source.value = s.input_source
+                self.live_status.visible = s.input_source == "live"
                 if s.gesture not in self.gesture.options:
                     self.gesture.options = (s.gesture, *self.gesture.options)
                 self.gesture.value = s.gesture

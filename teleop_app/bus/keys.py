@@ -6,6 +6,9 @@ import re
 PREFIX = "dexgen"
 
 GLOVE_FRAME = "glove/frame"
+# A live device program that joins a running rig publishes here; the input node relays it to glove/frame while the
+# console's input source is "live" (so two hands never interleave on glove/frame).
+GLOVE_LIVE = "glove/live"
 TELEOP_COMMAND = "teleop/command"
 CONTROLLER_ACTION = "controller/action"
 ROBOT_STATE = "robot/state"
@@ -26,6 +29,7 @@ BENCH_RAW_PONG = "bench/raw_pong"
 
 _SCHEMA_OF_TOPIC: dict[str, str] = {
     GLOVE_FRAME: "glove_frame",
+    GLOVE_LIVE: "glove_frame",
     TELEOP_COMMAND: "teleop_command",
     CONTROLLER_ACTION: "controller_action",
     ROBOT_STATE: "robot_state",

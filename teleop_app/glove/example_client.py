@@ -13,9 +13,11 @@ synthetic adapter; a real driver replaces `read_device()` and keeps the rest:
 4. Publish `GloveFrame(...).to_message()` on the `glove/frame` topic at the device rate (60–120 Hz).
    Nothing else is needed: the retargeter subscribes to that topic, whichever program publishes.
 
-The program takes the rig's `input` slot of the node table (`TopologyConfig(...).bus_for("input")`): it *is*
-the input node, so the app runs without its own input node, and a second glove publisher on the same rig
-fails at start (the slot's port is taken) instead of interleaving two hands.
+Where it publishes: with no input node on the rig it takes the rig's `input` slot of the node table
+(`TopologyConfig(...).bus_for("input")`) and publishes on `glove/frame`: it *is* the input node. When the slot is
+taken (`dexgen run` started an input node), it joins the rig instead (`bus_joining()`) and publishes on
+`glove/live`; the input node relays those frames to `glove/frame` while the console's input source is "live",
+so two hands never interleave. `--join` joins without trying the slot.
 """
 from __future__ import annotations
 
@@ -49,6 +51,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--rig", default="default", help="rig name (key prefix dexgen/<rig>/)")
     parser.add_argument("--base-port", type=int, default=None, help="first port of the rig's node table")
     parser.add_argument("--host", action="append", default=[], metavar="NODE=IP", help="a node on another machine")
+    parser.add_argument("--join", action="store_true",
+                        help="join a running rig (publish on glove/live, relayed by its input node while the console "
+                             "says live) without trying the input slot first")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
 
@@ -61,9 +66,20 @@ def main(argv: list[str] | None = None) -> int:
         topology = TopologyConfig(rig=args.rig, hosts=parse_hosts(args.host))
         if args.base_port is not None:
             topology.base_port = args.base_port
-        bus = Bus(topology.bus_for("input"), node="input")  # the input slot: this program is the rig's glove
-        publisher = bus.publisher(keys.GLOVE_FRAME)
-        bus.start_heartbeat(status=lambda: "live")
+        topic = keys.GLOVE_FRAME
+        bus = None
+        if not args.join:
+            try:
+                bus = Bus(topology.bus_for("input"), node="input")  # the input slot: this program is the rig's glove
+            except Exception as exc:  # noqa: BLE001 - zenoh raises ZError; the slot's port is taken
+                if "in use" not in str(exc).lower():
+                    raise
+                log.info("the rig's input slot is taken (an input node runs, e.g. `dexgen run`): joining the rig "
+                         "and publishing on %s; choose input 'live' in the console to drive the robot", keys.GLOVE_LIVE)
+        if bus is None:
+            bus, topic = Bus(topology.bus_joining(), node="live-glove"), keys.GLOVE_LIVE
+        publisher = bus.publisher(topic)
+        bus.start_heartbeat(status=lambda: f"live on {topic}")
         # ---- end of plug-in point
 
     device = make_device(args.rate_hz)

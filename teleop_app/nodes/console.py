@@ -181,6 +181,7 @@ class ConsoleNode:
         initial = self._initial_settings()
         panel = PanelConfig(gestures=tuple(gestures), objects=tuple(OBJECTS), tasks=(FREE_TASK, *TASKS),
                             task_objects={name: t.object_name for name, t in TASKS.items()})
+        panel.live_hint = live_hint(bus)
         app_cfg = ConsoleAppConfig(host=cfg.host, port=cfg.port, panel=panel)
         self.app = ConsoleApp(
             app_cfg, self._model_for, self._on_settings, object_name=cfg.object_name,
@@ -456,6 +457,23 @@ class ConsoleNode:
         for sub in self._subs:  # first, so no bus callback writes to a stopped page
             sub.close()
         self.app.close()
+
+
+def live_hint(bus: Bus) -> str:
+    """What the page says to run for the live input: the device program, joining this rig."""
+    from teleop_app.topology import NODE_TABLE
+
+    args = [] if bus.rig == "default" else [f"--rig {bus.rig}"]
+    try:
+        port = int(str(bus.cfg.listen[0]).rsplit(":", 1)[1])
+        if port:
+            args.append(f"--base-port {port - NODE_TABLE.index('console')}")
+    except (IndexError, ValueError):
+        pass
+    cmd = " ".join(["python -m teleop_app.glove.example_client --seconds 0", *args])
+    return (f"**Live input**: run the device program on this machine: `{cmd}` (or your own, as it does: "
+            f"recordings/FORMAT.md). It joins the rig and publishes on glove/live; the input node passes its frames "
+            f"to the robot while the source is live.")
 
 
 def open_study(spec: str) -> Study:

@@ -32,8 +32,9 @@ POLLS_PER_FRAME = 4
 # grasp to the target grasp and back (teleop_app.eval_tasks.operator.task_demo_glove), rebuilt at every reset.
 TASK_SCRIPT = "task"
 LIVE_HINT = (
-    "a live glove needs no input node: the device program publishes glove/frame itself in the rig's `input` "
-    "slot (see teleop_app/glove/example_client.py and recordings/FORMAT.md, 'Plugging in a real glove')"
+    "a live glove is a device program: with this input node running it joins the rig and publishes on glove/live, "
+    "which the input node relays while the console's source is live (run `python -m "
+    "teleop_app.glove.example_client --seconds 0`; see recordings/FORMAT.md, 'Plugging in a real glove')"
 )
 
 
@@ -133,6 +134,9 @@ class InputNode:
         if self.rate_hz <= 0:
             raise ValueError("input rate must be positive")
         self._pub = bus.publisher(keys.GLOVE_FRAME)
+        self._pub_lock = threading.Lock()  # the relay publishes from a Zenoh thread, the loop from its own
+        self.relayed = 0
+        self._live_sub = bus.subscribe(keys.GLOVE_LIVE, self._relay) if cfg.follow_config else None
         self._robot = None  # robot/state, read for the "task" script only (subscribed on first use)
         self._scene_count: int | None = None
         self._inverse = None
@@ -171,7 +175,7 @@ class InputNode:
 
     def _fail(self, kind: str, name: str, exc: BaseException) -> None:
         if kind == "live":
-            self._idle("live", "live: the glove program publishes glove/frame")
+            self._idle("live", "live: waiting for a device program on glove/live (see the console)")
             return
         error = f"{kind} {name!r}: {str(exc)[:160]}"
         log.error("input: cannot play %s; publishing nothing until another input is chosen", error)
@@ -195,6 +199,20 @@ class InputNode:
         if issues:
             self._status += f" (damaged: {issues[0]})"
         log.info("input: now playing %s", self._describe())
+
+    # ---- live: relay a device program's frames --------------------------------------------------------------
+    def _relay(self, msg: dict[str, Any]) -> None:
+        """A frame from a device program on glove/live: published on glove/frame while the source is live only."""
+        if self.kind != "live":
+            return
+        try:
+            frame = GloveFrame.from_message(msg)
+        except ValueError as exc:
+            log.warning("input: live frame refused: %s", exc)
+            return
+        self._publish(frame, 0.0)  # device frames carry wall-clock stamps already
+        self.relayed += 1
+        self._status = f"live: relaying the device program's frames ({self.relayed})"
 
     # ---- the "task" script ---------------------------------------------------------------------------------
     def follow_scene(self, now_s: float) -> bool:
@@ -245,7 +263,7 @@ class InputNode:
             kind, name = wanted
             if kind == "live":
                 log.info("input: source live: stopping (%s)", LIVE_HINT)
-                self._idle("live", "live: the glove program publishes glove/frame")
+                self._idle("live", "live: waiting for a device program on glove/live (see the console)")
             elif kind == "unknown":
                 self._fail("source", name, ValueError(f"unknown input source; choose one of {SOURCES} or live"))
             elif kind == "replay" and not name:
@@ -298,6 +316,10 @@ class InputNode:
         return [] if frame is None else [frame]
 
     def _publish(self, frame: GloveFrame, wall_offset_s: float, replay_t_s: float | None = None) -> None:
+        with self._pub_lock:
+            self._publish_locked(frame, wall_offset_s, replay_t_s)
+
+    def _publish_locked(self, frame: GloveFrame, wall_offset_s: float, replay_t_s: float | None) -> None:
         msg = frame.to_message()
         msg["t_s"] = frame.t_s + wall_offset_s
         if replay_t_s is not None:  # the console's Seek slider follows the playback with it
@@ -385,6 +407,8 @@ class InputNode:
         return type(src).__name__
 
     def close(self) -> None:
+        if self._live_sub is not None:
+            self._live_sub.close()
         if self._config is not None:
             self._config.close()
         if self._robot is not None:
