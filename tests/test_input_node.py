@@ -260,3 +260,48 @@ def test_live_relays_the_device_program_while_an_input_node_holds_the_slot(topol
             node.stop()
             thread.join(5)
             node.close()
+
+
+def test_replay_join_refuses_while_the_input_node_plays_and_is_relayed_when_live(topology, caplog):
+    """Issue 15, item 9: `dexgen replay FILE --join` beside a running input node never "publishes" frames that are
+    all dropped as stale.seq: it refuses with the reason, or (console on live) goes through the relay."""
+    with Bus(topology.bus_for("retargeter"), node="retargeter") as sub_bus, \
+            Bus(topology.bus_for("input"), node="input") as bus:
+        got = _Collector(sub_bus)
+        config = sub_bus.publisher(keys.APP_CONFIG)
+        node = InputNode(InputNodeConfig(script="demo", rate_hz=30.0, heartbeat_hz=5.0), bus)
+        thread = threading.Thread(target=node.run, daemon=True)
+        thread.start()
+        base = dict(assist=False, guidance_strength=1.0, ddim_steps=10, mode="default", object_name="cube_large",
+                    estop=False)
+        args = _replay_args(SAMPLE, "--join", "--duration", "2", "--speed", "2", "--base-port",
+                            str(topology.base_port), "--set", "heartbeat_hz=0")
+        current = {"input_source": "synthetic", "extra": {"gesture": "demo"}}
+        done = threading.Event()
+
+        def console():  # as the console does: app_config on every change and once a second
+            while not done.wait(0.3):
+                config.publish(**base, **current)
+
+        republish = threading.Thread(target=console, daemon=True)
+        republish.start()
+        try:
+            assert config.wait_matched(5.0)
+            with caplog.at_level(logging.INFO):
+                assert replay_cmd.main(args) == 1
+            assert "playing its own input (synthetic)" in caplog.text and "nothing published" in caplog.text
+            current.update(input_source="live", extra={})
+            assert _wait(lambda: node.kind == "live")
+            n = len(got.msgs)
+            with caplog.at_level(logging.INFO):
+                assert replay_cmd.main(args) == 0
+            time.sleep(0.2)
+            with got._lock:
+                relayed = [m for m in got.msgs[n:]]
+            assert len(relayed) > 30 and all(m["source"].startswith("replay:") for m in relayed)
+            assert node.relayed == len(relayed)
+        finally:
+            done.set()
+            node.stop()
+            thread.join(5)
+            node.close()

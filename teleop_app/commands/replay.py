@@ -23,7 +23,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--root", default=None, metavar="DIR", help="folder recordings must stay in (default: recordings/)")
     add_topology_arguments(parser)
     parser.add_argument("--join", action="store_true",
-                        help="join as a tool (ephemeral port) instead of taking the rig's `input` slot")
+                        help="join a running rig as a tool (ephemeral port) instead of taking its `input` slot: with "
+                             "an input node up, the frames go on glove/live, which it relays while the console's "
+                             "input source is live (refused, saying so, otherwise)")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                         help="override an InputNodeConfig field, e.g. --set heartbeat_hz=0")
 
@@ -54,6 +56,11 @@ def main(args: argparse.Namespace) -> int:
                   str(exc).split(" at /")[0])
         return 2
     with bus:
+        if args.join:
+            refusal = _join_plan(bus, cfg)
+            if refusal:
+                log.error("%s; nothing published", refusal)
+                return 1
         try:
             node = InputNode(cfg, bus)
         except (RecordingFormatError, UnsafePathError, FileNotFoundError, ValueError) as exc:
@@ -73,6 +80,36 @@ def main(args: argparse.Namespace) -> int:
              stats.duration_s, stats.rate_hz, cfg.speed,
              f"; recording damaged: {'; '.join(stats.recording_issues)}" if stats.recording_issues else "")
     return 0
+
+
+def _join_plan(bus, cfg, listen_s: float = 1.5) -> str:
+    """How a joining replay reaches the robot, set in cfg; the reason it would not, or "".
+
+    A rig without an input node takes the frames on glove/frame. One with an input node drops them there (its own
+    stream's seq is ahead: `stale.seq`), so they go on glove/live, relayed by it while the console's source is live.
+    """
+    import time
+
+    from teleop_app.bus import keys
+
+    cfg.follow_config = False  # a tool plays its file; the console drives the rig's input node, not this one
+    input_hb = bus.latest(keys.health("input"))
+    config = bus.latest(keys.APP_CONFIG, restart_after_s=float("inf"))
+    deadline = time.monotonic() + listen_s
+    while time.monotonic() < deadline and (input_hb.get() is None or config.get() is None):
+        time.sleep(0.05)
+    hb, app = input_hb.get(), config.get()
+    if hb is None:
+        log.info("replay: no input node on the rig: publishing on %s", keys.GLOVE_FRAME)
+        return ""
+    source = app.get("input_source") if app is not None else None
+    if source != "live":
+        return (f"the rig's input node is playing its own input ({source or hb.get('status')}) and would drop these "
+                f"frames: choose input 'live' in the console, then run this again (the input node relays "
+                f"{keys.GLOVE_LIVE} while live)")
+    cfg.publish_topic = keys.GLOVE_LIVE
+    log.info("replay: the console's input is live: publishing on %s, relayed by the input node", keys.GLOVE_LIVE)
+    return ""
 
 
 if __name__ == "__main__":  # `python -m teleop_app.commands.replay`: the same command without the whole CLI

@@ -58,6 +58,9 @@ class InputNodeConfig:
     # Follow app_config: input_source, extra.gesture / extra.recording and the replay transport (extra.replay_*).
     # Once an app_config has arrived the console is in charge: the end of a replay no longer ends the node.
     follow_config: bool = True
+    # Where frames go: glove/frame; glove/live for a tool that joins a rig whose input node relays it (`dexgen
+    # replay --join`, a device program).
+    publish_topic: str = keys.GLOVE_FRAME
 
 
 @dataclass
@@ -133,7 +136,7 @@ class InputNode:
                 self._fail(cfg.source, self.name, exc)
         if self.rate_hz <= 0:
             raise ValueError("input rate must be positive")
-        self._pub = bus.publisher(keys.GLOVE_FRAME)
+        self._pub = bus.publisher(cfg.publish_topic)
         self._pub_lock = threading.Lock()  # the relay publishes from a Zenoh thread, the loop from its own
         self.relayed = 0
         self._live_sub = bus.subscribe(keys.GLOVE_LIVE, self._relay) if cfg.follow_config else None
