@@ -94,3 +94,23 @@ def test_cli_new_order_summary_export(tmp_path, capsys):
     assert _run("summary", d) == 0 and "reorient" in capsys.readouterr().out
     assert _run("export", d, str(tmp_path / "t.csv")) == 0 and (tmp_path / "t.csv").read_text().startswith("trial_id,")
     assert _run("summary", str(tmp_path / "nope")) == 2
+
+
+def test_per_participant_export_writes_their_rows_and_their_summary(tmp_path):
+    """Issue 15: a per-participant export (CSV + the summary table)."""
+    cfg = StudyConfig(name="two", tasks=["reorient"], participants=["P1", "P2"], blinded=True, blind_key=dict(KEY),
+                      episode_length_s=60.0)
+    study = Study.create(tmp_path / "two", cfg)
+    rows = [_trial(0, "reorient", "B", "failure", ttf=30.0), _trial(1, "reorient", "A", "success"),
+            dict(_trial(2, "reorient", "A", "failure", ttf=15.0), participant="P2", trial_id="t2-P2")]
+    study.log_path.write_text("\n".join(json.dumps(r) for r in rows) + "\n")
+    d = str(study.dir)
+    assert _run("export", d, str(tmp_path / "p2.csv"), "--participant", "P2") == 0
+    got = list(csv.DictReader(open(tmp_path / "p2.csv")))
+    assert [r["trial_id"] for r in got] == ["t2-P2"]
+    table = (tmp_path / "p2.summary.txt").read_text()
+    assert "participant P2" in table and table.splitlines()[1].split()[:4] == ["reorient", "-", "-", "0"]
+    assert "0.25" in table.splitlines()[1]  # P2's one trial: TTF 15/60
+    s = summarize(study, participant="P1")
+    assert s.n_trials == 2 and s.cell("reorient", "teleop").ttf_norm_mean == 0.5
+    assert _run("summary", d, "--participant", "P9") == 2

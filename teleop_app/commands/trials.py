@@ -41,10 +41,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p = sub.add_parser("summary", help="success rate and time-to-fall / episode length per task x condition")
     p.add_argument("study", metavar="STUDY", help=study_help)
     p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--participant", default=None, metavar="ID", help="that participant's trials only")
 
-    p = sub.add_parser("export", help="one CSV row per finished trial")
+    p = sub.add_parser("export", help="one CSV row per finished trial, and the summary table beside it")
     p.add_argument("study", metavar="STUDY", help=study_help)
-    p.add_argument("out", metavar="OUT.csv")
+    p.add_argument("out", metavar="OUT.csv", help="the CSV; the table goes to OUT.summary.txt")
+    p.add_argument("--participant", default=None, metavar="ID", help="that participant's trials only")
 
 
 def _new(args: argparse.Namespace) -> int:
@@ -81,6 +83,7 @@ def _order(args: argparse.Namespace) -> int:
 
 def main(args: argparse.Namespace) -> int:
     from teleop_app.trials import Study, StudyError, export_csv, format_table, resolve_study_dir, summarize
+    from teleop_app.trials.summary import summary_path_for
 
     try:
         action = args.trials_command
@@ -94,12 +97,15 @@ def main(args: argparse.Namespace) -> int:
             print(f"{args.participant} is participant {i + 1} of {study.config.name!r}")
             return 0
         if action == "summary":
-            summary = summarize(Study.load(resolve_study_dir(args.study)))
+            study = Study.load(resolve_study_dir(args.study))
+            if args.participant is not None and args.participant not in study.config.participants:
+                raise StudyError(f"participant {args.participant!r} is not in study {study.config.name!r}")
+            summary = summarize(study, participant=args.participant)
             print(json.dumps(summary.to_dict()) if args.json else format_table(summary))
             return 0
         if action == "export":
-            n = export_csv(resolve_study_dir(args.study), args.out)
-            print(f"{n} trials written to {args.out}")
+            n = export_csv(resolve_study_dir(args.study), args.out, participant=args.participant)
+            print(f"{n} trials written to {args.out} (summary table: {summary_path_for(args.out)})")
             return 0
         log.error("unknown action %r", action)
         return 2

@@ -67,13 +67,16 @@ def trial_condition(study: Study, trial: dict[str, Any]) -> str:
     return cond
 
 
-def summarize(study: Study, trial_log: TrialLog | None = None) -> StudySummary:
-    """Per task × condition: SR = successes / counted trials; TTF = mean of min(time-to-fall, L) / L, 1.0 without a fall."""
+def summarize(study: Study, trial_log: TrialLog | None = None, participant: str | None = None) -> StudySummary:
+    """Per task × condition: SR = successes / counted trials; TTF = mean of min(time-to-fall, L) / L, 1.0 without a
+    fall; trials never grasped are left out (counted). `participant`: that participant's trials only."""
     tl = trial_log if trial_log is not None else read_log(study.log_path)
     cfg = study.config
     cells = {(t, c): CellSummary(t, c, study.label_of(c)) for t in cfg.tasks for c in cfg.conditions}
     unknown = 0
-    for trial in tl.trials:
+    trials = [t for t in tl.trials if participant is None or t.get("participant") == participant]
+    incomplete = [t for t in tl.incomplete_trials() if participant is None or t.endswith(f"-{participant}")]
+    for trial in trials:
         try:
             cond = trial_condition(study, trial)
         except StudyError:
@@ -103,8 +106,9 @@ def summarize(study: Study, trial_log: TrialLog | None = None) -> StudySummary:
             mean = sum(cell.ttf_norm) / cell.n
             cell.ttf_norm_mean = mean
             cell.ttf_norm_std = math.sqrt(sum((x - mean) ** 2 for x in cell.ttf_norm) / cell.n)
-    return StudySummary(cfg.name, list(cfg.tasks), list(cfg.conditions), list(cells.values()), len(tl.trials),
-                        tl.incomplete_trials(), [str(i) for i in tl.issues], unknown)
+    name = cfg.name if participant is None else f"{cfg.name} (participant {participant})"
+    return StudySummary(name, list(cfg.tasks), list(cfg.conditions), list(cells.values()), len(trials),
+                        incomplete, [str(i) for i in tl.issues], unknown)
 
 
 def format_table(summary: StudySummary) -> str:
@@ -124,7 +128,7 @@ def format_table(summary: StudySummary) -> str:
             row.append(f"{num(cell.success_rate)} {num(cell.ttf_norm_mean)} {cell.n:4d}".rjust(col_w))
         lines.append("  ".join(row))
     foot = [f"SR: success rate; TTF: time-to-fall / episode length (1.0 = held to the end); n: trials counted. "
-            f"{summary.n_trials} finished trials in the log."]
+            f"{summary.n_trials} finished trials in the log (study {summary.study})."]
     aborted = sum(c.n_aborted for c in summary.cells)
     if aborted:
         foot.append(f"{aborted} aborted trials not counted.")
@@ -141,8 +145,9 @@ def format_table(summary: StudySummary) -> str:
     return "\n".join(lines + [""] + foot)
 
 
-def export_csv(study_dir: str | Path, out: str | Path) -> int:
-    """Write one CSV row per finished trial (conditions unblinded, settings flattened); returns the row count."""
+def export_csv(study_dir: str | Path, out: str | Path, participant: str | None = None) -> int:
+    """Write one CSV row per finished trial (conditions unblinded, settings flattened) and the summary table beside
+    it (`<out>.summary.txt`); `participant`: that participant's trials only. Returns the row count."""
     study = Study.load(study_dir)
     tl = read_log(study.log_path)
     out = Path(out)
@@ -152,6 +157,8 @@ def export_csv(study_dir: str | Path, out: str | Path) -> int:
         w = csv.DictWriter(f, fieldnames=CSV_COLUMNS, extrasaction="ignore")
         w.writeheader()
         for trial in tl.trials:
+            if participant is not None and trial.get("participant") != participant:
+                continue
             app = (trial.get("settings") or {}).get("app_config") or {}
             sw = trial.get("software") or {}
             try:
@@ -168,5 +175,14 @@ def export_csv(study_dir: str | Path, out: str | Path) -> int:
             )
             w.writerow({k: "" if v is None else v for k, v in row.items()})
             n += 1
-    log.info("exported %d trials of study %r to %s", n, study.config.name, out)
+    summary_path = summary_path_for(out)
+    summary_path.write_text(format_table(summarize(study, tl, participant)) + "\n", encoding="utf-8")
+    log.info("exported %d trials of study %r%s to %s (summary: %s)", n, study.config.name,
+             "" if participant is None else f", participant {participant}", out, summary_path)
     return n
+
+
+def summary_path_for(csv_path: str | Path) -> Path:
+    """Where export_csv puts the summary table: beside the CSV, `<name>.summary.txt`."""
+    p = Path(csv_path)
+    return p.with_name(p.stem + ".summary.txt")
