@@ -257,3 +257,29 @@ def test_a_one_off_node_leaves_the_status_table_once_it_is_gone(monkeypatch):
     now[0] += 30.0
     names = [r.node for r in tracker.rows(2.5)]
     assert "record-cli" not in names and "robot" in names  # core nodes stay, marked stale
+
+
+def test_record_session_button_records_the_bus_until_stopped(rig, tmp_path):
+    """Issue 15: a session record button in the console."""
+    from teleop_app.recording import read_recording
+
+    _, test_bus, console_bus = rig
+    node = make_node(console_bus, recordings_root=str(tmp_path))
+    state = test_bus.publisher(keys.TRIAL_EVENT)
+    try:
+        panel = node.record_panel
+        panel.button.value = True  # a click
+        assert panel.recording and node.session_recorder is not None and "recording to" in panel.status.content
+        assert state.wait_matched(5.0)
+        for i in range(5):
+            state.publish(trial_id="t", participant="P", condition="A", task="x", event="note", data={"i": i})
+        time.sleep(0.3)
+        panel.button.value = True  # stop
+        assert not panel.recording and node.session_recorder is None and "saved" in panel.status.content
+        files = list(tmp_path.glob("session-*.dgrec"))
+        assert len(files) == 1
+        rec = read_recording(files[0])
+        assert rec.records[0].topic == keys.APP_CONFIG and len(rec.messages(keys.TRIAL_EVENT)) == 5
+        assert any(e.name == files[0].name for e in node.app.panel.recordings.values())  # listed for replay
+    finally:
+        node.close()

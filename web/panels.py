@@ -488,6 +488,37 @@ class ControlPanel:
             self.ghost_sources.content = markdown
 
 
+class SessionRecordPanel:
+    """A button that records the whole session (every bus topic) and says where; the caller does the recording:
+    `on_start()` returns a description of the file, `on_stop()` a summary (either may raise: shown, not fatal)."""
+
+    def __init__(self, server: viser.ViserServer, on_start: Callable[[], str], on_stop: Callable[[], str]) -> None:
+        self._on_start, self._on_stop = on_start, on_stop
+        self._lock = threading.Lock()
+        self.recording = False
+        with server.gui.add_folder("Session recording"):
+            self.button = server.gui.add_button("Record session", color="red",
+                                                hint="Record every bus topic to recordings/ until stopped")
+            self.status = server.gui.add_markdown("not recording")
+        self.button.on_click(lambda _e: self.toggle())
+
+    def toggle(self) -> None:
+        with self._lock:
+            try:
+                text = self._on_stop() if self.recording else self._on_start()
+            except Exception as exc:  # noqa: BLE001 - a full disk or a bad folder is shown, the console goes on
+                log.warning("console: session recording: %s", exc)
+                self.status.content = f"⚠️ session recording failed: {exc}"
+                return
+            self.recording = not self.recording
+            self.button.label = "Stop recording" if self.recording else "Record session"
+            self.status.content = text
+
+    def show(self, text: str) -> None:
+        if self.status.content != text:
+            self.status.content = text
+
+
 class StatusPanel:
     """A markdown table of every node's heartbeat: rate, age, delay, stale, rejected-message count."""
 
@@ -506,5 +537,5 @@ class StatusPanel:
 
 __all__ = [
     "ConsoleSettings", "ControlPanel", "INPUT_SOURCES", "MODES", "NO_RECORDING", "NodeStatusRow", "PanelConfig",
-    "FREE_TASK", "RecordingEntry", "StatusPanel", "clamp_settings", "status_markdown",
+    "FREE_TASK", "RecordingEntry", "SessionRecordPanel", "StatusPanel", "clamp_settings", "status_markdown",
 ]

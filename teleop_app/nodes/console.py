@@ -27,7 +27,7 @@ from web import (
     ConsoleApp, ConsoleAppConfig, ConsoleSettings, NodeStatusRow, PanelConfig, RecordingEntry, TrialCallbacks,
     TrialChoices, TrialPanel,
 )
-from web.panels import FREE_TASK
+from web.panels import FREE_TASK, SessionRecordPanel
 
 log = logging.getLogger(__name__)
 
@@ -192,6 +192,10 @@ class ConsoleNode:
         self._subs = [bus.subscribe(keys.APP_CONFIG, self._on_app_config),
                       bus.subscribe(keys.HEALTH_ALL, self._heartbeats.on_heartbeat),
                       self._state, self._teleop, self._action, self._glove]
+        self._recordings_root = root
+        self.session_recorder = None  # a RecorderNode while the page's "Record session" runs
+        self.record_panel = SessionRecordPanel(self.app.server, self._start_session_recording,
+                                               self._stop_session_recording)
         self.trials: TrialSession | None = None
         self.trial_panel: TrialPanel | None = None
         if cfg.study:
@@ -287,6 +291,27 @@ class ConsoleNode:
         if self.trials is not None and self.trials.running:
             trial = f", trial {self.trials.status().trial_id} running"
         return f"ok, {self.app.clients} tab(s), {self.app.fps:.0f} fps{trial}"
+
+    # ---- session recording ----------------------------------------------------------------------
+    def _start_session_recording(self) -> str:
+        from teleop_app.nodes.recorder import RecorderNode, RecorderNodeConfig
+
+        # The settings in force go first, so the recording alone replays the session as it was run.
+        rec = RecorderNode(RecorderNodeConfig(root=str(self._recordings_root), heartbeat_hz=0.0), self.bus,
+                           head=[(keys.APP_CONFIG, self.publish())])
+        self.session_recorder = rec
+        log.info("console: recording the session to %s", rec.stats.path)
+        return f"🔴 recording to `{rec.stats.path.name}` (in {self._recordings_root})"
+
+    def _stop_session_recording(self) -> str:
+        rec, self.session_recorder = self.session_recorder, None
+        if rec is None:
+            return "not recording"
+        rec.close()
+        n = rec.writer.records_written
+        log.info("console: session recording %s closed (%d records)", rec.stats.path, n)
+        self.app.panel.refresh_recordings()
+        return f"saved `{rec.stats.path.name}`: {n} records (listed under Input → Recording)"
 
     # ---- trials ---------------------------------------------------------------------------------
     def _open_trials(self, spec: str) -> None:
@@ -433,6 +458,9 @@ class ConsoleNode:
                 self.tick()
                 if now >= next_status:
                     self.app.update_status(self._heartbeats.rows(self.cfg.heartbeat_stale_s))
+                    if self.session_recorder is not None:
+                        self.record_panel.show(f"🔴 recording to `{self.session_recorder.stats.path.name}`: "
+                                               f"{self.session_recorder.writer.records_written} records")
                     frame = self._glove.get(1.0)
                     self.app.panel.set_replay_position(None if frame is None else frame.get("replay_t_s"))
                     next_status = now + 1.0 / self.cfg.status_hz
@@ -452,6 +480,8 @@ class ConsoleNode:
                 next_frame = time.monotonic()  # behind: drop frames rather than burst
 
     def close(self) -> None:
+        if self.session_recorder is not None:
+            self._stop_session_recording()
         if self.trials is not None:
             self.trials.close()  # before the bus: a running trial is logged as aborted, its recording closed
         for sub in self._subs:  # first, so no bus callback writes to a stopped page
