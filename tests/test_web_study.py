@@ -25,6 +25,7 @@ from controller.world import DEFAULT_HAND_Q, HandKinematics, WorldConfig  # noqa
 from teleop_app.eval_tasks.scenes import TaskScenesConfig  # noqa: E402
 from teleop_app.nodes.console import ConsoleNode, ConsoleNodeConfig  # noqa: E402
 from teleop_app.nodes.robot import RobotNode, RobotNodeConfig  # noqa: E402
+from teleop_app.recording import DEFAULT_RECORDINGS_ROOT  # noqa: E402
 from teleop_app.topology import NODE_TABLE, TopologyConfig  # noqa: E402
 from teleop_app.trials import Study, StudyConfig, export_csv, format_table, read_log, summarize  # noqa: E402
 from web.scene import GHOST_GUIDED, GHOST_TARGET, GHOST_TELEOP  # noqa: E402
@@ -83,8 +84,10 @@ def rig(tmp_path_factory):
         assert robot.scenes.wait(task, 60.0)
     study = Study.create(tmp_path_factory.mktemp("studies") / "pilot", StudyConfig(
         name="pilot", tasks=list(TASKS), participants=["P01"], blinded=False, episode_length_s=EPISODE_S))
+    recordings = tmp_path_factory.mktemp("recordings")
+    (recordings / "cube.dgrec").write_bytes((DEFAULT_RECORDINGS_ROOT / "cube_rotate_palm_up.dgrec").read_bytes())
     console = ConsoleNode(ConsoleNodeConfig(port=0, state_file="", adopt_wait_s=0.1, render_hz=20.0, with_arm=False,
-                                            study=str(study.dir)), buses["console"])
+                                            study=str(study.dir), recordings_root=str(recordings)), buses["console"])
     hand = Hand(buses["driver"])
     threads = [threading.Thread(target=n.run, daemon=True) for n in (robot, console)]
     for t in threads:
@@ -93,9 +96,9 @@ def rig(tmp_path_factory):
         browser = pw.chromium.launch(executable_path=CHROMIUM, headless=True, args=ARGS)
         page = browser.new_page(viewport=VIEWPORT)
         page.goto(console.url)
-        page.wait_for_selector("#dexgen-assist-banner", timeout=60000)
+        page.wait_for_selector("#dexgen-assist-banner", timeout=180000)  # SwiftShader on a shared, loaded CPU
         try:
-            yield robot, console, hand, page, study
+            yield robot, console, hand, page, study, buses["driver"]
         finally:
             browser.close()
             hand.close()
@@ -110,8 +113,12 @@ def rig(tmp_path_factory):
 
 def choose(page, label: str, option: str) -> None:
     """Pick an option of a Viser dropdown (a Mantine Select) as a user does."""
-    page.get_by_label(label, exact=True).click()
-    page.get_by_role("option", name=option, exact=True).click()
+    # dispatch_event, not click(): a real click waits for still animation frames, which SwiftShader on a loaded
+    # CPU may not give for minutes; the React handlers and the websocket are the same.
+    page.get_by_label(label, exact=True).dispatch_event("click")
+    opt = page.get_by_role("option", name=option, exact=True)
+    opt.wait_for(timeout=60000)
+    opt.dispatch_event("click")
 
 
 def state_of(robot_or_console):
@@ -119,7 +126,7 @@ def state_of(robot_or_console):
 
 
 def test_choosing_a_task_in_the_page_sets_object_palm_and_target_ghost(rig):
-    robot, console, _, page, _ = rig
+    robot, console, _, page, _, _ = rig
     choose(page, "Task", "reorient_small_down")
     s = wait_for(lambda: (st := state_of(console)) is not None and (st.get("scene") or {}).get("task")
                  == "reorient_small_down" and st, 20.0)
@@ -143,7 +150,7 @@ def guidance_box(page, console):
 
 
 def test_alpha_field_ends_equal_to_the_value_in_force_when_typed_quickly(rig):
-    _, console, _, page, _ = rig
+    _, console, _, page, _, _ = rig
     box = guidance_box(page, console)
     box.click()
     box.press("Control+a")
@@ -166,7 +173,7 @@ def test_alpha_field_ends_equal_to_the_value_in_force_when_typed_quickly(rig):
 
 
 def test_a_scripted_three_trial_study_from_the_page(rig, tmp_path):
-    robot, console, hand, page, study = rig
+    robot, console, hand, page, study, _ = rig
     started = []
     # Trial 1: cube, palm up, assist on (no controller runs here, so the robot holds): held to the end (TTF 1.0).
     # Trial 2: cube, palm down, raw teleop, the operator opens the hand: the cube drops (TTF < 1).
@@ -208,7 +215,7 @@ def test_a_scripted_three_trial_study_from_the_page(rig, tmp_path):
 
 
 def test_space_engages_the_e_stop_and_the_button_releases_it(rig):
-    robot, console, _, page, _ = rig
+    robot, console, _, page, _, _ = rig
     page.get_by_text("Space").first.wait_for(timeout=10000)  # the shortcuts are listed on the page
     page.evaluate("document.activeElement && document.activeElement.blur()")
     page.keyboard.press("Space")
@@ -227,3 +234,29 @@ def test_space_engages_the_e_stop_and_the_button_releases_it(rig):
     box.press("Space")
     time.sleep(0.5)
     assert not console.app.panel.settings.estop
+
+
+def test_live_says_what_to_run_and_the_seek_slider_follows_a_replay(rig):
+    """Issue 15, items 8 and 6, in the page: choosing live shows the device program to run; the Seek slider shows
+    the replay's position (from the frames' replay_t_s) and its end reads 32, not 31.983333."""
+    _, console, _, page, _, driver = rig
+    choose(page, "Source", "live")
+    page.get_by_text("python -m teleop_app.glove.example_client").first.wait_for(timeout=20000)
+    assert "--base-port" in console.app.panel.live_status.content
+    choose(page, "Recording", "cube.dgrec (32 s)")
+    assert wait_for(lambda: console.app.panel.settings.input_source == "replay", 10.0)
+    seek_id = console.app.panel.seek._impl.uuid
+    thumb = page.locator(f'[id="{seek_id}"] [role=slider]')
+    end_label = page.locator(f'[id="{seek_id}"] .mantine-Slider-markLabel').last
+    assert wait_for(lambda: end_label.inner_text() == "32", 20.0), end_label.inner_text()
+    frames = driver.publisher(keys.GLOVE_FRAME)
+    from teleop_app.glove.scripts import DEMO
+    from teleop_app.glove.synthetic import SyntheticSource
+
+    frame = SyntheticSource(DEMO).sample(0.0).to_message()
+    deadline = time.monotonic() + 20.0
+    while time.monotonic() < deadline and thumb.get_attribute("aria-valuenow") != "12.3":
+        frames.put({**frame, "t_s": time.time(), "seq": int(time.monotonic() * 100), "replay_t_s": 12.34})
+        time.sleep(0.1)
+    assert thumb.get_attribute("aria-valuenow") == "12.3", "the Seek slider did not follow the replay"
+    choose(page, "Source", "synthetic")
