@@ -1,5 +1,6 @@
 """web.panels and web.app without a browser: settings round-trip through app_config, clamping, recordings, ghost labels."""
 import dataclasses
+import time
 
 import numpy as np
 import pytest
@@ -56,6 +57,9 @@ def test_gui_edit_is_clamped_shown_and_published_once(server):
     panel = ControlPanel(server, PanelConfig(), got.append)
     panel.guidance.value = 42.0  # as if typed in the page
     assert got and got[-1].guidance_strength == 10.0
+    # The clamped value is written back once typing pauses, not mid-keystroke (issue 15, item 4).
+    assert panel.guidance.value == 42.0
+    time.sleep(panel.cfg.settle_s + 0.3)
     assert panel.guidance.value == 10.0, "the clamped value is written back to the widget"
     assert panel.notice.visible and "clamped" in panel.notice.content
     n = len(got)
@@ -64,9 +68,13 @@ def test_gui_edit_is_clamped_shown_and_published_once(server):
     # A received config is shown without being published again.
     panel.apply(dataclasses.replace(panel.settings, assist=False, ddim_steps=7))
     assert panel.assist.value is False and panel.ddim_steps.value == 7 and len(got) == n + 1
-    # E-stop toggles.
+    # The e-stop button engages only (a second click keeps it on); the release button releases it.
     panel.estop_button.value = True  # a click (a button's callbacks run on every assignment)
-    assert got[-1].estop is True and "RELEASE" in panel.estop_button.label
+    assert got[-1].estop is True and "ON" in panel.estop_button.label and panel.release_button.visible
+    panel.estop_button.value = True
+    assert panel.settings.estop is True
+    panel.release_button.value = True
+    assert got[-1].estop is False and not panel.release_button.visible
 
 
 def test_recording_picker_shows_damaged_and_missing_without_selecting_them(server):
@@ -84,6 +92,24 @@ def test_recording_picker_shows_damaged_and_missing_without_selecting_them(serve
     panel.recording.value = next(x for x in labels if x.startswith("good.dgrec"))
     assert got[-1].recording == "good.dgrec" and got[-1].input_source == "replay"
     assert panel.seek.max == 12.0
+
+
+def test_seek_slider_follows_the_replay_and_ends_at_a_round_duration(server):
+    """Issue 15, item 6: the Seek slider shows the playback position; its end label is not "31.983333"."""
+    entries = [RecordingEntry("cube.dgrec", duration_s=31.983333, frames=1900)]
+    got = []
+    panel = ControlPanel(server, PanelConfig(), got.append, list_recordings=lambda: entries,
+                         initial=ConsoleSettings(recording="cube.dgrec", input_source="replay"))
+    assert panel.seek.max == 32.0
+    panel.set_replay_position(12.34)
+    assert panel.seek.value == 12.3 and "12.3 s / 32 s" in panel.replay_status.content and not got  # not a seek
+    panel.seek.value = 20.0  # the operator drags: a seek, and the position no longer moves the thumb meanwhile
+    assert got[-1].replay_seek_s == 20.0 and got[-1].replay_seek_seq == 1
+    panel.set_replay_position(12.5)
+    assert panel.seek.value == 20.0
+    time.sleep(panel.cfg.settle_s + 0.3)
+    panel.set_replay_position(20.1)
+    assert panel.seek.value == 20.1 and len(got) == 1
 
 
 def test_recording_listing_failure_is_shown(server):
@@ -110,7 +136,11 @@ def test_helpers():
     h = HoldTimer()
     assert h.update(1.0, True) == 0.0 and h.update(3.5, True) == 2.5 and h.update(4.0, False) == 0.0
     md = status_markdown([NodeStatusRow("robot", "ok", 2.0, 95.0, 0.2, 1.0, False, 3), NodeStatusRow("guidance")])
-    assert "| robot | ok | 95 |" in md and "**STALE** (not seen)" in md
+    assert "| robot | ok | 95 |" in md and "| guidance | **STALE** |" in md and "- **guidance**: not seen" in md
+    # Readable at the panel's default width: no table line longer than the panel holds (~60 characters).
+    long = NodeStatusRow("recorder", "recording " * 10, 2.0, 1234.0, 12.3, 1234.0, False, 12345)
+    table = [ln for ln in status_markdown([long]).splitlines() if ln.startswith("|")]
+    assert max(len(ln) for ln in table) <= 60, table
 
 
 def test_console_app_frame_and_object_change(server):
@@ -137,5 +167,26 @@ def test_console_app_frame_and_object_change(server):
         assert app.object_name == "ball" and app.scene.stats.meshes_created > created
         app.frame({**state, "seq": 4, "object_name": "no_such_object"}, None, None)  # logged, old model kept
         assert app.object_name == "ball"
+    finally:
+        app.close()
+
+
+def test_repeated_stale_holds_are_counted_and_warned_about(server):
+    """Issue 15, item 7: the robot's "no fresh controller command: holding" shows on the page, not only in the log."""
+    app = ConsoleApp(ConsoleAppConfig(port=0), lambda name: build_scene(SceneConfig(object_name=name)),
+                     lambda s: None, object_name="cube_large")
+    try:
+        from controller.world import ARM_HOME_Q, DEFAULT_HAND_Q
+        state = dict(seq=1, sim_time_s=1.0, hand_q=DEFAULT_HAND_Q, arm_q=ARM_HOME_Q, object_name="cube_large",
+                     object_pos=np.array([0.55, 0, 0.3]), object_quat=np.array([1.0, 0, 0, 0]),
+                     keypoints=np.zeros((8, 3)), command_source="hold", contacts={}, stale_holds=0)
+        app.frame(state, None, None, now_s=100.0)
+        assert app.panel.hold_warning.content == ""
+        app.frame({**state, "seq": 2, "stale_holds": 1}, None, None, now_s=110.0)
+        assert "1 in all" in app.panel.hold_warning.content and "⚠️" not in app.panel.hold_warning.content
+        app.frame({**state, "seq": 3, "stale_holds": 5}, None, None, now_s=130.0)
+        assert "⚠️" in app.panel.hold_warning.content and "5×" in app.panel.hold_warning.content
+        app.frame({**state, "seq": 4, "stale_holds": 5}, None, None, now_s=400.0)  # quiet for minutes: no warning
+        assert "⚠️" not in app.panel.hold_warning.content and "5 in all" in app.panel.hold_warning.content
     finally:
         app.close()

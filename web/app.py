@@ -61,6 +61,19 @@ def ghost_labels(settings: ConsoleSettings, teleop: Message | None, action: Mess
     return teleop_text, guided
 
 
+def task_target(state: Message) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """The task's target grasp from robot state's scene (object pos, quat in the hand frame, hand q); None = no task."""
+    scene = state.get("scene") or {}
+    try:
+        t = (np.asarray(scene["target_object_pos"], float), np.asarray(scene["target_object_quat"], float),
+             np.asarray(scene["target_hand_q"], float))
+    except (KeyError, TypeError, ValueError):
+        return None
+    if t[0].shape != (3,) or t[1].shape != (4,) or t[2].shape != (16,) or not all(np.isfinite(x).all() for x in t):
+        return None
+    return t
+
+
 class ConsoleApp:
     """Scene + controls + plots on one Viser server; the caller feeds it the newest fresh messages (None = none/stale)."""
 
@@ -101,6 +114,7 @@ class ConsoleApp:
         self._last_state_seq: int | None = None
         self._last_action_seq: int | None = None
         self._frame_times: deque[float] = deque(maxlen=120)
+        self._holds: deque[tuple[float, int]] = deque()  # (time, robot's stale_holds) over the last minute
         self._lock = threading.Lock()
         self._clients = 0
         self.server.on_client_connect(self._client_connected)
@@ -182,6 +196,7 @@ class ConsoleApp:
         self._plot(state, action, now_s)
         if state is None:
             return False
+        self._count_holds(state.get("stale_holds"), now_s)
         if state.get("object_name"):
             self._ensure_object(str(state["object_name"]))
         self.scene.update(
@@ -191,15 +206,30 @@ class ConsoleApp:
             keypoints=state.get("keypoints"),
             input_offsets=None if action is None else action["input_offsets"],
             guided_offsets=None if action is None else action["keypoint_offsets"],
+            target=task_target(state),
         )
         self._frame_times.append(time.monotonic())
         return True
+
+    def _count_holds(self, total: Any, now_s: float) -> None:
+        """Samples of the robot's stale-hold counter over the last minute, shown (and warned about) in the panel."""
+        if not isinstance(total, int) or isinstance(total, bool):
+            return
+        h = self._holds
+        if h and total < h[-1][1]:
+            h.clear()  # the robot restarted: its counter starts over
+        h.append((now_s, total))
+        while len(h) > 1 and h[1][0] <= now_s - 60.0:
+            h.popleft()
+        self.panel.set_stale_holds(total, total - h[0][1])
 
     def _plot(self, state: Message | None, action: Message | None, now_s: float) -> None:
         if state is not None and state.get("seq") != self._last_state_seq:
             self._last_state_seq = state.get("seq")
             contacts = state.get("contacts") or {}
-            held = bool(contacts.get("hand_object_contact")) and not bool(contacts.get("object_on_table"))
+            # The robot's grasp test (palm or fingertips) when it reports one; any hand contact otherwise.
+            grasp = contacts.get("grasped", contacts.get("hand_object_contact"))
+            held = bool(grasp) and not bool(contacts.get("object_on_table"))
             self.plots.push(now_s, hold_s=self._hold.update(float(state.get("sim_time_s", now_s)), held))
         if action is not None and action.get("seq") != self._last_action_seq:
             self._last_action_seq = action.get("seq")

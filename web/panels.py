@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import math
 import threading
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
@@ -14,14 +15,34 @@ log = logging.getLogger(__name__)
 
 MODES: tuple[str, ...] = ("default", "precision_rotation")
 INPUT_SOURCES: tuple[str, ...] = ("synthetic", "replay", "live")
-# The paper's operator tasks (docs: DESIGN.md, "Operator tasks").
-TASKS: tuple[str, ...] = (
-    "free", "reorient_large_palm_up", "reorient_large_palm_down", "reorient_small_palm_up",
-    "reorient_small_palm_down", "functional_grasp_normal", "functional_grasp_horizontal", "regrasp_ball",
-    "regrasp_cylinder", "screwdriver_reorient", "screwdriver_regrasp", "screwdriver_align", "screwdriver_use",
-    "syringe_reorient", "syringe_regrasp", "syringe_use",
-)
+# No task: the object as picked, the hand as the operator moves it. The task list itself is the application's
+# (teleop_app.eval_tasks.tasks.TASKS): it is passed in through PanelConfig, so there is one task vocabulary.
+FREE_TASK = "free"
 NO_RECORDING = "(none)"
+
+# Keyboard shortcuts, installed in the page once by an <img onerror> in an HTML element (Viser runs no <script>):
+# Space engages the e-stop (never releases it: that takes the button), R resets the scene. Keys typed into a field
+# are the field's.
+SHORTCUTS: tuple[tuple[str, str], ...] = (("Space", "E-STOP (engage; release with its button)"),
+                                          ("R", "Reset the scene (a new start of the task)"))
+_KEYS_JS = (
+    "if(!window.__dexgenKeys){window.__dexgenKeys=1;"
+    "function typing(t){var n=t&&t.tagName;return n==='INPUT'||n==='TEXTAREA'||n==='SELECT'||(t&&t.isContentEditable);}"
+    "function b(p,exact){return Array.prototype.find.call(document.querySelectorAll('button'),"
+    "function(x){var t=x.textContent.trim();return exact?t===p:t.indexOf(p)===0;});}"
+    # A focused button would also be clicked by Space (on key-up): that could release the e-stop, so Space
+    # outside a field is ours on both key events.
+    "document.addEventListener('keyup',function(e){if((e.key===' '||e.key==='Spacebar')&&!typing(e.target))"
+    "{e.preventDefault();e.stopPropagation();}},true);"
+    "document.addEventListener('keydown',function(e){if(typing(e.target)||e.ctrlKey||e.metaKey||e.altKey)return;"
+    "var k=e.key;if(k===' '||k==='Spacebar'){e.preventDefault();e.stopPropagation();var s=b('E-STOP');if(s)s.click();}"
+    "else if(k==='r'||k==='R'){var r=b('Reset',true);if(r)r.click();}},true);}"
+)
+SHORTCUTS_HTML = (
+    '<div id="dexgen-shortcuts" style="font-size:0.8em;color:#555">⌨ '
+    + " · ".join(f"<b>{k}</b>: {v}" for k, v in SHORTCUTS)
+    + f'<img src="data:," alt="" style="display:none" onerror="{_KEYS_JS}"></div>'
+)
 
 # app_config's own fields; everything else of ConsoleSettings travels in its `extra` map.
 _CORE_FIELDS = ("assist", "guidance_strength", "ddim_steps", "mode", "input_source", "object_name", "estop")
@@ -46,7 +67,7 @@ class ConsoleSettings:
     replay_seek_s: float = 0.0
     # Counters, not flags: a consumer acts when the number changes, so a repeated seek or reset is not lost.
     replay_seek_seq: int = 0
-    task: str = "free"
+    task: str = FREE_TASK
     reset_seq: int = 0
 
     def app_config_fields(self, origin: str = "") -> dict[str, Any]:
@@ -89,7 +110,13 @@ class PanelConfig:
     input_sources: tuple[str, ...] = INPUT_SOURCES
     gestures: tuple[str, ...] = ("demo",)
     objects: tuple[str, ...] = ("cube_large",)
-    tasks: tuple[str, ...] = TASKS
+    tasks: tuple[str, ...] = (FREE_TASK,)
+    # Shown in the Input folder while the source is live: what to run (the application's text).
+    live_hint: str = "Live input: run the glove's device program (it publishes the glove frames)."
+    # A typed field shows the value in force this long after the last keystroke (not while typing).
+    settle_s: float = 0.4
+    # Each task's object: choosing a task sets it (and picking another object leaves the task: "free").
+    task_objects: Mapping[str, str] = dataclasses.field(default_factory=dict)
 
 
 @dataclass
@@ -150,14 +177,17 @@ class NodeStatusRow:
 
 
 def status_markdown(rows: Sequence[NodeStatusRow]) -> str:
-    """The node status table as markdown."""
-    lines = ["| node | status | in msg/s | heartbeat | age | delay | rejected |", "|---|---|---|---|---|---|---|"]
+    """The node status table as markdown: short columns that fit the panel's default width, each node's own status
+    line under the table (a status is often longer than the whole panel is wide)."""
+    lines = ["| node | state | msg/s | beat | age | delay | rej |", "|---|---|---|---|---|---|---|"]
+    notes = []
     for r in rows:
-        age = "—" if r.age_s is None else f"{r.age_s:.1f} s"
-        delay = "—" if r.delay_ms is None else f"{r.delay_ms:.0f} ms"
-        state = f"**STALE** ({r.status})" if r.stale else r.status
-        lines.append(f"| {r.node} | {state} | {r.in_rate_hz:.0f} | {r.rate_hz:.1f} Hz | {age} | {delay} | {r.rejected} |")
-    return "\n".join(lines)
+        age = "—" if r.age_s is None else f"{r.age_s:.1f}s"
+        delay = "—" if r.delay_ms is None else f"{r.delay_ms:.0f}ms"
+        state = "**STALE**" if r.stale else "ok"
+        lines.append(f"| {r.node} | {state} | {r.in_rate_hz:.0f} | {r.rate_hz:.1f}Hz | {age} | {delay} | {r.rejected} |")
+        notes.append(f"- **{r.node}**: {r.status}")
+    return "\n".join(lines) + "\n\n" + "\n".join(notes)
 
 
 class ControlPanel:
@@ -182,6 +212,8 @@ class ControlPanel:
         self._list_recordings = list_recordings
         self._lock = threading.RLock()
         self._syncing = 0
+        self._typing: dict[str, threading.Timer] = {}  # fields being typed into: no write-back until they settle
+        self.replay_position_s: float | None = None  # the replay's position, when one is playing
         self.settings, notes = clamp_settings(initial or ConsoleSettings(), cfg)
         self.notes: list[str] = list(notes)
         self.recordings: dict[str, RecordingEntry] = {}
@@ -195,14 +227,22 @@ class ControlPanel:
         # The e-stop sits above everything, red, so it is the first thing the operator's eye finds.
         self.estop_button = gui.add_button("E-STOP (hold hand and arm)", color="red", icon=None,
                                            hint="Hold the hand and arm where they are")
+        # The red button only engages (a double click, or Space pressed while the page lags, must never release
+        # it); releasing is a separate button, shown while the e-stop is on.
+        self.release_button = gui.add_button("Release e-stop", color="orange", visible=False,
+                                             hint="Let the hand and arm follow commands again")
         self.estop_banner = gui.add_markdown("")
+        self.shortcuts = gui.add_html(SHORTCUTS_HTML)
         self.notice = gui.add_markdown("", visible=False)
         with gui.add_folder("DexGen"):
             self.assist_banner = gui.add_html("")
+            self.hold_warning = gui.add_markdown("")
             self.assist = gui.add_checkbox("DexGen assist", s.assist,
                                            hint="On: the hand executes the DexGen-guided action; off: raw teleop")
             lo, hi = c.guidance_range
-            self.guidance = gui.add_number("Guidance strength α", s.guidance_strength, min=lo, max=hi, step=0.01)
+            # A slider with its number box (the paper's knob); typing goes to the box, dragging to the track.
+            self.guidance = gui.add_slider("Guidance strength α", min=lo, max=hi, step=0.01,
+                                           initial_value=s.guidance_strength)
             lo, hi = c.ddim_steps_range
             self.ddim_steps = gui.add_number("DDIM steps", s.ddim_steps, min=lo, max=hi, step=1)
             self.mode = gui.add_dropdown("Mode", c.modes, initial_value=s.mode)
@@ -216,6 +256,7 @@ class ControlPanel:
             self.recording = gui.add_dropdown("Recording", (NO_RECORDING,), initial_value=NO_RECORDING)
             self.refresh = gui.add_button("Rescan recordings/")
             self.recording_status = gui.add_markdown("")
+            self.live_status = gui.add_markdown(c.live_hint, visible=s.input_source == "live")
         with gui.add_folder("Replay"):
             self.play = gui.add_button("Play")
             self.pause = gui.add_button("Pause")
@@ -230,9 +271,10 @@ class ControlPanel:
             self.object = gui.add_dropdown("Object", objects, initial_value=s.object_name)
             self.reset = gui.add_button("Reset")
 
-        self.estop_button.on_click(lambda _e: self._edit(estop=not self.settings.estop))
+        self.estop_button.on_click(lambda _e: self._edit(estop=True))
+        self.release_button.on_click(lambda _e: self._edit(estop=False))
         self.assist.on_update(lambda _e: self._edit(assist=bool(self.assist.value)))
-        self.guidance.on_update(lambda _e: self._edit(guidance_strength=float(self.guidance.value)))
+        self.guidance.on_update(lambda _e: self._edit_typed("guidance", guidance_strength=float(self.guidance.value)))
         self.ddim_steps.on_update(lambda _e: self._edit(ddim_steps=int(round(float(self.ddim_steps.value)))))
         self.mode.on_update(lambda _e: self._edit(mode=str(self.mode.value)))
         self.input_source.on_update(lambda _e: self._edit(input_source=str(self.input_source.value)))
@@ -241,16 +283,36 @@ class ControlPanel:
         self.refresh.on_click(lambda _e: self.refresh_recordings())
         self.play.on_click(lambda _e: self._edit(replay_playing=True))
         self.pause.on_click(lambda _e: self._edit(replay_playing=False))
-        self.seek.on_update(lambda _e: self._edit(replay_seek_s=float(self.seek.value),
-                                                  replay_seek_seq=self.settings.replay_seek_seq + 1))
+        self.seek.on_update(lambda _e: self._edit_typed("seek", replay_seek_s=float(self.seek.value),
+                                                        replay_seek_seq=self.settings.replay_seek_seq + 1))
         self.speed.on_update(lambda _e: self._edit(replay_speed=float(self.speed.value)))
         self.loop.on_update(lambda _e: self._edit(replay_loop=bool(self.loop.value)))
-        self.task.on_update(lambda _e: self._edit(task=str(self.task.value)))
-        self.object.on_update(lambda _e: self._edit(object_name=str(self.object.value)))
+        self.task.on_update(lambda _e: self._pick_task(str(self.task.value)))
+        self.object.on_update(lambda _e: self._pick_object(str(self.object.value)))
         self.reset.on_click(lambda _e: self._edit(reset_seq=self.settings.reset_seq + 1))
         self._show(self.settings)
 
     # ---- changes from the GUI -------------------------------------------------------------------
+    def _edit_typed(self, widget: str, **changes: Any) -> None:
+        """A change from a field the operator types into: applied (clamped) at once, but the value in force is
+        written back into the field only once typing pauses (settle_s). Writing it back mid-typing raced the
+        keystrokes: typing 50 then 0.05 left "10" in the box while α = 0.05 was in force, or made "100.05"."""
+        with self._lock:
+            timer = self._typing.pop(widget, None)
+            if timer is not None:
+                timer.cancel()
+            timer = threading.Timer(self.cfg.settle_s, self._settle, args=(widget,))
+            timer.daemon = True
+            self._typing[widget] = timer
+        timer.start()
+        self._edit(**changes)
+
+    def _settle(self, widget: str) -> None:
+        with self._lock:
+            self._typing.pop(widget, None)
+            self._show(self.settings)  # now the field shows the value in force
+
+
     def _edit(self, **changes: Any) -> None:
         with self._lock:
             if self._syncing:  # a widget moved because apply() moved it: not the operator's doing
@@ -264,6 +326,17 @@ class ControlPanel:
             self._show(new)  # writes clamped values back into the widgets, for every tab
             self._show_notes()
         self._on_change(new)
+
+    def _pick_task(self, task: str) -> None:
+        """A task brings its object (the robot then starts it: the object in the hand in a start grasp)."""
+        self._edit(task=task, object_name=self.cfg.task_objects.get(task, self.settings.object_name))
+
+    def _pick_object(self, name: str) -> None:
+        """Another object than the task's ends the task: the page never shows a task the robot is not running."""
+        task = self.settings.task
+        if task != FREE_TASK and self.cfg.task_objects.get(task) not in (None, name):
+            task = FREE_TASK
+        self._edit(object_name=name, task=task)
 
     def _pick_recording(self, label: str) -> None:
         with self._lock:
@@ -321,10 +394,12 @@ class ControlPanel:
             self._syncing += 1
             try:
                 self.assist.value = s.assist
-                self.guidance.value = s.guidance_strength
+                if "guidance" not in self._typing:
+                    self.guidance.value = s.guidance_strength
                 self.ddim_steps.value = s.ddim_steps
                 self.mode.value = s.mode
                 self.input_source.value = s.input_source
+                self.live_status.visible = s.input_source == "live"
                 if s.gesture not in self.gesture.options:
                     self.gesture.options = (s.gesture, *self.gesture.options)
                 self.gesture.value = s.gesture
@@ -336,8 +411,8 @@ class ControlPanel:
                 if s.object_name not in self.object.options:
                     self.object.options = (s.object_name, *self.object.options)
                 self.object.value = s.object_name
-                self.estop_button.label = "RELEASE E-STOP" if s.estop else "E-STOP (hold hand and arm)"
-                self.estop_button.color = "orange" if s.estop else "red"
+                self.estop_button.label = "E-STOP ON (hand and arm held)" if s.estop else "E-STOP (hold hand and arm)"
+                self.release_button.visible = s.estop
                 on = s.assist
                 self.assist_banner.content = (
                     '<div id="dexgen-assist-banner" style="font-size:1.3em;font-weight:bold;padding:4px 8px;'
@@ -366,9 +441,45 @@ class ControlPanel:
         if bad:
             lines.append("damaged: " + ", ".join(f"`{x.name}` ({x.status})" for x in bad))
         self.recording_status.content = "\n\n".join(lines) or f"{len(entries)} recordings"
-        if e is not None and e.duration_s > 0 and self.seek.max != e.duration_s:
-            self.seek.max = float(e.duration_s)
-        self.seek.value = min(max(s.replay_seek_s, self.seek.min), self.seek.max)
+        # The track ends at the duration rounded up to 0.1 s: its end label reads "32", not "31.983333".
+        top = math.ceil(e.duration_s * 10.0) / 10.0 if e is not None and e.duration_s > 0 else None
+        if top is not None and self.seek.max != top:
+            self.seek.max = top
+        if "seek" not in self._typing and self.replay_position_s is None:
+            self.seek.value = min(max(s.replay_seek_s, self.seek.min), self.seek.max)
+
+    def set_replay_position(self, position_s: float | None) -> None:
+        """Where the replay is (from its glove frames): the Seek slider follows it, except while being dragged."""
+        with self._lock:
+            self.replay_position_s = position_s
+            if position_s is None or "seek" in self._typing:
+                return
+            self._syncing += 1
+            try:
+                pos = round(min(max(float(position_s), self.seek.min), self.seek.max), 1)
+                if self.seek.value != pos:
+                    self.seek.value = pos
+            finally:
+                self._syncing -= 1
+            s = self.settings
+            play = "playing" if s.replay_playing else "paused"
+            text = (f"{play} at {position_s:.1f} s / {self.seek.max:g} s, ×{s.replay_speed:g}, "
+                    f"{'loop' if s.replay_loop else 'once'}")
+            if self.replay_status.content != text:
+                self.replay_status.content = text
+
+    def set_stale_holds(self, total: int, last_minute: int, warn_at: int = 3) -> None:
+        """The robot's "no fresh command: holding" count; a warning when it keeps happening (warn_at a minute)."""
+        if total <= 0:
+            text = ""
+        elif last_minute >= warn_at:
+            text = (f"⚠️ **The robot held {last_minute}× in the last minute: no fresh "
+                    f"{'controller' if self.settings.assist else 'teleop'} command** (the controller or input is too "
+                    f"slow or stopped; {total} holds in all)")
+        else:
+            text = f"robot holds for want of a fresh command: {total} in all, {last_minute} in the last minute"
+        if self.hold_warning.content != text:
+            self.hold_warning.content = text
 
     def set_estop_banner(self, markdown: str) -> None:
         """The e-stop banner (`estop_banner_text`): what the robot reports, not what this console sent."""
@@ -400,6 +511,37 @@ def estop_banner_text(sent_estop: bool, state: Mapping[str, Any] | None) -> str:
     return ""
 
 
+class SessionRecordPanel:
+    """A button that records the whole session (every bus topic) and says where; the caller does the recording:
+    `on_start()` returns a description of the file, `on_stop()` a summary (either may raise: shown, not fatal)."""
+
+    def __init__(self, server: viser.ViserServer, on_start: Callable[[], str], on_stop: Callable[[], str]) -> None:
+        self._on_start, self._on_stop = on_start, on_stop
+        self._lock = threading.Lock()
+        self.recording = False
+        with server.gui.add_folder("Session recording"):
+            self.button = server.gui.add_button("Record session", color="red",
+                                                hint="Record every bus topic to recordings/ until stopped")
+            self.status = server.gui.add_markdown("not recording")
+        self.button.on_click(lambda _e: self.toggle())
+
+    def toggle(self) -> None:
+        with self._lock:
+            try:
+                text = self._on_stop() if self.recording else self._on_start()
+            except Exception as exc:  # noqa: BLE001 - a full disk or a bad folder is shown, the console goes on
+                log.warning("console: session recording: %s", exc)
+                self.status.content = f"⚠️ session recording failed: {exc}"
+                return
+            self.recording = not self.recording
+            self.button.label = "Stop recording" if self.recording else "Record session"
+            self.status.content = text
+
+    def show(self, text: str) -> None:
+        if self.status.content != text:
+            self.status.content = text
+
+
 class StatusPanel:
     """A markdown table of every node's heartbeat: rate, age, delay, stale, rejected-message count."""
 
@@ -418,5 +560,5 @@ class StatusPanel:
 
 __all__ = [
     "ConsoleSettings", "ControlPanel", "INPUT_SOURCES", "MODES", "NO_RECORDING", "NodeStatusRow", "PanelConfig",
-    "RecordingEntry", "StatusPanel", "TASKS", "clamp_settings", "status_markdown",
+    "FREE_TASK", "RecordingEntry", "SessionRecordPanel", "StatusPanel", "clamp_settings", "status_markdown",
 ]

@@ -111,6 +111,7 @@ SCHEMAS: dict[str, Schema] = {
             _a("wrist_pos", (3,), "wrist position in the world, metres"),
             _q("wrist_quat", "wrist orientation in the world, wxyz, unit"),
             _a("joint_angles", (ANY,), "human joint angles if the glove gives them, radians", required=False),
+            _f("replay_t_s", "replay only: this frame's position in the recording, seconds", min=0.0, required=False),
         ), "one frame of the operator's hand"),
         Schema("teleop_command", 1, "teleop/command", (
             T_S, SEQ,
@@ -157,6 +158,10 @@ SCHEMAS: dict[str, Schema] = {
             _q("hand_base_quat", "hand base (wrist) orientation, world, wxyz, unit", required=False),
             _m("safety", "what the robot's safety layer did: estop, config, hand/arm sources, limits that acted",
                required=False),
+            _i("stale_holds", "times the robot began holding for want of a fresh command (since it started)",
+               min=0, required=False),
+            _m("scene", "what is simulated: task (or free), object_name, wrist, start_index, target_index, "
+               "target_object_pos/quat (hand frame), target_hand_q, reset_count", required=False),
         ), "state of the simulated robot and object"),
         Schema("robot_applied", 1, "robot/applied", (
             T_S, SEQ,

@@ -16,6 +16,7 @@ from typing import Any
 
 from controller.world import OBJECTS, SceneConfig, build_scene
 from teleop_app.bus import Bus, keys
+from teleop_app.eval_tasks.tasks import TASKS
 from teleop_app.nodes.lifecycle import stop_on_signals
 from teleop_app.recording import (
     DEFAULT_RECORDINGS_ROOT, RecordingFormatError, UnsafePathError, read_recording, resolve_recording_path,
@@ -29,7 +30,7 @@ from web import (
     TrialChoices, TrialPanel,
 )
 from web.access import is_loopback, load_or_create_token, new_token
-from web.panels import TASKS
+from web.panels import FREE_TASK, SessionRecordPanel
 
 log = logging.getLogger(__name__)
 
@@ -73,6 +74,9 @@ class ConsoleNodeConfig:
     # tasks if it does not exist yet; "" = no trial panel.
     study: str = "default"
     trial_status_hz: float = 4.0
+    # A trial starts once the robot reports the trial's task set up (object in the hand, new start grasp); it is
+    # refused, saying why, when that takes longer than this (a grasp cache still being generated).
+    scene_wait_s: float = 5.0
     settings: ConsoleSettings = field(default_factory=ConsoleSettings)
 
 
@@ -144,9 +148,14 @@ class _HeartbeatTracker:
             self._nodes[msg["node"]] = dict(msg=msg, arrival=now_mono, accepted=accepted, rejected=rejected,
                                             in_rate=rate, delay_ms=(now_wall - float(msg["t_s"])) * 1e3)
 
-    def rows(self, stale_s: float, always: tuple[str, ...] = CORE_NODES) -> list[NodeStatusRow]:
+    def rows(self, stale_s: float, always: tuple[str, ...] = CORE_NODES,
+             forget_after_s: float = 30.0) -> list[NodeStatusRow]:
+        """A row per core node (seen or not) and per other node heard from; a non-core node silent for
+        forget_after_s (a one-off `dexgen record` or `dexgen replay` that finished) leaves the table."""
         now = time.monotonic()
         with self._lock:
+            for name in [n for n, v in self._nodes.items() if n not in always and now - v["arrival"] > forget_after_s]:
+                del self._nodes[name]
             nodes = dict(self._nodes)
         rows = []
         for name in [*always, *sorted(n for n in nodes if n not in always)]:
@@ -196,6 +205,7 @@ class ConsoleNode:
         self._state = bus.latest(keys.ROBOT_STATE)
         self._teleop = bus.latest(keys.TELEOP_COMMAND)
         self._action = bus.latest(keys.CONTROLLER_ACTION)
+        self._glove = bus.latest(keys.GLOVE_FRAME)  # a replay's position (replay_t_s) for the Seek slider
         self._config_pub = bus.publisher(keys.APP_CONFIG)  # BLOCK: a lost e-stop is not an option
         self._heartbeats = _HeartbeatTracker()
         self._had_clients = False
@@ -204,7 +214,9 @@ class ConsoleNode:
         root = Path(cfg.recordings_root) if cfg.recordings_root else DEFAULT_RECORDINGS_ROOT
         gestures = _gesture_names()
         initial = self._initial_settings()
-        panel = PanelConfig(gestures=tuple(gestures), objects=tuple(OBJECTS))
+        panel = PanelConfig(gestures=tuple(gestures), objects=tuple(OBJECTS), tasks=(FREE_TASK, *TASKS),
+                            task_objects={name: t.object_name for name, t in TASKS.items()})
+        panel.live_hint = live_hint(bus)
         app_cfg = ConsoleAppConfig(host=cfg.host, port=cfg.port, panel=panel, token=_access_token(cfg),
                                    hosts=tuple(cfg.hosts))
         self.app = ConsoleApp(
@@ -215,7 +227,11 @@ class ConsoleNode:
         # Subscribe to app_config only now: what arrives from here on is shown in the page.
         self._subs = [bus.subscribe(keys.APP_CONFIG, self._on_app_config),
                       bus.subscribe(keys.HEALTH_ALL, self._heartbeats.on_heartbeat),
-                      self._state, self._teleop, self._action]
+                      self._state, self._teleop, self._action, self._glove]
+        self._recordings_root = root
+        self.session_recorder = None  # a RecorderNode while the page's "Record session" runs
+        self.record_panel = SessionRecordPanel(self.app.server, self._start_session_recording,
+                                               self._stop_session_recording)
         self.trials: TrialSession | None = None
         self.trial_panel: TrialPanel | None = None
         if cfg.study:
@@ -313,6 +329,27 @@ class ConsoleNode:
             trial = f", trial {self.trials.status().trial_id} running"
         return f"ok, {self.app.clients} tab(s), {self.app.fps:.0f} fps{trial}"
 
+    # ---- session recording ----------------------------------------------------------------------
+    def _start_session_recording(self) -> str:
+        from teleop_app.nodes.recorder import RecorderNode, RecorderNodeConfig
+
+        # The settings in force go first, so the recording alone replays the session as it was run.
+        rec = RecorderNode(RecorderNodeConfig(root=str(self._recordings_root), heartbeat_hz=0.0), self.bus,
+                           head=[(keys.APP_CONFIG, self.publish())])
+        self.session_recorder = rec
+        log.info("console: recording the session to %s", rec.stats.path)
+        return f"🔴 recording to `{rec.stats.path.name}` (in {self._recordings_root})"
+
+    def _stop_session_recording(self) -> str:
+        rec, self.session_recorder = self.session_recorder, None
+        if rec is None:
+            return "not recording"
+        rec.close()
+        n = rec.writer.records_written
+        log.info("console: session recording %s closed (%d records)", rec.stats.path, n)
+        self.app.panel.refresh_recordings()
+        return f"saved `{rec.stats.path.name}`: {n} records (listed under Input → Recording)"
+
     # ---- trials ---------------------------------------------------------------------------------
     def _open_trials(self, spec: str) -> None:
         """One TrialSession on this console's bus and the panel for it; a broken study leaves the rest working."""
@@ -352,16 +389,51 @@ class ConsoleNode:
             # Refuse before touching assist: flipping it would change the trial that is running.
             return session.start(participant, task, label)  # raises TrialError naming the running trial
         session.study.condition_of(label)  # an unknown label is refused before the settings change too
-        s = dataclasses.replace(self.app.panel.settings, assist=session.assist_for(label), task=task)
+        # The task sets the scene: its object in the hand in a new start grasp (reset_seq up), its palm orientation.
+        cur = self.app.panel.settings
+        s = dataclasses.replace(cur, assist=session.assist_for(label), task=task, reset_seq=cur.reset_seq + 1,
+                                object_name=TASKS[task].object_name if task in TASKS else cur.object_name)
+        before = self._scene_reset_count()
         self.app.apply_settings(s)
         self._save(self.app.panel.settings)
         # The trial logs the settings in force: hand it the message now rather than wait for the bus echo.
         sent = self.publish()
         if sent is not None:
             session.feed_config(sent)
+        if task in TASKS:
+            self._wait_for_scene(task, before)
         slot = session.next_slot(participant)
         index = slot.index if slot is not None and (slot.task, slot.label) == (task, label) else None
         return session.start(participant, task, label, slot_index=index, settings={"console": self.origin})
+
+    def _scene_reset_count(self) -> int | None:
+        state = self._state.get(self.cfg.state_fresh_s)
+        count = ((state or {}).get("scene") or {}).get("reset_count")
+        return count if isinstance(count, int) else None
+
+    def _wait_for_scene(self, task: str, before: int | None) -> None:
+        """Wait until the robot reports `task` started anew (its reset counter moved on); TrialError if it does not."""
+        state = self._state.get(self.cfg.state_fresh_s)
+        if state is None or "scene" not in state:
+            # No robot, or one that does not report its scene (a real hand): nothing to wait for; the trial records
+            # what the robot state says it simulates, if anything.
+            log.warning("console: the robot does not report its scene; task %s starts without waiting for it", task)
+            return
+        deadline = time.monotonic() + self.cfg.scene_wait_s
+        why = "no robot state"
+        while time.monotonic() < deadline:
+            state = self._state.get(self.cfg.state_fresh_s)
+            scene = (state or {}).get("scene") or {}
+            count = scene.get("reset_count")
+            if scene.get("task") == task and isinstance(count, int) and (before is None or count > before) \
+                    and not scene.get("pending"):
+                return
+            if state is not None:
+                why = f"the robot reports task {scene.get('task', '?')!r}" + \
+                      (" (its grasps are still loading)" if scene.get("pending") else "")
+            time.sleep(0.02)
+        raise TrialError(f"the robot did not set up task {task!r} within {self.cfg.scene_wait_s:g} s ({why}): "
+                         f"not started; try again in a moment")
 
     def _mark_trial(self, outcome: str) -> Any:
         session = self._session()
@@ -444,6 +516,11 @@ class ConsoleNode:
                 if now >= next_status:
                     rows = self._heartbeats.rows(self.cfg.heartbeat_stale_s)
                     self.app.update_status(rows, warning=recording_warning(rows))
+                    if self.session_recorder is not None:
+                        self.record_panel.show(f"🔴 recording to `{self.session_recorder.stats.path.name}`: "
+                                               f"{self.session_recorder.writer.records_written} records")
+                    frame = self._glove.get(1.0)
+                    self.app.panel.set_replay_position(None if frame is None else frame.get("replay_t_s"))
                     next_status = now + 1.0 / self.cfg.status_hz
                 if now >= next_trial:
                     self._refresh_trial_panel()
@@ -461,6 +538,8 @@ class ConsoleNode:
                 next_frame = time.monotonic()  # behind: drop frames rather than burst
 
     def close(self) -> None:
+        if self.session_recorder is not None:
+            self._stop_session_recording()
         if self.trials is not None:
             self.trials.close()  # before the bus: a running trial is logged as aborted, its recording closed
         for sub in self._subs:  # first, so no bus callback writes to a stopped page
@@ -468,12 +547,29 @@ class ConsoleNode:
         self.app.close()
 
 
+def live_hint(bus: Bus) -> str:
+    """What the page says to run for the live input: the device program, joining this rig."""
+    from teleop_app.topology import NODE_TABLE
+
+    args = [] if bus.rig == "default" else [f"--rig {bus.rig}"]
+    try:
+        port = int(str(bus.cfg.listen[0]).rsplit(":", 1)[1])
+        if port:
+            args.append(f"--base-port {port - NODE_TABLE.index('console')}")
+    except (IndexError, ValueError):
+        pass
+    cmd = " ".join(["python -m teleop_app.glove.example_client --seconds 0", *args])
+    return (f"**Live input**: run the device program on this machine: `{cmd}` (or your own, as it does: "
+            f"recordings/FORMAT.md). It joins the rig and publishes on glove/live; the input node passes its frames "
+            f"to the robot while the source is live.")
+
+
 def open_study(spec: str) -> Study:
     """The study named (under studies/) or at a path; a missing one is created with the paper's operator tasks."""
     directory = resolve_study_dir(spec)
     if not (directory / STUDY_FILE).is_file():
         name = re.sub(r"[^A-Za-z0-9_\-.+]", "_", directory.name) or "study"
-        cfg = StudyConfig(name=name, tasks=[t for t in TASKS if t != "free"], participants=["P01"])
+        cfg = StudyConfig(name=name, tasks=list(TASKS), participants=["P01"])
         try:
             Study.create(directory, cfg)
             log.info("console: created study %r at %s (add participants in the trial panel)", name, directory)
@@ -502,7 +598,7 @@ def _gesture_names() -> list[str]:
     try:
         from teleop_app.glove.scripts import script_names
 
-        return list(script_names())
+        return ["task", *script_names()]  # "task": operate on the robot's task (the input node's TASK_SCRIPT)
     except Exception as exc:  # noqa: BLE001 - the picker can live without the list
         log.warning("console: no gesture list (%s)", exc)
         return ["demo"]

@@ -9,7 +9,9 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
-from teleop_app.bus import Bus, keys
+import numpy as np
+
+from teleop_app.bus import Bus, SchemaError, keys
 from teleop_app.glove.base import GloveSource
 from teleop_app.glove.frame import GloveFrame
 from teleop_app.glove.replay import ReplayConfig, ReplaySource
@@ -26,9 +28,13 @@ LOAD_ERRORS = (ValueError, OSError, RecordingFormatError)
 IDLE_POLL_HZ = 20.0  # with nothing to play, the loop still reads app_config this often
 # Polls per frame period: a replayed frame (recorded with jitter) waits at most a quarter period to go out.
 POLLS_PER_FRAME = 4
+# The synthetic script that operates on the robot's task scene: the evaluation's synthetic operator from the start
+# grasp to the target grasp and back (teleop_app.eval_tasks.operator.task_demo_glove), rebuilt at every reset.
+TASK_SCRIPT = "task"
 LIVE_HINT = (
-    "a live glove needs no input node: the device program publishes glove/frame itself in the rig's `input` "
-    "slot (see teleop_app/glove/example_client.py and recordings/FORMAT.md, 'Plugging in a real glove')"
+    "a live glove is a device program: with this input node running it joins the rig and publishes on glove/live, "
+    "which the input node relays while the console's source is live (run `python -m "
+    "teleop_app.glove.example_client --seconds 0`; see recordings/FORMAT.md, 'Plugging in a real glove')"
 )
 
 
@@ -52,6 +58,9 @@ class InputNodeConfig:
     # Follow app_config: input_source, extra.gesture / extra.recording and the replay transport (extra.replay_*).
     # Once an app_config has arrived the console is in charge: the end of a replay no longer ends the node.
     follow_config: bool = True
+    # Where frames go: glove/frame; glove/live for a tool that joins a rig whose input node relays it (`dexgen
+    # replay --join`, a device program).
+    publish_topic: str = keys.GLOVE_FRAME
 
 
 @dataclass
@@ -73,6 +82,9 @@ class InputNodeStats:
 def make_source(cfg: InputNodeConfig) -> tuple[GloveSource, float]:
     """The configured glove source and its frame rate as played (Hz); raises ValueError on a bad config."""
     if cfg.source == "synthetic":
+        if cfg.script == TASK_SCRIPT:  # until the robot reports a task scene, the demo plays
+            synth = SyntheticGloveConfig(seed=cfg.seed, rate_hz=cfg.rate_hz, source="synthetic:demo")
+            return SyntheticSource(named_script("demo", loop=True), synth), cfg.rate_hz
         script = named_script(cfg.script, loop=cfg.loop, wrist_motion=cfg.wrist_motion or None)
         synth = SyntheticGloveConfig(seed=cfg.seed, rate_hz=cfg.rate_hz, source=f"synthetic:{cfg.script}")
         return SyntheticSource(script, synth), cfg.rate_hz
@@ -124,7 +136,13 @@ class InputNode:
                 self._fail(cfg.source, self.name, exc)
         if self.rate_hz <= 0:
             raise ValueError("input rate must be positive")
-        self._pub = bus.publisher(keys.GLOVE_FRAME)
+        self._pub = bus.publisher(cfg.publish_topic)
+        self._pub_lock = threading.Lock()  # the relay publishes from a Zenoh thread, the loop from its own
+        self.relayed = 0
+        self._live_sub = bus.subscribe(keys.GLOVE_LIVE, self._relay) if cfg.follow_config else None
+        self._robot = None  # robot/state, read for the "task" script only (subscribed on first use)
+        self._scene_count: int | None = None
+        self._inverse = None
         # Ordered per publisher session: a restarted console (a new session) is heard at once.
         self._config = bus.latest(keys.APP_CONFIG) if cfg.follow_config else None
         self._stop = threading.Event()
@@ -161,7 +179,7 @@ class InputNode:
 
     def _fail(self, kind: str, name: str, exc: BaseException) -> None:
         if kind == "live":
-            self._idle("live", "live: the glove program publishes glove/frame")
+            self._idle("live", "live: waiting for a device program on glove/live (see the console)")
             return
         error = f"{kind} {name!r}: {str(exc)[:160]}"
         log.error("input: cannot play %s; publishing nothing until another input is chosen", error)
@@ -180,10 +198,51 @@ class InputNode:
         self.kind, self.name = kind, name
         self._use(source, rate_hz)
         self._seek_seq = None
+        self._scene_count = None  # the "task" script starts on the current scene
         issues = self.stats.recording_issues
         if issues:
             self._status += f" (damaged: {issues[0]})"
         log.info("input: now playing %s", self._describe())
+
+    # ---- live: relay a device program's frames --------------------------------------------------------------
+    def _relay(self, msg: dict[str, Any]) -> None:
+        """A frame from a device program on glove/live: published on glove/frame while the source is live only."""
+        if self.kind != "live":
+            return
+        try:
+            frame = GloveFrame.from_message(msg)
+        except ValueError as exc:
+            log.warning("input: live frame refused: %s", exc)
+            return
+        self._publish(frame, 0.0)  # device frames carry wall-clock stamps already
+        self.relayed += 1
+        self._status = f"live: relaying the device program's frames ({self.relayed})"
+
+    # ---- the "task" script ---------------------------------------------------------------------------------
+    def follow_scene(self, now_s: float) -> bool:
+        """With the "task" script: at each robot reset into a task, operate on it (start grasp -> target grasp and
+        back); in a free scene (or with no robot) the demo script plays. True when the source changed."""
+        if self._robot is None:
+            self._robot = self.bus.latest(keys.ROBOT_STATE)
+        scene = ((self._robot.get(1.0) or {}).get("scene")) or {}
+        count = scene.get("reset_count")
+        if not isinstance(count, int) or count == self._scene_count or scene.get("pending"):
+            return False
+        self._scene_count = count
+        start, goal = scene.get("start_hand_q_target"), scene.get("target_hand_q_target")
+        if scene.get("task", "free") == "free" or start is None or goal is None:
+            source, _ = make_source(dataclasses.replace(self.cfg, source="synthetic", script=TASK_SCRIPT))
+            self._use(source, self.cfg.rate_hz)
+            return True
+        from teleop_app.eval_tasks.operator import InverseRetargeter, task_demo_glove
+
+        self._inverse = self._inverse or InverseRetargeter()
+        glove = task_demo_glove(np.asarray(start, float), np.asarray(goal, float), seed=self.cfg.seed + count,
+                                rate_hz=self.cfg.rate_hz, inverse=self._inverse)
+        self._use(glove, self.cfg.rate_hz)
+        log.info("input: operating on task %s (start grasp %s -> target grasp %s and back)", scene.get("task"),
+                 scene.get("start_index"), scene.get("target_index"))
+        return True
 
     # ---- following app_config ---------------------------------------------------------------------------
     def follow_config(self, msg: dict[str, Any] | None, now_s: float) -> None:
@@ -208,7 +267,7 @@ class InputNode:
             kind, name = wanted
             if kind == "live":
                 log.info("input: source live: stopping (%s)", LIVE_HINT)
-                self._idle("live", "live: the glove program publishes glove/frame")
+                self._idle("live", "live: waiting for a device program on glove/live (see the console)")
             elif kind == "unknown":
                 self._fail("source", name, ValueError(f"unknown input source; choose one of {SOURCES} or live"))
             elif kind == "replay" and not name:
@@ -260,9 +319,15 @@ class InputNode:
         frame = self.source.next_frame(now_s)
         return [] if frame is None else [frame]
 
-    def _publish(self, frame: GloveFrame, wall_offset_s: float) -> None:
+    def _publish(self, frame: GloveFrame, wall_offset_s: float, replay_t_s: float | None = None) -> None:
+        with self._pub_lock:
+            self._publish_locked(frame, wall_offset_s, replay_t_s)
+
+    def _publish_locked(self, frame: GloveFrame, wall_offset_s: float, replay_t_s: float | None) -> None:
         msg = frame.to_message()
         msg["t_s"] = frame.t_s + wall_offset_s
+        if replay_t_s is not None:  # the console's Seek slider follows the playback with it
+            msg["replay_t_s"] = max(float(replay_t_s), 0.0)
         if self._rebase_seq:
             self._seq_offset = 0 if self.stats.last_seq is None else self.stats.last_seq + 1 - frame.seq
             self._rebase_seq = False
@@ -302,9 +367,15 @@ class InputNode:
                     self.follow_config(self._config.get(), now)
                 except Exception:  # noqa: BLE001 - a bad setting must not stop the glove stream
                     log.exception("input: applying app_config failed")
+            if self.kind == "synthetic" and self.name == TASK_SCRIPT:
+                try:
+                    self.follow_scene(now)
+                except Exception:  # noqa: BLE001 - the demo keeps playing
+                    log.exception("input: following the robot's task scene failed")
             frames = self._poll(now)
+            position = self.source.position_s(now) if isinstance(self.source, ReplaySource) else None
             for frame in frames:
-                self._publish(frame, wall_offset_s)
+                self._publish(frame, wall_offset_s, position)
             if not frames and self.source is not None and self._finished():
                 if not self._console_seen:
                     self._status = "finished"
@@ -329,6 +400,8 @@ class InputNode:
         src = self.source
         if isinstance(src, ReplaySource):
             return f"replay of {self.name} (speed {src.speed:g}{', loop' if src.config.loop else ''})"
+        if isinstance(src, SyntheticSource) and self.name == TASK_SCRIPT:
+            return f"synthetic operator on the robot's task ({src.config.source})"
         if isinstance(src, SyntheticSource):
             return f"synthetic script {self.name!r}{' (loop)' if src.script.loop else ''}"
         if src is None:
@@ -336,8 +409,12 @@ class InputNode:
         return type(src).__name__
 
     def close(self) -> None:
+        if self._live_sub is not None:
+            self._live_sub.close()
         if self._config is not None:
             self._config.close()
+        if self._robot is not None:
+            self._robot.close()
         if self.source is not None:
             self.source.close()
 

@@ -13,8 +13,10 @@ import numpy as np
 
 from controller.world import OBJECTS, World, WorldConfig
 from teleop_app.bus import Bus, keys, publisher_session
+from teleop_app.eval_tasks.scenes import TaskScenes, TaskScenesConfig
 from teleop_app.nodes.lifecycle import stop_on_signals
 from teleop_app.nodes.robot_safety import EstopLatch, RobotLimits, SafetyConfig, stream_age_s
+from teleop_app.trials.fall import grasped
 
 log = logging.getLogger(__name__)
 
@@ -47,6 +49,10 @@ class RobotNodeConfig:
     # for `dexgen bench e2e`. Off by default: it is one more message per command.
     publish_applied: bool = False
     safety: SafetyConfig = field(default_factory=SafetyConfig)
+    # app_config's extra.task names an operator task (teleop_app.eval_tasks.tasks.TASKS): its object, palm
+    # orientation and start grasp are set up as `dexgen eval tasks` starts a trial; "free" (or "") = no task.
+    task: str = "free"
+    scenes: TaskScenesConfig = field(default_factory=TaskScenesConfig)
 
 
 @dataclass
@@ -132,13 +138,28 @@ class RobotNode:
         self._reset_seq: int | None = None  # the last reset_seq seen; None until the first app_config
         self._bad_objects: set[str] = set()
         self._hold_until_s = -1.0  # sim time until which a reset holds the reset pose
+        self.scenes = TaskScenes(cfg.scenes)
+        self._task = "free"  # the task the console asks for
+        self._task_pending = False  # a task start is due (waiting for its grasp cache)
+        self._bad_tasks: set[str] = set()
+        self.scene = None  # the TaskStart simulated now (None: free)
+        self._want_task(cfg.task)
+        # Pacing anchor (wall s, sim s): sim time t is due at wall + (t - sim) / speed. A reset or rebuild sets the
+        # sim clock back to 0, so it moves the anchor too; otherwise the loop would run flat out to "catch up".
+        self._pace_anchor = (time.monotonic(), self.world.sim_time_s)
         self.resets = 0
+        self.stale_holds = 0
         self.ticks = 0
         bus.start_heartbeat(cfg.heartbeat_hz, status=self._status)
 
     def _status(self) -> str:
         obj = self.world.cfg.object_name or "no object"
-        return f"{self._source}, {obj}, {self.resets} reset(s)"
+        task = ""
+        if self._task_pending:
+            task = f", task {self._task}: {self.scenes.status(self._task)}"
+        elif self.scene is not None:
+            task = f", task {self.scene.task}"
+        return f"{self._source}, {obj}{task}, {self.resets} reset(s)"
 
     def stop(self) -> None:
         self._stop.set()
@@ -162,6 +183,7 @@ class RobotNode:
             w.set_wrist_pose(*safe.wrist_pose, interpolate=True)
         if decision.stale != self._was_stale and (decision.stale or decision.hand_q is not None):
             if decision.stale:
+                self.stale_holds += 1  # published: the console counts them and warns when they keep happening
                 log.warning("robot: no fresh hand command (operator input older than %.0f ms): hand and arm held",
                             self.cfg.stale_after_s * 1e3)
             else:
@@ -183,6 +205,15 @@ class RobotNode:
             # anyway), and a lower number is a fresh console counting from 0 again.
             want_reset = self._reset_seq is not None and seq > self._reset_seq
             self._reset_seq = seq
+        task = extra.get("task")
+        if isinstance(task, str) and task != self._task:
+            self._want_task(task)
+            if self._task != "free":
+                return
+        if self._task != "free":  # a task sets the object; a reset starts a new trial of it (new grasps)
+            if want_reset:
+                self._task_pending = True
+            return
         name = str(msg.get("object_name") or "")
         if name and name != (self.world.cfg.object_name or "") and name not in self._bad_objects:
             if name not in OBJECTS:
@@ -194,6 +225,50 @@ class RobotNode:
                 return
         if want_reset:
             self._reset(f"reset requested (reset_seq {seq})")
+
+    def _want_task(self, task: str) -> None:
+        """Switch to another task (or "free"); its start is applied once its grasp cache is ready."""
+        if task in ("", "free"):
+            self._task, self._task_pending, self.scene = "free", False, None
+            return
+        if not self.scenes.known(task):
+            if task not in self._bad_tasks:
+                self._bad_tasks.add(task)
+                log.warning("robot: app_config asks for unknown task %r; keeping %r", task, self._task)
+            return
+        self._task, self._task_pending = task, True
+        self.scenes.request(task)
+
+    def _start_task(self) -> bool:
+        """Apply the pending task's start (object in the hand in a start grasp, the task's wrist); False if not ready."""
+        seed = self.cfg.world.seed * 1_000_003 + self.resets
+        try:
+            start = self.scenes.start(self._task, np.random.default_rng([seed, 15]))
+        except ValueError as exc:  # no start/target pair in the cache, or the arm cannot reach the pose
+            log.error("robot: cannot start task %s: %s; keeping the current scene", self._task, exc)
+            self._task_pending = False
+            return False
+        if start is None:
+            return False
+        self._task_pending = False
+        old = self.world.cfg.object_name
+        if start.object_name != old:
+            self.world = World(dataclasses.replace(self.world.cfg, object_name=start.object_name))
+            self.cfg.world = self.world.cfg
+        w = self.world
+        if w.cfg.with_arm:
+            arm_q = self.scenes.arm_q(start.wrist)
+            w.reset(seed=seed, arm_q=arm_q)  # places the hand base; the object goes where it is, from its FK
+            base = w.hand_base_pose()
+            w.reset(hand_q=start.hand_q, object_pose=start.object_pose_world(*base), arm_q=arm_q, randomize=False)
+        else:
+            w.reset(seed=seed, hand_q=start.hand_q, object_pose=start.object_pose_world(),
+                    wrist_pose=(start.wrist_pos, start.wrist_quat))
+        w.set_hand_target(start.hand_q_target)
+        self.scene = start
+        self._after_reset(f"task {start.task}: {start.object_name} in grasp {start.start_index}, target grasp "
+                          f"{start.target_index}, wrist {start.wrist}")
+        return True
 
     def _rebuild(self, object_name: str) -> None:
         # Building the world takes ~10-20 ms: done between two ticks, so every published state comes from one
@@ -210,6 +285,7 @@ class RobotNode:
     def _after_reset(self, why: str) -> None:
         self._limits.reset(self.world)  # the limits start from the reset pose, not from the old targets
         self.resets += 1
+        self._pace_anchor = (time.monotonic(), self.world.sim_time_s)
         self._hold_until_s = self.world.sim_time_s + self.cfg.reset_hold_s
         log.info("robot: world reset (%s); holding the reset pose for %.2f s", why, self.cfg.reset_hold_s)
 
@@ -219,6 +295,8 @@ class RobotNode:
         config = self._config.get()
         if self.cfg.follow_config:
             self.follow_config(config)
+        if self._task_pending:
+            self._start_task()
         now_ns = time.monotonic_ns()
         teleop, teleop_rx = self._fresh(self._teleop, now_ns)
         action, action_rx = self._fresh(self._action, now_ns)
@@ -312,38 +390,50 @@ class RobotNode:
             fields.update(object_name=w.object_spec.name, object_pos=pos, object_quat=quat)
         else:
             fields.update(object_name="", object_pos=np.zeros(3), object_quat=np.array([1.0, 0, 0, 0]))
+        fields["scene"] = self._scene_fields()
+        fields["stale_holds"] = self.stale_holds
         fields["contacts"]["rejected_commands"] = self._rejected_commands
+        fields["contacts"]["grasped"] = grasped(fields["contacts"])  # the fall detector's grasp test, for the page
         fields["contacts"]["palm_pos"] = w.palm_position().tolist()  # lets a fall detector measure object-to-palm
         # The console draws a mocap-wrist hand where it really is, not where the operator's command wants it.
         fields["hand_base_pos"], fields["hand_base_quat"] = w.hand_base_pose()
         fields["safety"] = self._safety_report(decision, set(acted))
         return self._state_pub.publish(**fields)
 
+    def _scene_fields(self) -> dict[str, Any]:
+        """What is simulated: the task (its start and target grasp) or "free", and a reset counter that lets the
+        retargeter re-anchor the wrist and a trial know the scene it asked for is in place."""
+        if self.scene is None:
+            return {"task": "free", "object_name": self.world.cfg.object_name or "", "reset_count": self.resets}
+        return {**self.scene.summary(), "reset_count": self.resets, "pending": self._task_pending}
+
     def run(self) -> None:
-        """Run until stop() or duration_s of sim time; paced to `speed` × real time."""
+        """Run until stop() or duration_s of sim time; paced to `speed` × real time (re-anchored at each reset)."""
         period_sim = 1.0 / self.cfg.state_rate_hz
         speed = self.cfg.speed
-        start_wall = time.monotonic()
-        start_sim = self.world.sim_time_s
+        self._pace_anchor = (time.monotonic(), self.world.sim_time_s)
+        ran_sim = 0.0  # sim time stepped by this loop, across resets
         log.info("robot: running (%s, object %s, %.0f Hz state, speed %s)",
                  "arm" if self.world.cfg.with_arm else "mocap wrist", self.world.cfg.object_name,
                  self.cfg.state_rate_hz, speed or "max")
         overruns = 0
         while not self._stop.is_set():
+            before = self.world.sim_time_s
             self.tick()
-            elapsed_sim = self.world.sim_time_s - start_sim
-            if self.cfg.duration_s and elapsed_sim >= self.cfg.duration_s:
+            # A reset inside the tick (sim time went back) happened before its step: count only the step.
+            ran_sim += period_sim if self.world.sim_time_s < before else self.world.sim_time_s - before
+            if self.cfg.duration_s and ran_sim >= self.cfg.duration_s:
                 break
             if speed > 0:
-                lag = time.monotonic() - (start_wall + elapsed_sim / speed)
+                anchor_wall, anchor_sim = self._pace_anchor
+                lag = time.monotonic() - (anchor_wall + (self.world.sim_time_s - anchor_sim) / speed)
                 if lag < 0:
                     self._wait_applying(time.monotonic() - lag)
                 elif lag > 10 * period_sim:
                     overruns += 1
                     if overruns in (1, 10, 100) or overruns % 1000 == 0:
                         log.warning("robot: %.0f ms behind real time (%d overruns)", lag * 1e3, overruns)
-        log.info("robot: stopped after %.2f s sim time, %d ticks", self.world.sim_time_s - start_sim, self.ticks)
-
+        log.info("robot: stopped after %.2f s sim time, %d ticks", ran_sim, self.ticks)
 
     def _wait_applying(self, until: float) -> None:
         """Wait until `until` (monotonic s); a command arriving meanwhile is applied at once (no physics step)."""
