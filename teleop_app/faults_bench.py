@@ -472,9 +472,10 @@ def fault_wrist_beyond_workspace(seconds: float = 1.5) -> dict[str, Any]:
 
 
 # ---- stale hold and resume (item 14) ---------------------------------------------------------------------------
-def fault_glove_stops(rig: Rig, repeats: int = 3, stop_s: float = 2.0) -> list[dict[str, Any]]:
+def fault_glove_stops(rig: Rig, repeats: int = 3, stop_s: float = 2.0,
+                      slack_ms: float = STALE_SLACK_MS) -> list[dict[str, Any]]:
     """The glove stops (SIGSTOP) while the robot follows it: the hold must come 200 ms after the last frame, and the
-    resume after stop_s must ease the hand back, not jump."""
+    resume after stop_s must ease the hand back, not jump. `slack_ms`: what the check allows beyond the 200 ms."""
     console = rig.console("console")
     console.send(estop=False, assist=False)
     reactions, jumps, first_steps = [], [], []
@@ -501,8 +502,8 @@ def fault_glove_stops(rig: Rig, repeats: int = 3, stop_s: float = 2.0) -> list[d
     rated_step = float(HAND_QD_MAX[0] * STATE_DT_S)
     worst = max(reactions) if reactions else None
     stale = _result(14, "glove_stops_stale_hold", f"hold within {STALE_PROMISE_MS:.0f} ms of the last glove frame "
-                    f"(+{STALE_SLACK_MS:.0f} ms for the state period)",
-                    len(reactions) == repeats and worst <= STALE_PROMISE_MS + STALE_SLACK_MS, worst,
+                    f"(+{slack_ms:.0f} ms for the state period)",
+                    len(reactions) == repeats and worst <= STALE_PROMISE_MS + slack_ms, worst,
                     reactions_ms=[round(r, 1) for r in reactions])
     resume = _result(14, "glove_resumes_ramp", "resume eases back: each tick within the rated speed, the first at "
                      "<= 20 % of it", len(jumps) == repeats and max(jumps) <= rated_step * (1 + 1e-6)
