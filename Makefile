@@ -11,7 +11,9 @@ $(STAMP): pyproject.toml Makefile
 	$(PY) -m pip install -q --upgrade pip
 	# torch first and pinned: a bare dependency on torch would pull a multi-GB CUDA build.
 	$(PY) -m pip install -q torch==2.13.0
-	$(PY) -m pip install -q -e '.[dev]'
+	$(PY) -m pip install -q -e '.[dev,camera]'
+	# mediapipe pulls opencv-contrib-python, whose cv2 (Qt, libGL) overwrites the headless one: put headless back.
+	$(PY) -m pip install -q --no-deps --force-reinstall opencv-python-headless==5.1.0.95
 	@touch $(STAMP)
 
 setup: $(STAMP)

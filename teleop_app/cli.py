@@ -22,6 +22,8 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "bench": ("teleop_app.commands.bench", "benchmarks that print their figures (--json for machines)"),
     "record": ("teleop_app.commands.record", "record the bus to a file (or a synthetic glove, no bus)"),
     "replay": ("teleop_app.commands.replay", "publish a recording's glove frames on the bus in real time"),
+    "record-video": ("teleop_app.commands.record_video",
+                     "track the hand in a video (MediaPipe) and write it as a glove recording"),
 }
 
 

@@ -13,7 +13,7 @@ import viser
 log = logging.getLogger(__name__)
 
 MODES: tuple[str, ...] = ("default", "precision_rotation")
-INPUT_SOURCES: tuple[str, ...] = ("synthetic", "replay", "live")
+INPUT_SOURCES: tuple[str, ...] = ("synthetic", "replay", "camera", "live")
 # The paper's operator tasks (docs: DESIGN.md, "Operator tasks").
 TASKS: tuple[str, ...] = (
     "free", "reorient_large_palm_up", "reorient_large_palm_down", "reorient_small_palm_up",
@@ -48,6 +48,12 @@ class ConsoleSettings:
     replay_seek_seq: int = 0
     task: str = "free"
     reset_seq: int = 0
+    camera_device: int = 0  # input_source "camera": this camera index, unless camera_video names a file
+    camera_video: str = ""
+    camera_mirror: bool = False  # a left hand drives the right robot hand
+    # Clutch: the operator's wrist moves the arm only while engaged; re-engaging re-anchors (no jump).
+    clutch_engaged: bool = True
+    fingers_paused: bool = False  # the hand holds its last targets while the wrist (if engaged) still drives
 
     def app_config_fields(self, origin: str = "") -> dict[str, Any]:
         """Fields for bus.publisher(APP_CONFIG).publish(**fields); `origin` lets a console skip its own echo."""

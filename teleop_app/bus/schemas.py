@@ -84,6 +84,8 @@ SCHEMAS: dict[str, Schema] = {
             _a("wrist_pos", (3,), "wrist position in the world, metres"),
             _a("wrist_quat", (4,), "wrist orientation in the world, wxyz"),
             _a("joint_angles", (ANY,), "human joint angles if the glove gives them, radians", required=False),
+            _s("handedness", "a tracker's operator hand", required=False, choices=("right", "left")),
+            _f("confidence", "a tracker's confidence in the hand, 0..1", required=False, min=0.0),
         ), "one frame of the operator's hand"),
         Schema("teleop_command", 1, "teleop/command", (
             T_S, SEQ,

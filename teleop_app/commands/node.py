@@ -27,13 +27,42 @@ def topology_from_args(args: argparse.Namespace) -> TopologyConfig:
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("name", choices=NODES, help="which node")
+    p.add_argument("--input", choices=("synthetic", "replay", "camera"), default=None,
+                   help="input node: its source (the same as --set source=...)")
     add_topology_arguments(p)
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a field of the node's config (e.g. world.object_name=ball, speed=0)")
+    add_camera_arguments(p)
+
+
+def add_camera_arguments(p: argparse.ArgumentParser) -> None:
+    """--input camera with --device N | --video FILE and --mirror (for `dexgen run` and `dexgen node input`)."""
+    p.add_argument("--device", type=int, default=None, help="camera input: camera index (default 0)")
+    p.add_argument("--video", default=None, metavar="FILE", help="camera input: track a video file instead")
+    p.add_argument("--mirror", action="store_true", help="camera input: drive the right robot hand with a left hand")
+
+
+def camera_overrides(args: argparse.Namespace) -> list[str]:
+    """The input node's overrides for --device / --video / --mirror (both at once is refused)."""
+    if args.device is not None and args.video is not None:
+        raise SystemExit("camera input: give --device N or --video FILE, not both")
+    out = []
+    if args.video is not None:
+        out.append(f"camera.video={args.video}")
+    if args.device is not None:
+        out.append(f"camera.device={args.device}")
+    if args.mirror:
+        out.append("camera.mirror=true")
+    return out
 
 
 def main(args: argparse.Namespace) -> int:
-    run_node(args.name, topology_from_args(args), args.set)
+    overrides = list(args.set)
+    if args.name == "input" and getattr(args, "input", None):
+        overrides = [f"source={args.input}", *camera_overrides(args), *overrides]
+    elif args.device is not None or args.video is not None or args.mirror or getattr(args, "input", None):
+        raise SystemExit("--input, --device, --video and --mirror are options of `dexgen node input`")
+    run_node(args.name, topology_from_args(args), overrides)
     return 0
 
 

@@ -3,18 +3,20 @@ from __future__ import annotations
 
 import argparse
 import logging
+from pathlib import Path
 
-from teleop_app.commands.node import add_topology_arguments, topology_from_args
+from teleop_app.commands.node import add_camera_arguments, add_topology_arguments, camera_overrides, topology_from_args
 
 log = logging.getLogger(__name__)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     add_topology_arguments(p)
-    p.add_argument("--input", choices=("synthetic", "replay", "live", "scripted"), default="synthetic",
-                   help="glove input: a synthetic operator, a recording, an external live publisher, "
-                        "or the scripted joint-target driver (no retargeting)")
+    p.add_argument("--input", choices=("synthetic", "replay", "camera", "live", "scripted"), default="synthetic",
+                   help="glove input: a synthetic operator, a recording, hand tracking on a camera or video, "
+                        "an external live publisher, or the scripted joint-target driver (no retargeting)")
     p.add_argument("input_file", nargs="?", default="", help="recording to replay (with --input replay)")
+    add_camera_arguments(p)
     p.add_argument("--script", default="demo", help="synthetic operator script (gesture or sample name)")
     p.add_argument("--speed", type=float, default=1.0, help="replay speed")
     p.add_argument("--object", default="cube_large", help="object name (see controller.world.OBJECTS)")
@@ -44,6 +46,10 @@ def build_nodes(args: argparse.Namespace) -> list:
                 raise SystemExit("dexgen run --input replay needs a recording file (see recordings/)")
             nodes.append(NodeSpec("input", ["source=replay", f"recording={args.input_file}",
                                             f"speed={args.speed}", "loop=true"]))
+        elif args.input == "camera":
+            if args.video is not None:  # the node may not share our working directory
+                args.video = str(Path(args.video).resolve())
+            nodes.append(NodeSpec("input", ["source=camera", "camera.loop=true", *camera_overrides(args)]))
         # live: the glove program publishes glove/frame itself (teleop_app/glove/example_client.py).
         nodes.append(NodeSpec("retargeter", [f"with_arm={arm}"]))
         if not args.no_guidance:  # without a checkpoint it stays up and says so; assist then holds the hand
@@ -51,9 +57,13 @@ def build_nodes(args: argparse.Namespace) -> list:
     if args.record:
         nodes.append(NodeSpec("recorder", [f"out={args.record}"]))
     if not args.headless:
+        camera = []
+        if args.input == "camera":  # the console's first app_config must name the same camera
+            camera = ["settings.input_source=camera", f"settings.camera_video={args.video or ''}",
+                      f"settings.camera_device={args.device or 0}", f"settings.camera_mirror={bool(args.mirror)}"]
         nodes.append(NodeSpec("console", [f"port={args.port}", f"with_arm={arm}", f"object_name={args.object}",
                                           f"on_disconnect={args.on_disconnect}",
-                                          f"settings.object_name={args.object}"]))
+                                          f"settings.object_name={args.object}", *camera]))
     return nodes
 
 

@@ -9,6 +9,7 @@ import numpy as np
 SCHEMA = "glove_frame"
 VERSION = 1
 NUM_KEYPOINTS = 21
+HANDEDNESS = ("right", "left")
 
 
 def _array(value: Any, shape: tuple[int, ...], name: str) -> np.ndarray:
@@ -31,6 +32,8 @@ class GloveFrame:
     wrist_pos: np.ndarray  # (3,) float32, world, metres
     wrist_quat: np.ndarray  # (4,) float32, world, w x y z, unit norm
     joint_angles: np.ndarray | None = None  # (N,) float32, radians; layout given by the source (hand_model.JOINT_NAMES)
+    handedness: str | None = None  # a tracker's "right" / "left" (the operator's hand); None from a glove
+    confidence: float | None = None  # a tracker's confidence in this hand, 0..1
 
     def __post_init__(self) -> None:
         self.t_s = float(self.t_s)
@@ -48,6 +51,12 @@ class GloveFrame:
             if ja.ndim != 1 or not np.all(np.isfinite(ja)):
                 raise ValueError(f"glove_frame joint_angles must be a finite 1-D array, got shape {ja.shape}")
             self.joint_angles = ja
+        if self.handedness is not None and self.handedness not in HANDEDNESS:
+            raise ValueError(f"glove_frame handedness must be one of {HANDEDNESS}, got {self.handedness!r}")
+        if self.confidence is not None:
+            self.confidence = float(self.confidence)
+            if not 0.0 <= self.confidence <= 1.0:
+                raise ValueError(f"glove_frame confidence {self.confidence} is not in [0, 1]")
 
     def to_message(self) -> dict[str, Any]:
         """The v1 bus message: a plain dict with numpy arrays (the bus codec serializes them)."""
@@ -63,6 +72,10 @@ class GloveFrame:
         }
         if self.joint_angles is not None:
             msg["joint_angles"] = self.joint_angles
+        if self.handedness is not None:
+            msg["handedness"] = self.handedness
+        if self.confidence is not None:
+            msg["confidence"] = self.confidence
         return msg
 
     @classmethod
@@ -83,6 +96,8 @@ class GloveFrame:
             wrist_pos=msg["wrist_pos"],
             wrist_quat=msg["wrist_quat"],
             joint_angles=msg.get("joint_angles"),
+            handedness=msg.get("handedness"),
+            confidence=msg.get("confidence"),
         )
 
     def keypoints_world(self) -> np.ndarray:

@@ -1,4 +1,4 @@
-"""Input node: wraps one glove source (a synthetic operator or a recording), switched by the console's app_config, and publishes its frames on glove/frame."""
+"""Input node: wraps one glove source (a synthetic operator, a recording or a camera), switched by the console's app_config, and publishes its frames on glove/frame."""
 from __future__ import annotations
 
 import dataclasses
@@ -11,6 +11,7 @@ from typing import Any
 
 from teleop_app.bus import Bus, SchemaError, keys
 from teleop_app.glove.base import GloveSource
+from teleop_app.glove.camera import CameraConfig, CameraSource
 from teleop_app.glove.frame import GloveFrame
 from teleop_app.glove.replay import ReplayConfig, ReplaySource
 from teleop_app.glove.scripts import named_script
@@ -20,7 +21,7 @@ from teleop_app.recording import RecordingFormatError
 
 log = logging.getLogger(__name__)
 
-SOURCES = ("synthetic", "replay")
+SOURCES = ("synthetic", "replay", "camera")
 # What a source that cannot be loaded may raise: a bad name, a missing, unsafe or corrupt file.
 LOAD_ERRORS = (ValueError, OSError, RecordingFormatError)
 IDLE_POLL_HZ = 20.0  # with nothing to play, the loop still reads app_config this often
@@ -36,7 +37,7 @@ LIVE_HINT = (
 class InputNodeConfig:
     """What the input node plays (a named synthetic script or a recording) and how fast."""
 
-    source: str = "synthetic"  # "synthetic" | "replay"; a live glove publishes by itself (LIVE_HINT)
+    source: str = "synthetic"  # "synthetic" | "replay" | "camera"; a live glove publishes by itself (LIVE_HINT)
     script: str = "demo"  # synthetic: "demo", a sample's script or one gesture (glove.scripts.script_names())
     wrist_motion: str = ""  # synthetic: replaces the script's wrist motion when set
     rate_hz: float = 60.0  # synthetic: frame rate (a replay keeps its recorded rate, times speed)
@@ -46,6 +47,7 @@ class InputNodeConfig:
     speed: float = 1.0  # replay: playback rate
     start_s: float = 0.0  # replay: start this far into the recording
     loop: bool = True  # synthetic: repeat the script; replay: start over after the last frame
+    camera: CameraConfig = dataclasses.field(default_factory=CameraConfig)  # camera: device or video, --mirror
     duration_s: float = 0.0  # stop after this much wall time (0 = until stopped, or the end of a replay)
     wait_subscriber_s: float = 0.0  # wait up to this long for a subscriber first, so the head is not sent to nobody
     heartbeat_hz: float = 2.0
@@ -83,6 +85,9 @@ def make_source(cfg: InputNodeConfig) -> tuple[GloveSource, float]:
         if cfg.start_s:
             replay.seek(cfg.start_s)
         return replay, (replay.rate_hz or 60.0) * cfg.speed
+    if cfg.source == "camera":
+        camera = CameraSource(cfg.camera)  # CameraError (an OSError) when the camera or video cannot be used
+        return camera, camera.rate_hz
     if cfg.source == "live":
         raise ValueError(LIVE_HINT)
     raise ValueError(f"unknown input source {cfg.source!r}; choose one of {SOURCES}")
@@ -103,7 +108,7 @@ class InputNode:
         self.stats = InputNodeStats()
         self.source: GloveSource | None = None
         self.kind = cfg.source  # synthetic | replay | live | none
-        self.name = cfg.script if cfg.source == "synthetic" else cfg.recording
+        self.name = {"synthetic": cfg.script, "camera": camera_choice_name(cfg.camera)}.get(cfg.source, cfg.recording)
         self.rate_hz = float(cfg.rate_hz)
         self.error = ""
         self._status = "starting"
@@ -128,7 +133,7 @@ class InputNode:
         self._config = bus.latest(keys.APP_CONFIG, restart_after_s=float("inf")) if cfg.follow_config else None
         self._stop = threading.Event()
         if cfg.heartbeat_hz > 0:
-            bus.start_heartbeat(cfg.heartbeat_hz, status=lambda: self._status)
+            bus.start_heartbeat(cfg.heartbeat_hz, status=lambda: self.status)
 
     def stop(self) -> None:
         self._stop.set()
@@ -136,6 +141,10 @@ class InputNode:
     @property
     def status(self) -> str:
         """What the heartbeat reports: ok (what plays), live, finished, or error (why nothing plays)."""
+        if isinstance(self.source, CameraSource) and self._status.startswith("ok"):
+            # The camera's tracking state changes frame to frame; a camera that stopped delivering is an error.
+            line = self.source.status()
+            return line if line.startswith("error") else f"ok: {self._describe()}"
         return self._status
 
     # ---- the source -------------------------------------------------------------------------------------
@@ -169,8 +178,11 @@ class InputNode:
 
     def _switch(self, kind: str, name: str) -> None:
         """Load another source; on failure the old one stops too (the operator chose something else)."""
-        cfg = dataclasses.replace(self.cfg, source=kind, start_s=0.0,
-                                  **({"script": name} if kind == "synthetic" else {"recording": name}))
+        if kind == "camera":
+            cfg = dataclasses.replace(self.cfg, source=kind, camera=camera_from_choice(self.cfg.camera, name))
+        else:
+            cfg = dataclasses.replace(self.cfg, source=kind, start_s=0.0,
+                                      **({"script": name} if kind == "synthetic" else {"recording": name}))
         try:
             source, rate_hz = make_source(cfg)
         except LOAD_ERRORS as exc:
@@ -199,6 +211,8 @@ class InputNode:
             wanted = ("synthetic", str(extra.get("gesture") or self.cfg.script))
         elif src == "replay":
             wanted = ("replay", str(extra.get("recording") or ""))
+        elif src == "camera":
+            wanted = ("camera", camera_choice_from_extra(extra, self.cfg.camera))
         else:
             wanted = ("unknown", src)
         if wanted != self._wanted:
@@ -332,6 +346,8 @@ class InputNode:
             return f"replay of {self.name} (speed {src.speed:g}{', loop' if src.config.loop else ''})"
         if isinstance(src, SyntheticSource):
             return f"synthetic script {self.name!r}{' (loop)' if src.script.loop else ''}"
+        if isinstance(src, CameraSource):
+            return f"{src.cfg.describe()}{' (mirrored)' if src.cfg.mirror else ''}: {src.status()}"
         if src is None:
             return f"nothing ({self.kind})"
         return type(src).__name__
@@ -341,6 +357,31 @@ class InputNode:
             self._config.close()
         if self.source is not None:
             self.source.close()
+
+
+def camera_choice_name(cam: CameraConfig) -> str:
+    """The camera part of a source choice as one comparable name: `video=PATH` or `device=N`, then `,mirror`."""
+    return (f"video={cam.video}" if cam.video else f"device={cam.device}") + (",mirror" if cam.mirror else "")
+
+
+def camera_choice_from_extra(extra: dict[str, Any], base: CameraConfig) -> str:
+    """The console's camera choice (extra.camera_video / camera_device / camera_mirror), defaults from `base`."""
+    video, device, mirror = extra.get("camera_video"), extra.get("camera_device"), extra.get("camera_mirror")
+    cam = dataclasses.replace(
+        base,
+        video=video if isinstance(video, str) else base.video,
+        device=device if isinstance(device, int) and not isinstance(device, bool) and device >= 0 else base.device,
+        mirror=mirror if isinstance(mirror, bool) else base.mirror)
+    return camera_choice_name(cam)
+
+
+def camera_from_choice(base: CameraConfig, name: str) -> CameraConfig:
+    """Inverse of camera_choice_name on top of `base` (tracking settings stay as configured)."""
+    what, _, rest = name.partition("=")
+    target, mirror = (rest[:-len(",mirror")], True) if rest.endswith(",mirror") else (rest, False)
+    if what == "video":
+        return dataclasses.replace(base, video=target, mirror=mirror)
+    return dataclasses.replace(base, video="", device=int(target), mirror=mirror)
 
 
 def serve(cfg: InputNodeConfig, bus: Bus) -> InputNodeStats:

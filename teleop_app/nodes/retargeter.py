@@ -52,6 +52,9 @@ class RetargeterNode:
         self._wake = threading.Event()  # set by each new glove frame (and by stop)
         self._glove = bus.latest(keys.GLOVE_FRAME, gate=self._plausible, on_update=self._wake.set)
         self._robot = bus.latest(keys.ROBOT_STATE)
+        # The console's clutch and finger pause (app_config extra.clutch_engaged / extra.fingers_paused).
+        self._config = bus.latest(keys.APP_CONFIG, restart_after_s=float("inf"))
+        self._clutch_engaged = True
         self._pub = bus.publisher(keys.TELEOP_COMMAND)
         self._stop = threading.Event()
         self._hand = None
@@ -107,15 +110,33 @@ class RetargeterNode:
         pos, quat = self.ik.fk(arm_q)
         return pos, quat, arm_q
 
+    def operator_switches(self) -> tuple[bool, bool]:
+        """(clutch engaged, fingers paused) from the newest app_config; engaged and following without a console."""
+        extra = (self._config.get() or {}).get("extra") or {}
+        engaged, paused = extra.get("clutch_engaged", True), extra.get("fingers_paused", False)
+        return (engaged if isinstance(engaged, bool) else True), (paused if isinstance(paused, bool) else False)
+
     def _on_frame(self, frame: dict[str, Any]) -> None:
-        """A new good glove frame: retarget the hand, update the wrist target (calibrating first if needed)."""
+        """A new good glove frame: retarget the hand, update the wrist target (calibrating first if needed).
+
+        Clutch out: the wrist target holds (so does the arm) while the operator repositions; clutch in again
+        re-anchors the operator's wrist at the held target, so nothing jumps. Paused fingers keep their targets.
+        """
         now = time.monotonic()
         reanchor = self._last_good is None or now - self._last_good_wall > self.cfg.reanchor_after_s
+        engaged, paused = self.operator_switches()
         try:
-            self._hand = self.retargeter.retarget(frame["keypoints"])
+            if not paused or self._hand is None:
+                self._hand = self.retargeter.retarget(frame["keypoints"])
         except ValueError as exc:
             log.warning("retargeter: frame %d not retargeted: %s", frame["seq"], exc)
             return
+        if engaged and not self._clutch_engaged and not reanchor and self._wrist is not None:
+            self.calibration.calibrate(frame["wrist_pos"], frame["wrist_quat"], *self._wrist)
+            log.info("retargeter: clutch engaged; wrist re-anchored at the held pose")
+        elif not engaged and self._clutch_engaged:
+            log.info("retargeter: clutch disengaged; the arm holds while the operator repositions")
+        self._clutch_engaged = engaged
         if reanchor:
             pos, quat, arm_q = self._robot_hand_base()
             self.calibration.calibrate(frame["wrist_pos"], frame["wrist_quat"], pos, quat)
@@ -123,7 +144,8 @@ class RetargeterNode:
                 self._arm_q = arm_q
             if self._last_good is not None:
                 log.info("retargeter: glove back after %.1f s; wrist re-anchored", now - self._last_good_wall)
-        self._wrist = self.calibration.target(frame["wrist_pos"], frame["wrist_quat"])
+        if engaged or self._wrist is None:
+            self._wrist = self.calibration.target(frame["wrist_pos"], frame["wrist_quat"])
         self._last_good, self._last_good_wall = frame, now
         self._glove_seq, self._glove_t_s = int(frame["seq"]), float(frame["t_s"])
 
