@@ -192,3 +192,56 @@ def fk_timings(n_calls: int = 2000, seed: int = 0) -> dict[str, float]:
 
     timed("pytorch_kinematics_fk_us", pk)
     return out
+
+
+def quality_figures(frames: np.ndarray, rate_hz: float, config: str | Path | RetargetConfig = "allegro_right"
+                    ) -> dict[str, Any]:
+    """Retargeting quality on one keypoint stream (N, 21, 3) at rate_hz, from `reset()`.
+
+    - fingertip-vector error: ‖(robot tip − robot wrist point) − s·(human tip − human wrist)‖, per tip, of the
+      commanded (filtered) q and of the raw solution;
+    - pinch distance error: |‖robot thumb tip − finger tip‖ − s·‖human thumb tip − finger tip‖| for index,
+      middle and ring, of the commanded q, over all frames;
+    - joint-limit violations: commanded joints outside [lower, upper] (count of frame × joint);
+    - commanded joint speed |Δq|·rate_hz (rad/s), p99 and max over joints and frames (filtered and raw);
+    - the fraction of frames whose solve stopped at the iteration cap.
+    """
+    kps = np.asarray(frames, dtype=np.float64).reshape(-1, 21, 3)
+    rt = Retargeter.from_config(config)
+    rt.reset()
+    s, cap = rt.config.scale, rt.config.solver.max_iterations
+    q, q_raw, err, err_raw, iters = [], [], [], [], []
+    for k in kps:
+        res = rt.retarget(k)
+        q.append(res.q)
+        q_raw.append(res.q_solved)
+        err.append(res.tip_error_m)
+        err_raw.append(_tip_error(rt, k, res.q_solved))
+        iters.append(res.iterations)
+    q, q_raw = np.asarray(q), np.asarray(q_raw)
+    err_mm, err_raw_mm = np.asarray(err) * 1e3, np.asarray(err_raw) * 1e3
+    tips = [n.rsplit("/", 1)[-1] for n in rt.config.tip_sites]
+    X = np.stack([rt.kinematics.forward(qi)[rt._tip_rows] for qi in q])  # (N, 4, 3): index, middle, ring, thumb
+    human = kps[:, list(rt.config.human_tips)]
+    pinch = {}
+    for i, name in enumerate(tips[:3]):
+        d_robot = np.linalg.norm(X[:, i] - X[:, 3], axis=1)
+        d_human = s * np.linalg.norm(human[:, i] - human[:, 3], axis=1)
+        pinch[name] = float(np.median(np.abs(d_robot - d_human)) * 1e3)
+    lo, hi = rt.q_lower, rt.q_upper
+    speed = np.abs(np.diff(q, axis=0)) * rate_hz
+    speed_raw = np.abs(np.diff(q_raw, axis=0)) * rate_hz
+    return {
+        "n_frames": int(len(kps)),
+        "rate_hz": float(rate_hz),
+        "tip_vector_err_mm_median": float(np.median(err_mm)),
+        "tip_vector_err_mm_median_raw": float(np.median(err_raw_mm)),
+        "tip_vector_err_mm_median_per_tip": {n: float(v) for n, v in zip(tips, np.median(err_mm, axis=0))},
+        "tip_vector_err_mm_median_fingers": float(np.median(err_mm[:, :3])),
+        "pinch_dist_err_mm_median": pinch,
+        "joint_limit_violations": int(np.sum((q < lo - 1e-9) | (q > hi + 1e-9))),
+        "joint_speed_rad_s_p99": float(np.percentile(speed, 99)) if len(speed) else 0.0,
+        "joint_speed_rad_s_max": float(speed.max()) if len(speed) else 0.0,
+        "joint_speed_rad_s_p99_raw": float(np.percentile(speed_raw, 99)) if len(speed_raw) else 0.0,
+        "iteration_cap_fraction": float(np.mean(np.asarray(iters) >= cap)),
+    }

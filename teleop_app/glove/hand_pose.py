@@ -47,12 +47,13 @@ def camera_position(world_landmarks: np.ndarray, image_px: np.ndarray, focal_px:
     squares fit of that ratio over all 21 points gives the depth Z; it uses the landmarks' own 3D shape, so a
     tilted hand (short in the image) is not taken for a far one.
     """
-    p = np.asarray(world_landmarks, dtype=np.float64)[:, :2]
+    p3 = np.asarray(world_landmarks, dtype=np.float64)
+    p = p3[:, :2]
     uv = np.asarray(image_px, dtype=np.float64)[:, :2]
     dp = p - p.mean(0)
     duv = uv - uv.mean(0)
-    ratio = float(np.sum(dp * duv) / max(np.sum(dp * dp), 1e-12))  # f / Z
-    depth = focal_px / max(ratio, 1e-6)
+    ratio = float(np.sum(dp * duv) / max(np.sum(dp * dp), 1e-12))  # f / Z of the landmarks' centroid
+    depth = focal_px / max(ratio, 1e-6) + (p3[0, 2] - p3[:, 2].mean())  # the wrist sits off the centroid
     u, v = uv[0]
     return np.array([(u - centre_px[0]) * depth / focal_px, (v - centre_px[1]) * depth / focal_px, depth])
 

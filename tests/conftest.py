@@ -1,0 +1,65 @@
+"""Shared fixtures: the real right-hand video (shipped beside the repository, not in it) and short clips cut from it."""
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+VIDEO_NAME = "human_hand_video.mp4"
+
+
+def find_hand_video() -> Path | None:
+    """$DEXGEN_HAND_VIDEO, else shared/reference/ beside the repository (or beside its parent, for a worktree)."""
+    env = os.environ.get("DEXGEN_HAND_VIDEO")
+    candidates = [Path(env)] if env else []
+    candidates += [REPO.parent / "shared" / "reference" / VIDEO_NAME,
+                   REPO.parent.parent / "shared" / "reference" / VIDEO_NAME]
+    return next((p for p in candidates if p.is_file()), None)
+
+
+@pytest.fixture(scope="session")
+def hand_video() -> Path:
+    path = find_hand_video()
+    if path is None:
+        pytest.skip(f"the real hand video ({VIDEO_NAME}, dex-retargeting's example) is not beside the repository: "
+                    "no ../shared/reference/ and no $DEXGEN_HAND_VIDEO")
+    return path
+
+
+def _write_clip(path: Path, frames: list[np.ndarray], fps: float = 30.0) -> Path:
+    import cv2
+
+    h, w = frames[0].shape[:2]
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), fps, (w, h))
+    assert writer.isOpened(), "OpenCV cannot write MJPG here"
+    for f in frames:
+        writer.write(f)
+    writer.release()
+    return path
+
+
+@pytest.fixture(scope="session")
+def hand_clips(hand_video, tmp_path_factory) -> dict[str, Path]:
+    """Short clips from the video's first second: the right hand as shot, mirrored (a left hand), and both side
+    by side (the hand's neighbourhood and its mirror image); plus a clip with no hand at all."""
+    import cv2
+
+    cap = cv2.VideoCapture(str(hand_video))
+    frames = []
+    while len(frames) < 30:
+        ok, img = cap.read()
+        assert ok, "the hand video is shorter than one second"
+        frames.append(cv2.resize(img, (640, 360), interpolation=cv2.INTER_AREA))
+    cap.release()
+    out = tmp_path_factory.mktemp("clips")
+    crop = [f[:, 160:480] for f in frames]  # the hand is in the middle of the picture
+    rng = np.random.default_rng(0)
+    empty = [np.clip(f[200:, :] * 0 + 90 + rng.normal(0, 8, (160, 640, 3)), 0, 255).astype(np.uint8)
+             for f in frames]
+    return {
+        "right": _write_clip(out / "right.avi", frames),
+        "left": _write_clip(out / "left.avi", [cv2.flip(f, 1) for f in frames]),
+        "two": _write_clip(out / "two.avi", [np.hstack([c, cv2.flip(c, 1)]) for c in crop]),
+        "no_hand": _write_clip(out / "no_hand.avi", empty),
+    }
