@@ -105,7 +105,7 @@ def test_live_and_unknown_sources_are_refused_with_a_hint():
     with pytest.raises(ValueError, match="example_client"):
         make_source(InputNodeConfig(source="live"))
     with pytest.raises(ValueError, match="unknown input source"):
-        make_source(InputNodeConfig(source="camera"))
+        make_source(InputNodeConfig(source="kinect"))
     with pytest.raises(ValueError, match="unknown glove script"):
         make_source(InputNodeConfig(script="juggle"))
 

@@ -11,12 +11,15 @@ from .schemas import ANY, SCHEMAS, Field, make
 _STR_EXAMPLES = {
     "source": "synthetic", "object_name": "cube", "command_source": "controller", "mode": "default",
     "input_source": "synthetic", "trial_id": "t0001", "participant": "p01", "condition": "teleop+dexgen",
-    "task": "reorient_cube", "event": "start", "node": "robot", "status": "ok",
+    "task": "reorient_cube", "event": "start", "node": "robot", "status": "ok", "handedness": "right",
 }
+_FLOAT_EXAMPLES = {"confidence": 0.9}  # fields whose valid range is narrower than the schema's `min`
 
 
 def _value(f: Field, rng: np.random.Generator, dtype: type, t_len: int) -> Any:
     if f.kind == "float":
+        if f.name in _FLOAT_EXAMPLES:
+            return _FLOAT_EXAMPLES[f.name]
         return float(abs(rng.normal())) if f.min is not None else float(rng.normal())
     if f.kind == "int":
         return int(rng.integers(0, 1000))
