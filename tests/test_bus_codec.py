@@ -19,6 +19,7 @@ TOPIC_OF_SCHEMA = {
     "controller_action": keys.CONTROLLER_ACTION, "robot_state": keys.ROBOT_STATE,
     "robot_applied": keys.ROBOT_APPLIED,
     "app_config": keys.APP_CONFIG, "trial_event": keys.TRIAL_EVENT, "heartbeat": keys.health("robot"),
+    "camera_view": keys.CAMERA_VIEW,
 }
 
 

@@ -130,6 +130,9 @@ def clamp_settings(s: ConsoleSettings, cfg: PanelConfig) -> tuple[ConsoleSetting
     clamp("guidance_strength", *cfg.guidance_range, float)
     clamp("ddim_steps", *cfg.ddim_steps_range, int)
     clamp("replay_speed", *cfg.replay_speed_range, float)
+    if out.camera_device < 0:
+        notes.append(f"camera_device {out.camera_device} < 0: set to 0")
+        out.camera_device = 0
     if out.replay_seek_s < 0:
         notes.append(f"replay_seek_s {out.replay_seek_s:g} < 0: clamped to 0")
         out.replay_seek_s = 0.0
@@ -257,6 +260,10 @@ class ControlPanel:
         self._show(self.settings)
 
     # ---- changes from the GUI -------------------------------------------------------------------
+    def edit(self, **changes: Any) -> None:
+        """Change settings as the operator would (clamped, shown, sent): for panels outside this one."""
+        self._edit(**changes)
+
     def _edit(self, **changes: Any) -> None:
         with self._lock:
             if self._syncing:  # a widget moved because apply() moved it: not the operator's doing

@@ -11,7 +11,7 @@ from .schemas import ANY, SCHEMAS, Field, make
 _STR_EXAMPLES = {
     "source": "synthetic", "object_name": "cube", "command_source": "controller", "mode": "default",
     "input_source": "synthetic", "trial_id": "t0001", "participant": "p01", "condition": "teleop+dexgen",
-    "task": "reorient_cube", "event": "start", "node": "robot", "status": "ok", "handedness": "right",
+    "task": "reorient_cube", "event": "start", "node": "robot", "status": "ok",
 }
 _FLOAT_EXAMPLES = {"confidence": 0.9}  # fields whose valid range is narrower than the schema's `min`
 
@@ -26,7 +26,8 @@ def _value(f: Field, rng: np.random.Generator, dtype: type, t_len: int) -> Any:
     if f.kind == "bool":
         return bool(rng.integers(0, 2))
     if f.kind == "str":
-        return _STR_EXAMPLES.get(f.name, f.name)
+        v = _STR_EXAMPLES.get(f.name, f.name)
+        return v if f.choices is None or v in f.choices else f.choices[0]
     if f.kind == "map":
         return {"thumb": 0.5, "index": [0.1, 0.2], "ok": True}
     assert f.shape is not None

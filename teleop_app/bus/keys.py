@@ -11,6 +11,7 @@ CONTROLLER_ACTION = "controller/action"
 ROBOT_STATE = "robot/state"
 ROBOT_APPLIED = "robot/applied"  # diagnostic, opt-in (RobotNodeConfig.publish_applied): each hand target applied
 APP_CONFIG = "app/config"
+CAMERA_VIEW = "camera/view"  # the camera input's picture with its landmarks, for the console (a few Hz)
 TRIAL_EVENT = "trial/event"
 HEALTH_ALL = "health/*"
 ALL = "**"  # every topic of a rig: what the recorder subscribes to
@@ -32,6 +33,7 @@ _SCHEMA_OF_TOPIC: dict[str, str] = {
     ROBOT_APPLIED: "robot_applied",
     APP_CONFIG: "app_config",
     TRIAL_EVENT: "trial_event",
+    CAMERA_VIEW: "camera_view",
     BENCH_PING: "robot_state",
     BENCH_PONG: "robot_state",
     BENCH_BURST: "robot_state",

@@ -145,6 +145,16 @@ SCHEMAS: dict[str, Schema] = {
             _s("event", choices=("start", "stop", "success", "failure", "fall", "note")),
             _m("data", required=False),
         ), "user-study trial log entry"),
+        Schema("camera_view", 1, "camera/view", (
+            T_S, SEQ,
+            _s("source", "the camera or video"),
+            _s("state", "tracked | no_hand | low_confidence | wrong_hand | error | finished",
+               choices=("tracked", "no_hand", "low_confidence", "wrong_hand", "error", "finished")),
+            _s("status", "one line: state, rate, counts (or why there are no frames)"),
+            _f("tracking_hz", "frames with a tracked hand per second, last 2 s", min=0.0),
+            _m("image", "the picture with the landmarks drawn: {jpeg: uint8 (N,) JPEG bytes, width, height}",
+               required=False),
+        ), "the camera input as the console shows it"),
         Schema("heartbeat", 1, "health/<node>", (
             T_S, SEQ,
             _s("node"), _i("pid", min=0), _s("status"), _f("rate_hz", min=0.0),

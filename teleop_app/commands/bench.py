@@ -8,6 +8,8 @@ import os
 import sys
 
 BENCHES = ("sim", "bus", "retarget", "round_trip", "wrist_ik", "datagen", "controller", "e2e")
+# Not in `all`: it needs a hand video (--video FILE).
+ALONE = ("camera",)
 
 # Defaults for one benchmark run alone, and the shorter ones `bench all` uses (a few minutes in all) for every option
 # not given on the command line. Options default to None so the two can be told apart.
@@ -18,7 +20,7 @@ ALL_DEFAULTS = {"seconds": 3.0, "n_rtt": 1000, "burst": 5000, "n_ik": 5000, "dat
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("what", choices=BENCHES + ("all",), help="which benchmark")
+    p.add_argument("what", choices=BENCHES + ALONE + ("all",), help="which benchmark")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--seconds", type=float, default=None, help="sim: simulated seconds per round (7 rounds)")
     p.add_argument("--no-arm", action="store_true", help="sim, e2e: mocap wrist instead of the Panda")
@@ -36,6 +38,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--e2e-raw-seconds", type=float, default=None, help="e2e: measured seconds, assist off")
     p.add_argument("--e2e-assisted-seconds", type=float, default=None, help="e2e: measured seconds, assist on")
     p.add_argument("--checkpoint", default="", help="e2e: guidance checkpoint folder (default: the shipped one)")
+    p.add_argument("--video", default="", metavar="FILE", help="camera: the hand video to track")
+    p.add_argument("--cores", type=int, default=1, help="camera: pin to this many CPUs (0 = all)")
+    p.add_argument("--max-frames", type=int, default=0, help="camera: time only the first N frames (0 = all)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="camera: override a CameraConfig field, e.g. --set model_complexity=1")
     p.epilog = (f"alone: {DEFAULTS}; with `all`: {ALL_DEFAULTS} (for options not given)")
 
 
@@ -60,8 +67,16 @@ def run(what: str, args: argparse.Namespace) -> dict:
     if what == "retarget":
         from retarget.bench import fk_timings, run_bench
 
+        from retarget.bench import quality_figures
+
         result = run_bench(sample_glove_streams(), baseline=not args.no_baseline)
         result["fk_timings"] = fk_timings()
+        # Quality per stream: the synthetic samples, and the real human hand tracked from a video.
+        result["quality"] = {name: quality_figures(kps, rate) for name, (kps, rate) in glove_streams().items()}
+        real = glove_streams(real=True)
+        if real:
+            result["real_hand"] = run_bench([kps for kps, _ in real.values()], baseline=not args.no_baseline)
+            result["quality"].update({name: quality_figures(kps, rate) for name, (kps, rate) in real.items()})
         return result
     if what == "round_trip":
         from teleop_app.round_trip_bench import run_bench
@@ -85,6 +100,16 @@ def run(what: str, args: argparse.Namespace) -> dict:
 
         return run_bench(seconds_raw=args.e2e_raw_seconds, seconds_assisted=args.e2e_assisted_seconds,
                          with_arm=not args.no_arm, checkpoint=args.checkpoint)
+    if what == "camera":
+        from teleop_app.camera_bench import run_bench
+        from teleop_app.glove.camera import CameraConfig
+        from teleop_app.overrides import apply_overrides
+
+        if not args.video:
+            raise SystemExit("dexgen bench camera needs --video FILE (a hand video, e.g. dex-retargeting's "
+                             "example/vector_retargeting/data/human_hand_video.mp4)")
+        return run_bench(args.video, cores=args.cores, max_frames=args.max_frames,
+                         camera=apply_overrides(CameraConfig(), args.set))
     raise ValueError(what)
 
 
@@ -105,17 +130,30 @@ def _stdout_to_stderr(enabled: bool):
         os.close(saved)
 
 
-def sample_glove_streams() -> list:
-    """Keypoint streams (N, 21, 3) of every sample recording in recordings/."""
+def glove_streams(real: bool = False) -> dict:
+    """{name: (keypoints (N, 21, 3), rate_hz)} of the synthetic sample recordings in recordings/, or (`real`) of
+    the ones tracked from a real hand (header source `camera:...`)."""
     import numpy as np
 
     from teleop_app.glove.replay import load_glove_recording
     from teleop_app.recording import DEFAULT_RECORDINGS_ROOT
 
-    paths = sorted(DEFAULT_RECORDINGS_ROOT.glob("*.dgrec"))
-    if not paths:
+    out = {}
+    for p in sorted(DEFAULT_RECORDINGS_ROOT.glob("*.dgrec")):
+        frames, _, rec = load_glove_recording(p.name)
+        if rec.header.source.startswith("camera") == real and frames:
+            out[p.stem] = (np.stack([f.keypoints for f in frames]), float(rec.header.rate_hz or 60.0))
+    return out
+
+
+def sample_glove_streams() -> list:
+    """Keypoint streams (N, 21, 3) of every synthetic sample recording in recordings/."""
+    streams = [kps for kps, _ in glove_streams().values()]
+    if not streams:
+        from teleop_app.recording import DEFAULT_RECORDINGS_ROOT
+
         raise SystemExit(f"no sample recordings in {DEFAULT_RECORDINGS_ROOT}")
-    return [np.stack([f.keypoints for f in load_glove_recording(p.name)[0]]) for p in paths]
+    return streams
 
 
 def main(args: argparse.Namespace) -> int:

@@ -26,6 +26,7 @@ from web import (
     ConsoleApp, ConsoleAppConfig, ConsoleSettings, NodeStatusRow, PanelConfig, RecordingEntry, TrialCallbacks,
     TrialChoices, TrialPanel,
 )
+from web.camera_panel import CameraPanel
 from web.panels import TASKS
 
 log = logging.getLogger(__name__)
@@ -50,6 +51,7 @@ class ConsoleNodeConfig:
     # "hold": when the last tab closes the console publishes estop, and the hand and arm hold.
     on_disconnect: str = "continue"
     state_fresh_s: float = 0.5  # robot state / teleop command older than this (by arrival) is not drawn
+    camera_view_fresh_s: float = 1.0  # a camera picture older than this: the camera input is silent
     controller_fresh_s: float = 1.0  # no controller/action for this long: the page says "no controller"
     heartbeat_stale_s: float = 2.5  # a node silent this long is marked stale
     status_hz: float = 2.0
@@ -162,6 +164,7 @@ class ConsoleNode:
         self._state = bus.latest(keys.ROBOT_STATE)
         self._teleop = bus.latest(keys.TELEOP_COMMAND)
         self._action = bus.latest(keys.CONTROLLER_ACTION)
+        self._camera_view = bus.latest(keys.CAMERA_VIEW)
         self._config_pub = bus.publisher(keys.APP_CONFIG)  # BLOCK: a lost e-stop is not an option
         self._heartbeats = _HeartbeatTracker()
         self._had_clients = False
@@ -179,7 +182,8 @@ class ConsoleNode:
         # Subscribe to app_config only now: what arrives from here on is shown in the page.
         self._subs = [bus.subscribe(keys.APP_CONFIG, self._on_app_config),
                       bus.subscribe(keys.HEALTH_ALL, self._heartbeats.on_heartbeat),
-                      self._state, self._teleop, self._action]
+                      self._state, self._teleop, self._action, self._camera_view]
+        self.camera_panel = CameraPanel(self.app.server, lambda: self.app.panel.settings, self.app.panel.edit)
         self.trials: TrialSession | None = None
         self.trial_panel: TrialPanel | None = None
         if cfg.study:
@@ -366,6 +370,7 @@ class ConsoleNode:
 
     def tick(self) -> bool:
         """Draw one frame from the newest fresh messages."""
+        self.camera_panel.update(self._camera_view.get(self.cfg.camera_view_fresh_s), self.app.panel.settings)
         return self.app.frame(self._state.get(self.cfg.state_fresh_s), self._teleop.get(self.cfg.state_fresh_s),
                               self._action.get(self.cfg.controller_fresh_s))
 

@@ -51,6 +51,7 @@ class InputNodeConfig:
     duration_s: float = 0.0  # stop after this much wall time (0 = until stopped, or the end of a replay)
     wait_subscriber_s: float = 0.0  # wait up to this long for a subscriber first, so the head is not sent to nobody
     heartbeat_hz: float = 2.0
+    camera_view_hz: float = 5.0  # camera: how often the console's picture (camera/view) is sent (0 = never)
     # Follow app_config: input_source, extra.gesture / extra.recording and the replay transport (extra.replay_*).
     # Once an app_config has arrived the console is in charge: the end of a replay no longer ends the node.
     follow_config: bool = True
@@ -130,6 +131,8 @@ class InputNode:
         if self.rate_hz <= 0:
             raise ValueError("input rate must be positive")
         self._pub = bus.publisher(keys.GLOVE_FRAME)
+        self._view_pub = bus.publisher(keys.CAMERA_VIEW) if cfg.camera_view_hz > 0 else None
+        self._next_view_s = 0.0
         self._config = bus.latest(keys.APP_CONFIG, restart_after_s=float("inf")) if cfg.follow_config else None
         self._stop = threading.Event()
         if cfg.heartbeat_hz > 0:
@@ -293,6 +296,15 @@ class InputNode:
             self.stats.first_seq = msg["seq"]
         self.stats.last_seq = msg["seq"]
 
+    def _publish_view(self, now_s: float) -> None:
+        from teleop_app.glove.camera_view import view_message  # OpenCV drawing: only with a camera
+
+        self._next_view_s = now_s + 1.0 / self.cfg.camera_view_hz
+        try:
+            self._view_pub.publish(**view_message(self.source, now_s))
+        except (SchemaError, ValueError) as exc:  # the picture is a nicety: never let it stop the glove stream
+            log.warning("input: camera view not sent: %s", exc)
+
     def _poll_period_s(self) -> float:
         if self.source is None or self.rate_hz <= 0:
             return 1.0 / IDLE_POLL_HZ
@@ -320,6 +332,8 @@ class InputNode:
             frames = self._poll(now)
             for frame in frames:
                 self._publish(frame, wall_offset_s)
+            if self._view_pub is not None and isinstance(self.source, CameraSource) and now >= self._next_view_s:
+                self._publish_view(now)
             if not frames and self.source is not None and self._finished():
                 if not self._console_seen:
                     self._status = "finished"

@@ -1,0 +1,93 @@
+"""Camera benchmark: MediaPipe tracking + glove-frame publishing per frame of a hand video, as fast as it goes.
+
+Each frame: decode and fit to the stream size (640x480), track, build the glove frame, publish it on a real
+loopback bus. `fps` is frames per second of that whole loop, `p99_ms` the per-frame time, `capture_to_publish`
+the time from a frame's decode to its `put` returning (the camera's share of the capture -> robot latency).
+The process is pinned to `cores` CPUs (MediaPipe's own threads included), one by default.
+"""
+from __future__ import annotations
+
+import dataclasses
+import logging
+import os
+import time
+from typing import Any
+
+import numpy as np
+
+from teleop_app.bus import Bus, find_free_base_port, keys
+from teleop_app.glove.camera import CameraConfig, FrameReader, HandFramer, HandTracker, source_name
+from teleop_app.topology import NODE_TABLE, TopologyConfig
+
+log = logging.getLogger(__name__)
+
+FPS_TARGET = 30.0
+
+
+def _pin(cores: int) -> list[int]:
+    cpus = sorted(os.sched_getaffinity(0))
+    chosen = cpus[-cores:] if cores > 0 else cpus
+    os.sched_setaffinity(0, chosen)
+    return chosen
+
+
+def run_bench(video: str, cores: int = 1, max_frames: int = 0, camera: CameraConfig | None = None,
+              warmup_frames: int = 10) -> dict[str, Any]:
+    """Track `video` (every frame, or the first max_frames) and report fps, per-frame times and tracking counts."""
+    cfg = dataclasses.replace(camera or CameraConfig(), video=video, realtime=False, loop=False)
+    pinned = _pin(cores)
+    reader = FrameReader(cfg)
+    tracker = HandTracker(cfg)
+    framer = HandFramer(cfg, source_name(cfg))
+    topo = TopologyConfig(base_port=find_free_base_port(len(NODE_TABLE)))
+    frame_ms, track_ms, publish_ms = [], [], []
+    n = 0
+    try:
+        with Bus(topo.bus_for("input"), node="input") as bus:
+            pub = bus.publisher(keys.GLOVE_FRAME)
+            while not max_frames or n < max_frames + warmup_frames:
+                t0 = time.perf_counter()
+                image = reader.read()
+                if image is None:
+                    break
+                t1 = time.perf_counter()
+                result = tracker.process(image)
+                t2 = time.perf_counter()
+                glove = framer.frame(result, time.monotonic(), n, (t2 - t1) * 1e3)
+                if glove is not None:
+                    msg = glove.to_message()
+                    msg["t_s"] = time.time()
+                    pub.put(msg)
+                t3 = time.perf_counter()
+                if n >= warmup_frames:  # the first calls set up TFLite's delegates
+                    frame_ms.append((t3 - t0) * 1e3)
+                    track_ms.append((t2 - t1) * 1e3)
+                    if glove is not None:
+                        publish_ms.append((t3 - t1) * 1e3)
+                n += 1
+    finally:
+        tracker.close()
+        reader.close()
+    if not frame_ms:
+        raise ValueError(f"{video!r} has no more than {warmup_frames} frames to time")
+    ms = np.asarray(frame_ms)
+    st = framer.stats
+    cap = np.asarray(publish_ms) if publish_ms else np.zeros(1)
+    return {
+        "video": os.path.basename(video),
+        "frame_size": [cfg.width, cfg.height],
+        "model_complexity": cfg.model_complexity,
+        "max_hands": cfg.max_hands,
+        "cpus": pinned,
+        "frames": int(len(ms)),
+        "fps": float(1e3 / ms.mean()),
+        "fps_target": FPS_TARGET,
+        "p50_ms": float(np.percentile(ms, 50)),
+        "p99_ms": float(np.percentile(ms, 99)),
+        "track_p50_ms": float(np.percentile(track_ms, 50)),
+        "track_p99_ms": float(np.percentile(track_ms, 99)),
+        "capture_to_publish_p50_ms": float(np.percentile(cap, 50)),
+        "capture_to_publish_p99_ms": float(np.percentile(cap, 99)),
+        "tracked_fraction": st.tracked_fraction,
+        "counts": st.as_dict(),
+    }
