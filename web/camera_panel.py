@@ -15,8 +15,36 @@ from web.panels import ConsoleSettings
 
 log = logging.getLogger(__name__)
 
+CLUTCH_KEY, FINGERS_KEY = "c", "f"
+# Keyboard shortcuts: viser has no key events for the server, so the page gets a small listener that clicks the
+# button (the same path as a mouse click). Keys typed into a text field are left alone.
+_KEYS_JS = """
+if (!window.__dexgenCameraKeys) {
+  window.__dexgenCameraKeys = true;
+  const click = (prefix) => {
+    const b = Array.from(document.querySelectorAll("button")).find((el) => el.innerText.trim().startsWith(prefix));
+    if (b) b.click();
+  };
+  window.addEventListener("keydown", (e) => {
+    const t = e.target;
+    if (e.repeat || e.ctrlKey || e.metaKey || e.altKey) return;
+    if (t && (t.tagName === "INPUT" || t.tagName === "TEXTAREA" || t.isContentEditable)) return;
+    const k = e.key.toLowerCase();
+    if (k === "%CLUTCH%") click("CLUTCH");
+    else if (k === "%FINGERS%") click("FINGERS");
+  });
+}
+""".replace("%CLUTCH%", CLUTCH_KEY).replace("%FINGERS%", FINGERS_KEY)
+
 STATE_TEXT = {"tracked": "🟢 tracking", "no_hand": "⚪ no hand in view", "low_confidence": "🟡 low confidence",
               "wrong_hand": "🟠 wrong hand", "error": "🔴 error", "finished": "⚪ end of video"}
+
+
+def _install_keys(server: viser.ViserServer) -> None:
+    """Send the key listener to every page (kept in the scene state, so tabs opened later get it too)."""
+    from viser import _messages  # viser's own route for page scripts (it sends plotly.js this way)
+
+    server.gui._websock_interface.queue_message(_messages.RunJavascriptMessage(source=_KEYS_JS))
 
 
 def decode_jpeg(data: bytes) -> np.ndarray:
@@ -36,13 +64,16 @@ class CameraPanel:
         self._edit = edit
         self._lock = threading.Lock()
         self._shown_seq: int | None = None
+        self._shown_switches: tuple[bool, bool] | None = None
         self.shown_state = ""
         gui = server.gui
         s = settings()
         with gui.add_folder("Camera"):
-            self.clutch = gui.add_button("", hint="Engaged: the wrist drives the arm. Out: the arm holds while you "
-                                                  "reposition; back in, it continues from where it held")
-            self.fingers = gui.add_button("", hint="Paused: the hand holds its targets; the wrist still drives")
+            self.clutch = gui.add_button("", hint=f"Key {CLUTCH_KEY.upper()}. Engaged: the wrist drives the arm. "
+                                                  "Out: the arm holds while you reposition; back in, it continues "
+                                                  "from where it held")
+            self.fingers = gui.add_button("", hint=f"Key {FINGERS_KEY.upper()}. Paused: the hand holds its targets; "
+                                                   "the wrist still drives")
             self.image = gui.add_image(np.zeros((120, 160, 3), dtype=np.uint8), label="camera", format="jpeg")
             self.state = gui.add_markdown("*no camera input*")
             self.device = gui.add_number("Camera index", s.camera_device, min=0, max=63, step=1)
@@ -56,13 +87,20 @@ class CameraPanel:
             input_source="camera", camera_device=int(round(float(self.device.value))),
             camera_video=str(self.video.value).strip(), camera_mirror=bool(self.mirror.value)))
         self.show_settings(s)
+        _install_keys(server)
 
     def show_settings(self, s: ConsoleSettings) -> None:
         """The buttons' labels say what the operator's switches are now."""
-        self.clutch.label = "CLUTCH: engaged (click to hold the arm)" if s.clutch_engaged else \
-            "CLUTCH: out, arm held (click to engage)"
+        switches = (s.clutch_engaged, s.fingers_paused)
+        if switches == self._shown_switches:  # called every frame: send the page only what changed
+            return
+        self._shown_switches = switches
+        key, fkey = CLUTCH_KEY.upper(), FINGERS_KEY.upper()
+        self.clutch.label = (f"CLUTCH: engaged ({key} to hold the arm)" if s.clutch_engaged
+                             else f"CLUTCH: out, arm held ({key} to engage)")
         self.clutch.color = "green" if s.clutch_engaged else "orange"
-        self.fingers.label = "Pause fingers" if not s.fingers_paused else "Fingers paused (click to follow)"
+        self.fingers.label = (f"FINGERS: following ({fkey} to pause)" if not s.fingers_paused
+                              else f"FINGERS: paused ({fkey} to follow)")
 
     def update(self, view: Mapping[str, Any] | None, settings: ConsoleSettings) -> None:
         """Show a fresh camera_view message (None: the camera input is silent or not in use)."""
