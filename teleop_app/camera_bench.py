@@ -2,7 +2,8 @@
 
 Each frame: decode and fit to the stream size (640x480), track, build the glove frame, publish it on a real
 loopback bus. `fps` is frames per second of that whole loop, `p99_ms` the per-frame time, `capture_to_publish`
-the time from a frame's decode to its `put` returning (the camera's share of the capture -> robot latency).
+the time from the decoded frame to its `put` returning (the camera's share of the capture -> robot latency),
+`fps_cpu` the rate from the CPU time the process used (what a core of its own would give on a shared machine).
 The process is pinned to `cores` CPUs (MediaPipe's own threads included), one by default.
 """
 from __future__ import annotations
@@ -42,10 +43,13 @@ def run_bench(video: str, cores: int = 1, max_frames: int = 0, camera: CameraCon
     topo = TopologyConfig(base_port=find_free_base_port(len(NODE_TABLE)))
     frame_ms, track_ms, publish_ms = [], [], []
     n = 0
+    cpu0 = wall0 = 0.0
     try:
         with Bus(topo.bus_for("input"), node="input") as bus:
             pub = bus.publisher(keys.GLOVE_FRAME)
             while not max_frames or n < max_frames + warmup_frames:
+                if n == warmup_frames:
+                    cpu0, wall0 = time.process_time(), time.perf_counter()
                 t0 = time.perf_counter()
                 image = reader.read()
                 if image is None:
@@ -65,6 +69,7 @@ def run_bench(video: str, cores: int = 1, max_frames: int = 0, camera: CameraCon
                     if glove is not None:
                         publish_ms.append((t3 - t1) * 1e3)
                 n += 1
+            cpu_s, wall_s = time.process_time() - cpu0, time.perf_counter() - wall0
     finally:
         tracker.close()
         reader.close()
@@ -82,6 +87,11 @@ def run_bench(video: str, cores: int = 1, max_frames: int = 0, camera: CameraCon
         "frames": int(len(ms)),
         "fps": float(1e3 / ms.mean()),
         "fps_target": FPS_TARGET,
+        # CPU seconds this process used (all its threads): on a machine shared with other work, 1 / this per frame
+        # is the rate one core of our own would give, where `fps` also counts the time others held the core.
+        "cpu_ms_per_frame": float(cpu_s / len(ms) * 1e3),
+        "fps_cpu": float(len(ms) / cpu_s) if cpu_s > 0 else None,
+        "cpu_utilisation": float(cpu_s / wall_s) if wall_s > 0 else None,
         "p50_ms": float(np.percentile(ms, 50)),
         "p99_ms": float(np.percentile(ms, 99)),
         "track_p50_ms": float(np.percentile(track_ms, 50)),
