@@ -82,7 +82,7 @@ def run_bench(video: str, cores: int = 1, max_frames: int = 0, camera: CameraCon
         "video": os.path.basename(video),
         "frame_size": [cfg.width, cfg.height],
         "model_complexity": cfg.model_complexity,
-        "max_hands": cfg.max_hands,
+        "two_hands": cfg.two_hands,
         "cpus": pinned,
         "frames": int(len(ms)),
         "fps": float(1e3 / ms.mean()),

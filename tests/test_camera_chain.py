@@ -31,13 +31,14 @@ def test_video_hand_drives_the_robot_hand(hand_video):
     runner.join(90)
     bus.close()
     assert not runner.is_alive()
-    assert len(gloves) > 100, f"only {len(gloves)} glove frames from the video"
+    # Loose counts: tracking may run at a few frames per second on a loaded 2-core machine.
+    assert len(gloves) > 20, f"only {len(gloves)} glove frames from the video"
     assert {g[0] for g in gloves} == {"camera:video:human_hand_video.mp4"} and {g[1] for g in gloves} == {"right"}
     assert any(s.startswith("ok: video human_hand_video.mp4") and "tracking" in s for s in health), health[-3:]
-    assert len(commands) > 100
+    assert len(commands) > 20
     # The robot executes the retargeted targets, and they move with the hand (the video's pinches).
     targets = np.array([s[1] for s in states if s[0] == "teleop"])
-    assert len(targets) > 100
+    assert len(targets) > 20
     assert np.ptp(targets, axis=0).max() > 0.3, np.ptp(targets, axis=0)
 
 

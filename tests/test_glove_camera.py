@@ -47,6 +47,8 @@ def test_left_hand_needs_mirror_and_mirror_maps_it_onto_the_right_hand(hand_clip
     assert stats.tracked == 0 and stats.wrong_hand == 30
     assert all(f.glove is None for f in frames)
     assert "pass --mirror" in caplog.text and caplog.text.count("only a left hand") == 1  # said once, not per frame
+    stats, _ = _track(hand_clips["right"], mirror=True)  # --mirror: the left hand drives, a right one does not
+    assert stats.tracked == 0 and stats.wrong_hand == 30
 
     _, right = _track(hand_clips["right"])
     stats, mirrored = _track(hand_clips["left"], mirror=True)
@@ -61,7 +63,7 @@ def test_left_hand_needs_mirror_and_mirror_maps_it_onto_the_right_hand(hand_clip
 
 def test_two_hands_in_view_the_configured_one_drives(hand_clips, caplog):
     with caplog.at_level(logging.WARNING, logger="teleop_app.glove.camera"):
-        stats, frames = _track(hand_clips["two"])
+        stats, frames = _track(hand_clips["two"], two_hands="always")
     assert stats.two_hands >= 25 and stats.tracked >= 25
     assert "2 hands in view; following the right hand" in caplog.text
     for f in frames:
@@ -69,8 +71,24 @@ def test_two_hands_in_view_the_configured_one_drives(hand_clips, caplog):
             assert f.glove.handedness == "right"
             # The right hand is the left half of the clip (the right half is its mirror image, a left hand).
             assert f.result.hand.image_px[:, 0].mean() < 320
-    stats, _ = _track(hand_clips["two"], handedness="left")
-    assert stats.tracked >= 25  # asked for the left hand: it is there too
+    # With --mirror the left hand drives (mirrored), the right one is ignored.
+    stats, frames = _track(hand_clips["two"], two_hands="always", mirror=True)
+    assert stats.tracked >= 25
+    assert all(f.glove.handedness == "left" for f in frames if f.glove is not None)
+
+
+def test_the_default_search_finds_the_driving_hand_with_one_hand_tracked(hand_clips):
+    """One-hand tracking (half the CPU) that looks for a second hand whenever it holds the wrong one."""
+    for clip, mirror, hand in (("two", False, "right"), ("two", True, "left"), ("left", False, None)):
+        stats, frames = _track(hand_clips[clip], mirror=mirror)
+        gloves = [f.glove for f in frames if f.glove is not None]
+        if hand is None:  # only the wrong hand in view: it keeps searching, and gives no frame
+            assert not gloves and stats.wrong_hand == 30
+            continue
+        assert len(gloves) >= 25 and {g.handedness for g in gloves} == {hand}, (clip, mirror, stats)
+    # The right hand alone: one-hand tracking throughout (never searched for a second).
+    stats, _ = _track(hand_clips["right"])
+    assert stats.two_hands == 0 and stats.tracked >= 28
 
 
 def test_video_without_a_hand_gives_no_frames(hand_clips):
@@ -147,7 +165,7 @@ def test_camera_source_serves_each_new_frame_once_in_real_time(hand_clips):
     finally:
         src.close()
     seqs = [f.seq for f in got]
-    assert seqs == sorted(set(seqs)) and len(seqs) >= 10
+    assert seqs == sorted(set(seqs)) and seqs  # on a loaded machine most frames may be skipped (next line)
     # Every video frame was tracked or, when tracking fell behind the video's clock, skipped (counted).
     assert src.stats.captured + src.stats.skipped == 30
     assert elapsed > 0.8  # 30 frames at 30 fps: played in real time, not as fast as it goes

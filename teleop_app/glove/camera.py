@@ -24,6 +24,7 @@ from teleop_app.glove.hand_pose import (
 log = logging.getLogger(__name__)
 
 HANDS = ("right", "left")
+TWO_HAND_SEARCH = ("wrong_hand", "always", "never")
 OUTCOMES = ("tracked", "no_hand", "low_confidence", "wrong_hand")
 INSTALL_HINT = "camera input needs mediapipe==0.10.14 and opencv-python-headless (`pip install -e '.[camera]'`)"
 
@@ -38,14 +39,18 @@ class CameraConfig:
 
     device: int = 0  # camera index (/dev/videoN), used when `video` is empty
     video: str = ""  # a video file instead of a camera
-    mirror: bool = False  # drive the right robot hand with a left hand: its landmarks are mirrored
-    handedness: str = "right"  # the operator's hand that drives the robot (the other one, if seen, is ignored)
+    handedness: str = "right"  # the robot's hand: the operator's hand of this side drives it
+    mirror: bool = False  # the operator drives with the other hand instead, its landmarks mirrored
     selfie_view: bool = False  # the device delivers a mirrored picture (a "selfie" preview): flip it back first
     width: int = 640  # frames are fitted into width x height (aspect kept, black borders) before tracking
     height: int = 480
     hfov_deg: float = 60.0  # horizontal field of view: the focal length used for the wrist's depth and position
     model_complexity: int = 0  # MediaPipe Hands landmark model: 0 (fast, the live default) or 1 (full)
-    max_hands: int = 2  # 2 so that a second hand in view is seen and skipped, not mistaken for the operator's
+    # Two-hand search: "always" tracks up to two hands every frame (MediaPipe then runs its palm detector on every
+    # frame: ~2x the CPU); "wrong_hand" tracks one and looks for two only while the one it has is not the driving
+    # hand, until the driving hand has been alone for `single_hand_frames`; "never" tracks one.
+    two_hands: str = "wrong_hand"
+    single_hand_frames: int = 30
     min_detection_confidence: float = 0.5
     min_tracking_confidence: float = 0.5
     min_confidence: float = 0.8  # handedness score below this: no frame (counted low_confidence)
@@ -61,11 +66,20 @@ class CameraConfig:
             raise ValueError(f"camera frame size {self.width}x{self.height} is too small")
         if self.model_complexity not in (0, 1):
             raise ValueError("camera model_complexity must be 0 or 1")
-        if self.max_hands not in (1, 2):
-            raise ValueError("camera max_hands must be 1 or 2")
+        if self.two_hands not in TWO_HAND_SEARCH:
+            raise ValueError(f"camera two_hands must be one of {TWO_HAND_SEARCH}, got {self.two_hands!r}")
+
+    @property
+    def driving_hand(self) -> str:
+        """The operator's hand that drives the robot: `handedness`, or the other one with `mirror`."""
+        return _other(self.handedness) if self.mirror else self.handedness
 
     def describe(self) -> str:
         return f"video {Path(self.video).name}" if self.video else f"camera {self.device}"
+
+
+def _other(hand: str) -> str:
+    return "left" if hand == "right" else "right"
 
 
 def _import_cv2():
@@ -145,7 +159,7 @@ class FrameReader:
 
 @dataclasses.dataclass
 class TrackedHand:
-    """One hand as the robot will see it: a right hand (mirrored if it was a left one), camera axes."""
+    """The driving hand as the robot will see it (mirrored with `mirror`), camera axes."""
 
     handedness: str  # the operator's hand: "right" or "left"
     confidence: float  # MediaPipe's handedness score, 0..1
@@ -167,7 +181,9 @@ class HandTracker:
     """MediaPipe Hands, with the choice of which hand drives the robot.
 
     MediaPipe labels handedness as if the picture were mirrored (a selfie view); FrameReader un-mirrors a selfie
-    device, so every frame here is a plain camera view and a label names the opposite hand.
+    device, so every frame here is a plain camera view and a label names the opposite hand. With two-hand search
+    "wrong_hand" (the default) a one-hand graph runs until it holds the wrong hand; a two-hand graph then runs
+    until the driving hand has been alone for `single_hand_frames` (see CameraConfig.two_hands).
     """
 
     def __init__(self, cfg: CameraConfig) -> None:
@@ -178,44 +194,66 @@ class HandTracker:
             raise CameraError(f"{INSTALL_HINT}: {exc}") from None
         self._cv2 = _import_cv2()
         self.cfg = cfg
-        self._hands = mp.solutions.hands.Hands(
-            static_image_mode=False, max_num_hands=cfg.max_hands, model_complexity=cfg.model_complexity,
-            min_detection_confidence=cfg.min_detection_confidence,
-            min_tracking_confidence=cfg.min_tracking_confidence)
 
-    def process(self, bgr: np.ndarray) -> TrackResult:
-        h, w = bgr.shape[:2]
-        res = self._hands.process(self._cv2.cvtColor(bgr, self._cv2.COLOR_BGR2RGB))
+        def hands(n: int):
+            return mp.solutions.hands.Hands(
+                static_image_mode=False, max_num_hands=n, model_complexity=cfg.model_complexity,
+                min_detection_confidence=cfg.min_detection_confidence,
+                min_tracking_confidence=cfg.min_tracking_confidence)
+
+        self._one = hands(1) if cfg.two_hands != "always" else None
+        self._two = hands(2) if cfg.two_hands != "never" else None
+        self.searching_two = cfg.two_hands == "always"
+        self._alone = 0  # frames the two-hand graph saw the driving hand alone
+
+    def _detect(self, rgb: np.ndarray, w: int, h: int) -> list[tuple[str, float, np.ndarray, np.ndarray]]:
+        graph = self._two if self.searching_two else self._one
+        res = graph.process(rgb)
         if not res.multi_hand_landmarks:
-            return TrackResult("no_hand", None, 0, [], [])
-        candidates, shown, labels = [], [], []
+            return []
+        out = []
         for lm, wl, cls in zip(res.multi_hand_landmarks, res.multi_hand_world_landmarks, res.multi_handedness):
             c = cls.classification[0]
             hand = "right" if c.label == "Left" else "left"  # plain (unmirrored) camera view: see the class doc
             px = np.array([[p.x * w, p.y * h] for p in lm.landmark])
             world = np.array([[p.x, p.y, p.z] for p in wl.landmark])
-            candidates.append((hand, float(c.score), world, px))
-            shown.append(px)
-            labels.append(hand)
-        want = self.cfg.handedness
+            out.append((hand, float(c.score), world, px))
+        return out
+
+    def process(self, bgr: np.ndarray) -> TrackResult:
+        h, w = bgr.shape[:2]
+        rgb = self._cv2.cvtColor(bgr, self._cv2.COLOR_BGR2RGB)
+        want = self.cfg.driving_hand
+        candidates = self._detect(rgb, w, h)
+        if (not self.searching_two and self._two is not None and candidates
+                and all(c[0] != want for c in candidates)):
+            self.searching_two, self._alone = True, 0  # holding the wrong hand: look for the other one too
+            candidates = self._detect(rgb, w, h)
+        elif self.searching_two and self.cfg.two_hands == "wrong_hand":
+            alone = len(candidates) == 1 and candidates[0][0] == want
+            self._alone = self._alone + 1 if alone else 0
+            if self._alone >= self.cfg.single_hand_frames:
+                self.searching_two = False
+        if not candidates:
+            return TrackResult("no_hand", None, 0, [], [])
+        shown = [c[3] for c in candidates]
+        labels = [c[0] for c in candidates]
         pick = next((c for c in candidates if c[0] == want), None)
-        mirrored = False
         if pick is None:
-            pick = candidates[0]
-            if not self.cfg.mirror:
-                return TrackResult("wrong_hand", None, len(candidates), shown, labels)
-            mirrored = True
+            return TrackResult("wrong_hand", None, len(candidates), shown, labels)
         hand, score, world, px = pick
-        if mirrored:  # a mirror image of the other hand: x flips in the landmarks and in the picture
+        if self.cfg.mirror:  # the mirror image of the other hand: x flips in the landmarks and in the picture
             world = world * np.array([-1.0, 1.0, 1.0])
             px = np.column_stack([w - px[:, 0], px[:, 1]])
-        tracked = TrackedHand(hand, score, world, px, mirrored)
+        tracked = TrackedHand(hand, score, world, px, self.cfg.mirror)
         if score < self.cfg.min_confidence:
             return TrackResult("low_confidence", tracked, len(candidates), shown, labels)
         return TrackResult("tracked", tracked, len(candidates), shown, labels)
 
     def close(self) -> None:
-        self._hands.close()
+        for graph in (self._one, self._two):
+            if graph is not None:
+                graph.close()
 
 
 @dataclasses.dataclass
@@ -267,13 +305,14 @@ class HandFramer:
         if result.hands_seen > 1:
             st.two_hands += 1
             self._warn_once("two", "camera: %d hands in view; following the %s hand, ignoring the other",
-                            result.hands_seen, self.cfg.handedness)
+                            result.hands_seen, self.cfg.driving_hand)
         if result.outcome == "wrong_hand":
             st.wrong_hand += 1
-            other = "left" if self.cfg.handedness == "right" else "right"
-            self._warn_once("wrong", "camera: only a %s hand is in view and the robot follows the %s hand: no frames "
-                            "(show the %s hand, or pass --mirror to drive it with the %s one)",
-                            other, self.cfg.handedness, self.cfg.handedness, other)
+            want = self.cfg.driving_hand
+            hint = (f"show your {want} hand, or drop --mirror to drive with the {_other(want)} one" if self.cfg.mirror
+                    else f"show your {want} hand, or pass --mirror to drive with the {_other(want)} one")
+            self._warn_once("wrong", "camera: only a %s hand is in view and the %s hand drives: no frames (%s)",
+                            _other(want), want, hint)
             return None
         if result.outcome == "no_hand":
             st.no_hand += 1
@@ -284,7 +323,7 @@ class HandFramer:
             st.low_confidence += 1
             return None
         if hand.mirrored:
-            self._warn_once("mirror", "camera: a %s hand is mirrored onto the robot's %s hand (--mirror)",
+            self._warn_once("mirror", "camera: the %s hand is mirrored onto the robot's %s hand (--mirror)",
                             hand.handedness, self.cfg.handedness)
         r = palm_rotation(hand.world_m)
         keypoints = keypoints_in_wrist_frame(hand.world_m, r)
@@ -474,7 +513,7 @@ class CameraSource:
         view = self.view()
         state = "waiting for the first image" if view is None else {
             "tracked": "tracking", "no_hand": "no hand in view", "low_confidence": "low confidence",
-            "wrong_hand": f"wrong hand (the robot follows the {self.cfg.handedness} one)"}[view.outcome]
+            "wrong_hand": f"wrong hand (the {self.cfg.driving_hand} one drives)"}[view.outcome]
         if self.finished:
             state = "end of video"
         return (f"{state}, {self.tracking_hz(now):.0f} Hz; {st.tracked}/{st.captured} tracked, lost {st.no_hand}, "
