@@ -35,12 +35,12 @@ def test_retargeter_on_a_real_human_hand(real_hand):
     frames, rec = real_hand
     q = quality_figures(np.stack([f.keypoints for f in frames]), rec.header.rate_hz)
     assert q["joint_limit_violations"] == 0
-    # Measured 11.3 mm (raw 9.9; thumb 29.7, whose base sits too low to follow a human thumb: docs/retarget.md).
+    # Measured 11.2 mm (raw 9.9; thumb 29.5, whose base sits too low to follow a human thumb: docs/retarget.md).
     assert q["tip_vector_err_mm_median"] < 14.0
     assert q["tip_vector_err_mm_median_fingers"] < 12.0
     assert q["tip_vector_err_mm_median_raw"] <= q["tip_vector_err_mm_median"] + 0.5
     assert all(v < 14.0 for v in q["pinch_dist_err_mm_median"].values())
-    # Smoothness: commanded joint speed p99 7.0 rad/s (the low-pass filter takes it down from 10.8 raw).
+    # Smoothness: commanded joint speed p99 6.9 rad/s (the low-pass filter takes it down from 9.8 raw).
     assert q["joint_speed_rad_s_p99"] < 9.0 and q["joint_speed_rad_s_p99"] < q["joint_speed_rad_s_p99_raw"]
     assert q["iteration_cap_fraction"] < 0.06
 
