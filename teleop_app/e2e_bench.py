@@ -95,17 +95,51 @@ class _Glove:
         self._thread.join(timeout=2.0)
 
 
+class _CameraGlove(_Glove):
+    """The camera input instead of the synthetic operator: a hand video tracked in real time (MediaPipe), each
+    frame published as soon as it is tracked; its `sent_ns` is the capture (the decoded image in hand), so the
+    figures include tracking. The input node polls at 4x the frame rate, which can add up to a quarter frame."""
+
+    def __init__(self, bus: Bus, video: str) -> None:
+        from teleop_app.glove.camera import CameraConfig, CameraSource
+
+        self.source = CameraSource(CameraConfig(video=video, loop=True))
+        super().__init__(bus, self.source.rate_hz)
+
+    def _run(self) -> None:
+        wall_offset_s = time.time() - time.monotonic()
+        while not self._stop.is_set():
+            frame = self.source.next_frame(time.monotonic())
+            if frame is None:
+                self._stop.wait(0.001)
+                continue
+            msg = frame.to_message()
+            msg["t_s"] = frame.t_s + wall_offset_s
+            self.phase[frame.seq] = self.current_phase
+            self.sent_ns[frame.seq] = int(frame.t_s * 1e9)  # CameraSource stamps time.monotonic() at capture
+            self.pub.put(msg)
+
+    def stop(self) -> None:
+        super().stop()
+        self.source.close()
+
+
 def run_bench(seconds_raw: float = 20.0, seconds_assisted: float = 30.0, warmup_s: float = 2.0,
               start_timeout_s: float = 90.0, rate_hz: float = GLOVE_RATE_HZ, with_arm: bool = True,
-              checkpoint: str = "") -> dict[str, Any]:
-    """Start robot, retargeter and guidance processes, publish glove frames, time both paths; returns figures."""
+              checkpoint: str = "", camera_video: str = "") -> dict[str, Any]:
+    """Start robot, retargeter and guidance processes, publish glove frames, time both paths; returns figures.
+
+    `camera_video`: the glove frames come from that video tracked in real time (capture -> applied);
+    `seconds_assisted` 0 skips the assisted path (and the guidance process).
+    """
     topo = TopologyConfig(rig=f"e2e{os.getpid()}", base_port=find_free_base_port(len(NODE_TABLE)))
     arm = "true" if with_arm else "false"
     nodes = [
         NodeSpec("robot", [f"world.object_name={OBJECT}", f"world.with_arm={arm}", "publish_applied=true"]),
         NodeSpec("retargeter", [f"with_arm={arm}"]),
-        NodeSpec("guidance", [f"checkpoint={checkpoint}"] if checkpoint else []),
     ]
+    if seconds_assisted > 0:
+        nodes.append(NodeSpec("guidance", [f"checkpoint={checkpoint}"] if checkpoint else []))
     launcher = Launcher(LaunchConfig(nodes=nodes, topology=topo, restart=False, log_level="WARNING"))
     applied: list[tuple[str, dict[str, Any]]] = []
     lock = threading.Lock()
@@ -116,7 +150,7 @@ def run_bench(seconds_raw: float = 20.0, seconds_assisted: float = 30.0, warmup_
 
     launcher.start()
     bus = Bus(topo.bus_for("input"), node="input")  # the glove program's slot in the rig's table
-    glove = _Glove(bus, rate_hz)
+    glove = _CameraGlove(bus, camera_video) if camera_video else _Glove(bus, rate_hz)
     t_start = time.monotonic()
     try:
         bus.subscribe(keys.ROBOT_APPLIED, on_applied)
@@ -141,7 +175,8 @@ def run_bench(seconds_raw: float = 20.0, seconds_assisted: float = 30.0, warmup_
         glove.start()
         wait_for("teleop", "raw teleop command")
         startup_s = time.monotonic() - t_start
-        for phase, assist, seconds in (("raw", False, seconds_raw), ("assisted", True, seconds_assisted)):
+        phases = (("raw", False, seconds_raw), ("assisted", True, seconds_assisted))
+        for phase, assist, seconds in (p for p in phases if p[2] > 0):
             glove.current_phase = "warmup"
             config(assist)
             wait_for("controller" if assist else "teleop", f"{phase} command")
@@ -162,7 +197,9 @@ def run_bench(seconds_raw: float = 20.0, seconds_assisted: float = 30.0, warmup_
     result = {
         "transport": "zenoh peer, tcp loopback; robot, retargeter, guidance each its own process",
         "clock": "time.monotonic_ns() (one host)",
-        "glove_rate_hz": rate_hz,
+        "glove_rate_hz": glove.rate_hz,
+        "glove": f"camera: {os.path.basename(camera_video)} tracked in real time, t0 = capture" if camera_video
+                 else "synthetic operator, t0 = publish",
         "with_arm": with_arm,
         "startup_s": round(startup_s, 2),
         "raw": _raw(records, glove, seconds_raw),

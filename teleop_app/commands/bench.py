@@ -38,7 +38,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--e2e-raw-seconds", type=float, default=None, help="e2e: measured seconds, assist off")
     p.add_argument("--e2e-assisted-seconds", type=float, default=None, help="e2e: measured seconds, assist on")
     p.add_argument("--checkpoint", default="", help="e2e: guidance checkpoint folder (default: the shipped one)")
-    p.add_argument("--video", default="", metavar="FILE", help="camera: the hand video to track")
+    p.add_argument("--video", default="", metavar="FILE",
+                   help="camera: the hand video to track; e2e: glove frames from it, tracked (capture -> applied)")
     p.add_argument("--cores", type=int, default=1, help="camera: pin to this many CPUs (0 = all)")
     p.add_argument("--max-frames", type=int, default=0, help="camera: time only the first N frames (0 = all)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
@@ -99,7 +100,7 @@ def run(what: str, args: argparse.Namespace) -> dict:
         from teleop_app.e2e_bench import run_bench
 
         return run_bench(seconds_raw=args.e2e_raw_seconds, seconds_assisted=args.e2e_assisted_seconds,
-                         with_arm=not args.no_arm, checkpoint=args.checkpoint)
+                         with_arm=not args.no_arm, checkpoint=args.checkpoint, camera_video=args.video)
     if what == "camera":
         from teleop_app.camera_bench import run_bench
         from teleop_app.glove.camera import CameraConfig
