@@ -26,18 +26,29 @@ def test_video_hand_drives_the_robot_hand(hand_video):
     bus.subscribe(keys.TELEOP_COMMAND, lambda m: commands.append(m["hand_q_target"]))
     bus.subscribe(keys.ROBOT_STATE, lambda m: states.append((m["command_source"], m["hand_q_target"])))
     bus.subscribe(keys.health("input"), lambda m: health.append(m["status"]))
-    runner = threading.Thread(target=launcher.run, kwargs={"duration_s": 18.0})
+    runner = threading.Thread(target=launcher.run, kwargs={"duration_s": 120.0})
     runner.start()
-    runner.join(90)
+
+    def teleop_targets():
+        return np.array([s[1] for s in list(states) if s[0] == "teleop"]).reshape(-1, 16)
+
+    # Until the robot has executed the hand's motion (the video's pinches), or 100 s on a crawling machine.
+    deadline = time.monotonic() + 100.0
+    while time.monotonic() < deadline and runner.is_alive():
+        t = teleop_targets()
+        if len(t) > 50 and np.ptp(t, axis=0).max() > 0.3 and len(gloves) > 20:
+            break
+        time.sleep(0.5)
+    launcher.stop()
+    runner.join(30)
     bus.close()
     assert not runner.is_alive()
-    # Loose counts: tracking may run at a few frames per second on a loaded 2-core machine.
     assert len(gloves) > 20, f"only {len(gloves)} glove frames from the video"
     assert {g[0] for g in gloves} == {"camera:video:human_hand_video.mp4"} and {g[1] for g in gloves} == {"right"}
     assert any(s.startswith("ok: video human_hand_video.mp4") and "tracking" in s for s in health), health[-3:]
     assert len(commands) > 20
     # The robot executes the retargeted targets, and they move with the hand (the video's pinches).
-    targets = np.array([s[1] for s in states if s[0] == "teleop"])
+    targets = teleop_targets()
     assert len(targets) > 20
     assert np.ptp(targets, axis=0).max() > 0.3, np.ptp(targets, axis=0)
 

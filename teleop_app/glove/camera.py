@@ -25,6 +25,7 @@ log = logging.getLogger(__name__)
 
 HANDS = ("right", "left")
 TWO_HAND_SEARCH = ("wrong_hand", "always", "never")
+MAX_SKIP = 4  # video frames dropped at most per tracked frame when tracking falls behind real time
 OUTCOMES = ("tracked", "no_hand", "low_confidence", "wrong_hand")
 INSTALL_HINT = "camera input needs mediapipe==0.10.14 and opencv-python-headless (`pip install -e '.[camera]'`)"
 
@@ -126,6 +127,7 @@ class FrameReader:
         if not cfg.video:
             self._cap.set(cv2.CAP_PROP_FRAME_WIDTH, cfg.width)
             self._cap.set(cv2.CAP_PROP_FRAME_HEIGHT, cfg.height)
+            self._cap.set(cv2.CAP_PROP_BUFFERSIZE, 1)  # the newest image, not one queued while we tracked
         fps = float(self._cap.get(cv2.CAP_PROP_FPS) or 0.0)
         self.fps = fps if 1.0 <= fps <= 240.0 else 30.0  # webcams often report 0: assume the common 30
         n = float(self._cap.get(cv2.CAP_PROP_FRAME_COUNT) or 0.0) if cfg.video else 0.0
@@ -201,12 +203,16 @@ class HandTracker:
                 min_detection_confidence=cfg.min_detection_confidence,
                 min_tracking_confidence=cfg.min_tracking_confidence)
 
+        self._make = hands
         self._one = hands(1) if cfg.two_hands != "always" else None
-        self._two = hands(2) if cfg.two_hands != "never" else None
+        # The two-hand graph is built when first needed (building one takes a second or more).
+        self._two = hands(2) if cfg.two_hands == "always" else None
         self.searching_two = cfg.two_hands == "always"
         self._alone = 0  # frames the two-hand graph saw the driving hand alone
 
     def _detect(self, rgb: np.ndarray, w: int, h: int) -> list[tuple[str, float, np.ndarray, np.ndarray]]:
+        if self.searching_two and self._two is None:
+            self._two = self._make(2)
         graph = self._two if self.searching_two else self._one
         res = graph.process(rgb)
         if not res.multi_hand_landmarks:
@@ -225,7 +231,7 @@ class HandTracker:
         rgb = self._cv2.cvtColor(bgr, self._cv2.COLOR_BGR2RGB)
         want = self.cfg.driving_hand
         candidates = self._detect(rgb, w, h)
-        if (not self.searching_two and self._two is not None and candidates
+        if (not self.searching_two and self.cfg.two_hands == "wrong_hand" and candidates
                 and all(c[0] != want for c in candidates)):
             self.searching_two, self._alone = True, 0  # holding the wrong hand: look for the other one too
             candidates = self._detect(rgb, w, h)
@@ -475,12 +481,19 @@ class CameraSource:
             seq += 1
             if cfg.video and cfg.realtime:
                 # Real time: sleep until this video frame's successor is due; when tracking is slower than the
-                # video, drop the frames already past due so the hand is never shown late.
+                # video, drop the frames already past due so the hand is never shown late. Dropping still
+                # decodes, so at most MAX_SKIP per frame: further behind, the video's clock is re-anchored (it
+                # plays slower) instead of spiralling into skipping every frame on a starved CPU.
                 due = start + seq * period
-                while self._clock() > due + period and reader.skip():
+                skipped = 0
+                while self._clock() > due + period and skipped < MAX_SKIP and reader.skip():
                     self.stats.skipped += 1
+                    skipped += 1
                     seq += 1
                     due += period
+                if self._clock() > due + period:
+                    start = self._clock() - seq * period
+                    due = start + seq * period
                 delay = due - self._clock()
                 if delay > 0:
                     self._stop.wait(delay)
