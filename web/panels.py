@@ -14,7 +14,7 @@ import viser
 log = logging.getLogger(__name__)
 
 MODES: tuple[str, ...] = ("default", "precision_rotation")
-INPUT_SOURCES: tuple[str, ...] = ("synthetic", "replay", "live")
+INPUT_SOURCES: tuple[str, ...] = ("synthetic", "replay", "camera", "live")
 # No task: the object as picked, the hand as the operator moves it. The task list itself is the application's
 # (teleop_app.eval_tasks.tasks.TASKS): it is passed in through PanelConfig, so there is one task vocabulary.
 FREE_TASK = "free"
@@ -69,6 +69,12 @@ class ConsoleSettings:
     replay_seek_seq: int = 0
     task: str = FREE_TASK
     reset_seq: int = 0
+    camera_device: int = 0  # input_source "camera": this camera index, unless camera_video names a file
+    camera_video: str = ""
+    camera_mirror: bool = False  # a left hand drives the right robot hand
+    # Clutch: the operator's wrist moves the arm only while engaged; re-engaging re-anchors (no jump).
+    clutch_engaged: bool = True
+    fingers_paused: bool = False  # the hand holds its last targets while the wrist (if engaged) still drives
 
     def app_config_fields(self, origin: str = "") -> dict[str, Any]:
         """Fields for bus.publisher(APP_CONFIG).publish(**fields); `origin` lets a console skip its own echo."""
@@ -151,6 +157,9 @@ def clamp_settings(s: ConsoleSettings, cfg: PanelConfig) -> tuple[ConsoleSetting
     clamp("guidance_strength", *cfg.guidance_range, float)
     clamp("ddim_steps", *cfg.ddim_steps_range, int)
     clamp("replay_speed", *cfg.replay_speed_range, float)
+    if out.camera_device < 0:
+        notes.append(f"camera_device {out.camera_device} < 0: set to 0")
+        out.camera_device = 0
     if out.replay_seek_s < 0:
         notes.append(f"replay_seek_s {out.replay_seek_s:g} < 0: clamped to 0")
         out.replay_seek_s = 0.0
@@ -312,6 +321,10 @@ class ControlPanel:
             self._typing.pop(widget, None)
             self._show(self.settings)  # now the field shows the value in force
 
+
+    def edit(self, **changes: Any) -> None:
+        """Change settings as the operator would (clamped, shown, sent): for panels outside this one."""
+        self._edit(**changes)
 
     def _edit(self, **changes: Any) -> None:
         with self._lock:

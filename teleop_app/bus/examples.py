@@ -13,10 +13,13 @@ _STR_EXAMPLES = {
     "input_source": "synthetic", "trial_id": "t0001", "participant": "p01", "condition": "teleop+dexgen",
     "task": "reorient_cube", "event": "start", "node": "robot", "status": "ok",
 }
+_FLOAT_EXAMPLES = {"confidence": 0.9}  # fields whose valid range is narrower than the schema's `min`
 
 
 def _value(f: Field, rng: np.random.Generator, dtype: type, t_len: int) -> Any:
     if f.kind == "float":
+        if f.name in _FLOAT_EXAMPLES:
+            return _FLOAT_EXAMPLES[f.name]
         x = float(abs(rng.normal())) if f.min is not None else float(rng.normal())
         return x if f.max is None else min(x, f.max)
     if f.kind == "int":
@@ -25,7 +28,8 @@ def _value(f: Field, rng: np.random.Generator, dtype: type, t_len: int) -> Any:
     if f.kind == "bool":
         return bool(rng.integers(0, 2))
     if f.kind == "str":
-        return _STR_EXAMPLES.get(f.name, f.name)
+        v = _STR_EXAMPLES.get(f.name, f.name)
+        return v if f.choices is None or v in f.choices else f.choices[0]
     if f.kind == "map":
         if f.numeric_values:
             return {"glove_rx_ns": 123456789, "command_ns": 123456790}

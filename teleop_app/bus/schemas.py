@@ -112,6 +112,8 @@ SCHEMAS: dict[str, Schema] = {
             _q("wrist_quat", "wrist orientation in the world, wxyz, unit"),
             _a("joint_angles", (ANY,), "human joint angles if the glove gives them, radians", required=False),
             _f("replay_t_s", "replay only: this frame's position in the recording, seconds", min=0.0, required=False),
+            _s("handedness", "a tracker's operator hand", required=False, choices=("right", "left")),
+            _f("confidence", "a tracker's confidence in the hand, 0..1", required=False, min=0.0),
         ), "one frame of the operator's hand"),
         Schema("teleop_command", 1, "teleop/command", (
             T_S, SEQ,
@@ -183,6 +185,16 @@ SCHEMAS: dict[str, Schema] = {
             _s("event", choices=("start", "stop", "success", "failure", "fall", "note")),
             _m("data", required=False),
         ), "user-study trial log entry"),
+        Schema("camera_view", 1, "camera/view", (
+            T_S, SEQ,
+            _s("source", "the camera or video"),
+            _s("state", "tracked | no_hand | low_confidence | wrong_hand | error | finished",
+               choices=("tracked", "no_hand", "low_confidence", "wrong_hand", "error", "finished")),
+            _s("status", "one line: state, rate, counts (or why there are no frames)"),
+            _f("tracking_hz", "frames with a tracked hand per second, last 2 s", min=0.0),
+            _m("image", "the picture with the landmarks drawn: {jpeg: uint8 (N,) JPEG bytes, width, height}",
+               required=False),
+        ), "the camera input as the console shows it"),
         Schema("heartbeat", 1, "health/<node>", (
             T_S, SEQ,
             _s("node"), _i("pid", min=0), _s("status"), _f("rate_hz", min=0.0),

@@ -4,8 +4,9 @@ from __future__ import annotations
 import argparse
 import logging
 import uuid
+from pathlib import Path
 
-from teleop_app.commands.node import add_topology_arguments, topology_from_args
+from teleop_app.commands.node import add_camera_arguments, add_topology_arguments, camera_overrides, topology_from_args
 
 log = logging.getLogger(__name__)
 
@@ -25,10 +26,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                      "or replayed glove), retargeter, guidance (DexGen), console (the web page; not with --headless) "
                      "and, with --record, the recorder. The console's address is logged once it is listening.")
     add_topology_arguments(p)
-    p.add_argument("--input", choices=("synthetic", "replay", "live", "scripted"), default="synthetic",
-                   help="glove input: a synthetic operator, a recording, an external live publisher, "
-                        "or the scripted joint-target driver (no retargeting)")
+    p.add_argument("--input", choices=("synthetic", "replay", "camera", "live", "scripted"), default="synthetic",
+                   help="glove input: a synthetic operator, a recording, hand tracking on a camera or video, "
+                        "an external live publisher, or the scripted joint-target driver (no retargeting)")
     p.add_argument("input_file", nargs="?", default="", help="recording to replay (with --input replay)")
+    add_camera_arguments(p)
     p.add_argument("--script", default="task",
                    help="synthetic operator script: 'task' (operates on the robot's task: start grasp -> target "
                         "grasp and back), 'demo', a sample or a gesture name")
@@ -68,6 +70,10 @@ def build_nodes(args: argparse.Namespace) -> list:
                 raise SystemExit("dexgen run --input replay needs a recording file (see recordings/)")
             nodes.append(NodeSpec("input", ["source=replay", f"recording={args.input_file}",
                                             f"speed={args.speed}", "loop=true"]))
+        elif args.input == "camera":
+            if args.video is not None:  # the node may not share our working directory
+                args.video = str(Path(args.video).resolve())
+            nodes.append(NodeSpec("input", ["source=camera", "camera.loop=true", *camera_overrides(args)]))
         # live: the glove program publishes glove/frame itself (teleop_app/glove/example_client.py).
         nodes.append(NodeSpec("retargeter", [f"with_arm={arm}"]))
         if not args.no_guidance:  # without a checkpoint it stays up and says so; assist then holds the hand
@@ -78,10 +84,14 @@ def build_nodes(args: argparse.Namespace) -> list:
         nodes.append(NodeSpec("recorder", [f"out={args.record}", f"session={session}"],
                               restart_overrides=["append=true"]))
     if not args.headless:
+        camera = []
+        if args.input == "camera":  # the console's first app_config must name the same camera
+            camera = ["settings.input_source=camera", f"settings.camera_video={args.video or ''}",
+                      f"settings.camera_device={args.device or 0}", f"settings.camera_mirror={bool(args.mirror)}"]
         nodes.append(NodeSpec("console", [f"port={args.port}", f"with_arm={arm}", f"object_name={args.object}",
                                           f"on_disconnect={args.on_disconnect}",
                                           f"settings.object_name={args.object}", f"settings.task={task}",
-                                          f"settings.gesture={args.script}"]))
+                                          f"settings.gesture={args.script}", *camera]))
     return nodes
 
 

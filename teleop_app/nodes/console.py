@@ -31,6 +31,7 @@ from web import (
 )
 from web.access import is_loopback, load_or_create_token, new_token
 from web.panels import FREE_TASK, SessionRecordPanel
+from web.camera_panel import CameraPanel
 
 log = logging.getLogger(__name__)
 
@@ -59,6 +60,7 @@ class ConsoleNodeConfig:
     # "hold": when the last tab closes the console publishes estop, and the hand and arm hold.
     on_disconnect: str = "continue"
     state_fresh_s: float = 0.5  # robot state / teleop command older than this (by arrival) is not drawn
+    camera_view_fresh_s: float = 1.0  # a camera picture older than this: the camera input is silent
     controller_fresh_s: float = 1.0  # no controller/action for this long: the page says "no controller"
     heartbeat_stale_s: float = 2.5  # a node silent this long is marked stale
     status_hz: float = 2.0
@@ -206,6 +208,7 @@ class ConsoleNode:
         self._teleop = bus.latest(keys.TELEOP_COMMAND)
         self._action = bus.latest(keys.CONTROLLER_ACTION)
         self._glove = bus.latest(keys.GLOVE_FRAME)  # a replay's position (replay_t_s) for the Seek slider
+        self._camera_view = bus.latest(keys.CAMERA_VIEW)
         self._config_pub = bus.publisher(keys.APP_CONFIG)  # BLOCK: a lost e-stop is not an option
         self._heartbeats = _HeartbeatTracker()
         self._had_clients = False
@@ -227,11 +230,12 @@ class ConsoleNode:
         # Subscribe to app_config only now: what arrives from here on is shown in the page.
         self._subs = [bus.subscribe(keys.APP_CONFIG, self._on_app_config),
                       bus.subscribe(keys.HEALTH_ALL, self._heartbeats.on_heartbeat),
-                      self._state, self._teleop, self._action, self._glove]
+                      self._state, self._teleop, self._action, self._glove, self._camera_view]
         self._recordings_root = root
         self.session_recorder = None  # a RecorderNode while the page's "Record session" runs
         self.record_panel = SessionRecordPanel(self.app.server, self._start_session_recording,
                                                self._stop_session_recording)
+        self.camera_panel = CameraPanel(self.app.server, lambda: self.app.panel.settings, self.app.panel.edit)
         self.trials: TrialSession | None = None
         self.trial_panel: TrialPanel | None = None
         if cfg.study:
@@ -477,6 +481,7 @@ class ConsoleNode:
 
     def tick(self) -> bool:
         """Draw one frame from the newest fresh messages."""
+        self.camera_panel.update(self._camera_view.get(self.cfg.camera_view_fresh_s), self.app.panel.settings)
         state = self._state.get(self.cfg.state_fresh_s)
         self._follow_robot_estop(state)
         return self.app.frame(state, self._teleop.get(self.cfg.state_fresh_s),

@@ -63,6 +63,10 @@ class RetargeterNode:
         self._glove = bus.latest(keys.GLOVE_FRAME, gate=self._plausible, on_update=self._wake.set)
         # Robot state comes at 100 Hz: 0.25 s of silence and a lower seq is a restarted robot, to re-anchor on at once.
         self._robot = bus.latest(keys.ROBOT_STATE, restart_after_s=0.25)
+        # The console's clutch and finger pause (app_config extra.clutch_engaged / extra.fingers_paused); ordered per
+        # publisher session like every app/config reader.
+        self._config = bus.latest(keys.APP_CONFIG)
+        self._clutch_engaged = True
         self._pub = bus.publisher(keys.TELEOP_COMMAND)
         self._stop = threading.Event()
         self._hand = None
@@ -168,17 +172,33 @@ class RetargeterNode:
             log.info("retargeter: the robot reset (reset %d); wrist re-anchored to its new pose", count)
         return not first
 
+    def operator_switches(self) -> tuple[bool, bool]:
+        """(clutch engaged, fingers paused) from the newest app_config; engaged and following without a console."""
+        extra = (self._config.get() or {}).get("extra") or {}
+        engaged, paused = extra.get("clutch_engaged", True), extra.get("fingers_paused", False)
+        return (engaged if isinstance(engaged, bool) else True), (paused if isinstance(paused, bool) else False)
+
     def _on_frame(self, frame: dict[str, Any]) -> None:
-        """A new good glove frame: retarget the hand, update the wrist target (calibrating first if needed)."""
+        """A new good glove frame: retarget the hand, update the wrist target (calibrating first if needed).
+
+        Clutch out: the wrist target holds (so does the arm) while the operator repositions; clutch in again
+        re-anchors the operator's wrist at the held target, so nothing jumps. Paused fingers keep their targets.
+        """
         now = time.monotonic()
         reanchor = (self._last_good is None or now - self._last_good_wall > self.cfg.reanchor_after_s
                     or self._robot_was_reset())
+        engaged, paused = self.operator_switches()
         try:
-            hand = self.retargeter.retarget(frame["keypoints"])
+            hand = self._hand if (paused and self._hand is not None) else self.retargeter.retarget(frame["keypoints"])
         except ValueError as exc:
             log.warning("retargeter: frame %d not retargeted: %s", frame["seq"], exc)
             return
         try:
+            if engaged and not self._clutch_engaged and not reanchor and self._wrist is not None:
+                self.calibration.calibrate(frame["wrist_pos"], frame["wrist_quat"], *self._wrist)
+                log.info("retargeter: clutch engaged; wrist re-anchored at the held pose")
+            elif not engaged and self._clutch_engaged:
+                log.info("retargeter: clutch disengaged; the arm holds while the operator repositions")
             if reanchor:
                 pos, quat, arm_q = self._robot_hand_base()
                 self.calibration.calibrate(frame["wrist_pos"], frame["wrist_quat"], pos, quat)
@@ -186,11 +206,13 @@ class RetargeterNode:
                     self._arm_q = arm_q
                 if self._last_good is not None:
                     log.info("retargeter: glove back after %.1f s; wrist re-anchored", now - self._last_good_wall)
-            wrist = self.calibration.target(frame["wrist_pos"], frame["wrist_quat"])
+            wrist = (self.calibration.target(frame["wrist_pos"], frame["wrist_quat"])
+                     if engaged or self._wrist is None else self._wrist)
         except ValueError as exc:  # a degenerate wrist pose the schema let through: skip the frame, keep the last
             self.unusable_frames += 1
             self._ratelog.log("wrist", "retargeter: frame %d has an unusable wrist pose: %s", frame["seq"], exc)
             return
+        self._clutch_engaged = engaged
         self._hand, self._wrist = hand, wrist
         self._last_good, self._last_good_wall = frame, now
         self._glove_seq, self._glove_t_s = int(frame["seq"]), float(frame["t_s"])
