@@ -15,7 +15,7 @@ from teleop_app.topology import NODE_TABLE, TopologyConfig
 def test_video_hand_drives_the_robot_hand(hand_video):
     topo = TopologyConfig(base_port=find_free_base_port(len(NODE_TABLE)))
     launcher = Launcher(LaunchConfig(
-        nodes=[NodeSpec("robot", ["world.with_arm=false"]),
+        nodes=[NodeSpec("robot", ["world.with_arm=false", "require_config=false"]),  # no console in this rig
                NodeSpec("input", ["source=camera", f"camera.video={hand_video}", "camera.loop=true"]),
                NodeSpec("retargeter", ["with_arm=false"])],
         topology=topo, restart=False,
