@@ -113,12 +113,8 @@ def rig(tmp_path_factory):
 
 def choose(page, label: str, option: str) -> None:
     """Pick an option of a Viser dropdown (a Mantine Select) as a user does."""
-    # dispatch_event, not click(): a real click waits for still animation frames, which SwiftShader on a loaded
-    # CPU may not give for minutes; the React handlers and the websocket are the same.
-    page.get_by_label(label, exact=True).dispatch_event("click")
-    opt = page.get_by_role("option", name=option, exact=True)
-    opt.wait_for(timeout=60000)
-    opt.dispatch_event("click")
+    page.get_by_label(label, exact=True).click(timeout=60000)
+    page.get_by_role("option", name=option, exact=True).click(timeout=60000)
 
 
 def state_of(robot_or_console):
@@ -134,8 +130,11 @@ def test_choosing_a_task_in_the_page_sets_object_palm_and_target_ghost(rig):
     assert s["object_name"] == "cube_small" and s["scene"]["wrist"] == "palm_down"
     assert console.app.panel.settings.object_name == "cube_small"  # the Object picker follows the task
     scene = console.app.scene
-    assert wait_for(lambda: scene.ghost_visible(GHOST_TARGET), 10.0), "no target-grasp ghost"
-    assert wait_for(lambda: console.app.object_name == "cube_small", 10.0)
+    # The console rebuilds its scene for the new object on its own thread: look once that is done.
+    assert wait_for(lambda: console.app.object_name == "cube_small", 20.0)
+    time.sleep(0.5)
+    assert wait_for(lambda: GHOST_TARGET in scene._layers and scene.ghost_visible(GHOST_TARGET), 10.0), \
+        "no target-grasp ghost"
     # Each label sits on its own ghost hand (within 5 cm of its geometry), not 20-30 cm away from it.
     for ghost, label in ((GHOST_TELEOP, "labels/teleop"), (GHOST_GUIDED, "labels/guided")):
         pos = np.asarray(scene.nodes[label].position)

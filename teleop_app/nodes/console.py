@@ -362,7 +362,9 @@ class ConsoleNode:
         # The trial logs the settings in force: hand it the message now rather than wait for the bus echo.
         session.feed_config(self.publish())
         if task in TASKS:
-            self._wait_for_scene(task, before)
+            state = self._wait_for_scene(task, before)
+            if state is not None:  # the session's own robot/state reader may lag this one: it records this scene
+                session.feed_state(state)
         slot = session.next_slot(participant)
         index = slot.index if slot is not None and (slot.task, slot.label) == (task, label) else None
         return session.start(participant, task, label, slot_index=index, settings={"console": self.origin})
@@ -372,14 +374,15 @@ class ConsoleNode:
         count = ((state or {}).get("scene") or {}).get("reset_count")
         return count if isinstance(count, int) else None
 
-    def _wait_for_scene(self, task: str, before: int | None) -> None:
-        """Wait until the robot reports `task` started anew (its reset counter moved on); TrialError if it does not."""
+    def _wait_for_scene(self, task: str, before: int | None) -> dict[str, Any] | None:
+        """Wait until the robot reports `task` started anew (its reset counter moved on) and return that state;
+        TrialError if it does not; None for a robot that reports no scene."""
         state = self._state.get(self.cfg.state_fresh_s)
         if state is None or "scene" not in state:
             # No robot, or one that does not report its scene (a real hand): nothing to wait for; the trial records
             # what the robot state says it simulates, if anything.
             log.warning("console: the robot does not report its scene; task %s starts without waiting for it", task)
-            return
+            return None
         deadline = time.monotonic() + self.cfg.scene_wait_s
         why = "no robot state"
         while time.monotonic() < deadline:
@@ -388,7 +391,7 @@ class ConsoleNode:
             count = scene.get("reset_count")
             if scene.get("task") == task and isinstance(count, int) and (before is None or count > before) \
                     and not scene.get("pending"):
-                return
+                return state
             if state is not None:
                 why = f"the robot reports task {scene.get('task', '?')!r}" + \
                       (" (its grasps are still loading)" if scene.get("pending") else "")
