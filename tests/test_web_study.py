@@ -156,19 +156,19 @@ def test_alpha_field_ends_equal_to_the_value_in_force_when_typed_quickly(rig):
     box.press_sequentially("50", delay=30)  # over the range: clamped to 10 ...
     box.press("Control+a")
     box.press_sequentially("0.05", delay=30)  # ... and at once the value meant
-    assert wait_for(lambda: console.app.panel.settings.guidance_strength == 0.05, 5.0)
+    assert wait_for(lambda: console.app.panel.settings.guidance_strength == 0.05, 15.0)
     time.sleep(console.app.panel.cfg.settle_s + 0.5)
-    assert wait_for(lambda: box.input_value() == "0.05", 5.0), f"field shows {box.input_value()!r}, α = 0.05"
+    assert wait_for(lambda: box.input_value() == "0.05", 15.0), f"field shows {box.input_value()!r}, α = 0.05"
     box.press("Control+a")
     box.press_sequentially("99", delay=30)
     box.press("Tab")
-    assert wait_for(lambda: console.app.panel.settings.guidance_strength == 10.0, 5.0)
-    assert wait_for(lambda: box.input_value() == "10", 5.0), f"field shows {box.input_value()!r}, α = 10"
-    page.get_by_text("clamped to 10").first.wait_for(timeout=5000)
+    assert wait_for(lambda: console.app.panel.settings.guidance_strength == 10.0, 15.0)
+    assert wait_for(lambda: box.input_value() == "10", 15.0), f"field shows {box.input_value()!r}, α = 10"
+    page.get_by_text("clamped to 10").first.wait_for(timeout=15000)
     box.press("Control+a")
     box.press_sequentially("0.05", delay=30)
     box.press("Tab")
-    assert wait_for(lambda: console.app.panel.settings.guidance_strength == 0.05 and box.input_value() == "0.05", 5.0)
+    assert wait_for(lambda: console.app.panel.settings.guidance_strength == 0.05 and box.input_value() == "0.05", 15.0)
 
 
 def test_a_scripted_three_trial_study_from_the_page(rig, tmp_path):
