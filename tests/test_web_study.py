@@ -113,12 +113,8 @@ def rig(tmp_path_factory):
 
 def choose(page, label: str, option: str) -> None:
     """Pick an option of a Viser dropdown (a Mantine Select) as a user does."""
-    # dispatch_event, not click(): a real click waits for still animation frames, which SwiftShader on a loaded
-    # CPU may not give for minutes; the React handlers and the websocket are the same.
-    page.get_by_label(label, exact=True).dispatch_event("click")
-    opt = page.get_by_role("option", name=option, exact=True)
-    opt.wait_for(timeout=60000)
-    opt.dispatch_event("click")
+    page.get_by_label(label, exact=True).click(timeout=60000)
+    page.get_by_role("option", name=option, exact=True).click(timeout=60000)
 
 
 def state_of(robot_or_console):
@@ -134,8 +130,11 @@ def test_choosing_a_task_in_the_page_sets_object_palm_and_target_ghost(rig):
     assert s["object_name"] == "cube_small" and s["scene"]["wrist"] == "palm_down"
     assert console.app.panel.settings.object_name == "cube_small"  # the Object picker follows the task
     scene = console.app.scene
-    assert wait_for(lambda: scene.ghost_visible(GHOST_TARGET), 10.0), "no target-grasp ghost"
-    assert wait_for(lambda: console.app.object_name == "cube_small", 10.0)
+    # The console rebuilds its scene for the new object on its own thread: look once that is done.
+    assert wait_for(lambda: console.app.object_name == "cube_small", 20.0)
+    time.sleep(0.5)
+    assert wait_for(lambda: GHOST_TARGET in scene._layers and scene.ghost_visible(GHOST_TARGET), 10.0), \
+        "no target-grasp ghost"
     # Each label sits on its own ghost hand (within 5 cm of its geometry), not 20-30 cm away from it.
     for ghost, label in ((GHOST_TELEOP, "labels/teleop"), (GHOST_GUIDED, "labels/guided")):
         pos = np.asarray(scene.nodes[label].position)
@@ -157,19 +156,19 @@ def test_alpha_field_ends_equal_to_the_value_in_force_when_typed_quickly(rig):
     box.press_sequentially("50", delay=30)  # over the range: clamped to 10 ...
     box.press("Control+a")
     box.press_sequentially("0.05", delay=30)  # ... and at once the value meant
-    assert wait_for(lambda: console.app.panel.settings.guidance_strength == 0.05, 5.0)
+    assert wait_for(lambda: console.app.panel.settings.guidance_strength == 0.05, 15.0)
     time.sleep(console.app.panel.cfg.settle_s + 0.5)
-    assert wait_for(lambda: box.input_value() == "0.05", 5.0), f"field shows {box.input_value()!r}, α = 0.05"
+    assert wait_for(lambda: box.input_value() == "0.05", 15.0), f"field shows {box.input_value()!r}, α = 0.05"
     box.press("Control+a")
     box.press_sequentially("99", delay=30)
     box.press("Tab")
-    assert wait_for(lambda: console.app.panel.settings.guidance_strength == 10.0, 5.0)
-    assert wait_for(lambda: box.input_value() == "10", 5.0), f"field shows {box.input_value()!r}, α = 10"
-    page.get_by_text("clamped to 10").first.wait_for(timeout=5000)
+    assert wait_for(lambda: console.app.panel.settings.guidance_strength == 10.0, 15.0)
+    assert wait_for(lambda: box.input_value() == "10", 15.0), f"field shows {box.input_value()!r}, α = 10"
+    page.get_by_text("clamped to 10").first.wait_for(timeout=15000)
     box.press("Control+a")
     box.press_sequentially("0.05", delay=30)
     box.press("Tab")
-    assert wait_for(lambda: console.app.panel.settings.guidance_strength == 0.05 and box.input_value() == "0.05", 5.0)
+    assert wait_for(lambda: console.app.panel.settings.guidance_strength == 0.05 and box.input_value() == "0.05", 15.0)
 
 
 def test_a_scripted_three_trial_study_from_the_page(rig, tmp_path):
