@@ -101,7 +101,8 @@ def test_the_task_demo_manipulates_the_object_in_the_hand(scenes):
     topo = TopologyConfig(base_port=find_free_base_port(len(NODE_TABLE)))
     buses = [Bus(topo.bus_for(n), node=n) for n in ("robot", "input", "retargeter")]
     robot = RobotNode(RobotNodeConfig(world=WorldConfig(with_arm=False, object_name="cube_large"),
-                                      task="reorient_small_up", scenes=scenes, heartbeat_hz=0.5), buses[0])
+                                      task="reorient_small_up", scenes=scenes, heartbeat_hz=0.5,
+                                      require_config=False), buses[0])  # no console here: run on its defaults
     assert robot.scenes.wait("reorient_small_up", 30.0)
     glove = InputNode(InputNodeConfig(script="task", follow_config=False, heartbeat_hz=0.0), buses[1])
     retarget = RetargeterNode(RetargeterNodeConfig(with_arm=False), buses[2])
