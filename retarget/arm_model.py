@@ -10,7 +10,7 @@ import numpy as np
 
 log = logging.getLogger(__name__)
 
-# Franka Panda joint velocity limits (rad/s), robot-facts.md: 2.175 for joints 1-4, 2.61 for joints 5-7.
+# Franka Panda joint velocity limits (rad/s), docs/robot-facts.md (Franka datasheet): 2.175 for joints 1-4, 2.61 for joints 5-7.
 PANDA_VELOCITY_LIMIT_RAD_S = np.array([2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61])
 
 

@@ -7,7 +7,7 @@ import pytest
 from controller.world import HAND_Q_LOWER, HAND_Q_UPPER, KEYPOINT_NAMES, World, WorldConfig, allegro_hand_mjcf
 from controller.world.scene import SceneConfig, build_scene
 
-# ---- facts, copied by hand from reference/robot-facts.md (not imported from controller.world) ----
+# ---- facts, copied by hand from docs/robot-facts.md (not imported from controller.world) ----
 FINGER_J0 = {  # offset, roll of j0
     "index": ((0, 0.0435, -0.001542), -0.0873),
     "middle": ((0, 0, 0.0007), 0.0),

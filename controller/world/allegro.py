@@ -1,4 +1,4 @@
-"""Allegro right hand (16 DoF) written as MJCF from the public kinematic and inertial facts in robot-facts.md."""
+"""Allegro right hand (16 DoF) written as MJCF from the public kinematic and inertial facts in docs/robot-facts.md."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Franka Panda (7 DoF) written as MJCF from the modified-DH (Craig) table in robot-facts.md, with a flange mount for the hand."""
+"""Franka Panda (7 DoF) written as MJCF from the modified-DH (Craig) table in docs/robot-facts.md, with a flange mount for the hand."""
 
 from __future__ import annotations
 
