@@ -165,18 +165,24 @@ def run_unit(cfg: DatagenConfig, unit: WorkUnit, worker_index: int, explorers: d
         rows = explorer.samples(tree, tree_id=unit.index, object_id=object_id)
         stats = dict(tree.stats, start_failed=0, rows_before_filter=len(rows["mode"]),
                      drop_filtered=int(rows["drop_flag"].sum()))
-        if not cfg.keep_dropped:
-            keep = rows["drop_flag"] == 0
-            rows = {k: v[keep] for k, v in rows.items()}
+    return _finish_unit(cfg, unit, worker_index, rows, stats, t0, write, unit.orientation, {})
+
+
+def _finish_unit(cfg: DatagenConfig, unit: WorkUnit, worker_index: int, rows: dict, stats: dict, t0: float,
+                 write: bool, orientation: str, meta_extra: dict) -> UnitResult:
+    """Every source's last steps: the drop filter (unless keep_dropped), the unit's stats, its shard."""
+    if not cfg.keep_dropped:
+        keep = rows["drop_flag"] == 0
+        rows = {k: v[keep] for k, v in rows.items()}
     n = len(rows["mode"])
     stats["mode1"] = int(np.count_nonzero(rows["mode"] == 1))
     seconds = time.monotonic() - t0
     stats["seconds"] = round(seconds, 3)
     if write:
         meta = {"job": cfg.job, "unit": unit.index, "worker": worker_index, "object": unit.object_name,
-                "orientation": unit.orientation, "seed": unit.seed, "stats": stats}
+                "orientation": orientation, "seed": unit.seed, **meta_extra, "stats": stats}
         write_shard(Path(cfg.out_dir) / shard_name(cfg.job, worker_index, unit.index), rows, meta)
-    return UnitResult(unit.index, unit.object_name, unit.orientation, n, stats, seconds)
+    return UnitResult(unit.index, unit.object_name, orientation, n, stats, seconds)
 
 
 def expert_cache_dir(cfg: DatagenConfig) -> str:
@@ -195,18 +201,7 @@ def _run_expert_unit(cfg: DatagenConfig, unit: WorkUnit, worker_index: int, reco
     stats["rows_before_filter"] = len(rows["mode"])
     stats["drop_filtered"] = int(rows["drop_flag"].sum())
     stats["attempts"] = stats["kept"] = stats["steps"]
-    if not cfg.keep_dropped:
-        keep = rows["drop_flag"] == 0
-        rows = {k: v[keep] for k, v in rows.items()}
-    n = len(rows["mode"])
-    stats["mode1"] = int(np.count_nonzero(rows["mode"] == 1))
-    seconds = time.monotonic() - t0
-    stats["seconds"] = round(seconds, 3)
-    if write:
-        meta = {"job": cfg.job, "unit": unit.index, "worker": worker_index, "object": unit.object_name,
-                "orientation": "random", "seed": unit.seed, "source": "expert", "stats": stats}
-        write_shard(Path(cfg.out_dir) / shard_name(cfg.job, worker_index, unit.index), rows, meta)
-    return UnitResult(unit.index, unit.object_name, "random", n, stats, seconds)
+    return _finish_unit(cfg, unit, worker_index, rows, stats, t0, write, "random", {"source": "expert"})
 
 
 def prepare_expert_caches(cfg: DatagenConfig) -> None:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from controller.world.allegro import HAND_Q_LOWER, HAND_Q_UPPER
-from controller.world.transforms import quat_to_matrix
+from controller.world.transforms import quat_slerp, quat_to_matrix
 
 from .analysis import net_force_residual
 from .assign import assign_and_check, tip_targets, tips_separated
@@ -28,18 +28,6 @@ def grasp_distance(hand_q: np.ndarray, object_pos: np.ndarray, object_quat: np.n
     return (cfg.metric_w_q * np.linalg.norm(hand_q - q_ref, axis=-1)
             + cfg.metric_w_pos * np.linalg.norm(object_pos - pos_ref, axis=-1)
             + cfg.metric_w_rot * quat_angle(object_quat, quat_ref))
-
-
-def slerp(q0: np.ndarray, q1: np.ndarray, t: float) -> np.ndarray:
-    """Spherical interpolation of unit quaternions (w, x, y, z), shortest way."""
-    dot = float(np.dot(q0, q1))
-    if dot < 0.0:
-        q1, dot = -q1, -dot
-    if dot > 0.9995:
-        q = q0 + t * (q1 - q0)
-        return q / np.linalg.norm(q)
-    theta = np.arccos(dot)
-    return (np.sin((1 - t) * theta) * q0 + np.sin(t * theta) * q1) / np.sin(theta)
 
 
 def random_sample(cfg: GraspGenConfig, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -67,7 +55,7 @@ def rrt_extend(kin: GraspKinematics, surface: ObjectSurface, hand_q: np.ndarray,
         sl = finger_joints(f)
         q_new[sl] += alpha * (q_s[sl] - q_new[sl])
     pos_new = object_pos[j] + alpha * (p_s - object_pos[j])
-    quat_new = slerp(object_quat[j], r_s, alpha)
+    quat_new = quat_slerp(object_quat[j], r_s, alpha)
     rot = quat_to_matrix(quat_new)
     # Current tip centres -> object frame -> nearest surface point and normal: the contacts this step keeps.
     tips_obj = (kin.tip_positions(q_new) - pos_new) @ rot
