@@ -283,3 +283,40 @@ def test_record_session_button_records_the_bus_until_stopped(rig, tmp_path):
         assert any(e.name == files[0].name for e in node.app.panel.recordings.values())  # listed for replay
     finally:
         node.close()
+
+
+def test_a_republish_racing_a_release_sends_the_release(rig):
+    """CI 2026-12-16: a republish that read the settings (e-stop on) before a release and sent after it engaged the
+    e-stop again. The settings are read under the publish lock, so the later message carries the release."""
+    _, test_bus, console_bus = rig
+    got = Collector()
+    test_bus.subscribe(keys.APP_CONFIG, got)
+    node = make_node(console_bus)
+    node.app.apply_settings(dataclasses.replace(node.app.panel.settings, estop=True))
+    node.publish()
+    with node._pub_lock:  # the republish thread waits here, as when a release is being sent
+        racer = threading.Thread(target=node.publish)
+        racer.start()
+        time.sleep(0.2)
+        node.app.apply_settings(dataclasses.replace(node.app.panel.settings, estop=False))
+    racer.join(5.0)
+    assert wait_for(lambda: len(got.snapshot()) >= 2, 5.0)
+    assert got.snapshot()[-1]["estop"] is False, "a republish sent the e-stop after it was released"
+
+
+def test_a_release_set_but_not_yet_sent_is_not_undone_by_the_robot_report(rig):
+    """The console shows a robot-held e-stop as engaged only once the robot has seen our newest message and that
+    message released it; a release set on the page whose message is not out yet is left alone."""
+    _, _, console_bus = rig
+    node = make_node(console_bus)
+    node.app.apply_settings(dataclasses.replace(node.app.panel.settings, estop=True))
+    sent = node.publish()
+    node.app.apply_settings(dataclasses.replace(node.app.panel.settings, estop=False))  # the click, before its send
+    report = {"safety": {"estop": True, "config_origin": node.origin, "config_seq": int(sent["seq"])}}
+    node._follow_robot_estop(report)
+    assert node.app.panel.settings.estop is False, "the robot's report of the old e-stop undid the release"
+    # Once the release is sent and the robot has seen it but still holds (another console's e-stop), show it.
+    sent = node.publish()
+    node._follow_robot_estop({"safety": {"estop": True, "config_origin": node.origin,
+                                         "config_seq": int(sent["seq"])}})
+    assert node.app.panel.settings.estop is True

@@ -214,6 +214,7 @@ class ConsoleNode:
         self._had_clients = False
         self.published = 0
         self._last_sent_seq = -1
+        self._last_sent_estop = False
         root = Path(cfg.recordings_root) if cfg.recordings_root else DEFAULT_RECORDINGS_ROOT
         gestures = _gesture_names()
         initial = self._initial_settings()
@@ -287,11 +288,14 @@ class ConsoleNode:
 
     def publish(self) -> dict[str, Any] | None:
         """Send the current settings as app_config (None if it could not be sent: counted and logged by the bus)."""
-        s = self.app.panel.settings
         with self._pub_lock:
+            # Read under the lock: a republish that read the settings before a release and sent after it would
+            # engage the e-stop again.
+            s = self.app.panel.settings
             msg = self._config_pub.publish(**s.app_config_fields(self.origin))
             self.published += 1
-            self._last_sent_seq = int(msg["seq"])
+            if msg is not None:
+                self._last_sent_seq, self._last_sent_estop = int(msg["seq"]), bool(s.estop)
         return msg
 
     def _on_settings(self, s: ConsoleSettings) -> None:
@@ -497,8 +501,11 @@ class ConsoleNode:
         safety = (state or {}).get("safety") or {}
         if not safety.get("estop") or self.app.panel.settings.estop:
             return
-        if safety.get("config_origin") != self.origin or int(safety.get("config_seq", -1)) < self._last_sent_seq:
-            return  # the robot has not seen our newest message yet (e.g. a release on its way)
+        with self._pub_lock:
+            if self._last_sent_estop:
+                return  # a release set on the page and not yet sent
+            if safety.get("config_origin") != self.origin or int(safety.get("config_seq", -1)) < self._last_sent_seq:
+                return  # the robot has not seen our newest message yet (e.g. a release on its way)
         log.warning("console: the robot holds an e-stop set by %s; showing it engaged here",
                     safety.get("estop_origin") or "another publisher")
         s = dataclasses.replace(self.app.panel.settings, estop=True)
