@@ -58,12 +58,13 @@ def _task_config(cfg: NoisyEvalConfig, episode: int):
                        cfg.seed + episode)
 
 
-REFERENCES: tuple[str, ...] = ("expert", "noisy", "hold")
+# filtered: the noisy expert through command_filter alone (what the filter does without DexGen).
+REFERENCES: tuple[str, ...] = ("expert", "noisy", "hold", "filtered")
 
 
 def _command(kind: str, cfg: NoisyEvalConfig, episode: int):
     """The command of a condition: the noisy expert (also what DexGen is guided by), the clean one, or hold still."""
-    if kind == "noisy":
+    if kind in ("noisy", "filtered"):
         return NoisyExpert(_WORKER["expert"], cfg.noise_rad, np.random.default_rng([cfg.seed, episode, 7]))
     if kind == "expert":
         return PlainExpert(_WORKER["expert"])
@@ -81,7 +82,8 @@ def run_episode(episode: int, alpha: float | None, kind: str = "noisy") -> dict:
     command = _command("noisy" if alpha is not None else kind, cfg, episode)
     policy.reseed(cfg.seed + episode)
     r = run_trial(task, command, policy, alpha, cfg.ddim_steps, command_step_limit=cfg.command_step_limit,
-                      command_reference=cfg.command_reference)
+                      command_reference=cfg.command_reference, command_filter=cfg.command_filter,
+                      filter_raw=kind == "filtered")
     return {"episode": episode, "alpha": alpha, "condition": kind if alpha is None else "assisted",
             "duration_s": r["duration_s"], "dropped": r["dropped"], "goals": r["goals"], "wall_s": r["wall_s"],
             "correction_m": r["correction_m"], "id_error_m": r["id_error_m"], "sampled_motion_m": r["sampled_motion_m"]}

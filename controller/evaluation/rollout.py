@@ -33,6 +33,10 @@ class RolloutSettings:
     # (FK of the joint targets now applied). A held object stops the fingers short of their targets, so measured
     # from the keypoints the offset carries that standing gap as if it were motion the command asked for.
     command_reference: str = "keypoints"
+    # Low-pass the command DexGen is guided by: each step the guidance target moves (1 - command_filter) of the way
+    # from its last value to the new command (0 = off). Noise that is new each step averages out; intent that
+    # persists over steps stays. The `filtered` reference runs the same filter on the raw command, without DexGen.
+    command_filter: float = 0.0
 
 
 class SuboptimalExpert(Protocol):
@@ -127,17 +131,23 @@ COMMAND_REFERENCES: tuple[str, ...] = ("keypoints", "targets")
 
 def run_trial(task, expert: SuboptimalExpert, policy, alpha: float | None, ddim_steps: int,
               max_steps: int | None = None, command_step_limit: bool = False,
-              command_reference: str = "keypoints") -> dict:
+              command_reference: str = "keypoints", command_filter: float = 0.0,
+              filter_raw: bool = False) -> dict:
     """Reset `task` (its rng decides the start) and run until a drop, the task's time limit or max_steps.
 
     alpha None = raw: the expert's targets go to the hand; else through DexGen at guidance strength alpha.
+    command_filter (0 <= f < 1): the exponential filter on the command DexGen is guided by (and, with filter_raw,
+    on the raw command too).
     """
     from controller.experts.anygrasp_env import goal_features
     from controller.model import command_keypoint_offsets
 
     if command_reference not in COMMAND_REFERENCES:
         raise ValueError(f"command_reference must be one of {COMMAND_REFERENCES}, got {command_reference!r}")
+    if not 0.0 <= command_filter < 1.0:
+        raise ValueError(f"command_filter must be in [0, 1), got {command_filter}")
     task.reset()
+    filtered = None
     t0 = time.perf_counter()
     correction, id_error, sampled = [], [], []
     while True:
@@ -145,6 +155,9 @@ def run_trial(task, expert: SuboptimalExpert, policy, alpha: float | None, ddim_
         obs = world.history.flat()
         pos, quat = world.object_pose_in_hand()
         command = expert.act(obs, goal_features(obs, pos, quat, *task.goal), world.hand_target)
+        if command_filter > 0.0 and (alpha is not None or filter_raw):
+            filtered = command if filtered is None else command_filter * filtered + (1.0 - command_filter) * command
+            command = filtered
         kp_before = world.keypoints()
         if alpha is not None:
             if command_step_limit:

@@ -130,7 +130,7 @@ def run_lane(object_name: str, kind: str, a: float | None, alpha: float | None, 
         policy.reseed(cfg.seed + episode)
         r = run_trial(task, sub, policy, alpha, cfg.ddim_steps, max_steps=lane_steps - used,
                       command_step_limit=cfg.command_step_limit,
-                      command_reference=cfg.command_reference)
+                      command_reference=cfg.command_reference, command_filter=cfg.command_filter)
         r["episode"] = episode
         trials.append(r)
         used += r["steps"]
