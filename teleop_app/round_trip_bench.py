@@ -22,7 +22,7 @@ def tip_errors_mm(poses: np.ndarray) -> np.ndarray:
     """(N, 4) fingertip errors in mm of the round trip of each robot pose."""
     from controller.world import HandKinematics
     from retarget import RetargetConfig, Retargeter
-    from teleop_app.eval_tasks.operator import InverseConfig, InverseRetargeter
+    from teleop_app.tasks.operator import InverseConfig, InverseRetargeter
 
     cfg = RetargetConfig.load("allegro_right").replace(lowpass_alpha=1.0)
     inv, fk = InverseRetargeter(cfg=InverseConfig(feedback_rounds=0)), HandKinematics()

@@ -2,11 +2,31 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 from teleop_app.bus import DEFAULT_BASE_PORT, BusConfig
 
 # Order fixes the ports: node i listens on base_port + i. Append new nodes at the end so ports stay stable.
 NODE_TABLE: tuple[str, ...] = ("robot", "input", "retargeter", "guidance", "recorder", "console", "driver")
+# What each table node runs: its config dataclass and its serve(cfg, bus), as "module:name" (imported on use, so the
+# topology stays light). `dexgen node NAME` builds the config from defaults plus --set overrides and serves it.
+NODE_SERVERS: dict[str, tuple[str, str]] = {
+    "robot": ("teleop_app.nodes.robot:RobotNodeConfig", "teleop_app.nodes.robot:serve"),
+    "input": ("teleop_app.nodes.input:InputNodeConfig", "teleop_app.nodes.input:serve"),
+    "retargeter": ("teleop_app.nodes.retargeter:RetargeterNodeConfig", "teleop_app.nodes.retargeter:serve"),
+    "guidance": ("teleop_app.nodes.guidance:GuidanceNodeConfig", "teleop_app.nodes.guidance:serve"),
+    "recorder": ("teleop_app.nodes.recorder:RecorderNodeConfig", "teleop_app.nodes.recorder:serve"),
+    "console": ("teleop_app.nodes.console:ConsoleNodeConfig", "teleop_app.nodes.console:serve"),
+    "driver": ("teleop_app.nodes.scripted_driver:ScriptedDriverConfig", "teleop_app.nodes.scripted_driver:serve"),
+}
+
+
+def load_symbol(spec: str) -> Any:
+    """"package.module:name" -> that object."""
+    import importlib
+
+    module, _, name = spec.partition(":")
+    return getattr(importlib.import_module(module), name)
 
 
 @dataclass

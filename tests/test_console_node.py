@@ -53,7 +53,8 @@ def rig():
 
 def make_node(console_bus, **kw) -> ConsoleNode:
     kw.setdefault("study", "")  # no trial panel unless a test asks for one (the default writes under studies/)
-    cfg = ConsoleNodeConfig(port=0, state_file="", adopt_wait_s=0.3, config_republish_hz=4.0, **kw)
+    kw.setdefault("state_file", "")
+    cfg = ConsoleNodeConfig(port=0, adopt_wait_s=0.3, config_republish_hz=4.0, **kw)
     return ConsoleNode(cfg, console_bus)
 
 
@@ -142,8 +143,7 @@ def test_disconnect_policy(rig):
 def test_restores_recent_settings_after_a_restart(rig, tmp_path):
     _, _, console_bus = rig
     state = tmp_path / "console.json"
-    node = make_node(console_bus)
-    node.cfg.state_file = str(state)
+    node = make_node(console_bus, state_file=str(state))
     node.app.panel.assist.value = True
     node.app.panel.estop_button.value = True
     node.close()
@@ -233,7 +233,7 @@ def test_trial_panel_sets_assist_for_the_blinded_label_and_refuses_a_second_star
             assert node.app.panel.settings.assist is want, "a refused start changed assist"
             panel._do(None, "mark", lambda: node.trial_panel.cb.mark("success"))
             assert not node.trials.running
-        node._refresh_trial_panel()
+        node.trial_controls.refresh_panel()
         assert "success" in panel.status_box.content and "teleop" not in panel.status_box.content
         trials = read_log(study.log_path).trials
         assert [t["outcome"] for t in trials] == ["success", "success"]
@@ -294,14 +294,16 @@ def test_a_republish_racing_a_release_sends_the_release(rig):
     node = make_node(console_bus)
     node.app.apply_settings(dataclasses.replace(node.app.panel.settings, estop=True))
     node.publish()
+    sent: list[dict] = []
     with node._pub_lock:  # the republish thread waits here, as when a release is being sent
-        racer = threading.Thread(target=node.publish)
+        racer = threading.Thread(target=lambda: sent.append(node.publish()))
         racer.start()
         time.sleep(0.2)
         node.app.apply_settings(dataclasses.replace(node.app.panel.settings, estop=False))
     racer.join(5.0)
-    assert wait_for(lambda: len(got.snapshot()) >= 2, 5.0)
-    assert got.snapshot()[-1]["estop"] is False, "a republish sent the e-stop after it was released"
+    assert sent and sent[0] is not None
+    last = wait_for(lambda: next((m for m in got.snapshot() if m["seq"] == sent[0]["seq"]), None), 5.0)
+    assert last is not None and last["estop"] is False, "a republish sent the e-stop after it was released"
 
 
 def test_a_release_set_but_not_yet_sent_is_not_undone_by_the_robot_report(rig):

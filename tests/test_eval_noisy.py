@@ -3,8 +3,8 @@ import numpy as np
 
 import pytest
 
-from controller.evaluation import NoisyEvalConfig, run_noisy_eval
-from controller.evaluation.noisy import ratio_ci
+from teleop_app.evaluation.noisy import NoisyEvalConfig, run_noisy_eval
+from teleop_app.evaluation.records import ratio_ci
 from controller.grasps import generate_grasps
 from controller.model import DexGenNetwork, Normalizer, config_by_name, save_checkpoint
 
@@ -37,7 +37,7 @@ def test_noisy_eval_small(tmp_path):
 
 
 def test_hold_reference_keeps_the_targets_and_headline_alpha_is_the_one_asked_for(tmp_path):
-    from controller.evaluation.rollout import HoldStill
+    from teleop_app.evaluation.suboptimal import HoldStill
 
     current = np.linspace(0.0, 0.5, 16)
     assert np.array_equal(HoldStill().act(np.zeros(288), np.zeros(25), current), current)
@@ -71,7 +71,7 @@ def test_ratio_ci_brackets_the_ratio_and_narrows_with_episodes():
 def test_prior_diagnostics_follow_a_perfect_command_closer_as_alpha_grows(tmp_path):
     """Guided by each row's own recorded Δx, the sample lands nearer to it at large α than the prior alone."""
     from controller.data.shards import build_manifest, shard_name, write_shard
-    from controller.evaluation.diagnostics import DiagnosticsConfig, run_diagnostics
+    from teleop_app.evaluation.prior import DiagnosticsConfig, run_diagnostics
     from test_data_shards import fake_rows
 
     cfg_m = config_by_name("toy")
@@ -90,7 +90,8 @@ def test_prior_diagnostics_follow_a_perfect_command_closer_as_alpha_grows(tmp_pa
 
 def test_command_step_limit_guides_by_what_the_hand_would_execute(tmp_path):
     """With command_step_limit the guidance target is FK of the command clipped to the step the raw hand takes."""
-    from controller.evaluation.rollout import grasp_cache, run_trial, task_config
+    from controller.experts.loading import grasp_cache, task_config
+    from teleop_app.evaluation.anygrasp_trial import run_trial
     from controller.experts.anygrasp_env import AnygraspTask
     from controller.model import command_keypoint_offsets
 

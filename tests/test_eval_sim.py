@@ -5,10 +5,12 @@ import csv
 import numpy as np
 import pytest
 
-from controller.evaluation import SimEvalConfig, SlowExpert, run_sim_eval, run_trial
-from controller.evaluation import sim
+from teleop_app.evaluation.anygrasp_trial import run_trial
+from teleop_app.evaluation.sim import SimEvalConfig, run_sim_eval
+from teleop_app.evaluation.suboptimal import SlowExpert
+from teleop_app.evaluation import sim
 from controller.experts.anygrasp_env import LAST_HAND_TARGET
-from controller.evaluation.rollout import grasp_cache, load_expert, task_config
+from controller.experts.loading import grasp_cache, load_expert, task_config
 from controller.grasps import generate_grasps
 from controller.model import DexGenNetwork, Normalizer, config_by_name, save_checkpoint
 from teleop_app.cli import main as cli_main
@@ -93,7 +95,7 @@ def test_slow_expert_at_zero_never_moves_targets(assets):
 
 def test_seeds_make_runs_identical(assets):
     cfg = tiny_config(assets, objects=("cube_medium",), budget_s=1.5)
-    sim._init_worker(cfg)
+    sim.init_worker(cfg)
     try:
         runs = [sim.run_lane("cube_medium", kind, a, alpha, 0)
                 for kind, a, alpha in (("noisy", 0.2, 0.05), ("slow", 0.5, None), ("noisy", 0.2, 0.05),

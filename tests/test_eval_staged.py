@@ -9,8 +9,9 @@ import pytest
 
 from controller.grasps import GraspGenConfig, generate_grasps
 from controller.world.transforms import axis_angle_to_quat
-from teleop_app.eval_tasks.runner import TasksEvalConfig, run_tasks_eval, validate
-from teleop_app.eval_tasks.staged import (STAGED_TASKS, align_success, screw_use_success, select_stage_grasps,
+from teleop_app.evaluation.operator_episodes import TasksEvalConfig
+from teleop_app.evaluation.tasks import run_tasks_eval, validate
+from teleop_app.evaluation.staged import (STAGED_TASKS, align_success, screw_use_success, select_stage_grasps,
                                           syringe_use_success, tool_axes, tool_regrasp_success,
                                           tool_reorient_success, twist_about_x)
 
@@ -66,7 +67,7 @@ def caches(tmp_path_factory):
 
 def test_stage_targets_from_the_cache(caches):
     from controller.grasps import GraspCache
-    from teleop_app.eval_tasks.staged import _angle
+    from teleop_app.evaluation.staged import _angle
 
     for name in ("screwdriver", "syringe"):
         cache = GraspCache.load(caches / f"{name}.npz")
@@ -83,7 +84,7 @@ def test_stage_targets_from_the_cache(caches):
 def test_thumb_on_the_syringe_pad_is_seen():
     """tip_geom_contacts names the object geom each fingertip touches (the syringe's thumb pad is geom 3)."""
     from controller.world import World, WorldConfig
-    from teleop_app.eval_tasks.staged import stage_snapshot, StageTarget, tip_geom_contacts
+    from teleop_app.evaluation.staged import stage_snapshot, StageTarget, tip_geom_contacts
 
     world = World(WorldConfig(object_name="syringe", with_arm=False))
     world.step(0.05)

@@ -10,9 +10,11 @@ import pytest
 from controller.grasps import GraspGenConfig, HoldCheckConfig, GraspKinematics, generate_grasps, squeeze_targets
 from controller.world import get_object
 from retarget import Retargeter
-from teleop_app.eval_tasks.operator import InverseRetargeter, OperatorConfig, OperatorGlove
-from teleop_app.eval_tasks.runner import TasksEvalConfig, _MemoryBus, run_tasks_eval
-from teleop_app.eval_tasks.tasks import (TASKS, functional_success, get_task, regrasp_success, reorient_success)
+from teleop_app.tasks.operator import InverseRetargeter, OperatorConfig, OperatorGlove
+from teleop_app.bus import MemoryBus
+from teleop_app.evaluation.operator_episodes import TasksEvalConfig
+from teleop_app.evaluation.tasks import run_tasks_eval
+from teleop_app.tasks.catalog import (TASKS, functional_success, get_task, regrasp_success, reorient_success)
 
 LONG_FINGER_TIPS = [4, 5, 6]  # robot_keypoints rows of the index, middle, ring tips (KEYPOINT_NAMES)
 
@@ -136,7 +138,7 @@ def test_the_same_chain_over_zenoh(intended):
     glove = OperatorGlove(np.array([0.0, 0.2, 0.6]), np.array([h0, h0, h1]), OperatorConfig().glove_config(4))
     frames = [glove.sample(k / 50.0, seq=k + 1, t_s=100.0 + k / 50.0).to_message() for k in range(25)]
 
-    mem = RetargeterNode(RetargeterNodeConfig(with_arm=False), _MemoryBus())
+    mem = RetargeterNode(RetargeterNodeConfig(with_arm=False), MemoryBus())
     expected = []
     for f in frames:
         mem._glove.value = f

@@ -7,9 +7,9 @@ from controller.grasps import GraspGenConfig, generate_grasps
 from controller.world import WorldConfig
 from controller.world.transforms import quat_to_matrix
 from teleop_app.bus import keys
-from teleop_app.eval_tasks.runner import _MemoryBus
-from teleop_app.eval_tasks.scenes import TaskScenesConfig
-from teleop_app.eval_tasks.tasks import TASKS
+from teleop_app.bus import MemoryBus
+from teleop_app.tasks.scenes import TaskScenesConfig
+from teleop_app.tasks.catalog import TASKS
 from teleop_app.nodes.robot import RobotNode, RobotNodeConfig
 
 BASE = dict(assist=False, guidance_strength=0.05, ddim_steps=10, mode="default", input_source="synthetic",
@@ -26,7 +26,7 @@ def scenes(tmp_path_factory):
 
 
 def node_for(scenes, with_arm):
-    bus = _MemoryBus()
+    bus = MemoryBus()
     node = RobotNode(RobotNodeConfig(world=WorldConfig(with_arm=with_arm, object_name="cube_large"),
                                      scenes=scenes, reset_hold_s=0.5), bus)
     return node, bus.latest(keys.APP_CONFIG)

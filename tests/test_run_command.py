@@ -8,7 +8,7 @@ import pytest
 from controller.world import OBJECTS
 from teleop_app import cli
 from teleop_app.commands import run as run_cmd
-from teleop_app.eval_tasks.tasks import TASKS
+from teleop_app.tasks.catalog import TASKS
 
 
 def parse(*argv):

@@ -22,7 +22,7 @@ sync_api = pytest.importorskip("playwright.sync_api", reason="playwright is not 
 
 from controller.grasps import GraspGenConfig, generate_grasps  # noqa: E402
 from controller.world import DEFAULT_HAND_Q, HandKinematics, WorldConfig  # noqa: E402
-from teleop_app.eval_tasks.scenes import TaskScenesConfig  # noqa: E402
+from teleop_app.tasks.scenes import TaskScenesConfig  # noqa: E402
 from teleop_app.nodes.console import ConsoleNode, ConsoleNodeConfig  # noqa: E402
 from teleop_app.nodes.robot import RobotNode, RobotNodeConfig  # noqa: E402
 from teleop_app.recording import DEFAULT_RECORDINGS_ROOT  # noqa: E402

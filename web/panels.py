@@ -16,7 +16,7 @@ log = logging.getLogger(__name__)
 MODES: tuple[str, ...] = ("default", "precision_rotation")
 INPUT_SOURCES: tuple[str, ...] = ("synthetic", "replay", "camera", "live")
 # No task: the object as picked, the hand as the operator moves it. The task list itself is the application's
-# (teleop_app.eval_tasks.tasks.TASKS): it is passed in through PanelConfig, so there is one task vocabulary.
+# (teleop_app.tasks.catalog.TASKS): it is passed in through PanelConfig, so there is one task vocabulary.
 FREE_TASK = "free"
 NO_RECORDING = "(none)"
 

@@ -208,7 +208,7 @@ def prepare_expert_caches(cfg: DatagenConfig) -> None:
     """Build missing grasp caches once, before workers start (two workers must not write the same cache)."""
     if cfg.source != "expert":
         return
-    from controller.evaluation.rollout import grasp_cache
+    from controller.experts.loading import grasp_cache
 
     for name in cfg.objects:
         grasp_cache(name, expert_cache_dir(cfg), cfg.seed)

@@ -90,7 +90,7 @@ class ExpertRecorder:
     """Runs expert episodes on one object and turns them into shard rows."""
 
     def __init__(self, object_name: str, cfg: ExpertDataConfig, grasp_cache_dir: str, seed: int = 0) -> None:
-        from controller.evaluation.rollout import grasp_cache, load_expert, task_config
+        from controller.experts.loading import grasp_cache, load_expert, task_config
         from controller.experts.anygrasp_env import AnygraspTask
 
         self.object_name, self.cfg = object_name, cfg

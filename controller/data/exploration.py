@@ -21,7 +21,7 @@ from controller.world import (
 )
 from controller.world.transforms import axis_angle_to_quat, quat_multiply
 
-from .held import HandObjectProbe, HeldTestConfig, Verdict, _norm, check_held, grasp_ok
+from .held import HandObjectProbe, HeldTestConfig, Verdict, vec_norm, check_held, grasp_ok
 from .seeds import GraspSeed
 
 log = logging.getLogger(__name__)
@@ -88,7 +88,7 @@ def _random_quat(rng: np.random.Generator) -> np.ndarray:
 def _rotvec(q: np.ndarray) -> np.ndarray:
     """Rotation vector (axis × angle) of a unit quaternion."""
     q = q if q[0] >= 0 else -q
-    s = _norm(q[1:])
+    s = vec_norm(q[1:])
     if s < 1e-12:
         return 2.0 * q[1:]
     return q[1:] / s * 2.0 * math.atan2(s, q[0])
@@ -336,22 +336,22 @@ class Explorer:
         pos, quat = tree.wrist[node, :3], tree.wrist[node, 3:]
         omega = rng.normal(0.0, cfg.wrist_angular_speed_rps, size=3)
         off = _rotvec(_qmul(tree.palm_quat, _qconj(quat)))  # world-frame rotation back to the nominal
-        n_off = _norm(off)
+        n_off = vec_norm(off)
         if n_off > cfg.max_wrist_tilt_rad:
             omega += off / n_off * 2 * cfg.wrist_angular_speed_rps
         vel = rng.normal(0.0, cfg.wrist_linear_speed_mps, size=3)
         back = tree.start_wrist_pos - pos
-        n_back = _norm(back)
+        n_back = vec_norm(back)
         if n_back > cfg.max_wrist_offset_m:
             vel += back / n_back * 2 * cfg.wrist_linear_speed_mps
-        n_omega = _norm(omega)
+        n_omega = vec_norm(omega)
         angle = n_omega * dt_s
         if angle < 1e-12:
             new_quat = quat
         else:
             half = angle / 2  # axis_angle_to_quat(omega, angle), inlined
             new_quat = _qmul(np.concatenate([[math.cos(half)], math.sin(half) * (omega / n_omega)]), quat)
-        return pos + vel * dt_s, new_quat / _norm(new_quat)
+        return pos + vel * dt_s, new_quat / vec_norm(new_quat)
 
     def expand(self, tree: Tree, node: int) -> tuple[int, Verdict]:
         """One physics-verified step from `node`: returns (child index, HELD) or (-1, the failed verdict)."""

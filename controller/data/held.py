@@ -55,7 +55,7 @@ def quat_angle(q0: np.ndarray, q1: np.ndarray) -> float:
     return 2.0 * math.acos(min(1.0, abs(float(q0.dot(q1)))))
 
 
-def _norm(v: np.ndarray) -> float:
+def vec_norm(v: np.ndarray) -> float:
     """‖v‖ for a small 1-D float64 vector: sqrt(v·v), bit for bit what np.linalg.norm computes, without its overhead."""
     return math.sqrt(float(v.dot(v)))
 
@@ -102,7 +102,7 @@ class HandObjectProbe:
         pos = self._mat.reshape(3, 3).T @ (qp[o : o + 3] - qp[w : w + 3]) / float(hq.dot(hq))
         mujoco.mju_negQuat(self._qconj, hq)
         mujoco.mju_mulQuat(self._qbuf, self._qconj, qp[o + 3 : o + 7])
-        return pos, self._qbuf / _norm(self._qbuf)  # a new array (the division), safe to keep
+        return pos, self._qbuf / vec_norm(self._qbuf)  # a new array (the division), safe to keep
 
     def contact_bits(self) -> tuple[int, bool]:
         """(OR of role bits of hand geoms touching the object, any hand geom touching the object)."""
@@ -121,7 +121,7 @@ class HandObjectProbe:
         return bits, touching
 
     def palm_distance(self, obj_pos_in_hand: np.ndarray) -> float:
-        return _norm(obj_pos_in_hand - self._palm_center)
+        return vec_norm(obj_pos_in_hand - self._palm_center)
 
 
 _TIP_COUNT = tuple(bin(b >> 1 & 0xF).count("1") for b in range(32))  # fingertip count per 5-bit contact mask
@@ -150,12 +150,12 @@ def check_held(
     bits, touching = probe.contact_bits()
     if not touching or probe.palm_distance(pos) > cfg.max_palm_distance_m:
         return Verdict.DROPPED, pos, quat, bits
-    moved = _norm(pos - start_pos)
+    moved = vec_norm(pos - start_pos)
     if moved > cfg.max_step_translation_m or quat_angle(quat, start_quat) > cfg.max_step_rotation_rad:
         return (Verdict.DROPPED if moved > cfg.drop_translation_m else Verdict.DRIFT), pos, quat, bits
     if not grasp_ok(bits, cfg):
         return Verdict.CONTACTS, pos, quat, bits
-    speed = _norm(pos - prev_pos) / dt_s
+    speed = vec_norm(pos - prev_pos) / dt_s
     spin = quat_angle(quat, prev_quat) / dt_s
     max_v = cfg.max_final_speed_mps if final else cfg.max_speed_mps
     max_w = cfg.max_final_angular_speed_rps if final else cfg.max_angular_speed_rps

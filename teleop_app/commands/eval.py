@@ -22,7 +22,7 @@ def add_noisy_arguments(p: argparse.ArgumentParser, default=None) -> None:
 
 
 def main_noisy(args: argparse.Namespace) -> int:
-    from controller.evaluation import NoisyEvalConfig, run_noisy_eval
+    from teleop_app.evaluation.noisy import NoisyEvalConfig, run_noisy_eval
     from teleop_app.overrides import apply_overrides
 
     cfg = apply_overrides(NoisyEvalConfig(), args.set or [])
@@ -80,7 +80,7 @@ def add_sim_arguments(p: argparse.ArgumentParser, default=None) -> None:
 
 
 def main_sim(args: argparse.Namespace) -> int:
-    from controller.evaluation import SimEvalConfig, run_sim_eval
+    from teleop_app.evaluation.sim import SimEvalConfig, run_sim_eval
     from teleop_app.overrides import apply_overrides
 
     try:
@@ -95,7 +95,7 @@ def main_sim(args: argparse.Namespace) -> int:
         for k in ("noisy_levels", "slow_levels", "guidance_strengths"):
             setattr(cfg, k, tuple(float(a) for a in getattr(cfg, k)))
         cfg.objects = tuple(cfg.objects)
-        from controller.evaluation.sim import validate
+        from teleop_app.evaluation.sim import validate
 
         validate(cfg)
     except ValueError as e:
@@ -134,7 +134,7 @@ def add_prior_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def main_prior(args: argparse.Namespace) -> int:
-    from controller.evaluation.diagnostics import DiagnosticsConfig, run_diagnostics
+    from teleop_app.evaluation.prior import DiagnosticsConfig, run_diagnostics
     from controller.data import DataFormatError
     from teleop_app.overrides import apply_overrides
 

@@ -1,6 +1,6 @@
 """`dexgen eval tasks`: the paper's operator tasks in simulation with a synthetic operator, teleop vs teleop + DexGen.
 
-Registered in teleop_app/commands/eval.py's EVALUATIONS; the work is in teleop_app/eval_tasks (docs/eval_tasks.md).
+Registered in teleop_app/commands/eval.py's EVALUATIONS; the work is in teleop_app/evaluation (docs/eval_tasks.md).
 """
 from __future__ import annotations
 
@@ -36,10 +36,11 @@ def add_tasks_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def main_tasks(args: argparse.Namespace) -> int:
-    from teleop_app.eval_tasks.operator import OperatorConfig
-    from teleop_app.eval_tasks.runner import TasksEvalConfig, run_tasks_eval, validate
-    from teleop_app.eval_tasks.staged import STAGED_TASKS
-    from teleop_app.eval_tasks.tasks import TASKS
+    from teleop_app.tasks.operator import OperatorConfig
+    from teleop_app.evaluation.operator_episodes import TasksEvalConfig
+    from teleop_app.evaluation.tasks import run_tasks_eval, validate
+    from teleop_app.evaluation.staged import STAGED_TASKS
+    from teleop_app.tasks.catalog import TASKS
     from teleop_app.overrides import apply_overrides
 
     if args.list:

@@ -70,43 +70,11 @@ def run_node(name: str, topo: TopologyConfig, overrides: list[str]) -> None:
     """Build node `name` from its default config plus overrides and run it until stopped."""
     from teleop_app.bus import Bus
     from teleop_app.overrides import apply_overrides
+    from teleop_app.topology import NODE_SERVERS, load_symbol
 
+    if name not in NODE_SERVERS:  # argparse choices keep us from here
+        raise ValueError(f"unknown node {name!r}; known: {sorted(NODE_SERVERS)}")
+    config_cls, serve = (load_symbol(spec) for spec in NODE_SERVERS[name])
+    cfg = apply_overrides(config_cls(), overrides)
     with Bus(topo.bus_for(name), node=name) as bus:
-        if name == "robot":
-            from teleop_app.nodes.robot import RobotNodeConfig, serve
-
-            serve(apply_overrides(RobotNodeConfig(), overrides), bus)
-        elif name == "input":
-            from teleop_app.nodes.input import InputNodeConfig
-            from teleop_app.nodes.input import serve as serve_input
-
-            serve_input(apply_overrides(InputNodeConfig(), overrides), bus)
-        elif name == "retargeter":
-            from teleop_app.nodes.retargeter import RetargeterNodeConfig
-            from teleop_app.nodes.retargeter import serve as serve_retargeter
-
-            serve_retargeter(apply_overrides(RetargeterNodeConfig(), overrides), bus)
-        elif name == "guidance":
-            from teleop_app.nodes.guidance import GuidanceNodeConfig
-            from teleop_app.nodes.guidance import serve as serve_guidance
-
-            serve_guidance(apply_overrides(GuidanceNodeConfig(), overrides), bus)
-        elif name == "recorder":
-            from teleop_app.nodes.recorder import RecorderNodeConfig
-            from teleop_app.nodes.recorder import serve as serve_recorder
-
-            serve_recorder(apply_overrides(RecorderNodeConfig(), overrides), bus)
-        elif name == "console":
-            from teleop_app.nodes.console import ConsoleNodeConfig
-            from teleop_app.nodes.console import serve as serve_console
-
-            serve_console(apply_overrides(ConsoleNodeConfig(), overrides), bus)
-        elif name == "driver":
-            from teleop_app.nodes.lifecycle import stop_on_signals
-            from teleop_app.nodes.scripted_driver import ScriptedDriver, ScriptedDriverConfig
-
-            driver = ScriptedDriver(apply_overrides(ScriptedDriverConfig(), overrides), bus)
-            stop_on_signals(driver.stop)
-            driver.run()
-        else:  # argparse choices keep us from here
-            raise ValueError(f"unknown node {name!r}")
+        serve(cfg, bus)

@@ -11,7 +11,7 @@ from teleop_app.commands.node import add_camera_arguments, add_topology_argument
 log = logging.getLogger(__name__)
 
 # `make run` starts in this task, so the hand holds the object from the first second and the synthetic operator
-# (script "task") manipulates it. Task and object names are those of teleop_app.eval_tasks.tasks.TASKS and
+# (script "task") manipulates it. Task and object names are those of teleop_app.tasks.catalog.TASKS and
 # controller.world.OBJECTS, written out so `dexgen --help` imports neither (a test keeps them in step).
 DEFAULT_TASK = "reorient_large_up"
 OBJECT_NAMES = ("cube_large", "cube_small", "ball", "cylinder", "long_box", "pen", "screwdriver", "syringe",

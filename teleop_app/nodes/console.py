@@ -2,11 +2,8 @@
 from __future__ import annotations
 
 import dataclasses
-import fcntl
-import json
 import logging
 import os
-import re
 import threading
 import time
 import uuid
@@ -16,22 +13,17 @@ from typing import Any
 
 from controller.world import OBJECTS, SceneConfig, build_scene
 from teleop_app.bus import Bus, keys
-from teleop_app.eval_tasks.tasks import TASKS
+from teleop_app.nodes.console_settings import SettingsStore
+from teleop_app.nodes.console_trials import ConsoleTrials
 from teleop_app.nodes.lifecycle import stop_on_signals
-from teleop_app.recording import (
-    DEFAULT_RECORDINGS_ROOT, RecordingFormatError, UnsafePathError, read_recording, resolve_recording_path,
-)
-from teleop_app.recording.format import SUFFIX
-from teleop_app.trials import Study, StudyConfig, StudyError, TrialError, TrialSession, resolve_study_dir
-from teleop_app.trials.session import LOCK_FILE
-from teleop_app.trials.study import STUDY_FILE
-from web import (
-    ConsoleApp, ConsoleAppConfig, ConsoleSettings, NodeStatusRow, PanelConfig, RecordingEntry, TrialCallbacks,
-    TrialChoices, TrialPanel,
-)
+from teleop_app.recording import DEFAULT_RECORDINGS_ROOT
+from teleop_app.recording.catalog import list_recordings
+from teleop_app.tasks.catalog import TASKS
+from teleop_app.trials import TrialSession
+from web import ConsoleApp, ConsoleAppConfig, ConsoleSettings, NodeStatusRow, PanelConfig, TrialPanel
 from web.access import is_loopback, load_or_create_token, new_token
-from web.panels import FREE_TASK, SessionRecordPanel
 from web.camera_panel import CameraPanel
+from web.panels import FREE_TASK, SessionRecordPanel
 
 log = logging.getLogger(__name__)
 
@@ -80,54 +72,6 @@ class ConsoleNodeConfig:
     # refused, saying why, when that takes longer than this (a grasp cache still being generated).
     scene_wait_s: float = 5.0
     settings: ConsoleSettings = field(default_factory=ConsoleSettings)
-
-
-_SCAN_CACHE: dict[tuple[str, float, int, str], RecordingEntry] = {}
-
-
-def list_recordings(root: Path) -> list[RecordingEntry]:
-    """Every recording under root that replay would open, readable or not; damage is described, never raised
-    (cached by mtime and size). A path that resolves outside root (a symlink pointing out) is not listed:
-    replay refuses it (`resolve_recording_path`), so the picker must not offer it."""
-    out: list[RecordingEntry] = []
-    if not root.is_dir():
-        return out
-    for path in sorted(root.rglob(f"*{SUFFIX}")):
-        name = str(path.relative_to(root))
-        try:
-            path = resolve_recording_path(name, root, must_exist=False)
-        except UnsafePathError as exc:
-            log.debug("console: not listing %s: %s", name, exc)
-            continue
-        try:
-            st = path.stat()
-        except OSError as exc:
-            out.append(RecordingEntry(name, ok=False, status=f"unreadable: {exc}"))
-            continue
-        key = (str(path), st.st_mtime, st.st_size, name)
-        if key not in _SCAN_CACHE:
-            # Whole-session recordings can be large; reading each one once per change is enough.
-            _SCAN_CACHE[key] = _scan(path, name)
-        out.append(_SCAN_CACHE[key])
-    return out
-
-
-def _scan(path: Path, name: str) -> RecordingEntry:
-    """One recording's picker entry."""
-    try:
-        rec = read_recording(path, resync=True)
-    except (RecordingFormatError, OSError, ValueError) as exc:
-        return RecordingEntry(name, ok=False, status=f"unreadable: {str(exc)[:80]}")
-    frames = rec.messages(keys.GLOVE_FRAME)
-    ts = [float(r.message.get("t_s", 0.0)) for r in frames]
-    duration = max(ts) - min(ts) if len(ts) > 1 else 0.0
-    if not frames:
-        return RecordingEntry(name, ok=False, status="no glove frames")
-    if rec.issues:
-        # The replay source skips damaged stretches, so the file still plays; the operator is told.
-        return RecordingEntry(name, ok=True, status=f"damaged ({rec.issues[0]}); plays {len(frames)} intact frames",
-                              duration_s=duration, frames=len(frames))
-    return RecordingEntry(name, ok=True, status="ok", duration_s=duration, frames=len(frames))
 
 
 class _HeartbeatTracker:
@@ -217,7 +161,8 @@ class ConsoleNode:
         self._last_sent_estop = False
         root = Path(cfg.recordings_root) if cfg.recordings_root else DEFAULT_RECORDINGS_ROOT
         gestures = _gesture_names()
-        initial = self._initial_settings()
+        self.settings_store = SettingsStore(cfg.state_file, cfg.restore_within_s, cfg.settings)
+        initial = self.settings_store.initial(bus, cfg.adopt_wait_s)
         panel = PanelConfig(gestures=tuple(gestures), objects=tuple(OBJECTS), tasks=(FREE_TASK, *TASKS),
                             task_objects={name: t.object_name for name, t in TASKS.items()})
         panel.live_hint = live_hint(bus)
@@ -237,54 +182,25 @@ class ConsoleNode:
         self.record_panel = SessionRecordPanel(self.app.server, self._start_session_recording,
                                                self._stop_session_recording)
         self.camera_panel = CameraPanel(self.app.server, lambda: self.app.panel.settings, self.app.panel.edit)
-        self.trials: TrialSession | None = None
-        self.trial_panel: TrialPanel | None = None
+        self.trial_controls = ConsoleTrials(self.app, bus, self._state, self.publish, self._save, self.origin,
+                                            cfg.scene_wait_s, cfg.state_fresh_s)
         if cfg.study:
-            self._open_trials(cfg.study)
+            self.trial_controls.open(cfg.study)
         bus.start_heartbeat(cfg.heartbeat_hz, status=self._status)
         self.publish()
 
     # ---- settings -------------------------------------------------------------------------------
-    def _initial_settings(self) -> ConsoleSettings:
-        """An app_config already on the bus wins, then a recent saved state, then the configured defaults."""
-        seen = self.bus.latest(keys.APP_CONFIG, restart_after_s=float("inf"))
-        deadline = time.monotonic() + self.cfg.adopt_wait_s
-        while time.monotonic() < deadline and seen.get() is None:
-            time.sleep(0.02)
-        msg = seen.get()
-        seen.close()
-        if msg is not None:
-            log.info("console: adopting the app_config already on the bus")
-            return ConsoleSettings.from_app_config(msg, base=self.cfg.settings)
-        restored = self._restore()
-        return restored if restored is not None else dataclasses.replace(self.cfg.settings)
+    @property
+    def trials(self) -> TrialSession | None:
+        """The open study's trial session (None without a study)."""
+        return self.trial_controls.session
 
-    def _restore(self) -> ConsoleSettings | None:
-        path = Path(self.cfg.state_file) if self.cfg.state_file else None
-        if path is None or not path.is_file():
-            return None
-        try:
-            if time.time() - path.stat().st_mtime > self.cfg.restore_within_s:
-                return None
-            data = json.loads(path.read_text())
-            s = ConsoleSettings.from_app_config(data, base=self.cfg.settings)
-        except (OSError, ValueError, TypeError, AttributeError) as exc:
-            log.warning("console: ignoring unreadable saved settings %s: %s", path, exc)
-            return None
-        log.info("console: restored the settings saved %.0f s ago in %s", time.time() - path.stat().st_mtime, path)
-        return s
+    @property
+    def trial_panel(self) -> TrialPanel | None:
+        return self.trial_controls.panel
 
     def _save(self, s: ConsoleSettings) -> None:
-        if not self.cfg.state_file:
-            return
-        path = Path(self.cfg.state_file)
-        try:
-            path.parent.mkdir(parents=True, exist_ok=True)
-            tmp = path.with_suffix(".tmp")
-            tmp.write_text(json.dumps(s.app_config_fields()))
-            tmp.replace(path)  # atomic: a crash mid-write never leaves half a file to restore
-        except OSError as exc:
-            log.warning("console: cannot save settings to %s: %s", path, exc)
+        self.settings_store.save(s)
 
     def publish(self) -> dict[str, Any] | None:
         """Send the current settings as app_config (None if it could not be sent: counted and logged by the bus)."""
@@ -358,126 +274,6 @@ class ConsoleNode:
         self.app.panel.refresh_recordings()
         return f"saved `{rec.stats.path.name}`: {n} records (listed under Input → Recording)"
 
-    # ---- trials ---------------------------------------------------------------------------------
-    def _open_trials(self, spec: str) -> None:
-        """One TrialSession on this console's bus and the panel for it; a broken study leaves the rest working."""
-        try:
-            study = open_study(spec)
-        except (StudyError, OSError, ValueError) as exc:
-            log.error("console: no trial panel: cannot open study %r: %s", spec, exc)
-            self.app.server.gui.add_markdown(f"⚠️ Trials unavailable: study `{spec}`: {exc}")
-            return
-        self.trials = TrialSession(study, self.bus)
-        c = study.config
-        choices = TrialChoices(study=f"{c.name} ({study.dir})", participants=tuple(c.participants),
-                               labels=tuple(study.labels), tasks=tuple(c.tasks), blinded=c.blinded,
-                               familiarization_s=c.familiarization_s)
-        self.trial_panel = TrialPanel(self.app.server, choices, TrialCallbacks(
-            start=self._start_trial, stop=lambda: self._session().stop(),
-            mark=self._mark_trial, note=lambda text: self._session().add_note(text),
-            familiarize=lambda p, label: self._session().start_familiarization(p, label),
-            stop_familiarization=lambda: self._session().stop_familiarization(),
-            add_participant=self._add_participant, next_slot=self._next_slot))
-        self.trials.add_listener(self._on_trial_event)
-        if c.participants:
-            slot = self._next_slot(c.participants[0])
-            if slot is not None:
-                self.trial_panel.suggest(*slot)
-        log.info("console: trials of study %r (%s)", c.name, study.dir)
-
-    def _session(self) -> TrialSession:
-        if self.trials is None:
-            raise TrialError("no study is open")
-        return self.trials
-
-    def _start_trial(self, participant: str, task: str, label: str) -> str:
-        """Set assist for the condition (app_config, as the operator would), then start; refusals raise."""
-        session = self._session()
-        if session.running or _study_locked(session.study):
-            # Refuse before touching assist: flipping it would change the trial that is running.
-            return session.start(participant, task, label)  # raises TrialError naming the running trial
-        session.study.condition_of(label)  # an unknown label is refused before the settings change too
-        # The task sets the scene: its object in the hand in a new start grasp (reset_seq up), its palm orientation.
-        cur = self.app.panel.settings
-        s = dataclasses.replace(cur, assist=session.assist_for(label), task=task, reset_seq=cur.reset_seq + 1,
-                                object_name=TASKS[task].object_name if task in TASKS else cur.object_name)
-        before = self._scene_reset_count()
-        self.app.apply_settings(s)
-        self._save(self.app.panel.settings)
-        # The trial logs the settings in force: hand it the message now rather than wait for the bus echo.
-        sent = self.publish()
-        if sent is not None:
-            session.feed_config(sent)
-        if task in TASKS:
-            state = self._wait_for_scene(task, before)
-            if state is not None:  # the session's own robot/state reader may lag this one: it records this scene
-                session.feed_state(state)
-        slot = session.next_slot(participant)
-        index = slot.index if slot is not None and (slot.task, slot.label) == (task, label) else None
-        return session.start(participant, task, label, slot_index=index, settings={"console": self.origin})
-
-    def _scene_reset_count(self) -> int | None:
-        state = self._state.get(self.cfg.state_fresh_s)
-        count = ((state or {}).get("scene") or {}).get("reset_count")
-        return count if isinstance(count, int) else None
-
-    def _wait_for_scene(self, task: str, before: int | None) -> dict[str, Any] | None:
-        """Wait until the robot reports `task` started anew (its reset counter moved on) and return that state;
-        TrialError if it does not; None for a robot that reports no scene."""
-        state = self._state.get(self.cfg.state_fresh_s)
-        if state is None or "scene" not in state:
-            # No robot, or one that does not report its scene (a real hand): nothing to wait for; the trial records
-            # what the robot state says it simulates, if anything.
-            log.warning("console: the robot does not report its scene; task %s starts without waiting for it", task)
-            return None
-        deadline = time.monotonic() + self.cfg.scene_wait_s
-        why = "no robot state"
-        while time.monotonic() < deadline:
-            state = self._state.get(self.cfg.state_fresh_s)
-            scene = (state or {}).get("scene") or {}
-            count = scene.get("reset_count")
-            if scene.get("task") == task and isinstance(count, int) and (before is None or count > before) \
-                    and not scene.get("pending"):
-                return state
-            if state is not None:
-                why = f"the robot reports task {scene.get('task', '?')!r}" + \
-                      (" (its grasps are still loading)" if scene.get("pending") else "")
-            time.sleep(0.02)
-        raise TrialError(f"the robot did not set up task {task!r} within {self.cfg.scene_wait_s:g} s ({why}): "
-                         f"not started; try again in a moment")
-
-    def _mark_trial(self, outcome: str) -> Any:
-        session = self._session()
-        return session.mark_success() if outcome == "success" else session.mark_failure()
-
-    def _add_participant(self, participant: str) -> list[str]:
-        study = self._session().study
-        study.add_participant(participant)
-        return list(study.config.participants)
-
-    def _next_slot(self, participant: str) -> tuple[str, str] | None:
-        slot = self._session().next_slot(participant)
-        return None if slot is None else (slot.task, slot.label)
-
-    def _on_trial_event(self, event: dict[str, Any]) -> None:
-        self._refresh_trial_panel()
-        if event.get("event") == "stop" and self.trial_panel is not None:
-            data = event.get("data") or {}
-            self.trial_panel.show_message(f"trial {event.get('trial_id')} ended: {data.get('outcome')} "
-                                          f"({data.get('end_reason')})")
-            slot = self._next_slot(str(event.get("participant")))
-            if slot is not None:
-                self.trial_panel.suggest(*slot)
-
-    def _refresh_trial_panel(self) -> None:
-        if self.trials is None or self.trial_panel is None:
-            return
-        status = dataclasses.asdict(self.trials.status())
-        if status.get("last_result"):
-            # The panel shows labels only: with a blinded study the condition stays out of the page.
-            status["last_result"] = {k: v for k, v in status["last_result"].items() if k != "condition"}
-        self.trial_panel.update(status)
-
     # ---- loop -----------------------------------------------------------------------------------
     @property
     def url(self) -> str:
@@ -538,7 +334,7 @@ class ConsoleNode:
                     self.app.panel.set_replay_position(None if frame is None else frame.get("replay_t_s"))
                     next_status = now + 1.0 / self.cfg.status_hz
                 if now >= next_trial:
-                    self._refresh_trial_panel()
+                    self.trial_controls.refresh_panel()
                     next_trial = now + 1.0 / self.cfg.trial_status_hz
             except Exception:  # noqa: BLE001 - a drawing bug must not stop the e-stop and config from working
                 log.exception("console: frame failed")
@@ -577,36 +373,6 @@ def live_hint(bus: Bus) -> str:
     return (f"**Live input**: run the device program on this machine: `{cmd}` (or your own, as it does: "
             f"recordings/FORMAT.md). It joins the rig and publishes on glove/live; the input node passes its frames "
             f"to the robot while the source is live.")
-
-
-def open_study(spec: str) -> Study:
-    """The study named (under studies/) or at a path; a missing one is created with the paper's operator tasks."""
-    directory = resolve_study_dir(spec)
-    if not (directory / STUDY_FILE).is_file():
-        name = re.sub(r"[^A-Za-z0-9_\-.+]", "_", directory.name) or "study"
-        cfg = StudyConfig(name=name, tasks=list(TASKS), participants=["P01"])
-        try:
-            Study.create(directory, cfg)
-            log.info("console: created study %r at %s (add participants in the trial panel)", name, directory)
-        except FileExistsError:
-            pass  # another console created it a moment ago
-    return Study.load(directory)
-
-
-def _study_locked(study: Study) -> bool:
-    """Whether another process holds the study's trial lock (a trial running elsewhere); does not take it."""
-    path = study.dir / LOCK_FILE
-    if not path.exists():
-        return False
-    fd = os.open(path, os.O_RDWR)
-    try:
-        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        fcntl.flock(fd, fcntl.LOCK_UN)
-        return False
-    except BlockingIOError:
-        return True
-    finally:
-        os.close(fd)
 
 
 def _gesture_names() -> list[str]:

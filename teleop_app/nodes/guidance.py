@@ -77,6 +77,14 @@ class GuidanceNode:
     def stop(self) -> None:
         self._stop.set()
 
+    def close(self) -> None:
+        """Stop the loop; the node owns nothing else (the bus is its caller's)."""
+        self.stop()
+
+    def reset_history(self) -> None:
+        """Start the proprioception history afresh from the next robot state (a new episode, a gap in the stream)."""
+        self._history_started = False
+
     def _settings(self) -> tuple[bool, float, int, str]:
         c = self._config.get()
         if c is None:

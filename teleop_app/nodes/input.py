@@ -30,7 +30,7 @@ IDLE_POLL_HZ = 20.0  # with nothing to play, the loop still reads app_config thi
 # Polls per frame period: a replayed frame (recorded with jitter) waits at most a quarter period to go out.
 POLLS_PER_FRAME = 4
 # The synthetic script that operates on the robot's task scene: the evaluation's synthetic operator from the start
-# grasp to the target grasp and back (teleop_app.eval_tasks.operator.task_demo_glove), rebuilt at every reset.
+# grasp to the target grasp and back (teleop_app.tasks.operator.task_demo_glove), rebuilt at every reset.
 TASK_SCRIPT = "task"
 LIVE_HINT = (
     "a live glove is a device program: with this input node running it joins the rig and publishes on glove/live, "
@@ -249,7 +249,7 @@ class InputNode:
             source, _ = make_source(dataclasses.replace(self.cfg, source="synthetic", script=TASK_SCRIPT))
             self._use(source, self.cfg.rate_hz)
             return True
-        from teleop_app.eval_tasks.operator import InverseRetargeter, task_demo_glove
+        from teleop_app.tasks.operator import InverseRetargeter, task_demo_glove
 
         self._inverse = self._inverse or InverseRetargeter()
         glove = task_demo_glove(np.asarray(start, float), np.asarray(goal, float), seed=self.cfg.seed + count,

@@ -1,10 +1,29 @@
-"""Process lifecycle shared by nodes: stop cleanly on SIGINT/SIGTERM; pace a fixed-rate loop."""
+"""Process lifecycle shared by nodes: the node protocol, stop cleanly on SIGINT/SIGTERM, pace a fixed-rate loop."""
 from __future__ import annotations
 
 import signal
 import threading
 import time
 from collections.abc import Callable
+from typing import Any, Protocol
+
+
+class Node(Protocol):
+    """What every node class offers (robot, input, retargeter, guidance, recorder, console, driver).
+
+    `Node(cfg, bus)` builds it from its config dataclass on a `Bus` or a `MemoryBus`; its inputs are that bus's
+    topics (an in-process chain puts them with `MemoryBus.put`). `tick(...)` runs one period and returns what it
+    published (retargeter, guidance, robot); `run()` loops ticks until `stop()`; `close()` releases what it holds.
+    `teleop_app.topology.NODE_SERVERS` says which class and config each table node runs.
+    """
+
+    def __init__(self, cfg: Any, bus: Any) -> None: ...
+
+    def run(self) -> Any: ...
+
+    def stop(self) -> None: ...
+
+    def close(self) -> None: ...
 
 
 class Pacer:

@@ -60,7 +60,7 @@ class RetargeterNode:
         self._glove_session_seen = 0.0
         self._source_lock = threading.Lock()
         self._wake = threading.Event()  # set by each new glove frame (and by stop)
-        self._glove = bus.latest(keys.GLOVE_FRAME, gate=self._plausible, on_update=self._wake.set)
+        self._glove = bus.latest(keys.GLOVE_FRAME, gate=self.check_glove_frame, on_update=self._wake.set)
         # Robot state comes at 100 Hz: 0.25 s of silence and a lower seq is a restarted robot, to re-anchor on at once.
         self._robot = bus.latest(keys.ROBOT_STATE, restart_after_s=0.25)
         # The console's clutch and finger pause (app_config extra.clutch_engaged / extra.fingers_paused); ordered per
@@ -79,6 +79,7 @@ class RetargeterNode:
         self._robot_sim_s: float | None = None  # the robot's sim time in its last state (it goes back on a restart)
         self._reanchor_pending = False
         self._robot_resets: int | None = None  # robot/state scene.reset_count last seen
+        self._fixed_hand_base: tuple[np.ndarray, np.ndarray, np.ndarray | None] | None = None
         self.published = 0
         self.unusable_frames = 0  # schema-valid frames the wrist calibration could not use
         self._rejected_seen: dict[str, int] = {}  # glove rejections by reason at the last heartbeat
@@ -101,6 +102,10 @@ class RetargeterNode:
         self._stop.set()
         self._wake.set()
 
+    def close(self) -> None:
+        """Stop the loop; the node owns nothing else (the bus is its caller's)."""
+        self.stop()
+
     def _from_our_glove(self, frame: dict[str, Any]) -> str | None:
         """Bus gate, part 1: refuse frames that are not from the configured source and the publisher followed."""
         if self.cfg.glove_source and frame["source"] != self.cfg.glove_source:
@@ -119,9 +124,9 @@ class RetargeterNode:
                         previous, now - seen, session, frame["source"])
         return None
 
-    def _plausible(self, _topic: str, frame: dict[str, Any]) -> str | None:
-        """Bus gate: our glove only, and no frame that jumps more than max_jump_m from the last good one (a
-        tracking glitch)."""
+    def check_glove_frame(self, _topic: str, frame: dict[str, Any]) -> str | None:
+        """The glove reader's bus gate: None to accept, else the reason to refuse. Our glove only, and no frame that
+        jumps more than max_jump_m from the last good one (a tracking glitch). An in-process chain calls it too."""
         foreign = self._from_our_glove(frame)
         if foreign is not None:
             return foreign
@@ -134,12 +139,20 @@ class RetargeterNode:
             return "jump.keypoints"
         return None
 
+    def set_hand_base(self, pos: np.ndarray, quat: np.ndarray, arm_q: np.ndarray | None = None) -> None:
+        """Calibrate against this hand base pose (and arm joints) instead of robot/state's: for an in-process chain
+        that has no robot state stream (the task evaluation)."""
+        self._fixed_hand_base = (np.asarray(pos, dtype=float), np.asarray(quat, dtype=float),
+                                 None if arm_q is None else np.asarray(arm_q, dtype=float))
+
     def _robot_hand_base(self) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
         """The robot hand base pose to calibrate against (and the arm joints it came from).
 
         With the arm: FK of the reported arm joints. Without it (mocap wrist): the reported hand base pose, so a
         robot started palm down is anchored palm down; the default palm-up pose only when the robot says nothing.
         """
+        if self._fixed_hand_base is not None:
+            return self._fixed_hand_base
         state = self._robot.get(0.5)
         if self.ik is None:  # no wait: the mocap wrist holds any pose, so the default is safe to start from
             if state is not None and state.get("hand_base_pos") is not None and state.get("hand_base_quat") is not None:

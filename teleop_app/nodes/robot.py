@@ -13,7 +13,7 @@ import numpy as np
 
 from controller.world import OBJECTS, World, WorldConfig
 from teleop_app.bus import Bus, keys, publisher_session
-from teleop_app.eval_tasks.scenes import TaskScenes, TaskScenesConfig
+from teleop_app.tasks.scenes import TaskScenes, TaskScenesConfig
 from teleop_app.nodes.lifecycle import stop_on_signals
 from teleop_app.nodes.robot_safety import EstopLatch, RobotLimits, SafetyConfig, stream_age_s
 from teleop_app.trials.fall import grasped
@@ -49,7 +49,7 @@ class RobotNodeConfig:
     # for `dexgen bench e2e`. Off by default: it is one more message per command.
     publish_applied: bool = False
     safety: SafetyConfig = field(default_factory=SafetyConfig)
-    # app_config's extra.task names an operator task (teleop_app.eval_tasks.tasks.TASKS): its object, palm
+    # app_config's extra.task names an operator task (teleop_app.tasks.catalog.TASKS): its object, palm
     # orientation and start grasp are set up as `dexgen eval tasks` starts a trial; "free" (or "") = no task.
     task: str = "free"
     scenes: TaskScenesConfig = field(default_factory=TaskScenesConfig)
@@ -164,6 +164,10 @@ class RobotNode:
     def stop(self) -> None:
         self._stop.set()
         self._wake.set()
+
+    def close(self) -> None:
+        """Stop the loop; the node owns nothing else (the bus is its caller's)."""
+        self.stop()
 
     def _apply(self, decision: CommandDecision) -> None:
         """Apply a decision through the safety layer (limits, resume ramp); targets of a hold are the last ones."""

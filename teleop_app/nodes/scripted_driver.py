@@ -64,6 +64,10 @@ class ScriptedDriver:
     def stop(self) -> None:
         self._stop.set()
 
+    def close(self) -> None:
+        """Stop the loop; the node owns nothing else (the bus is its caller's)."""
+        self.stop()
+
     def run(self, clock=None) -> None:
         import time
 
@@ -81,3 +85,15 @@ class ScriptedDriver:
                 wrist_pos=DEFAULT_WRIST_POS, wrist_quat=quat, arm_q_target=ARM_HOME_Q,
             )
             self._stop.wait(period)
+
+
+def serve(cfg: ScriptedDriverConfig, bus: Bus) -> None:
+    """Run the scripted driver until SIGINT/SIGTERM."""
+    from teleop_app.nodes.lifecycle import stop_on_signals
+
+    driver = ScriptedDriver(cfg, bus)
+    stop_on_signals(driver.stop)
+    try:
+        driver.run()
+    finally:
+        driver.close()

@@ -604,3 +604,19 @@ def _simulated(state: Mapping[str, Any] | None, task: str) -> dict[str, Any] | N
     if "task" in scene:
         out["task_matches"] = scene["task"] == task
     return out
+
+
+def study_locked(study: Study) -> bool:
+    """Whether another process holds the study's trial lock (a trial running elsewhere); does not take it."""
+    path = study.dir / LOCK_FILE
+    if not path.exists():
+        return False
+    fd = os.open(path, os.O_RDWR)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        fcntl.flock(fd, fcntl.LOCK_UN)
+        return False
+    except BlockingIOError:
+        return True
+    finally:
+        os.close(fd)

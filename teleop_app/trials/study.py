@@ -272,3 +272,18 @@ class Study:
             for rep in range(cfg.repetitions):
                 slots.append(TrialSlot(len(slots), task, cond, self.label_of(cond), rep))
         return slots
+
+
+def open_study(spec: str, tasks: Sequence[str]) -> Study:
+    """The study named (under studies/) or at a path; a missing one is created with `tasks` (the console passes the
+    operator tasks) and one participant, P01."""
+    directory = resolve_study_dir(spec)
+    if not (directory / STUDY_FILE).is_file():
+        name = re.sub(r"[^A-Za-z0-9_\-.+]", "_", directory.name) or "study"
+        cfg = StudyConfig(name=name, tasks=list(tasks), participants=["P01"])
+        try:
+            Study.create(directory, cfg)
+            log.info("trials: created study %r at %s (add participants in the trial panel)", name, directory)
+        except FileExistsError:
+            pass  # another console created it a moment ago
+    return Study.load(directory)

@@ -14,7 +14,6 @@ its row repeated for every expert kind and a (bit-identical to running it for ea
 """
 from __future__ import annotations
 
-import csv
 import dataclasses
 import json
 import logging
@@ -25,8 +24,12 @@ from pathlib import Path
 
 import numpy as np
 
-from .rollout import (HoldStill, PlainExpert, RolloutSettings, SUBOPTIMAL_KINDS, grasp_cache, init_torch_worker, load_expert, make_suboptimal,
-                      run_pool, run_trial, task_config)
+from controller.experts.loading import grasp_cache, load_expert, task_config
+
+from .anygrasp_trial import RolloutSettings, run_trial
+from .pool import init_torch_worker, run_pool
+from .records import write_csv
+from .suboptimal import SUBOPTIMAL_KINDS, HoldStill, PlainExpert, make_suboptimal
 
 log = logging.getLogger(__name__)
 
@@ -89,7 +92,7 @@ def validate(cfg: SimEvalConfig) -> None:
 _WORKER: dict = {}
 
 
-def _init_worker(cfg: SimEvalConfig) -> None:
+def init_worker(cfg: SimEvalConfig) -> None:
     from controller.model import load_policy
     from controller.model.checkpoint import DEFAULT_CHECKPOINT_DIR
 
@@ -130,7 +133,8 @@ def run_lane(object_name: str, kind: str, a: float | None, alpha: float | None, 
         policy.reseed(cfg.seed + episode)
         r = run_trial(task, sub, policy, alpha, cfg.ddim_steps, max_steps=lane_steps - used,
                       command_step_limit=cfg.command_step_limit,
-                      command_reference=cfg.command_reference, command_filter=cfg.command_filter)
+                      command_reference=cfg.command_reference, command_filter=cfg.command_filter,
+                      command_max_offset_m=cfg.command_max_offset_m)
         r["episode"] = episode
         trials.append(r)
         used += r["steps"]
@@ -255,14 +259,14 @@ def run_sim_eval(cfg: SimEvalConfig, out_dir: str | Path | None = None, progress
     for obj in cfg.objects:
         grasp_cache(obj, cfg.grasp_cache_dir, cfg.seed)  # build the caches once here, not in every worker
     t0 = time.perf_counter()
-    lanes = run_pool(_init_worker, (cfg,), _run_job, _jobs(cfg), cfg.workers, "eval sim", progress)
+    lanes = run_pool(init_worker, (cfg,), _run_job, _jobs(cfg), cfg.workers, "eval sim", progress)
     rows = _rows(cfg, lanes)
     result = {**summarize(rows, cfg.guidance_strengths), "wall_s": time.perf_counter() - t0,
               "config": dataclasses.asdict(cfg), "rows": rows}
     if out_dir is not None:
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)
-        write_csv(rows, out / "eval_sim.csv")
+        write_csv(out / "eval_sim.csv", CSV_FIELDS, rows)
         plot(rows, out / "eval_sim.png", cfg.budget_s)
         trials = [{"object": lane["key"][0], "kind": lane["key"][1], "a": lane["key"][2], "alpha": lane["key"][3],
                    "lane": lane["lane"], **t} for lane in lanes for t in lane["trials"]]
@@ -272,16 +276,6 @@ def run_sim_eval(cfg: SimEvalConfig, out_dir: str | Path | None = None, progress
                                                                           t["episode"]))}, f, indent=1)
         result["files"] = {k: str(out / f"eval_sim.{k}") for k in ("csv", "png", "json")}
     return result
-
-
-def write_csv(rows: list[dict], path: str | Path) -> Path:
-    path = Path(path)
-    with open(path, "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=CSV_FIELDS)
-        w.writeheader()
-        for r in rows:
-            w.writerow({k: (f"{v:.4g}" if isinstance(v, float) else v) for k, v in r.items()})
-    return path
 
 
 def plot(rows: list[dict], path: str | Path, budget_s: float | None = None) -> Path:

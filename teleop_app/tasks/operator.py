@@ -205,6 +205,29 @@ class OperatorGlove(SyntheticSource):
         return q + self._pose_offsets[0]
 
 
+def intent_path(q_start: np.ndarray, q_goal: np.ndarray, hold_start_s: float, episode_s: float, gain: float = 0.5,
+                max_step_rad: float = 0.1, dt: float = 0.1) -> tuple[np.ndarray, np.ndarray]:
+    """Times (N,) and intended robot targets (N, 16): hold q_start for hold_start_s, then `expert_segment`."""
+    times, path = expert_segment(q_start, q_goal, hold_start_s, episode_s, gain, max_step_rad, dt)
+    q0 = np.asarray(q_start, dtype=float)
+    return np.concatenate([[0.0, hold_start_s], times]), np.concatenate([q0[None], q0[None], path.reshape(-1, len(q0))])
+
+
+def expert_segment(q_from: np.ndarray, q_goal: np.ndarray, t0: float, t_end: float, gain: float = 0.5,
+                   max_step_rad: float = 0.1, dt: float = 0.1) -> tuple[np.ndarray, np.ndarray]:
+    """The ScriptedExpert's update rule, open loop: q <- q + clip(gain (q_goal - q), ±max_step) each dt from t0,
+    until it settles (2 mrad) or t_end. Times (N,) after t0 and targets (N, 16); N = 0 when already settled."""
+    from controller.world import HAND_Q_LOWER, HAND_Q_UPPER
+
+    times, path, q, t = [], [], np.asarray(q_from, dtype=float).copy(), t0
+    while np.abs(q_goal - q).max() > 2e-3 and t < t_end:
+        q = np.clip(q + np.clip(gain * (q_goal - q), -max_step_rad, max_step_rad), HAND_Q_LOWER, HAND_Q_UPPER)
+        t += dt
+        times.append(t)
+        path.append(q.copy())
+    return np.array(times, dtype=float), np.array(path, dtype=float)
+
+
 def task_demo_glove(q_start: np.ndarray, q_goal: np.ndarray, seed: int = 0, rate_hz: float = 60.0,
                     inverse: InverseRetargeter | None = None, hold_s: float = 1.5,
                     keyframes: int = 16) -> OperatorGlove:
@@ -212,9 +235,7 @@ def task_demo_glove(q_start: np.ndarray, q_goal: np.ndarray, seed: int = 0, rate
     (`dexgen eval tasks`: the ScriptedExpert's intent through the inverse retargeter and the glove's imperfections)
     going from the start grasp's to the target grasp's targets, holding there, and back the same way, over and over.
     Only `keyframes` poses of the way there are inverse-retargeted (~65 ms each here); the glove interpolates."""
-    from .runner import TasksEvalConfig, intent_path
-
-    times, path = intent_path(np.asarray(q_start, float), np.asarray(q_goal, float), TasksEvalConfig(hold_start_s=hold_s))
+    times, path = intent_path(np.asarray(q_start, float), np.asarray(q_goal, float), hold_s, episode_s=8.0)
     keep = np.unique(np.round(np.linspace(0, len(path) - 1, min(keyframes, len(path)))).astype(int))
     times, path = times[keep], path[keep]
     inverse = inverse or InverseRetargeter()

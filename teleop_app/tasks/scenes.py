@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .tasks import TASKS, WRIST_POS, WRIST_QUATS, TaskStart, get_task, task_start
+from .catalog import TASKS, WRIST_POS, WRIST_QUATS, TaskStart, get_task, task_start
 
 log = logging.getLogger(__name__)
 

@@ -20,6 +20,7 @@ import dataclasses
 import json
 import math
 import time
+from pathlib import Path
 from typing import Any, Mapping
 
 import numpy as np
@@ -27,7 +28,13 @@ import numpy as np
 from controller.grasps import GraspCache
 from controller.world.transforms import quat_conjugate, quat_multiply, quat_to_matrix
 
-from .tasks import (REORIENT_POS_M, WRIST_POS, WRIST_QUATS, _PALM, _metric, functional_success)
+from teleop_app.tasks.catalog import (PALM_CENTER, REORIENT_POS_M, WRIST_POS, WRIST_QUATS, functional_success,
+                                     grasp_metric)
+from teleop_app.tasks.operator import OperatorGlove, expert_segment
+
+from .chain import OperatorChain, fall_state
+from .operator_episodes import CONDITIONS, current_worker, run_episodes, trial_seed
+from .records import json_default, write_csv
 
 # ---- stage criteria: pure functions of a stage snapshot -----------------------------------------------------------
 # Snapshot fields: pos_err_m, rot_err_rad (object vs the stage's target grasp, hand frame), axis_err_rad (tool axis =
@@ -147,7 +154,7 @@ def select_stage_grasps(task: StagedTaskSpec, cache: GraspCache, rng: np.random.
     """
     n = len(cache)
     idx = np.arange(n)
-    pd = np.linalg.norm(cache.object_pos - _PALM, axis=1)
+    pd = np.linalg.norm(cache.object_pos - PALM_CENTER, axis=1)
     axes = tool_axes(cache.object_quat)
     near, far = pd < np.median(pd), pd >= np.median(pd)
     n_fingers = np.asarray(cache.finger_mask, dtype=bool).sum(1)
@@ -157,7 +164,7 @@ def select_stage_grasps(task: StagedTaskSpec, cache: GraspCache, rng: np.random.
         ok = ok & (idx != ref)
         if not ok.any():
             return None
-        d = _metric(cache, ref, idx)
+        d = grasp_metric(cache, ref, idx)
         order = np.argsort(np.where(ok, d, np.inf))
         good = order[ok[order]][:k]
         return int(rng.choice(good))
@@ -177,7 +184,7 @@ def select_stage_grasps(task: StagedTaskSpec, cache: GraspCache, rng: np.random.
             g = int(rng.choice(np.flatnonzero(near & (n_fingers >= 3))))
             r_ok = far & (pd >= pd[g] + 0.01)
         out["regrasp"] = g
-        r = pick(g, r_ok & (_metric(cache, g, idx) <= 2.0) & (_angle(axes, axes[g]) < TOOL_REORIENT_AXIS_RAD))
+        r = pick(g, r_ok & (grasp_metric(cache, g, idx) <= 2.0) & (_angle(axes, axes[g]) < TOOL_REORIENT_AXIS_RAD))
         if r is None:
             continue
         out["reorient"] = r
@@ -252,71 +259,56 @@ def stage_snapshot(world, task: StagedTaskSpec, target: StageTarget) -> dict[str
 
 
 # ---- the staged operator's glove: intent segments appended as the stages change ----------------------------------
-def _glove_class():
-    from .operator import OperatorGlove
+class StagedGlove(OperatorGlove):
+    """An OperatorGlove whose intent can be extended mid-episode, with a wrist offset path (world, m) added to
+    the glove's wrist position (the retargeter's wrist calibration turns it into a robot wrist move)."""
 
-    class StagedGlove(OperatorGlove):
-        """An OperatorGlove whose intent can be extended mid-episode, with a wrist offset path (world, m) added to
-        the glove's wrist position (the retargeter's wrist calibration turns it into a robot wrist move)."""
+    def __init__(self, times, angles, config, wrist_motion="palm_up") -> None:
+        super().__init__(times, angles, config, wrist_motion)
+        self._w_times = np.array([0.0])
+        self._w_offsets = np.zeros((1, 3))
 
-        def __init__(self, times, angles, config, wrist_motion="palm_up") -> None:
-            super().__init__(times, angles, config, wrist_motion)
-            self._w_times = np.array([0.0])
-            self._w_offsets = np.zeros((1, 3))
+    def _interp(self, t: float) -> np.ndarray:
+        return np.array([np.interp(t, self._times, self._angles[:, j]) for j in range(self._angles.shape[1])])
 
-        def _interp(self, t: float) -> np.ndarray:
-            return np.array([np.interp(t, self._times, self._angles[:, j]) for j in range(self._angles.shape[1])])
+    def extend(self, t_from: float, times: np.ndarray, angles: np.ndarray) -> None:
+        """From t_from on, follow (times, angles) instead (held from t_from until times[0])."""
+        keep = self._times <= t_from
+        here = self._interp(t_from)
+        self._times = np.concatenate([self._times[keep], [t_from], times])
+        self._angles = np.concatenate([self._angles[keep], here[None], angles])
 
-        def extend(self, t_from: float, times: np.ndarray, angles: np.ndarray) -> None:
-            """From t_from on, follow (times, angles) instead (held from t_from until times[0])."""
-            keep = self._times <= t_from
-            here = self._interp(t_from)
-            self._times = np.concatenate([self._times[keep], [t_from], times])
-            self._angles = np.concatenate([self._angles[keep], here[None], angles])
+    def move_wrist(self, t_from: float, offset: np.ndarray, duration_s: float, n: int = 10) -> None:
+        """A minimum-jerk wrist move from the current offset to `offset` over duration_s, from t_from."""
+        now = np.array([np.interp(t_from, self._w_times, self._w_offsets[:, j]) for j in range(3)])
+        u = np.linspace(0.0, 1.0, n + 1)
+        s = 10 * u ** 3 - 15 * u ** 4 + 6 * u ** 5
+        keep = self._w_times <= t_from
+        self._w_times = np.concatenate([self._w_times[keep], t_from + u * duration_s])
+        self._w_offsets = np.concatenate([self._w_offsets[keep], now + s[:, None] * (np.asarray(offset) - now)])
 
-        def move_wrist(self, t_from: float, offset: np.ndarray, duration_s: float, n: int = 10) -> None:
-            """A minimum-jerk wrist move from the current offset to `offset` over duration_s, from t_from."""
-            now = np.array([np.interp(t_from, self._w_times, self._w_offsets[:, j]) for j in range(3)])
-            u = np.linspace(0.0, 1.0, n + 1)
-            s = 10 * u ** 3 - 15 * u ** 4 + 6 * u ** 5
-            keep = self._w_times <= t_from
-            self._w_times = np.concatenate([self._w_times[keep], t_from + u * duration_s])
-            self._w_offsets = np.concatenate([self._w_offsets[keep], now + s[:, None] * (np.asarray(offset) - now)])
-
-        def sample(self, t, seq=0, t_s=None):
-            frame = super().sample(t, seq, t_s)
-            off = np.array([np.interp(t, self._w_times, self._w_offsets[:, j]) for j in range(3)])
-            frame.wrist_pos = (np.asarray(frame.wrist_pos, dtype=np.float64) + off).astype(np.float32)
-            return frame
-
-    return StagedGlove
+    def sample(self, t, seq=0, t_s=None):
+        frame = super().sample(t, seq, t_s)
+        off = np.array([np.interp(t, self._w_times, self._w_offsets[:, j]) for j in range(3)])
+        frame.wrist_pos = (np.asarray(frame.wrist_pos, dtype=np.float64) + off).astype(np.float32)
+        return frame
 
 
 def _segment(q_from: np.ndarray, q_goal: np.ndarray, t0: float, cfg, t_end: float) -> tuple[np.ndarray, np.ndarray]:
-    """The ScriptedExpert's rule from q_from toward q_goal, one step each 0.1 s from t0 (as runner.intent_path)."""
-    from controller.world import HAND_Q_LOWER, HAND_Q_UPPER
-
-    times, path, q, t = [], [], np.asarray(q_from, dtype=float).copy(), t0
-    while np.abs(q_goal - q).max() > 2e-3 and t < t_end:
-        q = np.clip(q + np.clip(cfg.expert_gain * (q_goal - q), -cfg.expert_max_step_rad, cfg.expert_max_step_rad),
-                    HAND_Q_LOWER, HAND_Q_UPPER)
-        t += 0.1
-        times.append(t)
-        path.append(q.copy())
-    if not times:
-        times, path = [t0 + 0.1], [q.copy()]
-    return np.array(times), np.array(path)
+    """The operator's intent from q_from toward q_goal from t0 (expert_segment; one step at t0 + 0.1 if settled)."""
+    times, path = expert_segment(q_from, q_goal, t0, t_end, cfg.expert_gain, cfg.expert_max_step_rad)
+    if not len(times):
+        return np.array([t0 + 0.1]), np.asarray(q_from, dtype=float).copy()[None]
+    return times, path
 
 
 def staged_seed(cfg, task_name: str, trial: int) -> int:
-    from .runner import trial_seed
-
     return trial_seed(cfg, task_name, trial)
 
 
 def run_staged_episode(task_name: str, trial: int, condition: str, max_frames: int | None = None,
                        direct_intent: bool = False) -> dict[str, Any]:
-    """One trial of a staged task under one condition (in a worker set up by runner._init_worker).
+    """One trial of a staged task under one condition (in a worker set up by operator_episodes.init_worker).
 
     direct_intent (a diagnostic, teleop condition only): the intent's joint targets go straight to the hand, no
     glove, no retargeting (the wrist stays at the start pose but for the align move) — is the chain feasible at all?"""
@@ -324,17 +316,16 @@ def run_staged_episode(task_name: str, trial: int, condition: str, max_frames: i
     from controller.world.transforms import quat_multiply as qmul
     from teleop_app.trials.fall import FallDetector, FallDetectorConfig
 
-    from .runner import CONDITIONS, _W, OperatorChain, _cache, _fall_state, _world
-
-    cfg = _W["cfg"]
+    worker = current_worker()
+    cfg = worker.cfg
     task = STAGED_TASKS[task_name]
     if condition not in CONDITIONS:
         raise ValueError(f"unknown condition {condition!r}")
     assisted = condition == "teleop+dexgen"
     seed = staged_seed(cfg, task_name, trial)
     rng = np.random.default_rng([seed, 1])
-    cache = _cache(task.object_name, cfg)
-    world, kin = _world(task.object_name, cfg)
+    cache = worker.cache(task.object_name)
+    world, kin = worker.world(task.object_name)
     t0w = time.perf_counter()
 
     picks = select_stage_grasps(task, cache, rng)
@@ -355,7 +346,7 @@ def run_staged_episode(task_name: str, trial: int, condition: str, max_frames: i
     align_point = base_pos + drop + base_rot @ tip_in_hand
     align_dir = base_rot @ quat_to_matrix(g_reg.object_quat)[:, 0]
 
-    inverse = _W["inverse"]
+    inverse = worker.inverse
     op = cfg.operator
     stage_s = cfg.stage_s
     L = stage_s * len(task.stages)
@@ -374,7 +365,6 @@ def run_staged_episode(task_name: str, trial: int, condition: str, max_frames: i
     r_path = np.concatenate([q_start[None], q_start[None], seg_q])
     h_start = inverse.solve(q_start, None)
     seg_h, h_last = angles_for(seg_q, h_start)
-    StagedGlove = _glove_class()
     glove = StagedGlove(r_times, np.concatenate([h_start[None], h_start[None], seg_h]), op.glove_config(seed),
                         wrist_motion="palm_up")
 
@@ -433,7 +423,7 @@ def run_staged_episode(task_name: str, trial: int, condition: str, max_frames: i
             decision = dataclasses.replace(decision, hand_q=q_int, wrist_pose=(base_pos + off, base_quat))
         chain.apply(world, decision)
         t = (f + 1) * chain.dt
-        if fall.update(_fall_state(world), t) is not None:
+        if fall.update(fall_state(world), t) is not None:
             fall_t = fall.fall.t_s
             results[stage_i]["ended"] = "fall"
             break
@@ -477,8 +467,6 @@ STAGED_CSV_FIELDS = ("task", "object", "condition", "n", "stage_index", "stage",
 
 
 def staged_rows(tasks: tuple[str, ...], episodes: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    from .runner import CONDITIONS
-
     out = []
     for t in tasks:
         spec = STAGED_TASKS[t]
@@ -526,10 +514,6 @@ def staged_markdown(cfg, tasks: tuple[str, ...], rows: list[dict[str, Any]]) -> 
 
 def run_staged_eval(cfg, out_dir, progress: bool = True) -> dict[str, Any]:
     """Every staged task × condition × trial; writes eval_staged.{csv,md,json} into out_dir."""
-    from pathlib import Path
-
-    from .runner import _json_default, run_episodes, write_csv
-
     tasks = tuple(t for t in cfg.tasks if t in STAGED_TASKS)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -542,5 +526,5 @@ def run_staged_eval(cfg, out_dir, progress: bool = True) -> dict[str, Any]:
     (out / "eval_staged.md").write_text(md)
     result = {"markdown": md, "rows": rows, "episodes": episodes, "config": dataclasses.asdict(cfg),
               "wall_s": time.perf_counter() - t0}
-    (out / "eval_staged.json").write_text(json.dumps(result, indent=1, default=_json_default))
+    (out / "eval_staged.json").write_text(json.dumps(result, indent=1, default=json_default))
     return result

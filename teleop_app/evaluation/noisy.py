@@ -14,7 +14,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .rollout import HoldStill, NoisyExpert, PlainExpert, RolloutSettings, grasp_cache, init_torch_worker, load_expert, run_pool, run_trial, task_config
+from controller.experts.loading import grasp_cache, load_expert, task_config
+
+from .anygrasp_trial import RolloutSettings, run_trial
+from .pool import init_torch_worker, run_pool
+from .records import ratio_ci
+from .suboptimal import HoldStill, NoisyExpert, PlainExpert
 
 log = logging.getLogger(__name__)
 
@@ -38,7 +43,7 @@ class NoisyEvalConfig(RolloutSettings):
 _WORKER: dict = {}
 
 
-def _init_worker(cfg: NoisyEvalConfig) -> None:
+def init_worker(cfg: NoisyEvalConfig) -> None:
     from controller.model import load_policy
     from controller.model.checkpoint import DEFAULT_CHECKPOINT_DIR
 
@@ -83,6 +88,7 @@ def run_episode(episode: int, alpha: float | None, kind: str = "noisy") -> dict:
     policy.reseed(cfg.seed + episode)
     r = run_trial(task, command, policy, alpha, cfg.ddim_steps, command_step_limit=cfg.command_step_limit,
                       command_reference=cfg.command_reference, command_filter=cfg.command_filter,
+                      command_max_offset_m=cfg.command_max_offset_m,
                       filter_raw=kind == "filtered")
     return {"episode": episode, "alpha": alpha, "condition": kind if alpha is None else "assisted",
             "duration_s": r["duration_s"], "dropped": r["dropped"], "goals": r["goals"], "wall_s": r["wall_s"],
@@ -98,20 +104,6 @@ def _condition_summary(rows: list[dict]) -> dict:
     return {"duration_s": float(dur.mean()), "median_duration_s": float(np.median(dur)),
             "goals_per_episode": float(np.mean([r["goals"] for r in rows])),
             "drop_rate": float(np.mean([r["dropped"] for r in rows]))}
-
-
-def ratio_ci(assisted: np.ndarray, raw: np.ndarray, n_boot: int = 5000, seed: int = 0) -> list[float]:
-    """95 % paired-bootstrap interval of mean(assisted) / mean(raw) over episodes (the same seeds in both).
-
-    Hold times are heavy-tailed (a few 60 s episodes carry a mean), so 20 episodes can give a ratio far from what
-    100 give; the interval says how far."""
-    if len(raw) != len(assisted) or len(raw) == 0:
-        raise ValueError("ratio_ci needs the same, non-zero number of raw and assisted episodes")
-    idx = np.random.default_rng(seed).integers(0, len(raw), size=(n_boot, len(raw)))
-    den = raw[idx].mean(axis=1)
-    ratios = assisted[idx].mean(axis=1) / np.where(den > 0, den, np.nan)
-    lo, hi = np.nanpercentile(ratios, [2.5, 97.5])
-    return [float(lo), float(hi)]
 
 
 def run_noisy_eval(cfg: NoisyEvalConfig, progress: bool = True) -> dict:
@@ -130,7 +122,7 @@ def run_noisy_eval(cfg: NoisyEvalConfig, progress: bool = True) -> dict:
     jobs = [(e, None, k) for k in kinds for e in range(cfg.episodes)]
     jobs += [(e, a, "assisted") for a in cfg.guidance_strengths for e in range(cfg.episodes)]
     t0 = time.perf_counter()
-    results = run_pool(_init_worker, (cfg,), _run_job, jobs, cfg.workers, "eval noisy", progress)
+    results = run_pool(init_worker, (cfg,), _run_job, jobs, cfg.workers, "eval noisy", progress)
     references = {k: _condition_summary([r for r in results if r["condition"] == k]) for k in kinds}
     raw = sorted((r for r in results if r["condition"] == "noisy"), key=lambda r: r["episode"])
     raw_d = np.array([r["duration_s"] for r in raw])

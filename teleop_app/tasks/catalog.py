@@ -127,7 +127,7 @@ PAPER_TABLE: dict[str, tuple[str, str, str, str]] = {
     "Regrasp (Cylinder)": ("0/10", "<5.0%", "5/10", "74%"),
 }
 # What of the paper's long-horizon tool tasks is still missing; the tasks themselves run as the staged tasks
-# `screwdriver` and `syringe` (teleop_app.eval_tasks.staged, docs/eval_tasks.md).
+# `screwdriver` and `syringe` (teleop_app.evaluation.staged, docs/eval_tasks.md).
 NOT_IMPLEMENTED = ("the tool tasks' pick-up from the table with the arm, a bolt to tighten, plunger travel "
                    "(screwdriver and syringe run as staged tasks, table eval_staged.md)",)
 
@@ -140,10 +140,10 @@ def get_task(name: str) -> TaskSpec:
 
 
 # ---- start and target grasps -----------------------------------------------------------------------------------
-_PALM = np.asarray(PALM_CENTER_M, dtype=float)
+PALM_CENTER = np.asarray(PALM_CENTER_M, dtype=float)
 
 
-def _metric(cache: GraspCache, i: int, cand: np.ndarray) -> np.ndarray:
+def grasp_metric(cache: GraspCache, i: int, cand: np.ndarray) -> np.ndarray:
     m = GraspGenConfig()
     return (m.metric_w_q * np.linalg.norm(cache.hand_q[cand] - cache.hand_q[i], axis=1)
             + m.metric_w_pos * np.linalg.norm(cache.object_pos[cand] - cache.object_pos[i], axis=1)
@@ -159,7 +159,7 @@ def select_grasps(task: TaskSpec, cache: GraspCache, rng: np.random.Generator, t
     """(start, target) grasp indices for one trial; the start never already satisfies the criterion."""
     n = len(cache)
     everyone = np.arange(n)
-    palm_dist = np.linalg.norm(cache.object_pos - _PALM, axis=1)
+    palm_dist = np.linalg.norm(cache.object_pos - PALM_CENTER, axis=1)
     for _ in range(tries):
         if task.kind == "functional":  # start from a fingertip grasp: the object in the far half from the palm
             far = np.flatnonzero(palm_dist >= np.median(palm_dist))
@@ -167,7 +167,7 @@ def select_grasps(task: TaskSpec, cache: GraspCache, rng: np.random.Generator, t
         else:
             i = int(rng.integers(n))
         cand = everyone[everyone != i]
-        d = _metric(cache, i, cand)
+        d = grasp_metric(cache, i, cand)
         rot = _rot(cache, i, cand)
         dpos = np.linalg.norm(cache.object_pos[cand] - cache.object_pos[i], axis=1)
         dq = np.linalg.norm(cache.hand_q[cand] - cache.hand_q[i], axis=1)

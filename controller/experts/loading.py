@@ -1,0 +1,34 @@
+"""What an Anygrasp run is built from: the expert (scripted or trained), the object's grasp cache, the task config.
+
+Shared by the expert data source (`dexgen datagen --set source=expert`) and the evaluations.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+
+def load_expert(expert: str, object_name: str):
+    """"scripted" -> ScriptedExpert(object_name); else a folder with a trained ExpertPolicy (dexgen expert train)."""
+    from controller.experts.policy import ExpertPolicy, ScriptedExpert
+
+    return ScriptedExpert(object_name) if expert == "scripted" else ExpertPolicy.load(expert)
+
+
+def grasp_cache(object_name: str, cache_dir: str | Path, seed: int):
+    """`<cache_dir>/<object>.npz`, generated, hold-filtered and saved there on first use."""
+    from controller.experts.policy import default_cache
+    from controller.grasps import GraspCache
+
+    path = Path(cache_dir) / f"{object_name}.npz"
+    if path.is_file():
+        return GraspCache.load(path)
+    return default_cache(object_name, seed, save_dir=cache_dir)
+
+
+def task_config(object_name: str, episode_len_s: float, domain_randomization: bool, wrist_orientation: str,
+                seed: int):
+    from controller.experts.anygrasp_env import AnygraspConfig, WristConfig
+
+    return AnygraspConfig(object_name=object_name, episode_len_s=episode_len_s,
+                          domain_randomization=domain_randomization, seed=seed,
+                          wrist=WristConfig(orientation=wrist_orientation))

@@ -1,1 +1,0 @@
-"""dexgen eval tasks: the operator tasks in simulation with a synthetic operator (docs/eval_tasks.md)."""

@@ -1,0 +1,106 @@
+"""One Anygrasp-to-Anygrasp trial with a (suboptimal) expert, raw or through DexGen, and the settings every
+Anygrasp evaluation shares (`eval noisy`, `eval sim`).
+
+Raw: the expert's targets go straight to the hand. Assisted: they become the teleop-like command — FK keypoint
+offsets from the current keypoints — that guides DexGen's sampling at strength α; DexGen's inverse dynamics gives
+the targets.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from .suboptimal import SuboptimalExpert
+
+
+@dataclass
+class RolloutSettings:
+    """What every evaluation here shares: the DexGen settings, the expert, the task variant, caches, processes."""
+
+    ddim_steps: int = 10
+    checkpoint: str = ""  # "" = the shipped default checkpoint
+    expert: str = "scripted"  # "scripted" or a folder with a trained ExpertPolicy (dexgen expert train)
+    wrist_orientation: str = "random"  # random | palm_up | tilted (AnygraspConfig.wrist.orientation)
+    domain_randomization: bool = True
+    grasp_cache_dir: str = "data/grasps"  # <object>.npz reused, or generated (and saved here) on first use
+    workers: int = 2
+    # Guide by the command as the hand would execute it this step (limited to the task's ±action_scale_rad around
+    # the current targets, as the raw condition is), instead of the command's full, unreachable offset.
+    command_step_limit: bool = False
+    # What the command's keypoint offsets are measured from: "keypoints" (the measured keypoints now) or "targets"
+    # (FK of the joint targets now applied). A held object stops the fingers short of their targets, so measured
+    # from the keypoints the offset carries that standing gap as if it were motion the command asked for.
+    command_reference: str = "keypoints"
+    # Low-pass the command DexGen is guided by: each step the guidance target moves (1 - command_filter) of the way
+    # from its last value to the new command (0 = off). Noise that is new each step averages out; intent that
+    # persists over steps stays. The `filtered` reference runs the same filter on the raw command, without DexGen.
+    command_filter: float = 0.0
+    # > 0: each keypoint's command offset is scaled down to at most this long (m), its direction kept: guidance asks
+    # for motion of the size the data has, not for the whole (noisy, unreachable) offset at once.
+    command_max_offset_m: float = 0.0
+
+
+COMMAND_REFERENCES: tuple[str, ...] = ("keypoints", "targets")
+
+
+def clip_offsets(dx: np.ndarray, max_m: float) -> np.ndarray:
+    """Each keypoint offset (..., 3) scaled to at most max_m long, its direction kept."""
+    norm = np.linalg.norm(dx, axis=-1, keepdims=True)
+    return dx * np.minimum(1.0, max_m / np.maximum(norm, 1e-12))
+
+
+def run_trial(task, expert: SuboptimalExpert, policy, alpha: float | None, ddim_steps: int,
+              max_steps: int | None = None, command_step_limit: bool = False,
+              command_reference: str = "keypoints", command_filter: float = 0.0,
+              filter_raw: bool = False, command_max_offset_m: float = 0.0) -> dict:
+    """Reset `task` (its rng decides the start) and run until a drop, the task's time limit or max_steps.
+
+    alpha None = raw: the expert's targets go to the hand; else through DexGen at guidance strength alpha.
+    command_filter (0 <= f < 1): the exponential filter on the command DexGen is guided by (and, with filter_raw,
+    on the raw command too).
+    """
+    from controller.experts.anygrasp_env import goal_features
+    from controller.model import command_keypoint_offsets
+
+    if command_reference not in COMMAND_REFERENCES:
+        raise ValueError(f"command_reference must be one of {COMMAND_REFERENCES}, got {command_reference!r}")
+    if not 0.0 <= command_filter < 1.0:
+        raise ValueError(f"command_filter must be in [0, 1), got {command_filter}")
+    task.reset()
+    filtered = None
+    t0 = time.perf_counter()
+    correction, id_error, sampled = [], [], []
+    while True:
+        world = task.world
+        obs = world.history.flat()
+        pos, quat = world.object_pose_in_hand()
+        command = expert.act(obs, goal_features(obs, pos, quat, *task.goal), world.hand_target)
+        if command_filter > 0.0 and (alpha is not None or filter_raw):
+            filtered = command if filtered is None else command_filter * filtered + (1.0 - command_filter) * command
+            command = filtered
+        kp_before = world.keypoints()
+        if alpha is not None:
+            if command_step_limit:
+                step = task.cfg.action_scale_rad
+                command = np.clip(command, world.hand_target - step, world.hand_target + step)
+            reference = kp_before if command_reference == "keypoints" else world.kinematics.keypoints(world.hand_target)
+            dx_in = command_keypoint_offsets(command, reference)
+            if command_max_offset_m > 0.0:
+                dx_in = clip_offsets(dx_in, command_max_offset_m)
+            q, dx = policy.act(obs, "default", dx_in, guidance_strength=alpha, ddim_steps=ddim_steps)
+            correction.append(float(np.linalg.norm(dx - dx_in, axis=-1).mean()))
+        else:
+            q = command
+        info = task.step_targets(q)
+        if alpha is not None:  # closed-loop inverse dynamics: the keypoints' motion against the sampled Δx_1
+            id_error.append(float(np.linalg.norm(world.keypoints() - kp_before - dx[0], axis=-1).mean()))
+            sampled.append(float(np.linalg.norm(dx[0], axis=-1).mean()))
+        if info.dropped or info.timeout or (max_steps is not None and task.steps >= max_steps):
+            break
+    return {"duration_s": task.steps * task.cfg.control_dt_s, "steps": task.steps, "dropped": bool(info.dropped),
+            "goals": task.goals_reached, "wall_s": time.perf_counter() - t0,
+            "correction_m": float(np.mean(correction)) if correction else 0.0,
+            "id_error_m": float(np.mean(id_error)) if id_error else 0.0,
+            "sampled_motion_m": float(np.mean(sampled)) if sampled else 0.0}

@@ -1,0 +1,100 @@
+"""The teleop chain after the glove, in one process and in simulated time: the real node classes (retargeter,
+guidance, the robot node's decision) on MemoryBuses, fed through their public calls."""
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from teleop_app.bus import MemoryBus, keys
+from teleop_app.nodes.retargeter import RetargeterNode, RetargeterNodeConfig
+from teleop_app.nodes.robot import decide
+
+from .operator_episodes import TasksEvalConfig, current_worker
+
+
+def robot_state(world) -> dict[str, Any]:
+    """The fields of the robot node's robot/state message that the guidance node and the fall detector read."""
+    contacts = world.contacts_summary()
+    contacts["palm_pos"] = world.palm_position().tolist()
+    pos, quat = world.object_pose()
+    return {"keypoints": world.keypoints(), "hand_q": world.hand_q, "hand_q_target": world.hand_target,
+            "hand_qd": world.hand_qd, "object_pos": pos, "object_quat": quat, "contacts": contacts,
+            "sim_time_s": world.sim_time_s}
+
+
+def fall_state(world) -> dict[str, Any]:
+    """What the fall detector reads of robot/state."""
+    contacts = world.contacts_summary()
+    contacts["palm_pos"] = world.palm_position().tolist()
+    return {"object_pos": world.object_pose()[0], "contacts": contacts}
+
+
+class OperatorChain:
+    """One episode's teleop chain after the glove, the real node classes on an in-memory bus: glove frames (with the
+    operator's latency and drops) → RetargeterNode tick → [GuidanceNode tick at 10 Hz] → the robot node's `decide`.
+    Shared by the single-stage and the staged episodes."""
+
+    def __init__(self, cfg: TasksEvalConfig, glove, assisted: bool, seed: int,
+                 hand_base: tuple[np.ndarray, np.ndarray]) -> None:
+        self.cfg, self.glove, self.assisted = cfg, glove, assisted
+        self.bus = MemoryBus()
+        self.node = RetargeterNode(RetargeterNodeConfig(with_arm=False, reanchor_after_s=math.inf), self.bus)
+        self.node.set_hand_base(*hand_base)  # what robot/state would say at start
+        self.app_config = {"assist": assisted, "guidance_strength": cfg.guidance_strength,
+                           "ddim_steps": cfg.ddim_steps, "mode": cfg.mode, "estop": False}
+        self.gnode = None
+        if assisted:
+            self.gnode, self.gbus = current_worker().guidance()
+            self.gnode.reset_history()
+            self.gnode.policy.reseed(seed)
+            self.gbus.put(keys.APP_CONFIG, self.app_config)
+        op = cfg.operator
+        self.rate = op.rate_hz
+        self.dt = 1.0 / self.rate
+        self.lag = int(round(op.latency_s * self.rate))
+        self.warm = int(round(cfg.warmup_s * self.rate))
+        self.guidance_every = max(1, int(round(self.rate / 10.0)))  # the guidance node's 10 Hz
+        self.action = None
+        self.corrections: list[float] = []  # mean ‖Δx − Δx_input‖ per keypoint of each DexGen action
+
+    def deliver(self, k: int) -> None:
+        """Frame k of the glove stream (capture time k/rate − warmup) arrives `lag` frames later, unless dropped."""
+        kc = k - self.lag
+        if kc < 0 or self.glove.dropped(kc):
+            return
+        msg = self.glove.sample(kc / self.rate - self.cfg.warmup_s, seq=kc).to_message()
+        if self.node.check_glove_frame(keys.GLOVE_FRAME, msg) is None:  # the bus gate of the node's glove reader
+            self.bus.put(keys.GLOVE_FRAME, msg)
+
+    def warm_up(self) -> None:
+        """The stream was running before the trial started: the retargeter's filter has settled."""
+        for k in range(self.warm):
+            self.deliver(k)
+            self.node.tick(self.dt)
+
+    def decide(self, f: int, world):
+        """Frame f of the trial through the chain: the robot node's decision for this physics step."""
+        self.deliver(self.warm + f)
+        command = self.node.tick(self.dt)
+        if self.gnode is not None and f % self.guidance_every == 0:
+            self.gbus.put(keys.ROBOT_STATE, robot_state(world))
+            self.gbus.put(keys.TELEOP_COMMAND, command)
+            out = self.gnode.tick()
+            if out is not None:
+                self.action = out
+                offsets = out["keypoint_offsets"] - out["input_offsets"]
+                self.corrections.append(float(np.linalg.norm(offsets, axis=-1).mean()))
+        return decide(command, self.action, self.app_config, default_assist=self.assisted)
+
+    def apply(self, world, decision) -> None:
+        """The decision into the world, then one physics step of a frame."""
+        if decision.hand_q is not None:
+            world.set_hand_target(decision.hand_q)
+        if decision.wrist_pose is not None:
+            world.set_wrist_pose(*decision.wrist_pose, interpolate=True)
+        world.step(self.dt)
+
+    def correction_mm(self) -> float:
+        return 1e3 * float(np.mean(self.corrections)) if self.corrections else 0.0

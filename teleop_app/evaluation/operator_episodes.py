@@ -1,0 +1,125 @@
+"""What the operator-task evaluations share (`eval tasks`, the staged tasks): their config, conditions and seeds, the
+per-process worker state, and running every task × condition × trial in the pool."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from controller.experts.loading import grasp_cache
+from teleop_app.bus import MemoryBus
+from teleop_app.tasks.catalog import DEFAULT_TASKS
+from teleop_app.tasks.operator import InverseRetargeter, OperatorConfig, intent_path
+
+from .pool import init_torch_worker, run_pool
+
+CONDITIONS = ("teleop", "teleop+dexgen")
+
+
+@dataclass
+class TasksEvalConfig:
+    tasks: tuple[str, ...] = DEFAULT_TASKS
+    trials: int = 20  # per task × condition
+    episode_s: float = 8.0  # the episode length L (TTF is normalised by it)
+    stage_s: float = 4.0  # staged tasks (screwdriver, syringe): each stage's time share; L = stages x stage_s
+    hold_start_s: float = 1.0  # the operator holds the start grasp this long before moving
+    success_hold_s: float = 0.5  # the criterion must hold this long in a row
+    warmup_s: float = 0.5  # glove frames retargeted before t = 0 (the stream was running already)
+    seed: int = 0
+    workers: int = 2
+    guidance_strength: float = 0.2  # α: picked by a pilot on other seeds (docs/eval_tasks.md); the app uses the same
+    ddim_steps: int = 10
+    mode: str = "default"
+    checkpoint: str = ""  # "" = controller/checkpoints/default
+    domain_randomization: bool = True
+    grasp_cache_dir: str = "data/grasps"
+    operator: OperatorConfig = field(default_factory=OperatorConfig)
+    expert_gain: float = 0.5  # ScriptedExpertConfig.gain / max_step_rad: how the intent moves to the target
+    expert_max_step_rad: float = 0.1
+
+
+def trial_seed(cfg: TasksEvalConfig, task_name: str, trial: int) -> int:
+    """Shared by both conditions; independent of which other tasks run."""
+    return cfg.seed * 1_000_003 + (sum(map(ord, task_name)) * 7919) % 100_000 * 1000 + trial
+
+
+class EpisodeWorker:
+    """One process's state for the operator-task episodes: the config, the inverse retargeter, and per object a grasp
+    cache, a world and its grasp kinematics; the guidance node (one per process, reseeded per episode)."""
+
+    current: "EpisodeWorker | None" = None  # the worker of this process (set by init_worker)
+
+    def __init__(self, cfg: TasksEvalConfig) -> None:
+        self.cfg = cfg
+        self.inverse = InverseRetargeter()
+        self._caches: dict[str, Any] = {}
+        self._worlds: dict[str, Any] = {}
+        self._kin: dict[str, Any] = {}
+        self._guidance: tuple[Any, MemoryBus] | None = None
+
+    def cache(self, name: str):
+        if name not in self._caches:
+            self._caches[name] = grasp_cache(name, self.cfg.grasp_cache_dir, self.cfg.seed)
+        return self._caches[name]
+
+    def world(self, name: str):
+        """The object's world (made once per process, reset per episode) and its grasp kinematics."""
+        from controller.grasps import GraspKinematics
+        from controller.world import World, WorldConfig, get_object
+        from controller.world.randomization import RandomizationConfig
+
+        if name not in self._worlds:
+            self._worlds[name] = World(WorldConfig(object_name=name, with_arm=False, control_dt_s=0.1,
+                                                   randomization=RandomizationConfig(
+                                                       enabled=self.cfg.domain_randomization)))
+            self._kin[name] = GraspKinematics(get_object(name), reach_cloud_size=0)
+        return self._worlds[name], self._kin[name]
+
+    def guidance(self):
+        """(GuidanceNode, its MemoryBus), loaded once."""
+        from controller.model.checkpoint import DEFAULT_CHECKPOINT_DIR
+        from teleop_app.nodes.guidance import GuidanceNode, GuidanceNodeConfig
+
+        if self._guidance is None:
+            cfg = self.cfg
+            gcfg = GuidanceNodeConfig(checkpoint=cfg.checkpoint or str(DEFAULT_CHECKPOINT_DIR), threads=1,
+                                      guidance_strength=cfg.guidance_strength, ddim_steps=cfg.ddim_steps,
+                                      mode=cfg.mode, seed=cfg.seed)
+            bus = MemoryBus()
+            node = GuidanceNode(gcfg, bus)
+            if node.policy is None:
+                raise RuntimeError(f"guidance: cannot load checkpoint {gcfg.checkpoint}")
+            self._guidance = (node, bus)
+        return self._guidance
+
+
+def init_worker(cfg: TasksEvalConfig) -> None:
+    init_torch_worker()
+    EpisodeWorker.current = EpisodeWorker(cfg)
+
+
+def current_worker() -> EpisodeWorker:
+    if EpisodeWorker.current is None:
+        raise RuntimeError("no episode worker in this process: call init_worker(cfg) first")
+    return EpisodeWorker.current
+
+
+def operator_intent(q_start: np.ndarray, q_goal: np.ndarray, cfg: TasksEvalConfig) -> tuple[np.ndarray, np.ndarray]:
+    """The operator's intended robot targets over the episode (tasks.operator.intent_path with cfg's settings)."""
+    return intent_path(q_start, q_goal, cfg.hold_start_s, cfg.episode_s, cfg.expert_gain, cfg.expert_max_step_rad)
+
+
+def run_episodes(cfg, tasks, object_names, job, label: str, progress: bool) -> list[dict[str, Any]]:
+    """Every task × condition × trial through `job`, in a process pool; episodes sorted by task, condition, trial."""
+    for name in dict.fromkeys(object_names):
+        grasp_cache(name, cfg.grasp_cache_dir, cfg.seed)  # build missing caches once here, not in every worker
+    # Assisted episodes first: they are the slow ones, so the pool's tail is short.
+    jobs = [(t, k, c) for c in reversed(CONDITIONS) for t in tasks for k in range(cfg.trials)]
+    if cfg.workers <= 1:
+        init_worker(cfg)
+        episodes = [job(j) for j in jobs]
+    else:
+        episodes = run_pool(init_worker, (cfg,), job, jobs, cfg.workers, label, progress)
+    episodes.sort(key=lambda e: (e["task"], e["condition"], e["trial"]))
+    return episodes
