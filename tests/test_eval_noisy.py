@@ -129,3 +129,69 @@ def test_command_step_limit_guides_by_what_the_hand_would_execute(tmp_path):
         assert np.allclose(spy.seen[0][0], 0.0, atol=1e-9) == still  # the squeezed grasp: targets past the keypoints
     with pytest.raises(ValueError, match="command_reference"):
         run_trial(task, Stay(), spy, 0.1, 2, max_steps=1, command_reference="elsewhere")
+
+
+def test_command_filter_and_max_offset_shape_the_guidance_target(tmp_path):
+    """command_filter: the guidance target follows an exponential filter of the command (the first step is the
+    command itself); command_max_offset_m: each keypoint offset is at most that long, its direction kept."""
+    from controller.experts.anygrasp_env import AnygraspTask
+    from controller.experts.loading import grasp_cache, task_config
+    from controller.model import command_keypoint_offsets
+    from teleop_app.evaluation.anygrasp_trial import clip_offsets, run_trial
+
+    generate_grasps("cube_large", 12, seed=0).save(tmp_path / "grasps" / "cube_large.npz")
+    task = AnygraspTask(task_config("cube_large", 0.3, False, "palm_up", 0),
+                        grasp_cache("cube_large", tmp_path / "grasps", 0), seed=0)
+
+    class Alternate:  # +0.3 rad, then -0.3 rad, ... around fixed targets
+        def __init__(self):
+            self.k, self.base = 0, None
+
+        def act(self, obs, goal, current):
+            self.base = current.copy() if self.base is None else self.base
+            self.k += 1
+            return self.base + (0.3 if self.k % 2 else -0.3)
+
+    class Spy:
+        def __init__(self):
+            self.seen = []
+
+        def act(self, obs, mode, dx_in, guidance_strength, ddim_steps):
+            self.seen.append((dx_in, task.world.keypoints()))
+            return task.world.hand_target.copy(), np.zeros((2, 8, 3))
+
+    spy, expert = Spy(), Alternate()
+    run_trial(task, expert, spy, 0.1, 2, max_steps=2, command_filter=0.5)
+    base = expert.base
+    first = base + 0.3
+    second = 0.5 * first + 0.5 * (base - 0.3)  # = base: the alternation averages out
+    assert np.allclose(spy.seen[0][0], command_keypoint_offsets(first, spy.seen[0][1]))
+    assert np.allclose(spy.seen[1][0], command_keypoint_offsets(second, spy.seen[1][1]))
+    with pytest.raises(ValueError, match="command_filter"):
+        run_trial(task, expert, spy, 0.1, 2, max_steps=1, command_filter=1.0)
+
+    dx = np.array([[[0.03, 0.04, 0.0], [0.001, 0.0, 0.0]]])
+    out = clip_offsets(dx, 0.005)
+    assert np.allclose(np.linalg.norm(out[0, 0]), 0.005) and np.allclose(out[0, 0] / 0.005, [0.6, 0.8, 0.0])
+    assert np.allclose(out[0, 1], dx[0, 1])  # shorter than the bound: unchanged
+    spy = Spy()
+    run_trial(task, Alternate(), spy, 0.1, 2, max_steps=1, command_max_offset_m=0.002)
+    assert np.linalg.norm(spy.seen[0][0], axis=-1).max() <= 0.002 + 1e-12
+
+
+def test_the_filtered_reference_runs_the_filter_on_the_raw_command(tmp_path):
+    cfg_m = config_by_name("toy")
+    dims = {"state": cfg_m.state_dim, "keypoint_offsets": cfg_m.offset_dim, "hand_q_target": 16}
+    save_checkpoint(tmp_path / "ckpt", DexGenNetwork(cfg_m), Normalizer.identity(dims))
+    generate_grasps("cube_large", 12, seed=0).save(tmp_path / "grasps" / "cube_large.npz")
+    common = dict(episodes=2, episode_len_s=2.0, workers=1, guidance_strengths=(0.05,), ddim_steps=2,
+                  references=("noisy", "filtered"), checkpoint=str(tmp_path / "ckpt"),
+                  grasp_cache_dir=str(tmp_path / "grasps"))
+    off = run_noisy_eval(NoisyEvalConfig(command_filter=0.0, **common), progress=False)
+    on = run_noisy_eval(NoisyEvalConfig(command_filter=0.9, **common), progress=False)
+    # Without a filter the filtered reference is the noisy command itself; with one, its episodes differ.
+    assert off["references"]["filtered"] == off["references"]["noisy"]
+    dur = lambda r, k: [e["duration_s"] for e in sorted(r["episodes"], key=lambda e: e["episode"])  # noqa: E731
+                        if e["condition"] == k]
+    assert dur(on, "noisy") == dur(off, "noisy")
+    assert dur(on, "filtered") != dur(on, "noisy") or on["references"]["filtered"] != on["references"]["noisy"]
