@@ -8,46 +8,12 @@ from collections.abc import Sequence
 import mujoco
 import numpy as np
 
+from controller.world.transforms import matrix_to_quat
+
 log = logging.getLogger(__name__)
 
 # Franka Panda joint velocity limits (rad/s), docs/robot-facts.md (Franka datasheet): 2.175 for joints 1-4, 2.61 for joints 5-7.
 PANDA_VELOCITY_LIMIT_RAD_S = np.array([2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61])
-
-
-def quat_to_matrix(quat_wxyz: np.ndarray) -> np.ndarray:
-    """Unit quaternion (w, x, y, z) -> rotation matrix (normalises first)."""
-    w, x, y, z = np.asarray(quat_wxyz, dtype=np.float64) / np.linalg.norm(quat_wxyz)
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-    ])
-
-
-def matrix_to_quat(rot: np.ndarray) -> np.ndarray:
-    """Rotation matrix -> unit quaternion (w, x, y, z) with w >= 0."""
-    quat = np.empty(4)
-    mujoco.mju_mat2Quat(quat, np.ascontiguousarray(rot, dtype=np.float64).reshape(9))
-    return quat if quat[0] >= 0 else -quat
-
-
-def rotation_log(rot: np.ndarray) -> np.ndarray:
-    """Rotation vector (axis × angle, angle in [0, π]) of a rotation matrix; log map of SO(3)."""
-    quat = matrix_to_quat(rot)  # w >= 0, so the angle is the short way round
-    s = np.linalg.norm(quat[1:])
-    if s < 1e-12:
-        return np.zeros(3)
-    return (2.0 * np.arctan2(s, quat[0]) / s) * quat[1:]
-
-
-def rotation_exp(rotvec: np.ndarray) -> np.ndarray:
-    """Rotation matrix of a rotation vector (Rodrigues); exp map of SO(3)."""
-    angle = float(np.linalg.norm(rotvec))
-    if angle < 1e-12:
-        return np.eye(3)
-    k = np.asarray(rotvec, dtype=np.float64) / angle
-    kx = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
-    return np.eye(3) + np.sin(angle) * kx + (1.0 - np.cos(angle)) * (kx @ kx)
 
 
 class ArmModel:

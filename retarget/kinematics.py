@@ -13,14 +13,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-
-def _quat_to_matrix(q: np.ndarray) -> np.ndarray:
-    w, x, y, z = np.asarray(q, dtype=np.float64) / np.linalg.norm(q)
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-    ])
+from controller.world.transforms import quat_to_matrix
 
 
 @dataclass(frozen=True)
@@ -70,7 +63,7 @@ class ChainKinematics:
             R, p = np.eye(3), np.zeros(3)  # accumulated fixed transform since the last joint rotation
             jpath, fpath, apath = [], [], []
             for b in bodies:
-                Rb = _quat_to_matrix(model.body_quat[b])
+                Rb = quat_to_matrix(model.body_quat[b])
                 p = p + R @ model.body_pos[b]
                 R = R @ Rb
                 for jid in range(model.body_jntadr[b], model.body_jntadr[b] + model.body_jntnum[b]):
@@ -85,7 +78,7 @@ class ChainKinematics:
                     R, p = np.eye(3), -anchor.astype(np.float64)
             if not jpath:
                 raise ValueError(f"site {s!r} is not moved by any joint (fixed to the base)")
-            fpath.append((R @ _quat_to_matrix(model.site_quat[sid]), p + R @ model.site_pos[sid]))
+            fpath.append((R @ quat_to_matrix(model.site_quat[sid]), p + R @ model.site_pos[sid]))
             paths.append(jpath)
             fixed.append(fpath)
             axes.append(apath)

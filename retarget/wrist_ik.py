@@ -11,7 +11,9 @@ from typing import Literal
 
 import numpy as np
 
-from .arm_model import ArmModel, matrix_to_quat, quat_to_matrix, rotation_exp, rotation_log
+from controller.world.transforms import matrix_to_quat, quat_to_matrix, rotation_exp, rotation_log
+
+from .arm_model import ArmModel
 
 log = logging.getLogger(__name__)
 

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from teleop_app.glove.frame import GloveFrame, matrix_to_quat, quat_to_matrix
+from teleop_app.glove.frame import GloveFrame
 from teleop_app.glove.gestures import GESTURES
 from teleop_app.glove.hand_model import JOINT_NAMES, NUM_JOINTS, TIP_KEYPOINTS, HandModel
 
@@ -80,5 +80,3 @@ def test_glove_frame_message_round_trip_and_validation():
         GloveFrame.from_message({**msg, "keypoints": np.zeros((20, 3))})
     with pytest.raises(ValueError, match="version"):
         GloveFrame.from_message({**msg, "v": 2})
-    r = quat_to_matrix(f.wrist_quat)
-    np.testing.assert_allclose(matrix_to_quat(r), f.wrist_quat, atol=1e-6)

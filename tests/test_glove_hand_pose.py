@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 
 from teleop_app.bus import SchemaError, validate
-from teleop_app.glove.frame import GloveFrame, quat_to_matrix
+from controller.world.transforms import quat_to_matrix
+from teleop_app.glove.frame import GloveFrame
 from teleop_app.glove.hand_model import HandModel
 from teleop_app.glove.hand_pose import (
     WORLD_FROM_CAMERA, WristPoseEstimator, WristSmoothingConfig, camera_position, focal_from_fov,

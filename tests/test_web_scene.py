@@ -8,7 +8,7 @@ import pytest
 import viser
 
 from controller.world import ARM_HOME_Q, DEFAULT_HAND_Q, SceneConfig, build_scene
-from web.geometry import mat_to_quat, unit_box, unit_cylinder, unit_sphere
+from web.geometry import unit_box, unit_cylinder, unit_sphere
 from web.scene import GHOST_GUIDED, GHOST_TELEOP, RobotPose, SceneView
 
 log = logging.getLogger(__name__)
@@ -46,18 +46,6 @@ def test_unit_meshes_are_closed_and_face_outward(mesh):
         for e in ((a, b), (b, c), (c, a)):
             edges[e] = edges.get(e, 0) + 1
     assert all(edges.get((b, a)) == 1 for (a, b) in edges)
-
-
-def test_mat_to_quat_matches_mujoco():
-    rng = np.random.default_rng(0)
-    quats = rng.normal(size=(200, 4))
-    quats /= np.linalg.norm(quats, axis=1, keepdims=True)
-    mats = np.zeros((200, 9))
-    for q, m in zip(quats, mats):
-        mujoco.mju_quat2Mat(m, q)
-    got = mat_to_quat(mats.reshape(-1, 3, 3))
-    # q and -q are the same rotation.
-    assert np.allclose(np.abs(np.einsum("ij,ij->i", got, quats)), 1.0, atol=1e-9)
 
 
 def test_scene_holds_robot_object_table_and_both_ghosts(server, model):

@@ -8,14 +8,8 @@ import numpy as np
 import pytest
 
 from controller.world import ARM_HOME_Q, ARM_Q_LOWER, ARM_Q_UPPER, World, WorldConfig
-from retarget.arm_model import (
-    PANDA_VELOCITY_LIMIT_RAD_S,
-    ArmModel,
-    matrix_to_quat,
-    quat_to_matrix,
-    rotation_exp,
-    rotation_log,
-)
+from controller.world.transforms import matrix_to_quat, quat_to_matrix, rotation_exp, rotation_log
+from retarget.arm_model import PANDA_VELOCITY_LIMIT_RAD_S, ArmModel
 from retarget.wrist_ik import (
     DifferentialIK,
     WristCalibration,

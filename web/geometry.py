@@ -1,4 +1,4 @@
-"""Unit primitive meshes (box, sphere, cylinder) and rotation-matrix → quaternion, the building blocks the scene batches."""
+"""Unit primitive meshes (box, sphere, cylinder), the building blocks the scene batches."""
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -62,32 +62,3 @@ def unit_cylinder(segments: int = 20) -> TriMesh:
         faces += [[j, segments + j, segments + j1], [j, segments + j1, j1]]  # side
         faces += [[ct, j, j1], [cb, segments + j1, segments + j]]  # caps
     return TriMesh(verts, np.asarray(faces, dtype=np.uint32))
-
-
-def mat_to_quat(mats: np.ndarray) -> np.ndarray:
-    """Rotation matrices (N, 3, 3) → unit quaternions (N, 4), w x y z, w ≥ 0 (Shepperd's branch per row)."""
-    m = np.asarray(mats, dtype=np.float64).reshape(-1, 3, 3)
-    n = m.shape[0]
-    q = np.empty((n, 4))
-    tr = m[:, 0, 0] + m[:, 1, 1] + m[:, 2, 2]
-    # Pick, per row, the largest of w, x, y, z to divide by: the numerically safe branch.
-    diag = np.stack([tr, m[:, 0, 0], m[:, 1, 1], m[:, 2, 2]], axis=1)
-    k = np.argmax(diag, axis=1)
-    r = k == 0
-    s = np.sqrt(np.maximum(1.0 + tr[r], 1e-12)) * 2
-    q[r] = np.stack([0.25 * s, (m[r, 2, 1] - m[r, 1, 2]) / s, (m[r, 0, 2] - m[r, 2, 0]) / s,
-                     (m[r, 1, 0] - m[r, 0, 1]) / s], axis=1)
-    r = k == 1
-    s = np.sqrt(np.maximum(1.0 + m[r, 0, 0] - m[r, 1, 1] - m[r, 2, 2], 1e-12)) * 2
-    q[r] = np.stack([(m[r, 2, 1] - m[r, 1, 2]) / s, 0.25 * s, (m[r, 0, 1] + m[r, 1, 0]) / s,
-                     (m[r, 0, 2] + m[r, 2, 0]) / s], axis=1)
-    r = k == 2
-    s = np.sqrt(np.maximum(1.0 + m[r, 1, 1] - m[r, 0, 0] - m[r, 2, 2], 1e-12)) * 2
-    q[r] = np.stack([(m[r, 0, 2] - m[r, 2, 0]) / s, (m[r, 0, 1] + m[r, 1, 0]) / s, 0.25 * s,
-                     (m[r, 1, 2] + m[r, 2, 1]) / s], axis=1)
-    r = k == 3
-    s = np.sqrt(np.maximum(1.0 + m[r, 2, 2] - m[r, 0, 0] - m[r, 1, 1], 1e-12)) * 2
-    q[r] = np.stack([(m[r, 1, 0] - m[r, 0, 1]) / s, (m[r, 0, 2] + m[r, 2, 0]) / s,
-                     (m[r, 1, 2] + m[r, 2, 1]) / s, 0.25 * s], axis=1)
-    q *= np.where(q[:, :1] < 0, -1.0, 1.0)
-    return q / np.linalg.norm(q, axis=1, keepdims=True)

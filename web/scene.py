@@ -11,8 +11,8 @@ import viser
 
 from controller.world import ARM_JOINT_NAMES, HAND_JOINT_NAMES
 from controller.world.allegro import FINGERTIP_GEOM_NAMES
-from controller.world.transforms import quat_to_matrix
-from web.geometry import TriMesh, mat_to_quat, unit_box, unit_cylinder, unit_sphere
+from controller.world.transforms import matrix_to_quat, quat_to_matrix
+from web.geometry import TriMesh, unit_box, unit_cylinder, unit_sphere
 
 log = logging.getLogger(__name__)
 
@@ -160,7 +160,7 @@ class _Layer:
         for p, inst in self.instances.items():
             R = xmat[inst.geom]
             positions[p] = (data.geom_xpos[inst.geom] + np.einsum("nij,nj->ni", R, inst.offset)).astype(np.float32)
-            wxyzs[p] = mat_to_quat(R).astype(np.float32)
+            wxyzs[p] = matrix_to_quat(R).astype(np.float32)
         return positions, wxyzs
 
     def pose(self, data: mujoco.MjData) -> None:
@@ -367,7 +367,7 @@ class SceneView:
         if self._object_adr is not None:
             R = base_R @ quat_to_matrix(_unit_quat(obj_quat))
             d.qpos[self._object_adr: self._object_adr + 3] = base_pos + base_R @ obj_pos
-            d.qpos[self._object_adr + 3: self._object_adr + 7] = mat_to_quat(R[None])[0]
+            d.qpos[self._object_adr + 3: self._object_adr + 7] = matrix_to_quat(R)
         mujoco.mj_kinematics(self.model, d)
         layer.pose(d)
         layer.visible = True

@@ -19,7 +19,13 @@ from controller.world import (
     World,
     WorldConfig,
 )
-from controller.world.transforms import axis_angle_to_quat, quat_multiply
+from controller.world.transforms import (
+    axis_angle_to_quat,
+    quat_conjugate,
+    quat_multiply,
+    quat_to_matrix,
+    quat_to_rotvec,
+)
 
 from .held import HandObjectProbe, HeldTestConfig, Verdict, _norm, check_held, grasp_ok
 from .seeds import GraspSeed
@@ -83,25 +89,6 @@ def palm_quat(orientation: str, rng: np.random.Generator, tilt_rad: float) -> np
 def _random_quat(rng: np.random.Generator) -> np.ndarray:
     q = rng.normal(size=4)
     return q / np.linalg.norm(q)
-
-
-def _rotvec(q: np.ndarray) -> np.ndarray:
-    """Rotation vector (axis × angle) of a unit quaternion."""
-    q = q if q[0] >= 0 else -q
-    s = _norm(q[1:])
-    if s < 1e-12:
-        return 2.0 * q[1:]
-    return q[1:] / s * 2.0 * math.atan2(s, q[0])
-
-
-def _qmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    out = np.empty(4)
-    mujoco.mju_mulQuat(out, a, b)
-    return out
-
-
-def _qconj(a: np.ndarray) -> np.ndarray:
-    return np.array([a[0], -a[1], -a[2], -a[3]])
 
 
 def _mocap_path(pos0: np.ndarray, quat0: np.ndarray, pos1: np.ndarray, quat1: np.ndarray, ends: np.ndarray,
@@ -220,10 +207,8 @@ class Explorer:
         """Put a random seed grasp in the hand at this wrist pose and settle it; its targets if it holds, else None."""
         w, cfg, rng = self.world, self.cfg, self.rng
         grasp = self.seeds[int(rng.integers(len(self.seeds)))]
-        rot = np.empty(9)
-        mujoco.mju_quat2Mat(rot, quat)
-        obj_pos = wrist_pos + rot.reshape(3, 3) @ grasp.object_pos_in_hand
-        obj_quat = _qmul(quat, grasp.object_quat_in_hand)
+        obj_pos = wrist_pos + quat_to_matrix(quat) @ grasp.object_pos_in_hand
+        obj_quat = quat_multiply(quat, grasp.object_quat_in_hand)
         w.reset(seed=int(rng.integers(2**31)), hand_q=grasp.hand_q, object_pose=(obj_pos, obj_quat),
                 wrist_pose=(wrist_pos, quat), randomize=randomize)
         target = w.set_hand_target(grasp.target(cfg.seed_squeeze_rad))
@@ -310,7 +295,8 @@ class Explorer:
         if self.precision and rng.random() < self.cfg.p_precision_target:
             # Precision rotation: aim at a small turn about the object's own long (body x) axis.
             base = tree.obj_quat[int(rng.choice(alive))]
-            target = _qmul(base, axis_angle_to_quat([1.0, 0, 0], rng.choice([-1.0, 1.0]) * rng.uniform(0.1, 0.4)))
+            turn = axis_angle_to_quat([1.0, 0, 0], rng.choice([-1.0, 1.0]) * rng.uniform(0.1, 0.4))
+            target = quat_multiply(base, turn)
         else:
             target = _random_quat(rng)
         return int(alive[np.argmax(np.abs(tree.obj_quat[alive] @ target))])
@@ -335,7 +321,8 @@ class Explorer:
         cfg, rng = self.cfg, self.rng
         pos, quat = tree.wrist[node, :3], tree.wrist[node, 3:]
         omega = rng.normal(0.0, cfg.wrist_angular_speed_rps, size=3)
-        off = _rotvec(_qmul(tree.palm_quat, _qconj(quat)))  # world-frame rotation back to the nominal
+        # The world-frame rotation back to the nominal palm orientation.
+        off = quat_to_rotvec(quat_multiply(tree.palm_quat, quat_conjugate(quat)))
         n_off = _norm(off)
         if n_off > cfg.max_wrist_tilt_rad:
             omega += off / n_off * 2 * cfg.wrist_angular_speed_rps
@@ -350,7 +337,7 @@ class Explorer:
             new_quat = quat
         else:
             half = angle / 2  # axis_angle_to_quat(omega, angle), inlined
-            new_quat = _qmul(np.concatenate([[math.cos(half)], math.sin(half) * (omega / n_omega)]), quat)
+            new_quat = quat_multiply(np.concatenate([[math.cos(half)], math.sin(half) * (omega / n_omega)]), quat)
         return pos + vel * dt_s, new_quat / _norm(new_quat)
 
     def expand(self, tree: Tree, node: int) -> tuple[int, Verdict]:
@@ -482,7 +469,8 @@ class Explorer:
             return mode
         cfg = self.cfg
         for k, (a, b) in enumerate(zip(g, c)):
-            rel = _rotvec(_qmul(_qconj(tree.obj_quat[a]), tree.obj_quat[b]))  # in the object's body frame
+            # The turn from a to b in the object's body frame.
+            rel = quat_to_rotvec(quat_multiply(quat_conjugate(tree.obj_quat[a]), tree.obj_quat[b]))
             axial, off = abs(rel[0]), float(np.linalg.norm(rel[1:]))
             moved = float(np.linalg.norm(tree.obj_pos[b] - tree.obj_pos[a]))
             if (axial >= cfg.precision_min_rotation_rad and off <= cfg.precision_max_off_axis_ratio * axial

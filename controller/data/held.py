@@ -13,6 +13,7 @@ from controller.world import HAND_ACTUATOR_NAMES, HAND_BASE_BODY, HAND_JOINT_NAM
 from controller.world.allegro import FINGERTIP_GEOM_NAMES, PALM_CENTER_M, PALM_GEOM, PREFIX
 from controller.world.objects import OBJECT_BODY, OBJECT_JOINT
 from controller.world.scene import WRIST_FREE_JOINT, WRIST_MOCAP_BODY
+from controller.world.transforms import quat_angle
 
 PALM_BIT = 1  # contact bit of the palm; fingertip i (FINGERS order) is bit 2 << i
 _TIP_BITS = np.array([2 << i for i in range(4)])
@@ -48,11 +49,6 @@ class HeldTestConfig:
     max_final_angular_speed_rps: float = 2.0
     max_palm_distance_m: float = 0.10  # object origin to the palm centre
     drop_translation_m: float = 0.02  # a DRIFT failure beyond this counts as a drop
-
-
-def quat_angle(q0: np.ndarray, q1: np.ndarray) -> float:
-    """Rotation angle (rad) between two unit quaternions."""
-    return 2.0 * math.acos(min(1.0, abs(float(q0.dot(q1)))))
 
 
 def _norm(v: np.ndarray) -> float:

@@ -10,10 +10,9 @@ import numpy as np
 
 from controller.grasps import GraspCache, GraspGenConfig, GraspKinematics, HoldCheckConfig, squeeze_targets
 from controller.grasps.heuristic import random_quat
-from controller.grasps.rrt import quat_angle
 from controller.world import HAND_Q_LOWER, HAND_Q_UPPER, PALM_UP_QUAT, World, WorldConfig, get_object
 from controller.world.randomization import RandomizationConfig
-from controller.world.transforms import axis_angle_to_quat, quat_multiply, quat_to_matrix
+from controller.world.transforms import axis_angle_to_quat, quat_angle, quat_multiply, quat_to_matrix
 
 from .rewards import RewardConfig, total_reward
 

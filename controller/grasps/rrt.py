@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from controller.world.allegro import HAND_Q_LOWER, HAND_Q_UPPER
-from controller.world.transforms import quat_slerp, quat_to_matrix
+from controller.world.transforms import quat_angle, quat_slerp, quat_to_matrix
 
 from .analysis import net_force_residual
 from .assign import assign_and_check, tip_targets, tips_separated
@@ -14,12 +14,6 @@ from .grasp import SOURCE_RRT, Grasp, count
 from .hand_model import N_FINGERS, GraspKinematics, finger_joints
 from .heuristic import random_quat
 from .surface import ObjectSurface
-
-
-def quat_angle(q: np.ndarray, q_ref: np.ndarray) -> np.ndarray:
-    """Rotation angle (rad) between unit quaternions, broadcasting over leading axes (q and -q are the same)."""
-    dot = np.clip(np.abs(np.sum(np.asarray(q) * np.asarray(q_ref), axis=-1)), 0.0, 1.0)
-    return 2.0 * np.arccos(dot)
 
 
 def grasp_distance(hand_q: np.ndarray, object_pos: np.ndarray, object_quat: np.ndarray, q_ref: np.ndarray,

@@ -1,6 +1,9 @@
-"""Small rotation helpers (URDF rpy, quaternions in MuJoCo's w-x-y-z order) used by the MJCF builders and the World."""
+"""The project's one geometry module: rotations as matrices, unit quaternions (w, x, y, z: MuJoCo's order) and
+rotation vectors, plus URDF rpy and the MJCF number format. numpy only, so every layer can import it."""
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 
@@ -17,8 +20,17 @@ def rpy_to_matrix(roll: float, pitch: float, yaw: float) -> np.ndarray:
 
 
 def matrix_to_quat(rot: np.ndarray) -> np.ndarray:
-    """Rotation matrix -> unit quaternion (w, x, y, z) with w >= 0."""
+    """Rotation matrix (3, 3) or a stack (..., 3, 3) -> unit quaternion(s) (w, x, y, z) with w >= 0 (Shepperd).
+
+    Args:
+        rot: one rotation matrix, or any stack of them.
+    Returns:
+        (4,) for one matrix, (..., 4) for a stack; row for row the same numbers either way.
+    """
     m = np.asarray(rot, dtype=float)
+    if m.ndim > 2:
+        return _matrix_to_quat_batch(m)
+    # One matrix is the per-tick case (wrist IK, glove frames): plain scalar arithmetic, no masks.
     tr = np.trace(m)
     if tr > 0:
         s = 2.0 * np.sqrt(tr + 1.0)
@@ -37,8 +49,36 @@ def matrix_to_quat(rot: np.ndarray) -> np.ndarray:
     return q if q[0] >= 0 else -q
 
 
+def _matrix_to_quat_batch(m: np.ndarray) -> np.ndarray:
+    """matrix_to_quat over a stack: the same four branches, chosen per matrix by the same tests, as masks."""
+    shape = m.shape[:-2]
+    m = m.reshape(-1, 3, 3)
+    tr = m[:, 0, 0] + m[:, 1, 1] + m[:, 2, 2]
+    b0 = tr > 0
+    b1 = ~b0 & (m[:, 0, 0] > m[:, 1, 1]) & (m[:, 0, 0] > m[:, 2, 2])
+    b2 = ~b0 & ~b1 & (m[:, 1, 1] > m[:, 2, 2])
+    b3 = ~(b0 | b1 | b2)
+    q = np.empty((m.shape[0], 4))
+    for rows, big, diag_sign in ((b0, 0, (1, 1, 1)), (b1, 1, (1, -1, -1)), (b2, 2, (-1, 1, -1)), (b3, 3, (-1, -1, 1))):
+        r = m[rows]
+        s = 2.0 * np.sqrt(1.0 + diag_sign[0] * r[:, 0, 0] + diag_sign[1] * r[:, 1, 1] + diag_sign[2] * r[:, 2, 2])
+        # The four products 4·q_i·q_j read off the matrix; divided by s = 4·q_big they give every q_i.
+        w4 = r[:, 2, 1] - r[:, 1, 2], r[:, 0, 2] - r[:, 2, 0], r[:, 1, 0] - r[:, 0, 1]
+        xy, xz, yz = r[:, 0, 1] + r[:, 1, 0], r[:, 0, 2] + r[:, 2, 0], r[:, 1, 2] + r[:, 2, 1]
+        cols = {
+            0: (0.25 * s, w4[0] / s, w4[1] / s, w4[2] / s),
+            1: (w4[0] / s, 0.25 * s, xy / s, xz / s),
+            2: (w4[1] / s, xy / s, 0.25 * s, yz / s),
+            3: (w4[2] / s, xz / s, yz / s, 0.25 * s),
+        }[big]
+        q[rows] = np.stack(cols, axis=1)
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    q *= np.where(q[:, :1] < 0, -1.0, 1.0)
+    return q.reshape(shape + (4,))
+
+
 def quat_to_matrix(quat_wxyz: np.ndarray) -> np.ndarray:
-    """Unit quaternion (w, x, y, z) -> rotation matrix."""
+    """Quaternion (w, x, y, z) -> rotation matrix; normalises first, so any non-zero quaternion will do."""
     w, x, y, z = np.asarray(quat_wxyz, dtype=float) / np.linalg.norm(quat_wxyz)
     return np.array(
         [
@@ -50,7 +90,7 @@ def quat_to_matrix(quat_wxyz: np.ndarray) -> np.ndarray:
 
 
 def quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Hamilton product a * b of (w, x, y, z) quaternions."""
+    """Hamilton product a * b of (w, x, y, z) quaternions (rotation b first, then a)."""
     aw, ax, ay, az = a
     bw, bx, by, bz = b
     return np.array(
@@ -85,6 +125,45 @@ def quat_slerp(q0: np.ndarray, q1: np.ndarray, t: float) -> np.ndarray:
         return q / np.linalg.norm(q)
     theta = np.arccos(dot)
     return (np.sin((1 - t) * theta) * q0 + np.sin(t * theta) * q1) / np.sin(theta)
+
+
+def quat_angle(q0: np.ndarray, q1: np.ndarray) -> float | np.ndarray:
+    """Rotation angle (rad, in [0, π]) between unit quaternions: 2 acos |q0 · q1| (q and -q are the same rotation).
+
+    Args:
+        q0, q1: (4,) quaternions, or stacks (..., 4) that broadcast against each other.
+    Returns:
+        a float for two single quaternions, else an array of the broadcast leading shape.
+    """
+    q0, q1 = np.asarray(q0), np.asarray(q1)
+    if q0.ndim == 1 and q1.ndim == 1:  # the per-substep checks of the data generation: scalar maths, no ufuncs
+        return 2.0 * math.acos(min(1.0, abs(float(q0.dot(q1)))))
+    return 2.0 * np.arccos(np.clip(np.abs(np.sum(q0 * q1, axis=-1)), 0.0, 1.0))
+
+
+def quat_to_rotvec(quat: np.ndarray) -> np.ndarray:
+    """Rotation vector (axis × angle, angle in [0, π]) of a unit quaternion; the log map of SO(3)."""
+    q = quat if quat[0] >= 0 else -quat  # the short way round
+    v = q[1:]
+    s = math.sqrt(float(v.dot(v)))  # bit for bit np.linalg.norm(v), without its overhead
+    if s < 1e-12:
+        return 2.0 * v  # first order: sin(θ/2) ≈ θ/2
+    return v / s * 2.0 * math.atan2(s, q[0])
+
+
+def rotation_log(rot: np.ndarray) -> np.ndarray:
+    """Rotation vector of a rotation matrix: quat_to_rotvec(matrix_to_quat(rot))."""
+    return quat_to_rotvec(matrix_to_quat(rot))
+
+
+def rotation_exp(rotvec: np.ndarray) -> np.ndarray:
+    """Rotation matrix of a rotation vector (Rodrigues); the exp map of SO(3)."""
+    angle = float(np.linalg.norm(rotvec))
+    if angle < 1e-12:
+        return np.eye(3)
+    k = np.asarray(rotvec, dtype=np.float64) / angle
+    kx = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
+    return np.eye(3) + np.sin(angle) * kx + (1.0 - np.cos(angle)) * (kx @ kx)
 
 
 def fmt(values) -> str:

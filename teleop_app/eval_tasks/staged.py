@@ -227,7 +227,7 @@ class StageTarget:
 
 
 def stage_snapshot(world, task: StagedTaskSpec, target: StageTarget) -> dict[str, Any]:
-    from controller.grasps.rrt import quat_angle
+    from controller.world.transforms import quat_angle
 
     pos, quat = world.object_pose_in_hand()
     wpos, wquat = world.object_pose()

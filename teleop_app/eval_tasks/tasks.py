@@ -16,7 +16,7 @@ from typing import Callable, Mapping
 import numpy as np
 
 from controller.grasps import GraspCache, GraspGenConfig
-from controller.grasps.rrt import quat_angle
+from controller.world.transforms import quat_angle
 from controller.world import HELD_OUT_OBJECTS, PALM_UP_QUAT
 from controller.world.allegro import PALM_CENTER_M
 from controller.world.transforms import matrix_to_quat

@@ -5,7 +5,7 @@ import dataclasses
 
 import numpy as np
 
-from teleop_app.glove.frame import matrix_to_quat
+from controller.world.transforms import matrix_to_quat
 from teleop_app.glove.hand_model import HandModel
 
 # The palm's near-rigid points (wrist, index/middle/ring/little MCP): their plane gives the wrist orientation.

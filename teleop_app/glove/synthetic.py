@@ -7,7 +7,8 @@ from typing import Iterator
 
 import numpy as np
 
-from teleop_app.glove.frame import GloveFrame, matrix_to_quat
+from controller.world.transforms import matrix_to_quat, rotation_exp
+from teleop_app.glove.frame import GloveFrame
 from teleop_app.glove.gestures import GESTURES
 from teleop_app.glove.hand_model import FINGER_KEYPOINTS, FINGERS, HandModel
 from teleop_app.glove.wrist_motions import WRIST_MOTIONS
@@ -86,15 +87,6 @@ class _SumOfSines:
         return np.sin(2 * np.pi * self.freq * t + self.phase).sum(-1) * self.amp - self.offset
 
 
-def _rotvec_to_matrix(v: np.ndarray) -> np.ndarray:
-    angle = float(np.linalg.norm(v))
-    if angle < 1e-12:
-        return np.eye(3)
-    k = v / angle
-    kx = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
-    return np.eye(3) + math.sin(angle) * kx + (1 - math.cos(angle)) * kx @ kx
-
-
 class SyntheticSource:
     """A GloveSource that performs a script; frame k is captured at k / rate_hz after the first `next_frame` call."""
 
@@ -164,7 +156,7 @@ class SyntheticSource:
             kp[list(FINGER_KEYPOINTS[name])] += np.outer([0.25, 0.5, 0.75, 1.0], tremor[f])
         pos, rot = WRIST_MOTIONS[self.script.wrist_motion](t, self._origin)
         pos = pos + self._wrist_tremor(t) + self._drift_pos(t)
-        rot = rot @ _rotvec_to_matrix(self._drift_rot(t))
+        rot = rot @ rotation_exp(self._drift_rot(t))
         return GloveFrame(
             t_s=t if t_s is None else t_s, seq=seq, source=cfg.source, keypoints=kp,
             wrist_pos=pos, wrist_quat=matrix_to_quat(rot), joint_angles=q,
