@@ -12,7 +12,7 @@ from teleop_app.bus import Bus, find_free_base_port, keys
 from teleop_app.nodes.input import InputNode, InputNodeConfig
 from teleop_app.topology import NODE_TABLE, TopologyConfig
 from web.camera_panel import CameraPanel, decode_jpeg
-from web.panels import ConsoleSettings
+from web.settings import ConsoleSettings
 
 
 def test_input_node_sends_the_camera_picture_with_its_state(hand_clips):

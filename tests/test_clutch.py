@@ -12,7 +12,7 @@ from teleop_app.glove.scripts import named_script
 from teleop_app.glove.synthetic import SyntheticSource
 from teleop_app.nodes.retargeter import RetargeterNode, RetargeterNodeConfig
 from teleop_app.topology import NODE_TABLE, TopologyConfig
-from web.panels import ConsoleSettings
+from web.settings import ConsoleSettings
 
 
 @pytest.fixture

@@ -1,7 +1,6 @@
 """The Viser operator console: scene, ghost hands, GUI panels and plots."""
 from web.app import ConsoleApp, ConsoleAppConfig, ghost_labels
 from web.panels import (
-    ConsoleSettings,
     ControlPanel,
     NodeStatusRow,
     PanelConfig,
@@ -10,6 +9,7 @@ from web.panels import (
     clamp_settings,
     status_markdown,
 )
+from web.settings import ConsoleSettings
 from web.plots import HoldTimer, LivePlots, PlotConfig, correction_size_mm
 from web.scene import GHOST_GUIDED, GHOST_TELEOP, GHOSTS, ROBOT, RobotPose, SceneView, SceneViewConfig
 from web.trials_panel import TrialCallbacks, TrialChoices, TrialPanel, status_html

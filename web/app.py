@@ -16,10 +16,9 @@ import viser
 from controller.world import PALM_UP_QUAT
 from controller.world.world import DEFAULT_WRIST_POS
 from web.access import TOKEN_PARAM, AccessPolicy, guarded_viser_server
-from web.panels import (
-    ConsoleSettings, ControlPanel, NodeStatusRow, PanelConfig, RecordingEntry, StatusPanel, estop_banner_text,
-)
+from web.panels import ControlPanel, NodeStatusRow, PanelConfig, RecordingEntry, StatusPanel, estop_banner_text
 from web.plots import HoldTimer, LivePlots, PlotConfig, correction_size_mm
+from web.settings import ConsoleSettings
 from web.scene import GHOST_GUIDED, GHOST_TELEOP, RobotPose, SceneView, SceneViewConfig
 
 log = logging.getLogger(__name__)

@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 import viser
 
-from web.panels import ConsoleSettings
+from web.settings import ConsoleSettings
 
 log = logging.getLogger(__name__)
 

@@ -11,13 +11,10 @@ from typing import Any
 
 import viser
 
+from web.settings import FREE_TASK, INPUT_SOURCES, MODES, ConsoleSettings
+
 log = logging.getLogger(__name__)
 
-MODES: tuple[str, ...] = ("default", "precision_rotation")
-INPUT_SOURCES: tuple[str, ...] = ("synthetic", "replay", "camera", "live")
-# No task: the object as picked, the hand as the operator moves it. The task list itself is the application's
-# (teleop_app.eval_tasks.tasks.TASKS): it is passed in through PanelConfig, so there is one task vocabulary.
-FREE_TASK = "free"
 NO_RECORDING = "(none)"
 
 # Keyboard shortcuts, installed in the page once by an <img onerror> in an HTML element (Viser runs no <script>):
@@ -43,67 +40,6 @@ SHORTCUTS_HTML = (
     + " · ".join(f"<b>{k}</b>: {v}" for k, v in SHORTCUTS)
     + f'<img src="data:," alt="" style="display:none" onerror="{_KEYS_JS}"></div>'
 )
-
-# app_config's own fields; everything else of ConsoleSettings travels in its `extra` map.
-_CORE_FIELDS = ("assist", "guidance_strength", "ddim_steps", "mode", "input_source", "object_name", "estop")
-
-
-@dataclass
-class ConsoleSettings:
-    """Everything the operator sets; `app_config_fields()` is the app_config message (core fields + `extra`)."""
-
-    assist: bool = False
-    guidance_strength: float = 0.2  # α chosen by `dexgen eval noisy` on seeds 0-99 (MODEL_CARD.md)
-    ddim_steps: int = 10
-    mode: str = "default"
-    input_source: str = "synthetic"
-    object_name: str = "cube_large"
-    estop: bool = False
-    gesture: str = "demo"
-    recording: str = ""
-    replay_playing: bool = True
-    replay_speed: float = 1.0
-    replay_loop: bool = True
-    replay_seek_s: float = 0.0
-    # Counters, not flags: a consumer acts when the number changes, so a repeated seek or reset is not lost.
-    replay_seek_seq: int = 0
-    task: str = FREE_TASK
-    reset_seq: int = 0
-    camera_device: int = 0  # input_source "camera": this camera index, unless camera_video names a file
-    camera_video: str = ""
-    camera_mirror: bool = False  # a left hand drives the right robot hand
-    # Clutch: the operator's wrist moves the arm only while engaged; re-engaging re-anchors (no jump).
-    clutch_engaged: bool = True
-    fingers_paused: bool = False  # the hand holds its last targets while the wrist (if engaged) still drives
-
-    def app_config_fields(self, origin: str = "") -> dict[str, Any]:
-        """Fields for bus.publisher(APP_CONFIG).publish(**fields); `origin` lets a console skip its own echo."""
-        d = dataclasses.asdict(self)
-        extra = {k: v for k, v in d.items() if k not in _CORE_FIELDS}
-        if origin:
-            extra["origin"] = origin
-        return {**{k: d[k] for k in _CORE_FIELDS}, "extra": extra}
-
-    @classmethod
-    def from_app_config(cls, msg: Mapping[str, Any], base: ConsoleSettings | None = None) -> ConsoleSettings:
-        """Settings from a received app_config; extra fields it lacks (or of the wrong type) keep `base`'s values."""
-        out = dataclasses.replace(base or cls())
-        merged = {**{k: msg[k] for k in _CORE_FIELDS if k in msg}, **dict(msg.get("extra") or {})}
-        for f in dataclasses.fields(cls):
-            if f.name not in merged:
-                continue
-            v, cur = merged[f.name], getattr(out, f.name)
-            if isinstance(cur, bool):
-                ok = isinstance(v, bool)
-            elif isinstance(cur, (int, float)):
-                ok = isinstance(v, (int, float)) and not isinstance(v, bool)
-                v = type(cur)(v) if ok else v
-            else:
-                ok = isinstance(v, str)
-            if ok:
-                setattr(out, f.name, v)
-        return out
-
 
 @dataclass
 class PanelConfig:
@@ -572,6 +508,6 @@ class StatusPanel:
 
 
 __all__ = [
-    "ConsoleSettings", "ControlPanel", "INPUT_SOURCES", "MODES", "NO_RECORDING", "NodeStatusRow", "PanelConfig",
-    "FREE_TASK", "RecordingEntry", "SessionRecordPanel", "StatusPanel", "clamp_settings", "status_markdown",
+    "ControlPanel", "NO_RECORDING", "NodeStatusRow", "PanelConfig", "RecordingEntry", "SessionRecordPanel",
+    "StatusPanel", "clamp_settings", "status_markdown",
 ]

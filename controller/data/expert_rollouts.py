@@ -106,7 +106,7 @@ class ExpertRecorder:
 
         from controller.experts.anygrasp_env import goal_features
 
-        from .exploration import MODE_DEFAULT
+        from controller.vocabulary import MODE_DEFAULT
 
         cfg = self.cfg
         rng = np.random.default_rng([seed, 11])

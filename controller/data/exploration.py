@@ -27,6 +27,8 @@ from controller.world.transforms import (
     quat_to_rotvec,
 )
 
+from controller.vocabulary import MODE_DEFAULT, MODE_PRECISION_ROTATION
+
 from .held import HandObjectProbe, HeldTestConfig, Verdict, _norm, check_held, grasp_ok
 from .seeds import GraspSeed
 
@@ -34,7 +36,6 @@ log = logging.getLogger(__name__)
 
 ORIENTATIONS: tuple[str, ...] = ("up", "side", "down")  # palm normal up, horizontal, down
 PRECISION_OBJECTS: tuple[str, ...] = ("pen", "screwdriver", "syringe")  # objects whose axial rotations get mode 1
-MODE_DEFAULT, MODE_PRECISION_ROTATION = 0, 1
 STATE_SPEC = mujoco.mjtState.mjSTATE_INTEGRATION  # full physics + ctrl + applied forces + mocap + warmstart
 
 

@@ -14,6 +14,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from controller.vocabulary import DEFAULT_GUIDANCE_STRENGTH
+
 from .rollout import HoldStill, NoisyExpert, PlainExpert, RolloutSettings, grasp_cache, init_torch_worker, load_expert, run_pool, run_trial, task_config
 
 log = logging.getLogger(__name__)
@@ -28,7 +30,7 @@ class NoisyEvalConfig(RolloutSettings):
     episodes: int = 20
     episode_len_s: float = 60.0  # cap: an episode that never drops counts this long
     seed: int = 0
-    guidance_strengths: tuple[float, ...] = (0.2,)  # α values to run assisted episodes at (0.2: the shipped default)
+    guidance_strengths: tuple[float, ...] = (DEFAULT_GUIDANCE_STRENGTH,)  # α values to run assisted episodes at
     # The headline α, chosen beforehand on other seeds; None: the best α of this run (chosen on the seeds it reports).
     headline_alpha: float | None = None
     # Raw reference conditions run beside the assisted ones: the clean expert, the noisy expert, hold still.

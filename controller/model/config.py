@@ -5,9 +5,8 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 
+from controller.vocabulary import MODES
 from controller.world import NUM_KEYPOINTS, PROPRIO_STEP_DIM
-
-MODES: tuple[str, ...] = ("default", "precision_rotation")
 
 
 @dataclass(frozen=True)

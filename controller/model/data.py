@@ -7,19 +7,19 @@ from collections.abc import Iterator, Mapping
 import numpy as np
 import torch
 
-from .config import DexGenConfig
+from controller.data.loader import BATCH_KEYS
 
-BATCH_FIELDS: tuple[str, ...] = ("state", "mode", "keypoint_offsets", "hand_q_target")
+from .config import DexGenConfig
 
 
 def batch_to_tensors(batch: Mapping, config: DexGenConfig) -> dict[str, torch.Tensor]:
     """Check a dict batch {state (B,288), mode (B,) int, keypoint_offsets (B,T,K,3), hand_q_target (B,16)} and
     return float32/long tensors with Δx flattened to (B, T·K·3). Numpy arrays or tensors are accepted."""
-    missing = [k for k in BATCH_FIELDS if k not in batch]
+    missing = [k for k in BATCH_KEYS if k not in batch]
     if missing:
         raise ValueError(f"batch is missing {missing}")
     out = {k: torch.as_tensor(np.asarray(batch[k]) if not isinstance(batch[k], torch.Tensor) else batch[k])
-           for k in BATCH_FIELDS}
+           for k in BATCH_KEYS}
     b = out["state"].shape[0]
     expected = {"state": (b, config.state_dim), "mode": (b,),
                 "keypoint_offsets": (b, config.horizon, config.num_keypoints, 3), "hand_q_target": (b, config.action_dim)}
@@ -40,7 +40,7 @@ class InMemoryDataset:
 
     def __init__(self, arrays: Mapping[str, np.ndarray], batch_size: int = 256, shuffle: bool = True,
                  seed: int = 0, drop_last: bool = True) -> None:
-        self.arrays = {k: np.asarray(arrays[k]) for k in BATCH_FIELDS}
+        self.arrays = {k: np.asarray(arrays[k]) for k in BATCH_KEYS}
         sizes = {len(v) for v in self.arrays.values()}
         if len(sizes) != 1:
             raise ValueError(f"arrays have different lengths: {sizes}")

@@ -14,7 +14,9 @@ import numpy as np
 import torch
 import torch.distributed as dist
 
-from .data import BATCH_FIELDS, InMemoryDataset
+from controller.data.loader import BATCH_KEYS
+
+from .data import InMemoryDataset
 
 log = logging.getLogger(__name__)
 
@@ -209,7 +211,7 @@ def folder_datasets(root: str | os.PathLike, ctx: DistContext, *, batch_size: in
         parts = list(ShardDataset(root, batch_size=1 << 16, shuffle=False, buffer_shards=1))
         if not parts:
             raise ValueError(f"{root}: the dataset has no rows")
-        rows = {k: np.concatenate([p[k] for p in parts]) for k in BATCH_FIELDS}
+        rows = {k: np.concatenate([p[k] for p in parts]) for k in BATCH_KEYS}
         n = len(rows["mode"])
         # The same permutation on every rank (fixed seed), so the held-out rows are the same everywhere.
         order = np.random.default_rng(seed).permutation(n)

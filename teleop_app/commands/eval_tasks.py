@@ -8,6 +8,8 @@ import argparse
 import json
 import sys
 
+from controller.vocabulary import DEFAULT_GUIDANCE_STRENGTH
+
 
 def _names(values: list[str] | None) -> tuple[str, ...] | None:
     if values is None:
@@ -22,7 +24,7 @@ def add_tasks_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--trials", type=int, help="trials per task × condition (default 20)")
     p.add_argument("--workers", type=int, help="processes (default 2)")
     p.add_argument("--seed", type=int, help="base seed (trial seeds are shared between the conditions)")
-    p.add_argument("--alpha", type=float, help="DexGen guidance strength α (default 0.2)")
+    p.add_argument("--alpha", type=float, help=f"DexGen guidance strength α (default {DEFAULT_GUIDANCE_STRENGTH})")
     p.add_argument("--episode-s", type=float, help="episode length L in seconds (default 8)")
     p.add_argument("--stage-s", type=float,
                    help="staged tasks (screwdriver, syringe): time share per stage (default 4)")

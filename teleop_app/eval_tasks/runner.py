@@ -27,6 +27,8 @@ from typing import Any
 
 import numpy as np
 
+from controller.vocabulary import DEFAULT_GUIDANCE_STRENGTH
+
 from .operator import InverseRetargeter, OperatorConfig, OperatorGlove
 from .tasks import DEFAULT_TASKS, NOT_IMPLEMENTED, PAPER_TABLE, TASKS, get_task, snapshot, task_start
 
@@ -48,7 +50,7 @@ class TasksEvalConfig:
     warmup_s: float = 0.5  # glove frames retargeted before t = 0 (the stream was running already)
     seed: int = 0
     workers: int = 2
-    guidance_strength: float = 0.2  # α: picked by a pilot on other seeds (docs/eval_tasks.md); the app uses the same
+    guidance_strength: float = DEFAULT_GUIDANCE_STRENGTH  # α: the app's (docs/eval_tasks.md)
     ddim_steps: int = 10
     mode: str = "default"
     checkpoint: str = ""  # "" = controller/checkpoints/default

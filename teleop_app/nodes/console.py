@@ -24,13 +24,14 @@ from teleop_app.recording import (
 from teleop_app.recording.format import SUFFIX
 from teleop_app.trials import Study, StudyConfig, StudyError, TrialError, TrialSession, resolve_study_dir
 from teleop_app.trials.session import LOCK_FILE
-from teleop_app.trials.study import STUDY_FILE
+from teleop_app.trials.study import STUDY_FILE, current_task_name
 from web import (
     ConsoleApp, ConsoleAppConfig, ConsoleSettings, NodeStatusRow, PanelConfig, RecordingEntry, TrialCallbacks,
     TrialChoices, TrialPanel,
 )
 from web.access import is_loopback, load_or_create_token, new_token
-from web.panels import FREE_TASK, SessionRecordPanel
+from web.panels import SessionRecordPanel
+from web.settings import FREE_TASK
 from web.camera_panel import CameraPanel
 
 log = logging.getLogger(__name__)
@@ -268,6 +269,7 @@ class ConsoleNode:
                 return None
             data = json.loads(path.read_text())
             s = ConsoleSettings.from_app_config(data, base=self.cfg.settings)
+            s.task = current_task_name(s.task)  # saved under the old task names
         except (OSError, ValueError, TypeError, AttributeError) as exc:
             log.warning("console: ignoring unreadable saved settings %s: %s", path, exc)
             return None

@@ -11,6 +11,7 @@ from typing import Any
 import numpy as np
 
 from controller.model.checkpoint import DEFAULT_CHECKPOINT_DIR
+from controller.vocabulary import DEFAULT_GUIDANCE_STRENGTH
 from controller.world import ProprioHistory
 from teleop_app.bus import Bus, keys
 from teleop_app.bus.counters import RateLimitedLog
@@ -29,7 +30,7 @@ class GuidanceNodeConfig:
     precision: str = "fp32"  # fp32 | bf16 | int8
     threads: int = 1
     stale_after_s: float = 0.2  # teleop command or robot state older than this: no action (the robot holds)
-    guidance_strength: float = 0.2  # α until app/config sets it: chosen by `dexgen eval noisy` on seeds 0-99 (MODEL_CARD.md)
+    guidance_strength: float = DEFAULT_GUIDANCE_STRENGTH  # α until app/config sets it
     ddim_steps: int = 10
     mode: str = "default"
     seed: int = 0

@@ -12,6 +12,8 @@ from typing import Any
 
 import numpy as np
 
+from teleop_app.trials.study import current_task_name
+
 log = logging.getLogger(__name__)
 
 LOG_FORMAT = "dexgen.trials"
@@ -139,6 +141,8 @@ def read_log(path: str | Path) -> TrialLog:
             out.issues.append(LogIssue(kind, i + 1, start, f"{type(exc).__name__}: {str(exc)[:120]}"))
             continue
         kind = rec.get("kind")
+        if isinstance(rec.get("task"), str):
+            rec["task"] = current_task_name(rec["task"])  # a log written under the old task names
         if kind == KIND_TRIAL and "trial_id" in rec:
             out.trials.append(rec)
             finished.add(rec["trial_id"])

@@ -35,6 +35,17 @@ DESIGNS = ("blocked", "cells")
 
 _ID_RE = re.compile(r"^[A-Za-z0-9_\-.+]+$")
 
+# Task names of the console's own list before the app had one task vocabulary (teleop_app.eval_tasks.tasks.TASKS):
+# studies, trial logs and saved console settings written then load as the tasks they meant.
+RENAMED_TASKS: dict[str, str] = {
+    "reorient_large_palm_up": "reorient_large_up",
+    "reorient_large_palm_down": "reorient_large_down",
+    "reorient_small_palm_up": "reorient_small_up",
+    "reorient_small_palm_down": "reorient_small_down",
+    "functional_grasp_normal": "func_grasp",
+    "functional_grasp_horizontal": "func_grasp_horizontal",
+}
+
 
 class StudyError(ValueError):
     """A study file or a request that does not fit the study (unknown participant, task, condition)."""
@@ -45,6 +56,11 @@ def check_id(kind: str, value: str) -> str:
     if not isinstance(value, str) or not _ID_RE.match(value) or value in (".", ".."):
         raise StudyError(f"{kind} {value!r} must be non-empty and use only letters, digits and _-.+")
     return value
+
+
+def current_task_name(task: str) -> str:
+    """A task name as the app names it now: an old name (RENAMED_TASKS) mapped, any other returned unchanged."""
+    return RENAMED_TASKS.get(task, task)
 
 
 def assist_for_condition(condition: str) -> bool:
@@ -113,6 +129,8 @@ class StudyConfig:
         fmt, v = d.pop("format", STUDY_FORMAT), d.pop("v", STUDY_VERSION)
         if fmt != STUDY_FORMAT or v != STUDY_VERSION:
             raise StudyError(f"not a v{STUDY_VERSION} study file (format={fmt!r}, v={v!r})")
+        if isinstance(d.get("tasks"), list):
+            d["tasks"] = [current_task_name(t) if isinstance(t, str) else t for t in d["tasks"]]
         unknown = set(d) - set(cls.__dataclass_fields__)
         if unknown:
             raise StudyError(f"unknown study keys: {sorted(unknown)}")
