@@ -1,11 +1,19 @@
-"""Shared fixtures: the real right-hand video (shipped beside the repository, not in it) and short clips cut from it."""
+"""Shared fixtures: the real right-hand video (shipped beside the repository, not in it) and short clips cut from it.
+
+The shared plain helpers (`wait_for`, `write_toy_dataset`) are in tests/helpers.py; this folder goes on sys.path
+here, so `from helpers import ...` works from any test folder and in any pytest import mode. (A conftest is not
+importable by name: pytest unloads `conftest` before each folder's own, e.g. tests/faults/conftest.py.)
+"""
 import os
+import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
+if str(Path(__file__).parent) not in sys.path:
+    sys.path.insert(0, str(Path(__file__).parent))
 VIDEO_NAME = "human_hand_video.mp4"
 
 

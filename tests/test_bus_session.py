@@ -13,6 +13,7 @@ import pytest
 
 from teleop_app.bus import Bus, BusConfig, encode, find_free_base_port, keys
 from teleop_app.bus.examples import example
+from helpers import wait_for
 
 CTX = mp.get_context("spawn")  # fork would copy zenoh's runtime threads into the child
 START_TIMEOUT_S = 30.0  # spawning imports numpy and zenoh; generous on a loaded 2-core machine
@@ -131,15 +132,6 @@ def _garbage_child(cfg: dict[str, Any], q: Any) -> None:
 # ---------------------------------------------------------------- tests
 
 
-def _wait(cond: Any, timeout_s: float) -> bool:
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        if cond():
-            return True
-        time.sleep(0.01)
-    return bool(cond())
-
-
 def test_messages_flow_both_ways() -> None:
     nodes, base, rig = ["glove", "retargeter"], find_free_base_port(2), _rig()
     bus = Bus(BusConfig.from_dict(_cfg("glove", nodes, base, rig)), node="glove")
@@ -152,7 +144,7 @@ def test_messages_flow_both_ways() -> None:
         assert child.get() == "ready"
         sent = [pub.publish(**{k: v for k, v in example("glove_frame", seed=i).items() if k not in ("schema", "v", "seq")})
                 for i in range(20)]
-        assert _wait(lambda: len(replies) == 20, 10.0), len(replies)
+        assert wait_for(lambda: len(replies) == 20, 10.0), len(replies)
         assert [r["glove_seq"] for r in replies] == list(range(20))
         for s, r in zip(sent, replies):
             np.testing.assert_array_equal(r["wrist_pos"], s["wrist_pos"])
@@ -173,7 +165,7 @@ def test_three_node_mesh_every_pair() -> None:
     bus.start_heartbeat(rate_hz=20.0)
     try:
         reports = {r["node"]: r for r in (c.get() for c in children)}
-        assert _wait(lambda: {"b", "c"} <= heard, 10.0), heard
+        assert wait_for(lambda: {"b", "c"} <= heard, 10.0), heard
         assert reports["b"]["heard"] == ["a", "c"] and reports["c"]["heard"] == ["a", "b"]
         # one Zenoh link per pair and no more: each node is linked to exactly the two others
         assert reports["b"]["peers"] == 2 and reports["c"]["peers"] == 2
@@ -196,7 +188,7 @@ def test_block_burst_arrives_complete() -> None:
     try:
         msg = child.get()
         assert msg[0] == "sent", msg
-        assert _wait(lambda: len(seqs) >= n, 15.0), len(seqs)
+        assert wait_for(lambda: len(seqs) >= n, 15.0), len(seqs)
         assert seqs == list(range(n))  # complete and in order
         c = bus.counters()[keys.ROBOT_STATE]
         assert c["received"] == n and c["rejected_total"] == 0
@@ -214,7 +206,7 @@ def test_malformed_wire_messages_counted_and_subscriber_survives() -> None:
     child = _Child(_garbage_child, _cfg("vandal", nodes, base, rig))
     try:
         assert child.get() == "sent"
-        assert _wait(lambda: len(good) == 10, 10.0), good
+        assert wait_for(lambda: len(good) == 10, 10.0), good
         assert good == list(range(100, 110))
         sub_counts = bus._subs[0].counters()[keys.ROBOT_STATE]
         assert sub_counts["received"] == 60 and sub_counts["accepted"] == 10 and sub_counts["rejected_total"] == 50
@@ -222,7 +214,7 @@ def test_malformed_wire_messages_counted_and_subscriber_survives() -> None:
         assert rej["schema.wrong_version"] == 10 and rej["schema.non_finite"] == 10 and rej["schema.wrong_shape"] == 10
         assert rej.get("codec.malformed", 0) + rej.get("schema.not_a_map", 0) >= 10
         # lv is its own subscription: it may still be storing the last messages when `good` has all ten.
-        assert _wait(lambda: (lv.get(max_age_s=5.0) or {}).get("seq") == 109, 5.0), lv.get(max_age_s=5.0)
+        assert wait_for(lambda: (lv.get(max_age_s=5.0) or {}).get("seq") == 109, 5.0), lv.get(max_age_s=5.0)
     finally:
         child.close()
         bus.close()
@@ -262,7 +254,7 @@ def test_gossip_off_means_no_transitive_links() -> None:
         time.sleep(0.3)
         for i in range(10):
             pub.put(example("robot_state", seq=i))
-        assert _wait(lambda: got["a"] == 10, 5.0)
+        assert wait_for(lambda: got["a"] == 10, 5.0)
         time.sleep(0.1)
         assert got["c"] == 0
         assert len(list(c.session.info.peers_zid())) == 1

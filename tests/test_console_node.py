@@ -13,18 +13,9 @@ from teleop_app.bus import Bus, find_free_base_port, keys
 from teleop_app.nodes.console import ConsoleNode, ConsoleNodeConfig, list_recordings
 from teleop_app.topology import NODE_TABLE, TopologyConfig
 from web import ConsoleSettings
+from helpers import wait_for
 
 REPO = Path(__file__).resolve().parents[1]
-
-
-def wait_for(pred, timeout_s=10.0, period_s=0.02):
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        value = pred()
-        if value:
-            return value
-        time.sleep(period_s)
-    return None
 
 
 class Collector:

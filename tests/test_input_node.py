@@ -14,6 +14,7 @@ from teleop_app.glove.replay import load_glove_recording
 from teleop_app.nodes.input import InputNode, InputNodeConfig, make_source
 from teleop_app.recording import DEFAULT_RECORDINGS_ROOT
 from teleop_app.topology import NODE_TABLE, TopologyConfig
+from helpers import wait_for
 
 SAMPLE = "pinch_regrasp.dgrec"
 
@@ -118,16 +119,6 @@ def test_example_client_really_publishes_in_the_input_slot(topology):
     assert len(got.msgs) >= 10 and {m["source"] for m in got.msgs} == {"example-client"}
 
 
-def _wait(pred, timeout_s=5.0):
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        value = pred()
-        if value:
-            return value
-        time.sleep(0.02)
-    return None
-
-
 def test_input_node_follows_the_consoles_source_gesture_and_replay_transport(topology, tmp_path):
     good = (DEFAULT_RECORDINGS_ROOT / SAMPLE).read_bytes()
     (tmp_path / "good.dgrec").write_bytes(good)
@@ -154,32 +145,32 @@ def test_input_node_follows_the_consoles_source_gesture_and_replay_transport(top
                 return {m["source"] for m in got.msgs[n:]}
 
         try:
-            assert _wait(lambda: len(got.msgs) > 5)
+            assert wait_for(lambda: len(got.msgs) > 5)
             send("synthetic", gesture="power_grasp")
             n = len(got.msgs)
-            assert _wait(lambda: "synthetic:power_grasp" in sources_since(n)), sources_since(n)
+            assert wait_for(lambda: "synthetic:power_grasp" in sources_since(n)), sources_since(n)
             send("replay", recording="good.dgrec", gesture="power_grasp")
             n = len(got.msgs)
-            assert _wait(lambda: any(s.startswith("replay:") for s in sources_since(n)))
+            assert wait_for(lambda: any(s.startswith("replay:") for s in sources_since(n)))
             assert node.status.startswith("ok: replay of good.dgrec") and "playing" in node.status
             # Pause: the stream stops; a seek while paused moves the position and sends the frame there.
             send("replay", recording="good.dgrec", replay_playing=False)
-            assert _wait(lambda: node.source.paused)
+            assert wait_for(lambda: node.source.paused)
             time.sleep(0.1)
             n = len(got.msgs)
             time.sleep(0.3)
             assert len(got.msgs) == n, "a paused replay kept publishing"
             send("replay", recording="good.dgrec", replay_playing=False, replay_seek_s=10.0, replay_seek_seq=1)
-            assert _wait(lambda: abs(node.source.position_s() - 10.0) < 0.05)
-            assert _wait(lambda: len(got.msgs) == n + 1), "the seek did not send the frame at its position"
+            assert wait_for(lambda: abs(node.source.position_s() - 10.0) < 0.05)
+            assert wait_for(lambda: len(got.msgs) == n + 1), "the seek did not send the frame at its position"
             # Replayed frames carry their position in the recording (the console's Seek slider shows it).
             assert got.msgs[-1]["replay_t_s"] == pytest.approx(10.0, abs=0.05)
             send("replay", recording="good.dgrec", replay_playing=True, replay_speed=2.0, replay_seek_seq=1)
-            assert _wait(lambda: node.source.speed == 2.0 and not node.source.paused)
+            assert wait_for(lambda: node.source.speed == 2.0 and not node.source.paused)
             # A file that is no recording, and one that is gone: reported in the heartbeat, no crash, no frames.
             for name in ("garbage.dgrec", "missing.dgrec"):
                 send("replay", recording=name)
-                hb = _wait(lambda: (h := health.get(1.0)) is not None and name in h["status"] and h, 5.0)
+                hb = wait_for(lambda: (h := health.get(1.0)) is not None and name in h["status"] and h, 5.0)
                 assert hb and hb["status"].startswith("error"), hb
                 time.sleep(0.1)
                 n = len(got.msgs)
@@ -187,10 +178,10 @@ def test_input_node_follows_the_consoles_source_gesture_and_replay_transport(top
                 assert len(got.msgs) == n and thread.is_alive()
             # Live: the external program publishes, so the node publishes nothing.
             send("live")
-            assert _wait(lambda: node.status.startswith("live"))
+            assert wait_for(lambda: node.status.startswith("live"))
             send("synthetic", gesture="open")
             n = len(got.msgs)
-            assert _wait(lambda: "synthetic:open" in sources_since(n))
+            assert wait_for(lambda: "synthetic:open" in sources_since(n))
             seqs = [m["seq"] for m in got.msgs]
             assert seqs == sorted(seqs) and len(set(seqs)) == len(seqs), "seq went back across source switches"
         finally:
@@ -238,7 +229,7 @@ def test_live_relays_the_device_program_while_an_input_node_holds_the_slot(topol
         try:
             assert config.wait_matched(5.0)
             config.publish(**base, input_source="synthetic", extra={"gesture": "demo"})
-            assert _wait(lambda: len(got.msgs) > 5)
+            assert wait_for(lambda: len(got.msgs) > 5)
             # Synthetic selected: the device program runs (no traceback: the slot is taken, it joins) but is not relayed.
             with caplog.at_level(logging.INFO):
                 t, out = device(1.5)
@@ -247,7 +238,7 @@ def test_live_relays_the_device_program_while_an_input_node_holds_the_slot(topol
             assert "example-client" not in sources_since(0)
             # Live selected: the input node stops its own source and relays the device's frames.
             config.publish(**base, input_source="live", extra={})
-            assert _wait(lambda: node.kind == "live")
+            assert wait_for(lambda: node.kind == "live")
             n = len(got.msgs)
             t, out = device(3.0)
             t.join(20)
@@ -291,7 +282,7 @@ def test_replay_join_refuses_while_the_input_node_plays_and_is_relayed_when_live
                 assert replay_cmd.main(args) == 1
             assert "playing its own input (synthetic)" in caplog.text and "nothing published" in caplog.text
             current.update(input_source="live", extra={})
-            assert _wait(lambda: node.kind == "live")
+            assert wait_for(lambda: node.kind == "live")
             n = len(got.msgs)
             with caplog.at_level(logging.INFO):
                 assert replay_cmd.main(args) == 0

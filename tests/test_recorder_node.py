@@ -16,6 +16,7 @@ from teleop_app.glove.frame import GloveFrame
 from teleop_app.nodes.recorder import RecorderNode, RecorderNodeConfig
 from teleop_app.recording import read_recording
 from teleop_app.topology import NODE_TABLE, TopologyConfig
+from helpers import wait_for
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -37,15 +38,6 @@ def _record_args(*argv: str) -> argparse.Namespace:
     return parser.parse_args(list(argv))
 
 
-def _wait_for(predicate, timeout_s: float) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(0.01)
-    return predicate()
-
-
 def test_recorder_writes_every_topic_and_the_file_reads_back(topology, tmp_path):
     with Bus(topology.bus_for("recorder"), node="recorder") as rec_bus, \
             Bus(topology.bus_for("input"), node="input") as bus:
@@ -63,8 +55,8 @@ def test_recorder_writes_every_topic_and_the_file_reads_back(topology, tmp_path)
             config.publish(assist=bool(i % 2), guidance_strength=0.5, ddim_steps=10, mode="default",
                            input_source="synthetic", object_name="cube", estop=False)
         trial.publish(trial_id="t1", participant="p", condition="dexgen", task="reorient", event="start")
-        _wait_for(lambda: node.counts().get(keys.TRIAL_EVENT, None) is not None
-                  and node.counts().get("health/input", None) is not None, 5.0)
+        wait_for(lambda: node.counts().get(keys.TRIAL_EVENT, None) is not None
+                 and node.counts().get("health/input", None) is not None, 5.0)
         time.sleep(0.1)
         counts = node.counts()
         node.close()
@@ -105,7 +97,7 @@ def test_head_records_come_first_while_a_stream_is_running(topology, tmp_path):
         t = threading.Thread(target=stream, daemon=True)
         t.start()
         try:
-            assert _wait_for(lambda: probe.counts().get(keys.GLOVE_FRAME, None) is not None, 5.0)
+            assert wait_for(lambda: probe.counts().get(keys.GLOVE_FRAME, None) is not None, 5.0)
             nodes = [RecorderNode(RecorderNodeConfig(out=f"r{i}.dgrec", root=str(tmp_path), heartbeat_hz=0.0),
                                   rec_bus, head=[(keys.APP_CONFIG, head)]) for i in range(5)]
             time.sleep(0.1)

@@ -10,16 +10,7 @@ from controller.world import HAND_Q_LOWER, HAND_Q_UPPER, HandKinematics
 from teleop_app.bus import Bus, find_free_base_port, keys
 from teleop_app.nodes.robot import decide
 from teleop_app.topology import NODE_TABLE, TopologyConfig
-
-
-def wait_for(pred, timeout_s=10.0, period_s=0.02):
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        value = pred()
-        if value:
-            return value
-        time.sleep(period_s)
-    return None
+from helpers import wait_for
 
 
 @pytest.fixture(scope="module")

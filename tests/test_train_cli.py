@@ -9,30 +9,10 @@ import numpy as np
 import pytest
 from safetensors import safe_open
 
-from controller.data.shards import build_manifest, shard_name, write_shard
 from controller.model import config_by_name, load_checkpoint
 from controller.model.distributed import DistContext, folder_datasets, manifest_hash
-from controller.model.toy import ToyMixture
+from helpers import write_toy_dataset
 from teleop_app.commands import train as train_cmd
-
-
-def write_toy_dataset(root: Path, shards: int = 4, rows_per_shard: int = 96, seed: int = 0) -> Path:
-    """A dataset folder in the datagen format (shards + manifest) holding ToyMixture rows."""
-    root.mkdir(parents=True, exist_ok=True)
-    toy = ToyMixture(config_by_name("toy"), seed=seed)
-    rng = np.random.default_rng(seed)
-    for unit in range(shards):
-        s = toy.sample(rows_per_shard, rng)
-        n = rows_per_shard
-        pose = np.zeros((n, 7), np.float32)
-        pose[:, 3] = 1.0
-        arrays = {"state": s["state"], "mode": s["mode"], "keypoint_offsets": s["keypoint_offsets"],
-                  "hand_q_target": np.stack([s["hand_q_target"]] * 2, axis=1), "object_id": np.zeros(n),
-                  "tree_id": np.full(n, unit), "node_id": np.arange(n), "wrist_pose": pose,
-                  "object_pose_in_hand": pose, "palm_orientation": np.zeros(n), "drop_flag": np.zeros(n)}
-        write_shard(root / shard_name("toy", 0, unit), arrays, {"job": "toy", "unit": unit, "object": "cube"})
-    build_manifest(root, "toy")
-    return root
 
 
 def _args(data: Path, out: Path, *extra: str) -> argparse.Namespace:

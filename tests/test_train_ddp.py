@@ -7,7 +7,7 @@ import sys
 
 import numpy as np
 
-from test_train_cli import write_toy_dataset
+from helpers import write_toy_dataset
 
 
 def test_torchrun_two_processes(tmp_path):

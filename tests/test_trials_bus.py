@@ -9,20 +9,12 @@ from teleop_app.bus import Bus, find_free_base_port, keys
 from teleop_app.recording import read_recording
 from teleop_app.topology import NODE_TABLE, TopologyConfig
 from teleop_app.trials import Study, StudyConfig, TrialError, TrialSession, TrialSessionConfig, read_log
+from helpers import wait_for
 
 
 @pytest.fixture
 def topology() -> TopologyConfig:
     return TopologyConfig(base_port=find_free_base_port(len(NODE_TABLE)))
-
-
-def _wait_for(predicate, timeout_s: float) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(0.01)
-    return predicate()
 
 
 def _robot_state(pub, sim_t: float, in_hand: bool, z: float) -> None:
@@ -61,18 +53,18 @@ def test_a_trial_over_zenoh_logs_a_row_and_a_recording_that_reads_back(topology,
         thread = threading.Thread(target=robot, daemon=True)
         thread.start()
         try:
-            assert _wait_for(lambda: session._latest_state is not None and session._app_config is not None, 5.0)
+            assert wait_for(lambda: session._latest_state is not None and session._app_config is not None, 5.0)
             tid = session.start("P1", "reorient", label)
             with pytest.raises(TrialError, match="stop it before starting another"):
                 session.start("P1", "reorient", label)  # the console's second tab
-            assert _wait_for(lambda: session.status().elapsed_s >= 1.0, 5.0)
+            assert wait_for(lambda: session.status().elapsed_s >= 1.0, 5.0)
             sim["release"] = sim["t"]
             release_elapsed = session.status().elapsed_s
-            assert _wait_for(lambda: not session.running, 5.0), "the fall was not detected"
+            assert wait_for(lambda: not session.running, 5.0), "the fall was not detected"
         finally:
             stop.set()
             thread.join(timeout=2.0)
-        assert _wait_for(lambda: any(e["event"] == "stop" for e in seen), 5.0)
+        assert wait_for(lambda: any(e["event"] == "stop" for e in seen), 5.0)
         session.close()
         watcher.close()
     tl = read_log(study.log_path)

@@ -26,19 +26,10 @@ from teleop_app.recording import read_recording  # noqa: E402
 from teleop_app.topology import NODE_TABLE, TopologyConfig  # noqa: E402
 from teleop_app.trials import Study, StudyConfig, read_log  # noqa: E402
 from web.scene import GHOST_GUIDED, GHOST_TELEOP  # noqa: E402
+from helpers import wait_for
 
 
 FLEXION = np.tile([0.0, 1.0, 1.0, 1.0], 4)  # curl the fingers, leave abduction alone
-
-
-def wait_for(pred, timeout_s=10.0, period_s=0.05):
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        value = pred()
-        if value:
-            return value
-        time.sleep(period_s)
-    return None
 
 
 class FakeRig:

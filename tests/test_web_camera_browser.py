@@ -19,15 +19,7 @@ sync_api = pytest.importorskip("playwright.sync_api", reason="playwright is not 
 
 from teleop_app.nodes.console import ConsoleNode, ConsoleNodeConfig  # noqa: E402
 from teleop_app.topology import NODE_TABLE, TopologyConfig  # noqa: E402
-
-
-def _wait(pred, timeout_s=15.0):
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if pred():
-            return True
-        time.sleep(0.05)
-    return False
+from helpers import wait_for
 
 
 def test_clutch_key_and_camera_picture_in_the_page():
@@ -69,13 +61,13 @@ def test_clutch_key_and_camera_picture_in_the_page():
             assert page.evaluate("window.__dexgenCameraKeys === true"), "the key listener is not in the page"
             page.evaluate("document.activeElement && document.activeElement.blur()")  # keys to the page
             page.keyboard.press("c")
-            assert _wait(lambda: configs and configs[-1].get("clutch_engaged") is False), configs[-1:]
-            assert _wait(lambda: "CLUTCH: out" in page.inner_text("body"), 30.0), (
-                node.camera_panel.clutch.label, page.inner_text("body")[-900:])
+            assert wait_for(lambda: configs and configs[-1].get("clutch_engaged") is False, 15.0), configs[-1:]
+            assert wait_for(lambda: "CLUTCH: out" in page.inner_text("body"), 30.0), (
+                   node.camera_panel.clutch.label, page.inner_text("body")[-900:])
             page.keyboard.press("f")
-            assert _wait(lambda: configs[-1].get("fingers_paused") is True)
+            assert wait_for(lambda: configs[-1].get("fingers_paused") is True, 15.0)
             page.keyboard.press("c")  # and back in
-            assert _wait(lambda: configs[-1].get("clutch_engaged") is True)
+            assert wait_for(lambda: configs[-1].get("clutch_engaged") is True, 15.0)
             browser.close()
     finally:
         node.stop()

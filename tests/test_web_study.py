@@ -29,19 +29,10 @@ from teleop_app.recording import DEFAULT_RECORDINGS_ROOT  # noqa: E402
 from teleop_app.topology import NODE_TABLE, TopologyConfig  # noqa: E402
 from teleop_app.trials import Study, StudyConfig, export_csv, format_table, read_log, summarize  # noqa: E402
 from web.scene import GHOST_GUIDED, GHOST_TARGET, GHOST_TELEOP  # noqa: E402
+from helpers import wait_for
 
 TASKS = ["reorient_small_up", "reorient_small_down", "regrasp_ball"]
 EPISODE_S = 3.0
-
-
-def wait_for(pred, timeout_s=10.0, period_s=0.05):
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        value = pred()
-        if value:
-            return value
-        time.sleep(period_s)
-    return None
 
 
 class Hand:

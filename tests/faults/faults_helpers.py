@@ -1,21 +1,16 @@
 """Helpers of the fault suite (issue 16): waiting, app/config and teleop command fields, a robot node rig, the bench rig."""
+import functools
 import time
 from contextlib import contextmanager
 
 import numpy as np
 
 from controller.world import HAND_Q_LOWER, HAND_Q_UPPER, HandKinematics
+import helpers
 from teleop_app.bus import keys
 
-
-def wait_for(pred, timeout_s=10.0, period_s=0.005):
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        value = pred()
-        if value:
-            return value
-        time.sleep(period_s)
-    return None
+# The fault tests tick the node inside the predicate: poll at 200 Hz, so a few ticks take milliseconds.
+wait_for = functools.partial(helpers.wait_for, period_s=0.005)
 
 
 def config_fields(estop=False, assist=False, origin=""):

@@ -9,19 +9,9 @@ from pathlib import Path
 from typing import Any
 
 from teleop_app.bus import Bus, keys
+from helpers import wait_for
 
 REPO = Path(__file__).resolve().parents[2]
-
-
-def wait_for(pred, timeout_s: float = 10.0, period_s: float = 0.02):
-    """pred()'s first truthy value within timeout_s, else None."""
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        value = pred()
-        if value:
-            return value
-        time.sleep(period_s)
-    return None
 
 
 def start_node(name: str, base_port: int, overrides: list[str], log_path: Path) -> subprocess.Popen:

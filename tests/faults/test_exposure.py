@@ -22,7 +22,8 @@ from teleop_app.recording import UnsafePathError
 from teleop_app.topology import NODE_TABLE, TopologyConfig
 from web.access import AccessPolicy
 
-from node_process import REPO, wait_for
+from helpers import wait_for
+from node_process import REPO
 
 SUBPROTOCOL = f"viser-v{viser.__version__}"
 CHROMIUM = "/usr/bin/chromium"

@@ -10,7 +10,7 @@ from teleop_app.glove.synthetic import SyntheticSource
 from teleop_app.nodes.retargeter import RetargeterNode, RetargeterNodeConfig
 from teleop_app.topology import NODE_TABLE, TopologyConfig
 
-from node_process import wait_for
+from helpers import wait_for
 
 
 def _rejected(node, reason):

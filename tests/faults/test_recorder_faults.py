@@ -12,7 +12,8 @@ from teleop_app.nodes.console import ConsoleNode, ConsoleNodeConfig
 from teleop_app.recording import RecordingHeader, RecordingReader, RecordingWriter, read_recording
 from teleop_app.topology import NODE_TABLE, TopologyConfig
 
-from node_process import start_node, stop_node, wait_for
+from helpers import wait_for
+from node_process import start_node, stop_node
 
 
 def _write(path, n: int) -> list[int]:

@@ -1,0 +1,58 @@
+"""Helpers shared by the test modules (import them: `from helpers import wait_for`; tests/conftest.py puts this folder
+on sys.path). Plain functions rather than fixtures, so fixtures and helper classes can call them too."""
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any, TypeVar
+
+T = TypeVar("T")
+
+
+def wait_for(pred: Callable[[], T], timeout_s: float = 10.0, period_s: float = 0.02) -> T:
+    """Poll pred() every period_s until it returns something truthy, for up to timeout_s.
+
+    Args:
+        pred: the condition; it may return the value a test wants (a message, a count), not only a bool.
+        timeout_s: how long to wait; pred() is asked once more at the deadline.
+        period_s: sleep between polls.
+    Returns:
+        pred()'s first truthy value, else its last (falsy) one, so `assert wait_for(...)` fails on a timeout.
+    """
+    deadline = time.monotonic() + timeout_s
+    while True:
+        value = pred()
+        if value or time.monotonic() >= deadline:
+            return value
+        time.sleep(period_s)
+
+
+def write_toy_dataset(root: Path, shards: int = 4, rows_per_shard: int = 96, seed: int = 0) -> Path:
+    """A dataset folder in the datagen format (shards + manifest) holding ToyMixture rows.
+
+    Returns:
+        root, with `shards` shard files and the manifest.
+    """
+    import numpy as np
+
+    from controller.data.shards import build_manifest, shard_name, write_shard
+    from controller.model import config_by_name
+    from controller.model.toy import ToyMixture
+
+    root.mkdir(parents=True, exist_ok=True)
+    toy = ToyMixture(config_by_name("toy"), seed=seed)
+    rng = np.random.default_rng(seed)
+    for unit in range(shards):
+        s = toy.sample(rows_per_shard, rng)
+        n = rows_per_shard
+        pose = np.zeros((n, 7), np.float32)
+        pose[:, 3] = 1.0
+        arrays: dict[str, Any] = {
+            "state": s["state"], "mode": s["mode"], "keypoint_offsets": s["keypoint_offsets"],
+            "hand_q_target": np.stack([s["hand_q_target"]] * 2, axis=1), "object_id": np.zeros(n),
+            "tree_id": np.full(n, unit), "node_id": np.arange(n), "wrist_pose": pose,
+            "object_pose_in_hand": pose, "palm_orientation": np.zeros(n), "drop_flag": np.zeros(n)}
+        write_shard(root / shard_name("toy", 0, unit), arrays, {"job": "toy", "unit": unit, "object": "cube"})
+    build_manifest(root, "toy")
+    return root
