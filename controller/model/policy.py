@@ -70,10 +70,18 @@ class DexGenPolicy:
 
     def act(self, state: np.ndarray, mode: str | int = "default", input_offsets: np.ndarray | None = None,
             guidance_strength: float = 0.0, ddim_steps: int | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """One action: state (288,), command offsets (T, K, 3) or (K, 3) metres or None -> (q̃ (16,), Δx (T, K, 3)).
+        """One action: sample Δx from the prior, guided toward the command, and q̃ from the inverse dynamics.
 
-        guidance_strength α = 0 (or no command) samples the prior. q̃ is the inverse dynamics mean, clamped to the
-        joint limits. Non-finite inputs raise ValueError.
+        Args:
+            state: the proprioception history (288,) (`controller.world.ProprioHistory`).
+            mode: a mode name of `config.modes` or its index.
+            input_offsets: the operator's command as keypoint offsets (T, K, 3) or (K, 3), metres; None: no command.
+            guidance_strength: α; 0 (or no command) samples the prior.
+            ddim_steps: DDIM steps (default: the checkpoint's).
+        Returns:
+            (q̃ (16,) joint targets, the inverse dynamics mean clamped to the joint limits; Δx (T, K, 3) metres).
+        Raises:
+            ValueError: a wrong shape, non-finite inputs, a negative α or ddim_steps out of range.
         """
         state = np.asarray(state, dtype=np.float32)
         if state.shape != (self.config.state_dim,):

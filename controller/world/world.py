@@ -76,7 +76,14 @@ def _as_vector(value, n: int, what: str) -> np.ndarray:
 
 
 class World:
-    """Allegro hand (on a Panda or a mocap wrist) with a table and one object; no bus, no threads."""
+    """Allegro hand (on a Panda or a mocap wrist) with a table and one object; no bus, no threads.
+
+    Args:
+        cfg: scene content, timing, PD gains, history length, seed, randomization (default WorldConfig()).
+
+    The loop is reset() once per episode, then per control period set_hand_target() (and set_arm_target() or
+    set_wrist_pose()), step() and observation().
+    """
 
     def __init__(self, cfg: WorldConfig | None = None) -> None:
         self.cfg = cfg or WorldConfig()
@@ -240,7 +247,11 @@ class World:
 
     # ---- physics -------------------------------------------------------------------------------
     def step(self, duration_s: float | None = None) -> None:
-        """Advance physics by `duration_s` (default: one control period); DR forces/action noise are drawn once per call."""
+        """Advance physics; DR forces and action noise are drawn once per call.
+
+        Args:
+            duration_s: simulated time to advance, rounded to whole physics steps (default: one control period).
+        """
         duration = self.cfg.control_dt_s if duration_s is None else float(duration_s)
         n = max(1, round(duration / self.model.opt.timestep))
         m, d, dr = self.model, self.data, self.cfg.randomization
@@ -385,7 +396,12 @@ class World:
         }
 
     def observation(self) -> dict:
-        """Proprioception (joint noise added when DR is enabled); keypoints are FK of the observed joint positions."""
+        """Proprioception (joint noise added when DR is enabled); keypoints are FK of the observed joint positions.
+
+        Returns:
+            hand_q, hand_qd, hand_target (16,), control_error = target - observed q, keypoints in the hand
+            base frame (8, 3), sim_time_s; with an arm also arm_q and arm_target (7,).
+        """
         q = self.hand_q
         dr = self.cfg.randomization
         if dr.enabled:

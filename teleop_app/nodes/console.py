@@ -193,7 +193,14 @@ def recording_warning(rows: list[NodeStatusRow]) -> str:
 
 
 class ConsoleNode:
-    """Owns the Bus readers, the app_config publisher and one ConsoleApp; `run()` is the render loop."""
+    """Owns the Bus readers, the app_config publisher and one ConsoleApp; `run()` is the render loop.
+
+    Args:
+        cfg: the page (host, port, access), the render rate, freshness limits, the settings file and defaults.
+        bus: the bus to read robot state, commands, actions and health from and publish app_config on.
+    Raises:
+        ValueError: an unknown `on_disconnect`.
+    """
 
     def __init__(self, cfg: ConsoleNodeConfig, bus: Bus) -> None:
         if cfg.on_disconnect not in ON_DISCONNECT:
@@ -489,7 +496,11 @@ class ConsoleNode:
         self._stop.set()
 
     def tick(self) -> bool:
-        """Draw one frame from the newest fresh messages."""
+        """Draw one frame from the newest fresh messages.
+
+        Returns:
+            False (nothing drawn) until there is fresh robot state, else True.
+        """
         self.camera_panel.update(self._camera_view.get(self.cfg.camera_view_fresh_s), self.app.panel.settings)
         state = self._state.get(self.cfg.state_fresh_s)
         self._follow_robot_estop(state)
@@ -516,6 +527,7 @@ class ConsoleNode:
         self.publish()
 
     def run(self) -> None:
+        """Render at `render_hz` and refresh the node table until stop() (or a signal); then close the page."""
         period = 1.0 / self.cfg.render_hz
         start = time.monotonic()
         next_frame = start

@@ -38,7 +38,12 @@ class GuidanceNodeConfig:
 
 
 class GuidanceNode:
-    """Owns one DexGenPolicy and a proprioception history rebuilt from robot state at the control rate."""
+    """Owns one DexGenPolicy and a proprioception history rebuilt from robot state at the control rate.
+
+    Args:
+        cfg: the checkpoint, the control rate, precision, threads, staleness limit and sampling defaults.
+        bus: the bus to read robot state, teleop commands and app_config from and publish controller actions on.
+    """
 
     def __init__(self, cfg: GuidanceNodeConfig, bus: Bus) -> None:
         import torch
@@ -85,7 +90,12 @@ class GuidanceNode:
         return bool(c["assist"]), float(c["guidance_strength"]), int(c["ddim_steps"]), str(c["mode"])
 
     def tick(self) -> dict[str, Any] | None:
-        """One control period: update the history from robot state, sample a guided action, publish it."""
+        """One control period: update the history from robot state, sample a guided action, publish it.
+
+        Returns:
+            the controller_action message sent, or None when there was none to send (stale robot state or
+            command, assist off, a history still filling, a refused message).
+        """
         state = self._robot.get(self.cfg.stale_after_s)
         if state is None:
             self._history_started = False  # a gap in the robot stream: the history must start afresh
@@ -147,6 +157,7 @@ class GuidanceNode:
         return sent
 
     def run(self) -> None:
+        """tick() at `rate_hz` until stop() (or a signal), with a heartbeat."""
         log.info("guidance: running at %.0f Hz", self.cfg.rate_hz)
         pacer = Pacer(self.cfg.rate_hz)
         while not self._stop.is_set():

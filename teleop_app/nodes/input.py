@@ -112,6 +112,13 @@ class InputNode:
     With `follow_config` it also switches source on app_config (synthetic gesture, replay of a recording, live =
     publish nothing) and drives the replay transport; a source that cannot be loaded is logged and shown in the
     heartbeat status, and the node keeps running with nothing to play.
+
+    Args:
+        cfg: the source to start with, the rate, `follow_config`, duration and heartbeat settings.
+        bus: the bus to publish glove frames (and read app_config) on.
+        source: a GloveSource to play instead of the one `cfg` names (tests, `dexgen record`).
+        rate_hz: the polling rate, overriding `cfg`'s.
+        lenient: a source that cannot be loaded leaves the node running with nothing to play instead of raising.
     """
 
     def __init__(self, cfg: InputNodeConfig, bus: Bus, source: GloveSource | None = None,
@@ -375,7 +382,13 @@ class InputNode:
         return 1.0 / (POLLS_PER_FRAME * self.rate_hz)
 
     def run(self, clock: Callable[[], float] = time.monotonic) -> InputNodeStats:
-        """Publish until stop(), duration_s, or the end of a non-looping replay no console is driving; returns the stats."""
+        """Publish until stop(), duration_s, or the end of a non-looping replay no console is driving.
+
+        Args:
+            clock: the monotonic clock the frames are polled on (a test can pass its own).
+        Returns:
+            the node's counters (frames published, dropped, sources).
+        """
         cfg = self.cfg
         if cfg.wait_subscriber_s > 0 and not self._pub.wait_matched(cfg.wait_subscriber_s):
             log.warning("input: no subscriber on %s after %.1f s; publishing anyway", keys.GLOVE_FRAME,

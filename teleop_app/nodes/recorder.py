@@ -92,8 +92,14 @@ class RecorderNode:
     """Subscribes to the rig's topics and appends each valid message as a record (topic, wall-clock recv_s, msg)."""
 
     def __init__(self, cfg: RecorderNodeConfig, bus: Bus, head: Sequence[tuple[str, dict[str, Any]]] = ()) -> None:
-        """`head`: (topic, message) records written first, before any subscription can deliver (e.g. the
-        settings in force when the recording starts)."""
+        """Open the recording file and subscribe to the topics.
+
+        Args:
+            cfg: the file, the topic patterns, duration.
+            bus: the bus whose topics are recorded.
+            head: (topic, message) records written first, before any subscription can deliver (e.g. the
+                settings in force when the recording starts).
+        """
         self.cfg = cfg
         self.bus = bus
         self.patterns = check_patterns(cfg.topics)  # before the file exists: a typo leaves no empty recording
@@ -158,7 +164,11 @@ class RecorderNode:
         self._stop.set()
 
     def run(self, progress_every_s: float = 10.0) -> RecorderStats:
-        """Record until stop() or duration_s, logging the totals every progress_every_s; closes the file."""
+        """Record until stop() or duration_s, logging the totals every progress_every_s; closes the file.
+
+        Returns:
+            the recording's counters (records per topic, rejected messages) and its path.
+        """
         start = time.monotonic()
         log.info("recorder: recording %s of rig %r to %s", ", ".join(self.patterns), self.bus.rig, self.stats.path)
         next_report = start + progress_every_s

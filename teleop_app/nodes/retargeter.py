@@ -46,7 +46,12 @@ class RetargeterNodeConfig:
 
 
 class RetargeterNode:
-    """Owns a Retargeter, a WristCalibration and (with an arm) a DifferentialIK; runs a fixed-rate command loop."""
+    """Owns a Retargeter, a WristCalibration and (with an arm) a DifferentialIK; runs a fixed-rate command loop.
+
+    Args:
+        cfg: the retargeting config file, the command rate, the arm/mocap choice, staleness limits.
+        bus: the bus to read glove frames, robot state and app_config from and publish teleop commands on.
+    """
 
     def __init__(self, cfg: RetargeterNodeConfig, bus: Bus) -> None:
         self.cfg = cfg
@@ -241,7 +246,13 @@ class RetargeterNode:
         log.info("retargeter: robot restarted or reset; wrist re-anchored on its new pose")
 
     def tick(self, dt_s: float) -> dict[str, Any] | None:
-        """One command period: take the newest fresh frame, step the wrist IK, publish; None when the glove is stale."""
+        """One command period: take the newest fresh frame, step the wrist IK, publish.
+
+        Args:
+            dt_s: the time since the previous command (the IK's velocity limits scale with it).
+        Returns:
+            the teleop_command message sent, or None when the glove is stale (or the message was refused).
+        """
         self._watch_robot()
         frame, rx_ns = self._glove.get_stamped(self.cfg.stale_after_s)
         if frame is None:
@@ -275,6 +286,7 @@ class RetargeterNode:
         return msg
 
     def run(self) -> None:
+        """tick() at `rate_hz` until stop() (or a signal), with a heartbeat."""
         period = 1.0 / self.cfg.rate_hz
         log.info("retargeter: running at %.0f Hz (%s, config %s)", self.cfg.rate_hz,
                  "arm IK" if self.ik is not None else "mocap wrist", self.cfg.retarget_config)

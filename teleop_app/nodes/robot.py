@@ -107,7 +107,12 @@ def decide(
 
 
 class RobotNode:
-    """Owns one World and one Bus; `run()` paces physics, applies commands per `decide`, publishes state."""
+    """Owns one World and one Bus; `run()` paces physics, applies commands per `decide`, publishes state.
+
+    Args:
+        cfg: the world, the state rate, speed, staleness limits, safety limits and the task to start in.
+        bus: the bus to read teleop commands, controller actions and app_config from and publish robot state on.
+    """
 
     def __init__(self, cfg: RobotNodeConfig, bus: Bus) -> None:
         if cfg.state_rate_hz < 50:
@@ -342,7 +347,11 @@ class RobotNode:
         self._pending_applied.append({"source": decision.source, "msg_seq": key[1], "trace": trace})
 
     def tick(self) -> dict[str, Any]:
-        """One state period: follow the console's object/reset, choose and apply the command, step, publish state."""
+        """One state period: follow the console's object/reset, choose and apply the command, step, publish state.
+
+        Returns:
+            the robot_state message of this period (as published).
+        """
         decision = self.decide_and_apply()
         step_ns = time.monotonic_ns()
         self.world.step(1.0 / self.cfg.state_rate_hz)

@@ -120,6 +120,13 @@ class TrialSession:
     With a bus it subscribes to robot/state and app/config, publishes every event on trial/event and records
     each trial; without one, feed it with `feed_state` / `feed_config` and call `poll()` (tests, notebooks).
     Every public method is thread-safe: a GUI callback, the monitor thread and Zenoh threads may call at once.
+
+    Args:
+        study: the study whose tasks, conditions, order and log the trials follow.
+        bus: the rig's bus (robot state, app_config in; trial events out; per-trial recordings), or None.
+        cfg: recording, what ends a trial, which clock times it (default TrialSessionConfig()).
+        clock: the monotonic clock trials are timed on when they run on wall time.
+        wall: the wall clock the records are stamped with.
     """
 
     def __init__(self, study: Study, bus: Bus | None = None, cfg: TrialSessionConfig | None = None, *,
@@ -254,7 +261,19 @@ class TrialSession:
 
     def start(self, participant: str, task: str, condition: str, *, slot_index: int | None = None,
               settings: Mapping[str, Any] | None = None) -> str:
-        """Start a trial (condition may be the blinded label); returns its id. Raises TrialError if one is running."""
+        """Start a trial of `participant` on `task` under `condition`.
+
+        Args:
+            participant, task: ids of this study.
+            condition: a condition or its blinded label.
+            slot_index: the position in the participant's order this trial runs (None: outside the order).
+            settings: extra settings to log with the trial (the app_config in force is logged anyway).
+        Returns:
+            the trial's id.
+        Raises:
+            TrialError: a trial is already running (here or in another process).
+            StudyError: an id this study does not have.
+        """
         with self._lock:
             if self._closed:
                 raise TrialError("the trial session is closed")
@@ -297,7 +316,13 @@ class TrialSession:
         return self._mark("failure", end)
 
     def stop(self, outcome: str | None = None) -> dict[str, Any]:
-        """End the running trial; outcome defaults to its mark, else failure if it fell, else aborted. Returns its record."""
+        """End the running trial.
+
+        Args:
+            outcome: success / failure / aborted; default its mark, else failure if it fell, else aborted.
+        Returns:
+            the trial's record, as written to the log.
+        """
         if outcome is not None and outcome not in OUTCOMES:
             raise ValueError(f"outcome {outcome!r} not in {OUTCOMES}")
         with self._lock:
