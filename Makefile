@@ -4,7 +4,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed-stamp
 
-.PHONY: setup run test bench clean browser-deps
+.PHONY: setup run test lint bench clean browser-deps
 
 $(STAMP): pyproject.toml Makefile
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV) || python3 -m venv $(VENV)
@@ -26,7 +26,11 @@ browser-deps:
 	@test -x /usr/bin/chromium || { DEBIAN_FRONTEND=noninteractive apt-get update -qq && \
 		DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends chromium >/dev/null; }
 
-test: setup browser-deps
+# Lint first (ruff, pinned in the dev extra; config in pyproject.toml), then the suite.
+lint: setup
+	$(VENV)/bin/ruff check .
+
+test: lint browser-deps
 	$(PY) -m pytest -q
 
 bench: setup

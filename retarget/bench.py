@@ -120,7 +120,8 @@ def _slsqp_baseline(rt: Retargeter, streams: list[np.ndarray], max_frames: int) 
         for k in kps[:max_frames]:
             t0 = time.perf_counter()
             t, w = rt.terms.targets(k)
-            res = minimize(lambda q: vector_loss_grad(kin, A, t, w, q, q_prev, spec), q_prev, jac=True,
+            res = minimize(lambda q: vector_loss_grad(kin, A, t, w, q, q_prev, spec),  # noqa: B023 - used in this pass
+                           q_prev, jac=True,
                            method="SLSQP", bounds=bounds, options={"ftol": 1e-10, "maxiter": 200})
             q = np.clip(res.x, rt.q_lower, rt.q_upper)
             times.append((time.perf_counter() - t0) * 1e3)

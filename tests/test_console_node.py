@@ -215,7 +215,7 @@ def test_trial_panel_sets_assist_for_the_blinded_label_and_refuses_a_second_star
             assert node.trials.running, panel.message
             want = label == dexgen
             assert node.app.panel.settings.assist is want and node.app.panel.settings.task == "screwdriver_use"
-            assert wait_for(lambda: any(m["assist"] is want for m in got.snapshot()[n:]), 3.0)
+            assert wait_for(lambda: any(m["assist"] is want for m in got.snapshot()[n:]), 3.0)  # noqa: B023 - polled now
             # A second start (another tab: the GUI is shared) is refused with the running trial's name.
             running = node.trials.status().trial_id
             panel.condition.value = "B" if label == "A" else "A"

@@ -60,7 +60,6 @@ def test_noise_free_operator_retargets_near_the_intended_grasp(intended):
 def test_imperfect_operator_differs_but_stays_close(intended):
     """Tremor, noise, a pose offset and a smaller hand move the command, but not to a different grasp."""
     inverse = InverseRetargeter()
-    rt = Retargeter.from_config("allegro_right")
     q_star = intended[0]
     h = inverse.solve(q_star)
     perfect = OperatorGlove(np.array([0.0, 1.0]), np.array([h, h]), OperatorConfig.perfect().glove_config(1))

@@ -8,7 +8,10 @@ from teleop_app.glove.hand_model import JOINT_NAMES, NUM_JOINTS, TIP_KEYPOINTS, 
 PALM = [0, 5, 9, 13, 17]
 
 
-def _kp(name: str, model: HandModel = HandModel()) -> np.ndarray:
+_MODEL = HandModel()
+
+
+def _kp(name: str, model: HandModel = _MODEL) -> np.ndarray:
     return model.forward(GESTURES[name](0.0))
 
 

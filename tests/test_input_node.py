@@ -170,7 +170,8 @@ def test_input_node_follows_the_consoles_source_gesture_and_replay_transport(top
             # A file that is no recording, and one that is gone: reported in the heartbeat, no crash, no frames.
             for name in ("garbage.dgrec", "missing.dgrec"):
                 send("replay", recording=name)
-                hb = wait_for(lambda: (h := health.get(1.0)) is not None and name in h["status"] and h, 5.0)
+                # The lambda is polled within this iteration, so it sees this `name`.
+                hb = wait_for(lambda: (h := health.get(1.0)) is not None and name in h["status"] and h, 5.0)  # noqa: B023
                 assert hb and hb["status"].startswith("error"), hb
                 time.sleep(0.1)
                 n = len(got.msgs)

@@ -68,7 +68,7 @@ def test_fall_gives_time_to_fall_in_sim_time_and_ends_the_trial(study):
         tid = s.start("P1", "regrasp", "teleop+dexgen")
         assert s.status().state == "running" and s.status().label == s.study.label_of("teleop+dexgen")
         sim = 50.0
-        for i in range(400):  # 4 s of sim at 100 Hz; the hand lets go at 2.5 s
+        for _ in range(400):  # 4 s of sim at 100 Hz; the hand lets go at 2.5 s
             sim += 0.01
             clock.t += 0.01
             t = sim - 50.0

@@ -1,11 +1,12 @@
 """The console's camera panel in a real browser (headless Debian Chromium): the clutch and finger-pause keys and
 buttons change app_config, and the camera picture sent by the input side is shown in the page."""
 import threading
-import time
 from pathlib import Path
 
 import numpy as np
 import pytest
+
+from helpers import wait_for
 
 from teleop_app.bus import Bus, find_free_base_port, keys
 
@@ -19,7 +20,6 @@ sync_api = pytest.importorskip("playwright.sync_api", reason="playwright is not 
 
 from teleop_app.nodes.console import ConsoleNode, ConsoleNodeConfig  # noqa: E402
 from teleop_app.topology import NODE_TABLE, TopologyConfig  # noqa: E402
-from helpers import wait_for
 
 
 def test_clutch_key_and_camera_picture_in_the_page():

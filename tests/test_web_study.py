@@ -9,6 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from helpers import wait_for
+
 from teleop_app.bus import Bus, find_free_base_port, keys
 
 CHROMIUM = "/usr/bin/chromium"
@@ -29,7 +31,6 @@ from teleop_app.recording import DEFAULT_RECORDINGS_ROOT  # noqa: E402
 from teleop_app.topology import NODE_TABLE, TopologyConfig  # noqa: E402
 from teleop_app.trials import Study, StudyConfig, export_csv, format_table, read_log, summarize  # noqa: E402
 from web.scene import GHOST_GUIDED, GHOST_TARGET, GHOST_TELEOP  # noqa: E402
-from helpers import wait_for
 
 TASKS = ["reorient_small_up", "reorient_small_down", "regrasp_ball"]
 EPISODE_S = 3.0

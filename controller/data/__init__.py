@@ -1,7 +1,9 @@
 """Training data: physics-verified exploration, transition shards with a manifest, parallel workers, a streaming reader."""
 
 from .datagen import DatagenConfig, WorkUnit, run_local, run_worker, summarize, units_for_worker, work_unit
-from .exploration import MODE_DEFAULT, MODE_PRECISION_ROTATION, ORIENTATIONS, ExplorationConfig, Explorer, Tree
+from controller.vocabulary import MODE_DEFAULT, MODE_PRECISION_ROTATION
+
+from .exploration import ORIENTATIONS, ExplorationConfig, Explorer, Tree
 from .held import HeldTestConfig, Verdict
 from .loader import BATCH_KEYS, ShardDataset, fit_stats
 from .seeds import GraspSeed, build_fallback_seeds, load_grasp_cache, save_grasp_cache

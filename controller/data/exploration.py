@@ -27,7 +27,7 @@ from controller.world.transforms import (
     quat_to_rotvec,
 )
 
-from controller.vocabulary import MODE_DEFAULT, MODE_PRECISION_ROTATION
+from controller.vocabulary import MODE_PRECISION_ROTATION
 
 from .held import HandObjectProbe, HeldTestConfig, Verdict, _norm, check_held, grasp_ok
 from .seeds import GraspSeed

@@ -303,7 +303,7 @@ def behavior_clone(ppo: PPO, env: AnygraspEnv, expert, steps: int, epochs: int =
     ya, yv = torch.as_tensor(np.stack(acts), dtype=torch.float32).flatten(0, 1), returns.flatten()
     opt = torch.optim.Adam(list(m.actor.parameters()) + list(m.critic.parameters()), lr=lr)
     n, mb = xa.shape[0], min(cfg.minibatch_size, xa.shape[0])
-    for epoch in range(epochs):
+    for _epoch in range(epochs):
         order = torch.randperm(n, generator=ppo.generator)
         for start in range(0, n - mb + 1, mb):
             idx = order[start : start + mb]

@@ -56,7 +56,6 @@ def init_distributed(timeout_s: float = 1800.0) -> DistContext:
     NCCL when CUDA is available (one GPU per local rank), gloo on CPU. Calling it twice returns the same context.
     """
     world_size = int(os.environ.get("WORLD_SIZE", "1"))
-    rank = int(os.environ.get("RANK", "0"))
     local_rank = int(os.environ.get("LOCAL_RANK", "0"))
     device = default_device(local_rank)
     if world_size <= 1:

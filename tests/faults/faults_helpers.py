@@ -1,6 +1,5 @@
 """Helpers of the fault suite (issue 16): waiting, app/config and teleop command fields, a robot node rig, the bench rig."""
 import functools
-import time
 from contextlib import contextmanager
 
 import numpy as np

@@ -4,12 +4,10 @@ from __future__ import annotations
 import subprocess
 import sys
 import threading
-import time
 from pathlib import Path
 from typing import Any
 
 from teleop_app.bus import Bus, keys
-from helpers import wait_for
 
 REPO = Path(__file__).resolve().parents[2]
 

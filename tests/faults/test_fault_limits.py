@@ -55,7 +55,8 @@ def test_controller_actions_are_limited_too(robot_rig):
             command_seq=0, hand_q_target=np.where(side, HAND_Q_UPPER, HAND_Q_LOWER),
             keypoint_offsets=np.zeros((2, 8, 3)), input_offsets=np.zeros((2, 8, 3)), assist=True,
             guidance_strength=1.0, ddim_steps=10, latency_ms=1.0, arm_q_target=np.where(side, ARM_Q_UPPER, ARM_Q_LOWER))
-        assert wait_for(lambda: (m := rig.node._action.get()) is not None and m["seq"] == sent["seq"], 5.0)
+        # noqa below: the lambda runs inside this iteration (wait_for), so it sees this `sent`.
+        assert wait_for(lambda: (m := rig.node._action.get()) is not None and m["seq"] == sent["seq"], 5.0)  # noqa: B023
         states.append(rig.node.tick())
     assert {s["command_source"] for s in states} == {"controller"}
     assert np.all(_steps(states, "hand_q_target") <= HAND_QD_MAX * DT + 1e-9)
@@ -119,7 +120,7 @@ def test_resume_after_a_stale_hold_ramps_back(robot_rig):
 def test_a_robot_holds_until_it_has_an_app_config(robot_rig):
     rig = robot_rig(with_arm=True)
     states = []
-    for k in range(20):  # teleop streams, but no console has said whether e-stop or assist is on
+    for _ in range(20):  # teleop streams, but no console has said whether e-stop or assist is on
         rig.send_teleop(np.full(16, 0.3), arm_q=ARM_HOME_Q + 0.2)
         states.append(rig.node.tick())
     assert {s["command_source"] for s in states} == {"no_config"}
