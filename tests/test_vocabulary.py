@@ -22,7 +22,7 @@ def test_one_default_alpha_and_one_mode_list():
     assert vocabulary.MODES[MODE_DEFAULT] == "default" and vocabulary.MODES[MODE_PRECISION_ROTATION] == "precision_rotation"
     import controller.model.data as model_data
 
-    assert model_data.BATCH_KEYS is BATCH_KEYS and not hasattr(model_data, "BATCH_FIELDS")
+    assert model_data.BATCH_KEYS is BATCH_KEYS is vocabulary.BATCH_KEYS and not hasattr(model_data, "BATCH_FIELDS")
 
 
 def test_old_task_names_map_onto_current_tasks():

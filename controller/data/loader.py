@@ -8,11 +8,12 @@ from pathlib import Path
 
 import numpy as np
 
+from controller.vocabulary import BATCH_KEYS
+
 from .shards import ShardInfo, load_manifest, read_shard
 
 log = logging.getLogger(__name__)
 
-BATCH_KEYS: tuple[str, ...] = ("state", "mode", "keypoint_offsets", "hand_q_target")
 
 
 def _to_batch(rows: dict[str, np.ndarray]) -> dict[str, np.ndarray]:

@@ -7,7 +7,7 @@ from collections.abc import Iterator, Mapping
 import numpy as np
 import torch
 
-from controller.data.loader import BATCH_KEYS
+from controller.vocabulary import BATCH_KEYS
 
 from .config import DexGenConfig
 

@@ -14,7 +14,7 @@ import numpy as np
 import torch
 import torch.distributed as dist
 
-from controller.data.loader import BATCH_KEYS
+from controller.vocabulary import BATCH_KEYS
 
 from .data import InMemoryDataset
 

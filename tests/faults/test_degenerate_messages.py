@@ -17,7 +17,8 @@ from teleop_app.glove.synthetic import SyntheticSource
 from teleop_app.nodes.guidance import GuidanceNode, GuidanceNodeConfig
 from teleop_app.topology import NODE_TABLE, TopologyConfig
 
-from node_process import Heartbeats, start_node, stop_node, wait_for
+from helpers import wait_for
+from node_process import Heartbeats, start_node, stop_node
 
 DEGENERATE_QUATS = {
     "zero": [0.0, 0.0, 0.0, 0.0],

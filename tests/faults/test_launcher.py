@@ -13,7 +13,8 @@ from teleop_app.launcher import LaunchConfig, Launcher, NodeSpec
 from teleop_app.recording import read_recording
 from teleop_app.topology import NODE_TABLE, TopologyConfig
 
-from node_process import Heartbeats, wait_for
+from helpers import wait_for
+from node_process import Heartbeats
 
 
 def _start(launcher: Launcher) -> threading.Thread:
