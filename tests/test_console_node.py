@@ -13,18 +13,9 @@ from teleop_app.bus import Bus, find_free_base_port, keys
 from teleop_app.nodes.console import ConsoleNode, ConsoleNodeConfig, list_recordings
 from teleop_app.topology import NODE_TABLE, TopologyConfig
 from web import ConsoleSettings
+from helpers import wait_for
 
 REPO = Path(__file__).resolve().parents[1]
-
-
-def wait_for(pred, timeout_s=10.0, period_s=0.02):
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        value = pred()
-        if value:
-            return value
-        time.sleep(period_s)
-    return None
 
 
 class Collector:
@@ -224,7 +215,7 @@ def test_trial_panel_sets_assist_for_the_blinded_label_and_refuses_a_second_star
             assert node.trials.running, panel.message
             want = label == dexgen
             assert node.app.panel.settings.assist is want and node.app.panel.settings.task == "screwdriver_use"
-            assert wait_for(lambda: any(m["assist"] is want for m in got.snapshot()[n:]), 3.0)
+            assert wait_for(lambda: any(m["assist"] is want for m in got.snapshot()[n:]), 3.0)  # noqa: B023 - polled now
             # A second start (another tab: the GUI is shared) is refused with the running trial's name.
             running = node.trials.status().trial_id
             panel.condition.value = "B" if label == "A" else "A"

@@ -1,14 +1,17 @@
 import numpy as np
 import pytest
 
-from teleop_app.glove.frame import GloveFrame, matrix_to_quat, quat_to_matrix
+from teleop_app.glove.frame import GloveFrame
 from teleop_app.glove.gestures import GESTURES
 from teleop_app.glove.hand_model import JOINT_NAMES, NUM_JOINTS, TIP_KEYPOINTS, HandModel
 
 PALM = [0, 5, 9, 13, 17]
 
 
-def _kp(name: str, model: HandModel = HandModel()) -> np.ndarray:
+_MODEL = HandModel()
+
+
+def _kp(name: str, model: HandModel = _MODEL) -> np.ndarray:
     return model.forward(GESTURES[name](0.0))
 
 
@@ -80,5 +83,3 @@ def test_glove_frame_message_round_trip_and_validation():
         GloveFrame.from_message({**msg, "keypoints": np.zeros((20, 3))})
     with pytest.raises(ValueError, match="version"):
         GloveFrame.from_message({**msg, "v": 2})
-    r = quat_to_matrix(f.wrist_quat)
-    np.testing.assert_allclose(matrix_to_quat(r), f.wrist_quat, atol=1e-6)

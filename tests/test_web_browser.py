@@ -7,6 +7,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from helpers import wait_for
+
 from teleop_app.bus import Bus, find_free_base_port, keys
 
 CHROMIUM = "/usr/bin/chromium"
@@ -29,16 +31,6 @@ from web.scene import GHOST_GUIDED, GHOST_TELEOP  # noqa: E402
 
 
 FLEXION = np.tile([0.0, 1.0, 1.0, 1.0], 4)  # curl the fingers, leave abduction alone
-
-
-def wait_for(pred, timeout_s=10.0, period_s=0.05):
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        value = pred()
-        if value:
-            return value
-        time.sleep(period_s)
-    return None
 
 
 class FakeRig:

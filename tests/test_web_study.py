@@ -9,6 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from helpers import wait_for
+
 from teleop_app.bus import Bus, find_free_base_port, keys
 
 CHROMIUM = "/usr/bin/chromium"
@@ -32,16 +34,6 @@ from web.scene import GHOST_GUIDED, GHOST_TARGET, GHOST_TELEOP  # noqa: E402
 
 TASKS = ["reorient_small_up", "reorient_small_down", "regrasp_ball"]
 EPISODE_S = 3.0
-
-
-def wait_for(pred, timeout_s=10.0, period_s=0.05):
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        value = pred()
-        if value:
-            return value
-        time.sleep(period_s)
-    return None
 
 
 class Hand:

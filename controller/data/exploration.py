@@ -19,16 +19,23 @@ from controller.world import (
     World,
     WorldConfig,
 )
-from controller.world.transforms import axis_angle_to_quat, quat_multiply
+from controller.world.transforms import (
+    axis_angle_to_quat,
+    quat_conjugate,
+    quat_multiply,
+    quat_to_matrix,
+    quat_to_rotvec,
+)
 
-from .held import HandObjectProbe, HeldTestConfig, Verdict, vec_norm, check_held, grasp_ok
+from controller.vocabulary import MODE_PRECISION_ROTATION
+
+from .held import HandObjectProbe, HeldTestConfig, Verdict, check_held, grasp_ok, vec_norm
 from .seeds import GraspSeed
 
 log = logging.getLogger(__name__)
 
 ORIENTATIONS: tuple[str, ...] = ("up", "side", "down")  # palm normal up, horizontal, down
 PRECISION_OBJECTS: tuple[str, ...] = ("pen", "screwdriver", "syringe")  # objects whose axial rotations get mode 1
-MODE_DEFAULT, MODE_PRECISION_ROTATION = 0, 1
 STATE_SPEC = mujoco.mjtState.mjSTATE_INTEGRATION  # full physics + ctrl + applied forces + mocap + warmstart
 
 
@@ -83,25 +90,6 @@ def palm_quat(orientation: str, rng: np.random.Generator, tilt_rad: float) -> np
 def _random_quat(rng: np.random.Generator) -> np.ndarray:
     q = rng.normal(size=4)
     return q / np.linalg.norm(q)
-
-
-def _rotvec(q: np.ndarray) -> np.ndarray:
-    """Rotation vector (axis × angle) of a unit quaternion."""
-    q = q if q[0] >= 0 else -q
-    s = vec_norm(q[1:])
-    if s < 1e-12:
-        return 2.0 * q[1:]
-    return q[1:] / s * 2.0 * math.atan2(s, q[0])
-
-
-def _qmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    out = np.empty(4)
-    mujoco.mju_mulQuat(out, a, b)
-    return out
-
-
-def _qconj(a: np.ndarray) -> np.ndarray:
-    return np.array([a[0], -a[1], -a[2], -a[3]])
 
 
 def _mocap_path(pos0: np.ndarray, quat0: np.ndarray, pos1: np.ndarray, quat1: np.ndarray, ends: np.ndarray,
@@ -220,10 +208,8 @@ class Explorer:
         """Put a random seed grasp in the hand at this wrist pose and settle it; its targets if it holds, else None."""
         w, cfg, rng = self.world, self.cfg, self.rng
         grasp = self.seeds[int(rng.integers(len(self.seeds)))]
-        rot = np.empty(9)
-        mujoco.mju_quat2Mat(rot, quat)
-        obj_pos = wrist_pos + rot.reshape(3, 3) @ grasp.object_pos_in_hand
-        obj_quat = _qmul(quat, grasp.object_quat_in_hand)
+        obj_pos = wrist_pos + quat_to_matrix(quat) @ grasp.object_pos_in_hand
+        obj_quat = quat_multiply(quat, grasp.object_quat_in_hand)
         w.reset(seed=int(rng.integers(2**31)), hand_q=grasp.hand_q, object_pose=(obj_pos, obj_quat),
                 wrist_pose=(wrist_pos, quat), randomize=randomize)
         target = w.set_hand_target(grasp.target(cfg.seed_squeeze_rad))
@@ -310,7 +296,8 @@ class Explorer:
         if self.precision and rng.random() < self.cfg.p_precision_target:
             # Precision rotation: aim at a small turn about the object's own long (body x) axis.
             base = tree.obj_quat[int(rng.choice(alive))]
-            target = _qmul(base, axis_angle_to_quat([1.0, 0, 0], rng.choice([-1.0, 1.0]) * rng.uniform(0.1, 0.4)))
+            turn = axis_angle_to_quat([1.0, 0, 0], rng.choice([-1.0, 1.0]) * rng.uniform(0.1, 0.4))
+            target = quat_multiply(base, turn)
         else:
             target = _random_quat(rng)
         return int(alive[np.argmax(np.abs(tree.obj_quat[alive] @ target))])
@@ -335,7 +322,8 @@ class Explorer:
         cfg, rng = self.cfg, self.rng
         pos, quat = tree.wrist[node, :3], tree.wrist[node, 3:]
         omega = rng.normal(0.0, cfg.wrist_angular_speed_rps, size=3)
-        off = _rotvec(_qmul(tree.palm_quat, _qconj(quat)))  # world-frame rotation back to the nominal
+        # The world-frame rotation back to the nominal palm orientation.
+        off = quat_to_rotvec(quat_multiply(tree.palm_quat, quat_conjugate(quat)))
         n_off = vec_norm(off)
         if n_off > cfg.max_wrist_tilt_rad:
             omega += off / n_off * 2 * cfg.wrist_angular_speed_rps
@@ -350,7 +338,7 @@ class Explorer:
             new_quat = quat
         else:
             half = angle / 2  # axis_angle_to_quat(omega, angle), inlined
-            new_quat = _qmul(np.concatenate([[math.cos(half)], math.sin(half) * (omega / n_omega)]), quat)
+            new_quat = quat_multiply(np.concatenate([[math.cos(half)], math.sin(half) * (omega / n_omega)]), quat)
         return pos + vel * dt_s, new_quat / vec_norm(new_quat)
 
     def expand(self, tree: Tree, node: int) -> tuple[int, Verdict]:
@@ -482,7 +470,8 @@ class Explorer:
             return mode
         cfg = self.cfg
         for k, (a, b) in enumerate(zip(g, c)):
-            rel = _rotvec(_qmul(_qconj(tree.obj_quat[a]), tree.obj_quat[b]))  # in the object's body frame
+            # The turn from a to b in the object's body frame.
+            rel = quat_to_rotvec(quat_multiply(quat_conjugate(tree.obj_quat[a]), tree.obj_quat[b]))
             axial, off = abs(rel[0]), float(np.linalg.norm(rel[1:]))
             moved = float(np.linalg.norm(tree.obj_pos[b] - tree.obj_pos[a]))
             if (axial >= cfg.precision_min_rotation_rad and off <= cfg.precision_max_off_axis_ratio * axial

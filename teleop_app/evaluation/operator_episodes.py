@@ -8,6 +8,7 @@ from typing import Any
 import numpy as np
 
 from controller.experts.loading import grasp_cache
+from controller.vocabulary import DEFAULT_GUIDANCE_STRENGTH
 from teleop_app.bus import MemoryBus
 from teleop_app.tasks.catalog import DEFAULT_TASKS
 from teleop_app.tasks.operator import InverseRetargeter, OperatorConfig, intent_path
@@ -28,7 +29,7 @@ class TasksEvalConfig:
     warmup_s: float = 0.5  # glove frames retargeted before t = 0 (the stream was running already)
     seed: int = 0
     workers: int = 2
-    guidance_strength: float = 0.2  # α: picked by a pilot on other seeds (docs/eval_tasks.md); the app uses the same
+    guidance_strength: float = DEFAULT_GUIDANCE_STRENGTH  # α: the app's (docs/eval_tasks.md)
     ddim_steps: int = 10
     mode: str = "default"
     checkpoint: str = ""  # "" = controller/checkpoints/default

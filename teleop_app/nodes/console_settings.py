@@ -9,6 +9,7 @@ import time
 from pathlib import Path
 
 from teleop_app.bus import keys
+from teleop_app.trials.study import current_task_name
 from web import ConsoleSettings
 
 log = logging.getLogger(__name__)
@@ -45,6 +46,7 @@ class SettingsStore:
                 return None
             data = json.loads(path.read_text())
             s = ConsoleSettings.from_app_config(data, base=self.defaults)
+            s.task = current_task_name(s.task)  # saved under the old task names
         except (OSError, ValueError, TypeError, AttributeError) as exc:
             log.warning("console: ignoring unreadable saved settings %s: %s", path, exc)
             return None

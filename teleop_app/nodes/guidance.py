@@ -11,6 +11,7 @@ from typing import Any
 import numpy as np
 
 from controller.model.checkpoint import DEFAULT_CHECKPOINT_DIR
+from controller.vocabulary import DEFAULT_GUIDANCE_STRENGTH
 from controller.world import ProprioHistory
 from teleop_app.bus import Bus, keys
 from teleop_app.bus.counters import RateLimitedLog
@@ -29,7 +30,7 @@ class GuidanceNodeConfig:
     precision: str = "fp32"  # fp32 | bf16 | int8
     threads: int = 1
     stale_after_s: float = 0.2  # teleop command or robot state older than this: no action (the robot holds)
-    guidance_strength: float = 0.2  # α until app/config sets it: chosen by `dexgen eval noisy` on seeds 0-99 (MODEL_CARD.md)
+    guidance_strength: float = DEFAULT_GUIDANCE_STRENGTH  # α until app/config sets it
     ddim_steps: int = 10
     mode: str = "default"
     seed: int = 0
@@ -37,7 +38,12 @@ class GuidanceNodeConfig:
 
 
 class GuidanceNode:
-    """Owns one DexGenPolicy and a proprioception history rebuilt from robot state at the control rate."""
+    """Owns one DexGenPolicy and a proprioception history rebuilt from robot state at the control rate.
+
+    Args:
+        cfg: the checkpoint, the control rate, precision, threads, staleness limit and sampling defaults.
+        bus: the bus to read robot state, teleop commands and app_config from and publish controller actions on.
+    """
 
     def __init__(self, cfg: GuidanceNodeConfig, bus: Bus) -> None:
         import torch
@@ -92,7 +98,12 @@ class GuidanceNode:
         return bool(c["assist"]), float(c["guidance_strength"]), int(c["ddim_steps"]), str(c["mode"])
 
     def tick(self) -> dict[str, Any] | None:
-        """One control period: update the history from robot state, sample a guided action, publish it."""
+        """One control period: update the history from robot state, sample a guided action, publish it.
+
+        Returns:
+            the controller_action message sent, or None when there was none to send (stale robot state or
+            command, assist off, a history still filling, a refused message).
+        """
         state = self._robot.get(self.cfg.stale_after_s)
         if state is None:
             self._history_started = False  # a gap in the robot stream: the history must start afresh
@@ -154,6 +165,7 @@ class GuidanceNode:
         return sent
 
     def run(self) -> None:
+        """tick() at `rate_hz` until stop() (or a signal), with a heartbeat."""
         log.info("guidance: running at %.0f Hz", self.cfg.rate_hz)
         pacer = Pacer(self.cfg.rate_hz)
         while not self._stop.is_set():
