@@ -2,7 +2,7 @@
 
 from .arm_model import ArmModel
 from .config import PinchSpec, RetargetConfig, SolverSpec, VectorSpec
-from .retargeter import RetargetResult, Retargeter
+from .retargeter import Retargeter, RetargetResult
 from .wrist_ik import DifferentialIK, IKResult, WristCalibration, WristCalibrationConfig, WristIKConfig
 
 __all__ = ["ArmModel", "DifferentialIK", "IKResult", "PinchSpec", "RetargetConfig", "RetargetResult", "Retargeter",

@@ -15,7 +15,6 @@ from .solver import solve, vector_loss
 from .vectors import VectorTerms
 
 
-
 @dataclass(frozen=True)
 class RetargetResult:
     """The command for one human frame; keypoints and tip errors are of the commanded (filtered) q."""

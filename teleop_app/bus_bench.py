@@ -17,7 +17,6 @@ import zenoh
 
 from teleop_app.bus import Bus, BusConfig, decode, encode, find_free_base_port, keys, make
 
-
 RTT_P99_TARGET_US = 1000.0
 NODES = ("bench", "echo")
 _WARMUP = 100

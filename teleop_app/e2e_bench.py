@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 
 from teleop_app.bus import Bus, find_free_base_port, keys
-from teleop_app.launcher import Launcher, LaunchConfig, NodeSpec
+from teleop_app.launcher import LaunchConfig, Launcher, NodeSpec
 from teleop_app.nodes.lifecycle import Pacer
 from teleop_app.topology import NODE_TABLE, TopologyConfig
 

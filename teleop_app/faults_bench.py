@@ -24,7 +24,7 @@ import numpy as np
 
 from controller.world import ARM_Q_LOWER, ARM_Q_UPPER, ARM_QD_MAX, HAND_Q_LOWER, HAND_Q_UPPER, HAND_QD_MAX
 from teleop_app.bus import Bus, find_free_base_port, keys
-from teleop_app.launcher import Launcher, LaunchConfig, NodeSpec
+from teleop_app.launcher import LaunchConfig, Launcher, NodeSpec
 from teleop_app.nodes.lifecycle import Pacer
 from teleop_app.nodes.robot_safety import SafetyConfig
 from teleop_app.topology import NODE_TABLE, TopologyConfig

@@ -11,9 +11,9 @@ from typing import Any
 import numpy as np
 import pytest
 
+from helpers import wait_for
 from teleop_app.bus import Bus, BusConfig, encode, find_free_base_port, keys
 from teleop_app.bus.examples import example
-from helpers import wait_for
 
 CTX = mp.get_context("spawn")  # fork would copy zenoh's runtime threads into the child
 START_TIMEOUT_S = 30.0  # spawning imports numpy and zenoh; generous on a loaded 2-core machine

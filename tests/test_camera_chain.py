@@ -7,7 +7,7 @@ import time
 import numpy as np
 
 from teleop_app.bus import Bus, find_free_base_port, keys
-from teleop_app.launcher import Launcher, LaunchConfig, NodeSpec
+from teleop_app.launcher import LaunchConfig, Launcher, NodeSpec
 from teleop_app.nodes.input import InputNode, InputNodeConfig
 from teleop_app.topology import NODE_TABLE, TopologyConfig
 

@@ -9,11 +9,11 @@ from pathlib import Path
 
 import pytest
 
+from helpers import wait_for
 from teleop_app.bus import Bus, find_free_base_port, keys
 from teleop_app.nodes.console import ConsoleNode, ConsoleNodeConfig, list_recordings
 from teleop_app.topology import NODE_TABLE, TopologyConfig
 from web import ConsoleSettings
-from helpers import wait_for
 
 REPO = Path(__file__).resolve().parents[1]
 

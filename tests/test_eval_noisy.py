@@ -1,12 +1,11 @@
 """The noisy-expert evaluation runs raw and assisted episodes with shared seeds and reports durations and a ratio."""
 import numpy as np
-
 import pytest
 
-from teleop_app.evaluation.noisy import NoisyEvalConfig, run_noisy_eval
-from teleop_app.evaluation.records import ratio_ci
 from controller.grasps import generate_grasps
 from controller.model import DexGenNetwork, Normalizer, config_by_name, save_checkpoint
+from teleop_app.evaluation.noisy import NoisyEvalConfig, run_noisy_eval
+from teleop_app.evaluation.records import ratio_ci
 
 
 def test_noisy_eval_small(tmp_path):
@@ -90,10 +89,10 @@ def test_prior_diagnostics_follow_a_perfect_command_closer_as_alpha_grows(tmp_pa
 
 def test_command_step_limit_guides_by_what_the_hand_would_execute(tmp_path):
     """With command_step_limit the guidance target is FK of the command clipped to the step the raw hand takes."""
-    from controller.experts.loading import grasp_cache, task_config
-    from teleop_app.evaluation.anygrasp_trial import run_trial
     from controller.experts.anygrasp_env import AnygraspTask
+    from controller.experts.loading import grasp_cache, task_config
     from controller.model import command_keypoint_offsets
+    from teleop_app.evaluation.anygrasp_trial import run_trial
 
     generate_grasps("cube_large", 12, seed=0).save(tmp_path / "grasps" / "cube_large.npz")
     task = AnygraspTask(task_config("cube_large", 0.3, False, "palm_up", 0),

@@ -5,15 +5,15 @@ import csv
 import numpy as np
 import pytest
 
-from teleop_app.evaluation.anygrasp_trial import run_trial
-from teleop_app.evaluation.sim import SimEvalConfig, run_sim_eval
-from teleop_app.evaluation.suboptimal import SlowExpert
-from teleop_app.evaluation import sim
 from controller.experts.anygrasp_env import LAST_HAND_TARGET
 from controller.experts.loading import grasp_cache, load_expert, task_config
 from controller.grasps import generate_grasps
 from controller.model import DexGenNetwork, Normalizer, config_by_name, save_checkpoint
 from teleop_app.cli import main as cli_main
+from teleop_app.evaluation import sim
+from teleop_app.evaluation.anygrasp_trial import run_trial
+from teleop_app.evaluation.sim import SimEvalConfig, run_sim_eval
+from teleop_app.evaluation.suboptimal import SlowExpert
 
 OBJECTS = ("cube_large", "cube_medium")  # one training, one held-out object
 

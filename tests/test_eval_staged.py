@@ -10,10 +10,18 @@ import pytest
 from controller.grasps import GraspGenConfig, generate_grasps
 from controller.world.transforms import axis_angle_to_quat
 from teleop_app.evaluation.operator_episodes import TasksEvalConfig
+from teleop_app.evaluation.staged import (
+    STAGED_TASKS,
+    align_success,
+    screw_use_success,
+    select_stage_grasps,
+    syringe_use_success,
+    tool_axes,
+    tool_regrasp_success,
+    tool_reorient_success,
+    twist_about_x,
+)
 from teleop_app.evaluation.tasks import run_tasks_eval, validate
-from teleop_app.evaluation.staged import (STAGED_TASKS, align_success, screw_use_success, select_stage_grasps,
-                                          syringe_use_success, tool_axes, tool_regrasp_success,
-                                          tool_reorient_success, twist_about_x)
 
 BASE = dict(pos_err_m=0.01, rot_err_rad=0.3, axis_err_rad=0.2, tip_contacts=3, palm_contact=False, tip_err_m=0.01,
             axis_world_err_rad=0.2, twist_rad=0.6, thumb_on_pad=True, barrel_tips=2)
@@ -84,7 +92,7 @@ def test_stage_targets_from_the_cache(caches):
 def test_thumb_on_the_syringe_pad_is_seen():
     """tip_geom_contacts names the object geom each fingertip touches (the syringe's thumb pad is geom 3)."""
     from controller.world import World, WorldConfig
-    from teleop_app.evaluation.staged import stage_snapshot, StageTarget, tip_geom_contacts
+    from teleop_app.evaluation.staged import StageTarget, stage_snapshot, tip_geom_contacts
 
     world = World(WorldConfig(object_name="syringe", with_arm=False))
     world.step(0.05)

@@ -7,14 +7,14 @@ import time
 import numpy as np
 import pytest
 
-from controller.grasps import GraspGenConfig, HoldCheckConfig, GraspKinematics, generate_grasps, squeeze_targets
+from controller.grasps import GraspGenConfig, GraspKinematics, HoldCheckConfig, generate_grasps, squeeze_targets
 from controller.world import get_object
 from retarget import Retargeter
-from teleop_app.tasks.operator import InverseRetargeter, OperatorConfig, OperatorGlove
 from teleop_app.bus import MemoryBus
 from teleop_app.evaluation.operator_episodes import TasksEvalConfig
 from teleop_app.evaluation.tasks import run_tasks_eval
-from teleop_app.tasks.catalog import (TASKS, functional_success, get_task, regrasp_success, reorient_success)
+from teleop_app.tasks.catalog import TASKS, functional_success, get_task, regrasp_success, reorient_success
+from teleop_app.tasks.operator import InverseRetargeter, OperatorConfig, OperatorGlove
 
 LONG_FINGER_TIPS = [4, 5, 6]  # robot_keypoints rows of the index, middle, ring tips (KEYPOINT_NAMES)
 

@@ -7,8 +7,18 @@ import dataclasses
 import numpy as np
 import pytest
 
-from controller.experts import (ACTOR_OBS_DIM, AnygraspConfig, AnygraspEnv, AnygraspTask, GoalConfig, RewardConfig,
-                                WristConfig, goal_reward, regularization_reward, style_reward)
+from controller.experts import (
+    ACTOR_OBS_DIM,
+    AnygraspConfig,
+    AnygraspEnv,
+    AnygraspTask,
+    GoalConfig,
+    RewardConfig,
+    WristConfig,
+    goal_reward,
+    regularization_reward,
+    style_reward,
+)
 from controller.experts.styles import STYLES, apply_style, get_style
 from controller.grasps import filter_by_hold, generate_grasps
 

@@ -10,8 +10,17 @@ import numpy as np
 import pytest
 import torch
 
-from controller.experts import (PPO, AnygraspConfig, AnygraspTask, ExpertPolicy, ScriptedExpert, WristConfig, cpu_config,
-                                evaluate, goal_features)
+from controller.experts import (
+    PPO,
+    AnygraspConfig,
+    AnygraspTask,
+    ExpertPolicy,
+    ScriptedExpert,
+    WristConfig,
+    cpu_config,
+    evaluate,
+    goal_features,
+)
 from controller.grasps import filter_by_hold, generate_grasps
 
 torch.set_num_threads(1)

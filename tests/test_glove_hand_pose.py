@@ -3,13 +3,18 @@ the smoothing of the wrist pose, and the tracker fields of the glove frame (no c
 import numpy as np
 import pytest
 
-from teleop_app.bus import SchemaError, validate
 from controller.world.transforms import quat_to_matrix
+from teleop_app.bus import SchemaError, validate
 from teleop_app.glove.frame import GloveFrame
 from teleop_app.glove.hand_model import HandModel
 from teleop_app.glove.hand_pose import (
-    WORLD_FROM_CAMERA, WristPoseEstimator, WristSmoothingConfig, camera_position, focal_from_fov,
-    keypoints_in_wrist_frame, palm_rotation,
+    WORLD_FROM_CAMERA,
+    WristPoseEstimator,
+    WristSmoothingConfig,
+    camera_position,
+    focal_from_fov,
+    keypoints_in_wrist_frame,
+    palm_rotation,
 )
 
 

@@ -5,8 +5,8 @@ from teleop_app.bus import keys
 from teleop_app.glove.base import GloveSource
 from teleop_app.glove.frame import GloveFrame
 from teleop_app.glove.replay import ReplayConfig, ReplaySource, load_glove_recording
-from teleop_app.glove.synthetic import GloveScript, SyntheticGloveConfig
 from teleop_app.glove.samples import write_synthetic_recording
+from teleop_app.glove.synthetic import GloveScript, SyntheticGloveConfig
 from teleop_app.recording import RecordingHeader, RecordingWriter, read_recording
 from teleop_app.recording.format import FRAME_HEAD
 

@@ -1,8 +1,8 @@
 import numpy as np
 import pytest
 
-from teleop_app.glove.base import GloveSource
 from controller.world.transforms import quat_to_matrix
+from teleop_app.glove.base import GloveSource
 from teleop_app.glove.gestures import GESTURES
 from teleop_app.glove.synthetic import GloveScript, SyntheticGloveConfig, SyntheticSource
 from teleop_app.glove.wrist_motions import PALM_DOWN, PALM_UP, WRIST_MOTIONS

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from controller.model import DexGenNetwork, Normalizer, config_by_name, save_checkpoint
-from controller.world import HAND_Q_LOWER, HAND_Q_UPPER, DEFAULT_HAND_Q, HandKinematics
+from controller.world import DEFAULT_HAND_Q, HAND_Q_LOWER, HAND_Q_UPPER, HandKinematics
 from teleop_app.bus import Bus, find_free_base_port, keys
 from teleop_app.nodes.guidance import GuidanceNode, GuidanceNodeConfig
 from teleop_app.topology import NODE_TABLE, TopologyConfig

@@ -7,6 +7,7 @@ import time
 import numpy as np
 import pytest
 
+from helpers import wait_for
 from teleop_app.bus import Bus, find_free_base_port, keys
 from teleop_app.commands import replay as replay_cmd
 from teleop_app.glove import example_client
@@ -14,7 +15,6 @@ from teleop_app.glove.replay import load_glove_recording
 from teleop_app.nodes.input import InputNode, InputNodeConfig, make_source
 from teleop_app.recording import DEFAULT_RECORDINGS_ROOT
 from teleop_app.topology import NODE_TABLE, TopologyConfig
-from helpers import wait_for
 
 SAMPLE = "pinch_regrasp.dgrec"
 

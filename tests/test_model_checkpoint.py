@@ -7,7 +7,13 @@ import pytest
 import torch
 
 from controller.model import (
-    InMemoryDataset, SCHEMA_VERSION, TrainConfig, config_by_name, load_checkpoint, load_policy, train,
+    SCHEMA_VERSION,
+    InMemoryDataset,
+    TrainConfig,
+    config_by_name,
+    load_checkpoint,
+    load_policy,
+    train,
 )
 from controller.model.toy import ToyMixture
 

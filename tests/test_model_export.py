@@ -1,8 +1,15 @@
 """A deployable export keeps one set of weights, the normalizer and the manifest hash, and acts like its source."""
 import numpy as np
 
-from controller.model import (DexGenNetwork, Normalizer, config_by_name, export_checkpoint, load_checkpoint,
-                              load_policy, save_checkpoint)
+from controller.model import (
+    DexGenNetwork,
+    Normalizer,
+    config_by_name,
+    export_checkpoint,
+    load_checkpoint,
+    load_policy,
+    save_checkpoint,
+)
 
 
 def test_export_keeps_ema_weights_only(tmp_path):

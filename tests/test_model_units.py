@@ -5,8 +5,17 @@ import pytest
 import torch
 
 from controller.model import (
-    DexGenNetwork, DexGenPolicy, InMemoryDataset, NoiseSchedule, Normalizer, batch_to_tensors,
-    command_keypoint_offsets, config_by_name, count_parameters, current_keypoints_from_state, keypoint_distance,
+    DexGenNetwork,
+    DexGenPolicy,
+    InMemoryDataset,
+    NoiseSchedule,
+    Normalizer,
+    batch_to_tensors,
+    command_keypoint_offsets,
+    config_by_name,
+    count_parameters,
+    current_keypoints_from_state,
+    keypoint_distance,
     keypoint_distance_grad,
 )
 from controller.model.sampling import guidance_fraction

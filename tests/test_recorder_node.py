@@ -10,13 +10,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from helpers import wait_for
 from teleop_app.bus import Bus, find_free_base_port, keys
 from teleop_app.commands import record as record_cmd
 from teleop_app.glove.frame import GloveFrame
 from teleop_app.nodes.recorder import RecorderNode, RecorderNodeConfig
 from teleop_app.recording import read_recording
 from teleop_app.topology import NODE_TABLE, TopologyConfig
-from helpers import wait_for
 
 REPO = Path(__file__).resolve().parents[1]
 

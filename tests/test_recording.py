@@ -5,7 +5,12 @@ import numpy as np
 import pytest
 
 from teleop_app.recording import (
-    MAGIC, RecordingFormatError, RecordingHeader, RecordingReader, RecordingWriter, read_recording,
+    MAGIC,
+    RecordingFormatError,
+    RecordingHeader,
+    RecordingReader,
+    RecordingWriter,
+    read_recording,
 )
 from teleop_app.recording.format import FRAME_HEAD
 

@@ -1,7 +1,7 @@
 import pytest
 
-from teleop_app.recording import DEFAULT_RECORDINGS_ROOT, UnsafePathError, resolve_recording_path
 from teleop_app.glove.replay import ReplaySource
+from teleop_app.recording import DEFAULT_RECORDINGS_ROOT, UnsafePathError, resolve_recording_path
 
 
 @pytest.fixture

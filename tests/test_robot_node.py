@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 
 from controller.world import HAND_Q_LOWER, HAND_Q_UPPER, HandKinematics
+from helpers import wait_for
 from teleop_app.bus import Bus, find_free_base_port, keys
 from teleop_app.nodes.robot import decide
 from teleop_app.topology import NODE_TABLE, TopologyConfig
-from helpers import wait_for
 
 
 @pytest.fixture(scope="module")
@@ -120,8 +120,8 @@ def test_decide_rules():
 
 
 def test_follows_the_consoles_object_and_reset_without_jumping_the_hand():
-    from teleop_app.nodes.robot import RobotNode, RobotNodeConfig
     from controller.world import DEFAULT_HAND_Q, WorldConfig
+    from teleop_app.nodes.robot import RobotNode, RobotNodeConfig
 
     topo = TopologyConfig(base_port=find_free_base_port(len(NODE_TABLE)))
     with Bus(topo.bus_for("robot"), node="robot") as robot_bus, Bus(topo.bus_for("driver"), node="driver") as bus:
@@ -178,8 +178,8 @@ def test_reset_mid_run_keeps_real_time():
     """A reset sets sim time back to 0; the pacing must re-anchor, not run flat out to catch up (issue 15, item 3)."""
     import threading
 
-    from teleop_app.nodes.robot import RobotNode, RobotNodeConfig
     from controller.world import WorldConfig
+    from teleop_app.nodes.robot import RobotNode, RobotNodeConfig
 
     topo = TopologyConfig(base_port=find_free_base_port(len(NODE_TABLE)))
     with Bus(topo.bus_for("robot"), node="robot") as robot_bus, Bus(topo.bus_for("driver"), node="driver") as bus:

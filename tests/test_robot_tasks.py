@@ -6,11 +6,10 @@ import pytest
 from controller.grasps import GraspGenConfig, generate_grasps
 from controller.world import WorldConfig
 from controller.world.transforms import quat_to_matrix
-from teleop_app.bus import keys
-from teleop_app.bus import MemoryBus
-from teleop_app.tasks.scenes import TaskScenesConfig
-from teleop_app.tasks.catalog import TASKS
+from teleop_app.bus import MemoryBus, keys
 from teleop_app.nodes.robot import RobotNode, RobotNodeConfig
+from teleop_app.tasks.catalog import TASKS
+from teleop_app.tasks.scenes import TaskScenesConfig
 
 BASE = dict(assist=False, guidance_strength=0.05, ddim_steps=10, mode="default", input_source="synthetic",
             estop=False)

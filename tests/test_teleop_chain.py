@@ -5,7 +5,7 @@ import time
 import numpy as np
 
 from teleop_app.bus import Bus, find_free_base_port, keys
-from teleop_app.launcher import Launcher, LaunchConfig, NodeSpec
+from teleop_app.launcher import LaunchConfig, Launcher, NodeSpec
 from teleop_app.topology import NODE_TABLE, TopologyConfig
 
 FLEX_JOINTS = [j for f in range(3) for j in (4 * f + 1, 4 * f + 2, 4 * f + 3)]  # index/middle/ring flexion

@@ -5,11 +5,11 @@ import time
 import numpy as np
 import pytest
 
+from helpers import wait_for
 from teleop_app.bus import Bus, find_free_base_port, keys
 from teleop_app.recording import read_recording
 from teleop_app.topology import NODE_TABLE, TopologyConfig
 from teleop_app.trials import Study, StudyConfig, TrialError, TrialSession, TrialSessionConfig, read_log
-from helpers import wait_for
 
 
 @pytest.fixture

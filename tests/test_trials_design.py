@@ -4,7 +4,13 @@ import json
 import pytest
 
 from teleop_app.trials import (
-    Study, StudyConfig, StudyError, carryover_counts, is_carryover_balanced, is_latin, resolve_study_dir,
+    Study,
+    StudyConfig,
+    StudyError,
+    carryover_counts,
+    is_carryover_balanced,
+    is_latin,
+    resolve_study_dir,
     williams_design,
 )
 

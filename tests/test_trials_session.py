@@ -6,7 +6,13 @@ import numpy as np
 import pytest
 
 from teleop_app.trials import (
-    Study, StudyConfig, StudyError, TrialError, TrialSession, TrialSessionConfig, read_log,
+    Study,
+    StudyConfig,
+    StudyError,
+    TrialError,
+    TrialSession,
+    TrialSessionConfig,
+    read_log,
 )
 from teleop_app.trials.log import TrialLogWriter
 

@@ -4,11 +4,11 @@ import json
 
 from controller import vocabulary
 from controller.data import BATCH_KEYS, MODE_DEFAULT, MODE_PRECISION_ROTATION
-from controller.evaluation.noisy import NoisyEvalConfig
 from controller.model import DexGenConfig
-from teleop_app.eval_tasks.runner import TasksEvalConfig
-from teleop_app.eval_tasks.tasks import TASKS
+from teleop_app.evaluation.noisy import NoisyEvalConfig
+from teleop_app.evaluation.operator_episodes import TasksEvalConfig
 from teleop_app.nodes.guidance import GuidanceNodeConfig
+from teleop_app.tasks.catalog import TASKS
 from teleop_app.trials import Study, StudyConfig, read_log, summarize
 from teleop_app.trials.study import RENAMED_TASKS, current_task_name
 from web import ConsoleSettings, PanelConfig

@@ -8,7 +8,6 @@ import numpy as np
 import pytest
 
 from helpers import wait_for
-
 from teleop_app.bus import Bus, find_free_base_port, keys
 
 CHROMIUM = "/usr/bin/chromium"
@@ -28,7 +27,6 @@ from teleop_app.recording import read_recording  # noqa: E402
 from teleop_app.topology import NODE_TABLE, TopologyConfig  # noqa: E402
 from teleop_app.trials import Study, StudyConfig, read_log  # noqa: E402
 from web.scene import GHOST_GUIDED, GHOST_TELEOP  # noqa: E402
-
 
 FLEXION = np.tile([0.0, 1.0, 1.0, 1.0], 4)  # curl the fingers, leave abduction alone
 

@@ -7,7 +7,6 @@ import numpy as np
 import pytest
 
 from helpers import wait_for
-
 from teleop_app.bus import Bus, find_free_base_port, keys
 
 CHROMIUM = "/usr/bin/chromium"

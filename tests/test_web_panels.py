@@ -8,8 +8,18 @@ import viser
 
 from controller.world import SceneConfig, build_scene
 from web import (
-    ConsoleApp, ConsoleAppConfig, ConsoleSettings, ControlPanel, HoldTimer, NodeStatusRow, PanelConfig,
-    RecordingEntry, clamp_settings, correction_size_mm, ghost_labels, status_markdown,
+    ConsoleApp,
+    ConsoleAppConfig,
+    ConsoleSettings,
+    ControlPanel,
+    HoldTimer,
+    NodeStatusRow,
+    PanelConfig,
+    RecordingEntry,
+    clamp_settings,
+    correction_size_mm,
+    ghost_labels,
+    status_markdown,
 )
 from web.scene import GHOST_GUIDED
 

@@ -10,7 +10,6 @@ import numpy as np
 import pytest
 
 from helpers import wait_for
-
 from teleop_app.bus import Bus, find_free_base_port, keys
 
 CHROMIUM = "/usr/bin/chromium"
@@ -24,10 +23,10 @@ sync_api = pytest.importorskip("playwright.sync_api", reason="playwright is not 
 
 from controller.grasps import GraspGenConfig, generate_grasps  # noqa: E402
 from controller.world import DEFAULT_HAND_Q, HandKinematics, WorldConfig  # noqa: E402
-from teleop_app.tasks.scenes import TaskScenesConfig  # noqa: E402
 from teleop_app.nodes.console import ConsoleNode, ConsoleNodeConfig  # noqa: E402
 from teleop_app.nodes.robot import RobotNode, RobotNodeConfig  # noqa: E402
 from teleop_app.recording import DEFAULT_RECORDINGS_ROOT  # noqa: E402
+from teleop_app.tasks.scenes import TaskScenesConfig  # noqa: E402
 from teleop_app.topology import NODE_TABLE, TopologyConfig  # noqa: E402
 from teleop_app.trials import Study, StudyConfig, export_csv, format_table, read_log, summarize  # noqa: E402
 from web.scene import GHOST_GUIDED, GHOST_TARGET, GHOST_TELEOP  # noqa: E402

@@ -9,9 +9,9 @@ from web.panels import (
     clamp_settings,
     status_markdown,
 )
-from web.settings import ConsoleSettings
 from web.plots import HoldTimer, LivePlots, PlotConfig, correction_size_mm
 from web.scene import GHOST_GUIDED, GHOST_TELEOP, GHOSTS, ROBOT, RobotPose, SceneView, SceneViewConfig
+from web.settings import ConsoleSettings
 from web.trials_panel import TrialCallbacks, TrialChoices, TrialPanel, status_html
 
 __all__ = [

@@ -18,8 +18,8 @@ from controller.world.world import DEFAULT_WRIST_POS
 from web.access import TOKEN_PARAM, AccessPolicy, guarded_viser_server
 from web.panels import ControlPanel, NodeStatusRow, PanelConfig, RecordingEntry, StatusPanel, estop_banner_text
 from web.plots import HoldTimer, LivePlots, PlotConfig, correction_size_mm
-from web.settings import ConsoleSettings
 from web.scene import GHOST_GUIDED, GHOST_TELEOP, RobotPose, SceneView, SceneViewConfig
+from web.settings import ConsoleSettings
 
 log = logging.getLogger(__name__)
 

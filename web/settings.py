@@ -10,7 +10,7 @@ from controller.vocabulary import DEFAULT_GUIDANCE_STRENGTH, MODES
 
 INPUT_SOURCES: tuple[str, ...] = ("synthetic", "replay", "camera", "live")
 # No task: the object as picked, the hand as the operator moves it. The task list itself is the application's
-# (teleop_app.eval_tasks.tasks.TASKS): it is passed in through PanelConfig, so there is one task vocabulary.
+# (teleop_app.tasks.catalog.TASKS): it is passed in through PanelConfig, so there is one task vocabulary.
 FREE_TASK = "free"
 
 # app_config's own fields; everything else of ConsoleSettings travels in its `extra` map.

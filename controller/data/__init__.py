@@ -1,8 +1,8 @@
 """Training data: physics-verified exploration, transition shards with a manifest, parallel workers, a streaming reader."""
 
-from .datagen import DatagenConfig, WorkUnit, run_local, run_worker, summarize, units_for_worker, work_unit
 from controller.vocabulary import MODE_DEFAULT, MODE_PRECISION_ROTATION
 
+from .datagen import DatagenConfig, WorkUnit, run_local, run_worker, summarize, units_for_worker, work_unit
 from .exploration import ORIENTATIONS, ExplorationConfig, Explorer, Tree
 from .held import HeldTestConfig, Verdict
 from .loader import BATCH_KEYS, ShardDataset, fit_stats

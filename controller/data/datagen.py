@@ -15,8 +15,8 @@ import numpy as np
 
 from controller.world import OBJECTS, TRAIN_OBJECTS
 
-from .exploration import ORIENTATIONS, ExplorationConfig, Explorer
 from .expert_rollouts import ExpertDataConfig, ExpertRecorder
+from .exploration import ORIENTATIONS, ExplorationConfig, Explorer
 from .seeds import GraspSeed, build_fallback_seeds, find_grasp_cache, load_grasp_cache, save_grasp_cache
 from .shards import (
     JOB_CONFIG_NAME,

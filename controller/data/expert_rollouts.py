@@ -90,8 +90,8 @@ class ExpertRecorder:
     """Runs expert episodes on one object and turns them into shard rows."""
 
     def __init__(self, object_name: str, cfg: ExpertDataConfig, grasp_cache_dir: str, seed: int = 0) -> None:
-        from controller.experts.loading import grasp_cache, load_expert, task_config
         from controller.experts.anygrasp_env import AnygraspTask
+        from controller.experts.loading import grasp_cache, load_expert, task_config
 
         self.object_name, self.cfg = object_name, cfg
         self.cache = grasp_cache(object_name, grasp_cache_dir, seed)  # generated and saved there on first use
@@ -105,7 +105,6 @@ class ExpertRecorder:
         import time
 
         from controller.experts.anygrasp_env import goal_features
-
         from controller.vocabulary import MODE_DEFAULT
 
         cfg = self.cfg

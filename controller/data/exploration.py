@@ -10,6 +10,7 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
+from controller.vocabulary import MODE_PRECISION_ROTATION
 from controller.world import (
     HAND_Q_LOWER,
     HAND_Q_UPPER,
@@ -26,8 +27,6 @@ from controller.world.transforms import (
     quat_to_matrix,
     quat_to_rotvec,
 )
-
-from controller.vocabulary import MODE_PRECISION_ROTATION
 
 from .held import HandObjectProbe, HeldTestConfig, Verdict, check_held, grasp_ok, vec_norm
 from .seeds import GraspSeed

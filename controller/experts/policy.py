@@ -16,8 +16,18 @@ from controller.grasps import GraspCache
 from controller.grasps.hold import CLOSING_DIRECTION
 from controller.world import HAND_Q_LOWER, HAND_Q_UPPER
 
-from .anygrasp_env import (ACTOR_OBS_DIM, GOAL_DIM, LAST_HAND_Q, LAST_HAND_TARGET, PROPRIO_DIM, AnygraspConfig,
-                           AnygraspTask, GoalConfig, WristConfig, goal_features)
+from .anygrasp_env import (
+    ACTOR_OBS_DIM,
+    GOAL_DIM,
+    LAST_HAND_Q,
+    LAST_HAND_TARGET,
+    PROPRIO_DIM,
+    AnygraspConfig,
+    AnygraspTask,
+    GoalConfig,
+    WristConfig,
+    goal_features,
+)
 from .ppo import ActorCritic, RunningNorm, mlp
 from .rewards import RewardConfig
 

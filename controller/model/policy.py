@@ -14,9 +14,9 @@ from torch import nn
 from controller.world import HAND_Q_LOWER, HAND_Q_UPPER
 
 from .config import DexGenConfig
+from .fast_unet import FastUNet
 from .network import DexGenNetwork
 from .normalizer import Normalizer
-from .fast_unet import FastUNet
 from .sampling import DDIMPlan, build_ddim_plan, guided_ddim
 
 log = logging.getLogger(__name__)

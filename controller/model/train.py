@@ -19,8 +19,16 @@ from tqdm import tqdm
 from .checkpoint import META_FILE, load_checkpoint, save_checkpoint
 from .config import DexGenConfig
 from .data import batch_to_tensors
-from .distributed import (DistContext, all_gather_object, all_reduce_mean, all_reduce_sum_int, barrier,
-                          broadcast_object, current_context, parameter_hash)
+from .distributed import (
+    DistContext,
+    all_gather_object,
+    all_reduce_mean,
+    all_reduce_sum_int,
+    barrier,
+    broadcast_object,
+    current_context,
+    parameter_hash,
+)
 from .network import DexGenNetwork, count_parameters
 from .normalizer import Normalizer
 

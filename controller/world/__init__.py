@@ -17,7 +17,14 @@ from .allegro import (
 from .kinematics import HandKinematics
 from .objects import HELD_OUT_OBJECTS, OBJECTS, TRAIN_OBJECTS, ObjectSpec, TableSpec, get_object
 from .panda import (
-    ARM_ACTUATOR_NAMES, ARM_EFFORT_LIMIT, ARM_HOME_Q, ARM_JOINT_NAMES, ARM_Q_LOWER, ARM_Q_UPPER, ARM_QD_MAX, ARM_QDD_MAX,
+    ARM_ACTUATOR_NAMES,
+    ARM_EFFORT_LIMIT,
+    ARM_HOME_Q,
+    ARM_JOINT_NAMES,
+    ARM_Q_LOWER,
+    ARM_Q_UPPER,
+    ARM_QD_MAX,
+    ARM_QDD_MAX,
 )
 from .proprio import PROPRIO_FIELDS, PROPRIO_STEP_DIM, ProprioHistory
 from .randomization import EpisodeParams, RandomizationConfig

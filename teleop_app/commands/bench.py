@@ -67,9 +67,7 @@ def run(what: str, args: argparse.Namespace) -> dict:
 
         return run_bench(n_rtt=args.n_rtt, burst=args.burst)
     if what == "retarget":
-        from retarget.bench import fk_timings, run_bench
-
-        from retarget.bench import quality_figures
+        from retarget.bench import fk_timings, quality_figures, run_bench
 
         result = run_bench(sample_glove_streams(), baseline=not args.no_baseline)
         result["fk_timings"] = fk_timings()

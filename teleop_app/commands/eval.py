@@ -134,8 +134,8 @@ def add_prior_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def main_prior(args: argparse.Namespace) -> int:
-    from teleop_app.evaluation.prior import DiagnosticsConfig, run_diagnostics
     from controller.data import DataFormatError
+    from teleop_app.evaluation.prior import DiagnosticsConfig, run_diagnostics
     from teleop_app.overrides import apply_overrides
 
     try:

@@ -38,12 +38,12 @@ def add_tasks_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def main_tasks(args: argparse.Namespace) -> int:
-    from teleop_app.tasks.operator import OperatorConfig
     from teleop_app.evaluation.operator_episodes import TasksEvalConfig
-    from teleop_app.evaluation.tasks import run_tasks_eval, validate
     from teleop_app.evaluation.staged import STAGED_TASKS
-    from teleop_app.tasks.catalog import TASKS
+    from teleop_app.evaluation.tasks import run_tasks_eval, validate
     from teleop_app.overrides import apply_overrides
+    from teleop_app.tasks.catalog import TASKS
+    from teleop_app.tasks.operator import OperatorConfig
 
     if args.list:
         for t in TASKS.values():

@@ -118,7 +118,7 @@ def record_path_problem(path: str) -> str:
 
 def main(args: argparse.Namespace) -> int:
     from teleop_app.commands.sim import StateMonitor
-    from teleop_app.launcher import Launcher, LaunchConfig
+    from teleop_app.launcher import LaunchConfig, Launcher
     from teleop_app.nodes.lifecycle import stop_on_signals
 
     if args.record:

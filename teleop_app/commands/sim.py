@@ -19,7 +19,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from teleop_app.launcher import Launcher, LaunchConfig, NodeSpec
+    from teleop_app.launcher import LaunchConfig, Launcher, NodeSpec
     from teleop_app.nodes.lifecycle import stop_on_signals
 
     topo = topology_from_args(args)

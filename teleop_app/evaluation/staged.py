@@ -27,9 +27,14 @@ import numpy as np
 
 from controller.grasps import GraspCache
 from controller.world.transforms import quat_conjugate, quat_multiply, quat_to_matrix
-
-from teleop_app.tasks.catalog import (PALM_CENTER, REORIENT_POS_M, WRIST_POS, WRIST_QUATS, functional_success,
-                                     grasp_metric)
+from teleop_app.tasks.catalog import (
+    PALM_CENTER,
+    REORIENT_POS_M,
+    WRIST_POS,
+    WRIST_QUATS,
+    functional_success,
+    grasp_metric,
+)
 from teleop_app.tasks.operator import OperatorGlove, expert_segment
 
 from .chain import OperatorChain, fall_state

@@ -17,7 +17,11 @@ import numpy as np
 
 from teleop_app.glove.frame import GloveFrame
 from teleop_app.glove.hand_pose import (
-    WristPoseEstimator, WristSmoothingConfig, camera_position, focal_from_fov, keypoints_in_wrist_frame,
+    WristPoseEstimator,
+    WristSmoothingConfig,
+    camera_position,
+    focal_from_fov,
+    keypoints_in_wrist_frame,
     palm_rotation,
 )
 

@@ -13,7 +13,6 @@ from teleop_app.glove.gestures import GESTURES
 from teleop_app.glove.hand_model import FINGER_KEYPOINTS, FINGERS, HandModel
 from teleop_app.glove.wrist_motions import WRIST_MOTIONS
 
-
 # Independent random streams per imperfection, so switching one off leaves the others unchanged for a seed.
 _STREAM_TREMOR, _STREAM_DRIFT, _STREAM_POSE, _STREAM_BONES, _STREAM_FRAME = range(1, 6)
 _TREMOR_COMPONENTS = 6  # sinusoids per axis: a narrow-band, non-periodic-looking signal

@@ -5,16 +5,20 @@ import dataclasses
 import logging
 import threading
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from collections.abc import Sequence
 from typing import Any
 
 from teleop_app.bus import Bus, keys
 from teleop_app.bus.counters import RateLimitedLog
 from teleop_app.nodes.lifecycle import stop_on_signals
 from teleop_app.recording import (
-    RecordingFormatError, RecordingHeader, RecordingReader, RecordingWriter, resolve_recording_path,
+    RecordingFormatError,
+    RecordingHeader,
+    RecordingReader,
+    RecordingWriter,
+    resolve_recording_path,
 )
 from teleop_app.recording.format import SUFFIX
 

@@ -13,9 +13,9 @@ import numpy as np
 
 from controller.world import OBJECTS, World, WorldConfig
 from teleop_app.bus import Bus, keys, publisher_session
-from teleop_app.tasks.scenes import TaskScenes, TaskScenesConfig
 from teleop_app.nodes.lifecycle import stop_on_signals
 from teleop_app.nodes.robot_safety import EstopLatch, RobotLimits, SafetyConfig, stream_age_s
+from teleop_app.tasks.scenes import TaskScenes, TaskScenesConfig
 from teleop_app.trials.fall import grasped
 
 log = logging.getLogger(__name__)

@@ -15,7 +15,14 @@ from typing import Any
 import numpy as np
 
 from controller.world import (
-    ARM_Q_LOWER, ARM_Q_UPPER, ARM_QD_MAX, ARM_QDD_MAX, HAND_Q_LOWER, HAND_Q_UPPER, HAND_QD_MAX, World,
+    ARM_Q_LOWER,
+    ARM_Q_UPPER,
+    ARM_QD_MAX,
+    ARM_QDD_MAX,
+    HAND_Q_LOWER,
+    HAND_Q_UPPER,
+    HAND_QD_MAX,
+    World,
 )
 from controller.world.transforms import quat_conjugate, quat_multiply, quat_slerp
 from teleop_app.bus import publisher_session

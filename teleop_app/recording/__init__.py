@@ -1,6 +1,10 @@
 """Recordings: framed bus-codec records of bus messages (any topic) after a header, with a damage-tolerant reader."""
 from teleop_app.recording.format import (
-    FORMAT_VERSION, MAGIC, SUFFIX, RecordingFormatError, RecordingHeader,
+    FORMAT_VERSION,
+    MAGIC,
+    SUFFIX,
+    RecordingFormatError,
+    RecordingHeader,
 )
 from teleop_app.recording.paths import DEFAULT_RECORDINGS_ROOT, UnsafePathError, resolve_recording_path
 from teleop_app.recording.reader import Record, Recording, RecordingIssue, RecordingReader, read_recording

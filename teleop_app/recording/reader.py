@@ -9,7 +9,14 @@ from pathlib import Path
 from typing import Any, Iterator
 
 from teleop_app.recording.format import (
-    CLOSE_KIND, FRAME_HEAD, MAGIC, MAX_RECORD_BYTES, RECORD_MARKER, RecordingFormatError, RecordingHeader, unpack,
+    CLOSE_KIND,
+    FRAME_HEAD,
+    MAGIC,
+    MAX_RECORD_BYTES,
+    RECORD_MARKER,
+    RecordingFormatError,
+    RecordingHeader,
+    unpack,
 )
 
 log = logging.getLogger(__name__)

@@ -9,7 +9,12 @@ from pathlib import Path
 from typing import Any, Callable, Mapping
 
 from teleop_app.recording.format import (
-    CLOSE_KIND, MAGIC, RecordingFormatError, RecordingHeader, frame_record, pack,
+    CLOSE_KIND,
+    MAGIC,
+    RecordingFormatError,
+    RecordingHeader,
+    frame_record,
+    pack,
 )
 
 log = logging.getLogger(__name__)

@@ -16,10 +16,9 @@ from typing import Callable, Mapping
 import numpy as np
 
 from controller.grasps import GraspCache, GraspGenConfig
-from controller.world.transforms import quat_angle
 from controller.world import HELD_OUT_OBJECTS, PALM_UP_QUAT
 from controller.world.allegro import PALM_CENTER_M
-from controller.world.transforms import matrix_to_quat
+from controller.world.transforms import matrix_to_quat, quat_angle
 
 # Wrist orientations of the robot hand (columns: hand x = palm normal, y = thumb side, z = fingers, in the world).
 _PALM_DOWN = np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]])

@@ -4,8 +4,17 @@ from teleop_app.trials.fall import FallDetector, FallDetectorConfig, FallEvent
 from teleop_app.trials.log import LogIssue, TrialLog, TrialLogWriter, read_log
 from teleop_app.trials.session import TrialError, TrialSession, TrialSessionConfig, TrialStatus
 from teleop_app.trials.study import (
-    DEFAULT_CONDITIONS, DEFAULT_STUDIES_ROOT, TELEOP, TELEOP_DEXGEN, Study, StudyConfig, StudyError, TrialSlot,
-    assist_for_condition, make_blind_key, resolve_study_dir,
+    DEFAULT_CONDITIONS,
+    DEFAULT_STUDIES_ROOT,
+    TELEOP,
+    TELEOP_DEXGEN,
+    Study,
+    StudyConfig,
+    StudyError,
+    TrialSlot,
+    assist_for_condition,
+    make_blind_key,
+    resolve_study_dir,
 )
 from teleop_app.trials.summary import CellSummary, StudySummary, export_csv, format_table, summarize
 

@@ -7,7 +7,6 @@ from typing import Any
 
 import numpy as np
 
-
 GRASP_MIN_TIPS = 2
 
 

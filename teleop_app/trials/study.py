@@ -35,7 +35,7 @@ DESIGNS = ("blocked", "cells")
 
 _ID_RE = re.compile(r"^[A-Za-z0-9_\-.+]+$")
 
-# Task names of the console's own list before the app had one task vocabulary (teleop_app.eval_tasks.tasks.TASKS):
+# Task names of the console's own list before the app had one task vocabulary (teleop_app.tasks.catalog.TASKS):
 # studies, trial logs and saved console settings written then load as the tasks they meant.
 RENAMED_TASKS: dict[str, str] = {
     "reorient_large_palm_up": "reorient_large_up",

@@ -4,8 +4,8 @@ from contextlib import contextmanager
 
 import numpy as np
 
-from controller.world import HAND_Q_LOWER, HAND_Q_UPPER, HandKinematics
 import helpers
+from controller.world import HAND_Q_LOWER, HAND_Q_UPPER, HandKinematics
 from teleop_app.bus import keys
 
 # The fault tests tick the node inside the predicate: poll at 200 Hz, so a few ticks take milliseconds.

@@ -9,6 +9,8 @@ import pytest
 
 from controller.model import DexGenNetwork, Normalizer, config_by_name, save_checkpoint
 from controller.world import DEFAULT_HAND_Q, HAND_Q_LOWER, HAND_Q_UPPER, HandKinematics
+from helpers import wait_for
+from node_process import Heartbeats, start_node, stop_node
 from teleop_app.bus import Bus, SchemaError, encode, find_free_base_port, keys, validate
 from teleop_app.bus.codec import MAX_MESSAGE_BYTES
 from teleop_app.bus.examples import example
@@ -16,9 +18,6 @@ from teleop_app.glove.scripts import named_script
 from teleop_app.glove.synthetic import SyntheticSource
 from teleop_app.nodes.guidance import GuidanceNode, GuidanceNodeConfig
 from teleop_app.topology import NODE_TABLE, TopologyConfig
-
-from helpers import wait_for
-from node_process import Heartbeats, start_node, stop_node
 
 DEGENERATE_QUATS = {
     "zero": [0.0, 0.0, 0.0, 0.0],

@@ -6,10 +6,9 @@ import re
 
 import pytest
 
+from node_process import REPO
 from teleop_app.bus import SCHEMAS, Bus, find_free_base_port
 from teleop_app.topology import NODE_TABLE, TopologyConfig
-
-from node_process import REPO
 
 BUS_MD = (REPO / "docs" / "bus.md").read_text()
 

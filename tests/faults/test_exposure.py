@@ -15,15 +15,14 @@ import viser
 import websockets.exceptions
 from websockets.sync.client import connect
 
+from helpers import wait_for
+from node_process import REPO
 from teleop_app.bus import Bus, find_free_base_port
 from teleop_app.glove.replay import ReplaySource
 from teleop_app.nodes.console import ConsoleNode, ConsoleNodeConfig, list_recordings
 from teleop_app.recording import UnsafePathError
 from teleop_app.topology import NODE_TABLE, TopologyConfig
 from web.access import AccessPolicy
-
-from helpers import wait_for
-from node_process import REPO
 
 SUBPROTOCOL = f"viser-v{viser.__version__}"
 CHROMIUM = "/usr/bin/chromium"

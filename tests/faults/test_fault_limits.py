@@ -5,11 +5,17 @@ import time
 
 import numpy as np
 
-from faults_helpers import config_fields, wait_for
 from controller.world import (
-    ARM_HOME_Q, ARM_Q_LOWER, ARM_Q_UPPER, ARM_QD_MAX, ARM_QDD_MAX, HAND_Q_LOWER, HAND_Q_UPPER, HAND_QD_MAX,
+    ARM_HOME_Q,
+    ARM_Q_LOWER,
+    ARM_Q_UPPER,
+    ARM_QD_MAX,
+    ARM_QDD_MAX,
+    HAND_Q_LOWER,
+    HAND_Q_UPPER,
+    HAND_QD_MAX,
 )
-from teleop_app.bus import keys
+from faults_helpers import config_fields, wait_for
 
 DT = 0.01  # the robot node's default state period
 

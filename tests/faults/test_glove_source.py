@@ -4,13 +4,12 @@ from __future__ import annotations
 
 import time
 
+from helpers import wait_for
 from teleop_app.bus import Bus, find_free_base_port, keys
 from teleop_app.glove.scripts import named_script
 from teleop_app.glove.synthetic import SyntheticSource
 from teleop_app.nodes.retargeter import RetargeterNode, RetargeterNodeConfig
 from teleop_app.topology import NODE_TABLE, TopologyConfig
-
-from helpers import wait_for
 
 
 def _rejected(node, reason):

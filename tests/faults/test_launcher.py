@@ -7,14 +7,13 @@ import signal
 import threading
 import time
 
+from helpers import wait_for
+from node_process import Heartbeats
 from teleop_app.bus import Bus, find_free_base_port, keys
 from teleop_app.bus.examples import example
 from teleop_app.launcher import LaunchConfig, Launcher, NodeSpec
 from teleop_app.recording import read_recording
 from teleop_app.topology import NODE_TABLE, TopologyConfig
-
-from helpers import wait_for
-from node_process import Heartbeats
 
 
 def _start(launcher: Launcher) -> threading.Thread:

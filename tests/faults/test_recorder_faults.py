@@ -6,14 +6,13 @@ import os
 import threading
 import time
 
+from helpers import wait_for
+from node_process import start_node, stop_node
 from teleop_app.bus import Bus, find_free_base_port, keys
 from teleop_app.bus.examples import example
 from teleop_app.nodes.console import ConsoleNode, ConsoleNodeConfig
 from teleop_app.recording import RecordingHeader, RecordingReader, RecordingWriter, read_recording
 from teleop_app.topology import NODE_TABLE, TopologyConfig
-
-from helpers import wait_for
-from node_process import start_node, stop_node
 
 
 def _write(path, n: int) -> list[int]:
