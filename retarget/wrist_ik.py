@@ -11,24 +11,16 @@ from typing import Literal
 
 import numpy as np
 
-from controller.world.transforms import matrix_to_quat, quat_to_matrix, rotation_exp, rotation_log
+from controller.world.transforms import as_finite_vector, matrix_to_quat, quat_to_matrix, rotation_exp, rotation_log
 
 from .arm_model import ArmModel
 
 log = logging.getLogger(__name__)
 
 
-def _finite(value, n: int, what: str) -> np.ndarray:
-    arr = np.asarray(value, dtype=np.float64).reshape(-1)
-    if arr.shape != (n,):
-        raise ValueError(f"{what}: expected {n} values, got shape {np.shape(value)}")
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{what}: non-finite values {arr}")
-    return arr
-
 
 def _unit_quat(value, what: str) -> np.ndarray:
-    quat = _finite(value, 4, what)
+    quat = as_finite_vector(value, 4, what)
     norm = float(np.linalg.norm(quat))
     if norm < 1e-9:
         raise ValueError(f"{what}: zero-norm quaternion")
@@ -73,7 +65,7 @@ class WristCalibration:
             raise ValueError("give both workspace_min_m and workspace_max_m, or neither")
         self._box = None
         if lo is not None:
-            lo_a, hi_a = _finite(lo, 3, "workspace_min_m"), _finite(hi, 3, "workspace_max_m")
+            lo_a, hi_a = as_finite_vector(lo, 3, "workspace_min_m"), as_finite_vector(hi, 3, "workspace_max_m")
             if np.any(lo_a > hi_a):
                 raise ValueError("workspace_min_m must be <= workspace_max_m")
             self._box = (lo_a, hi_a)
@@ -86,8 +78,8 @@ class WristCalibration:
 
     def calibrate(self, operator_pos, operator_quat, robot_pos, robot_quat) -> None:
         """Take the reference pair: the operator's wrist now corresponds to the robot hand base now."""
-        op = (_finite(operator_pos, 3, "operator_pos"), quat_to_matrix(_unit_quat(operator_quat, "operator_quat")))
-        rb = (_finite(robot_pos, 3, "robot_pos"), quat_to_matrix(_unit_quat(robot_quat, "robot_quat")))
+        op = (as_finite_vector(operator_pos, 3, "operator_pos"), quat_to_matrix(_unit_quat(operator_quat, "operator_quat")))
+        rb = (as_finite_vector(robot_pos, 3, "robot_pos"), quat_to_matrix(_unit_quat(robot_quat, "robot_quat")))
         self._op0, self._robot0 = op, rb
         log.info("wrist calibrated: operator at %s, robot hand base at %s", np.round(op[0], 4), np.round(rb[0], 4))
 
@@ -99,7 +91,7 @@ class WristCalibration:
         """Robot hand-base target (pos (3,), quat wxyz (4,)) for an operator wrist pose; ValueError on bad input."""
         if self._op0 is None or self._robot0 is None:
             raise RuntimeError("WristCalibration.target called before calibrate()")
-        p = _finite(operator_pos, 3, "operator_pos")
+        p = as_finite_vector(operator_pos, 3, "operator_pos")
         r_op = quat_to_matrix(_unit_quat(operator_quat, "operator_quat"))
         (p0, r0), (pr0, rr0) = self._op0, self._robot0
         a, cfg = self._align, self.cfg
@@ -196,7 +188,7 @@ class DifferentialIK:
 
     def fk(self, q) -> tuple[np.ndarray, np.ndarray]:
         """End-effector world pose (pos, quat wxyz) at q."""
-        return self.arm.fk_quat(_finite(q, self.arm.n, "q"))
+        return self.arm.fk_quat(as_finite_vector(q, self.arm.n, "q"))
 
     def _error(self, q: np.ndarray, p_t: np.ndarray, r_t: np.ndarray) -> tuple[np.ndarray, np.ndarray, float, float]:
         pos, rot, jac = self.arm.fk_jacobian(q)
@@ -260,9 +252,9 @@ class DifferentialIK:
         resynchronise. Non-finite input raises ValueError and leaves `last_result` unchanged.
         """
         c, arm = self.cfg, self.arm
-        p_t = _finite(target_pos, 3, "target_pos")
+        p_t = as_finite_vector(target_pos, 3, "target_pos")
         r_t = quat_to_matrix(_unit_quat(target_quat, "target_quat"))
-        q0 = _finite(q_current, arm.n, "q_current")
+        q0 = as_finite_vector(q_current, arm.n, "q_current")
         dt = float(dt_s)
         if not np.isfinite(dt) or dt <= 0:
             raise ValueError(f"dt_s must be finite and > 0, got {dt_s}")

@@ -169,3 +169,14 @@ def rotation_exp(rotvec: np.ndarray) -> np.ndarray:
 def fmt(values) -> str:
     """Numbers as an MJCF attribute string, enough digits for sub-micron frames."""
     return " ".join(f"{float(v):.10g}" for v in np.atleast_1d(values))
+
+
+def as_finite_vector(value, n: int, what: str) -> np.ndarray:
+    """value as a float64 vector of n finite numbers; ValueError naming `what` otherwise (a config or message
+    field that must be a pose, a quaternion or joint values)."""
+    arr = np.asarray(value, dtype=np.float64).reshape(-1)
+    if arr.shape != (n,):
+        raise ValueError(f"{what}: expected {n} values, got shape {np.shape(value)}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{what}: non-finite values {arr}")
+    return arr

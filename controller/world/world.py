@@ -27,7 +27,7 @@ from .panda import ARM_ACTUATOR_NAMES, ARM_HOME_Q, ARM_JOINT_NAMES, ARM_Q_LOWER,
 from .proprio import ProprioHistory
 from .randomization import EpisodeParams, ModelRandomizer, RandomForce, RandomizationConfig, sample_episode
 from .scene import DEFAULT_PHYSICS_DT_S, WRIST_FREE_JOINT, WRIST_MOCAP_BODY, SceneConfig, build_scene
-from .transforms import matrix_to_quat, quat_conjugate, quat_multiply, quat_slerp, quat_to_matrix
+from .transforms import as_finite_vector, matrix_to_quat, quat_conjugate, quat_multiply, quat_slerp, quat_to_matrix
 
 log = logging.getLogger(__name__)
 
@@ -65,14 +65,6 @@ class WorldConfig:
             table=self.table,
         )
 
-
-def _as_vector(value, n: int, what: str) -> np.ndarray:
-    arr = np.asarray(value, dtype=np.float64).reshape(-1)
-    if arr.shape != (n,):
-        raise ValueError(f"{what}: expected {n} values, got shape {np.shape(value)}")
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{what}: non-finite values {arr}")
-    return arr
 
 
 class World:
@@ -142,7 +134,7 @@ class World:
             raise ValueError("wrist_pose is for the mocap wrist (with_arm=False); give the arm arm_q instead")
         if not self.cfg.with_arm and arm_q is not None:
             raise ValueError("arm_q needs the arm (with_arm=True); give the mocap wrist wrist_pose instead")
-        arm0 = ARM_HOME_Q if arm_q is None else np.clip(_as_vector(arm_q, 7, "arm_q"), ARM_Q_LOWER, ARM_Q_UPPER)
+        arm0 = ARM_HOME_Q if arm_q is None else np.clip(as_finite_vector(arm_q, 7, "arm_q"), ARM_Q_LOWER, ARM_Q_UPPER)
         if seed is not None:
             self.rng = np.random.default_rng(seed)
         m, d = self.model, self.data
@@ -165,8 +157,8 @@ class World:
             d.ctrl[self._arm_act] = arm0
         else:
             pos, quat = wrist_pose if wrist_pose is not None else (DEFAULT_WRIST_POS, PALM_UP_QUAT)
-            self._teleport_wrist(_as_vector(pos, 3, "wrist pos"), self._unit_quat(quat))
-        q0 = DEFAULT_HAND_Q.copy() if hand_q is None else _as_vector(hand_q, 16, "hand_q")
+            self._teleport_wrist(as_finite_vector(pos, 3, "wrist pos"), self._unit_quat(quat))
+        q0 = DEFAULT_HAND_Q.copy() if hand_q is None else as_finite_vector(hand_q, 16, "hand_q")
         if dr.enabled:
             q0 = q0 + self.rng.uniform(*dr.hand_init_joint_noise, size=16)
         q0 = np.clip(q0, HAND_Q_LOWER, HAND_Q_UPPER)
@@ -176,7 +168,7 @@ class World:
         mujoco.mj_kinematics(m, d)
         if self._obj_body is not None:
             pos, quat = object_pose if object_pose is not None else self._default_object_pose()
-            d.qpos[self._obj_qadr : self._obj_qadr + 3] = _as_vector(pos, 3, "object pos")
+            d.qpos[self._obj_qadr : self._obj_qadr + 3] = as_finite_vector(pos, 3, "object pos")
             d.qpos[self._obj_qadr + 3 : self._obj_qadr + 7] = self._unit_quat(quat)
         mujoco.mj_forward(m, d)
         self._update_payload_compensation()
@@ -200,7 +192,7 @@ class World:
     # ---- commands ------------------------------------------------------------------------------
     def set_hand_target(self, q_target) -> np.ndarray:
         """Joint targets q̃ (16,), clamped to the joint limits; non-finite raises ValueError and keeps the old target."""
-        q = np.clip(_as_vector(q_target, 16, "hand target"), HAND_Q_LOWER, HAND_Q_UPPER)
+        q = np.clip(as_finite_vector(q_target, 16, "hand target"), HAND_Q_LOWER, HAND_Q_UPPER)
         self._hand_target = q
         self.data.ctrl[self._hand_act] = q
         return q.copy()
@@ -209,7 +201,7 @@ class World:
         """Arm joint targets (7,), clamped to the joint limits (arm variant only)."""
         if not self.cfg.with_arm:
             raise RuntimeError("this World has no arm (with_arm=False); use set_wrist_pose")
-        q = np.clip(_as_vector(q_target, 7, "arm target"), ARM_Q_LOWER, ARM_Q_UPPER)
+        q = np.clip(as_finite_vector(q_target, 7, "arm target"), ARM_Q_LOWER, ARM_Q_UPPER)
         self._arm_target = q
         self.data.ctrl[self._arm_act] = q
         return q.copy()
@@ -219,7 +211,7 @@ class World:
         linearly over the next step() and let the weld drag the hand (contacts then see the hand's velocity)."""
         if self.cfg.with_arm:
             raise RuntimeError("this World has an arm (with_arm=True); use set_arm_target")
-        pos = _as_vector(pos, 3, "wrist pos")
+        pos = as_finite_vector(pos, 3, "wrist pos")
         quat = self._unit_quat(quat_wxyz)
         d = self.data
         if interpolate:
@@ -239,7 +231,7 @@ class World:
 
     @staticmethod
     def _unit_quat(quat) -> np.ndarray:
-        q = _as_vector(quat, 4, "quaternion")
+        q = as_finite_vector(quat, 4, "quaternion")
         n = np.linalg.norm(q)
         if n < 1e-9:
             raise ValueError("quaternion has zero norm")

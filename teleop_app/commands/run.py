@@ -117,9 +117,7 @@ def record_path_problem(path: str) -> str:
 
 
 def main(args: argparse.Namespace) -> int:
-    from teleop_app.commands.sim import StateMonitor
-    from teleop_app.launcher import LaunchConfig, Launcher
-    from teleop_app.nodes.lifecycle import stop_on_signals
+    from teleop_app.commands.launch import launch
 
     if args.record:
         problem = record_path_problem(args.record)
@@ -127,12 +125,5 @@ def main(args: argparse.Namespace) -> int:
             log.error("run: --record %s: %s; nothing started", args.record, problem)
             return 2
     topo = topology_from_args(args)
-    launcher = Launcher(LaunchConfig(nodes=build_nodes(args), topology=topo,
-                                     log_level=logging.getLevelName(logging.getLogger().level)))
-    stop_on_signals(launcher.stop)
-    monitor = StateMonitor(topo)
-    try:
-        launcher.run(args.duration, on_tick=monitor.report)
-    finally:
-        monitor.close()
-    return 0
+    return launch(build_nodes(args), topo, args.duration)
+
