@@ -2,9 +2,12 @@
 
 The robot and retargeter run as their own processes (the Launcher, as `dexgen run` starts them); this process is
 the operator's glove (synthetic frames at 60 Hz), the consoles (app/config publishers, each a publisher session of
-its own as a console process is), and a rogue peer. Every fault reports what was measured — a reaction in ms where
-there is one — and whether the promise held. Only what this process observes on the bus counts: robot/state
-(`command_source`, `stale`, targets, joint positions, hand base pose) and teleop/command.
+its own as a console process is), and a rogue peer. The nodes the robot rig does not run get a Launcher of their own:
+a guidance process (fed robot state and commands by this process), `dexgen run --record`'s recorder, a recorder that
+crashes at every start, a console process with an access token. Every fault reports what was measured — a reaction
+in ms where there is one — and whether the promise held. Only what this process observes counts: messages on the bus
+(robot/state, teleop/command, controller/action, the nodes' heartbeats with their reject counters), the launcher's
+processes, the recording files, the console's HTTP and websocket answers.
 """
 from __future__ import annotations
 
@@ -23,7 +26,7 @@ from typing import Any
 import numpy as np
 
 from controller.world import ARM_Q_LOWER, ARM_Q_UPPER, ARM_QD_MAX, HAND_Q_LOWER, HAND_Q_UPPER, HAND_QD_MAX
-from teleop_app.bus import Bus, find_free_base_port, keys
+from teleop_app.bus import Bus, encode, find_free_base_port, keys
 from teleop_app.launcher import Launcher, LaunchConfig, NodeSpec
 from teleop_app.nodes.lifecycle import Pacer
 from teleop_app.nodes.robot_safety import SafetyConfig
@@ -41,13 +44,6 @@ SPEED_TOLERANCE = 1.05  # simulated joint/wrist speed may exceed the rated one b
 WRIST_BOX_MIN = np.array(SafetyConfig().wrist_min_m)  # the robot's default workspace and wrist speed
 WRIST_BOX_MAX = np.array(SafetyConfig().wrist_max_m)
 WRIST_SPEED_M_S = SafetyConfig().wrist_speed_m_s
-# Items of issue 16 another branch answers; listed so the report says they were not measured here.
-NOT_COVERED = {
-    5: "zero wrist quaternion to the retargeter", 6: "oversized trace to guidance", 7: "ddim_steps out of range",
-    8: "recorder restart onto its file", 9: "truncated recording detected", 10: "launcher tests",
-    11: "console Origin check and token", 12: "glove frames from a stranger", 13: "recordings picker symlinks",
-    15: "docs of the bus and FORMAT",
-}
 
 
 def config_fields(estop: bool = False, assist: bool = False, origin: str = "") -> dict[str, Any]:
@@ -105,20 +101,25 @@ class Glove:
         self.rate_hz = rate_hz
         self.publishing = threading.Event()
         self.last_put_mono = 0.0
+        self.seq = 0  # the next frame's seq (frames put by `frame()` while paused continue it)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="faults-glove", daemon=True)
         self._thread.start()
 
     def _run(self) -> None:
-        pacer, k, seq = Pacer(self.rate_hz), 0, 0
+        pacer, k = Pacer(self.rate_hz), 0
         while not self._stop.is_set():
             if self.publishing.is_set():
-                msg = self._src.sample(k / self.rate_hz, seq=seq, t_s=time.time()).to_message()
-                self.pub.put(msg)
+                self.pub.put(self.frame(k / self.rate_hz))
                 self.last_put_mono = time.monotonic()
-                seq += 1
             k += 1
             self._stop.wait(pacer.delay())
+
+    def frame(self, t: float, **override: Any) -> dict[str, Any]:
+        """The glove's next frame (its source, this bus's session, the next seq) with fields overridden."""
+        msg = {**self._src.sample(t, seq=self.seq, t_s=time.time()).to_message(), **override}
+        self.seq += 1
+        return msg
 
     def pause(self) -> float:
         """Stop publishing; returns the monotonic time of the last frame put."""
@@ -173,7 +174,7 @@ def _is_estop(m: dict[str, Any]) -> bool:
     return m["command_source"] == "estop"
 
 
-def _result(item: int, fault: str, promise: str, held: bool | None, reaction_ms: float | None = None,
+def _result(item: int, fault: str, promise: str, held: bool, reaction_ms: float | None = None,
             **measured: Any) -> dict[str, Any]:
     return {"item": item, "fault": fault, "promise": promise, "held": held,
             "reaction_ms": None if reaction_ms is None else round(reaction_ms, 1), **measured}
@@ -514,8 +515,644 @@ def fault_glove_stops(rig: Rig, repeats: int = 3, stop_s: float = 2.0,
     return [stale, resume]
 
 
+# ---- shared by the node faults (items 5-13, 15) ------------------------------------------------------------------
+HEARTBEAT_HZ = 2.0  # the nodes' default heartbeat rate: a counter shows within one period
+COUNTER_PROMISE_MS = 2000.0 / HEARTBEAT_HZ + 200.0  # two heartbeat periods plus delivery
+
+
+class HealthLog:
+    """Every heartbeat of one node this process receives, with its arrival time."""
+
+    def __init__(self, bus: Bus, node: str) -> None:
+        self._lock = threading.Lock()
+        self.beats: list[tuple[float, dict[str, Any]]] = []
+        self._sub = bus.subscribe(keys.health(node), self._add)
+
+    def _add(self, msg: dict[str, Any]) -> None:
+        with self._lock:
+            self.beats.append((time.monotonic(), msg))
+
+    def latest(self) -> dict[str, Any]:
+        with self._lock:
+            return self.beats[-1][1] if self.beats else {}
+
+    def wait(self, pred: Callable[[dict[str, Any]], bool], since: float, timeout_s: float) -> float | None:
+        """Arrival time of the first heartbeat since `since` for which pred holds, waiting up to timeout_s."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            with self._lock:
+                hit = next((a for a, m in self.beats if a >= since and pred(m)), None)
+            if hit is not None or time.monotonic() >= deadline:
+                return hit
+            time.sleep(0.01)
+
+    def close(self) -> None:
+        self._sub.close()
+
+
+def rejected(beat: dict[str, Any], topic: str, reason: str) -> int:
+    """A heartbeat's count of `topic` messages refused for `reason`."""
+    return int(((beat.get("counters") or {}).get(topic) or {}).get("rejected", {}).get(reason, 0))
+
+
+class ProcessRig:
+    """Node processes under a Launcher on a topology of their own (polled as `dexgen run` does) and this process's
+    bus; for the faults whose node the robot rig does not run (guidance, recorder, console)."""
+
+    def __init__(self, nodes: list[NodeSpec], max_restarts: int = 5, restart_window_s: float = 60.0) -> None:
+        self.topo = TopologyConfig(rig=f"faults{os.getpid()}{uuid.uuid4().hex[:4]}",
+                                   base_port=find_free_base_port(len(NODE_TABLE)))
+        self.launcher = Launcher(LaunchConfig(nodes=nodes, topology=self.topo, restart=True, max_restarts=max_restarts,
+                                              restart_window_s=restart_window_s, log_level="WARNING"))
+        self.bus = Bus(self.topo.bus_joining(), node="bench-faults")
+        self.respawned: dict[str, list[tuple[float, int]]] = {n.name: [] for n in nodes}  # (when, new pid)
+        self.launcher.start()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._poll, daemon=True)
+        self._thread.start()
+
+    def _poll(self) -> None:
+        while not self._stop.wait(0.1):
+            before = {n: p.pid for n, p in self.launcher.procs.items()}
+            self.launcher.poll()
+            for n, p in self.launcher.procs.items():
+                if before.get(n) != p.pid:
+                    self.respawned[n].append((time.monotonic(), p.pid))
+
+    def pid(self, node: str) -> int | None:
+        p = self.launcher.procs.get(node)
+        return None if p is None or p.poll() is not None else p.pid
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(2.0)
+        self.bus.close()
+        self.launcher.shutdown()
+
+
+def _ms(t: float | None, t0: float) -> float | None:
+    return None if t is None else (t - t0) * 1e3
+
+
+# ---- degenerate messages (items 5-7) -----------------------------------------------------------------------------
+def fault_zero_wrist_quaternion(rig: Rig, seconds: float = 1.0) -> dict[str, Any]:
+    """The tracker loses the hand: the glove sends zero wrist quaternions for `seconds`, then good frames again.
+    The retargeter process refuses and counts them (its health says so), is not restarted, and commands again."""
+    health = HealthLog(rig.bus, "retargeter")
+    try:
+        rig.console("console").send(estop=False, assist=False)  # the robot follows teleop once it has a config
+        rig.glove.resume()
+        rig.wait_following()
+        pid = rig.launcher.procs["retargeter"].pid
+        restarts = len(rig.launcher.restarts["retargeter"])
+        health.wait(lambda b: True, 0.0, 5.0)
+        base = rejected(health.latest(), keys.GLOVE_FRAME, "schema.not_unit")
+        rig.glove.pause()
+        t0 = time.monotonic()
+        sent, pacer = 0, Pacer(GLOVE_RATE_HZ)
+        while time.monotonic() < t0 + seconds:
+            msg = rig.glove.frame(time.monotonic() - t0, wrist_quat=np.zeros(4, np.float32), session=rig.bus.session_id)
+            rig.glove.pub.put_raw(encode(msg))
+            sent += 1
+            time.sleep(pacer.delay())
+        counted = health.wait(lambda b: rejected(b, keys.GLOVE_FRAME, "schema.not_unit") > base, t0, 3.0)
+        degraded = health.wait(lambda b: "schema.not_unit" in str(b.get("status")), t0, 3.0)
+        final = health.wait(lambda b: rejected(b, keys.GLOVE_FRAME, "schema.not_unit") >= base + sent, t0, 3.0)
+        t_resume = time.monotonic()
+        rig.glove.resume()
+        again = rig.log.wait(lambda m: m["command_source"] == "teleop", t_resume, 5.0)
+        commanded = next((a for a, _ in rig.log.since(t_resume, commands=True)), None)
+    finally:
+        health.close()
+    same = rig.launcher.procs["retargeter"].pid == pid and len(rig.launcher.restarts["retargeter"]) == restarts
+    reaction = _ms(counted, t0)
+    return _result(5, "zero_wrist_quaternion", "zero wrist quaternions are refused and counted (health says so); "
+                   "the retargeter is not restarted and follows the glove again",
+                   bool(reaction is not None and reaction <= COUNTER_PROMISE_MS and degraded and final and same
+                        and commanded is not None and again is not None), reaction,
+                   frames_sent=sent, counted_all=final is not None, health_degraded_ms=_round(_ms(degraded, t0)),
+                   same_process=same, command_again_ms=_round(_ms(commanded, t_resume)))
+
+
+def _round(x: float | None) -> float | None:
+    return None if x is None else round(x, 1)
+
+
+def _guidance_state(q: np.ndarray) -> dict[str, Any]:
+    from controller.world import HandKinematics
+
+    return dict(sim_time_s=0.0, hand_q=q, hand_qd=np.zeros(16), hand_q_target=q, keypoints=HandKinematics().keypoints(q),
+                arm_q=np.zeros(7), arm_q_target=np.zeros(7), object_name="cube_large", object_pos=np.zeros(3),
+                object_quat=np.array([1.0, 0, 0, 0]), contacts={}, command_source="teleop", stale=False)
+
+
+def _oversized_commands(q: np.ndarray) -> list[bytes]:
+    """Teleop commands 300 bytes under the codec's 4 MiB, their size in `trace`: they decode, but an action carrying
+    that trace (plus the action's own arrays) would not fit — what crashed guidance. One with more trace entries
+    than the schema allows, one within the count (long keys)."""
+    from controller.world import HandKinematics
+    from teleop_app.bus.codec import MAX_MESSAGE_BYTES
+
+    base = dict(schema="teleop_command", v=1, glove_seq=0, hand_q_target=q, keypoints=HandKinematics().keypoints(q),
+                wrist_pos=np.zeros(3), wrist_quat=np.array([1.0, 0, 0, 0]), seq=1, t_s=time.time())
+    out = []
+    for n_keys in (20, 8):
+        trace: dict[str, Any] = {f"stamp_{i:02d}_" + "x" * (4_000_000 // n_keys): i for i in range(n_keys - 1)}
+        trace["pad"] = 0
+        pad = ""
+        for _ in range(3):
+            trace.pop(pad or "pad", None)
+            size = len(encode({**base, "trace": {**trace, pad or "pad": 0}}))
+            pad = "pad" + "p" * max(0, len(pad) + MAX_MESSAGE_BYTES - 300 - size)
+            trace[pad] = 0
+        out.append(encode({**base, "trace": trace}))
+    return out
+
+
+def _refused_or_failed(beat: dict[str, Any]) -> int:
+    """Oversized input counted by the guidance node: refused teleop commands plus actions it could not send."""
+    counters = beat.get("counters") or {}
+    refused = sum((counters.get(keys.TELEOP_COMMAND) or {}).get("rejected", {}).values())
+    return int(refused + (counters.get(keys.CONTROLLER_ACTION) or {}).get("publish_failed_total", 0))
+
+
+class GuidanceFeed:
+    """This process as the robot and the retargeter of a guidance node: robot state and ordinary teleop commands at
+    20 Hz; every controller/action received, with its arrival time."""
+
+    def __init__(self, bus: Bus) -> None:
+        from controller.world import DEFAULT_HAND_Q
+
+        self.q = np.clip(DEFAULT_HAND_Q + 0.3, HAND_Q_LOWER, HAND_Q_UPPER)
+        self.state_pub, self.cmd_pub = bus.publisher(keys.ROBOT_STATE), bus.publisher(keys.TELEOP_COMMAND)
+        self.config_pub = bus.publisher(keys.APP_CONFIG)
+        self._lock = threading.Lock()
+        self.actions: list[tuple[float, dict[str, Any]]] = []
+        self._sub = bus.subscribe(keys.CONTROLLER_ACTION, self._add)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _add(self, msg: dict[str, Any]) -> None:
+        with self._lock:
+            self.actions.append((time.monotonic(), msg))
+
+    def _run(self) -> None:
+        from controller.world import HandKinematics
+
+        kps = HandKinematics().keypoints(self.q)
+        while not self._stop.wait(0.05):
+            self.state_pub.publish(**_guidance_state(self.q))
+            self.cmd_pub.publish(glove_seq=0, hand_q_target=self.q, keypoints=kps, wrist_pos=np.zeros(3),
+                                 wrist_quat=np.array([1.0, 0, 0, 0]))
+
+    def since(self, t: float) -> list[dict[str, Any]]:
+        with self._lock:
+            return [m for a, m in self.actions if a >= t]
+
+    def first_since(self, t: float, timeout_s: float, pred: Callable[[dict[str, Any]], bool] = lambda m: True):
+        deadline = time.monotonic() + timeout_s
+        while True:
+            with self._lock:
+                hit = next((a for a, m in self.actions if a >= t and pred(m)), None)
+            if hit is not None or time.monotonic() >= deadline:
+                return hit
+            time.sleep(0.01)
+
+    def config(self, seq: int, raw: bool = False, **kw: Any) -> None:
+        fields = {**config_fields(assist=True, origin="bench-guidance"), "guidance_strength": 0.5, "ddim_steps": 8,
+                  **kw}
+        if raw:  # unchecked: what a client that skips the schema sends
+            self.config_pub.put_raw(encode(dict(schema="app_config", v=1, seq=seq, t_s=time.time(), **fields)))
+        else:
+            self.config_pub.publish(seq=seq, **fields)
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(2.0)
+        self._sub.close()
+
+
+def fault_guidance_inputs(start_timeout_s: float = 120.0) -> list[dict[str, Any]]:
+    """A guidance process (the shipped checkpoint) under the Launcher, fed by this process: an oversized trace
+    (item 6), ddim_steps=1000 (item 7) and a valid config it cannot follow (unknown mode: health degraded)."""
+    rig = ProcessRig([NodeSpec("guidance", [])])
+    health = HealthLog(rig.bus, "guidance")
+    feed = GuidanceFeed(rig.bus)
+    try:
+        t_start = time.monotonic()
+        feed.config_pub.wait_matched(start_timeout_s)
+        feed.config(1)
+        if feed.first_since(t_start, start_timeout_s) is None:
+            return [_result(6, "oversized_trace", "guidance refuses an oversized trace and keeps acting", False,
+                            error="the guidance process published no action"),
+                    _result(7, "ddim_steps_out_of_range", "ddim_steps=1000 refused; health degraded with reason",
+                            False, error="the guidance process published no action")]
+        pid = rig.pid("guidance")
+        # Item 6: oversized commands (three of each kind); counted where they arrive or where the action they would
+        # make cannot be sent, the process keeps acting on the ordinary ones.
+        payloads = _oversized_commands(feed.q)
+        base = _refused_or_failed(health.latest())
+        t0 = time.monotonic()
+        for _ in range(3):
+            for payload in payloads:
+                feed.cmd_pub.put_raw(payload)
+                time.sleep(0.15)
+        counted = health.wait(lambda b: _refused_or_failed(b) > base, t0, 3.0)
+        health.wait(lambda b: _refused_or_failed(b) >= base + 3 * len(payloads), t0, 3.0)
+        n_counted = _refused_or_failed(health.latest()) - base
+        t1 = time.monotonic()
+        acting = feed.first_since(t1, 3.0)
+        # An oversized command the transport dropped under load never reached the node; none may become an action.
+        carried = sum(any(str(k).startswith("stamp_") for k in (a.get("trace") or {})) for a in feed.since(t0))
+        same = rig.pid("guidance") == pid and not rig.respawned["guidance"]
+        r6 = _ms(counted, t0)
+        item6 = _result(6, "oversized_trace", "an oversized trace is refused and counted (no action carries it); "
+                        "guidance is not restarted and keeps acting",
+                        bool(r6 is not None and r6 <= COUNTER_PROMISE_MS and carried == 0 and same
+                             and acting is not None), r6,
+                        sent=3 * len(payloads), counted=n_counted, actions_carrying_it=carried, same_process=same,
+                        counted_as=(health.latest().get("counters") or {}).get(keys.TELEOP_COMMAND, {}).get("rejected"),
+                        next_action_ms=_round(_ms(acting, t1)))
+        # Item 7: ddim_steps=1000 unchecked -> refused and counted, actions go on with the last valid settings.
+        t0 = time.monotonic()
+        feed.config(2, raw=True, ddim_steps=1000)
+        counted = health.wait(lambda b: rejected(b, keys.APP_CONFIG, "schema.out_of_range") >= 1, t0, 3.0)
+        t1 = time.monotonic()
+        time.sleep(0.5)
+        after = feed.since(t1)
+        steps_kept = bool(after) and all(int(a["ddim_steps"]) == 8 for a in after)
+        # A valid config the model cannot follow: no action, health degraded with the reason; fixed -> ok again.
+        t2 = time.monotonic()
+        feed.config(3, mode="no_such_mode")
+        degraded = health.wait(lambda b: str(b.get("status", "")).startswith("degraded")
+                               and "no_such_mode" in str(b.get("status")), t2, 3.0)
+        t3 = time.monotonic()
+        feed.config(4)
+        recovered = health.wait(lambda b: b.get("status") == "ok", t3, 3.0)
+        acting_again = feed.first_since(t3, 3.0)
+        r7 = _ms(counted, t0)
+        item7 = _result(7, "ddim_steps_out_of_range", "ddim_steps=1000 is refused and counted, actions keep the last "
+                        "valid settings; a config it cannot follow makes health 'degraded' with the reason",
+                        bool(r7 is not None and r7 <= COUNTER_PROMISE_MS and steps_kept and degraded is not None
+                             and recovered is not None and acting_again is not None), r7,
+                        actions_after=len(after), ddim_steps_kept=steps_kept,
+                        ddim_steps_seen=sorted({int(a["ddim_steps"]) for a in after}),
+                        degraded_ms=_round(_ms(degraded, t2)), ok_again_ms=_round(_ms(recovered, t3)),
+                        startup_s=round(time.monotonic() - t_start, 1))
+        return [item6, item7]
+    finally:
+        feed.close()
+        health.close()
+        rig.close()
+
+
+# ---- recording and supervision (items 8-10) ----------------------------------------------------------------------
+RESTART_PROMISE_MS = 1000.0  # the launcher polls at 10 Hz: a killed node is respawned well within a second
+WRITES_AGAIN_PROMISE_S = 30.0  # a fresh node process (imports, bus) starts on a loaded 2-core machine
+
+
+def fault_recorder_killed(root: str, observe_s: float = 1.0) -> list[dict[str, Any]]:
+    """`dexgen run --record`'s recorder under the Launcher, fed robot state at 100 Hz: kill -9 it (item 8: the
+    restart appends, nothing before the kill is lost, the file ends closed; item 10: restart delay); then the file
+    cut at a record boundary must read as unclosed (item 9)."""
+    from pathlib import Path
+
+    from teleop_app.bus.examples import example
+    from teleop_app.recording import read_recording
+
+    session = uuid.uuid4().hex[:12]
+    spec = NodeSpec("recorder", ["out=session.dgrec", f"session={session}", f"root={root}"],
+                    restart_overrides=["append=true"])  # as teleop_app/commands/run.py builds it
+    rig = ProcessRig([spec], max_restarts=3)
+    path = Path(root) / "session.dgrec"
+    health = HealthLog(rig.bus, "recorder")
+    pub = rig.bus.publisher(keys.ROBOT_STATE)
+    stop, seq_lock, sent = threading.Event(), threading.Lock(), [0]
+
+    def feed() -> None:
+        pacer = Pacer(100.0)
+        while not stop.is_set():
+            with seq_lock:
+                pub.put(example("robot_state", seq=sent[0]))
+                sent[0] += 1
+            stop.wait(pacer.delay())
+
+    def records_after(seq: int) -> bool:
+        try:
+            return any(r.message.get("seq", -1) > seq for r in read_recording(path).messages(keys.ROBOT_STATE))
+        except (OSError, ValueError):
+            return False
+
+    feeder = threading.Thread(target=feed, daemon=True)
+    results: list[dict[str, Any]] = []
+    try:
+        if not pub.wait_matched(60.0):
+            raise RuntimeError("the recorder process never subscribed")
+        feeder.start()
+        time.sleep(observe_s)  # past the recorder's 100 ms flush
+        first = rig.pid("recorder")
+        with seq_lock:
+            seq_at_kill = sent[0]
+        t_kill = time.monotonic()
+        os.kill(first, signal.SIGKILL)
+        respawn = None
+        deadline = time.monotonic() + 5.0
+        while respawn is None and time.monotonic() < deadline:
+            respawn = next((t for t, p in rig.respawned["recorder"] if p != first), None)
+            time.sleep(0.01)
+        beat = health.wait(lambda b: b.get("pid") not in (None, first), t_kill, WRITES_AGAIN_PROMISE_S)
+        writes = None
+        deadline = time.monotonic() + WRITES_AGAIN_PROMISE_S
+        while writes is None and time.monotonic() < deadline:
+            if records_after(seq_at_kill + 5):
+                writes = time.monotonic()
+            time.sleep(0.1)
+        alive = rig.pid("recorder") is not None and not rig.launcher.given_up
+    finally:
+        stop.set()
+        if feeder.is_alive():
+            feeder.join(2.0)
+        health.close()
+        pub.close()
+        rig.close()  # stops the recorder: it closes its file
+    rec = read_recording(path)
+    seqs = [r.message["seq"] for r in rec.messages(keys.ROBOT_STATE)]
+    before_kept = set(range(0, max(0, seq_at_kill - 20))) <= set(seqs)  # all but the last unflushed 100 ms or so
+    respawn_ms = _ms(respawn, t_kill)
+    results.append(_result(8, "recorder_killed_restart_appends", "a killed recorder is restarted onto its file and "
+                           "writes again; nothing before the kill is lost; the file ends closed",
+                           bool(writes is not None and alive and rec.ok and rec.closed and before_kept
+                                and seqs == sorted(seqs)), _ms(writes, t_kill),
+                           records=len(seqs), sent=sent[0], before_kill_kept=before_kept, file_ok=rec.ok,
+                           closed=rec.closed, heartbeat_again_ms=_round(_ms(beat, t_kill))))
+    results.append(_result(10, "launcher_restarts_killed_node", f"the launcher respawns a killed node within "
+                           f"{RESTART_PROMISE_MS:.0f} ms", respawn_ms is not None and respawn_ms <= RESTART_PROMISE_MS,
+                           respawn_ms))
+    # Item 9: the same recording cut exactly at a record boundary (no torn bytes) must not read as "ok".
+    cut = path.with_name("cut.dgrec")
+    cut.write_bytes(path.read_bytes()[:rec.records[len(rec.records) // 2].offset] if rec.records else b"")
+    cut_rec = read_recording(cut)
+    kinds = [i.kind for i in cut_rec.issues]
+    results.append(_result(9, "truncated_recording_detected", "a recording cut at a record boundary reads as "
+                           "unclosed, not ok", not cut_rec.ok and not cut_rec.closed and kinds == ["unclosed"], None,
+                           records_read=len(cut_rec.records), issues=kinds))
+    return results
+
+
+def fault_launcher_gives_up(root: str, max_restarts: int = 2) -> dict[str, Any]:
+    """A node that crashes at every start (a recorder asked for a topic without a schema) is restarted
+    max_restarts times, then given up; it leaves no empty recording."""
+    from pathlib import Path
+
+    spec = NodeSpec("recorder", ['topics=["no/such/topic"]', f"root={root}", "out=crash.dgrec"])
+    t0 = time.monotonic()
+    rig = ProcessRig([spec], max_restarts=max_restarts, restart_window_s=300.0)
+    try:
+        deadline = time.monotonic() + 60.0 * (max_restarts + 1)
+        while "recorder" not in rig.launcher.given_up and time.monotonic() < deadline:
+            time.sleep(0.05)
+        t_given_up = time.monotonic() if "recorder" in rig.launcher.given_up else None
+        time.sleep(0.5)  # nothing more is started
+        starts = 1 + len(rig.respawned["recorder"])
+    finally:
+        rig.close()
+    held = t_given_up is not None and starts == max_restarts + 1 and rig.pid("recorder") is None \
+        and not (Path(root) / "crash.dgrec").exists()
+    return _result(10, "launcher_gives_up", f"a node crashing at every start is given up after {max_restarts} "
+                   "restarts", held, _ms(t_given_up, t0), starts=starts, given_up=list(rig.launcher.given_up))
+
+
+# ---- exposure (items 11-13) --------------------------------------------------------------------------------------
+def fault_console_exposure(root: str) -> list[dict[str, Any]]:
+    """A console process (access_token=on) under the Launcher: its websocket refuses foreign Origins (also with the
+    token), a request without the token and a foreign Host; the page's own origin with the token connects. A console
+    asked to bind beyond loopback without a token refuses to start."""
+    import http.client
+    import subprocess
+    from pathlib import Path
+
+    import viser
+    import websockets.exceptions
+    from websockets.sync.client import connect
+
+    port = find_free_base_port(1)
+    token_file = Path(root) / "console_token"
+    rig = ProcessRig([NodeSpec("console", [f"port={port}", "access_token=on", f"token_file={token_file}",
+                                           f"state_file={Path(root) / 'console_settings.json'}", "study=",
+                                           "adopt_wait_s=0"])])
+    sub = f"viser-v{viser.__version__}"
+    netloc = f"127.0.0.1:{port}"
+
+    def get(path: str, headers: dict | None = None) -> tuple[int, str]:
+        conn = http.client.HTTPConnection("127.0.0.1", port, timeout=10)
+        try:
+            conn.request("GET", path, headers=headers or {})
+            resp = conn.getresponse()
+            resp.read()
+            return resp.status, resp.getheader("Set-Cookie") or ""
+        finally:
+            conn.close()
+
+    def dial(origin: str, cookie: str = "") -> tuple[str, float]:
+        """'open' or the refusal's HTTP status, and the handshake's time in ms."""
+        t0 = time.monotonic()
+        try:
+            with connect(f"ws://{netloc}/", subprotocols=[sub], open_timeout=10, origin=origin,
+                         additional_headers={"Cookie": cookie} if cookie else None) as ws:
+                ws.recv(timeout=10)
+                return "open", (time.monotonic() - t0) * 1e3
+        except websockets.exceptions.InvalidStatus as exc:
+            return str(exc.response.status_code), (time.monotonic() - t0) * 1e3
+
+    try:
+        deadline = time.monotonic() + 90.0
+        up = False
+        while not up and time.monotonic() < deadline:
+            try:
+                up = token_file.exists() and get("/")[0] in (200, 403)
+            except OSError:
+                time.sleep(0.2)
+        if not up:
+            return [_result(11, "console_origin_and_token", "the console refuses foreign origins and tokenless "
+                            "requests", False, error="the console process did not serve")]
+        token = token_file.read_text().strip()
+        status_no_token, _ = get("/")
+        status_token, cookie = get(f"/?token={token}")
+        cookie = cookie.split(";")[0]
+        status_rebind, _ = get(f"/?token={token}", {"Host": f"evil.example:{port}"})
+        dials = {o: dial(o, cookie) for o in ("http://evil.example", "null")}
+        no_cookie, _ = dial(f"http://{netloc}")
+        own, own_ms = dial(f"http://{netloc}", cookie)
+    finally:
+        rig.close()
+    refused_ms = max(ms for _, ms in dials.values())
+    held = status_no_token == 403 and status_token == 200 and status_rebind == 403 and no_cookie == "403" \
+        and all(s == "403" for s, _ in dials.values()) and own == "open"
+    results = [_result(11, "console_origin_and_token", "the websocket refuses foreign Origins (with the token too) "
+                       "and tokenless dials; pages need the token; a foreign Host is refused; the page's own origin "
+                       "with the token connects", held, refused_ms,
+                       foreign_origins={o: s for o, (s, _) in dials.items()}, page_without_token=status_no_token,
+                       page_with_token=status_token, foreign_host=status_rebind, own_origin_without_token=no_cookie,
+                       own_origin_with_token=own, own_connect_ms=round(own_ms, 1))]
+    # Binding beyond loopback without a token: the console process refuses to start, saying why.
+    topo = TopologyConfig(base_port=find_free_base_port(len(NODE_TABLE)))
+    cmd = [sys.executable, "-m", "teleop_app.cli", "--log-level", "WARNING", "node", "console", "--base-port",
+           str(topo.base_port), "--set", "host=0.0.0.0", "--set", "access_token=off", "--set", "port=0",
+           "--set", f"state_file={Path(root) / 'open_settings.json'}", "--set", "study="]
+    t0 = time.monotonic()
+    try:
+        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+        rc, out = proc.returncode, proc.stdout + proc.stderr
+    except subprocess.TimeoutExpired:
+        rc, out = None, "still running after 120 s"
+    results.append(_result(11, "console_refuses_open_bind_without_token", "a console bound beyond loopback without "
+                           "a token refuses to start", rc not in (None, 0) and "token" in out.lower(),
+                           _ms(time.monotonic(), t0), rc=rc))
+    return results
+
+
+def fault_stranger_glove(rig: Rig, seconds: float = 2.0) -> dict[str, Any]:
+    """A stranger on the bus sends glove frames (the glove's own source name, higher seqs, later stamps) while the
+    glove runs: no command is retargeted from them, and the retargeter counts every one as refused (another
+    session's, or stale by its stamp)."""
+
+    def refused(beat: dict[str, Any]) -> int:
+        return int(((beat.get("counters") or {}).get(keys.GLOVE_FRAME) or {}).get("rejected_total", 0))
+
+    from teleop_app.glove.scripts import named_script
+    from teleop_app.glove.synthetic import SyntheticGloveConfig, SyntheticSource
+
+    health = HealthLog(rig.bus, "retargeter")
+    stranger = Bus(rig.topo.bus_joining(), node="stranger")
+    try:
+        rig.console("console").send(estop=False, assist=False)
+        rig.glove.resume()
+        rig.wait_following()
+        pub = stranger.publisher(keys.GLOVE_FRAME)
+        pub.wait_matched(5.0)
+        health.wait(lambda b: True, 0.0, 5.0)
+        base = refused(health.latest())
+        fake = SyntheticSource(named_script("power_grasp", loop=True),
+                               SyntheticGloveConfig(rate_hz=GLOVE_RATE_HZ, source="bench:faults"))
+        t0 = time.monotonic()
+        sent, pacer = 0, Pacer(GLOVE_RATE_HZ)
+        while time.monotonic() < t0 + seconds:
+            pub.put(fake.sample(sent / GLOVE_RATE_HZ, seq=10**9 + sent, t_s=time.time() + 0.001).to_message())
+            sent += 1
+            time.sleep(pacer.delay())
+        counted = health.wait(lambda b: refused(b) > base, t0, 3.0)
+        all_counted = health.wait(lambda b: refused(b) >= base + sent, t0, 3.0)
+        n_counted = refused(health.latest()) - base
+        reasons = (health.latest().get("counters") or {}).get(keys.GLOVE_FRAME, {}).get("rejected", {})
+        commands = [m for _, m in rig.log.since(t0, commands=True)]
+        pub.close()
+    finally:
+        stranger.close()
+        health.close()
+    from_stranger = sum(int(m["glove_seq"]) >= 10**9 for m in commands)
+    reaction = _ms(counted, t0)
+    return _result(12, "stranger_glove_frames", "a stranger's glove frames never drive the hand and are counted; the "
+                   "glove keeps driving it", bool(reaction is not None and reaction <= COUNTER_PROMISE_MS
+                                                  and all_counted and from_stranger == 0
+                                                  and len(commands) > seconds * 10), reaction,
+                   frames_sent=sent, commands_from_stranger=from_stranger, commands_from_glove=len(commands) - from_stranger,
+                   counted=n_counted, counted_all=all_counted is not None, refused_by_reason=reasons)
+
+
+def fault_picker_symlinks(root: str) -> dict[str, Any]:
+    """The console's recordings picker on a folder with a symlink that escapes it: it lists exactly what replay
+    opens."""
+    import shutil
+    from pathlib import Path
+
+    from teleop_app.glove.replay import ReplaySource
+    from teleop_app.nodes.console import list_recordings
+    from teleop_app.recording import DEFAULT_RECORDINGS_ROOT
+
+    folder, outside = Path(root) / "recordings", Path(root) / "elsewhere"
+    folder.mkdir()
+    outside.mkdir()
+    sample = next(iter(sorted(DEFAULT_RECORDINGS_ROOT.glob("*.dgrec"))))
+    shutil.copy(sample, folder / "good.dgrec")
+    shutil.copy(sample, outside / "secret.dgrec")
+    (folder / "escape.dgrec").symlink_to(outside / "secret.dgrec")
+    (folder / "inside_link.dgrec").symlink_to(folder / "good.dgrec")
+    (folder / "linked_dir").symlink_to(outside, target_is_directory=True)
+    listed = sorted(e.name for e in list_recordings(folder))
+    opens = []
+    for name in ("good.dgrec", "inside_link.dgrec", "escape.dgrec", "linked_dir/secret.dgrec"):
+        try:
+            ReplaySource.from_file(name, folder)
+            opens.append(name)
+        except Exception:  # noqa: BLE001 - any refusal counts as "replay does not open it"
+            pass
+    return _result(13, "picker_symlinks", "the picker lists exactly what replay opens (no link out of recordings/)",
+                   listed == sorted(opens), None, listed=listed, replay_opens=sorted(opens))
+
+
+# ---- docs (item 15) ---------------------------------------------------------------------------------------------
+def _doc_table(text: str, first_header: str) -> list[list[str]]:
+    """The rows of the markdown table whose header row starts with `| first_header |`."""
+    lines = text.splitlines()
+    start = next(i for i, line in enumerate(lines) if line.startswith(f"| {first_header} |"))
+    rows = []
+    for line in lines[start + 2:]:
+        if not line.startswith("|"):
+            break
+        rows.append([c.strip() for c in line.strip("|").split("|")])
+    return rows
+
+
+def fault_docs_match_the_rig(rig: Rig) -> dict[str, Any]:
+    """A client written from docs/bus.md alone: its port table (relative to the base port) is the running rig's
+    topology, and every field of the robot/state and teleop/command messages received (and every contacts key) is
+    documented."""
+    import re
+
+    from teleop_app.bus.config import DEFAULT_BASE_PORT
+
+    from teleop_app.trials.provenance import REPO_ROOT
+
+    text = (REPO_ROOT / "docs" / "bus.md").read_text()
+    ports = _doc_table(text, "node")
+    mismatched = []
+    for node, listens, dials in ports:
+        if node not in NODE_TABLE:
+            mismatched.append(node)
+            continue
+        cfg = rig.topo.bus_for(node)
+        shift = rig.topo.base_port - DEFAULT_BASE_PORT
+        documented = [] if dials == "—" else [int(p) + shift for p in dials.split(",")]
+        if cfg.listen != [f"tcp/{listens.rsplit(':', 1)[0]}:{int(listens.rsplit(':', 1)[1]) + shift}"] \
+                or [int(e.rsplit(":", 1)[1]) for e in cfg.connect] != documented:
+            mismatched.append(node)
+    missing_nodes = sorted(set(NODE_TABLE) - {r[0] for r in ports})
+    rows = {re.match(r"`(\w+)`", r[0]).group(1): set(re.findall(r"`(\w+)`", r[1]))
+            for r in _doc_table(text, "schema (topic)")}
+    rig.console("console").send(estop=False, assist=False)
+    rig.glove.resume()
+    rig.wait_following()
+    state = rig.log.latest() or {}
+    command = next((m for _, m in reversed(rig.log.since(0.0, commands=True))), {})
+    undocumented = sorted(f"robot_state.{k}" for k in set(state) - {"schema", "v"} - rows.get("robot_state", set()))
+    undocumented += sorted(f"teleop_command.{k}" for k in set(command) - {"schema", "v"}
+                           - rows.get("teleop_command", set()))
+    contacts_doc = {re.match(r"`(\w+)`", r[0]).group(1) for r in _doc_table(text, "key")}
+    contacts = set(state.get("contacts") or {})
+    held = bool(state) and bool(command) and not mismatched and not missing_nodes and not undocumented \
+        and contacts == contacts_doc
+    return _result(15, "docs_match_the_rig", "docs/bus.md's port table is the running topology; every field "
+                   "received on robot/state and teleop/command, and every contacts key, is documented", held, None,
+                   ports_mismatched=mismatched + missing_nodes, undocumented_fields=undocumented,
+                   contacts_undocumented=sorted(contacts - contacts_doc),
+                   contacts_documented_not_sent=sorted(contacts_doc - contacts))
+
+
 def run_bench(with_wrist: bool = True) -> dict[str, Any]:
-    """Replay every fault of this branch's items on fresh rigs; returns per-fault results and `ok`."""
+    """Replay every fault of issue 16 on fresh rigs; returns per-fault results and `ok` (every promise held)."""
+    import tempfile
+
     results: list[dict[str, Any]] = []
     rig = Rig(with_arm=True)
     try:
@@ -523,6 +1160,9 @@ def run_bench(with_wrist: bool = True) -> dict[str, Any]:
         for fault in (fault_estop_after_console_restart, fault_estop_after_peer_huge_seq, fault_estop_out_of_order,
                       fault_release_by_unaware_console):
             results.append(fault(rig))
+        results.append(fault_docs_match_the_rig(rig))
+        results.append(fault_zero_wrist_quaternion(rig))
+        results.append(fault_stranger_glove(rig))
         results.extend(fault_glove_stops(rig))
         results.extend(fault_robot_restart(rig))
         results.append(fault_arm_beyond_limits(rig))
@@ -531,19 +1171,24 @@ def run_bench(with_wrist: bool = True) -> dict[str, Any]:
         rig.close()
     if with_wrist:
         results.append(fault_wrist_beyond_workspace())
-    for item, what in NOT_COVERED.items():
-        results.append(_result(item, what, "not covered on this branch (another branch answers it)", None))
-    measured = [r for r in results if r["held"] is not None]
-    return {"rig": "robot + retargeter processes (Launcher), this process as glove, consoles and peers; "
-                   "zenoh peer, tcp loopback", "startup_s": round(startup_s, 2), "faults": results,
-            "measured": len(measured), "held": sum(bool(r["held"]) for r in measured),
-            "ok": all(r["held"] for r in measured)}
+    results.extend(fault_guidance_inputs())
+    with tempfile.TemporaryDirectory(prefix="dexgen-faults-") as root:
+        results.extend(fault_recorder_killed(root))
+        results.append(fault_launcher_gives_up(root))
+        results.extend(fault_console_exposure(root))
+        results.append(fault_picker_symlinks(root))
+    results.sort(key=lambda r: r["item"])
+    failed = [r["fault"] for r in results if not r["held"]]
+    return {"rig": "robot + retargeter processes (Launcher), this process as glove, consoles and peers; guidance, "
+                   "recorder and console processes under their own Launcher; zenoh peer, tcp loopback",
+            "startup_s": round(startup_s, 2), "faults": results, "measured": len(results),
+            "held": len(results) - len(failed), "failed": failed, "ok": not failed}
 
 
 def format_text(result: dict[str, Any]) -> str:
     lines = [f"rig startup {result['startup_s']} s; {result['held']}/{result['measured']} promises held"]
     for r in result["faults"]:
-        state = "not measured" if r["held"] is None else ("held" if r["held"] else "FAILED")
+        state = "held" if r["held"] else "FAILED"
         reaction = "" if r["reaction_ms"] is None else f" {r['reaction_ms']} ms"
         extra = {k: v for k, v in r.items() if k not in ("item", "fault", "promise", "held", "reaction_ms")}
         lines.append(f"  #{r['item']:<2} {r['fault']:36s} {state}{reaction}  {extra or ''}")

@@ -70,3 +70,16 @@ def test_console_killed_and_relaunched_estop_is_honoured(rig, tmp_path):
         node.close()
         node.bus.close()
         sub.close()
+
+
+# The bench's own replays of items 5, 12 and 15 on the same rig (a few seconds each), so the bench cannot rot.
+def test_bench_zero_wrist_quaternion_is_refused_by_the_retargeter_process(rig):
+    _check([faults_bench.fault_zero_wrist_quaternion(rig, seconds=0.5)])
+
+
+def test_bench_stranger_glove_frames_never_drive_the_hand(rig):
+    _check([faults_bench.fault_stranger_glove(rig, seconds=1.0)])
+
+
+def test_bench_docs_match_the_running_rig(rig):
+    _check([faults_bench.fault_docs_match_the_rig(rig)])

@@ -1,0 +1,35 @@
+"""`dexgen bench faults`'s replays of items 8-11 and 13 (issue 16), run here so the bench cannot silently rot:
+each must measure its promise as held on today's code. The rig-based items run in test_fault_processes.py."""
+import pytest
+
+from teleop_app import faults_bench
+
+
+def _check(results):
+    for r in results:
+        assert r["held"], f"{r['fault']}: {r['promise']} — measured {r}"
+        assert set(r) >= {"item", "fault", "promise", "held", "reaction_ms"}
+
+
+def test_bench_picker_lists_only_what_replay_opens(tmp_path):
+    _check([faults_bench.fault_picker_symlinks(str(tmp_path))])
+
+
+def test_bench_killed_recorder_restarts_appends_and_a_cut_file_reads_unclosed(tmp_path):
+    results = faults_bench.fault_recorder_killed(str(tmp_path))
+    assert [r["item"] for r in results] == [8, 10, 9]
+    _check(results)
+
+
+def test_bench_launcher_gives_up_on_a_node_that_always_crashes(tmp_path):
+    _check([faults_bench.fault_launcher_gives_up(str(tmp_path))])
+
+
+@pytest.mark.heavy
+def test_bench_guidance_refuses_oversized_traces_and_out_of_range_settings():
+    _check(faults_bench.fault_guidance_inputs())
+
+
+@pytest.mark.heavy
+def test_bench_console_process_refuses_foreign_origins_and_tokenless_dials(tmp_path):
+    _check(faults_bench.fault_console_exposure(str(tmp_path)))
