@@ -272,8 +272,8 @@ def test_gossip_off_means_no_transitive_links() -> None:
 
 
 def test_bench_smoke() -> None:
-    from teleop_app.bus_bench import run_bench
+    from teleop_app.benchmarks.bus import Config, run
 
-    r = run_bench(n_rtt=200, burst=2000)
+    r = run(Config(n_rtt=200, burst=2000))
     assert r["lost"] == 0 and r["received"] == 2000
     assert 0 < r["rtt_p50_us"] <= r["rtt_p99_us"] and r["burst_msgs_per_s"] > 0

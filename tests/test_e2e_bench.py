@@ -14,10 +14,10 @@ STAGES = {
 
 def test_e2e_bench_json_has_both_paths(capfd):
     rc = cli.main(["--log-level", "WARNING", "bench", "e2e", "--json",
-                   "--e2e-raw-seconds", "2", "--e2e-assisted-seconds", "3"])
-    assert rc == 0
+                   "--set", "seconds_raw=2", "--set", "seconds_assisted=3"])
     out = capfd.readouterr().out
     result = json.loads(out)  # stdout is exactly one JSON object
+    assert rc == (1 if result["missed"] else 0)  # a missed latency target is exit status 1
     assert result["raw"]["frames_applied"] > 30
     assert result["assisted"]["actions_applied"] >= 5
     for path, stages in STAGES.items():
@@ -28,13 +28,15 @@ def test_e2e_bench_json_has_both_paths(capfd):
         assert 0 < total["p50_ms"] <= total["p99_ms"] <= total["max_ms"] < 1000, (path, total)
     a = result["assisted"]
     assert a["total"]["p50_ms"] < a["total_with_tick_wait"]["p50_ms"]  # the tick wait is taken out
-    assert set(result["targets"]) == {"raw_p99_ms_max", "assisted_p99_ms_max"} and isinstance(result["ok"], bool)
+    assert set(result["targets"]) == {"raw_p99_ms", "assisted_p99_ms"} and isinstance(result["ok"], bool)
+    assert result["missed"] == [k for k, t in result["targets"].items() if not t["met"]]
 
 
-def test_bench_all_takes_the_short_defaults():
-    args = bench.resolve_defaults(type("A", (), {"what": "all", "seconds": None, "n_rtt": 50, "burst": None,
-                                                 "n_ik": None, "datagen_seconds": None, "n_calls": None,
-                                                 "e2e_raw_seconds": None, "e2e_assisted_seconds": None})())
-    assert args.n_rtt == 50  # given on the command line: kept
-    assert args.e2e_raw_seconds == bench.ALL_DEFAULTS["e2e_raw_seconds"] < bench.DEFAULTS["e2e_raw_seconds"]
-    assert "e2e" in bench.BENCHES
+def test_bench_all_takes_the_short_settings():
+    from teleop_app.benchmarks import BENCHES
+    from teleop_app.benchmarks.e2e import Config
+
+    cfgs = bench.configs("all", ["bus.n_rtt=50"])
+    assert list(cfgs) == list(BENCHES) and "e2e" in cfgs and "camera" not in cfgs
+    assert cfgs["bus"].n_rtt == 50  # given on the command line: kept
+    assert cfgs["e2e"].seconds_raw == Config.SHORT["seconds_raw"] < Config().seconds_raw

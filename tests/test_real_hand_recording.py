@@ -4,7 +4,7 @@ smoothness, iteration cap. The bounds are regressions guards around the figures 
 import numpy as np
 import pytest
 
-from retarget.bench import quality_figures
+from teleop_app.benchmarks.retarget import quality_figures
 from teleop_app.glove.camera import CameraConfig, track_video
 from teleop_app.glove.replay import load_glove_recording
 

@@ -7,7 +7,7 @@ import pytest
 
 from controller.world import HAND_JOINT_NAMES, KEYPOINT_SITE_NAMES, allegro_hand_mjcf
 from retarget import RetargetConfig, Retargeter
-from retarget.bench import run_bench
+from teleop_app.benchmarks.retarget import measure
 from retarget.calibrate import fit_scale_and_wrist
 from retarget.config import CONFIG_DIR
 from retarget.kinematics import ChainKinematics, load_model
@@ -64,7 +64,7 @@ def test_run_bench_reports_the_figures():
 
     src = SyntheticSource(GloveScript((("open", 0.3), ("precision_pinch", 0.7))))
     frames = np.stack([f.keypoints for _, f in src.frames(1.0)])
-    out = run_bench(frames, baseline=True, baseline_max_frames=5, warmup_frames=2)
+    out = measure(frames, baseline=True, baseline_max_frames=5, warmup_frames=2)
     for key in ("p50_ms", "p99_ms", "hz", "tip_err_mm_median", "n_frames"):
         assert key in out
     assert out["n_frames"] == len(frames) and out["hz"] > 0

@@ -7,7 +7,7 @@ vectors). Uniformly random Allegro poses are not used: many (wide abduction, the
 import numpy as np
 
 from teleop_app.glove.replay import load_glove_recording
-from teleop_app.round_trip_bench import stream_poses, tip_errors_mm
+from teleop_app.benchmarks.round_trip import stream_poses, tip_errors_mm
 
 
 def test_round_trip_through_the_hand_model_recovers_the_fingertips():

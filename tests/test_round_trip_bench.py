@@ -1,8 +1,9 @@
 """`dexgen bench round_trip` prints fingertip errors for stream poses and random poses."""
 import numpy as np
 
-from teleop_app.commands.bench import BENCHES, sample_glove_streams
-from teleop_app.round_trip_bench import run_bench, stream_poses
+from teleop_app.benchmarks import BENCHES
+from teleop_app.benchmarks.glove_streams import sample_glove_streams
+from teleop_app.benchmarks.round_trip import measure, stream_poses
 
 
 def test_round_trip_bench_reports_both_pose_sets():
@@ -10,7 +11,7 @@ def test_round_trip_bench_reports_both_pose_sets():
     assert "round_trip" in BENCHES
     poses = stream_poses(streams, every=60)
     assert poses.shape == (3, 16)
-    result = run_bench(streams, n_random=2, every=60)
+    result = measure(streams, n_random=2, every=60)
     assert result["streams"]["poses"] == 3 and result["random"]["poses"] == 2
     s = result["streams"]
     assert s["median_mm"] <= s["p90_mm"] <= s["max_mm"]

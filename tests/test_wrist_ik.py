@@ -21,9 +21,10 @@ from retarget.wrist_ik import (
     WristCalibration,
     WristCalibrationConfig,
     WristIKConfig,
-    figure_eight,
-    run_bench,
 )
+from teleop_app.benchmarks.wrist_ik import Config as BenchConfig
+from teleop_app.benchmarks.wrist_ik import figure_eight
+from teleop_app.benchmarks.wrist_ik import run as run_bench
 
 DT_S = 0.01  # 100 Hz
 
@@ -277,7 +278,7 @@ def test_config_from_robot_agnostic_constructor(arm: ArmModel) -> None:
 
 
 def test_bench_runs_and_reports() -> None:
-    out = run_bench(n=300)
+    out = run_bench(BenchConfig(n=300))
     for key in ("p50_ms", "p99_ms", "hz", "pos_err_mm_p99", "rot_err_deg_max", "reachable_frac"):
         assert np.isfinite(out[key])
     assert out["reachable_frac"] == 1.0 and out["pos_err_mm_max"] < 1.0

@@ -60,7 +60,7 @@ class RobotRig:
 @contextmanager
 def faults_rig(**kw):
     """The fault bench's rig (robot and retargeter processes under a Launcher); closed on exit."""
-    from teleop_app.faults_bench import Rig
+    from teleop_app.benchmarks.faults import Rig
 
     rig = Rig(**kw)
     try:

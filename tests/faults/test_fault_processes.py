@@ -1,6 +1,6 @@
 """Items 1, 2 and 14 of issue 16 the way a user meets them: node processes under the Launcher (as `dexgen run`
 starts them), killed with SIGKILL; the glove stopping and resuming; a console process killed and relaunched.
-The measurements are `dexgen bench faults`'s own (teleop_app/faults_bench.py), asserted here."""
+The measurements are `dexgen bench faults`'s own (teleop_app/benchmarks/faults.py), asserted here."""
 import os
 import signal
 import subprocess
@@ -9,7 +9,7 @@ import sys
 import pytest
 
 from faults_helpers import faults_rig, wait_for
-from teleop_app import faults_bench
+from teleop_app.benchmarks import faults as faults_bench
 from teleop_app.bus import Bus, keys
 
 

@@ -2,7 +2,7 @@
 each must measure its promise as held on today's code. The rig-based items run in test_fault_processes.py."""
 import pytest
 
-from teleop_app import faults_bench
+from teleop_app.benchmarks import faults as faults_bench
 
 
 def _check(results):

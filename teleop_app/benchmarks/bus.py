@@ -1,20 +1,18 @@
 """Bus benchmark: round-trip latency and a BLOCK burst between this process and a spawned echo process over real Zenoh on loopback."""
 from __future__ import annotations
 
-import argparse
-import json
-import logging
 import multiprocessing as mp
 import os
-import sys
 import threading
 import time
+from dataclasses import dataclass
 from importlib import metadata
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 import zenoh
 
+from teleop_app.benchmarks import at_most, with_targets
 from teleop_app.bus import Bus, BusConfig, decode, encode, find_free_base_port, keys, make
 
 
@@ -92,8 +90,17 @@ def _percentile_us(ns: list[int], q: float) -> float:
     return float(np.percentile(np.asarray(ns, dtype=np.float64), q) / 1000.0)
 
 
-def run_bench(n_rtt: int = 2000, burst: int = 10000, timeout_s: float = 60.0) -> dict[str, Any]:
+@dataclass
+class Config:
+    n_rtt: int = 2000  # round trips to time
+    burst: int = 10000  # messages in the BLOCK burst
+    timeout_s: float = 60.0
+    SHORT: ClassVar[dict] = {"n_rtt": 1000, "burst": 5000}  # under `dexgen bench all`
+
+
+def run(cfg: Config) -> dict[str, Any]:
     """Round-trip latency (n_rtt ping/pongs) and a BLOCK burst of `burst` messages against an echo process."""
+    n_rtt, burst, timeout_s = cfg.n_rtt, cfg.burst, cfg.timeout_s
     base = find_free_base_port(len(NODES))
     rig = f"bench{os.getpid()}"  # a rig of its own so a running app never sees bench traffic
     echo_cfg = BusConfig.for_node("echo", NODES, base_port=base, rig=rig)
@@ -102,7 +109,9 @@ def run_bench(n_rtt: int = 2000, burst: int = 10000, timeout_s: float = 60.0) ->
     echo.start()
     bus = Bus(BusConfig.for_node("bench", NODES, base_port=base, rig=rig), node="bench")
     try:
-        return _measure(bus, n_rtt, burst, timeout_s)
+        result = _measure(bus, n_rtt, burst, timeout_s)
+        return with_targets(result, {"rtt_p99_us": at_most(result["rtt_p99_us"], RTT_P99_TARGET_US),
+                                     "lost": at_most(result["lost"], 0)})
     finally:
         try:
             bus.session.put(keys.key(keys.BENCH_CTL, rig), encode({"cmd": "quit"}), congestion_control=_block())
@@ -266,8 +275,6 @@ def _measure(bus: Bus, n_rtt: int, burst: int, timeout_s: float) -> dict[str, An
         "burst_s": round(t_burst, 4),
         "burst_msgs_per_s": round(received / t_burst, 1) if received else 0.0,
         "drop_burst_lost": burst - drop_received,
-        "targets": {"rtt_p99_us_max": RTT_P99_TARGET_US, "lost_max": 0},
-        "ok": bool(p99 <= RTT_P99_TARGET_US and lost == 0),
     }
 
 
@@ -277,22 +284,3 @@ def _version(dist: str) -> str | None:
     except metadata.PackageNotFoundError:
         return None
 
-
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--n-rtt", type=int, default=2000)
-    parser.add_argument("--burst", type=int, default=10000)
-    parser.add_argument("--json", action="store_true", help="print one JSON object")
-    args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.WARNING)
-    result = run_bench(args.n_rtt, args.burst)
-    if args.json:
-        sys.stdout.write(json.dumps(result) + "\n")
-    else:
-        for k, v in result.items():
-            sys.stdout.write(f"{k}: {v}\n")
-    return 0 if result["ok"] else 1
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -9,8 +9,13 @@ from __future__ import annotations
 
 import logging
 import time
+from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
+
+from teleop_app.benchmarks import with_targets
+from teleop_app.benchmarks.glove_streams import sample_glove_streams
 
 log = logging.getLogger(__name__)
 
@@ -56,7 +61,21 @@ def stream_poses(streams: list[np.ndarray], every: int = 40) -> np.ndarray:
     return np.array(poses)
 
 
-def run_bench(streams: list[np.ndarray], n_random: int = 100, every: int = 40, seed: int = 0) -> dict:
+@dataclass
+class Config:
+    n_random: int = 100  # random Allegro poses
+    every: int = 40  # every n-th frame of the sample streams
+    seed: int = 0
+    SHORT: ClassVar[dict] = {}  # under `dexgen bench all`: the same
+
+
+def run(cfg: Config) -> dict:
+    """Round-trip fingertip errors on the sample recordings' poses and on random poses. No stated target (the test
+    of record asserts the streams' median <= 5 mm)."""
+    return with_targets(measure(sample_glove_streams(), cfg.n_random, cfg.every, cfg.seed), {})
+
+
+def measure(streams: list[np.ndarray], n_random: int = 100, every: int = 40, seed: int = 0) -> dict:
     """Round-trip fingertip errors on the sample streams' poses and on `n_random` random poses."""
     from controller.world import HAND_Q_LOWER, HAND_Q_UPPER
 

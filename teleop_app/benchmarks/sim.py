@@ -5,11 +5,14 @@ from __future__ import annotations
 import logging
 import platform
 import time
+from dataclasses import dataclass
+from typing import ClassVar
 
 import mujoco
 import numpy as np
 
 from controller.world import ARM_HOME_Q, DEFAULT_HAND_Q, World, WorldConfig
+from teleop_app.benchmarks import at_least, with_targets
 
 log = logging.getLogger(__name__)
 
@@ -17,11 +20,24 @@ log = logging.getLogger(__name__)
 _CLOSED_Q = np.array([0.0, 1.4, 0.8, 0.6] * 3 + [1.396, 0.6, 1.0, 1.0])
 
 
-def run_bench(seconds: float = 10.0, with_arm: bool = True, object_name: str = "cube_large", rounds: int = 7) -> dict:
+REALTIME_TARGET = 20.0  # the world must run this many times faster than real time (docs/world.md)
+
+
+@dataclass
+class Config:
+    seconds: float = 10.0  # simulated seconds per round
+    with_arm: bool = True  # False: mocap wrist instead of the Panda
+    object_name: str = "cube_large"
+    rounds: int = 7
+    SHORT: ClassVar[dict] = {"seconds": 3.0}  # under `dexgen bench all`
+
+
+def run(cfg: Config) -> dict:
     """Step `seconds` of simulated time per round, `rounds` times, with moving targets; median and worst speed.
 
     Single-threaded by construction (MuJoCo's mj_step uses one thread).
     """
+    seconds, with_arm, object_name, rounds = cfg.seconds, cfg.with_arm, cfg.object_name, cfg.rounds
     world = World(WorldConfig(with_arm=with_arm, object_name=object_name))
     n_control = max(1, int(round(seconds / world.cfg.control_dt_s)))
     factors, contacts = [], []
@@ -57,4 +73,4 @@ def run_bench(seconds: float = 10.0, with_arm: bool = True, object_name: str = "
         "cpu": platform.processor() or platform.machine(),
     }
     log.info("sim bench: %.1fx realtime (median of %d), %.0f steps/s", rtf, rounds, result["steps_per_s"])
-    return result
+    return with_targets(result, {"realtime_factor": at_least(rtf, REALTIME_TARGET)})

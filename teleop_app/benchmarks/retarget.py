@@ -4,15 +4,18 @@ from __future__ import annotations
 
 import logging
 import time
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, ClassVar, Sequence
 
 import numpy as np
 
-from .config import RetargetConfig
-from .kinematics import ChainKinematics, MujocoKinematics
-from .retargeter import Retargeter
-from .solver import vector_loss, vector_loss_grad
+from retarget.config import RetargetConfig
+from retarget.kinematics import ChainKinematics, MujocoKinematics
+from retarget.retargeter import Retargeter
+from retarget.solver import vector_loss, vector_loss_grad
+from teleop_app.benchmarks import with_targets
+from teleop_app.benchmarks.glove_streams import glove_streams, sample_glove_streams
 
 log = logging.getLogger(__name__)
 
@@ -45,7 +48,28 @@ def _pinch_distances(rt: Retargeter, streams: list[np.ndarray], keypoints: list[
     return np.concatenate(out) if out else np.zeros(0)
 
 
-def run_bench(frames: np.ndarray | Sequence[np.ndarray] | Sequence[Sequence[np.ndarray]],
+@dataclass
+class Config:
+    baseline: bool = True  # also time scipy's SLSQP on the same objective
+    config: str = "allegro_right"  # retarget configuration
+    SHORT: ClassVar[dict] = {}  # under `dexgen bench all`: the same
+
+
+def run(cfg: Config) -> dict[str, Any]:
+    """Latency and accuracy over the synthetic sample recordings, FK timings, and quality per stream (synthetic and,
+    where recordings/ has them, a real hand tracked from a video). No numeric target (it must fit well inside the
+    100 Hz command period)."""
+    result = measure(sample_glove_streams(), cfg.config, baseline=cfg.baseline)
+    result["fk_timings"] = fk_timings()
+    result["quality"] = {name: quality_figures(kps, rate, cfg.config) for name, (kps, rate) in glove_streams().items()}
+    real = glove_streams(real=True)
+    if real:
+        result["real_hand"] = measure([kps for kps, _ in real.values()], cfg.config, baseline=cfg.baseline)
+        result["quality"].update({name: quality_figures(kps, rate, cfg.config) for name, (kps, rate) in real.items()})
+    return with_targets(result, {})
+
+
+def measure(frames: np.ndarray | Sequence[np.ndarray] | Sequence[Sequence[np.ndarray]],
               config: str | Path | RetargetConfig = "allegro_right", baseline: bool = True,
               baseline_max_frames: int = 600, warmup_frames: int = 20) -> dict[str, Any]:
     """Retarget every frame (one thread) and report latency (p50/p99/hz of retarget()), accuracy and iterations.
@@ -176,7 +200,7 @@ def fk_timings(n_calls: int = 2000, seed: int = 0) -> dict[str, float]:
     try:
         import torch
 
-        from .pk_chain import build_pk_chain
+        from retarget.pk_chain import build_pk_chain
     except ImportError:
         return out
     torch.set_num_threads(1)

@@ -12,17 +12,19 @@ import dataclasses
 import logging
 import os
 import time
-from typing import Any
+from dataclasses import dataclass, field
+from typing import Any, ClassVar
 
 import numpy as np
 
+from teleop_app.benchmarks import UsageError, at_least, with_targets
 from teleop_app.bus import Bus, find_free_base_port, keys
 from teleop_app.glove.camera import CameraConfig, FrameReader, HandFramer, HandTracker, source_name
 from teleop_app.topology import NODE_TABLE, TopologyConfig
 
 log = logging.getLogger(__name__)
 
-FPS_TARGET = 30.0
+FPS_TARGET = 30.0  # a 30 fps camera, on one core at 640x480 (docs/camera.md)
 
 
 def _pin(cores: int) -> list[int]:
@@ -32,10 +34,23 @@ def _pin(cores: int) -> list[int]:
     return chosen
 
 
-def run_bench(video: str, cores: int = 1, max_frames: int = 0, camera: CameraConfig | None = None,
-              warmup_frames: int = 10) -> dict[str, Any]:
+@dataclass
+class Config:
+    video: str = ""  # the hand video to track (required), e.g. dex-retargeting's human_hand_video.mp4
+    cores: int = 1  # pin to this many CPUs (0 = all)
+    max_frames: int = 0  # time only the first N frames (0 = all)
+    warmup_frames: int = 10
+    camera: CameraConfig = field(default_factory=CameraConfig)  # e.g. --set camera.model_complexity=1
+    SHORT: ClassVar[dict] = {}  # not in `dexgen bench all` (it needs a video)
+
+
+def run(bench: Config) -> dict[str, Any]:
     """Track `video` (every frame, or the first max_frames) and report fps, per-frame times and tracking counts."""
-    cfg = dataclasses.replace(camera or CameraConfig(), video=video, realtime=False, loop=False)
+    if not bench.video:
+        raise UsageError("needs --set video=FILE (a hand video, e.g. dex-retargeting's "
+                         "example/vector_retargeting/data/human_hand_video.mp4)")
+    video, cores, max_frames, warmup_frames = bench.video, bench.cores, bench.max_frames, bench.warmup_frames
+    cfg = dataclasses.replace(bench.camera, video=video, realtime=False, loop=False)
     pinned = _pin(cores)
     reader = FrameReader(cfg)
     tracker = HandTracker(cfg)
@@ -78,7 +93,7 @@ def run_bench(video: str, cores: int = 1, max_frames: int = 0, camera: CameraCon
     ms = np.asarray(frame_ms)
     st = framer.stats
     cap = np.asarray(publish_ms) if publish_ms else np.zeros(1)
-    return {
+    result = {
         "video": os.path.basename(video),
         "frame_size": [cfg.width, cfg.height],
         "model_complexity": cfg.model_complexity,
@@ -86,7 +101,6 @@ def run_bench(video: str, cores: int = 1, max_frames: int = 0, camera: CameraCon
         "cpus": pinned,
         "frames": int(len(ms)),
         "fps": float(1e3 / ms.mean()),
-        "fps_target": FPS_TARGET,
         # CPU seconds this process used (all its threads): on a machine shared with other work, 1 / this per frame
         # is the rate one core of our own would give, where `fps` also counts the time others held the core.
         "cpu_ms_per_frame": float(cpu_s / len(ms) * 1e3),
@@ -101,3 +115,4 @@ def run_bench(video: str, cores: int = 1, max_frames: int = 0, camera: CameraCon
         "tracked_fraction": st.tracked_fraction,
         "counts": st.as_dict(),
     }
+    return with_targets(result, {"fps": at_least(result["fps"], FPS_TARGET)})

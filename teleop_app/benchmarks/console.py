@@ -1,15 +1,17 @@
-"""`python -m web.bench`: how many full console frames per second (scene, labels, plots) the page can be sent, optionally with a headless Chromium tab connected."""
+"""Console benchmark (`dexgen bench console`): how many full console frames per second (scene, labels, plots) the page
+can be sent, optionally with a headless Chromium tab connected."""
 from __future__ import annotations
 
-import argparse
-import json
 import logging
 import time
+from dataclasses import dataclass
 from pathlib import Path
+from typing import ClassVar
 
 import numpy as np
 
 from controller.world import ARM_HOME_Q, DEFAULT_HAND_Q, SceneConfig, build_scene
+from teleop_app.benchmarks import UsageError, with_targets
 from web.app import ConsoleApp, ConsoleAppConfig
 
 log = logging.getLogger(__name__)
@@ -32,8 +34,17 @@ def _messages(i: int, rng: np.random.Generator) -> tuple[dict, dict, dict]:
     return state, teleop, action
 
 
-def run_bench(seconds: float = 5.0, browser: bool = False) -> dict:
-    """Frames/s of ConsoleApp.frame with fresh messages every frame; with `browser`, one Chromium tab is connected."""
+@dataclass
+class Config:
+    seconds: float = 5.0
+    browser: bool = False  # connect a headless Chromium tab while measuring
+    SHORT: ClassVar[dict] = {"seconds": 2.0}  # under `dexgen bench all`
+
+
+def run(cfg: Config) -> dict:
+    """Frames/s of ConsoleApp.frame with fresh messages every frame; with `browser`, one Chromium tab is connected.
+    No stated target (the running app renders at its render_hz, 40 Hz)."""
+    seconds, browser = cfg.seconds, cfg.browser
     app = ConsoleApp(ConsoleAppConfig(port=0), lambda name: build_scene(SceneConfig(object_name=name)), lambda s: None)
     rng = np.random.default_rng(0)
     result: dict = {"browser": browser, "seconds": seconds}
@@ -48,9 +59,9 @@ def run_bench(seconds: float = 5.0, browser: bool = False) -> dict:
 
         if not browser:
             measure()
-            return result
+            return with_targets(result, {})
         if not Path(CHROMIUM).exists():
-            raise SystemExit(f"{CHROMIUM} is missing (make browser-deps)")
+            raise UsageError(f"{CHROMIUM} is missing (make browser-deps)")
         from playwright.sync_api import sync_playwright
 
         with sync_playwright() as pw:
@@ -61,19 +72,7 @@ def run_bench(seconds: float = 5.0, browser: bool = False) -> dict:
             measure()
             result["clients"] = app.clients
             b.close()
-        return result
+        return with_targets(result, {})
     finally:
         app.close()
 
-
-def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__)
-    p.add_argument("--seconds", type=float, default=5.0)
-    p.add_argument("--browser", action="store_true", help="connect a headless Chromium tab while measuring")
-    args = p.parse_args()
-    logging.basicConfig(level=logging.WARNING)
-    print(json.dumps(run_bench(args.seconds, args.browser)))  # the bench's output is its figures, for scripts
-
-
-if __name__ == "__main__":
-    main()

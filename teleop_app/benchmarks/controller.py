@@ -2,27 +2,46 @@
 
 from __future__ import annotations
 
-import argparse
-import json
 import logging
 import platform
-import sys
 import time
+from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 import torch
 
 from controller.model import DexGenNetwork, DexGenPolicy, Normalizer, config_by_name, count_parameters
+from teleop_app.benchmarks import at_most, with_targets
 
 log = logging.getLogger(__name__)
 
 
-def run_bench(config: str = "default", steps: int = 10, n: int = 200, threads: int = 1, precision: str = "fp32",
-              guidance_strength: float = 1.0, warmup: int = 20, seed: int = 0) -> dict:
+# Stated latency targets (docs/controller.md): `default` at 10 DDIM steps p99, `paper` p50.
+DEFAULT_P99_TARGET_MS = 10.0
+PAPER_P50_TARGET_MS = 27.0
+
+
+@dataclass
+class Config:
+    config: str = "default"  # model configuration: default | paper | toy
+    steps: int = 10  # DDIM steps
+    n: int = 200  # timed act() calls
+    threads: int = 1  # torch threads
+    precision: str = "fp32"  # fp32 | bf16 | int8
+    guidance_strength: float = 1.0
+    warmup: int = 20
+    seed: int = 0
+    SHORT: ClassVar[dict] = {"n": 100}  # under `dexgen bench all`
+
+
+def run(cfg: Config) -> dict:
     """Time `n` act() calls on a randomly initialized network of the named config; latency in milliseconds.
 
     Weights are random (latency does not depend on them); a command is given so the guidance path is timed too.
     """
+    config, steps, n, threads, precision = cfg.config, cfg.steps, cfg.n, cfg.threads, cfg.precision
+    guidance_strength, warmup, seed = cfg.guidance_strength, cfg.warmup, cfg.seed
     torch.set_num_threads(threads)
     torch.manual_seed(seed)
     cfg = config_by_name(config)
@@ -53,27 +72,9 @@ def run_bench(config: str = "default", steps: int = 10, n: int = 200, threads: i
     }
     log.info("%s/%s %d steps %d threads: p50 %.2f ms, p99 %.2f ms", config, precision, steps, threads,
              result["p50_ms"], result["p99_ms"])
-    return result
-
-
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--config", default="default", help="default | paper | toy")
-    parser.add_argument("--steps", type=int, default=10, help="DDIM steps")
-    parser.add_argument("--n", type=int, default=200, help="timed calls")
-    parser.add_argument("--threads", type=int, default=1)
-    parser.add_argument("--precision", default="fp32", help="fp32 | bf16 | int8")
-    parser.add_argument("--json", action="store_true")
-    args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.INFO)
-    result = run_bench(args.config, args.steps, args.n, args.threads, args.precision)
-    if args.json:
-        sys.stdout.write(json.dumps(result, indent=2) + "\n")
-    else:
-        for key, value in result.items():
-            sys.stdout.write(f"{key}: {value}\n")
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())
+    targets = {}
+    if config == "default" and steps == 10:
+        targets["p99_ms"] = at_most(result["p99_ms"], DEFAULT_P99_TARGET_MS)
+    elif config == "paper":
+        targets["p50_ms"] = at_most(result["p50_ms"], PAPER_P50_TARGET_MS)
+    return with_targets(result, targets)

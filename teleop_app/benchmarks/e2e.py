@@ -17,17 +17,16 @@ arrival, applied and physics-step stamps.
 """
 from __future__ import annotations
 
-import argparse
-import json
 import logging
 import os
-import sys
 import threading
 import time
-from typing import Any
+from dataclasses import dataclass
+from typing import Any, ClassVar
 
 import numpy as np
 
+from teleop_app.benchmarks import at_most, with_targets
 from teleop_app.bus import Bus, find_free_base_port, keys
 from teleop_app.launcher import Launcher, LaunchConfig, NodeSpec
 from teleop_app.nodes.lifecycle import Pacer
@@ -124,14 +123,24 @@ class _CameraGlove(_Glove):
         self.source.close()
 
 
-def run_bench(seconds_raw: float = 20.0, seconds_assisted: float = 30.0, warmup_s: float = 2.0,
-              start_timeout_s: float = 90.0, rate_hz: float = GLOVE_RATE_HZ, with_arm: bool = True,
-              checkpoint: str = "", camera_video: str = "") -> dict[str, Any]:
-    """Start robot, retargeter and guidance processes, publish glove frames, time both paths; returns figures.
+@dataclass
+class Config:
+    seconds_raw: float = 20.0  # measured seconds, assist off
+    seconds_assisted: float = 30.0  # measured seconds, assist on (0 skips the path and the guidance process)
+    warmup_s: float = 2.0
+    start_timeout_s: float = 90.0
+    rate_hz: float = GLOVE_RATE_HZ
+    with_arm: bool = True  # False: mocap wrist instead of the Panda
+    checkpoint: str = ""  # guidance checkpoint folder ("" = the shipped one)
+    camera_video: str = ""  # glove frames from this hand video, tracked in real time (capture -> applied)
+    SHORT: ClassVar[dict] = {"seconds_raw": 10.0, "seconds_assisted": 20.0}  # under `dexgen bench all`
 
-    `camera_video`: the glove frames come from that video tracked in real time (capture -> applied);
-    `seconds_assisted` 0 skips the assisted path (and the guidance process).
-    """
+
+def run(cfg: Config) -> dict[str, Any]:
+    """Start robot, retargeter and guidance processes, publish glove frames, time both paths; returns figures."""
+    seconds_raw, seconds_assisted, warmup_s = cfg.seconds_raw, cfg.seconds_assisted, cfg.warmup_s
+    start_timeout_s, rate_hz, with_arm = cfg.start_timeout_s, cfg.rate_hz, cfg.with_arm
+    checkpoint, camera_video = cfg.checkpoint, cfg.camera_video
     topo = TopologyConfig(rig=f"e2e{os.getpid()}", base_port=find_free_base_port(len(NODE_TABLE)))
     arm = "true" if with_arm else "false"
     nodes = [
@@ -204,12 +213,13 @@ def run_bench(seconds_raw: float = 20.0, seconds_assisted: float = 30.0, warmup_
         "startup_s": round(startup_s, 2),
         "raw": _raw(records, glove, seconds_raw),
         "assisted": _assisted(records, glove, seconds_assisted),
-        "targets": {"raw_p99_ms_max": RAW_P99_TARGET_MS, "assisted_p99_ms_max": ASSISTED_P99_TARGET_MS},
     }
-    raw_p99, assisted_p99 = result["raw"]["total"]["p99_ms"], result["assisted"]["total"]["p99_ms"]
-    result["ok"] = bool(raw_p99 is not None and assisted_p99 is not None
-                        and raw_p99 <= RAW_P99_TARGET_MS and assisted_p99 <= ASSISTED_P99_TARGET_MS)
-    return result
+    targets = {}  # a path that was not run states no target
+    if seconds_raw > 0:
+        targets["raw_p99_ms"] = at_most(result["raw"]["total"]["p99_ms"], RAW_P99_TARGET_MS)
+    if seconds_assisted > 0:
+        targets["assisted_p99_ms"] = at_most(result["assisted"]["total"]["p99_ms"], ASSISTED_P99_TARGET_MS)
+    return with_targets(result, targets)
 
 
 def _raw(records: list[tuple[str, dict[str, Any]]], glove: _Glove, seconds: float) -> dict[str, Any]:
@@ -273,21 +283,6 @@ def format_text(result: dict[str, Any]) -> str:
         for k, v in r.items():
             if isinstance(v, dict):
                 lines.append(f"  {k:22s} p50 {v['p50_ms']}  p99 {v['p99_ms']}  max {v['max_ms']} ms")
-    lines.append(f"targets {result['targets']}  ok {result['ok']}")
+    lines.append(f"targets {result['targets']}  missed {result['missed']}")
     return "\n".join(lines)
 
-
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--seconds-raw", type=float, default=20.0)
-    parser.add_argument("--seconds-assisted", type=float, default=30.0)
-    parser.add_argument("--json", action="store_true", help="print one JSON object")
-    args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.WARNING)
-    result = run_bench(args.seconds_raw, args.seconds_assisted)
-    sys.stdout.write((json.dumps(result) if args.json else format_text(result)) + "\n")
-    return 0 if result["ok"] else 1
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -11,8 +11,6 @@ processes, the recording files, the console's HTTP and websocket answers.
 """
 from __future__ import annotations
 
-import argparse
-import json
 import logging
 import os
 import signal
@@ -21,11 +19,13 @@ import threading
 import time
 import uuid
 from collections.abc import Callable
-from typing import Any
+from dataclasses import dataclass
+from typing import Any, ClassVar
 
 import numpy as np
 
 from controller.world import ARM_Q_LOWER, ARM_Q_UPPER, ARM_QD_MAX, HAND_Q_LOWER, HAND_Q_UPPER, HAND_QD_MAX
+from teleop_app.benchmarks import with_targets
 from teleop_app.bus import Bus, encode, find_free_base_port, keys
 from teleop_app.launcher import Launcher, LaunchConfig, NodeSpec
 from teleop_app.nodes.lifecycle import Pacer
@@ -1149,8 +1149,14 @@ def fault_docs_match_the_rig(rig: Rig) -> dict[str, Any]:
                    contacts_documented_not_sent=sorted(contacts_doc - contacts))
 
 
-def run_bench(with_wrist: bool = True) -> dict[str, Any]:
-    """Replay every fault of issue 16 on fresh rigs; returns per-fault results and `ok` (every promise held)."""
+@dataclass
+class Config:
+    with_wrist: bool = True  # False: skip the mocap-wrist rig
+    SHORT: ClassVar[dict] = {}  # under `dexgen bench all`: the same
+
+
+def run(cfg: Config) -> dict[str, Any]:
+    """Replay every fault of issue 16 on fresh rigs; returns per-fault results, one target per fault (held)."""
     import tempfile
 
     results: list[dict[str, Any]] = []
@@ -1169,7 +1175,7 @@ def run_bench(with_wrist: bool = True) -> dict[str, Any]:
         results.append(fault_hold_with_assist_and_no_controller(rig))
     finally:
         rig.close()
-    if with_wrist:
+    if cfg.with_wrist:
         results.append(fault_wrist_beyond_workspace())
     results.extend(fault_guidance_inputs())
     with tempfile.TemporaryDirectory(prefix="dexgen-faults-") as root:
@@ -1178,11 +1184,12 @@ def run_bench(with_wrist: bool = True) -> dict[str, Any]:
         results.extend(fault_console_exposure(root))
         results.append(fault_picker_symlinks(root))
     results.sort(key=lambda r: r["item"])
-    failed = [r["fault"] for r in results if not r["held"]]
-    return {"rig": "robot + retargeter processes (Launcher), this process as glove, consoles and peers; guidance, "
-                   "recorder and console processes under their own Launcher; zenoh peer, tcp loopback",
-            "startup_s": round(startup_s, 2), "faults": results, "measured": len(results),
-            "held": len(results) - len(failed), "failed": failed, "ok": not failed}
+    held = sum(bool(r["held"]) for r in results)
+    result = {"rig": "robot + retargeter processes (Launcher), this process as glove, consoles and peers; guidance, "
+                     "recorder and console processes under their own Launcher; zenoh peer, tcp loopback",
+              "startup_s": round(startup_s, 2), "faults": results, "measured": len(results), "held": held}
+    return with_targets(result, {r["fault"]: {"value": bool(r["held"]), "target": True, "met": bool(r["held"])}
+                                 for r in results})
 
 
 def format_text(result: dict[str, Any]) -> str:
@@ -1194,16 +1201,3 @@ def format_text(result: dict[str, Any]) -> str:
         lines.append(f"  #{r['item']:<2} {r['fault']:36s} {state}{reaction}  {extra or ''}")
     return "\n".join(lines)
 
-
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--json", action="store_true")
-    args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.WARNING)
-    result = run_bench()
-    sys.stdout.write((json.dumps(result) if args.json else format_text(result)) + "\n")
-    return 0 if result["ok"] else 1
-
-
-if __name__ == "__main__":
-    sys.exit(main())

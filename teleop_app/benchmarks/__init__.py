@@ -1,0 +1,55 @@
+"""Benchmarks (`dexgen bench NAME`): one module per bench, named for what it measures.
+
+Each module has a `Config` dataclass (its defaults — the one place they live — and `SHORT`, the shorter run
+`dexgen bench all` takes) and `run(cfg) -> dict`: its figures plus `targets` {name: {value, target, met}} for every
+target it states, `missed` (the names of those not met) and `ok`. `dexgen bench` exits 0 when every target is met,
+1 when one is missed, 2 for a usage error.
+"""
+from __future__ import annotations
+
+import importlib
+from types import ModuleType
+from typing import Any
+
+# name -> what it measures, in the order `dexgen bench all` runs them.
+BENCHES: dict[str, str] = {
+    "sim": "MuJoCo world speed (realtime factor), one thread",
+    "bus": "round trip and burst loss of robot_state between two processes over Zenoh",
+    "retarget": "per-frame retarget() latency and accuracy over the sample recordings, SLSQP baseline, FK timings",
+    "round_trip": "robot q -> synthetic human hand -> retargeter -> robot, fingertip error",
+    "wrist_ik": "damped least-squares wrist IK on a figure-eight target",
+    "datagen": "kept transitions per second of physics-verified exploration into shards",
+    "controller": "DexGen act() (guided DDIM) latency at batch 1",
+    "console": "console frames per second (scene, labels, plots), optionally with a Chromium tab",
+    "e2e": "glove frame on the bus -> hand target applied, real node processes",
+    "faults": "issue 16's faults replayed against node processes: reaction and whether each promise held",
+}
+# Not in `all`: needs a hand video (--set video=FILE).
+ALONE: dict[str, str] = {"camera": "MediaPipe tracking + glove-frame publishing per frame of a hand video"}
+
+
+def module(name: str) -> ModuleType:
+    """The bench module `name` (imported when used: each pulls in its own heavy dependencies)."""
+    if name not in BENCHES and name not in ALONE:
+        raise KeyError(name)
+    return importlib.import_module(f"{__name__}.{name}")
+
+
+def at_most(value: float | None, limit: float) -> dict[str, Any]:
+    return {"value": value, "target": f"<= {limit}", "met": value is not None and value <= limit}
+
+
+def at_least(value: float | None, limit: float) -> dict[str, Any]:
+    return {"value": value, "target": f">= {limit}", "met": value is not None and value >= limit}
+
+
+def with_targets(result: dict[str, Any], targets: dict[str, dict[str, Any]]) -> dict[str, Any]:
+    """Add the stated targets, the names of those missed and `ok` to a bench's result (the same keys for all)."""
+    result["targets"] = targets
+    result["missed"] = [name for name, t in targets.items() if not t["met"]]
+    result["ok"] = not result["missed"]
+    return result
+
+
+class UsageError(ValueError):
+    """A bench asked for something it cannot run with (e.g. camera without a video): exit status 2."""

@@ -1,0 +1,28 @@
+"""The sample glove recordings in recordings/ as keypoint streams: the input of the retarget and round_trip benches."""
+from __future__ import annotations
+
+
+def glove_streams(real: bool = False) -> dict:
+    """{name: (keypoints (N, 21, 3), rate_hz)} of the synthetic sample recordings in recordings/, or (`real`) of
+    the ones tracked from a real hand (header source `camera:...`)."""
+    import numpy as np
+
+    from teleop_app.glove.replay import load_glove_recording
+    from teleop_app.recording import DEFAULT_RECORDINGS_ROOT
+
+    out = {}
+    for p in sorted(DEFAULT_RECORDINGS_ROOT.glob("*.dgrec")):
+        frames, _, rec = load_glove_recording(p.name)
+        if rec.header.source.startswith("camera") == real and frames:
+            out[p.stem] = (np.stack([f.keypoints for f in frames]), float(rec.header.rate_hz or 60.0))
+    return out
+
+
+def sample_glove_streams() -> list:
+    """Keypoint streams (N, 21, 3) of every synthetic sample recording in recordings/."""
+    streams = [kps for kps, _ in glove_streams().values()]
+    if not streams:
+        from teleop_app.recording import DEFAULT_RECORDINGS_ROOT
+
+        raise SystemExit(f"no sample recordings in {DEFAULT_RECORDINGS_ROOT}")
+    return streams
