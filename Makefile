@@ -29,6 +29,8 @@ browser-deps:
 test: setup browser-deps
 	$(PY) -m pytest -q
 
+# The quick ones (teleop_app/benchmarks/); `dexgen bench all --json` runs every bench. Each exits 1 when it misses a
+# stated target (its JSON's `missed` names it), so make stops there.
 bench: setup
 	$(VENV)/bin/dexgen bench sim --json
 	$(VENV)/bin/dexgen bench bus --json

@@ -11,7 +11,7 @@ from typing import ClassVar
 import numpy as np
 
 from controller.world import ARM_HOME_Q, DEFAULT_HAND_Q, SceneConfig, build_scene
-from teleop_app.benchmarks import UsageError, with_targets
+from teleop_app.benchmarks import UsageError, at_least, with_targets
 from web.app import ConsoleApp, ConsoleAppConfig
 
 log = logging.getLogger(__name__)
@@ -34,6 +34,9 @@ def _messages(i: int, rng: np.random.Generator) -> tuple[dict, dict, dict]:
     return state, teleop, action
 
 
+FRAMES_PER_S_TARGET = 30.0  # what the page must be sent (README); the running app renders at render_hz, 40 Hz
+
+
 @dataclass
 class Config:
     seconds: float = 5.0
@@ -42,8 +45,7 @@ class Config:
 
 
 def run(cfg: Config) -> dict:
-    """Frames/s of ConsoleApp.frame with fresh messages every frame; with `browser`, one Chromium tab is connected.
-    No stated target (the running app renders at its render_hz, 40 Hz)."""
+    """Frames/s of ConsoleApp.frame with fresh messages every frame; with `browser`, one Chromium tab is connected."""
     seconds, browser = cfg.seconds, cfg.browser
     app = ConsoleApp(ConsoleAppConfig(port=0), lambda name: build_scene(SceneConfig(object_name=name)), lambda s: None)
     rng = np.random.default_rng(0)
@@ -59,7 +61,7 @@ def run(cfg: Config) -> dict:
 
         if not browser:
             measure()
-            return with_targets(result, {})
+            return with_targets(result, {"frames_per_s": at_least(result["frames_per_s"], FRAMES_PER_S_TARGET)})
         if not Path(CHROMIUM).exists():
             raise UsageError(f"{CHROMIUM} is missing (make browser-deps)")
         from playwright.sync_api import sync_playwright
@@ -72,7 +74,7 @@ def run(cfg: Config) -> dict:
             measure()
             result["clients"] = app.clients
             b.close()
-        return with_targets(result, {})
+        return with_targets(result, {"frames_per_s": at_least(result["frames_per_s"], FRAMES_PER_S_TARGET)})
     finally:
         app.close()
 

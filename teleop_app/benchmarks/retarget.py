@@ -14,11 +14,12 @@ from retarget.config import RetargetConfig
 from retarget.kinematics import ChainKinematics, MujocoKinematics
 from retarget.retargeter import Retargeter
 from retarget.solver import vector_loss, vector_loss_grad
-from teleop_app.benchmarks import with_targets
+from teleop_app.benchmarks import at_least, at_most, with_targets
 from teleop_app.benchmarks.glove_streams import glove_streams, sample_glove_streams
 
 log = logging.getLogger(__name__)
 
+HZ_TARGET, P99_TARGET_MS = 3000.0, 1.0  # retarget() on the sample recordings, one thread (README)
 PINCH_HUMAN_M = 0.02  # a frame counts as a pinch when the human thumb–index tip distance is below this
 
 
@@ -57,8 +58,8 @@ class Config:
 
 def run(cfg: Config) -> dict[str, Any]:
     """Latency and accuracy over the synthetic sample recordings, FK timings, and quality per stream (synthetic and,
-    where recordings/ has them, a real hand tracked from a video). No numeric target (it must fit well inside the
-    100 Hz command period)."""
+    where recordings/ has them, a real hand tracked from a video). Targets on the synthetic samples: >= 3 kHz,
+    p99 <= 1 ms (well inside the 100 Hz command period)."""
     result = measure(sample_glove_streams(), cfg.config, baseline=cfg.baseline)
     result["fk_timings"] = fk_timings()
     result["quality"] = {name: quality_figures(kps, rate, cfg.config) for name, (kps, rate) in glove_streams().items()}
@@ -66,7 +67,8 @@ def run(cfg: Config) -> dict[str, Any]:
     if real:
         result["real_hand"] = measure([kps for kps, _ in real.values()], cfg.config, baseline=cfg.baseline)
         result["quality"].update({name: quality_figures(kps, rate, cfg.config) for name, (kps, rate) in real.items()})
-    return with_targets(result, {})
+    return with_targets(result, {"hz": at_least(result["hz"], HZ_TARGET),
+                                 "p99_ms": at_most(result["p99_ms"], P99_TARGET_MS)})
 
 
 def measure(frames: np.ndarray | Sequence[np.ndarray] | Sequence[Sequence[np.ndarray]],
