@@ -27,7 +27,8 @@ def test_every_bench_has_a_config_dataclass_and_run(name):
 
 
 def test_a_met_target_exits_0_and_a_missed_one_exits_1_naming_it():
-    rc, out = run_cli(["bench", "wrist_ik", "--json", "--set", "n=50"])
+    # A 1 Hz tick: every call fits, however loaded the machine (at 100 Hz a busy core can miss the 10 ms).
+    rc, out = run_cli(["bench", "wrist_ik", "--json", "--set", "n=50", "--set", "rate_hz=1"])
     assert rc == 0 and out["missed"] == [] and out["ok"] is True
     assert set(out["targets"]["p99_ms"]) == {"value", "target", "met"}
     # A tick of 1 ns: no IK call fits, the target is missed and named.
