@@ -1,6 +1,6 @@
 """Items 1, 2 and 14 of issue 16 the way a user meets them: node processes under the Launcher (as `dexgen run`
 starts them), killed with SIGKILL; the glove stopping and resuming; a console process killed and relaunched.
-The measurements are `dexgen bench faults`'s own (teleop_app/faults_bench.py), asserted here."""
+The measurements are `dexgen bench faults`'s own (teleop_app/benchmarks/faults.py), asserted here."""
 import os
 import signal
 import subprocess
@@ -9,7 +9,7 @@ import sys
 import pytest
 
 from faults_helpers import faults_rig, wait_for
-from teleop_app import faults_bench
+from teleop_app.benchmarks import faults as faults_bench
 from teleop_app.bus import Bus, keys
 
 
@@ -70,3 +70,16 @@ def test_console_killed_and_relaunched_estop_is_honoured(rig, tmp_path):
         node.close()
         node.bus.close()
         sub.close()
+
+
+# The bench's own replays of items 5, 12 and 15 on the same rig (a few seconds each), so the bench cannot rot.
+def test_bench_zero_wrist_quaternion_is_refused_by_the_retargeter_process(rig):
+    _check([faults_bench.fault_zero_wrist_quaternion(rig, seconds=0.5)])
+
+
+def test_bench_stranger_glove_frames_never_drive_the_hand(rig):
+    _check([faults_bench.fault_stranger_glove(rig, seconds=1.0)])
+
+
+def test_bench_docs_match_the_running_rig(rig):
+    _check([faults_bench.fault_docs_match_the_rig(rig)])
