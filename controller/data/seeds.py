@@ -12,7 +12,7 @@ from controller.world import World
 
 log = logging.getLogger(__name__)
 
-# A power grasp that closes on a cube lying on the upturned palm (tests/test_world_grasp.py).
+# A power grasp that closes on a cube lying on the upturned palm (tests/controller/test_world_grasp.py).
 POWER_GRASP_Q = np.array([0.0, 1.4, 0.8, 0.6] * 3 + [1.396, 0.6, 1.0, 1.0])
 FLEXION_JOINTS = np.array([1, 2, 3, 5, 6, 7, 9, 10, 11, 13, 14, 15])  # the joints that close the hand
 

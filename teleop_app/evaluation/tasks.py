@@ -9,7 +9,7 @@ One episode, in one process, in simulated time (no bus, no wall clock pacing):
     node's `decide` → World (mocap wrist, DR on), one physics step per glove frame → fall detector + criterion.
 
 The nodes are the real classes on in-memory buses (`teleop_app.bus.MemoryBus`, fed through their public calls:
-`evaluation.chain`), so their code runs unchanged; `tests/test_eval_tasks.py` runs the same operator through the
+`evaluation.chain`), so their code runs unchanged; `tests/teleop_app/test_eval_tasks.py` runs the same operator through the
 retargeter and guidance nodes over Zenoh. Both conditions of trial k of a task share its seed: the same start and
 target grasp, operator (hand size, pose offset, tremor, noise, drops), domain randomization and DexGen noise.
 """

@@ -15,7 +15,7 @@ from teleop_app.bus import Bus, keys
 log = logging.getLogger(__name__)
 
 # Fingers curl over the 7 cm cube on the upturned palm; the thumb, fully rotated in, presses its side
-# (the grasp measured in tests/test_world_grasp.py).
+# (the grasp measured in tests/controller/test_world_grasp.py).
 POWER_GRASP_Q = np.array([0.0, 1.4, 0.8, 0.6] * 3 + [1.396, 0.6, 1.0, 1.0])
 # Rotated 90° about the finger direction (world +x for the default wrist): thumb side underneath.
 PALM_SIDEWAYS_QUAT = quat_multiply(axis_angle_to_quat([1, 0, 0], np.pi / 2), PALM_UP_QUAT)

@@ -14,7 +14,7 @@ from controller.grasps import (
 )
 from controller.world import World, WorldConfig
 
-# The same power grasp as tests/test_world_grasp.py: fingers curled over the cube lying on the upturned palm.
+# The same power grasp as tests/controller/test_world_grasp.py: fingers curled over the cube lying on the upturned palm.
 POWER_GRASP_Q = np.array([0.0, 1.4, 0.8, 0.6] * 3 + [1.396, 0.6, 1.0, 1.0])
 
 

@@ -18,7 +18,7 @@ from teleop_app.nodes.recorder import RecorderNode, RecorderNodeConfig
 from teleop_app.recording import read_recording
 from teleop_app.topology import NODE_TABLE, TopologyConfig
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 
 
 @pytest.fixture

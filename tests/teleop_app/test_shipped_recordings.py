@@ -6,7 +6,7 @@ import pytest
 
 from teleop_app.recording import read_recording
 
-SHIPPED = sorted((Path(__file__).resolve().parents[1] / "recordings").glob("*.dgrec"))
+SHIPPED = sorted((Path(__file__).resolve().parents[2] / "recordings").glob("*.dgrec"))
 
 
 @pytest.mark.parametrize("path", SHIPPED, ids=[p.name for p in SHIPPED])

@@ -15,7 +15,7 @@ from teleop_app.nodes.console import ConsoleNode, ConsoleNodeConfig, list_record
 from teleop_app.topology import NODE_TABLE, TopologyConfig
 from web import ConsoleSettings
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 
 
 class Collector:

@@ -15,7 +15,7 @@ ARGS = ["--enable-unsafe-swiftshader", "--no-sandbox", "--disable-gpu", "--disab
         "--disable-component-update", "--disable-sync", "--no-first-run"]
 # Small: SwiftShader renders on the CPU, and this machine's two cores are shared.
 VIEWPORT = {"width": 760, "height": 540}
-ARTIFACTS = Path(__file__).resolve().parents[1] / "artifacts"
+ARTIFACTS = Path(__file__).resolve().parents[2] / "artifacts"
 
 if not Path(CHROMIUM).exists():
     pytest.skip(f"{CHROMIUM} is not installed (make browser-deps)", allow_module_level=True)
