@@ -56,3 +56,20 @@ def write_toy_dataset(root: Path, shards: int = 4, rows_per_shard: int = 96, see
         write_shard(root / shard_name("toy", 0, unit), arrays, {"job": "toy", "unit": unit, "object": "cube"})
     build_manifest(root, "toy")
     return root
+
+
+def fake_rows(n: int, offset: int = 0) -> dict:
+    """n shard rows of random content (row ids offset.. in state[:, 0]), every field of the shard schema."""
+    import numpy as np
+
+    from controller.data.shards import FIELDS
+
+    rng = np.random.default_rng(offset)
+    rows = {k: np.zeros((n, *shape), dtype) for k, (dtype, shape) in FIELDS.items()}
+    rows["state"] = rng.normal(size=(n, 288)).astype(np.float32)
+    rows["state"][:, 0] = np.arange(offset, offset + n)  # a row id the loader tests check
+    rows["keypoint_offsets"] = rng.normal(size=(n, 2, 8, 3)).astype(np.float32)
+    rows["hand_q_target"] = rng.normal(size=(n, 2, 16)).astype(np.float32)
+    rows["mode"] = (np.arange(n) % 2).astype(np.int8)
+    rows["node_id"] = np.arange(n, dtype=np.int32)
+    return rows

@@ -94,7 +94,7 @@ def test_drop_filter_flags_the_last_two_seconds(tmp_path, grasp_dir):
 def test_loader_reads_several_folders_as_one(tmp_path):
     from controller.data.shards import shard_name, write_shard
     from controller.model.distributed import manifest_hash
-    from test_data_shards import fake_rows
+    from helpers import fake_rows
 
     for name, n, off in (("a", 30, 0), ("b", 20, 1000)):
         (tmp_path / name).mkdir()

@@ -5,7 +5,7 @@ import pytest
 
 from controller.data.loader import ShardDataset, fit_stats
 from controller.data.shards import build_manifest, shard_name, write_shard
-from test_data_shards import fake_rows
+from helpers import fake_rows
 
 
 @pytest.fixture

@@ -18,18 +18,7 @@ from controller.data.shards import (
     shard_name,
     write_shard,
 )
-
-
-def fake_rows(n: int, offset: int = 0) -> dict:
-    rng = np.random.default_rng(offset)
-    rows = {k: np.zeros((n, *shape), dtype) for k, (dtype, shape) in FIELDS.items()}
-    rows["state"] = rng.normal(size=(n, 288)).astype(np.float32)
-    rows["state"][:, 0] = np.arange(offset, offset + n)  # a row id the loader tests check
-    rows["keypoint_offsets"] = rng.normal(size=(n, 2, 8, 3)).astype(np.float32)
-    rows["hand_q_target"] = rng.normal(size=(n, 2, 16)).astype(np.float32)
-    rows["mode"] = (np.arange(n) % 2).astype(np.int8)
-    rows["node_id"] = np.arange(n, dtype=np.int32)
-    return rows
+from helpers import fake_rows
 
 
 def test_round_trip(tmp_path):

@@ -70,8 +70,8 @@ def test_ratio_ci_brackets_the_ratio_and_narrows_with_episodes():
 def test_prior_diagnostics_follow_a_perfect_command_closer_as_alpha_grows(tmp_path):
     """Guided by each row's own recorded Δx, the sample lands nearer to it at large α than the prior alone."""
     from controller.data.shards import build_manifest, shard_name, write_shard
+    from helpers import fake_rows
     from teleop_app.evaluation.prior import DiagnosticsConfig, run_diagnostics
-    from test_data_shards import fake_rows
 
     cfg_m = config_by_name("toy")
     dims = {"state": cfg_m.state_dim, "keypoint_offsets": cfg_m.offset_dim, "hand_q_target": 16}
