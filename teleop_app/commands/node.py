@@ -78,3 +78,18 @@ def run_node(name: str, topo: TopologyConfig, overrides: list[str]) -> None:
     cfg = apply_overrides(config_cls(), overrides)
     with Bus(topo.bus_for(name), node=name) as bus:
         serve(cfg, bus)
+
+
+def open_tool_bus(topo: TopologyConfig, node: str, join: bool, joined_hint: str):
+    """The bus of a CLI tool that takes a node's slot (`dexgen record`: the recorder's, `dexgen replay`: the
+    input's) or, with --join, joins the rig beside it. None (logged, saying why) when the slot is taken."""
+    import zenoh
+
+    from teleop_app.bus import Bus
+
+    try:
+        return Bus(topo.bus_joining() if join else topo.bus_for(node), node=node)
+    except zenoh.ZError as exc:
+        log.error("cannot open the bus (%s); is a%s %s node already running? --join %s",
+                  str(exc).split(" at /")[0], "n" if node[0] in "aeiou" else "", node, joined_hint)
+        return None

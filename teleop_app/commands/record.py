@@ -5,7 +5,7 @@ import argparse
 import logging
 import sys
 
-from teleop_app.commands.node import add_topology_arguments, topology_from_args
+from teleop_app.commands.node import add_topology_arguments, open_tool_bus, topology_from_args
 
 log = logging.getLogger("dexgen.record")
 
@@ -53,9 +53,6 @@ def _record_synthetic(args: argparse.Namespace) -> int:
 
 
 def _record_bus(args: argparse.Namespace) -> int:
-    import zenoh
-
-    from teleop_app.bus import Bus
     from teleop_app.nodes.recorder import RecorderNodeConfig, check_patterns, serve
     from teleop_app.overrides import apply_overrides
     from teleop_app.recording import resolve_recording_path
@@ -69,11 +66,8 @@ def _record_bus(args: argparse.Namespace) -> int:
         if path.exists() and not cfg.overwrite:
             raise FileExistsError(f"{path} exists (use --overwrite to replace it)")
     topology = topology_from_args(args)
-    try:
-        bus = Bus(topology.bus_joining() if args.join else topology.bus_for("recorder"), node="recorder")
-    except zenoh.ZError as exc:
-        log.error("cannot open the bus (%s); is a recorder already running? --join records alongside it",
-                  str(exc).split(" at /")[0])
+    bus = open_tool_bus(topology, "recorder", args.join, "records alongside it")
+    if bus is None:
         return 2
     with bus:
         serve(cfg, bus)

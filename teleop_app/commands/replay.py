@@ -7,7 +7,7 @@ import signal
 import sys
 import threading
 
-from teleop_app.commands.node import add_topology_arguments, topology_from_args
+from teleop_app.commands.node import add_topology_arguments, open_tool_bus, topology_from_args
 
 log = logging.getLogger("dexgen.replay")
 
@@ -31,9 +31,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    import zenoh
-
-    from teleop_app.bus import Bus
     from teleop_app.nodes.input import InputNode, InputNodeConfig
     from teleop_app.nodes.lifecycle import stop_on_signals
     from teleop_app.overrides import apply_overrides
@@ -49,11 +46,8 @@ def main(args: argparse.Namespace) -> int:
     except (UnsafePathError, FileNotFoundError, ValueError) as exc:
         log.error("%s", exc)
         return 2
-    try:
-        bus = Bus(topology.bus_joining() if args.join else topology.bus_for("input"), node="input")
-    except zenoh.ZError as exc:
-        log.error("cannot open the bus (%s); is an input node already running? --join plays alongside it",
-                  str(exc).split(" at /")[0])
+    bus = open_tool_bus(topology, "input", args.join, "plays alongside it")
+    if bus is None:
         return 2
     with bus:
         if args.join:
