@@ -1092,7 +1092,7 @@ def fault_picker_symlinks(root: str) -> dict[str, Any]:
 
 
 # ---- docs (item 15) ---------------------------------------------------------------------------------------------
-def _doc_table(text: str, first_header: str) -> list[list[str]]:
+def doc_table(text: str, first_header: str) -> list[list[str]]:
     """The rows of the markdown table whose header row starts with `| first_header |`."""
     lines = text.splitlines()
     start = next(i for i, line in enumerate(lines) if line.startswith(f"| {first_header} |"))
@@ -1114,7 +1114,7 @@ def fault_docs_match_the_rig(rig: Rig) -> dict[str, Any]:
     from teleop_app.trials.provenance import REPO_ROOT
 
     text = (REPO_ROOT / "docs" / "bus.md").read_text()
-    ports = _doc_table(text, "node")
+    ports = doc_table(text, "node")
     mismatched = []
     for node, listens, dials in ports:
         if node not in NODE_TABLE:
@@ -1128,7 +1128,7 @@ def fault_docs_match_the_rig(rig: Rig) -> dict[str, Any]:
             mismatched.append(node)
     missing_nodes = sorted(set(NODE_TABLE) - {r[0] for r in ports})
     rows = {re.match(r"`(\w+)`", r[0]).group(1): set(re.findall(r"`(\w+)`", r[1]))
-            for r in _doc_table(text, "schema (topic)")}
+            for r in doc_table(text, "schema (topic)")}
     rig.console("console").send(estop=False, assist=False)
     rig.glove.resume()
     rig.wait_following()
@@ -1137,7 +1137,7 @@ def fault_docs_match_the_rig(rig: Rig) -> dict[str, Any]:
     undocumented = sorted(f"robot_state.{k}" for k in set(state) - {"schema", "v"} - rows.get("robot_state", set()))
     undocumented += sorted(f"teleop_command.{k}" for k in set(command) - {"schema", "v"}
                            - rows.get("teleop_command", set()))
-    contacts_doc = {re.match(r"`(\w+)`", r[0]).group(1) for r in _doc_table(text, "key")}
+    contacts_doc = {re.match(r"`(\w+)`", r[0]).group(1) for r in doc_table(text, "key")}
     contacts = set(state.get("contacts") or {})
     held = bool(state) and bool(command) and not mismatched and not missing_nodes and not undocumented \
         and contacts == contacts_doc

@@ -7,6 +7,7 @@ import re
 import pytest
 
 from node_process import REPO
+from teleop_app.benchmarks.faults import doc_table
 from teleop_app.bus import SCHEMAS, Bus, find_free_base_port
 from teleop_app.topology import NODE_TABLE, TopologyConfig
 
@@ -14,15 +15,7 @@ BUS_MD = (REPO / "docs" / "bus.md").read_text()
 
 
 def _table_rows(first_header: str) -> list[list[str]]:
-    """The rows of the markdown table whose header row starts with `| first_header |`."""
-    lines = BUS_MD.splitlines()
-    start = next(i for i, line in enumerate(lines) if line.startswith(f"| {first_header} |"))
-    rows = []
-    for line in lines[start + 2:]:
-        if not line.startswith("|"):
-            break
-        rows.append([c.strip() for c in line.strip("|").split("|")])
-    return rows
+    return doc_table(BUS_MD, first_header)  # the parser the faults bench reads the docs with
 
 
 def test_port_table_is_the_topology():
