@@ -40,6 +40,9 @@ class RolloutSettings:
     # > 0: each keypoint's command offset is scaled down to at most this long (m), its direction kept: guidance asks
     # for motion of the size the data has, not for the whole (noisy, unreachable) offset at once.
     command_max_offset_m: float = 0.0
+    # > 0: only the command's intent — FK(command) − FK(targets now applied) — is bounded to this length per keypoint;
+    # the standing gap FK(targets) − keypoints (the grasp's squeeze) is kept whole.
+    command_max_intent_m: float = 0.0
 
 
 COMMAND_REFERENCES: tuple[str, ...] = ("keypoints", "targets")
@@ -54,7 +57,8 @@ def clip_offsets(dx: np.ndarray, max_m: float) -> np.ndarray:
 def run_trial(task, expert: SuboptimalExpert, policy, alpha: float | None, ddim_steps: int,
               max_steps: int | None = None, command_step_limit: bool = False,
               command_reference: str = "keypoints", command_filter: float = 0.0,
-              filter_raw: bool = False, command_max_offset_m: float = 0.0) -> dict:
+              filter_raw: bool = False, command_max_offset_m: float = 0.0,
+              command_max_intent_m: float = 0.0) -> dict:
     """Reset `task` (its rng decides the start) and run until a drop, the task's time limit or max_steps.
 
     alpha None = raw: the expert's targets go to the hand; else through DexGen at guidance strength alpha.
@@ -87,6 +91,9 @@ def run_trial(task, expert: SuboptimalExpert, policy, alpha: float | None, ddim_
                 command = np.clip(command, world.hand_target - step, world.hand_target + step)
             reference = kp_before if command_reference == "keypoints" else world.kinematics.keypoints(world.hand_target)
             dx_in = command_keypoint_offsets(command, reference)
+            if command_max_intent_m > 0.0:
+                squeeze = command_keypoint_offsets(world.hand_target, reference)
+                dx_in = squeeze + clip_offsets(dx_in - squeeze, command_max_intent_m)
             if command_max_offset_m > 0.0:
                 dx_in = clip_offsets(dx_in, command_max_offset_m)
             q, dx = policy.act(obs, "default", dx_in, guidance_strength=alpha, ddim_steps=ddim_steps)

@@ -176,6 +176,13 @@ def test_command_filter_and_max_offset_shape_the_guidance_target(tmp_path):
     spy = Spy()
     run_trial(task, Alternate(), spy, 0.1, 2, max_steps=1, command_max_offset_m=0.002)
     assert np.linalg.norm(spy.seen[0][0], axis=-1).max() <= 0.002 + 1e-12
+    # command_max_intent_m: the standing gap FK(targets) - keypoints stays whole, only the intent is bounded.
+    spy, alt = Spy(), Alternate()
+    run_trial(task, alt, spy, 0.1, 2, max_steps=1, command_max_intent_m=0.002)
+    dx_in, kp = spy.seen[0]
+    squeeze = command_keypoint_offsets(alt.base, kp)  # alt.base: the targets applied at that step
+    assert np.linalg.norm(squeeze, axis=-1).max() > 0.002  # the squeezed grasp: a gap longer than the bound
+    assert np.linalg.norm(dx_in - squeeze, axis=-1).max() <= 0.002 + 1e-12
 
 
 def test_the_filtered_reference_runs_the_filter_on_the_raw_command(tmp_path):
