@@ -22,6 +22,12 @@ class DiagnosticsConfig:
     ddim_steps: int = 10
     seed: int = 0
     batch: int = 128
+    # > 0: also run the clean scripted expert this many episodes (object_name, random wrist, DR) and give the
+    # inverse dynamics the motion each step really produced: how far its targets land from the expert's.
+    expert_episodes: int = 0
+    object_name: str = "cube_large"
+    episode_len_s: float = 20.0
+    grasp_cache_dir: str = "data/grasps"
 
 
 def _rows(data: str, n: int, seed: int) -> dict[str, np.ndarray]:
@@ -61,4 +67,48 @@ def run_diagnostics(cfg: DiagnosticsConfig) -> dict:
             "to_command_mm": 1e3 * float(np.linalg.norm(dx - data_dx, axis=-1).mean()),
             "q_error_rad": float(np.abs(q - rows["hand_q_target"]).mean()),
         }
+    if cfg.expert_episodes > 0:
+        out["expert_closed_loop"] = inverse_dynamics_on_expert(policy, cfg)
     return out
+
+
+def inverse_dynamics_on_expert(policy, cfg: DiagnosticsConfig) -> dict:
+    """The clean scripted expert in closed loop; at each step the inverse dynamics gets the state and the motion the
+    expert's targets really produced (Δx₁, Δx₂ from the measured keypoints). Returns its joint-target error against
+    the expert's targets (mean and p90 of the per-step mean |error|, rad) and the realized motion (mm)."""
+    import torch
+
+    from controller.experts.anygrasp_env import AnygraspTask, goal_features
+    from controller.experts.loading import grasp_cache, load_expert, task_config
+
+    expert = load_expert("scripted", cfg.object_name)
+    cache = grasp_cache(cfg.object_name, cfg.grasp_cache_dir, cfg.seed)
+    net, norm = policy.net, policy.normalizer
+    errors, motion = [], []
+    for ep in range(cfg.expert_episodes):
+        seed = cfg.seed + ep
+        task = AnygraspTask(task_config(cfg.object_name, cfg.episode_len_s, True, "random", seed), cache, seed=seed)
+        task.reset()
+        steps = []
+        while True:
+            w = task.world
+            obs = w.history.flat()
+            pos, quat = w.object_pose_in_hand()
+            q = expert.act(obs, goal_features(obs, pos, quat, *task.goal))
+            kp0 = w.keypoints()
+            info = task.step_targets(q)
+            steps.append((obs, q, kp0, w.keypoints()))
+            if info.dropped or info.timeout:
+                break
+        for i in range(len(steps) - 1):
+            obs, q, kp0, kp1 = steps[i]
+            dx = np.stack([kp1 - kp0, steps[i + 1][3] - kp0]).astype(np.float32).reshape(1, -1)
+            with torch.inference_mode():
+                s = norm.normalize("state", torch.as_tensor(obs[None], dtype=torch.float32))
+                x = norm.normalize("keypoint_offsets", torch.as_tensor(dx))
+                q_id = norm.unnormalize("hand_q_target", net.inverse_dynamics.mean(s, x)).double().numpy()[0]
+            errors.append(float(np.abs(q_id - q).mean()))
+            motion.append(float(np.linalg.norm(kp1 - kp0, axis=-1).mean()))
+    return {"steps": len(errors), "q_error_rad": float(np.mean(errors)) if errors else 0.0,
+            "q_error_rad_p90": float(np.percentile(errors, 90)) if errors else 0.0,
+            "realized_motion_mm": 1e3 * float(np.mean(motion)) if motion else 0.0}

@@ -85,6 +85,14 @@ def test_prior_diagnostics_follow_a_perfect_command_closer_as_alpha_grows(tmp_pa
                                             guidance_strengths=(0.0, 5.0), ddim_steps=4, batch=16))
     assert out["rows"] == 32 and out["data_motion_mm"] > 0
     assert out["per_alpha"]["5.0"]["to_command_mm"] < 0.5 * out["per_alpha"]["0.0"]["to_command_mm"]
+    assert "expert_closed_loop" not in out
+    # The inverse dynamics on the clean expert's own closed-loop motion (toy weights: only shapes and counts).
+    generate_grasps("cube_large", 12, seed=0).save(tmp_path / "grasps" / "cube_large.npz")
+    out = run_diagnostics(DiagnosticsConfig(data=str(tmp_path / "d"), checkpoint=str(tmp_path / "ckpt"), rows=16,
+                                            guidance_strengths=(0.0,), ddim_steps=2, batch=16, expert_episodes=1,
+                                            episode_len_s=0.5, grasp_cache_dir=str(tmp_path / "grasps")))
+    loop = out["expert_closed_loop"]
+    assert 0 < loop["steps"] <= 5 and loop["q_error_rad"] > 0 and loop["realized_motion_mm"] >= 0
 
 
 def test_command_step_limit_guides_by_what_the_hand_would_execute(tmp_path):
