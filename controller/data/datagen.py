@@ -21,6 +21,7 @@ from .seeds import GraspSeed, build_fallback_seeds, find_grasp_cache, load_grasp
 from .shards import (
     JOB_CONFIG_NAME,
     build_manifest,
+    check_shard_versions,
     clean_temp_files,
     completed_units,
     load_json,
@@ -89,8 +90,11 @@ def config_to_dict(cfg: DatagenConfig) -> dict:
 
 
 def prepare_job(cfg: DatagenConfig) -> Path:
-    """Create the output folder and write the job config once (a rerun must use the same config)."""
+    """Create the output folder and write the job config once (a rerun must use the same config); refuse a folder
+    with shards of another schema version, naming the file."""
     root = Path(cfg.out_dir)
+    if root.is_dir():
+        check_shard_versions(root, cfg.job)  # before any work: the manifest at the end would refuse them anyway
     root.mkdir(parents=True, exist_ok=True)
     path = root / JOB_CONFIG_NAME
     mine = config_to_dict(cfg)
@@ -287,7 +291,11 @@ def run_local(cfg: DatagenConfig, workers: int = 2, deadline: float | None = Non
     failed = [p.exitcode for p in procs if p.exitcode]
     if failed:
         raise RuntimeError(f"{len(failed)} datagen worker(s) failed (exit codes {failed}); rerun to resume")
-    wall = time.monotonic() - t0
+    return _job_summary(cfg, results, time.monotonic() - t0, cpu_s, rebuild)
+
+
+def _job_summary(cfg: DatagenConfig, results: list[UnitResult], wall: float, cpu_s: float, rebuild: bool) -> dict:
+    """Both engines' last step: the summary with the workers' CPU seconds, then the manifest from the shards."""
     summary = summarize(results, wall)
     summary["worker_cpu_s"] = round(cpu_s, 2)
     summary["transitions_per_cpu_s"] = round(summary["transitions"] / max(cpu_s, 1e-9), 1)
@@ -296,6 +304,75 @@ def run_local(cfg: DatagenConfig, workers: int = 2, deadline: float | None = Non
         summary["dataset_rows"] = manifest["totals"]["rows"]
         summary["dataset_shards"] = manifest["num_shards"]
     return summary
+
+
+# ---- the Ray engine: one task per unit; the unit runner, resume and manifest are the ones above ----------------
+_ray_worker_state: tuple | None = None  # (cfg, explorers, seeds) of this Ray worker process, reused across its units
+
+
+def ray_unit_task(cfg: DatagenConfig, index: int, worker_index: int,
+                  deadline_epoch: float | None) -> tuple[UnitResult | None, float]:
+    """One unit as a Ray task: (its result, CPU seconds), or (None, 0) if skipped. A retry of a unit whose shard got
+    written before its worker died finds the shard and writes nothing (shards are atomic: present means complete)."""
+    global _ray_worker_state
+    deadline = None
+    if deadline_epoch is not None:
+        deadline = time.monotonic() + (deadline_epoch - time.time())  # wall clock crosses machines; monotonic doesn't
+        if time.monotonic() > deadline:
+            return None, 0.0
+    if (Path(cfg.out_dir) / shard_name(cfg.job, worker_index, index)).exists():
+        return None, 0.0
+    cpu0 = time.process_time()
+    if _ray_worker_state is None or _ray_worker_state[0] != cfg:
+        _ray_worker_state = (cfg, {}, SeedProvider(cfg))
+    _, explorers, seeds = _ray_worker_state
+    result = run_unit(cfg, work_unit(cfg, index), worker_index, explorers, seeds, deadline=deadline)
+    return result, time.process_time() - cpu0
+
+
+def run_ray(cfg: DatagenConfig, address: str = "", workers: int = 2, deadline: float | None = None,
+            show_progress: bool = True, rebuild: bool = True, max_retries: int | None = None) -> dict:
+    """Every unit not yet on disk as one Ray task, then the manifest; shards named as run_local(workers) names them.
+
+    `workers` is only the partition the shard names carry (unit u is `-w{u % workers}-`); Ray's CPUs set the
+    parallelism. `address` as controller.ray_engine.connect takes it; a dead address fails before anything is written.
+    """
+    from tqdm import tqdm
+
+    from controller import ray_engine
+
+    if cfg.source not in ("explore", "expert"):
+        raise ValueError(f"source must be explore or expert, got {cfg.source!r}")
+    if workers < 1:
+        raise ValueError(f"workers must be >= 1, got {workers}")
+    started = ray_engine.connect(address)
+    try:
+        root = prepare_job(cfg)
+        prepare_expert_caches(cfg)
+        clean_temp_files(root)
+        done = completed_units(root, cfg.job)
+        todo = [u for u in range(cfg.num_units) if u not in done]
+        log.info("ray: %d units to do (%d of the job already done)", len(todo), len(done))
+        deadline_epoch = None if deadline is None else time.time() + (deadline - time.monotonic())
+        t0 = time.monotonic()
+        results: list[UnitResult] = []
+        cpu_s = 0.0
+        retries = ray_engine.DEFAULT_MAX_RETRIES if max_retries is None else max_retries
+        bar = tqdm(total=cfg.num_units, initial=len(done), desc=f"datagen {cfg.job} (ray)", unit="tree",
+                   disable=not show_progress)
+        try:
+            for result, cpu in ray_engine.run_unordered(
+                    ray_unit_task, [(cfg, u, u % workers, deadline_epoch) for u in todo], retries):
+                cpu_s += cpu
+                if result is None:
+                    continue
+                results.append(result)
+                bar.update(1)
+        finally:
+            bar.close()
+        return _job_summary(cfg, results, time.monotonic() - t0, cpu_s, rebuild)
+    finally:
+        ray_engine.shutdown_if(started)
 
 
 def summarize(results: list[UnitResult], wall_s: float) -> dict:

@@ -123,6 +123,28 @@ def read_shard(path: str | Path, sha256: str | None = None) -> tuple[dict[str, n
     return arrays, meta
 
 
+def read_shard_meta(path: str | Path) -> dict:
+    """Only a shard's metadata (its small JSON member; the arrays stay unread)."""
+    path = Path(path)
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            raw = z[META_KEY] if META_KEY in z.files else None
+        return {} if raw is None else json.loads(raw.tobytes().decode())
+    except (zipfile.BadZipFile, ValueError, OSError, EOFError, KeyError, UnicodeDecodeError) as exc:
+        raise DataFormatError(f"{path}: not a readable npz shard ({exc})") from exc
+
+
+def check_shard_versions(root: str | Path, job: str | None = None) -> int:
+    """Refuse a folder holding a shard of another schema version (a job must not mix them); returns shards checked."""
+    paths = shard_files(root, job)
+    for path in paths:
+        version = read_shard_meta(path).get("schema_version")
+        if version != SCHEMA_VERSION:
+            raise DataFormatError(f"{path}: schema version {version!r}, this writer writes {SCHEMA_VERSION}; a job "
+                                  f"folder holds one version (move the old shards away or write to another --out)")
+    return len(paths)
+
+
 def clean_temp_files(root: str | Path) -> list[Path]:
     """Remove leftovers of interrupted writes (`.<name>.tmp-<pid>`); they never count as done."""
     removed = []

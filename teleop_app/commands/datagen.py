@@ -1,4 +1,5 @@
-"""`dexgen datagen`: generate exploration transitions into shards (local processes, or one worker of a cluster array)."""
+"""`dexgen datagen`: generate exploration transitions into shards (local processes, Ray tasks, or one worker of a
+cluster array)."""
 from __future__ import annotations
 
 import argparse
@@ -11,7 +12,13 @@ log = logging.getLogger(__name__)
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", default=None, help="output folder (default: the config's out_dir, data/explore)")
     p.add_argument("--job", default=None, help="job name, the shard name prefix")
-    p.add_argument("--workers", type=int, default=2, help="local worker processes (ignored with --worker-index)")
+    p.add_argument("--engine", choices=("local", "ray"), default="local",
+                   help="local: --workers processes here; ray: one Ray task per tree (docs/data.md)")
+    p.add_argument("--address", default="",
+                   help="with --engine ray: the cluster (auto or HOST:PORT); empty: start Ray on this machine")
+    p.add_argument("--workers", type=int, default=2,
+                   help="local worker processes (ignored with --worker-index); with --engine ray only the partition "
+                        "the shard names carry")
     p.add_argument("--worker-index", type=int, default=None,
                    help="run only worker k of --num-workers (one Slurm array task / Ray task); no manifest")
     p.add_argument("--num-workers", type=int, default=None, help="total workers of the job (with --worker-index)")
@@ -25,7 +32,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def main(args: argparse.Namespace) -> int:
     import time
 
-    from controller.data.datagen import DatagenConfig, run_local, run_worker, summarize
+    from controller.data.datagen import DatagenConfig, run_local, run_ray, run_worker, summarize
     from controller.data.shards import DataFormatError, build_manifest
     from teleop_app.overrides import apply_overrides
 
@@ -46,9 +53,11 @@ def main(args: argparse.Namespace) -> int:
             t0 = time.monotonic()
             summary = summarize(run_worker(cfg, args.worker_index, args.num_workers, deadline=deadline),
                                 time.monotonic() - t0)
+        elif args.engine == "ray":
+            summary = run_ray(cfg, address=args.address, workers=args.workers, deadline=deadline)
         else:
             summary = run_local(cfg, workers=args.workers, deadline=deadline)
-    except (DataFormatError, ValueError) as exc:
+    except (DataFormatError, ValueError, ConnectionError) as exc:
         log.error("%s", exc)
         return 1
     if args.json:
