@@ -19,6 +19,29 @@ def add_noisy_arguments(p: argparse.ArgumentParser, default=None) -> None:
     p.add_argument("--out", default=default, help="also write the full result (every episode) to this JSON file")
     p.add_argument("--set", action="append", default=default, metavar="KEY=VALUE",
                    help="override NoisyEvalConfig, e.g. noise_rad=0.4 episodes=20 guidance_strengths=[0.02,0.05]")
+    add_engine_arguments(p, default)
+
+
+def add_engine_arguments(p: argparse.ArgumentParser, default=None) -> None:
+    """--engine / --address: where the episodes run (RolloutSettings / TasksEvalConfig engine and ray_address)."""
+    p.add_argument("--engine", choices=("local", "ray"), default=default,
+                   help="local: --workers processes here (default); ray: one Ray task per episode")
+    p.add_argument("--address", default=default, metavar="auto|HOST:PORT",
+                   help="with --engine ray: the Ray cluster (default: start Ray on this machine)")
+
+
+def connect_engine(cfg) -> None:
+    """Engine ray: join (or start) Ray before any grasp cache or output is written; ConnectionError names the address."""
+    if cfg.engine == "ray":
+        from controller.ray_engine import connect
+
+        connect(cfg.ray_address)
+
+
+def apply_engine_arguments(cfg, args: argparse.Namespace) -> None:
+    for flag, key in (("engine", "engine"), ("address", "ray_address")):
+        if getattr(args, flag, None) is not None:
+            setattr(cfg, key, getattr(args, flag))
 
 
 def main_noisy(args: argparse.Namespace) -> int:
@@ -26,8 +49,14 @@ def main_noisy(args: argparse.Namespace) -> int:
     from teleop_app.overrides import apply_overrides
 
     cfg = apply_overrides(NoisyEvalConfig(), args.set or [])
+    apply_engine_arguments(cfg, args)
     cfg.guidance_strengths = tuple(float(a) for a in cfg.guidance_strengths)
-    result = run_noisy_eval(cfg, progress=not args.json)
+    try:
+        connect_engine(cfg)
+        result = run_noisy_eval(cfg, progress=not args.json)
+    except (ValueError, ConnectionError) as e:
+        print(f"dexgen eval noisy: {e}", file=sys.stderr)
+        return 2
     if args.out:
         with open(args.out, "w") as f:
             json.dump(result, f, indent=1)
@@ -72,6 +101,7 @@ def add_sim_arguments(p: argparse.ArgumentParser, default=None) -> None:
     p.add_argument("--minutes", type=float, help="simulated minutes per setting (default 3; the paper: 20)")
     p.add_argument("--lanes", type=int, help="independent trial sequences per setting (default 1)")
     p.add_argument("--workers", type=int, help="processes (default 2)")
+    add_engine_arguments(p)
     p.add_argument("--seed", type=int)
     p.add_argument("--expert", metavar="DIR", help="a trained ExpertPolicy folder (default: the scripted expert)")
     p.add_argument("--checkpoint", metavar="DIR", help="DexGen checkpoint (default: controller/checkpoints/default)")
@@ -92,6 +122,7 @@ def main_sim(args: argparse.Namespace) -> int:
         for k, v in flags.items():
             if v is not None:
                 setattr(cfg, k, v)
+        apply_engine_arguments(cfg, args)
         for k in ("noisy_levels", "slow_levels", "guidance_strengths"):
             setattr(cfg, k, tuple(float(a) for a in getattr(cfg, k)))
         cfg.objects = tuple(cfg.objects)
@@ -101,7 +132,12 @@ def main_sim(args: argparse.Namespace) -> int:
     except ValueError as e:
         print(f"dexgen eval sim: {e}", file=sys.stderr)
         return 2
-    result = run_sim_eval(cfg, args.out, progress=not args.json)
+    try:
+        connect_engine(cfg)
+        result = run_sim_eval(cfg, args.out, progress=not args.json)
+    except ConnectionError as e:  # engine ray: no cluster at the address
+        print(f"dexgen eval sim: {e}", file=sys.stderr)
+        return 2
     summary = {k: v for k, v in result.items() if k not in ("rows", "config")}
     if args.json:
         print(json.dumps(summary))

@@ -23,6 +23,9 @@ def add_tasks_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--tasks", nargs="+", metavar="TASK", help="task names (space- or comma-separated; default all)")
     p.add_argument("--trials", type=int, help="trials per task × condition (default 20)")
     p.add_argument("--workers", type=int, help="processes (default 2)")
+    from teleop_app.commands.eval import add_engine_arguments
+
+    add_engine_arguments(p)
     p.add_argument("--seed", type=int, help="base seed (trial seeds are shared between the conditions)")
     p.add_argument("--alpha", type=float, help=f"DexGen guidance strength α (default {DEFAULT_GUIDANCE_STRENGTH})")
     p.add_argument("--episode-s", type=float, help="episode length L in seconds (default 8)")
@@ -65,12 +68,22 @@ def main_tasks(args: argparse.Namespace) -> int:
         for k, v in flags.items():
             if v is not None:
                 setattr(cfg, k, v)
+        from teleop_app.commands.eval import apply_engine_arguments
+
+        apply_engine_arguments(cfg, args)
         cfg.tasks = tuple(cfg.tasks)
         validate(cfg)
     except ValueError as e:
         print(f"dexgen eval tasks: {e}", file=sys.stderr)
         return 2
-    result = run_tasks_eval(cfg, args.out, progress=not args.json)
+    try:
+        from teleop_app.commands.eval import connect_engine
+
+        connect_engine(cfg)
+        result = run_tasks_eval(cfg, args.out, progress=not args.json)
+    except ConnectionError as e:  # engine ray: no cluster at the address
+        print(f"dexgen eval tasks: {e}", file=sys.stderr)
+        return 2
     if args.json:
         staged = result.get("staged")
         print(json.dumps({"rows": result["rows"], "wall_s": result["wall_s"],

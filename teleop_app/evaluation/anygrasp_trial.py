@@ -26,6 +26,8 @@ class RolloutSettings:
     domain_randomization: bool = True
     grasp_cache_dir: str = "data/grasps"  # <object>.npz reused, or generated (and saved here) on first use
     workers: int = 2
+    engine: str = "local"  # local: `workers` processes here; ray: one Ray task per episode (docs/evaluation.md)
+    ray_address: str = ""  # engine ray: auto or HOST:PORT of a cluster; "": start Ray on this machine
     # Guide by the command as the hand would execute it this step (limited to the task's ±action_scale_rad around
     # the current targets, as the raw condition is), instead of the command's full, unreachable offset.
     command_step_limit: bool = False

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from controller.experts.loading import grasp_cache, load_expert, task_config
+from controller.ray_engine import check_engine
 from controller.vocabulary import DEFAULT_GUIDANCE_STRENGTH
 
 from .anygrasp_trial import RolloutSettings, run_trial
@@ -113,6 +114,7 @@ def run_noisy_eval(cfg: NoisyEvalConfig, progress: bool = True) -> dict:
     The headline ratio is mean duration assisted / noisy raw at `headline_alpha` (else at the best α of this run).
     `references` holds the clean expert, the noisy expert and hold still, so the ratio can be read against them.
     """
+    check_engine(cfg.engine)
     unknown = [k for k in cfg.references if k not in REFERENCES]
     if unknown:
         raise ValueError(f"unknown references {unknown}; known: {REFERENCES}")
@@ -123,7 +125,7 @@ def run_noisy_eval(cfg: NoisyEvalConfig, progress: bool = True) -> dict:
     jobs = [(e, None, k) for k in kinds for e in range(cfg.episodes)]
     jobs += [(e, a, "assisted") for a in cfg.guidance_strengths for e in range(cfg.episodes)]
     t0 = time.perf_counter()
-    results = run_pool(init_worker, (cfg,), _run_job, jobs, cfg.workers, "eval noisy", progress)
+    results = run_pool(init_worker, (cfg,), _run_job, jobs, cfg.workers, "eval noisy", progress, cfg.engine, cfg.ray_address)
     references = {k: _condition_summary([r for r in results if r["condition"] == k]) for k in kinds}
     raw = sorted((r for r in results if r["condition"] == "noisy"), key=lambda r: r["episode"])
     raw_d = np.array([r["duration_s"] for r in raw])

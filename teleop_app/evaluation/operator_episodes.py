@@ -29,6 +29,8 @@ class TasksEvalConfig:
     warmup_s: float = 0.5  # glove frames retargeted before t = 0 (the stream was running already)
     seed: int = 0
     workers: int = 2
+    engine: str = "local"  # local: `workers` processes here; ray: one Ray task per episode (docs/evaluation.md)
+    ray_address: str = ""  # engine ray: auto or HOST:PORT of a cluster; "": start Ray on this machine
     guidance_strength: float = DEFAULT_GUIDANCE_STRENGTH  # α: the app's (docs/eval_tasks.md)
     ddim_steps: int = 10
     mode: str = "default"
@@ -117,10 +119,10 @@ def run_episodes(cfg, tasks, object_names, job, label: str, progress: bool) -> l
         grasp_cache(name, cfg.grasp_cache_dir, cfg.seed)  # build missing caches once here, not in every worker
     # Assisted episodes first: they are the slow ones, so the pool's tail is short.
     jobs = [(t, k, c) for c in reversed(CONDITIONS) for t in tasks for k in range(cfg.trials)]
-    if cfg.workers <= 1:
+    if cfg.workers <= 1 and cfg.engine == "local":
         init_worker(cfg)
         episodes = [job(j) for j in jobs]
     else:
-        episodes = run_pool(init_worker, (cfg,), job, jobs, cfg.workers, label, progress)
+        episodes = run_pool(init_worker, (cfg,), job, jobs, cfg.workers, label, progress, cfg.engine, cfg.ray_address)
     episodes.sort(key=lambda e: (e["task"], e["condition"], e["trial"]))
     return episodes

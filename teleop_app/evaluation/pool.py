@@ -1,19 +1,45 @@
-"""The process pool every evaluation runs its episodes in."""
+"""The pool every evaluation runs its episodes in: local spawned processes (the default) or Ray tasks."""
 from __future__ import annotations
 
 import multiprocessing as mp
 from typing import Callable, Iterable
 
+from controller.ray_engine import check_engine
+
 
 def run_pool(init: Callable, initargs: tuple, job: Callable, jobs: Iterable, workers: int, desc: str,
-             progress: bool = True) -> list:
-    """Every job through `job` in `workers` spawned processes (each set up once by `init(*initargs)`), any order."""
+             progress: bool = True, engine: str = "local", address: str = "") -> list:
+    """Every job through `job`, any order: in `workers` spawned processes (each set up once by `init(*initargs)`), or
+    with engine "ray" as one Ray task per job on the cluster at `address` (controller.ray_engine.connect), each Ray
+    worker process set up once the same way. Both give the same records: a job's result depends on the job alone."""
     from tqdm import tqdm
 
+    check_engine(engine)
     jobs = list(jobs)
+    if engine == "ray":
+        from controller import ray_engine
+
+        started = ray_engine.connect(address)
+        try:
+            results = ray_engine.run_unordered(_ray_job, [(init, initargs, job, j) for j in jobs])
+            return list(tqdm(results, total=len(jobs), desc=f"{desc} (ray)", disable=not progress))
+        finally:
+            ray_engine.shutdown_if(started)
     ctx = mp.get_context("spawn")
     with ctx.Pool(max(1, workers), initializer=init, initargs=initargs) as pool:
         return list(tqdm(pool.imap_unordered(job, jobs), total=len(jobs), desc=desc, disable=not progress))
+
+
+_ray_initialized: tuple | None = None  # (init, initargs) this Ray worker process was set up with
+
+
+def _ray_job(init: Callable, initargs: tuple, job: Callable, item):
+    """One job in a Ray worker: set the process up once per (init, initargs), as a pool's initializer would."""
+    global _ray_initialized
+    if _ray_initialized is None or _ray_initialized[0] is not init or _ray_initialized[1] != initargs:
+        init(*initargs)
+        _ray_initialized = (init, initargs)
+    return job(item)
 
 
 def init_torch_worker() -> None:

@@ -65,8 +65,10 @@ def split_of(object_name: str) -> str:
 
 def validate(cfg: SimEvalConfig) -> None:
     """ValueError naming what is wrong: unknown object, negative a or α, no budget, ..."""
+    from controller.ray_engine import check_engine
     from controller.world import get_object
 
+    check_engine(cfg.engine)
     if not cfg.objects:
         raise ValueError("no objects to evaluate")
     for name in cfg.objects:
@@ -259,7 +261,7 @@ def run_sim_eval(cfg: SimEvalConfig, out_dir: str | Path | None = None, progress
     for obj in cfg.objects:
         grasp_cache(obj, cfg.grasp_cache_dir, cfg.seed)  # build the caches once here, not in every worker
     t0 = time.perf_counter()
-    lanes = run_pool(init_worker, (cfg,), _run_job, _jobs(cfg), cfg.workers, "eval sim", progress)
+    lanes = run_pool(init_worker, (cfg,), _run_job, _jobs(cfg), cfg.workers, "eval sim", progress, cfg.engine, cfg.ray_address)
     rows = _rows(cfg, lanes)
     result = {**summarize(rows, cfg.guidance_strengths), "wall_s": time.perf_counter() - t0,
               "config": dataclasses.asdict(cfg), "rows": rows}

@@ -24,6 +24,7 @@ from typing import Any
 
 import numpy as np
 
+from controller.ray_engine import check_engine
 from teleop_app.tasks.catalog import NOT_IMPLEMENTED, PAPER_TABLE, TASKS, get_task, snapshot, task_start
 from teleop_app.tasks.operator import OperatorGlove
 
@@ -39,6 +40,7 @@ CSV_FIELDS = ("task", "split", "object", "condition", "n", "successes", "success
 
 
 def validate(cfg: TasksEvalConfig) -> None:
+    check_engine(cfg.engine)
     for name in cfg.tasks:
         if name not in STAGED_TASKS:
             get_task(name)
