@@ -27,6 +27,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-resume", action="store_true", help="start over even if --out holds a checkpoint")
     p.add_argument("--nproc", type=int, default=1,
                    help="data-parallel processes on this machine: re-runs itself under torchrun --standalone")
+    p.add_argument("--nnodes", type=int, default=1,
+                   help="machines in the job (each runs this command with --nproc processes); needs --rdzv-endpoint")
+    p.add_argument("--rdzv-endpoint", default="", metavar="HOST:PORT",
+                   help="torchrun's c10d rendezvous (on one node of the job, e.g. the first Slurm node)")
+    p.add_argument("--rdzv-id", default="dexgen", help="rendezvous job id: the same on every node (e.g. $SLURM_JOB_ID)")
+    p.add_argument("--node-rank", type=int, default=None,
+                   help="this machine's rank (optional: the c10d rendezvous assigns one; rank 0 saves)")
     p.add_argument("--json", action="store_true", help="print the final summary as one JSON object")
 
 
@@ -46,7 +53,11 @@ def build_run_config(args: argparse.Namespace) -> "TrainRunConfig":
 
 
 def main(args: argparse.Namespace) -> int:
-    if args.nproc > 1 and "LOCAL_RANK" not in os.environ:
+    if (args.nproc > 1 or args.nnodes > 1 or args.rdzv_endpoint) and "LOCAL_RANK" not in os.environ:
+        if args.nnodes > 1 and not args.rdzv_endpoint:
+            log.error("--nnodes %d needs --rdzv-endpoint HOST:PORT (a node every machine of the job reaches)",
+                      args.nnodes)
+            return 2
         return _spawn_torchrun(args)
 
     import json
@@ -114,10 +125,18 @@ def _checkpoint_step(out: str) -> int:
 
 
 def _spawn_torchrun(args: argparse.Namespace) -> int:
-    """Run this module under `torchrun --standalone --nproc_per_node N` with the same arguments."""
+    """Run this module under torchrun with the same arguments: `--standalone` on one machine, or `--nnodes N` with a
+    c10d rendezvous at --rdzv-endpoint (every node runs the same command)."""
     import subprocess
 
-    argv = [sys.executable, "-m", "torch.distributed.run", "--standalone", f"--nproc_per_node={args.nproc}",
+    if args.rdzv_endpoint:
+        launch = [f"--nnodes={args.nnodes}", "--rdzv_backend=c10d", f"--rdzv_endpoint={args.rdzv_endpoint}",
+                  f"--rdzv_id={args.rdzv_id}"]
+        if args.node_rank is not None:
+            launch.append(f"--node_rank={args.node_rank}")
+    else:
+        launch = ["--standalone"]
+    argv = [sys.executable, "-m", "torch.distributed.run", *launch, f"--nproc_per_node={args.nproc}",
             "-m", MODULE, "--data", str(args.data), "--out", str(args.out)]
     if args.config:
         argv += ["--config", args.config]
