@@ -126,27 +126,3 @@ def measure_task_overhead(tasks: int = 200, unit: Callable | None = None, unit_a
                    measured_fraction=round((unit_ray - unit_inline) / unit_inline, 4))
     return out
 
-
-_unit_state: dict = {}  # measure_datagen_overhead's process-local explorers and seeds (one per process, as a worker)
-
-
-def _datagen_unit_unwritten(cfg, index: int) -> int:
-    """One real datagen unit, its shard not written (for the overhead figure); returns its rows."""
-    from controller.data.datagen import SeedProvider, run_unit, work_unit
-
-    if _unit_state.get("cfg") != cfg:
-        _unit_state.update(cfg=cfg, explorers={}, seeds=SeedProvider(cfg))
-    return run_unit(cfg, work_unit(cfg, index), 0, _unit_state["explorers"], _unit_state["seeds"], write=False).rows
-
-
-def measure_datagen_overhead(out_dir: str, nodes_per_tree: int = 2000, tasks: int = 200) -> dict:
-    """measure_task_overhead with unit 0 of a default datagen job (`nodes_per_tree` rows, fallback seeds under
-    out_dir) as the unit, on a local Ray of this machine's cores. docs/data.md has the command and the figures."""
-    from controller.data.datagen import DatagenConfig
-
-    cfg = DatagenConfig(out_dir=out_dir, nodes_per_tree=nodes_per_tree)
-    started = connect("")
-    try:
-        return measure_task_overhead(tasks, _datagen_unit_unwritten, (cfg, 0))
-    finally:
-        shutdown_if(started)

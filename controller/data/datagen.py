@@ -402,3 +402,27 @@ def summarize(results: list[UnitResult], wall_s: float) -> dict:
         "objects": objects,
         "trees_without_start": int(stats.get("start_failed", 0)),
     }
+
+
+_overhead_state: dict = {}  # measure_ray_overhead's process-local explorers and seeds (one set per process)
+
+
+def _unit_unwritten(cfg: DatagenConfig, index: int) -> int:
+    """One real unit, its shard not written (the overhead figure's unit); returns its rows."""
+    if _overhead_state.get("cfg") != cfg:
+        _overhead_state.update(cfg=cfg, explorers={}, seeds=SeedProvider(cfg))
+    return run_unit(cfg, work_unit(cfg, index), 0, _overhead_state["explorers"], _overhead_state["seeds"],
+                    write=False).rows
+
+
+def measure_ray_overhead(out_dir: str, nodes_per_tree: int = 2000, tasks: int = 200) -> dict:
+    """controller.ray_engine.measure_task_overhead with unit 0 of a default job (`nodes_per_tree` nodes; fallback
+    seeds saved under out_dir) as the unit, on a local Ray of this machine's cores (docs/data.md: command, figures)."""
+    from controller import ray_engine
+
+    cfg = DatagenConfig(out_dir=out_dir, nodes_per_tree=nodes_per_tree)
+    started = ray_engine.connect("")
+    try:
+        return ray_engine.measure_task_overhead(tasks, _unit_unwritten, (cfg, 0))
+    finally:
+        ray_engine.shutdown_if(started)

@@ -10,6 +10,8 @@ import json
 import logging
 import sys
 
+from teleop_app.commands.engine_args import add_engine_arguments, apply_engine_arguments, connect_engine
+
 log = logging.getLogger(__name__)
 
 
@@ -20,28 +22,6 @@ def add_noisy_arguments(p: argparse.ArgumentParser, default=None) -> None:
     p.add_argument("--set", action="append", default=default, metavar="KEY=VALUE",
                    help="override NoisyEvalConfig, e.g. noise_rad=0.4 episodes=20 guidance_strengths=[0.02,0.05]")
     add_engine_arguments(p, default)
-
-
-def add_engine_arguments(p: argparse.ArgumentParser, default=None) -> None:
-    """--engine / --address: where the episodes run (RolloutSettings / TasksEvalConfig engine and ray_address)."""
-    p.add_argument("--engine", choices=("local", "ray"), default=default,
-                   help="local: --workers processes here (default); ray: one Ray task per episode")
-    p.add_argument("--address", default=default, metavar="auto|HOST:PORT",
-                   help="with --engine ray: the Ray cluster (default: start Ray on this machine)")
-
-
-def connect_engine(cfg) -> None:
-    """Engine ray: join (or start) Ray before any grasp cache or output is written; ConnectionError names the address."""
-    if cfg.engine == "ray":
-        from controller.ray_engine import connect
-
-        connect(cfg.ray_address)
-
-
-def apply_engine_arguments(cfg, args: argparse.Namespace) -> None:
-    for flag, key in (("engine", "engine"), ("address", "ray_address")):
-        if getattr(args, flag, None) is not None:
-            setattr(cfg, key, getattr(args, flag))
 
 
 def main_noisy(args: argparse.Namespace) -> int:

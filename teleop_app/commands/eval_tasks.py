@@ -9,6 +9,7 @@ import json
 import sys
 
 from controller.vocabulary import DEFAULT_GUIDANCE_STRENGTH
+from teleop_app.commands.engine_args import add_engine_arguments, apply_engine_arguments, connect_engine
 
 
 def _names(values: list[str] | None) -> tuple[str, ...] | None:
@@ -23,8 +24,6 @@ def add_tasks_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--tasks", nargs="+", metavar="TASK", help="task names (space- or comma-separated; default all)")
     p.add_argument("--trials", type=int, help="trials per task × condition (default 20)")
     p.add_argument("--workers", type=int, help="processes (default 2)")
-    from teleop_app.commands.eval import add_engine_arguments
-
     add_engine_arguments(p)
     p.add_argument("--seed", type=int, help="base seed (trial seeds are shared between the conditions)")
     p.add_argument("--alpha", type=float, help=f"DexGen guidance strength α (default {DEFAULT_GUIDANCE_STRENGTH})")
@@ -68,8 +67,6 @@ def main_tasks(args: argparse.Namespace) -> int:
         for k, v in flags.items():
             if v is not None:
                 setattr(cfg, k, v)
-        from teleop_app.commands.eval import apply_engine_arguments
-
         apply_engine_arguments(cfg, args)
         cfg.tasks = tuple(cfg.tasks)
         validate(cfg)
@@ -77,8 +74,6 @@ def main_tasks(args: argparse.Namespace) -> int:
         print(f"dexgen eval tasks: {e}", file=sys.stderr)
         return 2
     try:
-        from teleop_app.commands.eval import connect_engine
-
         connect_engine(cfg)
         result = run_tasks_eval(cfg, args.out, progress=not args.json)
     except ConnectionError as e:  # engine ray: no cluster at the address
