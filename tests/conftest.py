@@ -71,3 +71,12 @@ def hand_clips(hand_video, tmp_path_factory) -> dict[str, Path]:
         "two": _write_clip(out / "two.avi", [np.hstack([c, cv2.flip(c, 1)]) for c in crop]),
         "no_hand": _write_clip(out / "no_hand.avi", empty),
     }
+
+
+@pytest.fixture(scope="module")
+def ray_session():
+    """One small Ray instance per test module (2 CPUs, as on this machine); shut down after it."""
+    ray = pytest.importorskip("ray")
+    ray.init(num_cpus=2, logging_level="WARNING", log_to_driver=False)
+    yield ray
+    ray.shutdown()

@@ -19,14 +19,6 @@ from controller.data.shards import MANIFEST_NAME, DataFormatError, read_shard, s
 ray = pytest.importorskip("ray")
 
 
-@pytest.fixture(scope="module")
-def ray_session():
-    """One small Ray instance for the module (2 CPUs, as on this machine); shut down after."""
-    ray.init(num_cpus=2, logging_level="WARNING", log_to_driver=False)
-    yield
-    ray.shutdown()
-
-
 def tiny_config(out, **kw) -> DatagenConfig:
     return DatagenConfig(**{**dict(job="tiny", out_dir=str(out), objects=("cube_large", "ball"), trees_per_object=2,
                                    nodes_per_tree=25, fallback_seeds=2), **kw})
