@@ -7,6 +7,7 @@ import pytest
 import viser
 
 from controller.world import SceneConfig, build_scene
+from helpers import wait_for
 from web import (
     ConsoleApp,
     ConsoleAppConfig,
@@ -67,11 +68,17 @@ def test_gui_edit_is_clamped_shown_and_published_once(server):
     panel = ControlPanel(server, PanelConfig(), got.append)
     panel.guidance.value = 42.0  # as if typed in the page
     assert got and got[-1].guidance_strength == 10.0
-    # The clamped value is written back once typing pauses, not mid-keystroke (issue 15, item 4).
+    # The operator's own typing is never written back (a write-back raced the browser's queued keystrokes; the
+    # page's box clamps itself to the same range on blur), not even once typing pauses (issue 15, item 4).
     assert panel.guidance.value == 42.0
     time.sleep(panel.cfg.settle_s + 0.3)
-    assert panel.guidance.value == 10.0, "the clamped value is written back to the widget"
+    assert panel.guidance.value == 42.0, "the operator's typing was overwritten"
     assert panel.notice.visible and "clamped" in panel.notice.content
+    # A change from elsewhere while the operator types is shown once typing pauses, and not before.
+    panel.guidance.value = 0.5
+    panel.apply(dataclasses.replace(panel.settings, guidance_strength=0.3))
+    assert panel.guidance.value == 0.5
+    assert wait_for(lambda: panel.guidance.value == 0.3, panel.cfg.settle_s + 2.0), "the value in force is not shown"
     n = len(got)
     panel.assist.value = True
     assert len(got) == n + 1 and got[-1].assist is True

@@ -147,7 +147,8 @@ def test_alpha_field_ends_equal_to_the_value_in_force_when_typed_quickly(rig):
     box.press_sequentially("50", delay=30)  # over the range: clamped to 10 ...
     box.press("Control+a")
     box.press_sequentially("0.05", delay=30)  # ... and at once the value meant
-    assert wait_for(lambda: console.app.panel.settings.guidance_strength == 0.05, 15.0)
+    assert wait_for(lambda: console.app.panel.settings.guidance_strength == 0.05, 15.0), \
+        f"α in force {console.app.panel.settings.guidance_strength}, field shows {box.input_value()!r}"
     time.sleep(console.app.panel.cfg.settle_s + 0.5)
     assert wait_for(lambda: box.input_value() == "0.05", 15.0), f"field shows {box.input_value()!r}, α = 0.05"
     box.press("Control+a")
