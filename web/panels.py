@@ -71,11 +71,14 @@ class RecordingEntry:
     status: str = "ok"
     duration_s: float = 0.0
     frames: int = 0
+    # A scene recording's task start (`TaskStart.to_dict()`, from its header): picking it starts that task there.
+    task_start: Mapping[str, Any] = dataclasses.field(default_factory=dict)
 
     @property
     def label(self) -> str:
         if self.ok:
-            return f"{self.name} ({self.duration_s:.0f} s)" if self.duration_s else self.name
+            task = f", task {self.task_start.get('task')}" if self.task_start else ""
+            return f"{self.name} ({self.duration_s:.0f} s{task})" if self.duration_s else self.name
         return f"{self.name} [{self.status}]"
 
 
@@ -104,6 +107,10 @@ def clamp_settings(s: ConsoleSettings, cfg: PanelConfig) -> tuple[ConsoleSetting
         if getattr(out, name) not in choices:
             notes.append(f"{name} {getattr(out, name)!r} is not one of {list(choices)}: set to {choices[0]!r}")
             setattr(out, name, choices[0])
+    if out.task_start and out.task_start.get("task") != out.task:  # a start belongs to one task
+        notes.append(f"the recorded start of task {out.task_start.get('task')!r} does not apply to task "
+                     f"{out.task!r}: dropped")
+        out.task_start = {}
     return out, notes
 
 
@@ -274,6 +281,10 @@ class ControlPanel:
         with self._lock:
             if self._syncing:  # a widget moved because apply() moved it: not the operator's doing
                 return
+            if "task_start" not in changes and (changes.get("task", self.settings.task) != self.settings.task or
+                                                changes.get("object_name", self.settings.object_name)
+                                                != self.settings.object_name):
+                changes["task_start"] = {}  # another task or object by hand: a new start, not the recorded one
             wanted = dataclasses.replace(self.settings, **changes)
             new, notes = clamp_settings(wanted, self.cfg)
             if new == self.settings and not notes:
@@ -310,7 +321,12 @@ class ControlPanel:
                 self._show_notes()
                 self._show(self.settings)
                 return
-        self._edit(recording=entry.name, input_source="replay")
+        if entry.task_start:  # a scene recording: its task, started where the recording's hand meets the object
+            start = dict(entry.task_start)
+            self._edit(recording=entry.name, input_source="replay", task=str(start.get("task")),
+                       object_name=str(start.get("object_name")), task_start=start)
+        else:
+            self._edit(recording=entry.name, input_source="replay", task_start={})
 
     def _entry_by_label(self, label: str) -> RecordingEntry | None:
         return next((e for e in self.recordings.values() if e.label == label), None)

@@ -37,6 +37,9 @@ class ConsoleSettings:
     # Counters, not flags: a consumer acts when the number changes, so a repeated seek or reset is not lost.
     replay_seek_seq: int = 0
     task: str = FREE_TASK
+    # A recorded start for `task` (a scene recording's header, `TaskStart.to_dict()`): the robot starts the task
+    # there instead of drawing grasps, so the recording's hand meets its object. Empty: draw a new start.
+    task_start: dict = dataclasses.field(default_factory=dict)
     reset_seq: int = 0
     camera_device: int = 0  # input_source "camera": this camera index, unless camera_video names a file
     camera_video: str = ""
@@ -64,6 +67,9 @@ class ConsoleSettings:
             v, cur = merged[f.name], getattr(out, f.name)
             if isinstance(cur, bool):
                 ok = isinstance(v, bool)
+            elif isinstance(cur, dict):
+                ok = isinstance(v, Mapping)
+                v = dict(v) if ok else v
             elif isinstance(cur, (int, float)):
                 ok = isinstance(v, (int, float)) and not isinstance(v, bool)
                 v = type(cur)(v) if ok else v

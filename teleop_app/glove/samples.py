@@ -7,6 +7,7 @@ import logging
 import sys
 from pathlib import Path
 
+import numpy as np
 from tqdm import tqdm
 
 from teleop_app.bus import keys
@@ -42,6 +43,16 @@ SAMPLES: dict[str, tuple[str, GloveScript, SyntheticGloveConfig]] = {
 }
 
 
+# Scene recordings: the task operator (`dexgen run`'s "task" script) working on a task's object from one recorded
+# start, which the header carries (`meta.task_start`), so a replay starts the robot there and its hand meets the object.
+SCENE_SAMPLES: dict[str, tuple[str, str, int]] = {
+    "cube_reorient_palm_up": ("reorient_large_up", "turn the 7 cm cube held palm up from its start grasp to a target "
+                              "grasp and back, over and over", 11),
+    "cube_reorient_palm_down": ("reorient_large_down", "the same palm down (only the fingers keep the cube up)", 12),
+}
+SCENE_MIN_S = 30.0  # a scene recording is a whole number of the operator's cycles, at least this long
+
+
 def write_synthetic_recording(path: str | Path, script: GloveScript, config: SyntheticGloveConfig,
                               description: str = "", created_unix_s: float | None = None, *,
                               duration_s: float | None = None, overwrite: bool = True, progress: bool = False) -> int:
@@ -49,13 +60,35 @@ def write_synthetic_recording(path: str | Path, script: GloveScript, config: Syn
 
     `overwrite=False` refuses an existing file (FileExistsError); `progress` shows a tqdm bar on a terminal.
     """
-    source = SyntheticSource(script, config)
     duration = script.duration_s if duration_s is None else float(duration_s)
-    header = RecordingHeader(
-        source=config.source, rate_hz=config.rate_hz, hand_model=source.hand_model.to_dict(), topics=[keys.GLOVE_FRAME],
-        meta={"description": description, "generator": "teleop_app.glove.samples", "duration_s": duration,
-              "script": dataclasses.asdict(script), "synthetic_config": dataclasses.asdict(config)},
-    )
+    meta = {"description": description, "generator": "teleop_app.glove.samples", "duration_s": duration,
+            "script": dataclasses.asdict(script), "synthetic_config": dataclasses.asdict(config)}
+    return _write_source(path, SyntheticSource(script, config), duration, meta, created_unix_s, overwrite, progress)
+
+
+def write_scene_recording(path: str | Path, start: dict, seed: int, description: str = "",
+                          created_unix_s: float | None = None, *, overwrite: bool = True,
+                          progress: bool = False) -> int:
+    """Record the task operator working from `start` (`TaskStart.to_dict()`): start grasp -> target grasp and back,
+    a whole number of times (>= SCENE_MIN_S); the header's `meta.task_start` is `start`. Returns the frame count."""
+    from teleop_app.tasks.catalog import TaskStart
+    from teleop_app.tasks.operator import task_demo_glove
+
+    scene = TaskStart.from_dict(start)  # ValueError on a bad start, before anything is written
+    glove = task_demo_glove(scene.hand_q_target, scene.target_hand_q_target, seed=seed)
+    period = glove.cycle_s
+    duration = period * max(1, int(np.ceil(SCENE_MIN_S / period)))
+    meta = {"description": description, "generator": "teleop_app.glove.samples", "duration_s": duration,
+            "task_start": scene.to_dict(), "operator_seed": int(seed), "cycle_s": period,
+            "synthetic_config": dataclasses.asdict(glove.config)}
+    return _write_source(path, glove, duration, meta, created_unix_s, overwrite, progress)
+
+
+def _write_source(path: str | Path, source: SyntheticSource, duration: float, meta: dict,
+                  created_unix_s: float | None, overwrite: bool, progress: bool) -> int:
+    config = source.config
+    header = RecordingHeader(source=config.source, rate_hz=config.rate_hz, hand_model=source.hand_model.to_dict(),
+                             topics=[keys.GLOVE_FRAME], meta=meta)
     if created_unix_s is not None:
         header.created_unix_s = created_unix_s
     n = 0
@@ -75,6 +108,18 @@ def write_synthetic_recording(path: str | Path, script: GloveScript, config: Syn
     return n
 
 
+def scene_start(task: str, seed: int, grasp_cache_dir: str = "data/grasps",
+                app_cache_dir: str = "runs/grasps") -> dict:
+    """A start of `task` drawn as the robot node draws one (its grasp cache loaded, or generated once)."""
+    from teleop_app.tasks.scenes import TaskScenes, TaskScenesConfig
+
+    scenes = TaskScenes(TaskScenesConfig(grasp_cache_dir=grasp_cache_dir, app_cache_dir=app_cache_dir))
+    if not scenes.wait(task, 600.0):
+        raise RuntimeError(f"no grasps for task {task}: {scenes.status(task)}")
+    start = scenes.start(task, np.random.default_rng([seed, 15]))
+    return start.to_dict()
+
+
 def make_sample_recordings(out_dir: str | Path = DEFAULT_RECORDINGS_ROOT) -> dict[str, Path]:
     """Regenerate every sample recording into `out_dir`; the same code and numpy give the same frames."""
     out = Path(out_dir)
@@ -85,6 +130,11 @@ def make_sample_recordings(out_dir: str | Path = DEFAULT_RECORDINGS_ROOT) -> dic
         # A fixed creation time keeps the files byte-stable across regenerations.
         n = write_synthetic_recording(path, script, config, description, created_unix_s=0.0)
         log.info("wrote %s: %d frames, %.1f s, %d bytes", path, n, script.duration_s, path.stat().st_size)
+        paths[name] = path
+    for name, (task, description, seed) in SCENE_SAMPLES.items():
+        path = out / f"{name}{SUFFIX}"
+        n = write_scene_recording(path, scene_start(task, seed), seed, description, created_unix_s=0.0)
+        log.info("wrote %s: %d frames, task %s, %d bytes", path, n, task, path.stat().st_size)
         paths[name] = path
     return paths
 

@@ -266,6 +266,29 @@ class InputNode:
                  scene.get("start_index"), scene.get("target_index"))
         return True
 
+    def follow_recorded_scene(self, now_s: float) -> bool:
+        """Replaying a scene recording (its header carries a task start): each time the robot resets into that
+        start, play the recording from its beginning, so the recorded hand meets the object where it is. True when
+        it restarted the replay."""
+        src = self.source
+        meta = getattr(getattr(getattr(src, "recording", None), "header", None), "meta", None)
+        start = meta.get("task_start") if isinstance(meta, dict) else None
+        if not isinstance(src, ReplaySource) or not isinstance(start, dict):
+            return False
+        if self._robot is None:
+            self._robot = self.bus.latest(keys.ROBOT_STATE)
+        scene = ((self._robot.get(1.0) or {}).get("scene")) or {}
+        count = scene.get("reset_count")
+        if not isinstance(count, int) or count == self._scene_count or scene.get("pending"):
+            return False
+        if not _same_start(scene, start):
+            return False  # the robot runs another scene: the replay plays on as it is
+        self._scene_count = count
+        src.seek(0.0, now_s)
+        log.info("input: the robot started the recorded scene (task %s, grasp %s): replaying %s from its start",
+                 start.get("task"), start.get("start_index"), self.name)
+        return True
+
     # ---- following app_config ---------------------------------------------------------------------------
     def follow_config(self, msg: dict[str, Any] | None, now_s: float) -> None:
         """Act on one app_config (once per message): the source it names, then the replay transport."""
@@ -411,6 +434,11 @@ class InputNode:
                     self.follow_scene(now)
                 except Exception:  # noqa: BLE001 - the demo keeps playing
                     log.exception("input: following the robot's task scene failed")
+            elif isinstance(self.source, ReplaySource):
+                try:
+                    self.follow_recorded_scene(now)
+                except Exception:  # noqa: BLE001 - the replay keeps playing
+                    log.exception("input: following the robot's task scene failed")
             frames = self._poll(now)
             position = self.source.position_s(now) if isinstance(self.source, ReplaySource) else None
             for frame in frames:
@@ -460,6 +488,16 @@ class InputNode:
             self._robot.close()
         if self.source is not None:
             self.source.close()
+
+
+def _same_start(scene: dict[str, Any], start: dict[str, Any]) -> bool:
+    """Whether the robot's scene (robot/state `scene`) is the recorded task start (its task, grasps and targets)."""
+    try:
+        return (scene.get("task") == start.get("task") and scene.get("start_index") == start.get("start_index")
+                and scene.get("target_index") == start.get("target_index")
+                and np.allclose(scene.get("start_hand_q_target"), start.get("hand_q_target"), atol=1e-6))
+    except (TypeError, ValueError):  # a malformed field: not the same start
+        return False
 
 
 def camera_choice_name(cam: CameraConfig) -> str:

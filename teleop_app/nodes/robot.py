@@ -15,6 +15,7 @@ from controller.world import OBJECTS, World, WorldConfig
 from teleop_app.bus import Bus, keys, publisher_session
 from teleop_app.nodes.lifecycle import stop_on_signals
 from teleop_app.nodes.robot_safety import EstopLatch, RobotLimits, SafetyConfig, stream_age_s
+from teleop_app.tasks.catalog import TaskStart
 from teleop_app.tasks.scenes import TaskScenes, TaskScenesConfig
 from teleop_app.trials.fall import grasped
 
@@ -148,6 +149,8 @@ class RobotNode:
         self._task_pending = False  # a task start is due (waiting for its grasp cache)
         self._bad_tasks: set[str] = set()
         self.scene = None  # the TaskStart simulated now (None: free)
+        self._recorded_start = None  # a TaskStart the console sent (a scene recording's): used instead of drawing
+        self._recorded_raw: object = None  # ... as received, to act on a change only
         self._want_task(cfg.task)
         # Pacing anchor (wall s, sim s): sim time t is due at wall + (t - sim) / speed. A reset or rebuild sets the
         # sim clock back to 0, so it moves the anchor too; otherwise the loop would run flat out to "catch up".
@@ -215,10 +218,14 @@ class RobotNode:
             want_reset = self._reset_seq is not None and seq > self._reset_seq
             self._reset_seq = seq
         task = extra.get("task")
+        restart = self._follow_recorded_start(extra.get("task_start"))
         if isinstance(task, str) and task != self._task:
             self._want_task(task)
             if self._task != "free":
                 return
+        if restart and self._task != "free":
+            self._task_pending = True
+            return
         if self._task != "free":  # a task sets the object; a reset starts a new trial of it (new grasps)
             if want_reset:
                 self._task_pending = True
@@ -246,13 +253,34 @@ class RobotNode:
                 log.warning("robot: app_config asks for unknown task %r; keeping %r", task, self._task)
             return
         self._task, self._task_pending = task, True
-        self.scenes.request(task)
+        if self._recorded_start is None or self._recorded_start.task != task:
+            self.scenes.request(task)  # drawn starts need the grasp cache; a recorded start brings its grasps
+
+    def _follow_recorded_start(self, raw: object) -> bool:
+        """extra.task_start: a recorded start (checked) for its task, or none; True when it changed to a usable one."""
+        if raw == self._recorded_raw:
+            return False
+        self._recorded_raw = raw
+        self._recorded_start = None
+        if not raw:
+            return False
+        try:
+            self._recorded_start = TaskStart.from_dict(raw)
+        except ValueError as exc:  # warned once per message content: the task then starts from drawn grasps
+            log.warning("robot: app_config's task_start is unusable (%s): drawing the task's grasps instead", exc)
+            return False
+        return True
 
     def _start_task(self) -> bool:
-        """Apply the pending task's start (object in the hand in a start grasp, the task's wrist); False if not ready."""
+        """Apply the pending task's start (object in the hand in a start grasp, the task's wrist); False if not ready.
+        A recorded start for this task (a scene recording's) is used as it is; otherwise grasps are drawn."""
         seed = self.cfg.world.seed * 1_000_003 + self.resets
+        recorded = self._recorded_start
         try:
-            start = self.scenes.start(self._task, np.random.default_rng([seed, 15]))
+            if recorded is not None and recorded.task == self._task:
+                start = recorded
+            else:
+                start = self.scenes.start(self._task, np.random.default_rng([seed, 15]))
         except ValueError as exc:  # no start/target pair in the cache, or the arm cannot reach the pose
             log.error("robot: cannot start task %s: %s; keeping the current scene", self._task, exc)
             self._task_pending = False

@@ -8,6 +8,7 @@ from teleop_app.bus import keys
 from teleop_app.recording.format import SUFFIX
 from teleop_app.recording.paths import UnsafePathError, resolve_recording_path
 from teleop_app.recording.reader import RecordingFormatError, read_recording
+from teleop_app.tasks.catalog import TaskStart
 from web import RecordingEntry
 
 log = logging.getLogger(__name__)
@@ -53,8 +54,21 @@ def _scan(path: Path, name: str) -> RecordingEntry:
     duration = max(ts) - min(ts) if len(ts) > 1 else 0.0
     if not frames:
         return RecordingEntry(name, ok=False, status="no glove frames")
+    start, note = _task_start(rec.header.meta)
     if rec.issues:
         # The replay source skips damaged stretches, so the file still plays; the operator is told.
         return RecordingEntry(name, ok=True, status=f"damaged ({rec.issues[0]}); plays {len(frames)} intact frames",
-                              duration_s=duration, frames=len(frames))
-    return RecordingEntry(name, ok=True, status="ok", duration_s=duration, frames=len(frames))
+                              duration_s=duration, frames=len(frames), task_start=start)
+    return RecordingEntry(name, ok=True, status=note or "ok", duration_s=duration, frames=len(frames),
+                          task_start=start)
+
+
+def _task_start(meta: object) -> tuple[dict, str]:
+    """A scene recording's task start from its header (checked), or ({}, why not) when it carries a bad one."""
+    raw = meta.get("task_start") if isinstance(meta, dict) else None
+    if raw is None:
+        return {}, ""
+    try:
+        return TaskStart.from_dict(raw).to_dict(), ""
+    except ValueError as exc:
+        return {}, f"plays without its task scene ({exc})"

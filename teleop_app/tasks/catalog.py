@@ -239,6 +239,55 @@ class TaskStart:
                 "start_hand_q_target": [float(x) for x in self.hand_q_target],
                 "target_hand_q_target": [float(x) for x in self.target_hand_q_target]}
 
+    # The arrays of a start and their lengths: what to_dict writes and from_dict checks.
+    _VECTORS = {"hand_q": 16, "hand_q_target": 16, "object_pos_hand": 3, "object_quat_hand": 4, "wrist_pos": 3,
+                "wrist_quat": 4, "target_hand_q_target": 16}
+
+    def to_dict(self) -> dict[str, object]:
+        """The whole start as plain lists (msgpack, JSON): a recording carries it so its replay starts here."""
+        gp, gq, gh = self.target
+        return {"task": self.task, "object_name": self.object_name, "wrist": self.wrist,
+                "start_index": int(self.start_index), "target_index": int(self.target_index),
+                **{k: [float(x) for x in getattr(self, k)] for k in self._VECTORS},
+                "target": [[float(x) for x in gp], [float(x) for x in gq], [float(x) for x in gh]]}
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, object]) -> TaskStart:
+        """A start from `to_dict`'s form; ValueError naming the field when it is not one (the task must be known
+        and the object its object; every array finite and of its length)."""
+        if not isinstance(d, Mapping):
+            raise ValueError(f"a task start is a map, got {type(d).__name__}")
+        task = d.get("task")
+        if task not in TASKS:
+            raise ValueError(f"task start: unknown task {task!r}")
+        spec = TASKS[task]
+        if d.get("object_name") != spec.object_name or d.get("wrist") != spec.wrist:
+            raise ValueError(f"task start: {task} is {spec.object_name} {spec.wrist}, got "
+                             f"{d.get('object_name')!r} {d.get('wrist')!r}")
+
+        def vector(value: object, n: int, name: str) -> np.ndarray:
+            try:
+                v = np.asarray(value, dtype=float)
+            except (TypeError, ValueError) as exc:
+                raise ValueError(f"task start: {name} is not numbers ({exc})") from None
+            if v.shape != (n,) or not np.all(np.isfinite(v)):
+                raise ValueError(f"task start: {name} must be {n} finite numbers, got shape {v.shape}")
+            return v
+
+        idx = [d.get("start_index"), d.get("target_index")]
+        if not all(isinstance(i, int) and not isinstance(i, bool) for i in idx):
+            raise ValueError(f"task start: start_index and target_index must be ints, got {idx}")
+        target = d.get("target")
+        if not isinstance(target, (list, tuple)) or len(target) != 3:
+            raise ValueError("task start: target must be [object pos, object quat, hand q]")
+        v = {k: vector(d.get(k), n, k) for k, n in cls._VECTORS.items()}
+        for k in ("object_quat_hand", "wrist_quat"):
+            if abs(np.linalg.norm(v[k]) - 1.0) > 1e-3:
+                raise ValueError(f"task start: {k} is not a unit quaternion")
+        return cls(task, spec.object_name, spec.wrist, idx[0], idx[1], **v,
+                   target=(vector(target[0], 3, "target pos"), vector(target[1], 4, "target quat"),
+                           vector(target[2], 16, "target hand q")))
+
 
 def task_start(task: TaskSpec, cache: GraspCache, kin, rng: np.random.Generator) -> TaskStart:
     """Choose a trial's start and target grasps (`select_grasps`) and the start's squeezed targets."""

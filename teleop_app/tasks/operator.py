@@ -197,6 +197,11 @@ class OperatorGlove(SyntheticSource):
         duration = max(float(self._times[-1]), 1e-3) if len(self._times) else 1e-3
         super().__init__(GloveScript((("open", duration),), wrist_motion=wrist_motion), config)
 
+    @property
+    def cycle_s(self) -> float:
+        """The trajectory's length (s): with `loop`, the period after which the hand is where it started."""
+        return float(self._times[-1]) if len(self._times) else 0.0
+
     def joint_angles(self, t: float) -> np.ndarray:
         ts, a = self._times, self._angles
         if self._loop and len(ts) and ts[-1] > 0:

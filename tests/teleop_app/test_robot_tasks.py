@@ -149,3 +149,33 @@ def wait_until(pred, timeout_s):
             return True
         time.sleep(0.05)
     return False
+
+
+def test_a_recorded_start_is_used_as_it_is_and_a_bad_one_is_refused(scenes, caplog):
+    """Issue 15, item 11: app_config's task_start (a scene recording's) is the start the robot sets up, at every
+    reset; a malformed one is warned about and the task's grasps are drawn instead."""
+    from teleop_app.recording import DEFAULT_RECORDINGS_ROOT, read_recording
+
+    recorded = read_recording(DEFAULT_RECORDINGS_ROOT / "cube_reorient_palm_up.dgrec").header.meta["task_start"]
+    node, config = node_for(scenes, with_arm=False)
+
+    def send_start(start, reset_seq=0, seq=[100]):  # noqa: B006 - a message counter
+        seq[0] += 1
+        config.value = dict(BASE, object_name="cube_large", seq=seq[0],
+                            extra={"task": start["task"], "task_start": start, "reset_seq": reset_seq})
+
+    send_start(recorded)
+    s = node.tick()
+    assert s["scene"]["task"] == recorded["task"] and s["scene"]["start_index"] == recorded["start_index"]
+    np.testing.assert_allclose(node.world.hand_target, recorded["hand_q_target"], atol=1e-9)
+    send_start(recorded, reset_seq=1)  # Reset: the same recorded start again
+    s = node.tick()
+    assert s["scene"]["reset_count"] == 2 and s["scene"]["target_index"] == recorded["target_index"]
+    np.testing.assert_allclose(node.world.hand_target, recorded["hand_q_target"], atol=1e-9)
+    # A malformed start (15 joints): warned, and the task starts from drawn grasps of the small cube's cache.
+    bad = dict(recorded, task="reorient_small_up", object_name="cube_small", hand_q=[0.0] * 15)
+    send_start(bad, reset_seq=2)
+    assert node.scenes.wait("reorient_small_up", 30.0)
+    s = node.tick()
+    assert "task_start is unusable" in caplog.text and "hand_q" in caplog.text
+    assert s["scene"]["task"] == "reorient_small_up" and s["object_name"] == "cube_small"

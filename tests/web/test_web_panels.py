@@ -111,6 +111,32 @@ def test_recording_picker_shows_damaged_and_missing_without_selecting_them(serve
     assert panel.seek.max == 12.0
 
 
+def test_picking_a_scene_recording_starts_its_task_there_and_a_task_by_hand_draws_anew(server):
+    """Issue 15, item 11: a recording that carries its task start sets the task, the object and that start."""
+    start = {"task": "reorient_large_up", "object_name": "cube_large", "wrist": "palm_up", "start_index": 3}
+    entries = [RecordingEntry("scene.dgrec", duration_s=31.0, frames=1800, task_start=start),
+               RecordingEntry("gesture.dgrec", duration_s=32.0, frames=1900)]
+    got = []
+    tasks = ("free", "reorient_large_up", "regrasp_ball")
+    panel = ControlPanel(server, PanelConfig(tasks=tasks, task_objects={"reorient_large_up": "cube_large",
+                                                                        "regrasp_ball": "ball"}),
+                         got.append, list_recordings=lambda: entries, initial=ConsoleSettings(object_name="ball"))
+    label = next(x for x in panel.recording.options if x.startswith("scene.dgrec"))
+    assert "task reorient_large_up" in label
+    panel.recording.value = label
+    s = got[-1]
+    assert (s.recording, s.input_source, s.task, s.object_name) == ("scene.dgrec", "replay", "reorient_large_up",
+                                                                    "cube_large")
+    assert s.task_start == start and s.app_config_fields()["extra"]["task_start"] == start
+    assert panel.task.value == "reorient_large_up"
+    panel.task.value = "regrasp_ball"  # another task by hand: its start is drawn, not the recorded one
+    assert got[-1].task == "regrasp_ball" and got[-1].task_start == {}
+    panel.recording.value = next(x for x in panel.recording.options if x.startswith("gesture.dgrec"))
+    assert got[-1].task_start == {} and got[-1].task == "regrasp_ball"  # a plain recording leaves the task alone
+    panel.recording.value = label
+    assert got[-1].task_start == start and got[-1].task == "reorient_large_up"
+
+
 def test_seek_slider_follows_the_replay_and_ends_at_a_round_duration(server):
     """Issue 15, item 6: the Seek slider shows the playback position; its end label is not "31.983333"."""
     entries = [RecordingEntry("cube.dgrec", duration_s=31.983333, frames=1900)]

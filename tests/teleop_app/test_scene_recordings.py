@@ -1,0 +1,141 @@
+"""Scene recordings (issue 15, item 11): a sample recording that carries its task start makes the robot start the
+task there, and replaying it manipulates the object (robot, input and retargeter nodes over Zenoh)."""
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from controller.world import WorldConfig
+from controller.world.transforms import quat_conjugate, quat_multiply
+from helpers import wait_for
+from teleop_app.bus import Bus, find_free_base_port, keys
+from teleop_app.glove.samples import SCENE_SAMPLES, write_scene_recording
+from teleop_app.nodes.input import InputNode, InputNodeConfig
+from teleop_app.nodes.retargeter import RetargeterNode, RetargeterNodeConfig
+from teleop_app.nodes.robot import RobotNode, RobotNodeConfig
+from teleop_app.recording import DEFAULT_RECORDINGS_ROOT, SUFFIX, read_recording
+from teleop_app.tasks.catalog import TaskStart
+from teleop_app.tasks.scenes import TaskScenesConfig
+from teleop_app.topology import NODE_TABLE, TopologyConfig
+
+BASE = dict(assist=False, guidance_strength=0.05, ddim_steps=10, mode="default", input_source="replay",
+            estop=False)
+
+
+def recorded_start(name):
+    return read_recording(DEFAULT_RECORDINGS_ROOT / f"{name}{SUFFIX}").header.meta["task_start"]
+
+
+@pytest.mark.parametrize("name", sorted(SCENE_SAMPLES))
+def test_scene_samples_carry_a_valid_start_of_their_task(name):
+    start = TaskStart.from_dict(recorded_start(name))
+    assert start.task == SCENE_SAMPLES[name][0]
+    assert start.start_index != start.target_index
+
+
+def test_a_scene_sample_regenerates_from_its_start_to_the_same_frames(tmp_path):
+    name = "cube_reorient_palm_up"
+    task, description, seed = SCENE_SAMPLES[name]
+    write_scene_recording(tmp_path / "x.dgrec", recorded_start(name), seed, description, created_unix_s=0.0)
+    new, old = read_recording(tmp_path / "x.dgrec"), read_recording(DEFAULT_RECORDINGS_ROOT / f"{name}{SUFFIX}")
+    stale = "scene samples are stale: python -m teleop_app.glove.samples"
+    assert [r.message["seq"] for r in new.records] == [r.message["seq"] for r in old.records], stale
+    np.testing.assert_allclose(np.stack([r.message["joint_angles"] for r in new.records]),
+                               np.stack([r.message["joint_angles"] for r in old.records]), atol=1e-4, err_msg=stale)
+
+
+def test_a_bad_task_start_is_refused_with_the_field_named():
+    good = recorded_start("cube_reorient_palm_up")
+    for bad, why in ((dict(good, task="no_such"), "unknown task"), (dict(good, hand_q=[0.0] * 15), "hand_q"),
+                     (dict(good, wrist_quat=[float("nan")] * 4), "wrist_quat"),
+                     (dict(good, object_name="ball"), "cube_large")):
+        with pytest.raises(ValueError, match=why):
+            TaskStart.from_dict(bad)
+
+
+def in_hand_quat(st):
+    return quat_multiply(quat_conjugate(st["hand_base_quat"]), st["object_quat"])
+
+
+def test_replaying_a_scene_sample_starts_its_scene_and_turns_the_object_in_the_hand(tmp_path):
+    name = "cube_reorient_palm_up"
+    start = recorded_start(name)
+    topo = TopologyConfig(base_port=find_free_base_port(len(NODE_TABLE)))
+    buses = [Bus(topo.bus_for(n), node=n) for n in ("robot", "input", "retargeter", "console")]
+    # No grasp cache anywhere: the recorded start brings its grasps, so none is generated.
+    scenes = TaskScenesConfig(grasp_cache_dir=str(tmp_path / "none"), app_cache_dir=str(tmp_path / "app"),
+                              app_grasps=0)
+    robot = RobotNode(RobotNodeConfig(world=WorldConfig(with_arm=False, object_name="ball"), scenes=scenes,
+                                      heartbeat_hz=0.5), buses[0])
+    glove = InputNode(InputNodeConfig(follow_config=True, heartbeat_hz=0.0), buses[1])
+    retarget = RetargeterNode(RetargeterNodeConfig(with_arm=False), buses[2])
+    config = buses[3].publisher(keys.APP_CONFIG)
+    states = buses[3].latest(keys.ROBOT_STATE)
+    threads = [threading.Thread(target=n.run, daemon=True) for n in (robot, glove, retarget)]
+    for t in threads:
+        t.start()
+    stop = threading.Event()
+
+    def console():  # what the console sends after the operator picked the recording
+        while not stop.is_set():
+            config.publish(**BASE, object_name="cube_large",
+                           extra={"task": start["task"], "task_start": start, "recording": f"{name}{SUFFIX}",
+                                  "reset_seq": 0, "replay_playing": True, "replay_loop": True})
+            stop.wait(0.2)
+
+    sender = threading.Thread(target=console, daemon=True)
+    sender.start()
+    try:
+        assert wait_for(lambda: ((states.get(0.5) or {}).get("scene") or {}).get("task") == start["task"], 20.0), \
+            "the robot never started the recorded task"
+        scene = states.get(0.5)["scene"]
+        assert (scene["start_index"], scene["target_index"]) == (start["start_index"], start["target_index"])
+        np.testing.assert_allclose(scene["start_hand_q_target"], start["hand_q_target"], atol=1e-9)
+        assert wait_for(lambda: glove._scene_count == scene["reset_count"], 10.0), "the replay did not restart"
+        start_quat = in_hand_quat(states.get(0.5))
+        turned, held, tips, sources = [], [], [], set()
+        deadline = time.monotonic() + 12.0
+        while time.monotonic() < deadline:
+            time.sleep(0.1)
+            st = states.get(0.5)
+            rel = quat_multiply(quat_conjugate(start_quat), in_hand_quat(st))
+            turned.append(2 * np.arccos(min(1.0, abs(rel[0]))))
+            c = st["contacts"]
+            held.append(c["hand_object_contact"] and not c["object_on_table"])
+            tips.append(sum(c["fingertip_contact"]))
+            sources.add(st["command_source"])
+    finally:
+        stop.set()
+        sender.join(2)
+        for n in (robot, glove, retarget):
+            n.stop()
+        for t in threads:
+            t.join(10)
+        for b in buses:
+            b.close()
+    assert "teleop" in sources, f"the replay never drove the hand ({sources}, {glove.status})"
+    assert all(held), "the object left the hand during the replay"
+    assert max(tips) >= 2, "the fingertips never touched the object"
+    assert max(turned) > 0.15, f"the object never turned in the hand (max {max(turned):.2f} rad)"
+
+
+def test_the_recordings_picker_knows_which_recordings_carry_a_scene(tmp_path):
+    from teleop_app.recording.catalog import list_recordings
+
+    entries = {e.name: e for e in list_recordings(DEFAULT_RECORDINGS_ROOT)}
+    for name, (task, _, _) in SCENE_SAMPLES.items():
+        assert entries[f"{name}{SUFFIX}"].task_start["task"] == task
+    assert entries["pinch_regrasp.dgrec"].task_start == {}
+    # A damaged start: the file still plays (listed, ok), without its scene, and the picker says so.
+    start = dict(recorded_start("cube_reorient_palm_up"), hand_q=[0.0] * 3)
+    write_scene_recording(tmp_path / "good.dgrec", recorded_start("cube_reorient_palm_up"), 11)
+    rec = read_recording(tmp_path / "good.dgrec")
+    from teleop_app.recording import RecordingWriter
+
+    rec.header.meta["task_start"] = start
+    with RecordingWriter(tmp_path / "bad.dgrec", rec.header) as w:
+        for r in rec.records[:50]:
+            w.write(r.topic, r.message, recv_s=r.recv_s)
+    bad = {e.name: e for e in list_recordings(tmp_path)}["bad.dgrec"]
+    assert bad.ok and bad.task_start == {} and "without its task scene" in bad.status and "hand_q" in bad.status
