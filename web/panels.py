@@ -55,9 +55,9 @@ class PanelConfig:
     tasks: tuple[str, ...] = (FREE_TASK,)
     # Shown in the Input folder while the source is live: what to run (the application's text).
     live_hint: str = "Live input: run the glove's device program (it publishes the glove frames)."
-    # A field counts as being typed into until this long after its last keystroke reached the server: no other
-    # change writes into it meanwhile.
-    settle_s: float = 1.0
+    # A field counts as being typed into until this long after its last keystroke reached the server: nothing is
+    # written into it meanwhile. At 0.4 s the browser test still lost keystrokes 1 run in 3 on a loaded machine.
+    settle_s: float = 3.0
     # Each task's object: choosing a task sets it (and picking another object leaves the task: "free").
     task_objects: Mapping[str, str] = dataclasses.field(default_factory=dict)
 
@@ -166,7 +166,7 @@ class ControlPanel:
         self._lock = threading.RLock()
         self._syncing = 0
         self._typing: dict[str, threading.Timer] = {}  # fields being typed into: no write-back until they settle
-        self._typed: dict[str, dict[str, Any]] = {}  # what each field's typing put in force (clamped)
+        self._typed: dict[str, dict[str, Any]] = {}  # what the operator last typed into each field (unclamped)
         self.replay_position_s: float | None = None  # the replay's position, when one is playing
         self.settings, notes = clamp_settings(initial or ConsoleSettings(), cfg)
         self.notes: list[str] = list(notes)
@@ -248,12 +248,12 @@ class ControlPanel:
 
     # ---- changes from the GUI -------------------------------------------------------------------
     def _edit_typed(self, widget: str, **changes: Any) -> None:
-        """A change from a field the operator types into: applied (clamped) at once, never written back into the field
-        while typing, and afterwards only if something else changed it meanwhile (another tab, the bus).
+        """A change from a field the operator types into: applied (clamped) at once; the field gets the value in
+        force written back only once typing has paused settle_s, and only if it differs from what was typed (a
+        clamp, or a change from elsewhere meanwhile), so every tab ends showing the value in force.
 
-        Why: a loaded browser works its keystrokes off late, so a write-back from here lands between them (typing 50
-        then 0.05 left "10" in the box, or made "100.05"), whatever the delay. An over-range value needs no write-back:
-        the box clamps itself to the same range when it loses focus, and the notice says what was clamped."""
+        Why the pause: a loaded browser works its keystrokes off late, and a write-back landing between them mixed
+        with the typing (typing 50 then 0.05 left "10" in the box, or made "100.05"); at 0.4 s it still did."""
         with self._lock:
             timer = self._typing.pop(widget, None)
             if timer is not None:
@@ -262,16 +262,16 @@ class ControlPanel:
             timer.daemon = True
             self._typing[widget] = timer
         timer.start()
-        self._edit(**changes)
         with self._lock:
-            self._typed[widget] = {k: getattr(self.settings, k) for k in changes}
+            self._typed[widget] = dict(changes)
+        self._edit(**changes)
 
     def _settle(self, widget: str) -> None:
         with self._lock:
             self._typing.pop(widget, None)
             typed = self._typed.pop(widget, {})
             if any(getattr(self.settings, k) != v for k, v in typed.items()):
-                self._show(self.settings)  # changed from elsewhere while the operator typed: show the value in force
+                self._show(self.settings)  # clamped, or changed elsewhere meanwhile: show the value in force
 
     def edit(self, **changes: Any) -> None:
         """Change settings as the operator would (clamped, shown, sent): for panels outside this one."""

@@ -68,11 +68,10 @@ def test_gui_edit_is_clamped_shown_and_published_once(server):
     panel = ControlPanel(server, PanelConfig(), got.append)
     panel.guidance.value = 42.0  # as if typed in the page
     assert got and got[-1].guidance_strength == 10.0
-    # The operator's own typing is never written back (a write-back raced the browser's queued keystrokes; the
-    # page's box clamps itself to the same range on blur), not even once typing pauses (issue 15, item 4).
+    # The clamped value is written back once typing has paused (settle_s), not mid-keystroke (issue 15, item 4).
     assert panel.guidance.value == 42.0
     time.sleep(panel.cfg.settle_s + 0.3)
-    assert panel.guidance.value == 42.0, "the operator's typing was overwritten"
+    assert panel.guidance.value == 10.0, "the clamped value is not written back to the widget"
     assert panel.notice.visible and "clamped" in panel.notice.content
     # A change from elsewhere while the operator types is shown once typing pauses, and not before.
     panel.guidance.value = 0.5
