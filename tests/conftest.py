@@ -1,4 +1,5 @@
-"""Shared fixtures: the real right-hand video (shipped beside the repository, not in it) and short clips cut from it.
+"""Shared fixtures: the real right-hand video (shipped beside the repository, not in it) and short clips cut from it,
+a viser server, a Ray session.
 
 The shared plain helpers (`wait_for`, `write_toy_dataset`) are in tests/helpers.py; this folder goes on sys.path
 here, so `from helpers import ...` works from any test folder and in any pytest import mode. (A conftest is not
@@ -71,6 +72,17 @@ def hand_clips(hand_video, tmp_path_factory) -> dict[str, Path]:
         "two": _write_clip(out / "two.avi", [np.hstack([c, cv2.flip(c, 1)]) for c in crop]),
         "no_hand": _write_clip(out / "no_hand.avi", empty),
     }
+
+
+@pytest.fixture()
+def server():
+    """A viser server on a free local port, for the console's panels and views to draw into; stopped after the test.
+    (tests/web/test_web_scene.py keeps one per module: its scene is built once.)"""
+    import viser
+
+    srv = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    yield srv
+    srv.stop()
 
 
 @pytest.fixture(scope="module")

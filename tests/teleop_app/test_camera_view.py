@@ -5,8 +5,6 @@ import threading
 import time
 
 import numpy as np
-import pytest
-import viser
 
 from teleop_app.bus import Bus, find_free_base_port, keys
 from teleop_app.nodes.input import InputNode, InputNodeConfig
@@ -39,13 +37,6 @@ def test_input_node_sends_the_camera_picture_with_its_state(hand_clips):
     rgb = img.astype(int)
     green = (rgb[..., 1] > 150) & (rgb[..., 1] - np.maximum(rgb[..., 0], rgb[..., 2]) > 60)
     assert green.sum() > 30, green.sum()
-
-
-@pytest.fixture()
-def server():
-    srv = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
-    yield srv
-    srv.stop()
 
 
 def test_camera_panel_shows_the_view_and_edits_the_settings(server):

@@ -4,7 +4,6 @@ import time
 
 import numpy as np
 import pytest
-import viser
 
 from controller.world import SceneConfig, build_scene
 from helpers import wait_for
@@ -23,13 +22,6 @@ from web import (
     status_markdown,
 )
 from web.scene import GHOST_GUIDED
-
-
-@pytest.fixture()
-def server():
-    srv = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
-    yield srv
-    srv.stop()
 
 
 def test_settings_round_trip_through_app_config():

@@ -1,17 +1,8 @@
 """The trial panel without a bus: status box, refusals shown (never raised), next-slot suggestion; the mocap hand drawn at the robot's reported base pose."""
 import numpy as np
-import pytest
-import viser
 
 from controller.world import DEFAULT_HAND_Q, SceneConfig, build_scene
 from web import ConsoleApp, ConsoleAppConfig, TrialCallbacks, TrialChoices, TrialPanel, status_html
-
-
-@pytest.fixture()
-def server():
-    srv = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
-    yield srv
-    srv.stop()
 
 
 def test_status_html_shows_running_fall_and_last_result():
