@@ -73,3 +73,18 @@ def fake_rows(n: int, offset: int = 0) -> dict:
     rows["mode"] = (np.arange(n) % 2).astype(np.int8)
     rows["node_id"] = np.arange(n, dtype=np.int32)
     return rows
+
+
+def save_toy_checkpoint(path: Path) -> Path:
+    """An untrained "toy" DexGen checkpoint (identity normalizer) at path, for tests that only need one to load;
+    its weights come from torch's global RNG, so a caller that wants them fixed seeds torch first.
+
+    Returns:
+        path.
+    """
+    from controller.model import DexGenNetwork, Normalizer, config_by_name, save_checkpoint
+
+    cfg = config_by_name("toy")
+    dims = {"state": cfg.state_dim, "keypoint_offsets": cfg.offset_dim, "hand_q_target": 16}
+    save_checkpoint(path, DexGenNetwork(cfg), Normalizer.identity(dims))
+    return path

@@ -7,9 +7,8 @@ import time
 import numpy as np
 import pytest
 
-from controller.model import DexGenNetwork, Normalizer, config_by_name, save_checkpoint
 from controller.world import DEFAULT_HAND_Q, HAND_Q_LOWER, HAND_Q_UPPER, HandKinematics
-from helpers import wait_for
+from helpers import save_toy_checkpoint, wait_for
 from node_process import Heartbeats, start_node, stop_node
 from teleop_app.bus import Bus, SchemaError, encode, find_free_base_port, keys, validate
 from teleop_app.bus.codec import MAX_MESSAGE_BYTES
@@ -101,11 +100,7 @@ def checkpoint(tmp_path_factory):
     import torch
 
     torch.manual_seed(0)
-    cfg = config_by_name("toy")
-    dims = {"state": cfg.state_dim, "keypoint_offsets": cfg.offset_dim, "hand_q_target": 16}
-    out = tmp_path_factory.mktemp("ckpt")
-    save_checkpoint(out, DexGenNetwork(cfg), Normalizer.identity(dims))
-    return out
+    return save_toy_checkpoint(tmp_path_factory.mktemp("ckpt"))
 
 
 def _robot_state(q):

@@ -3,15 +3,13 @@ import numpy as np
 import pytest
 
 from controller.grasps import generate_grasps
-from controller.model import DexGenNetwork, Normalizer, config_by_name, save_checkpoint
+from helpers import save_toy_checkpoint
 from teleop_app.evaluation.noisy import NoisyEvalConfig, run_noisy_eval
 from teleop_app.evaluation.records import ratio_ci
 
 
 def test_noisy_eval_small(tmp_path):
-    cfg_m = config_by_name("toy")
-    dims = {"state": cfg_m.state_dim, "keypoint_offsets": cfg_m.offset_dim, "hand_q_target": 16}
-    save_checkpoint(tmp_path / "ckpt", DexGenNetwork(cfg_m), Normalizer.identity(dims))
+    save_toy_checkpoint(tmp_path / "ckpt")
     generate_grasps("cube_large", 12, seed=0).save(tmp_path / "grasps" / "cube_large.npz")
     cfg = NoisyEvalConfig(episodes=2, episode_len_s=1.0, workers=1, guidance_strengths=(0.05,),
                           checkpoint=str(tmp_path / "ckpt"), grasp_cache_dir=str(tmp_path / "grasps"), ddim_steps=4)
@@ -40,9 +38,7 @@ def test_hold_reference_keeps_the_targets_and_headline_alpha_is_the_one_asked_fo
 
     current = np.linspace(0.0, 0.5, 16)
     assert np.array_equal(HoldStill().act(np.zeros(288), np.zeros(25), current), current)
-    cfg_m = config_by_name("toy")
-    dims = {"state": cfg_m.state_dim, "keypoint_offsets": cfg_m.offset_dim, "hand_q_target": 16}
-    save_checkpoint(tmp_path / "ckpt", DexGenNetwork(cfg_m), Normalizer.identity(dims))
+    save_toy_checkpoint(tmp_path / "ckpt")
     generate_grasps("cube_large", 12, seed=0).save(tmp_path / "grasps" / "cube_large.npz")
     cfg = NoisyEvalConfig(episodes=1, episode_len_s=0.5, workers=1, guidance_strengths=(0.0, 0.05),
                           headline_alpha=0.0, references=("hold",), checkpoint=str(tmp_path / "ckpt"),
@@ -73,9 +69,7 @@ def test_prior_diagnostics_follow_a_perfect_command_closer_as_alpha_grows(tmp_pa
     from helpers import fake_rows
     from teleop_app.evaluation.prior import DiagnosticsConfig, run_diagnostics
 
-    cfg_m = config_by_name("toy")
-    dims = {"state": cfg_m.state_dim, "keypoint_offsets": cfg_m.offset_dim, "hand_q_target": 16}
-    save_checkpoint(tmp_path / "ckpt", DexGenNetwork(cfg_m), Normalizer.identity(dims))
+    save_toy_checkpoint(tmp_path / "ckpt")
     (tmp_path / "d").mkdir()
     rows = fake_rows(64, 0)
     rows["keypoint_offsets"] = np.random.default_rng(0).normal(0, 0.5, rows["keypoint_offsets"].shape).astype(np.float32)
@@ -194,9 +188,7 @@ def test_command_filter_and_max_offset_shape_the_guidance_target(tmp_path):
 
 
 def test_the_filtered_reference_runs_the_filter_on_the_raw_command(tmp_path):
-    cfg_m = config_by_name("toy")
-    dims = {"state": cfg_m.state_dim, "keypoint_offsets": cfg_m.offset_dim, "hand_q_target": 16}
-    save_checkpoint(tmp_path / "ckpt", DexGenNetwork(cfg_m), Normalizer.identity(dims))
+    save_toy_checkpoint(tmp_path / "ckpt")
     generate_grasps("cube_large", 12, seed=0).save(tmp_path / "grasps" / "cube_large.npz")
     common = dict(episodes=2, episode_len_s=2.0, workers=1, guidance_strengths=(0.05,), ddim_steps=2,
                   references=("noisy", "filtered"), checkpoint=str(tmp_path / "ckpt"),

@@ -8,7 +8,7 @@ import pytest
 from controller.experts.anygrasp_env import LAST_HAND_TARGET
 from controller.experts.loading import grasp_cache, load_expert, task_config
 from controller.grasps import generate_grasps
-from controller.model import DexGenNetwork, Normalizer, config_by_name, save_checkpoint
+from helpers import save_toy_checkpoint
 from teleop_app.cli import main as cli_main
 from teleop_app.evaluation import sim
 from teleop_app.evaluation.anygrasp_trial import run_trial
@@ -21,9 +21,7 @@ OBJECTS = ("cube_large", "cube_medium")  # one training, one held-out object
 @pytest.fixture(scope="module")
 def assets(tmp_path_factory):
     root = tmp_path_factory.mktemp("evalsim")
-    cfg_m = config_by_name("toy")
-    dims = {"state": cfg_m.state_dim, "keypoint_offsets": cfg_m.offset_dim, "hand_q_target": 16}
-    save_checkpoint(root / "ckpt", DexGenNetwork(cfg_m), Normalizer.identity(dims))
+    save_toy_checkpoint(root / "ckpt")
     for name in OBJECTS:
         generate_grasps(name, 12, seed=0).save(root / "grasps" / f"{name}.npz")
     return root

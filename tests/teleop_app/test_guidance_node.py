@@ -5,8 +5,8 @@ import time
 import numpy as np
 import pytest
 
-from controller.model import DexGenNetwork, Normalizer, config_by_name, save_checkpoint
 from controller.world import DEFAULT_HAND_Q, HAND_Q_LOWER, HAND_Q_UPPER, HandKinematics
+from helpers import save_toy_checkpoint
 from teleop_app.bus import Bus, find_free_base_port, keys
 from teleop_app.nodes.guidance import GuidanceNode, GuidanceNodeConfig
 from teleop_app.topology import NODE_TABLE, TopologyConfig
@@ -17,12 +17,7 @@ def checkpoint(tmp_path_factory):
     import torch
 
     torch.manual_seed(0)
-    cfg = config_by_name("toy")
-    net = DexGenNetwork(cfg)
-    dims = {"state": cfg.state_dim, "keypoint_offsets": cfg.offset_dim, "hand_q_target": 16}
-    out = tmp_path_factory.mktemp("ckpt")
-    save_checkpoint(out, net, Normalizer.identity(dims))
-    return out
+    return save_toy_checkpoint(tmp_path_factory.mktemp("ckpt"))
 
 
 def robot_state(q):

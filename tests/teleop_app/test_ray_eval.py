@@ -8,7 +8,7 @@ import time
 import pytest
 
 from controller.grasps import GraspGenConfig, generate_grasps
-from controller.model import DexGenNetwork, Normalizer, config_by_name, save_checkpoint
+from helpers import save_toy_checkpoint
 from teleop_app.evaluation.noisy import NoisyEvalConfig, run_noisy_eval
 from teleop_app.evaluation.operator_episodes import TasksEvalConfig
 from teleop_app.evaluation.sim import SimEvalConfig, run_sim_eval
@@ -20,9 +20,7 @@ ray = pytest.importorskip("ray")
 @pytest.fixture(scope="module")
 def assets(tmp_path_factory):
     root = tmp_path_factory.mktemp("rayeval")
-    cfg_m = config_by_name("toy")
-    dims = {"state": cfg_m.state_dim, "keypoint_offsets": cfg_m.offset_dim, "hand_q_target": 16}
-    save_checkpoint(root / "ckpt", DexGenNetwork(cfg_m), Normalizer.identity(dims))
+    save_toy_checkpoint(root / "ckpt")
     generate_grasps("cube_large", 12, seed=0).save(root / "grasps" / "cube_large.npz")
     generate_grasps("ball", 30, GraspGenConfig(heuristic_fraction=0.1), seed=0, progress=False).save(
         root / "grasps" / "ball.npz")
