@@ -520,6 +520,19 @@ HEARTBEAT_HZ = 2.0  # the nodes' default heartbeat rate: a counter shows within 
 COUNTER_PROMISE_MS = 2000.0 / HEARTBEAT_HZ + 200.0  # two heartbeat periods plus delivery
 
 
+def _first_arrival(lock: threading.Lock, arrivals: list[tuple[float, dict[str, Any]]],
+                   pred: Callable[[dict[str, Any]], bool], since: float, timeout_s: float) -> float | None:
+    """Arrival time of the first (arrival, message) in `arrivals` since `since` whose message pred holds for, polling
+    for up to timeout_s; None if none came. `lock` is the one the subscriber appends under."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        with lock:
+            hit = next((a for a, m in arrivals if a >= since and pred(m)), None)
+        if hit is not None or time.monotonic() >= deadline:
+            return hit
+        time.sleep(0.01)
+
+
 class HealthLog:
     """Every heartbeat of one node this process receives, with its arrival time."""
 
@@ -538,13 +551,7 @@ class HealthLog:
 
     def wait(self, pred: Callable[[dict[str, Any]], bool], since: float, timeout_s: float) -> float | None:
         """Arrival time of the first heartbeat since `since` for which pred holds, waiting up to timeout_s."""
-        deadline = time.monotonic() + timeout_s
-        while True:
-            with self._lock:
-                hit = next((a for a, m in self.beats if a >= since and pred(m)), None)
-            if hit is not None or time.monotonic() >= deadline:
-                return hit
-            time.sleep(0.01)
+        return _first_arrival(self._lock, self.beats, pred, since, timeout_s)
 
     def close(self) -> None:
         self._sub.close()
@@ -711,13 +718,8 @@ class GuidanceFeed:
             return [m for a, m in self.actions if a >= t]
 
     def first_since(self, t: float, timeout_s: float, pred: Callable[[dict[str, Any]], bool] = lambda m: True):
-        deadline = time.monotonic() + timeout_s
-        while True:
-            with self._lock:
-                hit = next((a for a, m in self.actions if a >= t and pred(m)), None)
-            if hit is not None or time.monotonic() >= deadline:
-                return hit
-            time.sleep(0.01)
+        """Arrival time of the first action since t for which pred holds, waiting up to timeout_s."""
+        return _first_arrival(self._lock, self.actions, pred, t, timeout_s)
 
     def config(self, seq: int, raw: bool = False, **kw: Any) -> None:
         fields = {**config_fields(assist=True, origin="bench-guidance"), "guidance_strength": 0.5, "ddim_steps": 8,
