@@ -15,7 +15,7 @@ from controller.world import OBJECTS, SceneConfig, build_scene
 from teleop_app.bus import Bus, keys
 from teleop_app.nodes.console_settings import SettingsStore
 from teleop_app.nodes.console_trials import ConsoleTrials
-from teleop_app.nodes.lifecycle import stop_on_signals
+from teleop_app.nodes.lifecycle import run_until_stopped
 from teleop_app.recording import DEFAULT_RECORDINGS_ROOT
 from teleop_app.recording.catalog import list_recordings
 from teleop_app.tasks.catalog import TASKS
@@ -400,9 +400,4 @@ def _gesture_names() -> list[str]:
 
 def serve(cfg: ConsoleNodeConfig, bus: Bus) -> None:
     """Run a console node until SIGINT/SIGTERM (or duration_s)."""
-    node = ConsoleNode(cfg, bus)
-    stop_on_signals(node.stop)
-    try:
-        node.run()
-    finally:
-        node.close()
+    run_until_stopped(ConsoleNode(cfg, bus))

@@ -18,7 +18,7 @@ from teleop_app.glove.frame import GloveFrame
 from teleop_app.glove.replay import ReplayConfig, ReplaySource
 from teleop_app.glove.scripts import named_script
 from teleop_app.glove.synthetic import SyntheticGloveConfig, SyntheticSource
-from teleop_app.nodes.lifecycle import stop_on_signals
+from teleop_app.nodes.lifecycle import run_until_stopped
 from teleop_app.recording import RecordingFormatError
 
 log = logging.getLogger(__name__)
@@ -490,9 +490,4 @@ def camera_from_choice(base: CameraConfig, name: str) -> CameraConfig:
 def serve(cfg: InputNodeConfig, bus: Bus) -> InputNodeStats:
     """Run an input node until SIGINT/SIGTERM, duration_s or the end of a replay."""
     # As a rig node, a bad initial choice is reported (heartbeat) rather than fatal: the console can fix it.
-    node = InputNode(cfg, bus, lenient=cfg.follow_config)
-    stop_on_signals(node.stop)
-    try:
-        return node.run()
-    finally:
-        node.close()
+    return run_until_stopped(InputNode(cfg, bus, lenient=cfg.follow_config))

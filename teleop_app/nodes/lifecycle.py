@@ -1,4 +1,5 @@
-"""Process lifecycle shared by nodes: the node protocol, stop cleanly on SIGINT/SIGTERM, pace a fixed-rate loop."""
+"""Process lifecycle shared by nodes: the node protocol, stop cleanly on SIGINT/SIGTERM (and close), pace a
+fixed-rate loop."""
 from __future__ import annotations
 
 import signal
@@ -53,3 +54,12 @@ def stop_on_signals(stop: Callable[[], None]) -> None:
         return
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop())
+
+
+def run_until_stopped(node: Node) -> Any:
+    """Run a node until SIGINT/SIGTERM (or until its run() returns), then close it; returns what run() returned."""
+    stop_on_signals(node.stop)
+    try:
+        return node.run()
+    finally:
+        node.close()

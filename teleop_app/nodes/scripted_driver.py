@@ -89,11 +89,6 @@ class ScriptedDriver:
 
 def serve(cfg: ScriptedDriverConfig, bus: Bus) -> None:
     """Run the scripted driver until SIGINT/SIGTERM."""
-    from teleop_app.nodes.lifecycle import stop_on_signals
+    from teleop_app.nodes.lifecycle import run_until_stopped
 
-    driver = ScriptedDriver(cfg, bus)
-    stop_on_signals(driver.stop)
-    try:
-        driver.run()
-    finally:
-        driver.close()
+    run_until_stopped(ScriptedDriver(cfg, bus))
