@@ -5,6 +5,7 @@ import argparse
 import importlib
 import logging
 import sys
+from collections.abc import Callable
 
 # name -> (module, help). The module provides `add_arguments(parser)` and `main(args) -> int`.
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
@@ -28,6 +29,8 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
                      "track the hand in a video (MediaPipe) and write it as a glove recording"),
 }
 
+LOG_FORMAT = "%(asctime)s %(levelname)s %(name)s: %(message)s"
+
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="dexgen", description=__doc__)
@@ -46,9 +49,18 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     logging.basicConfig(
         level=getattr(logging, str(args.log_level).upper(), logging.INFO),
-        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
+        format=LOG_FORMAT,
     )
     return int(args._module.main(args) or 0)
+
+
+def run_standalone(name: str, description: str | None, add_arguments: Callable[[argparse.ArgumentParser], None],
+                   command_main: Callable[[argparse.Namespace], int]) -> int:
+    """`python -m teleop_app.commands.NAME`: one subcommand without the whole CLI, logging at INFO."""
+    parser = argparse.ArgumentParser(prog=f"dexgen {name}", description=description)
+    add_arguments(parser)
+    logging.basicConfig(level=logging.INFO, format=LOG_FORMAT)
+    return command_main(parser.parse_args())
 
 
 if __name__ == "__main__":

@@ -107,7 +107,6 @@ def _join_plan(bus, cfg, listen_s: float = 1.5) -> str:
 
 
 if __name__ == "__main__":  # `python -m teleop_app.commands.replay`: the same command without the whole CLI
-    _parser = argparse.ArgumentParser(prog="dexgen replay", description=__doc__)
-    add_arguments(_parser)
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
-    sys.exit(main(_parser.parse_args()))
+    from teleop_app.cli import run_standalone
+
+    sys.exit(run_standalone("replay", __doc__, add_arguments, main))

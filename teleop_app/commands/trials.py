@@ -115,7 +115,6 @@ def main(args: argparse.Namespace) -> int:
 
 
 if __name__ == "__main__":  # `python -m teleop_app.commands.trials`: the same command without the whole CLI
-    _parser = argparse.ArgumentParser(prog="dexgen trials", description=__doc__)
-    add_arguments(_parser)
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
-    sys.exit(main(_parser.parse_args()))
+    from teleop_app.cli import run_standalone
+
+    sys.exit(run_standalone("trials", __doc__, add_arguments, main))
