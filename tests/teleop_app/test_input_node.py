@@ -1,5 +1,7 @@
 import argparse
 import bisect
+import contextlib
+import dataclasses
 import logging
 import threading
 import time
@@ -8,7 +10,7 @@ import numpy as np
 import pytest
 
 from helpers import wait_for
-from teleop_app.bus import Bus, find_free_base_port, keys
+from teleop_app.bus import Bus, Publisher, find_free_base_port, keys
 from teleop_app.commands import replay as replay_cmd
 from teleop_app.glove import example_client
 from teleop_app.glove.replay import load_glove_recording
@@ -17,6 +19,9 @@ from teleop_app.recording import DEFAULT_RECORDINGS_ROOT
 from teleop_app.topology import NODE_TABLE, TopologyConfig
 
 SAMPLE = "pinch_regrasp.dgrec"
+# The console's app/config fields but the input choice (input_source, extra), which each test varies.
+CONSOLE_FIELDS = dict(assist=False, guidance_strength=1.0, ddim_steps=10, mode="default", object_name="cube_large",
+                      estop=False)
 
 
 @pytest.fixture
@@ -37,6 +42,39 @@ class _Collector:
         with self._lock:
             self.msgs.append(msg)
             self.arrivals.append(time.monotonic())
+
+    def since(self, n: int) -> list[dict]:
+        """The frames received after the first n."""
+        with self._lock:
+            return self.msgs[n:]
+
+
+@dataclasses.dataclass
+class _RunningInput:
+    node: InputNode
+    thread: threading.Thread
+    got: _Collector  # glove/frame as the retargeter receives it
+    config: Publisher  # app/config from the retargeter's side, as the console would send it
+    sub_bus: Bus
+
+
+@contextlib.contextmanager
+def _running_input_node(topology, **cfg):
+    """An input node (script "demo" unless cfg says otherwise) running in a thread on its bus, and the retargeter's
+    bus beside it; the node is stopped, joined and closed on the way out."""
+    with Bus(topology.bus_for("retargeter"), node="retargeter") as sub_bus, \
+            Bus(topology.bus_for("input"), node="input") as bus:
+        got = _Collector(sub_bus)
+        config = sub_bus.publisher(keys.APP_CONFIG)
+        node = InputNode(InputNodeConfig(**{"script": "demo", **cfg}), bus)
+        thread = threading.Thread(target=node.run, daemon=True)
+        thread.start()
+        try:
+            yield _RunningInput(node, thread, got, config, sub_bus)
+        finally:
+            node.stop()
+            thread.join(5)
+            node.close()
 
 
 def _replay_args(*argv: str) -> argparse.Namespace:
@@ -123,72 +161,59 @@ def test_input_node_follows_the_consoles_source_gesture_and_replay_transport(top
     good = (DEFAULT_RECORDINGS_ROOT / SAMPLE).read_bytes()
     (tmp_path / "good.dgrec").write_bytes(good)
     (tmp_path / "garbage.dgrec").write_bytes(b"not a recording at all")
-    with Bus(topology.bus_for("retargeter"), node="retargeter") as sub_bus, \
-            Bus(topology.bus_for("input"), node="input") as bus:
-        got = _Collector(sub_bus)
-        health = sub_bus.latest(keys.health("input"))
-        config = sub_bus.publisher(keys.APP_CONFIG)
-        node = InputNode(InputNodeConfig(script="demo", rate_hz=50.0, root=str(tmp_path), heartbeat_hz=10.0), bus)
-        thread = threading.Thread(target=node.run, daemon=True)
-        thread.start()
+    with _running_input_node(topology, rate_hz=50.0, root=str(tmp_path), heartbeat_hz=10.0) as rig:
+        node, thread, got, config = rig.node, rig.thread, rig.got, rig.config
+        health = rig.sub_bus.latest(keys.health("input"))
         assert config.wait_matched(5.0)
-        base = dict(assist=False, guidance_strength=1.0, ddim_steps=10, mode="default", object_name="cube_large",
-                    estop=False)
         transport = dict(replay_playing=True, replay_speed=1.0, replay_loop=True, replay_seek_s=0.0,
                          replay_seek_seq=0)
 
         def send(source, **extra):
-            config.publish(**base, input_source=source, extra={**transport, **extra})
+            config.publish(**CONSOLE_FIELDS, input_source=source, extra={**transport, **extra})
 
         def sources_since(n):
-            with got._lock:
-                return {m["source"] for m in got.msgs[n:]}
+            return {m["source"] for m in got.since(n)}
 
-        try:
-            assert wait_for(lambda: len(got.msgs) > 5)
-            send("synthetic", gesture="power_grasp")
-            n = len(got.msgs)
-            assert wait_for(lambda: "synthetic:power_grasp" in sources_since(n)), sources_since(n)
-            send("replay", recording="good.dgrec", gesture="power_grasp")
-            n = len(got.msgs)
-            assert wait_for(lambda: any(s.startswith("replay:") for s in sources_since(n)))
-            assert node.status.startswith("ok: replay of good.dgrec") and "playing" in node.status
-            # Pause: the stream stops; a seek while paused moves the position and sends the frame there.
-            send("replay", recording="good.dgrec", replay_playing=False)
-            assert wait_for(lambda: node.source.paused)
+        assert wait_for(lambda: len(got.msgs) > 5)
+        send("synthetic", gesture="power_grasp")
+        n = len(got.msgs)
+        assert wait_for(lambda: "synthetic:power_grasp" in sources_since(n)), sources_since(n)
+        send("replay", recording="good.dgrec", gesture="power_grasp")
+        n = len(got.msgs)
+        assert wait_for(lambda: any(s.startswith("replay:") for s in sources_since(n)))
+        assert node.status.startswith("ok: replay of good.dgrec") and "playing" in node.status
+        # Pause: the stream stops; a seek while paused moves the position and sends the frame there.
+        send("replay", recording="good.dgrec", replay_playing=False)
+        assert wait_for(lambda: node.source.paused)
+        time.sleep(0.1)
+        n = len(got.msgs)
+        time.sleep(0.3)
+        assert len(got.msgs) == n, "a paused replay kept publishing"
+        send("replay", recording="good.dgrec", replay_playing=False, replay_seek_s=10.0, replay_seek_seq=1)
+        assert wait_for(lambda: abs(node.source.position_s() - 10.0) < 0.05)
+        assert wait_for(lambda: len(got.msgs) == n + 1), "the seek did not send the frame at its position"
+        # Replayed frames carry their position in the recording (the console's Seek slider shows it).
+        assert got.msgs[-1]["replay_t_s"] == pytest.approx(10.0, abs=0.05)
+        send("replay", recording="good.dgrec", replay_playing=True, replay_speed=2.0, replay_seek_seq=1)
+        assert wait_for(lambda: node.source.speed == 2.0 and not node.source.paused)
+        # A file that is no recording, and one that is gone: reported in the heartbeat, no crash, no frames.
+        for name in ("garbage.dgrec", "missing.dgrec"):
+            send("replay", recording=name)
+            # The lambda is polled within this iteration, so it sees this `name`.
+            hb = wait_for(lambda: (h := health.get(1.0)) is not None and name in h["status"] and h, 5.0)  # noqa: B023
+            assert hb and hb["status"].startswith("error"), hb
             time.sleep(0.1)
             n = len(got.msgs)
-            time.sleep(0.3)
-            assert len(got.msgs) == n, "a paused replay kept publishing"
-            send("replay", recording="good.dgrec", replay_playing=False, replay_seek_s=10.0, replay_seek_seq=1)
-            assert wait_for(lambda: abs(node.source.position_s() - 10.0) < 0.05)
-            assert wait_for(lambda: len(got.msgs) == n + 1), "the seek did not send the frame at its position"
-            # Replayed frames carry their position in the recording (the console's Seek slider shows it).
-            assert got.msgs[-1]["replay_t_s"] == pytest.approx(10.0, abs=0.05)
-            send("replay", recording="good.dgrec", replay_playing=True, replay_speed=2.0, replay_seek_seq=1)
-            assert wait_for(lambda: node.source.speed == 2.0 and not node.source.paused)
-            # A file that is no recording, and one that is gone: reported in the heartbeat, no crash, no frames.
-            for name in ("garbage.dgrec", "missing.dgrec"):
-                send("replay", recording=name)
-                # The lambda is polled within this iteration, so it sees this `name`.
-                hb = wait_for(lambda: (h := health.get(1.0)) is not None and name in h["status"] and h, 5.0)  # noqa: B023
-                assert hb and hb["status"].startswith("error"), hb
-                time.sleep(0.1)
-                n = len(got.msgs)
-                time.sleep(0.2)
-                assert len(got.msgs) == n and thread.is_alive()
-            # Live: the external program publishes, so the node publishes nothing.
-            send("live")
-            assert wait_for(lambda: node.status.startswith("live"))
-            send("synthetic", gesture="open")
-            n = len(got.msgs)
-            assert wait_for(lambda: "synthetic:open" in sources_since(n))
-            seqs = [m["seq"] for m in got.msgs]
-            assert seqs == sorted(seqs) and len(set(seqs)) == len(seqs), "seq went back across source switches"
-        finally:
-            node.stop()
-            thread.join(5)
-            node.close()
+            time.sleep(0.2)
+            assert len(got.msgs) == n and thread.is_alive()
+        # Live: the external program publishes, so the node publishes nothing.
+        send("live")
+        assert wait_for(lambda: node.status.startswith("live"))
+        send("synthetic", gesture="open")
+        n = len(got.msgs)
+        assert wait_for(lambda: "synthetic:open" in sources_since(n))
+        seqs = [m["seq"] for m in got.msgs]
+        assert seqs == sorted(seqs) and len(set(seqs)) == len(seqs), "seq went back across source switches"
     assert not thread.is_alive()
 
 
@@ -206,15 +231,8 @@ def test_a_bad_initial_recording_is_reported_by_a_rig_node_not_fatal(topology, t
 def test_live_relays_the_device_program_while_an_input_node_holds_the_slot(topology, caplog):
     """Issue 15, item 8: with `dexgen run`'s input node up, the documented device program still works: it joins the
     rig, and its frames reach glove/frame only while the console's source is live."""
-    with Bus(topology.bus_for("retargeter"), node="retargeter") as sub_bus, \
-            Bus(topology.bus_for("input"), node="input") as bus:
-        got = _Collector(sub_bus)
-        config = sub_bus.publisher(keys.APP_CONFIG)
-        node = InputNode(InputNodeConfig(script="demo", rate_hz=30.0, heartbeat_hz=0.0), bus)
-        thread = threading.Thread(target=node.run, daemon=True)
-        thread.start()
-        base = dict(assist=False, guidance_strength=1.0, ddim_steps=10, mode="default", object_name="cube_large",
-                    estop=False)
+    with _running_input_node(topology, rate_hz=30.0, heartbeat_hz=0.0) as rig:
+        node, got, config = rig.node, rig.got, rig.config
 
         def device(seconds):
             out = []
@@ -224,48 +242,35 @@ def test_live_relays_the_device_program_while_an_input_node_holds_the_slot(topol
             return t, out
 
         def sources_since(n):
-            with got._lock:
-                return [m["source"] for m in got.msgs[n:]]
+            return [m["source"] for m in got.since(n)]
 
-        try:
-            assert config.wait_matched(5.0)
-            config.publish(**base, input_source="synthetic", extra={"gesture": "demo"})
-            assert wait_for(lambda: len(got.msgs) > 5)
-            # Synthetic selected: the device program runs (no traceback: the slot is taken, it joins) but is not relayed.
-            with caplog.at_level(logging.INFO):
-                t, out = device(1.5)
-                t.join(20)
-            assert out == [0] and "input slot is taken" in caplog.text
-            assert "example-client" not in sources_since(0)
-            # Live selected: the input node stops its own source and relays the device's frames.
-            config.publish(**base, input_source="live", extra={})
-            assert wait_for(lambda: node.kind == "live")
-            n = len(got.msgs)
-            t, out = device(3.0)
+        assert config.wait_matched(5.0)
+        config.publish(**CONSOLE_FIELDS, input_source="synthetic", extra={"gesture": "demo"})
+        assert wait_for(lambda: len(got.msgs) > 5)
+        # Synthetic selected: the device program runs (no traceback: the slot is taken, it joins) but is not relayed.
+        with caplog.at_level(logging.INFO):
+            t, out = device(1.5)
             t.join(20)
-            live = sources_since(n)
-            assert out == [0] and live.count("example-client") >= 20 and set(live) == {"example-client"}
-            seqs = [m["seq"] for m in got.msgs]
-            assert seqs == sorted(seqs), "the relayed stream's seq went back"
-            assert node.relayed >= 20 and node.status.startswith("live: relaying")
-        finally:
-            node.stop()
-            thread.join(5)
-            node.close()
+        assert out == [0] and "input slot is taken" in caplog.text
+        assert "example-client" not in sources_since(0)
+        # Live selected: the input node stops its own source and relays the device's frames.
+        config.publish(**CONSOLE_FIELDS, input_source="live", extra={})
+        assert wait_for(lambda: node.kind == "live")
+        n = len(got.msgs)
+        t, out = device(3.0)
+        t.join(20)
+        live = sources_since(n)
+        assert out == [0] and live.count("example-client") >= 20 and set(live) == {"example-client"}
+        seqs = [m["seq"] for m in got.msgs]
+        assert seqs == sorted(seqs), "the relayed stream's seq went back"
+        assert node.relayed >= 20 and node.status.startswith("live: relaying")
 
 
 def test_replay_join_refuses_while_the_input_node_plays_and_is_relayed_when_live(topology, caplog):
     """Issue 15, item 9: `dexgen replay FILE --join` beside a running input node never "publishes" frames that are
     all dropped as stale.seq: it refuses with the reason, or (console on live) goes through the relay."""
-    with Bus(topology.bus_for("retargeter"), node="retargeter") as sub_bus, \
-            Bus(topology.bus_for("input"), node="input") as bus:
-        got = _Collector(sub_bus)
-        config = sub_bus.publisher(keys.APP_CONFIG)
-        node = InputNode(InputNodeConfig(script="demo", rate_hz=30.0, heartbeat_hz=5.0), bus)
-        thread = threading.Thread(target=node.run, daemon=True)
-        thread.start()
-        base = dict(assist=False, guidance_strength=1.0, ddim_steps=10, mode="default", object_name="cube_large",
-                    estop=False)
+    with _running_input_node(topology, rate_hz=30.0, heartbeat_hz=5.0) as rig:
+        node, got, config = rig.node, rig.got, rig.config
         args = _replay_args(SAMPLE, "--join", "--duration", "2", "--speed", "2", "--base-port",
                             str(topology.base_port), "--set", "heartbeat_hz=0")
         current = {"input_source": "synthetic", "extra": {"gesture": "demo"}}
@@ -273,7 +278,7 @@ def test_replay_join_refuses_while_the_input_node_plays_and_is_relayed_when_live
 
         def console():  # as the console does: app_config on every change and once a second
             while not done.wait(0.3):
-                config.publish(**base, **current)
+                config.publish(**CONSOLE_FIELDS, **current)
 
         republish = threading.Thread(target=console, daemon=True)
         republish.start()
@@ -288,12 +293,8 @@ def test_replay_join_refuses_while_the_input_node_plays_and_is_relayed_when_live
             with caplog.at_level(logging.INFO):
                 assert replay_cmd.main(args) == 0
             time.sleep(0.2)
-            with got._lock:
-                relayed = [m for m in got.msgs[n:]]
+            relayed = got.since(n)
             assert len(relayed) > 30 and all(m["source"].startswith("replay:") for m in relayed)
             assert node.relayed == len(relayed)
         finally:
             done.set()
-            node.stop()
-            thread.join(5)
-            node.close()
