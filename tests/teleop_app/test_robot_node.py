@@ -1,4 +1,5 @@
 """Robot node in a second process over a real Zenoh session: command in -> state out; stale stream -> hold; bad input survives."""
+import contextlib
 import subprocess
 import sys
 import time
@@ -37,6 +38,27 @@ def rig():
         bus.close()
         proc.terminate()
         proc.wait(10)
+
+
+# The console's app/config fields but the object and extra (reset_seq), which the in-process tests vary.
+CONSOLE_FIELDS = dict(assist=False, guidance_strength=1.0, ddim_steps=10, mode="default", input_source="synthetic",
+                      estop=False)
+
+
+@contextlib.contextmanager
+def _robot_node_in_process(**cfg):
+    """(node, bus, config): a RobotNode (mocap wrist, cube_large; cfg: more RobotNodeConfig fields) on its own bus in
+    this process, a driver's bus beside it, and that bus's app/config publisher, matched with the node."""
+    from controller.world import WorldConfig
+    from teleop_app.nodes.robot import RobotNode, RobotNodeConfig
+
+    topo = TopologyConfig(base_port=find_free_base_port(len(NODE_TABLE)))
+    with Bus(topo.bus_for("robot"), node="robot") as robot_bus, Bus(topo.bus_for("driver"), node="driver") as bus:
+        node = RobotNode(RobotNodeConfig(world=WorldConfig(with_arm=False, object_name="cube_large"),
+                                         heartbeat_hz=0.5, **cfg), robot_bus)
+        config = bus.publisher(keys.APP_CONFIG)
+        assert config.wait_matched(5.0)
+        yield node, bus, config
 
 
 def command(q, arm_q=None):
@@ -120,21 +142,14 @@ def test_decide_rules():
 
 
 def test_follows_the_consoles_object_and_reset_without_jumping_the_hand():
-    from controller.world import DEFAULT_HAND_Q, WorldConfig
-    from teleop_app.nodes.robot import RobotNode, RobotNodeConfig
+    from controller.world import DEFAULT_HAND_Q
 
-    topo = TopologyConfig(base_port=find_free_base_port(len(NODE_TABLE)))
-    with Bus(topo.bus_for("robot"), node="robot") as robot_bus, Bus(topo.bus_for("driver"), node="driver") as bus:
-        node = RobotNode(RobotNodeConfig(world=WorldConfig(with_arm=False, object_name="cube_large"),
-                                         heartbeat_hz=0.5, reset_hold_s=0.2), robot_bus)
-        config = bus.publisher(keys.APP_CONFIG)
+    with _robot_node_in_process(reset_hold_s=0.2) as (node, bus, config):
         teleop = bus.publisher(keys.TELEOP_COMMAND)
-        assert config.wait_matched(5.0) and teleop.wait_matched(5.0)
-        base = dict(assist=False, guidance_strength=1.0, ddim_steps=10, mode="default", input_source="synthetic",
-                    estop=False)
+        assert teleop.wait_matched(5.0)
 
         def send(object_name, reset_seq):
-            sent = config.publish(**base, object_name=object_name, extra={"reset_seq": reset_seq})
+            sent = config.publish(**CONSOLE_FIELDS, object_name=object_name, extra={"reset_seq": reset_seq})
             assert wait_for(lambda: (m := node._config.get()) is not None and m["seq"] == sent["seq"], 5.0)
 
         send("cube_large", 3)  # the first config is the baseline: no reset
@@ -178,17 +193,8 @@ def test_reset_mid_run_keeps_real_time():
     """A reset sets sim time back to 0; the pacing must re-anchor, not run flat out to catch up (issue 15, item 3)."""
     import threading
 
-    from controller.world import WorldConfig
-    from teleop_app.nodes.robot import RobotNode, RobotNodeConfig
-
-    topo = TopologyConfig(base_port=find_free_base_port(len(NODE_TABLE)))
-    with Bus(topo.bus_for("robot"), node="robot") as robot_bus, Bus(topo.bus_for("driver"), node="driver") as bus:
-        node = RobotNode(RobotNodeConfig(world=WorldConfig(with_arm=False, object_name="cube_large"),
-                                         heartbeat_hz=0.5, speed=1.0), robot_bus)
-        config = bus.publisher(keys.APP_CONFIG)
-        assert config.wait_matched(5.0)
-        base = dict(assist=False, guidance_strength=1.0, ddim_steps=10, mode="default", input_source="synthetic",
-                    estop=False, object_name="cube_large")
+    with _robot_node_in_process(speed=1.0) as (node, _, config):
+        base = dict(CONSOLE_FIELDS, object_name="cube_large")
         config.publish(**base, extra={"reset_seq": 0})
         runner = threading.Thread(target=node.run, daemon=True)
         runner.start()
