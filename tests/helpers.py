@@ -88,3 +88,28 @@ def save_toy_checkpoint(path: Path) -> Path:
     dims = {"state": cfg.state_dim, "keypoint_offsets": cfg.offset_dim, "hand_q_target": 16}
     save_checkpoint(path, DexGenNetwork(cfg), Normalizer.identity(dims))
     return path
+
+
+def watch_in_hand(states, seconds: float, period_s: float = 0.1) -> dict[str, list]:
+    """Watch robot/state (a bus `latest` reader) for `seconds`: per sample, how far the object has turned in the hand
+    since the first sample (rad), whether the hand holds it off the table, fingertips touching, command source."""
+    import numpy as np
+
+    from controller.world.transforms import quat_conjugate, quat_multiply
+
+    def in_hand(st):
+        return quat_multiply(quat_conjugate(st["hand_base_quat"]), st["object_quat"])
+
+    first = in_hand(states.get(0.5))
+    out: dict[str, list] = {"turned": [], "held": [], "tips": [], "sources": []}
+    deadline = time.monotonic() + seconds
+    while time.monotonic() < deadline:
+        time.sleep(period_s)
+        st = states.get(0.5)
+        rel = quat_multiply(quat_conjugate(first), in_hand(st))
+        c = st["contacts"]
+        out["turned"].append(2 * float(np.arccos(min(1.0, abs(rel[0])))))
+        out["held"].append(bool(c["hand_object_contact"] and not c["object_on_table"]))
+        out["tips"].append(int(sum(c["fingertip_contact"])))
+        out["sources"].append(st["command_source"])
+    return out

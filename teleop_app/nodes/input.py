@@ -241,16 +241,23 @@ class InputNode:
         self._status = f"live: relaying the device program's frames ({self.relayed})"
 
     # ---- the "task" script ---------------------------------------------------------------------------------
-    def follow_scene(self, now_s: float) -> bool:
-        """With the "task" script: at each robot reset into a task, operate on it (start grasp -> target grasp and
-        back); in a free scene (or with no robot) the demo script plays. True when the source changed."""
+    def _new_robot_scene(self) -> dict[str, Any] | None:
+        """The robot's scene (robot/state `scene`) once it has reset into a new one (set up, not pending); else None."""
         if self._robot is None:
             self._robot = self.bus.latest(keys.ROBOT_STATE)
         scene = ((self._robot.get(1.0) or {}).get("scene")) or {}
         count = scene.get("reset_count")
         if not isinstance(count, int) or count == self._scene_count or scene.get("pending"):
+            return None
+        return scene
+
+    def follow_scene(self, now_s: float) -> bool:
+        """With the "task" script: at each robot reset into a task, operate on it (start grasp -> target grasp and
+        back); in a free scene (or with no robot) the demo script plays. True when the source changed."""
+        scene = self._new_robot_scene()
+        if scene is None:
             return False
-        self._scene_count = count
+        count = self._scene_count = scene["reset_count"]
         start, goal = scene.get("start_hand_q_target"), scene.get("target_hand_q_target")
         if scene.get("task", "free") == "free" or start is None or goal is None:
             source, _ = make_source(dataclasses.replace(self.cfg, source="synthetic", script=TASK_SCRIPT))
@@ -275,15 +282,10 @@ class InputNode:
         start = meta.get("task_start") if isinstance(meta, dict) else None
         if not isinstance(src, ReplaySource) or not isinstance(start, dict):
             return False
-        if self._robot is None:
-            self._robot = self.bus.latest(keys.ROBOT_STATE)
-        scene = ((self._robot.get(1.0) or {}).get("scene")) or {}
-        count = scene.get("reset_count")
-        if not isinstance(count, int) or count == self._scene_count or scene.get("pending"):
-            return False
-        if not _same_start(scene, start):
-            return False  # the robot runs another scene: the replay plays on as it is
-        self._scene_count = count
+        scene = self._new_robot_scene()
+        if scene is None or not _same_start(scene, start):
+            return False  # no new reset, or the robot runs another scene: the replay plays on as it is
+        self._scene_count = scene["reset_count"]
         src.seek(0.0, now_s)
         log.info("input: the robot started the recorded scene (task %s, grasp %s): replaying %s from its start",
                  start.get("task"), start.get("start_index"), self.name)

@@ -6,6 +6,7 @@ import pytest
 from controller.grasps import GraspGenConfig, generate_grasps
 from controller.world import WorldConfig
 from controller.world.transforms import quat_to_matrix
+from helpers import watch_in_hand
 from teleop_app.bus import MemoryBus, keys
 from teleop_app.nodes.robot import RobotNode, RobotNodeConfig
 from teleop_app.tasks.catalog import TASKS
@@ -89,9 +90,7 @@ def test_the_task_demo_manipulates_the_object_in_the_hand(scenes):
     """Issue 15, item 11: the default synthetic script ("task") operates on the robot's task: the object stays held
     while the hand turns it toward the target grasp (robot, input and retargeter nodes over Zenoh)."""
     import threading
-    import time
 
-    from controller.world.transforms import quat_conjugate, quat_multiply
     from teleop_app.bus import Bus, find_free_base_port
     from teleop_app.nodes.input import InputNode, InputNodeConfig
     from teleop_app.nodes.retargeter import RetargeterNode, RetargeterNodeConfig
@@ -110,23 +109,11 @@ def test_the_task_demo_manipulates_the_object_in_the_hand(scenes):
         t.start()
     states = buses[2].latest(keys.ROBOT_STATE)  # read what the robot publishes, not its world (another thread's)
 
-    def in_hand_quat(st):
-        return quat_multiply(quat_conjugate(st["hand_base_quat"]), st["object_quat"])
-
     try:
         assert wait_until(lambda: ((states.get(0.5) or {}).get("scene") or {}).get("task") == "reorient_small_up",
                           10.0)
-        start_quat = in_hand_quat(states.get(0.5))
-        turned, held, sources = [], [], set()
-        deadline = time.monotonic() + 10.0
-        while time.monotonic() < deadline:
-            time.sleep(0.1)
-            st = states.get(0.5)
-            rel = quat_multiply(quat_conjugate(start_quat), in_hand_quat(st))
-            turned.append(2 * np.arccos(min(1.0, abs(rel[0]))))
-            held.append(st["contacts"]["hand_object_contact"] and not st["contacts"]["object_on_table"])
-            sources.add(st["command_source"])
-            described = glove._describe()
+        seen = watch_in_hand(states, 10.0)
+        described = glove._describe()
     finally:
         for n in (robot, glove, retarget):
             n.stop()
@@ -134,10 +121,12 @@ def test_the_task_demo_manipulates_the_object_in_the_hand(scenes):
             t.join(10)
         for b in buses:
             b.close()
-    assert "teleop" in sources, f"the glove never drove the hand ({sources}, {glove.stats.published} frames, {retarget.published} commands, {glove.status})"
+    assert "teleop" in seen["sources"], (f"the glove never drove the hand ({set(seen['sources'])}, "
+                                         f"{glove.stats.published} frames, {retarget.published} commands, "
+                                         f"{glove.status})")
     assert glove.stats.published > 50 and "robot's task" in described
-    assert all(held), "the object left the hand during the demo"
-    assert max(turned) > 0.15, f"the object never turned in the hand (max {max(turned):.2f} rad)"
+    assert all(seen["held"]), "the object left the hand during the demo"
+    assert max(seen["turned"]) > 0.15, f"the object never turned in the hand (max {max(seen['turned']):.2f} rad)"
 
 
 def wait_until(pred, timeout_s):

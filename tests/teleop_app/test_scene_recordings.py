@@ -1,14 +1,12 @@
 """Scene recordings (issue 15, item 11): a sample recording that carries its task start makes the robot start the
 task there, and replaying it manipulates the object (robot, input and retargeter nodes over Zenoh)."""
 import threading
-import time
 
 import numpy as np
 import pytest
 
 from controller.world import WorldConfig
-from controller.world.transforms import quat_conjugate, quat_multiply
-from helpers import wait_for
+from helpers import wait_for, watch_in_hand
 from teleop_app.bus import Bus, find_free_base_port, keys
 from teleop_app.glove.samples import SCENE_SAMPLES, write_scene_recording
 from teleop_app.nodes.input import InputNode, InputNodeConfig
@@ -54,10 +52,6 @@ def test_a_bad_task_start_is_refused_with_the_field_named():
             TaskStart.from_dict(bad)
 
 
-def in_hand_quat(st):
-    return quat_multiply(quat_conjugate(st["hand_base_quat"]), st["object_quat"])
-
-
 def test_replaying_a_scene_sample_starts_its_scene_and_turns_the_object_in_the_hand(tmp_path):
     name = "cube_reorient_palm_up"
     start = recorded_start(name)
@@ -93,18 +87,7 @@ def test_replaying_a_scene_sample_starts_its_scene_and_turns_the_object_in_the_h
         assert (scene["start_index"], scene["target_index"]) == (start["start_index"], start["target_index"])
         np.testing.assert_allclose(scene["start_hand_q_target"], start["hand_q_target"], atol=1e-9)
         assert wait_for(lambda: glove._scene_count == scene["reset_count"], 10.0), "the replay did not restart"
-        start_quat = in_hand_quat(states.get(0.5))
-        turned, held, tips, sources = [], [], [], set()
-        deadline = time.monotonic() + 12.0
-        while time.monotonic() < deadline:
-            time.sleep(0.1)
-            st = states.get(0.5)
-            rel = quat_multiply(quat_conjugate(start_quat), in_hand_quat(st))
-            turned.append(2 * np.arccos(min(1.0, abs(rel[0]))))
-            c = st["contacts"]
-            held.append(c["hand_object_contact"] and not c["object_on_table"])
-            tips.append(sum(c["fingertip_contact"]))
-            sources.add(st["command_source"])
+        seen = watch_in_hand(states, 12.0)
     finally:
         stop.set()
         sender.join(2)
@@ -114,10 +97,10 @@ def test_replaying_a_scene_sample_starts_its_scene_and_turns_the_object_in_the_h
             t.join(10)
         for b in buses:
             b.close()
-    assert "teleop" in sources, f"the replay never drove the hand ({sources}, {glove.status})"
-    assert all(held), "the object left the hand during the replay"
-    assert max(tips) >= 2, "the fingertips never touched the object"
-    assert max(turned) > 0.15, f"the object never turned in the hand (max {max(turned):.2f} rad)"
+    assert "teleop" in seen["sources"], f"the replay never drove the hand ({set(seen['sources'])}, {glove.status})"
+    assert all(seen["held"]), "the object left the hand during the replay"
+    assert max(seen["tips"]) >= 2, "the fingertips never touched the object"
+    assert max(seen["turned"]) > 0.15, f"the object never turned in the hand (max {max(seen['turned']):.2f} rad)"
 
 
 def test_the_recordings_picker_knows_which_recordings_carry_a_scene(tmp_path):
