@@ -113,3 +113,27 @@ def watch_in_hand(states, seconds: float, period_s: float = 0.1) -> dict[str, li
         out["tips"].append(int(sum(c["fingertip_contact"])))
         out["sources"].append(st["command_source"])
     return out
+
+
+class NodeThreads:
+    """Nodes run on their own threads (`with NodeThreads(nodes, buses):`); on leaving, each is stopped and joined,
+    then the buses are closed."""
+
+    def __init__(self, nodes, buses) -> None:
+        import threading
+
+        self.nodes, self.buses = list(nodes), list(buses)
+        self.threads = [threading.Thread(target=n.run, daemon=True) for n in self.nodes]
+
+    def __enter__(self) -> "NodeThreads":
+        for t in self.threads:
+            t.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        for n in self.nodes:
+            n.stop()
+        for t in self.threads:
+            t.join(10)
+        for b in self.buses:
+            b.close()

@@ -6,7 +6,7 @@ import pytest
 from controller.grasps import GraspGenConfig, generate_grasps
 from controller.world import WorldConfig
 from controller.world.transforms import quat_to_matrix
-from helpers import watch_in_hand
+from helpers import NodeThreads, watch_in_hand
 from teleop_app.bus import MemoryBus, keys
 from teleop_app.nodes.robot import RobotNode, RobotNodeConfig
 from teleop_app.tasks.catalog import TASKS
@@ -89,7 +89,6 @@ def test_unknown_task_or_missing_grasps_keep_the_scene_and_say_so(scenes, tmp_pa
 def test_the_task_demo_manipulates_the_object_in_the_hand(scenes):
     """Issue 15, item 11: the default synthetic script ("task") operates on the robot's task: the object stays held
     while the hand turns it toward the target grasp (robot, input and retargeter nodes over Zenoh)."""
-    import threading
 
     from teleop_app.bus import Bus, find_free_base_port
     from teleop_app.nodes.input import InputNode, InputNodeConfig
@@ -104,23 +103,12 @@ def test_the_task_demo_manipulates_the_object_in_the_hand(scenes):
     assert robot.scenes.wait("reorient_small_up", 30.0)
     glove = InputNode(InputNodeConfig(script="task", follow_config=False, heartbeat_hz=0.0), buses[1])
     retarget = RetargeterNode(RetargeterNodeConfig(with_arm=False), buses[2])
-    threads = [threading.Thread(target=n.run, daemon=True) for n in (robot, glove, retarget)]
-    for t in threads:
-        t.start()
     states = buses[2].latest(keys.ROBOT_STATE)  # read what the robot publishes, not its world (another thread's)
-
-    try:
+    with NodeThreads((robot, glove, retarget), buses):
         assert wait_until(lambda: ((states.get(0.5) or {}).get("scene") or {}).get("task") == "reorient_small_up",
                           10.0)
         seen = watch_in_hand(states, 10.0)
         described = glove._describe()
-    finally:
-        for n in (robot, glove, retarget):
-            n.stop()
-        for t in threads:
-            t.join(10)
-        for b in buses:
-            b.close()
     assert "teleop" in seen["sources"], (f"the glove never drove the hand ({set(seen['sources'])}, "
                                          f"{glove.stats.published} frames, {retarget.published} commands, "
                                          f"{glove.status})")

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from controller.world import WorldConfig
-from helpers import wait_for, watch_in_hand
+from helpers import NodeThreads, wait_for, watch_in_hand
 from teleop_app.bus import Bus, find_free_base_port, keys
 from teleop_app.glove.samples import SCENE_SAMPLES, write_scene_recording
 from teleop_app.nodes.input import InputNode, InputNodeConfig
@@ -66,9 +66,6 @@ def test_replaying_a_scene_sample_starts_its_scene_and_turns_the_object_in_the_h
     retarget = RetargeterNode(RetargeterNodeConfig(with_arm=False), buses[2])
     config = buses[3].publisher(keys.APP_CONFIG)
     states = buses[3].latest(keys.ROBOT_STATE)
-    threads = [threading.Thread(target=n.run, daemon=True) for n in (robot, glove, retarget)]
-    for t in threads:
-        t.start()
     stop = threading.Event()
 
     def console():  # what the console sends after the operator picked the recording
@@ -79,24 +76,19 @@ def test_replaying_a_scene_sample_starts_its_scene_and_turns_the_object_in_the_h
             stop.wait(0.2)
 
     sender = threading.Thread(target=console, daemon=True)
-    sender.start()
-    try:
-        assert wait_for(lambda: ((states.get(0.5) or {}).get("scene") or {}).get("task") == start["task"], 20.0), \
-            "the robot never started the recorded task"
-        scene = states.get(0.5)["scene"]
-        assert (scene["start_index"], scene["target_index"]) == (start["start_index"], start["target_index"])
-        np.testing.assert_allclose(scene["start_hand_q_target"], start["hand_q_target"], atol=1e-9)
-        assert wait_for(lambda: glove._scene_count == scene["reset_count"], 10.0), "the replay did not restart"
-        seen = watch_in_hand(states, 12.0)
-    finally:
-        stop.set()
-        sender.join(2)
-        for n in (robot, glove, retarget):
-            n.stop()
-        for t in threads:
-            t.join(10)
-        for b in buses:
-            b.close()
+    with NodeThreads((robot, glove, retarget), buses):
+        sender.start()
+        try:
+            assert wait_for(lambda: ((states.get(0.5) or {}).get("scene") or {}).get("task") == start["task"],
+                            20.0), "the robot never started the recorded task"
+            scene = states.get(0.5)["scene"]
+            assert (scene["start_index"], scene["target_index"]) == (start["start_index"], start["target_index"])
+            np.testing.assert_allclose(scene["start_hand_q_target"], start["hand_q_target"], atol=1e-9)
+            assert wait_for(lambda: glove._scene_count == scene["reset_count"], 10.0), "the replay did not restart"
+            seen = watch_in_hand(states, 12.0)
+        finally:
+            stop.set()
+            sender.join(2)
     assert "teleop" in seen["sources"], f"the replay never drove the hand ({set(seen['sources'])}, {glove.status})"
     assert all(seen["held"]), "the object left the hand during the replay"
     assert max(seen["tips"]) >= 2, "the fingertips never touched the object"
