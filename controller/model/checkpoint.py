@@ -106,12 +106,13 @@ def load_checkpoint(directory: str | os.PathLike) -> Checkpoint:
 
 
 def load_policy(directory: str | os.PathLike, *, use_ema: bool = True, precision: str = "fp32",
-                seed: int | None = None):
+                seed: int | None = None, guidance_schedule: str = "variance"):
     """The deployable DexGenPolicy from a checkpoint directory (EMA weights by default)."""
     from .policy import DexGenPolicy  # policy imports the world constants; keep checkpoint I/O import-light
 
     ckpt = load_checkpoint(directory)
-    return DexGenPolicy(ckpt.network(use_ema=use_ema), ckpt.normalizer, precision=precision, seed=seed)
+    return DexGenPolicy(ckpt.network(use_ema=use_ema), ckpt.normalizer, precision=precision, seed=seed,
+                        guidance_schedule=guidance_schedule)
 
 
 def _state_dict(network: torch.nn.Module) -> dict[str, torch.Tensor]:

@@ -17,7 +17,7 @@ from .config import DexGenConfig
 from .fast_unet import FastUNet
 from .network import DexGenNetwork
 from .normalizer import Normalizer
-from .sampling import DDIMPlan, build_ddim_plan, guided_ddim
+from .sampling import GUIDANCE_SCHEDULES, DDIMPlan, build_ddim_plan, guided_ddim
 
 log = logging.getLogger(__name__)
 
@@ -32,9 +32,12 @@ class DexGenPolicy:
     """
 
     def __init__(self, network: DexGenNetwork, normalizer: Normalizer, *, precision: str = "fp32",
-                 seed: int | None = None) -> None:
+                 seed: int | None = None, guidance_schedule: str = "variance") -> None:
         if precision not in PRECISIONS:
             raise ValueError(f"precision must be one of {PRECISIONS}, got {precision!r}")
+        if guidance_schedule not in GUIDANCE_SCHEDULES:
+            raise ValueError(f"guidance_schedule must be one of {GUIDANCE_SCHEDULES}, got {guidance_schedule!r}")
+        self.guidance_schedule = guidance_schedule  # how α is spread over the DDIM steps (sampling.GUIDANCE_SCHEDULES)
         self.config: DexGenConfig = network.config
         self.normalizer = normalizer
         self.precision = precision
@@ -129,7 +132,8 @@ class DexGenPolicy:
             fast = self.fast_unet
             x0_n = guided_ddim(lambda x_k, k: fast(x_k, mods[k]), plan, x,
                                offset_mean=norm.mean["keypoint_offsets"], offset_std=norm.std["keypoint_offsets"],
-                               clip_lo=self._clip_lo, clip_hi=self._clip_hi, input_offsets=target, guidance_strength=alpha)
+                               clip_lo=self._clip_lo, clip_hi=self._clip_hi, input_offsets=target, guidance_strength=alpha,
+                               guidance_schedule=self.guidance_schedule)
             q_n = self.net.inverse_dynamics.mean(state_n.to(self._dtype), x0_n.to(self._dtype)).float()
             q = torch.maximum(torch.minimum(norm.unnormalize("hand_q_target", q_n), self._q_upper), self._q_lower)
             dx = norm.unnormalize("keypoint_offsets", x0_n)

@@ -63,14 +63,26 @@ def reference_denoiser(unet: FiLMUNet, cond: torch.Tensor, plan: DDIMPlan) -> De
     return eps
 
 
-def guidance_fraction(guidance_strength: float, guidance_var: float) -> float:
-    """How far one step moves x̂₀ toward the command: 2αΣ_t, capped at 1 so a step never overshoots the minimiser."""
-    return min(2.0 * guidance_strength * guidance_var, 1.0)
+# How α is spread over the DDIM steps: "variance" scales it by the step's noise variance Σ_t (the paper's α Σ_t:
+# strong while the sample is noisy, fading at the end, so the last steps are the prior's); "constant" pulls by α at
+# every step, the last included, so the sample ends partway to the command (a measured ablation, not the default).
+GUIDANCE_SCHEDULES: tuple[str, ...] = ("variance", "constant")
+
+
+def guidance_fraction(guidance_strength: float, guidance_var: float, schedule: str = "variance") -> float:
+    """How far one step moves x̂₀ toward the command: 2αΣ_t ("variance") or 2α ("constant"), capped at 1 so a step
+    never overshoots the minimiser."""
+    if schedule == "variance":
+        return min(2.0 * guidance_strength * guidance_var, 1.0)
+    if schedule == "constant":
+        return min(2.0 * guidance_strength, 1.0)
+    raise ValueError(f"guidance schedule must be one of {GUIDANCE_SCHEDULES}, got {schedule!r}")
 
 
 def guided_ddim(denoise: Denoiser, plan: DDIMPlan, x: torch.Tensor, *,
                 offset_mean: torch.Tensor, offset_std: torch.Tensor, clip_lo: torch.Tensor, clip_hi: torch.Tensor,
-                input_offsets: torch.Tensor | None = None, guidance_strength: float = 0.0) -> torch.Tensor:
+                input_offsets: torch.Tensor | None = None, guidance_strength: float = 0.0,
+                guidance_schedule: str = "variance") -> torch.Tensor:
     """Run the DDIM steps of `plan` from noise x (B, D) (normalized); returns normalized x̂₀ (B, D), float32.
 
     denoise(x, k): ε̂ at the plan's k-th step (the condition is bound in). input_offsets: (B, D) metres.
@@ -84,7 +96,7 @@ def guided_ddim(denoise: Denoiser, plan: DDIMPlan, x: torch.Tensor, *,
         x0 = torch.clamp((x - plan.sqrt_1mab[k] * eps) / plan.sqrt_ab[k], clip_lo, clip_hi)
         if guided:
             x0_m = x0 * offset_std + offset_mean
-            step = 0.5 * guidance_fraction(guidance_strength, plan.guidance_var[k])  # α Σ_t, capped
+            step = 0.5 * guidance_fraction(guidance_strength, plan.guidance_var[k], guidance_schedule)  # α Σ_t, capped
             x0_m = x0_m - step * keypoint_distance_grad(x0_m, input_offsets)
             x0 = torch.clamp((x0_m - offset_mean) / offset_std, clip_lo, clip_hi)
         x = plan.sqrt_ab_prev[k] * x0 + plan.sqrt_1mab_prev[k] * eps

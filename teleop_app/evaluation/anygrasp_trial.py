@@ -45,6 +45,9 @@ class RolloutSettings:
     # > 0: only the command's intent — FK(command) − FK(targets now applied) — is bounded to this length per keypoint;
     # the standing gap FK(targets) − keypoints (the grasp's squeeze) is kept whole.
     command_max_intent_m: float = 0.0
+    # How α is spread over the DDIM steps (controller.model.sampling.GUIDANCE_SCHEDULES): "variance" (α Σ_t, the
+    # paper's) or "constant" (α at every step, the last included).
+    guidance_schedule: str = "variance"
 
 
 COMMAND_REFERENCES: tuple[str, ...] = ("keypoints", "targets")

@@ -51,7 +51,8 @@ def init_worker(cfg: NoisyEvalConfig) -> None:
 
     init_torch_worker()
     _WORKER["cfg"] = cfg
-    _WORKER["policy"] = load_policy(cfg.checkpoint or DEFAULT_CHECKPOINT_DIR, seed=cfg.seed)
+    _WORKER["policy"] = load_policy(cfg.checkpoint or DEFAULT_CHECKPOINT_DIR, seed=cfg.seed,
+                                    guidance_schedule=cfg.guidance_schedule)
     _WORKER["expert"] = load_expert(cfg.expert, cfg.object_name)
     _WORKER["cache"] = _grasp_cache(cfg)
 

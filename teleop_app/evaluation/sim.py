@@ -100,7 +100,8 @@ def init_worker(cfg: SimEvalConfig) -> None:
 
     init_torch_worker()
     _WORKER.clear()
-    _WORKER.update(cfg=cfg, policy=load_policy(cfg.checkpoint or DEFAULT_CHECKPOINT_DIR, seed=cfg.seed), objects={})
+    _WORKER.update(cfg=cfg, policy=load_policy(cfg.checkpoint or DEFAULT_CHECKPOINT_DIR, seed=cfg.seed,
+                                               guidance_schedule=cfg.guidance_schedule), objects={})
 
 
 def _object(name: str) -> tuple:

@@ -70,6 +70,22 @@ def test_guidance_moves_toward_command_monotonically(toy_setup):
     assert mean_dist[-1] < 0.1 * mean_dist[0]
 
 
+def test_constant_schedule_ends_nearer_the_command_than_the_variance_one(toy_setup):
+    """The "constant" guidance schedule keeps pulling in the last DDIM steps, where α Σ_t has faded: at the same α
+    its samples end nearer a command between the modes (less of the prior's say)."""
+    policy, toy, states, centres, noise = toy_setup
+    command = np.repeat(((centres[0] + centres[1]) / 2)[None], B, 0)
+    dist = {}
+    try:
+        for schedule in ("variance", "constant"):
+            policy.guidance_schedule = schedule
+            _, dx = policy.sample(states, "default", command, guidance_strength=0.2, noise=noise)
+            dist[schedule] = np.linalg.norm((dx - command).reshape(B, -1), axis=1).mean()
+    finally:
+        policy.guidance_schedule = "variance"
+    assert dist["constant"] < 0.8 * dist["variance"], dist
+
+
 def test_far_command_lands_near_closest_mode(toy_setup):
     """The paper's protective ("magnetic") behaviour in miniature: a command far off the data is not followed."""
     policy, toy, states, centres, noise = toy_setup

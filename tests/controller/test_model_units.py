@@ -77,6 +77,11 @@ def test_distance_gradient_is_analytic():
     keypoint_distance(x, c).sum().backward()
     torch.testing.assert_close(keypoint_distance_grad(x.detach(), c), x.grad)
     assert guidance_fraction(0.0, 1.0) == 0.0 and guidance_fraction(100.0, 0.5) == 1.0
+    # "constant" ignores the step's variance (the last steps are pulled as hard as the first); unknown is refused.
+    assert guidance_fraction(0.1, 0.01) == pytest.approx(0.002)
+    assert guidance_fraction(0.1, 0.01, "constant") == pytest.approx(0.2)
+    with pytest.raises(ValueError, match="schedule"):
+        guidance_fraction(0.1, 0.5, "cosine")
 
 
 def test_policy_input_checks():
