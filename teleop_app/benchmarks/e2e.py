@@ -35,9 +35,16 @@ from teleop_app.topology import NODE_TABLE, TopologyConfig
 log = logging.getLogger(__name__)
 
 RAW_P99_TARGET_MS = 5.0
+# From a camera t0 is the capture, so the raw path includes the hand tracking: the camera issue's p99 ≤ 50 ms.
+CAMERA_RAW_P99_TARGET_MS = 50.0
 ASSISTED_P99_TARGET_MS = 30.0
 GLOVE_RATE_HZ = 60.0
 OBJECT = "cube_large"
+
+
+def raw_target_ms(camera_video: str) -> float:
+    """The raw path's p99 target: glove frame -> applied ≤ 5 ms, or from a camera capture -> applied ≤ 50 ms."""
+    return CAMERA_RAW_P99_TARGET_MS if camera_video else RAW_P99_TARGET_MS
 
 
 def _stats(values_ns: list[int] | np.ndarray) -> dict[str, float]:
@@ -216,7 +223,7 @@ def run(cfg: Config) -> dict[str, Any]:
     }
     targets = {}  # a path that was not run states no target
     if seconds_raw > 0:
-        targets["raw_p99_ms"] = at_most(result["raw"]["total"]["p99_ms"], RAW_P99_TARGET_MS)
+        targets["raw_p99_ms"] = at_most(result["raw"]["total"]["p99_ms"], raw_target_ms(camera_video))
     if seconds_assisted > 0:
         targets["assisted_p99_ms"] = at_most(result["assisted"]["total"]["p99_ms"], ASSISTED_P99_TARGET_MS)
     return with_targets(result, targets)

@@ -40,3 +40,9 @@ def test_bench_all_takes_the_short_settings():
     assert list(cfgs) == list(BENCHES) and "e2e" in cfgs and "camera" not in cfgs
     assert cfgs["bus"].n_rtt == 50  # given on the command line: kept
     assert cfgs["e2e"].seconds_raw == Config.SHORT["seconds_raw"] < Config().seconds_raw
+
+
+def test_from_a_camera_the_raw_target_is_the_camera_issues_50_ms():
+    from teleop_app.benchmarks.e2e import raw_target_ms
+
+    assert raw_target_ms("") == 5.0 and raw_target_ms("hand.mp4") == 50.0
