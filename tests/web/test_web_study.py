@@ -77,6 +77,7 @@ def rig(tmp_path_factory):
         name="pilot", tasks=list(TASKS), participants=["P01"], blinded=False, episode_length_s=EPISODE_S))
     recordings = tmp_path_factory.mktemp("recordings")
     (recordings / "cube.dgrec").write_bytes((DEFAULT_RECORDINGS_ROOT / "cube_rotate_palm_up.dgrec").read_bytes())
+    (recordings / "scene.dgrec").write_bytes((DEFAULT_RECORDINGS_ROOT / "cube_reorient_palm_up.dgrec").read_bytes())
     console = ConsoleNode(ConsoleNodeConfig(port=0, state_file="", adopt_wait_s=0.1, render_hz=20.0, with_arm=False,
                                             study=str(study.dir), recordings_root=str(recordings)), buses["console"])
     hand = Hand(buses["driver"])
@@ -251,3 +252,20 @@ def test_live_says_what_to_run_and_the_seek_slider_follows_a_replay(rig):
         time.sleep(0.1)
     assert thumb.get_attribute("aria-valuenow") == "12.3", "the Seek slider did not follow the replay"
     choose(page, "Source", "synthetic")
+
+
+def test_picking_a_scene_recording_in_the_page_starts_its_task_where_it_was_recorded(rig):
+    """Issue 15, item 11, in the page: the scene recording is listed with its task; picking it sets that task and
+    the robot starts it from the recorded start (its grasps, its squeezed targets), not from drawn grasps."""
+    from teleop_app.recording import read_recording
+
+    _, console, _, page, _, _ = rig
+    start = read_recording(DEFAULT_RECORDINGS_ROOT / "cube_reorient_palm_up.dgrec").header.meta["task_start"]
+    choose(page, "Recording", f"scene.dgrec (31 s, task {start['task']})")
+    s = wait_for(lambda: (st := state_of(console)) is not None and (sc := st.get("scene") or {}).get("task")
+                 == start["task"] and sc.get("start_index") == start["start_index"] and not sc.get("pending") and st,
+                 30.0)
+    assert s, "the robot never started the recorded scene picked in the page"
+    assert s["object_name"] == start["object_name"] and s["scene"]["target_index"] == start["target_index"]
+    np.testing.assert_allclose(s["scene"]["start_hand_q_target"], start["hand_q_target"], atol=1e-9)
+    assert console.app.panel.settings.input_source == "replay" and console.app.panel.task.value == start["task"]
