@@ -2,6 +2,8 @@
 from __future__ import annotations
 
 import argparse
+import sys
+from collections.abc import Callable
 
 
 def add_engine_arguments(p: argparse.ArgumentParser, default=None) -> None:
@@ -18,6 +20,18 @@ def connect_engine(cfg) -> None:
         from controller.ray_engine import connect
 
         connect(cfg.ray_address)
+
+
+def run_on_engine(command: str, cfg, run: Callable[[], dict],
+                  errors: tuple[type[Exception], ...] = (ConnectionError,)) -> dict | None:
+    """Connect the engine, then run; one of `errors` (ConnectionError: no Ray cluster at the address) is printed as
+    `<command>: <why>` and gives None, so the command exits 2."""
+    try:
+        connect_engine(cfg)
+        return run()
+    except errors as e:
+        print(f"{command}: {e}", file=sys.stderr)
+        return None
 
 
 def apply_engine_arguments(cfg, args: argparse.Namespace) -> None:

@@ -10,7 +10,7 @@ import json
 import logging
 import sys
 
-from teleop_app.commands.engine_args import add_engine_arguments, apply_engine_arguments, connect_engine
+from teleop_app.commands.engine_args import add_engine_arguments, apply_engine_arguments, run_on_engine
 
 log = logging.getLogger(__name__)
 
@@ -31,11 +31,9 @@ def main_noisy(args: argparse.Namespace) -> int:
     cfg = apply_overrides(NoisyEvalConfig(), args.set or [])
     apply_engine_arguments(cfg, args)
     cfg.guidance_strengths = tuple(float(a) for a in cfg.guidance_strengths)
-    try:
-        connect_engine(cfg)
-        result = run_noisy_eval(cfg, progress=not args.json)
-    except (ValueError, ConnectionError) as e:
-        print(f"dexgen eval noisy: {e}", file=sys.stderr)
+    result = run_on_engine("dexgen eval noisy", cfg, lambda: run_noisy_eval(cfg, progress=not args.json),
+                           errors=(ValueError, ConnectionError))
+    if result is None:
         return 2
     if args.out:
         with open(args.out, "w") as f:
@@ -112,11 +110,8 @@ def main_sim(args: argparse.Namespace) -> int:
     except ValueError as e:
         print(f"dexgen eval sim: {e}", file=sys.stderr)
         return 2
-    try:
-        connect_engine(cfg)
-        result = run_sim_eval(cfg, args.out, progress=not args.json)
-    except ConnectionError as e:  # engine ray: no cluster at the address
-        print(f"dexgen eval sim: {e}", file=sys.stderr)
+    result = run_on_engine("dexgen eval sim", cfg, lambda: run_sim_eval(cfg, args.out, progress=not args.json))
+    if result is None:
         return 2
     summary = {k: v for k, v in result.items() if k not in ("rows", "config")}
     if args.json:

@@ -9,7 +9,7 @@ import json
 import sys
 
 from controller.vocabulary import DEFAULT_GUIDANCE_STRENGTH
-from teleop_app.commands.engine_args import add_engine_arguments, apply_engine_arguments, connect_engine
+from teleop_app.commands.engine_args import add_engine_arguments, apply_engine_arguments, run_on_engine
 
 
 def _names(values: list[str] | None) -> tuple[str, ...] | None:
@@ -73,11 +73,8 @@ def main_tasks(args: argparse.Namespace) -> int:
     except ValueError as e:
         print(f"dexgen eval tasks: {e}", file=sys.stderr)
         return 2
-    try:
-        connect_engine(cfg)
-        result = run_tasks_eval(cfg, args.out, progress=not args.json)
-    except ConnectionError as e:  # engine ray: no cluster at the address
-        print(f"dexgen eval tasks: {e}", file=sys.stderr)
+    result = run_on_engine("dexgen eval tasks", cfg, lambda: run_tasks_eval(cfg, args.out, progress=not args.json))
+    if result is None:
         return 2
     if args.json:
         staged = result.get("staged")
