@@ -278,9 +278,11 @@ class InputNode:
         start, play the recording from its beginning, so the recorded hand meets the object where it is. True when
         it restarted the replay."""
         src = self.source
-        meta = getattr(getattr(getattr(src, "recording", None), "header", None), "meta", None)
+        if not isinstance(src, ReplaySource) or src.recording is None:
+            return False
+        meta = src.recording.header.meta
         start = meta.get("task_start") if isinstance(meta, dict) else None
-        if not isinstance(src, ReplaySource) or not isinstance(start, dict):
+        if not isinstance(start, dict):
             return False
         scene = self._new_robot_scene()
         if scene is None or not _same_start(scene, start):
