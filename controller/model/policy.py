@@ -140,6 +140,54 @@ class DexGenPolicy:
         return (q.double().numpy(),
                 dx.double().numpy().reshape(b, cfg.horizon, cfg.num_keypoints, 3))
 
+    def motion_for_targets(self, state: np.ndarray, q_target: np.ndarray, iterations: int = 4,
+                           damping: float = 1e-3) -> np.ndarray:
+        """The keypoint motion Δx whose inverse dynamics is q_target: the command as the motion it would cause.
+
+        A command's FK offset from the keypoints is not the motion its targets produce (a held object stops the
+        fingers short of their targets), so guiding by it asks the prior for motion the hand never makes. This
+        inverts the learned inverse dynamics instead: damped Gauss-Newton steps (min-norm, from the data's mean
+        motion) on ‖ID(state, Δx) − q_target‖ in normalized units, Δx kept inside the data's bounds.
+
+        Args:
+            state: the proprioception history (288,).
+            q_target: the command's joint targets (16,), rad.
+            iterations: Gauss-Newton steps; damping: the λ of (J Jᵀ + λ I).
+        Returns:
+            Δx (T, K, 3) metres, to pass as `input_offsets` to `act`.
+        Raises:
+            ValueError: wrong shapes, non-finite inputs, or int8 precision (its quantized layers have no gradient).
+        """
+        cfg = self.config
+        if self.precision == "int8":
+            raise ValueError("motion_for_targets needs gradients: use precision fp32 or bf16, not int8")
+        state = np.asarray(state, dtype=np.float32)
+        q_target = np.asarray(q_target, dtype=np.float32)
+        if state.shape != (cfg.state_dim,) or q_target.shape != (cfg.action_dim,):
+            raise ValueError(f"state must be ({cfg.state_dim},) and q_target ({cfg.action_dim},), "
+                             f"got {state.shape} and {q_target.shape}")
+        if not (np.all(np.isfinite(state)) and np.all(np.isfinite(q_target))):
+            raise ValueError("state or q_target contains non-finite values")
+        norm = self.normalizer
+        state_n = norm.normalize("state", torch.from_numpy(state)[None]).to(self._dtype)
+        goal_n = norm.normalize("hand_q_target", torch.from_numpy(q_target)[None])[0]
+        inverse = self.net.inverse_dynamics
+
+        def q_of(x: torch.Tensor) -> torch.Tensor:
+            return inverse.mean(state_n, x[None].to(self._dtype)).float()[0]
+
+        x = torch.zeros(cfg.offset_dim)
+        eye = damping * torch.eye(cfg.action_dim)
+        for _ in range(iterations):
+            jac = torch.autograd.functional.jacobian(q_of, x)  # (16, T·K·3)
+            with torch.no_grad():
+                residual = q_of(x) - goal_n
+                x = x - jac.T @ torch.linalg.solve(jac @ jac.T + eye, residual)
+                x = torch.maximum(torch.minimum(x, self._clip_hi), self._clip_lo)
+        with torch.no_grad():
+            dx = norm.unnormalize("keypoint_offsets", x[None])
+        return dx.double().numpy().reshape(cfg.horizon, cfg.num_keypoints, 3)
+
     def _check_offsets(self, input_offsets: np.ndarray, b: int) -> torch.Tensor:
         cfg = self.config
         arr = np.asarray(input_offsets, dtype=np.float32)

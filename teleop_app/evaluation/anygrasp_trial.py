@@ -12,6 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from controller.world import HAND_Q_LOWER, HAND_Q_UPPER
+
 from .suboptimal import SuboptimalExpert
 
 
@@ -48,9 +50,14 @@ class RolloutSettings:
     # How α is spread over the DDIM steps (controller.model.sampling.GUIDANCE_SCHEDULES): "variance" (α Σ_t, the
     # paper's) or "constant" (α at every step, the last included).
     guidance_schedule: str = "variance"
+    # How the command becomes the keypoint motion DexGen is guided by: "fk" (FK(command) − the reference above, the
+    # paper's offset) or "inverse_dynamics" (the motion whose inverse dynamics is the command,
+    # `DexGenPolicy.motion_for_targets`: what the command's targets would make the fingers do, squeeze included).
+    command_motion: str = "fk"
 
 
 COMMAND_REFERENCES: tuple[str, ...] = ("keypoints", "targets")
+COMMAND_MOTIONS: tuple[str, ...] = ("fk", "inverse_dynamics")
 
 
 def clip_offsets(dx: np.ndarray, max_m: float) -> np.ndarray:
@@ -63,7 +70,7 @@ def run_trial(task, expert: SuboptimalExpert, policy, alpha: float | None, ddim_
               max_steps: int | None = None, command_step_limit: bool = False,
               command_reference: str = "keypoints", command_filter: float = 0.0,
               filter_raw: bool = False, command_max_offset_m: float = 0.0,
-              command_max_intent_m: float = 0.0) -> dict:
+              command_max_intent_m: float = 0.0, command_motion: str = "fk") -> dict:
     """Reset `task` (its rng decides the start) and run until a drop, the task's time limit or max_steps.
 
     alpha None = raw: the expert's targets go to the hand; else through DexGen at guidance strength alpha.
@@ -75,6 +82,11 @@ def run_trial(task, expert: SuboptimalExpert, policy, alpha: float | None, ddim_
 
     if command_reference not in COMMAND_REFERENCES:
         raise ValueError(f"command_reference must be one of {COMMAND_REFERENCES}, got {command_reference!r}")
+    if command_motion not in COMMAND_MOTIONS:
+        raise ValueError(f"command_motion must be one of {COMMAND_MOTIONS}, got {command_motion!r}")
+    if command_motion != "fk" and (command_reference != "keypoints" or command_max_intent_m > 0.0):
+        raise ValueError("command_reference and command_max_intent_m shape the FK offset: use them with "
+                         "command_motion='fk' only")
     if not 0.0 <= command_filter < 1.0:
         raise ValueError(f"command_filter must be in [0, 1), got {command_filter}")
     task.reset()
@@ -95,7 +107,10 @@ def run_trial(task, expert: SuboptimalExpert, policy, alpha: float | None, ddim_
                 step = task.cfg.action_scale_rad
                 command = np.clip(command, world.hand_target - step, world.hand_target + step)
             reference = kp_before if command_reference == "keypoints" else world.kinematics.keypoints(world.hand_target)
-            dx_in = command_keypoint_offsets(command, reference)
+            if command_motion == "inverse_dynamics":
+                dx_in = policy.motion_for_targets(obs, np.clip(command, HAND_Q_LOWER, HAND_Q_UPPER))
+            else:
+                dx_in = command_keypoint_offsets(command, reference)
             if command_max_intent_m > 0.0:
                 squeeze = command_keypoint_offsets(world.hand_target, reference)
                 dx_in = squeeze + clip_offsets(dx_in - squeeze, command_max_intent_m)

@@ -92,7 +92,7 @@ def run_episode(episode: int, alpha: float | None, kind: str = "noisy") -> dict:
     r = run_trial(task, command, policy, alpha, cfg.ddim_steps, command_step_limit=cfg.command_step_limit,
                       command_reference=cfg.command_reference, command_filter=cfg.command_filter,
                       command_max_offset_m=cfg.command_max_offset_m,
-                      command_max_intent_m=cfg.command_max_intent_m,
+                      command_max_intent_m=cfg.command_max_intent_m, command_motion=cfg.command_motion,
                       filter_raw=kind == "filtered")
     return {"episode": episode, "alpha": alpha, "condition": kind if alpha is None else "assisted",
             "duration_s": r["duration_s"], "dropped": r["dropped"], "goals": r["goals"], "wall_s": r["wall_s"],

@@ -138,7 +138,7 @@ def run_lane(object_name: str, kind: str, a: float | None, alpha: float | None, 
                       command_step_limit=cfg.command_step_limit,
                       command_reference=cfg.command_reference, command_filter=cfg.command_filter,
                       command_max_offset_m=cfg.command_max_offset_m,
-                      command_max_intent_m=cfg.command_max_intent_m)
+                      command_max_intent_m=cfg.command_max_intent_m, command_motion=cfg.command_motion)
         r["episode"] = episode
         trials.append(r)
         used += r["steps"]

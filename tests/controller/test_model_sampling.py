@@ -134,3 +134,33 @@ def test_reduced_precision_close_to_fp32(toy_setup, precision):
     _, dx_low = low.sample(states[:50], "default", noise=noise[:50])
     err = np.linalg.norm((dx - dx_low).reshape(50, -1), axis=1)
     assert np.median(err) < 0.1 * _separation(centres)
+
+
+def test_motion_for_targets_is_the_motion_whose_inverse_dynamics_is_the_command(toy_setup):
+    policy, toy, states, centres, noise = toy_setup
+    q, dx = policy.sample(states[:8], "default", noise=noise[:8])
+    spread = np.abs(q - q.mean(0)).mean()
+    norm = policy.normalizer
+    for i in range(8):
+        motion = policy.motion_for_targets(states[i], q[i])
+        assert motion.shape == (2, 8, 3)
+        with torch.no_grad():
+            s = norm.normalize("state", torch.as_tensor(states[i:i + 1]))
+            x = norm.normalize("keypoint_offsets", torch.as_tensor(motion.reshape(1, -1), dtype=torch.float32))
+            q_back = norm.unnormalize("hand_q_target", policy.net.inverse_dynamics.mean(s, x)).numpy()[0]
+        assert np.abs(q_back - q[i]).mean() < 0.05 * spread
+        # Guided hard toward that motion, DexGen gives back (close to) the command's targets.
+        q_guided, _ = policy.act(states[i], "default", motion, guidance_strength=50.0)
+        assert np.abs(q_guided - q[i]).mean() < 0.25 * spread
+
+
+def test_motion_for_targets_refuses_bad_input(toy_setup):
+    from controller.model import DexGenPolicy
+
+    policy, toy, states, centres, noise = toy_setup
+    with pytest.raises(ValueError, match="q_target"):
+        policy.motion_for_targets(states[0], np.zeros(15))
+    with pytest.raises(ValueError, match="non-finite"):
+        policy.motion_for_targets(states[0], np.full(16, np.nan))
+    with pytest.raises(ValueError, match="int8"):
+        DexGenPolicy(policy.net, policy.normalizer, precision="int8").motion_for_targets(states[0], np.zeros(16))
