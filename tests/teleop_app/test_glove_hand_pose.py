@@ -5,17 +5,9 @@ import pytest
 
 from controller.world.transforms import quat_to_matrix
 from teleop_app.bus import SchemaError, validate
+from teleop_app.glove import hand_pose
 from teleop_app.glove.frame import GloveFrame
 from teleop_app.glove.hand_model import HandModel
-from teleop_app.glove.hand_pose import (
-    WORLD_FROM_CAMERA,
-    WristPoseEstimator,
-    WristSmoothingConfig,
-    camera_position,
-    focal_from_fov,
-    keypoints_in_wrist_frame,
-    palm_rotation,
-)
 
 
 def _random_rotation(rng):
@@ -39,34 +31,35 @@ def test_palm_rotation_and_wrist_frame_keypoints_undo_the_camera_rotation():
     for _ in range(20):
         pose = rng.uniform(0.0, 0.8, 20)
         kp, r, world = _camera_hand(rng, pose)
-        r_fit = palm_rotation(world)
+        r_fit = hand_pose.palm_rotation(world)
         assert np.linalg.det(r_fit) == pytest.approx(1.0)
         # The palm points are rigid in the model, so the fit is exact whatever the fingers do.
         assert np.allclose(r_fit, r, atol=1e-6)
-        assert np.allclose(keypoints_in_wrist_frame(world, r_fit), kp, atol=1e-6)
+        assert np.allclose(hand_pose.keypoints_in_wrist_frame(world, r_fit), kp, atol=1e-6)
 
 
 def test_depth_and_position_from_image_size_and_place():
     rng = np.random.default_rng(1)
-    f, centre = focal_from_fov(640, 60.0), (320.0, 240.0)
+    f, centre = hand_pose.focal_from_fov(640, 60.0), (320.0, 240.0)
     for depth in (0.3, 0.6, 1.2):
         _, _, world = _camera_hand(rng)
         wrist_cam = np.array([0.05, -0.03, depth])
         pts = world - world[0] + wrist_cam  # the hand placed with its wrist at wrist_cam
         px = f * pts[:, :2] / pts[:, 2:3] + np.array(centre)  # pinhole projection
-        est = camera_position(world, px, f, centre)
+        est = hand_pose.camera_position(world, px, f, centre)
         # Weak perspective on a ~20 cm hand: a few per cent in depth, close up the most.
         assert est[2] == pytest.approx(depth, rel=0.06)
         assert np.allclose(est[:2], wrist_cam[:2], atol=0.06 * depth)
 
 
 def test_wrist_estimator_smooths_then_starts_afresh_after_a_gap():
-    est = WristPoseEstimator(WristSmoothingConfig(position_alpha=0.5, depth_alpha=0.2, rotation_alpha=0.5,
-                                                  reset_after_s=0.3))
+    smoothing = hand_pose.WristSmoothingConfig(position_alpha=0.5, depth_alpha=0.2, rotation_alpha=0.5,
+                                               reset_after_s=0.3)
+    est = hand_pose.WristPoseEstimator(smoothing)
     r = np.eye(3)
     p0, q0 = est.update(0.0, np.array([0.0, 0.0, 0.5]), r)
-    assert np.allclose(p0, WORLD_FROM_CAMERA @ [0.0, 0.0, 0.5])  # depth (camera z) is world −x
-    assert np.allclose(quat_to_matrix(q0), WORLD_FROM_CAMERA)
+    assert np.allclose(p0, hand_pose.WORLD_FROM_CAMERA @ [0.0, 0.0, 0.5])  # depth (camera z) is world −x
+    assert np.allclose(quat_to_matrix(q0), hand_pose.WORLD_FROM_CAMERA)
     p1, _ = est.update(0.033, np.array([0.1, 0.0, 0.7]), r)
     # x in the camera is the world's y (alpha 0.5); depth moves 0.2 of the way.
     assert p1[1] == pytest.approx(0.05) and -p1[0] == pytest.approx(0.54)
