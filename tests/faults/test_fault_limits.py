@@ -5,16 +5,7 @@ import time
 
 import numpy as np
 
-from controller.world import (
-    ARM_HOME_Q,
-    ARM_Q_LOWER,
-    ARM_Q_UPPER,
-    ARM_QD_MAX,
-    ARM_QDD_MAX,
-    HAND_Q_LOWER,
-    HAND_Q_UPPER,
-    HAND_QD_MAX,
-)
+from controller import world
 from faults_helpers import config_fields, wait_for
 
 DT = 0.01  # the robot node's default state period
@@ -31,20 +22,20 @@ def test_arm_targets_ten_times_beyond_limits_stay_within_position_speed_and_acce
     states = []
     for k in range(200):  # flip between 10x the lower and 10x the upper limits every 0.4 s
         side = (k // 40) % 2
-        rig.send_teleop(np.where(side, HAND_Q_UPPER + 5, HAND_Q_LOWER - 5),
-                        arm_q=np.where(side, ARM_Q_UPPER * 10, ARM_Q_LOWER * 10))
+        rig.send_teleop(np.where(side, world.HAND_Q_UPPER + 5, world.HAND_Q_LOWER - 5),
+                        arm_q=np.where(side, world.ARM_Q_UPPER * 10, world.ARM_Q_LOWER * 10))
         states.append(rig.node.tick())
     assert {s["command_source"] for s in states} == {"teleop"}
     steps = _steps(states, "arm_q_target")
-    assert np.all(steps <= ARM_QD_MAX * DT + 1e-9), f"arm target stepped {steps.max():.3f} rad in one tick"
+    assert np.all(steps <= world.ARM_QD_MAX * DT + 1e-9), f"arm target stepped {steps.max():.3f} rad in one tick"
     accel = np.abs(np.diff(np.diff([s["arm_q_target"] for s in states], axis=0), axis=0)) / DT**2
-    assert np.all(accel <= ARM_QDD_MAX + 1e-6)
+    assert np.all(accel <= world.ARM_QDD_MAX + 1e-6)
     arm_q = np.array([s["arm_q"] for s in states])
-    assert np.all(arm_q <= ARM_Q_UPPER + 0.005) and np.all(arm_q >= ARM_Q_LOWER - 0.005)
+    assert np.all(arm_q <= world.ARM_Q_UPPER + 0.005) and np.all(arm_q >= world.ARM_Q_LOWER - 0.005)
     qd = np.abs(np.diff(arm_q, axis=0)) / DT
-    assert np.all(qd <= ARM_QD_MAX * 1.05), f"simulated arm speed {np.max(qd / ARM_QD_MAX):.2f}x rated"
+    assert np.all(qd <= world.ARM_QD_MAX * 1.05), f"simulated arm speed {np.max(qd / world.ARM_QD_MAX):.2f}x rated"
     hand_steps = _steps(states, "hand_q_target")
-    assert np.all(hand_steps <= HAND_QD_MAX * DT + 1e-9)
+    assert np.all(hand_steps <= world.HAND_QD_MAX * DT + 1e-9)
     # The state says which limits acted, and counts them.
     acted = set().union(*(s["safety"]["limited"] for s in states))
     assert {"arm_position", "arm_speed", "arm_acceleration", "hand_position", "hand_speed"} <= acted
@@ -58,15 +49,16 @@ def test_controller_actions_are_limited_too(robot_rig):
     for k in range(30):
         side = k % 2
         sent = rig.action.publish(
-            command_seq=0, hand_q_target=np.where(side, HAND_Q_UPPER, HAND_Q_LOWER),
+            command_seq=0, hand_q_target=np.where(side, world.HAND_Q_UPPER, world.HAND_Q_LOWER),
+            arm_q_target=np.where(side, world.ARM_Q_UPPER, world.ARM_Q_LOWER),
             keypoint_offsets=np.zeros((2, 8, 3)), input_offsets=np.zeros((2, 8, 3)), assist=True,
-            guidance_strength=1.0, ddim_steps=10, latency_ms=1.0, arm_q_target=np.where(side, ARM_Q_UPPER, ARM_Q_LOWER))
+            guidance_strength=1.0, ddim_steps=10, latency_ms=1.0)
         # noqa below: the lambda runs inside this iteration (wait_for), so it sees this `sent`.
         assert wait_for(lambda: (m := rig.node._action.get()) is not None and m["seq"] == sent["seq"], 5.0)  # noqa: B023
         states.append(rig.node.tick())
     assert {s["command_source"] for s in states} == {"controller"}
-    assert np.all(_steps(states, "hand_q_target") <= HAND_QD_MAX * DT + 1e-9)
-    assert np.all(_steps(states, "arm_q_target") <= ARM_QD_MAX * DT + 1e-9)
+    assert np.all(_steps(states, "hand_q_target") <= world.HAND_QD_MAX * DT + 1e-9)
+    assert np.all(_steps(states, "arm_q_target") <= world.ARM_QD_MAX * DT + 1e-9)
 
 
 def test_mocap_wrist_stays_in_its_box_at_its_speed(robot_rig):
@@ -92,7 +84,7 @@ def test_hold_with_assist_on_and_no_controller_holds_the_arm_too(robot_rig):
     rig.send_config(assist=True)  # no controller action ever comes
     states = []
     for k in range(50):
-        rig.send_teleop(np.zeros(16), arm_q=ARM_HOME_Q + 0.5 * np.sin(k / 8.0))
+        rig.send_teleop(np.zeros(16), arm_q=world.ARM_HOME_Q + 0.5 * np.sin(k / 8.0))
         states.append(rig.node.tick())
     assert {s["command_source"] for s in states} == {"hold"}
     drift = np.abs(np.array([s["arm_q_target"] for s in states]) - states[0]["arm_q_target"]).max()
@@ -103,7 +95,7 @@ def test_hold_with_assist_on_and_no_controller_holds_the_arm_too(robot_rig):
 def test_resume_after_a_stale_hold_ramps_back(robot_rig):
     rig = robot_rig(with_arm=False)
     rig.send_config()
-    open_hand = np.clip(np.zeros(16), HAND_Q_LOWER, HAND_Q_UPPER)
+    open_hand = np.clip(np.zeros(16), world.HAND_Q_LOWER, world.HAND_Q_UPPER)
     for _ in range(40):
         rig.send_teleop(open_hand)
         rig.node.tick()
@@ -111,13 +103,13 @@ def test_resume_after_a_stale_hold_ramps_back(robot_rig):
     for _ in range(30):
         s = rig.node.tick()
     assert s["stale"] and s["command_source"] == "hold"
-    curled = np.clip(open_hand + 0.68, HAND_Q_LOWER, HAND_Q_UPPER)  # where the operator's hand is on resume
+    curled = np.clip(open_hand + 0.68, world.HAND_Q_LOWER, world.HAND_Q_UPPER)  # where the operator's hand is on resume
     states = []
     for _ in range(60):
         rig.send_teleop(curled)
         states.append(rig.node.tick())
     steps = _steps([s] + states, "hand_q_target").max(axis=1)
-    rated = HAND_QD_MAX[0] * DT
+    rated = world.HAND_QD_MAX[0] * DT
     assert steps.max() <= rated + 1e-9, f"the hand target jumped {steps.max():.3f} rad in one tick on resume"
     assert steps[0] <= 0.2 * rated, "the first tick after the hold is not eased"
     assert np.allclose(states[-1]["hand_q_target"], curled), "the hand did not get there"
@@ -127,9 +119,9 @@ def test_a_robot_holds_until_it_has_an_app_config(robot_rig):
     rig = robot_rig(with_arm=True)
     states = []
     for _ in range(20):  # teleop streams, but no console has said whether e-stop or assist is on
-        rig.send_teleop(np.full(16, 0.3), arm_q=ARM_HOME_Q + 0.2)
+        rig.send_teleop(np.full(16, 0.3), arm_q=world.ARM_HOME_Q + 0.2)
         states.append(rig.node.tick())
     assert {s["command_source"] for s in states} == {"no_config"}
-    assert np.allclose(states[-1]["arm_q_target"], ARM_HOME_Q) and states[-1]["safety"]["config"] == "none"
+    assert np.allclose(states[-1]["arm_q_target"], world.ARM_HOME_Q) and states[-1]["safety"]["config"] == "none"
     rig.config.publish(**config_fields(estop=True))
     assert wait_for(lambda: rig.node.tick()["command_source"] == "estop", 5.0)
