@@ -12,13 +12,13 @@ from controller.experts import (
     AnygraspConfig,
     AnygraspEnv,
     AnygraspTask,
-    GoalConfig,
     RewardConfig,
     WristConfig,
     goal_reward,
     regularization_reward,
     style_reward,
 )
+from controller.experts.anygrasp_env import GoalConfig
 from controller.experts.styles import STYLES, apply_style, get_style
 from controller.grasps import filter_by_hold, generate_grasps
 
