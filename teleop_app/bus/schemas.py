@@ -91,6 +91,14 @@ def _trace(schema_name: str, doc: str, **kw: Any) -> Field:
     return Field("trace", "map", doc=doc, max_items=TRACE_MAX_ITEMS[schema_name], numeric_values=True, **kw)
 
 
+def _provenance(schema_name: str, trace_doc: str) -> tuple[Field, Field]:
+    """The optional glove_age_s and trace of a command or action: the robot holds on the age of the operator's glove
+    frame behind it (the retargeter sets it, the guidance node carries it on), the trace times the hops."""
+    glove_age = _f("glove_age_s", "seconds since the operator's glove frame behind this message arrived at the "
+                   "retargeter, when this was sent", required=False, min=0.0)
+    return glove_age, _trace(schema_name, f"provenance: {trace_doc}", required=False)
+
+
 # app_config ranges: the console's own control ranges; beyond them no action could come in time (a 10 Hz controller
 # cannot run 1000 DDIM steps) or the guidance swamps the prior.
 MAX_GUIDANCE_STRENGTH = 10.0
@@ -124,10 +132,7 @@ SCHEMAS: dict[str, Schema] = {
             _q("wrist_quat", "commanded wrist orientation, world, wxyz, unit"),
             _a("arm_q_target", (7,), "Panda joint targets from IK, radians", required=False),
             _f("glove_t_s", "t_s of the source glove frame", required=False),
-            _f("glove_age_s", "seconds since the source glove frame arrived at the retargeter, when this was sent",
-               required=False, min=0.0),
-            _trace("teleop_command", "provenance: time.monotonic_ns() stamps along the path (glove_rx_ns, command_ns)",
-                   required=False),
+            *_provenance("teleop_command", "time.monotonic_ns() stamps along the path (glove_rx_ns, command_ns)"),
         ), "retargeted coarse command"),
         Schema("controller_action", 1, "controller/action", (
             T_S, SEQ,
@@ -140,10 +145,7 @@ SCHEMAS: dict[str, Schema] = {
             _i("ddim_steps", "DDIM steps used", min=0),
             _f("latency_ms", "time from command receipt to action", min=0.0),
             _a("arm_q_target", (7,), "Panda joint targets, radians", required=False),
-            _f("glove_age_s", "age of the operator's glove frame behind the answered command, when this was sent",
-               required=False, min=0.0),
-            _trace("controller_action", "provenance: the command's trace plus glove_seq, command_rx_ns, tick_ns, action_ns",
-                   required=False),
+            *_provenance("controller_action", "the command's trace plus glove_seq, command_rx_ns, tick_ns, action_ns"),
         ), "DexGen controller output"),
         Schema("robot_state", 1, "robot/state", (
             T_S, SEQ,
