@@ -44,10 +44,12 @@ class RecordingHeader:
 
     @classmethod
     def from_payload(cls, d: dict[str, Any]) -> RecordingHeader:
-        if d.get("format") != FORMAT_NAME:
-            raise RecordingFormatError(f"header names format {d.get('format')!r}, expected {FORMAT_NAME!r}")
-        if d.get("format_version") != FORMAT_VERSION:
-            raise RecordingFormatError(f"recording format version {d.get('format_version')!r} is not {FORMAT_VERSION}")
+        """The header record's payload as a header; RecordingFormatError for another format or format version."""
+        fmt, version = d.get("format"), d.get("format_version")
+        if fmt != FORMAT_NAME:
+            raise RecordingFormatError(f"header names format {fmt!r}, expected {FORMAT_NAME!r}")
+        if version != FORMAT_VERSION:
+            raise RecordingFormatError(f"recording format version {version!r} is not {FORMAT_VERSION}")
         names = {f.name for f in dataclasses.fields(cls)}
         return cls(**{k: v for k, v in d.items() if k in names})
 
