@@ -8,6 +8,11 @@ import numpy as np
 
 from controller.world import NUM_KEYPOINTS, PROPRIO_STEP_DIM, HandKinematics
 
+# How a command (joint targets) becomes the motion DexGen is guided by: "fk", FK(command) − current keypoints
+# (`command_keypoint_offsets`, the paper's offset); "inverse_dynamics", the motion whose inverse dynamics is the
+# command (`DexGenPolicy.motion_for_targets`).
+COMMAND_MOTIONS: tuple[str, ...] = ("fk", "inverse_dynamics")
+
 
 @lru_cache(maxsize=1)
 def _default_kinematics() -> HandKinematics:

@@ -38,7 +38,7 @@ class RolloutSettings:
     # from the keypoints the offset carries that standing gap as if it were motion the command asked for.
     command_reference: str = "keypoints"
     # Low-pass the command DexGen is guided by: each step the guidance target moves (1 - command_filter) of the way
-    # from its last value to the new command (0 = off). Noise that is new each step averages out; intent that
+    # from its last value (at the start: the targets the hand holds) to the new command (0 = off). Noise that is new each step averages out; intent that
     # persists over steps stays. The `filtered` reference runs the same filter on the raw command, without DexGen.
     command_filter: float = 0.0
     # > 0: each keypoint's command offset is scaled down to at most this long (m), its direction kept: guidance asks
@@ -54,10 +54,12 @@ class RolloutSettings:
     # paper's offset) or "inverse_dynamics" (the motion whose inverse dynamics is the command,
     # `DexGenPolicy.motion_for_targets`: what the command's targets would make the fingers do, squeeze included).
     command_motion: str = "fk"
+    # With command_motion="inverse_dynamics": add this fraction of the standing gap FK(targets now) − keypoints (the
+    # grasp's squeeze, which the FK offset carries whole) to the command's motion.
+    command_squeeze: float = 0.0
 
 
 COMMAND_REFERENCES: tuple[str, ...] = ("keypoints", "targets")
-COMMAND_MOTIONS: tuple[str, ...] = ("fk", "inverse_dynamics")
 
 
 def clip_offsets(dx: np.ndarray, max_m: float) -> np.ndarray:
@@ -66,29 +68,62 @@ def clip_offsets(dx: np.ndarray, max_m: float) -> np.ndarray:
     return dx * np.minimum(1.0, max_m / np.maximum(norm, 1e-12))
 
 
-def run_trial(task, expert: SuboptimalExpert, policy, alpha: float | None, ddim_steps: int,
-              max_steps: int | None = None, command_step_limit: bool = False,
-              command_reference: str = "keypoints", command_filter: float = 0.0,
-              filter_raw: bool = False, command_max_offset_m: float = 0.0,
-              command_max_intent_m: float = 0.0, command_motion: str = "fk") -> dict:
-    """Reset `task` (its rng decides the start) and run until a drop, the task's time limit or max_steps.
+def check_settings(s: RolloutSettings) -> None:
+    """ValueError naming the first guidance-target setting that is out of range or does not go with the others."""
+    from controller.model import COMMAND_MOTIONS
 
-    alpha None = raw: the expert's targets go to the hand; else through DexGen at guidance strength alpha.
-    command_filter (0 <= f < 1): the exponential filter on the command DexGen is guided by (and, with filter_raw,
-    on the raw command too).
-    """
-    from controller.experts.anygrasp_env import goal_features
-    from controller.model import command_keypoint_offsets
-
-    if command_reference not in COMMAND_REFERENCES:
-        raise ValueError(f"command_reference must be one of {COMMAND_REFERENCES}, got {command_reference!r}")
-    if command_motion not in COMMAND_MOTIONS:
-        raise ValueError(f"command_motion must be one of {COMMAND_MOTIONS}, got {command_motion!r}")
-    if command_motion != "fk" and (command_reference != "keypoints" or command_max_intent_m > 0.0):
+    if s.command_reference not in COMMAND_REFERENCES:
+        raise ValueError(f"command_reference must be one of {COMMAND_REFERENCES}, got {s.command_reference!r}")
+    if s.command_motion not in COMMAND_MOTIONS:
+        raise ValueError(f"command_motion must be one of {COMMAND_MOTIONS}, got {s.command_motion!r}")
+    if s.command_motion != "fk" and (s.command_reference != "keypoints" or s.command_max_intent_m > 0.0):
         raise ValueError("command_reference and command_max_intent_m shape the FK offset: use them with "
                          "command_motion='fk' only")
-    if not 0.0 <= command_filter < 1.0:
-        raise ValueError(f"command_filter must be in [0, 1), got {command_filter}")
+    if s.command_squeeze > 0.0 and s.command_motion != "inverse_dynamics":
+        raise ValueError("command_squeeze adds to the inverse-dynamics motion: use it with "
+                         "command_motion='inverse_dynamics'")
+    if not 0.0 <= s.command_filter < 1.0:
+        raise ValueError(f"command_filter must be in [0, 1), got {s.command_filter}")
+
+
+def guidance_offsets(s: RolloutSettings, policy, world, obs: np.ndarray, command: np.ndarray,
+                     keypoints: np.ndarray) -> np.ndarray:
+    """The keypoint motion (T, K, 3) DexGen is guided by for this command, shaped by the settings' switches."""
+    from controller.model import command_keypoint_offsets
+
+    reference = keypoints if s.command_reference == "keypoints" else world.kinematics.keypoints(world.hand_target)
+    if s.command_motion == "inverse_dynamics":
+        dx_in = policy.motion_for_targets(obs, np.clip(command, HAND_Q_LOWER, HAND_Q_UPPER))
+        if s.command_squeeze > 0.0:
+            dx_in = dx_in + s.command_squeeze * command_keypoint_offsets(world.hand_target, keypoints)
+    else:
+        dx_in = command_keypoint_offsets(command, reference)
+    if s.command_max_intent_m > 0.0:
+        squeeze = command_keypoint_offsets(world.hand_target, reference)
+        dx_in = squeeze + clip_offsets(dx_in - squeeze, s.command_max_intent_m)
+    if s.command_max_offset_m > 0.0:
+        dx_in = clip_offsets(dx_in, s.command_max_offset_m)
+    return dx_in
+
+
+def run_trial(task, expert: SuboptimalExpert, policy, alpha: float | None, settings: RolloutSettings, *,
+              max_steps: int | None = None, filter_raw: bool = False) -> dict:
+    """Reset `task` (its rng decides the start) and run until a drop, the task's time limit or max_steps.
+
+    Args:
+        task: an AnygraspTask; expert: the command (`act(obs, goal, current_targets)`); policy: a DexGenPolicy
+            (unused when raw).
+        alpha: None = raw, the expert's targets go to the hand; else through DexGen at guidance strength alpha.
+        settings: DDIM steps and how the command becomes the guidance target (`RolloutSettings`).
+        filter_raw: run `settings.command_filter` on the raw command too (the `filtered` reference).
+    Returns:
+        duration_s, steps, dropped, goals, wall_s and the per-step means correction_m, id_error_m, sampled_motion_m.
+    """
+    from controller.experts.anygrasp_env import goal_features
+
+    check_settings(settings)
+    s = settings
+    ddim_steps, command_filter = s.ddim_steps, s.command_filter
     task.reset()
     filtered = None
     t0 = time.perf_counter()
@@ -99,23 +134,16 @@ def run_trial(task, expert: SuboptimalExpert, policy, alpha: float | None, ddim_
         pos, quat = world.object_pose_in_hand()
         command = expert.act(obs, goal_features(obs, pos, quat, *task.goal), world.hand_target)
         if command_filter > 0.0 and (alpha is not None or filter_raw):
-            filtered = command if filtered is None else command_filter * filtered + (1.0 - command_filter) * command
+            # The filter starts from the targets the hand holds at the reset, not from the first (noisy) command.
+            start = task.world.hand_target if filtered is None else filtered
+            filtered = command_filter * start + (1.0 - command_filter) * command
             command = filtered
         kp_before = world.keypoints()
         if alpha is not None:
-            if command_step_limit:
+            if s.command_step_limit:
                 step = task.cfg.action_scale_rad
                 command = np.clip(command, world.hand_target - step, world.hand_target + step)
-            reference = kp_before if command_reference == "keypoints" else world.kinematics.keypoints(world.hand_target)
-            if command_motion == "inverse_dynamics":
-                dx_in = policy.motion_for_targets(obs, np.clip(command, HAND_Q_LOWER, HAND_Q_UPPER))
-            else:
-                dx_in = command_keypoint_offsets(command, reference)
-            if command_max_intent_m > 0.0:
-                squeeze = command_keypoint_offsets(world.hand_target, reference)
-                dx_in = squeeze + clip_offsets(dx_in - squeeze, command_max_intent_m)
-            if command_max_offset_m > 0.0:
-                dx_in = clip_offsets(dx_in, command_max_offset_m)
+            dx_in = guidance_offsets(s, policy, world, obs, command, kp_before)
             q, dx = policy.act(obs, "default", dx_in, guidance_strength=alpha, ddim_steps=ddim_steps)
             correction.append(float(np.linalg.norm(dx - dx_in, axis=-1).mean()))
         else:

@@ -89,11 +89,7 @@ def run_episode(episode: int, alpha: float | None, kind: str = "noisy") -> dict:
     task = AnygraspTask(_task_config(cfg, episode), _WORKER["cache"], seed=cfg.seed + episode)
     command = _command("noisy" if alpha is not None else kind, cfg, episode)
     policy.reseed(cfg.seed + episode)
-    r = run_trial(task, command, policy, alpha, cfg.ddim_steps, command_step_limit=cfg.command_step_limit,
-                      command_reference=cfg.command_reference, command_filter=cfg.command_filter,
-                      command_max_offset_m=cfg.command_max_offset_m,
-                      command_max_intent_m=cfg.command_max_intent_m, command_motion=cfg.command_motion,
-                      filter_raw=kind == "filtered")
+    r = run_trial(task, command, policy, alpha, cfg, filter_raw=kind == "filtered")
     return {"episode": episode, "alpha": alpha, "condition": kind if alpha is None else "assisted",
             "duration_s": r["duration_s"], "dropped": r["dropped"], "goals": r["goals"], "wall_s": r["wall_s"],
             "correction_m": r["correction_m"], "id_error_m": r["id_error_m"], "sampled_motion_m": r["sampled_motion_m"]}

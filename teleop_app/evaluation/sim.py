@@ -134,11 +134,7 @@ def run_lane(object_name: str, kind: str, a: float | None, alpha: float | None, 
         else:
             sub = make_suboptimal(kind, expert, a, rng)
         policy.reseed(cfg.seed + episode)
-        r = run_trial(task, sub, policy, alpha, cfg.ddim_steps, max_steps=lane_steps - used,
-                      command_step_limit=cfg.command_step_limit,
-                      command_reference=cfg.command_reference, command_filter=cfg.command_filter,
-                      command_max_offset_m=cfg.command_max_offset_m,
-                      command_max_intent_m=cfg.command_max_intent_m, command_motion=cfg.command_motion)
+        r = run_trial(task, sub, policy, alpha, cfg, max_steps=lane_steps - used)
         r["episode"] = episode
         trials.append(r)
         used += r["steps"]

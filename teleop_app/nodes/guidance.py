@@ -12,7 +12,7 @@ import numpy as np
 
 from controller.model.checkpoint import DEFAULT_CHECKPOINT_DIR
 from controller.vocabulary import DEFAULT_GUIDANCE_STRENGTH
-from controller.world import ProprioHistory
+from controller.world import HAND_Q_LOWER, HAND_Q_UPPER, ProprioHistory
 from teleop_app.bus import Bus, keys
 from teleop_app.bus.counters import RateLimitedLog
 from teleop_app.nodes.lifecycle import Pacer, stop_on_signals
@@ -35,6 +35,16 @@ class GuidanceNodeConfig:
     mode: str = "default"
     seed: int = 0
     heartbeat_hz: float = 2.0
+    # How the command becomes the motion DexGen is guided by (controller.model.COMMAND_MOTIONS): "fk", the command's
+    # FK keypoints minus the measured ones (the paper's offset), or "inverse_dynamics", the motion whose inverse
+    # dynamics is the command (`DexGenPolicy.motion_for_targets`; docs/dexgen-diagnostics.md measures both).
+    command_motion: str = "fk"
+
+    def __post_init__(self) -> None:
+        from controller.model import COMMAND_MOTIONS
+
+        if self.command_motion not in COMMAND_MOTIONS:
+            raise ValueError(f"command_motion must be one of {COMMAND_MOTIONS}, got {self.command_motion!r}")
 
 
 class GuidanceNode:
@@ -126,8 +136,12 @@ class GuidanceNode:
         assist, alpha, steps, mode = self._settings()
         t0 = time.perf_counter()
         try:
-            input_offsets = command_keypoint_offsets(command["hand_q_target"], state["keypoints"],
-                                                     horizon=self.policy.config.horizon)
+            if self.cfg.command_motion == "inverse_dynamics":
+                q_cmd = np.clip(np.asarray(command["hand_q_target"], dtype=float), HAND_Q_LOWER, HAND_Q_UPPER)
+                input_offsets = self.policy.motion_for_targets(self.history.flat(), q_cmd)
+            else:
+                input_offsets = command_keypoint_offsets(command["hand_q_target"], state["keypoints"],
+                                                         horizon=self.policy.config.horizon)
             if assist:
                 q, dx = self.policy.act(self.history.flat(), mode, input_offsets, alpha, steps)
             else:  # assist off: the raw command passes through (the paper releases objects this way)

@@ -94,7 +94,7 @@ def test_command_step_limit_guides_by_what_the_hand_would_execute(tmp_path):
     from controller.experts.anygrasp_env import AnygraspTask
     from controller.experts.loading import grasp_cache, task_config
     from controller.model import command_keypoint_offsets
-    from teleop_app.evaluation.anygrasp_trial import run_trial
+    from teleop_app.evaluation.anygrasp_trial import RolloutSettings, run_trial
 
     generate_grasps("cube_large", 12, seed=0).save(tmp_path / "grasps" / "cube_large.npz")
     task = AnygraspTask(task_config("cube_large", 0.3, False, "palm_up", 0),
@@ -115,7 +115,7 @@ def test_command_step_limit_guides_by_what_the_hand_would_execute(tmp_path):
 
     for limit in (False, True):
         spy = Spy()
-        run_trial(task, Far(), spy, 0.1, 2, max_steps=2, command_step_limit=limit)
+        run_trial(task, Far(), spy, 0.1, RolloutSettings(ddim_steps=2, command_step_limit=limit), max_steps=2)
         dx_in, target, kp = spy.seen[0]
         q = np.clip(target + 1.0, target - 0.1, target + 0.1) if limit else target + 1.0
         assert np.allclose(dx_in, command_keypoint_offsets(q, kp))
@@ -126,19 +126,19 @@ def test_command_step_limit_guides_by_what_the_hand_would_execute(tmp_path):
 
     for reference, still in (("keypoints", False), ("targets", True)):
         spy = Spy()
-        run_trial(task, Stay(), spy, 0.1, 2, max_steps=2, command_reference=reference)
+        run_trial(task, Stay(), spy, 0.1, RolloutSettings(ddim_steps=2, command_reference=reference), max_steps=2)
         assert np.allclose(spy.seen[0][0], 0.0, atol=1e-9) == still  # the squeezed grasp: targets past the keypoints
     with pytest.raises(ValueError, match="command_reference"):
-        run_trial(task, Stay(), spy, 0.1, 2, max_steps=1, command_reference="elsewhere")
+        run_trial(task, Stay(), spy, 0.1, RolloutSettings(ddim_steps=2, command_reference="elsewhere"), max_steps=1)
 
 
 def test_command_filter_and_max_offset_shape_the_guidance_target(tmp_path):
-    """command_filter: the guidance target follows an exponential filter of the command (the first step is the
-    command itself); command_max_offset_m: each keypoint offset is at most that long, its direction kept."""
+    """command_filter: the guidance target follows an exponential filter of the command, started from the targets
+    the hand holds (not from the first, noisy, command); command_max_offset_m: each keypoint offset is at most that long, its direction kept."""
     from controller.experts.anygrasp_env import AnygraspTask
     from controller.experts.loading import grasp_cache, task_config
     from controller.model import command_keypoint_offsets
-    from teleop_app.evaluation.anygrasp_trial import clip_offsets, run_trial
+    from teleop_app.evaluation.anygrasp_trial import RolloutSettings, clip_offsets, run_trial
 
     generate_grasps("cube_large", 12, seed=0).save(tmp_path / "grasps" / "cube_large.npz")
     task = AnygraspTask(task_config("cube_large", 0.3, False, "palm_up", 0),
@@ -162,25 +162,25 @@ def test_command_filter_and_max_offset_shape_the_guidance_target(tmp_path):
             return task.world.hand_target.copy(), np.zeros((2, 8, 3))
 
     spy, expert = Spy(), Alternate()
-    run_trial(task, expert, spy, 0.1, 2, max_steps=2, command_filter=0.5)
-    base = expert.base
-    first = base + 0.3
-    second = 0.5 * first + 0.5 * (base - 0.3)  # = base: the alternation averages out
+    run_trial(task, expert, spy, 0.1, RolloutSettings(ddim_steps=2, command_filter=0.5), max_steps=2)
+    base = expert.base  # the targets the hand held at the reset (the Spy keeps them)
+    first = 0.5 * base + 0.5 * (base + 0.3)
+    second = 0.5 * first + 0.5 * (base - 0.3)
     assert np.allclose(spy.seen[0][0], command_keypoint_offsets(first, spy.seen[0][1]))
     assert np.allclose(spy.seen[1][0], command_keypoint_offsets(second, spy.seen[1][1]))
     with pytest.raises(ValueError, match="command_filter"):
-        run_trial(task, expert, spy, 0.1, 2, max_steps=1, command_filter=1.0)
+        run_trial(task, expert, spy, 0.1, RolloutSettings(ddim_steps=2, command_filter=1.0), max_steps=1)
 
     dx = np.array([[[0.03, 0.04, 0.0], [0.001, 0.0, 0.0]]])
     out = clip_offsets(dx, 0.005)
     assert np.allclose(np.linalg.norm(out[0, 0]), 0.005) and np.allclose(out[0, 0] / 0.005, [0.6, 0.8, 0.0])
     assert np.allclose(out[0, 1], dx[0, 1])  # shorter than the bound: unchanged
     spy = Spy()
-    run_trial(task, Alternate(), spy, 0.1, 2, max_steps=1, command_max_offset_m=0.002)
+    run_trial(task, Alternate(), spy, 0.1, RolloutSettings(ddim_steps=2, command_max_offset_m=0.002), max_steps=1)
     assert np.linalg.norm(spy.seen[0][0], axis=-1).max() <= 0.002 + 1e-12
     # command_max_intent_m: the standing gap FK(targets) - keypoints stays whole, only the intent is bounded.
     spy, alt = Spy(), Alternate()
-    run_trial(task, alt, spy, 0.1, 2, max_steps=1, command_max_intent_m=0.002)
+    run_trial(task, alt, spy, 0.1, RolloutSettings(ddim_steps=2, command_max_intent_m=0.002), max_steps=1)
     dx_in, kp = spy.seen[0]
     squeeze = command_keypoint_offsets(alt.base, kp)  # alt.base: the targets applied at that step
     assert np.linalg.norm(squeeze, axis=-1).max() > 0.002  # the squeezed grasp: a gap longer than the bound
@@ -188,16 +188,77 @@ def test_command_filter_and_max_offset_shape_the_guidance_target(tmp_path):
 
 
 def test_the_filtered_reference_runs_the_filter_on_the_raw_command(tmp_path):
+    from controller.experts.anygrasp_env import AnygraspTask
+    from controller.experts.loading import grasp_cache, task_config
+    from teleop_app.evaluation.anygrasp_trial import RolloutSettings, run_trial
+
     save_toy_checkpoint(tmp_path / "ckpt")
     generate_grasps("cube_large", 12, seed=0).save(tmp_path / "grasps" / "cube_large.npz")
     common = dict(episodes=2, episode_len_s=2.0, workers=1, guidance_strengths=(0.05,), ddim_steps=2,
                   references=("noisy", "filtered"), checkpoint=str(tmp_path / "ckpt"),
                   grasp_cache_dir=str(tmp_path / "grasps"))
     off = run_noisy_eval(NoisyEvalConfig(command_filter=0.0, **common), progress=False)
-    on = run_noisy_eval(NoisyEvalConfig(command_filter=0.9, **common), progress=False)
-    # Without a filter the filtered reference is the noisy command itself; with one, its episodes differ.
+    # Without a filter the filtered reference is the noisy command itself.
     assert off["references"]["filtered"] == off["references"]["noisy"]
-    dur = lambda r, k: [e["duration_s"] for e in sorted(r["episodes"], key=lambda e: e["episode"])  # noqa: E731
-                        if e["condition"] == k]
-    assert dur(on, "noisy") == dur(off, "noisy")
-    assert dur(on, "filtered") != dur(on, "noisy") or on["references"]["filtered"] != on["references"]["noisy"]
+
+    # With one, the raw targets sent are the filter's output, started from the targets the hand holds.
+    task = AnygraspTask(task_config("cube_large", 0.3, False, "palm_up", 0),
+                        grasp_cache("cube_large", tmp_path / "grasps", 0), seed=0)
+    sent, step = [], task.step_targets
+    task.step_targets = lambda q: (sent.append(np.array(q)), step(q))[1]
+    held = []
+
+    class Jump:  # always asks for the held targets + 0.2 rad
+        def act(self, obs, goal, current):
+            held.append(current.copy())
+            return held[0] + 0.2
+
+    run_trial(task, Jump(), None, None, RolloutSettings(ddim_steps=2, command_filter=0.5), max_steps=2,
+              filter_raw=True)
+    assert np.allclose(sent[0], held[0] + 0.1) and np.allclose(sent[1], held[0] + 0.15)
+
+
+def test_inverse_dynamics_command_motion_guides_by_the_policy_motion_plus_the_squeeze(tmp_path):
+    """command_motion="inverse_dynamics": DexGen is guided by policy.motion_for_targets(obs, command) (the command
+    clipped to the joint limits), plus command_squeeze × the standing gap FK(targets) − keypoints; mismatched
+    switches are refused."""
+    from controller.experts.anygrasp_env import AnygraspTask
+    from controller.experts.loading import grasp_cache, task_config
+    from controller.model import command_keypoint_offsets
+    from controller.world import HAND_Q_UPPER
+    from teleop_app.evaluation.anygrasp_trial import RolloutSettings, run_trial
+
+    generate_grasps("cube_large", 12, seed=0).save(tmp_path / "grasps" / "cube_large.npz")
+    task = AnygraspTask(task_config("cube_large", 0.3, False, "palm_up", 0),
+                        grasp_cache("cube_large", tmp_path / "grasps", 0), seed=0)
+    motion = np.full((2, 8, 3), 0.001)
+
+    class Over:  # asks past the upper joint limits
+        def act(self, obs, goal, current):
+            return HAND_Q_UPPER + 1.0
+
+    class Spy:
+        def __init__(self):
+            self.asked, self.seen = [], []
+
+        def motion_for_targets(self, obs, q):
+            self.asked.append(np.array(q))
+            return motion
+
+        def act(self, obs, mode, dx_in, guidance_strength, ddim_steps):
+            self.seen.append((dx_in, task.world.keypoints(), task.world.hand_target.copy()))
+            return task.world.hand_target.copy(), np.zeros((2, 8, 3))
+
+    spy = Spy()
+    run_trial(task, Over(), spy, 0.2, RolloutSettings(ddim_steps=2, command_motion="inverse_dynamics"), max_steps=1)
+    np.testing.assert_allclose(spy.asked[0], HAND_Q_UPPER)
+    np.testing.assert_allclose(spy.seen[0][0], motion)
+    spy = Spy()
+    run_trial(task, Over(), spy, 0.2, RolloutSettings(ddim_steps=2, command_motion="inverse_dynamics",
+                                                      command_squeeze=0.5), max_steps=1)
+    dx_in, kp, held = spy.seen[0]
+    np.testing.assert_allclose(dx_in, motion + 0.5 * command_keypoint_offsets(held, kp))
+    for bad in (dict(command_motion="joints"), dict(command_squeeze=0.5),
+                dict(command_motion="inverse_dynamics", command_reference="targets")):
+        with pytest.raises(ValueError, match="command_"):
+            run_trial(task, Over(), spy, 0.2, RolloutSettings(ddim_steps=2, **bad), max_steps=1)

@@ -11,7 +11,7 @@ from controller.grasps import generate_grasps
 from helpers import save_toy_checkpoint
 from teleop_app.cli import main as cli_main
 from teleop_app.evaluation import sim
-from teleop_app.evaluation.anygrasp_trial import run_trial
+from teleop_app.evaluation.anygrasp_trial import RolloutSettings, run_trial
 from teleop_app.evaluation.sim import SimEvalConfig, run_sim_eval
 from teleop_app.evaluation.suboptimal import SlowExpert
 
@@ -82,7 +82,7 @@ def test_slow_expert_at_zero_never_moves_targets(assets):
             assert np.array_equal(out, current)
             return out
 
-    r = run_trial(task, Spy(), None, None, 4)
+    r = run_trial(task, Spy(), None, None, RolloutSettings(ddim_steps=4))
     assert r["steps"] >= 2 and len(seen) == r["steps"]
     assert all(np.array_equal(q, seen[0]) for q in seen)
     # a > 0 does move them

@@ -72,6 +72,29 @@ def test_action_from_state_and_command(checkpoint):
         other.close()
 
 
+def test_inverse_dynamics_command_motion_guides_by_the_motion_the_command_causes(checkpoint):
+    """command_motion="inverse_dynamics": the guidance target is the motion whose inverse dynamics is the command,
+    not its FK offset; an unknown motion is refused when the node is configured."""
+    topo = TopologyConfig(base_port=find_free_base_port(len(NODE_TABLE)))
+    node_bus, other = Bus(topo.bus_for("guidance"), node="guidance"), Bus(topo.bus_for("robot"), node="robot")
+    node = GuidanceNode(GuidanceNodeConfig(checkpoint=str(checkpoint), guidance_strength=0.5, ddim_steps=8,
+                                           command_motion="inverse_dynamics"), node_bus)
+    try:
+        actions = feed(other, node)
+        assert actions, "no controller action was produced"
+        a = actions[-1]
+        command = np.clip(DEFAULT_HAND_Q + 0.3, HAND_Q_LOWER, HAND_Q_UPPER)  # what feed() sends
+        expected = node.policy.motion_for_targets(node.history.flat(), command)
+        np.testing.assert_allclose(a["input_offsets"], expected, atol=1e-6)
+        fk = HandKinematics().keypoints(command) - HandKinematics().keypoints(DEFAULT_HAND_Q)
+        assert np.abs(a["input_offsets"] - fk[None]).max() > 1e-4  # not the FK offset
+    finally:
+        node_bus.close()
+        other.close()
+    with pytest.raises(ValueError, match="command_motion"):
+        GuidanceNodeConfig(command_motion="joint_space")
+
+
 def test_missing_checkpoint_stays_up_and_silent(tmp_path):
     node, node_bus, other = make_rig(tmp_path / "nothing-here")
     try:
