@@ -50,7 +50,7 @@ class SolverSpec:
     huber_delta_m: float = 0.02
     reg_weight: float = 5e-5
     damping: float = 1e-4  # smallest Levenberg–Marquardt μ; ≈ 1% of the normal matrix diagonal, saves rejected steps
-    max_iterations: int = 8
+    max_iterations: int = 12  # 8 left 3 % of real 30 Hz camera frames at the cap; the rest converge in ≤ 8 as before
     tol_rad: float = 1e-3  # stop when the largest joint step is below this (≈ 0.1 mm at a fingertip)
     rtol: float = 3e-3  # ... or when a step lowered the objective by less than this fraction
     max_step_rad: float = 0.5  # a trust region: GN steps from a cold start can overshoot far past a minimum
@@ -78,6 +78,11 @@ class RetargetConfig:
     solver: SolverSpec = SolverSpec()
     kinematics: str = "mujoco"  # "mujoco" (mj_kinematics + mj_jacSite) or "numpy" (retarget.kinematics chains)
     lowpass_alpha: float = 0.5  # q_cmd ← q_cmd + α (q_solved − q_cmd) per frame; 1 disables the filter
+    # The frame rate lowpass_alpha is tuned for: given frame times, α is rescaled to the actual interval so the
+    # filter keeps its time constant in seconds (a 30 Hz camera is smoothed as long as a 60 Hz glove, not twice).
+    lowpass_reference_hz: float = 60.0
+    # Given frame times, no commanded joint moves faster than this (rad/s; None: no cap): the hand's rated speed.
+    max_joint_speed_rad_s: float | None = None
     source_dir: str = "."  # where relative model paths are resolved (the config file's folder)
 
     def __post_init__(self) -> None:
@@ -85,6 +90,10 @@ class RetargetConfig:
             raise ValueError("tip_sites and human_tips must have the same length")
         if not 0.0 < self.lowpass_alpha <= 1.0:
             raise ValueError(f"lowpass_alpha must be in (0, 1], got {self.lowpass_alpha}")
+        if self.lowpass_reference_hz <= 0:
+            raise ValueError(f"lowpass_reference_hz must be positive, got {self.lowpass_reference_hz}")
+        if self.max_joint_speed_rad_s is not None and self.max_joint_speed_rad_s <= 0:
+            raise ValueError(f"max_joint_speed_rad_s must be positive or null, got {self.max_joint_speed_rad_s}")
         if self.scale <= 0:
             raise ValueError("scale must be positive")
         if not self.vectors:
@@ -120,7 +129,9 @@ class RetargetConfig:
                 scale=float(d.pop("scale")), robot_wrist_m=tuple(float(x) for x in d.pop("robot_wrist_m")),
                 vectors=vectors, pinch=pinch, solver=solver,
                 kinematics=str(d.pop("kinematics", "mujoco")),
-                lowpass_alpha=float(d.pop("lowpass_alpha", 0.5)), source_dir=str(source_dir),
+                lowpass_alpha=float(d.pop("lowpass_alpha", 0.5)),
+                lowpass_reference_hz=float(d.pop("lowpass_reference_hz", 60.0)),
+                max_joint_speed_rad_s=_float_or_none(d.pop("max_joint_speed_rad_s", None)), source_dir=str(source_dir),
                 **_no_extra(d),
             )
         except KeyError as exc:
@@ -158,6 +169,10 @@ class RetargetConfig:
 
 def _as_list(v: Any) -> list[Any]:
     return list(v) if isinstance(v, (list, tuple)) else [v]
+
+
+def _float_or_none(v: Any) -> float | None:
+    return None if v is None else float(v)
 
 
 def _no_extra(d: dict[str, Any]) -> dict[str, Any]:

@@ -9,10 +9,14 @@ from pathlib import Path
 import numpy as np
 
 from .config import RetargetConfig
-from .filter import LowPassFilter
+from .filter import LowPassFilter, alpha_for_interval
 from .kinematics import load_model, make_kinematics
 from .solver import solve, vector_loss
 from .vectors import VectorTerms
+
+# A longer gap between frame times (a pause, dropped frames) counts as this long, so the frame after it is still
+# filtered and speed-capped rather than passed through.
+MAX_FRAME_INTERVAL_S = 0.1
 
 
 @dataclass(frozen=True)
@@ -47,6 +51,7 @@ class Retargeter:
         self._filter = LowPassFilter(config.lowpass_alpha)
         self.q_default = np.clip(np.zeros(len(config.joint_names)), self.q_lower, self.q_upper)
         self._q_solved = self.q_default.copy()
+        self._t_s: float | None = None  # the last retargeted frame's time
         self._last: RetargetResult | None = None
 
     @classmethod
@@ -74,6 +79,7 @@ class Retargeter:
                 raise ValueError(f"q0 must be a finite array of shape {self.q_default.shape}, got {q.shape}")
         self._q_solved = np.clip(q, self.q_lower, self.q_upper)
         self._filter.reset()
+        self._t_s = None
         self._last = None
 
     def _check(self, human_keypoints: np.ndarray) -> np.ndarray:
@@ -94,16 +100,37 @@ class Retargeter:
         return vector_loss(self.kinematics, self.terms.A, t, w, np.asarray(q, dtype=np.float64),
                            self._q_solved if q_prev is None else q_prev, self.config.solver)
 
-    def retarget(self, human_keypoints: np.ndarray) -> RetargetResult:
+    def _frame_interval(self, t_s: float | None) -> float | None:
+        """Seconds since the last frame, or None when either time is unknown or time did not move forward."""
+        if t_s is None or self._t_s is None or not t_s > self._t_s:
+            return None
+        return min(t_s - self._t_s, MAX_FRAME_INTERVAL_S)
+
+    def retarget(self, human_keypoints: np.ndarray, t_s: float | None = None) -> RetargetResult:
         """One frame: keypoints (21, 3), wrist frame, MANO order → RetargetResult; bad input raises ValueError
-        and leaves the state (warm start, filter) untouched."""
+        and leaves the state (warm start, filter) untouched.
+
+        `t_s`, the frame's time (s), lets the filter keep its time constant at any frame rate and caps each joint's
+        commanded step at max_joint_speed_rad_s × the interval; without it every frame is one reference frame
+        of the filter and the step is not capped."""
         t0 = time.perf_counter()
         kp = self._check(human_keypoints)
+        if t_s is not None and not np.isfinite(t_s):
+            raise ValueError(f"frame time must be finite, got {t_s}")
         targets, weights = self.terms.targets(kp)
         q_solved, iterations = solve(self.kinematics, self.terms.A, targets, weights, self._q_solved,
                                      self._q_solved, self.config.solver, self.q_lower, self.q_upper)
         self._q_solved = q_solved
-        q = self._filter(q_solved)
+        dt = self._frame_interval(t_s)
+        if t_s is not None:
+            self._t_s = float(t_s)
+        if dt is None:
+            q = self._filter(q_solved)
+        else:
+            cfg = self.config
+            vmax = cfg.max_joint_speed_rad_s
+            q = self._filter(q_solved, alpha=alpha_for_interval(cfg.lowpass_alpha, dt, 1.0 / cfg.lowpass_reference_hz),
+                             max_step=None if vmax is None else vmax * dt)
         X = self.kinematics.forward(q)
         tips = X[self._tip_rows]
         wanted = self._wrist + self.config.scale * (kp[self._human_tips] - kp[0])

@@ -223,7 +223,7 @@ def fk_timings(n_calls: int = 2000, seed: int = 0) -> dict[str, float]:
 
 def quality_figures(frames: np.ndarray, rate_hz: float, config: str | Path | RetargetConfig = "allegro_right"
                     ) -> dict[str, Any]:
-    """Retargeting quality on one keypoint stream (N, 21, 3) at rate_hz, from `reset()`.
+    """Retargeting quality on one keypoint stream (N, 21, 3) at rate_hz, from `reset()`, frame i at time i / rate_hz.
 
     - fingertip-vector error: ‖(robot tip − robot wrist point) − s·(human tip − human wrist)‖, per tip, of the
       commanded (filtered) q and of the raw solution;
@@ -238,8 +238,8 @@ def quality_figures(frames: np.ndarray, rate_hz: float, config: str | Path | Ret
     rt.reset()
     s, cap = rt.config.scale, rt.config.solver.max_iterations
     q, q_raw, err, err_raw, iters = [], [], [], [], []
-    for k in kps:
-        res = rt.retarget(k)
+    for i, k in enumerate(kps):
+        res = rt.retarget(k, t_s=i / rate_hz)  # frame times, as the retargeter node passes the glove's
         q.append(res.q)
         q_raw.append(res.q_solved)
         err.append(res.tip_error_m)

@@ -207,7 +207,9 @@ class RetargeterNode:
                     or self._robot_was_reset())
         engaged, paused = self.operator_switches()
         try:
-            hand = self._hand if (paused and self._hand is not None) else self.retargeter.retarget(frame["keypoints"])
+            # The glove's frame time: the retargeter's filter and speed cap work in seconds, at any glove rate.
+            hand = (self._hand if (paused and self._hand is not None)
+                    else self.retargeter.retarget(frame["keypoints"], t_s=float(frame["t_s"])))
         except ValueError as exc:
             log.warning("retargeter: frame %d not retargeted: %s", frame["seq"], exc)
             return

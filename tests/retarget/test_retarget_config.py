@@ -34,6 +34,18 @@ def test_unknown_or_missing_fields_raise():
         RetargetConfig.from_dict({**d, "solver": {"iters": 3}})
 
 
+def test_frame_rate_fields_read_and_checked():
+    d = json.loads((CONFIG_DIR / "allegro_right.json").read_text())
+    cfg = RetargetConfig.from_dict(d)
+    assert cfg.lowpass_reference_hz == 60.0 and cfg.max_joint_speed_rad_s == 6.28
+    bare = RetargetConfig.from_dict({k: v for k, v in d.items() if k not in ("lowpass_reference_hz", "max_joint_speed_rad_s")})
+    assert bare.lowpass_reference_hz == 60.0 and bare.max_joint_speed_rad_s is None  # no cap unless configured
+    assert RetargetConfig.from_dict({**d, "max_joint_speed_rad_s": None}).max_joint_speed_rad_s is None
+    for bad in ({"max_joint_speed_rad_s": 0.0}, {"lowpass_reference_hz": -1.0}):
+        with pytest.raises(ValueError):
+            RetargetConfig.from_dict({**d, **bad})
+
+
 def test_model_from_a_file_path(tmp_path):
     (tmp_path / "hand.xml").write_text(allegro_hand_mjcf())
     cfg = RetargetConfig.load("allegro_right").replace(model="hand.xml", source_dir=str(tmp_path))

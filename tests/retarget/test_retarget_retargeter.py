@@ -1,11 +1,13 @@
-"""The Retargeter: recovering scaled robot poses, limits, warm starts, bad input, pinches and the low-pass filter."""
+"""The Retargeter: recovering scaled robot poses, limits, warm starts, bad input, pinches, the low-pass filter and,
+given frame times, its time constant and the commanded joint speed cap."""
 
 import numpy as np
 import pytest
 
-from controller.world import HAND_Q_LOWER, HAND_Q_UPPER, HandKinematics
+from controller.world import HAND_Q_LOWER, HAND_Q_UPPER, HAND_QD_MAX, HandKinematics
 from retarget import RetargetConfig, Retargeter
-from retarget.filter import LowPassFilter
+from retarget.filter import LowPassFilter, alpha_for_interval
+from retarget.retargeter import MAX_FRAME_INTERVAL_S
 from teleop_app.glove.synthetic import GloveScript, SyntheticGloveConfig, SyntheticSource
 
 # MANO indices standing for the robot keypoints (KEYPOINT_NAMES order: index, middle, ring, thumb mids; tips).
@@ -136,3 +138,63 @@ def test_retargeter_applies_the_filter(config):
     # Filtered command lags the solution while the hand closes.
     assert np.abs(b.q - b.q_solved).max() > 1e-3
     assert np.all(b.q >= HAND_Q_LOWER) and np.all(b.q <= HAND_Q_UPPER)
+
+
+def test_lowpass_alpha_keeps_its_time_constant_and_the_step_cap():
+    assert alpha_for_interval(0.5, 1 / 60, 1 / 60) == pytest.approx(0.5)
+    assert alpha_for_interval(0.5, 1 / 30, 1 / 60) == pytest.approx(0.75)  # two 60 Hz frames of decay in one
+    assert alpha_for_interval(1.0, 1 / 30, 1 / 60) == 1.0
+    f = LowPassFilter(0.5)
+    f(np.zeros(2))
+    np.testing.assert_allclose(f(np.array([1.0, -0.1]), alpha=0.75, max_step=0.2), [0.2, -0.075])
+    np.testing.assert_allclose(f.state, [0.2, -0.075])  # the capped value is the state, not a hidden lag
+
+
+def test_frame_times_rescale_the_filter_to_the_frame_interval(config):
+    """At 30 Hz a frame decays the command as far as two 60 Hz frames: α = 0.75 for the configured 0.5."""
+    rt = Retargeter(config.replace(max_joint_speed_rad_s=None))
+    frames = _stream((("open", 0.2), ("power_grasp", 0.3)), 0.5, rate_hz=30.0)
+    prev = rt.retarget(frames[0], t_s=0.0)
+    moved = 0.0
+    for i, k in enumerate(frames[1:], start=1):
+        res = rt.retarget(k, t_s=i / 30.0)
+        np.testing.assert_allclose(res.q, prev.q + 0.75 * (res.q_solved - prev.q), atol=1e-12)
+        moved = max(moved, np.abs(res.q_solved - prev.q).max())
+        prev = res
+    assert moved > 0.05  # the hand did close: the filter had something to do
+    untimed = Retargeter(config.replace(max_joint_speed_rad_s=None))
+    a = untimed.retarget(frames[0])
+    b = untimed.retarget(frames[1])  # no times: one reference frame each, α as configured
+    np.testing.assert_allclose(b.q, a.q + 0.5 * (b.q_solved - a.q), atol=1e-12)
+
+
+def test_frame_times_cap_the_commanded_joint_speed_at_the_rated_speed(config):
+    assert config.max_joint_speed_rad_s == pytest.approx(HAND_QD_MAX.max())  # the bundled hand's rated speed
+    # The hand snaps shut between two frames (open, then a held fist): far faster than the robot may follow.
+    frames = _stream((("open", 1.0),), 0.2, rate_hz=30.0) + _stream((("power_grasp", 1.0),), 0.4, rate_hz=30.0)
+    timed, untimed = Retargeter(config), Retargeter(config)
+    q_t = np.array([timed.retarget(k, t_s=i / 30.0).q for i, k in enumerate(frames)])
+    q_u = np.array([untimed.retarget(k).q for k in frames])
+    speed = np.abs(np.diff(q_t, axis=0)) * 30.0
+    assert speed.max() <= config.max_joint_speed_rad_s + 1e-9
+    assert (np.abs(np.diff(q_u, axis=0)) * 30.0).max() > config.max_joint_speed_rad_s  # the fast close needs the cap
+    assert np.all(q_t >= HAND_Q_LOWER) and np.all(q_t <= HAND_Q_UPPER)
+    # The capped command still arrives where the solution is once the hand holds still.
+    hold = [timed.retarget(frames[-1], t_s=(len(frames) + i) / 30.0) for i in range(30)]
+    np.testing.assert_allclose(hold[-1].q, hold[-1].q_solved, atol=1e-3)
+
+
+def test_a_gap_in_frame_times_counts_as_the_longest_interval_and_time_going_back_as_unknown(config):
+    frames = _stream((("open", 1.0),), 0.1) + _stream((("power_grasp", 1.0),), 0.1)
+    rt = Retargeter(config)
+    a = rt.retarget(frames[0], t_s=10.0)
+    b = rt.retarget(frames[-1], t_s=15.0)  # 5 s later: capped as one MAX_FRAME_INTERVAL_S step
+    assert np.abs(b.q - a.q).max() <= config.max_joint_speed_rad_s * MAX_FRAME_INTERVAL_S + 1e-9
+    assert np.abs(b.q_solved - a.q).max() > config.max_joint_speed_rad_s * MAX_FRAME_INTERVAL_S  # it did bind
+    c = rt.retarget(frames[0], t_s=1.0)  # a restarted clock: the plain per-frame filter, not a cap
+    np.testing.assert_allclose(c.q, b.q + 0.5 * (c.q_solved - b.q), atol=1e-12)
+    with pytest.raises(ValueError):
+        rt.retarget(frames[0], t_s=float("nan"))
+    rt.reset()
+    first = rt.retarget(frames[-1], t_s=16.0)  # after reset the first frame passes unfiltered, uncapped
+    np.testing.assert_allclose(first.q, first.q_solved)

@@ -78,6 +78,20 @@ def test_good_then_bad_frames(rig):
     assert node.tick(0.01) is None
 
 
+def test_hand_command_follows_the_glove_frame_times(rig):
+    """The node hands the retargeter each frame's time: a fist made between two 60 Hz frames is commanded at the
+    hand's rated speed, not in one jump."""
+    node, _, _ = rig
+    open_hand, fist = SyntheticSource(named_script("open")), SyntheticSource(named_script("power_grasp"))
+    now = time.time()
+    node._on_frame(open_hand.sample(1.0, seq=1, t_s=now).to_message())
+    q0 = node._hand.q.copy()
+    node._on_frame(fist.sample(1.0, seq=2, t_s=now + 1 / 60).to_message())
+    vmax = node.retargeter.config.max_joint_speed_rad_s
+    assert np.abs(node._hand.q - q0).max() <= vmax / 60 + 1e-9
+    assert np.abs(node._hand.q_solved - q0).max() > vmax / 60  # the solution itself jumped
+
+
 def test_mocap_wrist_is_anchored_at_the_robots_reported_hand_pose():
     """No arm: the first frame calibrates against the hand base pose in robot/state (palm down stays palm down)."""
     from teleop_app.bus.examples import example
