@@ -41,6 +41,9 @@ class PinchSpec:
     far_m: float = 0.04
     near_weight: float = 10.0
     target_m: float = 0.005
+    # True: an open pinch vector asks only for the scaled human distance, not its direction, so a thumb that cannot
+    # reach the human thumb's place (the Allegro's is mounted low) does not drag the fingers after it.
+    open_length_only: bool = False
 
 
 @dataclasses.dataclass(frozen=True)

@@ -98,7 +98,7 @@ class Retargeter:
         """The objective at q for a frame (regularised toward q_prev, default the current warm start)."""
         t, w = self.targets(human_keypoints)
         return vector_loss(self.kinematics, self.terms.A, t, w, np.asarray(q, dtype=np.float64),
-                           self._q_solved if q_prev is None else q_prev, self.config.solver)
+                           self._q_solved if q_prev is None else q_prev, self.config.solver, self.terms.length_rows)
 
     def _frame_interval(self, t_s: float | None) -> float | None:
         """Seconds since the last frame, or None when either time is unknown or time did not move forward."""
@@ -119,7 +119,8 @@ class Retargeter:
             raise ValueError(f"frame time must be finite, got {t_s}")
         targets, weights = self.terms.targets(kp)
         q_solved, iterations = solve(self.kinematics, self.terms.A, targets, weights, self._q_solved,
-                                     self._q_solved, self.config.solver, self.q_lower, self.q_upper)
+                                     self._q_solved, self.config.solver, self.q_lower, self.q_upper,
+                                     self.terms.length_rows)
         self._q_solved = q_solved
         dt = self._frame_interval(t_s)
         if t_s is not None:

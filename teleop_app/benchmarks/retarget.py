@@ -60,12 +60,17 @@ def run(cfg: Config) -> dict[str, Any]:
     """Latency and accuracy over the synthetic sample recordings, FK timings, and quality per stream (synthetic and,
     where recordings/ has them, a real hand tracked from a video). Targets on the synthetic samples: >= 3 kHz,
     p99 <= 1 ms (well inside the 100 Hz command period)."""
-    result = measure(sample_glove_streams(), cfg.config, baseline=cfg.baseline)
+    synthetic = glove_streams()
+    if not synthetic:
+        sample_glove_streams()  # says where the recordings were looked for, and exits
+    result = measure([kps for kps, _ in synthetic.values()], cfg.config, baseline=cfg.baseline,
+                     rate_hz=[rate for _, rate in synthetic.values()])
     result["fk_timings"] = fk_timings()
-    result["quality"] = {name: quality_figures(kps, rate, cfg.config) for name, (kps, rate) in glove_streams().items()}
+    result["quality"] = {name: quality_figures(kps, rate, cfg.config) for name, (kps, rate) in synthetic.items()}
     real = glove_streams(real=True)
     if real:
-        result["real_hand"] = measure([kps for kps, _ in real.values()], cfg.config, baseline=cfg.baseline)
+        result["real_hand"] = measure([kps for kps, _ in real.values()], cfg.config, baseline=cfg.baseline,
+                                      rate_hz=[rate for _, rate in real.values()])
         result["quality"].update({name: quality_figures(kps, rate, cfg.config) for name, (kps, rate) in real.items()})
     return with_targets(result, {"hz": at_least(result["hz"], HZ_TARGET),
                                  "p99_ms": at_most(result["p99_ms"], P99_TARGET_MS)})
@@ -73,25 +78,29 @@ def run(cfg: Config) -> dict[str, Any]:
 
 def measure(frames: np.ndarray | Sequence[np.ndarray] | Sequence[Sequence[np.ndarray]],
               config: str | Path | RetargetConfig = "allegro_right", baseline: bool = True,
-              baseline_max_frames: int = 600, warmup_frames: int = 20) -> dict[str, Any]:
+              baseline_max_frames: int = 600, warmup_frames: int = 20,
+              rate_hz: float | Sequence[float] | None = None) -> dict[str, Any]:
     """Retarget every frame (one thread) and report latency (p50/p99/hz of retarget()), accuracy and iterations.
 
-    `frames`: (N, 21, 3), a list of (21, 3) frames, or a list of streams (e.g. one per recording). With
+    `frames`: (N, 21, 3), a list of (21, 3) frames, or a list of streams (e.g. one per recording). `rate_hz` (one,
+    or one per stream): frame i is given the time i / rate, as the retargeter node passes glove frame times (the
+    filter's time constant and the joint speed cap need them); None: no frame times. With
     `baseline`, scipy's SLSQP minimises the same objective (exact gradient, same warm start and limits) on the
     first `baseline_max_frames` frames of every stream, if scipy is importable; skipped otherwise.
     """
     streams = _as_streams(frames)
+    rates = [None] * len(streams) if rate_hz is None else list(np.broadcast_to(np.asarray(rate_hz, float), len(streams)))
     rt = Retargeter.from_config(config)
     warm = streams[0][: min(warmup_frames, len(streams[0]))]
     for k in warm:  # first calls pay for lazy numpy/linalg set-up; not part of the steady state
         rt.retarget(k)
     times, iters, tip_err, tip_err_solved, losses, robot_kps = [], [], [], [], [], []
-    for kps in streams:
+    for kps, rate in zip(streams, rates):
         rt.reset()
         rk = np.empty((len(kps), len(rt.config.keypoint_sites), 3))
         for i, k in enumerate(kps):
             q_prev = rt._q_solved
-            res = rt.retarget(k)
+            res = rt.retarget(k, t_s=None if rate is None else i / rate)
             times.append(res.solve_ms)
             iters.append(res.iterations)
             tip_err.append(res.tip_error_m)
@@ -138,7 +147,7 @@ def _slsqp_baseline(rt: Retargeter, streams: list[np.ndarray], max_frames: int) 
     except ImportError:
         log.info("scipy not importable; skipping the SLSQP baseline")
         return None
-    kin, A, spec = rt.kinematics, rt.terms.A, rt.config.solver
+    kin, A, spec, lengths = rt.kinematics, rt.terms.A, rt.config.solver, rt.terms.length_rows
     bounds = list(zip(rt.q_lower, rt.q_upper))
     times, losses, tip_err = [], [], []
     for kps in streams:
@@ -146,12 +155,12 @@ def _slsqp_baseline(rt: Retargeter, streams: list[np.ndarray], max_frames: int) 
         for k in kps[:max_frames]:
             t0 = time.perf_counter()
             t, w = rt.terms.targets(k)
-            res = minimize(lambda q: vector_loss_grad(kin, A, t, w, q, q_prev, spec),  # noqa: B023 - used in this pass
+            res = minimize(lambda q: vector_loss_grad(kin, A, t, w, q, q_prev, spec, lengths),  # noqa: B023 - this pass
                            q_prev, jac=True,
                            method="SLSQP", bounds=bounds, options={"ftol": 1e-10, "maxiter": 200})
             q = np.clip(res.x, rt.q_lower, rt.q_upper)
             times.append((time.perf_counter() - t0) * 1e3)
-            losses.append(vector_loss(kin, A, t, w, q, q_prev, spec))
+            losses.append(vector_loss(kin, A, t, w, q, q_prev, spec, lengths))
             tip_err.append(_tip_error(rt, k, q))
             q_prev = q
     ms = np.asarray(times)

@@ -7,7 +7,8 @@ Inverse retargeting. For an intended Allegro pose q*, the operator's hand pose h
 
 with A_v X the robot vectors of the Allegro config (wrist → tips, thumb → finger pinches, wrist → middle links),
 t_v(h) = s·(human vector) the retargeter's targets of the human keypoints HandModel().forward(h) — pinch targets and
-weights included, exactly as `retarget.vectors.VectorTerms` makes them. Where the human hand can produce the robot's
+weights included, exactly as `retarget.vectors.VectorTerms` makes them (a length row, an open pinch, compares lengths
+only: `retarget.solver.residuals`). Where the human hand can produce the robot's
 vectors, q* is a zero of the retargeting loss and the Retargeter gives q* back; where it cannot (the Allegro thumb
 sits lower than any human thumb, docs/retarget.md) the round trip leaves a residual, which is part of what the
 human operator of the paper lives with too. Solved by Gauss–Newton with Levenberg damping and a finite-difference
@@ -25,7 +26,7 @@ import dataclasses
 import numpy as np
 
 from retarget import Retargeter
-from retarget.solver import solve
+from retarget.solver import residuals, solve
 from teleop_app.glove.hand_model import NUM_JOINTS, HandModel
 from teleop_app.glove.synthetic import GloveScript, SyntheticGloveConfig, SyntheticSource
 
@@ -69,7 +70,8 @@ class InverseRetargeter:
         rows = []
         for k in np.ndindex(kp.shape[:-2]):
             t, w = self.terms.targets(kp[k])
-            rows.append(np.concatenate([(np.sqrt(w)[:, None] * (y - t)).ravel(),
+            r = residuals(y, t, self.terms.length_rows)
+            rows.append(np.concatenate([(np.sqrt(w)[:, None] * r).ravel(),
                                         np.sqrt(self.cfg.reg_weight) * (h[k] - h_prev)]))
         return np.array(rows).reshape(kp.shape[:-2] + (-1,))
 
@@ -104,9 +106,11 @@ class InverseRetargeter:
         """What the Retargeter's solver makes of hand h, warm-started (and regularised) at q_warm."""
         t, w = self.terms.targets(self.hand.forward(h))
         rt = self.rt
-        q, _ = solve(rt.kinematics, self.terms.A, t, w, q_warm, q_warm, rt.config.solver, rt.q_lower, rt.q_upper)
+        lengths = self.terms.length_rows
+        q, _ = solve(rt.kinematics, self.terms.A, t, w, q_warm, q_warm, rt.config.solver, rt.q_lower, rt.q_upper,
+                     lengths)
         for _ in range(3):  # a few frames of the same hand: the warm-started solve settles
-            q, _ = solve(rt.kinematics, self.terms.A, t, w, q, q, rt.config.solver, rt.q_lower, rt.q_upper)
+            q, _ = solve(rt.kinematics, self.terms.A, t, w, q, q, rt.config.solver, rt.q_lower, rt.q_upper, lengths)
         return q
 
     def solve(self, q_star: np.ndarray, h0: np.ndarray | None = None) -> np.ndarray:

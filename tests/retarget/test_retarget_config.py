@@ -82,3 +82,21 @@ def test_run_bench_reports_the_figures():
     assert out["n_frames"] == len(frames) and out["hz"] > 0
     if out.get("baseline") is not None:
         assert out["baseline"]["n_frames"] == 5
+
+
+def test_bench_gives_frame_i_the_time_i_over_the_rate(monkeypatch):
+    """measure() stamps frames as the retargeter node does, so the filter and speed cap run as they do live."""
+    seen = []
+    original = Retargeter.retarget
+
+    def spy(self, kp, t_s=None):
+        seen.append(t_s)
+        return original(self, kp, t_s=t_s)
+
+    monkeypatch.setattr(Retargeter, "retarget", spy)
+    frames = np.stack([HandModel().forward(np.full(20, 0.1 * i)) for i in range(4)])
+    measure([frames, frames[:2]], baseline=False, warmup_frames=0, rate_hz=[30.0, 60.0])
+    assert seen == pytest.approx([0.0, 1 / 30, 2 / 30, 3 / 30, 0.0, 1 / 60])
+    seen.clear()
+    measure(frames, baseline=False, warmup_frames=0)
+    assert seen == [None] * 4

@@ -4,6 +4,7 @@ smoothness, iteration cap. The bounds are regressions guards around the figures 
 import numpy as np
 import pytest
 
+from retarget import RetargetConfig
 from teleop_app.benchmarks.retarget import quality_figures
 from teleop_app.glove.camera import CameraConfig, track_video
 from teleop_app.glove.replay import load_glove_recording
@@ -35,14 +36,30 @@ def test_retargeter_on_a_real_human_hand(real_hand):
     frames, rec = real_hand
     q = quality_figures(np.stack([f.keypoints for f in frames]), rec.header.rate_hz)
     assert q["joint_limit_violations"] == 0
-    # Measured 11.2 mm (raw 9.9; thumb 29.5, whose base sits too low to follow a human thumb: docs/retarget.md).
-    assert q["tip_vector_err_mm_median"] < 14.0
-    assert q["tip_vector_err_mm_median_fingers"] < 12.0
+    # The camera issue's targets (#12, item 6). Measured 6.4 mm (raw 4.8; thumb 29.3, whose base sits too low to
+    # follow a human thumb: docs/retarget.md), pinch 10.4 / 6.9 / 4.6 mm, iteration cap on no frame.
+    assert q["tip_vector_err_mm_median"] <= 7.0
+    assert q["tip_vector_err_mm_median_fingers"] < 5.0
     assert q["tip_vector_err_mm_median_raw"] <= q["tip_vector_err_mm_median"] + 0.5
-    assert all(v < 14.0 for v in q["pinch_dist_err_mm_median"].values())
-    # Smoothness: commanded joint speed p99 6.9 rad/s (the low-pass filter takes it down from 9.8 raw).
-    assert q["joint_speed_rad_s_p99"] < 9.0 and q["joint_speed_rad_s_p99"] < q["joint_speed_rad_s_p99_raw"]
-    assert q["iteration_cap_fraction"] < 0.06
+    pinch = q["pinch_dist_err_mm_median"]
+    assert pinch["index_tip"] <= 11.3 and pinch["middle_tip"] <= 9.9 and pinch["ring_tip"] <= 7.5, pinch
+    # Smoothness: no commanded joint faster than the hand's rated 6.28 rad/s (the tracker's jitter gives ~10 raw).
+    assert q["joint_speed_rad_s_max"] <= 6.28 + 1e-9 < q["joint_speed_rad_s_p99_raw"]
+    assert q["iteration_cap_fraction"] <= 0.01
+
+
+def test_open_pinches_matched_by_length_keep_the_real_thumb_from_dragging_the_fingers(real_hand):
+    """Matched as vectors, the open pinches carry the low robot thumb's shortfall to the fingers: every error is
+    larger, and the index pinch misses its target (measured 11.7 vs 10.4 mm; fingers 4.6 vs 4.1 mm)."""
+    frames, rec = real_hand
+    kps = np.stack([f.keypoints for f in frames])
+    config = RetargetConfig.load("allegro_right")
+    by_length = quality_figures(kps, rec.header.rate_hz, config)
+    by_vector = quality_figures(kps, rec.header.rate_hz, config.replace(pinch={"open_length_only": False}))
+    for name, err in by_length["pinch_dist_err_mm_median"].items():
+        assert err < by_vector["pinch_dist_err_mm_median"][name], name
+    assert by_vector["pinch_dist_err_mm_median"]["index_tip"] > 11.3 >= by_length["pinch_dist_err_mm_median"]["index_tip"]
+    assert by_length["tip_vector_err_mm_median_fingers"] < by_vector["tip_vector_err_mm_median_fingers"]
 
 
 def test_record_video_reproduces_the_shipped_frames(real_hand, hand_video):
