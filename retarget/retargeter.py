@@ -23,7 +23,9 @@ MAX_FRAME_INTERVAL_S = 0.1
 class RetargetResult:
     """The command for one human frame; keypoints and tip errors are of the commanded (filtered) q."""
 
-    q: np.ndarray  # (n,) commanded joint positions, low-pass filtered, within limits (config.joint_names order)
+    # (n,) commanded joint positions (config.joint_names order), low-pass filtered and, given frame times, speed-capped;
+    # within limits
+    q: np.ndarray
     robot_keypoints: np.ndarray  # (K, 3) FK of q at config.keypoint_sites, robot base frame (m)
     tip_error_m: np.ndarray  # (F,) ‖robot tip − (wrist + s·human tip)‖ per config.tip_sites
     iterations: int
