@@ -34,6 +34,18 @@ def test_unknown_or_missing_fields_raise():
         RetargetConfig.from_dict({**d, "solver": {"iters": 3}})
 
 
+def test_frame_rate_fields_read_and_checked():
+    d = json.loads((CONFIG_DIR / "allegro_right.json").read_text())
+    cfg = RetargetConfig.from_dict(d)
+    assert cfg.lowpass_reference_hz == 60.0 and cfg.max_joint_speed_rad_s == 6.28
+    bare = RetargetConfig.from_dict({k: v for k, v in d.items() if k not in ("lowpass_reference_hz", "max_joint_speed_rad_s")})
+    assert bare.lowpass_reference_hz == 60.0 and bare.max_joint_speed_rad_s is None  # no cap unless configured
+    assert RetargetConfig.from_dict({**d, "max_joint_speed_rad_s": None}).max_joint_speed_rad_s is None
+    for bad in ({"max_joint_speed_rad_s": 0.0}, {"lowpass_reference_hz": -1.0}):
+        with pytest.raises(ValueError):
+            RetargetConfig.from_dict({**d, **bad})
+
+
 def test_model_from_a_file_path(tmp_path):
     (tmp_path / "hand.xml").write_text(allegro_hand_mjcf())
     cfg = RetargetConfig.load("allegro_right").replace(model="hand.xml", source_dir=str(tmp_path))
@@ -70,3 +82,21 @@ def test_run_bench_reports_the_figures():
     assert out["n_frames"] == len(frames) and out["hz"] > 0
     if out.get("baseline") is not None:
         assert out["baseline"]["n_frames"] == 5
+
+
+def test_bench_gives_frame_i_the_time_i_over_the_rate(monkeypatch):
+    """measure() stamps frames as the retargeter node does, so the filter and speed cap run as they do live."""
+    seen = []
+    original = Retargeter.retarget
+
+    def spy(self, kp, t_s=None):
+        seen.append(t_s)
+        return original(self, kp, t_s=t_s)
+
+    monkeypatch.setattr(Retargeter, "retarget", spy)
+    frames = np.stack([HandModel().forward(np.full(20, 0.1 * i)) for i in range(4)])
+    measure([frames, frames[:2]], baseline=False, warmup_frames=0, rate_hz=[30.0, 60.0])
+    assert seen == pytest.approx([0.0, 1 / 30, 2 / 30, 3 / 30, 0.0, 1 / 60])
+    seen.clear()
+    measure(frames, baseline=False, warmup_frames=0)
+    assert seen == [None] * 4
