@@ -49,3 +49,34 @@ def command_keypoint_offsets(hand_q_command: np.ndarray, current_keypoints: np.n
     else:
         raise ValueError(f"unknown profile {profile!r} (repeat, interpolate)")
     return weights[:, None, None] * offset[None]
+
+
+def command_motion(policy, state: np.ndarray, hand_q_command: np.ndarray, keypoints: np.ndarray,
+                   hand_q_target: np.ndarray, motion: str = "fk", squeeze: float = 0.0) -> np.ndarray:
+    """The keypoint motion (T, K, 3) DexGen is guided by for a command, as the app and the evaluations make it.
+
+    Args:
+        policy: the DexGenPolicy (its inverse dynamics for "inverse_dynamics", its horizon for both).
+        state: the proprioception history (288,); keypoints: the measured keypoints now (K, 3);
+            hand_q_target: the joint targets the hand holds now (16,).
+        hand_q_command: the command's joint targets (16,), clipped to the joint limits for the inverse dynamics.
+        motion: one of COMMAND_MOTIONS.
+        squeeze: with "inverse_dynamics", add this fraction of the standing gap FK(hand_q_target) − keypoints (the
+            grasp's squeeze, which the FK offset carries whole) to the motion.
+    Raises:
+        ValueError: an unknown motion, squeeze without "inverse_dynamics", or what the parts refuse.
+    """
+    from controller.world import HAND_Q_LOWER, HAND_Q_UPPER
+
+    if motion not in COMMAND_MOTIONS:
+        raise ValueError(f"command motion must be one of {COMMAND_MOTIONS}, got {motion!r}")
+    horizon = policy.config.horizon
+    if motion == "fk":
+        if squeeze:
+            raise ValueError("a command squeeze adds to the inverse-dynamics motion: use it with 'inverse_dynamics'")
+        return command_keypoint_offsets(hand_q_command, keypoints, horizon=horizon)
+    q = np.clip(np.asarray(hand_q_command, dtype=np.float64), HAND_Q_LOWER, HAND_Q_UPPER)
+    dx = policy.motion_for_targets(state, q)
+    if squeeze:
+        dx = dx + squeeze * command_keypoint_offsets(hand_q_target, keypoints, horizon=horizon)
+    return dx

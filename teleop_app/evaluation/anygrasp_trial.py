@@ -12,8 +12,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from controller.world import HAND_Q_LOWER, HAND_Q_UPPER
-
 from .suboptimal import SuboptimalExpert
 
 
@@ -89,15 +87,14 @@ def check_settings(s: RolloutSettings) -> None:
 def guidance_offsets(s: RolloutSettings, policy, world, obs: np.ndarray, command: np.ndarray,
                      keypoints: np.ndarray) -> np.ndarray:
     """The keypoint motion (T, K, 3) DexGen is guided by for this command, shaped by the settings' switches."""
-    from controller.model import command_keypoint_offsets
+    from controller.model import command_keypoint_offsets, command_motion
 
     reference = keypoints if s.command_reference == "keypoints" else world.kinematics.keypoints(world.hand_target)
-    if s.command_motion == "inverse_dynamics":
-        dx_in = policy.motion_for_targets(obs, np.clip(command, HAND_Q_LOWER, HAND_Q_UPPER))
-        if s.command_squeeze > 0.0:
-            dx_in = dx_in + s.command_squeeze * command_keypoint_offsets(world.hand_target, keypoints)
-    else:
+    if s.command_motion == "fk":
         dx_in = command_keypoint_offsets(command, reference)
+    else:
+        dx_in = command_motion(policy, obs, command, keypoints, world.hand_target, s.command_motion,
+                               s.command_squeeze)
     if s.command_max_intent_m > 0.0:
         squeeze = command_keypoint_offsets(world.hand_target, reference)
         dx_in = squeeze + clip_offsets(dx_in - squeeze, s.command_max_intent_m)

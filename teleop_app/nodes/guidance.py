@@ -12,7 +12,7 @@ import numpy as np
 
 from controller.model.checkpoint import DEFAULT_CHECKPOINT_DIR
 from controller.vocabulary import DEFAULT_GUIDANCE_STRENGTH
-from controller.world import HAND_Q_LOWER, HAND_Q_UPPER, ProprioHistory
+from controller.world import ProprioHistory
 from teleop_app.bus import Bus, keys
 from teleop_app.bus.counters import RateLimitedLog
 from teleop_app.nodes.lifecycle import Pacer, stop_on_signals
@@ -39,12 +39,17 @@ class GuidanceNodeConfig:
     # FK keypoints minus the measured ones (the paper's offset), or "inverse_dynamics", the motion whose inverse
     # dynamics is the command (`DexGenPolicy.motion_for_targets`; docs/dexgen-diagnostics.md measures both).
     command_motion: str = "fk"
+    # With "inverse_dynamics": add this fraction of the grasp's standing gap FK(targets) − keypoints to the motion.
+    command_squeeze: float = 0.0
 
     def __post_init__(self) -> None:
         from controller.model import COMMAND_MOTIONS
 
         if self.command_motion not in COMMAND_MOTIONS:
             raise ValueError(f"command_motion must be one of {COMMAND_MOTIONS}, got {self.command_motion!r}")
+        if self.command_squeeze and self.command_motion != "inverse_dynamics":
+            raise ValueError("command_squeeze adds to the inverse-dynamics motion: set command_motion="
+                             "'inverse_dynamics' with it")
 
 
 class GuidanceNode:
@@ -131,17 +136,14 @@ class GuidanceNode:
         tick_ns = time.monotonic_ns()  # work on this command starts now (the 10 Hz tick's wait ends here)
         if command is None or self.policy is None:
             return None
-        from controller.model import command_keypoint_offsets
+        from controller.model import command_motion
 
         assist, alpha, steps, mode = self._settings()
         t0 = time.perf_counter()
         try:
-            if self.cfg.command_motion == "inverse_dynamics":
-                q_cmd = np.clip(np.asarray(command["hand_q_target"], dtype=float), HAND_Q_LOWER, HAND_Q_UPPER)
-                input_offsets = self.policy.motion_for_targets(self.history.flat(), q_cmd)
-            else:
-                input_offsets = command_keypoint_offsets(command["hand_q_target"], state["keypoints"],
-                                                         horizon=self.policy.config.horizon)
+            input_offsets = command_motion(self.policy, self.history.flat(), command["hand_q_target"],
+                                           state["keypoints"], state["hand_q_target"], self.cfg.command_motion,
+                                           self.cfg.command_squeeze)
             if assist:
                 q, dx = self.policy.act(self.history.flat(), mode, input_offsets, alpha, steps)
             else:  # assist off: the raw command passes through (the paper releases objects this way)

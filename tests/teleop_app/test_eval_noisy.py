@@ -1,4 +1,6 @@
 """The noisy-expert evaluation runs raw and assisted episodes with shared seeds and reports durations and a ratio."""
+from types import SimpleNamespace
+
 import numpy as np
 import pytest
 
@@ -238,6 +240,8 @@ def test_inverse_dynamics_command_motion_guides_by_the_policy_motion_plus_the_sq
             return HAND_Q_UPPER + 1.0
 
     class Spy:
+        config = SimpleNamespace(horizon=2)
+
         def __init__(self):
             self.asked, self.seen = [], []
 

@@ -93,6 +93,8 @@ def test_inverse_dynamics_command_motion_guides_by_the_motion_the_command_causes
         other.close()
     with pytest.raises(ValueError, match="command_motion"):
         GuidanceNodeConfig(command_motion="joint_space")
+    with pytest.raises(ValueError, match="command_squeeze"):
+        GuidanceNodeConfig(command_squeeze=0.5)  # the FK offset carries the squeeze already
 
 
 def test_missing_checkpoint_stays_up_and_silent(tmp_path):
