@@ -7,9 +7,10 @@ import time
 from dataclasses import dataclass
 from typing import Literal
 
+import mujoco
 import numpy as np
 
-from controller.world.transforms import as_finite_vector, matrix_to_quat, quat_to_matrix, rotation_exp, rotation_log
+from controller.world.transforms import as_finite_vector, quat_to_matrix, rotation_exp, rotation_log
 
 from .arm_model import ArmModel
 
@@ -106,7 +107,11 @@ class WristCalibration:
             if cfg.rotation_scale != 1.0:
                 delta = rotation_exp(cfg.rotation_scale * rotation_log(delta))
             rot = rr0 @ delta
-        return pos, matrix_to_quat(rot)
+        # MuJoCo's own conversion (not transforms.matrix_to_quat, whose last bits differ): the mocap wrist target the
+        # evaluations drive the sim with, bit for bit as they always recorded it.
+        quat = np.empty(4)
+        mujoco.mju_mat2Quat(quat, np.ascontiguousarray(rot, dtype=np.float64).reshape(9))
+        return pos, quat if quat[0] >= 0 else -quat
 
 
 # ---- differential IK -------------------------------------------------------------------------------------------

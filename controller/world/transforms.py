@@ -136,8 +136,13 @@ def quat_angle(q0: np.ndarray, q1: np.ndarray) -> float | np.ndarray:
         a float for two single quaternions, else an array of the broadcast leading shape.
     """
     q0, q1 = np.asarray(q0), np.asarray(q1)
-    if q0.ndim == 1 and q1.ndim == 1:  # the per-substep checks of the data generation: scalar maths, no ufuncs
-        return 2.0 * math.acos(min(1.0, abs(float(q0.dot(q1)))))
+    if q0.ndim == 1 and q1.ndim == 1:
+        # The per-substep checks: scalar maths, yet bit for bit a (float64) row of the batch below (np.sum adds the
+        # four products left to right; np.arccos, not math.acos, which differs in the last bit now and then), so the
+        # evaluations' rot_err_rad are the numbers they always recorded.
+        w0, x0, y0, z0 = q0.tolist()
+        w1, x1, y1, z1 = q1.tolist()
+        return 2.0 * float(np.arccos(min(1.0, abs(w0 * w1 + x0 * x1 + y0 * y1 + z0 * z1))))
     return 2.0 * np.arccos(np.clip(np.abs(np.sum(q0 * q1, axis=-1)), 0.0, 1.0))
 
 
@@ -163,7 +168,8 @@ def rotation_exp(rotvec: np.ndarray) -> np.ndarray:
         return np.eye(3)
     k = np.asarray(rotvec, dtype=np.float64) / angle
     kx = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
-    return np.eye(3) + np.sin(angle) * kx + (1.0 - np.cos(angle)) * (kx @ kx)
+    # ((1 - cos) K) K, in this order: the synthetic glove's wrist drift, bit for bit as the evaluations recorded it.
+    return np.eye(3) + math.sin(angle) * kx + (1.0 - math.cos(angle)) * kx @ kx
 
 
 def fmt(values) -> str:

@@ -113,7 +113,11 @@ def test_angle_scalar_and_batch() -> None:
     qs = _unit_quats(20, seed=3)
     batch = quat_angle(qs, q1)
     assert batch.shape == (20,)
-    np.testing.assert_allclose(batch, [quat_angle(q, q1) for q in qs], rtol=0, atol=1e-15)
+    # One formula: the scalar path is a row of the batch to the last bit, small angles included.
+    near = qs + 1e-4 * _unit_quats(20, seed=4)
+    near /= np.linalg.norm(near, axis=1, keepdims=True)
+    np.testing.assert_array_equal(batch, [quat_angle(q, q1) for q in qs])
+    np.testing.assert_array_equal(quat_angle(qs, near), [quat_angle(a, b) for a, b in zip(qs, near)])
     assert quat_angle(qs.reshape(4, 5, 4), qs.reshape(4, 5, 4)).shape == (4, 5)
     assert np.all((0 <= batch) & (batch <= math.pi))
 

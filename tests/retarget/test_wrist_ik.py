@@ -260,6 +260,19 @@ def test_calibration_maps_relative_motion() -> None:
         cal.target([np.nan, 0.0, 0.0], op_quat)
 
 
+def test_calibration_target_quat_is_unit_with_w_nonnegative() -> None:
+    # The target quaternion comes from MuJoCo's mat2Quat: the same rotation and sign convention as matrix_to_quat.
+    rng = np.random.default_rng(5)
+    op_pos, op_quat = np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0])
+    cal = WristCalibration()
+    cal.calibrate(op_pos, op_quat, np.array([0.5, 0.0, 0.5]), np.array([0.0, 1.0, 0.0, 0.0]))
+    for _ in range(50):
+        turn = rotation_exp(rng.uniform(-np.pi, np.pi, size=3))
+        _, quat = cal.target(op_pos, matrix_to_quat(turn))
+        assert quat[0] >= 0 and abs(np.linalg.norm(quat) - 1.0) < 1e-15
+        np.testing.assert_allclose(quat, matrix_to_quat(turn @ quat_to_matrix([0.0, 1.0, 0.0, 0.0])), atol=1e-14)
+
+
 def test_config_from_robot_agnostic_constructor(arm: ArmModel) -> None:
     # The same arm through the generic constructor (a site as end effector) and a custom IK config.
     generic = ArmModel(arm.model, arm.joint_names, "allegro/hand_base", "site", ARM_HOME_Q, PANDA_VELOCITY_LIMIT_RAD_S)
