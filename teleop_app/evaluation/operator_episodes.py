@@ -34,6 +34,9 @@ class TasksEvalConfig:
     guidance_strength: float = DEFAULT_GUIDANCE_STRENGTH  # α: the app's (docs/eval_tasks.md)
     ddim_steps: int = 10
     mode: str = "default"
+    # The guidance node's command_motion / command_squeeze (GuidanceNodeConfig): how the command guides DexGen.
+    command_motion: str = "fk"
+    command_squeeze: float = 0.0
     checkpoint: str = ""  # "" = controller/checkpoints/default
     domain_randomization: bool = True
     grasp_cache_dir: str = "data/grasps"
@@ -88,7 +91,8 @@ class EpisodeWorker:
             cfg = self.cfg
             gcfg = GuidanceNodeConfig(checkpoint=cfg.checkpoint or str(DEFAULT_CHECKPOINT_DIR), threads=1,
                                       guidance_strength=cfg.guidance_strength, ddim_steps=cfg.ddim_steps,
-                                      mode=cfg.mode, seed=cfg.seed)
+                                      mode=cfg.mode, seed=cfg.seed, command_motion=cfg.command_motion,
+                                      command_squeeze=cfg.command_squeeze)
             bus = MemoryBus()
             node = GuidanceNode(gcfg, bus)
             if node.policy is None:

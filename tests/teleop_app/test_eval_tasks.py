@@ -183,3 +183,18 @@ def test_the_same_chain_over_zenoh(intended):
     finally:
         for b in buses.values():
             b.close()
+
+
+def test_the_guidance_node_of_the_task_episodes_takes_the_command_motion(tmp_path):
+    import torch
+
+    from helpers import save_toy_checkpoint
+    from teleop_app.evaluation.operator_episodes import EpisodeWorker
+
+    torch.manual_seed(0)
+    ckpt = save_toy_checkpoint(tmp_path / "ckpt")
+    node, _ = EpisodeWorker(TasksEvalConfig(checkpoint=str(ckpt), command_motion="inverse_dynamics",
+                                            command_squeeze=0.5)).guidance()
+    assert (node.cfg.command_motion, node.cfg.command_squeeze) == ("inverse_dynamics", 0.5)
+    with pytest.raises(ValueError, match="command_squeeze"):
+        EpisodeWorker(TasksEvalConfig(checkpoint=str(ckpt), command_squeeze=0.5)).guidance()
