@@ -38,8 +38,14 @@ class NoisyEvalConfig(RolloutSettings):
     guidance_strengths: tuple[float, ...] = (DEFAULT_GUIDANCE_STRENGTH,)  # α values to run assisted episodes at
     # The headline α, chosen beforehand on other seeds; None: the best α of this run (chosen on the seeds it reports).
     headline_alpha: float | None = None
-    # Raw reference conditions run beside the assisted ones: the clean expert, the noisy expert, hold still.
-    references: tuple[str, ...] = ("expert", "noisy", "hold")
+    # Raw reference conditions run beside the assisted ones: the clean expert, the noisy expert, hold still, and the
+    # noisy expert through the command filter alone (what the filter gives without DexGen).
+    references: tuple[str, ...] = ("expert", "noisy", "hold", "filtered")
+    # The guidance target of the assisted condition, chosen on seeds 0–99 (docs/dexgen-diagnostics.md): the motion
+    # the filtered command causes, plus three quarters of the grasp's standing gap.
+    command_motion: str = "inverse_dynamics"
+    command_filter: float = 0.8
+    command_squeeze: float = 0.75
 
 
 _WORKER: dict = {}

@@ -16,8 +16,10 @@ def test_noisy_eval_small(tmp_path):
     cfg = NoisyEvalConfig(episodes=2, episode_len_s=1.0, workers=1, guidance_strengths=(0.05,),
                           checkpoint=str(tmp_path / "ckpt"), grasp_cache_dir=str(tmp_path / "grasps"), ddim_steps=4)
     result = run_noisy_eval(cfg, progress=False)
-    assert len(result["episodes"]) == 8  # noisy, expert, hold raw + assisted, 2 episodes each
-    assert set(result["references"]) == {"expert", "noisy", "hold"}
+    assert len(result["episodes"]) == 10  # noisy, expert, hold, filtered raw + assisted, 2 episodes each
+    assert set(result["references"]) == {"expert", "noisy", "hold", "filtered"}
+    assert (result["config"]["command_motion"], result["config"]["command_filter"],
+            result["config"]["command_squeeze"]) == ("inverse_dynamics", 0.8, 0.75)  # the chosen guidance target
     for ref in result["references"].values():
         assert set(ref) >= {"duration_s", "median_duration_s", "goals_per_episode"}
     assert np.isclose(result["references"]["noisy"]["duration_s"], result["raw_duration_s"])
