@@ -38,7 +38,7 @@ class RolloutSettings:
     # Low-pass the command DexGen is guided by: each step the guidance target moves (1 - command_filter) of the way
     # from its last value (at the start: the targets the hand holds) to the new command (0 = off). Noise that is new each step averages out; intent that
     # persists over steps stays. The `filtered` reference runs the same filter on the raw command, without DexGen.
-    command_filter: float = 0.0
+    command_filter: float = 0.8
     # > 0: each keypoint's command offset is scaled down to at most this long (m), its direction kept: guidance asks
     # for motion of the size the data has, not for the whole (noisy, unreachable) offset at once.
     command_max_offset_m: float = 0.0
@@ -51,10 +51,12 @@ class RolloutSettings:
     # How the command becomes the keypoint motion DexGen is guided by: "fk" (FK(command) − the reference above, the
     # paper's offset) or "inverse_dynamics" (the motion whose inverse dynamics is the command,
     # `DexGenPolicy.motion_for_targets`: what the command's targets would make the fingers do, squeeze included).
-    command_motion: str = "fk"
+    command_motion: str = "inverse_dynamics"
     # With command_motion="inverse_dynamics": add this fraction of the standing gap FK(targets now) − keypoints (the
     # grasp's squeeze, which the FK offset carries whole) to the command's motion.
-    command_squeeze: float = 0.0
+    command_squeeze: float = 0.75
+    # The defaults of these three were chosen on seeds 0–99 of `dexgen eval noisy` (docs/dexgen-diagnostics.md); the
+    # paper's FK offset is command_motion="fk", command_filter=0, command_squeeze=0.
 
 
 COMMAND_REFERENCES: tuple[str, ...] = ("keypoints", "targets")

@@ -41,11 +41,6 @@ class NoisyEvalConfig(RolloutSettings):
     # Raw reference conditions run beside the assisted ones: the clean expert, the noisy expert, hold still, and the
     # noisy expert through the command filter alone (what the filter gives without DexGen).
     references: tuple[str, ...] = ("expert", "noisy", "hold", "filtered")
-    # The guidance target of the assisted condition, chosen on seeds 0–99 (docs/dexgen-diagnostics.md): the motion
-    # the filtered command causes, plus three quarters of the grasp's standing gap.
-    command_motion: str = "inverse_dynamics"
-    command_filter: float = 0.8
-    command_squeeze: float = 0.75
 
 
 _WORKER: dict = {}

@@ -10,6 +10,14 @@ from teleop_app.evaluation.noisy import NoisyEvalConfig, run_noisy_eval
 from teleop_app.evaluation.records import ratio_ci
 
 
+def fk_settings(**overrides):
+    """RolloutSettings with the paper's FK offset and no filter or squeeze (the switches' tests start from it)."""
+    from teleop_app.evaluation.anygrasp_trial import RolloutSettings
+
+    return RolloutSettings(**{"ddim_steps": 2, "command_motion": "fk", "command_filter": 0.0,
+                              "command_squeeze": 0.0, **overrides})
+
+
 def test_noisy_eval_small(tmp_path):
     save_toy_checkpoint(tmp_path / "ckpt")
     generate_grasps("cube_large", 12, seed=0).save(tmp_path / "grasps" / "cube_large.npz")
@@ -98,7 +106,7 @@ def test_command_step_limit_guides_by_what_the_hand_would_execute(tmp_path):
     from controller.experts.anygrasp_env import AnygraspTask
     from controller.experts.loading import grasp_cache, task_config
     from controller.model import command_keypoint_offsets
-    from teleop_app.evaluation.anygrasp_trial import RolloutSettings, run_trial
+    from teleop_app.evaluation.anygrasp_trial import run_trial
 
     generate_grasps("cube_large", 12, seed=0).save(tmp_path / "grasps" / "cube_large.npz")
     task = AnygraspTask(task_config("cube_large", 0.3, False, "palm_up", 0),
@@ -119,7 +127,7 @@ def test_command_step_limit_guides_by_what_the_hand_would_execute(tmp_path):
 
     for limit in (False, True):
         spy = Spy()
-        run_trial(task, Far(), spy, 0.1, RolloutSettings(ddim_steps=2, command_step_limit=limit), max_steps=2)
+        run_trial(task, Far(), spy, 0.1, fk_settings(command_step_limit=limit), max_steps=2)
         dx_in, target, kp = spy.seen[0]
         q = np.clip(target + 1.0, target - 0.1, target + 0.1) if limit else target + 1.0
         assert np.allclose(dx_in, command_keypoint_offsets(q, kp))
@@ -130,10 +138,10 @@ def test_command_step_limit_guides_by_what_the_hand_would_execute(tmp_path):
 
     for reference, still in (("keypoints", False), ("targets", True)):
         spy = Spy()
-        run_trial(task, Stay(), spy, 0.1, RolloutSettings(ddim_steps=2, command_reference=reference), max_steps=2)
+        run_trial(task, Stay(), spy, 0.1, fk_settings(command_reference=reference), max_steps=2)
         assert np.allclose(spy.seen[0][0], 0.0, atol=1e-9) == still  # the squeezed grasp: targets past the keypoints
     with pytest.raises(ValueError, match="command_reference"):
-        run_trial(task, Stay(), spy, 0.1, RolloutSettings(ddim_steps=2, command_reference="elsewhere"), max_steps=1)
+        run_trial(task, Stay(), spy, 0.1, fk_settings(command_reference="elsewhere"), max_steps=1)
 
 
 def test_command_filter_and_max_offset_shape_the_guidance_target(tmp_path):
@@ -142,7 +150,7 @@ def test_command_filter_and_max_offset_shape_the_guidance_target(tmp_path):
     from controller.experts.anygrasp_env import AnygraspTask
     from controller.experts.loading import grasp_cache, task_config
     from controller.model import command_keypoint_offsets
-    from teleop_app.evaluation.anygrasp_trial import RolloutSettings, clip_offsets, run_trial
+    from teleop_app.evaluation.anygrasp_trial import clip_offsets, run_trial
 
     generate_grasps("cube_large", 12, seed=0).save(tmp_path / "grasps" / "cube_large.npz")
     task = AnygraspTask(task_config("cube_large", 0.3, False, "palm_up", 0),
@@ -166,25 +174,25 @@ def test_command_filter_and_max_offset_shape_the_guidance_target(tmp_path):
             return task.world.hand_target.copy(), np.zeros((2, 8, 3))
 
     spy, expert = Spy(), Alternate()
-    run_trial(task, expert, spy, 0.1, RolloutSettings(ddim_steps=2, command_filter=0.5), max_steps=2)
+    run_trial(task, expert, spy, 0.1, fk_settings(command_filter=0.5), max_steps=2)
     base = expert.base  # the targets the hand held at the reset (the Spy keeps them)
     first = 0.5 * base + 0.5 * (base + 0.3)
     second = 0.5 * first + 0.5 * (base - 0.3)
     assert np.allclose(spy.seen[0][0], command_keypoint_offsets(first, spy.seen[0][1]))
     assert np.allclose(spy.seen[1][0], command_keypoint_offsets(second, spy.seen[1][1]))
     with pytest.raises(ValueError, match="command_filter"):
-        run_trial(task, expert, spy, 0.1, RolloutSettings(ddim_steps=2, command_filter=1.0), max_steps=1)
+        run_trial(task, expert, spy, 0.1, fk_settings(command_filter=1.0), max_steps=1)
 
     dx = np.array([[[0.03, 0.04, 0.0], [0.001, 0.0, 0.0]]])
     out = clip_offsets(dx, 0.005)
     assert np.allclose(np.linalg.norm(out[0, 0]), 0.005) and np.allclose(out[0, 0] / 0.005, [0.6, 0.8, 0.0])
     assert np.allclose(out[0, 1], dx[0, 1])  # shorter than the bound: unchanged
     spy = Spy()
-    run_trial(task, Alternate(), spy, 0.1, RolloutSettings(ddim_steps=2, command_max_offset_m=0.002), max_steps=1)
+    run_trial(task, Alternate(), spy, 0.1, fk_settings(command_max_offset_m=0.002), max_steps=1)
     assert np.linalg.norm(spy.seen[0][0], axis=-1).max() <= 0.002 + 1e-12
     # command_max_intent_m: the standing gap FK(targets) - keypoints stays whole, only the intent is bounded.
     spy, alt = Spy(), Alternate()
-    run_trial(task, alt, spy, 0.1, RolloutSettings(ddim_steps=2, command_max_intent_m=0.002), max_steps=1)
+    run_trial(task, alt, spy, 0.1, fk_settings(command_max_intent_m=0.002), max_steps=1)
     dx_in, kp = spy.seen[0]
     squeeze = command_keypoint_offsets(alt.base, kp)  # alt.base: the targets applied at that step
     assert np.linalg.norm(squeeze, axis=-1).max() > 0.002  # the squeezed grasp: a gap longer than the bound
@@ -194,7 +202,7 @@ def test_command_filter_and_max_offset_shape_the_guidance_target(tmp_path):
 def test_the_filtered_reference_runs_the_filter_on_the_raw_command(tmp_path):
     from controller.experts.anygrasp_env import AnygraspTask
     from controller.experts.loading import grasp_cache, task_config
-    from teleop_app.evaluation.anygrasp_trial import RolloutSettings, run_trial
+    from teleop_app.evaluation.anygrasp_trial import run_trial
 
     save_toy_checkpoint(tmp_path / "ckpt")
     generate_grasps("cube_large", 12, seed=0).save(tmp_path / "grasps" / "cube_large.npz")
@@ -217,7 +225,7 @@ def test_the_filtered_reference_runs_the_filter_on_the_raw_command(tmp_path):
             held.append(current.copy())
             return held[0] + 0.2
 
-    run_trial(task, Jump(), None, None, RolloutSettings(ddim_steps=2, command_filter=0.5), max_steps=2,
+    run_trial(task, Jump(), None, None, fk_settings(command_filter=0.5), max_steps=2,
               filter_raw=True)
     assert np.allclose(sent[0], held[0] + 0.1) and np.allclose(sent[1], held[0] + 0.15)
 
@@ -230,7 +238,7 @@ def test_inverse_dynamics_command_motion_guides_by_the_policy_motion_plus_the_sq
     from controller.experts.loading import grasp_cache, task_config
     from controller.model import command_keypoint_offsets
     from controller.world import HAND_Q_UPPER
-    from teleop_app.evaluation.anygrasp_trial import RolloutSettings, run_trial
+    from teleop_app.evaluation.anygrasp_trial import run_trial
 
     generate_grasps("cube_large", 12, seed=0).save(tmp_path / "grasps" / "cube_large.npz")
     task = AnygraspTask(task_config("cube_large", 0.3, False, "palm_up", 0),
@@ -256,15 +264,15 @@ def test_inverse_dynamics_command_motion_guides_by_the_policy_motion_plus_the_sq
             return task.world.hand_target.copy(), np.zeros((2, 8, 3))
 
     spy = Spy()
-    run_trial(task, Over(), spy, 0.2, RolloutSettings(ddim_steps=2, command_motion="inverse_dynamics"), max_steps=1)
+    run_trial(task, Over(), spy, 0.2, fk_settings(command_motion="inverse_dynamics"), max_steps=1)
     np.testing.assert_allclose(spy.asked[0], HAND_Q_UPPER)
     np.testing.assert_allclose(spy.seen[0][0], motion)
     spy = Spy()
-    run_trial(task, Over(), spy, 0.2, RolloutSettings(ddim_steps=2, command_motion="inverse_dynamics",
+    run_trial(task, Over(), spy, 0.2, fk_settings(command_motion="inverse_dynamics",
                                                       command_squeeze=0.5), max_steps=1)
     dx_in, kp, held = spy.seen[0]
     np.testing.assert_allclose(dx_in, motion + 0.5 * command_keypoint_offsets(held, kp))
     for bad in (dict(command_motion="joints"), dict(command_squeeze=0.5),
                 dict(command_motion="inverse_dynamics", command_reference="targets")):
         with pytest.raises(ValueError, match="command_"):
-            run_trial(task, Over(), spy, 0.2, RolloutSettings(ddim_steps=2, **bad), max_steps=1)
+            run_trial(task, Over(), spy, 0.2, fk_settings(**bad), max_steps=1)
