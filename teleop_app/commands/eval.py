@@ -44,6 +44,8 @@ def main_noisy(args: argparse.Namespace) -> int:
     else:
         print(f"noisy expert a={cfg.noise_rad} rad, {cfg.episodes} episodes of <= {cfg.episode_len_s:.0f} s, "
               f"{cfg.object_name}")
+        print(f"  guidance target: command_motion={cfg.command_motion}, command_filter={cfg.command_filter}, "
+              f"command_squeeze={cfg.command_squeeze}")
         for name, ref in result["references"].items():
             print(f"  {name:<8} {ref['duration_s']:.2f} s mean hold, median {ref['median_duration_s']:.2f} s, "
                   f"{ref['goals_per_episode']:.2f} goals/episode")
