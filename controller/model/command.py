@@ -14,6 +14,15 @@ from controller.world import NUM_KEYPOINTS, PROPRIO_STEP_DIM, HandKinematics
 COMMAND_MOTIONS: tuple[str, ...] = ("fk", "inverse_dynamics")
 
 
+def check_command_motion(motion: str, squeeze: float = 0.0) -> None:
+    """ValueError for an unknown command motion, or a squeeze without the inverse-dynamics motion it adds to."""
+    if motion not in COMMAND_MOTIONS:
+        raise ValueError(f"command_motion must be one of {COMMAND_MOTIONS}, got {motion!r}")
+    if squeeze and motion != "inverse_dynamics":
+        raise ValueError("command_squeeze adds to the inverse-dynamics motion: use it with "
+                         "command_motion='inverse_dynamics'")
+
+
 @lru_cache(maxsize=1)
 def _default_kinematics() -> HandKinematics:
     return HandKinematics()
@@ -68,12 +77,9 @@ def command_motion(policy, state: np.ndarray, hand_q_command: np.ndarray, keypoi
     """
     from controller.world import HAND_Q_LOWER, HAND_Q_UPPER
 
-    if motion not in COMMAND_MOTIONS:
-        raise ValueError(f"command motion must be one of {COMMAND_MOTIONS}, got {motion!r}")
+    check_command_motion(motion, squeeze)
     horizon = policy.config.horizon
     if motion == "fk":
-        if squeeze:
-            raise ValueError("a command squeeze adds to the inverse-dynamics motion: use it with 'inverse_dynamics'")
         return command_keypoint_offsets(hand_q_command, keypoints, horizon=horizon)
     q = np.clip(np.asarray(hand_q_command, dtype=np.float64), HAND_Q_LOWER, HAND_Q_UPPER)
     dx = policy.motion_for_targets(state, q)

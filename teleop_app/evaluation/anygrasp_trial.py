@@ -36,8 +36,9 @@ class RolloutSettings:
     # from the keypoints the offset carries that standing gap as if it were motion the command asked for.
     command_reference: str = "keypoints"
     # Low-pass the command DexGen is guided by: each step the guidance target moves (1 - command_filter) of the way
-    # from its last value (at the start: the targets the hand holds) to the new command (0 = off). Noise that is new each step averages out; intent that
-    # persists over steps stays. The `filtered` reference runs the same filter on the raw command, without DexGen.
+    # from its last value (at the start: the targets the hand holds) to the new command (0 = off). Noise that is new
+    # each step averages out; intent that persists over steps stays. The `filtered` reference runs the same filter
+    # on the raw command, without DexGen.
     command_filter: float = 0.8
     # > 0: each keypoint's command offset is scaled down to at most this long (m), its direction kept: guidance asks
     # for motion of the size the data has, not for the whole (noisy, unreachable) offset at once.
@@ -70,18 +71,14 @@ def clip_offsets(dx: np.ndarray, max_m: float) -> np.ndarray:
 
 def check_settings(s: RolloutSettings) -> None:
     """ValueError naming the first guidance-target setting that is out of range or does not go with the others."""
-    from controller.model import COMMAND_MOTIONS
+    from controller.model import check_command_motion
 
     if s.command_reference not in COMMAND_REFERENCES:
         raise ValueError(f"command_reference must be one of {COMMAND_REFERENCES}, got {s.command_reference!r}")
-    if s.command_motion not in COMMAND_MOTIONS:
-        raise ValueError(f"command_motion must be one of {COMMAND_MOTIONS}, got {s.command_motion!r}")
+    check_command_motion(s.command_motion, s.command_squeeze)
     if s.command_motion != "fk" and (s.command_reference != "keypoints" or s.command_max_intent_m > 0.0):
         raise ValueError("command_reference and command_max_intent_m shape the FK offset: use them with "
                          "command_motion='fk' only")
-    if s.command_squeeze > 0.0 and s.command_motion != "inverse_dynamics":
-        raise ValueError("command_squeeze adds to the inverse-dynamics motion: use it with "
-                         "command_motion='inverse_dynamics'")
     if not 0.0 <= s.command_filter < 1.0:
         raise ValueError(f"command_filter must be in [0, 1), got {s.command_filter}")
 

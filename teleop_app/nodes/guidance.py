@@ -43,13 +43,9 @@ class GuidanceNodeConfig:
     command_squeeze: float = 0.0
 
     def __post_init__(self) -> None:
-        from controller.model import COMMAND_MOTIONS
+        from controller.model import check_command_motion
 
-        if self.command_motion not in COMMAND_MOTIONS:
-            raise ValueError(f"command_motion must be one of {COMMAND_MOTIONS}, got {self.command_motion!r}")
-        if self.command_squeeze and self.command_motion != "inverse_dynamics":
-            raise ValueError("command_squeeze adds to the inverse-dynamics motion: set command_motion="
-                             "'inverse_dynamics' with it")
+        check_command_motion(self.command_motion, self.command_squeeze)
 
 
 class GuidanceNode:
