@@ -54,8 +54,9 @@ def main_noisy(args: argparse.Namespace) -> int:
             print(f"  DexGen α={a}: {row['assisted_duration_s']:.2f} s, median {row['median_duration_s']:.2f} s  "
                   f"(×{row['ratio']:.2f}, 95% CI ×{lo:.2f}–{hi:.2f}, correction {row['correction_mm']:.1f} mm), "
                   f"{row['goals_per_episode']:.2f} goals/episode")
-        print(f"  headline α={result['best_guidance_strength']} (chosen on {result['headline_alpha_chosen_on']}); "
-              f"vs hold ×{result['vs_hold'] or float('nan'):.2f}")
+        if result["best_guidance_strength"] is not None:
+            print(f"  headline α={result['best_guidance_strength']} (chosen on {result['headline_alpha_chosen_on']}); "
+                  f"vs hold ×{result['vs_hold'] or float('nan'):.2f}")
     return 0
 
 

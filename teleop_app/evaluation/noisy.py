@@ -110,7 +110,8 @@ def _condition_summary(rows: list[dict]) -> dict:
 def run_noisy_eval(cfg: NoisyEvalConfig, progress: bool = True) -> dict:
     """Every episode in each reference condition and at each α, on shared seeds.
 
-    The headline ratio is mean duration assisted / noisy raw at `headline_alpha` (else at the best α of this run).
+    The headline ratio is mean duration assisted / noisy raw at `headline_alpha` (else at the best α of this run);
+    with no α (`guidance_strengths=[]`) only the references run and the headline fields are None.
     `references` holds the clean expert, the noisy expert and hold still, so the ratio can be read against them.
     """
     check_engine(cfg.engine)
@@ -147,21 +148,24 @@ def run_noisy_eval(cfg: NoisyEvalConfig, progress: bool = True) -> dict:
         }
     if cfg.headline_alpha is not None:
         best = next(a for a in per_alpha if float(a) == float(cfg.headline_alpha))
-    else:
+    elif per_alpha:
         best = max(per_alpha, key=lambda a: per_alpha[a]["assisted_duration_s"])
+    else:  # references only (no α): the headline fields are None
+        best = None
+    head = per_alpha.get(best, {})
     hold = references.get("hold")
     return {
         "raw_duration_s": raw_mean,
         "raw_median_duration_s": float(np.median(raw_d)),
-        "assisted_duration_s": per_alpha[best]["assisted_duration_s"],
-        "ratio": per_alpha[best]["ratio"],
-        "ratio_ci95": per_alpha[best]["ratio_ci95"],
-        "assisted_median_duration_s": per_alpha[best]["median_duration_s"],
-        "assisted_goals_per_episode": per_alpha[best]["goals_per_episode"],
-        "vs_hold": (None if hold is None or hold["duration_s"] <= 0
-                    else per_alpha[best]["assisted_duration_s"] / hold["duration_s"]),
+        "assisted_duration_s": head.get("assisted_duration_s"),
+        "ratio": head.get("ratio"),
+        "ratio_ci95": head.get("ratio_ci95"),
+        "assisted_median_duration_s": head.get("median_duration_s"),
+        "assisted_goals_per_episode": head.get("goals_per_episode"),
+        "vs_hold": (None if not head or hold is None or hold["duration_s"] <= 0
+                    else head["assisted_duration_s"] / hold["duration_s"]),
         "headline_alpha_chosen_on": "other seeds" if cfg.headline_alpha is not None else "these seeds (best α)",
-        "best_guidance_strength": float(best),
+        "best_guidance_strength": None if best is None else float(best),
         "references": references,
         "raw_drop_rate": float(np.mean([r["dropped"] for r in raw])),
         "raw_goals_per_episode": float(np.mean([r["goals"] for r in raw])),

@@ -63,6 +63,25 @@ def test_hold_reference_keeps_the_targets_and_headline_alpha_is_the_one_asked_fo
         run_noisy_eval(NoisyEvalConfig(guidance_strengths=(0.05,), headline_alpha=0.1), progress=False)
 
 
+def test_references_only_run_without_an_alpha_from_the_command_line(tmp_path, capsys):
+    """`guidance_strengths=[]`: only the raw references run (a physics or expert check), the headline is None."""
+    from teleop_app.commands.eval import main_noisy
+
+    generate_grasps("cube_large", 12, seed=0).save(tmp_path / "grasps" / "cube_large.npz")
+    args = SimpleNamespace(set=["episodes=2", "episode_len_s=0.5", "workers=1", "guidance_strengths=[]",
+                                'references=["expert","hold"]', f"grasp_cache_dir={tmp_path / 'grasps'}"],
+                           json=False, out=str(tmp_path / "refs.json"), engine=None, address=None)
+    assert main_noisy(args) == 0
+    printed = capsys.readouterr().out
+    assert "hold" in printed and "DexGen" not in printed and "headline" not in printed
+    import json
+
+    result = json.loads((tmp_path / "refs.json").read_text())
+    assert set(result["references"]) == {"noisy", "expert", "hold"}
+    assert result["per_alpha"] == {} and result["ratio"] is None and result["best_guidance_strength"] is None
+    assert {r["condition"] for r in result["episodes"]} == {"noisy", "expert", "hold"}
+
+
 def test_ratio_ci_brackets_the_ratio_and_narrows_with_episodes():
     rng = np.random.default_rng(1)
     raw = rng.exponential(3.0, size=400)
