@@ -21,6 +21,10 @@ class RolloutSettings:
 
     ddim_steps: int = 10
     checkpoint: str = ""  # "" = the shipped default checkpoint
+    # The policy's inference precision (controller.model.PRECISIONS), as the guidance node's `precision`: int8 must
+    # score within the noise of fp32 here before it is used. motion_for_targets needs gradients: int8 goes with
+    # command_motion="fk" only.
+    precision: str = "fp32"
     expert: str = "scripted"  # "scripted" or a folder with a trained ExpertPolicy (dexgen expert train)
     wrist_orientation: str = "random"  # random | palm_up | tilted (AnygraspConfig.wrist.orientation)
     domain_randomization: bool = True
@@ -72,10 +76,16 @@ def clip_offsets(dx: np.ndarray, max_m: float) -> np.ndarray:
 def check_settings(s: RolloutSettings) -> None:
     """ValueError naming the first guidance-target setting that is out of range or does not go with the others."""
     from controller.model import check_command_motion
+    from controller.model.policy import PRECISIONS
 
     if s.command_reference not in COMMAND_REFERENCES:
         raise ValueError(f"command_reference must be one of {COMMAND_REFERENCES}, got {s.command_reference!r}")
     check_command_motion(s.command_motion, s.command_squeeze)
+    if s.precision not in PRECISIONS:
+        raise ValueError(f"precision must be one of {PRECISIONS}, got {s.precision!r}")
+    if s.precision == "int8" and s.command_motion != "fk":
+        raise ValueError("precision int8 has no gradients for command_motion='inverse_dynamics': use "
+                         "command_motion='fk' (with command_squeeze=0) or precision fp32 / bf16")
     if s.command_motion != "fk" and (s.command_reference != "keypoints" or s.command_max_intent_m > 0.0):
         raise ValueError("command_reference and command_max_intent_m shape the FK offset: use them with "
                          "command_motion='fk' only")

@@ -18,7 +18,7 @@ from controller.experts.loading import grasp_cache, load_expert, task_config
 from controller.ray_engine import check_engine
 from controller.vocabulary import DEFAULT_GUIDANCE_STRENGTH
 
-from .anygrasp_trial import RolloutSettings, run_trial
+from .anygrasp_trial import RolloutSettings, check_settings, run_trial
 from .pool import init_torch_worker, run_pool
 from .records import ratio_ci
 from .suboptimal import HoldStill, NoisyExpert, PlainExpert
@@ -52,7 +52,7 @@ def init_worker(cfg: NoisyEvalConfig) -> None:
 
     init_torch_worker()
     _WORKER["cfg"] = cfg
-    _WORKER["policy"] = load_policy(cfg.checkpoint or DEFAULT_CHECKPOINT_DIR, seed=cfg.seed,
+    _WORKER["policy"] = load_policy(cfg.checkpoint or DEFAULT_CHECKPOINT_DIR, seed=cfg.seed, precision=cfg.precision,
                                     guidance_schedule=cfg.guidance_schedule)
     _WORKER["expert"] = load_expert(cfg.expert, cfg.object_name)
     _WORKER["cache"] = _grasp_cache(cfg)
@@ -115,6 +115,7 @@ def run_noisy_eval(cfg: NoisyEvalConfig, progress: bool = True) -> dict:
     `references` holds the clean expert, the noisy expert and hold still, so the ratio can be read against them.
     """
     check_engine(cfg.engine)
+    check_settings(cfg)  # here too, so a bad setting fails before any worker starts
     unknown = [k for k in cfg.references if k not in REFERENCES]
     if unknown:
         raise ValueError(f"unknown references {unknown}; known: {REFERENCES}")

@@ -26,7 +26,7 @@ import numpy as np
 
 from controller.experts.loading import grasp_cache, load_expert, task_config
 
-from .anygrasp_trial import RolloutSettings, run_trial
+from .anygrasp_trial import RolloutSettings, check_settings, run_trial
 from .pool import init_torch_worker, run_pool
 from .records import write_csv
 from .suboptimal import SUBOPTIMAL_KINDS, HoldStill, PlainExpert, make_suboptimal
@@ -69,6 +69,7 @@ def validate(cfg: SimEvalConfig) -> None:
     from controller.world import get_object
 
     check_engine(cfg.engine)
+    check_settings(cfg)
     if not cfg.objects:
         raise ValueError("no objects to evaluate")
     for name in cfg.objects:
@@ -100,7 +101,7 @@ def init_worker(cfg: SimEvalConfig) -> None:
 
     init_torch_worker()
     _WORKER.clear()
-    _WORKER.update(cfg=cfg, policy=load_policy(cfg.checkpoint or DEFAULT_CHECKPOINT_DIR, seed=cfg.seed,
+    _WORKER.update(cfg=cfg, policy=load_policy(cfg.checkpoint or DEFAULT_CHECKPOINT_DIR, seed=cfg.seed, precision=cfg.precision,
                                                guidance_schedule=cfg.guidance_schedule), objects={})
 
 

@@ -82,6 +82,28 @@ def test_references_only_run_without_an_alpha_from_the_command_line(tmp_path, ca
     assert {r["condition"] for r in result["episodes"]} == {"noisy", "expert", "hold"}
 
 
+def test_precision_reaches_the_policy_and_int8_is_refused_where_it_has_no_gradients(tmp_path):
+    import teleop_app.evaluation.noisy as noisy
+
+    save_toy_checkpoint(tmp_path / "ckpt")
+    generate_grasps("cube_large", 12, seed=0).save(tmp_path / "grasps" / "cube_large.npz")
+    cfg = NoisyEvalConfig(episodes=1, episode_len_s=0.3, guidance_strengths=(0.05,), references=(),
+                          **vars(fk_settings(precision="int8", checkpoint=str(tmp_path / "ckpt"), workers=1,
+                                             grasp_cache_dir=str(tmp_path / "grasps"))))
+    noisy.init_worker(cfg)  # what each worker process runs first
+    try:
+        assert noisy._WORKER["policy"].precision == "int8"
+        row = noisy.run_episode(0, 0.05)
+        assert row["condition"] == "assisted" and row["sampled_motion_m"] > 0
+    finally:
+        noisy._WORKER.clear()
+    assert run_noisy_eval(cfg, progress=False)["config"]["precision"] == "int8"
+    with pytest.raises(ValueError, match="int8"):  # the chosen target needs gradients through the policy
+        run_noisy_eval(NoisyEvalConfig(precision="int8"), progress=False)
+    with pytest.raises(ValueError, match="precision"):
+        run_noisy_eval(NoisyEvalConfig(precision="fp8"), progress=False)
+
+
 def test_ratio_ci_brackets_the_ratio_and_narrows_with_episodes():
     rng = np.random.default_rng(1)
     raw = rng.exponential(3.0, size=400)
