@@ -54,7 +54,7 @@ def _scan(path: Path, name: str) -> RecordingEntry:
     duration = max(ts) - min(ts) if len(ts) > 1 else 0.0
     if not frames:
         return RecordingEntry(name, ok=False, status="no glove frames")
-    start, note = _task_start(rec.header.meta)
+    start, note = recorded_task_start(rec.header.meta)
     if rec.issues:
         # The replay source skips damaged stretches, so the file still plays; the operator is told.
         return RecordingEntry(name, ok=True, status=f"damaged ({rec.issues[0]}); plays {len(frames)} intact frames",
@@ -63,8 +63,9 @@ def _scan(path: Path, name: str) -> RecordingEntry:
                           task_start=start)
 
 
-def _task_start(meta: object) -> tuple[dict, str]:
-    """A scene recording's task start from its header (checked), or ({}, why not) when it carries a bad one."""
+def recorded_task_start(meta: object) -> tuple[dict, str]:
+    """A scene recording's task start from its header meta (checked), or ({}, why not) when it carries a bad one; the
+    picker and `dexgen replay` judge a start alike."""
     raw = meta.get("task_start") if isinstance(meta, dict) else None
     if raw is None:
         return {}, ""

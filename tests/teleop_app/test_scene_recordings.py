@@ -114,3 +114,114 @@ def test_the_recordings_picker_knows_which_recordings_carry_a_scene(tmp_path):
             w.write(r.topic, r.message, recv_s=r.recv_s)
     bad = {e.name: e for e in list_recordings(tmp_path)}["bad.dgrec"]
     assert bad.ok and bad.task_start == {} and "without its task scene" in bad.status and "hand_q" in bad.status
+
+
+def _replay_args(*argv):
+    import argparse
+
+    from teleop_app.commands import replay as replay_cmd
+
+    parser = argparse.ArgumentParser()
+    replay_cmd.add_arguments(parser)
+    return replay_cmd, parser.parse_args(list(argv))
+
+
+def test_dexgen_replay_of_a_scene_sample_starts_the_robot_in_its_recorded_start(tmp_path, caplog):
+    """`dexgen replay` sets a scene recording's task start as the page's picker does (app_config's task and
+    task_start, source replay): the robot, holding for want of a console, starts the recorded scene."""
+    import logging
+
+    name = "cube_reorient_palm_up"
+    start = recorded_start(name)
+    topo = TopologyConfig(base_port=find_free_base_port(len(NODE_TABLE)))
+    buses = [Bus(topo.bus_for(n), node=n) for n in ("robot", "console")]
+    scenes = TaskScenesConfig(grasp_cache_dir=str(tmp_path / "none"), app_cache_dir=str(tmp_path / "app"),
+                              app_grasps=0)
+    robot = RobotNode(RobotNodeConfig(world=WorldConfig(with_arm=False, object_name="ball"), scenes=scenes,
+                                      heartbeat_hz=2.0), buses[0])
+    configs = []
+    buses[1].subscribe(keys.APP_CONFIG, configs.append)
+    replay_cmd, args = _replay_args(f"{name}{SUFFIX}", "--duration", "5", "--wait", "0", "--base-port",
+                                    str(topo.base_port), "--set", "heartbeat_hz=0")
+    with NodeThreads((robot,), buses), caplog.at_level(logging.INFO):
+        assert replay_cmd.main(args) == 0
+        scene = robot.scene
+    assert len(configs) == 1, "one app_config, as one pick in the page sends"
+    extra = configs[0]["extra"]
+    assert (extra["task"], extra["task_start"], extra["recording"]) == (start["task"], start, f"{name}{SUFFIX}")
+    assert configs[0]["input_source"] == "replay" and configs[0]["object_name"] == start["object_name"]
+    assert scene is not None, "the robot never started the recorded scene"
+    assert (scene.task, scene.start_index, scene.target_index) == (start["task"], start["start_index"],
+                                                                  start["target_index"])
+    np.testing.assert_allclose(scene.hand_q_target, start["hand_q_target"], atol=1e-9)
+    assert f"is a scene recording: task {start['task']} from its recorded start" in caplog.text
+    assert "replaying" in caplog.text and "from its start" in caplog.text  # the input node met the robot's reset
+
+
+def test_dexgen_replay_of_a_recording_with_a_bad_task_start_warns_and_plays_as_before(tmp_path, caplog):
+    import logging
+
+    from teleop_app.recording import RecordingWriter
+
+    write_scene_recording(tmp_path / "good.dgrec", recorded_start("cube_reorient_palm_up"), 11)
+    rec = read_recording(tmp_path / "good.dgrec")
+    rec.header.meta["task_start"] = dict(rec.header.meta["task_start"], hand_q=[0.0] * 3)
+    with RecordingWriter(tmp_path / "bad.dgrec", rec.header) as w:
+        for r in rec.records[:60]:
+            w.write(r.topic, r.message, recv_s=r.recv_s)
+    recorded = sum(r.topic == keys.GLOVE_FRAME for r in rec.records[:60])
+    topo = TopologyConfig(base_port=find_free_base_port(len(NODE_TABLE)))
+    with Bus(topo.bus_for("retargeter"), node="retargeter") as bus, caplog.at_level(logging.INFO):
+        configs, frames = [], []
+        bus.subscribe(keys.APP_CONFIG, configs.append)
+        bus.subscribe(keys.GLOVE_FRAME, frames.append)
+        replay_cmd, args = _replay_args("bad.dgrec", "--root", str(tmp_path), "--speed", "4", "--wait", "5",
+                                        "--base-port", str(topo.base_port), "--set", "heartbeat_hz=0")
+        assert replay_cmd.main(args) == 0
+    assert "bad.dgrec plays without its task scene" in caplog.text and "hand_q" in caplog.text
+    assert not configs, "an unusable start must not be sent"
+    assert len(frames) == recorded and f"{recorded} frames published" in caplog.text  # played as before
+
+
+def test_dexgen_replay_beside_a_console_keeps_its_settings_and_the_console_keeps_the_replay():
+    """With a console on the bus the replay's app_config is the console's with the pick's fields changed (assist,
+    e-stop and the rest as the console has them, under the replay's own origin); the console adopts it, as it
+    adopts another console's, so its republishing keeps the replay playing rather than switching it away."""
+    from web.settings import ConsoleSettings
+
+    name = "cube_reorient_palm_up"
+    start = recorded_start(name)
+    topo = TopologyConfig(base_port=find_free_base_port(len(NODE_TABLE)))
+    with Bus(topo.bus_for("console"), node="console") as bus:
+        pub = bus.publisher(keys.APP_CONFIG)
+        current = [ConsoleSettings(assist=True, guidance_strength=0.7, input_source="synthetic", gesture="open")]
+        replays, sources = [], []
+
+        def on_config(msg):  # the console: adopt what another publisher sends
+            if msg["extra"].get("origin", "").startswith("replay:"):
+                replays.append(msg)
+                current[0] = ConsoleSettings.from_app_config(msg, base=current[0])
+
+        bus.subscribe(keys.APP_CONFIG, on_config)
+        bus.subscribe(keys.GLOVE_FRAME, lambda m: sources.append(m["source"]))
+        stop = threading.Event()
+
+        def console():  # ... and republish the settings in force, as it does every second
+            while not stop.wait(0.2):
+                pub.publish(**current[0].app_config_fields("console:test"))
+
+        sender = threading.Thread(target=console, daemon=True)
+        sender.start()
+        try:
+            replay_cmd, args = _replay_args(f"{name}{SUFFIX}", "--duration", "3", "--wait", "5", "--base-port",
+                                            str(topo.base_port), "--set", "heartbeat_hz=0")
+            assert replay_cmd.main(args) == 0
+        finally:
+            stop.set()
+            sender.join(2)
+    assert len(replays) == 1
+    sent = ConsoleSettings.from_app_config(replays[0])
+    assert (sent.assist, sent.guidance_strength, sent.gesture, sent.estop) == (True, 0.7, "open", False)
+    assert (sent.input_source, sent.recording, sent.task, sent.task_start) == ("replay", f"{name}{SUFFIX}",
+                                                                              start["task"], start)
+    assert len(sources) > 100 and all(s.startswith("replay:") for s in sources), set(sources)
