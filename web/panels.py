@@ -208,6 +208,10 @@ class ControlPanel:
             gestures = c.gestures if s.gesture in c.gestures else (s.gesture, *c.gestures)
             self.gesture = gui.add_dropdown("Gesture", gestures, initial_value=s.gesture)
             self.recording = gui.add_dropdown("Recording", (NO_RECORDING,), initial_value=NO_RECORDING)
+            # Picking the recording already picked changes nothing, so the dropdown fires nothing: this replays it.
+            self.replay_again = gui.add_button("Replay again", disabled=True,
+                                               hint="Play the picked recording again from its start, as picking it "
+                                                    "does (a scene recording restarts its task where it was made)")
             self.refresh = gui.add_button("Rescan recordings/")
             self.recording_status = gui.add_markdown("")
             self.live_status = gui.add_markdown(c.live_hint, visible=s.input_source == "live")
@@ -234,6 +238,7 @@ class ControlPanel:
         self.input_source.on_update(lambda _e: self._edit(input_source=str(self.input_source.value)))
         self.gesture.on_update(lambda _e: self._edit(gesture=str(self.gesture.value)))
         self.recording.on_update(lambda _e: self._pick_recording(str(self.recording.value)))
+        self.replay_again.on_click(lambda _e: self._replay_again())
         self.refresh.on_click(lambda _e: self.refresh_recordings())
         self.play.on_click(lambda _e: self._edit(replay_playing=True))
         self.pause.on_click(lambda _e: self._edit(replay_playing=False))
@@ -306,7 +311,9 @@ class ControlPanel:
             task = FREE_TASK
         self._edit(object_name=name, task=task)
 
-    def _pick_recording(self, label: str) -> None:
+    def _pick_recording(self, label: str, **again: Any) -> None:
+        """Play a recording (a scene recording in its task's recorded start); `again`: the changes that make the
+        input and robot nodes start over when nothing else changes (`_replay_again`)."""
         with self._lock:
             if self._syncing:
                 return
@@ -324,9 +331,25 @@ class ControlPanel:
         if entry.task_start:  # a scene recording: its task, started where the recording's hand meets the object
             start = dict(entry.task_start)
             self._edit(recording=entry.name, input_source="replay", task=str(start.get("task")),
-                       object_name=str(start.get("object_name")), task_start=start)
+                       object_name=str(start.get("object_name")), task_start=start, **again)
         else:
-            self._edit(recording=entry.name, input_source="replay", task_start={})
+            self._edit(recording=entry.name, input_source="replay", task_start={}, **again)
+
+    def _replay_again(self) -> None:
+        """The picked recording once more, as a fresh pick plays it: from its start (a seek to 0) and, for a scene
+        recording, with the robot reset into its recorded start (the input node then replays it from the start)."""
+        with self._lock:
+            s = self.settings
+            entry = self.recordings.get(s.recording)
+            if entry is None:  # the button is disabled then; a click that raced that is told why nothing plays
+                self.notes = [f"recording {s.recording!r} is not in recordings/: not replayed" if s.recording
+                              else "no recording picked: nothing to replay"]
+                self._show_notes()
+                return
+            again = {"replay_seek_s": 0.0, "replay_seek_seq": s.replay_seek_seq + 1}
+            if entry.task_start:
+                again["reset_seq"] = s.reset_seq + 1
+        self._pick_recording(entry.label, **again)
 
     def _entry_by_label(self, label: str) -> RecordingEntry | None:
         return next((e for e in self.recordings.values() if e.label == label), None)
@@ -407,6 +430,7 @@ class ControlPanel:
         current = entries[s.recording].label if s.recording else NO_RECORDING
         self.recording.value = current
         e = entries.get(s.recording)
+        self.replay_again.disabled = e is None or not e.ok
         bad = [x for x in entries.values() if not x.ok]
         lines = []
         if e is not None:

@@ -128,6 +128,40 @@ def test_picking_a_scene_recording_starts_its_task_there_and_a_task_by_hand_draw
     assert got[-1].task_start == start and got[-1].task == "reorient_large_up"
 
 
+def test_replay_again_plays_the_picked_recording_again_as_a_fresh_pick_does(server):
+    """Picking the recording already picked fires nothing (the dropdown did not change): "Replay again" replays it
+    from its start and, for a scene recording, resets the robot into the recorded start (after a task by hand too)."""
+    start = {"task": "reorient_large_up", "object_name": "cube_large", "wrist": "palm_up", "start_index": 3}
+    entries = [RecordingEntry("scene.dgrec", duration_s=31.0, frames=1800, task_start=start),
+               RecordingEntry("gesture.dgrec", duration_s=32.0, frames=1900),
+               RecordingEntry("broken.dgrec", ok=False, status="unreadable: bad magic")]
+    got = []
+    panel = ControlPanel(server, PanelConfig(tasks=("free", "reorient_large_up"),
+                                             task_objects={"reorient_large_up": "cube_large"}),
+                         got.append, list_recordings=lambda: entries)
+    assert panel.replay_again.disabled, "nothing picked: nothing to replay again"
+    panel.replay_again.value = True  # a click that raced the button's disabling: told, nothing sent
+    assert not got and "nothing to replay" in panel.notice.content
+    panel.recording.value = next(x for x in panel.recording.options if x.startswith("gesture.dgrec"))
+    assert not panel.replay_again.disabled
+    n, picked = len(got), got[-1]
+    panel.replay_again.value = True
+    s = got[-1]
+    assert len(got) == n + 1 and s.recording == "gesture.dgrec" and s.input_source == "replay"
+    assert (s.replay_seek_s, s.replay_seek_seq, s.reset_seq) == (0.0, picked.replay_seek_seq + 1, picked.reset_seq)
+    panel.recording.value = next(x for x in panel.recording.options if x.startswith("scene.dgrec"))
+    picked = got[-1]
+    panel.replay_again.value = True
+    s = got[-1]
+    assert s.task_start == start and s.task == "reorient_large_up"
+    assert (s.replay_seek_seq, s.reset_seq) == (picked.replay_seek_seq + 1, picked.reset_seq + 1)
+    panel.task.value = "free"  # the task changed by hand; replaying the scene recording starts its scene again
+    panel.replay_again.value = True
+    assert got[-1].task == "reorient_large_up" and got[-1].task_start == start
+    panel.recording.value = next(x for x in panel.recording.options if x.startswith("broken.dgrec"))
+    assert panel.settings.recording == "scene.dgrec" and not panel.replay_again.disabled  # refused, still picked
+
+
 def test_seek_slider_follows_the_replay_and_ends_at_a_round_duration(server):
     """Issue 15, item 6: the Seek slider shows the playback position; its end label is not "31.983333"."""
     entries = [RecordingEntry("cube.dgrec", duration_s=31.983333, frames=1900)]

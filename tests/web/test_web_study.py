@@ -269,3 +269,33 @@ def test_picking_a_scene_recording_in_the_page_starts_its_task_where_it_was_reco
     assert s["object_name"] == start["object_name"] and s["scene"]["target_index"] == start["target_index"]
     np.testing.assert_allclose(s["scene"]["start_hand_q_target"], start["hand_q_target"], atol=1e-9)
     assert console.app.panel.settings.input_source == "replay" and console.app.panel.task.value == start["task"]
+
+
+def test_replay_again_in_the_page_starts_the_picked_scene_recording_over(rig):
+    """The dropdown fires nothing for the recording already picked: "Replay again" does what a fresh pick does,
+    and the robot starts the recorded scene again (a new reset into the same recorded start)."""
+    from teleop_app.recording import read_recording
+
+    _, console, _, page, _, _ = rig
+    start = read_recording(DEFAULT_RECORDINGS_ROOT / "cube_reorient_palm_up.dgrec").header.meta["task_start"]
+    label = f"scene.dgrec (31 s, task {start['task']})"
+    if console.app.panel.settings.recording != "scene.dgrec":  # picked already when the test above ran
+        choose(page, "Recording", label)
+
+    def recorded_scene():
+        st = state_of(console)
+        sc = (st or {}).get("scene") or {}
+        return (sc.get("task") == start["task"] and sc.get("start_index") == start["start_index"]
+                and not sc.get("pending") and sc)
+
+    scene = wait_for(recorded_scene, 30.0)
+    assert scene, "the robot never started the recorded scene picked in the page"
+    before, seek_seq = scene["reset_count"], console.app.panel.settings.replay_seek_seq
+    button = page.get_by_role("button", name="Replay again")
+    assert wait_for(button.is_enabled, 30.0), "Replay again stays disabled with a recording picked"
+    button.dispatch_event("click")
+    assert wait_for(lambda: console.app.panel.settings.replay_seek_seq == seek_seq + 1, 10.0), "the click fired nothing"
+    again = wait_for(lambda: (sc := recorded_scene()) and sc["reset_count"] > before and sc, 30.0)
+    assert again, "the robot did not start the recorded scene again"
+    np.testing.assert_allclose(again["start_hand_q_target"], start["hand_q_target"], atol=1e-9)
+    assert console.app.panel.settings.input_source == "replay" and console.app.panel.settings.replay_seek_s == 0.0
