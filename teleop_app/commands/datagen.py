@@ -23,6 +23,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="run only worker k of --num-workers (one Slurm array task / Ray task); no manifest")
     p.add_argument("--num-workers", type=int, default=None, help="total workers of the job (with --worker-index)")
     p.add_argument("--rebuild-manifest", action="store_true", help="only rebuild manifest.json from the shards")
+    p.add_argument("--refilter", default=None, metavar="SRC",
+                   help="write --out from the expert dataset SRC under a stricter drop filter "
+                        "(--set expert.drop_filter_steps=N, N at least SRC's); no simulation")
     p.add_argument("--minutes", type=float, default=None, help="stop after this wall time (rerun to continue)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="config override, e.g. trees_per_object=20 or exploration.action_scale_rad=0.15")
@@ -43,7 +46,15 @@ def main(args: argparse.Namespace) -> int:
         cfg.job = args.job
     deadline = time.monotonic() + args.minutes * 60 if args.minutes else None
     try:
-        if args.rebuild_manifest:
+        if args.refilter:
+            from controller.data.refilter import refilter_expert_dataset
+
+            if not args.out:
+                log.error("--refilter needs --out (a new folder)")
+                return 2
+            manifest = refilter_expert_dataset(args.refilter, args.out, cfg.expert.drop_filter_steps)
+            summary = {"shards": manifest["num_shards"], **manifest["totals"]}
+        elif args.rebuild_manifest:
             manifest = build_manifest(cfg.out_dir, cfg.job)
             summary = {"shards": manifest["num_shards"], **manifest["totals"]}
         elif args.worker_index is not None:
@@ -57,7 +68,7 @@ def main(args: argparse.Namespace) -> int:
             summary = run_ray(cfg, address=args.address, workers=args.workers, deadline=deadline)
         else:
             summary = run_local(cfg, workers=args.workers, deadline=deadline)
-    except (DataFormatError, ValueError, ConnectionError) as exc:
+    except (DataFormatError, ValueError, ConnectionError, FileExistsError) as exc:
         log.error("%s", exc)
         return 1
     if args.json:

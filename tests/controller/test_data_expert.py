@@ -106,3 +106,47 @@ def test_loader_reads_several_folders_as_one(tmp_path):
     assert manifest_hash(f"{tmp_path / 'a'},{tmp_path / 'b'}") != manifest_hash(tmp_path / "a")
     with pytest.raises(ValueError):
         ShardDataset(",", batch_size=8)
+
+
+@pytest.mark.parametrize("keep_dropped", [False, True])
+def test_refilter_gives_the_rows_a_run_with_the_larger_drop_filter_gives(tmp_path, grasp_dir, keep_dropped):
+    """`dexgen datagen --refilter`: the same episodes under a larger drop_filter_steps, without simulating again."""
+    import argparse
+
+    from controller.data.refilter import refilter_expert_dataset
+    from controller.data.shards import DataFormatError, load_manifest
+    from teleop_app.commands import datagen as datagen_cmd
+
+    def job(name, steps):
+        return DatagenConfig(job="expert", source="expert", out_dir=str(tmp_path / name), objects=("cube_large",),
+                             trees_per_object=2, grasp_cache_dir=str(grasp_dir), keep_dropped=keep_dropped,
+                             expert=ExpertDataConfig(rows_per_unit=200, episode_len_s=10.0, drop_filter_steps=steps,
+                                                     style_weights=(1, 0, 0, 0)))
+
+    run_local(job("f5", 5), workers=1, show_progress=False)
+    run_local(job("f15", 15), workers=1, show_progress=False)
+    parser = argparse.ArgumentParser()
+    datagen_cmd.add_arguments(parser)
+    args = parser.parse_args(["--refilter", str(tmp_path / "f5"), "--out", str(tmp_path / "re15"),
+                              "--set", "expert.drop_filter_steps=15"])
+    assert datagen_cmd.main(args) == 0
+    want, got = load_manifest(tmp_path / "f15"), load_manifest(tmp_path / "re15")
+    assert got[0]["totals"] == want[0]["totals"] and got[0]["config"]["expert"]["drop_filter_steps"] == 15
+    assert got[0]["config"]["refiltered_from"]["drop_filter_steps"] == 5
+    dropped = 0
+    for a, b in zip(want[1], got[1], strict=True):
+        ra, _ = read_shard(a.path)
+        assert a.path.name == b.path.name
+        rb, mb = read_shard(b.path)
+        for k in FIELDS:
+            assert np.array_equal(ra[k], rb[k]), k
+        dropped += mb["stats"]["drops"]
+    assert dropped > 0  # the tiny job has drops, so the filter had something to do
+    assert want[0]["totals"]["rows"] < load_manifest(tmp_path / "f5")[0]["totals"]["rows"] or keep_dropped
+
+    with pytest.raises(DataFormatError, match="only a larger value"):
+        refilter_expert_dataset(tmp_path / "f15", tmp_path / "re5", 5)
+    with pytest.raises(FileExistsError):
+        refilter_expert_dataset(tmp_path / "f5", tmp_path / "re15", 15)
+    with pytest.raises(DataFormatError, match="no job config"):
+        refilter_expert_dataset(tmp_path / "nothing", tmp_path / "x", 15)
