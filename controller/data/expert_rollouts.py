@@ -45,6 +45,12 @@ class ExpertDataConfig:
     drop_filter_steps: int = 20  # 2 s at 10 Hz
 
 
+def drop_filtered_rows(t: np.ndarray, n: int, drop_filter_steps: int) -> np.ndarray:
+    """Rows (by step t) of an n-step episode that ended in a drop which the drop filter flags: those touching one of
+    its last `drop_filter_steps` states (a row spans states t..t+2 of n + 1)."""
+    return np.asarray(t) >= n - 1 - drop_filter_steps
+
+
 def palm_class(wrist_quat: np.ndarray) -> int:
     """0 up, 1 side, 2 down (ORIENTATIONS order) from the palm normal (hand +x) against world z."""
     nz = float(quat_to_matrix(np.asarray(wrist_quat, dtype=float))[2, 0])
@@ -147,9 +153,6 @@ class ExpertRecorder:
         """Rows t = 0..n−2 of one episode of n steps (hist/kp have n + 1 entries, tgt/wrist/obj n)."""
         n = len(tgt)
         t = np.arange(max(n - 1, 0))
-        flag = np.zeros(n + 1, bool)
-        if dropped:
-            flag[max(0, n + 1 - self.cfg.drop_filter_steps):] = True
         return {
             "state": hist[t].astype(np.float32),
             "mode": np.full(len(t), mode, np.int8),
@@ -161,7 +164,7 @@ class ExpertRecorder:
             "wrist_pose": wrist[t].astype(np.float32),
             "object_pose_in_hand": obj[t].astype(np.float32),
             "palm_orientation": np.array([palm_class(w[3:]) for w in wrist[t]], np.int8),
-            "drop_flag": (flag[t] | flag[t + 1] | flag[t + 2]).astype(np.uint8),
+            "drop_flag": (dropped & drop_filtered_rows(t, n, self.cfg.drop_filter_steps)).astype(np.uint8),
         }
 
 

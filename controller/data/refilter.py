@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .expert_rollouts import drop_filtered_rows
 from .shards import (
     JOB_CONFIG_NAME,
     DataFormatError,
@@ -40,7 +41,7 @@ def episode_rows_to_drop(t: np.ndarray, flagged: np.ndarray, dropped: bool, old_
     if not dropped or len(t) == 0:
         return flagged.copy()
     n = int(t[-1]) + 2 + (0 if kept_flagged else old_steps)
-    return flagged | (t >= n - 1 - new_steps)
+    return flagged | drop_filtered_rows(t, n, new_steps)
 
 
 def refilter_expert_dataset(src: str | Path, dst: str | Path, drop_filter_steps: int) -> dict:
