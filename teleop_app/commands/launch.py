@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import logging
+from collections.abc import Callable
 
 log = logging.getLogger(__name__)
 
 
-def launch(nodes: list, topo, duration_s: float | None) -> int:
-    """Start `nodes` under the Launcher, report the robot state while they run, stop them on a signal."""
+def launch(nodes: list, topo, duration_s: float | None, on_tick: Callable[[], None] | None = None) -> int:
+    """Start `nodes` under the Launcher, report the robot state while they run (and call `on_tick` as often, about
+    5 times a second), stop them on a signal."""
     from teleop_app.launcher import LaunchConfig, Launcher
     from teleop_app.nodes.lifecycle import stop_on_signals
 
@@ -16,8 +18,14 @@ def launch(nodes: list, topo, duration_s: float | None) -> int:
                                      log_level=logging.getLevelName(logging.getLogger().level)))
     stop_on_signals(launcher.stop)
     monitor = StateMonitor(topo)
+
+    def tick() -> None:
+        monitor.report()
+        if on_tick is not None:
+            on_tick()
+
     try:
-        launcher.run(duration_s, on_tick=monitor.report)
+        launcher.run(duration_s, on_tick=tick)
     finally:
         monitor.close()
     return 0

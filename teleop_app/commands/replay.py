@@ -78,60 +78,20 @@ def main(args: argparse.Namespace) -> int:
 
 
 def _start_recorded_scene(bus, cfg, join: bool, listen_s: float = 1.5) -> str:
-    """A scene recording (its header carries a task start): send app_config as the console's recording picker does
-    (its task, object and `task_start`; without --join also source replay and this recording), so the robot starts
-    the task where the recording was made and the node replays it from its start once the robot is there. The
-    rest is the app_config on the bus (the console then shows and keeps it), or the defaults without a console.
-    Returns what was started ("" for none); an unusable start is warned about and the file plays without it.
+    """A scene recording (its header carries a task start): its app_config sent as the console's recording picker
+    sends it (RecordedScene), after listening up to listen_s for the robot and the app_config in force. Returns what
+    was started ("" for none); an unusable start is warned about and the file plays without it.
 
     Sent before the node subscribes to app_config: its own message is not a console taking charge of it (with
     one, the end of the replay would no longer end the command)."""
-    import dataclasses
-    import os
-    import time
-    import uuid
+    from teleop_app.commands.recorded_scene import RecordedScene, recorded_scene_start
 
-    from teleop_app.bus import keys
-    from teleop_app.recording import RecordingFormatError, RecordingReader, resolve_recording_path
-    from teleop_app.recording.catalog import recorded_task_start
-    from web.settings import ConsoleSettings
-
-    try:
-        reader = RecordingReader(resolve_recording_path(cfg.recording, cfg.root or None))
-    except (RecordingFormatError, OSError, ValueError):
-        return ""  # the node says what is wrong with the file
-    meta = reader.header.meta
-    reader.close()
-    start, why_not = recorded_task_start(meta)
-    if why_not:
-        log.warning("replay: %s %s: the robot keeps its scene", cfg.recording, why_not)
-        return ""
+    start = recorded_scene_start(cfg.recording, cfg.root or None)
     if not start:
         return ""
-    robot_hb = bus.latest(keys.health("robot"))
-    config = bus.latest(keys.APP_CONFIG, restart_after_s=float("inf"))
-    deadline = time.monotonic() + listen_s
-    while time.monotonic() < deadline and (robot_hb.get() is None or config.get() is None):
-        time.sleep(0.05)
-    current = config.get()
-    settings = (ConsoleSettings.from_app_config(current) if current is not None
-                else ConsoleSettings(replay_speed=cfg.speed, replay_loop=cfg.loop))
-    picked = dict(task=str(start["task"]), object_name=str(start["object_name"]), task_start=start)
-    if not join:  # with --join the console's source stays live: the rig's input node relays these frames
-        picked.update(input_source="replay", recording=cfg.recording)
-    settings = dataclasses.replace(settings, **picked)
-    origin = f"replay:{os.getpid()}:{uuid.uuid4().hex[:8]}"
-    if bus.publisher(keys.APP_CONFIG).publish(**settings.app_config_fields(origin)) is None:
-        log.warning("replay: the task start of %s could not be sent on %s (see the bus's log): the robot keeps "
-                    "its scene", cfg.recording, keys.APP_CONFIG)
-        return ""
-    scene = (f"task {start['task']} from its recorded start (grasp {start['start_index']} -> "
-             f"{start['target_index']})")
-    log.info("replay: %s is a scene recording: %s sent on %s, as picking it in the console does%s%s",
-             cfg.recording, scene, keys.APP_CONFIG,
-             "" if current is not None else " (no console's app_config heard: the other settings are the defaults)",
-             "" if robot_hb.get() is not None else "; no robot heartbeat heard yet")
-    return scene
+    scene = RecordedScene(bus, cfg.recording, start, speed=cfg.speed, loop=cfg.loop, join=join)
+    scene.wait(listen_s)
+    return scene.send()
 
 
 def _join_plan(bus, cfg, listen_s: float = 1.5) -> str:

@@ -3,7 +3,9 @@ from __future__ import annotations
 
 import argparse
 import logging
+import time
 import uuid
+from collections.abc import Callable
 from pathlib import Path
 
 from teleop_app.commands.node import add_camera_arguments, add_topology_arguments, camera_overrides, topology_from_args
@@ -19,6 +21,9 @@ OBJECT_NAMES = ("cube_large", "cube_small", "ball", "cylinder", "long_box", "pen
 TASK_NAMES = ("free", "reorient_large_up", "reorient_small_up", "reorient_large_down", "reorient_small_down",
               "func_grasp", "func_grasp_horizontal", "func_grasp_pen", "regrasp_ball", "regrasp_cylinder",
               "reorient_medium_up", "reorient_medium_down", "regrasp_capsule", "reorient_box_flat_up")
+# --input replay of a scene recording: its task start is sent once the robot (and the console) are heard, or after
+# this long anyway (a node's start imports MuJoCo or the web server: seconds on a busy machine).
+RIG_UP_S = 30.0
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -117,7 +122,9 @@ def record_path_problem(path: str) -> str:
 
 
 def main(args: argparse.Namespace) -> int:
+    from teleop_app.bus import Bus
     from teleop_app.commands.launch import launch
+    from teleop_app.commands.recorded_scene import RecordedScene, recorded_scene_start
 
     if args.record:
         problem = record_path_problem(args.record)
@@ -125,5 +132,28 @@ def main(args: argparse.Namespace) -> int:
             log.error("run: --record %s: %s; nothing started", args.record, problem)
             return 2
     topo = topology_from_args(args)
-    return launch(build_nodes(args), topo, args.duration)
+    nodes = build_nodes(args)
+    start = recorded_scene_start(args.input_file, None) if args.input == "replay" else {}
+    if not start:
+        return launch(nodes, topo, args.duration)
+    with Bus(topo.bus_joining(), node="run-replay") as bus:
+        scene = RecordedScene(bus, args.input_file, start, speed=args.speed, loop=True)
+        return launch(nodes, topo, args.duration, on_tick=send_when_up(scene, console=not args.headless))
+
+
+def send_when_up(scene, console: bool, give_up_s: float = RIG_UP_S) -> Callable[[], None]:
+    """A launcher tick that sends the scene recording's app_config once: when the robot is heard and, with a
+    console, the console's app_config too (the console then adopts ours instead of sending its own over it), or
+    after give_up_s with what was heard."""
+    deadline = time.monotonic() + give_up_s
+    sent = False
+
+    def tick() -> None:
+        nonlocal sent
+        if sent or (not scene.heard(console) and time.monotonic() < deadline):
+            return
+        sent = True
+        scene.send()
+
+    return tick
 

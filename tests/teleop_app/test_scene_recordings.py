@@ -158,18 +158,23 @@ def test_dexgen_replay_of_a_scene_sample_starts_the_robot_in_its_recorded_start(
     assert "replaying" in caplog.text and "from its start" in caplog.text  # the input node met the robot's reset
 
 
+def write_bad_start_recording(folder, records=60):
+    """folder/bad.dgrec: a scene recording whose task start is unusable (hand_q of 3 joints); its glove frame count."""
+    from teleop_app.recording import RecordingWriter
+
+    write_scene_recording(folder / "good.dgrec", recorded_start("cube_reorient_palm_up"), 11)
+    rec = read_recording(folder / "good.dgrec")
+    rec.header.meta["task_start"] = dict(rec.header.meta["task_start"], hand_q=[0.0] * 3)
+    with RecordingWriter(folder / "bad.dgrec", rec.header) as w:
+        for r in rec.records[:records]:
+            w.write(r.topic, r.message, recv_s=r.recv_s)
+    return sum(r.topic == keys.GLOVE_FRAME for r in rec.records[:records])
+
+
 def test_dexgen_replay_of_a_recording_with_a_bad_task_start_warns_and_plays_as_before(tmp_path, caplog):
     import logging
 
-    from teleop_app.recording import RecordingWriter
-
-    write_scene_recording(tmp_path / "good.dgrec", recorded_start("cube_reorient_palm_up"), 11)
-    rec = read_recording(tmp_path / "good.dgrec")
-    rec.header.meta["task_start"] = dict(rec.header.meta["task_start"], hand_q=[0.0] * 3)
-    with RecordingWriter(tmp_path / "bad.dgrec", rec.header) as w:
-        for r in rec.records[:60]:
-            w.write(r.topic, r.message, recv_s=r.recv_s)
-    recorded = sum(r.topic == keys.GLOVE_FRAME for r in rec.records[:60])
+    recorded = write_bad_start_recording(tmp_path)
     topo = TopologyConfig(base_port=find_free_base_port(len(NODE_TABLE)))
     with Bus(topo.bus_for("retargeter"), node="retargeter") as bus, caplog.at_level(logging.INFO):
         configs, frames = [], []
@@ -225,3 +230,73 @@ def test_dexgen_replay_beside_a_console_keeps_its_settings_and_the_console_keeps
     assert (sent.input_source, sent.recording, sent.task, sent.task_start) == ("replay", f"{name}{SUFFIX}",
                                                                               start["task"], start)
     assert len(sources) > 100 and all(s.startswith("replay:") for s in sources), set(sources)
+
+
+def _run_args(*argv):
+    import argparse
+
+    from teleop_app.commands import run as run_cmd
+
+    parser = argparse.ArgumentParser()
+    run_cmd.add_arguments(parser)
+    return run_cmd, parser.parse_args(list(argv))
+
+
+def test_dexgen_run_input_replay_of_a_scene_sample_starts_the_robot_in_its_recorded_start(tmp_path, monkeypatch,
+                                                                                         caplog):
+    """`dexgen run --input replay FILE` sends a scene recording's start as `dexgen replay FILE` does, once the robot
+    is up. The launched robot is a node on a thread here: the launcher only ticks while it waits for the scene."""
+    import logging
+    import time
+
+    name = "cube_reorient_palm_up"
+    start = recorded_start(name)
+    topo = TopologyConfig(base_port=find_free_base_port(len(NODE_TABLE)))
+    buses = [Bus(topo.bus_for(n), node=n) for n in ("robot", "console")]
+    scenes = TaskScenesConfig(grasp_cache_dir=str(tmp_path / "none"), app_cache_dir=str(tmp_path / "app"),
+                              app_grasps=0)
+    robot = RobotNode(RobotNodeConfig(world=WorldConfig(with_arm=False, object_name="ball"), scenes=scenes,
+                                      heartbeat_hz=2.0), buses[0])
+    configs = []
+    buses[1].subscribe(keys.APP_CONFIG, configs.append)
+    launched = []
+
+    def supervise(launcher, duration_s=0.0, on_tick=None):  # the nodes it would start are the threads here
+        launched.append([n.name for n in launcher.cfg.nodes])
+        deadline = time.monotonic() + 20.0
+        while time.monotonic() < deadline and (robot.scene is None or robot.scene.task != start["task"]):
+            on_tick()
+            time.sleep(0.2)
+
+    monkeypatch.setattr("teleop_app.launcher.Launcher.run", supervise)
+    run_cmd, args = _run_args("--input", "replay", f"{name}{SUFFIX}", "--headless", "--no-guidance",
+                              "--base-port", str(topo.base_port))
+    with NodeThreads((robot,), buses), caplog.at_level(logging.INFO):
+        assert run_cmd.main(args) == 0
+        scene = robot.scene
+    assert launched == [["robot", "input", "retargeter"]]
+    assert len(configs) == 1, "one app_config, as one pick in the page sends"
+    extra = configs[0]["extra"]
+    assert (extra["task"], extra["task_start"], extra["recording"]) == (start["task"], start, f"{name}{SUFFIX}")
+    assert configs[0]["input_source"] == "replay" and configs[0]["object_name"] == start["object_name"]
+    assert scene is not None and scene.task == start["task"], "the robot never started the recorded scene"
+    assert (scene.start_index, scene.target_index) == (start["start_index"], start["target_index"])
+    np.testing.assert_allclose(scene.hand_q_target, start["hand_q_target"], atol=1e-9)
+    assert f"is a scene recording: task {start['task']} from its recorded start" in caplog.text
+
+
+def test_dexgen_run_input_replay_of_a_bad_task_start_warns_and_launches_as_before(tmp_path, monkeypatch, caplog):
+    import logging
+
+    monkeypatch.setattr("teleop_app.recording.paths.DEFAULT_RECORDINGS_ROOT", tmp_path)
+    write_bad_start_recording(tmp_path)
+    launched = []
+    monkeypatch.setattr("teleop_app.commands.launch.launch", lambda nodes, topo, duration_s, on_tick=None:
+                        launched.append((nodes, on_tick)) or 0)
+    run_cmd, args = _run_args("--input", "replay", "bad.dgrec", "--headless", "--no-guidance")
+    with caplog.at_level(logging.INFO):
+        assert run_cmd.main(args) == 0
+    assert "bad.dgrec plays without its task scene" in caplog.text and "hand_q" in caplog.text
+    [(nodes, on_tick)] = launched
+    assert on_tick is None, "an unusable start must not be sent"
+    assert "recording=bad.dgrec" in {n.name: n for n in nodes}["input"].overrides  # played as before
