@@ -89,14 +89,18 @@ def build_nodes(args: argparse.Namespace) -> list:
         nodes.append(NodeSpec("recorder", [f"out={args.record}", f"session={session}"],
                               restart_overrides=["append=true"]))
     if not args.headless:
-        camera = []
-        if args.input == "camera":  # the console's first app_config must name the same camera
-            camera = ["settings.input_source=camera", f"settings.camera_video={args.video or ''}",
+        # The console's first app_config must name the same input, or the input node switches to what it names.
+        source = []
+        if args.input == "camera":
+            source = ["settings.input_source=camera", f"settings.camera_video={args.video or ''}",
                       f"settings.camera_device={args.device or 0}", f"settings.camera_mirror={bool(args.mirror)}"]
+        elif args.input == "replay":
+            source = ["settings.input_source=replay", f"settings.recording={args.input_file}",
+                      f"settings.replay_speed={args.speed}", "settings.replay_loop=true"]
         nodes.append(NodeSpec("console", [f"port={args.port}", f"with_arm={arm}", f"object_name={args.object}",
                                           f"on_disconnect={args.on_disconnect}",
                                           f"settings.object_name={args.object}", f"settings.task={task}",
-                                          f"settings.gesture={args.script}", *camera]))
+                                          f"settings.gesture={args.script}", *source]))
     return nodes
 
 

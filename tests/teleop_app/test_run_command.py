@@ -41,6 +41,20 @@ def test_the_default_run_starts_in_a_task_with_the_task_operator():
     assert f"settings.task={run_cmd.DEFAULT_TASK}" in nodes["console"] and "settings.gesture=task" in nodes["console"]
 
 
+def test_a_replay_run_starts_the_console_on_that_replay():
+    """The console's first app_config names the replay `dexgen run` started (else the input node would switch to the
+    console's default source as soon as the console is up)."""
+    from teleop_app.nodes.console import ConsoleNodeConfig
+    from teleop_app.overrides import apply_overrides
+
+    nodes = {n.name: n.overrides for n in run_cmd.build_nodes(parse("--input", "replay", "pinch_regrasp.dgrec",
+                                                                      "--speed", "2"))}
+    sent = apply_overrides(ConsoleNodeConfig(), nodes["console"]).settings.app_config_fields()
+    assert sent["input_source"] == "replay"
+    assert (sent["extra"]["recording"], sent["extra"]["replay_speed"], sent["extra"]["replay_loop"]) == (
+        "pinch_regrasp.dgrec", 2.0, True)
+
+
 @pytest.mark.parametrize("path, why", [("/tmp/elsewhere.dgrec", "inside"), ("../up.dgrec", "inside")])
 def test_a_bad_record_path_exits_nonzero_with_one_line_before_anything_starts(path, why, caplog, monkeypatch):
     started = []
