@@ -8,7 +8,10 @@ Styles switch every few seconds within an episode, so the data also holds still,
 - ``expert``: the expert's joint targets;
 - ``slow``: each step goes a random fraction U(0, 1) of the expert's step (the paper's slow policies);
 - ``hold``: the current targets kept (settling, the operator pausing);
-- ``jitter``: the expert plus U(±jitter_rad) per joint (states a little off the expert's path).
+- ``jitter``: the expert plus U(±jitter_rad) per joint (states a little off the expert's path);
+- ``recover``: a few steps of the expert plus U(±recover_noise_rad) (the evaluation's noisy operator), then a few
+  clean expert steps, in turn. Only the clean steps become rows, so the prior learns the expert's motion from the
+  states a noisy command leaves the hand in (a DAgger-style correction: the clean expert labels off-path states).
 
 A row is (state at t, keypoint offsets x_{t+1} − x_t and x_{t+2} − x_t on the true keypoints, executed targets of
 steps t and t+1), the exploration shards' schema. An episode that ends in a drop flags its last 2 s (the paper's
@@ -27,7 +30,7 @@ from controller.world.transforms import quat_to_matrix
 
 log = logging.getLogger(__name__)
 
-STYLES: tuple[str, ...] = ("expert", "slow", "hold", "jitter")
+STYLES: tuple[str, ...] = ("expert", "slow", "hold", "jitter", "recover")
 
 
 @dataclass
@@ -39,9 +42,13 @@ class ExpertDataConfig:
     episode_len_s: float = 60.0
     wrist_orientation: str = "random"  # AnygraspConfig.wrist.orientation
     domain_randomization: bool = True
-    style_weights: tuple[float, ...] = (0.55, 0.15, 0.15, 0.15)  # per STYLES
+    style_weights: tuple[float, ...] = (0.55, 0.15, 0.15, 0.15, 0.0)  # per STYLES; a shorter tuple (older job
+    # configs) gives the styles it leaves out weight 0
     segment_s: tuple[float, float] = (1.0, 4.0)  # a style lasts U(lo, hi) seconds
     jitter_rad: float = 0.05
+    recover_noise_rad: float = 0.3  # the noisy phase of `recover`: U(±this) on every joint, as `dexgen eval noisy`
+    recover_noisy_steps: tuple[int, int] = (1, 2)  # a noisy phase lasts U{lo..hi} control steps
+    recover_clean_steps: tuple[int, int] = (2, 6)  # then a clean phase U{lo..hi} steps (its rows are kept)
     drop_filter_steps: int = 20  # 2 s at 10 Hz
 
 
@@ -62,8 +69,10 @@ class StyleSchedule:
 
     def __init__(self, cfg: ExpertDataConfig, rng: np.random.Generator, control_dt_s: float) -> None:
         w = np.asarray(cfg.style_weights, dtype=float)
-        if w.shape != (len(STYLES),) or np.any(w < 0) or w.sum() <= 0:
-            raise ValueError(f"style_weights must be {len(STYLES)} non-negative weights for {STYLES}, got {cfg.style_weights}")
+        if w.ndim != 1 or not 1 <= len(w) <= len(STYLES) or np.any(w < 0) or w.sum() <= 0:
+            raise ValueError(f"style_weights must be up to {len(STYLES)} non-negative weights for {STYLES}, got "
+                             f"{cfg.style_weights}")
+        w = np.concatenate([w, np.zeros(len(STYLES) - len(w))])
         self.p, self.cfg, self.rng, self.dt = w / w.sum(), cfg, rng, control_dt_s
         self.style, self._left = "expert", 0
 
@@ -76,8 +85,28 @@ class StyleSchedule:
         return self.style
 
 
+class RecoverPhases:
+    """The noisy/clean turns of the `recover` style, one call per control step: True on a clean step."""
+
+    def __init__(self, cfg: ExpertDataConfig, rng: np.random.Generator) -> None:
+        for name in ("recover_noisy_steps", "recover_clean_steps"):
+            lo, hi = getattr(cfg, name)
+            if not 1 <= lo <= hi:
+                raise ValueError(f"{name} must be 1 <= lo <= hi, got {getattr(cfg, name)}")
+        self.cfg, self.rng = cfg, rng
+        self.clean, self._left = True, 0
+
+    def next(self) -> bool:
+        if self._left <= 0:
+            self.clean = not self.clean
+            lo, hi = self.cfg.recover_clean_steps if self.clean else self.cfg.recover_noisy_steps
+            self._left = int(self.rng.integers(lo, hi + 1))
+        self._left -= 1
+        return self.clean
+
+
 def styled_targets(style: str, expert_targets: np.ndarray, current: np.ndarray, rng: np.random.Generator,
-                   jitter_rad: float) -> np.ndarray:
+                   jitter_rad: float, noise_rad: float = 0.3) -> np.ndarray:
     """The joint targets a style commands, from the expert's and the current ones."""
     if style == "expert":
         q = expert_targets
@@ -87,6 +116,8 @@ def styled_targets(style: str, expert_targets: np.ndarray, current: np.ndarray, 
         q = current
     elif style == "jitter":
         q = expert_targets + rng.uniform(-jitter_rad, jitter_rad, size=16)
+    elif style == "recover":  # its noisy phase (a clean phase commands "expert")
+        q = expert_targets + rng.uniform(-noise_rad, noise_rad, size=16)
     else:
         raise ValueError(f"unknown style {style!r}; known: {STYLES}")
     return np.clip(q, HAND_Q_LOWER, HAND_Q_UPPER)
@@ -121,8 +152,10 @@ class ExpertRecorder:
         while stats["steps"] < cfg.rows_per_unit and (deadline is None or time.monotonic() < deadline):
             task.reset()
             schedule = StyleSchedule(cfg, rng, task.cfg.control_dt_s)
+            phases = RecoverPhases(cfg, rng)
             w = task.world
             hist, kp, tgt, wrist, obj = [w.history.flat().copy()], [w.kinematics.keypoints(w.hand_q)], [], [], []
+            learn: list[bool] = []  # False on the noisy steps of `recover`: no row is made from them
             dropped = False
             while True:
                 obs = w.history.flat()
@@ -131,8 +164,11 @@ class ExpertRecorder:
                 obj.append(np.concatenate([pos, quat]))
                 style = schedule.next()
                 stats[f"style_{style}"] += 1
-                q = styled_targets(style, self.expert.act(obs, goal_features(obs, pos, quat, *task.goal)),
-                                   w.hand_target, rng, cfg.jitter_rad)
+                clean = phases.next() if style == "recover" else True
+                learn.append(clean)
+                q = styled_targets(style if not clean or style != "recover" else "expert",
+                                   self.expert.act(obs, goal_features(obs, pos, quat, *task.goal)),
+                                   w.hand_target, rng, cfg.jitter_rad, cfg.recover_noise_rad)
                 info = task.step_targets(q)
                 tgt.append(w.hand_target.copy())  # what was executed (step_targets limits the step)
                 hist.append(w.history.flat().copy())
@@ -144,8 +180,11 @@ class ExpertRecorder:
             stats["episodes"] += 1
             stats["drops"] += int(dropped)
             stats["goals"] += task.goals_reached
-            parts.append(self._rows(np.array(hist), np.array(kp), np.array(tgt), np.array(wrist), np.array(obj),
-                                    dropped, tree_id, object_id, stats["episodes"], MODE_DEFAULT))
+            rows = self._rows(np.array(hist), np.array(kp), np.array(tgt), np.array(wrist), np.array(obj),
+                              dropped, tree_id, object_id, stats["episodes"], MODE_DEFAULT)
+            clean_row = np.array(learn[:-1], bool) & np.array(learn[1:], bool)  # row t executes steps t and t+1
+            stats["recover_noisy_rows"] = stats.get("recover_noisy_rows", 0) + int((~clean_row).sum())
+            parts.append({k: v[clean_row] for k, v in rows.items()})
         rows = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]} if parts else _empty()
         return rows, stats
 

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .expert_rollouts import drop_filtered_rows
+from .expert_rollouts import STYLES, drop_filtered_rows
 from .shards import (
     JOB_CONFIG_NAME,
     DataFormatError,
@@ -60,6 +60,11 @@ def refilter_expert_dataset(src: str | Path, dst: str | Path, drop_filter_steps:
                               "refilter")
     expert = dict(job.get("expert", {}))
     old_steps = int(expert.get("drop_filter_steps", 20))
+    weights = list(expert.get("style_weights", ()))
+    if len(weights) > STYLES.index("recover") and float(weights[STYLES.index("recover")]) > 0:
+        # its noisy steps left gaps inside episodes, so an episode's length no longer follows from its last row
+        raise DataFormatError(f"{job_path}: the job has `recover` episodes, whose rows cannot be refiltered; "
+                              "generate it again with the drop_filter_steps you want")
     if drop_filter_steps < old_steps:
         raise DataFormatError(f"{job_path}: drop_filter_steps is {old_steps}; {drop_filter_steps} would need the rows "
                               "it removed (only a larger value can be applied)")

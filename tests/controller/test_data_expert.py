@@ -3,7 +3,14 @@ import numpy as np
 import pytest
 
 from controller.data import DatagenConfig, ShardDataset, build_manifest, read_shard, run_local
-from controller.data.expert_rollouts import STYLES, ExpertDataConfig, StyleSchedule, palm_class, styled_targets
+from controller.data.expert_rollouts import (
+    STYLES,
+    ExpertDataConfig,
+    RecoverPhases,
+    StyleSchedule,
+    palm_class,
+    styled_targets,
+)
 from controller.data.shards import FIELDS
 from controller.grasps import generate_grasps
 from controller.world import PALM_UP_QUAT
@@ -37,10 +44,59 @@ def test_style_schedule_follows_weights_and_holds_segments():
     cfg = ExpertDataConfig(segment_s=(2.0, 2.0))
     sched = StyleSchedule(cfg, np.random.default_rng(1), 0.1)
     seq = [sched.next() for _ in range(2000)]
-    assert set(seq) == set(STYLES)
+    assert set(seq) == set(STYLES) - {"recover"}  # weight 0 by default
     assert all(len(set(seq[i:i + 20])) == 1 for i in range(0, 2000, 20))  # 2 s segments of one style
     with pytest.raises(ValueError, match="style_weights"):
-        StyleSchedule(ExpertDataConfig(style_weights=(1.0, 1.0)), np.random.default_rng(0), 0.1)
+        StyleSchedule(ExpertDataConfig(style_weights=(1.0,) * (len(STYLES) + 1)), np.random.default_rng(0), 0.1)
+    with pytest.raises(ValueError, match="style_weights"):
+        StyleSchedule(ExpertDataConfig(style_weights=(1.0, -1.0)), np.random.default_rng(0), 0.1)
+    # an older job config's four weights: the styles it does not name get weight 0
+    sched = StyleSchedule(ExpertDataConfig(style_weights=(0.0, 0.0, 0.0, 1.0)), np.random.default_rng(0), 0.1)
+    assert {sched.next() for _ in range(50)} == {"jitter"}
+
+
+def test_recover_phases_take_turns_within_their_lengths():
+    cfg = ExpertDataConfig(recover_noisy_steps=(1, 2), recover_clean_steps=(3, 4))
+    phases = RecoverPhases(cfg, np.random.default_rng(0))
+    seq = [phases.next() for _ in range(400)]
+    runs, start = [], 0
+    for i in range(1, len(seq) + 1):
+        if i == len(seq) or seq[i] != seq[start]:
+            runs.append((seq[start], i - start))
+            start = i
+    assert not runs[0][0]  # starts with a noisy phase
+    assert {n for clean, n in runs[:-1] if not clean} == {1, 2}
+    assert {n for clean, n in runs[:-1] if clean} == {3, 4}
+    with pytest.raises(ValueError, match="recover_noisy_steps"):
+        RecoverPhases(ExpertDataConfig(recover_noisy_steps=(0, 2)), np.random.default_rng(0))
+    noisy = styled_targets("recover", np.full(16, 0.4), np.full(16, 0.3), np.random.default_rng(0), 0.05, 0.2)
+    assert np.all(np.abs(noisy - 0.4) <= 0.2 + 1e-12) and np.abs(noisy - 0.4).max() > 0.05
+
+
+def test_recover_rows_are_the_clean_steps_after_noisy_ones(tmp_path, grasp_dir):
+    """Only rows whose two executed steps are clean expert steps are written; the noisy steps still move the hand."""
+    def run(name, weights):
+        cfg = DatagenConfig(job=name, source="expert", out_dir=str(tmp_path / name), objects=("cube_large",),
+                            trees_per_object=1, grasp_cache_dir=str(grasp_dir), keep_dropped=True,
+                            expert=ExpertDataConfig(rows_per_unit=120, episode_len_s=6.0, style_weights=weights,
+                                                    recover_noisy_steps=(1, 2), recover_clean_steps=(3, 5)))
+        run_local(cfg, workers=1, show_progress=False)
+        arrays, meta = read_shard(next((tmp_path / name).glob(f"{name}-*.npz")))
+        return arrays, meta["stats"]
+
+    clean, _ = run("plain", (1, 0, 0, 0, 0))
+    rec, stats = run("rec", (0, 0, 0, 0, 1))
+    assert stats["steps"] == 120 and stats["recover_noisy_rows"] > 20
+    assert len(rec["mode"]) == stats["steps"] - stats["episodes"] - stats["recover_noisy_rows"]
+    step = np.arange(len(rec["node_id"]))
+    gaps = np.diff(rec["node_id"].astype(np.int64))
+    assert np.any((gaps > 1) & (gaps < 100)), "noisy steps leave gaps inside an episode"
+    # A kept row's two targets are an expert step apart; the noisy step before a gap moved the hand by far more.
+    expert_step = np.abs(np.diff(clean["hand_q_target"], axis=1)).max()
+    assert np.abs(np.diff(rec["hand_q_target"], axis=1)).max() <= expert_step + 0.05
+    after_gap = step[1:][(gaps > 1) & (gaps < 100)]
+    jump = np.abs(rec["state"][after_gap, -72 + 40:-72 + 56] - rec["state"][after_gap, -144 + 40:-144 + 56]).max()
+    assert jump > expert_step
 
 
 def test_palm_class():
