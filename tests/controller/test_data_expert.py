@@ -206,3 +206,16 @@ def test_refilter_gives_the_rows_a_run_with_the_larger_drop_filter_gives(tmp_pat
         refilter_expert_dataset(tmp_path / "f5", tmp_path / "re15", 15)
     with pytest.raises(DataFormatError, match="no job config"):
         refilter_expert_dataset(tmp_path / "nothing", tmp_path / "x", 15)
+
+
+def test_refilter_refuses_recover_episodes(tmp_path):
+    """Their noisy steps leave gaps inside episodes, so refiltering could not tell where an episode ended."""
+    from controller.data.refilter import refilter_expert_dataset
+    from controller.data.shards import JOB_CONFIG_NAME, DataFormatError, write_json
+
+    (tmp_path / "src").mkdir()
+    write_json(tmp_path / "src" / JOB_CONFIG_NAME, {"source": "expert", "expert": {
+        "drop_filter_steps": 20, "style_weights": [0.5, 0.1, 0.1, 0.1, 0.2]}})
+    with pytest.raises(DataFormatError, match="recover"):
+        refilter_expert_dataset(tmp_path / "src", tmp_path / "dst", 50)
+    assert not (tmp_path / "dst").exists()
