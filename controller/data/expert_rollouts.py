@@ -166,7 +166,7 @@ class ExpertRecorder:
                 stats[f"style_{style}"] += 1
                 clean = phases.next() if style == "recover" else True
                 learn.append(clean)
-                q = styled_targets(style if not clean or style != "recover" else "expert",
+                q = styled_targets("expert" if style == "recover" and clean else style,
                                    self.expert.act(obs, goal_features(obs, pos, quat, *task.goal)),
                                    w.hand_target, rng, cfg.jitter_rad, cfg.recover_noise_rad)
                 info = task.step_targets(q)
