@@ -126,13 +126,8 @@ def _replay_args(*argv):
     return replay_cmd, parser.parse_args(list(argv))
 
 
-def test_dexgen_replay_of_a_scene_sample_starts_the_robot_in_its_recorded_start(tmp_path, caplog):
-    """`dexgen replay` sets a scene recording's task start as the page's picker does (app_config's task and
-    task_start, source replay): the robot, holding for want of a console, starts the recorded scene."""
-    import logging
-
-    name = "cube_reorient_palm_up"
-    start = recorded_start(name)
+def _robot_and_app_config_listener(tmp_path):
+    """A robot node (holding a ball, no arm) on its own bus, and the app_configs a second bus hears."""
     topo = TopologyConfig(base_port=find_free_base_port(len(NODE_TABLE)))
     buses = [Bus(topo.bus_for(n), node=n) for n in ("robot", "console")]
     scenes = TaskScenesConfig(grasp_cache_dir=str(tmp_path / "none"), app_cache_dir=str(tmp_path / "app"),
@@ -141,6 +136,17 @@ def test_dexgen_replay_of_a_scene_sample_starts_the_robot_in_its_recorded_start(
                                       heartbeat_hz=2.0), buses[0])
     configs = []
     buses[1].subscribe(keys.APP_CONFIG, configs.append)
+    return topo, buses, robot, configs
+
+
+def test_dexgen_replay_of_a_scene_sample_starts_the_robot_in_its_recorded_start(tmp_path, caplog):
+    """`dexgen replay` sets a scene recording's task start as the page's picker does (app_config's task and
+    task_start, source replay): the robot, holding for want of a console, starts the recorded scene."""
+    import logging
+
+    name = "cube_reorient_palm_up"
+    start = recorded_start(name)
+    topo, buses, robot, configs = _robot_and_app_config_listener(tmp_path)
     replay_cmd, args = _replay_args(f"{name}{SUFFIX}", "--duration", "5", "--wait", "0", "--base-port",
                                     str(topo.base_port), "--set", "heartbeat_hz=0")
     with NodeThreads((robot,), buses), caplog.at_level(logging.INFO):
@@ -251,14 +257,7 @@ def test_dexgen_run_input_replay_of_a_scene_sample_starts_the_robot_in_its_recor
 
     name = "cube_reorient_palm_up"
     start = recorded_start(name)
-    topo = TopologyConfig(base_port=find_free_base_port(len(NODE_TABLE)))
-    buses = [Bus(topo.bus_for(n), node=n) for n in ("robot", "console")]
-    scenes = TaskScenesConfig(grasp_cache_dir=str(tmp_path / "none"), app_cache_dir=str(tmp_path / "app"),
-                              app_grasps=0)
-    robot = RobotNode(RobotNodeConfig(world=WorldConfig(with_arm=False, object_name="ball"), scenes=scenes,
-                                      heartbeat_hz=2.0), buses[0])
-    configs = []
-    buses[1].subscribe(keys.APP_CONFIG, configs.append)
+    topo, buses, robot, configs = _robot_and_app_config_listener(tmp_path)
     launched = []
 
     def supervise(launcher, duration_s=0.0, on_tick=None):  # the nodes it would start are the threads here
