@@ -106,13 +106,16 @@ def load_checkpoint(directory: str | os.PathLike) -> Checkpoint:
 
 
 def load_policy(directory: str | os.PathLike, *, use_ema: bool = True, precision: str = "fp32",
-                seed: int | None = None, guidance_schedule: str = "variance"):
-    """The deployable DexGenPolicy from a checkpoint directory (EMA weights by default)."""
+                seed: int | None = None, guidance_schedule: str = "variance", guidance_norm: str = "none",
+                command_horizon: int = 0):
+    """The deployable DexGenPolicy from a checkpoint directory (EMA weights by default); the guidance settings are
+    DexGenPolicy's."""
     from .policy import DexGenPolicy  # policy imports the world constants; keep checkpoint I/O import-light
 
     ckpt = load_checkpoint(directory)
     return DexGenPolicy(ckpt.network(use_ema=use_ema), ckpt.normalizer, precision=precision, seed=seed,
-                        guidance_schedule=guidance_schedule)
+                        guidance_schedule=guidance_schedule, guidance_norm=guidance_norm,
+                        command_horizon=command_horizon)
 
 
 def _state_dict(network: torch.nn.Module) -> dict[str, torch.Tensor]:

@@ -17,7 +17,7 @@ from .config import DexGenConfig
 from .fast_unet import FastUNet
 from .network import DexGenNetwork
 from .normalizer import Normalizer
-from .sampling import GUIDANCE_SCHEDULES, DDIMPlan, build_ddim_plan, guided_ddim
+from .sampling import DDIMPlan, build_ddim_plan, check_guidance, guided_ddim
 
 log = logging.getLogger(__name__)
 
@@ -29,15 +29,20 @@ class DexGenPolicy:
 
     precision: "fp32"; "bf16" (weights and activations of the large Linear stacks in bfloat16, guidance in fp32);
     "int8" (dynamic int8 quantization of the Linear layers of the state encoder, U-Net and inverse dynamics).
+    guidance_schedule, guidance_norm: how α is spread over the DDIM steps and whether the pull is normalized
+    (`sampling.GUIDANCE_SCHEDULES`, `sampling.GUIDANCE_NORMS`). command_horizon: how many of the T future steps
+    the command guides (0 = all); the later ones are the prior's.
     """
 
     def __init__(self, network: DexGenNetwork, normalizer: Normalizer, *, precision: str = "fp32",
-                 seed: int | None = None, guidance_schedule: str = "variance") -> None:
+                 seed: int | None = None, guidance_schedule: str = "variance", guidance_norm: str = "none",
+                 command_horizon: int = 0) -> None:
         if precision not in PRECISIONS:
             raise ValueError(f"precision must be one of {PRECISIONS}, got {precision!r}")
-        if guidance_schedule not in GUIDANCE_SCHEDULES:
-            raise ValueError(f"guidance_schedule must be one of {GUIDANCE_SCHEDULES}, got {guidance_schedule!r}")
-        self.guidance_schedule = guidance_schedule  # how α is spread over the DDIM steps (sampling.GUIDANCE_SCHEDULES)
+        check_guidance(guidance_schedule, guidance_norm, command_horizon, network.config.horizon)
+        self.guidance_schedule = guidance_schedule
+        self.guidance_norm = guidance_norm
+        self.command_horizon = int(command_horizon)
         self.config: DexGenConfig = network.config
         self.normalizer = normalizer
         self.precision = precision
@@ -133,7 +138,8 @@ class DexGenPolicy:
             x0_n = guided_ddim(lambda x_k, k: fast(x_k, mods[k]), plan, x,
                                offset_mean=norm.mean["keypoint_offsets"], offset_std=norm.std["keypoint_offsets"],
                                clip_lo=self._clip_lo, clip_hi=self._clip_hi, input_offsets=target, guidance_strength=alpha,
-                               guidance_schedule=self.guidance_schedule)
+                               guidance_schedule=self.guidance_schedule, guidance_norm=self.guidance_norm,
+                               guided_dims=self.command_horizon * cfg.num_keypoints * 3)
             q_n = self.net.inverse_dynamics.mean(state_n.to(self._dtype), x0_n.to(self._dtype)).float()
             q = torch.maximum(torch.minimum(norm.unnormalize("hand_q_target", q_n), self._q_upper), self._q_lower)
             dx = norm.unnormalize("keypoint_offsets", x0_n)

@@ -79,16 +79,49 @@ def guidance_fraction(guidance_strength: float, guidance_var: float, schedule: s
     raise ValueError(f"guidance schedule must be one of {GUIDANCE_SCHEDULES}, got {schedule!r}")
 
 
+# How the pull's size depends on how far x̂₀ is from the command: "none" is the gradient of Dist as it is (a fixed
+# fraction of the distance: a far, noisy command pulls hard); "unit" divides it by its norm, so each step moves x̂₀ a
+# fixed α Σ_t metres toward the command (α in metres then), never past it.
+GUIDANCE_NORMS: tuple[str, ...] = ("none", "unit")
+
+
+def check_guidance(schedule: str = "variance", norm: str = "none", guided_steps: int = 0, horizon: int = 1) -> None:
+    """ValueError naming the first guidance setting out of range: schedule, norm, or guided_steps (0 = all)."""
+    if schedule not in GUIDANCE_SCHEDULES:
+        raise ValueError(f"guidance schedule must be one of {GUIDANCE_SCHEDULES}, got {schedule!r}")
+    if norm not in GUIDANCE_NORMS:
+        raise ValueError(f"guidance norm must be one of {GUIDANCE_NORMS}, got {norm!r}")
+    if not 0 <= int(guided_steps) <= horizon:
+        raise ValueError(f"guided steps (the command horizon) must be in 0..{horizon} (0 = all), got {guided_steps}")
+
+
+def guidance_step(x0_m: torch.Tensor, input_offsets: torch.Tensor, guidance_strength: float, guidance_var: float,
+                  schedule: str = "variance", norm: str = "none", guided_dims: int = 0) -> torch.Tensor:
+    """x̂₀ (B, D) metres moved toward the command by one guidance step; only its first `guided_dims` entries
+    (0 = all: the command horizon, in T·K·3 order) are pulled, the rest are left to the prior."""
+    grad = keypoint_distance_grad(x0_m, input_offsets)
+    if guided_dims:
+        grad = torch.cat([grad[:, :guided_dims], torch.zeros_like(grad[:, guided_dims:])], dim=1)
+    if norm == "none":
+        return x0_m - 0.5 * guidance_fraction(guidance_strength, guidance_var, schedule) * grad  # α Σ_t ∇, capped
+    # unit: ∇/‖∇‖ times a length α Σ_t (or α), capped at the distance left, so a step never overshoots the command
+    dist = 0.5 * torch.linalg.vector_norm(grad, dim=1, keepdim=True)
+    length = guidance_strength * (guidance_var if schedule == "variance" else 1.0)
+    return x0_m - torch.clamp(length / torch.clamp(dist, min=1e-9), max=1.0) * 0.5 * grad
+
+
 def guided_ddim(denoise: Denoiser, plan: DDIMPlan, x: torch.Tensor, *,
                 offset_mean: torch.Tensor, offset_std: torch.Tensor, clip_lo: torch.Tensor, clip_hi: torch.Tensor,
                 input_offsets: torch.Tensor | None = None, guidance_strength: float = 0.0,
-                guidance_schedule: str = "variance") -> torch.Tensor:
+                guidance_schedule: str = "variance", guidance_norm: str = "none",
+                guided_dims: int = 0) -> torch.Tensor:
     """Run the DDIM steps of `plan` from noise x (B, D) (normalized); returns normalized x̂₀ (B, D), float32.
 
     denoise(x, k): ε̂ at the plan's k-th step (the condition is bound in). input_offsets: (B, D) metres.
     clip_lo/clip_hi: (D,) bounds for x̂₀ in normalized units.
     At each step x̂₀ is clipped, then (if guided) moved in metres by −α Σ_t ∇Dist, re-normalized and clipped again
     so the next iterate stays where the denoiser was trained; ε̂ is kept, giving x_{t−1} = √ᾱ' x̂₀ + √(1−ᾱ') ε̂.
+    guidance_norm and guided_dims: see `guidance_step`.
     """
     guided = input_offsets is not None and guidance_strength > 0.0
     for k in range(len(plan.timesteps)):
@@ -96,8 +129,8 @@ def guided_ddim(denoise: Denoiser, plan: DDIMPlan, x: torch.Tensor, *,
         x0 = torch.clamp((x - plan.sqrt_1mab[k] * eps) / plan.sqrt_ab[k], clip_lo, clip_hi)
         if guided:
             x0_m = x0 * offset_std + offset_mean
-            step = 0.5 * guidance_fraction(guidance_strength, plan.guidance_var[k], guidance_schedule)  # α Σ_t, capped
-            x0_m = x0_m - step * keypoint_distance_grad(x0_m, input_offsets)
+            x0_m = guidance_step(x0_m, input_offsets, guidance_strength, plan.guidance_var[k], guidance_schedule,
+                                 guidance_norm, guided_dims)
             x0 = torch.clamp((x0_m - offset_mean) / offset_std, clip_lo, clip_hi)
         x = plan.sqrt_ab_prev[k] * x0 + plan.sqrt_1mab_prev[k] * eps
     return x

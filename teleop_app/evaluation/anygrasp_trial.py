@@ -53,6 +53,13 @@ class RolloutSettings:
     # How α is spread over the DDIM steps (controller.model.sampling.GUIDANCE_SCHEDULES): "variance" (α Σ_t, the
     # paper's) or "constant" (α at every step, the last included).
     guidance_schedule: str = "variance"
+    # "none" (∇Dist as it is: the pull grows with the distance to the command) or "unit" (∇/‖∇‖: a fixed α Σ_t metres
+    # a step, α then in metres) — `controller.model.sampling.GUIDANCE_NORMS`.
+    guidance_norm: str = "none"
+    # How many of the prior's T future steps the command guides (0 = all); the later ones are left to the prior.
+    command_horizon: int = 0
+    # DexGen's mode label (controller.vocabulary.MODES): "default" or "precision_rotation" (the paper's screwdriver mode).
+    mode: str = "default"
     # How the command becomes the keypoint motion DexGen is guided by: "fk" (FK(command) − the reference above, the
     # paper's offset) or "inverse_dynamics" (the motion whose inverse dynamics is the command,
     # `DexGenPolicy.motion_for_targets`: what the command's targets would make the fingers do, squeeze included).
@@ -77,6 +84,8 @@ def check_settings(s: RolloutSettings) -> None:
     """ValueError naming the first guidance-target setting that is out of range or does not go with the others."""
     from controller.model import check_command_motion
     from controller.model.policy import PRECISIONS
+    from controller.model.sampling import check_guidance
+    from controller.vocabulary import MODES
 
     if s.command_reference not in COMMAND_REFERENCES:
         raise ValueError(f"command_reference must be one of {COMMAND_REFERENCES}, got {s.command_reference!r}")
@@ -91,6 +100,21 @@ def check_settings(s: RolloutSettings) -> None:
                          "command_motion='fk' only")
     if not 0.0 <= s.command_filter < 1.0:
         raise ValueError(f"command_filter must be in [0, 1), got {s.command_filter}")
+    check_guidance(s.guidance_schedule, s.guidance_norm)
+    if s.command_horizon < 0:  # its upper end, the checkpoint's T, is checked when the policy loads
+        raise ValueError(f"command_horizon must be >= 0 (0 = all of the prior's steps), got {s.command_horizon}")
+    if s.mode not in MODES:
+        raise ValueError(f"mode must be one of {MODES}, got {s.mode!r}")
+
+
+def rollout_policy(s: RolloutSettings, seed: int | None):
+    """The DexGenPolicy of these settings: checkpoint, precision, guidance schedule / norm / command horizon."""
+    from controller.model import load_policy
+    from controller.model.checkpoint import DEFAULT_CHECKPOINT_DIR
+
+    return load_policy(s.checkpoint or DEFAULT_CHECKPOINT_DIR, seed=seed, precision=s.precision,
+                       guidance_schedule=s.guidance_schedule, guidance_norm=s.guidance_norm,
+                       command_horizon=s.command_horizon)
 
 
 def guidance_offsets(s: RolloutSettings, policy, world, obs: np.ndarray, command: np.ndarray,
@@ -150,7 +174,7 @@ def run_trial(task, expert: SuboptimalExpert, policy, alpha: float | None, setti
                 step = task.cfg.action_scale_rad
                 command = np.clip(command, world.hand_target - step, world.hand_target + step)
             dx_in = guidance_offsets(s, policy, world, obs, command, kp_before)
-            q, dx = policy.act(obs, "default", dx_in, guidance_strength=alpha, ddim_steps=ddim_steps)
+            q, dx = policy.act(obs, s.mode, dx_in, guidance_strength=alpha, ddim_steps=ddim_steps)
             correction.append(float(np.linalg.norm(dx - dx_in, axis=-1).mean()))
         else:
             q = command

@@ -18,7 +18,7 @@ from controller.experts.loading import grasp_cache, load_expert, task_config
 from controller.ray_engine import check_engine
 from controller.vocabulary import DEFAULT_GUIDANCE_STRENGTH
 
-from .anygrasp_trial import RolloutSettings, check_settings, run_trial
+from .anygrasp_trial import RolloutSettings, check_settings, rollout_policy, run_trial
 from .pool import init_torch_worker, run_pool
 from .records import ratio_ci
 from .suboptimal import HoldStill, NoisyExpert, PlainExpert
@@ -47,13 +47,9 @@ _WORKER: dict = {}
 
 
 def init_worker(cfg: NoisyEvalConfig) -> None:
-    from controller.model import load_policy
-    from controller.model.checkpoint import DEFAULT_CHECKPOINT_DIR
-
     init_torch_worker()
     _WORKER["cfg"] = cfg
-    _WORKER["policy"] = load_policy(cfg.checkpoint or DEFAULT_CHECKPOINT_DIR, seed=cfg.seed, precision=cfg.precision,
-                                    guidance_schedule=cfg.guidance_schedule)
+    _WORKER["policy"] = rollout_policy(cfg, cfg.seed)
     _WORKER["expert"] = load_expert(cfg.expert, cfg.object_name)
     _WORKER["cache"] = _grasp_cache(cfg)
 

@@ -26,7 +26,7 @@ import numpy as np
 
 from controller.experts.loading import grasp_cache, load_expert, task_config
 
-from .anygrasp_trial import RolloutSettings, check_settings, run_trial
+from .anygrasp_trial import RolloutSettings, check_settings, rollout_policy, run_trial
 from .pool import init_torch_worker, run_pool
 from .records import write_csv
 from .suboptimal import SUBOPTIMAL_KINDS, HoldStill, PlainExpert, make_suboptimal
@@ -96,13 +96,9 @@ _WORKER: dict = {}
 
 
 def init_worker(cfg: SimEvalConfig) -> None:
-    from controller.model import load_policy
-    from controller.model.checkpoint import DEFAULT_CHECKPOINT_DIR
-
     init_torch_worker()
     _WORKER.clear()
-    _WORKER.update(cfg=cfg, policy=load_policy(cfg.checkpoint or DEFAULT_CHECKPOINT_DIR, seed=cfg.seed, precision=cfg.precision,
-                                               guidance_schedule=cfg.guidance_schedule), objects={})
+    _WORKER.update(cfg=cfg, policy=rollout_policy(cfg, cfg.seed), objects={})
 
 
 def _object(name: str) -> tuple:

@@ -164,3 +164,50 @@ def test_motion_for_targets_refuses_bad_input(toy_setup):
         policy.motion_for_targets(states[0], np.full(16, np.nan))
     with pytest.raises(ValueError, match="int8"):
         DexGenPolicy(policy.net, policy.normalizer, precision="int8").motion_for_targets(states[0], np.zeros(16))
+
+
+def test_unit_norm_guidance_moves_a_fixed_length_and_never_past_the_command():
+    """guidance_norm="unit": one step moves x̂₀ α Σ_t metres toward the command however far it is, and stops at the
+    command when nearer than that; "none" moves a fixed fraction of the distance (far commands pull harder)."""
+    from controller.model.sampling import guidance_step
+
+    command = torch.zeros(3, 6)
+    x0 = torch.zeros(3, 6)
+    x0[0, 0], x0[1, 0], x0[2, 0] = 0.01, 0.10, 0.002  # 1 cm, 10 cm, 2 mm from the command
+    out = guidance_step(x0, command, 0.01, 0.5, "variance", "unit")  # a 5 mm step
+    moved = torch.linalg.vector_norm(x0 - out, dim=1)
+    assert torch.allclose(moved, torch.tensor([0.005, 0.005, 0.002]), atol=1e-7)
+    assert torch.allclose(out[2], command[2])  # nearer than one step: lands on it, no overshoot
+    plain = torch.linalg.vector_norm(x0 - guidance_step(x0, command, 0.2, 0.5, "variance", "none"), dim=1)
+    assert torch.allclose(plain / x0[:, 0], torch.full((3,), 0.2), atol=1e-6)  # 2 α Σ_t of the distance
+    constant = torch.linalg.vector_norm(x0 - guidance_step(x0, command, 0.004, 0.5, "constant", "unit"), dim=1)
+    assert torch.allclose(constant[:2], torch.tensor([0.004, 0.004]), atol=1e-7)  # α a step, Σ_t not applied
+
+
+def test_guided_dims_leave_the_later_steps_to_the_prior():
+    from controller.model.sampling import check_guidance, guidance_step
+
+    x0, command = torch.ones(2, 6), torch.zeros(2, 6)
+    for norm in ("none", "unit"):
+        out = guidance_step(x0, command, 0.2, 1.0, "variance", norm, guided_dims=3)
+        assert torch.all(out[:, :3] < 1.0) and torch.equal(out[:, 3:], x0[:, 3:])
+    for bad in (dict(norm="l2"), dict(schedule="late"), dict(guided_steps=3, horizon=2), dict(guided_steps=-1)):
+        with pytest.raises(ValueError, match="guid"):
+            check_guidance(**bad)
+
+
+def test_command_horizon_one_guides_only_the_first_future_step(toy_setup):
+    """command_horizon=1: Δx₁ is pulled to the command as with all steps guided; Δx₂ is not pulled directly."""
+    policy, toy, states, centres, noise = toy_setup
+    command = np.repeat(((centres[0] + centres[1]) / 2)[None], B, 0)  # between two modes: the prior does not go there
+    dist = {}
+    try:
+        for horizon in (0, 1):
+            policy.command_horizon = horizon
+            _, dx = policy.sample(states, "default", command, guidance_strength=0.5, noise=noise)
+            d = np.linalg.norm((dx - command).reshape(B, policy.config.horizon, -1), axis=2).mean(0)
+            dist[horizon] = d
+    finally:
+        policy.command_horizon = 0
+    assert dist[1][0] < 1.5 * dist[0][0], dist
+    assert dist[1][1] > 1.2 * dist[0][1], dist

@@ -317,3 +317,41 @@ def test_inverse_dynamics_command_motion_guides_by_the_policy_motion_plus_the_sq
                 dict(command_motion="inverse_dynamics", command_reference="targets")):
         with pytest.raises(ValueError, match="command_"):
             run_trial(task, Over(), spy, 0.2, fk_settings(**bad), max_steps=1)
+
+
+def test_mode_and_guidance_settings_reach_the_policy(tmp_path):
+    """RolloutSettings.mode is the mode the policy samples in; guidance_norm / command_horizon load into the policy;
+    bad values are refused with the setting's name before any episode runs."""
+    from controller.experts.anygrasp_env import AnygraspTask
+    from controller.experts.loading import grasp_cache, task_config
+    from teleop_app.evaluation.anygrasp_trial import rollout_policy, run_trial
+
+    generate_grasps("cube_large", 12, seed=0).save(tmp_path / "grasps" / "cube_large.npz")
+    task = AnygraspTask(task_config("cube_large", 0.3, False, "palm_up", 0),
+                        grasp_cache("cube_large", tmp_path / "grasps", 0), seed=0)
+
+    class Stay:
+        def act(self, obs, goal, current):
+            return current.copy()
+
+    class Spy:
+        def __init__(self):
+            self.modes = []
+
+        def act(self, obs, mode, dx_in, guidance_strength, ddim_steps):
+            self.modes.append(mode)
+            return task.world.hand_target.copy(), np.zeros((2, 8, 3))
+
+    spy = Spy()
+    run_trial(task, Stay(), spy, 0.1, fk_settings(mode="precision_rotation"), max_steps=2)
+    assert spy.modes == ["precision_rotation", "precision_rotation"]
+    for bad, name in ((dict(mode="fast"), "mode"), (dict(guidance_norm="l1"), "norm"),
+                      (dict(command_horizon=-1), "command_horizon")):
+        with pytest.raises(ValueError, match=name):
+            run_trial(task, Stay(), spy, 0.1, fk_settings(**bad), max_steps=1)
+
+    save_toy_checkpoint(tmp_path / "ckpt")
+    policy = rollout_policy(fk_settings(checkpoint=str(tmp_path / "ckpt"), guidance_norm="unit", command_horizon=1), 0)
+    assert (policy.guidance_norm, policy.command_horizon) == ("unit", 1)
+    with pytest.raises(ValueError, match="command horizon"):  # the toy checkpoint predicts T = 2 steps
+        rollout_policy(fk_settings(checkpoint=str(tmp_path / "ckpt"), command_horizon=3), 0)
