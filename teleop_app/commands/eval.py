@@ -1,7 +1,7 @@
 """`dexgen eval WHAT`: evaluations in simulation.
 
 noisy: the noisy-expert experiment at one a, raw vs DexGen. sim: the paper's simulated experiment, noisy and slow
-experts over a and α, CSV + PNG. Each evaluation is one entry of EVALUATIONS: (help, add_arguments, main).
+experts over a and α, CSV + PNG. compare: two noisy results on the same seeds, paired episode by episode. Each evaluation is one entry of EVALUATIONS: (help, add_arguments, main).
 """
 from __future__ import annotations
 
@@ -169,6 +169,41 @@ def main_prior(args: argparse.Namespace) -> int:
     return 0
 
 
+# ---- compare -------------------------------------------------------------------------------------
+def add_compare_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("a", metavar="A.json", help="a `dexgen eval noisy --out` result: the baseline")
+    p.add_argument("b", metavar="B.json", help="another, on the same seeds: the candidate")
+    p.add_argument("--a", dest="cond_a", metavar="COND", help="A's condition: an α (0.2) or a reference name "
+                   "(expert, noisy, hold, filtered); default: A's headline α")
+    p.add_argument("--b", dest="cond_b", metavar="COND", help="B's condition, as --a (default: B's headline α)")
+    p.add_argument("--json", action="store_true", help="print the result as one JSON object")
+
+
+def main_compare(args: argparse.Namespace) -> int:
+    from teleop_app.evaluation.compare import Condition, compare_results, load_result
+
+    try:
+        cond_a = Condition.parse(args.cond_a) if args.cond_a else None
+        cond_b = Condition.parse(args.cond_b) if args.cond_b else None
+        out = compare_results(load_result(args.a), load_result(args.b), cond_a, cond_b)
+    except ValueError as e:
+        print(f"dexgen eval compare: {e}", file=sys.stderr)
+        return 2
+    if args.json:
+        print(json.dumps(out))
+        return 0
+    h, g = out["hold_s"], out["goals"]
+    print(f"B {out['b']} against A {out['a']}: {out['episodes']} paired episodes "
+          f"(seed {out['seed']}, episodes {out['first_episode']}–{out['last_episode']})")
+    print(f"  mean hold  {h['a']:.2f} → {h['b']:.2f} s: {h['diff']:+.2f} ± {h['se']:.2f} s "
+          f"(95% CI {h['ci95'][0]:+.2f} to {h['ci95'][1]:+.2f}); median {out['median_hold_s'][0]:.2f} → "
+          f"{out['median_hold_s'][1]:.2f} s")
+    print(f"  goals/ep.  {g['a']:.2f} → {g['b']:.2f}: {g['diff']:+.2f} ± {g['se']:.2f} "
+          f"(95% CI {g['ci95'][0]:+.2f} to {g['ci95'][1]:+.2f})")
+    print(f"  B held longer in {out['b_longer']}, shorter in {out['b_shorter']}, as long in {out['ties']}")
+    return 0
+
+
 from teleop_app.commands.eval_tasks import add_tasks_arguments, main_tasks  # noqa: E402  (tasks: its own module)
 
 EVALUATIONS = {
@@ -179,6 +214,8 @@ EVALUATIONS = {
               add_tasks_arguments, main_tasks),
     "prior": ("open-loop diagnostics on dataset rows: prior motion vs the data's, guidance following per α",
               add_prior_arguments, main_prior),
+    "compare": ("two eval noisy results on the same seeds, episode by episode: paired hold and goals differences",
+                add_compare_arguments, main_compare),
 }
 
 
