@@ -98,6 +98,11 @@ def compare_results(result_a: dict, result_b: dict, cond_a: Condition | None = N
     differ = [k for k in SAME_TASK_KEYS if ca.get(k) != cb.get(k)]
     if differ:
         raise ValueError("not the same episodes: " + ", ".join(f"{k} {ca.get(k)!r} vs {cb.get(k)!r}" for k in differ))
+    caches_a, caches_b = result_a.get("grasp_caches") or {}, result_b.get("grasp_caches") or {}
+    obj = ca.get("object_name")
+    if obj in caches_a and obj in caches_b and caches_a[obj] != caches_b[obj]:  # results before 2026-12-17 have none
+        raise ValueError(f"not the same episodes: the {obj} grasp caches differ ({caches_a[obj]} vs {caches_b[obj]}), "
+                         "so the same seeds drew other start grasps")
     cond_a = cond_a or default_condition(result_a)
     cond_b = cond_b or default_condition(result_b)
     ea, eb = episodes_of(result_a, cond_a), episodes_of(result_b, cond_b)

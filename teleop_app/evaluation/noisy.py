@@ -20,7 +20,7 @@ from controller.vocabulary import DEFAULT_GUIDANCE_STRENGTH
 
 from .anygrasp_trial import RolloutSettings, check_settings, rollout_policy, run_trial
 from .pool import init_torch_worker, run_pool
-from .records import ratio_ci
+from .records import grasp_cache_digests, ratio_ci
 from .suboptimal import HoldStill, NoisyExpert, PlainExpert
 
 log = logging.getLogger(__name__)
@@ -168,6 +168,7 @@ def run_noisy_eval(cfg: NoisyEvalConfig, progress: bool = True) -> dict:
         "raw_goals_per_episode": float(np.mean([r["goals"] for r in raw])),
         "per_alpha": per_alpha,
         "config": dataclasses.asdict(cfg),
+        "grasp_caches": grasp_cache_digests(cfg.grasp_cache_dir, [cfg.object_name]),
         "wall_s": time.perf_counter() - t0,
         "episodes": sorted(results, key=lambda r: (r["condition"], r["alpha"] or 0, r["episode"])),
     }

@@ -2,6 +2,9 @@
 from __future__ import annotations
 
 import csv
+import hashlib
+from collections.abc import Iterable
+from pathlib import Path
 
 import numpy as np
 
@@ -13,6 +16,19 @@ def write_csv(path, fields, table_rows) -> None:
         w.writeheader()
         for r in table_rows:
             w.writerow({k: ("" if v is None else f"{v:.4g}" if isinstance(v, float) else v) for k, v in r.items()})
+
+
+def grasp_cache_digests(cache_dir: str | Path, objects: Iterable[str]) -> dict[str, str | None]:
+    """{object: the first 16 hex digits of its grasp cache file's SHA-256, or None if there is none}.
+
+    The episodes of an evaluation start from grasps drawn from these caches, and a missing cache is generated on first
+    use: the same seeds on another cache are other episodes. Results carry the digests so a table can be traced to its
+    caches and `eval compare` can refuse to pair episodes that only share a seed."""
+    out: dict[str, str | None] = {}
+    for name in dict.fromkeys(objects):
+        path = Path(cache_dir) / f"{name}.npz"
+        out[name] = hashlib.sha256(path.read_bytes()).hexdigest()[:16] if path.is_file() else None
+    return out
 
 
 def json_default(o):

@@ -28,7 +28,7 @@ from controller.experts.loading import grasp_cache, load_expert, task_config
 
 from .anygrasp_trial import RolloutSettings, check_settings, rollout_policy, run_trial
 from .pool import init_torch_worker, run_pool
-from .records import write_csv
+from .records import grasp_cache_digests, write_csv
 from .suboptimal import SUBOPTIMAL_KINDS, HoldStill, PlainExpert, make_suboptimal
 
 log = logging.getLogger(__name__)
@@ -259,7 +259,8 @@ def run_sim_eval(cfg: SimEvalConfig, out_dir: str | Path | None = None, progress
     lanes = run_pool(init_worker, (cfg,), _run_job, _jobs(cfg), cfg.workers, "eval sim", progress, cfg.engine, cfg.ray_address)
     rows = _rows(cfg, lanes)
     result = {**summarize(rows, cfg.guidance_strengths), "wall_s": time.perf_counter() - t0,
-              "config": dataclasses.asdict(cfg), "rows": rows}
+              "config": dataclasses.asdict(cfg), "grasp_caches": grasp_cache_digests(cfg.grasp_cache_dir, cfg.objects),
+              "rows": rows}
     if out_dir is not None:
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)

@@ -39,7 +39,7 @@ from teleop_app.tasks.operator import OperatorGlove, expert_segment
 
 from .chain import OperatorChain, fall_state
 from .operator_episodes import CONDITIONS, current_worker, run_episodes, trial_seed
-from .records import json_default, write_csv
+from .records import grasp_cache_digests, json_default, write_csv
 
 # ---- stage criteria: pure functions of a stage snapshot -----------------------------------------------------------
 # Snapshot fields: pos_err_m, rot_err_rad (object vs the stage's target grasp, hand frame), axis_err_rad (tool axis =
@@ -530,6 +530,7 @@ def run_staged_eval(cfg, out_dir, progress: bool = True) -> dict[str, Any]:
     md = staged_markdown(cfg, tasks, rows)
     (out / "eval_staged.md").write_text(md)
     result = {"markdown": md, "rows": rows, "episodes": episodes, "config": dataclasses.asdict(cfg),
-              "wall_s": time.perf_counter() - t0}
+              "wall_s": time.perf_counter() - t0,
+              "grasp_caches": grasp_cache_digests(cfg.grasp_cache_dir, [STAGED_TASKS[t].object_name for t in tasks])}
     (out / "eval_staged.json").write_text(json.dumps(result, indent=1, default=json_default))
     return result

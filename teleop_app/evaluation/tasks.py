@@ -30,7 +30,7 @@ from teleop_app.tasks.operator import OperatorGlove
 
 from .chain import OperatorChain, fall_state
 from .operator_episodes import CONDITIONS, TasksEvalConfig, current_worker, operator_intent, run_episodes, trial_seed
-from .records import json_default, write_csv
+from .records import grasp_cache_digests, json_default, write_csv
 from .staged import STAGED_TASKS, run_staged_eval
 
 log = logging.getLogger(__name__)
@@ -219,6 +219,7 @@ def run_tasks_eval(cfg: TasksEvalConfig, out_dir: str | Path, progress: bool = T
     (out / "eval_tasks.md").write_text(md)
     text = format_table(summary)
     result = {"table": text, "markdown": md, "rows": table_rows, "episodes": episodes,
-              "config": dataclasses.asdict(cfg), "wall_s": time.perf_counter() - t0}
+              "config": dataclasses.asdict(cfg), "wall_s": time.perf_counter() - t0,
+              "grasp_caches": grasp_cache_digests(cfg.grasp_cache_dir, [TASKS[t].object_name for t in cfg.tasks])}
     (out / "eval_tasks.json").write_text(json.dumps(result, indent=1, default=json_default))
     return result

@@ -63,3 +63,21 @@ def test_cli_prints_the_comparison_and_refuses_bad_files(tmp_path):
     with pytest.raises(ValueError, match="not a dexgen eval noisy"):
         (tmp_path / "list.json").write_text("[]")
         load_result(tmp_path / "list.json")
+
+
+def test_results_on_other_grasp_caches_are_not_paired(tmp_path):
+    """The same seeds on another grasp cache are other episodes: the digests in the results must agree."""
+    from teleop_app.evaluation.records import grasp_cache_digests
+
+    (tmp_path / "cube_large.npz").write_bytes(b"one cache")
+    first = grasp_cache_digests(tmp_path, ["cube_large", "ball"])
+    assert first["ball"] is None and len(first["cube_large"]) == 16
+    (tmp_path / "cube_large.npz").write_bytes(b"a regenerated cache")
+    second = grasp_cache_digests(tmp_path, ["cube_large"])
+    assert second["cube_large"] != first["cube_large"]
+    a = {**_result([10.0, 20.0], [0, 1]), "grasp_caches": first}
+    b = {**_result([12.0, 21.0], [0, 1]), "grasp_caches": second}
+    with pytest.raises(ValueError, match="grasp caches differ"):
+        compare_results(a, b)
+    assert compare_results(a, {**b, "grasp_caches": first})["episodes"] == 2
+    assert compare_results(a, _result([1.0, 2.0], [0, 0]))["episodes"] == 2  # an older result without digests

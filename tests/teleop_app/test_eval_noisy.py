@@ -43,6 +43,9 @@ def test_noisy_eval_small(tmp_path):
     assert all(r["id_error_m"] == 0 for r in result["episodes"] if r["alpha"] is None)
     lo, hi = result["per_alpha"]["0.05"]["ratio_ci95"]
     assert lo <= result["ratio"] * (1 + 1e-9) and hi >= result["ratio"] * (1 - 1e-9)
+    import hashlib  # the result names the grasp cache its episodes started from
+    digest = hashlib.sha256((tmp_path / "grasps" / "cube_large.npz").read_bytes()).hexdigest()[:16]
+    assert result["grasp_caches"] == {"cube_large": digest}
 
 
 def test_hold_reference_keeps_the_targets_and_headline_alpha_is_the_one_asked_for(tmp_path):

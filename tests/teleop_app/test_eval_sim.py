@@ -65,6 +65,7 @@ def test_tiny_sweep_writes_csv_and_png(assets, tmp_path):
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
     assert result["best_alpha"] == 0.05 and result["headline_ratio"] > 0
     assert (tmp_path / "out" / "eval_sim.json").is_file()
+    assert set(result["grasp_caches"]) == {"cube_large", "cube_medium"} and all(result["grasp_caches"].values())
 
 
 def test_slow_expert_at_zero_never_moves_targets(assets):

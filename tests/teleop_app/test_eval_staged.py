@@ -136,6 +136,7 @@ def test_tiny_staged_runs_write_the_per_stage_table(caches, tmp_path):
     assert "| teleop | " in md and "| paper (real, teleop + DexGen) | 16/20 | 11/20 | 5/20 | 3/20 |" in md
     assert "| paper (real, teleop + DexGen) | 15/20 | 9/20 | 4/20 |" in md
     assert json.loads((out / "eval_staged.json").read_text())["rows"][0]["task"] == "screwdriver"
+    assert set(result["grasp_caches"]) == {"screwdriver", "syringe"} and all(result["grasp_caches"].values())
 
 
 def test_unknown_task_still_rejected():

@@ -121,6 +121,7 @@ def test_tiny_run_writes_the_table(tmp_path):
     assert "5/10 / 78%" in md  # the paper's numbers beside ours
     assert "regrasp_ball" in result["table"] and "teleop+dexgen" in result["table"]
     assert json.loads((out / "eval_tasks.json").read_text())["rows"][0]["task"] == "regrasp_ball"
+    assert set(result["grasp_caches"]) == {"ball"} and len(result["grasp_caches"]["ball"]) == 16
 
 
 def test_the_same_chain_over_zenoh(intended):
