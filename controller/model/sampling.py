@@ -99,9 +99,9 @@ def guidance_step(x0_m: torch.Tensor, input_offsets: torch.Tensor, guidance_stre
                   schedule: str = "variance", norm: str = "none", guided_dims: int = 0) -> torch.Tensor:
     """x̂₀ (B, D) metres moved toward the command by one guidance step; only its first `guided_dims` entries
     (0 = all: the command horizon, in T·K·3 order) are pulled, the rest are left to the prior."""
-    grad = keypoint_distance_grad(x0_m, input_offsets)
+    grad = keypoint_distance_grad(x0_m, input_offsets)  # a fresh tensor: masking it in place is safe
     if guided_dims:
-        grad = torch.cat([grad[:, :guided_dims], torch.zeros_like(grad[:, guided_dims:])], dim=1)
+        grad[:, guided_dims:] = 0.0
     if norm == "none":
         return x0_m - 0.5 * guidance_fraction(guidance_strength, guidance_var, schedule) * grad  # α Σ_t ∇, capped
     # unit: ∇/‖∇‖ times a length α Σ_t (or α), capped at the distance left, so a step never overshoots the command
