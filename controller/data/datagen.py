@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
+from controller.grasps.cache import SHIPPED_GRASP_DIR
 from controller.world import OBJECTS, TRAIN_OBJECTS
 
 from .expert_rollouts import ExpertDataConfig, ExpertRecorder
@@ -190,7 +191,7 @@ def _finish_unit(cfg: DatagenConfig, unit: WorkUnit, worker_index: int, rows: di
 
 
 def expert_cache_dir(cfg: DatagenConfig) -> str:
-    return cfg.grasp_cache_dir or "data/grasps"
+    return cfg.grasp_cache_dir or SHIPPED_GRASP_DIR
 
 
 def _run_expert_unit(cfg: DatagenConfig, unit: WorkUnit, worker_index: int, recorders: dict,
@@ -261,6 +262,10 @@ def run_local(cfg: DatagenConfig, workers: int = 2, deadline: float | None = Non
     if cfg.source not in ("explore", "expert"):
         raise ValueError(f"source must be explore or expert, got {cfg.source!r}")
     prepare_job(cfg)
+    if cfg.source == "expert":
+        from controller.experts.loading import check_expert
+
+        check_expert(cfg.expert.expert)  # a typo ends the run here, not in every worker
     prepare_expert_caches(cfg)
     ctx = mp.get_context("fork" if hasattr(os, "fork") else "spawn")
     queue = ctx.Queue()

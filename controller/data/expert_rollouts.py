@@ -37,7 +37,7 @@ STYLES: tuple[str, ...] = ("expert", "slow", "hold", "jitter", "recover")
 class ExpertDataConfig:
     """What the expert episodes of one work unit look like."""
 
-    expert: str = "scripted"  # "scripted" or a folder with a trained ExpertPolicy (dexgen expert train)
+    expert: str = "scripted"  # "scripted", "mpc" (the MPC expert) or a folder with a trained ExpertPolicy
     rows_per_unit: int = 2000  # control steps simulated per work unit (≈ rows per shard before the drop filter)
     episode_len_s: float = 60.0
     wrist_orientation: str = "random"  # AnygraspConfig.wrist.orientation
@@ -147,6 +147,7 @@ class ExpertRecorder:
         cfg = self.cfg
         rng = np.random.default_rng([seed, 11])
         task = self._task_cls(self._task_cfg, self.cache, seed=seed)
+        self.expert.attach(task, seed=seed)  # a privileged expert (MPC) plans on this task's simulator state
         parts: list[dict] = []
         stats = {"episodes": 0, "steps": 0, "drops": 0, "goals": 0, **{f"style_{s}": 0 for s in STYLES}}
         while stats["steps"] < cfg.rows_per_unit and (deadline is None or time.monotonic() < deadline):

@@ -39,6 +39,10 @@ class GoalConfig:
     reach_pos_m: float = 0.015  # reached when the object is this close to the goal position (hand frame) ...
     reach_rot_rad: float = 0.35  # ... and orientation ...
     reach_hand_q_rad: float = 0.5  # ... and |q - q_goal| (L2 over 16 joints) is below this
+    # A goal must be a goal: a candidate that the state at the draw already satisfies within this multiple of the
+    # reach tolerances (all three at once) is refused, so holding still does not "reach" goals where the hand is.
+    # 1 refuses only goals met at the draw; 2 leaves room for the drift of a grasp that is merely held.
+    unreached_margin: float = 2.0
 
 
 @dataclass
@@ -66,6 +70,10 @@ class AnygraspConfig:
     squeeze_m: float = 0.02  # start targets: tips aimed this far inside the object (as the hold check does)
     drop_distance_m: float = 0.20  # dropped: object origin farther than this from the palm centre (out of reach) ...
     drop_no_contact_steps: int = 2  # ... or no hand-object contact for this many control steps in a row
+    # A start grasp is first held still for this long (the same wrist motion and model as the episode); one that
+    # drops is redrawn (counted in `start_redraws`), so no episode starts from a grasp that cannot hold. 0 = off.
+    validate_start_s: float = 2.0
+    max_start_draws: int = 20
     domain_randomization: bool = True  # the paper's DR table (World's RandomizationConfig)
     seed: int = 0
     goal: GoalConfig = field(default_factory=GoalConfig)
@@ -121,6 +129,7 @@ class AnygraspTask:
         self._squeeze = HoldCheckConfig(tip_squeeze_m=cfg.squeeze_m)
         self._metric = GraspGenConfig()
         self.goal_index = 0
+        self.start_redraws = 0  # start grasps of the last reset that dropped while held still, and were redrawn
         self.steps = 0
         self.goals_reached = 0
         self.episode_return = 0.0
@@ -131,15 +140,36 @@ class AnygraspTask:
 
     # ---- episode -------------------------------------------------------------------------------
     def reset(self, start_index: int | None = None) -> None:
-        """New episode: random cached grasp placed in the hand at a random wrist pose, squeezed targets, a kNN goal."""
+        """New episode: random cached grasp placed in the hand at a random wrist pose, squeezed targets, a kNN goal.
+
+        With `validate_start_s` > 0 the start is first held still for that long; a start that drops is redrawn
+        (`start_redraws` counts them) and the one kept starts exactly as its validation did (same draws)."""
         cfg, cache = self.cfg, self.cache
-        i = int(self.rng.integers(len(cache))) if start_index is None else int(start_index)
-        grasp = cache.grasp(i)
+        self.start_redraws = 0
+        for attempt in range(max(1, cfg.max_start_draws)):
+            i = int(self.rng.integers(len(cache))) if start_index is None else int(start_index)
+            wrist_quat = self._start_wrist_quat()
+            world_seed = int(self.rng.integers(2**31))
+            if cfg.validate_start_s <= 0 or start_index is not None or attempt == cfg.max_start_draws - 1:
+                break
+            after_draws = self.rng.bit_generator.state
+            self._place(i, wrist_quat, world_seed)
+            if self._holds_still(cfg.validate_start_s):
+                self.rng.bit_generator.state = after_draws  # the episode replays the validated start exactly
+                break
+            self.start_redraws += 1
+        if self.start_redraws:
+            log.debug("reset: %d start grasp(s) dropped while held still; redrawn", self.start_redraws)
+        self._place(i, wrist_quat, world_seed)
+        self.goal_index = self.next_goal(i)
+
+    def _place(self, i: int, wrist_quat: np.ndarray, world_seed: int) -> None:
+        """Grasp i of the cache in the hand at the wrist pose, squeezed targets, counters at zero."""
+        cfg, grasp = self.cfg, self.cache.grasp(i)
         wrist_pos = np.asarray(cfg.wrist.pos, dtype=float)
-        wrist_quat = self._start_wrist_quat()
         obj_pos = wrist_pos + quat_to_matrix(wrist_quat) @ grasp.object_pos
         obj_quat = quat_multiply(wrist_quat, grasp.object_quat)
-        self.world.reset(seed=int(self.rng.integers(2**31)), hand_q=grasp.hand_q, object_pose=(obj_pos, obj_quat),
+        self.world.reset(seed=world_seed, hand_q=grasp.hand_q, object_pose=(obj_pos, obj_quat),
                          wrist_pose=(wrist_pos, wrist_quat))
         self.world.set_hand_target(squeeze_targets(self.kin, grasp, self._squeeze))
         # World.reset filled the history with the unsqueezed targets; the policy's first action is relative to the
@@ -148,8 +178,17 @@ class AnygraspTask:
         self.steps, self.goals_reached, self.episode_return, self._no_contact = 0, 0, 0.0, 0
         self._wrist_lin = np.zeros(3)
         self._wrist_ang = np.zeros(3)
-        self.goal_index = self.next_goal(i)
         self._tips = self.world.keypoints()[TIP_KEYPOINTS]
+
+    def _holds_still(self, seconds: float) -> bool:
+        """Keep the targets for `seconds` with the episode's wrist motion; False if the object drops meanwhile."""
+        for _ in range(max(1, round(seconds / self.cfg.control_dt_s))):
+            if self.cfg.wrist.moving:
+                self._move_wrist()
+            self.world.step()
+            if self._dropped():
+                return False
+        return True
 
     def _start_wrist_quat(self) -> np.ndarray:
         w = self.cfg.wrist
@@ -164,11 +203,19 @@ class AnygraspTask:
         raise ValueError(f"wrist orientation must be random, palm_up or tilted, got {w.orientation!r}")
 
     def next_goal(self, from_index: int) -> int:
-        """A nearby grasp: kNN (grasp metric) from grasp `from_index` over a random down-sample of the cache."""
+        """A nearby grasp: kNN (grasp metric) from grasp `from_index` over a random down-sample of the cache, among
+        the candidates that the present state does not already satisfy (`GoalConfig.unreached_margin`)."""
         g, cache = self.cfg.goal, self.cache
         n = len(cache)
         cand = self.rng.choice(n, size=min(g.downsample, n), replace=False)
         cand = cand[cand != from_index]
+        cand = cand[~self.satisfied(cand, g.unreached_margin)]
+        if cand.size == 0:  # every candidate is where the hand already is: widen the draw to the whole cache
+            cand = np.flatnonzero(~self.satisfied(np.arange(n), g.unreached_margin))
+            cand = cand[cand != from_index]
+            if cand.size == 0:
+                raise ValueError(f"grasp cache of {cache.object_name}: every grasp is within the reach test of the "
+                                 "present state; a goal needs a cache with distinct grasps")
         m = self._metric
         dist = (m.metric_w_q * np.linalg.norm(cache.hand_q[cand] - cache.hand_q[from_index], axis=1)
                 + m.metric_w_pos * np.linalg.norm(cache.object_pos[cand] - cache.object_pos[from_index], axis=1)
@@ -182,7 +229,23 @@ class AnygraspTask:
         nearest = idx[np.argsort(dist[idx])[: g.k]]
         return int(cand[self.rng.choice(nearest)])
 
+    def satisfied(self, indices: np.ndarray, margin: float = 1.0) -> np.ndarray:
+        """(len(indices),) bool: the present true state passes the reach test of these cache grasps, with every
+        tolerance multiplied by `margin`."""
+        g, cache = self.cfg.goal, self.cache
+        indices = np.asarray(indices, dtype=int)
+        pos, quat = self.world.object_pose_in_hand()
+        q = self.world.hand_q
+        return ((np.linalg.norm(cache.object_pos[indices] - pos, axis=1) < margin * g.reach_pos_m)
+                & (quat_angle(cache.object_quat[indices], quat) < margin * g.reach_rot_rad)
+                & (np.linalg.norm(cache.hand_q[indices] - q, axis=1) < margin * g.reach_hand_q_rad))
+
     # ---- goal and observations -----------------------------------------------------------------
+    @property
+    def wrist_velocity(self) -> tuple[np.ndarray, np.ndarray]:
+        """The wrist's present (linear m/s, angular rad/s) velocity in the world (it changes now and then)."""
+        return self._wrist_lin.copy(), self._wrist_ang.copy()
+
     @property
     def goal(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The current goal grasp: object pos, quat (hand frame) and hand q."""

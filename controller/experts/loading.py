@@ -6,12 +6,32 @@ from __future__ import annotations
 
 from pathlib import Path
 
+EXPERT_NAMES: tuple[str, ...] = ("scripted", "mpc")  # besides a folder with a trained ExpertPolicy
+
+
+def check_expert(expert: str) -> None:
+    """ValueError unless `expert` is a known expert name or a folder that holds a trained ExpertPolicy: callers check
+    before any worker starts, so a typo ends the run at once with this line."""
+    from controller.experts.policy import CONFIG_FILE
+
+    if expert in EXPERT_NAMES or (Path(expert) / CONFIG_FILE).is_file():
+        return
+    raise ValueError(f"expert {expert!r} is neither one of {EXPERT_NAMES} nor a folder with a trained expert "
+                     f"({CONFIG_FILE}, from `dexgen expert train`)")
+
 
 def load_expert(expert: str, object_name: str):
-    """"scripted" -> ScriptedExpert(object_name); else a folder with a trained ExpertPolicy (dexgen expert train)."""
+    """"scripted" -> ScriptedExpert(object_name); "mpc" -> MPCExpert(object_name) (privileged: `attach(task)` before
+    acting); else a folder with a trained ExpertPolicy (dexgen expert train)."""
+    from controller.experts.mpc import MPCExpert
     from controller.experts.policy import ExpertPolicy, ScriptedExpert
 
-    return ScriptedExpert(object_name) if expert == "scripted" else ExpertPolicy.load(expert)
+    check_expert(expert)
+    if expert == "scripted":
+        return ScriptedExpert(object_name)
+    if expert == "mpc":
+        return MPCExpert(object_name)
+    return ExpertPolicy.load(expert)
 
 
 def grasp_cache(object_name: str, cache_dir: str | Path, seed: int):

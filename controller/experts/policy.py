@@ -12,7 +12,7 @@ import numpy as np
 import torch
 from safetensors.torch import load_file, save_file
 
-from controller.grasps import GraspCache
+from controller.grasps import SHIPPED_GRASP_DIR, GraspCache
 from controller.grasps.hold import CLOSING_DIRECTION
 from controller.world import HAND_Q_LOWER, HAND_Q_UPPER
 
@@ -42,6 +42,10 @@ class Expert(Protocol):
     """What the data pipeline and the evaluation need: joint targets from proprioception and a relative goal."""
 
     object_name: str
+
+    def attach(self, task: AnygraspTask, seed: int | None = None) -> None:
+        """The task the expert acts in from now on (a privileged expert reads its simulator state; others ignore it)."""
+        ...
 
     def act(self, obs: np.ndarray, goal: np.ndarray) -> np.ndarray:
         """obs: proprioception history (288,) or (B, 288); goal: goal_features (25,) or (B, 25) -> targets (16,)/(B, 16)."""
@@ -93,6 +97,9 @@ class ExpertPolicy:
         return cls(actor, norm, model.log_std, config)
 
     # ---- acting --------------------------------------------------------------------------------
+    def attach(self, task: AnygraspTask, seed: int | None = None) -> None:
+        """Nothing to do: the policy sees only proprioception and the goal."""
+
     @torch.no_grad()
     def action(self, actor_obs: np.ndarray, deterministic: bool = True,
                generator: torch.Generator | None = None) -> np.ndarray:
@@ -168,6 +175,9 @@ class ScriptedExpert:
         self.object_name = object_name
         self.cfg = cfg or ScriptedExpertConfig()
 
+    def attach(self, task: AnygraspTask, seed: int | None = None) -> None:
+        """Nothing to do: the scripted expert sees only proprioception and the goal."""
+
     def act(self, obs: np.ndarray, goal: np.ndarray) -> np.ndarray:
         obs, goal, single = _split(obs, goal)
         cfg = self.cfg
@@ -195,7 +205,7 @@ def evaluate(policy: Expert, n_episodes: int = 20, seed: int = 0, cache: GraspCa
 
     goal_success_rate: goals reached / goals posed (every episode poses one more goal than it reaches);
     mean_hold_duration_s: time until the drop, or the whole episode if none; goals_per_episode: goals reached.
-    Without `cache`, `data/grasps/<object>.npz` is used, or a small cache is generated and hold-filtered.
+    Without `cache`, the committed cache of the object is used, or one is generated and hold-filtered.
     """
     if cfg is None:
         cfg = policy.task_config() if isinstance(policy, ExpertPolicy) else AnygraspConfig(object_name=policy.object_name)
@@ -230,9 +240,9 @@ def evaluate(policy: Expert, n_episodes: int = 20, seed: int = 0, cache: GraspCa
 
 
 def default_cache(object_name: str, seed: int = 0, n: int = 1500, save_dir: str | Path | None = None) -> GraspCache:
-    """data/grasps/<object>.npz if it exists, else n freshly generated grasps filtered by the hold check
-    (saved under `save_dir` if given). About 1.5 min for 1500 grasps of cube_large here."""
-    path = Path("data/grasps") / f"{object_name}.npz"
+    """The committed cache (SHIPPED_GRASP_DIR/<object>.npz) if there is one, else n freshly generated grasps filtered
+    by the hold check (saved under `save_dir` if given). About 1.5 min for 1500 grasps of cube_large here."""
+    path = Path(SHIPPED_GRASP_DIR) / f"{object_name}.npz"
     if path.is_file():
         return GraspCache.load(path)
     from controller.grasps import GraspGenConfig, filter_by_hold, generate_grasps

@@ -13,6 +13,10 @@ import numpy as np
 from .grasp import SOURCE_HEURISTIC, SOURCE_NAMES, SOURCE_RRT, Grasp
 
 CACHE_FORMAT_VERSION = 1
+# The grasp caches behind the documented figures, committed with the code: every evaluation and the app's tasks
+# start from these by default, so a fresh clone reproduces the tables exactly (`docs/grasps.md`). A cache made here
+# (`dexgen grasps`) goes to data/grasps and is used where a command is given its folder.
+SHIPPED_GRASP_DIR = str(Path(__file__).resolve().parent / "caches")
 _ARRAYS: dict[str, tuple[tuple[int, ...], type]] = {  # name -> (shape after N, dtype)
     "hand_q": ((16,), np.float64),
     "object_pos": ((3,), np.float64),

@@ -67,6 +67,22 @@ class WorldConfig:
 
 
 
+@dataclass(frozen=True)
+class StateLayout:
+    """Where the hand, object and wrist live in MjData (qpos / qvel addresses, actuator ids, the mocap index), for
+    code that reads or rolls out the model directly (the MPC expert). Absent parts are None."""
+
+    hand_qpos: np.ndarray
+    hand_dof: np.ndarray
+    hand_actuators: np.ndarray
+    object_qpos: int | None
+    object_dof: int | None
+    wrist_qpos: int | None  # the mocap wrist's free joint (hand base pose), with_arm=False only
+    wrist_dof: int | None
+    mocap: int | None
+    palm_geom: int
+
+
 class World:
     """Allegro hand (on a Panda or a mocap wrist) with a table and one object; no bus, no threads.
 
@@ -119,6 +135,15 @@ class World:
         self._wrist_path: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
         self.rng = np.random.default_rng(self.cfg.seed)
         self.reset()
+
+    @property
+    def layout(self) -> StateLayout:
+        mocap = self._mocap is not None
+        obj = self._obj_body is not None
+        return StateLayout(self._hand_qadr.copy(), self._hand_dadr.copy(), self._hand_act.copy(),
+                           int(self._obj_qadr) if obj else None, int(self._obj_dadr) if obj else None,
+                           int(self._wrist_qadr) if mocap else None, int(self._wrist_dadr) if mocap else None,
+                           self._mocap, int(self._palm_geom))
 
     # ---- episode -------------------------------------------------------------------------------
     def reset(self, seed: int | None = None, hand_q=None, object_pose=None, wrist_pose=None,

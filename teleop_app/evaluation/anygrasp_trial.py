@@ -12,6 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from controller.grasps.cache import SHIPPED_GRASP_DIR
+
 from .suboptimal import SuboptimalExpert
 
 
@@ -25,10 +27,11 @@ class RolloutSettings:
     # score within the noise of fp32 here before it is used. motion_for_targets needs gradients: int8 goes with
     # command_motion="fk" only.
     precision: str = "fp32"
-    expert: str = "scripted"  # "scripted" or a folder with a trained ExpertPolicy (dexgen expert train)
+    expert: str = "scripted"  # "scripted", "mpc" (the MPC expert) or a folder with a trained ExpertPolicy
     wrist_orientation: str = "random"  # random | palm_up | tilted (AnygraspConfig.wrist.orientation)
     domain_randomization: bool = True
-    grasp_cache_dir: str = "data/grasps"  # <object>.npz reused, or generated (and saved here) on first use
+    # <object>.npz reused, or generated (and saved here) on first use; default: the caches committed with the code
+    grasp_cache_dir: str = SHIPPED_GRASP_DIR
     workers: int = 2
     engine: str = "local"  # local: `workers` processes here; ray: one Ray task per episode (docs/evaluation.md)
     ray_address: str = ""  # engine ray: auto or HOST:PORT of a cluster; "": start Ray on this machine
@@ -147,7 +150,8 @@ def run_trial(task, expert: SuboptimalExpert, policy, alpha: float | None, setti
         settings: DDIM steps and how the command becomes the guidance target (`RolloutSettings`).
         filter_raw: run `settings.command_filter` on the raw command too (the `filtered` reference).
     Returns:
-        duration_s, steps, dropped, goals, wall_s and the per-step means correction_m, id_error_m, sampled_motion_m.
+        duration_s, steps, dropped, goals, wall_s, start_redraws (start grasps that dropped while held still and were
+        redrawn) and the per-step means correction_m, id_error_m, sampled_motion_m.
     """
     from controller.experts.anygrasp_env import goal_features
 
@@ -185,7 +189,7 @@ def run_trial(task, expert: SuboptimalExpert, policy, alpha: float | None, setti
         if info.dropped or info.timeout or (max_steps is not None and task.steps >= max_steps):
             break
     return {"duration_s": task.steps * task.cfg.control_dt_s, "steps": task.steps, "dropped": bool(info.dropped),
-            "goals": task.goals_reached, "wall_s": time.perf_counter() - t0,
+            "goals": task.goals_reached, "wall_s": time.perf_counter() - t0, "start_redraws": task.start_redraws,
             "correction_m": float(np.mean(correction)) if correction else 0.0,
             "id_error_m": float(np.mean(id_error)) if id_error else 0.0,
             "sampled_motion_m": float(np.mean(sampled)) if sampled else 0.0}

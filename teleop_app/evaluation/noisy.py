@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from controller.experts.loading import grasp_cache, load_expert, task_config
+from controller.experts.loading import check_expert, grasp_cache, load_expert, task_config
 from controller.ray_engine import check_engine
 from controller.vocabulary import DEFAULT_GUIDANCE_STRENGTH
 
@@ -84,11 +84,16 @@ def run_episode(episode: int, alpha: float | None, kind: str = "noisy") -> dict:
 
     cfg, policy = _WORKER["cfg"], _WORKER["policy"]
     task = AnygraspTask(_task_config(cfg, episode), _WORKER["cache"], seed=cfg.seed + episode)
+    _WORKER["expert"].attach(task, seed=cfg.seed + episode)
     command = _command("noisy" if alpha is not None else kind, cfg, episode)
     policy.reseed(cfg.seed + episode)
     r = run_trial(task, command, policy, alpha, cfg, filter_raw=kind == "filtered")
+    # A planning expert (MPC) reports its cost per control step; the others plan nothing.
+    stats = getattr(_WORKER["expert"], "planning_stats", lambda: {"calls": 0})()
+    r["expert_plan_ms"] = stats["plan_ms_p50"] if stats["calls"] else None
     return {"episode": episode, "alpha": alpha, "condition": kind if alpha is None else "assisted",
             "duration_s": r["duration_s"], "dropped": r["dropped"], "goals": r["goals"], "wall_s": r["wall_s"],
+            "start_redraws": r["start_redraws"], "expert_plan_ms": r["expert_plan_ms"],
             "correction_m": r["correction_m"], "id_error_m": r["id_error_m"], "sampled_motion_m": r["sampled_motion_m"]}
 
 
@@ -98,9 +103,13 @@ def _run_job(job: tuple[int, float | None, str]) -> dict:
 
 def _condition_summary(rows: list[dict]) -> dict:
     dur = np.array([r["duration_s"] for r in rows])
+    plan = [r["expert_plan_ms"] for r in rows if r["expert_plan_ms"] is not None]
     return {"duration_s": float(dur.mean()), "median_duration_s": float(np.median(dur)),
             "goals_per_episode": float(np.mean([r["goals"] for r in rows])),
-            "drop_rate": float(np.mean([r["dropped"] for r in rows]))}
+            "drop_rate": float(np.mean([r["dropped"] for r in rows])),
+            "start_redraws": int(sum(r["start_redraws"] for r in rows)),
+            # the expert's planning cost per control step (the MPC expert; None for experts that do not plan)
+            "expert_plan_ms_median": float(np.median(plan)) if plan else None}
 
 
 def run_noisy_eval(cfg: NoisyEvalConfig, progress: bool = True) -> dict:
@@ -112,6 +121,7 @@ def run_noisy_eval(cfg: NoisyEvalConfig, progress: bool = True) -> dict:
     """
     check_engine(cfg.engine)
     check_settings(cfg)  # here too, so a bad setting fails before any worker starts
+    check_expert(cfg.expert)
     unknown = [k for k in cfg.references if k not in REFERENCES]
     if unknown:
         raise ValueError(f"unknown references {unknown}; known: {REFERENCES}")

@@ -8,6 +8,7 @@ from typing import Any
 import numpy as np
 
 from controller.experts.loading import grasp_cache
+from controller.grasps.cache import SHIPPED_GRASP_DIR
 from controller.vocabulary import DEFAULT_GUIDANCE_STRENGTH
 from teleop_app.bus import MemoryBus
 from teleop_app.tasks.catalog import DEFAULT_TASKS
@@ -39,7 +40,7 @@ class TasksEvalConfig:
     command_squeeze: float = 0.0
     checkpoint: str = ""  # "" = controller/checkpoints/default
     domain_randomization: bool = True
-    grasp_cache_dir: str = "data/grasps"
+    grasp_cache_dir: str = SHIPPED_GRASP_DIR
     operator: OperatorConfig = field(default_factory=OperatorConfig)
     expert_gain: float = 0.5  # ScriptedExpertConfig.gain / max_step_rad: how the intent moves to the target
     expert_max_step_rad: float = 0.1

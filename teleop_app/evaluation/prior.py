@@ -12,6 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from controller.grasps.cache import SHIPPED_GRASP_DIR
+
 
 @dataclass
 class DiagnosticsConfig:
@@ -27,7 +29,7 @@ class DiagnosticsConfig:
     expert_episodes: int = 0
     object_name: str = "cube_large"
     episode_len_s: float = 20.0
-    grasp_cache_dir: str = "data/grasps"
+    grasp_cache_dir: str = SHIPPED_GRASP_DIR
 
 
 def _rows(data: str, n: int, seed: int) -> dict[str, np.ndarray]:

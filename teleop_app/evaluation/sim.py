@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from controller.experts.loading import grasp_cache, load_expert, task_config
+from controller.experts.loading import check_expert, grasp_cache, load_expert, task_config
 
 from .anygrasp_trial import RolloutSettings, check_settings, rollout_policy, run_trial
 from .pool import init_torch_worker, run_pool
@@ -70,6 +70,7 @@ def validate(cfg: SimEvalConfig) -> None:
 
     check_engine(cfg.engine)
     check_settings(cfg)
+    check_expert(cfg.expert)  # a typo ends the run here, not in every worker
     if not cfg.objects:
         raise ValueError("no objects to evaluate")
     for name in cfg.objects:
@@ -110,7 +111,9 @@ def _object(name: str) -> tuple:
         cap = cfg.trial_cap_s if cfg.trial_cap_s > 0 else cfg.budget_s
         task = AnygraspTask(task_config(name, cap, cfg.domain_randomization, cfg.wrist_orientation, cfg.seed),
                             grasp_cache(name, cfg.grasp_cache_dir, cfg.seed), seed=cfg.seed)
-        _WORKER["objects"][name] = (task, load_expert(cfg.expert, name))
+        expert = load_expert(cfg.expert, name)
+        expert.attach(task, seed=cfg.seed)  # a privileged expert (MPC) plans on this task's simulator state
+        _WORKER["objects"][name] = (task, expert)
     return _WORKER["objects"][name]
 
 

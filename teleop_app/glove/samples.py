@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from controller.grasps.cache import SHIPPED_GRASP_DIR
 from teleop_app.bus import keys
 from teleop_app.glove.synthetic import GloveScript, SyntheticGloveConfig, SyntheticSource
 from teleop_app.recording import SUFFIX, RecordingHeader, RecordingWriter
@@ -108,7 +109,7 @@ def _write_source(path: str | Path, source: SyntheticSource, duration: float, me
     return n
 
 
-def scene_start(task: str, seed: int, grasp_cache_dir: str = "data/grasps",
+def scene_start(task: str, seed: int, grasp_cache_dir: str = SHIPPED_GRASP_DIR,
                 app_cache_dir: str = "runs/grasps") -> dict:
     """A start of `task` drawn as the robot node draws one (its grasp cache loaded, or generated once)."""
     from teleop_app.tasks.scenes import TaskScenes, TaskScenesConfig

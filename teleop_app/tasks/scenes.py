@@ -12,6 +12,8 @@ from pathlib import Path
 
 import numpy as np
 
+from controller.grasps.cache import SHIPPED_GRASP_DIR
+
 from .catalog import TASKS, WRIST_POS, WRIST_QUATS, TaskStart, get_task, task_start
 
 log = logging.getLogger(__name__)
@@ -22,7 +24,7 @@ class TaskScenesConfig:
     """Where the grasp caches are and what to do when one is missing."""
 
     # The evaluation's caches (`dexgen eval tasks`, `dexgen grasps`): used when present.
-    grasp_cache_dir: str = "data/grasps"
+    grasp_cache_dir: str = SHIPPED_GRASP_DIR
     # Missing there: `app_grasps` grasps are generated (hold-filtered) on first use and kept here for next time.
     app_cache_dir: str = "runs/grasps"
     app_grasps: int = 200  # ~8 s for a cube on one core; the full 1500 of the eval caches take ~1.5 min

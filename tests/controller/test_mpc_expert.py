@@ -1,0 +1,86 @@
+"""The MPC expert plans on the task's own MuJoCo model: its predictions match the simulator, and in closed loop it
+lowers its cost below holding still."""
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from controller.experts.anygrasp_env import AnygraspConfig, AnygraspTask, WristConfig, goal_features
+from controller.experts.loading import check_expert, load_expert
+from controller.experts.mpc import MPCConfig, MPCExpert
+from controller.grasps import SHIPPED_GRASP_DIR, GraspCache
+
+
+def toy_task(seed: int = 0) -> AnygraspTask:
+    cache = GraspCache.load(Path(SHIPPED_GRASP_DIR) / "cube_large.npz")
+    cfg = AnygraspConfig(domain_randomization=False, validate_start_s=0.0, episode_len_s=2.0,
+                         wrist=WristConfig(orientation="palm_up", moving=False))
+    return AnygraspTask(cfg, cache, seed=seed)
+
+
+def act(expert, task):
+    obs = task.world.history.flat()
+    pos, quat = task.world.object_pose_in_hand()
+    return expert.act(obs, goal_features(obs, pos, quat, *task.goal))
+
+
+def test_predictions_match_the_simulator_without_randomization():
+    task = toy_task()
+    task.reset()
+    mpc = MPCExpert(cfg=MPCConfig(rollouts=4, horizon_steps=1))
+    mpc.attach(task, seed=0)
+    o = task.world.layout.object_qpos
+    for _ in range(5):
+        q = act(mpc, task)
+        qpos, _ = mpc.predict(q[None, None])
+        task.step_targets(q)
+        assert np.abs(qpos[0, 0, task.world.layout.hand_qpos] - task.world.hand_q).max() < 1e-3
+        assert np.linalg.norm(qpos[0, 0, o:o + 3] - task.world.data.qpos[o:o + 3]) < 2e-3
+
+
+def mean_cost(task, expert, steps: int) -> float:
+    """The MPC's own step cost on the realized trajectory (goal pose, fingers, object speed, drop)."""
+    judge = MPCExpert(cfg=MPCConfig(rollouts=4))
+    judge.attach(task)
+    g = task.goal
+    w = task.world
+    costs = []
+    for _ in range(steps):
+        q = w.hand_target if expert is None else act(expert, task)
+        task.step_targets(q)
+        qpos, qvel = w.data.qpos[None, None].copy(), w.data.qvel[None, None].copy()
+        costs.append(judge.cost(qpos, qvel, np.zeros((1, 1, 16)), g)[0])
+    return float(np.mean(costs))
+
+
+def test_mpc_lowers_its_cost_below_holding_still_on_a_toy_setting():
+    task = toy_task(seed=4)
+    task.reset()
+    hold = mean_cost(task, None, 15)
+    task.rng = np.random.default_rng(4)
+    task.reset()
+    mpc = MPCExpert(cfg=MPCConfig(rollouts=8, horizon_steps=2))
+    mpc.attach(task, seed=0)
+    planned = mean_cost(task, mpc, 15)
+    assert planned < 0.9 * hold
+    stats = mpc.planning_stats()
+    assert stats["calls"] == 15 and stats["plan_ms_p50"] > 0
+
+
+def test_mpc_is_an_expert_name_and_a_typo_is_refused_before_any_work():
+    assert isinstance(load_expert("mpc", "cube_large"), MPCExpert)
+    with pytest.raises(ValueError, match="nosuchexpert"):
+        check_expert("nosuchexpert")
+    with pytest.raises(RuntimeError, match="attach"):
+        MPCExpert().act(np.zeros(288), np.zeros(25))
+
+
+def test_noisy_eval_runs_the_mpc_expert_and_reports_its_planning_cost():
+    from teleop_app.evaluation.noisy import NoisyEvalConfig, run_noisy_eval
+
+    cfg = NoisyEvalConfig(expert="mpc", episodes=1, episode_len_s=0.5, workers=1, guidance_strengths=(),
+                          references=("expert", "hold"))
+    result = run_noisy_eval(cfg, progress=False)
+    assert result["references"]["expert"]["expert_plan_ms_median"] > 0
+    assert result["references"]["hold"]["expert_plan_ms_median"] is None
+    assert all(r["start_redraws"] >= 0 for r in result["episodes"])
