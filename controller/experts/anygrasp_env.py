@@ -41,7 +41,7 @@ class GoalConfig:
     reach_hand_q_rad: float = 0.5  # ... and |q - q_goal| (L2 over 16 joints) is below this
     # A goal must be a goal: a candidate that the state at the draw already satisfies within this multiple of the
     # reach tolerances (all three at once) is refused, so holding still does not "reach" goals where the hand is.
-    # 1 refuses only goals met at the draw; 2 leaves room for the drift of a grasp that is merely held.
+    # 1 refuses only goals met at the draw; 2 leaves room for the drift of a grasp that is merely held; 0 is off.
     unreached_margin: float = 2.0
 
 

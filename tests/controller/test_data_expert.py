@@ -95,8 +95,10 @@ def test_recover_rows_are_the_clean_steps_after_noisy_ones(tmp_path, grasp_dir):
     expert_step = np.abs(np.diff(clean["hand_q_target"], axis=1)).max()
     assert np.abs(np.diff(rec["hand_q_target"], axis=1)).max() <= expert_step + 0.05
     after_gap = step[1:][(gaps > 1) & (gaps < 100)]
-    jump = np.abs(rec["state"][after_gap, -72 + 40:-72 + 56] - rec["state"][after_gap, -144 + 40:-144 + 56]).max()
-    assert jump > expert_step
+    jump = np.abs(rec["state"][after_gap, -72 + 40:-72 + 56] - rec["state"][after_gap, -144 + 40:-144 + 56])
+    # every joint moves in a noisy step; a clean expert step moves the joints far from their goal (both are limited
+    # to the task's 0.1 rad per step, so the mean over joints tells them apart, not the maximum)
+    assert jump.mean() > np.abs(np.diff(clean["hand_q_target"], axis=1)).mean()
 
 
 def test_palm_class():

@@ -66,7 +66,8 @@ def test_style_and_regularization_are_penalties():
 
 
 def test_new_goal_when_reached(cache):
-    reach_all = GoalConfig(reach_pos_m=1.0, reach_rot_rad=10.0, reach_hand_q_rad=100.0)
+    # every state reaches every goal: the refusal of goals already met is off (margin 0), else no goal is left
+    reach_all = GoalConfig(reach_pos_m=1.0, reach_rot_rad=10.0, reach_hand_q_rad=100.0, unreached_margin=0.0)
     task = AnygraspTask(AnygraspConfig(goal=reach_all, wrist=WristConfig(moving=False)), cache, seed=2)
     task.reset()
     first = task.goal_index
