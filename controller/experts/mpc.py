@@ -33,8 +33,8 @@ MPC_EXPERT = "mpc"  # the expert name (`--set expert=mpc`)
 class MPCConfig:
     """Planner size and cost weights. Errors are scaled by the reach test's tolerances, so 1 means 'at the edge'."""
 
-    rollouts: int = 16  # candidate plans per control step (MuJoCo MPC's Allegro task: 25)
-    horizon_steps: int = 3  # control periods (0.1 s each) planned ahead: 0.3 s (MuJoCo MPC: 0.25 s)
+    rollouts: int = 8  # candidate plans per control step (MuJoCo MPC's Allegro task: 25; 2 cores bound us)
+    horizon_steps: int = 2  # control periods (0.1 s each) planned ahead: 0.2 s (MuJoCo MPC: 0.25 s)
     noise_rad: float = 0.04  # std of the Gaussian perturbation of each planned target step
     max_step_rad: float = 0.1  # per joint and control step (the task's action_scale_rad)
     threads: int = 1  # mujoco.rollout threads (evaluation workers are processes already: one each)
@@ -45,6 +45,10 @@ class MPCConfig:
     w_vel: float = 4.0  # (object speed relative to the hand / 0.1 m/s)^2 + (relative spin / 2 rad/s)^2
     w_drop: float = 200.0  # the object within drop_margin_m of the task's drop distance from the palm (falling out)
     drop_margin_m: float = 0.04
+    # grip: how hard the fingers press, sum over joints of (target - q) along the closing direction. A finger that
+    # moves freely reaches its target (no press); one stopped by the object presses. Below grip_min_rad it costs.
+    w_grip: float = 2.0
+    grip_min_rad: float = 0.6
     w_reach: float = 5.0  # bonus (negative cost) for a state that passes the task's reach test of the goal
     w_action: float = 0.1  # (target step / max_step_rad)^2 per joint, mean over joints
     terminal_weight: float = 3.0  # the last state of the horizon counts this many times
@@ -173,7 +177,7 @@ class MPCExpert:
         targets = np.clip(current + np.cumsum(plans, axis=1), HAND_Q_LOWER, HAND_Q_UPPER)  # (N, H, 16)
         plans = np.diff(np.concatenate([np.broadcast_to(current, (len(plans), 1, 16)), targets], axis=1), axis=1)
         qpos, qvel = self.predict(targets)
-        cost = self.cost(qpos, qvel, plans, (goal_pos, goal_quat, goal_q))
+        cost = self.cost(qpos, qvel, plans, (goal_pos, goal_quat, goal_q), targets)
         best = int(np.argmin(cost))
         self._plan = plans[best]
         return targets[best, 0]
@@ -214,9 +218,10 @@ class MPCExpert:
         v0 = _offset(m, _FULLPHYSICS, mujoco.mjtState.mjSTATE_QVEL)
         return s[..., q0:q0 + m.nq], s[..., v0:v0 + m.nv]
 
-    def cost(self, qpos: np.ndarray, qvel: np.ndarray, plans: np.ndarray, goal) -> np.ndarray:
+    def cost(self, qpos: np.ndarray, qvel: np.ndarray, plans: np.ndarray, goal, targets: np.ndarray) -> np.ndarray:
         """(N,) cost of N plans from their states at the end of each control period, qpos (N, H, nq) and qvel
-        (N, H, nv) of the attached world, their target steps (N, H, 16) and the goal (pos, quat, hand q)."""
+        (N, H, nv) of the attached world, their target steps and absolute targets (N, H, 16) and the goal (pos,
+        quat, hand q)."""
         c, lay = self.cfg, self.task.world.layout
         goal_pos, goal_quat, goal_q = goal
         wq = lay.wrist_qpos
@@ -231,7 +236,9 @@ class MPCExpert:
         q_h = _batch_quat_conj_mul(q_w, q_o)
         pos_err = np.linalg.norm(p_h - goal_pos, axis=-1)
         rot_err = 2.0 * np.arccos(np.clip(np.abs(np.sum(q_h * goal_quat, axis=-1)), 0.0, 1.0))
-        hand_err = np.linalg.norm(qpos[..., lay.hand_qpos] - goal_q, axis=-1)
+        hand_q = qpos[..., lay.hand_qpos]
+        hand_err = np.linalg.norm(hand_q - goal_q, axis=-1)
+        grip = (targets - hand_q) @ CLOSING_DIRECTION
         od, wd = lay.object_dof, lay.wrist_dof
         v_rel = qvel[..., od:od + 3] - qvel[..., wd:wd + 3]
         # object angular velocity is in its body frame, the wrist's in its own: compare in the world
@@ -245,7 +252,7 @@ class MPCExpert:
         step_cost = (c.w_pos * (pos_err / g.reach_pos_m) ** 2 + c.w_rot * (rot_err / g.reach_rot_rad) ** 2
                      + c.w_hand * (hand_err / g.reach_hand_q_rad) ** 2 - c.w_reach * reached
                      + c.w_vel * ((np.linalg.norm(v_rel, axis=-1) / 0.1) ** 2 + (spin / 2.0) ** 2)
-                     + c.w_drop * far)
+                     + c.w_drop * far + c.w_grip * np.maximum(0.0, 1.0 - grip / c.grip_min_rad) ** 2)
         weights = np.ones(step_cost.shape[1])
         weights[-1] = c.terminal_weight
         action = c.w_action * np.mean((plans / c.max_step_rad) ** 2, axis=-1)

@@ -49,7 +49,7 @@ def mean_cost(task, expert, steps: int) -> float:
         q = w.hand_target if expert is None else act(expert, task)
         task.step_targets(q)
         qpos, qvel = w.data.qpos[None, None].copy(), w.data.qvel[None, None].copy()
-        costs.append(judge.cost(qpos, qvel, np.zeros((1, 1, 16)), g)[0])
+        costs.append(judge.cost(qpos, qvel, np.zeros((1, 1, 16)), g, w.hand_target[None, None])[0])
     return float(np.mean(costs))
 
 
