@@ -47,15 +47,15 @@ class MPCConfig:
     drop_margin_m: float = 0.04
     # grip: how hard the fingers press, sum over joints of (target - q) along the closing direction. A finger that
     # moves freely reaches its target (no press); one stopped by the object presses. Below grip_min_rad it costs.
-    w_grip: float = 2.0
-    grip_min_rad: float = 0.6
+    w_grip: float = 4.0
+    grip_min_rad: float = 2.0
     w_reach: float = 5.0  # bonus (negative cost) for a state that passes the task's reach test of the goal
     w_action: float = 0.1  # (target step / max_step_rad)^2 per joint, mean over joints
     terminal_weight: float = 3.0  # the last state of the horizon counts this many times
     # the scripted candidate: close this fraction of the gap to the goal's joints (+ squeeze) per step
     scripted_gain: float = 0.5
     scripted_squeeze_rad: float = 0.15
-    tighten_rad: float = 0.03  # the tighten candidate's step along the fingers' closing direction
+    tighten_rad: float = 0.05  # the tighten candidate's step along the fingers' closing direction
 
 
 _CONTROL_SPEC = int(mujoco.mjtState.mjSTATE_CTRL.value | mujoco.mjtState.mjSTATE_MOCAP_POS.value
