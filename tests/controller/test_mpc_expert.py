@@ -84,3 +84,19 @@ def test_noisy_eval_runs_the_mpc_expert_and_reports_its_planning_cost():
     assert result["references"]["expert"]["expert_plan_ms_median"] > 0
     assert result["references"]["hold"]["expert_plan_ms_median"] is None
     assert all(r["start_redraws"] >= 0 for r in result["episodes"])
+
+
+def test_the_mpc_expert_is_a_data_source(tmp_path):
+    """`dexgen datagen --set source=expert --set expert.expert=mpc`: goal-directed MPC episodes into shards."""
+    from controller.data import DatagenConfig, read_shard, run_local
+    from controller.data.expert_rollouts import ExpertDataConfig
+
+    cfg = DatagenConfig(job="mpc", source="expert", out_dir=str(tmp_path / "mpc"), objects=("cube_large",),
+                        trees_per_object=1, keep_dropped=True,
+                        expert=ExpertDataConfig(expert="mpc", rows_per_unit=12, episode_len_s=3.0))
+    run_local(cfg, workers=1, show_progress=False)
+    arrays, meta = read_shard(next((tmp_path / "mpc").glob("mpc-*.npz")))
+    assert meta["stats"]["steps"] == 12 and len(arrays["state"]) > 0
+    with pytest.raises(ValueError, match="nosuch"):
+        run_local(DatagenConfig(job="bad", source="expert", out_dir=str(tmp_path / "bad"), objects=("cube_large",),
+                                expert=ExpertDataConfig(expert="nosuch")), workers=1, show_progress=False)
