@@ -8,6 +8,7 @@ import sys
 import threading
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 
 from teleop_app.topology import TopologyConfig
 
@@ -51,6 +52,10 @@ class Launcher:
                "--rig", topo.rig, "--base-port", str(topo.base_port)]
         for node, ip in topo.hosts.items():
             cmd += ["--host", f"{node}={ip}"]
+        if not topo.secure:
+            cmd.append("--insecure")
+        if topo.credentials_home:
+            cmd += ["--credentials", topo.credentials_home]
         for item in [*spec.overrides, *(spec.restart_overrides if restart else [])]:
             cmd += ["--set", item]
         return cmd
@@ -60,6 +65,12 @@ class Launcher:
         log.info("launcher: started %s (pid %d)", spec.name, self.procs[spec.name].pid)
 
     def start(self) -> None:
+        topo = self.cfg.topology
+        if topo.secure:  # made once here, before the nodes start, rather than raced for by all of them
+            from teleop_app.bus.security import ensure_credentials
+
+            home = ensure_credentials(topo.rig, Path(topo.credentials_home) if topo.credentials_home else None)
+            log.info("launcher: bus identity on (Zenoh usrpwd + ACL); rig credentials in %s", home)
         for spec in self.cfg.nodes:
             self._spawn(spec)
 

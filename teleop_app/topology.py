@@ -2,9 +2,11 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 from teleop_app.bus import DEFAULT_BASE_PORT, BusConfig
+from teleop_app.bus.security import MONITOR, role_auth
 
 # Order fixes the ports: node i listens on base_port + i. Append new nodes at the end so ports stay stable.
 NODE_TABLE: tuple[str, ...] = ("robot", "input", "retargeter", "guidance", "recorder", "console", "driver")
@@ -31,19 +33,32 @@ def load_symbol(spec: str) -> Any:
 
 @dataclass
 class TopologyConfig:
-    """Where the rig's nodes live: base port of the table, rig name, and node -> host for nodes on other machines."""
+    """Where the rig's nodes live: base port of the table, rig name, and node -> host for nodes on other machines.
+
+    secure=True gives every bus an identity (Zenoh usrpwd + ACL, `teleop_app.bus.security`): the node's role and the
+    rig's credentials under `credentials_home` (default ~/.config/dexgen), made on first use. The CLI turns it on;
+    library callers (tests, benches on rigs of their own) choose."""
 
     rig: str = "default"
     base_port: int = DEFAULT_BASE_PORT
     hosts: dict[str, str] = field(default_factory=dict)
+    secure: bool = False
+    credentials_home: str | None = None
 
-    def bus_for(self, node: str) -> BusConfig:
-        """Bus config of a table node (listen on its port, dial the nodes before it)."""
-        return BusConfig.for_node(node, NODE_TABLE, base_port=self.base_port, hosts=self.hosts, rig=self.rig)
+    def _home(self) -> Path | None:
+        return Path(self.credentials_home) if self.credentials_home else None
 
-    def bus_joining(self) -> BusConfig:
-        """Bus config of a tool outside the table (ephemeral port, dials every table node)."""
-        return BusConfig.joining(NODE_TABLE, base_port=self.base_port, hosts=self.hosts, rig=self.rig)
+    def bus_for(self, node: str, role: str | None = None) -> BusConfig:
+        """Bus config of a table node (listen on its port, dial the nodes before it), as `role` (default: the node's
+        own) on a secure rig."""
+        cfg = BusConfig.for_node(node, NODE_TABLE, base_port=self.base_port, hosts=self.hosts, rig=self.rig)
+        return cfg.secured(role_auth(self.rig, role or node, self._home())) if self.secure else cfg
+
+    def bus_joining(self, role: str = MONITOR) -> BusConfig:
+        """Bus config of a tool outside the table (dials every table node), as `role` on a secure rig: then it holds
+        only its own password, no dictionary, and listens nowhere (nobody can dial it unchecked)."""
+        cfg = BusConfig.joining(NODE_TABLE, base_port=self.base_port, hosts=self.hosts, rig=self.rig)
+        return cfg.secured(role_auth(self.rig, role, self._home(), accept=False)) if self.secure else cfg
 
 
 def parse_hosts(items: list[str] | None) -> dict[str, str]:

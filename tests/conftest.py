@@ -18,6 +18,19 @@ if str(Path(__file__).parent) not in sys.path:
 VIDEO_NAME = "human_hand_video.mp4"
 
 
+@pytest.fixture(scope="session", autouse=True)
+def _bus_credentials_home(tmp_path_factory):
+    """Rig credentials that a test makes (a secured topology, a CLI node) go to a folder of the run, never to
+    ~/.config/dexgen; set in os.environ so spawned nodes find the same folder."""
+    old = os.environ.get("DEXGEN_CONFIG_HOME")
+    os.environ["DEXGEN_CONFIG_HOME"] = str(tmp_path_factory.mktemp("dexgen-config"))
+    yield
+    if old is None:
+        os.environ.pop("DEXGEN_CONFIG_HOME", None)
+    else:
+        os.environ["DEXGEN_CONFIG_HOME"] = old
+
+
 def find_hand_video() -> Path | None:
     """$DEXGEN_HAND_VIDEO, else shared/reference/ beside the repository (or beside its parent, for a worktree)."""
     env = os.environ.get("DEXGEN_HAND_VIDEO")

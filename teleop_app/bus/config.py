@@ -9,6 +9,8 @@ from dataclasses import dataclass, field
 
 import zenoh
 
+from .security import BusAuth
+
 DEFAULT_RIG = "default"
 # First port of the node port table; node i of the table listens on DEFAULT_BASE_PORT + i.
 # 7447 is Zenoh's router default, so we stay clear of it.
@@ -31,8 +33,12 @@ class BusConfig:
     # Fast first retries: nodes of one rig start in any order and should find each other in well under a second.
     retry_init_ms: int = 50
     retry_max_ms: int = 1000
+    # Identity on a secured rig (usrpwd + ACL, see security.py); None: no authentication, no ACL (tests, benches).
+    auth: BusAuth | None = None
 
     def __post_init__(self) -> None:
+        if isinstance(self.auth, Mapping):  # from to_dict(), through a file or a process argument
+            self.auth = BusAuth.from_dict(self.auth)
         if not _NAME_RE.match(self.rig):
             raise ValueError(f"rig name {self.rig!r} must match {_NAME_RE.pattern} (it is a key-expression segment)")
         if self.mode not in _MODES:
@@ -101,12 +107,28 @@ class BusConfig:
         conf.insert_json5("connect/exit_on_failure", "false")
         # But a listen port we cannot bind is a configuration error: fail loudly instead of running deaf.
         conf.insert_json5("listen/exit_on_failure", "true")
+        if self.auth is not None:
+            for path, value in self.auth.zenoh_entries().items():
+                conf.insert_json5(path, value)
         return conf
+
+    @property
+    def role(self) -> str | None:
+        """The authenticated role this config opens a session as (None on an unsecured bus)."""
+        return None if self.auth is None else self.auth.user
+
+    def secured(self, auth: BusAuth) -> BusConfig:
+        """This config with `auth`; a program without a dictionary cannot check peers, so it listens nowhere (it
+        dials every table node itself)."""
+        listen = list(self.listen) if auth.dictionary_file else []
+        return BusConfig(rig=self.rig, listen=listen, connect=list(self.connect), mode=self.mode,
+                         retry_init_ms=self.retry_init_ms, retry_max_ms=self.retry_max_ms, auth=auth)
 
     def to_dict(self) -> dict[str, object]:
         return {
             "rig": self.rig, "listen": list(self.listen), "connect": list(self.connect), "mode": self.mode,
             "retry_init_ms": self.retry_init_ms, "retry_max_ms": self.retry_max_ms,
+            "auth": None if self.auth is None else self.auth.to_dict(),
         }
 
     @classmethod
@@ -127,8 +149,18 @@ def _check_table(nodes: Sequence[str], base_port: int) -> None:
         raise ValueError(f"ports {base_port}..{base_port + len(nodes) - 1} out of range")
 
 
+_zenoh_log_started = False
+
+
 def open_session(cfg: BusConfig) -> zenoh.Session:
-    """Open a Zenoh session for `cfg`; returns before the peers are reachable (they are dialled in the background)."""
+    """Open a Zenoh session for `cfg`; returns before the peers are reachable (they are dialled in the background).
+
+    With RUST_LOG set, Zenoh's own log goes to stdout: that is where its refusals are written (docs/bus.md, "Identity
+    on the bus"), since zenoh-python exposes no counter of them."""
+    global _zenoh_log_started
+    if not _zenoh_log_started:
+        _zenoh_log_started = True
+        zenoh.try_init_log_from_env()
     return zenoh.open(cfg.to_zenoh())
 
 

@@ -11,7 +11,7 @@ from typing import Any
 
 import zenoh
 
-from . import keys
+from . import keys, security
 from .codec import CodecError, decode, encode
 from .config import BusConfig, open_session
 from .counters import Counters, RateLimitedLog, merge_counts
@@ -47,6 +47,9 @@ class Publisher:
         self.schema = get_schema(schema_name)
         self.reliable_block = reliable_block
         self._has_seq = self.schema.field("seq") is not None
+        # A secured bus refuses, here and visibly, what the rig's ACL would make Zenoh drop silently at every peer.
+        self._role = bus.cfg.role
+        self._acl_denied = not security.may_put(self._role, topic)
         self._session = bus.session_id if self.schema.field("session") is not None else None
         self._seq = 0
         self._closed = False
@@ -86,6 +89,10 @@ class Publisher:
                           reason, str(exc)[:200])
 
     def _send(self, build: Callable[[], dict[str, Any]]) -> dict[str, Any] | None:
+        if self._acl_denied:
+            self._fail("acl.role", PermissionError(f"role {self._role!r} may not put {self.topic} on this rig "
+                                                   f"(owners: {security.PUT_OWNERS[self.topic]})"))
+            return None
         try:
             msg = build()
             self._pub.put(encode(msg))
@@ -128,7 +135,8 @@ class Publisher:
                     "publish_failed_total": sum(self.failed.values())}
 
     def put_raw(self, payload: bytes) -> None:
-        """Send bytes unchecked: for tests and tools that must produce malformed traffic."""
+        """Send bytes unchecked (not even by the ACL: the peers' Zenoh still refuses them): for tests and tools that
+        must produce malformed or forbidden traffic."""
         self._pub.put(payload)
 
     def close(self) -> None:
@@ -219,6 +227,11 @@ class Subscription:
 
 
 MAX_ORDERING_SESSIONS = 32  # publisher sessions whose ordering a LatestValue remembers (oldest forgotten first)
+# A seq this far below the last one of its session, with a t_s that does not go back, is a new epoch of the publisher
+# (a restart, or the one message before it came with an absurd seq), not a stale message: one message with seq
+# 2**63-1 must not lock out the real publisher until restart_after_s. Reordering on the bus is a few messages; a
+# publisher at 100 Hz sends 100 in the 1 s window.
+MAX_SEQ_BACK = 1000
 
 
 def publisher_session(msg: dict[str, Any]) -> str:
@@ -258,7 +271,9 @@ class LatestValue:
                 prev, arrival = self._sessions.get(publisher_session(msg), (None, 0.0))
             if prev is not None and time.monotonic() - arrival <= self.restart_after_s:
                 if "seq" in msg and "seq" in prev and msg["seq"] <= prev["seq"]:
-                    return "stale.seq"
+                    new_epoch = prev["seq"] - msg["seq"] > MAX_SEQ_BACK and msg["t_s"] >= prev["t_s"]
+                    if not new_epoch:
+                        return "stale.seq"
                 if msg["t_s"] < prev["t_s"]:
                     return "stale.time"
         return None if self._extra_gate is None else self._extra_gate(topic, msg)
@@ -352,6 +367,9 @@ class Bus:
         self._own_session = session is None
         self.session = session if session is not None else open_session(self.cfg)
         self._ratelog = RateLimitedLog(log)
+        if self.cfg.auth is not None:
+            log.info("bus: %s joins rig %r as role %r (Zenoh usrpwd%s, ACL)", node, self.rig, self.cfg.role,
+                     "" if self.cfg.auth.dictionary_file else "; listens nowhere")
         self._publishers: list[Publisher] = []
         self._subs: list[Subscription | LatestValue] = []
         self._heartbeat: Heartbeat | None = None

@@ -16,10 +16,15 @@ def add_topology_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--base-port", type=int, default=None, help="first port of the node table (default 7450)")
     p.add_argument("--host", action="append", metavar="NODE=IP",
                    help=f"a node that runs on another machine (nodes: {', '.join(NODE_TABLE)}); repeatable")
+    p.add_argument("--credentials", default=None, metavar="DIR",
+                   help="where the rig's bus credentials live (default ~/.config/dexgen; made on first use)")
+    p.add_argument("--insecure", action="store_true",
+                   help="no bus identity: no Zenoh authentication, no access control (any local peer may publish)")
 
 
 def topology_from_args(args: argparse.Namespace) -> TopologyConfig:
-    topo = TopologyConfig(rig=args.rig, hosts=parse_hosts(args.host))
+    topo = TopologyConfig(rig=args.rig, hosts=parse_hosts(args.host), secure=not getattr(args, "insecure", False),
+                          credentials_home=getattr(args, "credentials", None))
     if args.base_port is not None:
         topo.base_port = args.base_port
     return topo
@@ -80,15 +85,16 @@ def run_node(name: str, topo: TopologyConfig, overrides: list[str]) -> None:
         serve(cfg, bus)
 
 
-def open_tool_bus(topo: TopologyConfig, node: str, join: bool, joined_hint: str):
+def open_tool_bus(topo: TopologyConfig, node: str, join: bool, joined_hint: str, join_role: str = "monitor"):
     """The bus of a CLI tool that takes a node's slot (`dexgen record`: the recorder's, `dexgen replay`: the
-    input's) or, with --join, joins the rig beside it. None (logged, saying why) when the slot is taken."""
+    input's) or, with --join, joins the rig beside it as `join_role`. None (logged, saying why) when the slot is
+    taken."""
     import zenoh
 
     from teleop_app.bus import Bus
 
     try:
-        return Bus(topo.bus_joining() if join else topo.bus_for(node), node=node)
+        return Bus(topo.bus_joining(join_role) if join else topo.bus_for(node), node=node)
     except zenoh.ZError as exc:
         log.error("cannot open the bus (%s); is a%s %s node already running? --join %s",
                   str(exc).split(" at /")[0], "n" if node[0] in "aeiou" else "", node, joined_hint)

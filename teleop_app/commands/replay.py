@@ -46,7 +46,7 @@ def main(args: argparse.Namespace) -> int:
     except (UnsafePathError, FileNotFoundError, ValueError) as exc:
         log.error("%s", exc)
         return 2
-    bus = open_tool_bus(topology, "input", args.join, "plays alongside it")
+    bus = open_tool_bus(topology, "input", args.join, "plays alongside it", join_role="device")
     if bus is None:
         return 2
     with bus:

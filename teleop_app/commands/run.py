@@ -140,7 +140,8 @@ def main(args: argparse.Namespace) -> int:
     start = recorded_scene_start(args.input_file, None) if args.input == "replay" else {}
     if not start:
         return launch(nodes, topo, args.duration)
-    with Bus(topo.bus_joining(), node="run-replay") as bus:
+    # It sends the recording's settings (app/config) in the console's stead, so it joins with the console's role.
+    with Bus(topo.bus_joining("console"), node="run-replay") as bus:
         scene = RecordedScene(bus, args.input_file, start, speed=args.speed, loop=True)
         return launch(nodes, topo, args.duration, on_tick=send_when_up(scene, console=not args.headless))
 

@@ -51,6 +51,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--rig", default="default", help="rig name (key prefix dexgen/<rig>/)")
     parser.add_argument("--base-port", type=int, default=None, help="first port of the rig's node table")
     parser.add_argument("--host", action="append", default=[], metavar="NODE=IP", help="a node on another machine")
+    parser.add_argument("--credentials", default=None, metavar="DIR",
+                        help="the rig's credentials folder (default ~/.config/dexgen): the input slot needs the rig's "
+                             "dictionary there, --join only device.json")
+    parser.add_argument("--insecure", action="store_true", help="a rig started with --insecure (no bus identity)")
     parser.add_argument("--join", action="store_true",
                         help="join a running rig (publish on glove/live, relayed by its input node while the console "
                              "says live) without trying the input slot first")
@@ -63,7 +67,10 @@ def main(argv: list[str] | None = None) -> int:
         from teleop_app.bus import Bus, keys  # noqa: PLC0415
         from teleop_app.topology import TopologyConfig, parse_hosts  # noqa: PLC0415
 
-        topology = TopologyConfig(rig=args.rig, hosts=parse_hosts(args.host))
+        # A secured rig (the default) admits only peers with its credentials: the input slot as role `input`,
+        # a joiner as role `device`, which may put glove/live and nothing that drives the robot.
+        topology = TopologyConfig(rig=args.rig, hosts=parse_hosts(args.host), secure=not args.insecure,
+                                  credentials_home=args.credentials)
         if args.base_port is not None:
             topology.base_port = args.base_port
         topic = keys.GLOVE_FRAME
@@ -77,7 +84,7 @@ def main(argv: list[str] | None = None) -> int:
                 log.info("the rig's input slot is taken (an input node runs, e.g. `dexgen run`): joining the rig "
                          "and publishing on %s; choose input 'live' in the console to drive the robot", keys.GLOVE_LIVE)
         if bus is None:
-            bus, topic = Bus(topology.bus_joining(), node="live-glove"), keys.GLOVE_LIVE
+            bus, topic = Bus(topology.bus_joining("device"), node="live-glove"), keys.GLOVE_LIVE
         publisher = bus.publisher(topic)
         bus.start_heartbeat(status=lambda: f"live on {topic}")
         # ---- end of plug-in point

@@ -14,7 +14,8 @@ REPO = Path(__file__).resolve().parents[2]
 
 def start_node(name: str, base_port: int, overrides: list[str], log_path: Path) -> subprocess.Popen:
     """`python -m teleop_app.cli node NAME` on the node table at base_port, its output in log_path."""
-    cmd = [sys.executable, "-m", "teleop_app.cli", "--log-level", "INFO", "node", name, "--base-port", str(base_port)]
+    cmd = [sys.executable, "-m", "teleop_app.cli", "--log-level", "INFO", "node", name, "--base-port", str(base_port),
+           "--insecure"]  # the test joins with unsecured buses; tests/faults/test_bus_identity.py runs secured
     for item in overrides:
         cmd += ["--set", item]
     out = open(log_path, "wb")

@@ -43,7 +43,7 @@ def test_console_killed_and_relaunched_estop_is_honoured(rig, tmp_path):
     state_file = tmp_path / "console_settings.json"
     overrides = ["port=0", f"state_file={state_file}", "adopt_wait_s=0", "study=", "config_republish_hz=20"]
     cmd = [sys.executable, "-m", "teleop_app.cli", "--log-level", "WARNING", "node", "console", "--rig", topo.rig,
-           "--base-port", str(topo.base_port)]
+           "--base-port", str(topo.base_port), "--insecure"]
     for item in overrides:
         cmd += ["--set", item]
     seqs = []

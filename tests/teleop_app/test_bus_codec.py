@@ -383,3 +383,29 @@ def test_keys() -> None:
     with pytest.raises(ValueError):
         keys.key("x", "bad rig")
     assert math.isfinite(example("heartbeat")["rate_hz"])
+
+
+def test_latest_value_absurd_seq_holds_nothing() -> None:
+    """One message with seq 2**63-1 must not lock out the real publisher (issue 24: it held the robot ~1.1 s): the
+    next real message, far below it with a t_s that does not go back, is a new epoch. A far-lower seq that also goes
+    back in time stays stale."""
+    session = _FakeSession()
+    bus = Bus(BusConfig(), node="t", session=session)  # type: ignore[arg-type]
+    lv = bus.latest(keys.TELEOP_COMMAND)  # restart_after_s=1.0, as the robot's
+    (cb,) = session.callbacks
+
+    def send(seq: int, t_s: float) -> None:
+        cb(_FakeSample(keys.key(keys.TELEOP_COMMAND), encode(example("teleop_command", seq=seq, t_s=t_s))))
+
+    send(5, 100.0)
+    send(2**63 - 1, 100.01)  # the absurd one: accepted, and superseded by the next real message at once
+    send(6, 100.02)
+    assert lv.get()["seq"] == 6
+    send(7, 100.03)
+    assert lv.get()["seq"] == 7
+    send(3, 100.04)  # an ordinary stale message still is one
+    send(2**40, 100.05)
+    send(5000, 99.0)  # far below, but older: stale by time, not a new epoch
+    assert lv.get()["seq"] == 2**40
+    assert lv.counters()[keys.TELEOP_COMMAND]["rejected"] == {"stale.seq": 2}
+    bus.close()

@@ -177,7 +177,7 @@ def test_dexgen_node_console_starts_and_beats(tmp_path):
     test_bus = Bus(topo.bus_for("driver"), node="driver")
     health = test_bus.latest(keys.health("console"))
     proc = subprocess.Popen(
-        [sys.executable, "-m", "teleop_app.cli", "node", "console", "--base-port", str(topo.base_port),
+        [sys.executable, "-m", "teleop_app.cli", "node", "console", "--base-port", str(topo.base_port), "--insecure",
          "--set", "port=0", "--set", "state_file=", "--set", "adopt_wait_s=0", "--set", f"study={tmp_path / 'st'}"],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
     )

@@ -152,7 +152,7 @@ def test_live_and_unknown_sources_are_refused_with_a_hint():
 def test_example_client_really_publishes_in_the_input_slot(topology):
     with Bus(topology.bus_for("retargeter"), node="retargeter") as sub_bus:
         got = _Collector(sub_bus)
-        assert example_client.main(["--seconds", "1.0", "--rate-hz", "40", "--base-port", str(topology.base_port)]) == 0
+        assert example_client.main(["--seconds", "1.0", "--rate-hz", "40", "--base-port", str(topology.base_port), "--insecure"]) == 0
         time.sleep(0.05)
     assert len(got.msgs) >= 10 and {m["source"] for m in got.msgs} == {"example-client"}
 
@@ -237,7 +237,8 @@ def test_live_relays_the_device_program_while_an_input_node_holds_the_slot(topol
         def device(seconds):
             out = []
             t = threading.Thread(target=lambda: out.append(example_client.main(
-                ["--seconds", str(seconds), "--rate-hz", "40", "--base-port", str(topology.base_port)])))
+                ["--seconds", str(seconds), "--rate-hz", "40", "--base-port", str(topology.base_port),
+                 "--insecure"])))
             t.start()
             return t, out
 

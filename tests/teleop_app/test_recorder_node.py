@@ -115,7 +115,7 @@ def test_head_records_come_first_while_a_stream_is_running(topology, tmp_path):
 def test_a_killed_recorder_loses_at_most_100_ms(topology, tmp_path):
     out = tmp_path / "killed.dgrec"
     cmd = [sys.executable, "-m", "teleop_app.commands.record", out.name, "--root", str(tmp_path),
-           "--base-port", str(topology.base_port), "--topics", keys.GLOVE_FRAME, "--set", "heartbeat_hz=0"]
+           "--base-port", str(topology.base_port), "--insecure", "--topics", keys.GLOVE_FRAME, "--set", "heartbeat_hz=0"]
     proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     try:
         with Bus(topology.bus_for("input"), node="input") as bus:

@@ -18,7 +18,7 @@ from teleop_app.topology import NODE_TABLE, TopologyConfig
 def rig():
     topo = TopologyConfig(base_port=find_free_base_port(len(NODE_TABLE)))
     proc = subprocess.Popen(
-        [sys.executable, "-m", "teleop_app.cli", "node", "robot", "--base-port", str(topo.base_port),
+        [sys.executable, "-m", "teleop_app.cli", "node", "robot", "--base-port", str(topo.base_port), "--insecure",
          "--set", "world.with_arm=true"],
     )
     bus = Bus(topo.bus_for("driver"), node="driver")
