@@ -80,7 +80,7 @@ def _running_input_node(topology, **cfg):
 def _replay_args(*argv: str) -> argparse.Namespace:
     parser = argparse.ArgumentParser()
     replay_cmd.add_arguments(parser)
-    return parser.parse_args(list(argv))
+    return parser.parse_args([*argv, "--insecure"])  # the test's buses are unsecured
 
 
 def test_input_node_publishes_frames_at_the_configured_rate(topology):

@@ -35,7 +35,7 @@ def _frame(seq: int) -> dict:
 def _record_args(*argv: str) -> argparse.Namespace:
     parser = argparse.ArgumentParser()
     record_cmd.add_arguments(parser)
-    return parser.parse_args(list(argv))
+    return parser.parse_args([*argv, "--insecure"])  # the test's buses are unsecured
 
 
 def test_recorder_writes_every_topic_and_the_file_reads_back(topology, tmp_path):

@@ -123,7 +123,7 @@ def _replay_args(*argv):
 
     parser = argparse.ArgumentParser()
     replay_cmd.add_arguments(parser)
-    return replay_cmd, parser.parse_args(list(argv))
+    return replay_cmd, parser.parse_args([*argv, "--insecure"])  # the test's buses are unsecured
 
 
 def _robot_and_app_config_listener(tmp_path):
@@ -245,7 +245,7 @@ def _run_args(*argv):
 
     parser = argparse.ArgumentParser()
     run_cmd.add_arguments(parser)
-    return run_cmd, parser.parse_args(list(argv))
+    return run_cmd, parser.parse_args([*argv, "--insecure"])  # the test's buses are unsecured
 
 
 def test_dexgen_run_input_replay_of_a_scene_sample_starts_the_robot_in_its_recorded_start(tmp_path, monkeypatch,

@@ -1,0 +1,186 @@
+"""Identity on the bus (issue 24, item 1): Zenoh's own usrpwd authentication and ACL refuse a peer without the rig's
+credentials, and a credentialed peer of the wrong role, on the keys that drive the robot; the legitimate chain
+(input -> retargeter -> robot, each its own process) still works.
+
+Every node and every stranger is its own process on loopback. Each stranger sends *valid* messages (what the robot
+or the retargeter would take from the right role) and bypasses our own Publisher's role check (`put_raw`), so only
+Zenoh stands between it and the node.
+"""
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+import queue
+import stat
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from helpers import wait_for
+from node_process import REPO, Heartbeats, stop_node
+from teleop_app.bus import Bus, BusConfig, encode, find_free_base_port, keys
+from teleop_app.bus.examples import example
+from teleop_app.bus.security import ADMIN, PUT_OWNERS, ROLES, acl_config, ensure_credentials, may_put
+from teleop_app.glove.scripts import named_script
+from teleop_app.glove.synthetic import SyntheticSource
+from teleop_app.topology import NODE_TABLE, TopologyConfig
+
+CTX = mp.get_context("spawn")
+START_S = 60.0  # node processes import MuJoCo / torch: slow on a loaded 2-core machine
+MARK = 424242  # glove_seq of every stranger's command: the robot's state must never show it
+
+
+def _frame(seq: int) -> dict[str, Any]:
+    msg = SyntheticSource(named_script("power_grasp")).sample(0.5, seq=seq, t_s=time.time()).to_message()
+    msg["session"] = "stranger"
+    return msg
+
+
+def _stranger(cfg: dict[str, Any], q: Any) -> None:
+    """A peer of its own process: for 3 s puts valid teleop commands and glove frames (raw: no local check);
+    reports whether any subscriber ever matched and how many Zenoh peers it reached."""
+    bus = Bus(BusConfig.from_dict(cfg), node="stranger")
+    cmd, glove = bus.publisher(keys.TELEOP_COMMAND), bus.publisher(keys.GLOVE_FRAME)
+    matched = False
+    end = time.monotonic() + 3.0
+    seq = 10**6
+    while time.monotonic() < end:
+        seq += 1
+        cmd.put_raw(encode(example("teleop_command", seq=seq, glove_seq=MARK, t_s=time.time())))
+        glove.put_raw(encode(_frame(seq)))
+        matched = matched or cmd.matched or glove.matched
+        time.sleep(0.01)
+    q.put({"matched": matched, "peers": len(bus.session.info.peers_zid())})
+    bus.close()
+
+
+def _start_node(topo: TopologyConfig, name: str, overrides: list[str], log_path: Path) -> subprocess.Popen:
+    cmd = [sys.executable, "-m", "teleop_app.cli", "--log-level", "INFO", "node", name, "--rig", topo.rig,
+           "--base-port", str(topo.base_port), "--credentials", str(topo.credentials_home)]
+    for item in overrides:
+        cmd += ["--set", item]
+    return subprocess.Popen(cmd, cwd=REPO, stdout=open(log_path, "wb"), stderr=subprocess.STDOUT)
+
+
+def _run_stranger(cfg: BusConfig) -> dict[str, Any]:
+    q: Any = CTX.Queue()
+    p = CTX.Process(target=_stranger, args=(cfg.to_dict(), q), daemon=True)
+    p.start()
+    try:
+        return q.get(timeout=START_S)
+    except queue.Empty:
+        raise AssertionError("the stranger process said nothing") from None
+    finally:
+        p.join(5.0)
+        if p.is_alive():
+            p.terminate()
+
+
+def _topic_counts(beats: Heartbeats, topic: str) -> dict[str, Any]:
+    m = beats.latest
+    return {} if m is None else (m.get("counters") or {}).get(topic, {})
+
+
+@pytest.fixture(scope="module")
+def secure_rig(tmp_path_factory):
+    """A secured rig: robot and retargeter nodes as processes; the test process holds a monitor (reads only)."""
+    home = tmp_path_factory.mktemp("creds")
+    logs = tmp_path_factory.mktemp("logs")
+    topo = TopologyConfig(rig=f"ident{os.getpid()}", base_port=find_free_base_port(len(NODE_TABLE)), secure=True,
+                          credentials_home=str(home))
+    ensure_credentials(topo.rig, home)
+    procs = [
+        _start_node(topo, "robot", ["world.with_arm=false", "require_config=false", "heartbeat_hz=5"],
+                    logs / "robot.log"),
+        _start_node(topo, "retargeter", ["with_arm=false", "heartbeat_hz=5"], logs / "retargeter.log"),
+    ]
+    monitor = Bus(topo.bus_joining(), node="monitor")
+    robot_beats, ret_beats = Heartbeats(monitor, "robot"), Heartbeats(monitor, "retargeter")
+    state = monitor.latest(keys.ROBOT_STATE)
+    try:
+        assert wait_for(lambda: robot_beats.latest is not None and ret_beats.latest is not None, START_S), (
+            f"nodes not heard; logs in {logs}")
+        yield topo, robot_beats, ret_beats, state
+    finally:
+        monitor.close()
+        for p in procs:
+            stop_node(p)
+
+
+def test_credentials_are_private_and_outside_the_repository(tmp_path):
+    d = ensure_credentials("rigx", tmp_path)
+    assert stat.S_IMODE(d.stat().st_mode) == 0o700
+    files = sorted(p.name for p in d.iterdir())
+    assert files == sorted(["dictionary", *(f"{r}.json" for r in ROLES)])
+    assert all(stat.S_IMODE((d / f).stat().st_mode) == 0o600 for f in files)
+    before = (d / "dictionary").read_text()
+    assert ensure_credentials("rigx", tmp_path) == d and (d / "dictionary").read_text() == before  # kept
+    assert REPO not in d.parents
+    os.chmod(d / "dictionary", 0o644)
+    with pytest.raises(PermissionError):
+        ensure_credentials("rigx", tmp_path)
+
+
+def test_acl_gives_each_protected_key_to_its_roles_only():
+    acl = acl_config("r")
+    denied = {r["id"].removeprefix("deny-"): set(r["key_exprs"]) for r in acl["rules"]}
+    for topic, owners in PUT_OWNERS.items():
+        for role in ROLES:
+            assert may_put(role, topic) == (role in owners)
+            assert (keys.key(topic, "r") in denied.get(role, set())) == (role not in owners)
+    assert ADMIN not in denied  # the fault injector's role: every key
+    assert may_put("console", keys.APP_CONFIG) and not may_put("console", keys.TELEOP_COMMAND)
+    assert not may_put("device", keys.GLOVE_FRAME) and may_put("device", keys.GLOVE_LIVE)
+
+
+def test_our_publisher_refuses_another_roles_key_visibly(tmp_path, caplog):
+    topo = TopologyConfig(rig="own", base_port=find_free_base_port(len(NODE_TABLE)), secure=True,
+                          credentials_home=str(tmp_path))
+    with Bus(topo.bus_joining("console"), node="console-tool") as bus:
+        assert bus.publisher(keys.TELEOP_COMMAND).put(example("teleop_command")) is None
+        assert bus.counters()[keys.TELEOP_COMMAND]["publish_failed"] == {"acl.role": 1}
+        assert "acl.role" in caplog.text
+
+
+def test_strangers_are_refused_and_the_chain_still_works(secure_rig):
+    topo, robot_beats, ret_beats, state = secure_rig
+    unsecured = BusConfig.joining(NODE_TABLE, base_port=topo.base_port, rig=topo.rig)
+    wrong_password = topo.bus_joining("retargeter")
+    wrong_password.auth.password = "guessed"  # the retargeter's name, not its password
+    console_role = topo.bus_joining("console")  # real credentials, another role's keys
+
+    for who, cfg in [("no credentials", unsecured), ("wrong password", wrong_password),
+                     ("console role", console_role)]:
+        report = _run_stranger(cfg)
+        if who == "console role":
+            assert report["peers"] >= 2, report  # it is let in ...
+        else:
+            assert report["peers"] == 0 and not report["matched"], (who, report)  # ... these never are
+    done = time.time()
+    assert wait_for(lambda: all(b.latest["t_s"] > done + 0.2 for b in (robot_beats, ret_beats)), 10.0)
+    # ... and Zenoh dropped every one of its commands and frames before our subscriptions saw them.
+    assert _topic_counts(robot_beats, keys.TELEOP_COMMAND).get("received", 0) == 0, robot_beats.latest
+    assert _topic_counts(ret_beats, keys.GLOVE_FRAME).get("received", 0) == 0, ret_beats.latest
+    s = state.get()
+    assert s is not None and s["command_source"] != "teleop"
+
+    # The legitimate chain: the input role's frames -> the retargeter process -> the robot process follows.
+    with Bus(topo.bus_for("input"), node="input") as glove_bus:
+        pub = glove_bus.publisher(keys.GLOVE_FRAME)
+        assert pub.wait_matched(10.0)
+        source = SyntheticSource(named_script("power_grasp"))
+        t0, seq = time.monotonic(), [0]
+
+        def following() -> bool:
+            seq[0] += 1
+            pub.put(source.sample(time.monotonic() - t0, seq=seq[0], t_s=time.time()).to_message())
+            m = state.get(max_age_s=0.5)
+            return m is not None and m["command_source"] == "teleop"
+
+        assert wait_for(following, 20.0, period_s=0.02), state.get()
+        assert wait_for(lambda: _topic_counts(ret_beats, keys.GLOVE_FRAME).get("accepted", 0) > 0
+                        and _topic_counts(robot_beats, keys.TELEOP_COMMAND).get("accepted", 0) > 0, 5.0)
