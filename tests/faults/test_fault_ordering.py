@@ -91,3 +91,27 @@ def test_console_banner_shows_what_the_robot_reports():
     assert estop_banner_text(False, moving) == ""
     assert "not confirmed" in estop_banner_text(True, None)
     assert "held" in estop_banner_text(False, {"command_source": "estop"})  # a robot without the safety map
+
+
+def test_one_teleop_command_with_an_absurd_seq_holds_nothing(robot_rig):
+    """Issue 24: one teleop/command with seq 2**63-1 held the robot ~1.1 s (114 real commands refused as stale.seq).
+    teleop/command names no publisher session, so every publisher shares one ordering: the bounded seq rule takes the
+    next real command (far below it, later in time) as a new epoch at once."""
+    from faults_helpers import command_fields
+
+    from controller.world import HAND_Q_LOWER
+
+    rig = robot_rig(with_arm=False, require_config=False)
+    hand = HAND_Q_LOWER + 0.2
+    for _ in range(5):
+        rig.send_teleop(hand)
+    odd = rig.bus.publisher(keys.TELEOP_COMMAND)  # another publisher (before issue 24's ACL: any peer)
+    assert odd.wait_matched(5.0)
+    odd.publish(seq=2**63 - 1, **command_fields(hand))
+    assert wait_for(lambda: (m := rig.node._teleop.get()) is not None and m["seq"] == 2**63 - 1, 5.0)
+    t0 = time.monotonic()
+    sent = rig.send_teleop(hand)  # the real retargeter's next command (seq 5) is taken at once ...
+    assert time.monotonic() - t0 < 0.5 and rig.node._teleop.get()["seq"] == sent["seq"]
+    assert rig.node.tick()["command_source"] == "teleop"
+    rejected = rig.robot_bus.counters()[keys.TELEOP_COMMAND].get("rejected", {})
+    assert rejected.get("stale.seq", 0) == 0, rejected  # ... and none is refused
