@@ -97,9 +97,8 @@ def test_one_teleop_command_with_an_absurd_seq_holds_nothing(robot_rig):
     """Issue 24: one teleop/command with seq 2**63-1 held the robot ~1.1 s (114 real commands refused as stale.seq).
     teleop/command names no publisher session, so every publisher shares one ordering: the bounded seq rule takes the
     next real command (far below it, later in time) as a new epoch at once."""
-    from faults_helpers import command_fields
-
     from controller.world import HAND_Q_LOWER
+    from faults_helpers import command_fields
 
     rig = robot_rig(with_arm=False, require_config=False)
     hand = HAND_Q_LOWER + 0.2
