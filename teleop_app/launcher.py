@@ -54,6 +54,8 @@ class Launcher:
             cmd += ["--host", f"{node}={ip}"]
         if not topo.secure:
             cmd.append("--insecure")
+        elif not topo.tls:
+            cmd.append("--no-tls")
         if topo.credentials_home:
             cmd += ["--credentials", topo.credentials_home]
         for item in [*spec.overrides, *(spec.restart_overrides if restart else [])]:
@@ -67,10 +69,12 @@ class Launcher:
     def start(self) -> None:
         topo = self.cfg.topology
         if topo.secure:  # made once here, before the nodes start, rather than raced for by all of them
-            from teleop_app.bus.security import ensure_credentials
+            from teleop_app.bus.security import ensure_certificates, ensure_credentials
 
-            home = ensure_credentials(topo.rig, Path(topo.credentials_home) if topo.credentials_home else None)
-            log.info("launcher: bus identity on (Zenoh usrpwd + ACL); rig credentials in %s", home)
+            home_dir = Path(topo.credentials_home) if topo.credentials_home else None
+            home = (ensure_certificates if topo.tls else ensure_credentials)(topo.rig, home_dir)
+            log.info("launcher: bus identity on (Zenoh usrpwd%s + ACL); rig credentials in %s",
+                     " + TLS" if topo.tls else "", home)
         for spec in self.cfg.nodes:
             self._spawn(spec)
 

@@ -36,14 +36,20 @@ class TopologyConfig:
     """Where the rig's nodes live: base port of the table, rig name, and node -> host for nodes on other machines.
 
     secure=True gives every bus an identity (Zenoh usrpwd + ACL, `teleop_app.bus.security`): the node's role and the
-    rig's credentials under `credentials_home` (default ~/.config/dexgen), made on first use. The CLI turns it on;
-    library callers (tests, benches on rigs of their own) choose."""
+    rig's credentials under `credentials_home` (default ~/.config/dexgen), made on first use; with tls (the default
+    when secure) every link is TLS with the role's certificate. The CLI turns both on; library callers (tests,
+    benches on rigs of their own) choose."""
 
     rig: str = "default"
     base_port: int = DEFAULT_BASE_PORT
     hosts: dict[str, str] = field(default_factory=dict)
     secure: bool = False
     credentials_home: str | None = None
+    tls: bool = True  # only with secure
+
+    @property
+    def uses_tls(self) -> bool:
+        return self.secure and self.tls
 
     def _home(self) -> Path | None:
         return Path(self.credentials_home) if self.credentials_home else None
@@ -52,13 +58,17 @@ class TopologyConfig:
         """Bus config of a table node (listen on its port, dial the nodes before it), as `role` (default: the node's
         own) on a secure rig."""
         cfg = BusConfig.for_node(node, NODE_TABLE, base_port=self.base_port, hosts=self.hosts, rig=self.rig)
-        return cfg.secured(role_auth(self.rig, role or node, self._home())) if self.secure else cfg
+        if not self.secure:
+            return cfg
+        return cfg.secured(role_auth(self.rig, role or node, self._home(), tls=self.tls))
 
     def bus_joining(self, role: str = MONITOR) -> BusConfig:
         """Bus config of a tool outside the table (dials every table node), as `role` on a secure rig: then it holds
         only its own password, no dictionary, and listens nowhere (nobody can dial it unchecked)."""
         cfg = BusConfig.joining(NODE_TABLE, base_port=self.base_port, hosts=self.hosts, rig=self.rig)
-        return cfg.secured(role_auth(self.rig, role, self._home(), accept=False)) if self.secure else cfg
+        if not self.secure:
+            return cfg
+        return cfg.secured(role_auth(self.rig, role, self._home(), accept=False, tls=self.tls))
 
 
 def parse_hosts(items: list[str] | None) -> dict[str, str]:

@@ -119,9 +119,12 @@ class BusConfig:
 
     def secured(self, auth: BusAuth) -> BusConfig:
         """This config with `auth`; a program without a dictionary cannot check peers, so it listens nowhere (it
-        dials every table node itself)."""
+        dials every table node itself). With auth.tls the endpoints are TLS ones."""
         listen = list(self.listen) if auth.dictionary_file else []
-        return BusConfig(rig=self.rig, listen=listen, connect=list(self.connect), mode=self.mode,
+        connect = list(self.connect)
+        if auth.tls is not None:  # every link over TLS: tcp/<addr> -> tls/<addr>
+            listen, connect = ([_over_tls(e) for e in eps] for eps in (listen, connect))
+        return BusConfig(rig=self.rig, listen=listen, connect=connect, mode=self.mode,
                          retry_init_ms=self.retry_init_ms, retry_max_ms=self.retry_max_ms, auth=auth)
 
     def to_dict(self) -> dict[str, object]:
@@ -137,6 +140,10 @@ class BusConfig:
         if unknown:
             raise ValueError(f"unknown bus config keys: {sorted(unknown)}")
         return cls(**d)  # type: ignore[arg-type]
+
+
+def _over_tls(endpoint: str) -> str:
+    return "tls/" + endpoint[len("tcp/"):] if endpoint.startswith("tcp/") else endpoint
 
 
 def _check_table(nodes: Sequence[str], base_port: int) -> None:

@@ -20,11 +20,13 @@ def add_topology_arguments(p: argparse.ArgumentParser) -> None:
                    help="where the rig's bus credentials live (default ~/.config/dexgen; made on first use)")
     p.add_argument("--insecure", action="store_true",
                    help="no bus identity: no Zenoh authentication, no access control (any local peer may publish)")
+    p.add_argument("--no-tls", action="store_true",
+                   help="bus identity by user-password only, over plain TCP (no certificates, no encryption)")
 
 
 def topology_from_args(args: argparse.Namespace) -> TopologyConfig:
     topo = TopologyConfig(rig=args.rig, hosts=parse_hosts(args.host), secure=not getattr(args, "insecure", False),
-                          credentials_home=getattr(args, "credentials", None))
+                          credentials_home=getattr(args, "credentials", None), tls=not getattr(args, "no_tls", False))
     if args.base_port is not None:
         topo.base_port = args.base_port
     return topo

@@ -55,6 +55,7 @@ def main(argv: list[str] | None = None) -> int:
                         help="the rig's credentials folder (default ~/.config/dexgen): the input slot needs the rig's "
                              "dictionary there, --join only device.json")
     parser.add_argument("--insecure", action="store_true", help="a rig started with --insecure (no bus identity)")
+    parser.add_argument("--no-tls", action="store_true", help="a rig started with --no-tls (user-password only)")
     parser.add_argument("--join", action="store_true",
                         help="join a running rig (publish on glove/live, relayed by its input node while the console "
                              "says live) without trying the input slot first")
@@ -70,7 +71,7 @@ def main(argv: list[str] | None = None) -> int:
         # A secured rig (the default) admits only peers with its credentials: the input slot as role `input`,
         # a joiner as role `device`, which may put glove/live and nothing that drives the robot.
         topology = TopologyConfig(rig=args.rig, hosts=parse_hosts(args.host), secure=not args.insecure,
-                                  credentials_home=args.credentials)
+                                  credentials_home=args.credentials, tls=not args.no_tls)
         if args.base_port is not None:
             topology.base_port = args.base_port
         topic = keys.GLOVE_FRAME

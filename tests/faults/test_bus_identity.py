@@ -40,10 +40,14 @@ def _frame(seq: int) -> dict[str, Any]:
     return msg
 
 
-def _stranger(cfg: dict[str, Any], q: Any) -> None:
-    """A peer of its own process: for 3 s puts valid teleop commands and glove frames (raw: no local check);
-    reports whether any subscriber ever matched and how many Zenoh peers it reached."""
+def _stranger(cfg: dict[str, Any], wait_peers: int, q: Any) -> None:
+    """A peer of its own process: for 3 s puts valid teleop commands and glove frames (raw: no local check), after
+    waiting (10 s at most) for `wait_peers` links; reports whether any subscriber ever matched and how many Zenoh
+    peers it reached."""
     bus = Bus(BusConfig.from_dict(cfg), node="stranger")
+    deadline = time.monotonic() + 10.0
+    while len(bus.session.info.peers_zid()) < wait_peers and time.monotonic() < deadline:
+        time.sleep(0.05)
     cmd, glove = bus.publisher(keys.TELEOP_COMMAND), bus.publisher(keys.GLOVE_FRAME)
     matched = False
     end = time.monotonic() + 3.0
@@ -61,14 +65,15 @@ def _stranger(cfg: dict[str, Any], q: Any) -> None:
 def _start_node(topo: TopologyConfig, name: str, overrides: list[str], log_path: Path) -> subprocess.Popen:
     cmd = [sys.executable, "-m", "teleop_app.cli", "--log-level", "INFO", "node", name, "--rig", topo.rig,
            "--base-port", str(topo.base_port), "--credentials", str(topo.credentials_home)]
+    cmd += [] if topo.tls else ["--no-tls"]
     for item in overrides:
         cmd += ["--set", item]
     return subprocess.Popen(cmd, cwd=REPO, stdout=open(log_path, "wb"), stderr=subprocess.STDOUT)
 
 
-def _run_stranger(cfg: BusConfig) -> dict[str, Any]:
+def _run_stranger(cfg: BusConfig, wait_peers: int = 0) -> dict[str, Any]:
     q: Any = CTX.Queue()
-    p = CTX.Process(target=_stranger, args=(cfg.to_dict(), q), daemon=True)
+    p = CTX.Process(target=_stranger, args=(cfg.to_dict(), wait_peers, q), daemon=True)
     p.start()
     try:
         return q.get(timeout=START_S)
@@ -153,13 +158,15 @@ def test_strangers_are_refused_and_the_chain_still_works(secure_rig):
     wrong_password.auth.password = "guessed"  # the retargeter's name, not its password
     console_role = topo.bus_joining("console")  # real credentials, another role's keys
 
-    for who, cfg in [("no credentials", unsecured), ("wrong password", wrong_password),
-                     ("console role", console_role)]:
-        report = _run_stranger(cfg)
-        if who == "console role":
-            assert report["peers"] >= 2, report  # it is let in ...
-        else:
-            assert report["peers"] == 0 and not report["matched"], (who, report)  # ... these never are
+    # A console-role program in the free input slot: the retargeter dials *it* (the slot is before it in the table),
+    # so only TLS tells the retargeter who is there (usrpwd identifies the dialler only).
+    squatter = topo.bus_for("input", role="console")
+    # (who, its config, the links it gets: the robot and the retargeter; the squatter also the test's monitor)
+    for who, cfg, links in [("no credentials", unsecured, 0), ("wrong password", wrong_password, 0),
+                            ("console role", console_role, 2), ("console role in the input slot", squatter, 3)]:
+        report = _run_stranger(cfg, wait_peers=links)
+        assert report["peers"] == links, (who, report)  # the credentialed are let in, the others never are ...
+        assert links or not report["matched"], (who, report)
     done = time.time()
     assert wait_for(lambda: all(b.latest["t_s"] > done + 0.2 for b in (robot_beats, ret_beats)), 10.0)
     # ... and Zenoh dropped every one of its commands and frames before our subscriptions saw them.
