@@ -367,13 +367,29 @@ class Bus:
         self._own_session = session is None
         self.session = session if session is not None else open_session(self.cfg)
         self._ratelog = RateLimitedLog(log)
-        if self.cfg.auth is not None:
-            log.info("bus: %s joins rig %r as role %r (Zenoh usrpwd%s, ACL)", node, self.rig, self.cfg.role,
-                     "" if self.cfg.auth.dictionary_file else "; listens nowhere")
         self._publishers: list[Publisher] = []
         self._subs: list[Subscription | LatestValue] = []
         self._heartbeat: Heartbeat | None = None
         self._closed = False
+        self._link_listener = None
+        if self.cfg.auth is not None:
+            log.info("bus: %s joins rig %r as role %r (Zenoh usrpwd%s, ACL%s)", node, self.rig, self.cfg.role,
+                     " + TLS" if self.cfg.auth.tls else "", "" if self.cfg.auth.dictionary_file else "; listens nowhere")
+            if self._own_session:  # who is on the other end of each link, in the log (TLS: its certificate's role)
+                self._link_listener = self.session.info.declare_link_events_listener(self._on_link, history=True)
+
+    def _on_link(self, event: zenoh.LinkEvent) -> None:
+        try:
+            link = event.link
+            up = event.kind == zenoh.SampleKind.PUT
+            log.info("bus: %s link %s %s <-> %s, peer %s, role %s", self.node, "up" if up else "down", link.src,
+                     link.dst, str(link.zid)[:8], link.auth_identifier or "not named (a link without TLS)")
+        except Exception:  # noqa: BLE001 - a log line must never hurt the session
+            log.debug("bus: link event not logged", exc_info=True)
+
+    def peer_roles(self) -> dict[str, str | None]:
+        """Each linked peer's zid -> its role as the link authenticated it (TLS certificate name), None if unnamed."""
+        return {str(link.zid): link.auth_identifier for link in self.session.info.links()}
 
     def publisher(self, topic: str, reliable_block: bool | None = None) -> Publisher:
         """Publisher for topic; reliable_block=None takes DEFAULT_BLOCK_TOPICS (BLOCK for app/config, trial/event)."""
@@ -447,6 +463,11 @@ class Bus:
             p.close()
         self._subs.clear()
         self._publishers.clear()
+        if self._link_listener is not None:
+            try:
+                self._link_listener.undeclare()
+            except zenoh.ZError:
+                pass
         if self._own_session:
             self.session.close()
 

@@ -159,7 +159,8 @@ def test_strangers_are_refused_and_the_chain_still_works(secure_rig):
     console_role = topo.bus_joining("console")  # real credentials, another role's keys
 
     # A console-role program in the free input slot: the retargeter dials *it* (the slot is before it in the table),
-    # so only TLS tells the retargeter who is there (usrpwd identifies the dialler only).
+    # so only TLS tells the retargeter who is there (usrpwd names the dialler only: see
+    # test_only_tls_names_the_peer_a_node_dialled).
     squatter = topo.bus_for("input", role="console")
     # (who, its config, the links it gets: the robot and the retargeter; the squatter also the test's monitor)
     for who, cfg, links in [("no credentials", unsecured, 0), ("wrong password", wrong_password, 0),
@@ -191,3 +192,25 @@ def test_strangers_are_refused_and_the_chain_still_works(secure_rig):
         assert wait_for(following, 20.0, period_s=0.02), state.get()
         assert wait_for(lambda: _topic_counts(ret_beats, keys.GLOVE_FRAME).get("accepted", 0) > 0
                         and _topic_counts(robot_beats, keys.TELEOP_COMMAND).get("accepted", 0) > 0, 5.0)
+
+
+@pytest.mark.parametrize("tls", [True, False])
+def test_only_tls_names_the_peer_a_node_dialled(tmp_path, tls):
+    """A console-role program in the free input slot: the retargeter (later in the table) dials it. With TLS the
+    retargeter knows it by its certificate and its ACL drops its glove frames; with usrpwd alone (--no-tls) the
+    dialling side learns no username, so the frames pass — the documented limit of --no-tls."""
+    topo = TopologyConfig(rig=f"dial{int(tls)}", base_port=find_free_base_port(len(NODE_TABLE)), secure=True,
+                          credentials_home=str(tmp_path), tls=tls)
+    with Bus(topo.bus_for("input", role="console"), node="squatter") as squatter, \
+            Bus(topo.bus_for("retargeter"), node="retargeter") as ret:
+        got = []
+        ret.subscribe(keys.GLOVE_FRAME, got.append)
+        pub = squatter.publisher(keys.GLOVE_FRAME)
+        assert pub.wait_matched(10.0)
+        roles = set(ret.peer_roles().values())
+        assert roles == ({"console"} if tls else {None}), roles
+        for i in range(20):
+            pub.put_raw(encode(_frame(i)))
+            time.sleep(0.01)
+        time.sleep(0.3)
+    assert (len(got) == 0) if tls else (len(got) == 20), len(got)
