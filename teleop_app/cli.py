@@ -14,6 +14,8 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
             "and recorder with --record"),
     "sim": ("teleop_app.commands.sim", "run the robot node with a scripted target driver"),
     "node": ("teleop_app.commands.node", "start one node alone"),
+    "credentials": ("teleop_app.commands.credentials",
+                    "a rig's bus credentials (made on first use); one role's files for an external program"),
     "grasps": ("teleop_app.commands.grasps", "generate an object's grasp cache (HeuristicSample + RRT), optionally physics-checked"),
     "datagen": ("teleop_app.commands.datagen", "collect physics-verified manipulation transitions into dataset shards"),
     "train": ("teleop_app.commands.train", "train the DexGen model on a dataset folder (one process, --nproc N, or under torchrun)"),

@@ -214,3 +214,29 @@ def test_only_tls_names_the_peer_a_node_dialled(tmp_path, tls):
             time.sleep(0.01)
         time.sleep(0.3)
     assert (len(got) == 0) if tls else (len(got) == 20), len(got)
+
+
+def test_an_exported_role_joins_from_its_own_files(tmp_path):
+    """`dexgen credentials --export device --to DIR`: the device's files alone (no dictionary, no CA key) join the
+    rig; it may put glove/live, not glove/frame."""
+    from teleop_app.commands.credentials import export_role
+
+    rig = "exp"
+    home, handed = tmp_path / "rig-home", tmp_path / "handed"
+    topo = TopologyConfig(rig=rig, base_port=find_free_base_port(len(NODE_TABLE)), secure=True,
+                          credentials_home=str(home))
+    with Bus(topo.bus_for("input"), node="input") as node_bus:
+        export_role(home / rig, "device", handed / rig)
+        assert sorted(p.name for p in (handed / rig).iterdir()) == ["ca.pem", "device.json", "device.key",
+                                                                     "device.pem"]
+        device_topo = TopologyConfig(rig=rig, base_port=topo.base_port, secure=True, credentials_home=str(handed))
+        live = []
+        node_bus.subscribe(keys.GLOVE_LIVE, live.append)
+        with Bus(device_topo.bus_joining("device"), node="glove") as device:
+            pub = device.publisher(keys.GLOVE_LIVE)
+            assert pub.wait_matched(10.0)
+            assert "device" in node_bus.peer_roles().values()
+            assert pub.put(_frame(1)) is not None
+            assert wait_for(lambda: live, 5.0)
+            assert device.publisher(keys.GLOVE_FRAME).put(_frame(2)) is None  # not its key
+    assert not (handed / rig / "dictionary").exists() and not (handed / rig / "ca.key").exists()
