@@ -94,7 +94,14 @@ class Config:
     n_rtt: int = 2000  # round trips to time
     burst: int = 10000  # messages in the BLOCK burst
     timeout_s: float = 60.0
+    # Bus identity of both ends (docs/bus.md, "Identity on the bus"): "off", "usrpwd" (+ ACL) or "tls" (usrpwd + TLS
+    # + ACL, what the CLI's rigs use): what the security costs a round trip.
+    secure: str = "off"
     SHORT: ClassVar[dict] = {"n_rtt": 1000, "burst": 5000}  # under `dexgen bench all`
+
+    def __post_init__(self) -> None:
+        if self.secure not in ("off", "usrpwd", "tls"):
+            raise ValueError(f"secure={self.secure!r}: one of off, usrpwd, tls")
 
 
 def run(cfg: Config) -> dict[str, Any]:
@@ -103,12 +110,25 @@ def run(cfg: Config) -> dict[str, Any]:
     base = find_free_base_port(len(NODES))
     rig = f"bench{os.getpid()}"  # a rig of its own so a running app never sees bench traffic
     echo_cfg = BusConfig.for_node("echo", NODES, base_port=base, rig=rig)
+    bench_cfg = BusConfig.for_node("bench", NODES, base_port=base, rig=rig)
+    creds = None
+    if cfg.secure != "off":  # credentials of the bench's own, thrown away after; both ends as the admin role
+        import shutil
+        import tempfile
+        from pathlib import Path
+
+        from teleop_app.bus.security import role_auth
+
+        creds = tempfile.mkdtemp(prefix="dexgen-bench-bus-")
+        auth = role_auth(rig, "admin", Path(creds), tls=cfg.secure == "tls")
+        echo_cfg, bench_cfg = echo_cfg.secured(auth), bench_cfg.secured(auth)
     ctx = mp.get_context("spawn")
     echo = ctx.Process(target=_echo_main, args=(echo_cfg.to_dict(),), daemon=True)
     echo.start()
-    bus = Bus(BusConfig.for_node("bench", NODES, base_port=base, rig=rig), node="bench")
+    bus = Bus(bench_cfg, node="bench")
     try:
         result = _measure(bus, n_rtt, burst, timeout_s)
+        result["secure"] = cfg.secure
         return with_targets(result, {"rtt_p99_us": at_most(result["rtt_p99_us"], RTT_P99_TARGET_US),
                                      "lost": at_most(result["lost"], 0)})
     finally:
@@ -119,6 +139,8 @@ def run(cfg: Config) -> dict[str, Any]:
             echo.join(timeout=5.0)
             if echo.is_alive():
                 echo.terminate()
+            if creds is not None:
+                shutil.rmtree(creds, ignore_errors=True)
 
 
 def _raw_rtts(bus: Bus, n: int, payload: bytes, deadline: float) -> list[int]:
