@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import logging
 import signal
 import sys
@@ -49,13 +50,14 @@ def main(args: argparse.Namespace) -> int:
     bus = open_tool_bus(topology, "input", args.join, "plays alongside it", join_role="device")
     if bus is None:
         return 2
-    with bus:
+    with bus, contextlib.ExitStack() as stack:
         if args.join:
             refusal = _join_plan(bus, cfg)
             if refusal:
                 log.error("%s; nothing published", refusal)
                 return 1
-        scene = _start_recorded_scene(bus, cfg, args.join)  # before the node listens to app_config (see there)
+        # before the node listens to app_config (see there); a scene bus of its own stays open for the replay
+        scene = _start_recorded_scene(bus, cfg, args.join, topology, stack)
         try:
             node = InputNode(cfg, bus)
         except (RecordingFormatError, UnsafePathError, FileNotFoundError, ValueError) as exc:
@@ -77,18 +79,22 @@ def main(args: argparse.Namespace) -> int:
     return 0
 
 
-def _start_recorded_scene(bus, cfg, join: bool, listen_s: float = 1.5) -> str:
+def _start_recorded_scene(bus, cfg, join: bool, topology=None, stack=None, listen_s: float = 1.5) -> str:
     """A scene recording (its header carries a task start): its app_config sent as the console's recording picker
     sends it (RecordedScene), after listening up to listen_s for the robot and the app_config in force. Returns what
     was started ("" for none); an unusable start is warned about and the file plays without it.
 
     Sent before the node subscribes to app_config: its own message is not a console taking charge of it (with
-    one, the end of the replay would no longer end the command)."""
+    one, the end of the replay would no longer end the command). On a secured rig only a console may put
+    app/config, so the settings go out on a bus of the console's role, opened for them (closed with `stack`)."""
+    from teleop_app.bus import Bus
     from teleop_app.commands.recorded_scene import RecordedScene, recorded_scene_start
 
     start = recorded_scene_start(cfg.recording, cfg.root or None)
     if not start:
         return ""
+    if topology is not None and topology.secure and stack is not None:
+        bus = stack.enter_context(Bus(topology.bus_joining("console"), node="replay-scene"))
     scene = RecordedScene(bus, cfg.recording, start, speed=cfg.speed, loop=cfg.loop, join=join)
     scene.wait(listen_s)
     return scene.send()

@@ -1,6 +1,7 @@
 """Scene recordings (issue 15, item 11): a sample recording that carries its task start makes the robot start the
 task there, and replaying it manipulates the object (robot, input and retargeter nodes over Zenoh)."""
 import threading
+import time
 
 import numpy as np
 import pytest
@@ -299,3 +300,23 @@ def test_dexgen_run_input_replay_of_a_bad_task_start_warns_and_launches_as_befor
     [(nodes, on_tick)] = launched
     assert on_tick is None, "an unusable start must not be sent"
     assert "recording=bad.dgrec" in {n.name: n for n in nodes}["input"].overrides  # played as before
+
+
+def test_dexgen_replay_of_a_scene_on_a_secured_rig_sends_its_settings_as_a_console():
+    """On a secured rig (the CLI's default) only a console may put app/config: `dexgen replay` in the input slot
+    sends the scene's settings on a bus of the console's role, and the robot's role hears them."""
+    import argparse
+
+    from teleop_app.commands import replay as replay_cmd
+
+    topo = TopologyConfig(rig="scenesec", base_port=find_free_base_port(len(NODE_TABLE)), secure=True)
+    parser = argparse.ArgumentParser()
+    replay_cmd.add_arguments(parser)
+    args = parser.parse_args([f"cube_reorient_palm_up{SUFFIX}", "--duration", "2", "--wait", "0", "--rig", topo.rig,
+                              "--base-port", str(topo.base_port), "--set", "heartbeat_hz=0"])
+    with Bus(topo.bus_for("robot"), node="robot") as bus:
+        configs = []
+        bus.subscribe(keys.APP_CONFIG, configs.append)
+        assert replay_cmd.main(args) == 0
+        time.sleep(0.2)
+    assert len(configs) == 1 and configs[0]["input_source"] == "replay"
