@@ -33,6 +33,11 @@ def topology_from_args(args: argparse.Namespace) -> TopologyConfig:
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.description = ("Start one node of the rig's table. On the bus it authenticates as its role (Zenoh user-password "
+                     "and TLS certificate from ~/.config/dexgen/<rig>/, made on first use; --credentials DIR "
+                     "elsewhere) and Zenoh refuses any peer without the rig's credentials, and any put on a key its "
+                     "sender's role does not own. Every machine of a --host rig needs the same credentials folder; "
+                     "a program outside the table gets one role's files from `dexgen credentials --export ROLE`.")
     p.add_argument("name", choices=NODES, help="which node")
     p.add_argument("--input", choices=("synthetic", "replay", "camera"), default=None,
                    help="input node: its source (the same as --set source=...)")
