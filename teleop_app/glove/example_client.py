@@ -15,9 +15,15 @@ synthetic adapter; a real driver replaces `read_device()` and keeps the rest:
 
 Where it publishes: with no input node on the rig it takes the rig's `input` slot of the node table
 (`TopologyConfig(...).bus_for("input")`) and publishes on `glove/frame`: it *is* the input node. When the slot is
-taken (`dexgen run` started an input node), it joins the rig instead (`bus_joining()`) and publishes on
+taken (`dexgen run` started an input node), it joins the rig instead (`bus_joining("device")`) and publishes on
 `glove/live`; the input node relays those frames to `glove/frame` while the console's input source is "live",
 so two hands never interleave. `--join` joins without trying the slot.
+
+Credentials: a rig started by the CLI admits only peers with its credentials (Zenoh user-password + TLS, docs/bus.md
+"Identity on the bus"). In the input slot this program is role `input` and needs the rig's folder
+(~/.config/dexgen/<rig>/, or `--credentials DIR`); joined it is role `device` and needs only the files of
+`dexgen credentials --rig RIG --export device --to DIR` (then `--credentials DIR`). As `device` it may put
+glove/live, nothing that drives the robot. `--insecure` / `--no-tls` match a rig started with them.
 """
 from __future__ import annotations
 
