@@ -1000,7 +1000,7 @@ def fault_console_exposure(root: str) -> list[dict[str, Any]]:
     # Binding beyond loopback without a token: the console process refuses to start, saying why.
     topo = TopologyConfig(base_port=find_free_base_port(len(NODE_TABLE)))
     cmd = [sys.executable, "-m", "teleop_app.cli", "--log-level", "WARNING", "node", "console", "--base-port",
-           str(topo.base_port), "--set", "host=0.0.0.0", "--set", "access_token=off", "--set", "port=0",
+           str(topo.base_port), "--insecure", "--set", "host=0.0.0.0", "--set", "access_token=off", "--set", "port=0",
            "--set", f"state_file={Path(root) / 'open_settings.json'}", "--set", "study="]
     t0 = time.monotonic()
     try:
