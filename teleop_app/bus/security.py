@@ -19,6 +19,7 @@ role's `<role>.json` (user and password, no dictionary).
 from __future__ import annotations
 
 import dataclasses
+import fcntl
 import json
 import logging
 import os
@@ -153,24 +154,27 @@ def _make_certificates(d: Path, rig: str) -> None:
 
 
 def ensure_certificates(rig: str, home: Path | None = None) -> Path:
-    """The rig's TLS material beside its passwords (made once, like them, in a temporary folder renamed into place;
-    a folder made before TLS gets it added)."""
+    """The rig's TLS material beside its passwords, made once (a folder made before TLS gets it added). Processes
+    that start at once take a lock on the folder, so one set is made and every process uses it (a set is several
+    files: a rename cannot make it appear at once, as it does for the passwords)."""
     d = ensure_credentials(rig, home)
     if (d / CA_CERT).exists():
         return d
-    tmp = d / f".tls.{os.getpid()}.{secrets.token_hex(4)}.tmp"
-    tmp.mkdir(mode=0o700)
-    try:
-        _make_certificates(tmp, rig)
-        # The CA last: its presence says the set is complete. Another process may have won meanwhile: keep its set.
-        if not (d / CA_CERT).exists():
-            for f in sorted(tmp.iterdir(), key=lambda f: f.name == CA_CERT):
+    with open(d / ".tls.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file closes
+        if (d / CA_CERT).exists():  # made by the process that held the lock before us
+            return d
+        tmp = d / f".tls.{os.getpid()}.{secrets.token_hex(4)}.tmp"
+        tmp.mkdir(mode=0o700)
+        try:
+            _make_certificates(tmp, rig)
+            for f in sorted(tmp.iterdir(), key=lambda f: f.name == CA_CERT):  # the CA last: it says the set is whole
                 os.replace(f, d / f.name)
             log.info("bus: made TLS certificates for rig %r in %s", rig, d)
-    finally:
-        for f in tmp.iterdir():
-            f.unlink()
-        tmp.rmdir()
+        finally:
+            for f in tmp.iterdir():
+                f.unlink()
+            tmp.rmdir()
     return d
 
 

@@ -240,3 +240,28 @@ def test_an_exported_role_joins_from_its_own_files(tmp_path):
             assert wait_for(lambda: live, 5.0)
             assert device.publisher(keys.GLOVE_FRAME).put(_frame(2)) is None  # not its key
     assert not (handed / rig / "dictionary").exists() and not (handed / rig / "ca.key").exists()
+
+
+def _read_password(home: str, q: Any) -> None:
+    from teleop_app.bus.security import role_auth
+
+    q.put(role_auth("race", "robot", Path(home), tls=True).password)
+
+
+def test_nodes_starting_at_once_agree_on_one_set_of_credentials(tmp_path):
+    """Four processes make the rig's credentials at the same moment (`dexgen node` started by hand, in parallel):
+    one set wins, every process reads it."""
+    q: Any = CTX.Queue()
+    procs = [CTX.Process(target=_read_password, args=(str(tmp_path), q)) for _ in range(4)]
+    for p in procs:
+        p.start()
+    passwords = {q.get(timeout=START_S) for _ in procs}
+    for p in procs:
+        p.join(10.0)
+    d = tmp_path / "race"
+    assert len(passwords) == 1 and f"robot:{passwords.pop()}" in (d / "dictionary").read_text()
+    assert not [f for f in tmp_path.iterdir() if f.name.endswith(".tmp")] and not list(d.glob(".tls.*.tmp"))
+    # one certificate set: every role's certificate is signed by the CA that is there
+    check = subprocess.run(["openssl", "verify", "-CAfile", str(d / "ca.pem"), *(str(d / f"{r}.pem") for r in ROLES)],
+                           capture_output=True, text=True)
+    assert check.returncode == 0, check.stdout + check.stderr
