@@ -11,7 +11,7 @@ from typing import Any
 
 import zenoh
 
-from . import keys
+from . import keys, security
 from .codec import CodecError, decode, encode
 from .config import BusConfig, open_session
 from .counters import Counters, RateLimitedLog, merge_counts
@@ -47,6 +47,9 @@ class Publisher:
         self.schema = get_schema(schema_name)
         self.reliable_block = reliable_block
         self._has_seq = self.schema.field("seq") is not None
+        # A secured bus refuses, here and visibly, what the rig's ACL would make Zenoh drop silently at every peer.
+        self._role = bus.cfg.role
+        self._acl_denied = not security.may_put(self._role, topic)
         self._session = bus.session_id if self.schema.field("session") is not None else None
         self._seq = 0
         self._closed = False
@@ -86,6 +89,10 @@ class Publisher:
                           reason, str(exc)[:200])
 
     def _send(self, build: Callable[[], dict[str, Any]]) -> dict[str, Any] | None:
+        if self._acl_denied:
+            self._fail("acl.role", PermissionError(f"role {self._role!r} may not put {self.topic} on this rig "
+                                                   f"(owners: {security.PUT_OWNERS[self.topic]})"))
+            return None
         try:
             msg = build()
             self._pub.put(encode(msg))
@@ -128,7 +135,8 @@ class Publisher:
                     "publish_failed_total": sum(self.failed.values())}
 
     def put_raw(self, payload: bytes) -> None:
-        """Send bytes unchecked: for tests and tools that must produce malformed traffic."""
+        """Send bytes unchecked (not even by the ACL: the peers' Zenoh still refuses them): for tests and tools that
+        must produce malformed or forbidden traffic."""
         self._pub.put(payload)
 
     def close(self) -> None:
@@ -219,6 +227,11 @@ class Subscription:
 
 
 MAX_ORDERING_SESSIONS = 32  # publisher sessions whose ordering a LatestValue remembers (oldest forgotten first)
+# A seq this far below the last one of its session, with a t_s that does not go back, is a new epoch of the publisher
+# (a restart, or the one message before it came with an absurd seq), not a stale message: one message with seq
+# 2**63-1 must not lock out the real publisher until restart_after_s. Reordering on the bus is a few messages; a
+# publisher at 100 Hz sends 100 in the 1 s window.
+MAX_SEQ_BACK = 1000
 
 
 def publisher_session(msg: dict[str, Any]) -> str:
@@ -258,7 +271,9 @@ class LatestValue:
                 prev, arrival = self._sessions.get(publisher_session(msg), (None, 0.0))
             if prev is not None and time.monotonic() - arrival <= self.restart_after_s:
                 if "seq" in msg and "seq" in prev and msg["seq"] <= prev["seq"]:
-                    return "stale.seq"
+                    new_epoch = prev["seq"] - msg["seq"] > MAX_SEQ_BACK and msg["t_s"] >= prev["t_s"]
+                    if not new_epoch:
+                        return "stale.seq"
                 if msg["t_s"] < prev["t_s"]:
                     return "stale.time"
         return None if self._extra_gate is None else self._extra_gate(topic, msg)
@@ -356,6 +371,25 @@ class Bus:
         self._subs: list[Subscription | LatestValue] = []
         self._heartbeat: Heartbeat | None = None
         self._closed = False
+        self._link_listener = None
+        if self.cfg.auth is not None:
+            log.info("bus: %s joins rig %r as role %r (Zenoh usrpwd%s, ACL%s)", node, self.rig, self.cfg.role,
+                     " + TLS" if self.cfg.auth.tls else "", "" if self.cfg.auth.dictionary_file else "; listens nowhere")
+            if self._own_session:  # who is on the other end of each link, in the log (TLS: its certificate's role)
+                self._link_listener = self.session.info.declare_link_events_listener(self._on_link, history=True)
+
+    def _on_link(self, event: zenoh.LinkEvent) -> None:
+        try:
+            link = event.link
+            up = event.kind == zenoh.SampleKind.PUT
+            log.info("bus: %s link %s %s <-> %s, peer %s, role %s", self.node, "up" if up else "down", link.src,
+                     link.dst, str(link.zid)[:8], link.auth_identifier or "not named (a link without TLS)")
+        except Exception:  # noqa: BLE001 - a log line must never hurt the session
+            log.debug("bus: link event not logged", exc_info=True)
+
+    def peer_roles(self) -> dict[str, str | None]:
+        """Each linked peer's zid -> its role as the link authenticated it (TLS certificate name), None if unnamed."""
+        return {str(link.zid): link.auth_identifier for link in self.session.info.links()}
 
     def publisher(self, topic: str, reliable_block: bool | None = None) -> Publisher:
         """Publisher for topic; reliable_block=None takes DEFAULT_BLOCK_TOPICS (BLOCK for app/config, trial/event)."""
@@ -429,6 +463,11 @@ class Bus:
             p.close()
         self._subs.clear()
         self._publishers.clear()
+        if self._link_listener is not None:
+            try:
+                self._link_listener.undeclare()
+            except zenoh.ZError:
+                pass
         if self._own_session:
             self.session.close()
 

@@ -16,16 +16,28 @@ def add_topology_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--base-port", type=int, default=None, help="first port of the node table (default 7450)")
     p.add_argument("--host", action="append", metavar="NODE=IP",
                    help=f"a node that runs on another machine (nodes: {', '.join(NODE_TABLE)}); repeatable")
+    p.add_argument("--credentials", default=None, metavar="DIR",
+                   help="where the rig's bus credentials live (default ~/.config/dexgen; made on first use)")
+    p.add_argument("--insecure", action="store_true",
+                   help="no bus identity: no Zenoh authentication, no access control (any local peer may publish)")
+    p.add_argument("--no-tls", action="store_true",
+                   help="bus identity by user-password only, over plain TCP (no certificates, no encryption)")
 
 
 def topology_from_args(args: argparse.Namespace) -> TopologyConfig:
-    topo = TopologyConfig(rig=args.rig, hosts=parse_hosts(args.host))
+    topo = TopologyConfig(rig=args.rig, hosts=parse_hosts(args.host), secure=not getattr(args, "insecure", False),
+                          credentials_home=getattr(args, "credentials", None), tls=not getattr(args, "no_tls", False))
     if args.base_port is not None:
         topo.base_port = args.base_port
     return topo
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.description = ("Start one node of the rig's table. On the bus it authenticates as its role (Zenoh user-password "
+                     "and TLS certificate from ~/.config/dexgen/<rig>/, made on first use; --credentials DIR "
+                     "elsewhere) and Zenoh refuses any peer without the rig's credentials, and any put on a key its "
+                     "sender's role does not own. Every machine of a --host rig needs the same credentials folder; "
+                     "a program outside the table gets one role's files from `dexgen credentials --export ROLE`.")
     p.add_argument("name", choices=NODES, help="which node")
     p.add_argument("--input", choices=("synthetic", "replay", "camera"), default=None,
                    help="input node: its source (the same as --set source=...)")
@@ -80,15 +92,16 @@ def run_node(name: str, topo: TopologyConfig, overrides: list[str]) -> None:
         serve(cfg, bus)
 
 
-def open_tool_bus(topo: TopologyConfig, node: str, join: bool, joined_hint: str):
+def open_tool_bus(topo: TopologyConfig, node: str, join: bool, joined_hint: str, join_role: str = "monitor"):
     """The bus of a CLI tool that takes a node's slot (`dexgen record`: the recorder's, `dexgen replay`: the
-    input's) or, with --join, joins the rig beside it. None (logged, saying why) when the slot is taken."""
+    input's) or, with --join, joins the rig beside it as `join_role`. None (logged, saying why) when the slot is
+    taken."""
     import zenoh
 
     from teleop_app.bus import Bus
 
     try:
-        return Bus(topo.bus_joining() if join else topo.bus_for(node), node=node)
+        return Bus(topo.bus_joining(join_role) if join else topo.bus_for(node), node=node)
     except zenoh.ZError as exc:
         log.error("cannot open the bus (%s); is a%s %s node already running? --join %s",
                   str(exc).split(" at /")[0], "n" if node[0] in "aeiou" else "", node, joined_hint)
