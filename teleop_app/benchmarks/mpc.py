@@ -34,35 +34,36 @@ class Config:
     SHORT: ClassVar[dict] = {"seconds": 3.0}  # under `dexgen bench all`
 
 
-def _bare_physics_ms(task: AnygraspTask, nstep: int, repeats: int) -> float:
-    """ms for `nstep` plain mj_step calls from the task's present state (the planner's physics, without it)."""
+def _bare_physics_ms(task: AnygraspTask, rollouts: int, nstep: int) -> float:
+    """ms for `rollouts` trajectories of `nstep` plain mj_step calls, each from the task's present state: the
+    planner's physics without the planner."""
     m, d = task.world.model, task.world.data
     scratch = mujoco.MjData(m)
     spec = mujoco.mjtState.mjSTATE_INTEGRATION.value
     state = np.empty(mujoco.mj_stateSize(m, spec))
     mujoco.mj_getState(m, d, state, spec)
     t0 = time.perf_counter()
-    for _ in range(repeats):
+    for _ in range(rollouts):
         mujoco.mj_setState(m, scratch, state, spec)
         mujoco.mj_step(m, scratch, nstep=nstep)
-    return 1e3 * (time.perf_counter() - t0) / repeats
+    return 1e3 * (time.perf_counter() - t0)
 
 
 def run(cfg: Config) -> dict:
-    """One episode of the MPC expert acting; every 10th step also the bare physics of one plan's rollouts."""
+    """One episode of the MPC expert acting; every 5th step also the bare physics of one plan's rollouts."""
     task = AnygraspTask(task_config("cube_large", cfg.seconds, True, "random", cfg.seed),
                         grasp_cache("cube_large", SHIPPED_GRASP_DIR, cfg.seed), seed=cfg.seed)
     mpc = MPCExpert(cfg=MPCConfig(rollouts=cfg.rollouts, horizon_steps=cfg.horizon_steps))
     task.reset()
     mpc.attach(task, seed=cfg.seed)
-    nstep = cfg.rollouts * cfg.horizon_steps * task.world.substeps_per_control
+    nstep = cfg.horizon_steps * task.world.substeps_per_control  # per rollout
     bare, plan = [], []
     while True:
         w = task.world
         obs = w.history.flat()
         pos, quat = w.object_pose_in_hand()
-        if task.steps % 10 == 0:
-            bare.append(_bare_physics_ms(task, nstep, 1))
+        if task.steps % 5 == 0:  # side by side, so machine load hits both alike
+            bare.append(_bare_physics_ms(task, cfg.rollouts, nstep))
             q = mpc.act(obs, goal_features(obs, pos, quat, *task.goal))
             plan.append(mpc.last_plan_ms)
         else:
@@ -71,12 +72,12 @@ def run(cfg: Config) -> dict:
         if info.dropped or info.timeout:
             break
     stats = mpc.planning_stats()
-    overhead = float(np.median(plan) / np.median(bare))
+    overhead = float(np.median(np.asarray(plan) / np.asarray(bare)))  # paired: each plan against its own physics
     result = {
         "plan_ms_p50": stats["plan_ms_p50"], "plan_ms_p99": stats["plan_ms_p99"],
         "real_time_factor": stats["real_time_factor"],
         "bare_physics_ms_p50": float(np.median(bare)), "planner_over_physics": overhead,
-        "physics_steps_per_plan": nstep, "rollouts": cfg.rollouts, "horizon_s": stats["horizon_s"],
+        "physics_steps_per_plan": nstep * cfg.rollouts, "rollouts": cfg.rollouts, "horizon_s": stats["horizon_s"],
         "control_steps": stats["calls"], "dropped": bool(info.dropped),
         "mujoco": mujoco.__version__, "cpu": platform.processor() or platform.machine(),
     }
