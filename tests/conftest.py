@@ -27,6 +27,15 @@ def find_hand_video() -> Path | None:
     return next((p for p in candidates if p.is_file()), None)
 
 
+@pytest.fixture(autouse=True)
+def rig_state_dir(tmp_path_factory, monkeypatch):
+    """Each test its own rig state folder (the robot's e-stop file): nothing a test engages outlives it. Node
+    processes a test starts inherit it."""
+    path = tmp_path_factory.mktemp("rig-state")
+    monkeypatch.setenv("DEXGEN_STATE_DIR", str(path))
+    return path
+
+
 @pytest.fixture(scope="session")
 def hand_video() -> Path:
     path = find_hand_video()

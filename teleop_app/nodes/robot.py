@@ -7,12 +7,14 @@ import logging
 import threading
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from controller.world import OBJECTS, World, WorldConfig
 from teleop_app.bus import Bus, keys, publisher_session
+from teleop_app.nodes.estop_state import default_estop_file
 from teleop_app.nodes.lifecycle import stop_on_signals
 from teleop_app.nodes.robot_safety import EstopLatch, RobotLimits, SafetyConfig, stream_age_s
 from teleop_app.tasks.catalog import TaskStart
@@ -38,6 +40,10 @@ class RobotNodeConfig:
     require_config: bool = True
     # Assist setting used when require_config is False, until an app/config message says otherwise.
     assist: bool = False
+    # The e-stop latch's state is kept in this file and a (re)started robot starts from it, so an e-stop survives a
+    # robot restart in every mode (require_config or not). "auto" = the rig's state folder
+    # (teleop_app/nodes/estop_state.py), "" = kept in memory only (a robot built inside a test or a tool).
+    estop_state_file: str = "auto"
     # Stop after this much sim time (0 = run until stopped).
     duration_s: float = 0.0
     heartbeat_hz: float = 2.0
@@ -127,7 +133,7 @@ class RobotNode:
         self._action = bus.latest(keys.CONTROLLER_ACTION, on_update=self._wake.set)
         # Every app_config reaches the e-stop latch (none skipped between two ticks); an e-stop is taken whatever
         # its order, and it wakes the loop so the hold starts at once.
-        self._estop = EstopLatch()
+        self._estop = EstopLatch(self._estop_path(cfg.estop_state_file, bus.rig))
         self._config = bus.latest(keys.APP_CONFIG, overrides_order=lambda m: bool(m["estop"]),
                                   on_message=self._estop.update, on_update=self._wake.set)
         self._limits = RobotLimits(cfg.safety, self.world, 1.0 / cfg.state_rate_hz)
@@ -159,6 +165,12 @@ class RobotNode:
         self.stale_holds = 0
         self.ticks = 0
         bus.start_heartbeat(cfg.heartbeat_hz, status=self._status)
+
+    @staticmethod
+    def _estop_path(setting: str, rig: str) -> Path | None:
+        if setting == "auto":
+            return default_estop_file(rig)
+        return Path(setting) if setting else None
 
     def _status(self) -> str:
         obj = self.world.cfg.object_name or "no object"
@@ -353,6 +365,7 @@ class RobotNode:
         if msg is not None:
             self._input_age_s = stream_age_s(msg, teleop_rx if msg is teleop else action_rx, now_ns)
         self._apply(decision)
+        self._estop.persist()  # after the hold is applied: a slow disk never delays it
         if self._applied_pub is not None and decision.hand_msg is not None and decision.source in ("teleop",
                                                                                                      "controller"):
             self._note_applied(decision, teleop_rx if decision.hand_msg is teleop else action_rx)

@@ -10,6 +10,7 @@ from __future__ import annotations
 import logging
 import threading
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -26,6 +27,7 @@ from controller.world import (
 )
 from controller.world.transforms import quat_conjugate, quat_multiply, quat_slerp
 from teleop_app.bus import publisher_session
+from teleop_app.nodes.estop_state import EstopState, load_estop_state, save_estop_state
 
 log = logging.getLogger(__name__)
 
@@ -240,38 +242,72 @@ class RobotLimits:
 
 class EstopLatch:
     """An e-stop from any publisher engages at once and stays engaged until a publisher that has itself sent an
-    e-stop since (it saw and acknowledged it) sends estop=False. A console that never saw the e-stop — a stale
-    republish, or one restarted without its settings — cannot release it by accident."""
+    e-stop since (it saw and acknowledged it) sends estop=False with a seq after that e-stop's. A console that never
+    saw the e-stop — a stale republish, or one restarted without its settings — cannot release it by accident, and
+    neither can a release that is older, by its own publisher's order, than that publisher's e-stop (however late
+    it arrives). With a state file the latch starts from the state kept there and keeps every change in it."""
 
-    def __init__(self) -> None:
+    def __init__(self, state_file: Path | None = None) -> None:
         self._lock = threading.Lock()
-        self.engaged = False
-        self.origin = ""  # the publisher session that engaged it
-        self._acked: set[str] = set()
+        self._path = state_file
+        kept = load_estop_state(state_file) if state_file is not None else EstopState()
+        self.engaged, self.origin = kept.engaged, kept.origin  # origin: the publisher session that engaged it
+        self._acked: dict[str, int] = dict(kept.acked)  # publisher session -> seq of its newest e-stop
         self.refused_releases = 0
+        self._version = self._saved_version = 0
+        self._save_failed = False
 
     def update(self, msg: dict[str, Any]) -> None:
         """One app_config message (every one, in arrival order)."""
         origin = publisher_session(msg)
+        seq = int(msg["seq"])
         with self._lock:
             if msg["estop"]:
                 if not self.engaged:
                     log.warning("robot: E-STOP from %s: hand and arm held", origin or "an unnamed publisher")
-                    self.engaged, self.origin, self._acked = True, origin, set()
-                self._acked.add(origin)
+                    self.engaged, self.origin, self._acked = True, origin, {}
+                if seq > self._acked.get(origin, -1):
+                    self._acked[origin] = seq
+                    self._version += 1
             elif self.engaged:
-                if origin in self._acked:
+                acked = self._acked.get(origin)
+                if acked is not None and seq > acked:
                     log.info("robot: e-stop released by %s", origin or "an unnamed publisher")
-                    self.engaged, self.origin, self._acked = False, "", set()
+                    self.engaged, self.origin, self._acked = False, "", {}
+                    self._version += 1
                 else:
                     self.refused_releases += 1
                     if self.refused_releases in (1, 10, 100) or self.refused_releases % 1000 == 0:
-                        log.warning("robot: release of the e-stop by %s refused: it has not sent the e-stop itself "
-                                    "(%d refused)", origin or "an unnamed publisher", self.refused_releases)
+                        why = ("it has not sent the e-stop itself" if acked is None else
+                               f"its seq {seq} is not after its own e-stop's ({acked})")
+                        log.warning("robot: release of the e-stop by %s refused: %s (%d refused)",
+                                    origin or "an unnamed publisher", why, self.refused_releases)
 
     def snapshot(self) -> tuple[bool, str, int]:
         with self._lock:
             return self.engaged, self.origin, self.refused_releases
+
+    def persist(self) -> None:
+        """Write the state to the state file if it changed since the last write (the robot's loop calls this after
+        applying the hold, so a slow disk never delays it). A failed write is logged and retried at the next call."""
+        if self._path is None:
+            return
+        with self._lock:
+            if self._version == self._saved_version:
+                return
+            version = self._version
+            state = EstopState(self.engaged, self.origin, dict(self._acked))
+        try:
+            save_estop_state(self._path, state)
+        except OSError as exc:
+            if not self._save_failed:
+                log.error("robot: cannot keep the e-stop state in %s (%s): a restarted robot would not know it",
+                          self._path, exc)
+            self._save_failed = True
+            return
+        self._save_failed = False
+        with self._lock:
+            self._saved_version = max(self._saved_version, version)
 
 
 def stream_age_s(msg: dict[str, Any], rx_ns: int, now_ns: int) -> float:

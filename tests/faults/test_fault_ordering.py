@@ -91,3 +91,21 @@ def test_console_banner_shows_what_the_robot_reports():
     assert estop_banner_text(False, moving) == ""
     assert "not confirmed" in estop_banner_text(True, None)
     assert "held" in estop_banner_text(False, {"command_source": "estop"})  # a robot without the safety map
+
+
+def test_a_release_older_than_its_consoles_estop_is_refused_whatever_the_delay(robot_rig):
+    """Issue 24 item 3: engage with seq 10, wait past the 1 s publisher-restart rule, release with seq 8 from the
+    same console: the robot stays in E-STOP. A release after the e-stop (seq 11) releases it."""
+    rig = robot_rig(with_arm=False)
+    console = rig.bus.publisher(keys.APP_CONFIG)
+    assert console.wait_matched(5.0)
+    console.publish(**config_fields(estop=True, origin="console:1:c"), seq=10)
+    assert _estop_within(rig)
+    time.sleep(1.2)  # longer than LatestValue's restart_after_s: seq 8 now passes as a "restarted publisher"
+    console.publish(**config_fields(estop=False, origin="console:1:c"), seq=8)
+    assert wait_for(lambda: (m := rig.node._config.get()) is not None and m["seq"] == 8, 5.0)
+    states = [rig.node.tick() for _ in range(20)]
+    assert {s["command_source"] for s in states} == {"estop"}, "a release older than the e-stop released it"
+    assert states[-1]["safety"]["estop_releases_refused"] >= 1
+    console.publish(**config_fields(estop=False, origin="console:1:c"), seq=11)
+    assert wait_for(lambda: rig.node.tick()["command_source"] != "estop", 2.0)
