@@ -183,12 +183,21 @@ def _result(item: int, fault: str, promise: str, held: bool, reaction_ms: float 
 class Rig:
     """Robot (and retargeter) processes on a rig of their own, this process's bus, consoles and the glove."""
 
-    def __init__(self, with_arm: bool = True, retargeter: bool = True, start_timeout_s: float = 90.0) -> None:
+    def __init__(self, with_arm: bool = True, retargeter: bool = True, start_timeout_s: float = 90.0,
+                 headless: bool = False) -> None:
+        import tempfile
+
         self.with_arm = with_arm
         self.topo = TopologyConfig(rig=f"faults{os.getpid()}{uuid.uuid4().hex[:4]}",
                                    base_port=find_free_base_port(len(NODE_TABLE)))
         arm = "true" if with_arm else "false"
-        nodes = [NodeSpec("robot", ["world.object_name=cube_large", f"world.with_arm={arm}"])]
+        # The rig's e-stop state file in a folder of its own, gone with the rig.
+        self._state_dir = tempfile.TemporaryDirectory(prefix="dexgen-faults-state-")
+        robot = ["world.object_name=cube_large", f"world.with_arm={arm}",
+                 f"estop_state_file={os.path.join(self._state_dir.name, 'estop.json')}"]
+        if headless:  # as `dexgen run --headless` starts it: no console, so no app/config to wait for
+            robot.append("require_config=false")
+        nodes = [NodeSpec("robot", robot)]
         if retargeter:
             nodes.append(NodeSpec("retargeter", [f"with_arm={arm}"]))
         self.launcher = Launcher(LaunchConfig(nodes=nodes, topology=self.topo, restart=True, max_restarts=20,
@@ -235,6 +244,7 @@ class Rig:
         self.glove.close()
         self.bus.close()
         self.launcher.shutdown()
+        self._state_dir.cleanup()
 
 
 # ---- e-stop and ordering (item 1) -------------------------------------------------------------------------------
@@ -307,6 +317,28 @@ def fault_release_by_unaware_console(rig: Rig, hold_s: float = 1.0) -> dict[str,
                    states_released=len(released), states_checked=len(after))
 
 
+def fault_stale_release_after_delay(rig: Rig, wait_s: float = 1.2, hold_s: float = 1.0) -> dict[str, Any]:
+    """A console engages with seq 10; after wait_s (past the 1 s publisher-restart rule) a release with seq 8 from the
+    same console arrives: still held. Its release with seq 11 then releases it."""
+    console = rig.console("console")
+    t0 = time.monotonic()
+    console.pub.publish(**config_fields(estop=True, origin=console.origin), seq=10)
+    engaged = rig.log.wait(_is_estop, t0, 2.0)
+    time.sleep(wait_s)
+    t1 = time.monotonic()
+    console.pub.publish(**config_fields(estop=False, origin=console.origin), seq=8)
+    time.sleep(hold_s)
+    after = rig.log.since(t1 + 0.05)
+    released = [m for _, m in after if not _is_estop(m)]
+    t2 = time.monotonic()
+    console.pub.publish(**config_fields(estop=False, origin=console.origin), seq=11)
+    t_release = rig.log.wait(lambda m: not _is_estop(m), t2, 2.0)
+    return _result(1, "stale_release_after_delay", f"a release older (by seq) than its console's E-STOP is refused "
+                   f"after {wait_s} s too; a later one releases", engaged is not None and bool(after) and not released
+                   and t_release is not None, None, states_released=len(released), states_checked=len(after),
+                   release_in_order_ms=_round(_ms(t_release, t2)))
+
+
 # ---- restarts (item 2) -----------------------------------------------------------------------------------------
 def fault_robot_restart(rig: Rig, observe_s: float = 3.0) -> list[dict[str, Any]]:
     """Kill -9 the robot while E-STOP is on (the console republishing at 1 Hz) and the glove streams; the launcher
@@ -357,6 +389,37 @@ def fault_robot_restart(rig: Rig, observe_s: float = 3.0) -> list[dict[str, Any]
     release.send(estop=False)
     rig.log.wait(lambda m: not _is_estop(m), time.monotonic(), 3.0)
     return results
+
+
+def fault_headless_robot_restart(rig: Rig, observe_s: float = 2.0) -> dict[str, Any]:
+    """A headless rig (the robot with require_config=false, no console republishing): the E-STOP is sent once, then
+    the robot is killed with SIGKILL and respawned while the glove streams. The new robot must hold in E-STOP from
+    its first state (it starts from the kept e-stop state), and the publisher that engaged it can still release it."""
+    rig.glove.resume()
+    rig.wait_following()
+    time.sleep(1.0)  # the robot's sim time is well past 0.5 s: a state below it is the respawned robot's
+    client = rig.console("headless-client")
+    client.send(estop=True)
+    engaged = rig.log.wait(_is_estop, time.monotonic(), 2.0)
+    time.sleep(0.3)
+    t_kill = time.monotonic()
+    rig.kill("robot")
+    first = rig.log.wait(lambda m: m["sim_time_s"] < 0.5, t_kill, 60.0)
+    if engaged is None or first is None:
+        return _result(2, "headless_robot_restart_keeps_estop", "a respawned headless robot starts in E-STOP", False,
+                       engaged=engaged is not None, respawned=first is not None)
+    time.sleep(observe_s)
+    new_states = [m for a, m in rig.log.since(first) if m["sim_time_s"] < observe_s + 1.0]
+    moving = [m for m in new_states if m["command_source"] in ("teleop", "controller")]
+    not_estop = [m for m in new_states if not _is_estop(m)]
+    t_release = time.monotonic()
+    client.send(estop=False)
+    released = rig.log.wait(lambda m: m["command_source"] == "teleop", t_release, 5.0)
+    return _result(2, "headless_robot_restart_keeps_estop", "a respawned headless robot (E-STOP sent once) is in "
+                   "E-STOP from its first state; its publisher can release it", bool(new_states) and not not_estop
+                   and released is not None, None, states_following_teleop=len(moving),
+                   states_not_estop=len(not_estop), states_observed=len(new_states),
+                   restart_s=round(first - t_kill, 2), release_ms=_round(_ms(released, t_release)))
 
 
 # ---- limits and hold (items 3, 4) ------------------------------------------------------------------------------
@@ -595,6 +658,7 @@ class ProcessRig:
         self._thread.join(2.0)
         self.bus.close()
         self.launcher.shutdown()
+        self._state_dir.cleanup()
 
 
 def _ms(t: float | None, t0: float) -> float | None:
@@ -1165,7 +1229,7 @@ def run(cfg: Config) -> dict[str, Any]:
     try:
         startup_s = rig.startup_s
         for fault in (fault_estop_after_console_restart, fault_estop_after_peer_huge_seq, fault_estop_out_of_order,
-                      fault_release_by_unaware_console):
+                      fault_release_by_unaware_console, fault_stale_release_after_delay):
             results.append(fault(rig))
         results.append(fault_docs_match_the_rig(rig))
         results.append(fault_zero_wrist_quaternion(rig))
@@ -1174,6 +1238,11 @@ def run(cfg: Config) -> dict[str, Any]:
         results.extend(fault_robot_restart(rig))
         results.append(fault_arm_beyond_limits(rig))
         results.append(fault_hold_with_assist_and_no_controller(rig))
+    finally:
+        rig.close()
+    rig = Rig(with_arm=True, headless=True)
+    try:
+        results.append(fault_headless_robot_restart(rig))
     finally:
         rig.close()
     if cfg.with_wrist:

@@ -83,3 +83,15 @@ def test_bench_stranger_glove_frames_never_drive_the_hand(rig):
 
 def test_bench_docs_match_the_running_rig(rig):
     _check([faults_bench.fault_docs_match_the_rig(rig)])
+
+
+def test_bench_stale_release_from_the_same_console_is_refused_after_a_delay(rig):
+    _check([faults_bench.fault_stale_release_after_delay(rig, wait_s=1.2, hold_s=0.5)])
+
+
+def test_headless_robot_killed_during_an_estop_sent_once_comes_back_in_estop():
+    """Issue 24 item 2: `dexgen run --headless` (the robot with require_config=false, no console republishing); the
+    E-STOP is sent once, the robot is killed with SIGKILL and the Launcher respawns it: it holds from its first
+    state, and the client that engaged it releases it."""
+    with faults_rig(with_arm=True, headless=True) as headless:
+        _check([faults_bench.fault_headless_robot_restart(headless, observe_s=1.5)])
