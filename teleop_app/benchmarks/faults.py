@@ -37,7 +37,9 @@ log = logging.getLogger(__name__)
 GLOVE_RATE_HZ = 60.0
 STATE_DT_S = 0.01  # the robot node's state period (100 Hz)
 STALE_PROMISE_MS = 200.0
-STALE_SLACK_MS = 20.0  # one state period plus delivery: the hold shows in the next state after the 200 ms
+STALE_SLACK_MS = 20.0  # scheduling and delivery on a loaded machine: the hold state is published at the 200 ms
+# The robot's hold state (its t_s) after the last frame's own t_s, median over the repeats: one host, one clock.
+STALE_STAMP_SLACK_MS = 10.0
 ESTOP_PROMISE_MS = 100.0
 REANCHOR_RAD, REANCHOR_WITHIN_S = 0.05, 0.5
 SPEED_TOLERANCE = 1.05  # simulated joint/wrist speed may exceed the rated one by the servo's lag this much
@@ -101,6 +103,7 @@ class Glove:
         self.rate_hz = rate_hz
         self.publishing = threading.Event()
         self.last_put_mono = 0.0
+        self.last_put_t_s = 0.0  # the last frame's own time stamp (its t_s)
         self.seq = 0  # the next frame's seq (frames put by `frame()` while paused continue it)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="faults-glove", daemon=True)
@@ -110,8 +113,9 @@ class Glove:
         pacer, k = Pacer(self.rate_hz), 0
         while not self._stop.is_set():
             if self.publishing.is_set():
-                self.pub.put(self.frame(k / self.rate_hz))
-                self.last_put_mono = time.monotonic()
+                msg = self.frame(k / self.rate_hz)
+                self.pub.put(msg)
+                self.last_put_mono, self.last_put_t_s = time.monotonic(), msg["t_s"]
             k += 1
             self._stop.wait(pacer.delay())
 
@@ -397,19 +401,22 @@ def fault_headless_robot_restart(rig: Rig, observe_s: float = 2.0) -> dict[str, 
     its first state (it starts from the kept e-stop state), and the publisher that engaged it can still release it."""
     rig.glove.resume()
     rig.wait_following()
-    time.sleep(1.0)  # the robot's sim time is well past 0.5 s: a state below it is the respawned robot's
+    time.sleep(1.0)
     client = rig.console("headless-client")
     client.send(estop=True)
     engaged = rig.log.wait(_is_estop, time.monotonic(), 2.0)
     time.sleep(0.3)
     t_kill = time.monotonic()
     rig.kill("robot")
-    first = rig.log.wait(lambda m: m["sim_time_s"] < 0.5, t_kill, 60.0)
+    # The respawned robot's clock starts at 0: a state below the killed one's last sim time is the new robot's
+    # (this bus redials it within a second, so its very first states may go unseen: first_seen_seq says how many).
+    last_sim = (rig.log.latest() or {}).get("sim_time_s", 0.0)
+    first = rig.log.wait(lambda m: m["sim_time_s"] < last_sim - 0.2, t_kill, 60.0)
     if engaged is None or first is None:
         return _result(2, "headless_robot_restart_keeps_estop", "a respawned headless robot starts in E-STOP", False,
                        engaged=engaged is not None, respawned=first is not None)
     time.sleep(observe_s)
-    new_states = [m for a, m in rig.log.since(first) if m["sim_time_s"] < observe_s + 1.0]
+    new_states = [m for a, m in rig.log.since(first) if a <= first + observe_s]
     moving = [m for m in new_states if m["command_source"] in ("teleop", "controller")]
     not_estop = [m for m in new_states if not _is_estop(m)]
     t_release = time.monotonic()
@@ -419,6 +426,7 @@ def fault_headless_robot_restart(rig: Rig, observe_s: float = 2.0) -> dict[str, 
                    "E-STOP from its first state; its publisher can release it", bool(new_states) and not not_estop
                    and released is not None, None, states_following_teleop=len(moving),
                    states_not_estop=len(not_estop), states_observed=len(new_states),
+                   first_seen_seq=new_states[0]["seq"] if new_states else None,
                    restart_s=round(first - t_kill, 2), release_ms=_round(_ms(released, t_release)))
 
 
@@ -536,22 +544,29 @@ def fault_wrist_beyond_workspace(seconds: float = 1.5) -> dict[str, Any]:
 
 
 # ---- stale hold and resume (item 14) ---------------------------------------------------------------------------
-def fault_glove_stops(rig: Rig, repeats: int = 3, stop_s: float = 2.0,
-                      slack_ms: float = STALE_SLACK_MS) -> list[dict[str, Any]]:
+def _is_hold(m: dict[str, Any]) -> bool:
+    return m["stale"] or m["command_source"] == "hold"
+
+
+def fault_glove_stops(rig: Rig, repeats: int = 3, stop_s: float = 2.0, slack_ms: float = STALE_SLACK_MS,
+                      stamp_slack_ms: float = STALE_STAMP_SLACK_MS) -> list[dict[str, Any]]:
     """The glove stops (SIGSTOP) while the robot follows it: the hold must come 200 ms after the last frame, and the
-    resume after stop_s must ease the hand back, not jump. `slack_ms`: what the check allows beyond the 200 ms."""
+    resume after stop_s must ease the hand back, not jump. `slack_ms`: what the check allows beyond the 200 ms for
+    the hold state's arrival here; `stamp_slack_ms`: for the median of the hold state's own t_s after the frame's."""
     console = rig.console("console")
     console.send(estop=False, assist=False)
-    reactions, jumps, first_steps = [], [], []
+    reactions, stamped, jumps, first_steps = [], [], [], []
     for _ in range(repeats):
         rig.glove.resume()
         if not rig.wait_following():
             break
         time.sleep(1.0)
         t_last = rig.glove.pause()
-        t = rig.log.wait(lambda m: m["stale"] or m["command_source"] == "hold", t_last, 2.0)
+        t = rig.log.wait(_is_hold, t_last, 2.0)
         if t is not None:
             reactions.append((t - t_last) * 1e3)
+            hold = next(m for a, m in rig.log.since(t) if _is_hold(m))
+            stamped.append((hold["t_s"] - rig.glove.last_put_t_s) * 1e3)
         time.sleep(stop_s)
         t_resume = time.monotonic()
         rig.glove.resume()
@@ -565,10 +580,15 @@ def fault_glove_stops(rig: Rig, repeats: int = 3, stop_s: float = 2.0,
             first_steps.append(float(moved[0]) if len(moved) else 0.0)
     rated_step = float(HAND_QD_MAX[0] * STATE_DT_S)
     worst = max(reactions) if reactions else None
+    median_stamped = float(np.median(stamped)) if stamped else None
     stale = _result(14, "glove_stops_stale_hold", f"hold within {STALE_PROMISE_MS:.0f} ms of the last glove frame "
-                    f"(+{slack_ms:.0f} ms for the state period)",
-                    len(reactions) == repeats and worst <= STALE_PROMISE_MS + slack_ms, worst,
-                    reactions_ms=[round(r, 1) for r in reactions])
+                    f"(+{slack_ms:.0f} ms for scheduling and delivery; the hold state's own stamp, median, "
+                    f"+{stamp_slack_ms:.0f} ms)",
+                    len(reactions) == repeats and worst <= STALE_PROMISE_MS + slack_ms
+                    and median_stamped <= STALE_PROMISE_MS + stamp_slack_ms, worst,
+                    reactions_ms=[round(r, 1) for r in reactions],
+                    hold_stamp_after_frame_ms=[round(r, 1) for r in stamped],
+                    hold_stamp_median_ms=_round(median_stamped))
     resume = _result(14, "glove_resumes_ramp", "resume eases back: each tick within the rated speed, the first at "
                      "<= 20 % of it", len(jumps) == repeats and max(jumps) <= rated_step * (1 + 1e-6)
                      and max(first_steps) <= 0.2 * rated_step, None,
@@ -1258,8 +1278,21 @@ def run(cfg: Config) -> dict[str, Any]:
     result = {"rig": "robot + retargeter processes (Launcher), this process as glove, consoles and peers; guidance, "
                      "recorder and console processes under their own Launcher; zenoh peer, tcp loopback",
               "startup_s": round(startup_s, 2), "faults": results, "measured": len(results), "held": held}
-    return with_targets(result, {r["fault"]: {"value": bool(r["held"]), "target": True, "met": bool(r["held"])}
-                                 for r in results})
+    result = with_targets(result, {r["fault"]: {"value": bool(r["held"]), "target": True, "met": bool(r["held"]),
+                                                "item": r["item"]} for r in results})
+    result["missed_items"] = missed_items(results)
+    return result
+
+
+def missed_items(results: list[dict[str, Any]]) -> list[str]:
+    """One line per promise that did not hold: its item, fault, promise and what was measured."""
+    lines = []
+    for r in results:
+        if r["held"]:
+            continue
+        measured = {k: v for k, v in r.items() if k not in ("item", "fault", "promise", "held")}
+        lines.append(f"#{r['item']} {r['fault']}: {r['promise']} — measured {measured}")
+    return lines
 
 
 def format_text(result: dict[str, Any]) -> str:
@@ -1269,5 +1302,9 @@ def format_text(result: dict[str, Any]) -> str:
         reaction = "" if r["reaction_ms"] is None else f" {r['reaction_ms']} ms"
         extra = {k: v for k, v in r.items() if k not in ("item", "fault", "promise", "held", "reaction_ms")}
         lines.append(f"  #{r['item']:<2} {r['fault']:36s} {state}{reaction}  {extra or ''}")
+    missed = result.get("missed_items") or []
+    if missed:
+        lines.append(f"MISSED {len(missed)}:")
+        lines.extend(f"  {line}" for line in missed)
     return "\n".join(lines)
 

@@ -35,6 +35,10 @@ class RobotNodeConfig:
     # A command is stale when the operator's glove frame behind it (its glove_age_s plus the time since it arrived)
     # or, without glove_age_s, its own arrival is older than this: hold the last safe target.
     stale_after_s: float = 0.2
+    # Count a command's age from its glove frame's own time stamp (glove_t_s) when that is at most this much older
+    # than the chained age (glove_age_s + since arrival): the stamp includes the hops the chain cannot see, so the
+    # hold comes 200 ms after the frame was sent. 0 = the chained age only (clocks never compared).
+    clocks_agree_s: float = 0.05
     # Hold (hand and arm) until the first app/config arrives, so a (re)started robot never runs on defaults while the
     # console has e-stop or assist on. False only for rigs without a console (`dexgen sim`, `dexgen run --headless`).
     require_config: bool = True
@@ -138,6 +142,7 @@ class RobotNode:
                                   on_message=self._estop.update, on_update=self._wake.set)
         self._limits = RobotLimits(cfg.safety, self.world, 1.0 / cfg.state_rate_hz)
         self._input_age_s: float | None = None  # age of the operator's input behind the hand target last applied
+        self._fresh_until: float | None = None  # monotonic s when the hand command applied now goes stale
         self._state_pub = bus.publisher(keys.ROBOT_STATE)
         self._applied_pub = bus.publisher(keys.ROBOT_APPLIED) if cfg.publish_applied else None
         self._last_applied: tuple[str, int] | None = None
@@ -363,7 +368,12 @@ class RobotNode:
             decision = CommandDecision(None, None, None, "reset", False)
         msg = decision.hand_msg
         if msg is not None:
-            self._input_age_s = stream_age_s(msg, teleop_rx if msg is teleop else action_rx, now_ns)
+            self._input_age_s = stream_age_s(msg, teleop_rx if msg is teleop else action_rx, now_ns, time.time(),
+                                             self.cfg.clocks_agree_s)
+            # The moment this command goes stale: the loop wakes then, so the hold is not a state period late.
+            self._fresh_until = now_ns / 1e9 + max(0.0, self.cfg.stale_after_s - self._input_age_s)
+        else:
+            self._fresh_until = None
         self._apply(decision)
         self._estop.persist()  # after the hold is applied: a slow disk never delays it
         if self._applied_pub is not None and decision.hand_msg is not None and decision.source in ("teleop",
@@ -375,7 +385,8 @@ class RobotNode:
         """The newest message of a command stream if fresh: arrived within stale_after_s and, when it says how old
         the operator's glove frame behind it is, that frame no older than stale_after_s either."""
         msg, rx_ns = reader.get_stamped(self.cfg.stale_after_s)
-        if msg is None or stream_age_s(msg, rx_ns, now_ns) > self.cfg.stale_after_s:
+        if msg is None or stream_age_s(msg, rx_ns, now_ns, time.time(),
+                                       self.cfg.clocks_agree_s) > self.cfg.stale_after_s:
             return None, 0
         return msg, rx_ns
 
@@ -490,14 +501,28 @@ class RobotNode:
         log.info("robot: stopped after %.2f s sim time, %d ticks", ran_sim, self.ticks)
 
     def _wait_applying(self, until: float) -> None:
-        """Wait until `until` (monotonic s); a command arriving meanwhile is applied at once (no physics step)."""
+        """Wait until `until` (monotonic s); a command arriving meanwhile is applied at once (no physics step).
+        Returns early when the hand command goes stale, so the next tick holds (and says so) at that moment."""
         while not self._stop.is_set():
-            remaining = until - time.monotonic()
-            if remaining <= 0 or not self._wake.wait(remaining):
+            now = time.monotonic()
+            end = until
+            if self._fresh_until is not None and self._fresh_until < until:
+                if now >= self._fresh_until:
+                    return  # stale now: tick at once rather than at the next period
+                end = self._fresh_until + 1e-4  # a hair past it, so the tick finds it stale
+            remaining = end - now
+            if remaining <= 0:
                 return
+            if not self._wake.wait(remaining):
+                if end == until or time.monotonic() >= until:
+                    return
+                continue  # the stale moment: the check above returns
             self._wake.clear()
-            if not self._stop.is_set():
-                self.decide_and_apply()
+            if self._stop.is_set():
+                return
+            was_stale = self._was_stale
+            if self.decide_and_apply().stale and not was_stale:
+                return  # a command that came in stale began a hold: tick now, so the state says so at once
 
 
 def serve(cfg: RobotNodeConfig, bus: Bus) -> None:

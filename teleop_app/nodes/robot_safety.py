@@ -310,7 +310,19 @@ class EstopLatch:
             self._saved_version = max(self._saved_version, version)
 
 
-def stream_age_s(msg: dict[str, Any], rx_ns: int, now_ns: int) -> float:
+def stream_age_s(msg: dict[str, Any], rx_ns: int, now_ns: int, now_wall_s: float | None = None,
+                 clocks_agree_s: float = 0.0) -> float:
     """Age of the operator's input behind a command: its glove frame's age when sent plus the time since arrival
-    (no cross-host clocks). A message without glove_age_s is judged by its arrival alone."""
-    return float(msg.get("glove_age_s") or 0.0) + max(0, now_ns - rx_ns) / 1e9
+    (no cross-host clocks). A message without glove_age_s is judged by its arrival alone.
+
+    With `now_wall_s` and a `glove_t_s` (the frame's own time stamp, its publisher's wall clock) the age is counted
+    from that stamp instead where the clocks agree: the chained age misses the hops glove -> retargeter -> robot,
+    which the stamp includes. It is used only when it is at most `clocks_agree_s` more than the chained age (one
+    host, or synced clocks); a clock ahead or further behind falls back on the chained age."""
+    chained = float(msg.get("glove_age_s") or 0.0) + max(0, now_ns - rx_ns) / 1e9
+    stamp = msg.get("glove_t_s")
+    if now_wall_s is not None and stamp is not None and clocks_agree_s > 0:
+        own = now_wall_s - float(stamp)
+        if chained <= own <= chained + clocks_agree_s:
+            return own
+    return chained

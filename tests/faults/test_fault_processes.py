@@ -25,9 +25,11 @@ def _check(results):
 
 
 def test_glove_stop_holds_200ms_after_the_last_frame_and_resume_ramps(rig):
-    # The suite shares 2 cores with the rig's node processes: 60 ms of slack for scheduling, where the bench (a quiet
-    # machine) allows 20. The old code held after 390-400 ms, so this still tells the two apart.
-    _check(faults_bench.fault_glove_stops(rig, repeats=2, stop_s=1.0, slack_ms=60.0))
+    # The suite shares 2 cores with the rig's node processes: 60 ms of slack for the hold state's arrival here, where
+    # the bench (a quiet machine) allows 20. The hold state's own stamp is the robot's: its median must be within
+    # 10 ms of 200 ms after the frame's stamp (issue 24 item 7: 212-226 ms before; the hold waited for the next tick
+    # and missed the glove -> retargeter -> robot hops).
+    _check(faults_bench.fault_glove_stops(rig, repeats=3, stop_s=1.0, slack_ms=60.0, stamp_slack_ms=10.0))
 
 
 def test_robot_killed_and_respawned_holds_until_configured_and_the_retargeter_reanchors(rig):

@@ -33,3 +33,15 @@ def test_bench_guidance_refuses_oversized_traces_and_out_of_range_settings():
 @pytest.mark.heavy
 def test_bench_console_process_refuses_foreign_origins_and_tokenless_dials(tmp_path):
     _check(faults_bench.fault_console_exposure(str(tmp_path)))
+
+
+def test_a_missed_promise_is_named_with_its_item_and_measure():
+    results = [{"item": 14, "fault": "glove_stops_stale_hold", "promise": "hold within 200 ms", "held": False,
+                "reaction_ms": 225.0, "reactions_ms": [225.0]},
+               {"item": 1, "fault": "estop_out_of_order", "promise": "honoured", "held": True, "reaction_ms": 5.0}]
+    missed = faults_bench.missed_items(results)
+    assert len(missed) == 1 and missed[0].startswith("#14 glove_stops_stale_hold: hold within 200 ms")
+    assert "225.0" in missed[0]
+    text = faults_bench.format_text({"startup_s": 1.0, "held": 1, "measured": 2, "faults": results,
+                                     "missed_items": missed})
+    assert "MISSED 1:" in text and "#14 glove_stops_stale_hold" in text.split("MISSED 1:")[1]

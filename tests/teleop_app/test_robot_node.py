@@ -210,3 +210,19 @@ def test_reset_mid_run_keeps_real_time():
             node.stop()
             runner.join(10)
         assert 0.8 < rtf < 1.2, f"real-time factor {rtf:.2f} after a reset (sim time fast-forwarded)"
+
+
+def test_command_age_counts_from_the_glove_frames_own_stamp_where_the_clocks_agree():
+    """Issue 24 item 7: the chained age (glove_age_s + since arrival) misses the hops glove -> retargeter -> robot;
+    the frame's own stamp has them. It is taken only within clocks_agree_s of the chained age."""
+    from teleop_app.nodes.robot_safety import stream_age_s
+
+    now_ns, wall = 10_000_000_000, 1000.0
+    msg = {"glove_age_s": 0.150, "glove_t_s": wall - 0.185}  # 150 ms chained + 35 ms of hops
+    assert stream_age_s(msg, now_ns, now_ns) == pytest.approx(0.150)  # no wall clock given: chained
+    assert stream_age_s(msg, now_ns, now_ns, wall, clocks_agree_s=0.05) == pytest.approx(0.185)
+    assert stream_age_s(msg, now_ns, now_ns, wall, clocks_agree_s=0.0) == pytest.approx(0.150)
+    behind = {"glove_age_s": 0.150, "glove_t_s": wall - 5.0}  # the glove's clock far behind: not compared
+    assert stream_age_s(behind, now_ns, now_ns, wall, clocks_agree_s=0.05) == pytest.approx(0.150)
+    ahead = {"glove_age_s": 0.150, "glove_t_s": wall + 1.0}
+    assert stream_age_s(ahead, now_ns - 20_000_000, now_ns, wall, clocks_agree_s=0.05) == pytest.approx(0.170)
