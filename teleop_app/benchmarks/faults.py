@@ -678,7 +678,6 @@ class ProcessRig:
         self._thread.join(2.0)
         self.bus.close()
         self.launcher.shutdown()
-        self._state_dir.cleanup()
 
 
 def _ms(t: float | None, t0: float) -> float | None:
