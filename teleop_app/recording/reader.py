@@ -72,6 +72,16 @@ class Recording:
         return counts
 
 
+@dataclasses.dataclass(frozen=True)
+class RecordingTail:
+    """How a recording ends, found from its end without reading it through (`RecordingReader.tail`)."""
+
+    good_end: int  # bytes [0, good_end) end with an intact record (or the header); after it, at most a torn record
+    torn: bool  # a torn record follows good_end (a writer killed inside a record)
+    close_offset: int | None  # where the close record ending the file starts, if it ends with one
+    close_records: int | None  # the data record count that close record states
+
+
 class _Damage(Exception):
     def __init__(self, kind: str, detail: str) -> None:
         super().__init__(detail)
@@ -189,6 +199,71 @@ class RecordingReader:
                                                           "killed, or the file was cut at a record boundary)")
             self.issues.append(issue)
             log.warning("%s: %s", self.path, issue)
+
+    def _intact_at(self, pos: int) -> int | None:
+        """The end of the record at `pos` if it passes its checks (marker, length, CRC), else None."""
+        head_size = FRAME_HEAD.size
+        if pos + head_size > self.size:
+            return None
+        marker, length, crc = FRAME_HEAD.unpack_from(self._map, pos)
+        end = pos + head_size + length
+        if marker != RECORD_MARKER or length > MAX_RECORD_BYTES or end > self.size:
+            return None
+        return end if zlib.crc32(self._map[pos + head_size: end]) == crc else None
+
+    def tail(self) -> RecordingTail | None:
+        """The file's end, from its last intact record (searched backwards: the cost does not grow with the file),
+        for a writer that continues it. None when the bytes after the last intact record are not a torn record (the
+        tail is damaged otherwise): then only reading it through can tell where the good part ends."""
+        pos, last = self.size, None
+        while last is None:
+            # rfind's end bound excludes a marker at `pos` itself but not one starting just before it.
+            pos = self._map.rfind(RECORD_MARKER, self._data_start, pos + len(RECORD_MARKER) - 1)
+            if pos < 0:
+                break
+            end = self._intact_at(pos)
+            if end is not None:
+                last = (pos, end)
+        good_end = self._data_start if last is None else last[1]
+        rest = self._map[good_end:self.size]
+        head_size = FRAME_HEAD.size
+        if rest:
+            if len(rest) < len(RECORD_MARKER):
+                torn_frame = RECORD_MARKER.startswith(rest)
+            elif not rest.startswith(RECORD_MARKER):
+                torn_frame = False
+            elif len(rest) < head_size:
+                torn_frame = True
+            else:
+                length = FRAME_HEAD.unpack_from(rest, 0)[1]
+                torn_frame = length <= MAX_RECORD_BYTES and head_size + length > len(rest)
+            if not torn_frame:
+                return None
+        close_offset = close_records = None
+        if last is not None and not rest:
+            try:
+                rec = unpack(self._map[last[0] + head_size: last[1]])
+            except Exception:  # noqa: BLE001 - CRC-valid but undecodable: damage, for a full read to report
+                return None
+            if isinstance(rec, dict) and rec.get("kind") == CLOSE_KIND:
+                close_offset = last[0]
+                close_records = rec.get("records") if isinstance(rec.get("records"), int) else None
+        return RecordingTail(good_end, bool(rest), close_offset, close_records)
+
+    def count_records(self, end: int) -> tuple[int, int | None]:
+        """(data records before byte `end`, offset of the first bad frame head or None), walking the frame heads
+        only (no checksum, no decoding): a quick count for an appending writer's close record."""
+        offset, n, head_size = self._data_start, 0, FRAME_HEAD.size
+        end = min(end, self.size)
+        while offset < end:
+            if offset + head_size > end:
+                return n, offset
+            marker, length, _ = FRAME_HEAD.unpack_from(self._map, offset)
+            if marker != RECORD_MARKER or length > MAX_RECORD_BYTES:
+                return n, offset
+            offset += head_size + length
+            n += 1
+        return n, None
 
     def close(self) -> None:
         if not self._map.closed:

@@ -161,3 +161,96 @@ def test_a_version_1_recording_is_refused_clearly(tmp_path):
                                                 "source": "old"})))
     with pytest.raises(RecordingFormatError, match="version 1"):
         read_recording(path)
+
+
+def _fd_of(path) -> int:
+    """This process's descriptor open on `path` (the writer's own file)."""
+    target = os.path.realpath(path)
+    for name in os.listdir("/proc/self/fd"):
+        try:
+            if os.readlink(f"/proc/self/fd/{name}") == target:
+                return int(name)
+        except OSError:
+            continue
+    raise AssertionError(f"no descriptor open on {path}")
+
+
+class _DiskFull:
+    """Makes the writer's descriptor refuse every write with ENOSPC (it points at /dev/full) until restored."""
+
+    def __init__(self, path) -> None:
+        self.fd = _fd_of(path)
+        self.saved = os.dup(self.fd)
+        full = os.open("/dev/full", os.O_WRONLY)
+        os.dup2(full, self.fd)
+        os.close(full)
+
+    def restore(self) -> None:
+        os.dup2(self.saved, self.fd)
+        os.close(self.saved)
+
+
+def test_a_full_disk_is_reported_and_what_came_before_it_and_during_it_is_kept(tmp_path):
+    """Issue 24 item 5: ENOSPC is not hidden (error, the records waiting), leaves no torn record, and when space comes
+    back the records held meanwhile are written in order."""
+    path = tmp_path / "full.dgrec"
+    w = RecordingWriter(path, RecordingHeader(source="t"))
+    try:
+        for i in range(5):
+            assert w.write("a", {"i": i})
+        assert w.error is None
+        disk = _DiskFull(path)
+        for i in range(5, 9):
+            assert not w.write("a", {"i": i})
+        assert w.error is not None and "No space left" in w.error and w.waiting == 4
+        assert [r.message["i"] for r in read_recording(path).records] == [0, 1, 2, 3, 4]  # all before the fault
+        disk.restore()
+        assert w.write("a", {"i": 9})
+        assert w.error is None and w.waiting == 0 and w.dropped == 0 and "No space left" in w.first_error
+    finally:
+        w.close()
+    rec = read_recording(path)
+    assert rec.ok and [r.message["i"] for r in rec.records] == list(range(10))
+
+
+def test_a_partly_written_record_is_cut_off(tmp_path, monkeypatch):
+    import resource
+
+    path = tmp_path / "p.dgrec"
+    w = RecordingWriter(path, RecordingHeader(source="t"))
+    w.write("a", {"i": 0})
+    size = path.stat().st_size
+    soft, hard = resource.getrlimit(resource.RLIMIT_FSIZE)
+    resource.setrlimit(resource.RLIMIT_FSIZE, (size + 20, hard))  # the next record gets 20 bytes in, then EFBIG
+    try:
+        assert not w.write("a", {"i": 1, "pad": "x" * 200})
+        assert path.stat().st_size == size and w.error is not None
+    finally:
+        resource.setrlimit(resource.RLIMIT_FSIZE, (soft, hard))
+    w.close()
+    rec = read_recording(path)
+    assert rec.ok and [r.message["i"] for r in rec.records] == [0, 1]
+
+
+def test_appending_to_a_long_recording_does_not_read_it_through(tmp_path, monkeypatch):
+    """A restarted recorder writes at once, however long its file (issue 24 item 5: a study recording read through
+    took 27 s); the close record's count is still right, for a killed (torn) file and for a closed one."""
+    path = tmp_path / "long.dgrec"
+    with RecordingWriter(path, RecordingHeader(source="test")) as w:
+        for i in range(3000):
+            w.write("a", {"i": i})
+    os.truncate(path, path.stat().st_size - 3)  # killed inside the close record
+    iterated = []
+    original = RecordingReader.__iter__
+    monkeypatch.setattr(RecordingReader, "__iter__", lambda self: iterated.append(1) or original(self))
+    with RecordingWriter(path, RecordingHeader(source="ignored"), append=True) as w:
+        assert iterated == [] and w.header.source == "test"
+        w.write("a", {"i": 3000})
+    with RecordingWriter(path, RecordingHeader(source="ignored"), append=True) as w:  # a closed one
+        w.write("a", {"i": 3001})
+    assert iterated == []
+    monkeypatch.undo()
+    rec = read_recording(path)
+    assert rec.ok and [r.message["i"] for r in rec.records] == list(range(3002))
+    with RecordingReader(path) as reader:
+        assert reader.tail().close_records == 3002
