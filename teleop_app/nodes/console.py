@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import dataclasses
+import html
 import logging
 import os
 import threading
@@ -128,8 +129,11 @@ def _access_token(cfg: ConsoleNodeConfig) -> str | None:
 
 
 def recording_warning(rows: list[NodeStatusRow]) -> str:
-    """A warning for the page when a recorder that was recording has gone silent ("" otherwise)."""
+    """A warning for the page when a recorder that was recording has gone silent or says it cannot write ("" else)."""
     rec = next((r for r in rows if r.node == "recorder"), None)
+    if rec is not None and not rec.stale and rec.status.startswith("error"):
+        # Red on the page (viser renders inline HTML); the status is a peer's text, so it is escaped.
+        return f'<span style="color:red">🔴 **Recording failing**: {html.escape(rec.status)}</span>'
     if rec is None or not rec.stale or rec.age_s is None:
         return ""
     return (f"⚠️ **Recording stopped**: no heartbeat from the recorder for {rec.age_s:.0f} s "

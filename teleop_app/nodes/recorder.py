@@ -1,4 +1,5 @@
-"""Recorder node: writes every (or the chosen) topic of the rig to one recording file, flushed at least every 100 ms."""
+"""Recorder node: writes every (or the chosen) topic of the rig to one recording file, each record as it arrives; a
+failed write turns its heartbeat into an error (the console shows it) until the records waiting are written."""
 from __future__ import annotations
 
 import dataclasses
@@ -33,8 +34,8 @@ class RecorderNodeConfig:
     root: str = ""  # the folder recordings must stay in ("" = the repository's recordings/)
     topics: list[str] = field(default_factory=list)  # topics or key patterns ("health/*"); [] = every topic ("**")
     duration_s: float = 0.0  # stop after this much wall time (0 = until stopped)
-    flush_interval_s: float = 0.1  # what a killed recorder may lose at most
-    fsync: bool = False  # also survive power loss (costs a disk sync per flush)
+    flush_interval_s: float = 0.1  # with fsync: how often records are synced; a failed write is retried 4x as often
+    fsync: bool = False  # also survive power loss (costs a disk sync per flush_interval_s)
     overwrite: bool = False
     # A restarted recorder continues its session's file instead of failing on it: with `append`, an existing `out`
     # whose header names the same `session` is appended to (a torn last record cut off first); any other existing
@@ -134,7 +135,17 @@ class RecorderNode:
             self.stats.topics.setdefault(topic, TopicCount()).written += 1
         self._subs = [bus.subscribe_all(self._on_message, pattern=p) for p in self.patterns]
         if cfg.heartbeat_hz > 0:
-            bus.start_heartbeat(cfg.heartbeat_hz, status=lambda: f"recording {self.stats.path.name}")
+            bus.start_heartbeat(cfg.heartbeat_hz, status=self.status)
+
+    def status(self) -> str:
+        """The heartbeat's status: "recording NAME", or "error: ..." while the disk refuses writes (the console shows
+        a status starting with "error" in red); records lost to a past fault stay in it."""
+        w = self.writer
+        name = self.stats.path.name
+        lost = f"; {w.dropped} records lost" if w.dropped else ""
+        if w.error is not None:
+            return f"error: cannot write {name}: {w.error}; {w.waiting} records waiting in memory{lost}"
+        return f"recording {name}" + (f" (write fault over{lost})" if w.dropped else "")
 
     def _on_message(self, topic: str, msg: dict[str, Any]) -> None:
         # Runs on Zenoh's threads: nothing may escape (the bus would count it, but our per-topic counts would lie).
@@ -142,13 +153,16 @@ class RecorderNode:
         with self._lock:
             count = self.stats.topics.setdefault(topic, TopicCount())
         try:
-            self.writer.write(topic, msg, recv_s=recv_s)
-        except Exception as exc:  # noqa: BLE001 - too large, disk full, closed: count, log, keep recording
-            with self._lock:
-                count.errors += 1
+            written = self.writer.write(topic, msg, recv_s=recv_s)
+        except Exception as exc:  # noqa: BLE001 - too large, closed: count, log, keep recording
             self._ratelog.log(f"write:{topic}", "recorder: cannot write a %s message: %s: %s", topic,
                               type(exc).__name__, exc)
+            with self._lock:
+                count.errors += 1
             return
+        if not written:  # the disk refused it: it waits in the writer's backlog (the heartbeat says so)
+            with self._lock:
+                count.errors += 1
         seq = msg.get("seq")
         with self._lock:
             count.written += 1
@@ -196,8 +210,11 @@ class RecorderNode:
 
     def log_summary(self) -> None:
         counts = self.counts()
-        log.info("recorder: wrote %d records in %.2f s to %s", sum(c.written for c in counts.values()),
-                 self.stats.duration_s, self.stats.path)
+        log.info("recorder: wrote %d records in %.2f s to %s", self.writer.records_written, self.stats.duration_s,
+                 self.stats.path)
+        if self.writer.dropped or self.writer.first_error:
+            log.error("recorder: %d records lost to write faults (first: %s)", self.writer.dropped,
+                      self.writer.first_error)
         for topic in sorted(counts):
             c = counts[topic]
             extra = f", {c.seq_gaps} seq gaps ({c.missing} missing)" if c.seq_gaps else ""

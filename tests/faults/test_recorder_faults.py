@@ -3,11 +3,14 @@ appending keeps one close record at the end; the console says when the recorder 
 from __future__ import annotations
 
 import os
+import resource
+import subprocess
+import sys
 import threading
 import time
 
 from helpers import wait_for
-from node_process import start_node, stop_node
+from node_process import REPO, Heartbeats, start_node, stop_node
 from teleop_app.bus import Bus, find_free_base_port, keys
 from teleop_app.bus.examples import example
 from teleop_app.nodes.console import ConsoleNode, ConsoleNodeConfig
@@ -108,3 +111,66 @@ def test_console_shows_that_recording_stopped(tmp_path):
         t.join(5)
         node.close()
         console_bus.close()
+
+
+def _recorder_with_file_size_limit(base_port: int, root, name: str, limit: int, log_path) -> subprocess.Popen:
+    """A recorder process whose files may not grow past `limit` bytes (RLIMIT_FSIZE: writes beyond it fail, as on a
+    full disk); `resource.prlimit` on its pid lifts it again (space freed)."""
+    def limit_fsize() -> None:
+        resource.setrlimit(resource.RLIMIT_FSIZE, (limit, resource.getrlimit(resource.RLIMIT_FSIZE)[1]))
+
+    cmd = [sys.executable, "-m", "teleop_app.cli", "--log-level", "INFO", "node", "recorder", "--base-port",
+           str(base_port), "--set", f"root={root}", "--set", f"out={name}"]
+    return subprocess.Popen(cmd, cwd=REPO, stdout=open(log_path, "wb"), stderr=subprocess.STDOUT,
+                            preexec_fn=limit_fsize)
+
+
+def test_a_recorder_that_cannot_write_says_so_in_red_and_keeps_what_it_received(tmp_path):
+    """Issue 24 item 5: the recorder process's disk fills; its heartbeat turns to an error at once, the console's
+    status line shows it in red, the file holds every record before the fault (no torn one), and when space comes
+    back the records received meanwhile are written too: nothing is lost."""
+    topo = TopologyConfig(base_port=find_free_base_port(len(NODE_TABLE)))
+    robot_bus = Bus(topo.bus_for("robot"), node="robot")  # the recorder dials it, as it dials the rig's robot
+    console_bus = Bus(topo.bus_for("console"), node="console")
+    cfg = ConsoleNodeConfig(port=0, state_file="", adopt_wait_s=0.1, study="", heartbeat_stale_s=2.0, status_hz=10.0)
+    node = ConsoleNode(cfg, console_bus)
+    t = threading.Thread(target=node.run, daemon=True)
+    t.start()
+    beats = Heartbeats(console_bus, "recorder")
+    proc = _recorder_with_file_size_limit(topo.base_port, tmp_path, "full.dgrec", 48 * 1024, tmp_path / "rec.log")
+    pub = robot_bus.publisher(keys.ROBOT_STATE)
+    sent = 0
+    try:
+        assert pub.wait_matched(30.0), "the recorder never subscribed"
+        assert wait_for(lambda: beats.get() is not None, 30.0)
+        assert beats.get()["status"].startswith("recording")
+        # ~1.3 kB a record: 48 kB fill after ~35; send 100.
+        for _ in range(100):
+            pub.put(example("robot_state", seq=sent))
+            sent += 1
+            time.sleep(0.01)
+        assert wait_for(lambda: beats.get()["status"].startswith("error"), 3.0), beats.get()["status"]
+        assert "File too large" in beats.get()["status"] and "waiting" in beats.get()["status"]
+        assert wait_for(lambda: "Recording failing" in node.app.status.line.content
+                        and "color:red" in node.app.status.line.content, 5.0), node.app.status.line.content
+        during = read_recording(tmp_path / "full.dgrec")
+        seqs = [r.message["seq"] for r in during.messages(keys.ROBOT_STATE)]
+        assert seqs == list(range(len(seqs))) and 10 < len(seqs) < sent  # a whole prefix, no gap
+        assert [i.kind for i in during.issues] == ["unclosed"]  # no torn record
+        resource.prlimit(proc.pid, resource.RLIMIT_FSIZE, (resource.RLIM_INFINITY, resource.RLIM_INFINITY))
+        for _ in range(20):
+            pub.put(example("robot_state", seq=sent))
+            sent += 1
+            time.sleep(0.01)
+        assert wait_for(lambda: beats.get()["status"].startswith("recording"), 3.0), beats.get()["status"]
+        assert wait_for(lambda: "Recording failing" not in node.app.status.line.content, 5.0)
+    finally:
+        stop_node(proc)
+        node.stop()
+        t.join(5)
+        node.close()
+        console_bus.close()
+        pub.close()
+        robot_bus.close()
+    rec = read_recording(tmp_path / "full.dgrec")
+    assert rec.ok and [r.message["seq"] for r in rec.messages(keys.ROBOT_STATE)] == list(range(sent))
