@@ -103,6 +103,7 @@ class _Trial:
     mark: str | None = None
     marks: list[dict[str, Any]] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
+    recording_fault: str | None = None  # the first write fault of the trial's recording (logged once as an event)
 
 
 @dataclass
@@ -357,6 +358,8 @@ class TrialSession:
         with self._lock:
             record = self._process_states()
             t = self._trial
+            if t is not None:
+                self._check_recording(t)
             if record is None and t is not None and self._elapsed(t) >= self.study.config.episode_length_s:
                 record = self._end(t, t.mark or "failure", "timeout")
             if self._fam is not None and self._fam_remaining() <= 0.0:
@@ -518,6 +521,15 @@ class TrialSession:
                     record = self._end(t, "success" if t.mark == "success" else "failure", "fall")
         return record
 
+    def _check_recording(self, t: _Trial) -> None:
+        """A write fault of the trial's recording goes into the trial log as it happens (once), not only at the end."""
+        if t.recorder is None or t.recording_fault is not None or t.recorder.writer.error is None:
+            return
+        t.recording_fault = t.recorder.writer.error
+        log.error("trial %s: its recording cannot be written: %s", t.trial_id, t.recording_fault)
+        self._emit(t.trial_id, t.participant, t.condition, t.task, "recording_error",
+                   {"error": t.recording_fault, "elapsed_s": self._elapsed(t)})
+
     def _mark(self, outcome: str, end: bool | None) -> dict[str, Any] | None:
         with self._lock:
             self._process_states()
@@ -544,13 +556,15 @@ class TrialSession:
                    {"outcome": outcome, "end_reason": reason, "time_to_fall_s": ttf, "ttf_norm": ttf_norm,
                     "duration_s": duration, "grasped": held})
         self._trial = None
-        recording, n_records = None, None
+        recording, n_records, rec_error, rec_lost = None, None, None, None
         try:
             if t.recorder is not None:
                 time.sleep(self.cfg.recording_tail_s)
+                self._check_recording(t)
                 t.recorder.close()
                 recording = str(t.recorder.stats.path.relative_to(self.study.dir))
                 n_records = t.recorder.writer.records_written
+                rec_error, rec_lost = t.recorder.writer.first_error, t.recorder.writer.dropped
         except Exception:  # noqa: BLE001 - a recording problem must not lose the trial's log row
             log.exception("trial %s: closing its recording failed", t.trial_id)
         record = {
@@ -565,6 +579,8 @@ class TrialSession:
             "fall": dataclasses.asdict(t.fall) if t.fall else None, "marks": t.marks, "notes": t.notes,
             "object_name": (t.simulated or {}).get("object_name"), "simulated": t.simulated,
             "recording": recording, "recording_records": n_records, "settings": t.settings,
+            # A write fault of the trial's recording (None: none) and the records it lost.
+            "recording_error": rec_error, "recording_lost": rec_lost,
             "software": software_info(),
         }
         try:
