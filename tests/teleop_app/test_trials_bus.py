@@ -84,3 +84,35 @@ def test_a_trial_over_zenoh_logs_a_row_and_a_recording_that_reads_back(topology,
     events = [r.message["event"] for r in rec.messages(keys.TRIAL_EVENT)]
     assert events == ["start", "fall", "stop"]
     assert rec.messages(keys.TRIAL_EVENT)[0].message["trial_id"] == tid
+
+
+def test_a_trial_whose_recording_cannot_be_written_says_so_in_the_trial_log(topology, tmp_path):
+    """Issue 24 item 5: the trial's recording hits a full disk (its descriptor made to refuse writes with ENOSPC):
+    the trial log gets a recording_error event at once and the row names the error."""
+    import os
+
+    study = Study.create(tmp_path / "s", StudyConfig(name="s", tasks=["reorient"], participants=["P1"],
+                                                     episode_length_s=20.0))
+    with Bus(topology.bus_for("console"), node="console") as console_bus, \
+            Bus(topology.bus_for("robot"), node="robot") as robot_bus:
+        state_pub = robot_bus.publisher(keys.ROBOT_STATE)
+        session = TrialSession(study, console_bus, TrialSessionConfig(poll_interval_s=0.01))
+        assert state_pub.wait_matched(5.0)
+        tid = session.start("P1", "reorient", study.label_of("teleop"))
+        path = (study.recordings_dir / f"{tid}.dgrec").resolve()
+        fd = next(int(n) for n in os.listdir("/proc/self/fd")
+                  if os.path.realpath(f"/proc/self/fd/{n}") == str(path))
+        full = os.open("/dev/full", os.O_WRONLY)
+        os.dup2(full, fd)  # from here every write of the trial's recording fails with ENOSPC
+        os.close(full)
+        for i in range(20):
+            _robot_state(state_pub, 10.0 + 0.01 * i, True, 0.5)
+            time.sleep(0.01)
+        assert wait_for(lambda: any(e["event"] == "recording_error" for e in read_log(study.log_path).events), 5.0)
+        session.stop()
+        session.close()
+    tl = read_log(study.log_path)
+    event = next(e for e in tl.events if e["event"] == "recording_error")
+    assert event["trial_id"] == tid and "No space left" in event["data"]["error"]
+    row = tl.trials[0]
+    assert "No space left" in row["recording_error"] and row["recording_lost"] > 0
