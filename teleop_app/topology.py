@@ -21,6 +21,11 @@ NODE_SERVERS: dict[str, tuple[str, str]] = {
 }
 
 
+# Nodes that only listen when they start: their session opens without Zenoh's settling wait (BusConfig.open_delay_ms),
+# so a restarted recorder writes again within a second.
+LISTEN_FIRST_NODES: frozenset[str] = frozenset({"recorder"})
+
+
 def load_symbol(spec: str) -> Any:
     """"package.module:name" -> that object."""
     import importlib
@@ -39,7 +44,10 @@ class TopologyConfig:
 
     def bus_for(self, node: str) -> BusConfig:
         """Bus config of a table node (listen on its port, dial the nodes before it)."""
-        return BusConfig.for_node(node, NODE_TABLE, base_port=self.base_port, hosts=self.hosts, rig=self.rig)
+        cfg = BusConfig.for_node(node, NODE_TABLE, base_port=self.base_port, hosts=self.hosts, rig=self.rig)
+        if node in LISTEN_FIRST_NODES:
+            cfg.open_delay_ms = 0
+        return cfg
 
     def bus_joining(self) -> BusConfig:
         """Bus config of a tool outside the table (ephemeral port, dials every table node)."""

@@ -31,6 +31,10 @@ class BusConfig:
     # Fast first retries: nodes of one rig start in any order and should find each other in well under a second.
     retry_init_ms: int = 50
     retry_max_ms: int = 1000
+    # Zenoh's scouting/delay: how long open() waits for the peers it dials before it returns, so that what is
+    # published right after reaches them. A node that only listens at first (the recorder) takes 0: a restarted
+    # one is back half a second sooner.
+    open_delay_ms: int = 500
 
     def __post_init__(self) -> None:
         if not _NAME_RE.match(self.rig):
@@ -44,6 +48,8 @@ class BusConfig:
                 raise ValueError(f"endpoint {ep!r} is not '<proto>/<address>' (e.g. tcp/127.0.0.1:7450)")
         if self.retry_init_ms <= 0 or self.retry_max_ms < self.retry_init_ms:
             raise ValueError("need 0 < retry_init_ms <= retry_max_ms")
+        if self.open_delay_ms < 0:
+            raise ValueError("open_delay_ms must be >= 0")
 
     @classmethod
     def for_node(
@@ -97,6 +103,7 @@ class BusConfig:
         conf.insert_json5("scouting/gossip/enabled", "false")
         retry = {"period_init_ms": self.retry_init_ms, "period_max_ms": self.retry_max_ms, "period_increase_factor": 2}
         conf.insert_json5("connect/retry", json.dumps(retry))
+        conf.insert_json5("scouting/delay", json.dumps(self.open_delay_ms))
         # A peer that is not up yet must not fail our start-up (start order is free); the session keeps retrying.
         conf.insert_json5("connect/exit_on_failure", "false")
         # But a listen port we cannot bind is a configuration error: fail loudly instead of running deaf.
@@ -107,6 +114,7 @@ class BusConfig:
         return {
             "rig": self.rig, "listen": list(self.listen), "connect": list(self.connect), "mode": self.mode,
             "retry_init_ms": self.retry_init_ms, "retry_max_ms": self.retry_max_ms,
+            "open_delay_ms": self.open_delay_ms,
         }
 
     @classmethod

@@ -66,3 +66,15 @@ def test_dict_round_trip_and_free_ports() -> None:
         BusConfig.from_dict({"rig": "r", "colour": 1})
     base = find_free_base_port(3)
     assert 20000 <= base < 60000
+
+
+def test_the_recorder_opens_its_session_without_the_settling_wait():
+    """A restarted recorder must write again within a second (issue 24 item 5): Zenoh's 500 ms scouting/delay is
+    off for it; nodes that publish at once keep it, so their first messages reach the peers they dial."""
+    from teleop_app.topology import TopologyConfig
+
+    topo = TopologyConfig()
+    assert topo.bus_for("recorder").open_delay_ms == 0
+    assert topo.bus_for("robot").open_delay_ms == 500 and topo.bus_for("console").open_delay_ms == 500
+    conf = topo.bus_for("recorder").to_zenoh()
+    assert conf.get_json("scouting/delay") == "0"
