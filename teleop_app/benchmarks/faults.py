@@ -894,25 +894,44 @@ def fault_guidance_inputs(start_timeout_s: float = 120.0) -> list[dict[str, Any]
 
 # ---- recording and supervision (items 8-10) ----------------------------------------------------------------------
 RESTART_PROMISE_MS = 1000.0  # the launcher polls at 10 Hz: a killed node is respawned well within a second
-WRITES_AGAIN_PROMISE_S = 30.0  # a fresh node process (imports, bus) starts on a loaded 2-core machine
+# Killed to writing again: respawn, a fresh process (imports, bus) and continuing its file, however long (a study's
+# recording read through took 27 s).
+WRITES_AGAIN_PROMISE_MS = 1000.0
+PREFILL_RECORDS = 100_000  # the session's recording before the kill: a long study recording (~17 MB)
 
 
-def fault_recorder_killed(root: str, observe_s: float = 1.0) -> list[dict[str, Any]]:
-    """`dexgen run --record`'s recorder under the Launcher, fed robot state at 100 Hz: kill -9 it (item 8: the
-    restart appends, nothing before the kill is lost, the file ends closed; item 10: restart delay); then the file
-    cut at a record boundary must read as unclosed (item 9)."""
+def _prefill(path: Any, session: str, n: int) -> None:
+    """A recording of session `session` with n small records, as the recorder leaves it after a long session."""
+    from teleop_app.bus.examples import example
+    from teleop_app.recording import RecordingHeader, RecordingWriter
+
+    header = RecordingHeader(source="recorder", topics=[keys.ALL], meta={"session": session, "prefill": n})
+    beat = example("heartbeat")
+    with RecordingWriter(path, header) as w:
+        for i in range(n):
+            w.write(keys.health("prefill"), {**beat, "seq": i})
+
+
+def fault_recorder_killed(root: str, observe_s: float = 1.0, prefill_records: int = PREFILL_RECORDS,
+                          writes_again_ms: float = WRITES_AGAIN_PROMISE_MS) -> list[dict[str, Any]]:
+    """`dexgen run --record`'s recorder under the Launcher, continuing a long recording of its session and fed robot
+    state at 100 Hz by the robot's bus slot (the recorder dials it, as on a rig): kill -9 it (item 8: the restart
+    appends and writes again within a second, nothing before the kill is lost, the file ends closed; item 10:
+    restart delay); then the file cut at a record boundary must read as unclosed (item 9)."""
     from pathlib import Path
 
     from teleop_app.bus.examples import example
-    from teleop_app.recording import read_recording
+    from teleop_app.recording import RecordingReader, read_recording
 
     session = uuid.uuid4().hex[:12]
-    spec = NodeSpec("recorder", ["out=session.dgrec", f"session={session}", f"root={root}"],
-                    restart_overrides=["append=true"])  # as teleop_app/commands/run.py builds it
-    rig = ProcessRig([spec], max_restarts=3)
     path = Path(root) / "session.dgrec"
+    _prefill(path, session, prefill_records)
+    spec = NodeSpec("recorder", ["out=session.dgrec", f"session={session}", f"root={root}", "append=true"],
+                    restart_overrides=["append=true"])  # as teleop_app/commands/run.py builds it (here: a long file)
+    rig = ProcessRig([spec], max_restarts=3)
     health = HealthLog(rig.bus, "recorder")
-    pub = rig.bus.publisher(keys.ROBOT_STATE)
+    feeder_bus = Bus(rig.topo.bus_for("robot"), node="bench-robot")
+    pub = feeder_bus.publisher(keys.ROBOT_STATE)
     stop, seq_lock, sent = threading.Event(), threading.Lock(), [0]
 
     def feed() -> None:
@@ -923,9 +942,12 @@ def fault_recorder_killed(root: str, observe_s: float = 1.0) -> list[dict[str, A
                 sent[0] += 1
             stop.wait(pacer.delay())
 
-    def records_after(seq: int) -> bool:
+    def records_after(seq: int, offset: int) -> bool:
+        """A robot_state record with a seq above `seq` at or after byte `offset` (read from there, not through)."""
         try:
-            return any(r.message.get("seq", -1) > seq for r in read_recording(path).messages(keys.ROBOT_STATE))
+            with RecordingReader(path) as reader:
+                return any(r.topic == keys.ROBOT_STATE and r.message.get("seq", -1) > seq
+                           for r in reader.records_from(offset))
         except (OSError, ValueError):
             return False
 
@@ -941,18 +963,17 @@ def fault_recorder_killed(root: str, observe_s: float = 1.0) -> list[dict[str, A
             seq_at_kill = sent[0]
         t_kill = time.monotonic()
         os.kill(first, signal.SIGKILL)
-        respawn = None
-        deadline = time.monotonic() + 5.0
-        while respawn is None and time.monotonic() < deadline:
-            respawn = next((t for t, p in rig.respawned["recorder"] if p != first), None)
-            time.sleep(0.01)
-        beat = health.wait(lambda b: b.get("pid") not in (None, first), t_kill, WRITES_AGAIN_PROMISE_S)
+        # The new records go after the killed recorder's last intact one: at most a torn record before this size.
+        from_offset = max(0, path.stat().st_size - 64 * 1024)
         writes = None
-        deadline = time.monotonic() + WRITES_AGAIN_PROMISE_S
+        deadline = time.monotonic() + 30.0
         while writes is None and time.monotonic() < deadline:
-            if records_after(seq_at_kill + 5):
+            if records_after(seq_at_kill + 5, from_offset):
                 writes = time.monotonic()
-            time.sleep(0.1)
+            else:
+                time.sleep(0.01)
+        respawn = next((t for t, p in rig.respawned["recorder"] if p != first), None)
+        beat = health.wait(lambda b: b.get("pid") not in (None, first), t_kill, 5.0)
         alive = rig.pid("recorder") is not None and not rig.launcher.given_up
     finally:
         stop.set()
@@ -960,17 +981,22 @@ def fault_recorder_killed(root: str, observe_s: float = 1.0) -> list[dict[str, A
             feeder.join(2.0)
         health.close()
         pub.close()
+        feeder_bus.close()
         rig.close()  # stops the recorder: it closes its file
     rec = read_recording(path)
     seqs = [r.message["seq"] for r in rec.messages(keys.ROBOT_STATE)]
-    before_kept = set(range(0, max(0, seq_at_kill - 20))) <= set(seqs)  # all but the last unflushed 100 ms or so
+    prefilled = sum(1 for r in rec.records if r.topic == keys.health("prefill"))
+    before_kept = set(range(0, max(0, seq_at_kill - 5))) <= set(seqs)  # records go to the OS as they arrive
     respawn_ms = _ms(respawn, t_kill)
-    results.append(_result(8, "recorder_killed_restart_appends", "a killed recorder is restarted onto its file and "
-                           "writes again; nothing before the kill is lost; the file ends closed",
-                           bool(writes is not None and alive and rec.ok and rec.closed and before_kept
-                                and seqs == sorted(seqs)), _ms(writes, t_kill),
+    writes_ms = _ms(writes, t_kill)
+    results.append(_result(8, "recorder_killed_restart_appends", f"a killed recorder is restarted onto its file "
+                           f"({prefill_records} records before) and writes again within "
+                           f"{writes_again_ms:.0f} ms; nothing before the kill is lost; the file ends closed",
+                           bool(writes_ms is not None and writes_ms <= writes_again_ms and alive and rec.ok
+                                and rec.closed and before_kept and prefilled == prefill_records
+                                and seqs == sorted(seqs)), writes_ms,
                            records=len(seqs), sent=sent[0], before_kill_kept=before_kept, file_ok=rec.ok,
-                           closed=rec.closed, heartbeat_again_ms=_round(_ms(beat, t_kill))))
+                           closed=rec.closed, prefilled_kept=prefilled, heartbeat_again_ms=_round(_ms(beat, t_kill))))
     results.append(_result(10, "launcher_restarts_killed_node", f"the launcher respawns a killed node within "
                            f"{RESTART_PROMISE_MS:.0f} ms", respawn_ms is not None and respawn_ms <= RESTART_PROMISE_MS,
                            respawn_ms))

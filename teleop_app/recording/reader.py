@@ -265,6 +265,20 @@ class RecordingReader:
             n += 1
         return n, None
 
+    def records_from(self, offset: int) -> Iterator[Record]:
+        """The data records from the first intact one at or after byte `offset` up to the first damage: what a
+        writer added after a known point, without reading the file through."""
+        pos = self._find_next(max(offset, self._data_start))
+        while pos is not None and pos < self.size:
+            try:
+                payload, end = self._parse(pos)
+                rec = unpack(payload)
+            except Exception:  # noqa: BLE001 - damage (or a torn end being written): stop there
+                return
+            if isinstance(rec, dict) and rec.get("kind") != CLOSE_KIND and "topic" in rec:
+                yield Record(str(rec["topic"]), float(rec["recv_s"]), rec["msg"], pos)
+            pos = end
+
     def close(self) -> None:
         if not self._map.closed:
             self._map.close()
