@@ -1011,6 +1011,79 @@ def fault_recorder_killed(root: str, observe_s: float = 1.0, prefill_records: in
     return results
 
 
+def start_recorder_with_file_limit(base_port: int, root: str, name: str, limit_bytes: int,
+                                   log_path: str) -> Any:
+    """A recorder process (`dexgen node recorder`) whose files may not grow past limit_bytes (RLIMIT_FSIZE: writes
+    beyond fail, as on a full disk); `resource.prlimit` on its pid lifts it again (space freed)."""
+    import resource
+    import subprocess
+
+    def limit() -> None:
+        resource.setrlimit(resource.RLIMIT_FSIZE, (limit_bytes, resource.getrlimit(resource.RLIMIT_FSIZE)[1]))
+
+    cmd = [sys.executable, "-m", "teleop_app.cli", "--log-level", "INFO", "node", "recorder", "--base-port",
+           str(base_port), "--set", f"root={root}", "--set", f"out={name}"]
+    with open(log_path, "wb") as out:
+        return subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT, preexec_fn=limit)
+
+
+def fault_recorder_disk_full(root: str, limit_bytes: int = 48 * 1024) -> dict[str, Any]:
+    """The recorder's disk fills (its file may not grow past limit_bytes) while it is fed robot state at 100 Hz:
+    its heartbeat must say error within a second, the file keep every record before the fault (none torn), and
+    when space is back the records received meanwhile are written too (none lost)."""
+    import resource
+    from pathlib import Path
+
+    from teleop_app.bus.examples import example
+    from teleop_app.recording import read_recording
+
+    topo = TopologyConfig(base_port=find_free_base_port(len(NODE_TABLE)))
+    robot_bus = Bus(topo.bus_for("robot"), node="bench-robot")  # the recorder dials it, as on a rig
+    health = HealthLog(robot_bus, "recorder")
+    path = Path(root) / "full.dgrec"
+    proc = start_recorder_with_file_limit(topo.base_port, root, path.name, limit_bytes, str(Path(root) / "full.log"))
+    pub = robot_bus.publisher(keys.ROBOT_STATE)
+    sent, t_full, prefix_ok, prefix = 0, None, False, 0
+    try:
+        if not pub.wait_matched(60.0) or health.wait(lambda b: True, 0.0, 30.0) is None:
+            raise RuntimeError("the recorder process never subscribed")
+        t0 = time.monotonic()
+        for _ in range(100):
+            pub.put(example("robot_state", seq=sent))
+            sent += 1
+            if t_full is None and path.stat().st_size > limit_bytes - 2048:  # the next record cannot fit
+                t_full = time.monotonic()
+            time.sleep(0.01)
+        error = health.wait(lambda b: str(b.get("status", "")).startswith("error"), t0, 3.0)
+        status = health.latest().get("status", "")
+        during = read_recording(path)
+        seqs = [r.message["seq"] for r in during.messages(keys.ROBOT_STATE)]
+        prefix, prefix_ok = len(seqs), seqs == list(range(len(seqs))) and [i.kind for i in during.issues] == [
+            "unclosed"]
+        resource.prlimit(proc.pid, resource.RLIMIT_FSIZE, (resource.RLIM_INFINITY, resource.RLIM_INFINITY))
+        t_space = time.monotonic()
+        for _ in range(20):
+            pub.put(example("robot_state", seq=sent))
+            sent += 1
+            time.sleep(0.01)
+        recovered = health.wait(lambda b: str(b.get("status", "")).startswith("recording"), t_space, 3.0)
+    finally:
+        if proc.poll() is None:
+            proc.terminate()
+            proc.wait(10)
+        health.close()
+        pub.close()
+        robot_bus.close()
+    rec = read_recording(path)
+    kept = [r.message["seq"] for r in rec.messages(keys.ROBOT_STATE)] == list(range(sent))
+    reaction = _ms(error, t_full) if t_full is not None else None
+    return _result(8, "recorder_disk_full_reported", "a recorder that cannot write says error in its heartbeat "
+                   "within 1 s; every record before the fault stays, none torn; none is lost once space is back",
+                   bool(reaction is not None and reaction <= 1000.0 and prefix_ok and recovered is not None
+                        and kept and rec.ok), reaction, status=status[:120], records_before_fault=prefix,
+                   prefix_intact=prefix_ok, recovered_ms=_round(_ms(recovered, t_space)), all_kept=kept, sent=sent)
+
+
 def fault_launcher_gives_up(root: str, max_restarts: int = 2) -> dict[str, Any]:
     """A node that crashes at every start (a recorder asked for a topic without a schema) is restarted
     max_restarts times, then given up; it leaves no empty recording."""
@@ -1295,6 +1368,7 @@ def run(cfg: Config) -> dict[str, Any]:
     results.extend(fault_guidance_inputs())
     with tempfile.TemporaryDirectory(prefix="dexgen-faults-") as root:
         results.extend(fault_recorder_killed(root))
+        results.append(fault_recorder_disk_full(root))
         results.append(fault_launcher_gives_up(root))
         results.extend(fault_console_exposure(root))
         results.append(fault_picker_symlinks(root))

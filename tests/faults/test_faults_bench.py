@@ -24,6 +24,10 @@ def test_bench_killed_recorder_restarts_appends_and_a_cut_file_reads_unclosed(tm
     _check(results)
 
 
+def test_bench_recorder_disk_full_is_reported_and_nothing_is_lost(tmp_path):
+    _check([faults_bench.fault_recorder_disk_full(str(tmp_path))])
+
+
 def test_bench_launcher_gives_up_on_a_node_that_always_crashes(tmp_path):
     _check([faults_bench.fault_launcher_gives_up(str(tmp_path))])
 

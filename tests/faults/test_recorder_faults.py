@@ -4,13 +4,12 @@ from __future__ import annotations
 
 import os
 import resource
-import subprocess
-import sys
 import threading
 import time
 
 from helpers import wait_for
-from node_process import REPO, Heartbeats, start_node, stop_node
+from node_process import Heartbeats, start_node, stop_node
+from teleop_app.benchmarks.faults import start_recorder_with_file_limit
 from teleop_app.bus import Bus, find_free_base_port, keys
 from teleop_app.bus.examples import example
 from teleop_app.nodes.console import ConsoleNode, ConsoleNodeConfig
@@ -113,18 +112,6 @@ def test_console_shows_that_recording_stopped(tmp_path):
         console_bus.close()
 
 
-def _recorder_with_file_size_limit(base_port: int, root, name: str, limit: int, log_path) -> subprocess.Popen:
-    """A recorder process whose files may not grow past `limit` bytes (RLIMIT_FSIZE: writes beyond it fail, as on a
-    full disk); `resource.prlimit` on its pid lifts it again (space freed)."""
-    def limit_fsize() -> None:
-        resource.setrlimit(resource.RLIMIT_FSIZE, (limit, resource.getrlimit(resource.RLIMIT_FSIZE)[1]))
-
-    cmd = [sys.executable, "-m", "teleop_app.cli", "--log-level", "INFO", "node", "recorder", "--base-port",
-           str(base_port), "--set", f"root={root}", "--set", f"out={name}"]
-    return subprocess.Popen(cmd, cwd=REPO, stdout=open(log_path, "wb"), stderr=subprocess.STDOUT,
-                            preexec_fn=limit_fsize)
-
-
 def test_a_recorder_that_cannot_write_says_so_in_red_and_keeps_what_it_received(tmp_path):
     """Issue 24 item 5: the recorder process's disk fills; its heartbeat turns to an error at once, the console's
     status line shows it in red, the file holds every record before the fault (no torn one), and when space comes
@@ -137,7 +124,8 @@ def test_a_recorder_that_cannot_write_says_so_in_red_and_keeps_what_it_received(
     t = threading.Thread(target=node.run, daemon=True)
     t.start()
     beats = Heartbeats(console_bus, "recorder")
-    proc = _recorder_with_file_size_limit(topo.base_port, tmp_path, "full.dgrec", 48 * 1024, tmp_path / "rec.log")
+    proc = start_recorder_with_file_limit(topo.base_port, str(tmp_path), "full.dgrec", 48 * 1024,
+                                          str(tmp_path / "rec.log"))
     pub = robot_bus.publisher(keys.ROBOT_STATE)
     sent = 0
     try:
