@@ -70,6 +70,9 @@ class MemoryBus:
     def __init__(self) -> None:
         self.readers: dict[str, MemoryLatest] = {}
         self.publishers: dict[str, MemoryPublisher] = {}
+        # No rig: a node on it keeps no per-rig state on disk (the robot's e-stop file), as an in-process chain in
+        # simulated time (an evaluation) must not share one with a running rig or with another evaluation.
+        self.rig: str | None = None
 
     def latest(self, topic: str, on_message: Callable | None = None, on_update: Callable | None = None,
                **_checks: Any) -> MemoryLatest:

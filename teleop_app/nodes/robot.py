@@ -46,7 +46,7 @@ class RobotNodeConfig:
     assist: bool = False
     # The e-stop latch's state is kept in this file and a (re)started robot starts from it, so an e-stop survives a
     # robot restart in every mode (require_config or not). "auto" = the rig's state folder
-    # (teleop_app/nodes/estop_state.py), "" = kept in memory only (a robot built inside a test or a tool).
+    # (teleop_app/nodes/estop_state.py; none on a MemoryBus), "" = kept in memory only.
     estop_state_file: str = "auto"
     # Stop after this much sim time (0 = run until stopped).
     duration_s: float = 0.0
@@ -172,9 +172,9 @@ class RobotNode:
         bus.start_heartbeat(cfg.heartbeat_hz, status=self._status)
 
     @staticmethod
-    def _estop_path(setting: str, rig: str) -> Path | None:
-        if setting == "auto":
-            return default_estop_file(rig)
+    def _estop_path(setting: str, rig: str | None) -> Path | None:
+        if setting == "auto":  # a bus without a rig (MemoryBus: an in-process evaluation) keeps none
+            return default_estop_file(rig) if rig else None
         return Path(setting) if setting else None
 
     def _status(self) -> str:

@@ -226,3 +226,28 @@ def test_command_age_counts_from_the_glove_frames_own_stamp_where_the_clocks_agr
     assert stream_age_s(behind, now_ns, now_ns, wall, clocks_agree_s=0.05) == pytest.approx(0.150)
     ahead = {"glove_age_s": 0.150, "glove_t_s": wall + 1.0}
     assert stream_age_s(ahead, now_ns - 20_000_000, now_ns, wall, clocks_agree_s=0.05) == pytest.approx(0.170)
+
+
+def test_the_estop_state_file_missing_unreadable_and_kept(tmp_path, rig_state_dir):
+    """A rig that never had an e-stop starts released; a file it cannot read starts it ENGAGED (it cannot know);
+    an in-process chain on a MemoryBus keeps no file at all."""
+    from teleop_app.bus.memory import MemoryBus
+    from teleop_app.nodes.estop_state import UNREADABLE_ORIGIN, EstopState, load_estop_state, save_estop_state
+    from teleop_app.nodes.robot import RobotNode, RobotNodeConfig
+    from teleop_app.nodes.robot_safety import EstopLatch
+
+    path = tmp_path / "rig" / "estop.json"
+    assert load_estop_state(path) == EstopState()
+    path.parent.mkdir()
+    path.write_text("{not json")
+    assert load_estop_state(path) == EstopState(True, UNREADABLE_ORIGIN, {})
+    save_estop_state(path, EstopState(True, "console:1:a", {"console:1:a": 7}))
+    latch = EstopLatch(path)
+    assert latch.snapshot()[:2] == (True, "console:1:a")
+    latch.update({"estop": False, "seq": 7, "extra": {"origin": "console:1:a"}})  # not after its e-stop
+    assert latch.snapshot()[0]
+    latch.update({"estop": False, "seq": 8, "extra": {"origin": "console:1:a"}})
+    latch.persist()
+    assert not latch.snapshot()[0] and load_estop_state(path) == EstopState()
+    RobotNode(RobotNodeConfig(), MemoryBus()).tick()
+    assert list(rig_state_dir.iterdir()) == []
