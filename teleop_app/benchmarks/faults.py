@@ -367,12 +367,13 @@ def fault_robot_restart(rig: Rig, observe_s: float = 3.0) -> list[dict[str, Any]
     time.sleep(observe_s)
     new_states = [(a, m) for a, m in rig.log.since(first) if m["sim_time_s"] < observe_s + 1.0]
     moving = [m for _, m in new_states if m["command_source"] in ("teleop", "controller")]
+    not_estop = [m for _, m in new_states if not _is_estop(m)]
     t_estop = next((a for a, m in new_states if _is_estop(m)), None)
     results.append(_result(
-        2, "robot_restart_holds", "a restarted robot holds until it has a current config (E-STOP stays on)",
-        not moving and t_estop is not None, None if t_estop is None else (t_estop - first) * 1e3,
-        states_following_teleop=len(moving), states_observed=len(new_states),
-        restart_s=round(first - t_kill, 2)))
+        2, "robot_restart_holds", "a restarted robot is in E-STOP from its first state (the rig's e-stop file), "
+        "never following teleop", bool(new_states) and not moving and not not_estop,
+        None if t_estop is None else (t_estop - first) * 1e3, states_following_teleop=len(moving),
+        states_not_estop=len(not_estop), states_observed=len(new_states), restart_s=round(first - t_kill, 2)))
     if rig.with_arm:
         # Once the retargeter has the new robot's state its command should start at the robot's arm (the operator's
         # motion then moves it on): the first command within REANCHOR_RAD of it, in the first REANCHOR_WITHIN_S.
