@@ -104,6 +104,7 @@ class _Trial:
     marks: list[dict[str, Any]] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
     recording_fault: str | None = None  # the first write fault of the trial's recording (logged once as an event)
+    rig_recording_fault: str | None = None  # the first the rig recorder reported during the trial (likewise)
 
 
 @dataclass
@@ -149,6 +150,7 @@ class TrialSession:
         self._states: collections.deque[tuple[dict[str, Any], float]] = collections.deque(maxlen=10_000)
         self._latest_state: tuple[dict[str, Any], float] | None = None
         self._app_config: tuple[dict[str, Any], float] | None = None
+        self._recorder_status = ""  # the rig recorder's last heartbeat status
         self._log = TrialLogWriter(study.log_path)
         self._pub = None
         self._subs: list[Any] = []
@@ -158,7 +160,8 @@ class TrialSession:
         if bus is not None:
             self._pub = bus.publisher(keys.TRIAL_EVENT)
             self._subs = [bus.subscribe(keys.ROBOT_STATE, self.feed_state),
-                          bus.subscribe(keys.APP_CONFIG, self.feed_config)]
+                          bus.subscribe(keys.APP_CONFIG, self.feed_config),
+                          bus.subscribe(keys.health("recorder"), self.feed_recorder_health)]
             self._monitor = threading.Thread(target=self._run_monitor, name="trial-monitor", daemon=True)
             self._monitor.start()
 
@@ -173,6 +176,10 @@ class TrialSession:
     def feed_config(self, msg: dict[str, Any]) -> None:
         """An app_config message: the settings in force, logged with the next trial."""
         self._app_config = (msg, self._clock())
+
+    def feed_recorder_health(self, msg: dict[str, Any]) -> None:
+        """The rig recorder's heartbeat (`dexgen run --record`): a write fault it reports goes into the trial log."""
+        self._recorder_status = str(msg.get("status", ""))
 
     def add_listener(self, callback: Listener) -> None:
         """Call callback(event) after each trial event (the logged event map); for a GUI to refresh. Not on the lock."""
@@ -522,13 +529,19 @@ class TrialSession:
         return record
 
     def _check_recording(self, t: _Trial) -> None:
-        """A write fault of the trial's recording goes into the trial log as it happens (once), not only at the end."""
-        if t.recorder is None or t.recording_fault is not None or t.recorder.writer.error is None:
-            return
-        t.recording_fault = t.recorder.writer.error
-        log.error("trial %s: its recording cannot be written: %s", t.trial_id, t.recording_fault)
-        self._emit(t.trial_id, t.participant, t.condition, t.task, "recording_error",
-                   {"error": t.recording_fault, "elapsed_s": self._elapsed(t)})
+        """A write fault of the trial's recording, or one the rig recorder reports, goes into the trial log as it
+        happens (once each), not only at the end."""
+        if t.recorder is not None and t.recording_fault is None and t.recorder.writer.error is not None:
+            t.recording_fault = t.recorder.writer.error
+            log.error("trial %s: its recording cannot be written: %s", t.trial_id, t.recording_fault)
+            self._emit(t.trial_id, t.participant, t.condition, t.task, "recording_error",
+                       {"recorder": "trial", "error": t.recording_fault, "elapsed_s": self._elapsed(t)})
+        rig_status = self._recorder_status
+        if t.rig_recording_fault is None and rig_status.startswith("error"):
+            t.rig_recording_fault = rig_status
+            log.error("trial %s: the rig recorder cannot write: %s", t.trial_id, rig_status)
+            self._emit(t.trial_id, t.participant, t.condition, t.task, "recording_error",
+                       {"recorder": "rig", "error": rig_status, "elapsed_s": self._elapsed(t)})
 
     def _mark(self, outcome: str, end: bool | None) -> dict[str, Any] | None:
         with self._lock:
@@ -557,6 +570,7 @@ class TrialSession:
                     "duration_s": duration, "grasped": held})
         self._trial = None
         recording, n_records, rec_error, rec_lost = None, None, None, None
+        self._check_recording(t)
         try:
             if t.recorder is not None:
                 time.sleep(self.cfg.recording_tail_s)
@@ -580,7 +594,7 @@ class TrialSession:
             "object_name": (t.simulated or {}).get("object_name"), "simulated": t.simulated,
             "recording": recording, "recording_records": n_records, "settings": t.settings,
             # A write fault of the trial's recording (None: none) and the records it lost.
-            "recording_error": rec_error, "recording_lost": rec_lost,
+            "recording_error": rec_error, "recording_lost": rec_lost, "rig_recording_error": t.rig_recording_fault,
             "software": software_info(),
         }
         try:

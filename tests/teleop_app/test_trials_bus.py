@@ -116,3 +116,22 @@ def test_a_trial_whose_recording_cannot_be_written_says_so_in_the_trial_log(topo
     assert event["trial_id"] == tid and "No space left" in event["data"]["error"]
     row = tl.trials[0]
     assert "No space left" in row["recording_error"] and row["recording_lost"] > 0
+
+
+def test_the_rig_recorders_write_fault_goes_into_the_trial_log(topology, tmp_path):
+    """`dexgen run --record`'s recorder says error in its heartbeat during a trial: the trial log records it."""
+    study = Study.create(tmp_path / "s", StudyConfig(name="s", tasks=["reorient"], participants=["P1"],
+                                                     episode_length_s=20.0))
+    with Bus(topology.bus_for("console"), node="console") as console_bus, \
+            Bus(topology.bus_for("recorder"), node="recorder") as recorder_bus:
+        session = TrialSession(study, console_bus, TrialSessionConfig(poll_interval_s=0.01, record=False))
+        beat = recorder_bus.start_heartbeat(20.0, status=lambda: "error: cannot write s.dgrec: [Errno 28] No space")
+        tid = session.start("P1", "reorient", study.label_of("teleop"))
+        assert wait_for(lambda: any(e["event"] == "recording_error" for e in read_log(study.log_path).events), 5.0)
+        session.stop()
+        session.close()
+        beat.stop()
+    tl = read_log(study.log_path)
+    event = next(e for e in tl.events if e["event"] == "recording_error")
+    assert event["trial_id"] == tid and event["data"]["recorder"] == "rig" and "No space" in event["data"]["error"]
+    assert "No space" in tl.trials[0]["rig_recording_error"]
