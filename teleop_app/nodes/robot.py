@@ -38,7 +38,7 @@ class RobotNodeConfig:
     # Count a command's age from its glove frame's own time stamp (glove_t_s) when that is at most this much older
     # than the chained age (glove_age_s + since arrival): the stamp includes the hops the chain cannot see, so the
     # hold comes 200 ms after the frame was sent. 0 = the chained age only (clocks never compared).
-    clocks_agree_s: float = 0.05
+    clocks_agree_s: float = 0.1
     # Hold (hand and arm) until the first app/config arrives, so a (re)started robot never runs on defaults while the
     # console has e-stop or assist on. False only for rigs without a console (`dexgen sim`, `dexgen run --headless`).
     require_config: bool = True
@@ -502,11 +502,14 @@ class RobotNode:
 
     def _wait_applying(self, until: float) -> None:
         """Wait until `until` (monotonic s); a command arriving meanwhile is applied at once (no physics step).
-        Returns early when the hand command goes stale, so the next tick holds (and says so) at that moment."""
+        Returns early when the hand command goes stale, so the next tick holds (and says so) at that moment — only
+        while that tick is due within one period, so a stream at the stale edge cannot run the sim ahead."""
+        period = 1.0 / self.cfg.state_rate_hz
         while not self._stop.is_set():
             now = time.monotonic()
             end = until
-            if self._fresh_until is not None and self._fresh_until < until:
+            early_ok = until - now <= period + 1e-6
+            if early_ok and self._fresh_until is not None and self._fresh_until < until:
                 if now >= self._fresh_until:
                     return  # stale now: tick at once rather than at the next period
                 end = self._fresh_until + 1e-4  # a hair past it, so the tick finds it stale
@@ -521,7 +524,7 @@ class RobotNode:
             if self._stop.is_set():
                 return
             was_stale = self._was_stale
-            if self.decide_and_apply().stale and not was_stale:
+            if self.decide_and_apply().stale and not was_stale and early_ok:
                 return  # a command that came in stale began a hold: tick now, so the state says so at once
 
 

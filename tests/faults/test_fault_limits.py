@@ -125,3 +125,40 @@ def test_a_robot_holds_until_it_has_an_app_config(robot_rig):
     assert np.allclose(states[-1]["arm_q_target"], world.ARM_HOME_Q) and states[-1]["safety"]["config"] == "none"
     rig.config.publish(**config_fields(estop=True))
     assert wait_for(lambda: rig.node.tick()["command_source"] == "estop", 5.0)
+
+
+def test_the_stale_hold_counts_from_the_glove_frames_stamp_and_comes_at_that_moment(robot_rig):
+    """Issue 24 item 7: a command whose glove frame is 130 ms old by its own stamp, but only 100 ms by the chain
+    (glove_age_s: 30 ms of glove -> retargeter -> robot hops unseen), arrives; nothing follows. The robot (running
+    its own loop) must publish its hold 200 ms after the frame's stamp, not 200 ms by the chained age plus up to a
+    state period (before: 230 ms and more)."""
+    import threading
+
+    from faults_helpers import command_fields
+    from teleop_app.bus import keys
+
+    rig = robot_rig(with_arm=False, require_config=False)
+    states = []
+    rig.bus.subscribe(keys.ROBOT_STATE, states.append)
+    loop = threading.Thread(target=rig.node.run, daemon=True)
+    loop.start()
+
+    def hold_after_teleop(since):
+        seen = states[since:]
+        start = next((i for i, m in enumerate(seen) if m["command_source"] == "teleop"), None)
+        return None if start is None else next((m for m in seen[start:] if m["stale"]), None)
+
+    try:
+        late = []
+        for _ in range(3):
+            assert wait_for(lambda: rig.node.world.sim_time_s > 0.6, 10.0)  # past the start's reset hold
+            since = len(states)
+            frame_t = time.time() - 0.130
+            rig.teleop.publish(**command_fields(np.zeros(16)), glove_age_s=0.100, glove_t_s=frame_t)
+            assert wait_for(lambda s=since: hold_after_teleop(s) is not None, 2.0), "no teleop, then hold"
+            late.append((hold_after_teleop(since)["t_s"] - frame_t) * 1e3)
+            time.sleep(0.3)
+    finally:
+        rig.node.stop()
+        loop.join(5.0)
+    assert sorted(late)[1] <= 215.0, f"hold {late} ms after the frame's stamp (200 ms promised)"
