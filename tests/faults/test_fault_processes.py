@@ -25,11 +25,11 @@ def _check(results):
 
 
 def test_glove_stop_holds_200ms_after_the_last_frame_and_resume_ramps(rig):
-    # The suite shares 2 cores with the rig's node processes: 60 ms of slack for the hold state's arrival here, where
-    # the bench (a quiet machine) allows 20. The hold state's own stamp is the robot's: its median must be within
-    # 10 ms of 200 ms after the frame's stamp (issue 24 item 7: 212-226 ms before; the hold waited for the next tick
-    # and missed the glove -> retargeter -> robot hops).
-    _check(faults_bench.fault_glove_stops(rig, repeats=3, stop_s=1.0, slack_ms=60.0, stamp_slack_ms=10.0))
+    # The suite shares 2 cores with the rig's node processes and other runs: 60 ms of slack for the hold state's
+    # arrival here and 20 ms for the median of its own stamp after the frame's, where the bench (a quiet machine)
+    # allows 20 and 10. (Issue 24 item 7, the hold a state period late and blind to the hops glove -> retargeter ->
+    # robot, is told apart strictly by test_fault_limits.py's stamp test.)
+    _check(faults_bench.fault_glove_stops(rig, repeats=3, stop_s=1.0, slack_ms=60.0, stamp_slack_ms=20.0))
 
 
 def test_robot_killed_and_respawned_holds_until_configured_and_the_retargeter_reanchors(rig):
