@@ -492,10 +492,17 @@ def fault_arm_beyond_limits(rig: Rig, seconds: float = 2.0) -> dict[str, Any]:
     target_ratio = float(np.max(target_steps / (ARM_QD_MAX * STATE_DT_S)))
     hand_ratio = float(np.max(hand_steps / (HAND_QD_MAX * STATE_DT_S)))
     held = speed_ratio <= SPEED_TOLERANCE and target_ratio <= 1.0 + 1e-6 and hand_ratio <= 1.0 + 1e-6 and past <= 0.005
+    # The simulated hand joints themselves, measured but not (yet) promised: issue 24 item 4 (the physics lets them
+    # run past their rated speed and range under such targets) is open.
+    hand_qd, _ = _rates(states, "hand_q")
+    hand_q = np.array([s["hand_q"] for s in states])
+    hand_past = float(max(np.max(hand_q - HAND_Q_UPPER), np.max(HAND_Q_LOWER - hand_q), 0.0))
     return _result(3, "arm_beyond_limits", "arm within its limits and rated joint speeds, hand at its rated speed",
                    held, None, arm_speed_over_rated=round(speed_ratio, 3), arm_target_step_over_rated=round(target_ratio, 3),
                    hand_target_step_over_rated=round(hand_ratio, 3), arm_past_limit_rad=round(past, 4),
-                   arm_target_step_max_rad=round(float(np.max(target_steps)), 4))
+                   arm_target_step_max_rad=round(float(np.max(target_steps)), 4),
+                   hand_joint_speed_over_rated_unjudged=round(float(np.max(hand_qd / HAND_QD_MAX)), 3),
+                   hand_joint_past_range_rad_unjudged=round(hand_past, 4))
 
 
 def fault_hold_with_assist_and_no_controller(rig: Rig, seconds: float = 1.0) -> dict[str, Any]:
