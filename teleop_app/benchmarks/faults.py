@@ -359,9 +359,13 @@ def fault_robot_restart(rig: Rig, observe_s: float = 3.0) -> list[dict[str, Any]
     time.sleep(0.3)
     t_kill = time.monotonic()
     rig.kill("robot")
-    first = rig.log.wait(lambda m: m["sim_time_s"] < 0.5, t_kill, 60.0)  # the respawned robot's first state
+    # The respawned robot's first state this bus hears: its clock starts at 0, below the killed one's (this bus
+    # redials it within a second, so on a loaded machine its sim time may be past 0.5 s by then).
+    last_sim = (before or {}).get("sim_time_s", 0.0)
+    first = rig.log.wait(lambda m: m["sim_time_s"] < last_sim - 0.2, t_kill, 60.0)
     results: list[dict[str, Any]] = []
     if first is None:
+        _release(rig, console)  # the faults after this one need a robot out of E-STOP
         return [_result(2, "robot_restart_holds", "a restarted robot holds until it has a current config", False),
                 _result(2, "retargeter_reanchors", "after a robot restart the arm command starts at the robot", False)]
     time.sleep(observe_s)
@@ -388,12 +392,17 @@ def fault_robot_restart(rig: Rig, observe_s: float = 3.0) -> list[dict[str, Any]
             None if hit is None else (hit - first) * 1e3,
             command_gap_min_rad=round(min(g for _, g in gaps), 4) if gaps else None,
             arm_away_from_home_before_rad=None if away is None else round(away, 3)))
+    _release(rig, console)
+    return results
+
+
+def _release(rig: Rig, console: Console) -> None:
+    """Stop the console's republish and release the E-STOP from a console that acknowledges it first."""
     console.close()
     release = rig.console("console-release")
-    release.send(estop=True)  # this console acknowledges the e-stop, then releases it
+    release.send(estop=True)
     release.send(estop=False)
     rig.log.wait(lambda m: not _is_estop(m), time.monotonic(), 3.0)
-    return results
 
 
 def fault_headless_robot_restart(rig: Rig, observe_s: float = 2.0) -> dict[str, Any]:
