@@ -1333,6 +1333,9 @@ def fault_docs_match_the_rig(rig: Rig) -> dict[str, Any]:
     rig.console("console").send(estop=False, assist=False)
     rig.glove.resume()
     rig.wait_following()
+    deadline = time.monotonic() + 5.0  # the robot follows; this bus's own link to the retargeter may come later
+    while not rig.log.since(0.0, commands=True) and time.monotonic() < deadline:
+        time.sleep(0.05)
     state = rig.log.latest() or {}
     command = next((m for _, m in reversed(rig.log.since(0.0, commands=True))), {})
     undocumented = sorted(f"robot_state.{k}" for k in set(state) - {"schema", "v"} - rows.get("robot_state", set()))
