@@ -17,11 +17,15 @@ log = logging.getLogger(__name__)
 @dataclass
 class NodeSpec:
     """One node process: its table name, `--set` overrides of its config, and extra overrides for a restart
-    (e.g. the recorder's `append=true`: a restarted recorder continues its file instead of failing on it)."""
+    (e.g. the recorder's `append=true`: a restarted recorder continues its file instead of failing on it).
+    `standby`: keep a spare process started (imported, configured with the restart overrides, off the bus) that
+    takes over at once when the node crashes, instead of a fresh process that needs a second or more to start on
+    a loaded machine (the recorder: a hole in the recording)."""
 
     name: str
     overrides: list[str] = field(default_factory=list)
     restart_overrides: list[str] = field(default_factory=list)
+    standby: bool = False
 
 
 @dataclass
@@ -41,6 +45,7 @@ class Launcher:
     def __init__(self, cfg: LaunchConfig) -> None:
         self.cfg = cfg
         self.procs: dict[str, subprocess.Popen] = {}
+        self.standbys: dict[str, subprocess.Popen] = {}  # spare processes of NodeSpecs with standby, waiting
         self.restarts: dict[str, list[float]] = {n.name: [] for n in cfg.nodes}
         self.given_up: list[str] = []  # nodes that crashed too often and were not restarted
         self._stop = threading.Event()
@@ -59,9 +64,41 @@ class Launcher:
         self.procs[spec.name] = subprocess.Popen(self._command(spec, restart))
         log.info("launcher: started %s (pid %d)", spec.name, self.procs[spec.name].pid)
 
+    def _spawn_standby(self, spec: NodeSpec) -> None:
+        if spec.standby and self.cfg.restart:
+            self.standbys[spec.name] = subprocess.Popen([*self._command(spec, restart=True), "--standby"],
+                                                        stdin=subprocess.PIPE)
+
+    def _restart(self, spec: NodeSpec) -> None:
+        """Hand over to the node's standby if it has a live one (then start the next), else start a new process."""
+        spare = self.standbys.pop(spec.name, None)
+        if spare is not None and spare.poll() is None:
+            try:
+                spare.stdin.write(b"go\n")
+                spare.stdin.flush()
+            except OSError:  # it died meanwhile: start a fresh one below
+                spare = None
+            else:
+                self.procs[spec.name] = spare
+                log.info("launcher: %s taken over by its standby (pid %d)", spec.name, spare.pid)
+        if spare is None or self.procs.get(spec.name) is not spare:
+            self._spawn(spec, restart=True)
+        self._spawn_standby(spec)
+
+    def _drop_standby(self, name: str) -> None:
+        spare = self.standbys.pop(name, None)
+        if spare is not None and spare.poll() is None:
+            spare.stdin.close()  # end of input: it exits
+            try:
+                spare.wait(5.0)
+            except subprocess.TimeoutExpired:
+                spare.kill()
+                spare.wait()
+
     def start(self) -> None:
         for spec in self.cfg.nodes:
             self._spawn(spec)
+            self._spawn_standby(spec)
 
     def stop(self) -> None:
         self._stop.set()
@@ -81,22 +118,26 @@ class Launcher:
             if rc == 0 or not self.cfg.restart:
                 log.info("launcher: %s exited (rc %d)", spec.name, rc)
                 del self.procs[spec.name]
+                self._drop_standby(spec.name)
                 continue
             recent = [t for t in self.restarts[spec.name] if now - t < self.cfg.restart_window_s]
             if len(recent) >= self.cfg.max_restarts:
                 log.error("launcher: %s crashed %d times in %.0f s; not restarting", spec.name, len(recent),
                           self.cfg.restart_window_s)
                 del self.procs[spec.name]
+                self._drop_standby(spec.name)
                 self.given_up.append(spec.name)
                 continue
             recent.append(now)
             self.restarts[spec.name] = recent
             log.warning("launcher: %s crashed (rc %d); restarting", spec.name, rc)
-            self._spawn(spec, restart=True)
+            self._restart(spec)
             alive = True
         return alive
 
     def shutdown(self, timeout_s: float = 5.0) -> None:
+        for name in list(self.standbys):
+            self._drop_standby(name)
         for p in self.procs.values():
             if p.poll() is None:
                 p.send_signal(signal.SIGTERM)

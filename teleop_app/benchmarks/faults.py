@@ -944,7 +944,7 @@ def fault_recorder_killed(root: str, observe_s: float = 1.0, prefill_records: in
     path = Path(root) / "session.dgrec"
     _prefill(path, session, prefill_records)
     spec = NodeSpec("recorder", ["out=session.dgrec", f"session={session}", f"root={root}", "append=true"],
-                    restart_overrides=["append=true"])  # as teleop_app/commands/run.py builds it (here: a long file)
+                    restart_overrides=["append=true"], standby=True)  # as commands/run.py builds it (a long file)
     rig = ProcessRig([spec], max_restarts=3)
     health = HealthLog(rig.bus, "recorder")
     feeder_bus = Bus(rig.topo.bus_for("robot"), node="bench-robot")

@@ -33,6 +33,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a field of the node's config (e.g. world.object_name=ball, speed=0)")
     add_camera_arguments(p)
+    p.add_argument("--standby", action="store_true",
+                   help="import and configure the node, then wait for a line on stdin before joining the bus (the "
+                        "Launcher's spare, so a restart is immediate); end of input exits")
 
 
 def add_camera_arguments(p: argparse.ArgumentParser) -> None:
@@ -62,12 +65,15 @@ def main(args: argparse.Namespace) -> int:
         overrides = [f"source={args.input}", *camera_overrides(args), *overrides]
     elif args.device is not None or args.video is not None or args.mirror or getattr(args, "input", None):
         raise SystemExit("--input, --device, --video and --mirror are options of `dexgen node input`")
-    run_node(args.name, topology_from_args(args), overrides)
+    run_node(args.name, topology_from_args(args), overrides, standby=getattr(args, "standby", False))
     return 0
 
 
-def run_node(name: str, topo: TopologyConfig, overrides: list[str]) -> None:
-    """Build node `name` from its default config plus overrides and run it until stopped."""
+def run_node(name: str, topo: TopologyConfig, overrides: list[str], standby: bool = False) -> None:
+    """Build node `name` from its default config plus overrides and run it until stopped. With `standby` it waits,
+    imported and configured, for a line on stdin first (nothing on the bus yet: the live node holds its port)."""
+    import sys
+
     from teleop_app.bus import Bus
     from teleop_app.overrides import apply_overrides
     from teleop_app.topology import NODE_SERVERS, load_symbol
@@ -76,6 +82,10 @@ def run_node(name: str, topo: TopologyConfig, overrides: list[str]) -> None:
         raise ValueError(f"unknown node {name!r}; known: {sorted(NODE_SERVERS)}")
     config_cls, serve = (load_symbol(spec) for spec in NODE_SERVERS[name])
     cfg = apply_overrides(config_cls(), overrides)
+    if standby:
+        if not sys.stdin.readline():  # end of input: the launcher no longer needs this spare
+            return
+        log.info("node %s: standby taking over", name)
     with Bus(topo.bus_for(name), node=name) as bus:
         serve(cfg, bus)
 

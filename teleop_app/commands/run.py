@@ -84,10 +84,11 @@ def build_nodes(args: argparse.Namespace) -> list:
         if not args.no_guidance:  # without a checkpoint it stays up and says so; assist then holds the hand
             nodes.append(NodeSpec("guidance", [f"checkpoint={args.checkpoint}"] if args.checkpoint else []))
     if args.record:
-        # A crashed recorder is restarted onto the same file: it continues this session's recording (append).
+        # A crashed recorder is restarted onto the same file: it continues this session's recording (append), by a
+        # standby process that is ready, so the recording's hole is the restart's fraction of a second.
         session = uuid.uuid4().hex[:12]
         nodes.append(NodeSpec("recorder", [f"out={args.record}", f"session={session}"],
-                              restart_overrides=["append=true"]))
+                              restart_overrides=["append=true"], standby=True))
     if not args.headless:
         # The console's first app_config must name the same input, or the input node switches to what it names.
         source = []

@@ -16,10 +16,10 @@ def test_bench_picker_lists_only_what_replay_opens(tmp_path):
 
 
 def test_bench_killed_recorder_restarts_appends_and_a_cut_file_reads_unclosed(tmp_path):
-    # Issue 24 item 5: it continues a 100 000-record recording and writes again within a second on a quiet machine
-    # (the bench's bound); the suite shares 2 cores with other runs, so 2 s here. Reading the file through on the
-    # restart, as before, took ~5 s for this file (27 s for a study's).
-    results = faults_bench.fault_recorder_killed(str(tmp_path), prefill_records=100_000, writes_again_ms=2000.0)
+    # Issue 24 item 5: it continues a 100 000-record recording and writes again within a second (its standby takes
+    # over: 215-245 ms at load 13 on 2 cores). Before, the restart read the file through (3.6 s for this one, 27 s for
+    # a study's) in a fresh process (1.4-1.6 s to start at that load).
+    results = faults_bench.fault_recorder_killed(str(tmp_path), prefill_records=100_000)
     assert [r["item"] for r in results] == [8, 10, 9]
     _check(results)
 

@@ -72,8 +72,12 @@ def test_killed_recorder_is_restarted_onto_its_file_and_continues_it(tmp_path):
         time.sleep(0.5)  # past the recorder's 100 ms flush: what it received is in the file
         first = _pid(launcher, "recorder")
         assert first is not None
+        spare = launcher.standbys["recorder"]  # run.py keeps a standby recorder: it takes over (issue 24 item 5)
         os.kill(first, signal.SIGKILL)
         assert wait_for(lambda: (_pid(launcher, "recorder") or first) != first, 15.0), "the recorder was not restarted"
+        assert _pid(launcher, "recorder") == spare.pid, "the standby did not take over"
+        assert wait_for(lambda: "recorder" in launcher.standbys, 5.0)
+        next_spare = launcher.standbys["recorder"]
         assert wait_for(lambda: (beats.get() or {}).get("pid") not in (None, first), 30.0), "no heartbeat after restart"
         assert wait_for(lambda: pub.matched, 10.0)
         time.sleep(0.3)
@@ -85,6 +89,7 @@ def test_killed_recorder_is_restarted_onto_its_file_and_continues_it(tmp_path):
         launcher.stop()
         t.join(30.0)
         bus.close()
+    assert next_spare.poll() is not None and not launcher.standbys, "a standby outlived the launcher"
     rec = read_recording(tmp_path / "session.dgrec")
     assert rec.ok and rec.closed, rec.issues
     seqs = [r.message["seq"] for r in rec.messages(keys.ROBOT_STATE)]
