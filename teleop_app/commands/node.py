@@ -72,6 +72,7 @@ def main(args: argparse.Namespace) -> int:
 def run_node(name: str, topo: TopologyConfig, overrides: list[str], standby: bool = False) -> None:
     """Build node `name` from its default config plus overrides and run it until stopped. With `standby` it waits,
     imported and configured, for a line on stdin first (nothing on the bus yet: the live node holds its port)."""
+    import signal
     import sys
 
     from teleop_app.bus import Bus
@@ -83,8 +84,11 @@ def run_node(name: str, topo: TopologyConfig, overrides: list[str], standby: boo
     config_cls, serve = (load_symbol(spec) for spec in NODE_SERVERS[name])
     cfg = apply_overrides(config_cls(), overrides)
     if standby:
+        # Ctrl-C reaches the whole process group: the launcher ends a spare by closing its input instead.
+        previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
         if not sys.stdin.readline():  # end of input: the launcher no longer needs this spare
             return
+        signal.signal(signal.SIGINT, previous)
         log.info("node %s: standby taking over", name)
     with Bus(topo.bus_for(name), node=name) as bus:
         serve(cfg, bus)
