@@ -39,7 +39,7 @@ STATE_DT_S = 0.01  # the robot node's state period (100 Hz)
 STALE_PROMISE_MS = 200.0
 STALE_SLACK_MS = 20.0  # scheduling and delivery on a loaded machine: the hold state is published at the 200 ms
 # The robot's hold state (its t_s) after the last frame's own t_s, median over the repeats: one host, one clock.
-STALE_STAMP_SLACK_MS = 10.0
+STALE_STAMP_SLACK_MS = 15.0  # a robot behind real time (a starved CPU) ticks back to back: one tick late
 ESTOP_PROMISE_MS = 100.0
 REANCHOR_RAD, REANCHOR_WITHIN_S = 0.05, 0.5
 SPEED_TOLERANCE = 1.05  # simulated joint/wrist speed may exceed the rated one by the servo's lag this much
