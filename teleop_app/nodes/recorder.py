@@ -133,9 +133,11 @@ class RecorderNode:
         for topic, msg in head:
             self.writer.write(topic, msg, recv_s=time.time())
             self.stats.topics.setdefault(topic, TopicCount()).written += 1
+        self._heartbeat = None
+        self._fault_told = False  # a heartbeat has said the current write fault
         self._subs = [bus.subscribe_all(self._on_message, pattern=p) for p in self.patterns]
         if cfg.heartbeat_hz > 0:
-            bus.start_heartbeat(cfg.heartbeat_hz, status=self.status)
+            self._heartbeat = bus.start_heartbeat(cfg.heartbeat_hz, status=self.status)
 
     def status(self) -> str:
         """The heartbeat's status: "recording NAME", or "error: ..." while the disk refuses writes (the console shows
@@ -163,6 +165,11 @@ class RecorderNode:
         if not written:  # the disk refused it: it waits in the writer's backlog (the heartbeat says so)
             with self._lock:
                 count.errors += 1
+            if not self._fault_told and self._heartbeat is not None:
+                self._fault_told = True  # first: the beat's own record fails to write too
+                self._heartbeat.beat()  # now, not at the next beat
+        elif self._fault_told and self.writer.error is None:
+            self._fault_told = False
         seq = msg.get("seq")
         with self._lock:
             count.written += 1
