@@ -260,18 +260,19 @@ class EstopLatch:
     def update(self, msg: dict[str, Any]) -> None:
         """One app_config message (every one, in arrival order)."""
         origin = publisher_session(msg)
-        seq = int(msg["seq"])
+        # The bus's schema requires seq; only an in-process MemoryBus (its caller the one publisher) may omit it.
+        seq = msg.get("seq")
         with self._lock:
             if msg["estop"]:
                 if not self.engaged:
                     log.warning("robot: E-STOP from %s: hand and arm held", origin or "an unnamed publisher")
                     self.engaged, self.origin, self._acked = True, origin, {}
-                if seq > self._acked.get(origin, -1):
-                    self._acked[origin] = seq
+                if origin not in self._acked or (seq is not None and seq > self._acked[origin]):
+                    self._acked[origin] = -1 if seq is None else int(seq)
                     self._version += 1
             elif self.engaged:
                 acked = self._acked.get(origin)
-                if acked is not None and seq > acked:
+                if acked is not None and (seq is None or seq > acked):
                     log.info("robot: e-stop released by %s", origin or "an unnamed publisher")
                     self.engaged, self.origin, self._acked = False, "", {}
                     self._version += 1
