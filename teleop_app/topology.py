@@ -23,6 +23,11 @@ NODE_SERVERS: dict[str, tuple[str, str]] = {
 }
 
 
+# Nodes that only listen when they start: their session opens without Zenoh's settling wait (BusConfig.open_delay_ms),
+# so a restarted recorder writes again within a second.
+LISTEN_FIRST_NODES: frozenset[str] = frozenset({"recorder"})
+
+
 def load_symbol(spec: str) -> Any:
     """"package.module:name" -> that object."""
     import importlib
@@ -58,6 +63,8 @@ class TopologyConfig:
         """Bus config of a table node (listen on its port, dial the nodes before it), as `role` (default: the node's
         own) on a secure rig."""
         cfg = BusConfig.for_node(node, NODE_TABLE, base_port=self.base_port, hosts=self.hosts, rig=self.rig)
+        if node in LISTEN_FIRST_NODES:
+            cfg.open_delay_ms = 0
         if not self.secure:
             return cfg
         return cfg.secured(role_auth(self.rig, role or node, self._home(), tls=self.tls))

@@ -37,7 +37,9 @@ log = logging.getLogger(__name__)
 GLOVE_RATE_HZ = 60.0
 STATE_DT_S = 0.01  # the robot node's state period (100 Hz)
 STALE_PROMISE_MS = 200.0
-STALE_SLACK_MS = 20.0  # one state period plus delivery: the hold shows in the next state after the 200 ms
+STALE_SLACK_MS = 20.0  # scheduling and delivery on a loaded machine: the hold state is published at the 200 ms
+# The robot's hold state (its t_s) after the last frame's own t_s, median over the repeats: one host, one clock.
+STALE_STAMP_SLACK_MS = 15.0  # a robot behind real time (a starved CPU) ticks back to back: one tick late
 ESTOP_PROMISE_MS = 100.0
 REANCHOR_RAD, REANCHOR_WITHIN_S = 0.05, 0.5
 SPEED_TOLERANCE = 1.05  # simulated joint/wrist speed may exceed the rated one by the servo's lag this much
@@ -101,6 +103,7 @@ class Glove:
         self.rate_hz = rate_hz
         self.publishing = threading.Event()
         self.last_put_mono = 0.0
+        self.last_put_t_s = 0.0  # the last frame's own time stamp (its t_s)
         self.seq = 0  # the next frame's seq (frames put by `frame()` while paused continue it)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="faults-glove", daemon=True)
@@ -110,8 +113,9 @@ class Glove:
         pacer, k = Pacer(self.rate_hz), 0
         while not self._stop.is_set():
             if self.publishing.is_set():
-                self.pub.put(self.frame(k / self.rate_hz))
-                self.last_put_mono = time.monotonic()
+                msg = self.frame(k / self.rate_hz)
+                self.pub.put(msg)
+                self.last_put_mono, self.last_put_t_s = time.monotonic(), msg["t_s"]
             k += 1
             self._stop.wait(pacer.delay())
 
@@ -183,12 +187,21 @@ def _result(item: int, fault: str, promise: str, held: bool, reaction_ms: float 
 class Rig:
     """Robot (and retargeter) processes on a rig of their own, this process's bus, consoles and the glove."""
 
-    def __init__(self, with_arm: bool = True, retargeter: bool = True, start_timeout_s: float = 90.0) -> None:
+    def __init__(self, with_arm: bool = True, retargeter: bool = True, start_timeout_s: float = 90.0,
+                 headless: bool = False) -> None:
+        import tempfile
+
         self.with_arm = with_arm
         self.topo = TopologyConfig(rig=f"faults{os.getpid()}{uuid.uuid4().hex[:4]}",
                                    base_port=find_free_base_port(len(NODE_TABLE)))
         arm = "true" if with_arm else "false"
-        nodes = [NodeSpec("robot", ["world.object_name=cube_large", f"world.with_arm={arm}"])]
+        # The rig's e-stop state file in a folder of its own, gone with the rig.
+        self._state_dir = tempfile.TemporaryDirectory(prefix="dexgen-faults-state-")
+        robot = ["world.object_name=cube_large", f"world.with_arm={arm}",
+                 f"estop_state_file={os.path.join(self._state_dir.name, 'estop.json')}"]
+        if headless:  # as `dexgen run --headless` starts it: no console, so no app/config to wait for
+            robot.append("require_config=false")
+        nodes = [NodeSpec("robot", robot)]
         if retargeter:
             nodes.append(NodeSpec("retargeter", [f"with_arm={arm}"]))
         self.launcher = Launcher(LaunchConfig(nodes=nodes, topology=self.topo, restart=True, max_restarts=20,
@@ -235,6 +248,7 @@ class Rig:
         self.glove.close()
         self.bus.close()
         self.launcher.shutdown()
+        self._state_dir.cleanup()
 
 
 # ---- e-stop and ordering (item 1) -------------------------------------------------------------------------------
@@ -307,6 +321,28 @@ def fault_release_by_unaware_console(rig: Rig, hold_s: float = 1.0) -> dict[str,
                    states_released=len(released), states_checked=len(after))
 
 
+def fault_stale_release_after_delay(rig: Rig, wait_s: float = 1.2, hold_s: float = 1.0) -> dict[str, Any]:
+    """A console engages with seq 10; after wait_s (past the 1 s publisher-restart rule) a release with seq 8 from the
+    same console arrives: still held. Its release with seq 11 then releases it."""
+    console = rig.console("console")
+    t0 = time.monotonic()
+    console.pub.publish(**config_fields(estop=True, origin=console.origin), seq=10)
+    engaged = rig.log.wait(_is_estop, t0, 2.0)
+    time.sleep(wait_s)
+    t1 = time.monotonic()
+    console.pub.publish(**config_fields(estop=False, origin=console.origin), seq=8)
+    time.sleep(hold_s)
+    after = rig.log.since(t1 + 0.05)
+    released = [m for _, m in after if not _is_estop(m)]
+    t2 = time.monotonic()
+    console.pub.publish(**config_fields(estop=False, origin=console.origin), seq=11)
+    t_release = rig.log.wait(lambda m: not _is_estop(m), t2, 2.0)
+    return _result(1, "stale_release_after_delay", f"a release older (by seq) than its console's E-STOP is refused "
+                   f"after {wait_s} s too; a later one releases", engaged is not None and bool(after) and not released
+                   and t_release is not None, None, states_released=len(released), states_checked=len(after),
+                   release_in_order_ms=_round(_ms(t_release, t2)))
+
+
 # ---- restarts (item 2) -----------------------------------------------------------------------------------------
 def fault_robot_restart(rig: Rig, observe_s: float = 3.0) -> list[dict[str, Any]]:
     """Kill -9 the robot while E-STOP is on (the console republishing at 1 Hz) and the glove streams; the launcher
@@ -323,20 +359,25 @@ def fault_robot_restart(rig: Rig, observe_s: float = 3.0) -> list[dict[str, Any]
     time.sleep(0.3)
     t_kill = time.monotonic()
     rig.kill("robot")
-    first = rig.log.wait(lambda m: m["sim_time_s"] < 0.5, t_kill, 60.0)  # the respawned robot's first state
+    # The respawned robot's first state this bus hears: its clock starts at 0, below the killed one's (this bus
+    # redials it within a second, so on a loaded machine its sim time may be past 0.5 s by then).
+    last_sim = (before or {}).get("sim_time_s", 0.0)
+    first = rig.log.wait(lambda m: m["sim_time_s"] < last_sim - 0.2, t_kill, 60.0)
     results: list[dict[str, Any]] = []
     if first is None:
+        _release(rig, console)  # the faults after this one need a robot out of E-STOP
         return [_result(2, "robot_restart_holds", "a restarted robot holds until it has a current config", False),
                 _result(2, "retargeter_reanchors", "after a robot restart the arm command starts at the robot", False)]
     time.sleep(observe_s)
     new_states = [(a, m) for a, m in rig.log.since(first) if m["sim_time_s"] < observe_s + 1.0]
     moving = [m for _, m in new_states if m["command_source"] in ("teleop", "controller")]
+    not_estop = [m for _, m in new_states if not _is_estop(m)]
     t_estop = next((a for a, m in new_states if _is_estop(m)), None)
     results.append(_result(
-        2, "robot_restart_holds", "a restarted robot holds until it has a current config (E-STOP stays on)",
-        not moving and t_estop is not None, None if t_estop is None else (t_estop - first) * 1e3,
-        states_following_teleop=len(moving), states_observed=len(new_states),
-        restart_s=round(first - t_kill, 2)))
+        2, "robot_restart_holds", "a restarted robot is in E-STOP from its first state (the rig's e-stop file), "
+        "never following teleop", bool(new_states) and not moving and not not_estop,
+        None if t_estop is None else (t_estop - first) * 1e3, states_following_teleop=len(moving),
+        states_not_estop=len(not_estop), states_observed=len(new_states), restart_s=round(first - t_kill, 2)))
     if rig.with_arm:
         # Once the retargeter has the new robot's state its command should start at the robot's arm (the operator's
         # motion then moves it on): the first command within REANCHOR_RAD of it, in the first REANCHOR_WITHIN_S.
@@ -351,12 +392,52 @@ def fault_robot_restart(rig: Rig, observe_s: float = 3.0) -> list[dict[str, Any]
             None if hit is None else (hit - first) * 1e3,
             command_gap_min_rad=round(min(g for _, g in gaps), 4) if gaps else None,
             arm_away_from_home_before_rad=None if away is None else round(away, 3)))
+    _release(rig, console)
+    return results
+
+
+def _release(rig: Rig, console: Console) -> None:
+    """Stop the console's republish and release the E-STOP from a console that acknowledges it first."""
     console.close()
     release = rig.console("console-release")
-    release.send(estop=True)  # this console acknowledges the e-stop, then releases it
+    release.send(estop=True)
     release.send(estop=False)
     rig.log.wait(lambda m: not _is_estop(m), time.monotonic(), 3.0)
-    return results
+
+
+def fault_headless_robot_restart(rig: Rig, observe_s: float = 2.0) -> dict[str, Any]:
+    """A headless rig (the robot with require_config=false, no console republishing): the E-STOP is sent once, then
+    the robot is killed with SIGKILL and respawned while the glove streams. The new robot must hold in E-STOP from
+    its first state (it starts from the kept e-stop state), and the publisher that engaged it can still release it."""
+    rig.glove.resume()
+    rig.wait_following()
+    time.sleep(1.0)
+    client = rig.console("headless-client")
+    client.send(estop=True)
+    engaged = rig.log.wait(_is_estop, time.monotonic(), 2.0)
+    time.sleep(0.3)
+    t_kill = time.monotonic()
+    rig.kill("robot")
+    # The respawned robot's clock starts at 0: a state below the killed one's last sim time is the new robot's
+    # (this bus redials it within a second, so its very first states may go unseen: first_seen_seq says how many).
+    last_sim = (rig.log.latest() or {}).get("sim_time_s", 0.0)
+    first = rig.log.wait(lambda m: m["sim_time_s"] < last_sim - 0.2, t_kill, 60.0)
+    if engaged is None or first is None:
+        return _result(2, "headless_robot_restart_keeps_estop", "a respawned headless robot starts in E-STOP", False,
+                       engaged=engaged is not None, respawned=first is not None)
+    time.sleep(observe_s)
+    new_states = [m for a, m in rig.log.since(first) if a <= first + observe_s]
+    moving = [m for m in new_states if m["command_source"] in ("teleop", "controller")]
+    not_estop = [m for m in new_states if not _is_estop(m)]
+    t_release = time.monotonic()
+    client.send(estop=False)
+    released = rig.log.wait(lambda m: m["command_source"] == "teleop", t_release, 5.0)
+    return _result(2, "headless_robot_restart_keeps_estop", "a respawned headless robot (E-STOP sent once) is in "
+                   "E-STOP from its first state; its publisher can release it", bool(new_states) and not not_estop
+                   and released is not None, None, states_following_teleop=len(moving),
+                   states_not_estop=len(not_estop), states_observed=len(new_states),
+                   first_seen_seq=new_states[0]["seq"] if new_states else None,
+                   restart_s=round(first - t_kill, 2), release_ms=_round(_ms(released, t_release)))
 
 
 # ---- limits and hold (items 3, 4) ------------------------------------------------------------------------------
@@ -420,10 +501,17 @@ def fault_arm_beyond_limits(rig: Rig, seconds: float = 2.0) -> dict[str, Any]:
     target_ratio = float(np.max(target_steps / (ARM_QD_MAX * STATE_DT_S)))
     hand_ratio = float(np.max(hand_steps / (HAND_QD_MAX * STATE_DT_S)))
     held = speed_ratio <= SPEED_TOLERANCE and target_ratio <= 1.0 + 1e-6 and hand_ratio <= 1.0 + 1e-6 and past <= 0.005
+    # The simulated hand joints themselves, measured but not (yet) promised: issue 24 item 4 (the physics lets them
+    # run past their rated speed and range under such targets) is open.
+    hand_qd, _ = _rates(states, "hand_q")
+    hand_q = np.array([s["hand_q"] for s in states])
+    hand_past = float(max(np.max(hand_q - HAND_Q_UPPER), np.max(HAND_Q_LOWER - hand_q), 0.0))
     return _result(3, "arm_beyond_limits", "arm within its limits and rated joint speeds, hand at its rated speed",
                    held, None, arm_speed_over_rated=round(speed_ratio, 3), arm_target_step_over_rated=round(target_ratio, 3),
                    hand_target_step_over_rated=round(hand_ratio, 3), arm_past_limit_rad=round(past, 4),
-                   arm_target_step_max_rad=round(float(np.max(target_steps)), 4))
+                   arm_target_step_max_rad=round(float(np.max(target_steps)), 4),
+                   hand_joint_speed_over_rated_unjudged=round(float(np.max(hand_qd / HAND_QD_MAX)), 3),
+                   hand_joint_past_range_rad_unjudged=round(hand_past, 4))
 
 
 def fault_hold_with_assist_and_no_controller(rig: Rig, seconds: float = 1.0) -> dict[str, Any]:
@@ -473,22 +561,29 @@ def fault_wrist_beyond_workspace(seconds: float = 1.5) -> dict[str, Any]:
 
 
 # ---- stale hold and resume (item 14) ---------------------------------------------------------------------------
-def fault_glove_stops(rig: Rig, repeats: int = 3, stop_s: float = 2.0,
-                      slack_ms: float = STALE_SLACK_MS) -> list[dict[str, Any]]:
+def _is_hold(m: dict[str, Any]) -> bool:
+    return m["stale"] or m["command_source"] == "hold"
+
+
+def fault_glove_stops(rig: Rig, repeats: int = 3, stop_s: float = 2.0, slack_ms: float = STALE_SLACK_MS,
+                      stamp_slack_ms: float = STALE_STAMP_SLACK_MS) -> list[dict[str, Any]]:
     """The glove stops (SIGSTOP) while the robot follows it: the hold must come 200 ms after the last frame, and the
-    resume after stop_s must ease the hand back, not jump. `slack_ms`: what the check allows beyond the 200 ms."""
+    resume after stop_s must ease the hand back, not jump. `slack_ms`: what the check allows beyond the 200 ms for
+    the hold state's arrival here; `stamp_slack_ms`: for the median of the hold state's own t_s after the frame's."""
     console = rig.console("console")
     console.send(estop=False, assist=False)
-    reactions, jumps, first_steps = [], [], []
+    reactions, stamped, jumps, first_steps = [], [], [], []
     for _ in range(repeats):
         rig.glove.resume()
         if not rig.wait_following():
             break
         time.sleep(1.0)
         t_last = rig.glove.pause()
-        t = rig.log.wait(lambda m: m["stale"] or m["command_source"] == "hold", t_last, 2.0)
+        t = rig.log.wait(_is_hold, t_last, 2.0)
         if t is not None:
             reactions.append((t - t_last) * 1e3)
+            hold = next(m for a, m in rig.log.since(t) if _is_hold(m))
+            stamped.append((hold["t_s"] - rig.glove.last_put_t_s) * 1e3)
         time.sleep(stop_s)
         t_resume = time.monotonic()
         rig.glove.resume()
@@ -502,10 +597,15 @@ def fault_glove_stops(rig: Rig, repeats: int = 3, stop_s: float = 2.0,
             first_steps.append(float(moved[0]) if len(moved) else 0.0)
     rated_step = float(HAND_QD_MAX[0] * STATE_DT_S)
     worst = max(reactions) if reactions else None
+    median_stamped = float(np.median(stamped)) if stamped else None
     stale = _result(14, "glove_stops_stale_hold", f"hold within {STALE_PROMISE_MS:.0f} ms of the last glove frame "
-                    f"(+{slack_ms:.0f} ms for the state period)",
-                    len(reactions) == repeats and worst <= STALE_PROMISE_MS + slack_ms, worst,
-                    reactions_ms=[round(r, 1) for r in reactions])
+                    f"(+{slack_ms:.0f} ms for scheduling and delivery; the hold state's own stamp, median, "
+                    f"+{stamp_slack_ms:.0f} ms)",
+                    len(reactions) == repeats and worst <= STALE_PROMISE_MS + slack_ms
+                    and median_stamped <= STALE_PROMISE_MS + stamp_slack_ms, worst,
+                    reactions_ms=[round(r, 1) for r in reactions],
+                    hold_stamp_after_frame_ms=[round(r, 1) for r in stamped],
+                    hold_stamp_median_ms=_round(median_stamped))
     resume = _result(14, "glove_resumes_ramp", "resume eases back: each tick within the rated speed, the first at "
                      "<= 20 % of it", len(jumps) == repeats and max(jumps) <= rated_step * (1 + 1e-6)
                      and max(first_steps) <= 0.2 * rated_step, None,
@@ -811,25 +911,44 @@ def fault_guidance_inputs(start_timeout_s: float = 120.0) -> list[dict[str, Any]
 
 # ---- recording and supervision (items 8-10) ----------------------------------------------------------------------
 RESTART_PROMISE_MS = 1000.0  # the launcher polls at 10 Hz: a killed node is respawned well within a second
-WRITES_AGAIN_PROMISE_S = 30.0  # a fresh node process (imports, bus) starts on a loaded 2-core machine
+# Killed to writing again: respawn, a fresh process (imports, bus) and continuing its file, however long (a study's
+# recording read through took 27 s).
+WRITES_AGAIN_PROMISE_MS = 1000.0
+PREFILL_RECORDS = 100_000  # the session's recording before the kill: a long study recording (~17 MB)
 
 
-def fault_recorder_killed(root: str, observe_s: float = 1.0) -> list[dict[str, Any]]:
-    """`dexgen run --record`'s recorder under the Launcher, fed robot state at 100 Hz: kill -9 it (item 8: the
-    restart appends, nothing before the kill is lost, the file ends closed; item 10: restart delay); then the file
-    cut at a record boundary must read as unclosed (item 9)."""
+def _prefill(path: Any, session: str, n: int) -> None:
+    """A recording of session `session` with n small records, as the recorder leaves it after a long session."""
+    from teleop_app.bus.examples import example
+    from teleop_app.recording import RecordingHeader, RecordingWriter
+
+    header = RecordingHeader(source="recorder", topics=[keys.ALL], meta={"session": session, "prefill": n})
+    beat = example("heartbeat")
+    with RecordingWriter(path, header) as w:
+        for i in range(n):
+            w.write(keys.health("prefill"), {**beat, "seq": i})
+
+
+def fault_recorder_killed(root: str, observe_s: float = 1.0, prefill_records: int = PREFILL_RECORDS,
+                          writes_again_ms: float = WRITES_AGAIN_PROMISE_MS) -> list[dict[str, Any]]:
+    """`dexgen run --record`'s recorder under the Launcher, continuing a long recording of its session and fed robot
+    state at 100 Hz by the robot's bus slot (the recorder dials it, as on a rig): kill -9 it (item 8: the restart
+    appends and writes again within a second, nothing before the kill is lost, the file ends closed; item 10:
+    restart delay); then the file cut at a record boundary must read as unclosed (item 9)."""
     from pathlib import Path
 
     from teleop_app.bus.examples import example
-    from teleop_app.recording import read_recording
+    from teleop_app.recording import RecordingReader, read_recording
 
     session = uuid.uuid4().hex[:12]
-    spec = NodeSpec("recorder", ["out=session.dgrec", f"session={session}", f"root={root}"],
-                    restart_overrides=["append=true"])  # as teleop_app/commands/run.py builds it
-    rig = ProcessRig([spec], max_restarts=3)
     path = Path(root) / "session.dgrec"
+    _prefill(path, session, prefill_records)
+    spec = NodeSpec("recorder", ["out=session.dgrec", f"session={session}", f"root={root}", "append=true"],
+                    restart_overrides=["append=true"], standby=True)  # as commands/run.py builds it (a long file)
+    rig = ProcessRig([spec], max_restarts=3)
     health = HealthLog(rig.bus, "recorder")
-    pub = rig.bus.publisher(keys.ROBOT_STATE)
+    feeder_bus = Bus(rig.topo.bus_for("robot"), node="bench-robot")
+    pub = feeder_bus.publisher(keys.ROBOT_STATE)
     stop, seq_lock, sent = threading.Event(), threading.Lock(), [0]
 
     def feed() -> None:
@@ -840,9 +959,12 @@ def fault_recorder_killed(root: str, observe_s: float = 1.0) -> list[dict[str, A
                 sent[0] += 1
             stop.wait(pacer.delay())
 
-    def records_after(seq: int) -> bool:
+    def records_after(seq: int, offset: int) -> bool:
+        """A robot_state record with a seq above `seq` at or after byte `offset` (read from there, not through)."""
         try:
-            return any(r.message.get("seq", -1) > seq for r in read_recording(path).messages(keys.ROBOT_STATE))
+            with RecordingReader(path) as reader:
+                return any(r.topic == keys.ROBOT_STATE and r.message.get("seq", -1) > seq
+                           for r in reader.records_from(offset))
         except (OSError, ValueError):
             return False
 
@@ -858,18 +980,17 @@ def fault_recorder_killed(root: str, observe_s: float = 1.0) -> list[dict[str, A
             seq_at_kill = sent[0]
         t_kill = time.monotonic()
         os.kill(first, signal.SIGKILL)
-        respawn = None
-        deadline = time.monotonic() + 5.0
-        while respawn is None and time.monotonic() < deadline:
-            respawn = next((t for t, p in rig.respawned["recorder"] if p != first), None)
-            time.sleep(0.01)
-        beat = health.wait(lambda b: b.get("pid") not in (None, first), t_kill, WRITES_AGAIN_PROMISE_S)
+        # The new records go after the killed recorder's last intact one: at most a torn record before this size.
+        from_offset = max(0, path.stat().st_size - 64 * 1024)
         writes = None
-        deadline = time.monotonic() + WRITES_AGAIN_PROMISE_S
+        deadline = time.monotonic() + 30.0
         while writes is None and time.monotonic() < deadline:
-            if records_after(seq_at_kill + 5):
+            if records_after(seq_at_kill + 5, from_offset):
                 writes = time.monotonic()
-            time.sleep(0.1)
+            else:
+                time.sleep(0.01)
+        respawn = next((t for t, p in rig.respawned["recorder"] if p != first), None)
+        beat = health.wait(lambda b: b.get("pid") not in (None, first), t_kill, 5.0)
         alive = rig.pid("recorder") is not None and not rig.launcher.given_up
     finally:
         stop.set()
@@ -877,17 +998,22 @@ def fault_recorder_killed(root: str, observe_s: float = 1.0) -> list[dict[str, A
             feeder.join(2.0)
         health.close()
         pub.close()
+        feeder_bus.close()
         rig.close()  # stops the recorder: it closes its file
     rec = read_recording(path)
     seqs = [r.message["seq"] for r in rec.messages(keys.ROBOT_STATE)]
-    before_kept = set(range(0, max(0, seq_at_kill - 20))) <= set(seqs)  # all but the last unflushed 100 ms or so
+    prefilled = sum(1 for r in rec.records if r.topic == keys.health("prefill"))
+    before_kept = set(range(0, max(0, seq_at_kill - 5))) <= set(seqs)  # records go to the OS as they arrive
     respawn_ms = _ms(respawn, t_kill)
-    results.append(_result(8, "recorder_killed_restart_appends", "a killed recorder is restarted onto its file and "
-                           "writes again; nothing before the kill is lost; the file ends closed",
-                           bool(writes is not None and alive and rec.ok and rec.closed and before_kept
-                                and seqs == sorted(seqs)), _ms(writes, t_kill),
+    writes_ms = _ms(writes, t_kill)
+    results.append(_result(8, "recorder_killed_restart_appends", f"a killed recorder is restarted onto its file "
+                           f"({prefill_records} records before) and writes again within "
+                           f"{writes_again_ms:.0f} ms; nothing before the kill is lost; the file ends closed",
+                           bool(writes_ms is not None and writes_ms <= writes_again_ms and alive and rec.ok
+                                and rec.closed and before_kept and prefilled == prefill_records
+                                and seqs == sorted(seqs)), writes_ms,
                            records=len(seqs), sent=sent[0], before_kill_kept=before_kept, file_ok=rec.ok,
-                           closed=rec.closed, heartbeat_again_ms=_round(_ms(beat, t_kill))))
+                           closed=rec.closed, prefilled_kept=prefilled, heartbeat_again_ms=_round(_ms(beat, t_kill))))
     results.append(_result(10, "launcher_restarts_killed_node", f"the launcher respawns a killed node within "
                            f"{RESTART_PROMISE_MS:.0f} ms", respawn_ms is not None and respawn_ms <= RESTART_PROMISE_MS,
                            respawn_ms))
@@ -900,6 +1026,79 @@ def fault_recorder_killed(root: str, observe_s: float = 1.0) -> list[dict[str, A
                            "unclosed, not ok", not cut_rec.ok and not cut_rec.closed and kinds == ["unclosed"], None,
                            records_read=len(cut_rec.records), issues=kinds))
     return results
+
+
+def start_recorder_with_file_limit(base_port: int, root: str, name: str, limit_bytes: int,
+                                   log_path: str) -> Any:
+    """A recorder process (`dexgen node recorder`) whose files may not grow past limit_bytes (RLIMIT_FSIZE: writes
+    beyond fail, as on a full disk); `resource.prlimit` on its pid lifts it again (space freed)."""
+    import resource
+    import subprocess
+
+    def limit() -> None:
+        resource.setrlimit(resource.RLIMIT_FSIZE, (limit_bytes, resource.getrlimit(resource.RLIMIT_FSIZE)[1]))
+
+    cmd = [sys.executable, "-m", "teleop_app.cli", "--log-level", "INFO", "node", "recorder", "--base-port",
+           str(base_port), "--set", f"root={root}", "--set", f"out={name}"]
+    with open(log_path, "wb") as out:
+        return subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT, preexec_fn=limit)
+
+
+def fault_recorder_disk_full(root: str, limit_bytes: int = 48 * 1024) -> dict[str, Any]:
+    """The recorder's disk fills (its file may not grow past limit_bytes) while it is fed robot state at 100 Hz:
+    its heartbeat must say error within a second, the file keep every record before the fault (none torn), and
+    when space is back the records received meanwhile are written too (none lost)."""
+    import resource
+    from pathlib import Path
+
+    from teleop_app.bus.examples import example
+    from teleop_app.recording import read_recording
+
+    topo = TopologyConfig(base_port=find_free_base_port(len(NODE_TABLE)))
+    robot_bus = Bus(topo.bus_for("robot"), node="bench-robot")  # the recorder dials it, as on a rig
+    health = HealthLog(robot_bus, "recorder")
+    path = Path(root) / "full.dgrec"
+    proc = start_recorder_with_file_limit(topo.base_port, root, path.name, limit_bytes, str(Path(root) / "full.log"))
+    pub = robot_bus.publisher(keys.ROBOT_STATE)
+    sent, t_full, prefix_ok, prefix = 0, None, False, 0
+    try:
+        if not pub.wait_matched(60.0) or health.wait(lambda b: True, 0.0, 30.0) is None:
+            raise RuntimeError("the recorder process never subscribed")
+        t0 = time.monotonic()
+        for _ in range(100):
+            pub.put(example("robot_state", seq=sent))
+            sent += 1
+            if t_full is None and path.stat().st_size > limit_bytes - 2048:  # the next record cannot fit
+                t_full = time.monotonic()
+            time.sleep(0.01)
+        error = health.wait(lambda b: str(b.get("status", "")).startswith("error"), t0, 3.0)
+        status = health.latest().get("status", "")
+        during = read_recording(path)
+        seqs = [r.message["seq"] for r in during.messages(keys.ROBOT_STATE)]
+        prefix, prefix_ok = len(seqs), seqs == list(range(len(seqs))) and [i.kind for i in during.issues] == [
+            "unclosed"]
+        resource.prlimit(proc.pid, resource.RLIMIT_FSIZE, (resource.RLIM_INFINITY, resource.RLIM_INFINITY))
+        t_space = time.monotonic()
+        for _ in range(20):
+            pub.put(example("robot_state", seq=sent))
+            sent += 1
+            time.sleep(0.01)
+        recovered = health.wait(lambda b: str(b.get("status", "")).startswith("recording"), t_space, 3.0)
+    finally:
+        if proc.poll() is None:
+            proc.terminate()
+            proc.wait(10)
+        health.close()
+        pub.close()
+        robot_bus.close()
+    rec = read_recording(path)
+    kept = [r.message["seq"] for r in rec.messages(keys.ROBOT_STATE)] == list(range(sent))
+    reaction = _ms(error, t_full) if t_full is not None else None
+    return _result(8, "recorder_disk_full_reported", "a recorder that cannot write says error in its heartbeat "
+                   "within 1 s; every record before the fault stays, none torn; none is lost once space is back",
+                   bool(reaction is not None and reaction <= 1000.0 and prefix_ok and recovered is not None
+                        and kept and rec.ok), reaction, status=status[:120], records_before_fault=prefix,
+                   prefix_intact=prefix_ok, recovered_ms=_round(_ms(recovered, t_space)), all_kept=kept, sent=sent)
 
 
 def fault_launcher_gives_up(root: str, max_restarts: int = 2) -> dict[str, Any]:
@@ -1134,6 +1333,9 @@ def fault_docs_match_the_rig(rig: Rig) -> dict[str, Any]:
     rig.console("console").send(estop=False, assist=False)
     rig.glove.resume()
     rig.wait_following()
+    deadline = time.monotonic() + 5.0  # the robot follows; this bus's own link to the retargeter may come later
+    while not rig.log.since(0.0, commands=True) and time.monotonic() < deadline:
+        time.sleep(0.05)
     state = rig.log.latest() or {}
     command = next((m for _, m in reversed(rig.log.since(0.0, commands=True))), {})
     undocumented = sorted(f"robot_state.{k}" for k in set(state) - {"schema", "v"} - rows.get("robot_state", set()))
@@ -1165,7 +1367,7 @@ def run(cfg: Config) -> dict[str, Any]:
     try:
         startup_s = rig.startup_s
         for fault in (fault_estop_after_console_restart, fault_estop_after_peer_huge_seq, fault_estop_out_of_order,
-                      fault_release_by_unaware_console):
+                      fault_release_by_unaware_console, fault_stale_release_after_delay):
             results.append(fault(rig))
         results.append(fault_docs_match_the_rig(rig))
         results.append(fault_zero_wrist_quaternion(rig))
@@ -1176,11 +1378,17 @@ def run(cfg: Config) -> dict[str, Any]:
         results.append(fault_hold_with_assist_and_no_controller(rig))
     finally:
         rig.close()
+    rig = Rig(with_arm=True, headless=True)
+    try:
+        results.append(fault_headless_robot_restart(rig))
+    finally:
+        rig.close()
     if cfg.with_wrist:
         results.append(fault_wrist_beyond_workspace())
     results.extend(fault_guidance_inputs())
     with tempfile.TemporaryDirectory(prefix="dexgen-faults-") as root:
         results.extend(fault_recorder_killed(root))
+        results.append(fault_recorder_disk_full(root))
         results.append(fault_launcher_gives_up(root))
         results.extend(fault_console_exposure(root))
         results.append(fault_picker_symlinks(root))
@@ -1189,8 +1397,21 @@ def run(cfg: Config) -> dict[str, Any]:
     result = {"rig": "robot + retargeter processes (Launcher), this process as glove, consoles and peers; guidance, "
                      "recorder and console processes under their own Launcher; zenoh peer, tcp loopback",
               "startup_s": round(startup_s, 2), "faults": results, "measured": len(results), "held": held}
-    return with_targets(result, {r["fault"]: {"value": bool(r["held"]), "target": True, "met": bool(r["held"])}
-                                 for r in results})
+    result = with_targets(result, {r["fault"]: {"value": bool(r["held"]), "target": True, "met": bool(r["held"]),
+                                                "item": r["item"]} for r in results})
+    result["missed_items"] = missed_items(results)
+    return result
+
+
+def missed_items(results: list[dict[str, Any]]) -> list[str]:
+    """One line per promise that did not hold: its item, fault, promise and what was measured."""
+    lines = []
+    for r in results:
+        if r["held"]:
+            continue
+        measured = {k: v for k, v in r.items() if k not in ("item", "fault", "promise", "held")}
+        lines.append(f"#{r['item']} {r['fault']}: {r['promise']} — measured {measured}")
+    return lines
 
 
 def format_text(result: dict[str, Any]) -> str:
@@ -1200,5 +1421,9 @@ def format_text(result: dict[str, Any]) -> str:
         reaction = "" if r["reaction_ms"] is None else f" {r['reaction_ms']} ms"
         extra = {k: v for k, v in r.items() if k not in ("item", "fault", "promise", "held", "reaction_ms")}
         lines.append(f"  #{r['item']:<2} {r['fault']:36s} {state}{reaction}  {extra or ''}")
+    missed = result.get("missed_items") or []
+    if missed:
+        lines.append(f"MISSED {len(missed)}:")
+        lines.extend(f"  {line}" for line in missed)
     return "\n".join(lines)
 

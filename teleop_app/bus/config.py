@@ -35,6 +35,10 @@ class BusConfig:
     retry_max_ms: int = 1000
     # Identity on a secured rig (usrpwd + ACL, see security.py); None: no authentication, no ACL (tests, benches).
     auth: BusAuth | None = None
+    # Zenoh's scouting/delay: how long open() waits for the peers it dials before it returns, so that what is
+    # published right after reaches them. A node that only listens at first (the recorder) takes 0: a restarted
+    # one is back half a second sooner.
+    open_delay_ms: int = 500
 
     def __post_init__(self) -> None:
         if isinstance(self.auth, Mapping):  # from to_dict(), through a file or a process argument
@@ -50,6 +54,8 @@ class BusConfig:
                 raise ValueError(f"endpoint {ep!r} is not '<proto>/<address>' (e.g. tcp/127.0.0.1:7450)")
         if self.retry_init_ms <= 0 or self.retry_max_ms < self.retry_init_ms:
             raise ValueError("need 0 < retry_init_ms <= retry_max_ms")
+        if self.open_delay_ms < 0:
+            raise ValueError("open_delay_ms must be >= 0")
 
     @classmethod
     def for_node(
@@ -103,6 +109,7 @@ class BusConfig:
         conf.insert_json5("scouting/gossip/enabled", "false")
         retry = {"period_init_ms": self.retry_init_ms, "period_max_ms": self.retry_max_ms, "period_increase_factor": 2}
         conf.insert_json5("connect/retry", json.dumps(retry))
+        conf.insert_json5("scouting/delay", json.dumps(self.open_delay_ms))
         # A peer that is not up yet must not fail our start-up (start order is free); the session keeps retrying.
         conf.insert_json5("connect/exit_on_failure", "false")
         # But a listen port we cannot bind is a configuration error: fail loudly instead of running deaf.
@@ -125,13 +132,15 @@ class BusConfig:
         if auth.tls is not None:  # every link over TLS: tcp/<addr> -> tls/<addr>
             listen, connect = ([_over_tls(e) for e in eps] for eps in (listen, connect))
         return BusConfig(rig=self.rig, listen=listen, connect=connect, mode=self.mode,
-                         retry_init_ms=self.retry_init_ms, retry_max_ms=self.retry_max_ms, auth=auth)
+                         retry_init_ms=self.retry_init_ms, retry_max_ms=self.retry_max_ms, auth=auth,
+                         open_delay_ms=self.open_delay_ms)
 
     def to_dict(self) -> dict[str, object]:
         return {
             "rig": self.rig, "listen": list(self.listen), "connect": list(self.connect), "mode": self.mode,
             "retry_init_ms": self.retry_init_ms, "retry_max_ms": self.retry_max_ms,
             "auth": None if self.auth is None else self.auth.to_dict(),
+            "open_delay_ms": self.open_delay_ms,
         }
 
     @classmethod

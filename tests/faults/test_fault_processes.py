@@ -25,9 +25,11 @@ def _check(results):
 
 
 def test_glove_stop_holds_200ms_after_the_last_frame_and_resume_ramps(rig):
-    # The suite shares 2 cores with the rig's node processes: 60 ms of slack for scheduling, where the bench (a quiet
-    # machine) allows 20. The old code held after 390-400 ms, so this still tells the two apart.
-    _check(faults_bench.fault_glove_stops(rig, repeats=2, stop_s=1.0, slack_ms=60.0))
+    # The suite shares 2 cores with the rig's node processes and other runs: 60 ms of slack for the hold state's
+    # arrival here and 20 ms for the median of its own stamp after the frame's, where the bench (a quiet machine)
+    # allows 20 and 10. (Issue 24 item 7, the hold a state period late and blind to the hops glove -> retargeter ->
+    # robot, is told apart strictly by test_fault_limits.py's stamp test.)
+    _check(faults_bench.fault_glove_stops(rig, repeats=3, stop_s=1.0, slack_ms=60.0, stamp_slack_ms=20.0))
 
 
 def test_robot_killed_and_respawned_holds_until_configured_and_the_retargeter_reanchors(rig):
@@ -83,3 +85,15 @@ def test_bench_stranger_glove_frames_never_drive_the_hand(rig):
 
 def test_bench_docs_match_the_running_rig(rig):
     _check([faults_bench.fault_docs_match_the_rig(rig)])
+
+
+def test_bench_stale_release_from_the_same_console_is_refused_after_a_delay(rig):
+    _check([faults_bench.fault_stale_release_after_delay(rig, wait_s=1.2, hold_s=0.5)])
+
+
+def test_headless_robot_killed_during_an_estop_sent_once_comes_back_in_estop():
+    """Issue 24 item 2: `dexgen run --headless` (the robot with require_config=false, no console republishing); the
+    E-STOP is sent once, the robot is killed with SIGKILL and the Launcher respawns it: it holds from its first
+    state, and the client that engaged it releases it."""
+    with faults_rig(with_arm=True, headless=True) as headless:
+        _check([faults_bench.fault_headless_robot_restart(headless, observe_s=1.5)])
