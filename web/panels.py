@@ -167,6 +167,9 @@ class ControlPanel:
         self._syncing = 0
         self._typing: dict[str, threading.Timer] = {}  # fields being typed into: no write-back until they settle
         self._typed: dict[str, dict[str, Any]] = {}  # what the operator last typed into each field (unclamped)
+        # The α box's text when the server last wrote it or the operator last committed it, and the α in force it
+        # stood for: the box is written only while it still holds that text (no uncommitted typing in it).
+        self._alpha_box: tuple[str, float] = ("", math.nan)
         self.replay_position_s: float | None = None  # the replay's position, when one is playing
         self.settings, notes = clamp_settings(initial or ConsoleSettings(), cfg)
         self.notes: list[str] = list(notes)
@@ -193,10 +196,14 @@ class ControlPanel:
             self.hold_warning = gui.add_markdown("")
             self.assist = gui.add_checkbox("DexGen assist", s.assist,
                                            hint="On: the hand executes the DexGen-guided action; off: raw teleop")
-            lo, hi = c.guidance_range
-            # A slider with its number box (the paper's knob); typing goes to the box, dragging to the track.
-            self.guidance = gui.add_slider("Guidance strength α", min=lo, max=hi, step=0.01,
-                                           initial_value=s.guidance_strength)
+            # α is committed on Enter or when the box loses focus, never per keystroke: a loaded browser works its
+            # keystrokes off late, and committing (or writing back) between them put values in force that the
+            # operator never typed (50 then 0.05 ended as α = 10). The form submits on Enter; the page script
+            # (ALPHA_COMMIT_JS) submits it on blur.
+            with gui.add_form(None) as self.guidance_form:
+                self.guidance = gui.add_text("Guidance strength α", _alpha_text(s.guidance_strength),
+                                             hint="Type α, then Enter (or leave the box) to apply it")
+                self.guidance_in_force = gui.add_html(alpha_in_force_html(s.guidance_strength, c.guidance_range))
             lo, hi = c.ddim_steps_range
             self.ddim_steps = gui.add_number("DDIM steps", s.ddim_steps, min=lo, max=hi, step=1)
             self.mode = gui.add_dropdown("Mode", c.modes, initial_value=s.mode)
@@ -232,7 +239,7 @@ class ControlPanel:
         self.estop_button.on_click(lambda _e: self._edit(estop=True))
         self.release_button.on_click(lambda _e: self._edit(estop=False))
         self.assist.on_update(lambda _e: self._edit(assist=bool(self.assist.value)))
-        self.guidance.on_update(lambda _e: self._edit_typed("guidance", guidance_strength=float(self.guidance.value)))
+        self.guidance_form.on_submit(lambda _e: self._commit_guidance())
         self.ddim_steps.on_update(lambda _e: self._edit(ddim_steps=int(round(float(self.ddim_steps.value)))))
         self.mode.on_update(lambda _e: self._edit(mode=str(self.mode.value)))
         self.input_source.on_update(lambda _e: self._edit(input_source=str(self.input_source.value)))
@@ -277,6 +284,23 @@ class ControlPanel:
             typed = self._typed.pop(widget, {})
             if any(getattr(self.settings, k) != v for k, v in typed.items()):
                 self._show(self.settings)  # clamped, or changed elsewhere meanwhile: show the value in force
+
+    def _commit_guidance(self) -> None:
+        """Enter or blur in the α box: the box's text is the operator's α (clamped, with a note, if out of range).
+        The box is not written back: it keeps what was typed, and "in force" beside it says what applies."""
+        with self._lock:
+            text = str(self.guidance.value).strip()
+            try:
+                value = float(text)
+                if not math.isfinite(value):
+                    raise ValueError(text)
+            except ValueError:
+                self.notes = [f"α {text!r} is not a number: α stays {self.settings.guidance_strength:g}"]
+                self._show_notes()
+                return
+            lo, hi = self.cfg.guidance_range
+            self._alpha_box = (str(self.guidance.value), min(max(value, lo), hi))
+        self._edit(guidance_strength=value)
 
     def edit(self, **changes: Any) -> None:
         """Change settings as the operator would (clamped, shown, sent): for panels outside this one."""
@@ -390,8 +414,7 @@ class ControlPanel:
             self._syncing += 1
             try:
                 self.assist.value = s.assist
-                if "guidance" not in self._typing:
-                    self.guidance.value = s.guidance_strength
+                self._show_guidance(s.guidance_strength)
                 self.ddim_steps.value = s.ddim_steps
                 self.mode.value = s.mode
                 self.input_source.value = s.input_source
@@ -419,6 +442,19 @@ class ControlPanel:
                                               if s.input_source == "replay" else "(replay only)")
             finally:
                 self._syncing -= 1
+
+    def _show_guidance(self, alpha: float) -> None:
+        """The in-force line always; the box only when it holds no uncommitted typing and α changed elsewhere."""
+        html = alpha_in_force_html(alpha, self.cfg.guidance_range)
+        if self.guidance_in_force.content != html:
+            self.guidance_in_force.content = html
+        text, stood_for = self._alpha_box
+        if alpha == stood_for:
+            return
+        if text and self.guidance.value != text:
+            return  # the operator is typing (or left an uncommitted draft): never write into it
+        self.guidance.value = _alpha_text(alpha)
+        self._alpha_box = (self.guidance.value, alpha)
 
     def _show_recordings(self, s: ConsoleSettings) -> None:
         entries = dict(self.recordings)
@@ -487,6 +523,26 @@ class ControlPanel:
         """The legend's live line saying where each ghost's data comes from."""
         if self.ghost_sources.content != markdown:
             self.ghost_sources.content = markdown
+
+
+# Installed once by the in-force line's <img onerror>: the α box commits when it loses focus (Enter submits the form).
+ALPHA_COMMIT_JS = (
+    "if(!window.__dexgenAlphaCommit){window.__dexgenAlphaCommit=1;"
+    "document.addEventListener('focusout',function(e){var t=e.target,f=t&&t.form;"
+    "if(f&&t.tagName==='INPUT'&&f.querySelector('#dexgen-alpha-in-force')){f.requestSubmit();}},true);}"
+)
+
+
+def _alpha_text(alpha: float) -> str:
+    return f"{alpha:g}"
+
+
+def alpha_in_force_html(alpha: float, alpha_range: tuple[float, float]) -> str:
+    """The line beside the α box: the α in force (what the controller is told), whatever the box holds."""
+    lo, hi = alpha_range
+    return (f'<div style="font-size:0.85em;padding:0 0.6em 0.4em"><span id="dexgen-alpha-in-force" '
+            f'data-alpha="{alpha:g}">in force: α = <b>{alpha:g}</b></span> · range {lo:g}–{hi:g}; Enter or leave '
+            f'the box to apply<img src="data:," alt="" style="display:none" onerror="{ALPHA_COMMIT_JS}"></div>')
 
 
 def estop_banner_text(sent_estop: bool, state: Mapping[str, Any] | None) -> str:

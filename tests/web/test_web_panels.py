@@ -6,7 +6,6 @@ import numpy as np
 import pytest
 
 from controller.world import SceneConfig, build_scene
-from helpers import wait_for
 from web import (
     ConsoleApp,
     ConsoleAppConfig,
@@ -58,18 +57,25 @@ def test_clamp_settings_reports_each_change():
 def test_gui_edit_is_clamped_shown_and_published_once(server):
     got = []
     panel = ControlPanel(server, PanelConfig(), got.append)
-    panel.guidance.value = 42.0  # as if typed in the page
+    panel.guidance.value = "42"  # as if typed in the page: a draft, nothing is applied per keystroke
+    assert not got and panel.settings.guidance_strength == 0.2
+    panel.guidance_form.submit()  # Enter (or the box losing focus)
     assert got and got[-1].guidance_strength == 10.0
-    # The clamped value is written back once typing has paused (settle_s), not mid-keystroke (issue 15, item 4).
-    assert panel.guidance.value == 42.0
-    time.sleep(panel.cfg.settle_s + 0.3)
-    assert panel.guidance.value == 10.0, "the clamped value is not written back to the widget"
     assert panel.notice.visible and "clamped" in panel.notice.content
-    # A change from elsewhere while the operator types is shown once typing pauses, and not before.
-    panel.guidance.value = 0.5
+    assert 'data-alpha="10"' in panel.guidance_in_force.content and "in force" in panel.guidance_in_force.content
+    # The box keeps what was typed (never written while the operator may type on); "in force" says what applies.
+    time.sleep(panel.cfg.settle_s + 0.3)
+    assert panel.guidance.value == "42"
+    # A change from elsewhere is written into the box when it holds no uncommitted typing ...
     panel.apply(dataclasses.replace(panel.settings, guidance_strength=0.3))
-    assert panel.guidance.value == 0.5
-    assert wait_for(lambda: panel.guidance.value == 0.3, panel.cfg.settle_s + 2.0), "the value in force is not shown"
+    assert panel.guidance.value == "0.3" and 'data-alpha="0.3"' in panel.guidance_in_force.content
+    # ... and not while it does: the draft stays, the in-force line follows the bus.
+    panel.guidance.value = "0.5"
+    panel.apply(dataclasses.replace(panel.settings, guidance_strength=0.4))
+    assert panel.guidance.value == "0.5" and 'data-alpha="0.4"' in panel.guidance_in_force.content
+    panel.guidance.value = "abc"
+    panel.guidance_form.submit()
+    assert panel.settings.guidance_strength == 0.4 and "not a number" in panel.notice.content
     n = len(got)
     panel.assist.value = True
     assert len(got) == n + 1 and got[-1].assist is True
