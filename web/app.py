@@ -16,6 +16,7 @@ import viser
 from controller.world import PALM_UP_QUAT
 from controller.world.world import DEFAULT_WRIST_POS
 from web.access import TOKEN_PARAM, AccessPolicy, guarded_viser_server
+from web.control import ControlArbiter, ControlConfig
 from web.panels import ControlPanel, NodeStatusRow, PanelConfig, RecordingEntry, StatusPanel, estop_banner_text
 from web.plots import HoldTimer, LivePlots, PlotConfig, correction_size_mm
 from web.scene import GHOST_GUIDED, GHOST_TELEOP, RobotPose, SceneView, SceneViewConfig
@@ -38,6 +39,7 @@ class ConsoleAppConfig:
     scene: SceneViewConfig = field(default_factory=SceneViewConfig)
     panel: PanelConfig = field(default_factory=PanelConfig)
     plots: PlotConfig = field(default_factory=PlotConfig)
+    control: ControlConfig = field(default_factory=ControlConfig)  # one tab controls the settings (web.control)
     # Hand base pose for a model whose hand floats (mocap wrist) when no teleop command says where the wrist is.
     default_hand_base_pos: tuple[float, ...] = tuple(DEFAULT_WRIST_POS)
     default_hand_base_quat: tuple[float, ...] = tuple(PALM_UP_QUAT)
@@ -105,8 +107,12 @@ class ConsoleApp:
         self._bad_objects: set[str] = set()
         self.scene = SceneView(self.server, model_factory(object_name), cfg.scene)
         self.server.gui.add_markdown("## DexGen Teleop")
+        self.control = ControlArbiter(cfg.control)
         self.panel = ControlPanel(self.server, cfg.panel, on_settings, list_recordings, initial_settings,
-                                  legend_html=self.scene.legend_html())
+                                  legend_html=self.scene.legend_html(), may_edit=self.control.may_edit,
+                                  on_refused=self.control.refused)
+        # Each tab's control banner sits just under the e-stop banner, above the shortcuts.
+        self.control.gui_order = (self.panel.estop_banner.order + self.panel.shortcuts.order) / 2.0
         self.status = StatusPanel(self.server)
         self.plots = LivePlots(self.server, cfg.plots)
         self._hold = HoldTimer()
@@ -132,6 +138,7 @@ class ConsoleApp:
             self._clients += 1
             n = self._clients
         log.info("console: browser connected (client %d, %d open)", client.client_id, n)
+        self.control.connect(client)
         if self._on_clients_changed is not None:
             self._on_clients_changed(n)
 
@@ -140,6 +147,7 @@ class ConsoleApp:
             self._clients = max(0, self._clients - 1)
             n = self._clients
         log.info("console: browser disconnected (client %d, %d open)", client.client_id, n)
+        self.control.disconnect(client.client_id)
         if self._on_clients_changed is not None:
             self._on_clients_changed(n)
 
@@ -254,7 +262,8 @@ class ConsoleApp:
 
     def update_status(self, rows: list[NodeStatusRow], warning: str = "") -> None:
         """The node table and its status line; `warning` (e.g. a stopped recording) goes first on that line."""
-        line = f"console: {self.fps:.0f} scene fps · {self.clients} browser tab(s) · {self.url}"
+        line = (f"console: {self.fps:.0f} scene fps · {self.clients} browser tab(s), {self.control.summary()} · "
+                f"{self.url}")
         self.status.update(rows, f"{warning}  \n{line}" if warning else line)
 
     def close(self) -> None:

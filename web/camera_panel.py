@@ -81,9 +81,13 @@ class CameraPanel:
             self.mirror = gui.add_checkbox("Mirror (left hand)", s.camera_mirror,
                                            hint="Drive the right robot hand with your left hand")
             self.use = gui.add_button("Use this camera / video")
-        self.clutch.on_click(lambda _e: self._edit(clutch_engaged=not self._settings().clutch_engaged))
-        self.fingers.on_click(lambda _e: self._edit(fingers_paused=not self._settings().fingers_paused))
-        self.use.on_click(lambda _e: self._edit(
+        # client_id: the tab clicked; the edit is refused unless that tab holds control (web.control).
+        self.clutch.on_click(lambda e: self._edit(client_id=e.client_id,
+                                                  clutch_engaged=not self._settings().clutch_engaged))
+        self.fingers.on_click(lambda e: self._edit(client_id=e.client_id,
+                                                   fingers_paused=not self._settings().fingers_paused))
+        self.use.on_click(lambda e: self._edit(
+            client_id=e.client_id,
             input_source="camera", camera_device=int(round(float(self.device.value))),
             camera_video=str(self.video.value).strip(), camera_mirror=bool(self.mirror.value)))
         self.show_settings(s)

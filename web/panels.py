@@ -158,10 +158,15 @@ class ControlPanel:
         list_recordings: Callable[[], list[RecordingEntry]] = lambda: [],
         initial: ConsoleSettings | None = None,
         legend_html: str = "",
+        may_edit: Callable[[int | None], bool] | None = None,
+        on_refused: Callable[[int | None], None] | None = None,
     ) -> None:
         self.server = server
         self.cfg = cfg
         self._on_change = on_change
+        # Console arbitration (web.control): may this tab (Viser client id; None = not a tab) change settings?
+        self._may_edit = may_edit or (lambda _client_id: True)
+        self._on_refused = on_refused or (lambda _client_id: None)
         self._list_recordings = list_recordings
         self._lock = threading.RLock()
         self._syncing = 0
@@ -236,29 +241,52 @@ class ControlPanel:
             self.object = gui.add_dropdown("Object", objects, initial_value=s.object_name)
             self.reset = gui.add_button("Reset")
 
+        # The E-STOP engages from any tab (safety); every other change needs this tab to hold control (web.control).
         self.estop_button.on_click(lambda _e: self._edit(estop=True))
-        self.release_button.on_click(lambda _e: self._edit(estop=False))
-        self.assist.on_update(lambda _e: self._edit(assist=bool(self.assist.value)))
-        self.guidance_form.on_submit(lambda _e: self._commit_guidance())
-        self.ddim_steps.on_update(lambda _e: self._edit(ddim_steps=int(round(float(self.ddim_steps.value)))))
-        self.mode.on_update(lambda _e: self._edit(mode=str(self.mode.value)))
-        self.input_source.on_update(lambda _e: self._edit(input_source=str(self.input_source.value)))
-        self.gesture.on_update(lambda _e: self._edit(gesture=str(self.gesture.value)))
-        self.recording.on_update(lambda _e: self._pick_recording(str(self.recording.value)))
-        self.replay_again.on_click(lambda _e: self._replay_again())
+        gated = self._gated
+        self.release_button.on_click(gated(lambda _e: self._edit(estop=False)))
+        self.assist.on_update(gated(lambda _e: self._edit(assist=bool(self.assist.value))))
+        self.guidance.on_update(gated(lambda _e: None))  # a draft: nothing applies, but a read-only tab's is undone
+        self.guidance_form.on_submit(gated(lambda _e: self._commit_guidance()))
+        self.ddim_steps.on_update(gated(lambda _e: self._edit(ddim_steps=int(round(float(self.ddim_steps.value))))))
+        self.mode.on_update(gated(lambda _e: self._edit(mode=str(self.mode.value))))
+        self.input_source.on_update(gated(lambda _e: self._edit(input_source=str(self.input_source.value))))
+        self.gesture.on_update(gated(lambda _e: self._edit(gesture=str(self.gesture.value))))
+        self.recording.on_update(gated(lambda _e: self._pick_recording(str(self.recording.value))))
+        self.replay_again.on_click(gated(lambda _e: self._replay_again()))
         self.refresh.on_click(lambda _e: self.refresh_recordings())
-        self.play.on_click(lambda _e: self._edit(replay_playing=True))
-        self.pause.on_click(lambda _e: self._edit(replay_playing=False))
-        self.seek.on_update(lambda _e: self._edit_typed("seek", replay_seek_s=float(self.seek.value),
-                                                        replay_seek_seq=self.settings.replay_seek_seq + 1))
-        self.speed.on_update(lambda _e: self._edit(replay_speed=float(self.speed.value)))
-        self.loop.on_update(lambda _e: self._edit(replay_loop=bool(self.loop.value)))
-        self.task.on_update(lambda _e: self._pick_task(str(self.task.value)))
-        self.object.on_update(lambda _e: self._pick_object(str(self.object.value)))
-        self.reset.on_click(lambda _e: self._edit(reset_seq=self.settings.reset_seq + 1))
+        self.play.on_click(gated(lambda _e: self._edit(replay_playing=True)))
+        self.pause.on_click(gated(lambda _e: self._edit(replay_playing=False)))
+        self.seek.on_update(gated(lambda _e: self._edit_typed("seek", replay_seek_s=float(self.seek.value),
+                                                              replay_seek_seq=self.settings.replay_seek_seq + 1)))
+        self.speed.on_update(gated(lambda _e: self._edit(replay_speed=float(self.speed.value))))
+        self.loop.on_update(gated(lambda _e: self._edit(replay_loop=bool(self.loop.value))))
+        self.task.on_update(gated(lambda _e: self._pick_task(str(self.task.value))))
+        self.object.on_update(gated(lambda _e: self._pick_object(str(self.object.value))))
+        self.reset.on_click(gated(lambda _e: self._edit(reset_seq=self.settings.reset_seq + 1)))
         self._show(self.settings)
 
     # ---- changes from the GUI -------------------------------------------------------------------
+    def _gated(self, fn: Callable[[Any], None]) -> Callable[[Any], None]:
+        """A widget callback that runs only for the tab holding control (or for no tab: the server's own writes);
+        a read-only tab's change is undone in the widgets (they are every tab's) and that tab is told."""
+        def callback(event: Any) -> None:
+            client_id = getattr(event, "client_id", None)
+            if self._may_edit(client_id):
+                fn(event)
+                return
+            log.info("console: a change from read-only tab %s refused", client_id)
+            with self._lock:
+                self._syncing += 1
+                try:
+                    if self.guidance.value != self._alpha_box[0]:
+                        self.guidance.value = self._alpha_box[0]
+                finally:
+                    self._syncing -= 1
+                self._show(self.settings)
+            self._on_refused(client_id)
+        return callback
+
     def _edit_typed(self, widget: str, **changes: Any) -> None:
         """A change from a field the operator types into: applied (clamped) at once; the field gets the value in
         force written back only once typing has paused settle_s, and only if it differs from what was typed (a
@@ -302,8 +330,14 @@ class ControlPanel:
             self._alpha_box = (str(self.guidance.value), min(max(value, lo), hi))
         self._edit(guidance_strength=value)
 
-    def edit(self, **changes: Any) -> None:
-        """Change settings as the operator would (clamped, shown, sent): for panels outside this one."""
+    def edit(self, client_id: int | None = None, **changes: Any) -> None:
+        """Change settings as the operator would (clamped, shown, sent): for panels outside this one. `client_id`:
+        the tab the change came from (refused, and that tab told, unless it holds control)."""
+        if not self._may_edit(client_id):
+            self._on_refused(client_id)
+            with self._lock:
+                self._show(self.settings)
+            return
         self._edit(**changes)
 
     def _edit(self, **changes: Any) -> None:

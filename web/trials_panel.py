@@ -80,6 +80,10 @@ def status_html(status: Mapping[str, Any]) -> str:
             f'padding:2px 6px">' + "<br>".join(lines) + "</div>")
 
 
+def _read_only() -> None:
+    raise PermissionError("this tab is read-only: another tab has control (press Take control)")
+
+
 class TrialPanel:
     """Trial widgets on a Viser server (shared by every tab); `update(status)` refreshes the status box."""
 
@@ -92,6 +96,8 @@ class TrialPanel:
         # inside an action fires its on_update (which takes the lock again) on the same thread.
         self._lock = threading.RLock()
         self.message = ""
+        # Console arbitration (web.control): may this tab (Viser client id) act? The console sets it.
+        self.may_act: Callable[[int | None], bool] = lambda _client_id: True
         gui = server.gui
         c = choices
         with gui.add_folder(label):
@@ -126,6 +132,8 @@ class TrialPanel:
 
     # ---- actions ------------------------------------------------------------------------------------
     def _do(self, event: Any, what: str, action: Callable[[], Any], quiet: bool = False) -> None:
+        if not self.may_act(getattr(event, "client_id", None)):
+            action = _read_only  # refused and shown like any other refusal
         with self._lock:
             try:
                 result = action()

@@ -194,6 +194,8 @@ class ConsoleNode:
                                             cfg.scene_wait_s, cfg.state_fresh_s)
         if cfg.study:
             self.trial_controls.open(cfg.study)
+        if self.trial_panel is not None:
+            self.trial_panel.may_act = self.app.control.may_edit  # trials change settings too: control needed
         bus.start_heartbeat(cfg.heartbeat_hz, status=self._status)
         self.publish()
 

@@ -43,7 +43,7 @@ def test_camera_panel_shows_the_view_and_edits_the_settings(server):
     settings = [ConsoleSettings()]
     lock = threading.Lock()
 
-    def edit(**changes):
+    def edit(client_id=None, **changes):  # client_id: the tab (ControlPanel.edit refuses a read-only one)
         with lock:
             settings[0] = dataclasses.replace(settings[0], **changes)
 

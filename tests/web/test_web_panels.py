@@ -264,3 +264,48 @@ def test_repeated_stale_holds_are_counted_and_warned_about(server):
         assert "⚠️" not in app.panel.hold_warning.content and "5 in all" in app.panel.hold_warning.content
     finally:
         app.close()
+
+
+def test_one_tab_controls_the_settings_and_a_second_is_read_only_until_it_takes_control(server):
+    """Issue 24.6: two tabs never fight over α or the e-stop silently."""
+    from types import SimpleNamespace
+
+    from web.control import ControlArbiter
+
+    changes = []
+    arbiter = ControlArbiter()
+    panel = ControlPanel(server, PanelConfig(), changes.append, may_edit=arbiter.may_edit,
+                         on_refused=arbiter.refused)
+    first, second = (SimpleNamespace(client_id=i, gui=server.gui) for i in (1, 2))
+    arbiter.connect(first)
+    arbiter.connect(second)
+    assert arbiter.holder == 1 and arbiter.may_edit(1) and not arbiter.may_edit(2) and arbiter.may_edit(None)
+    banners = {t: arbiter._tabs[t].banner for t in (1, 2)}
+    assert 'data-role="control"' in banners[1].content and "tab #2" in banners[1].content
+    assert 'data-role="read-only"' in banners[2].content and arbiter._tabs[2].take.visible
+
+    def as_tab(client_id, cb_widget, value):
+        """A widget change from one tab: what Viser does (value set, then the callbacks with that client id)."""
+        cb_widget._impl.value = value  # what the page sent (a server-side write would run the callbacks)
+        for cb in cb_widget._impl.update_cb:
+            cb(SimpleNamespace(client_id=client_id, client=None, target=cb_widget))
+
+    as_tab(2, panel.assist, True)  # the read-only tab ticks assist: refused, put back, that tab told
+    assert panel.settings.assist is False and panel.assist.value is False and not changes
+    assert "not applied" in banners[2].content and arbiter.refusals == 1
+    for cb in panel.estop_button._impl.update_cb:  # the E-STOP engages from any tab
+        cb(SimpleNamespace(client_id=2, client=None, target=panel.estop_button))
+    assert panel.settings.estop is True
+    for cb in panel.release_button._impl.update_cb:  # ... but releasing it needs control
+        cb(SimpleNamespace(client_id=2, client=None, target=panel.release_button))
+    assert panel.settings.estop is True
+    panel.edit(client_id=2, clutch_engaged=False)  # other panels' edits go through the same gate
+    assert panel.settings.clutch_engaged is True
+    arbiter.take(2)  # the second tab takes control: the first is told who took it
+    assert arbiter.holder == 2 and "control taken by tab #2" in banners[1].content
+    as_tab(2, panel.assist, True)
+    assert panel.settings.assist is True
+    as_tab(1, panel.assist, False)
+    assert panel.settings.assist is True
+    arbiter.disconnect(2)  # the holder closes: the tab left takes over
+    assert arbiter.holder == 1 and arbiter.may_edit(1) and "closed" in banners[1].content
