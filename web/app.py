@@ -119,7 +119,8 @@ class ConsoleApp:
         self._last_state_seq: int | None = None
         self._last_action_seq: int | None = None
         self._frame_times: deque[float] = deque(maxlen=120)
-        self._holds: deque[tuple[float, int]] = deque()  # (time, robot's stale_holds) over the last minute
+        # (time, robot's stale_holds, its holds per reason code) over the last minute
+        self._holds: deque[tuple[float, int, dict[str, int]]] = deque()
         self._lock = threading.Lock()
         self._clients = 0
         self.server.on_client_connect(self._client_connected)
@@ -203,7 +204,7 @@ class ConsoleApp:
         self._plot(state, action, now_s)
         if state is None:
             return False
-        self._count_holds(state.get("stale_holds"), now_s)
+        self._count_holds(state.get("stale_holds"), (state.get("safety") or {}).get("stale_causes"), now_s)
         if state.get("object_name"):
             self._ensure_object(str(state["object_name"]))
         self.scene.update(
@@ -218,17 +219,22 @@ class ConsoleApp:
         self._frame_times.append(time.monotonic())
         return True
 
-    def _count_holds(self, total: Any, now_s: float) -> None:
-        """Samples of the robot's stale-hold counter over the last minute, shown (and warned about) in the panel."""
+    def _count_holds(self, total: Any, causes: Any, now_s: float) -> None:
+        """Samples of the robot's stale-hold counters (all, and per reason code) over the last minute, shown (and
+        warned about) in the panel with the robot's own words for each reason."""
         if not isinstance(total, int) or isinstance(total, bool):
             return
+        causes = causes if isinstance(causes, Mapping) else {}
+        per_code = {str(c): int(v.get("holds", 0)) for c, v in causes.items() if isinstance(v, Mapping)}
         h = self._holds
         if h and total < h[-1][1]:
             h.clear()  # the robot restarted: its counter starts over
-        h.append((now_s, total))
+        h.append((now_s, total, per_code))
         while len(h) > 1 and h[1][0] <= now_s - 60.0:
             h.popleft()
-        self.panel.set_stale_holds(total, total - h[0][1])
+        first = h[0][2]
+        minute = {c: n - first.get(c, 0) for c, n in per_code.items() if n - first.get(c, 0) > 0}
+        self.panel.set_stale_holds(total, total - h[0][1], minute, causes)
 
     def _plot(self, state: Message | None, action: Message | None, now_s: float) -> None:
         if state is not None and state.get("seq") != self._last_state_seq:

@@ -535,16 +535,28 @@ class ControlPanel:
             if self.replay_status.content != text:
                 self.replay_status.content = text
 
-    def set_stale_holds(self, total: int, last_minute: int, warn_at: int = 3) -> None:
-        """The robot's "no fresh command: holding" count; a warning when it keeps happening (warn_at a minute)."""
+    def set_stale_holds(self, total: int, last_minute: int, minute_by_cause: Mapping[str, int] | None = None,
+                        causes: Mapping[str, Mapping[str, Any]] | None = None, warn_at: int = 3) -> None:
+        """The robot's "no fresh hand command: holding" count; a warning when it keeps happening (warn_at a minute),
+        with the count per reason and the late node in the robot's own words (robot/state `safety.stale_causes`)."""
+        causes = causes or {}
+
+        def why(code: str) -> str:
+            return str((causes.get(code) or {}).get("why") or code)
+
         if total <= 0:
             text = ""
         elif last_minute >= warn_at:
-            text = (f"⚠️ **The robot held {last_minute}× in the last minute: no fresh "
-                    f"{'controller' if self.settings.assist else 'teleop'} command** (the controller or input is too "
-                    f"slow or stopped; {total} holds in all)")
+            lines = [f"- **{n}×** `{c}`: {why(c)}" for c, n in sorted((minute_by_cause or {}).items(),
+                                                                       key=lambda x: -x[1])]
+            text = (f"⚠️ **The robot held {last_minute}× in the last minute: no fresh hand command** "
+                    f"({total} holds in all)" + ("; per reason:\n" + "\n".join(lines) if lines else
+                                                 "; the robot reports no reasons (an older robot node)"))
         else:
-            text = f"robot holds for want of a fresh command: {total} in all, {last_minute} in the last minute"
+            per = ", ".join(f"{c} {int((v or {}).get('holds', 0))} (late: {(v or {}).get('late', '?')})"
+                            for c, v in sorted(causes.items()))
+            text = (f"robot holds for want of a fresh hand command: {total} in all, {last_minute} in the last minute"
+                    + (f"; {per}" if per else ""))
         if self.hold_warning.content != text:
             self.hold_warning.content = text
 

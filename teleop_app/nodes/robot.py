@@ -15,6 +15,7 @@ from controller.world import OBJECTS, World, WorldConfig
 from teleop_app.bus import Bus, keys, publisher_session
 from teleop_app.nodes.lifecycle import stop_on_signals
 from teleop_app.nodes.robot_safety import EstopLatch, RobotLimits, SafetyConfig, stream_age_s
+from teleop_app.nodes.stale_causes import causes_report, check_stream, describe, stale_cause
 from teleop_app.tasks.catalog import TaskStart
 from teleop_app.tasks.scenes import TaskScenes, TaskScenesConfig
 from teleop_app.trials.fall import grasped
@@ -157,6 +158,8 @@ class RobotNode:
         self._pace_anchor = (time.monotonic(), self.world.sim_time_s)
         self.resets = 0
         self.stale_holds = 0
+        self.stale_causes: dict[str, int] = {}  # holds per reason code (stale_causes.STALE_CAUSES), published
+        self._stale_cause = ("", "")  # (code, log text) of the hold now or last
         self.ticks = 0
         bus.start_heartbeat(cfg.heartbeat_hz, status=self._status)
 
@@ -167,7 +170,10 @@ class RobotNode:
             task = f", task {self._task}: {self.scenes.status(self._task)}"
         elif self.scene is not None:
             task = f", task {self.scene.task}"
-        return f"{self._source}, {obj}{task}, {self.resets} reset(s)"
+        holds = ""
+        if self.stale_causes:
+            holds = ", holds: " + " ".join(f"{c} {n}" for c, n in sorted(self.stale_causes.items()))
+        return f"{self._source}, {obj}{task}, {self.resets} reset(s){holds}"
 
     def stop(self) -> None:
         self._stop.set()
@@ -196,8 +202,9 @@ class RobotNode:
         if decision.stale != self._was_stale and (decision.stale or decision.hand_q is not None):
             if decision.stale:
                 self.stale_holds += 1  # published: the console counts them and warns when they keep happening
-                log.warning("robot: no fresh hand command (operator input older than %.0f ms): hand and arm held",
-                            self.cfg.stale_after_s * 1e3)
+                code, why = self._stale_cause
+                self.stale_causes[code] = self.stale_causes.get(code, 0) + 1
+                log.warning("robot: no fresh hand command [%s: %s]: hand and arm held", code, why)
             else:
                 log.info("robot: commands fresh again (%s)", decision.source)
             self._was_stale = decision.stale
@@ -352,11 +359,20 @@ class RobotNode:
         msg = decision.hand_msg
         if msg is not None:
             self._input_age_s = stream_age_s(msg, teleop_rx if msg is teleop else action_rx, now_ns)
+        if decision.stale and not self._was_stale:  # a hold begins: say why (and which node was late)
+            self._note_stale_cause(config, now_ns)
         self._apply(decision)
         if self._applied_pub is not None and decision.hand_msg is not None and decision.source in ("teleop",
                                                                                                      "controller"):
             self._note_applied(decision, teleop_rx if decision.hand_msg is teleop else action_rx)
         return decision
+
+    def _note_stale_cause(self, config: dict[str, Any] | None, now_ns: int) -> None:
+        assist = bool(config["assist"]) if config is not None else self.cfg.assist
+        checks = (check_stream(self._teleop, self.cfg.stale_after_s, now_ns),
+                  check_stream(self._action, self.cfg.stale_after_s, now_ns))
+        code = stale_cause(assist, *checks)
+        self._stale_cause = (code, describe(code, self.cfg.stale_after_s, checks[code.startswith("action")]))
 
     def _fresh(self, reader, now_ns: int) -> tuple[dict[str, Any] | None, int]:
         """The newest message of a command stream if fresh: arrived within stale_after_s and, when it says how old
@@ -408,6 +424,9 @@ class RobotNode:
             config_seq=int(config["seq"]) if config is not None else -1,
             hand=decision.source, arm=decision.arm_source,
             limited=sorted(acted), limit_counts=dict(self._limits.counts),
+            # Why the robot holds (now: stale_reason, "" when it does not) and its holds per reason since start.
+            stale_reason=self._stale_cause[0] if decision.stale else "",
+            stale_causes=causes_report(self.stale_causes, self.cfg.stale_after_s),
         )
         if decision.hand_msg is not None and self._input_age_s is not None:
             report["input_age_ms"] = round(self._input_age_s * 1e3, 3)

@@ -7,7 +7,7 @@ import time
 import numpy as np
 import pytest
 
-from controller.world import HAND_Q_LOWER, HAND_Q_UPPER, HandKinematics
+from controller.world import DEFAULT_HAND_Q, HAND_Q_LOWER, HAND_Q_UPPER, HandKinematics
 from helpers import wait_for
 from teleop_app.bus import Bus, find_free_base_port, keys
 from teleop_app.nodes.robot import decide
@@ -210,3 +210,65 @@ def test_reset_mid_run_keeps_real_time():
             node.stop()
             runner.join(10)
         assert 0.8 < rtf < 1.2, f"real-time factor {rtf:.2f} after a reset (sim time fast-forwarded)"
+
+
+def test_each_hold_names_its_cause_and_the_late_node():
+    """Issue 25.4: the robot's state carries the reason code of each hold and the counts per reason, so the page can
+    say what the log says (input late vs. nothing sent vs. the guidance service late)."""
+    with _robot_node_in_process() as (node, bus, config):
+        teleop = bus.publisher(keys.TELEOP_COMMAND)
+        assert teleop.wait_matched(5.0)
+        sent = config.publish(**CONSOLE_FIELDS, object_name="cube_large")
+        assert wait_for(lambda: (m := node._config.get()) is not None and m["seq"] == sent["seq"], 5.0)
+        q = np.clip(DEFAULT_HAND_Q, HAND_Q_LOWER, HAND_Q_UPPER)
+
+        def follow():
+            for _ in range(100):
+                teleop.publish(**command(q))
+                time.sleep(0.01)
+                if (s := node.tick())["command_source"] == "teleop":
+                    return s
+            raise AssertionError("the robot never followed the teleop command")
+
+        def hold_after(send_old: bool):
+            deadline = time.monotonic() + 3.0
+            while time.monotonic() < deadline:
+                if send_old:  # commands keep coming, but from a glove frame 0.3 s old: the input is late
+                    teleop.publish(**command(q), glove_age_s=0.3)
+                time.sleep(0.02)
+                if (s := node.tick())["stale"]:
+                    return s
+            raise AssertionError("the robot never held")
+
+        follow()
+        s = hold_after(send_old=True)
+        assert s["safety"]["stale_reason"] == "teleop_input_old"
+        causes = s["safety"]["stale_causes"]
+        assert causes["teleop_input_old"]["holds"] == 1 and causes["teleop_input_old"]["late"] == "input"
+        follow()
+        s = hold_after(send_old=False)  # nothing comes at all
+        assert s["safety"]["stale_reason"] == "teleop_missing"
+        # Assist on: the hand follows the controller's action; then actions stop while teleop commands stay fresh:
+        # the guidance service is the late node.
+        action = bus.publisher(keys.CONTROLLER_ACTION)
+        assert action.wait_matched(5.0)
+        sent = config.publish(**{**CONSOLE_FIELDS, "assist": True}, object_name="cube_large")
+        assert wait_for(lambda: (m := node._config.get()) is not None and m["seq"] == sent["seq"], 5.0)
+        for _ in range(100):
+            teleop.publish(**command(q))
+            action.publish(command_seq=0, hand_q_target=q, keypoint_offsets=np.zeros((2, 8, 3)), input_offsets=np.zeros((2, 8, 3)),
+                           assist=True, guidance_strength=1.0, ddim_steps=10, latency_ms=5.0)
+            time.sleep(0.01)
+            if node.tick()["command_source"] == "controller":
+                break
+        else:
+            raise AssertionError("the robot never followed the controller")
+        for _ in range(300):
+            teleop.publish(**command(q))
+            time.sleep(0.01)
+            if (s := node.tick())["stale"]:
+                break
+        assert s["stale"] and s["safety"]["stale_reason"] == "action_missing"
+        causes = s["safety"]["stale_causes"]
+        assert causes["action_missing"]["late"] == "guidance" and sum(c["holds"] for c in causes.values()) == 3
+        assert "late: guidance" in causes["action_missing"]["why"]

@@ -144,10 +144,17 @@ def set_frozen(tab, frozen: bool) -> None:
     cdp.send("Page.setWebLifecycleState", {"state": "frozen" if frozen else "active"})
 
 
-def guidance_box(tab, node):
-    """The number box of the α slider."""
-    uuid = node.app.panel.guidance._impl.uuid
-    return tab.locator(f'div:has(> [id="{uuid}"]) input.mantine-NumberInput-input')
+def guidance_box(tab):
+    """The α box (committed on Enter or blur)."""
+    return tab.locator("form:has(#dexgen-alpha-in-force) input").first
+
+
+def take_control(tab) -> None:
+    """Press "Take control" in a read-only tab (console arbitration, issue 24.6); nothing if it has control."""
+    tab.locator("#dexgen-control").wait_for(timeout=30000)
+    if tab.locator("#dexgen-control").get_attribute("data-role") != "control":
+        tab.get_by_role("button", name="Take control").dispatch_event("click")
+        tab.locator("#dexgen-control[data-role=control]").wait_for(timeout=15000)
 
 
 def canvas_png(page) -> bytes:
@@ -206,19 +213,25 @@ def test_second_tab_sees_and_changes_the_same_state(rig, page, second_tab):
         other.goto(node.url)
         other.wait_for_selector("#dexgen-assist-banner", timeout=30000)
         assert wait_for(lambda: other.get_by_label("DexGen assist").is_checked(), 5.0)
+        # A second tab is read-only until it takes control (issue 24.6).
+        other.locator("#dexgen-control[data-role=read-only]").wait_for(timeout=10000)
+        other.get_by_role("button", name="Take control").dispatch_event("click")
+        other.locator("#dexgen-control[data-role=control]").wait_for(timeout=10000)
         n = len(fake.configs)
         other.get_by_label("DexGen assist").uncheck()
         assert wait_for(lambda: any(not m["assist"] for m in fake.configs_since(n)), 5.0)
         # A typed α beyond the range is clamped and the clamp is shown.
-        box = guidance_box(other, node)
+        box = guidance_box(other)
         box.fill("99")
         box.press("Enter")
         assert wait_for(lambda: node.app.panel.settings.guidance_strength == 10.0, 5.0)
         other.get_by_text("clamped to 10").first.wait_for(timeout=5000)
+        assert other.locator("#dexgen-alpha-in-force").get_attribute("data-alpha") == "10"
         set_frozen(other, True)  # kept open (frozen) for the trial test
         set_frozen(page, False)
         assert wait_for(lambda: not page.get_by_label("DexGen assist").is_checked(), 10.0), "the first tab kept ON"
-        assert wait_for(lambda: guidance_box(page, node).input_value() == "10", 10.0)
+        assert wait_for(lambda: page.locator("#dexgen-alpha-in-force").get_attribute("data-alpha") == "10", 10.0)
+        page.locator("#dexgen-control[data-role=read-only]").wait_for(timeout=10000)  # told another tab has control
     finally:
         set_frozen(page, False)
 
@@ -227,6 +240,7 @@ def test_a_trial_runs_from_the_page_and_a_second_tab_cannot_start_another(rig, p
     node, fake, _ = rig
     other = second_tab
     study = node.trials.study
+    take_control(page)  # the tab test left the second tab in control
     # dispatch_event rather than click(): click waits for the button to sit still over two animation frames,
     # which takes seconds while SwiftShader renders on a loaded CPU; the React handler and the websocket are the same.
     page.get_by_role("button", name="Start trial").dispatch_event("click")
@@ -245,10 +259,13 @@ def test_a_trial_runs_from_the_page_and_a_second_tab_cannot_start_another(rig, p
             other.goto(node.url)
         set_frozen(other, False)
         other.locator("#dexgen-trial-status[data-state=running]").wait_for(timeout=30000)
-        other.get_by_role("button", name="Start trial").dispatch_event("click")
+        other.get_by_role("button", name="Start trial").dispatch_event("click")  # read-only: refused
         other.get_by_text("start refused").first.wait_for(timeout=10000)
+        assert "read-only" in node.trial_panel.message
+        take_control(other)
+        other.get_by_role("button", name="Start trial").dispatch_event("click")  # in control, but one is running
+        assert wait_for(lambda: tid in node.trial_panel.message, 10.0), node.trial_panel.message
         assert node.trials.running and node.trials.status().trial_id == tid
-        assert tid in node.trial_panel.message
         other.get_by_role("button", name="Stop trial").dispatch_event("click")
         assert wait_for(lambda: not node.trials.running, 10.0)
         other.locator("#dexgen-trial-status[data-state=idle]").wait_for(timeout=10000)

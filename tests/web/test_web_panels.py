@@ -266,6 +266,33 @@ def test_repeated_stale_holds_are_counted_and_warned_about(server):
         app.close()
 
 
+def test_the_hold_warning_counts_each_reason_and_names_the_late_node(server):
+    """Issue 25.4: the page said "no fresh controller command" while the robot's log said the operator input was
+    old; now it shows the robot's reasons (robot/state safety.stale_causes), counted per reason over the minute."""
+    from teleop_app.nodes.stale_causes import causes_report
+
+    app = ConsoleApp(ConsoleAppConfig(port=0), lambda name: build_scene(SceneConfig(object_name=name)),
+                     lambda s: None, object_name="cube_large", initial_settings=ConsoleSettings(assist=True))
+    try:
+        from controller.world import ARM_HOME_Q, DEFAULT_HAND_Q
+        state = dict(seq=1, sim_time_s=1.0, hand_q=DEFAULT_HAND_Q, arm_q=ARM_HOME_Q, object_name="cube_large",
+                     object_pos=np.array([0.55, 0, 0.3]), object_quat=np.array([1.0, 0, 0, 0]),
+                     keypoints=np.zeros((8, 3)), command_source="hold", contacts={}, stale_holds=1,
+                     safety={"stale_causes": causes_report({"teleop_input_old": 1}, 0.2)})
+        app.frame(state, None, None, now_s=100.0)
+        text = app.panel.hold_warning.content
+        assert "teleop_input_old 1 (late: input)" in text and "controller" not in text
+        causes = causes_report({"teleop_input_old": 5, "action_missing": 2}, 0.2)
+        app.frame({**state, "seq": 2, "stale_holds": 7, "safety": {"stale_causes": causes}}, None, None, now_s=130.0)
+        text = app.panel.hold_warning.content
+        assert "⚠️" in text and "6×" in text  # 6 in the last minute: 4 input, 2 guidance
+        assert "**4×** `teleop_input_old`" in text and "late: input" in text
+        assert "**2×** `action_missing`" in text and "late: guidance" in text
+        assert "no fresh controller command" not in text and "limit 200 ms" in text
+    finally:
+        app.close()
+
+
 def test_one_tab_controls_the_settings_and_a_second_is_read_only_until_it_takes_control(server):
     """Issue 24.6: two tabs never fight over α or the e-stop silently."""
     from types import SimpleNamespace
