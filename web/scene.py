@@ -50,10 +50,14 @@ class SceneViewConfig:
     hand_free_joint: str = "allegro/wrist_free"  # only in the mocap-wrist model
     object_free_joint: str = "object/freejoint"
     object_body_prefix: str = "object"
-    # Each ghost's label sits just off one of its own fingertips (index for teleop, ring for guided), so it moves
-    # with that ghost and the two never overlap.
+    # Each ghost's label hangs from one of its own fingertips (index for teleop, ring for guided) on a leader line in
+    # the ghost's colour: teleop's above the hand (text above its point), guided's below (text below its point). At
+    # the same spot, as before issue 25.2, the two read "raw teleop cocontroller passthrough"; split vertically about
+    # one point they cannot overlap in a view whose up is +z (the console's) unless it looks straight down.
     label_tips: tuple[str, str] = (FINGERTIP_GEOM_NAMES[0], FINGERTIP_GEOM_NAMES[2])
-    label_offset_m: float = 0.025
+    label_lift_m: tuple[float, float] = (0.06, -0.06)  # world z from the fingertip to the label: teleop, guided
+    label_anchors: tuple[str, str] = ("bottom-center", "top-center")
+    label_font_scale: float = 0.8
     tip_keypoints: tuple[int, ...] = (4, 5, 6, 7)  # fingertip rows of the (8, 3) keypoints
 
 
@@ -254,16 +258,23 @@ class SceneView:
                 f"{r}/arrows/guided", empty, cfg.guided_color, thickness=cfg.arrow_thickness_m, visible=False),
         }
         self._labels = {
-            GHOST_TELEOP: self.server.scene.add_label(f"{r}/labels/teleop", "raw teleop", font_screen_scale=0.8),
-            GHOST_GUIDED: self.server.scene.add_label(f"{r}/labels/guided", "DexGen: no controller",
-                                                      font_screen_scale=0.8),
+            ghost: self.server.scene.add_label(f"{r}/labels/{short}", text, font_screen_scale=cfg.label_font_scale,
+                                               anchor=anchor)
+            for ghost, short, text, anchor in zip(GHOSTS, ("teleop", "guided"), ("raw teleop", "DexGen: no controller"),
+                                                  cfg.label_anchors)
         }
-        self.stats.meshes_created += 4
+        self._leaders = {
+            ghost: self.server.scene.add_line_segments(f"{r}/labels/{short}_leader", empty, color, thickness=0.001)
+            for ghost, short, color in zip(GHOSTS, ("teleop", "guided"), (cfg.teleop_color, cfg.guided_color))
+        }
+        self.stats.meshes_created += 6
         self.nodes = {f"static/{p}": h for p, h in self._static.handles.items()}
         for name, layer in self._layers.items():
             self.nodes.update({f"{name}/{p}": h for p, h in layer.handles.items()})
         self.nodes.update({"arrows/commanded": self._arrows[GHOST_TELEOP], "arrows/guided": self._arrows[GHOST_GUIDED],
-                           "labels/teleop": self._labels[GHOST_TELEOP], "labels/guided": self._labels[GHOST_GUIDED]})
+                           "labels/teleop": self._labels[GHOST_TELEOP], "labels/guided": self._labels[GHOST_GUIDED],
+                           "labels/teleop_leader": self._leaders[GHOST_TELEOP],
+                           "labels/guided_leader": self._leaders[GHOST_GUIDED]})
         log.info("scene: %d geoms (%d static, %d moving, %d hand) as %d batched meshes", model.ngeom, len(static),
                  len(moving), len(hand), sum(len(layer.handles) for layer in (self._static, *self._layers.values())))
 
@@ -275,7 +286,7 @@ class SceneView:
     def remove(self) -> None:
         for layer in (self._static, *self._layers.values()):
             layer.remove()
-        for h in (*self._arrows.values(), *self._labels.values()):
+        for h in (*self._arrows.values(), *self._labels.values(), *self._leaders.values()):
             h.remove()
         self._layers.clear()
         self.nodes = {}
@@ -337,23 +348,27 @@ class SceneView:
             self._pose_target(target, rd, base_pos, base_R)
             for name, offsets in ((GHOST_TELEOP, input_offsets), (GHOST_GUIDED, guided_offsets)):
                 self._pose_arrows(name, keypoints, offsets, base_pos, base_R)
-            for name, q in ((GHOST_TELEOP, teleop_q), (GHOST_GUIDED, guided_q)):
-                self._labels[name].position = self.label_anchor(name if q is not None else ROBOT, name)
+            tips = {name: self.label_tip(name if q is not None else ROBOT, name)
+                    for name, q in ((GHOST_TELEOP, teleop_q), (GHOST_GUIDED, guided_q))}
+            for name, at in self.label_anchors(tips).items():
+                self._labels[name].position = at
+                self._leaders[name].points = np.array([[tips[name], at]], np.float32)
         self.stats.frames += 1
         self.stats.last_update_ms = (time.perf_counter() - t0) * 1e3
 
-    def label_anchor(self, data_of: str, ghost: str) -> np.ndarray:
-        """Where a ghost's label goes: just off its fingertip (label_tips), away from the palm; on the robot hand's
-        fingertip while the ghost is hidden."""
-        d = self._data[data_of]
+    def label_tip(self, data_of: str, ghost: str) -> np.ndarray:
+        """The fingertip a ghost's label hangs from (label_tips), on the ghost, or on the robot hand while hidden."""
         g = self._label_geoms[ghost]
         if g < 0:
             return self.hand_base_pose()[0]
-        tip = d.geom_xpos[g]
-        base = d.xpos[self._hand_base]
-        away = tip - base
-        n = np.linalg.norm(away)
-        return tip + (self.cfg.label_offset_m * away / n if n > 1e-9 else 0.0)
+        return self._data[data_of].geom_xpos[g].copy()
+
+    def label_anchors(self, tips: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """Where the labels go: label_lift_m above (teleop) and below (guided) the point between the two fingertips.
+        One common point, not each its own tip: seen from above, the ring tip can sit higher on the screen than
+        the index tip, and the split would flip."""
+        mid = np.mean([tips[g] for g in GHOSTS], axis=0)
+        return {g: mid + np.array([0.0, 0.0, self.cfg.label_lift_m[i]]) for i, g in enumerate(GHOSTS)}
 
     def _pose_target(self, target, rd: mujoco.MjData, base_pos: np.ndarray, base_R: np.ndarray) -> None:
         layer = self._layers[GHOST_TARGET]

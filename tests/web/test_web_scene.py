@@ -154,3 +154,74 @@ def test_pose_update_rate(server, model):
         assert fps >= 60, f"only {fps:.0f} pose updates/s"
     finally:
         view.remove()
+
+
+def _label_box(view, ghost: str, cam_pos, look_at, size=(760, 540), fov_deg=75.0) -> tuple[float, ...]:
+    """The screen box (x0, y0, x1, y1, px) of a ghost's label as the page draws it: a pinhole camera with up +z
+    (Viser's fov is vertical), the label's anchor, 12 CSS px per em at its font scale, ~0.6 em per character."""
+    h = view.nodes[f"labels/{'teleop' if ghost == GHOST_TELEOP else 'guided'}"]
+    cam_pos, look_at = np.asarray(cam_pos, float), np.asarray(look_at, float)
+    fwd = (look_at - cam_pos) / np.linalg.norm(look_at - cam_pos)
+    right = np.cross(fwd, [0.0, 0.0, 1.0])
+    right /= np.linalg.norm(right)
+    up = np.cross(right, fwd)
+    rel = np.asarray(h.position, float) - cam_pos
+    depth = rel @ fwd
+    f = 0.5 * size[1] / np.tan(np.radians(fov_deg) / 2)
+    x, y = size[0] / 2 + f * (rel @ right) / depth, size[1] / 2 - f * (rel @ up) / depth
+    em = 12.0 * view.cfg.label_font_scale
+    w, hgt = 0.6 * em * len(str(h.text)), 1.3 * em
+    vert, horiz = str(h.anchor).split("-")
+    x0 = {"left": x, "center": x - w / 2, "right": x - w}[horiz]
+    y0 = {"top": y, "center": y - hgt / 2, "bottom": y - hgt}[vert]
+    return x0, y0, x0 + w, y0 + hgt
+
+
+def _overlap(a, b) -> bool:
+    return a[0] < b[2] and b[0] < a[2] and a[1] < b[3] and b[1] < a[3]
+
+
+def test_ghost_labels_do_not_overlap_in_the_default_view_or_any_orbit(server, model):
+    """Issue 25.2: the two ghost labels read "raw teleop cocontroller passthrough…" at the default view: they sat at
+    nearly the same spot. Now one hangs above the hand, one below, each on a leader line from its ghost's tip."""
+    from web import ConsoleAppConfig
+    from web.scene import SceneViewConfig
+
+    app_cfg = ConsoleAppConfig()
+    texts = {GHOST_TELEOP: "raw teleop command", GHOST_GUIDED: "controller passthrough (assist OFF)"}
+
+    def boxes(view, cam_pos, look_at=app_cfg.camera_look_at, size=(760, 540)):
+        return [_label_box(view, g, cam_pos, look_at, size) for g in (GHOST_TELEOP, GHOST_GUIDED)]
+
+    def orbits():
+        look = np.asarray(app_cfg.camera_look_at)
+        for az in np.radians(np.arange(0, 360, 30)):
+            for el in np.radians((5, 20, 35, 50, 65)):  # side to steeply above (straight down they can meet)
+                for dist in (0.25, 0.6, 1.5):  # zoomed in to zoomed out
+                    yield look + dist * np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
+
+    view = SceneView(server, model)
+    old = SceneView(server, model, SceneViewConfig(root="/old", label_lift_m=(0.0, 0.0),
+                                                   label_anchors=("top-left", "top-left")))
+    try:
+        for i in range(0, 60, 10):
+            for v in (view, old):
+                v.update(pose(i), teleop_q=DEFAULT_HAND_Q + 0.35, guided_q=DEFAULT_HAND_Q + 0.15)
+                for g, text in texts.items():
+                    v.set_label(g, text)
+            for size in ((760, 540), (1280, 720)):
+                a, b = boxes(view, app_cfg.camera_position, size=size)
+                assert not _overlap(a, b), f"labels overlap in the default view {size}: {a} {b}"
+            for cam in orbits():
+                a, b = boxes(view, cam)
+                assert not _overlap(a, b), f"labels overlap seen from {cam}: {a} {b}"
+            # Each label hangs from its own ghost's fingertip (the leader line starts on the ghost).
+            for g, short in ((GHOST_TELEOP, "teleop"), (GHOST_GUIDED, "guided")):
+                start = view.nodes[f"labels/{short}_leader"].points[0, 0]
+                assert np.min(np.linalg.norm(view.ghost_geom_positions(g) - start, axis=1)) < 0.01
+        # Both at their fingertips with the same anchor (the old layout): they overlap in the default view.
+        a, b = boxes(old, app_cfg.camera_position)
+        assert _overlap(a, b), "the old layout does not overlap: the test would not catch issue 25.2"
+    finally:
+        view.remove()
+        old.remove()

@@ -127,37 +127,40 @@ def test_choosing_a_task_in_the_page_sets_object_palm_and_target_ghost(rig):
     time.sleep(0.5)
     assert wait_for(lambda: GHOST_TARGET in scene._layers and scene.ghost_visible(GHOST_TARGET), 10.0), \
         "no target-grasp ghost"
-    # Each label sits on its own ghost hand (within 5 cm of its geometry), not 20-30 cm away from it.
+    # Each label hangs from its own ghost hand on a leader line (it starts on the ghost's geometry), and sits near it.
     for ghost, label in ((GHOST_TELEOP, "labels/teleop"), (GHOST_GUIDED, "labels/guided")):
-        pos = np.asarray(scene.nodes[label].position)
+        start = np.asarray(scene.nodes[f"{label}_leader"].points)[0, 0]
         data_of = ghost if scene.ghost_visible(ghost) else "robot"
         geoms = scene._data[data_of].geom_xpos[np.concatenate([i.geom for i in scene._layers[ghost].instances.values()])]
-        assert np.min(np.linalg.norm(geoms - pos, axis=1)) < 0.05, f"{label} floats away from its hand"
+        assert np.min(np.linalg.norm(geoms - start, axis=1)) < 0.01, f"{label}'s leader does not start on its hand"
+        assert np.linalg.norm(np.asarray(scene.nodes[label].position) - start) < 0.12, f"{label} floats away"
 
 
-def guidance_box(page, console):
-    uuid = console.app.panel.guidance._impl.uuid
-    return page.locator(f'div:has(> [id="{uuid}"]) input.mantine-NumberInput-input')
+def guidance_box(page):
+    """The α box (committed on Enter or blur, issue 25.3)."""
+    return page.locator("form:has(#dexgen-alpha-in-force) input").first
 
 
-def test_alpha_field_ends_equal_to_the_value_in_force_when_typed_quickly(rig):
+def test_alpha_typed_quickly_is_in_force_only_as_typed(rig):
     _, console, _, page, _, _ = rig
-    box = guidance_box(page, console)
+    box = guidance_box(page)
     box.click()
     box.press("Control+a")
-    box.press_sequentially("50", delay=30)  # over the range: clamped to 10 ...
+    box.press_sequentially("50", delay=30)  # over the range ...
     box.press("Control+a")
-    box.press_sequentially("0.05", delay=30)  # ... and at once the value meant
+    box.press_sequentially("0.05", delay=30)  # ... and at once the value meant, then Enter
+    box.press("Enter")
     assert wait_for(lambda: console.app.panel.settings.guidance_strength == 0.05, 15.0), \
         f"α in force {console.app.panel.settings.guidance_strength}, field shows {box.input_value()!r}"
     time.sleep(console.app.panel.cfg.settle_s + 0.5)
-    assert wait_for(lambda: box.input_value() == "0.05", 15.0), f"field shows {box.input_value()!r}, α = 0.05"
+    assert box.input_value() == "0.05"
     box.press("Control+a")
     box.press_sequentially("99", delay=30)
-    box.press("Tab")
+    box.press("Tab")  # leaving the box commits it: clamped, and the page says so
     assert wait_for(lambda: console.app.panel.settings.guidance_strength == 10.0, 15.0)
-    assert wait_for(lambda: box.input_value() == "10", 15.0), f"field shows {box.input_value()!r}, α = 10"
     page.get_by_text("clamped to 10").first.wait_for(timeout=15000)
+    assert wait_for(lambda: page.locator("#dexgen-alpha-in-force").get_attribute("data-alpha") == "10", 15.0)
+    box.click()
     box.press("Control+a")
     box.press_sequentially("0.05", delay=30)
     box.press("Tab")
@@ -221,7 +224,7 @@ def test_space_engages_the_e_stop_and_the_button_releases_it(rig):
     release.dispatch_event("click")
     assert wait_for(lambda: not console.app.panel.settings.estop, 10.0)
     # Typing a space into a field is the field's, not an e-stop.
-    box = guidance_box(page, console)
+    box = guidance_box(page)
     box.click()
     box.press("Space")
     time.sleep(0.5)
