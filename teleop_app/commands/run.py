@@ -61,6 +61,10 @@ def build_nodes(args: argparse.Namespace) -> list:
 
     arm = not args.no_arm
     task = getattr(args, "task", "free")
+    # Recordings travel as names inside the recordings folder: the nodes may not share our working directory, and
+    # `recordings/X.dgrec` typed at the repository root means recordings/X.dgrec (issue 25.7).
+    args.input_file = _recording_name(args.input_file, must_exist=True) if args.input == "replay" else args.input_file
+    args.record = _recording_name(args.record, must_exist=False)
     robot = [f"world.object_name={args.object}", f"world.with_arm={arm}", f"task={task}"]
     if args.headless:  # no console to send app/config: the robot runs on its own defaults instead of holding
         robot.append("require_config=false")
@@ -102,6 +106,17 @@ def build_nodes(args: argparse.Namespace) -> list:
                                           f"settings.object_name={args.object}", f"settings.task={task}",
                                           f"settings.gesture={args.script}", *source]))
     return nodes
+
+
+def _recording_name(path: str, must_exist: bool) -> str:
+    from teleop_app.recording.paths import UnsafePathError, recording_name
+
+    if not path:
+        return path
+    try:
+        return recording_name(path, must_exist=must_exist)
+    except (UnsafePathError, FileNotFoundError):
+        return path  # left as given: the node (or record_path_problem) says what is wrong with it
 
 
 def record_path_problem(path: str) -> str:

@@ -50,3 +50,36 @@ def test_replay_refuses_a_path_outside_the_recordings_root(tmp_path):
     with pytest.raises(UnsafePathError):
         ReplaySource.from_file(tmp_path / "secret.dgrec")
     assert DEFAULT_RECORDINGS_ROOT.name == "recordings"
+
+
+def test_a_path_relative_to_the_working_directory_inside_the_root_is_taken(root, tmp_path, monkeypatch):
+    """Issue 25.7: `dexgen replay recordings/X.dgrec` at the repository root looked for recordings/recordings/X."""
+    from teleop_app.recording.paths import recording_name
+
+    monkeypatch.chdir(tmp_path)
+    assert resolve_recording_path("recs/ok.dgrec", root) == (root / "ok.dgrec").resolve()
+    assert resolve_recording_path("recs/sub/deep.dgrec", root) == (root / "sub" / "deep.dgrec").resolve()
+    assert resolve_recording_path("recs/new.dgrec", root, must_exist=False) == (root / "new.dgrec").resolve()
+    assert recording_name("recs/sub/deep.dgrec", root) == "sub/deep.dgrec"
+    assert resolve_recording_path("ok.dgrec", root) == (root / "ok.dgrec").resolve()  # the folder's own name too
+    with pytest.raises(FileNotFoundError):  # there from the working directory, but outside the root: not taken
+        resolve_recording_path("secret.dgrec", root)
+    with pytest.raises(FileNotFoundError):
+        resolve_recording_path("recs/nope.dgrec", root)
+    monkeypatch.chdir(root)
+    assert resolve_recording_path("sub/deep.dgrec", root) == (root / "sub" / "deep.dgrec").resolve()
+
+
+def test_run_passes_recordings_to_its_nodes_by_their_name_in_the_folder(monkeypatch):
+    """`dexgen run --input replay recordings/X.dgrec --record recordings/out.dgrec` from the repository root."""
+    from teleop_app.cli import build_parser
+    from teleop_app.commands.run import build_nodes, record_path_problem
+
+    monkeypatch.chdir(DEFAULT_RECORDINGS_ROOT.parent)
+    sample = next(p.name for p in sorted(DEFAULT_RECORDINGS_ROOT.glob("*.dgrec")))
+    args = build_parser().parse_args(["run", "--input", "replay", f"recordings/{sample}", "--record",
+                                      "recordings/issue25-never-written.dgrec", "--headless"])
+    assert record_path_problem(args.record) == ""
+    nodes = {n.name: n for n in build_nodes(args)}
+    assert f"recording={sample}" in nodes["input"].overrides
+    assert nodes["recorder"].overrides[0] == "out=issue25-never-written.dgrec"
