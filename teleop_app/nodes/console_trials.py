@@ -82,8 +82,9 @@ class ConsoleTrials:
             state = self._wait_for_scene(task, before)
             if state is not None:  # the session's own robot/state reader may lag this one: it records this scene
                 session.feed_state(state)
-        slot = session.next_slot(participant)
-        index = slot.index if slot is not None and (slot.task, slot.label) == (task, label) else None
+        # The slot this trial fills, whether it was picked through "Next in order" or by hand (issue 25.7).
+        slot = session.slot_for(participant, task, label)
+        index = slot.index if slot is not None else None
         return session.start(participant, task, label, slot_index=index, settings={"console": self.origin})
 
     def _scene_reset_count(self) -> int | None:

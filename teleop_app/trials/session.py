@@ -190,16 +190,26 @@ class TrialSession:
 
     def next_slot(self, participant: str) -> TrialSlot | None:
         """The participant's first planned trial not yet done (aborted trials do not count as done); None when all are."""
+        open_slots = self._open_slots(participant)
+        return open_slots[0] if open_slots else None
+
+    def slot_for(self, participant: str, task: str, label: str) -> TrialSlot | None:
+        """The slot a trial of (task, condition label) fills: the participant's first open one of that pair, whether
+        or not it is the next in order (picked by hand, not through "Next in order"); None outside the plan."""
+        return next((s for s in self._open_slots(participant) if (s.task, s.label) == (task, label)), None)
+
+    def _open_slots(self, participant: str) -> list[TrialSlot]:
         done: collections.Counter[tuple[str, str]] = collections.Counter(
             (t["task"], t["condition"]) for t in read_log(self.study.log_path).trials
             if t.get("participant") == participant and t.get("outcome") != "aborted"
         )
+        left = []
         for slot in self.study.order(participant):
             if done[(slot.task, slot.condition)] > 0:
                 done[(slot.task, slot.condition)] -= 1
             else:
-                return slot
-        return None
+                left.append(slot)
+        return left
 
     def status(self) -> TrialStatus:
         with self._lock:

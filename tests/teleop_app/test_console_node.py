@@ -229,6 +229,9 @@ def test_trial_panel_sets_assist_for_the_blinded_label_and_refuses_a_second_star
         trials = read_log(study.log_path).trials
         assert [t["outcome"] for t in trials] == ["success", "success"]
         assert not any(t["settings"]["assist_mismatch"] for t in trials)
+        # Picked by hand, not through "Next in order": each still fills its slot of the order (issue 25.7).
+        order = {(s.task, s.label): s.index for s in study.order("P01")}
+        assert [t["slot_index"] for t in trials] == [order[("screwdriver_use", t["label"])] for t in trials]
     finally:
         node.close()
 

@@ -138,6 +138,24 @@ def test_next_slot_follows_the_order(study):
         assert s.assist_for(order[0].label) == (order[0].condition == "teleop+dexgen")
 
 
+def test_a_trial_picked_by_hand_fills_its_slot_in_the_order(study):
+    """Issue 25.7: slot_index was blank in the CSV for trials not started through "Next in order"."""
+    clock = FakeClock()
+    with _session(study, clock) as s:
+        order = study.order("P1")
+        later = order[-1]  # picked by hand, out of order
+        assert s.next_slot("P1") != later
+        assert s.slot_for("P1", later.task, later.label) == later
+        s.start("P1", later.task, later.label, slot_index=s.slot_for("P1", later.task, later.label).index)
+        s.mark_success()
+        assert s.slot_for("P1", later.task, later.label) is None or \
+            s.slot_for("P1", later.task, later.label).index != later.index  # that slot is done now
+        assert s.next_slot("P1") == order[0]  # the order's first is still open
+        rows = [t for t in read_log(study.log_path).trials if t["participant"] == "P1"]
+        assert rows[-1]["slot_index"] == later.index
+        assert s.slot_for("P1", "no_such_task", later.label) is None  # outside the plan: blank
+
+
 def test_log_is_append_only_and_survives_a_torn_last_line(study, caplog):
     clock = FakeClock()
     with _session(study, clock) as s:
