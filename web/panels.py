@@ -560,6 +560,17 @@ class ControlPanel:
         if self.hold_warning.content != text:
             self.hold_warning.content = text
 
+    def set_live_relay(self, frames_per_s: float | None) -> None:
+        """The live input's status: what to run while no frames come, that they are relayed (and how fast) while
+        they do, instead of "run the device program" beside a working stream (issue 25.7)."""
+        if frames_per_s:
+            text = (f"🟢 **Live input: relaying the device program's frames** ({frames_per_s:.0f} frames/s); "
+                    "the robot follows them")
+        else:
+            text = self.cfg.live_hint
+        if self.live_status.content != text:
+            self.live_status.content = text
+
     def set_estop_banner(self, markdown: str) -> None:
         """The e-stop banner (`estop_banner_text`): what the robot reports, not what this console sent."""
         if self.estop_banner.content != markdown:

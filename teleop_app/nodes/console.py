@@ -118,6 +118,24 @@ class _HeartbeatTracker:
         return rows
 
 
+class FrameRate:
+    """Glove frames per second from the newest frame's seq between two looks (None: no fresh frame)."""
+
+    def __init__(self) -> None:
+        self._last: tuple[float, int] | None = None
+        self.rate: float | None = None
+
+    def update(self, frame: dict[str, Any] | None, now_s: float) -> float | None:
+        if frame is None or not isinstance(frame.get("seq"), int):
+            self._last, self.rate = None, None
+            return None
+        seq = int(frame["seq"])
+        if self._last is not None and now_s > self._last[0] and seq >= self._last[1]:
+            self.rate = (seq - self._last[1]) / (now_s - self._last[0])
+        self._last = (now_s, seq)
+        return self.rate
+
+
 def _access_token(cfg: ConsoleNodeConfig) -> str | None:
     """The console's access token by cfg.access_token (auto | on | off)."""
     if cfg.access_token not in ("auto", "on", "off"):
@@ -163,6 +181,7 @@ class ConsoleNode:
         self._camera_view = bus.latest(keys.CAMERA_VIEW)
         self._config_pub = bus.publisher(keys.APP_CONFIG)  # BLOCK: a lost e-stop is not an option
         self._heartbeats = _HeartbeatTracker()
+        self._live_rate = FrameRate()
         self._had_clients = False
         self.published = 0
         self._last_sent_seq = -1
@@ -347,6 +366,8 @@ class ConsoleNode:
                                                f"{self.session_recorder.writer.records_written} records")
                     frame = self._glove.get(1.0)
                     self.app.panel.set_replay_position(None if frame is None else frame.get("replay_t_s"))
+                    self.app.panel.set_live_relay(self._live_rate.update(frame, time.monotonic())
+                                                  if self.app.panel.settings.input_source == "live" else None)
                     next_status = now + 1.0 / self.cfg.status_hz
                 if now >= next_trial:
                     self.trial_controls.refresh_panel()

@@ -336,3 +336,21 @@ def test_one_tab_controls_the_settings_and_a_second_is_read_only_until_it_takes_
     assert panel.settings.assist is True
     arbiter.disconnect(2)  # the holder closes: the tab left takes over
     assert arbiter.holder == 1 and arbiter.may_edit(1) and "closed" in banners[1].content
+
+
+def test_live_status_says_frames_are_relayed_while_they_come(server):
+    """Issue 25.7: the live status said "run the device program…" while its frames were being relayed."""
+    from teleop_app.nodes.console import FrameRate
+
+    panel = ControlPanel(server, PanelConfig(live_hint="run the device program"), lambda s: None,
+                         initial=ConsoleSettings(input_source="live"))
+    assert panel.live_status.visible and "run the device program" in panel.live_status.content
+    rate = FrameRate()
+    assert rate.update({"seq": 10}, 100.0) is None  # one look: no rate yet
+    panel.set_live_relay(rate.update({"seq": 40}, 101.0))
+    assert "relaying" in panel.live_status.content and "30 frames/s" in panel.live_status.content
+    assert "run the device program" not in panel.live_status.content
+    panel.set_live_relay(rate.update({"seq": 40}, 102.0))  # the stream stopped: what to run again
+    assert "run the device program" in panel.live_status.content
+    panel.set_live_relay(rate.update(None, 103.0))
+    assert "run the device program" in panel.live_status.content
