@@ -51,6 +51,7 @@ class ControlArbiter:
         self.holder: int | None = None
         self.gui_order: float | None = None  # where the banner goes in each tab's panel (None: at the end)
         self.refusals = 0
+        self.other_consoles: tuple[str, ...] = ()  # other console processes heard on the bus (their origins)
 
     # ---- tabs ---------------------------------------------------------------------------------------
     def connect(self, client: viser.ClientHandle) -> None:
@@ -112,6 +113,16 @@ class ControlArbiter:
                         "press Take control first")
             self._show(client_id, tab)
 
+    def set_other_consoles(self, origins: list[str]) -> None:
+        """Other consoles publishing settings on this rig (they are not this page's tabs): every tab says so."""
+        with self._lock:
+            if tuple(origins) == self.other_consoles:
+                return
+            if origins:
+                log.warning("console: another console publishes settings on this rig: %s", ", ".join(origins))
+            self.other_consoles = tuple(origins)
+            self._show_all()
+
     @property
     def tabs(self) -> list[int]:
         with self._lock:
@@ -136,7 +147,7 @@ class ControlArbiter:
 
     def _show(self, client_id: int, tab: _Tab) -> None:
         content = control_html(client_id, self.holder, [c for c in self._tabs if c != client_id], tab.note,
-                               self.cfg.enabled)
+                               self.cfg.enabled, self.other_consoles)
         if tab.banner.content != content:
             tab.banner.content = content
         want = self.cfg.enabled and client_id != self.holder
@@ -144,7 +155,8 @@ class ControlArbiter:
             tab.take.visible = want
 
 
-def control_html(me: int, holder: int | None, others: list[int], note: str = "", enabled: bool = True) -> str:
+def control_html(me: int, holder: int | None, others: list[int], note: str = "", enabled: bool = True,
+                 other_consoles: tuple[str, ...] = ()) -> str:
     """A tab's control banner (id CONTROL_ID, data-role control | read-only, data-holder = the holder's tab)."""
     if not enabled:
         role, colour = "control", "#777"
@@ -162,6 +174,9 @@ def control_html(me: int, holder: int | None, others: list[int], note: str = "",
             text += " (read-only)"
     if note:
         text += f"<br>{html.escape(note)}"
+    if other_consoles:
+        text += (f"<br>⚠️ <b>another console</b> publishes settings on this rig ({html.escape(', '.join(other_consoles))}"
+                 "): its changes apply here too")
     return (f'<div id="{CONTROL_ID}" data-role="{role}" data-me="{me}" data-holder="{holder}" '
             f'style="border-left:4px solid {colour};padding:2px 6px;font-size:0.9em">{text}</div>')
 

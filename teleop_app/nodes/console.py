@@ -182,6 +182,7 @@ class ConsoleNode:
         self._config_pub = bus.publisher(keys.APP_CONFIG)  # BLOCK: a lost e-stop is not an option
         self._heartbeats = _HeartbeatTracker()
         self._live_rate = FrameRate()
+        self._other_consoles: dict[str, float] = {}  # origin -> when its app_config last arrived
         self._had_clients = False
         self.published = 0
         self._last_sent_seq = -1
@@ -250,11 +251,21 @@ class ConsoleNode:
         self.publish()
 
     def _on_app_config(self, msg: dict[str, Any]) -> None:
-        if (msg.get("extra") or {}).get("origin") == self.origin:
+        origin = str((msg.get("extra") or {}).get("origin") or "")
+        if origin == self.origin:
             return  # our own message coming back
+        if origin.startswith("console:"):
+            with self._pub_lock:
+                self._other_consoles[origin] = time.monotonic()  # another console: every tab is told
         s = ConsoleSettings.from_app_config(msg, base=self.app.panel.settings)
         self.app.apply_settings(s)
         self._save(self.app.panel.settings)
+
+    def other_consoles(self) -> list[str]:
+        """Consoles other than this one heard on app/config lately (they republish every second while running)."""
+        now = time.monotonic()
+        with self._pub_lock:
+            return sorted(o for o, t in self._other_consoles.items() if now - t <= self.cfg.heartbeat_stale_s)
 
     def _on_clients(self, n: int) -> None:
         if n > 0:
@@ -360,6 +371,7 @@ class ConsoleNode:
                 self.tick()
                 if now >= next_status:
                     rows = self._heartbeats.rows(self.cfg.heartbeat_stale_s)
+                    self.app.control.set_other_consoles(self.other_consoles())
                     self.app.update_status(rows, warning=recording_warning(rows))
                     if self.session_recorder is not None:
                         self.record_panel.show(f"🔴 recording to `{self.session_recorder.stats.path.name}`: "

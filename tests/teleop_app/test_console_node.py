@@ -98,6 +98,13 @@ def test_adopts_config_on_the_bus_and_follows_other_publishers(rig):
         pub.publish(**dataclasses.replace(other, ddim_steps=7, estop=False).app_config_fields("someone-else"))
         assert wait_for(lambda: node.app.panel.ddim_steps.value == 7, 3.0)
         assert node.app.panel.settings.estop is False
+        assert node.other_consoles() == []  # "someone-else" is not a console
+        # Another console on the rig (issue 24.6): every tab of this one is told.
+        pub.publish(**dataclasses.replace(other, ddim_steps=8).app_config_fields("console:999:other"))
+        assert wait_for(lambda: node.other_consoles() == ["console:999:other"], 3.0)
+        node.app.control.set_other_consoles(node.other_consoles())
+        from web.control import control_html
+        assert "another console" in control_html(0, 0, [], other_consoles=node.app.control.other_consoles)
     finally:
         stop.set()
         node.close()
