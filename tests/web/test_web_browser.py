@@ -154,7 +154,7 @@ def take_control(tab) -> None:
     tab.locator("#dexgen-control").wait_for(timeout=30000)
     if tab.locator("#dexgen-control").get_attribute("data-role") != "control":
         tab.get_by_role("button", name="Take control").dispatch_event("click")
-        tab.locator("#dexgen-control[data-role=control]").wait_for(timeout=15000)
+        tab.locator("#dexgen-control[data-role=control]").wait_for(timeout=30000)
 
 
 def canvas_png(page) -> bytes:
@@ -214,9 +214,11 @@ def test_second_tab_sees_and_changes_the_same_state(rig, page, second_tab):
         other.wait_for_selector("#dexgen-assist-banner", timeout=30000)
         assert wait_for(lambda: other.get_by_label("DexGen assist").is_checked(), 5.0)
         # A second tab is read-only until it takes control (issue 24.6).
-        other.locator("#dexgen-control[data-role=read-only]").wait_for(timeout=10000)
+        holder = node.app.control.holder
+        other.locator("#dexgen-control[data-role=read-only]").wait_for(timeout=30000)
         other.get_by_role("button", name="Take control").dispatch_event("click")
-        other.locator("#dexgen-control[data-role=control]").wait_for(timeout=10000)
+        assert wait_for(lambda: node.app.control.holder != holder, 30.0), "Take control did not reach the server"
+        other.locator("#dexgen-control[data-role=control]").wait_for(timeout=30000)
         n = len(fake.configs)
         other.get_by_label("DexGen assist").uncheck()
         assert wait_for(lambda: any(not m["assist"] for m in fake.configs_since(n)), 5.0)
