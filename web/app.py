@@ -139,18 +139,25 @@ class ConsoleApp:
             self._clients += 1
             n = self._clients
         log.info("console: browser connected (client %d, %d open)", client.client_id, n)
-        self.control.connect(client)
         if self._on_clients_changed is not None:
             self._on_clients_changed(n)
+        self._arbitrate(self.control.connect, client)
 
     def _client_disconnected(self, client: viser.ClientHandle) -> None:
         with self._lock:
             self._clients = max(0, self._clients - 1)
             n = self._clients
         log.info("console: browser disconnected (client %d, %d open)", client.client_id, n)
-        self.control.disconnect(client.client_id)
-        if self._on_clients_changed is not None:
+        if self._on_clients_changed is not None:  # first: the disconnect policy (an e-stop) must not wait on banners
             self._on_clients_changed(n)
+        self._arbitrate(self.control.disconnect, client.client_id)
+
+    @staticmethod
+    def _arbitrate(action: Callable[[Any], None], arg: Any) -> None:
+        try:
+            action(arg)
+        except Exception:  # noqa: BLE001 - a tab's banner must never stop the disconnect policy or the page
+            log.exception("console: tab arbitration failed")
 
     @property
     def clients(self) -> int:
