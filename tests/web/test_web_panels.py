@@ -354,3 +354,29 @@ def test_live_status_says_frames_are_relayed_while_they_come(server):
     assert "run the device program" in panel.live_status.content
     panel.set_live_relay(rate.update(None, 103.0))
     assert "run the device program" in panel.live_status.content
+
+
+def test_two_tabs_setting_alpha_at_5_hz_never_flip_the_value_in_force(server):
+    """Issue 24.6's fight: α 0.1 and 5.0 from two tabs at 5 Hz flipped the action 16 times in 35 s. Now only the
+    tab in control sets α; the other's submissions are refused (and it is told), so α changes once."""
+    from types import SimpleNamespace
+
+    from web.control import ControlArbiter
+
+    changes = []
+    arbiter = ControlArbiter()
+    panel = ControlPanel(server, PanelConfig(), changes.append, may_edit=arbiter.may_edit,
+                         on_refused=arbiter.refused)
+    for i in (1, 2):
+        arbiter.connect(SimpleNamespace(client_id=i, gui=server.gui))
+
+    def submit(client_id, text):
+        panel.guidance._impl.value = text  # the tab's typed text, as it arrives
+        for cb in panel.guidance_form._submit_cb:
+            cb(SimpleNamespace(client_id=client_id, client=None, target=panel.guidance_form))
+
+    for _ in range(35):  # 7 s of both tabs at 5 Hz
+        submit(1, "0.1")
+        submit(2, "5.0")
+    assert [c.guidance_strength for c in changes] == [0.1], "a read-only tab changed α"
+    assert panel.settings.guidance_strength == 0.1 and arbiter.refusals == 35
