@@ -163,10 +163,10 @@ def control_html(me: int, holder: int | None, others: list[int], note: str = "",
         text = "every tab may change the settings (arbitration off)"
     elif me == holder:
         role, colour = "control", "#1e8e3e"
-        text = f"🎮 <b>This tab (#{me}) has control</b> of the settings"
+        text = f"<b>This tab (#{me}) has control</b> of the settings"
     else:
         role, colour = "read-only", "#b06000"
-        text = (f"👁 <b>Read-only</b>: tab #{holder} has control of the settings. The E-STOP works from here; "
+        text = (f"<b>Read-only</b>: tab #{holder} has control of the settings. The E-STOP works from here; "
                 "to change anything else, take control")
     if others:
         text += f". Also open: {', '.join(f'tab #{c}' for c in others)}"

@@ -48,14 +48,22 @@ def console():
     app = ConsoleApp(ConsoleAppConfig(port=0), lambda name: build_scene(SceneConfig(with_arm=False, object_name=name)),
                      published, object_name="cube_large")
     stop = threading.Event()
-    state = dict(seq=0, sim_time_s=0.0, hand_q=DEFAULT_HAND_Q, arm_q=ARM_HOME_Q, object_name="cube_large",
+    state = dict(seq=0, sim_time_s=0.0, hand_q=DEFAULT_HAND_Q + 0.25 * np.tile([0.0, 1.0, 1.0, 1.0], 4),
+                 arm_q=ARM_HOME_Q, object_name="cube_large",
                  object_pos=np.array([0.55, 0, 0.3]), object_quat=np.array([1.0, 0, 0, 0]),
                  keypoints=np.zeros((8, 3)), command_source="teleop", contacts={}, stale_holds=0)
 
-    def frames():
+    q = DEFAULT_HAND_Q + 0.25 * np.tile([0.0, 1.0, 1.0, 1.0], 4)
+    teleop = dict(hand_q_target=q + 0.35, wrist_pos=np.array([0.45, 0, 0.5]), wrist_quat=np.array([1.0, 0, 0, 0]))
+    action = dict(seq=0, hand_q_target=q + 0.15, keypoint_offsets=np.zeros((2, 8, 3)),
+                  input_offsets=np.zeros((2, 8, 3)), assist=False, guidance_strength=0.2, ddim_steps=10,
+                  latency_ms=20.0)
+
+    def frames():  # robot state with both ghosts, 10 Hz: labels, warnings and banners as the app draws them
         while not stop.wait(0.1):
             state["seq"] += 1
-            app.frame(dict(state), None, None)
+            action["seq"] += 1
+            app.frame(dict(state), teleop, dict(action))
 
     thread = threading.Thread(target=frames, daemon=True)
     thread.start()
@@ -194,3 +202,20 @@ def test_a_second_tab_is_read_only_until_it_takes_control_and_the_first_is_told(
         set_frozen(page, False)
     # The tab that had control closed: the first one has it again.
     assert wait_for(lambda: banner(page).get_attribute("data-role") == "control", 30.0)
+
+
+def test_the_hold_warning_in_the_page_counts_each_reason_and_names_the_late_node(console, page):
+    """Issue 25.4, in the page: the robot's reasons (robot/state safety.stale_causes), counted per reason."""
+    from teleop_app.nodes.stale_causes import causes_report
+
+    app, _, _, state = console
+    state["stale_holds"] = 6  # from 0: 6 holds in the last minute, 5 for old input and 1 for a silent controller
+    state["safety"] = {"stale_causes": causes_report({"teleop_input_old": 5, "action_missing": 1}, 0.2)}
+    assert wait_for(lambda: "The robot held 6× in the last minute" in page.inner_text("body"), 30.0), \
+        app.panel.hold_warning.content
+    body = page.inner_text("body")
+    assert "5× teleop_input_old" in body and "1× action_missing" in body, app.panel.hold_warning.content
+    assert "late: input" in body and "late: guidance" in body and "limit 200 ms" in body
+    assert "no fresh controller command" not in body and "controller or input is too slow" not in body
+    ARTIFACTS.mkdir(exist_ok=True)
+    page.screenshot(path=str(ARTIFACTS / "console_holds_and_labels.png"))
