@@ -56,7 +56,8 @@ class SceneViewConfig:
     # one point they cannot overlap in a view whose up is +z (the console's) unless it looks straight down.
     label_tips: tuple[str, str] = (FINGERTIP_GEOM_NAMES[0], FINGERTIP_GEOM_NAMES[2])
     label_lift_m: tuple[float, float] = (0.06, -0.06)  # world z from the fingertip to the label: teleop, guided
-    label_anchors: tuple[str, str] = ("bottom-center", "top-center")
+    # Text to the left of its point (right-anchored): the control panel covers the page's right side.
+    label_anchors: tuple[str, str] = ("bottom-right", "top-right")
     label_font_scale: float = 0.8
     tip_keypoints: tuple[int, ...] = (4, 5, 6, 7)  # fingertip rows of the (8, 3) keypoints
 
