@@ -110,7 +110,7 @@ class ConsoleApp:
         self.control = ControlArbiter(cfg.control)
         self.panel = ControlPanel(self.server, cfg.panel, on_settings, list_recordings, initial_settings,
                                   legend_html=self.scene.legend_html(), may_edit=self.control.may_edit,
-                                  on_refused=self.control.refused)
+                                  on_refused=self.control.refused, on_estop=self.control.estop_from)
         # Each tab's control banner sits just under the e-stop banner, above the shortcuts.
         self.control.gui_order = (self.panel.estop_banner.order + self.panel.shortcuts.order) / 2.0
         self.status = StatusPanel(self.server)

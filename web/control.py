@@ -113,6 +113,17 @@ class ControlArbiter:
                         "press Take control first")
             self._show(client_id, tab)
 
+    def estop_from(self, client_id: int | None) -> None:
+        """An E-STOP pressed in a tab (any tab may): the other tabs are told which one, so it is never silent."""
+        if client_id is None:
+            return
+        with self._lock:
+            when = time.strftime("%H:%M:%S")
+            for cid, tab in self._tabs.items():
+                if cid != client_id:
+                    tab.note = f"E-STOP engaged from tab #{client_id} at {when}"
+                    self._show(cid, tab)
+
     def set_other_consoles(self, origins: list[str]) -> None:
         """Other consoles publishing settings on this rig (they are not this page's tabs): every tab says so."""
         with self._lock:

@@ -160,6 +160,7 @@ class ControlPanel:
         legend_html: str = "",
         may_edit: Callable[[int | None], bool] | None = None,
         on_refused: Callable[[int | None], None] | None = None,
+        on_estop: Callable[[int | None], None] | None = None,
     ) -> None:
         self.server = server
         self.cfg = cfg
@@ -167,6 +168,7 @@ class ControlPanel:
         # Console arbitration (web.control): may this tab (Viser client id; None = not a tab) change settings?
         self._may_edit = may_edit or (lambda _client_id: True)
         self._on_refused = on_refused or (lambda _client_id: None)
+        self._on_estop = on_estop or (lambda _client_id: None)  # which tab pressed E-STOP (the others are told)
         self._list_recordings = list_recordings
         self._lock = threading.RLock()
         self._syncing = 0
@@ -242,7 +244,7 @@ class ControlPanel:
             self.reset = gui.add_button("Reset")
 
         # The E-STOP engages from any tab (safety); every other change needs this tab to hold control (web.control).
-        self.estop_button.on_click(lambda _e: self._edit(estop=True))
+        self.estop_button.on_click(lambda e: (self._edit(estop=True), self._on_estop(e.client_id)))
         gated = self._gated
         self.release_button.on_click(gated(lambda _e: self._edit(estop=False)))
         self.assist.on_update(gated(lambda _e: self._edit(assist=bool(self.assist.value))))

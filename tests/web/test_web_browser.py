@@ -211,7 +211,7 @@ def test_second_tab_sees_and_changes_the_same_state(rig, page, second_tab):
     set_frozen(page, True)
     try:
         other.goto(node.url)
-        other.wait_for_selector("#dexgen-assist-banner", timeout=30000)
+        other.wait_for_selector("#dexgen-assist-banner", timeout=120000)  # SwiftShader start-up on a loaded CPU
         assert wait_for(lambda: other.get_by_label("DexGen assist").is_checked(), 5.0)
         # A second tab is read-only until it takes control (issue 24.6).
         holder = node.app.control.holder

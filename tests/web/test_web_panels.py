@@ -302,7 +302,7 @@ def test_one_tab_controls_the_settings_and_a_second_is_read_only_until_it_takes_
     changes = []
     arbiter = ControlArbiter()
     panel = ControlPanel(server, PanelConfig(), changes.append, may_edit=arbiter.may_edit,
-                         on_refused=arbiter.refused)
+                         on_refused=arbiter.refused, on_estop=arbiter.estop_from)
     first, second = (SimpleNamespace(client_id=i, gui=server.gui) for i in (1, 2))
     arbiter.connect(first)
     arbiter.connect(second)
@@ -320,9 +320,9 @@ def test_one_tab_controls_the_settings_and_a_second_is_read_only_until_it_takes_
     as_tab(2, panel.assist, True)  # the read-only tab ticks assist: refused, put back, that tab told
     assert panel.settings.assist is False and panel.assist.value is False and not changes
     assert "not applied" in banners[2].content and arbiter.refusals == 1
-    for cb in panel.estop_button._impl.update_cb:  # the E-STOP engages from any tab
+    for cb in panel.estop_button._impl.update_cb:  # the E-STOP engages from any tab, and the others are told
         cb(SimpleNamespace(client_id=2, client=None, target=panel.estop_button))
-    assert panel.settings.estop is True
+    assert panel.settings.estop is True and "E-STOP engaged from tab #2" in banners[1].content
     for cb in panel.release_button._impl.update_cb:  # ... but releasing it needs control
         cb(SimpleNamespace(client_id=2, client=None, target=panel.release_button))
     assert panel.settings.estop is True
