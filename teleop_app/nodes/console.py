@@ -23,6 +23,7 @@ from teleop_app.trials import TrialSession
 from web import ConsoleApp, ConsoleAppConfig, ConsoleSettings, NodeStatusRow, PanelConfig, TrialPanel
 from web.access import is_loopback, load_or_create_token, new_token
 from web.camera_panel import CameraPanel
+from web.control import ControlConfig
 from web.panels import SessionRecordPanel
 from web.settings import FREE_TASK
 
@@ -72,6 +73,9 @@ class ConsoleNodeConfig:
     # A trial starts once the robot reports the trial's task set up (object in the hand, new start grasp); it is
     # refused, saying why, when that takes longer than this (a grasp cache still being generated).
     scene_wait_s: float = 5.0
+    # One tab at a time controls the settings, the others are read-only until they take control (web.control);
+    # false: every tab edits, last writer wins.
+    arbitrate_tabs: bool = True
     settings: ConsoleSettings = field(default_factory=ConsoleSettings)
 
 
@@ -195,7 +199,7 @@ class ConsoleNode:
                             task_objects={name: t.object_name for name, t in TASKS.items()})
         panel.live_hint = live_hint(bus)
         app_cfg = ConsoleAppConfig(host=cfg.host, port=cfg.port, panel=panel, token=_access_token(cfg),
-                                   hosts=tuple(cfg.hosts))
+                                   hosts=tuple(cfg.hosts), control=ControlConfig(enabled=cfg.arbitrate_tabs))
         self.app = ConsoleApp(
             app_cfg, self._model_for, self._on_settings, object_name=cfg.object_name,
             list_recordings=lambda: list_recordings(root), initial_settings=initial,
