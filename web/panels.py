@@ -593,7 +593,8 @@ ALPHA_COMMIT_JS = (
 
 
 def _alpha_text(alpha: float) -> str:
-    return f"{alpha:g}"
+    # Enough digits that focusing and leaving the box (a commit of its text) never changes α.
+    return f"{alpha:.12g}"
 
 
 def alpha_in_force_html(alpha: float, alpha_range: tuple[float, float]) -> str:
