@@ -228,7 +228,7 @@ def test_second_tab_sees_and_changes_the_same_state(rig, page, second_tab):
         box.press("Enter")
         assert wait_for(lambda: node.app.panel.settings.guidance_strength == 10.0, 5.0)
         other.get_by_text("clamped to 10").first.wait_for(timeout=5000)
-        assert other.locator("#dexgen-alpha-in-force").get_attribute("data-alpha") == "10"
+        assert wait_for(lambda: other.locator("#dexgen-alpha-in-force").get_attribute("data-alpha") == "10", 10.0)
         set_frozen(other, True)  # kept open (frozen) for the trial test
         set_frozen(page, False)
         assert wait_for(lambda: not page.get_by_label("DexGen assist").is_checked(), 10.0), "the first tab kept ON"
