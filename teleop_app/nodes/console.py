@@ -295,7 +295,7 @@ class ConsoleNode:
         trial = ""
         if self.trials is not None and self.trials.running:
             trial = f", trial {self.trials.status().trial_id} running"
-        return f"ok, {self.app.clients} tab(s), {self.app.fps:.0f} fps{trial}"
+        return f"ok, {self.app.clients} tab(s) ({self.app.control.summary()}), {self.app.fps:.0f} fps{trial}"
 
     # ---- session recording ----------------------------------------------------------------------
     def _start_session_recording(self) -> str:
