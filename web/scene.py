@@ -59,6 +59,7 @@ class SceneViewConfig:
     # Text to the left of its point (right-anchored): the control panel covers the page's right side.
     label_anchors: tuple[str, str] = ("bottom-right", "top-right")
     label_font_scale: float = 0.8
+    label_move_m: float = 0.002  # a label and its leader are sent again once they moved this far
     tip_keypoints: tuple[int, ...] = (4, 5, 6, 7)  # fingertip rows of the (8, 3) keypoints
 
 
@@ -268,6 +269,7 @@ class SceneView:
             ghost: self.server.scene.add_line_segments(f"{r}/labels/{short}_leader", empty, color, thickness=0.001)
             for ghost, short, color in zip(GHOSTS, ("teleop", "guided"), (cfg.teleop_color, cfg.guided_color))
         }
+        self._label_seg: dict[str, np.ndarray] = {}  # each label's leader as last sent
         self.stats.meshes_created += 6
         self.nodes = {f"static/{p}": h for p, h in self._static.handles.items()}
         for name, layer in self._layers.items():
@@ -352,8 +354,13 @@ class SceneView:
             tips = {name: self.label_tip(name if q is not None else ROBOT, name)
                     for name, q in ((GHOST_TELEOP, teleop_q), (GHOST_GUIDED, guided_q))}
             for name, at in self.label_anchors(tips).items():
+                seg = np.array([[tips[name], at]], np.float32)
+                last = self._label_seg.get(name)
+                if last is not None and np.abs(seg - last).max() < self.cfg.label_move_m:
+                    continue  # moved less than a few mm: not worth a message to every tab
+                self._label_seg[name] = seg
                 self._labels[name].position = at
-                self._leaders[name].points = np.array([[tips[name], at]], np.float32)
+                self._leaders[name].points = seg
         self.stats.frames += 1
         self.stats.last_update_ms = (time.perf_counter() - t0) * 1e3
 
