@@ -16,6 +16,7 @@ import viser
 from controller.world import PALM_UP_QUAT
 from controller.world.world import DEFAULT_WRIST_POS
 from web.access import TOKEN_PARAM, AccessPolicy, guarded_viser_server
+from web.control import ControlArbiter, ControlConfig
 from web.panels import ControlPanel, NodeStatusRow, PanelConfig, RecordingEntry, StatusPanel, estop_banner_text
 from web.plots import HoldTimer, LivePlots, PlotConfig, correction_size_mm
 from web.scene import GHOST_GUIDED, GHOST_TELEOP, RobotPose, SceneView, SceneViewConfig
@@ -38,6 +39,7 @@ class ConsoleAppConfig:
     scene: SceneViewConfig = field(default_factory=SceneViewConfig)
     panel: PanelConfig = field(default_factory=PanelConfig)
     plots: PlotConfig = field(default_factory=PlotConfig)
+    control: ControlConfig = field(default_factory=ControlConfig)  # one tab controls the settings (web.control)
     # Hand base pose for a model whose hand floats (mocap wrist) when no teleop command says where the wrist is.
     default_hand_base_pos: tuple[float, ...] = tuple(DEFAULT_WRIST_POS)
     default_hand_base_quat: tuple[float, ...] = tuple(PALM_UP_QUAT)
@@ -105,15 +107,20 @@ class ConsoleApp:
         self._bad_objects: set[str] = set()
         self.scene = SceneView(self.server, model_factory(object_name), cfg.scene)
         self.server.gui.add_markdown("## DexGen Teleop")
+        self.control = ControlArbiter(cfg.control)
         self.panel = ControlPanel(self.server, cfg.panel, on_settings, list_recordings, initial_settings,
-                                  legend_html=self.scene.legend_html())
+                                  legend_html=self.scene.legend_html(), may_edit=self.control.may_edit,
+                                  on_refused=self.control.refused, on_estop=self.control.estop_from)
+        # Each tab's control banner sits just under the e-stop banner, above the shortcuts.
+        self.control.gui_order = (self.panel.estop_banner.order + self.panel.shortcuts.order) / 2.0
         self.status = StatusPanel(self.server)
         self.plots = LivePlots(self.server, cfg.plots)
         self._hold = HoldTimer()
         self._last_state_seq: int | None = None
         self._last_action_seq: int | None = None
         self._frame_times: deque[float] = deque(maxlen=120)
-        self._holds: deque[tuple[float, int]] = deque()  # (time, robot's stale_holds) over the last minute
+        # (time, robot's stale_holds, its holds per reason code) over the last minute
+        self._holds: deque[tuple[float, int, dict[str, int]]] = deque()
         self._lock = threading.Lock()
         self._clients = 0
         self.server.on_client_connect(self._client_connected)
@@ -134,14 +141,23 @@ class ConsoleApp:
         log.info("console: browser connected (client %d, %d open)", client.client_id, n)
         if self._on_clients_changed is not None:
             self._on_clients_changed(n)
+        self._arbitrate(self.control.connect, client)
 
     def _client_disconnected(self, client: viser.ClientHandle) -> None:
         with self._lock:
             self._clients = max(0, self._clients - 1)
             n = self._clients
         log.info("console: browser disconnected (client %d, %d open)", client.client_id, n)
-        if self._on_clients_changed is not None:
+        if self._on_clients_changed is not None:  # first: the disconnect policy (an e-stop) must not wait on banners
             self._on_clients_changed(n)
+        self._arbitrate(self.control.disconnect, client.client_id)
+
+    @staticmethod
+    def _arbitrate(action: Callable[[Any], None], arg: Any) -> None:
+        try:
+            action(arg)
+        except Exception:  # noqa: BLE001 - a tab's banner must never stop the disconnect policy or the page
+            log.exception("console: tab arbitration failed")
 
     @property
     def clients(self) -> int:
@@ -195,7 +211,7 @@ class ConsoleApp:
         self._plot(state, action, now_s)
         if state is None:
             return False
-        self._count_holds(state.get("stale_holds"), now_s)
+        self._count_holds(state.get("stale_holds"), (state.get("safety") or {}).get("stale_causes"), now_s)
         if state.get("object_name"):
             self._ensure_object(str(state["object_name"]))
         self.scene.update(
@@ -210,17 +226,22 @@ class ConsoleApp:
         self._frame_times.append(time.monotonic())
         return True
 
-    def _count_holds(self, total: Any, now_s: float) -> None:
-        """Samples of the robot's stale-hold counter over the last minute, shown (and warned about) in the panel."""
+    def _count_holds(self, total: Any, causes: Any, now_s: float) -> None:
+        """Samples of the robot's stale-hold counters (all, and per reason code) over the last minute, shown (and
+        warned about) in the panel with the robot's own words for each reason."""
         if not isinstance(total, int) or isinstance(total, bool):
             return
+        causes = causes if isinstance(causes, Mapping) else {}
+        per_code = {str(c): int(v.get("holds", 0)) for c, v in causes.items() if isinstance(v, Mapping)}
         h = self._holds
         if h and total < h[-1][1]:
             h.clear()  # the robot restarted: its counter starts over
-        h.append((now_s, total))
+        h.append((now_s, total, per_code))
         while len(h) > 1 and h[1][0] <= now_s - 60.0:
             h.popleft()
-        self.panel.set_stale_holds(total, total - h[0][1])
+        first = h[0][2]
+        minute = {c: n - first.get(c, 0) for c, n in per_code.items() if n - first.get(c, 0) > 0}
+        self.panel.set_stale_holds(total, total - h[0][1], minute, causes)
 
     def _plot(self, state: Message | None, action: Message | None, now_s: float) -> None:
         if state is not None and state.get("seq") != self._last_state_seq:
@@ -254,7 +275,8 @@ class ConsoleApp:
 
     def update_status(self, rows: list[NodeStatusRow], warning: str = "") -> None:
         """The node table and its status line; `warning` (e.g. a stopped recording) goes first on that line."""
-        line = f"console: {self.fps:.0f} scene fps · {self.clients} browser tab(s) · {self.url}"
+        line = (f"console: {self.fps:.0f} scene fps · {self.clients} browser tab(s), {self.control.summary()} · "
+                f"{self.url}")
         self.status.update(rows, f"{warning}  \n{line}" if warning else line)
 
     def close(self) -> None:

@@ -158,15 +158,25 @@ class ControlPanel:
         list_recordings: Callable[[], list[RecordingEntry]] = lambda: [],
         initial: ConsoleSettings | None = None,
         legend_html: str = "",
+        may_edit: Callable[[int | None], bool] | None = None,
+        on_refused: Callable[[int | None], None] | None = None,
+        on_estop: Callable[[int | None], None] | None = None,
     ) -> None:
         self.server = server
         self.cfg = cfg
         self._on_change = on_change
+        # Console arbitration (web.control): may this tab (Viser client id; None = not a tab) change settings?
+        self._may_edit = may_edit or (lambda _client_id: True)
+        self._on_refused = on_refused or (lambda _client_id: None)
+        self._on_estop = on_estop or (lambda _client_id: None)  # which tab pressed E-STOP (the others are told)
         self._list_recordings = list_recordings
         self._lock = threading.RLock()
         self._syncing = 0
         self._typing: dict[str, threading.Timer] = {}  # fields being typed into: no write-back until they settle
         self._typed: dict[str, dict[str, Any]] = {}  # what the operator last typed into each field (unclamped)
+        # The α box's text when the server last wrote it or the operator last committed it, and the α in force it
+        # stood for: the box is written only while it still holds that text (no uncommitted typing in it).
+        self._alpha_box: tuple[str, float] = ("", math.nan)
         self.replay_position_s: float | None = None  # the replay's position, when one is playing
         self.settings, notes = clamp_settings(initial or ConsoleSettings(), cfg)
         self.notes: list[str] = list(notes)
@@ -193,10 +203,14 @@ class ControlPanel:
             self.hold_warning = gui.add_markdown("")
             self.assist = gui.add_checkbox("DexGen assist", s.assist,
                                            hint="On: the hand executes the DexGen-guided action; off: raw teleop")
-            lo, hi = c.guidance_range
-            # A slider with its number box (the paper's knob); typing goes to the box, dragging to the track.
-            self.guidance = gui.add_slider("Guidance strength α", min=lo, max=hi, step=0.01,
-                                           initial_value=s.guidance_strength)
+            # α is committed on Enter or when the box loses focus, never per keystroke: a loaded browser works its
+            # keystrokes off late, and committing (or writing back) between them put values in force that the
+            # operator never typed (50 then 0.05 ended as α = 10). The form submits on Enter; the page script
+            # (ALPHA_COMMIT_JS) submits it on blur.
+            with gui.add_form(None) as self.guidance_form:
+                self.guidance = gui.add_text("Guidance strength α", _alpha_text(s.guidance_strength),
+                                             hint="Type α, then Enter (or leave the box) to apply it")
+                self.guidance_in_force = gui.add_html(alpha_in_force_html(s.guidance_strength, c.guidance_range))
             lo, hi = c.ddim_steps_range
             self.ddim_steps = gui.add_number("DDIM steps", s.ddim_steps, min=lo, max=hi, step=1)
             self.mode = gui.add_dropdown("Mode", c.modes, initial_value=s.mode)
@@ -229,29 +243,52 @@ class ControlPanel:
             self.object = gui.add_dropdown("Object", objects, initial_value=s.object_name)
             self.reset = gui.add_button("Reset")
 
-        self.estop_button.on_click(lambda _e: self._edit(estop=True))
-        self.release_button.on_click(lambda _e: self._edit(estop=False))
-        self.assist.on_update(lambda _e: self._edit(assist=bool(self.assist.value)))
-        self.guidance.on_update(lambda _e: self._edit_typed("guidance", guidance_strength=float(self.guidance.value)))
-        self.ddim_steps.on_update(lambda _e: self._edit(ddim_steps=int(round(float(self.ddim_steps.value)))))
-        self.mode.on_update(lambda _e: self._edit(mode=str(self.mode.value)))
-        self.input_source.on_update(lambda _e: self._edit(input_source=str(self.input_source.value)))
-        self.gesture.on_update(lambda _e: self._edit(gesture=str(self.gesture.value)))
-        self.recording.on_update(lambda _e: self._pick_recording(str(self.recording.value)))
-        self.replay_again.on_click(lambda _e: self._replay_again())
+        # The E-STOP engages from any tab (safety); every other change needs this tab to hold control (web.control).
+        self.estop_button.on_click(lambda e: (self._edit(estop=True), self._on_estop(e.client_id)))
+        gated = self._gated
+        self.release_button.on_click(gated(lambda _e: self._edit(estop=False)))
+        self.assist.on_update(gated(lambda _e: self._edit(assist=bool(self.assist.value))))
+        self.guidance.on_update(gated(lambda _e: None))  # a draft: nothing applies, but a read-only tab's is undone
+        self.guidance_form.on_submit(gated(lambda _e: self._commit_guidance()))
+        self.ddim_steps.on_update(gated(lambda _e: self._edit(ddim_steps=int(round(float(self.ddim_steps.value))))))
+        self.mode.on_update(gated(lambda _e: self._edit(mode=str(self.mode.value))))
+        self.input_source.on_update(gated(lambda _e: self._edit(input_source=str(self.input_source.value))))
+        self.gesture.on_update(gated(lambda _e: self._edit(gesture=str(self.gesture.value))))
+        self.recording.on_update(gated(lambda _e: self._pick_recording(str(self.recording.value))))
+        self.replay_again.on_click(gated(lambda _e: self._replay_again()))
         self.refresh.on_click(lambda _e: self.refresh_recordings())
-        self.play.on_click(lambda _e: self._edit(replay_playing=True))
-        self.pause.on_click(lambda _e: self._edit(replay_playing=False))
-        self.seek.on_update(lambda _e: self._edit_typed("seek", replay_seek_s=float(self.seek.value),
-                                                        replay_seek_seq=self.settings.replay_seek_seq + 1))
-        self.speed.on_update(lambda _e: self._edit(replay_speed=float(self.speed.value)))
-        self.loop.on_update(lambda _e: self._edit(replay_loop=bool(self.loop.value)))
-        self.task.on_update(lambda _e: self._pick_task(str(self.task.value)))
-        self.object.on_update(lambda _e: self._pick_object(str(self.object.value)))
-        self.reset.on_click(lambda _e: self._edit(reset_seq=self.settings.reset_seq + 1))
+        self.play.on_click(gated(lambda _e: self._edit(replay_playing=True)))
+        self.pause.on_click(gated(lambda _e: self._edit(replay_playing=False)))
+        self.seek.on_update(gated(lambda _e: self._edit_typed("seek", replay_seek_s=float(self.seek.value),
+                                                              replay_seek_seq=self.settings.replay_seek_seq + 1)))
+        self.speed.on_update(gated(lambda _e: self._edit(replay_speed=float(self.speed.value))))
+        self.loop.on_update(gated(lambda _e: self._edit(replay_loop=bool(self.loop.value))))
+        self.task.on_update(gated(lambda _e: self._pick_task(str(self.task.value))))
+        self.object.on_update(gated(lambda _e: self._pick_object(str(self.object.value))))
+        self.reset.on_click(gated(lambda _e: self._edit(reset_seq=self.settings.reset_seq + 1)))
         self._show(self.settings)
 
     # ---- changes from the GUI -------------------------------------------------------------------
+    def _gated(self, fn: Callable[[Any], None]) -> Callable[[Any], None]:
+        """A widget callback that runs only for the tab holding control (or for no tab: the server's own writes);
+        a read-only tab's change is undone in the widgets (they are every tab's) and that tab is told."""
+        def callback(event: Any) -> None:
+            client_id = getattr(event, "client_id", None)
+            if self._may_edit(client_id):
+                fn(event)
+                return
+            log.info("console: a change from read-only tab %s refused", client_id)
+            with self._lock:
+                self._syncing += 1
+                try:
+                    if self.guidance.value != self._alpha_box[0]:
+                        self.guidance.value = self._alpha_box[0]
+                finally:
+                    self._syncing -= 1
+                self._show(self.settings)
+            self._on_refused(client_id)
+        return callback
+
     def _edit_typed(self, widget: str, **changes: Any) -> None:
         """A change from a field the operator types into: applied (clamped) at once; the field gets the value in
         force written back only once typing has paused settle_s, and only if it differs from what was typed (a
@@ -278,8 +315,31 @@ class ControlPanel:
             if any(getattr(self.settings, k) != v for k, v in typed.items()):
                 self._show(self.settings)  # clamped, or changed elsewhere meanwhile: show the value in force
 
-    def edit(self, **changes: Any) -> None:
-        """Change settings as the operator would (clamped, shown, sent): for panels outside this one."""
+    def _commit_guidance(self) -> None:
+        """Enter or blur in the α box: the box's text is the operator's α (clamped, with a note, if out of range).
+        The box is not written back: it keeps what was typed, and "in force" beside it says what applies."""
+        with self._lock:
+            text = str(self.guidance.value).strip()
+            try:
+                value = float(text)
+                if not math.isfinite(value):
+                    raise ValueError(text)
+            except ValueError:
+                self.notes = [f"α {text!r} is not a number: α stays {self.settings.guidance_strength:g}"]
+                self._show_notes()
+                return
+            lo, hi = self.cfg.guidance_range
+            self._alpha_box = (str(self.guidance.value), min(max(value, lo), hi))
+        self._edit(guidance_strength=value)
+
+    def edit(self, client_id: int | None = None, **changes: Any) -> None:
+        """Change settings as the operator would (clamped, shown, sent): for panels outside this one. `client_id`:
+        the tab the change came from (refused, and that tab told, unless it holds control)."""
+        if not self._may_edit(client_id):
+            self._on_refused(client_id)
+            with self._lock:
+                self._show(self.settings)
+            return
         self._edit(**changes)
 
     def _edit(self, **changes: Any) -> None:
@@ -390,8 +450,7 @@ class ControlPanel:
             self._syncing += 1
             try:
                 self.assist.value = s.assist
-                if "guidance" not in self._typing:
-                    self.guidance.value = s.guidance_strength
+                self._show_guidance(s.guidance_strength)
                 self.ddim_steps.value = s.ddim_steps
                 self.mode.value = s.mode
                 self.input_source.value = s.input_source
@@ -419,6 +478,19 @@ class ControlPanel:
                                               if s.input_source == "replay" else "(replay only)")
             finally:
                 self._syncing -= 1
+
+    def _show_guidance(self, alpha: float) -> None:
+        """The in-force line always; the box only when it holds no uncommitted typing and α changed elsewhere."""
+        html = alpha_in_force_html(alpha, self.cfg.guidance_range)
+        if self.guidance_in_force.content != html:
+            self.guidance_in_force.content = html
+        text, stood_for = self._alpha_box
+        if alpha == stood_for:
+            return
+        if text and self.guidance.value != text:
+            return  # the operator is typing (or left an uncommitted draft): never write into it
+        self.guidance.value = _alpha_text(alpha)
+        self._alpha_box = (self.guidance.value, alpha)
 
     def _show_recordings(self, s: ConsoleSettings) -> None:
         entries = dict(self.recordings)
@@ -465,18 +537,41 @@ class ControlPanel:
             if self.replay_status.content != text:
                 self.replay_status.content = text
 
-    def set_stale_holds(self, total: int, last_minute: int, warn_at: int = 3) -> None:
-        """The robot's "no fresh command: holding" count; a warning when it keeps happening (warn_at a minute)."""
+    def set_stale_holds(self, total: int, last_minute: int, minute_by_cause: Mapping[str, int] | None = None,
+                        causes: Mapping[str, Mapping[str, Any]] | None = None, warn_at: int = 3) -> None:
+        """The robot's "no fresh hand command: holding" count; a warning when it keeps happening (warn_at a minute),
+        with the count per reason and the late node in the robot's own words (robot/state `safety.stale_causes`)."""
+        causes = causes or {}
+
+        def why(code: str) -> str:
+            return str((causes.get(code) or {}).get("why") or code)
+
         if total <= 0:
             text = ""
         elif last_minute >= warn_at:
-            text = (f"⚠️ **The robot held {last_minute}× in the last minute: no fresh "
-                    f"{'controller' if self.settings.assist else 'teleop'} command** (the controller or input is too "
-                    f"slow or stopped; {total} holds in all)")
+            lines = [f"- **{n}×** `{c}`: {why(c)}" for c, n in sorted((minute_by_cause or {}).items(),
+                                                                       key=lambda x: -x[1])]
+            text = (f"⚠️ **The robot held {last_minute}× in the last minute: no fresh hand command** "
+                    f"({total} holds in all)" + ("; per reason:\n" + "\n".join(lines) if lines else
+                                                 "; the robot reports no reasons (an older robot node)"))
         else:
-            text = f"robot holds for want of a fresh command: {total} in all, {last_minute} in the last minute"
+            per = ", ".join(f"{c} {int((v or {}).get('holds', 0))} (late: {(v or {}).get('late', '?')})"
+                            for c, v in sorted(causes.items()))
+            text = (f"robot holds for want of a fresh hand command: {total} in all, {last_minute} in the last minute"
+                    + (f"; {per}" if per else ""))
         if self.hold_warning.content != text:
             self.hold_warning.content = text
+
+    def set_live_relay(self, frames_per_s: float | None) -> None:
+        """The live input's status: what to run while no frames come, that they are relayed (and how fast) while
+        they do, instead of "run the device program" beside a working stream (issue 25.7)."""
+        if frames_per_s:
+            text = (f"🟢 **Live input: relaying the device program's frames** ({frames_per_s:.0f} frames/s); "
+                    "the robot follows them")
+        else:
+            text = self.cfg.live_hint
+        if self.live_status.content != text:
+            self.live_status.content = text
 
     def set_estop_banner(self, markdown: str) -> None:
         """The e-stop banner (`estop_banner_text`): what the robot reports, not what this console sent."""
@@ -487,6 +582,27 @@ class ControlPanel:
         """The legend's live line saying where each ghost's data comes from."""
         if self.ghost_sources.content != markdown:
             self.ghost_sources.content = markdown
+
+
+# Installed once by the in-force line's <img onerror>: the α box commits when it loses focus (Enter submits the form).
+ALPHA_COMMIT_JS = (
+    "if(!window.__dexgenAlphaCommit){window.__dexgenAlphaCommit=1;"
+    "document.addEventListener('focusout',function(e){var t=e.target,f=t&&t.form;"
+    "if(f&&t.tagName==='INPUT'&&f.querySelector('#dexgen-alpha-in-force')){f.requestSubmit();}},true);}"
+)
+
+
+def _alpha_text(alpha: float) -> str:
+    # Enough digits that focusing and leaving the box (a commit of its text) never changes α.
+    return f"{alpha:.12g}"
+
+
+def alpha_in_force_html(alpha: float, alpha_range: tuple[float, float]) -> str:
+    """The line beside the α box: the α in force (what the controller is told), whatever the box holds."""
+    lo, hi = alpha_range
+    return (f'<div style="font-size:0.85em;padding:0 0.6em 0.4em"><span id="dexgen-alpha-in-force" '
+            f'data-alpha="{alpha:g}">in force: α = <b>{alpha:g}</b></span> · range {lo:g}–{hi:g}; Enter or leave '
+            f'the box to apply<img src="data:," alt="" style="display:none" onerror="{ALPHA_COMMIT_JS}"></div>')
 
 
 def estop_banner_text(sent_estop: bool, state: Mapping[str, Any] | None) -> str:

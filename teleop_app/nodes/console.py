@@ -24,6 +24,7 @@ from teleop_app.trials import TrialSession
 from web import ConsoleApp, ConsoleAppConfig, ConsoleSettings, NodeStatusRow, PanelConfig, TrialPanel
 from web.access import is_loopback, load_or_create_token, new_token
 from web.camera_panel import CameraPanel
+from web.control import ControlConfig
 from web.panels import SessionRecordPanel
 from web.settings import FREE_TASK
 
@@ -73,6 +74,9 @@ class ConsoleNodeConfig:
     # A trial starts once the robot reports the trial's task set up (object in the hand, new start grasp); it is
     # refused, saying why, when that takes longer than this (a grasp cache still being generated).
     scene_wait_s: float = 5.0
+    # One tab at a time controls the settings, the others are read-only until they take control (web.control);
+    # false: every tab edits, last writer wins.
+    arbitrate_tabs: bool = True
     settings: ConsoleSettings = field(default_factory=ConsoleSettings)
 
 
@@ -117,6 +121,24 @@ class _HeartbeatTracker:
                 in_rate_hz=n["in_rate"], age_s=age, delay_ms=n["delay_ms"], stale=age > stale_s,
                 rejected=n["rejected"], pid=int(n["msg"]["pid"])))
         return rows
+
+
+class FrameRate:
+    """Glove frames per second from the newest frame's seq between two looks (None: no fresh frame)."""
+
+    def __init__(self) -> None:
+        self._last: tuple[float, int] | None = None
+        self.rate: float | None = None
+
+    def update(self, frame: dict[str, Any] | None, now_s: float) -> float | None:
+        if frame is None or not isinstance(frame.get("seq"), int):
+            self._last, self.rate = None, None
+            return None
+        seq = int(frame["seq"])
+        if self._last is not None and now_s > self._last[0] and seq >= self._last[1]:
+            self.rate = (seq - self._last[1]) / (now_s - self._last[0])
+        self._last = (now_s, seq)
+        return self.rate
 
 
 def _access_token(cfg: ConsoleNodeConfig) -> str | None:
@@ -167,6 +189,8 @@ class ConsoleNode:
         self._camera_view = bus.latest(keys.CAMERA_VIEW)
         self._config_pub = bus.publisher(keys.APP_CONFIG)  # BLOCK: a lost e-stop is not an option
         self._heartbeats = _HeartbeatTracker()
+        self._live_rate = FrameRate()
+        self._other_consoles: dict[str, float] = {}  # origin -> when its app_config last arrived
         self._had_clients = False
         self.published = 0
         self._last_sent_seq = -1
@@ -179,7 +203,7 @@ class ConsoleNode:
                             task_objects={name: t.object_name for name, t in TASKS.items()})
         panel.live_hint = live_hint(bus)
         app_cfg = ConsoleAppConfig(host=cfg.host, port=cfg.port, panel=panel, token=_access_token(cfg),
-                                   hosts=tuple(cfg.hosts))
+                                   hosts=tuple(cfg.hosts), control=ControlConfig(enabled=cfg.arbitrate_tabs))
         self.app = ConsoleApp(
             app_cfg, self._model_for, self._on_settings, object_name=cfg.object_name,
             list_recordings=lambda: list_recordings(root), initial_settings=initial,
@@ -198,6 +222,8 @@ class ConsoleNode:
                                             cfg.scene_wait_s, cfg.state_fresh_s)
         if cfg.study:
             self.trial_controls.open(cfg.study)
+        if self.trial_panel is not None:
+            self.trial_panel.may_act = self.app.control.may_edit  # trials change settings too: control needed
         bus.start_heartbeat(cfg.heartbeat_hz, status=self._status)
         self.publish()
 
@@ -233,11 +259,21 @@ class ConsoleNode:
         self.publish()
 
     def _on_app_config(self, msg: dict[str, Any]) -> None:
-        if (msg.get("extra") or {}).get("origin") == self.origin:
+        origin = str((msg.get("extra") or {}).get("origin") or "")
+        if origin == self.origin:
             return  # our own message coming back
+        if origin.startswith("console:"):
+            with self._pub_lock:
+                self._other_consoles[origin] = time.monotonic()  # another console: every tab is told
         s = ConsoleSettings.from_app_config(msg, base=self.app.panel.settings)
         self.app.apply_settings(s)
         self._save(self.app.panel.settings)
+
+    def other_consoles(self) -> list[str]:
+        """Consoles other than this one heard on app/config lately (they republish every second while running)."""
+        now = time.monotonic()
+        with self._pub_lock:
+            return sorted(o for o, t in self._other_consoles.items() if now - t <= self.cfg.heartbeat_stale_s)
 
     def _on_clients(self, n: int) -> None:
         if n > 0:
@@ -263,7 +299,7 @@ class ConsoleNode:
         trial = ""
         if self.trials is not None and self.trials.running:
             trial = f", trial {self.trials.status().trial_id} running"
-        return f"ok, {self.app.clients} tab(s), {self.app.fps:.0f} fps{trial}"
+        return f"ok, {self.app.clients} tab(s) ({self.app.control.summary()}), {self.app.fps:.0f} fps{trial}"
 
     # ---- session recording ----------------------------------------------------------------------
     def _start_session_recording(self) -> str:
@@ -343,12 +379,15 @@ class ConsoleNode:
                 self.tick()
                 if now >= next_status:
                     rows = self._heartbeats.rows(self.cfg.heartbeat_stale_s)
+                    self.app.control.set_other_consoles(self.other_consoles())
                     self.app.update_status(rows, warning=recording_warning(rows))
                     if self.session_recorder is not None:
                         self.record_panel.show(f"🔴 recording to `{self.session_recorder.stats.path.name}`: "
                                                f"{self.session_recorder.writer.records_written} records")
                     frame = self._glove.get(1.0)
                     self.app.panel.set_replay_position(None if frame is None else frame.get("replay_t_s"))
+                    self.app.panel.set_live_relay(self._live_rate.update(frame, time.monotonic())
+                                                  if self.app.panel.settings.input_source == "live" else None)
                     next_status = now + 1.0 / self.cfg.status_hz
                 if now >= next_trial:
                     self.trial_controls.refresh_panel()

@@ -6,7 +6,6 @@ import numpy as np
 import pytest
 
 from controller.world import SceneConfig, build_scene
-from helpers import wait_for
 from web import (
     ConsoleApp,
     ConsoleAppConfig,
@@ -58,18 +57,25 @@ def test_clamp_settings_reports_each_change():
 def test_gui_edit_is_clamped_shown_and_published_once(server):
     got = []
     panel = ControlPanel(server, PanelConfig(), got.append)
-    panel.guidance.value = 42.0  # as if typed in the page
+    panel.guidance.value = "42"  # as if typed in the page: a draft, nothing is applied per keystroke
+    assert not got and panel.settings.guidance_strength == 0.2
+    panel.guidance_form.submit()  # Enter (or the box losing focus)
     assert got and got[-1].guidance_strength == 10.0
-    # The clamped value is written back once typing has paused (settle_s), not mid-keystroke (issue 15, item 4).
-    assert panel.guidance.value == 42.0
-    time.sleep(panel.cfg.settle_s + 0.3)
-    assert panel.guidance.value == 10.0, "the clamped value is not written back to the widget"
     assert panel.notice.visible and "clamped" in panel.notice.content
-    # A change from elsewhere while the operator types is shown once typing pauses, and not before.
-    panel.guidance.value = 0.5
+    assert 'data-alpha="10"' in panel.guidance_in_force.content and "in force" in panel.guidance_in_force.content
+    # The box keeps what was typed (never written while the operator may type on); "in force" says what applies.
+    time.sleep(panel.cfg.settle_s + 0.3)
+    assert panel.guidance.value == "42"
+    # A change from elsewhere is written into the box when it holds no uncommitted typing ...
     panel.apply(dataclasses.replace(panel.settings, guidance_strength=0.3))
-    assert panel.guidance.value == 0.5
-    assert wait_for(lambda: panel.guidance.value == 0.3, panel.cfg.settle_s + 2.0), "the value in force is not shown"
+    assert panel.guidance.value == "0.3" and 'data-alpha="0.3"' in panel.guidance_in_force.content
+    # ... and not while it does: the draft stays, the in-force line follows the bus.
+    panel.guidance.value = "0.5"
+    panel.apply(dataclasses.replace(panel.settings, guidance_strength=0.4))
+    assert panel.guidance.value == "0.5" and 'data-alpha="0.4"' in panel.guidance_in_force.content
+    panel.guidance.value = "abc"
+    panel.guidance_form.submit()
+    assert panel.settings.guidance_strength == 0.4 and "not a number" in panel.notice.content
     n = len(got)
     panel.assist.value = True
     assert len(got) == n + 1 and got[-1].assist is True
@@ -258,3 +264,119 @@ def test_repeated_stale_holds_are_counted_and_warned_about(server):
         assert "⚠️" not in app.panel.hold_warning.content and "5 in all" in app.panel.hold_warning.content
     finally:
         app.close()
+
+
+def test_the_hold_warning_counts_each_reason_and_names_the_late_node(server):
+    """Issue 25.4: the page said "no fresh controller command" while the robot's log said the operator input was
+    old; now it shows the robot's reasons (robot/state safety.stale_causes), counted per reason over the minute."""
+    from teleop_app.nodes.stale_causes import causes_report
+
+    app = ConsoleApp(ConsoleAppConfig(port=0), lambda name: build_scene(SceneConfig(object_name=name)),
+                     lambda s: None, object_name="cube_large", initial_settings=ConsoleSettings(assist=True))
+    try:
+        from controller.world import ARM_HOME_Q, DEFAULT_HAND_Q
+        state = dict(seq=1, sim_time_s=1.0, hand_q=DEFAULT_HAND_Q, arm_q=ARM_HOME_Q, object_name="cube_large",
+                     object_pos=np.array([0.55, 0, 0.3]), object_quat=np.array([1.0, 0, 0, 0]),
+                     keypoints=np.zeros((8, 3)), command_source="hold", contacts={}, stale_holds=1,
+                     safety={"stale_causes": causes_report({"teleop_input_old": 1}, 0.2)})
+        app.frame(state, None, None, now_s=100.0)
+        text = app.panel.hold_warning.content
+        assert "teleop_input_old 1 (late: input)" in text and "controller" not in text
+        causes = causes_report({"teleop_input_old": 5, "action_missing": 2}, 0.2)
+        app.frame({**state, "seq": 2, "stale_holds": 7, "safety": {"stale_causes": causes}}, None, None, now_s=130.0)
+        text = app.panel.hold_warning.content
+        assert "⚠️" in text and "6×" in text  # 6 in the last minute: 4 input, 2 guidance
+        assert "**4×** `teleop_input_old`" in text and "late: input" in text
+        assert "**2×** `action_missing`" in text and "late: guidance" in text
+        assert "no fresh controller command" not in text and "limit 200 ms" in text
+    finally:
+        app.close()
+
+
+def test_one_tab_controls_the_settings_and_a_second_is_read_only_until_it_takes_control(server):
+    """Issue 24.6: two tabs never fight over α or the e-stop silently."""
+    from types import SimpleNamespace
+
+    from web.control import ControlArbiter
+
+    changes = []
+    arbiter = ControlArbiter()
+    panel = ControlPanel(server, PanelConfig(), changes.append, may_edit=arbiter.may_edit,
+                         on_refused=arbiter.refused, on_estop=arbiter.estop_from)
+    first, second = (SimpleNamespace(client_id=i, gui=server.gui) for i in (1, 2))
+    arbiter.connect(first)
+    arbiter.connect(second)
+    assert arbiter.holder == 1 and arbiter.may_edit(1) and not arbiter.may_edit(2) and arbiter.may_edit(None)
+    banners = {t: arbiter._tabs[t].banner for t in (1, 2)}
+    assert 'data-role="control"' in banners[1].content and "tab #2" in banners[1].content
+    assert 'data-role="read-only"' in banners[2].content and arbiter._tabs[2].take.visible
+
+    def as_tab(client_id, cb_widget, value):
+        """A widget change from one tab: what Viser does (value set, then the callbacks with that client id)."""
+        cb_widget._impl.value = value  # what the page sent (a server-side write would run the callbacks)
+        for cb in cb_widget._impl.update_cb:
+            cb(SimpleNamespace(client_id=client_id, client=None, target=cb_widget))
+
+    as_tab(2, panel.assist, True)  # the read-only tab ticks assist: refused, put back, that tab told
+    assert panel.settings.assist is False and panel.assist.value is False and not changes
+    assert "not applied" in banners[2].content and arbiter.refusals == 1
+    for cb in panel.estop_button._impl.update_cb:  # the E-STOP engages from any tab, and the others are told
+        cb(SimpleNamespace(client_id=2, client=None, target=panel.estop_button))
+    assert panel.settings.estop is True and "E-STOP engaged from tab #2" in banners[1].content
+    for cb in panel.release_button._impl.update_cb:  # ... but releasing it needs control
+        cb(SimpleNamespace(client_id=2, client=None, target=panel.release_button))
+    assert panel.settings.estop is True
+    panel.edit(client_id=2, clutch_engaged=False)  # other panels' edits go through the same gate
+    assert panel.settings.clutch_engaged is True
+    arbiter.take(2)  # the second tab takes control: the first is told who took it
+    assert arbiter.holder == 2 and "control taken by tab #2" in banners[1].content
+    as_tab(2, panel.assist, True)
+    assert panel.settings.assist is True
+    as_tab(1, panel.assist, False)
+    assert panel.settings.assist is True
+    arbiter.disconnect(2)  # the holder closes: the tab left takes over
+    assert arbiter.holder == 1 and arbiter.may_edit(1) and "closed" in banners[1].content
+
+
+def test_live_status_says_frames_are_relayed_while_they_come(server):
+    """Issue 25.7: the live status said "run the device program…" while its frames were being relayed."""
+    from teleop_app.nodes.console import FrameRate
+
+    panel = ControlPanel(server, PanelConfig(live_hint="run the device program"), lambda s: None,
+                         initial=ConsoleSettings(input_source="live"))
+    assert panel.live_status.visible and "run the device program" in panel.live_status.content
+    rate = FrameRate()
+    assert rate.update({"seq": 10}, 100.0) is None  # one look: no rate yet
+    panel.set_live_relay(rate.update({"seq": 40}, 101.0))
+    assert "relaying" in panel.live_status.content and "30 frames/s" in panel.live_status.content
+    assert "run the device program" not in panel.live_status.content
+    panel.set_live_relay(rate.update({"seq": 40}, 102.0))  # the stream stopped: what to run again
+    assert "run the device program" in panel.live_status.content
+    panel.set_live_relay(rate.update(None, 103.0))
+    assert "run the device program" in panel.live_status.content
+
+
+def test_two_tabs_setting_alpha_at_5_hz_never_flip_the_value_in_force(server):
+    """Issue 24.6's fight: α 0.1 and 5.0 from two tabs at 5 Hz flipped the action 16 times in 35 s. Now only the
+    tab in control sets α; the other's submissions are refused (and it is told), so α changes once."""
+    from types import SimpleNamespace
+
+    from web.control import ControlArbiter
+
+    changes = []
+    arbiter = ControlArbiter()
+    panel = ControlPanel(server, PanelConfig(), changes.append, may_edit=arbiter.may_edit,
+                         on_refused=arbiter.refused)
+    for i in (1, 2):
+        arbiter.connect(SimpleNamespace(client_id=i, gui=server.gui))
+
+    def submit(client_id, text):
+        panel.guidance._impl.value = text  # the tab's typed text, as it arrives
+        for cb in panel.guidance_form._submit_cb:
+            cb(SimpleNamespace(client_id=client_id, client=None, target=panel.guidance_form))
+
+    for _ in range(35):  # 7 s of both tabs at 5 Hz
+        submit(1, "0.1")
+        submit(2, "5.0")
+    assert [c.guidance_strength for c in changes] == [0.1], "a read-only tab changed α"
+    assert panel.settings.guidance_strength == 0.1 and arbiter.refusals == 35
