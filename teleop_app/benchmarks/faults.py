@@ -1038,8 +1038,9 @@ def start_recorder_with_file_limit(base_port: int, root: str, name: str, limit_b
     def limit() -> None:
         resource.setrlimit(resource.RLIMIT_FSIZE, (limit_bytes, resource.getrlimit(resource.RLIMIT_FSIZE)[1]))
 
+    # --insecure: the bench's own rig is unsecured (its buses carry no credentials), as its other node processes
     cmd = [sys.executable, "-m", "teleop_app.cli", "--log-level", "INFO", "node", "recorder", "--base-port",
-           str(base_port), "--set", f"root={root}", "--set", f"out={name}"]
+           str(base_port), "--insecure", "--set", f"root={root}", "--set", f"out={name}"]
     with open(log_path, "wb") as out:
         return subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT, preexec_fn=limit)
 
