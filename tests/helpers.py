@@ -7,6 +7,14 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any, TypeVar
 
+# The browser tests' Chromium: Debian's (make browser-deps), never a Playwright download.
+CHROMIUM = "/usr/bin/chromium"
+CHROMIUM_ARGS = ["--enable-unsafe-swiftshader", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
+                 "--disable-component-update", "--disable-sync", "--no-first-run"]
+# Small: SwiftShader renders on the CPU, and this machine's two cores are shared.
+BROWSER_VIEWPORT = {"width": 760, "height": 540}
+ARTIFACTS = Path(__file__).resolve().parents[1] / "artifacts"  # screenshots the browser tests leave
+
 T = TypeVar("T")
 
 

@@ -126,10 +126,6 @@ class MPCExpert:
             self._datas = [mujoco.MjData(w.model) for _ in range(max(1, self.cfg.threads))]
             self._model_id = id(w.model)
 
-    def reset(self) -> None:
-        """Forget the warm start (a new episode)."""
-        self._plan = None
-
     def close(self) -> None:
         self._runner.close()
 

@@ -7,15 +7,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from helpers import wait_for
+from helpers import ARTIFACTS, CHROMIUM, wait_for  # noqa: E402 (shared browser settings)
+from helpers import BROWSER_VIEWPORT as VIEWPORT
+from helpers import CHROMIUM_ARGS as ARGS
 from teleop_app.bus import Bus, find_free_base_port, keys
-
-CHROMIUM = "/usr/bin/chromium"
-ARGS = ["--enable-unsafe-swiftshader", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
-        "--disable-component-update", "--disable-sync", "--no-first-run"]
-# Small: SwiftShader renders on the CPU, and this machine's two cores are shared.
-VIEWPORT = {"width": 760, "height": 540}
-ARTIFACTS = Path(__file__).resolve().parents[2] / "artifacts"
 
 if not Path(CHROMIUM).exists():
     pytest.skip(f"{CHROMIUM} is not installed (make browser-deps)", allow_module_level=True)

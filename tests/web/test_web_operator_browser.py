@@ -10,13 +10,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from helpers import wait_for
-
-CHROMIUM = "/usr/bin/chromium"
-ARGS = ["--enable-unsafe-swiftshader", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
-        "--disable-component-update", "--disable-sync", "--no-first-run"]
-VIEWPORT = {"width": 760, "height": 540}
-ARTIFACTS = Path(__file__).resolve().parents[2] / "artifacts"
+from helpers import ARTIFACTS, CHROMIUM, wait_for  # noqa: E402 (shared browser settings)
+from helpers import BROWSER_VIEWPORT as VIEWPORT
+from helpers import CHROMIUM_ARGS as ARGS
 
 if not Path(CHROMIUM).exists():
     pytest.skip(f"{CHROMIUM} is not installed (make browser-deps)", allow_module_level=True)
