@@ -28,6 +28,11 @@ def _default_kinematics() -> HandKinematics:
     return HandKinematics()
 
 
+def fk_keypoints(hand_q: np.ndarray) -> np.ndarray:
+    """FK keypoints (K, 3) of joint positions or targets (16,), on the hand model every part shares."""
+    return _default_kinematics().keypoints(np.asarray(hand_q, dtype=np.float64))
+
+
 def current_keypoints_from_state(state: np.ndarray) -> np.ndarray:
     """The newest keypoints (K, 3) in a flat proprioception history (oldest step first, keypoints lead each step)."""
     state = np.asarray(state)

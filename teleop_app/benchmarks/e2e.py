@@ -155,7 +155,7 @@ def run(cfg: Config) -> dict[str, Any]:
         NodeSpec("retargeter", [f"with_arm={arm}"]),
     ]
     if seconds_assisted > 0:
-        nodes.append(NodeSpec("guidance", [f"checkpoint={checkpoint}"] if checkpoint else []))
+        nodes.append(NodeSpec("guidance", [f"guidance.checkpoint={checkpoint}"] if checkpoint else []))
     launcher = Launcher(LaunchConfig(nodes=nodes, topology=topo, restart=False, log_level="WARNING"))
     applied: list[tuple[str, dict[str, Any]]] = []
     lock = threading.Lock()

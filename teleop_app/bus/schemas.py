@@ -145,6 +145,8 @@ SCHEMAS: dict[str, Schema] = {
             _i("ddim_steps", "DDIM steps used", min=0),
             _f("latency_ms", "time from command receipt to action", min=0.0),
             _a("arm_q_target", (7,), "Panda joint targets, radians", required=False),
+            _m("guidance", "the guidance settings in force (controller.model.GuidanceSettings as a map)",
+               required=False),
             *_provenance("controller_action", "the command's trace plus glove_seq, command_rx_ns, tick_ns, action_ns"),
         ), "DexGen controller output"),
         Schema("robot_state", 1, "robot/state", (

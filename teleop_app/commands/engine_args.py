@@ -5,6 +5,8 @@ import argparse
 import sys
 from collections.abc import Callable
 
+from teleop_app.evaluation.pool import WorkerStartError
+
 
 def add_engine_arguments(p: argparse.ArgumentParser, default=None) -> None:
     """--engine / --address: where the episodes run (RolloutSettings / TasksEvalConfig engine and ray_address)."""
@@ -24,12 +26,12 @@ def connect_engine(cfg) -> None:
 
 def run_on_engine(command: str, cfg, run: Callable[[], dict],
                   errors: tuple[type[Exception], ...] = (ConnectionError,)) -> dict | None:
-    """Connect the engine, then run; one of `errors` (ConnectionError: no Ray cluster at the address) is printed as
-    `<command>: <why>` and gives None, so the command exits 2."""
+    """Connect the engine, then run; one of `errors` (ConnectionError: no Ray cluster at the address) or a worker that
+    could not start (WorkerStartError) is printed as `<command>: <why>` and gives None, so the command exits 2."""
     try:
         connect_engine(cfg)
         return run()
-    except errors as e:
+    except (*errors, WorkerStartError) as e:
         print(f"{command}: {e}", file=sys.stderr)
         return None
 

@@ -20,7 +20,8 @@ def add_noisy_arguments(p: argparse.ArgumentParser, default=None) -> None:
     p.add_argument("--json", action="store_true", default=default, help="print the result as one JSON object")
     p.add_argument("--out", default=default, help="also write the full result (every episode) to this JSON file")
     p.add_argument("--set", action="append", default=default, metavar="KEY=VALUE",
-                   help="override NoisyEvalConfig, e.g. noise_rad=0.4 episodes=20 guidance_strengths=[0.02,0.05]")
+                   help="override NoisyEvalConfig, e.g. noise_rad=0.4 episodes=20 guidance_strengths=[0.02,0.05] "
+                        "guidance.command_filter=0.5")
     add_engine_arguments(p, default)
 
 
@@ -28,7 +29,11 @@ def main_noisy(args: argparse.Namespace) -> int:
     from teleop_app.evaluation.noisy import NoisyEvalConfig, run_noisy_eval
     from teleop_app.overrides import apply_overrides
 
-    cfg = apply_overrides(NoisyEvalConfig(), args.set or [])
+    try:
+        cfg = apply_overrides(NoisyEvalConfig(), args.set or [])
+    except ValueError as e:
+        print(f"dexgen eval noisy: {e}", file=sys.stderr)
+        return 2
     apply_engine_arguments(cfg, args)
     cfg.guidance_strengths = tuple(float(a) for a in cfg.guidance_strengths)
     result = run_on_engine("dexgen eval noisy", cfg, lambda: run_noisy_eval(cfg, progress=not args.json),
@@ -44,8 +49,9 @@ def main_noisy(args: argparse.Namespace) -> int:
     else:
         print(f"noisy expert a={cfg.noise_rad} rad, {cfg.episodes} episodes of <= {cfg.episode_len_s:.0f} s, "
               f"{cfg.object_name}")
-        print(f"  guidance target: command_motion={cfg.command_motion}, command_filter={cfg.command_filter}, "
-              f"command_squeeze={cfg.command_squeeze}")
+        g = cfg.guidance
+        print(f"  guidance target: command_motion={g.command_motion}, command_filter={g.command_filter}, "
+              f"command_squeeze={g.command_squeeze}")
         for name, ref in result["references"].items():
             print(f"  {name:<8} {ref['duration_s']:.2f} s mean hold, median {ref['median_duration_s']:.2f} s, "
                   f"{ref['goals_per_episode']:.2f} goals/episode")
@@ -87,7 +93,7 @@ def add_sim_arguments(p: argparse.ArgumentParser, default=None) -> None:
     p.add_argument("--expert", metavar="DIR", help="a trained ExpertPolicy folder (default: the scripted expert)")
     p.add_argument("--checkpoint", metavar="DIR", help="DexGen checkpoint (default: controller/checkpoints/default)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                   help="override SimEvalConfig, e.g. trial_cap_s=60 ddim_steps=8 wrist_orientation=tilted")
+                   help="override SimEvalConfig, e.g. trial_cap_s=60 guidance.ddim_steps=8 wrist_orientation=tilted")
 
 
 def main_sim(args: argparse.Namespace) -> int:
@@ -98,11 +104,12 @@ def main_sim(args: argparse.Namespace) -> int:
         cfg = apply_overrides(SimEvalConfig(), args.set)
         flags = {"objects": args.objects, "noisy_levels": args.noisy, "slow_levels": args.slow,
                  "guidance_strengths": args.alphas, "lanes": args.lanes, "workers": args.workers, "seed": args.seed,
-                 "expert": args.expert, "checkpoint": args.checkpoint,
-                 "budget_s": None if args.minutes is None else 60.0 * args.minutes}
+                 "expert": args.expert, "budget_s": None if args.minutes is None else 60.0 * args.minutes}
         for k, v in flags.items():
             if v is not None:
                 setattr(cfg, k, v)
+        if args.checkpoint is not None:
+            cfg.guidance.checkpoint = args.checkpoint
         apply_engine_arguments(cfg, args)
         for k in ("noisy_levels", "slow_levels", "guidance_strengths"):
             setattr(cfg, k, tuple(float(a) for a in getattr(cfg, k)))

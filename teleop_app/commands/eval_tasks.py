@@ -36,7 +36,8 @@ def add_tasks_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--list", action="store_true", help="list the tasks and exit")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override TasksEvalConfig, e.g. operator.latency_s=0.1 operator.pose_jitter_rad=0 "
-                        "domain_randomization=false")
+                        "domain_randomization=false guidance.command_motion=fk guidance.command_filter=0 "
+                        "guidance.command_squeeze=0")
 
 
 def main_tasks(args: argparse.Namespace) -> int:
@@ -62,11 +63,13 @@ def main_tasks(args: argparse.Namespace) -> int:
             base.operator = OperatorConfig.perfect()
         cfg = apply_overrides(base, args.set)
         flags = {"tasks": _names(args.tasks), "trials": args.trials, "workers": args.workers, "seed": args.seed,
-                 "guidance_strength": args.alpha, "episode_s": args.episode_s, "stage_s": args.stage_s,
-                 "checkpoint": args.checkpoint}
+                 "episode_s": args.episode_s, "stage_s": args.stage_s}
         for k, v in flags.items():
             if v is not None:
                 setattr(cfg, k, v)
+        for k, v in {"guidance_strength": args.alpha, "checkpoint": args.checkpoint}.items():
+            if v is not None:
+                setattr(cfg.guidance, k, v)
         apply_engine_arguments(cfg, args)
         cfg.tasks = tuple(cfg.tasks)
         validate(cfg)

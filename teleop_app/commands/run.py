@@ -86,7 +86,7 @@ def build_nodes(args: argparse.Namespace) -> list:
         # live: the glove program publishes glove/frame itself (teleop_app/glove/example_client.py).
         nodes.append(NodeSpec("retargeter", [f"with_arm={arm}"]))
         if not args.no_guidance:  # without a checkpoint it stays up and says so; assist then holds the hand
-            nodes.append(NodeSpec("guidance", [f"checkpoint={args.checkpoint}"] if args.checkpoint else []))
+            nodes.append(NodeSpec("guidance", [f"guidance.checkpoint={args.checkpoint}"] if args.checkpoint else []))
     if args.record:
         # A crashed recorder is restarted onto the same file: it continues this session's recording (append), by a
         # standby process that is ready, so the recording's hole is the restart's fraction of a second.

@@ -42,8 +42,11 @@ class OperatorChain:
         self.bus = MemoryBus()
         self.node = RetargeterNode(RetargeterNodeConfig(with_arm=False, reanchor_after_s=math.inf), self.bus)
         self.node.set_hand_base(*hand_base)  # what robot/state would say at start
-        self.app_config = {"assist": assisted, "guidance_strength": cfg.guidance_strength,
-                           "ddim_steps": cfg.ddim_steps, "mode": cfg.mode, "estop": False}
+        g = cfg.guidance
+        # As the console sends it: α, steps and mode, and the command target and filter in `extra`.
+        self.app_config = {"assist": assisted, "guidance_strength": g.guidance_strength, "ddim_steps": g.ddim_steps,
+                           "mode": g.mode, "estop": False,
+                           "extra": {"command_motion": g.command_motion, "command_filter": g.command_filter}}
         self.gnode = None
         if assisted:
             self.gnode, self.gbus = current_worker().guidance()

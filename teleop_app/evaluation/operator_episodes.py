@@ -9,7 +9,7 @@ import numpy as np
 
 from controller.experts.loading import grasp_cache
 from controller.grasps.cache import SHIPPED_GRASP_DIR
-from controller.vocabulary import DEFAULT_GUIDANCE_STRENGTH
+from controller.model.guidance import GuidanceSettings
 from teleop_app.bus import MemoryBus
 from teleop_app.tasks.catalog import DEFAULT_TASKS
 from teleop_app.tasks.operator import InverseRetargeter, OperatorConfig, intent_path
@@ -32,13 +32,9 @@ class TasksEvalConfig:
     workers: int = 2
     engine: str = "local"  # local: `workers` processes here; ray: one Ray task per episode (docs/evaluation.md)
     ray_address: str = ""  # engine ray: auto or HOST:PORT of a cluster; "": start Ray on this machine
-    guidance_strength: float = DEFAULT_GUIDANCE_STRENGTH  # α: the app's (docs/eval_tasks.md)
-    ddim_steps: int = 10
-    mode: str = "default"
-    # The guidance node's command_motion / command_squeeze (GuidanceNodeConfig): how the command guides DexGen.
-    command_motion: str = "fk"
-    command_squeeze: float = 0.0
-    checkpoint: str = ""  # "" = controller/checkpoints/default
+    # The guidance node's settings (GuidanceNodeConfig.guidance, the app's default): α, DDIM steps, mode, checkpoint
+    # and how the command guides DexGen.
+    guidance: GuidanceSettings = field(default_factory=GuidanceSettings)
     domain_randomization: bool = True
     grasp_cache_dir: str = SHIPPED_GRASP_DIR
     operator: OperatorConfig = field(default_factory=OperatorConfig)
@@ -85,19 +81,14 @@ class EpisodeWorker:
 
     def guidance(self):
         """(GuidanceNode, its MemoryBus), loaded once."""
-        from controller.model.checkpoint import DEFAULT_CHECKPOINT_DIR
         from teleop_app.nodes.guidance import GuidanceNode, GuidanceNodeConfig
 
         if self._guidance is None:
-            cfg = self.cfg
-            gcfg = GuidanceNodeConfig(checkpoint=cfg.checkpoint or str(DEFAULT_CHECKPOINT_DIR), threads=1,
-                                      guidance_strength=cfg.guidance_strength, ddim_steps=cfg.ddim_steps,
-                                      mode=cfg.mode, seed=cfg.seed, command_motion=cfg.command_motion,
-                                      command_squeeze=cfg.command_squeeze)
+            gcfg = GuidanceNodeConfig(guidance=self.cfg.guidance, threads=1, seed=self.cfg.seed)
             bus = MemoryBus()
             node = GuidanceNode(gcfg, bus)
             if node.policy is None:
-                raise RuntimeError(f"guidance: cannot load checkpoint {gcfg.checkpoint}")
+                raise RuntimeError(f"guidance: cannot load checkpoint {gcfg.guidance.checkpoint_dir()}")
             self._guidance = (node, bus)
         return self._guidance
 

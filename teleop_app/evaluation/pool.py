@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import multiprocessing as mp
+from functools import partial
 from typing import Callable, Iterable
 
 from controller.ray_engine import check_engine
@@ -26,8 +27,32 @@ def run_pool(init: Callable, initargs: tuple, job: Callable, jobs: Iterable, wor
         finally:
             ray_engine.shutdown_if(started)
     ctx = mp.get_context("spawn")
-    with ctx.Pool(max(1, workers), initializer=init, initargs=initargs) as pool:
-        return list(tqdm(pool.imap_unordered(job, jobs), total=len(jobs), desc=desc, disable=not progress))
+    # A raising initializer would kill the worker and the pool would start another, forever: the guarded one keeps
+    # the worker alive and its first job raises WorkerStartError instead, which ends the run with the reason.
+    with ctx.Pool(max(1, workers), initializer=_guarded_init, initargs=(init, initargs)) as pool:
+        return list(tqdm(pool.imap_unordered(partial(_guarded_job, job), jobs), total=len(jobs), desc=desc,
+                         disable=not progress))
+
+
+class WorkerStartError(RuntimeError):
+    """A pool worker could not be set up (its initializer raised): the run ends with this one-line reason."""
+
+
+_start_error: str | None = None  # why this pool worker process could not be set up (None: it could)
+
+
+def _guarded_init(init: Callable, initargs: tuple) -> None:
+    global _start_error
+    try:
+        init(*initargs)
+    except Exception as exc:  # noqa: BLE001 - any failure: reported by the worker's first job
+        _start_error = f"a worker could not start: {type(exc).__name__}: {exc}".splitlines()[0]
+
+
+def _guarded_job(job: Callable, item):
+    if _start_error is not None:
+        raise WorkerStartError(_start_error)
+    return job(item)
 
 
 _ray_initialized: tuple | None = None  # (init, initargs) this Ray worker process was set up with

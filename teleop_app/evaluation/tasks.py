@@ -24,6 +24,7 @@ from typing import Any
 
 import numpy as np
 
+from controller.model.guidance import check_settings_and_checkpoint
 from controller.ray_engine import check_engine
 from teleop_app.tasks.catalog import NOT_IMPLEMENTED, PAPER_TABLE, TASKS, get_task, snapshot, task_start
 from teleop_app.tasks.operator import OperatorGlove
@@ -50,8 +51,7 @@ def validate(cfg: TasksEvalConfig) -> None:
         raise ValueError(f"trials must be >= 1, got {cfg.trials}")
     if cfg.episode_s <= 0 or cfg.operator.rate_hz <= 0:
         raise ValueError("episode_s and operator.rate_hz must be positive")
-    if cfg.guidance_strength < 0:
-        raise ValueError("guidance_strength must be >= 0")
+    check_settings_and_checkpoint(cfg.guidance)  # before any worker starts: a wrong path ends the run here
     if cfg.stage_s <= 0:
         raise ValueError("stage_s must be positive")
 

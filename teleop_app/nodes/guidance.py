@@ -1,17 +1,24 @@
 """Guidance service: at 10 Hz turns the newest teleop command into a DexGen-guided action (controller/action)."""
 from __future__ import annotations
 
+import dataclasses
 import logging
 import threading
 import time
-from dataclasses import dataclass
-from pathlib import Path
+from collections.abc import Mapping
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
-from controller.model.checkpoint import DEFAULT_CHECKPOINT_DIR
-from controller.vocabulary import DEFAULT_GUIDANCE_STRENGTH
+from controller.model.guidance import (
+    CommandShaper,
+    GuidanceSettings,
+    check_settings,
+    guidance_offsets,
+    guided_action,
+    load_guidance_policy,
+)
 from controller.world import ProprioHistory
 from teleop_app.bus import Bus, keys
 from teleop_app.bus.counters import RateLimitedLog
@@ -23,29 +30,34 @@ log = logging.getLogger(__name__)
 
 @dataclass
 class GuidanceNodeConfig:
-    """Which checkpoint, how often, and the sampling settings used until app/config says otherwise."""
+    """The controller's settings until app/config says otherwise, how often it acts and when its inputs are stale."""
 
-    checkpoint: str = str(DEFAULT_CHECKPOINT_DIR)
+    # The controller (controller.model.GuidanceSettings, the evaluations' own): checkpoint, precision, α, DDIM steps,
+    # mode and how the command guides DexGen. The console's app_config replaces α, steps and mode, and (in its
+    # `extra`) the command target and filter.
+    guidance: GuidanceSettings = field(default_factory=GuidanceSettings)
     rate_hz: float = 10.0  # the controller's control rate (T = 2 future steps = 0.2 s)
-    precision: str = "fp32"  # fp32 | bf16 | int8
     threads: int = 1
     stale_after_s: float = 0.2  # teleop command or robot state older than this: no action (the robot holds)
-    guidance_strength: float = DEFAULT_GUIDANCE_STRENGTH  # α until app/config sets it
-    ddim_steps: int = 10
-    mode: str = "default"
     seed: int = 0
     heartbeat_hz: float = 2.0
-    # How the command becomes the motion DexGen is guided by (controller.model.COMMAND_MOTIONS): "fk", the command's
-    # FK keypoints minus the measured ones (the paper's offset), or "inverse_dynamics", the motion whose inverse
-    # dynamics is the command (`DexGenPolicy.motion_for_targets`; docs/dexgen-diagnostics.md measures both).
-    command_motion: str = "fk"
-    # With "inverse_dynamics": add this fraction of the grasp's standing gap FK(targets) − keypoints to the motion.
-    command_squeeze: float = 0.0
 
-    def __post_init__(self) -> None:
-        from controller.model import check_command_motion
 
-        check_command_motion(self.command_motion, self.command_squeeze)
+def settings_in_force(base: GuidanceSettings, app_config: Mapping[str, Any] | None) -> GuidanceSettings:
+    """The guidance settings an app_config puts in force over the node's own: α, DDIM steps and mode, and from its
+    `extra` the command target (`command_motion`) and `command_filter` when it names them. ValueError if the result
+    is not a valid setting."""
+    if app_config is None:
+        return base
+    extra = app_config.get("extra") or {}
+    s = base.with_command_target(str(extra["command_motion"])) if "command_motion" in extra else base
+    changes: dict[str, Any] = {"guidance_strength": float(app_config["guidance_strength"]),
+                               "ddim_steps": int(app_config["ddim_steps"]), "mode": str(app_config["mode"])}
+    if isinstance(extra.get("command_filter"), (int, float)) and not isinstance(extra["command_filter"], bool):
+        changes["command_filter"] = float(extra["command_filter"])
+    s = dataclasses.replace(s, **changes)
+    check_settings(s)
+    return s
 
 
 class GuidanceNode:
@@ -65,6 +77,8 @@ class GuidanceNode:
         self.policy = None
         self._status = "no checkpoint"
         self._load_policy()
+        self.shaper = CommandShaper()  # the command filter's state: restarts with the history
+        self._in_force: tuple[Any, GuidanceSettings, dict[str, Any]] = (None, cfg.guidance, cfg.guidance.to_dict())
         self.history = ProprioHistory(4)
         self._history_started = False
         self._robot = bus.latest(keys.ROBOT_STATE)
@@ -79,17 +93,17 @@ class GuidanceNode:
         bus.start_heartbeat(cfg.heartbeat_hz, status=lambda: self._status)
 
     def _load_policy(self) -> None:
-        from controller.model import load_policy
-
-        path = Path(self.cfg.checkpoint)
+        path = self.cfg.guidance.checkpoint_dir()
         try:
-            self.policy = load_policy(path, precision=self.cfg.precision, seed=self.cfg.seed)
-        except Exception as exc:  # noqa: BLE001 - a missing/corrupt checkpoint is reported; the node stays up, safe
+            check_settings(self.cfg.guidance)
+            self.policy = load_guidance_policy(self.cfg.guidance, self.cfg.seed)
+        except Exception as exc:  # noqa: BLE001 - bad settings or a missing/corrupt checkpoint is reported; the node
+            # stays up, safe (no actions: the robot holds)
             log.error("guidance: cannot load checkpoint %s (%s); no actions will be published", path, exc)
             self._status = f"no checkpoint: {exc}"[:200]
             return
         self._status = "ok"
-        log.info("guidance: loaded %s (%s)", path, self.cfg.precision)
+        log.info("guidance: loaded %s (%s)", path, self.cfg.guidance.precision)
 
     def stop(self) -> None:
         self._stop.set()
@@ -101,12 +115,20 @@ class GuidanceNode:
     def reset_history(self) -> None:
         """Start the proprioception history afresh from the next robot state (a new episode, a gap in the stream)."""
         self._history_started = False
+        self.shaper.reset()
 
-    def _settings(self) -> tuple[bool, float, int, str]:
+    def settings(self) -> tuple[bool, GuidanceSettings, dict[str, Any]]:
+        """(assist, the guidance settings in force, the same as a dict), worked out once per app_config message.
+
+        Raises:
+            ValueError: the app_config asks for settings the controller cannot run (e.g. an unknown mode).
+        """
         c = self._config.get()
-        if c is None:
-            return True, self.cfg.guidance_strength, self.cfg.ddim_steps, self.cfg.mode
-        return bool(c["assist"]), float(c["guidance_strength"]), int(c["ddim_steps"]), str(c["mode"])
+        if c is not self._in_force[0]:
+            s = settings_in_force(self.cfg.guidance, c)
+            self._in_force = (c, s, s.to_dict())
+        _, s, d = self._in_force
+        return (True if c is None else bool(c["assist"])), s, d
 
     def tick(self) -> dict[str, Any] | None:
         """One control period: update the history from robot state, sample a guided action, publish it.
@@ -127,22 +149,23 @@ class GuidanceNode:
             self.history.push(obs)
         else:
             self.history.reset(obs)
+            self.shaper.reset()
             self._history_started = True
         command, command_rx_ns = self._teleop.get_stamped(self.cfg.stale_after_s)
         tick_ns = time.monotonic_ns()  # work on this command starts now (the 10 Hz tick's wait ends here)
         if command is None or self.policy is None:
             return None
-        from controller.model import command_motion
-
-        assist, alpha, steps, mode = self._settings()
         t0 = time.perf_counter()
         try:
-            input_offsets = command_motion(self.policy, self.history.flat(), command["hand_q_target"],
-                                           state["keypoints"], state["hand_q_target"], self.cfg.command_motion,
-                                           self.cfg.command_squeeze)
+            assist, settings, settings_dict = self.settings()
+            state_flat = self.history.flat()
             if assist:
-                q, dx = self.policy.act(self.history.flat(), mode, input_offsets, alpha, steps)
+                q, dx, input_offsets = guided_action(self.policy, self.shaper, settings, state_flat, state["keypoints"],
+                                                     state["hand_q_target"], command["hand_q_target"])
             else:  # assist off: the raw command passes through (the paper releases objects this way)
+                self.shaper.reset()  # assist back on: the filter starts from the targets the hand holds then
+                input_offsets = guidance_offsets(self.policy, settings, state_flat, command["hand_q_target"],
+                                                 state["keypoints"], state["hand_q_target"])
                 q, dx = np.asarray(command["hand_q_target"], dtype=float), input_offsets
         except ValueError as exc:  # bad settings (e.g. an unknown mode) or non-finite state: skip, robot holds
             self.skipped += 1
@@ -158,7 +181,8 @@ class GuidanceNode:
         latency_ms = (time.perf_counter() - t0) * 1e3
         fields: dict[str, Any] = dict(
             command_seq=int(command["seq"]), hand_q_target=q, keypoint_offsets=dx, input_offsets=input_offsets,
-            assist=assist, guidance_strength=alpha, ddim_steps=steps, latency_ms=latency_ms,
+            assist=assist, guidance_strength=settings.guidance_strength, ddim_steps=settings.ddim_steps,
+            latency_ms=latency_ms, guidance=settings_dict,
         )
         # Provenance (dexgen bench e2e): the command's trace, extended; time.monotonic_ns(), one host.
         fields["trace"] = {**(command.get("trace") or {}), "glove_seq": int(command["glove_seq"]),

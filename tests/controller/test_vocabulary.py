@@ -16,8 +16,10 @@ from web import ConsoleSettings, PanelConfig
 
 def test_one_default_alpha_and_one_mode_list():
     alpha = vocabulary.DEFAULT_GUIDANCE_STRENGTH
-    assert ConsoleSettings().guidance_strength == alpha and GuidanceNodeConfig().guidance_strength == alpha
-    assert TasksEvalConfig().guidance_strength == alpha and NoisyEvalConfig().guidance_strengths == (alpha,)
+    assert ConsoleSettings().guidance_strength == alpha and GuidanceNodeConfig().guidance.guidance_strength == alpha
+    assert TasksEvalConfig().guidance.guidance_strength == alpha and NoisyEvalConfig().guidance_strengths == (alpha,)
+    # One settings object: the app, the operator tasks and the Anygrasp evaluations default to the same controller.
+    assert GuidanceNodeConfig().guidance == TasksEvalConfig().guidance == NoisyEvalConfig().guidance
     assert DexGenConfig().modes is vocabulary.MODES and PanelConfig().modes is vocabulary.MODES
     assert vocabulary.MODES[MODE_DEFAULT] == "default" and vocabulary.MODES[MODE_PRECISION_ROTATION] == "precision_rotation"
     import controller.model.data as model_data

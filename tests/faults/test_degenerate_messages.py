@@ -7,6 +7,7 @@ import time
 import numpy as np
 import pytest
 
+from controller.model import GuidanceSettings
 from controller.world import DEFAULT_HAND_Q, HAND_Q_LOWER, HAND_Q_UPPER, HandKinematics
 from helpers import save_toy_checkpoint, wait_for
 from node_process import Heartbeats, start_node, stop_node
@@ -142,7 +143,7 @@ def test_oversized_trace_is_refused_and_the_guidance_process_keeps_acting(tmp_pa
     """A teleop command whose trace would make the action exceed the codec's 4 MiB is refused at the bus."""
     base = find_free_base_port(len(NODE_TABLE))
     topo = TopologyConfig(base_port=base)
-    proc = start_node("guidance", base, [f"checkpoint={checkpoint}"], tmp_path / "guidance.log")
+    proc = start_node("guidance", base, [f"guidance.checkpoint={checkpoint}"], tmp_path / "guidance.log")
     bus = Bus(topo.bus_for("robot"), node="robot")
     try:
         beats = Heartbeats(bus, "guidance")
@@ -201,7 +202,7 @@ def test_guidance_refuses_ddim_1000_and_reports_degraded_when_it_cannot_act(chec
     node_bus = Bus(topo.bus_for("guidance"), node="guidance")
     other = Bus(topo.bus_for("robot"), node="robot")
     try:
-        node = GuidanceNode(GuidanceNodeConfig(checkpoint=str(checkpoint), ddim_steps=8), node_bus)
+        node = GuidanceNode(GuidanceNodeConfig(guidance=GuidanceSettings(checkpoint=str(checkpoint), ddim_steps=8)), node_bus)
         beats = Heartbeats(other, "guidance")
         state_pub, cmd_pub = other.publisher(keys.ROBOT_STATE), other.publisher(keys.TELEOP_COMMAND)
         cfg_pub = other.publisher(keys.APP_CONFIG)

@@ -1,33 +1,49 @@
 """The noisy-expert evaluation runs raw and assisted episodes with shared seeds and reports durations and a ratio."""
+import dataclasses
 from types import SimpleNamespace
 
 import numpy as np
 import pytest
 
 from controller.grasps import generate_grasps
+from controller.model import GuidanceSettings
 from helpers import save_toy_checkpoint
 from teleop_app.evaluation.noisy import NoisyEvalConfig, run_noisy_eval
 from teleop_app.evaluation.records import ratio_ci
+
+GUIDANCE_KEYS = {f.name for f in dataclasses.fields(GuidanceSettings)}
+
+
+def _split(kw: dict) -> tuple[dict, dict]:
+    """(the GuidanceSettings fields of kw, the rest)."""
+    return {k: v for k, v in kw.items() if k in GUIDANCE_KEYS}, {k: v for k, v in kw.items() if k not in GUIDANCE_KEYS}
+
+
+def noisy_config(**kw) -> NoisyEvalConfig:
+    """NoisyEvalConfig with the guidance fields of kw in its `guidance`."""
+    guidance, rest = _split(kw)
+    return NoisyEvalConfig(guidance=GuidanceSettings(**guidance), **rest)
 
 
 def fk_settings(**overrides):
     """RolloutSettings with the paper's FK offset and no filter or squeeze (the switches' tests start from it)."""
     from teleop_app.evaluation.anygrasp_trial import RolloutSettings
 
-    return RolloutSettings(**{"ddim_steps": 2, "command_motion": "fk", "command_filter": 0.0,
-                              "command_squeeze": 0.0, **overrides})
+    guidance, rest = _split(overrides)
+    return RolloutSettings(guidance=GuidanceSettings(**{"ddim_steps": 2, "command_motion": "fk", "command_filter": 0.0,
+                                                        "command_squeeze": 0.0, **guidance}), **rest)
 
 
 def test_noisy_eval_small(tmp_path):
     save_toy_checkpoint(tmp_path / "ckpt")
     generate_grasps("cube_large", 12, seed=0).save(tmp_path / "grasps" / "cube_large.npz")
-    cfg = NoisyEvalConfig(episodes=2, episode_len_s=1.0, workers=1, guidance_strengths=(0.05,),
+    cfg = noisy_config(episodes=2, episode_len_s=1.0, workers=1, guidance_strengths=(0.05,),
                           checkpoint=str(tmp_path / "ckpt"), grasp_cache_dir=str(tmp_path / "grasps"), ddim_steps=4)
     result = run_noisy_eval(cfg, progress=False)
     assert len(result["episodes"]) == 10  # noisy, expert, hold, filtered raw + assisted, 2 episodes each
     assert set(result["references"]) == {"expert", "noisy", "hold", "filtered"}
-    assert (result["config"]["command_motion"], result["config"]["command_filter"],
-            result["config"]["command_squeeze"]) == ("inverse_dynamics", 0.8, 0.75)  # the chosen guidance target
+    g = result["config"]["guidance"]  # the full guidance settings of the run
+    assert (g["command_motion"], g["command_filter"], g["command_squeeze"]) == ("inverse_dynamics", 0.8, 0.75)  # the chosen guidance target
     for ref in result["references"].values():
         assert set(ref) >= {"duration_s", "median_duration_s", "goals_per_episode"}
     assert np.isclose(result["references"]["noisy"]["duration_s"], result["raw_duration_s"])
@@ -55,7 +71,7 @@ def test_hold_reference_keeps_the_targets_and_headline_alpha_is_the_one_asked_fo
     assert np.array_equal(HoldStill().act(np.zeros(288), np.zeros(25), current), current)
     save_toy_checkpoint(tmp_path / "ckpt")
     generate_grasps("cube_large", 12, seed=0).save(tmp_path / "grasps" / "cube_large.npz")
-    cfg = NoisyEvalConfig(episodes=1, episode_len_s=0.5, workers=1, guidance_strengths=(0.0, 0.05),
+    cfg = noisy_config(episodes=1, episode_len_s=0.5, workers=1, guidance_strengths=(0.0, 0.05),
                           headline_alpha=0.0, references=("hold",), checkpoint=str(tmp_path / "ckpt"),
                           grasp_cache_dir=str(tmp_path / "grasps"), ddim_steps=2)
     result = run_noisy_eval(cfg, progress=False)
@@ -100,11 +116,11 @@ def test_precision_reaches_the_policy_and_int8_is_refused_where_it_has_no_gradie
         assert row["condition"] == "assisted" and row["sampled_motion_m"] > 0
     finally:
         noisy._WORKER.clear()
-    assert run_noisy_eval(cfg, progress=False)["config"]["precision"] == "int8"
+    assert run_noisy_eval(cfg, progress=False)["config"]["guidance"]["precision"] == "int8"
     with pytest.raises(ValueError, match="int8"):  # the chosen target needs gradients through the policy
-        run_noisy_eval(NoisyEvalConfig(precision="int8"), progress=False)
+        run_noisy_eval(noisy_config(precision="int8"), progress=False)
     with pytest.raises(ValueError, match="precision"):
-        run_noisy_eval(NoisyEvalConfig(precision="fp8"), progress=False)
+        run_noisy_eval(noisy_config(precision="fp8"), progress=False)
 
 
 def test_ratio_ci_brackets_the_ratio_and_narrows_with_episodes():
@@ -146,7 +162,7 @@ def test_prior_diagnostics_follow_a_perfect_command_closer_as_alpha_grows(tmp_pa
 
 
 def test_command_step_limit_guides_by_what_the_hand_would_execute(tmp_path):
-    """With command_step_limit the guidance target is FK of the command clipped to the step the raw hand takes."""
+    """With command_step_limit_rad the guidance target is FK of the command clipped to the step the raw hand takes."""
     from controller.experts.anygrasp_env import AnygraspTask
     from controller.experts.loading import grasp_cache, task_config
     from controller.model import command_keypoint_offsets
@@ -161,6 +177,8 @@ def test_command_step_limit_guides_by_what_the_hand_would_execute(tmp_path):
             return current + 1.0
 
     class Spy:  # records the guidance target, returns the current targets
+        config = SimpleNamespace(horizon=2)  # the policy's T, which the command motion reads
+
         def __init__(self):
             self.seen = []
 
@@ -171,7 +189,7 @@ def test_command_step_limit_guides_by_what_the_hand_would_execute(tmp_path):
 
     for limit in (False, True):
         spy = Spy()
-        run_trial(task, Far(), spy, 0.1, fk_settings(command_step_limit=limit), max_steps=2)
+        run_trial(task, Far(), spy, 0.1, fk_settings(command_step_limit_rad=0.1 if limit else 0.0), max_steps=2)
         dx_in, target, kp = spy.seen[0]
         q = np.clip(target + 1.0, target - 0.1, target + 0.1) if limit else target + 1.0
         assert np.allclose(dx_in, command_keypoint_offsets(q, kp))
@@ -194,7 +212,8 @@ def test_command_filter_and_max_offset_shape_the_guidance_target(tmp_path):
     from controller.experts.anygrasp_env import AnygraspTask
     from controller.experts.loading import grasp_cache, task_config
     from controller.model import command_keypoint_offsets
-    from teleop_app.evaluation.anygrasp_trial import clip_offsets, run_trial
+    from controller.model.guidance import clip_offsets
+    from teleop_app.evaluation.anygrasp_trial import run_trial
 
     generate_grasps("cube_large", 12, seed=0).save(tmp_path / "grasps" / "cube_large.npz")
     task = AnygraspTask(task_config("cube_large", 0.3, False, "palm_up", 0),
@@ -210,6 +229,8 @@ def test_command_filter_and_max_offset_shape_the_guidance_target(tmp_path):
             return self.base + (0.3 if self.k % 2 else -0.3)
 
     class Spy:
+        config = SimpleNamespace(horizon=2)
+
         def __init__(self):
             self.seen = []
 
@@ -253,7 +274,7 @@ def test_the_filtered_reference_runs_the_filter_on_the_raw_command(tmp_path):
     common = dict(episodes=2, episode_len_s=2.0, workers=1, guidance_strengths=(0.05,), ddim_steps=2,
                   references=("noisy", "filtered"), checkpoint=str(tmp_path / "ckpt"),
                   grasp_cache_dir=str(tmp_path / "grasps"))
-    off = run_noisy_eval(NoisyEvalConfig(command_filter=0.0, **common), progress=False)
+    off = run_noisy_eval(noisy_config(command_filter=0.0, **common), progress=False)
     # Without a filter the filtered reference is the noisy command itself.
     assert off["references"]["filtered"] == off["references"]["noisy"]
 
@@ -338,6 +359,8 @@ def test_mode_and_guidance_settings_reach_the_policy(tmp_path):
             return current.copy()
 
     class Spy:
+        config = SimpleNamespace(horizon=2)
+
         def __init__(self):
             self.modes = []
 

@@ -8,6 +8,7 @@ import pytest
 from controller.experts.anygrasp_env import LAST_HAND_TARGET
 from controller.experts.loading import grasp_cache, load_expert, task_config
 from controller.grasps import generate_grasps
+from controller.model import GuidanceSettings
 from helpers import save_toy_checkpoint
 from teleop_app.cli import main as cli_main
 from teleop_app.evaluation import sim
@@ -29,7 +30,7 @@ def assets(tmp_path_factory):
 
 def tiny_config(assets, **changes) -> SimEvalConfig:
     base = dict(objects=OBJECTS, noisy_levels=(0.2,), slow_levels=(0.5,), guidance_strengths=(0.0, 0.05),
-                budget_s=1.0, workers=1, ddim_steps=4, checkpoint=str(assets / "ckpt"),
+                budget_s=1.0, workers=1, guidance=GuidanceSettings(ddim_steps=4, checkpoint=str(assets / "ckpt")),
                 grasp_cache_dir=str(assets / "grasps"))
     return SimEvalConfig(**{**base, **changes})
 
@@ -83,7 +84,7 @@ def test_slow_expert_at_zero_never_moves_targets(assets):
             assert np.array_equal(out, current)
             return out
 
-    r = run_trial(task, Spy(), None, None, RolloutSettings(ddim_steps=4))
+    r = run_trial(task, Spy(), None, None, RolloutSettings(guidance=GuidanceSettings(ddim_steps=4)))
     assert r["steps"] >= 2 and len(seen) == r["steps"]
     assert all(np.array_equal(q, seen[0]) for q in seen)
     # a > 0 does move them

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from controller.grasps import GraspGenConfig, generate_grasps
+from controller.model import GuidanceSettings
 from controller.world.transforms import axis_angle_to_quat
 from teleop_app.evaluation.operator_episodes import TasksEvalConfig
 from teleop_app.evaluation.staged import (
@@ -112,7 +113,7 @@ def test_thumb_on_the_syringe_pad_is_seen():
 
 def test_tiny_staged_runs_write_the_per_stage_table(caches, tmp_path):
     cfg = TasksEvalConfig(tasks=("screwdriver", "syringe"), trials=1, stage_s=0.3, hold_start_s=0.1, warmup_s=0.1,
-                          workers=1, grasp_cache_dir=str(caches), ddim_steps=2)
+                          workers=1, grasp_cache_dir=str(caches), guidance=GuidanceSettings(ddim_steps=2))
     validate(cfg)
     out = tmp_path / "out"
     result = run_tasks_eval(cfg, out, progress=False)

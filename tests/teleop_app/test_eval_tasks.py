@@ -8,11 +8,12 @@ import numpy as np
 import pytest
 
 from controller.grasps import GraspGenConfig, GraspKinematics, HoldCheckConfig, generate_grasps, squeeze_targets
+from controller.model import GuidanceSettings
 from controller.world import get_object
 from retarget import Retargeter
 from teleop_app.bus import MemoryBus
 from teleop_app.evaluation.operator_episodes import TasksEvalConfig
-from teleop_app.evaluation.tasks import run_tasks_eval
+from teleop_app.evaluation.tasks import run_tasks_eval, validate
 from teleop_app.tasks.catalog import TASKS, functional_success, get_task, regrasp_success, reorient_success
 from teleop_app.tasks.operator import InverseRetargeter, OperatorConfig, OperatorGlove
 
@@ -105,7 +106,7 @@ def test_tiny_run_writes_the_table(tmp_path):
     caches = tmp_path / "grasps"
     generate_grasps("ball", 30, GraspGenConfig(heuristic_fraction=0.1), seed=0, progress=False).save(caches / "ball.npz")
     cfg = TasksEvalConfig(tasks=("regrasp_ball",), trials=1, episode_s=0.6, hold_start_s=0.2, warmup_s=0.2, workers=1,
-                          grasp_cache_dir=str(caches), ddim_steps=2)
+                          grasp_cache_dir=str(caches), guidance=GuidanceSettings(ddim_steps=2))
     out = tmp_path / "out"
     result = run_tasks_eval(cfg, out, progress=False)
     assert {p.name for p in out.iterdir()} == {"eval_tasks.csv", "eval_tasks.md", "eval_tasks.json"}
@@ -148,7 +149,8 @@ def test_the_same_chain_over_zenoh(intended):
     buses = {n: Bus(topo.bus_for(n), node=n) for n in ("retargeter", "input", "guidance", "robot")}
     try:
         node = RetargeterNode(RetargeterNodeConfig(with_arm=False), buses["retargeter"])
-        gnode = GuidanceNode(GuidanceNodeConfig(guidance_strength=0.05, ddim_steps=2), buses["guidance"])
+        gnode = GuidanceNode(GuidanceNodeConfig(guidance=GuidanceSettings(guidance_strength=0.05, ddim_steps=2)),
+                             buses["guidance"])
         pub = buses["input"].publisher(keys.GLOVE_FRAME)
         state_pub = buses["robot"].publisher(keys.ROBOT_STATE)
         assert pub.wait_matched(5.0) and state_pub.wait_matched(5.0)
@@ -186,7 +188,7 @@ def test_the_same_chain_over_zenoh(intended):
             b.close()
 
 
-def test_the_guidance_node_of_the_task_episodes_takes_the_command_motion(tmp_path):
+def test_the_guidance_node_of_the_task_episodes_takes_the_guidance_settings(tmp_path):
     import torch
 
     from helpers import save_toy_checkpoint
@@ -194,8 +196,12 @@ def test_the_guidance_node_of_the_task_episodes_takes_the_command_motion(tmp_pat
 
     torch.manual_seed(0)
     ckpt = save_toy_checkpoint(tmp_path / "ckpt")
-    node, _ = EpisodeWorker(TasksEvalConfig(checkpoint=str(ckpt), command_motion="inverse_dynamics",
-                                            command_squeeze=0.5)).guidance()
-    assert (node.cfg.command_motion, node.cfg.command_squeeze) == ("inverse_dynamics", 0.5)
-    with pytest.raises(ValueError, match="command_squeeze"):
-        EpisodeWorker(TasksEvalConfig(checkpoint=str(ckpt), command_squeeze=0.5)).guidance()
+    settings = GuidanceSettings(checkpoint=str(ckpt), command_motion="inverse_dynamics", command_squeeze=0.5,
+                                command_filter=0.3)
+    node, _ = EpisodeWorker(TasksEvalConfig(guidance=settings)).guidance()
+    assert node.cfg.guidance == settings and node.policy is not None
+    bad = GuidanceSettings(checkpoint=str(ckpt), command_motion="fk", command_squeeze=0.5)
+    with pytest.raises(ValueError, match="command_squeeze"):  # checked before any worker starts
+        validate(TasksEvalConfig(tasks=("regrasp_ball",), guidance=bad))
+    with pytest.raises(ValueError, match="checkpoint"):
+        validate(TasksEvalConfig(tasks=("regrasp_ball",), guidance=GuidanceSettings(checkpoint=str(tmp_path / "no"))))

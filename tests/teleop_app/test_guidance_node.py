@@ -5,9 +5,10 @@ import time
 import numpy as np
 import pytest
 
+from controller.model import GuidanceSettings
 from controller.world import DEFAULT_HAND_Q, HAND_Q_LOWER, HAND_Q_UPPER, HandKinematics
 from helpers import save_toy_checkpoint
-from teleop_app.bus import Bus, find_free_base_port, keys
+from teleop_app.bus import Bus, MemoryBus, find_free_base_port, keys
 from teleop_app.nodes.guidance import GuidanceNode, GuidanceNodeConfig
 from teleop_app.topology import NODE_TABLE, TopologyConfig
 
@@ -36,7 +37,8 @@ def make_rig(ckpt):
     topo = TopologyConfig(base_port=find_free_base_port(len(NODE_TABLE)))
     node_bus = Bus(topo.bus_for("guidance"), node="guidance")
     other = Bus(topo.bus_for("robot"), node="robot")
-    node = GuidanceNode(GuidanceNodeConfig(checkpoint=str(ckpt), guidance_strength=0.5, ddim_steps=8), node_bus)
+    node = GuidanceNode(GuidanceNodeConfig(guidance=GuidanceSettings(checkpoint=str(ckpt), guidance_strength=0.5,
+                                                                     ddim_steps=8)), node_bus)
     return node, node_bus, other
 
 
@@ -77,8 +79,9 @@ def test_inverse_dynamics_command_motion_guides_by_the_motion_the_command_causes
     not its FK offset; an unknown motion is refused when the node is configured."""
     topo = TopologyConfig(base_port=find_free_base_port(len(NODE_TABLE)))
     node_bus, other = Bus(topo.bus_for("guidance"), node="guidance"), Bus(topo.bus_for("robot"), node="robot")
-    node = GuidanceNode(GuidanceNodeConfig(checkpoint=str(checkpoint), guidance_strength=0.5, ddim_steps=8,
-                                           command_motion="inverse_dynamics"), node_bus)
+    node = GuidanceNode(GuidanceNodeConfig(guidance=GuidanceSettings(
+        checkpoint=str(checkpoint), guidance_strength=0.5, ddim_steps=8, command_motion="inverse_dynamics",
+        command_squeeze=0.0, command_filter=0.0)), node_bus)
     try:
         actions = feed(other, node)
         assert actions, "no controller action was produced"
@@ -91,10 +94,11 @@ def test_inverse_dynamics_command_motion_guides_by_the_motion_the_command_causes
     finally:
         node_bus.close()
         other.close()
-    with pytest.raises(ValueError, match="command_motion"):
-        GuidanceNodeConfig(command_motion="joint_space")
-    with pytest.raises(ValueError, match="command_squeeze"):
-        GuidanceNodeConfig(command_squeeze=0.5)  # the FK offset carries the squeeze already
+    for bad, name in ((dict(command_motion="joint_space"), "command_motion"),
+                      (dict(command_motion="fk", command_squeeze=0.5), "command_squeeze")):  # FK carries it already
+        refused = GuidanceNode(GuidanceNodeConfig(guidance=GuidanceSettings(checkpoint=str(checkpoint), **bad)),
+                               MemoryBus())
+        assert refused.policy is None and name in refused._status  # up, silent, saying why
 
 
 def test_missing_checkpoint_stays_up_and_silent(tmp_path):

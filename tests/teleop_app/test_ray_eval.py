@@ -8,6 +8,7 @@ import time
 import pytest
 
 from controller.grasps import GraspGenConfig, generate_grasps
+from controller.model import GuidanceSettings
 from helpers import save_toy_checkpoint
 from teleop_app.evaluation.noisy import NoisyEvalConfig, run_noisy_eval
 from teleop_app.evaluation.operator_episodes import TasksEvalConfig
@@ -33,7 +34,8 @@ def _without_wall(records: list[dict]) -> list[dict]:
 
 def test_noisy_eval_records_match_the_local_pool(ray_session, assets):
     common = dict(episodes=1, episode_len_s=0.5, workers=2, guidance_strengths=(0.05,), references=("noisy",),
-                  checkpoint=str(assets / "ckpt"), grasp_cache_dir=str(assets / "grasps"), ddim_steps=2)
+                  grasp_cache_dir=str(assets / "grasps"),
+                  guidance=GuidanceSettings(checkpoint=str(assets / "ckpt"), ddim_steps=2))
     local = run_noisy_eval(NoisyEvalConfig(**common), progress=False)
     on_ray = run_noisy_eval(NoisyEvalConfig(**common, engine="ray"), progress=False)
     assert len(local["episodes"]) == 2
@@ -43,7 +45,7 @@ def test_noisy_eval_records_match_the_local_pool(ray_session, assets):
 
 def test_sim_eval_rows_match_the_local_pool(ray_session, assets, tmp_path):
     common = dict(objects=("cube_large",), noisy_levels=(0.2,), slow_levels=(), guidance_strengths=(0.05,),
-                  budget_s=0.6, workers=2, ddim_steps=2, checkpoint=str(assets / "ckpt"),
+                  budget_s=0.6, workers=2, guidance=GuidanceSettings(checkpoint=str(assets / "ckpt"), ddim_steps=2),
                   grasp_cache_dir=str(assets / "grasps"))
     local = run_sim_eval(SimEvalConfig(**common), progress=False)
     on_ray = run_sim_eval(SimEvalConfig(**common, engine="ray"), progress=False)
@@ -53,7 +55,8 @@ def test_sim_eval_rows_match_the_local_pool(ray_session, assets, tmp_path):
 
 def test_tasks_eval_episodes_match_the_local_pool(ray_session, assets, tmp_path):
     common = dict(tasks=("regrasp_ball",), trials=1, episode_s=0.6, hold_start_s=0.2, warmup_s=0.2, workers=2,
-                  grasp_cache_dir=str(assets / "grasps"), ddim_steps=2, checkpoint=str(assets / "ckpt"))
+                  grasp_cache_dir=str(assets / "grasps"),
+                  guidance=GuidanceSettings(ddim_steps=2, checkpoint=str(assets / "ckpt")))
     local = run_tasks_eval(TasksEvalConfig(**common), tmp_path / "local", progress=False)
     on_ray = run_tasks_eval(TasksEvalConfig(**common, engine="ray"), tmp_path / "ray", progress=False)
     assert len(local["episodes"]) == 2
