@@ -11,7 +11,7 @@ from typing import Any
 
 import viser
 
-from web.settings import FREE_TASK, INPUT_SOURCES, MODES, ConsoleSettings
+from web.settings import COMMAND_MOTIONS, FREE_TASK, INPUT_SOURCES, MODES, ConsoleSettings
 
 log = logging.getLogger(__name__)
 
@@ -47,6 +47,7 @@ class PanelConfig:
 
     guidance_range: tuple[float, float] = (0.0, 10.0)
     ddim_steps_range: tuple[int, int] = (1, 50)
+    command_filter_range: tuple[float, float] = (0.0, 0.95)  # the guidance node refuses 1 (the command never moves)
     replay_speed_range: tuple[float, float] = (0.1, 4.0)
     modes: tuple[str, ...] = MODES
     input_sources: tuple[str, ...] = INPUT_SOURCES
@@ -96,6 +97,7 @@ def clamp_settings(s: ConsoleSettings, cfg: PanelConfig) -> tuple[ConsoleSetting
 
     clamp("guidance_strength", *cfg.guidance_range, float)
     clamp("ddim_steps", *cfg.ddim_steps_range, int)
+    clamp("command_filter", *cfg.command_filter_range, float)
     clamp("replay_speed", *cfg.replay_speed_range, float)
     if out.camera_device < 0:
         notes.append(f"camera_device {out.camera_device} < 0: set to 0")
@@ -103,7 +105,8 @@ def clamp_settings(s: ConsoleSettings, cfg: PanelConfig) -> tuple[ConsoleSetting
     if out.replay_seek_s < 0:
         notes.append(f"replay_seek_s {out.replay_seek_s:g} < 0: clamped to 0")
         out.replay_seek_s = 0.0
-    for name, choices in (("mode", cfg.modes), ("input_source", cfg.input_sources)):
+    for name, choices in (("mode", cfg.modes), ("input_source", cfg.input_sources),
+                          ("command_motion", COMMAND_MOTIONS)):
         if getattr(out, name) not in choices:
             notes.append(f"{name} {getattr(out, name)!r} is not one of {list(choices)}: set to {choices[0]!r}")
             setattr(out, name, choices[0])
@@ -214,6 +217,14 @@ class ControlPanel:
             lo, hi = c.ddim_steps_range
             self.ddim_steps = gui.add_number("DDIM steps", s.ddim_steps, min=lo, max=hi, step=1)
             self.mode = gui.add_dropdown("Mode", c.modes, initial_value=s.mode)
+            # The guidance target, live: what the command guides DexGen by, and how much it is low-passed.
+            self.command_motion = gui.add_dropdown("Command target", COMMAND_MOTIONS, initial_value=s.command_motion,
+                                                   hint="inverse_dynamics: the motion the command's targets would "
+                                                        "cause (the README's chosen target); fk: the paper's FK offset")
+            lo, hi = c.command_filter_range
+            self.command_filter = gui.add_number("Command filter", s.command_filter, min=lo, max=hi, step=0.05,
+                                                 hint="Low-pass of the command each 0.1 s step (0 = off)")
+            self.guidance_settings = gui.add_markdown(guidance_in_force_markdown(None))
         with gui.add_folder("Legend"):
             self.legend = gui.add_html(legend_html)
             self.ghost_sources = gui.add_markdown("")
@@ -252,6 +263,8 @@ class ControlPanel:
         self.guidance_form.on_submit(gated(lambda _e: self._commit_guidance()))
         self.ddim_steps.on_update(gated(lambda _e: self._edit(ddim_steps=int(round(float(self.ddim_steps.value))))))
         self.mode.on_update(gated(lambda _e: self._edit(mode=str(self.mode.value))))
+        self.command_motion.on_update(gated(lambda _e: self._edit(command_motion=str(self.command_motion.value))))
+        self.command_filter.on_update(gated(lambda _e: self._edit(command_filter=float(self.command_filter.value))))
         self.input_source.on_update(gated(lambda _e: self._edit(input_source=str(self.input_source.value))))
         self.gesture.on_update(gated(lambda _e: self._edit(gesture=str(self.gesture.value))))
         self.recording.on_update(gated(lambda _e: self._pick_recording(str(self.recording.value))))
@@ -453,6 +466,8 @@ class ControlPanel:
                 self._show_guidance(s.guidance_strength)
                 self.ddim_steps.value = s.ddim_steps
                 self.mode.value = s.mode
+                self.command_motion.value = s.command_motion
+                self.command_filter.value = s.command_filter
                 self.input_source.value = s.input_source
                 self.live_status.visible = s.input_source == "live"
                 if s.gesture not in self.gesture.options:
@@ -573,6 +588,12 @@ class ControlPanel:
         if self.live_status.content != text:
             self.live_status.content = text
 
+    def set_guidance_in_force(self, settings: Mapping[str, Any] | None) -> None:
+        """The guidance settings the controller's newest action was made with (None: no action lately)."""
+        text = guidance_in_force_markdown(settings)
+        if self.guidance_settings.content != text:
+            self.guidance_settings.content = text
+
     def set_estop_banner(self, markdown: str) -> None:
         """The e-stop banner (`estop_banner_text`): what the robot reports, not what this console sent."""
         if self.estop_banner.content != markdown:
@@ -590,6 +611,22 @@ ALPHA_COMMIT_JS = (
     "document.addEventListener('focusout',function(e){var t=e.target,f=t&&t.form;"
     "if(f&&t.tagName==='INPUT'&&f.querySelector('#dexgen-alpha-in-force')){f.requestSubmit();}},true);}"
 )
+
+
+def guidance_in_force_markdown(settings: Mapping[str, Any] | None) -> str:
+    """One line of the guidance settings in force (controller.model.GuidanceSettings as a map), as the controller
+    reports them in its actions."""
+    if not settings:
+        return "*Guidance in force: no controller action yet*"
+    s = settings
+    target = (f"inverse-dynamics motion + {s.get('command_squeeze', 0):g} squeeze"
+              if s.get("command_motion") == "inverse_dynamics" else f"FK offset from the {s.get('command_reference')}")
+    clips = ", ".join(f"{k.removeprefix('command_')} {s[k]:g}" for k in
+                      ("command_step_limit_rad", "command_max_offset_m", "command_max_intent_m") if s.get(k))
+    return (f"**Guidance in force**: {target}, filter {s.get('command_filter', 0):g}, α {s.get('guidance_strength', 0):g}"
+            f", {s.get('ddim_steps')} DDIM steps, {s.get('mode')}, {s.get('precision')}, schedule "
+            f"{s.get('guidance_schedule')}/{s.get('guidance_norm')}, horizon {s.get('command_horizon') or 'all'}"
+            + (f", {clips}" if clips else "") + f" · checkpoint {s.get('checkpoint') or 'shipped'}")
 
 
 def _alpha_text(alpha: float) -> str:

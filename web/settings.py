@@ -6,7 +6,13 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
-from controller.vocabulary import DEFAULT_GUIDANCE_STRENGTH, MODES
+from controller.vocabulary import (
+    COMMAND_MOTIONS,
+    DEFAULT_COMMAND_FILTER,
+    DEFAULT_COMMAND_MOTION,
+    DEFAULT_GUIDANCE_STRENGTH,
+    MODES,
+)
 
 INPUT_SOURCES: tuple[str, ...] = ("synthetic", "replay", "camera", "live")
 # No task: the object as picked, the hand as the operator moves it. The task list itself is the application's
@@ -25,6 +31,10 @@ class ConsoleSettings:
     guidance_strength: float = DEFAULT_GUIDANCE_STRENGTH
     ddim_steps: int = 10
     mode: str = "default"
+    # The guidance target, switched live: the command motion (COMMAND_MOTIONS) and its low-pass filter (0 = off);
+    # the guidance node takes both from app_config's `extra` over its own settings.
+    command_motion: str = DEFAULT_COMMAND_MOTION
+    command_filter: float = DEFAULT_COMMAND_FILTER
     input_source: str = "synthetic"
     object_name: str = "cube_large"
     estop: bool = False
@@ -80,4 +90,4 @@ class ConsoleSettings:
         return out
 
 
-__all__ = ["ConsoleSettings", "FREE_TASK", "INPUT_SOURCES", "MODES"]
+__all__ = ["COMMAND_MOTIONS", "ConsoleSettings", "FREE_TASK", "INPUT_SOURCES", "MODES"]

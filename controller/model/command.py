@@ -6,12 +6,8 @@ from functools import lru_cache
 
 import numpy as np
 
+from controller.vocabulary import COMMAND_MOTIONS
 from controller.world import NUM_KEYPOINTS, PROPRIO_STEP_DIM, HandKinematics
-
-# How a command (joint targets) becomes the motion DexGen is guided by: "fk", FK(command) − current keypoints
-# (`command_keypoint_offsets`, the paper's offset); "inverse_dynamics", the motion whose inverse dynamics is the
-# command (`DexGenPolicy.motion_for_targets`).
-COMMAND_MOTIONS: tuple[str, ...] = ("fk", "inverse_dynamics")
 
 
 def check_command_motion(motion: str, squeeze: float = 0.0) -> None:

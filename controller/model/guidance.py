@@ -12,7 +12,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from controller.vocabulary import DEFAULT_GUIDANCE_STRENGTH, MODES
+from controller.vocabulary import DEFAULT_COMMAND_FILTER, DEFAULT_COMMAND_MOTION, DEFAULT_GUIDANCE_STRENGTH, MODES
 
 from .checkpoint import DEFAULT_CHECKPOINT_DIR, META_FILE, SCHEMA_VERSION
 from .command import COMMAND_MOTIONS, check_command_motion, command_keypoint_offsets, command_motion, fk_keypoints
@@ -43,14 +43,14 @@ class GuidanceSettings:
     # How the command becomes the keypoint motion DexGen is guided by: "fk" (FK(command) − the reference below, the
     # paper's offset) or "inverse_dynamics" (the motion whose inverse dynamics is the command,
     # `DexGenPolicy.motion_for_targets`: what the command's targets would make the fingers do).
-    command_motion: str = "inverse_dynamics"
+    command_motion: str = DEFAULT_COMMAND_MOTION
     # With "inverse_dynamics": add this fraction of the standing gap FK(targets now) − keypoints (the grasp's squeeze,
     # which the FK offset carries whole) to the command's motion.
     command_squeeze: float = 0.75
     # Low-pass the command: each control step the guidance target moves (1 − command_filter) of the way from its last
     # value (at the start: the targets the hand holds) to the new command (0 = off). Noise that is new each step
     # averages out; intent that persists over steps stays.
-    command_filter: float = 0.8
+    command_filter: float = DEFAULT_COMMAND_FILTER
     # > 0: the (filtered) command is limited to ± this many rad around the joint targets now applied, the command as
     # the hand would execute it this step (the Anygrasp task's action scale is 0.1 rad).
     command_step_limit_rad: float = 0.0

@@ -50,6 +50,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--headless", action="store_true", help="no web console")
     p.add_argument("--checkpoint", default="", help="DexGen checkpoint folder (default: the shipped one)")
     p.add_argument("--no-guidance", action="store_true", help="don't start the DexGen guidance service")
+    p.add_argument("--set", action="append", default=[], metavar="guidance.KEY=VALUE",
+                   help="the controller's settings (controller.model.GuidanceSettings), as in `dexgen node guidance` "
+                        "and every evaluation, e.g. guidance.command_filter=0.5 guidance.command_motion=fk "
+                        "guidance.command_squeeze=0")
     p.add_argument("--port", type=int, default=8080, help="web console port (served on 127.0.0.1)")
     p.add_argument("--on-disconnect", choices=("continue", "hold"), default="continue",
                    help="when the last browser tab closes: change nothing, or e-stop (hold hand and arm)")
@@ -86,7 +90,8 @@ def build_nodes(args: argparse.Namespace) -> list:
         # live: the glove program publishes glove/frame itself (teleop_app/glove/example_client.py).
         nodes.append(NodeSpec("retargeter", [f"with_arm={arm}"]))
         if not args.no_guidance:  # without a checkpoint it stays up and says so; assist then holds the hand
-            nodes.append(NodeSpec("guidance", [f"guidance.checkpoint={args.checkpoint}"] if args.checkpoint else []))
+            checkpoint = [f"guidance.checkpoint={args.checkpoint}"] if args.checkpoint else []
+            nodes.append(NodeSpec("guidance", [*checkpoint, *args.set]))
     if args.record:
         # A crashed recorder is restarted onto the same file: it continues this session's recording (append), by a
         # standby process that is ready, so the recording's hole is the restart's fraction of a second.
@@ -105,8 +110,43 @@ def build_nodes(args: argparse.Namespace) -> list:
         nodes.append(NodeSpec("console", [f"port={args.port}", f"with_arm={arm}", f"object_name={args.object}",
                                           f"on_disconnect={args.on_disconnect}",
                                           f"settings.object_name={args.object}", f"settings.task={task}",
-                                          f"settings.gesture={args.script}", *source]))
+                                          f"settings.gesture={args.script}", *source,
+                                          *console_guidance_overrides(args.set)]))
     return nodes
+
+
+# The guidance settings the console sends in app_config (over the guidance node's own): `dexgen run --set` gives
+# them to the console too, or its first app_config would put the console's defaults back in force.
+CONSOLE_GUIDANCE_KEYS = ("guidance_strength", "ddim_steps", "mode", "command_motion", "command_filter")
+
+
+def guidance_overrides_problem(overrides: list[str], checkpoint: str) -> str:
+    """Why `--set` (and --checkpoint) cannot configure the controller (checked before any node starts), or ""."""
+    from controller.model.guidance import check_settings_and_checkpoint
+    from teleop_app.nodes.guidance import GuidanceNodeConfig
+    from teleop_app.overrides import apply_overrides
+
+    bad = [o for o in overrides if not o.startswith("guidance.")]
+    if bad:
+        return f"--set {bad[0]}: `dexgen run --set` takes the controller's guidance.KEY=VALUE only"
+    try:
+        cfg = apply_overrides(GuidanceNodeConfig(), [*overrides, *([f"guidance.checkpoint={checkpoint}"]
+                                                                    if checkpoint else [])])
+        check_settings_and_checkpoint(cfg.guidance)
+    except ValueError as exc:
+        return str(exc)
+    return ""
+
+
+def console_guidance_overrides(overrides: list[str]) -> list[str]:
+    """The console's `settings.KEY=VALUE` for the guidance overrides it sends in app_config."""
+    out = []
+    for item in overrides:
+        key, _, value = item.partition("=")
+        name = key.removeprefix("guidance.")
+        if name in CONSOLE_GUIDANCE_KEYS:
+            out.append(f"settings.{name}={value}")
+    return out
 
 
 def _recording_name(path: str, must_exist: bool) -> str:
@@ -151,6 +191,10 @@ def main(args: argparse.Namespace) -> int:
         if problem:
             log.error("run: --record %s: %s; nothing started", args.record, problem)
             return 2
+    problem = "" if args.no_guidance else guidance_overrides_problem(args.set, args.checkpoint)
+    if problem:
+        log.error("run: %s; nothing started", problem)
+        return 2
     topo = topology_from_args(args)
     nodes = build_nodes(args)
     start = recorded_scene_start(args.input_file, None) if args.input == "replay" else {}

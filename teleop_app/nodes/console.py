@@ -306,8 +306,10 @@ class ConsoleNode:
         from teleop_app.nodes.recorder import RecorderNode, RecorderNodeConfig
 
         # The settings in force go first, so the recording alone replays the session as it was run.
+        action = self._action.get(self.cfg.controller_fresh_s)
         rec = RecorderNode(RecorderNodeConfig(root=str(self._recordings_root), heartbeat_hz=0.0), self.bus,
-                           head=[(keys.APP_CONFIG, self.publish())])
+                           head=[(keys.APP_CONFIG, self.publish())],
+                           header_meta={"guidance": None if action is None else action.get("guidance")})
         self.session_recorder = rec
         log.info("console: recording the session to %s", rec.stats.path)
         return f"🔴 recording to `{rec.stats.path.name}` (in {self._recordings_root})"
@@ -386,6 +388,8 @@ class ConsoleNode:
                                                f"{self.session_recorder.writer.records_written} records")
                     frame = self._glove.get(1.0)
                     self.app.panel.set_replay_position(None if frame is None else frame.get("replay_t_s"))
+                    action = self._action.get(self.cfg.controller_fresh_s)
+                    self.app.panel.set_guidance_in_force(None if action is None else action.get("guidance"))
                     self.app.panel.set_live_relay(self._live_rate.update(frame, time.monotonic())
                                                   if self.app.panel.settings.input_source == "live" else None)
                     next_status = now + 1.0 / self.cfg.status_hz

@@ -6,7 +6,7 @@ import dataclasses
 import logging
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -96,7 +96,8 @@ def default_recording_name(now_unix_s: float | None = None) -> str:
 class RecorderNode:
     """Subscribes to the rig's topics and appends each valid message as a record (topic, wall-clock recv_s, msg)."""
 
-    def __init__(self, cfg: RecorderNodeConfig, bus: Bus, head: Sequence[tuple[str, dict[str, Any]]] = ()) -> None:
+    def __init__(self, cfg: RecorderNodeConfig, bus: Bus, head: Sequence[tuple[str, dict[str, Any]]] = (),
+                 header_meta: Mapping[str, Any] | None = None) -> None:
         """Open the recording file and subscribe to the topics.
 
         Args:
@@ -104,6 +105,7 @@ class RecorderNode:
             bus: the bus whose topics are recorded.
             head: (topic, message) records written first, before any subscription can deliver (e.g. the
                 settings in force when the recording starts).
+            header_meta: more of the header's `meta` (e.g. `guidance`: the controller's settings in force at the start).
         """
         self.cfg = cfg
         self.bus = bus
@@ -112,7 +114,8 @@ class RecorderNode:
         path.parent.mkdir(parents=True, exist_ok=True)
         if cfg.overwrite:
             path.unlink(missing_ok=True)
-        meta = {"rig": bus.rig, "node": bus.node, "recv_clock": "time.time", "patterns": self.patterns}
+        meta = {"rig": bus.rig, "node": bus.node, "recv_clock": "time.time", "patterns": self.patterns,
+                **dict(header_meta or {})}
         if cfg.session:
             meta["session"] = cfg.session
         header = RecordingHeader(

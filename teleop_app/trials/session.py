@@ -151,6 +151,7 @@ class TrialSession:
         self._latest_state: tuple[dict[str, Any], float] | None = None
         self._app_config: tuple[dict[str, Any], float] | None = None
         self._recorder_status = ""  # the rig recorder's last heartbeat status
+        self._guidance: dict[str, Any] | None = None  # the guidance settings of the controller's newest action
         self._log = TrialLogWriter(study.log_path)
         self._pub = None
         self._subs: list[Any] = []
@@ -161,6 +162,7 @@ class TrialSession:
             self._pub = bus.publisher(keys.TRIAL_EVENT)
             self._subs = [bus.subscribe(keys.ROBOT_STATE, self.feed_state),
                           bus.subscribe(keys.APP_CONFIG, self.feed_config),
+                          bus.subscribe(keys.CONTROLLER_ACTION, self.feed_action),
                           bus.subscribe(keys.health("recorder"), self.feed_recorder_health)]
             self._monitor = threading.Thread(target=self._run_monitor, name="trial-monitor", daemon=True)
             self._monitor.start()
@@ -176,6 +178,12 @@ class TrialSession:
     def feed_config(self, msg: dict[str, Any]) -> None:
         """An app_config message: the settings in force, logged with the next trial."""
         self._app_config = (msg, self._clock())
+
+    def feed_action(self, msg: dict[str, Any]) -> None:
+        """A controller_action message: the guidance settings it was made with are logged with the next trial."""
+        guidance = msg.get("guidance")
+        if guidance is not None:
+            self._guidance = guidance
 
     def feed_recorder_health(self, msg: dict[str, Any]) -> None:
         """The rig recorder's heartbeat (`dexgen run --record`): a write fault it reports goes into the trial log."""
@@ -476,6 +484,9 @@ class TrialSession:
         trial_settings = {
             "app_config": to_jsonable(app[0]) if app else None,
             "app_config_age_s": (now_mono - app[1]) if app else None,
+            # The controller's full settings (controller.model.GuidanceSettings) of its newest action; None: no
+            # action seen yet (the raw condition with no guidance node, or one that never acted).
+            "guidance": to_jsonable(self._guidance),
             "assist_expected": assist_expected,
             "assist_mismatch": bool(app and app[0].get("assist") is not None and app[0]["assist"] != assist_expected),
             "study": study_cfg,
@@ -495,7 +506,8 @@ class TrialSession:
             recorder = RecorderNode(RecorderNodeConfig(
                 out=f"{trial_id}.dgrec", root=str(self.study.recordings_dir), heartbeat_hz=0.0,
                 flush_interval_s=self.cfg.recording_flush_interval_s), self.bus,
-                head=[(keys.APP_CONFIG, app[0])] if app is not None else ())
+                head=[(keys.APP_CONFIG, app[0])] if app is not None else (),
+                header_meta={"guidance": trial_settings["guidance"]})
         trial = _Trial(trial_id, participant, task, cond, self.study.label_of(cond), slot_index, now_wall, now_mono,
                        clock, trial_settings, _simulated(latest[0] if fresh else None, task),  # type: ignore[index]
                        FallDetector(self.fall_cfg), recorder, lock_fd)
