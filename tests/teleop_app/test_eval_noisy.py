@@ -381,3 +381,44 @@ def test_mode_and_guidance_settings_reach_the_policy(tmp_path):
     assert (policy.guidance_norm, policy.command_horizon) == ("unit", 1)
     with pytest.raises(ValueError, match="command horizon"):  # the toy checkpoint predicts T = 2 steps
         rollout_policy(fk_settings(checkpoint=str(tmp_path / "ckpt"), command_horizon=3), 0)
+
+
+def test_a_bad_checkpoint_ends_the_run_at_once_with_its_reason(tmp_path):
+    """`dexgen eval noisy --set guidance.checkpoint=/nonexistent` used to respawn its pool workers forever (a
+    traceback each): it is checked before any worker starts, and exits 2 with one line saying why."""
+    import os
+    import subprocess
+    import sys
+    import time
+    from pathlib import Path
+
+    repo = Path(__file__).resolve().parents[2]
+    env = {**os.environ, "PYTHONPATH": str(repo)}
+    for setting, reason in (("guidance.checkpoint=/nonexistent", "checkpoint '/nonexistent': no checkpoint.json"),
+                            ("checkpoint=/nonexistent", "unknown config key 'checkpoint'"),
+                            ("guidance.command_filter=1.5", "command_filter must be in [0, 1)")):
+        t0 = time.monotonic()
+        out = subprocess.run([sys.executable, "-m", "teleop_app.cli", "eval", "noisy", "--json", "--set", setting,
+                              "--set", "workers=2"], capture_output=True, text=True, timeout=120, env=env, cwd=tmp_path)
+        took = time.monotonic() - t0
+        lines = [ln for ln in out.stderr.splitlines() if ln.strip()]
+        assert out.returncode == 2 and lines == [f"dexgen eval noisy: {lines[0].split(': ', 1)[1]}"], out.stderr
+        assert reason in lines[0] and "Traceback" not in out.stderr and not out.stdout
+        assert took < 60, took  # a few seconds of imports, not a pool respawning workers
+
+
+def test_a_worker_that_cannot_start_ends_the_pool_with_its_reason(tmp_path):
+    """Past the checks (here skipped on purpose), a worker whose set-up raises ends the run with WorkerStartError
+    naming why, instead of the pool starting a new worker for ever."""
+    import time
+
+    from teleop_app.evaluation import noisy
+    from teleop_app.evaluation.pool import WorkerStartError, run_pool
+
+    generate_grasps("cube_large", 12, seed=0).save(tmp_path / "grasps" / "cube_large.npz")
+    cfg = noisy_config(episodes=1, checkpoint=str(tmp_path / "missing"), grasp_cache_dir=str(tmp_path / "grasps"))
+    t0 = time.monotonic()
+    with pytest.raises(WorkerStartError, match="a worker could not start: ValueError: no checkpoint.json"):
+        run_pool(noisy.init_worker, (cfg,), noisy._run_job, [(0, None, "noisy"), (0, 0.2, "assisted")], 2,
+                 "test", progress=False)
+    assert time.monotonic() - t0 < 60
