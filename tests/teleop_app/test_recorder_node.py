@@ -169,3 +169,16 @@ def test_record_refuses_a_path_outside_the_root(tmp_path, caplog):
         assert why in caplog.text
     assert not any(root.iterdir()) and not (tmp_path / "out.dgrec").exists()
     assert os.listdir(tmp_path) == ["recs"]
+
+
+def test_the_header_records_the_guidance_settings_given_at_the_start(topology, tmp_path):
+    """A trial's or session's recording header carries the controller's settings in force when it began."""
+    from controller.model import GuidanceSettings
+
+    guidance = GuidanceSettings(command_filter=0.5).to_dict()
+    with Bus(topology.bus_for("recorder"), node="recorder") as rec_bus:
+        node = RecorderNode(RecorderNodeConfig(out="g.dgrec", root=str(tmp_path), heartbeat_hz=0.0), rec_bus,
+                            header_meta={"guidance": guidance})
+        node.close()
+    header = read_recording(tmp_path / "g.dgrec").header
+    assert header.meta["guidance"] == guidance and header.meta["rig"] == rec_bus.rig

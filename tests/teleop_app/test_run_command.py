@@ -72,3 +72,26 @@ def test_an_existing_recording_is_refused(tmp_path, monkeypatch, caplog):
     (tmp_path / "taken.dgrec").write_bytes(b"x")
     assert "already exists" in run_cmd.record_path_problem("taken.dgrec")
     assert run_cmd.record_path_problem("new/session.dgrec") == ""
+
+
+def test_set_guidance_reaches_the_guidance_node_and_the_console_and_bad_settings_start_nothing(caplog):
+    """`dexgen run --set guidance.KEY=V` configures the guidance node as `dexgen node guidance --set` does, and
+    the console's first app_config carries the live ones (else it would put its defaults back in force)."""
+    from teleop_app.nodes.console import ConsoleNodeConfig
+    from teleop_app.nodes.guidance import GuidanceNodeConfig
+    from teleop_app.overrides import apply_overrides
+
+    sets = ["--set", "guidance.command_filter=0.5", "--set", "guidance.command_motion=fk", "--set",
+            "guidance.command_squeeze=0", "--set", "guidance.ddim_steps=6"]
+    nodes = {n.name: n.overrides for n in run_cmd.build_nodes(parse(*sets))}
+    g = apply_overrides(GuidanceNodeConfig(), nodes["guidance"]).guidance
+    assert (g.command_filter, g.command_motion, g.command_squeeze, g.ddim_steps) == (0.5, "fk", 0.0, 6)
+    c = apply_overrides(ConsoleNodeConfig(), nodes["console"]).settings
+    assert (c.command_filter, c.command_motion, c.ddim_steps) == (0.5, "fk", 6)
+    assert run_cmd.guidance_overrides_problem(parse(*sets).set, "") == ""
+    for bad, why in ((["guidance.command_filter=1.5"], "command_filter"), (["speed=0"], "guidance.KEY=VALUE only"),
+                     (["guidance.checkpoint=/nonexistent"], "no checkpoint.json")):
+        assert why in run_cmd.guidance_overrides_problem(bad, "")
+    with caplog.at_level(logging.ERROR):
+        assert cli.main(["run", "--set", "guidance.command_filter=1.5"]) == 2
+    assert "command_filter" in caplog.text and "nothing started" in caplog.text

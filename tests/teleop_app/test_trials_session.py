@@ -226,3 +226,20 @@ def test_a_trial_whose_object_was_never_held_is_no_grasp_and_left_out_of_the_sum
     assert (a.n, a.n_no_grasp, a.ttf_norm_mean) == (0, 1, None)
     assert (b.n, b.n_no_grasp, b.ttf_norm_mean) == (1, 0, 1.0)
     assert "1 trials excluded: not started / no grasp" in format_table(summary)
+
+
+def test_a_trial_row_records_the_guidance_settings_in_force(study):
+    """The controller's settings of its newest action (controller_action.guidance) go into the trial's row."""
+    from controller.model import GuidanceSettings
+
+    clock = FakeClock()
+    guidance = GuidanceSettings(command_filter=0.5).to_dict()
+    with _session(study, clock) as s:
+        s.start("P1", "reorient", "A")
+        s.stop()
+        s.feed_action({"hand_q_target": np.zeros(16), "guidance": guidance})
+        s.start("P1", "reorient", "A")
+        s.stop()
+    rows = read_log(study.log_path).trials
+    assert rows[0]["settings"]["guidance"] is None  # no action seen yet: said so, not invented
+    assert rows[1]["settings"]["guidance"] == guidance

@@ -380,3 +380,28 @@ def test_two_tabs_setting_alpha_at_5_hz_never_flip_the_value_in_force(server):
         submit(2, "5.0")
     assert [c.guidance_strength for c in changes] == [0.1], "a read-only tab changed α"
     assert panel.settings.guidance_strength == 0.1 and arbiter.refusals == 35
+
+
+def test_the_command_target_and_filter_switch_live_and_the_settings_in_force_are_shown(server):
+    """The DexGen folder switches the guidance target (app_config's extra, which the guidance node puts in force)
+    and shows the full settings the controller's newest action was made with."""
+    from controller.model import GuidanceSettings
+    from web.panels import guidance_in_force_markdown
+
+    got = []
+    panel = ControlPanel(server, PanelConfig(), got.append)
+    assert (panel.settings.command_motion, panel.settings.command_filter) == ("inverse_dynamics", 0.8)
+    panel.command_motion.value = "fk"
+    assert got[-1].command_motion == "fk" and got[-1].app_config_fields()["extra"]["command_motion"] == "fk"
+    panel.command_filter.value = 0.5
+    assert got[-1].command_filter == 0.5 and got[-1].app_config_fields()["extra"]["command_filter"] == 0.5
+    s, notes = clamp_settings(ConsoleSettings(command_filter=1.0, command_motion="joints"), PanelConfig())
+    assert (s.command_filter, s.command_motion) == (0.95, "fk") and len(notes) == 2
+    assert "no controller action" in panel.guidance_settings.content
+    panel.set_guidance_in_force(GuidanceSettings().to_dict())
+    text = panel.guidance_settings.content
+    assert text == guidance_in_force_markdown(GuidanceSettings().to_dict())
+    assert all(w in text for w in ("inverse-dynamics motion + 0.75 squeeze", "filter 0.8", "α 0.2", "10 DDIM steps",
+                                   "fp32", "shipped"))
+    fk = GuidanceSettings().with_command_target("fk")
+    assert "FK offset from the keypoints" in guidance_in_force_markdown(fk.to_dict())
