@@ -75,6 +75,9 @@ class AnygraspConfig:
     validate_start_s: float = 2.0
     max_start_draws: int = 20
     domain_randomization: bool = True  # the paper's DR table (World's RandomizationConfig)
+    # The DR table itself (its `enabled` is replaced by domain_randomization): a diagnostic can switch one
+    # perturbation off (e.g. randomization.action_noise_std=0) and keep the rest as the paper has them.
+    randomization: RandomizationConfig = field(default_factory=RandomizationConfig)
     seed: int = 0
     goal: GoalConfig = field(default_factory=GoalConfig)
     wrist: WristConfig = field(default_factory=WristConfig)
@@ -122,7 +125,7 @@ class AnygraspTask:
             raise ValueError(f"grasp cache is for {cache.object_name!r}, the task for {cfg.object_name!r}")
         self.cfg, self.cache = cfg, cache
         self.rng = np.random.default_rng(seed)
-        randomization = RandomizationConfig(enabled=cfg.domain_randomization)
+        randomization = dataclasses.replace(cfg.randomization, enabled=cfg.domain_randomization)
         self.world = World(WorldConfig(object_name=cfg.object_name, with_arm=False, control_dt_s=cfg.control_dt_s,
                                        randomization=randomization, seed=seed))
         self.kin = GraspKinematics(get_object(cfg.object_name), reach_cloud_size=0)  # tip Jacobians for the squeeze

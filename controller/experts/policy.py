@@ -15,6 +15,7 @@ from safetensors.torch import load_file, save_file
 from controller.grasps import SHIPPED_GRASP_DIR, GraspCache
 from controller.grasps.hold import CLOSING_DIRECTION
 from controller.world import HAND_Q_LOWER, HAND_Q_UPPER
+from controller.world.randomization import RandomizationConfig
 
 from .anygrasp_env import (
     ACTOR_OBS_DIM,
@@ -195,8 +196,10 @@ def task_config_from_dict(d: dict[str, Any]) -> AnygraspConfig:
         return {k: tuple(v) if isinstance(v, list) else v for k, v in x.items()}
 
     d = dict(d)
+    # policy.json files written before the DR table was part of the task config have no "randomization"
+    randomization = RandomizationConfig(**tuples(d.pop("randomization", {})))
     return AnygraspConfig(goal=GoalConfig(**tuples(d.pop("goal"))), wrist=WristConfig(**tuples(d.pop("wrist"))),
-                          reward=RewardConfig(**tuples(d.pop("reward"))), **tuples(d))
+                          reward=RewardConfig(**tuples(d.pop("reward"))), randomization=randomization, **tuples(d))
 
 
 def evaluate(policy: Expert, n_episodes: int = 20, seed: int = 0, cache: GraspCache | None = None,

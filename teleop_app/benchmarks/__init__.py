@@ -24,6 +24,7 @@ BENCHES: dict[str, str] = {
     "e2e": "glove frame on the bus -> hand target applied, real node processes",
     "faults": "issue 16's faults replayed against node processes: reaction and whether each promise held",
     "mpc": "MPC expert planning: ms per control step on one core, real-time factor, planner over bare physics",
+    "mpc_physics": "MPC rollout physics per planning timestep and solver option: ms per rollout, object deviation",
 }
 # Not in `all`: needs a hand video (--set video=FILE).
 ALONE: dict[str, str] = {"camera": "MediaPipe tracking + glove-frame publishing per frame of a hand video"}

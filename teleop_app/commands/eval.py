@@ -1,7 +1,8 @@
 """`dexgen eval WHAT`: evaluations in simulation.
 
 noisy: the noisy-expert experiment at one a, raw vs DexGen. sim: the paper's simulated experiment, noisy and slow
-experts over a and α, CSV + PNG. compare: two noisy results on the same seeds, paired episode by episode. Each evaluation is one entry of EVALUATIONS: (help, add_arguments, main).
+experts over a and α, CSV + PNG. compare: two noisy results on the same seeds, paired episode by episode. diagnose: the
+yardstick and MPC diagnostics (teleop_app/evaluation/diagnostics/). Each evaluation is one entry of EVALUATIONS: (help, add_arguments, main).
 """
 from __future__ import annotations
 
@@ -211,6 +212,7 @@ def main_compare(args: argparse.Namespace) -> int:
     return 0
 
 
+from teleop_app.commands.eval_diagnose import add_diagnose_arguments, main_diagnose  # noqa: E402
 from teleop_app.commands.eval_tasks import add_tasks_arguments, main_tasks  # noqa: E402  (tasks: its own module)
 
 EVALUATIONS = {
@@ -223,6 +225,8 @@ EVALUATIONS = {
               add_prior_arguments, main_prior),
     "compare": ("two eval noisy results on the same seeds, episode by episode: paired hold and goals differences",
                 add_compare_arguments, main_compare),
+    "diagnose": ("yardstick and MPC diagnostics: goal-draw margin, perturbations switched off, extra squeeze, MPC "
+                 "screens, MPC prediction error", add_diagnose_arguments, main_diagnose),
 }
 
 
