@@ -155,9 +155,9 @@ def run_episode(task_cfg: AnygraspConfig, cache, controller, seed: int) -> dict:
 
 
 def run_episodes(s: Setup, controller_name: str, overrides: tuple[str, ...] | list[str] = (),
-                 controller_factory=None) -> list[dict]:
+                 controller_factory=None, label: str = "") -> list[dict]:
     """Episodes 0 .. s.episodes-1 of `s` with one controller (a fresh one per episode) and AnygraspConfig
-    overrides."""
+    overrides; `label` names the condition in the log."""
     cache = grasp_cache(s.object_name, s.grasp_cache_dir, s.seed)
     rows = []
     for e in range(s.episodes):
@@ -165,7 +165,7 @@ def run_episodes(s: Setup, controller_name: str, overrides: tuple[str, ...] | li
         row = run_episode(episode_config(s, e, overrides), cache, controller, s.seed + e)
         row["episode"] = e
         rows.append(row)
-        log.info("%s episode %d: %.1f s%s, %d goals", controller_name, e, row["duration_s"],
+        log.info("%s %s episode %d: %.1f s%s, %d goals", controller_name, label, e, row["duration_s"],
                  " (dropped)" if row["dropped"] else "", row["goals"])
     return rows
 

@@ -45,7 +45,7 @@ def run(cfg: Config) -> dict:
         overrides = [f"goal.unreached_margin={float(m)}"]
         row, first = {}, None
         for controller in cfg.controllers:
-            rows = run_episodes(cfg, controller, overrides)
+            rows = run_episodes(cfg, controller, overrides, label=f"margin {m}")
             row[controller] = summary(rows)
             first = first or _first_goals(rows, GoalConfig())  # the start and its first goal: the same per controller
         row["first_goal"] = first

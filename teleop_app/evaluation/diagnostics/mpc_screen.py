@@ -31,7 +31,7 @@ def run(cfg: Config) -> dict:
     out = {}
     for name, overrides in cfg.variants.items():
         variant = base_setup(cfg, mpc=tuple(cfg.mpc) + tuple(overrides))
-        out[name] = summary(run_episodes(variant, "mpc"))
+        out[name] = summary(run_episodes(variant, "mpc", label=name))
     hold = summary(run_episodes(cfg, "hold")) if cfg.hold else None
     return {"variants": out, "hold": hold, "config": setup_dict(cfg)}
 

@@ -40,7 +40,7 @@ def run(cfg: Config) -> dict:
     check_overrides(cfg, conditions)
     results, effects = {}, {}
     for controller in cfg.controllers:
-        results[controller] = {name: summary(run_episodes(cfg, controller, overrides))
+        results[controller] = {name: summary(run_episodes(cfg, controller, overrides, label=name))
                                for name, overrides in conditions.items()}
         base = results[controller].get("all")
         if base is not None:

@@ -20,7 +20,8 @@ class Config(Setup):
 def run(cfg: Config) -> dict:
     """{squeeze (str): summary of hold still at that extra squeeze}."""
     check_setup(cfg)
-    out = {str(float(s)): summary(run_episodes(cfg, "hold", controller_factory=lambda s=s: Hold(s)))
+    out = {str(float(s)): summary(run_episodes(cfg, "hold", controller_factory=lambda s=s: Hold(s),
+                                       label=f"+{s} rad"))
            for s in cfg.squeeze_rad}
     return {"squeeze": out, "config": setup_dict(cfg)}
 
