@@ -115,3 +115,11 @@ def test_bench_mpc_physics_rolls_out_each_option_against_the_shipped_one():
     assert r["ok"] and all(x["ms_per_rollout_p50"] > 0 for x in v.values())
     with pytest.raises(UsageError, match="no_such"):
         run(Config(states=1, variants={"x": ["no_such=1"]}))
+
+
+def test_task_overrides_apply_to_every_episode_of_any_diagnostic():
+    s = Setup(task=("randomization.action_noise_std=0.005",))
+    assert episode_config(s, 3, PERTURBATIONS["palm_up"]).randomization.action_noise_std == 0.005
+    assert episode_config(s, 3, PERTURBATIONS["palm_up"]).wrist.orientation == "palm_up"
+    with pytest.raises(ValueError, match="no_such"):
+        squeeze.run(squeeze.Config(task=("no_such=1",)))

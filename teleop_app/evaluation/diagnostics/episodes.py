@@ -48,6 +48,8 @@ class Setup:
     grasp_cache_dir: str = SHIPPED_GRASP_DIR
     # MPCConfig overrides for the MPC controller, e.g. ["rollouts=16", "w_grip=0"]
     mpc: tuple[str, ...] = field(default_factory=tuple)
+    # AnygraspConfig overrides for every episode (before a diagnostic's own), e.g. ["randomization.action_noise_std=0"]
+    task: tuple[str, ...] = field(default_factory=tuple)
 
 
 def check_setup(s: Setup, controllers: tuple[str, ...] = ()) -> None:
@@ -58,6 +60,7 @@ def check_setup(s: Setup, controllers: tuple[str, ...] = ()) -> None:
     if unknown:
         raise ValueError(f"unknown controllers {unknown}; known: {CONTROLLERS}")
     mpc_config(s.mpc)  # a wrong MPC key fails here, not after the first hold-still episodes
+    check_overrides(s, {"task": s.task})
 
 
 def mpc_config(overrides: tuple[str, ...] | list[str]):
@@ -67,9 +70,10 @@ def mpc_config(overrides: tuple[str, ...] | list[str]):
 
 
 def episode_config(s: Setup, episode: int, overrides: tuple[str, ...] | list[str] = ()) -> AnygraspConfig:
-    """The task config of `eval noisy`'s episode `episode` (seed s.seed + episode), with AnygraspConfig overrides."""
+    """The task config of `eval noisy`'s episode `episode` (seed s.seed + episode), with `s.task`'s AnygraspConfig
+    overrides and then `overrides`."""
     cfg = task_config(s.object_name, s.episode_len_s, s.domain_randomization, s.wrist_orientation, s.seed + episode)
-    return apply_overrides(cfg, list(overrides))
+    return apply_overrides(cfg, list(s.task) + list(overrides))
 
 
 def check_overrides(s: Setup, conditions: dict[str, tuple[str, ...] | list[str]]) -> None:
