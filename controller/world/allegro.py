@@ -29,6 +29,12 @@ LIMIT_SOLREF = (0.005, 1.0)
 HAND_EFFORT_NM = 0.7  # upper end of the facts' 0.35–0.7 N·m; τ_max/kd = 7 rad/s ≈ the 6.28 rad/s velocity limit
 HAND_DEFAULT_KP = 3.0
 HAND_DEFAULT_KD = 0.1
+# The drive's torque falls with speed (a DC motor's back-EMF): a saturated finger brakes with this extra damping,
+# so driven flat out it settles at HAND_EFFORT_NM / (kd + b) = 0.75 × the rated 6.28 rad/s. The margin covers
+# the thumb's coupled joints and finger–finger impacts (measured ≤ 1.0 × rated, docs/world.md). Unsaturated,
+# the actuator adds +b q̇ inside its clip and the joint −b q̇ outside it: the PD law is unchanged.
+HAND_SATURATED_SPEED_RAD_S = 0.75 * 6.28
+HAND_BACK_EMF_NMS = HAND_EFFORT_NM / HAND_SATURATED_SPEED_RAD_S - HAND_DEFAULT_KD
 
 
 @dataclass(frozen=True)
@@ -91,6 +97,9 @@ HAND_Q_LOWER = np.array([j.lower for f in FINGERS for j in FINGER_FACTS[f].joint
 HAND_Q_UPPER = np.array([j.upper for f in FINGERS for j in FINGER_FACTS[f].joints])
 HAND_EFFORT_LIMIT = np.full(16, HAND_EFFORT_NM)
 HAND_QD_MAX = np.full(16, 6.28)  # rated joint speed (robot-facts: ≈ 6.28 rad/s); the robot node enforces it
+# Ours, no published figure: the robot node's hand targets reach the rated speed in 0.1 s at most. A target that
+# reversed at once made the under-damped finger servo (ζ ≈ 0.75) overshoot the rated speed by up to 1.4×.
+HAND_QDD_MAX = np.full(16, 60.0)
 # Keypoint order: the 4 middle-link points (between PIP and DIP; thumb: its third link), then the 4 tips.
 KEYPOINT_NAMES: tuple[str, ...] = tuple(f"{f}_mid" for f in FINGERS) + tuple(f"{f}_tip" for f in FINGERS)
 KEYPOINT_SITE_NAMES: tuple[str, ...] = tuple(PREFIX + n for n in KEYPOINT_NAMES)
@@ -128,7 +137,7 @@ def _finger_xml(finger: str, finger_index: int, indent: str, kd: float) -> str:
         lines.append(
             f'{inner}<joint name="{jname}" type="hinge" axis="{fmt(joint.axis)}" '
             f'range="{joint.lower:.6g} {joint.upper:.6g}" limited="true" solreflimit="{fmt(LIMIT_SOLREF)}" '
-            f'armature="{HAND_ARMATURE:.6g}" damping="{kd:.6g}"/>'
+            f'armature="{HAND_ARMATURE:.6g}" damping="{kd + HAND_BACK_EMF_NMS:.6g}"/>'
         )
         child = np.array(fact.joints[k + 1].offset if k < 3 else fact.tip_offset, dtype=float)
         lines += [inner + g for g in _link_geoms(finger, k, child, fact.link_masses[k])]
@@ -151,7 +160,8 @@ def hand_body_xml(pos=(0, 0, 0), quat=(1, 0, 0, 0), indent: str = "    ", kd: fl
     """The hand base body (palm frame = the keypoints' frame) with its four fingers, to nest in any parent.
 
     `free_joint` names a free joint for the base (a floating hand driven by a weld to a mocap wrist).
-    The PD's D term is the joints' damping `kd` (see hand_actuator_xml for why it sits outside the torque clip).
+    The PD's D term `kd` is joint damping (see hand_actuator_xml for why it sits outside the torque clip); the
+    joints' damping is kd + HAND_BACK_EMF_NMS.
     """
     inner = indent + "  "
     parts = [
@@ -180,14 +190,18 @@ def hand_contact_xml() -> str:
 
 
 def hand_actuator_xml(kp: float = HAND_DEFAULT_KP) -> str:
-    """Position servos: τ = clip(kp(q̃ − q), ±effort) inside every physics step; the −kd q̇ term is joint damping.
+    """Position servos with a torque–speed curve: τ = clip(kp(q̃ − q) + b q̇, ±effort) − (kd + b) q̇.
 
-    With the damping inside the clip (clip(kp e − kd q̇)) a saturated finger has no damping at all and was
-    measured at ~40 rad/s when slammed across its range; outside the clip it is bounded by effort/kd = 7 rad/s,
-    about the Allegro's 6.28 rad/s limit. Unsaturated, both forms are the same PD law.
+    The −(kd + b) q̇ term is joint damping. With the D term inside the clip (clip(kp e − kd q̇)) a saturated
+    finger has no damping at all and was measured at ~40 rad/s when slammed across its range. Outside the clip,
+    unsaturated, it is the plain PD law kp e − kd q̇; saturated it is ±effort − (kd + b) q̇, a drive whose torque
+    falls with speed, which bounds a finger driven flat out at effort / (kd + b) (HAND_SATURATED_SPEED_RAD_S).
+    A `general` actuator because `position` takes no negative kv.
     """
+    b = HAND_BACK_EMF_NMS
     return "\n".join(
-        f'    <position name="{HAND_ACTUATOR_NAMES[i]}" joint="{HAND_JOINT_NAMES[i]}" kp="{kp:.6g}" '
+        f'    <general name="{HAND_ACTUATOR_NAMES[i]}" joint="{HAND_JOINT_NAMES[i]}" gaintype="fixed" '
+        f'gainprm="{kp:.6g}" biastype="affine" biasprm="0 {-kp:.6g} {b:.6g}" '
         f'ctrlrange="{HAND_Q_LOWER[i]:.6g} {HAND_Q_UPPER[i]:.6g}" ctrllimited="true" '
         f'forcerange="{-HAND_EFFORT_LIMIT[i]:.6g} {HAND_EFFORT_LIMIT[i]:.6g}" forcelimited="true"/>'
         for i in range(16)

@@ -7,6 +7,8 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
+from controller.world.allegro import HAND_BACK_EMF_NMS
+
 
 @dataclass
 class RandomizationConfig:
@@ -97,7 +99,9 @@ class ModelRandomizer:
         kp = nom["actuator_gainprm"][a, 0] * params.kp_scale
         m.actuator_gainprm[a, 0] = kp
         m.actuator_biasprm[a, 1] = -kp
-        m.dof_damping[self.hand_dofs] = nom["dof_damping"][self.hand_dofs] * params.kd_scale  # the D term
+        # The D term only: the drive's back-EMF part of the joint damping is the motor's, not the PD gain's.
+        kd = nom["dof_damping"][self.hand_dofs] - HAND_BACK_EMF_NMS
+        m.dof_damping[self.hand_dofs] = kd * params.kd_scale + HAND_BACK_EMF_NMS
         if self.object_body is not None and params.object_mass_kg is not None:
             g, b, s = self.object_geoms, self.object_body, params.object_scale
             m.geom_friction[g, 0] = params.object_friction

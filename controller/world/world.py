@@ -37,6 +37,9 @@ PALM_UP_QUAT = matrix_to_quat(np.array([[0, 0, 1], [0, -1, 0], [1, 0, 0]], dtype
 DEFAULT_WRIST_POS = np.array([0.45, 0.0, 0.50])
 _PALM_SURFACE_X = PALM_CENTER_M[0] + PALM_SIZE_M[0] / 2  # palm face (base frame x) the fingers close towards
 
+_BOX, _CAPSULE, _SPHERE = (int(t) for t in (mujoco.mjtGeom.mjGEOM_BOX, mujoco.mjtGeom.mjGEOM_CAPSULE,
+                                            mujoco.mjtGeom.mjGEOM_SPHERE))
+
 
 @dataclass
 class WorldConfig:
@@ -133,6 +136,7 @@ class World:
         self.history = ProprioHistory(self.cfg.history_len)
         self._random_force = RandomForce()
         self._wrist_path: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._scratch: tuple | None = None  # hand_clearance_m's scratch state and geometry
         self.rng = np.random.default_rng(self.cfg.seed)
         self.reset()
 
@@ -360,6 +364,39 @@ class World:
     def hand_base_pose(self) -> tuple[np.ndarray, np.ndarray]:
         """World pose of the hand base frame: pos (3,), quat_wxyz (4,)."""
         return self.data.xpos[self._hand_base].copy(), self.data.xquat[self._hand_base].copy()
+
+    def hand_clearance_m(self, hand_q, arm_q=None) -> float:
+        """Height of the hand's lowest point above the table top if the joints stood at `hand_q` (and `arm_q`).
+
+        Kinematics on a scratch copy of the state, so the physics is untouched; the lowest point of each hand geom
+        (sphere, capsule, box; any other shape by its bounding sphere) is exact. The robot node keeps its targets
+        above the table with it (~20 µs a call).
+        """
+        if self._scratch is None:
+            self._scratch = self._clearance_setup()
+        d, weights, radius, top = self._scratch
+        d.qpos[:] = self.data.qpos
+        d.qpos[self._hand_qadr] = hand_q
+        if arm_q is not None:
+            self._require_arm()
+            d.qpos[self._arm_qadr] = arm_q
+        mujoco.mj_kinematics(self.model, d)
+        g = self._hand_geoms
+        # Lowest point of a geom: its centre minus Σ |world z of local axis i| · w_i, minus r.
+        low = d.geom_xpos[g, 2] - (np.abs(d.geom_xmat[g, 6:9]) * weights).sum(axis=1) - radius
+        return float(low.min() - top)
+
+    def _clearance_setup(self) -> tuple[mujoco.MjData, np.ndarray, np.ndarray, float]:
+        m, g = self.model, self._hand_geoms
+        kind, size = m.geom_type[g], m.geom_size[g]
+        weights, radius = np.zeros((len(g), 3)), m.geom_rbound[g].copy()
+        box, capsule, sphere = kind == _BOX, kind == _CAPSULE, kind == _SPHERE
+        weights[box], radius[box] = size[box], 0.0
+        weights[capsule, 2], radius[capsule] = size[capsule, 1], size[capsule, 0]
+        radius[sphere] = size[sphere, 0]
+        t = self._table_geom  # static: its pose does not depend on qpos
+        top = float(self.data.geom_xpos[t, 2] + m.geom_size[t, 2])
+        return mujoco.MjData(m), weights, radius, top
 
     def flange_pose(self) -> tuple[np.ndarray, np.ndarray]:
         """World pose of the Panda flange (arm variant)."""

@@ -23,6 +23,7 @@ BENCHES: dict[str, str] = {
     "console": "console frames per second (scene, labels, plots), optionally with a Chromium tab",
     "e2e": "glove frame on the bus -> hand target applied, real node processes",
     "faults": "issue 16's faults replayed against node processes: reaction and whether each promise held",
+    "limits": "joint speeds and ranges in the physics under the worst target sequences, through the robot's limits",
     "mpc": "MPC expert planning: ms per control step on one core, real-time factor, planner over bare physics",
 }
 # Not in `all`: needs a hand video (--set video=FILE).

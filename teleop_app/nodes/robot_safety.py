@@ -1,9 +1,10 @@
 """The robot node's safety layer: joint position/speed/acceleration limits, the mocap wrist's workspace and speed,
-the resume ramp after a hold, and the e-stop latch — applied to every target whatever its source.
+the hand's clearance above the table, the resume ramp after a hold, and the e-stop latch — applied to every target
+whatever its source.
 
 Numbers (public sources in docs/world.md, "Limits the robot node enforces"): Panda rated joint speeds and
-accelerations (`ARM_QD_MAX`, `ARM_QDD_MAX`), the Allegro's rated joint speed (`HAND_QD_MAX`), and for the mocap
-wrist the Panda's Cartesian limits (1.7 m/s, 2.5 rad/s).
+accelerations (`ARM_QD_MAX`, `ARM_QDD_MAX`), the Allegro's rated joint speed (`HAND_QD_MAX`) and our acceleration
+limit for its targets (`HAND_QDD_MAX`), and for the mocap wrist the Panda's Cartesian limits (1.7 m/s, 2.5 rad/s).
 """
 from __future__ import annotations
 
@@ -23,6 +24,7 @@ from controller.world import (
     HAND_Q_LOWER,
     HAND_Q_UPPER,
     HAND_QD_MAX,
+    HAND_QDD_MAX,
     World,
 )
 from controller.world.transforms import quat_conjugate, quat_multiply, quat_slerp
@@ -32,8 +34,8 @@ from teleop_app.nodes.estop_state import EstopState, load_estop_state, save_esto
 log = logging.getLogger(__name__)
 
 # Limit names as robot/state's safety.limited and safety.limit_counts report them.
-LIMITS: tuple[str, ...] = ("hand_position", "hand_speed", "arm_position", "arm_speed", "arm_acceleration",
-                           "wrist_workspace", "wrist_speed", "wrist_turn_speed")
+LIMITS: tuple[str, ...] = ("hand_position", "hand_speed", "hand_acceleration", "arm_position", "arm_speed",
+                           "arm_acceleration", "table_clearance", "wrist_workspace", "wrist_speed", "wrist_turn_speed")
 
 
 @dataclass
@@ -50,6 +52,13 @@ class SafetyConfig:
     # rated speed and grow linearly to it over resume_ramp_s: a resumed stream eases back instead of jumping.
     resume_ramp_s: float = 0.5
     resume_min_fraction: float = 0.1
+    # Joint targets move at most this fraction of the rated joint speeds: the simulated joints run up to ~12 % faster
+    # than their targets (servo overshoot, coupled links, finger-finger impacts; `dexgen bench limits`), and must
+    # stay within the rated speeds themselves.
+    target_speed_fraction: float = 0.9
+    # On the arm, the hand's lowest point stays this far above the table top wherever its targets would stop if
+    # they braked now (a hand driven into the table is struck back far past its rated joint speeds).
+    table_clearance_m: float = 0.01
 
 
 class JointLimiter:
@@ -97,6 +106,26 @@ class JointLimiter:
             v = np.clip(v, lo, hi)
         self.target = np.clip(self.base + v * dt, self.lower, self.upper)
         return self.target.copy(), acted
+
+    def stopping_path(self, dt: float, samples: int = 4) -> list[np.ndarray]:
+        """Where the target goes from here if it brakes at full deceleration: `samples` points up to the stop."""
+        v = (self.target - self.base) / dt
+        if self.qdd_max is None or not np.any(v):
+            return []
+        t_stop = np.abs(v) / self.qdd_max
+        path = []
+        for k in range(1, samples + 1):
+            t = np.minimum(t_stop.max() * k / samples, t_stop)
+            path.append(np.clip(self.target + v * t - 0.5 * np.sign(v) * self.qdd_max * t**2, self.lower, self.upper))
+        return path
+
+    def brake(self, dt: float) -> np.ndarray:
+        """The target one step of full deceleration from the last step's speed, whatever was asked."""
+        if self.qdd_max is None:
+            return self.hold()
+        v = self.velocity - np.sign(self.velocity) * np.minimum(np.abs(self.velocity), self.qdd_max * dt)
+        self.target = np.clip(self.base + v * dt, self.lower, self.upper)
+        return self.target.copy()
 
     def hold(self) -> np.ndarray:
         """Keep the target the last step integrated (a hold stops the target at once)."""
@@ -174,8 +203,10 @@ class RobotLimits:
     def __init__(self, cfg: SafetyConfig, world: World, dt: float) -> None:
         self.cfg = cfg
         self.dt = dt
-        self.hand = JointLimiter(HAND_Q_LOWER, HAND_Q_UPPER, HAND_QD_MAX)
-        self.arm = JointLimiter(ARM_Q_LOWER, ARM_Q_UPPER, ARM_QD_MAX, ARM_QDD_MAX)
+        self.world = world
+        speed = cfg.target_speed_fraction
+        self.hand = JointLimiter(HAND_Q_LOWER, HAND_Q_UPPER, HAND_QD_MAX * speed, HAND_QDD_MAX)
+        self.arm = JointLimiter(ARM_Q_LOWER, ARM_Q_UPPER, ARM_QD_MAX * speed, ARM_QDD_MAX)
         self.wrist = WristLimiter(cfg)
         self.counts = {name: 0 for name in LIMITS}
         self.acted: set[str] = set()  # limits that acted on the targets of the current step
@@ -185,6 +216,7 @@ class RobotLimits:
 
     def reset(self, world: World) -> None:
         """Start from the world's own targets (a new or reset world)."""
+        self.world = world
         self.hand.reset(world.hand_target)
         if world.cfg.with_arm:
             self.arm.reset(world.arm_target)
@@ -220,6 +252,7 @@ class RobotLimits:
             else:
                 arm, a = self.arm.limit(arm_q, self.dt, frac)
                 acted |= {f"arm_{x}" for x in a}
+                hand, arm = self._above_table(hand, arm, acted)
         else:
             if wrist_pose is None or hand_q is None:
                 wrist = self.wrist.hold()
@@ -228,6 +261,20 @@ class RobotLimits:
                 acted |= a
         self.acted = acted
         return SafeTargets(hand, arm, wrist, acted)
+
+    def _above_table(self, hand: np.ndarray, arm: np.ndarray, acted: set[str]) -> tuple[np.ndarray, np.ndarray]:
+        """Brake hand and arm when the way they would stop from here takes the hand closer to the table than the
+        margin. The servos lag their targets without overshoot, so a target path that stays clear keeps the hand
+        clear. A hand already closer (e.g. a start there) may still move as long as it does not come closer."""
+        clearance = self.world.hand_clearance_m
+        hands, arms = self.hand.stopping_path(self.dt), self.arm.stopping_path(self.dt)
+        hands += [hand] * (len(arms) - len(hands))
+        arms += [arm] * (len(hands) - len(arms))
+        lowest = min(clearance(h, a) for h, a in [(hand, arm), *zip(hands, arms)])
+        if lowest >= self.cfg.table_clearance_m or lowest >= clearance(self.hand.base, self.arm.base):
+            return hand, arm
+        acted.add("table_clearance")
+        return self.hand.brake(self.dt), self.arm.brake(self.dt)
 
     def commit(self) -> set[str]:
         """After the physics step: the applied targets become the base of the next; returns the limits that acted."""

@@ -5,6 +5,7 @@ import dataclasses
 import numpy as np
 import pytest
 
+from controller.world.allegro import HAND_BACK_EMF_NMS
 from controller.world import (
     ARM_HOME_Q,
     HAND_EFFORT_LIMIT,
@@ -107,7 +108,8 @@ def test_randomization_is_seeded_and_restores_nominal():
         np.testing.assert_allclose(a.model.geom_size[geoms], nominal["geom_size"][geoms] * ep.object_scale)
         assert 0.95 <= ep.object_scale <= 1.05
         kp = a.model.actuator_gainprm[a._hand_act, 0] / nominal["actuator_gainprm"][a._hand_act, 0]
-        kd = a.model.dof_damping[a._hand_dadr] / nominal["dof_damping"][a._hand_dadr]
+        b = HAND_BACK_EMF_NMS  # the drive's back-EMF part of the damping is not randomized, the PD's kd is
+        kd = (a.model.dof_damping[a._hand_dadr] - b) / (nominal["dof_damping"][a._hand_dadr] - b)
         assert np.all((kp >= 0.8) & (kp <= 1.1)) and np.all((kd >= 0.7) & (kd <= 1.2))
         np.testing.assert_allclose(a.model.actuator_biasprm[a._hand_act, 1], -a.model.actuator_gainprm[a._hand_act, 0])
 

@@ -1,0 +1,128 @@
+"""Joint limits in the physics: the worst target sequences we know, through the robot node's own limits
+(`RobotLimits`), with the simulated joints' speeds and ranges read after every physics step.
+
+Sequences (each `seconds` long, from the home pose): hand targets 5 rad beyond their ranges and arm targets 10×
+beyond theirs, flipping side every P s for several P; the hand alone flipping; random targets beyond the ranges
+every tick and every 0.2 s. The figures are the worst over all of them: joint speed over rated (hand, arm), rad past
+a range, and the hand's lowest point above the table (it must never strike the table: an impact throws the fingers
+far past their rated speeds).
+"""
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+from typing import ClassVar
+
+import mujoco
+import numpy as np
+
+from controller.world import (
+    ARM_Q_LOWER,
+    ARM_Q_UPPER,
+    ARM_QD_MAX,
+    HAND_Q_LOWER,
+    HAND_Q_UPPER,
+    HAND_QD_MAX,
+    World,
+    WorldConfig,
+)
+from teleop_app.benchmarks import at_least, at_most, with_targets
+from teleop_app.nodes.robot_safety import RobotLimits, SafetyConfig
+
+log = logging.getLogger(__name__)
+
+SPEED_TARGET = 1.05  # × rated, per physics step (issue 24)
+PAST_RANGE_TARGET_RAD = 0.01
+TICK_S = 0.01  # the robot node's default state period
+
+
+@dataclass
+class Config:
+    seconds: float = 4.0  # per sequence
+    flip_periods_s: tuple[float, ...] = (0.05, 0.1, 0.2, 0.3, 0.5, 1.0)
+    seed: int = 0
+    safety: SafetyConfig = field(default_factory=SafetyConfig)
+    SHORT: ClassVar[dict] = {"seconds": 2.0, "flip_periods_s": (0.1, 0.2, 0.5)}
+
+
+def _sequences(cfg: Config) -> dict:
+    """name -> f(tick, rng) -> (hand target, arm target or None for the home target)."""
+    beyond_hand = (HAND_Q_LOWER - 5.0, HAND_Q_UPPER + 5.0)
+    beyond_arm = (ARM_Q_LOWER * 10.0, ARM_Q_UPPER * 10.0)
+    seqs = {}
+    for period in cfg.flip_periods_s:
+        n = max(1, round(period / TICK_S))
+        seqs[f"flip_{period:g}s"] = lambda k, rng, n=n: (beyond_hand[(k // n) % 2], beyond_arm[(k // n) % 2])
+        seqs[f"hand_flip_{period:g}s"] = lambda k, rng, n=n: (beyond_hand[(k // n) % 2], None)
+    seqs["random_every_tick"] = lambda k, rng: (rng.uniform(*beyond_hand), rng.uniform(*beyond_arm))
+    held = {}
+
+    def random_slow(k, rng):
+        if k % 20 == 0:
+            held["t"] = (rng.uniform(*beyond_hand), rng.uniform(*beyond_arm))
+        return held["t"]
+
+    seqs["random_every_0.2s"] = random_slow
+    return seqs
+
+
+def run_sequence(targets, seconds: float, seed: int, safety: SafetyConfig) -> dict:
+    """One sequence on a fresh world: the worst speeds and range excess over every physics step."""
+    world = World(WorldConfig(object_name=None, with_arm=True, seed=seed))
+    m, d = world.model, world.data
+    home_arm = world.arm_target
+    limits = RobotLimits(safety, world, TICK_S)
+    rng = np.random.default_rng(seed)
+    substeps = max(1, round(TICK_S / m.opt.timestep))
+    hand_speed = arm_speed = past = 0.0
+    clearance = np.inf
+    strikes = 0
+    for k in range(round(seconds / TICK_S)):
+        hand_q, arm_q = targets(k, rng)
+        safe = limits.apply(hand_q, home_arm if arm_q is None else arm_q, None, True, world.sim_time_s)
+        world.set_hand_target(safe.hand_q)
+        world.set_arm_target(safe.arm_q)
+        for _ in range(substeps):  # one physics step at a time, to see every step's joint speeds
+            world.step(m.opt.timestep)
+            hand_speed = max(hand_speed, float(np.max(np.abs(world.hand_qd) / HAND_QD_MAX)))
+            arm_speed = max(arm_speed, float(np.max(np.abs(world.arm_qd) / ARM_QD_MAX)))
+            hq, aq = world.hand_q, world.arm_q
+            past = max(past, float(np.max(hq - HAND_Q_UPPER)), float(np.max(HAND_Q_LOWER - hq)),
+                       float(np.max(aq - ARM_Q_UPPER)), float(np.max(ARM_Q_LOWER - aq)))
+        limits.commit()
+        strikes += int(world.contacts_summary()["hand_on_table"])
+        clearance = min(clearance, world.hand_clearance_m(world.hand_q, world.arm_q))
+    return {"hand_speed_over_rated": hand_speed, "arm_speed_over_rated": arm_speed, "past_range_rad": max(past, 0.0),
+            "min_clearance_m": float(clearance), "ticks_touching_table": strikes,
+            "table_clearance_acted": limits.counts["table_clearance"]}
+
+
+def run(cfg: Config) -> dict:
+    per = {}
+    for name, seq in _sequences(cfg).items():
+        per[name] = {k: round(v, 4) if isinstance(v, float) else v
+                     for k, v in run_sequence(seq, cfg.seconds, cfg.seed, cfg.safety).items()}
+        log.info("limits bench: %s %s", name, per[name])
+
+    def worst(key, fn=max):
+        name = fn(per, key=lambda n: per[n][key])
+        return per[name][key], name
+
+    hand, hand_at = worst("hand_speed_over_rated")
+    arm, arm_at = worst("arm_speed_over_rated")
+    past, past_at = worst("past_range_rad")
+    clear, clear_at = worst("min_clearance_m", min)
+    result = {
+        "hand_speed_over_rated": hand, "hand_speed_worst_sequence": hand_at,
+        "arm_speed_over_rated": arm, "arm_speed_worst_sequence": arm_at,
+        "past_range_rad": past, "past_range_worst_sequence": past_at,
+        "min_clearance_m": clear, "min_clearance_sequence": clear_at,
+        "ticks_touching_table": sum(p["ticks_touching_table"] for p in per.values()),
+        "sequences": per, "seconds_each": cfg.seconds, "mujoco": mujoco.__version__,
+    }
+    return with_targets(result, {
+        "hand_speed_over_rated": at_most(hand, SPEED_TARGET),
+        "arm_speed_over_rated": at_most(arm, SPEED_TARGET),
+        "past_range_rad": at_most(past, PAST_RANGE_TARGET_RAD),
+        "min_clearance_m": at_least(clear, 0.0),
+    })
