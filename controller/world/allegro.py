@@ -30,10 +30,11 @@ HAND_EFFORT_NM = 0.7  # upper end of the facts' 0.35–0.7 N·m; τ_max/kd = 7 r
 HAND_DEFAULT_KP = 3.0
 HAND_DEFAULT_KD = 0.1
 # The drive's torque falls with speed (a DC motor's back-EMF): a saturated finger brakes with this extra damping,
-# so driven flat out it settles at HAND_EFFORT_NM / (kd + b) = 0.75 × the rated 6.28 rad/s. The margin covers
-# the thumb's coupled joints and finger–finger impacts (measured ≤ 1.0 × rated, docs/world.md). Unsaturated,
-# the actuator adds +b q̇ inside its clip and the joint −b q̇ outside it: the PD law is unchanged.
-HAND_SATURATED_SPEED_RAD_S = 0.75 * 6.28
+# so driven flat out it settles at HAND_EFFORT_NM / (kd + b) = 0.65 × the rated 6.28 rad/s. The margin covers
+# the thumb's coupled joints and fingers that strike each other (`dexgen bench limits`: ≤ 1.05 × rated with it,
+# 1.08 × at 0.75). Unsaturated, the actuator adds +b q̇ inside its clip and the joint −b q̇ outside it: the PD law
+# is unchanged.
+HAND_SATURATED_SPEED_RAD_S = 0.65 * 6.28
 HAND_BACK_EMF_NMS = HAND_EFFORT_NM / HAND_SATURATED_SPEED_RAD_S - HAND_DEFAULT_KD
 
 
@@ -196,16 +197,24 @@ def hand_actuator_xml(kp: float = HAND_DEFAULT_KP) -> str:
     finger has no damping at all and was measured at ~40 rad/s when slammed across its range. Outside the clip,
     unsaturated, it is the plain PD law kp e − kd q̇; saturated it is ±effort − (kd + b) q̇, a drive whose torque
     falls with speed, which bounds a finger driven flat out at effort / (kd + b) (HAND_SATURATED_SPEED_RAD_S).
-    A `general` actuator because `position` takes no negative kv.
+    The +b q̇ inside the clip is written by `set_back_emf` after compiling (see there).
     """
-    b = HAND_BACK_EMF_NMS
     return "\n".join(
-        f'    <general name="{HAND_ACTUATOR_NAMES[i]}" joint="{HAND_JOINT_NAMES[i]}" gaintype="fixed" '
-        f'gainprm="{kp:.6g}" biastype="affine" biasprm="0 {-kp:.6g} {b:.6g}" '
+        f'    <position name="{HAND_ACTUATOR_NAMES[i]}" joint="{HAND_JOINT_NAMES[i]}" kp="{kp:.6g}" '
         f'ctrlrange="{HAND_Q_LOWER[i]:.6g} {HAND_Q_UPPER[i]:.6g}" ctrllimited="true" '
         f'forcerange="{-HAND_EFFORT_LIMIT[i]:.6g} {HAND_EFFORT_LIMIT[i]:.6g}" forcelimited="true"/>'
         for i in range(16)
     )
+
+
+def set_back_emf(model) -> None:
+    """Give the compiled hand actuators their +b q̇ term (biasprm[2] = b).
+
+    Not in the MJCF: MuJoCo's compiler reads a positive biasprm[2] on a position actuator as a damping ratio and
+    turns it into −kv, which is the opposite of this term.
+    """
+    for name in HAND_ACTUATOR_NAMES:
+        model.actuator(name).biasprm[2] = HAND_BACK_EMF_NMS
 
 
 def allegro_hand_mjcf(kp: float = HAND_DEFAULT_KP, kd: float = HAND_DEFAULT_KD) -> str:

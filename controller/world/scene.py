@@ -94,5 +94,6 @@ def build_scene(cfg: SceneConfig | None = None) -> mujoco.MjModel:
     """Compile the scene for `cfg` (defaults: hand on the Panda, `cube_large`, 2 ms implicitfast)."""
     cfg = cfg or SceneConfig()
     model = mujoco.MjModel.from_xml_string(scene_mjcf(cfg))
+    allegro.set_back_emf(model)
     log.debug("built scene: nq=%d nu=%d ngeom=%d dt=%.4g", model.nq, model.nu, model.ngeom, model.opt.timestep)
     return model

@@ -2,19 +2,21 @@
 
 import dataclasses
 
+import mujoco
 import numpy as np
 import pytest
 
-from controller.world.allegro import HAND_BACK_EMF_NMS
 from controller.world import (
     ARM_HOME_Q,
     HAND_EFFORT_LIMIT,
     HAND_Q_LOWER,
     HAND_Q_UPPER,
+    HAND_QD_MAX,
     RandomizationConfig,
     World,
     WorldConfig,
 )
+from controller.world.allegro import HAND_BACK_EMF_NMS, HAND_DEFAULT_KD, HAND_DEFAULT_KP, HAND_SATURATED_SPEED_RAD_S
 
 DR_ON = RandomizationConfig(enabled=True)
 
@@ -148,3 +150,52 @@ def test_stable_under_extreme_dr_gains():
     assert np.abs(w.hand_qd).max() < 0.05
     # Gravity sag with a soft kp is a few hundredths of a radian at most.
     assert np.abs(w.hand_q - HAND_Q_LOWER).max() < 0.05
+
+
+def test_a_finger_driven_flat_out_stays_within_its_rated_speed():
+    """Full-range target steps of one joint saturate its drive; the drive's torque falls with speed, so the joint
+    runs near HAND_SATURATED_SPEED_RAD_S instead of effort / kd = 7 rad/s (above the rated 6.28). One joint at a
+    time: fingers that strike each other are the robot node's to prevent (tests/faults/test_fault_limits.py)."""
+    w = World(WorldConfig(with_arm=False, object_name=None))
+    for j in (1, 2, 9, 13):  # proximal and middle flexion, the ring's, the thumb's
+        w.reset()
+        peak = 0.0
+        for side in (HAND_Q_UPPER, HAND_Q_LOWER, HAND_Q_UPPER):
+            target = w.hand_target
+            target[j] = side[j]
+            w.set_hand_target(target)
+            for _ in range(200):
+                w.step(w.model.opt.timestep)
+                peak = max(peak, abs(w.hand_qd[j]))
+        assert peak <= HAND_QD_MAX[j] * 1.05, f"joint {j} at {peak / HAND_QD_MAX[j]:.2f}x the rated speed"
+        assert peak >= 0.8 * HAND_SATURATED_SPEED_RAD_S  # it does run flat out
+
+
+def test_the_drive_is_the_plain_pd_law_when_not_saturated():
+    """Unsaturated, actuator force minus the joint's back-EMF damping is kp (q̃ − q) − kd q̇, as before."""
+    w = World(WorldConfig(with_arm=False, object_name=None))
+    m, d = w.model, w.data
+    j, act = w.layout.hand_dof[1], w.layout.hand_actuators[1]
+    w.set_hand_target(np.clip(w.hand_q + 0.05, HAND_Q_LOWER, HAND_Q_UPPER))
+    d.qvel[j] = 0.8
+    mujoco.mj_forward(m, d)
+    e = d.ctrl[act] - d.qpos[w.layout.hand_qpos[1]]
+    drive = d.actuator_force[act] - m.dof_damping[j] * d.qvel[j]
+    assert abs(e * HAND_DEFAULT_KP) + abs(HAND_BACK_EMF_NMS * 0.8) < HAND_EFFORT_LIMIT[1]  # not saturated
+    np.testing.assert_allclose(drive, HAND_DEFAULT_KP * e - HAND_DEFAULT_KD * d.qvel[j], atol=1e-6)
+
+
+def test_hand_clearance_is_the_height_of_the_hands_lowest_point_above_the_table():
+    """Lowered onto the table, the hand first touches it where its clearance reaches zero."""
+    w = World(WorldConfig(with_arm=False, object_name=None))
+    pos, quat = w.hand_base_pose()
+    top = w.hand_clearance_m(w.hand_q)
+    assert top > 0.05
+    for z in np.linspace(pos[2] - top + 0.004, pos[2] - top - 0.004, 9):
+        w.set_wrist_pose(np.array([pos[0], pos[1], z]), quat)
+        mujoco.mj_forward(w.model, w.data)
+        clearance = w.hand_clearance_m(w.hand_q)
+        np.testing.assert_allclose(clearance, z - (pos[2] - top), atol=1e-6)  # the hand is rigid here
+        touching = w.contacts_summary()["hand_on_table"]
+        if abs(clearance) > 1e-3:
+            assert touching == (clearance < 0), f"clearance {clearance * 1e3:.1f} mm, touching {touching}"
