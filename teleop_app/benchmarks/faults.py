@@ -43,6 +43,7 @@ STALE_STAMP_SLACK_MS = 15.0  # a robot behind real time (a starved CPU) ticks ba
 ESTOP_PROMISE_MS = 100.0
 REANCHOR_RAD, REANCHOR_WITHIN_S = 0.05, 0.5
 SPEED_TOLERANCE = 1.05  # simulated joint/wrist speed may exceed the rated one by the servo's lag this much
+PAST_RANGE_TOLERANCE_RAD = 0.01  # MuJoCo's joint limits are stiff constraints, not walls
 WRIST_BOX_MIN = np.array(SafetyConfig().wrist_min_m)  # the robot's default workspace and wrist speed
 WRIST_BOX_MAX = np.array(SafetyConfig().wrist_max_m)
 WRIST_SPEED_M_S = SafetyConfig().wrist_speed_m_s
@@ -495,23 +496,22 @@ def fault_arm_beyond_limits(rig: Rig, seconds: float = 2.0) -> dict[str, Any]:
     qd, _ = _rates(states, "arm_q")
     _, target_steps = _rates(states, "arm_q_target")
     _, hand_steps = _rates(states, "hand_q_target")
-    arm_q = np.array([s["arm_q"] for s in states])
+    hand_qd, _ = _rates(states, "hand_q")
+    arm_q, hand_q = np.array([s["arm_q"] for s in states]), np.array([s["hand_q"] for s in states])
     past = float(max(np.max(arm_q - ARM_Q_UPPER), np.max(ARM_Q_LOWER - arm_q), 0.0))
+    hand_past = float(max(np.max(hand_q - HAND_Q_UPPER), np.max(HAND_Q_LOWER - hand_q), 0.0))
     speed_ratio = float(np.max(qd / ARM_QD_MAX))
+    hand_speed_ratio = float(np.max(hand_qd / HAND_QD_MAX))
     target_ratio = float(np.max(target_steps / (ARM_QD_MAX * STATE_DT_S)))
     hand_ratio = float(np.max(hand_steps / (HAND_QD_MAX * STATE_DT_S)))
-    held = speed_ratio <= SPEED_TOLERANCE and target_ratio <= 1.0 + 1e-6 and hand_ratio <= 1.0 + 1e-6 and past <= 0.005
-    # The simulated hand joints themselves, measured but not (yet) promised: issue 24 item 4 (the physics lets them
-    # run past their rated speed and range under such targets) is open.
-    hand_qd, _ = _rates(states, "hand_q")
-    hand_q = np.array([s["hand_q"] for s in states])
-    hand_past = float(max(np.max(hand_q - HAND_Q_UPPER), np.max(HAND_Q_LOWER - hand_q), 0.0))
-    return _result(3, "arm_beyond_limits", "arm within its limits and rated joint speeds, hand at its rated speed",
+    # The simulated joints themselves (issue 24 item 4), not only their targets: within rated speed and range.
+    held = (speed_ratio <= SPEED_TOLERANCE and hand_speed_ratio <= SPEED_TOLERANCE and target_ratio <= 1.0 + 1e-6
+            and hand_ratio <= 1.0 + 1e-6 and past <= PAST_RANGE_TOLERANCE_RAD and hand_past <= PAST_RANGE_TOLERANCE_RAD)
+    return _result(3, "arm_beyond_limits", "arm and hand joints within their ranges and rated speeds",
                    held, None, arm_speed_over_rated=round(speed_ratio, 3), arm_target_step_over_rated=round(target_ratio, 3),
                    hand_target_step_over_rated=round(hand_ratio, 3), arm_past_limit_rad=round(past, 4),
                    arm_target_step_max_rad=round(float(np.max(target_steps)), 4),
-                   hand_joint_speed_over_rated_unjudged=round(float(np.max(hand_qd / HAND_QD_MAX)), 3),
-                   hand_joint_past_range_rad_unjudged=round(hand_past, 4))
+                   hand_joint_speed_over_rated=round(hand_speed_ratio, 3), hand_joint_past_range_rad=round(hand_past, 4))
 
 
 def fault_hold_with_assist_and_no_controller(rig: Rig, seconds: float = 1.0) -> dict[str, Any]:

@@ -45,7 +45,7 @@ class Config:
     SHORT: ClassVar[dict] = {"seconds": 2.0, "flip_periods_s": (0.1, 0.2, 0.5)}
 
 
-def _sequences(cfg: Config) -> dict:
+def sequences(cfg: Config) -> dict:
     """name -> f(tick, rng) -> (hand target, arm target or None for the home target)."""
     beyond_hand = (HAND_Q_LOWER - 5.0, HAND_Q_UPPER + 5.0)
     beyond_arm = (ARM_Q_LOWER * 10.0, ARM_Q_UPPER * 10.0)
@@ -99,7 +99,7 @@ def run_sequence(targets, seconds: float, seed: int, safety: SafetyConfig) -> di
 
 def run(cfg: Config) -> dict:
     per = {}
-    for name, seq in _sequences(cfg).items():
+    for name, seq in sequences(cfg).items():
         per[name] = {k: round(v, 4) if isinstance(v, float) else v
                      for k, v in run_sequence(seq, cfg.seconds, cfg.seed, cfg.safety).items()}
         log.info("limits bench: %s %s", name, per[name])

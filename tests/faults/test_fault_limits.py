@@ -4,9 +4,11 @@ and arm; a resumed stream eases back instead of jumping. Each runs a RobotNode o
 import time
 
 import numpy as np
+import pytest
 
 from controller import world
 from faults_helpers import config_fields, wait_for
+from teleop_app.benchmarks import limits as limits_bench
 
 DT = 0.01  # the robot node's default state period
 
@@ -36,6 +38,9 @@ def test_arm_targets_ten_times_beyond_limits_stay_within_position_speed_and_acce
     assert np.all(qd <= world.ARM_QD_MAX * 1.05), f"simulated arm speed {np.max(qd / world.ARM_QD_MAX):.2f}x rated"
     hand_steps = _steps(states, "hand_q_target")
     assert np.all(hand_steps <= world.HAND_QD_MAX * DT + 1e-9)
+    # The simulated fingers themselves, not only their targets (issue 24 item 4).
+    hand_qd = _steps(states, "hand_q") / DT
+    assert np.all(hand_qd <= world.HAND_QD_MAX * 1.05), f"simulated hand speed {np.max(hand_qd / world.HAND_QD_MAX):.2f}x"
     # The state says which limits acted, and counts them.
     acted = set().union(*(s["safety"]["limited"] for s in states))
     assert {"arm_position", "arm_speed", "arm_acceleration", "hand_position", "hand_speed"} <= acted
@@ -162,3 +167,37 @@ def test_the_stale_hold_counts_from_the_glove_frames_stamp_and_comes_at_that_mom
         rig.node.stop()
         loop.join(5.0)
     assert sorted(late)[1] <= 215.0, f"hold {late} ms after the frame's stamp (200 ms promised)"
+
+
+@pytest.mark.parametrize("sequence", ["random_every_0.2s", "hand_flip_1s", "flip_0.3s"])
+def test_the_worst_target_sequences_keep_the_simulated_joints_within_rated_speed_and_off_the_table(sequence):
+    """Through the robot's own limits, read after every physics step: joints ≤ 1.05× rated and ≤ 0.01 rad past
+    their ranges, and the hand never touches the table (before: 6.2× and 0.12 rad with the hand struck on it)."""
+    cfg = limits_bench.Config()
+    worst = limits_bench.run_sequence(limits_bench.sequences(cfg)[sequence], 3.0, 0, cfg.safety)
+    assert worst["hand_speed_over_rated"] <= 1.05, worst
+    assert worst["arm_speed_over_rated"] <= 1.05, worst
+    assert worst["past_range_rad"] <= 0.01, worst
+    assert worst["ticks_touching_table"] == 0 and worst["min_clearance_m"] > 0.0, worst
+
+
+def test_the_robot_node_keeps_the_hand_above_the_table(robot_rig):
+    """Random arm targets far beyond the limits, held 0.2 s each, drive the hand towards the table: the robot
+    node brakes in time (`table_clearance` in the state) and the hand never touches it."""
+    rig = robot_rig(with_arm=True)
+    rig.send_config()
+    rng = np.random.default_rng(3)
+    states, touched = [], 0
+    for k in range(300):
+        if k % 20 == 0:
+            arm = rng.uniform(world.ARM_Q_LOWER * 10, world.ARM_Q_UPPER * 10)
+            hand = rng.uniform(world.HAND_Q_LOWER - 1, world.HAND_Q_UPPER + 1)
+        rig.send_teleop(hand, arm_q=arm)
+        states.append(rig.node.tick())
+        touched += rig.node.world.contacts_summary()["hand_on_table"]
+    acted = set().union(*(s["safety"]["limited"] for s in states))
+    assert "table_clearance" in acted
+    assert states[-1]["safety"]["limit_counts"]["table_clearance"] > 0
+    assert touched == 0
+    qd = _steps(states, "arm_q") / DT
+    assert np.all(qd <= world.ARM_QD_MAX * 1.05), f"simulated arm speed {np.max(qd / world.ARM_QD_MAX):.2f}x rated"
