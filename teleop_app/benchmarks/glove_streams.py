@@ -4,7 +4,8 @@ from __future__ import annotations
 
 def glove_streams(real: bool = False) -> dict:
     """{name: (keypoints (N, 21, 3), rate_hz)} of the synthetic sample recordings in recordings/, or (`real`) of
-    the ones tracked from a real hand (header source `camera:...`)."""
+    the ones of a real hand (any other source: `camera:...` tracked from a video, `leap:...` from a Leap Motion
+    recording)."""
     import numpy as np
 
     from teleop_app.glove.replay import load_glove_recording
@@ -13,7 +14,7 @@ def glove_streams(real: bool = False) -> dict:
     out = {}
     for p in sorted(DEFAULT_RECORDINGS_ROOT.glob("*.dgrec")):
         frames, _, rec = load_glove_recording(p.name)
-        if rec.header.source.startswith("camera") == real and frames:
+        if (not rec.header.source.startswith("synthetic")) == real and frames:
             out[p.stem] = (np.stack([f.keypoints for f in frames]), float(rec.header.rate_hz or 60.0))
     return out
 
