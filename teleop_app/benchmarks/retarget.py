@@ -21,6 +21,9 @@ log = logging.getLogger(__name__)
 
 HZ_TARGET, P99_TARGET_MS = 3000.0, 1.0  # retarget() on the sample recordings, one thread (README)
 PINCH_HUMAN_M = 0.02  # a frame counts as a pinch when the human thumb–index tip distance is below this
+# Near, not touching: human thumb–finger tip distances where a pinch is closing but not closed (the default
+# pinch.near_m .. far_m); there the robot should keep the scaled human distance, not close ahead of the hand.
+PINCH_BAND_M = (0.02, 0.04)
 
 
 def _as_streams(frames: np.ndarray | Sequence[np.ndarray] | Sequence[Sequence[np.ndarray]]) -> list[np.ndarray]:
@@ -238,6 +241,9 @@ def quality_figures(frames: np.ndarray, rate_hz: float, config: str | Path | Ret
       commanded (filtered) q and of the raw solution;
     - pinch distance error: |‖robot thumb tip − finger tip‖ − s·‖human thumb tip − finger tip‖| for index,
       middle and ring, of the commanded q, over all frames;
+    - pinch closing: over the frames whose human thumb–finger distance lies in PINCH_BAND_M (closing, not yet
+      touching), the median of robot − s·human distance (negative: the robot pinch is closer than the hand's),
+      with the frame count and the median robot and scaled human distances; None where no frame is in the band;
     - joint-limit violations: commanded joints outside [lower, upper] (count of frame × joint);
     - commanded joint speed |Δq|·rate_hz (rad/s), p99 and max over joints and frames (filtered and raw);
     - the fraction of frames whose solve stopped at the iteration cap.
@@ -259,11 +265,17 @@ def quality_figures(frames: np.ndarray, rate_hz: float, config: str | Path | Ret
     tips = [n.rsplit("/", 1)[-1] for n in rt.config.tip_sites]
     X = np.stack([rt.kinematics.forward(qi)[rt._tip_rows] for qi in q])  # (N, 4, 3): index, middle, ring, thumb
     human = kps[:, list(rt.config.human_tips)]
-    pinch = {}
+    pinch, closing = {}, {}
     for i, name in enumerate(tips[:3]):
         d_robot = np.linalg.norm(X[:, i] - X[:, 3], axis=1)
         d_human = s * np.linalg.norm(human[:, i] - human[:, 3], axis=1)
         pinch[name] = float(np.median(np.abs(d_robot - d_human)) * 1e3)
+        band = (d_human >= s * PINCH_BAND_M[0]) & (d_human <= s * PINCH_BAND_M[1])
+        closing[name] = None if not band.any() else {
+            "n_frames": int(band.sum()),
+            "robot_minus_human_mm_median": float(np.median(d_robot[band] - d_human[band]) * 1e3),
+            "robot_mm_median": float(np.median(d_robot[band]) * 1e3),
+            "human_scaled_mm_median": float(np.median(d_human[band]) * 1e3)}
     lo, hi = rt.q_lower, rt.q_upper
     speed = np.abs(np.diff(q, axis=0)) * rate_hz
     speed_raw = np.abs(np.diff(q_raw, axis=0)) * rate_hz
@@ -271,10 +283,12 @@ def quality_figures(frames: np.ndarray, rate_hz: float, config: str | Path | Ret
         "n_frames": int(len(kps)),
         "rate_hz": float(rate_hz),
         "tip_vector_err_mm_median": float(np.median(err_mm)),
+        "tip_vector_err_mm_p90": float(np.percentile(err_mm, 90)),
         "tip_vector_err_mm_median_raw": float(np.median(err_raw_mm)),
         "tip_vector_err_mm_median_per_tip": {n: float(v) for n, v in zip(tips, np.median(err_mm, axis=0))},
         "tip_vector_err_mm_median_fingers": float(np.median(err_mm[:, :3])),
         "pinch_dist_err_mm_median": pinch,
+        "pinch_closing": closing,
         "joint_limit_violations": int(np.sum((q < lo - 1e-9) | (q > hi + 1e-9))),
         "joint_speed_rad_s_p99": float(np.percentile(speed, 99)) if len(speed) else 0.0,
         "joint_speed_rad_s_max": float(speed.max()) if len(speed) else 0.0,
