@@ -1,7 +1,6 @@
 """The bus's one codec: msgpack with numpy arrays as tagged maps {"__nd__": 1, "dtype", "shape", "data"} of little-endian bytes."""
 from __future__ import annotations
 
-import math
 from typing import Any
 
 import msgpack
@@ -36,15 +35,23 @@ def _le_dtype(dt: np.dtype) -> np.dtype:
     return dt.newbyteorder("<") if dt.byteorder == ">" else dt
 
 
+# dtype -> its wire name, for the allowed little-endian (or native, on a little-endian host) dtypes: one dict lookup
+# per array instead of building and comparing dtype strings.
+_WIRE_NAME: dict[np.dtype, str] = {dt: name for name, dt in _DTYPES.items()}
+
+
 def _pack_default(obj: Any) -> Any:
     if isinstance(obj, np.ndarray):
-        dt = _le_dtype(obj.dtype)
-        if dt.str not in ALLOWED_DTYPES:
-            raise CodecError("bad_dtype", f"cannot encode array of dtype {obj.dtype}")
+        name = _WIRE_NAME.get(obj.dtype)
+        if name is None:  # big-endian, or not allowed
+            dt = _le_dtype(obj.dtype)
+            if dt.str not in ALLOWED_DTYPES:
+                raise CodecError("bad_dtype", f"cannot encode array of dtype {obj.dtype}")
+            obj, name = obj.astype(dt), dt.str
         if obj.ndim > MAX_NDIM:
             raise CodecError("bad_array", f"array has {obj.ndim} dims > {MAX_NDIM}")
-        data = np.ascontiguousarray(obj, dtype=dt).tobytes()
-        return {ND_TAG: ND_VERSION, "dtype": dt.str, "shape": list(obj.shape), "data": data}
+        # tobytes() is C order whatever the array's layout: no separate ascontiguousarray copy.
+        return {ND_TAG: ND_VERSION, "dtype": name, "shape": list(obj.shape), "data": obj.tobytes()}
     if isinstance(obj, np.generic):
         if isinstance(obj, (np.bool_, np.integer, np.floating)):
             return obj.item()
@@ -60,17 +67,23 @@ def _array_hook(d: dict[str, Any]) -> Any:
     if len(d) != 4 or d[ND_TAG] != ND_VERSION or "dtype" not in d or "shape" not in d or "data" not in d:
         raise CodecError("bad_array", f"malformed array map with keys {sorted(map(str, d))[:6]}")
     dtype, shape, data = d["dtype"], d["shape"], d["data"]
-    dt = _DTYPES.get(dtype) if isinstance(dtype, str) else None
+    dt = _DTYPES.get(dtype) if type(dtype) is str else None
     if dt is None:
         raise CodecError("bad_dtype", f"array dtype {str(dtype)[:20]!r} not allowed")
-    if type(shape) is not list or len(shape) > MAX_NDIM or not all(type(s) is int and s >= 0 for s in shape):
+    if type(shape) is not list or len(shape) > MAX_NDIM:
         raise CodecError("bad_array", f"array shape {str(shape)[:40]} invalid")
+    n = 1
+    for s in shape:
+        if type(s) is not int or s < 0:
+            raise CodecError("bad_array", f"array shape {str(shape)[:40]} invalid")
+        n *= s
     if type(data) is not bytes:
         raise CodecError("bad_array", "array data is not bytes")
-    if math.prod(shape) * dt.itemsize != len(data):
+    if n * dt.itemsize != len(data):
         raise CodecError("bad_array", f"array data is {len(data)} bytes, shape {shape} x {dtype} does not fit")
     # bytearray copy: receivers get ordinary writable arrays, not read-only views of the network buffer.
-    return np.frombuffer(bytearray(data), dtype=dt).reshape(shape)
+    a = np.frombuffer(bytearray(data), dtype=dt)
+    return a if len(shape) == 1 else a.reshape(shape)
 
 
 def encode(obj: Any) -> bytes:

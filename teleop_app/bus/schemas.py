@@ -2,7 +2,7 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -219,10 +219,43 @@ def _is_num(x: Any) -> bool:
     return isinstance(x, (int, float, np.integer, np.floating)) and not isinstance(x, (bool, np.bool_))
 
 
+_FLOAT_DTYPES = frozenset(ARRAY_DTYPES)  # a set: `dtype in` a tuple compares each one (≈ 1 µs), a set hashes
+# Arrays up to this many elements are checked for NaN/inf as Python floats: a numpy call costs more than the work.
+SMALL_ARRAY = 64
+_SCALARS = (str, int, bool, type(None))  # exact types a free-form map value passes unchanged
+
+
+def _all_finite(a: np.ndarray) -> bool:
+    """Whether every element of a float array is finite."""
+    if a.size <= SMALL_ARRAY:
+        # A NaN or inf anywhere makes the sum non-finite; a finite sum means every element is finite. Only a sum
+        # that overflowed (or a real NaN/inf) is looked at element by element.
+        if math.isfinite(sum(a.ravel().tolist())):
+            return True
+    return bool(np.isfinite(a).all())
+
+
 def _check_plain(value: Any, where: str, depth: int = 0) -> Any:
     """Validate a free-form map value: str keys, plain scalars/lists/arrays, every float finite."""
     if depth > MAX_MAP_DEPTH:
         raise SchemaError("too_deep", f"{where}: nested deeper than {MAX_MAP_DEPTH}")
+    t = type(value)
+    if t is dict and depth < MAX_MAP_DEPTH:  # the common case, its plain scalars checked inline (no call, no path)
+        out = {}
+        for k, v in value.items():
+            if type(k) is not str and not isinstance(k, str):
+                raise SchemaError("wrong_type", f"{where} has a non-str key {k!r}"[:120])
+            tv = type(v)
+            if tv in _SCALARS:
+                out[k] = v
+            elif tv is float and math.isfinite(v):
+                out[k] = v
+            else:
+                out[k] = _check_plain(v, f"{where}.{k}", depth + 1)
+        return out
+    if t is list and depth < MAX_MAP_DEPTH:
+        return [v if (type(v) is float and math.isfinite(v)) or type(v) in _SCALARS
+                else _check_plain(v, f"{where}[{i}]", depth + 1) for i, v in enumerate(value)]
     if value is None or isinstance(value, (bool, str, int)):
         return value
     if isinstance(value, float):
@@ -243,64 +276,131 @@ def _check_plain(value: Any, where: str, depth: int = 0) -> Any:
     if isinstance(value, np.ndarray):
         if value.dtype.kind not in "biuf":
             raise SchemaError("wrong_dtype", f"{where} has dtype {value.dtype}")
-        if value.dtype.kind == "f" and not np.isfinite(value).all():
+        if value.dtype.kind == "f" and not _all_finite(value):
             raise SchemaError("non_finite", f"{where} has NaN/inf")
         return value
     raise SchemaError("wrong_type", f"{where} has type {type(value).__name__}")
 
 
-def _check_field(f: Field, value: Any, coerce: bool) -> Any:
-    where = f.name
-    if f.kind == "float":
-        if not _is_num(value):
-            raise SchemaError("wrong_type", f"{where} must be a number, got {type(value).__name__}")
-        value = float(value)
+FieldCheck = Callable[[Any, bool], Any]  # (value, coerce) -> the normalised value, or raises SchemaError
+
+
+def _range_check(f: Field) -> Callable[[Any], None] | None:
+    lo, hi, where = f.min, f.max, f.name
+    if lo is None and hi is None:
+        return None
+
+    def check(value: Any) -> None:
+        if lo is not None and value < lo:
+            raise SchemaError("out_of_range", f"{where}={value} < {lo}")
+        if hi is not None and value > hi:
+            raise SchemaError("out_of_range", f"{where}={value} > {hi}")
+    return check
+
+
+def _float_check(f: Field) -> FieldCheck:
+    where, in_range = f.name, _range_check(f)
+
+    def check(value: Any, _coerce: bool) -> float:
+        if type(value) is not float:
+            if not _is_num(value):
+                raise SchemaError("wrong_type", f"{where} must be a number, got {type(value).__name__}")
+            value = float(value)
         if not math.isfinite(value):
             raise SchemaError("non_finite", f"{where} is {value}")
-    elif f.kind == "int":
-        if isinstance(value, np.integer) and not isinstance(value, np.bool_):
-            value = int(value)
+        if in_range is not None:
+            in_range(value)
+        return value
+    return check
+
+
+def _int_check(f: Field) -> FieldCheck:
+    where, in_range = f.name, _range_check(f)
+
+    def check(value: Any, _coerce: bool) -> int:
         if type(value) is not int:
-            raise SchemaError("wrong_type", f"{where} must be an int, got {type(value).__name__}")
-    elif f.kind == "bool":
+            if isinstance(value, np.integer) and not isinstance(value, np.bool_):
+                value = int(value)
+            if type(value) is not int:
+                raise SchemaError("wrong_type", f"{where} must be an int, got {type(value).__name__}")
+        if in_range is not None:
+            in_range(value)
+        return value
+    return check
+
+
+def _bool_check(f: Field) -> FieldCheck:
+    where = f.name
+
+    def check(value: Any, _coerce: bool) -> bool:
         if isinstance(value, np.bool_):
             value = bool(value)
         if type(value) is not bool:
             raise SchemaError("wrong_type", f"{where} must be a bool, got {type(value).__name__}")
-    elif f.kind == "str":
+        return value
+    return check
+
+
+def _str_check(f: Field) -> FieldCheck:
+    where, choices = f.name, f.choices
+
+    def check(value: Any, _coerce: bool) -> str:
         if not isinstance(value, str):
             raise SchemaError("wrong_type", f"{where} must be a str, got {type(value).__name__}")
-        if f.choices is not None and value not in f.choices:
-            raise SchemaError("bad_value", f"{where}={value[:40]!r} not in {f.choices}")
-    elif f.kind == "map":
+        if choices is not None and value not in choices:
+            raise SchemaError("bad_value", f"{where}={value[:40]!r} not in {choices}")
+        return value
+    return check
+
+
+def _map_check(f: Field) -> FieldCheck:
+    where, max_items, numeric = f.name, f.max_items, f.numeric_values
+
+    def check(value: Any, _coerce: bool) -> dict[str, Any]:
         if not isinstance(value, Mapping):
             raise SchemaError("wrong_type", f"{where} must be a map, got {type(value).__name__}")
-        if f.max_items is not None:
-            if len(value) > f.max_items:
-                raise SchemaError("too_large", f"{where} has {len(value)} entries > {f.max_items}")
+        if max_items is not None:
+            if len(value) > max_items:
+                raise SchemaError("too_large", f"{where} has {len(value)} entries > {max_items}")
             if any(isinstance(k, str) and len(k) > MAX_BOUNDED_KEY_LEN for k in value):
                 raise SchemaError("too_large", f"{where} has a key longer than {MAX_BOUNDED_KEY_LEN} characters")
         value = _check_plain(value, where)
-        if f.numeric_values:
+        if numeric:
             bad = next((k for k, v in value.items() if not _is_num(v)), None)
             if bad is not None:
                 raise SchemaError("wrong_type", f"{where}.{bad[:40]} must be a number")
-    elif f.kind == "array":
-        value = _check_array(f, value, coerce)
-        if f.unit_norm:
-            norm = math.hypot(*value.tolist())  # 4 Python floats: fast, and no overflow for finite entries
+        return value
+    return check
+
+
+def _array_check(f: Field) -> FieldCheck:
+    where, shape, unit = f.name, f.shape, f.unit_norm
+
+    def check(value: Any, coerce: bool) -> np.ndarray:
+        # The common case (a float ndarray of the exact shape) is recognised with three cheap tests.
+        if not (type(value) is np.ndarray and value.dtype in _FLOAT_DTYPES and value.shape == shape):
+            value = _check_array_shape(f, value, coerce)
+        if unit:
+            vals = value.tolist()  # 4 Python floats: fast, and no overflow for finite entries
+            if not math.isfinite(sum(vals)) and not np.isfinite(value).all():
+                raise SchemaError("non_finite", f"{where} has NaN/inf")
+            norm = math.hypot(*vals)
             if abs(norm - 1.0) > UNIT_NORM_TOL:
                 raise SchemaError("not_unit", f"{where} has norm {norm:.3g}, need a unit quaternion (1 ± {UNIT_NORM_TOL})")
-    else:  # pragma: no cover - a typo in SCHEMAS
-        raise AssertionError(f"unknown field kind {f.kind}")
-    if f.min is not None and f.kind in ("float", "int") and value < f.min:
-        raise SchemaError("out_of_range", f"{where}={value} < {f.min}")
-    if f.max is not None and f.kind in ("float", "int") and value > f.max:
-        raise SchemaError("out_of_range", f"{where}={value} > {f.max}")
-    return value
+        elif not _all_finite(value):
+            raise SchemaError("non_finite", f"{where} has NaN/inf")
+        return value
+    return check
 
 
-def _check_array(f: Field, value: Any, coerce: bool) -> np.ndarray:
+_CHECKS: dict[str, Callable[[Field], FieldCheck]] = {
+    "float": _float_check, "int": _int_check, "bool": _bool_check, "str": _str_check, "map": _map_check,
+    "array": _array_check,
+}
+
+
+def _check_array_shape(f: Field, value: Any, coerce: bool) -> np.ndarray:
+    """An array field's type, dtype and shape (the finiteness is the caller's)."""
     where = f.name
     if coerce and isinstance(value, (list, tuple)):
         try:
@@ -311,11 +411,10 @@ def _check_array(f: Field, value: Any, coerce: bool) -> np.ndarray:
         raise SchemaError("wrong_type", f"{where} must be an array, got {type(value).__name__}")
     if coerce and value.dtype.kind in "iu":
         value = value.astype(np.float64)
-    if value.dtype not in ARRAY_DTYPES:
+    if value.dtype not in _FLOAT_DTYPES:
         raise SchemaError("wrong_dtype", f"{where} has dtype {value.dtype}, need float32 or float64")
     shape = f.shape
     assert shape is not None
-    # Exact shapes compare as tuples (the common, fast case); only ANY dimensions need the loop.
     if value.shape != shape and (
         ANY not in shape
         or value.ndim != len(shape)
@@ -323,14 +422,32 @@ def _check_array(f: Field, value: Any, coerce: bool) -> np.ndarray:
     ):
         shown = tuple("N" if s == ANY else s for s in shape)
         raise SchemaError("wrong_shape", f"{where} has shape {value.shape}, need {shown}")
-    if not np.isfinite(value).all():
-        raise SchemaError("non_finite", f"{where} has NaN/inf")
     return value
 
 
+@dataclass(frozen=True)
+class _Compiled:
+    """A schema's checks, built once: the field names allowed and one check per field."""
+
+    schema: Schema
+    known: frozenset[str]
+    fields: tuple[tuple[str, bool, FieldCheck], ...]
+
+
+_COMPILED: dict[str, _Compiled] = {
+    name: _Compiled(s, frozenset(f.name for f in s.fields) | frozenset(_RESERVED),
+                    tuple((f.name, f.required, _CHECKS[f.kind](f)) for f in s.fields))
+    for name, s in SCHEMAS.items()
+}
+
+
 def _validate(schema_name: str, msg: Any, coerce: bool) -> dict[str, Any]:
-    schema = get_schema(schema_name)
-    if not isinstance(msg, Mapping):
+    try:
+        compiled = _COMPILED[schema_name]
+    except (KeyError, TypeError):
+        raise SchemaError("unknown_schema", f"no schema named {schema_name!r}") from None
+    schema = compiled.schema
+    if type(msg) is not dict and not isinstance(msg, Mapping):
         raise SchemaError("not_a_map", f"message is {type(msg).__name__}, not a map")
     got_name = msg.get("schema")
     if got_name != schema.name:
@@ -339,17 +456,17 @@ def _validate(schema_name: str, msg: Any, coerce: bool) -> dict[str, Any]:
     if type(v) is not int or v != schema.version:
         raise SchemaError("wrong_version", f"{schema.name} v={str(v)[:20]!r}, this build speaks v{schema.version}")
     out: dict[str, Any] = {"schema": schema.name, "v": schema.version}
-    known = {f.name for f in schema.fields}
     # Unknown fields are an error, not ignored: a typo in a producer would otherwise pass silently.
-    extra = [k for k in msg if k not in known and k not in _RESERVED]
-    if extra:
+    if not compiled.known.issuperset(msg):
+        extra = [k for k in msg if k not in compiled.known]
         raise SchemaError("unknown_field", f"{schema.name} has unknown fields {[str(k)[:30] for k in extra[:5]]}")
-    for f in schema.fields:
-        if f.name not in msg or msg[f.name] is None:
-            if f.required:
-                raise SchemaError("missing_field", f"{schema.name} lacks {f.name!r}")
+    for name, required, check in compiled.fields:
+        value = msg.get(name)
+        if value is None:
+            if required:
+                raise SchemaError("missing_field", f"{schema.name} lacks {name!r}")
             continue
-        out[f.name] = _check_field(f, msg[f.name], coerce)
+        out[name] = check(value, coerce)
     return out
 
 
