@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import os
+import shutil
 import threading
 import time
 from dataclasses import dataclass
@@ -12,11 +13,13 @@ from typing import Any, ClassVar
 import numpy as np
 import zenoh
 
+from teleop_app import profiling
 from teleop_app.benchmarks import at_most, with_targets
-from teleop_app.bus import Bus, BusConfig, decode, encode, find_free_base_port, keys, make
+from teleop_app.benchmarks.zenoh_floor import bench_pair, check_secure
+from teleop_app.bus import Bus, BusConfig, decode, encode, keys, make
 
 RTT_P99_TARGET_US = 1000.0
-NODES = ("bench", "echo")
+RTT_OVER_RAW_TARGET = 2.0  # our round trip p99 over plain Zenoh's, the same sessions in the same run
 _WARMUP = 100
 
 
@@ -79,6 +82,7 @@ def _echo_main(cfg: dict[str, Any]) -> None:
     for h in (ctl_sub, raw_sub, raw_pong, report):
         h.undeclare()
     bus.close()
+    profiling.dump_if_active("echo")
 
 
 def _block() -> zenoh.CongestionControl:
@@ -95,42 +99,35 @@ class Config:
     burst: int = 10000  # messages in the BLOCK burst
     timeout_s: float = 60.0
     # Bus identity of both ends (docs/bus.md, "Identity on the bus"): "off", "usrpwd" (+ ACL) or "tls" (usrpwd + TLS
-    # + ACL, what the CLI's rigs use): what the security costs a round trip.
+    # + ACL, what the CLI's rigs use): what the security costs a round trip. The plain-Zenoh round trip runs on the
+    # same sessions, so it is always in the same mode.
     secure: str = "off"
+    # cProfile both processes (this one's bus callbacks and the echo's) into profile_dir (teleop_app/profiling.py).
+    profile: bool = False
+    profile_dir: str = "bench-profile"
     SHORT: ClassVar[dict] = {"n_rtt": 1000, "burst": 5000}  # under `dexgen bench all`
 
     def __post_init__(self) -> None:
-        if self.secure not in ("off", "usrpwd", "tls"):
-            raise ValueError(f"secure={self.secure!r}: one of off, usrpwd, tls")
+        check_secure(self.secure)
 
 
 def run(cfg: Config) -> dict[str, Any]:
     """Round-trip latency (n_rtt ping/pongs) and a BLOCK burst of `burst` messages against an echo process."""
     n_rtt, burst, timeout_s = cfg.n_rtt, cfg.burst, cfg.timeout_s
-    base = find_free_base_port(len(NODES))
     rig = f"bench{os.getpid()}"  # a rig of its own so a running app never sees bench traffic
-    echo_cfg = BusConfig.for_node("echo", NODES, base_port=base, rig=rig)
-    bench_cfg = BusConfig.for_node("bench", NODES, base_port=base, rig=rig)
-    creds = None
-    if cfg.secure != "off":  # credentials of the bench's own, thrown away after; both ends as the admin role
-        import shutil
-        import tempfile
-        from pathlib import Path
-
-        from teleop_app.bus.security import role_auth
-
-        creds = tempfile.mkdtemp(prefix="dexgen-bench-bus-")
-        auth = role_auth(rig, "admin", Path(creds), tls=cfg.secure == "tls")
-        echo_cfg, bench_cfg = echo_cfg.secured(auth), bench_cfg.secured(auth)
+    profile_dir = profiling.activate(cfg.profile_dir) if cfg.profile else None
+    bench_cfg, echo_cfg, creds = bench_pair(rig, cfg.secure)
     ctx = mp.get_context("spawn")
     echo = ctx.Process(target=_echo_main, args=(echo_cfg.to_dict(),), daemon=True)
     echo.start()
     bus = Bus(bench_cfg, node="bench")
     try:
-        result = _measure(bus, n_rtt, burst, timeout_s)
+        result = profiling.wrap(_measure)(bus, n_rtt, burst, timeout_s)
         result["secure"] = cfg.secure
-        return with_targets(result, {"rtt_p99_us": at_most(result["rtt_p99_us"], RTT_P99_TARGET_US),
-                                     "lost": at_most(result["lost"], 0)})
+        result["rtt_p99_over_raw"] = round(result["rtt_p99_us"] / result["raw_rtt_p99_us"], 2)
+        targets = {"rtt_p99_us": at_most(result["rtt_p99_us"], RTT_P99_TARGET_US),
+                   "rtt_p99_over_raw": at_most(result["rtt_p99_over_raw"], RTT_OVER_RAW_TARGET),
+                   "lost": at_most(result["lost"], 0)}
     finally:
         try:
             bus.session.put(keys.key(keys.BENCH_CTL, rig), encode({"cmd": "quit"}), congestion_control=_block())
@@ -141,6 +138,10 @@ def run(cfg: Config) -> dict[str, Any]:
                 echo.terminate()
             if creds is not None:
                 shutil.rmtree(creds, ignore_errors=True)
+    if profile_dir is not None:
+        profiling.dump(profile_dir, "bench")
+        result["profile"] = profiling.summarize(profile_dir)
+    return with_targets(result, targets)
 
 
 def _raw_rtts(bus: Bus, n: int, payload: bytes, deadline: float) -> list[int]:

@@ -19,6 +19,8 @@ from __future__ import annotations
 
 import logging
 import os
+import shutil
+import tempfile
 import threading
 import time
 from dataclasses import dataclass
@@ -26,7 +28,9 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from teleop_app.benchmarks import at_most, with_targets
+from teleop_app import profiling
+from teleop_app.benchmarks import at_most, format_targets, with_targets
+from teleop_app.benchmarks.zenoh_floor import ZenohFloor, check_secure
 from teleop_app.bus import Bus, find_free_base_port, keys
 from teleop_app.launcher import LaunchConfig, Launcher, NodeSpec
 from teleop_app.nodes.lifecycle import Pacer
@@ -38,6 +42,9 @@ RAW_P99_TARGET_MS = 5.0
 # From a camera t0 is the capture, so the raw path includes the hand tracking: the camera issue's p99 ≤ 50 ms.
 CAMERA_RAW_P99_TARGET_MS = 50.0
 ASSISTED_P99_TARGET_MS = 30.0
+# Each raw stage (p50) over the work it must do, measured in the same run: the retargeter's stage over its
+# retarget() + wrist IK; each transit over plain Zenoh one way (half its round trip).
+STAGE_RATIO_TARGET = 2.0
 GLOVE_RATE_HZ = 60.0
 OBJECT = "cube_large"
 
@@ -140,7 +147,16 @@ class Config:
     with_arm: bool = True  # False: mocap wrist instead of the Panda
     checkpoint: str = ""  # guidance checkpoint folder ("" = the shipped one)
     camera_video: str = ""  # glove frames from this hand video, tracked in real time (capture -> applied)
+    # Bus identity of the rig (docs/bus.md): "off" (the library default), "usrpwd" (+ ACL) or "tls" (usrpwd + TLS +
+    # ACL, what `dexgen run` uses); plain Zenoh, measured beside it, runs in the same mode.
+    secure: str = "off"
+    # cProfile the bench and every node process (main thread and bus callbacks) into profile_dir.
+    profile: bool = False
+    profile_dir: str = "bench-profile"
     SHORT: ClassVar[dict] = {"seconds_raw": 10.0, "seconds_assisted": 20.0}  # under `dexgen bench all`
+
+    def __post_init__(self) -> None:
+        check_secure(self.secure)
 
 
 def run(cfg: Config) -> dict[str, Any]:
@@ -148,7 +164,10 @@ def run(cfg: Config) -> dict[str, Any]:
     seconds_raw, seconds_assisted, warmup_s = cfg.seconds_raw, cfg.seconds_assisted, cfg.warmup_s
     start_timeout_s, rate_hz, with_arm = cfg.start_timeout_s, cfg.rate_hz, cfg.with_arm
     checkpoint, camera_video = cfg.checkpoint, cfg.camera_video
-    topo = TopologyConfig(rig=f"e2e{os.getpid()}", base_port=find_free_base_port(len(NODE_TABLE)))
+    profile_dir = profiling.activate(cfg.profile_dir) if cfg.profile else None  # the node processes inherit it
+    creds = tempfile.mkdtemp(prefix="dexgen-e2e-") if cfg.secure != "off" else None
+    topo = TopologyConfig(rig=f"e2e{os.getpid()}", base_port=find_free_base_port(len(NODE_TABLE)),
+                          secure=creds is not None, tls=cfg.secure == "tls", credentials_home=creds)
     arm = "true" if with_arm else "false"
     nodes = [
         NodeSpec("robot", [f"world.object_name={OBJECT}", f"world.with_arm={arm}", "publish_applied=true"]),
@@ -167,6 +186,8 @@ def run(cfg: Config) -> dict[str, Any]:
     launcher.start()
     bus = Bus(topo.bus_for("input"), node="input")  # the glove program's slot in the rig's table
     glove = _CameraGlove(bus, camera_video) if camera_video else _Glove(bus, rate_hz)
+    floor = ZenohFloor(cfg.secure)  # plain Zenoh one way, sampled during the raw phase
+    floor_result: dict[str, Any] = {}
     t_start = time.monotonic()
     try:
         bus.subscribe(keys.ROBOT_APPLIED, on_applied)
@@ -192,22 +213,31 @@ def run(cfg: Config) -> dict[str, Any]:
         wait_for("teleop", "raw teleop command")
         startup_s = time.monotonic() - t_start
         phases = (("raw", False, seconds_raw), ("assisted", True, seconds_assisted))
+        floor.start()
         for phase, assist, seconds in (p for p in phases if p[2] > 0):
             glove.current_phase = "warmup"
             config(assist)
             wait_for("controller" if assist else "teleop", f"{phase} command")
             time.sleep(warmup_s)
             glove.current_phase = phase
+            if phase == "raw":
+                floor.reset()
             t_end = time.monotonic() + seconds
             while time.monotonic() < t_end:
                 time.sleep(0.5)
                 config(assist)
+            if phase == "raw":
+                floor_result = floor.stop()
             glove.current_phase = "cooldown"
             time.sleep(0.5)  # let the last frames of the phase arrive
     finally:
         glove.stop()
+        if not floor_result:
+            floor_result = floor.stop()
         bus.close()
         launcher.shutdown()
+        if creds is not None:
+            shutil.rmtree(creds, ignore_errors=True)
     with lock:
         records = list(applied)
     result = {
@@ -218,15 +248,39 @@ def run(cfg: Config) -> dict[str, Any]:
                  else "synthetic operator, t0 = publish",
         "with_arm": with_arm,
         "startup_s": round(startup_s, 2),
+        "secure": cfg.secure,
         "raw": _raw(records, glove, seconds_raw),
         "assisted": _assisted(records, glove, seconds_assisted),
+        "zenoh": floor_result,
     }
     targets = {}  # a path that was not run states no target
     if seconds_raw > 0:
-        targets["raw_p99_ms"] = at_most(result["raw"]["total"]["p99_ms"], raw_target_ms(camera_video))
+        raw = result["raw"]
+        targets["raw_p99_ms"] = at_most(raw["total"]["p99_ms"], raw_target_ms(camera_video))
+        result["ratios"] = ratios = _ratios(raw, floor_result.get("one_way_p50_us"))
+        targets.update({name: at_most(value, STAGE_RATIO_TARGET) for name, value in ratios.items()
+                        if not (camera_video and name == "glove_transit_over_zenoh")})  # that one holds tracking
     if seconds_assisted > 0:
         targets["assisted_p99_ms"] = at_most(result["assisted"]["total"]["p99_ms"], ASSISTED_P99_TARGET_MS)
+    if profile_dir is not None:
+        profiling.dump(profile_dir, "bench")
+        result["profile"] = profiling.summarize(profile_dir)
     return with_targets(result, targets)
+
+
+def _ratio(num: float | None, den: float | None) -> float | None:
+    return None if num is None or not den else round(num / den, 2)
+
+
+def _ratios(raw: dict[str, Any], one_way_us: float | None) -> dict[str, float | None]:
+    """Each stage of the raw path over the work it must do, p50s of the same run: the retargeter's stage over its
+    retarget() + wrist IK, each transit over plain Zenoh one way."""
+    one_way_ms = None if one_way_us is None else one_way_us / 1e3
+    return {
+        "retarget_over_work": _ratio(raw["retarget"]["p50_ms"], raw["retarget_work"]["p50_ms"]),
+        "glove_transit_over_zenoh": _ratio(raw["glove_transit"]["p50_ms"], one_way_ms),
+        "command_transit_over_zenoh": _ratio(raw["command_transit"]["p50_ms"], one_way_ms),
+    }
 
 
 def _raw(records: list[tuple[str, dict[str, Any]]], glove: _Glove, seconds: float) -> dict[str, Any]:
@@ -239,8 +293,9 @@ def _raw(records: list[tuple[str, dict[str, Any]]], glove: _Glove, seconds: floa
             first[g] = tr
     sent = sum(1 for p in glove.phase.values() if p == "raw")
     t0 = {g: glove.sent_ns[g] for g in first}
-    col = {k: [] for k in ("total", "glove_to_command", "glove_transit", "retarget", "command_to_applied",
-                           "command_transit", "applied_to_step")}
+    col = {k: [] for k in ("total", "glove_to_command", "glove_transit", "retarget", "retarget_wake",
+                           "retarget_work", "command_to_applied", "command_transit", "robot_wake", "robot_apply",
+                           "applied_to_step")}
     for g, tr in first.items():
         col["total"].append(tr["applied_ns"] - t0[g])
         col["glove_to_command"].append(tr["command_ns"] - t0[g])
@@ -249,6 +304,12 @@ def _raw(records: list[tuple[str, dict[str, Any]]], glove: _Glove, seconds: floa
         col["command_to_applied"].append(tr["applied_ns"] - tr["command_ns"])
         col["command_transit"].append(tr["rx_ns"] - tr["command_ns"])
         col["applied_to_step"].append(tr["step_ns"] - tr["applied_ns"])
+        if "loop_ns" in tr:  # the nodes' own breakdown (a build without these stamps leaves them out)
+            col["retarget_wake"].append(max(0, tr["loop_ns"] - tr["glove_rx_ns"]))
+            col["retarget_work"].append(tr["work_ns"])
+        if "decide_ns" in tr:
+            col["robot_wake"].append(max(0, tr["decide_ns"] - tr["rx_ns"]))
+            col["robot_apply"].append(tr["applied_ns"] - tr["decide_ns"])
     out: dict[str, Any] = {"path": "glove -> retargeter -> robot (assist off)", "seconds": seconds,
                            "frames_sent": sent, "frames_applied": len(first)}
     out.update({k: _stats(v) for k, v in col.items()})
@@ -282,7 +343,8 @@ def _assisted(records: list[tuple[str, dict[str, Any]]], glove: _Glove, seconds:
 
 
 def format_text(result: dict[str, Any]) -> str:
-    lines = [f"startup {result['startup_s']} s, glove {result['glove_rate_hz']} Hz, arm {result['with_arm']}"]
+    lines = [f"startup {result['startup_s']} s, glove {result['glove_rate_hz']} Hz, arm {result['with_arm']}, "
+             f"secure {result['secure']}"]
     for path in ("raw", "assisted"):
         r = result[path]
         n = r.get("frames_applied", r.get("actions_applied"))
@@ -290,6 +352,10 @@ def format_text(result: dict[str, Any]) -> str:
         for k, v in r.items():
             if isinstance(v, dict):
                 lines.append(f"  {k:22s} p50 {v['p50_ms']}  p99 {v['p99_ms']}  max {v['max_ms']} ms")
-    lines.append(f"targets {result['targets']}  missed {result['missed']}")
+    z = result.get("zenoh") or {}
+    if z:
+        lines.append(f"plain Zenoh (same run): round trip p50 {z['rtt']['p50_us']} / p99 {z['rtt']['p99_us']} us, "
+                     f"one way p50 {z['one_way_p50_us']} us")
+    lines.append(format_targets(result))
     return "\n".join(lines)
 

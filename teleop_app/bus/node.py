@@ -11,6 +11,7 @@ from typing import Any
 
 import zenoh
 
+from .. import profiling
 from . import keys, security
 from .codec import CodecError, decode, encode
 from .config import BusConfig, open_session
@@ -164,7 +165,8 @@ class Subscription:
         self._counters: dict[str, Counters] = {}
         self._lock = threading.Lock()
         self._ratelog = bus._ratelog
-        self._sub = bus.session.declare_subscriber(keys.key(topic, bus.rig), self._on_sample)
+        # profiling.wrap: the sample handler itself unless a profiled bench asked for it (DEXGEN_PROFILE_DIR).
+        self._sub = bus.session.declare_subscriber(keys.key(topic, bus.rig), profiling.wrap(self._on_sample))
 
     def _counter(self, topic: str) -> Counters:
         c = self._counters.get(topic)

@@ -12,7 +12,7 @@ import json
 import os
 import sys
 
-from teleop_app.benchmarks import ALONE, BENCHES, UsageError, module
+from teleop_app.benchmarks import ALONE, BENCHES, UsageError, format_targets, module
 
 TARGET_MISSED, USAGE_ERROR = 1, 2
 
@@ -93,6 +93,8 @@ def main(args: argparse.Namespace) -> int:
     out = results if args.what == "all" else results[args.what]
     if args.json:
         print(json.dumps(out))
+        for name, res in results.items():  # the figures beside their targets, for a reader of the terminal
+            print(f"[{name}] {format_targets(res)}", file=sys.stderr)
     else:
         for name, res in results.items():
             print(f"[{name}]")

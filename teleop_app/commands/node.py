@@ -9,6 +9,10 @@ from teleop_app.topology import NODE_TABLE, TopologyConfig, parse_hosts
 log = logging.getLogger(__name__)
 
 NODES = ("robot", "input", "retargeter", "guidance", "recorder", "console", "driver")
+# A thread that wants the GIL waits up to this long for a thread running Python to give it up (CPython's default is
+# 5 ms). A node's bus callbacks (Zenoh's threads) and its loop share one GIL: a command arriving while the loop
+# computes would wait that long, so nodes ask for 0.5 ms.
+NODE_SWITCH_INTERVAL_S = 0.0005
 
 
 def add_topology_arguments(p: argparse.ArgumentParser) -> None:
@@ -87,6 +91,7 @@ def run_node(name: str, topo: TopologyConfig, overrides: list[str], standby: boo
     import signal
     import sys
 
+    from teleop_app import profiling
     from teleop_app.bus import Bus
     from teleop_app.overrides import apply_overrides
     from teleop_app.topology import NODE_SERVERS, load_symbol
@@ -102,8 +107,12 @@ def run_node(name: str, topo: TopologyConfig, overrides: list[str], standby: boo
             return
         signal.signal(signal.SIGINT, previous)
         log.info("node %s: standby taking over", name)
-    with Bus(topo.bus_for(name), node=name) as bus:
-        serve(cfg, bus)
+    sys.setswitchinterval(NODE_SWITCH_INTERVAL_S)
+    try:
+        with Bus(topo.bus_for(name), node=name) as bus:
+            profiling.wrap(serve)(cfg, bus)
+    finally:
+        profiling.dump_if_active(name)
 
 
 def open_tool_bus(topo: TopologyConfig, node: str, join: bool, joined_hint: str, join_role: str = "monitor"):

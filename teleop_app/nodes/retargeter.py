@@ -65,7 +65,16 @@ class RetargeterNode:
         self._glove_session_seen = 0.0
         self._source_lock = threading.Lock()
         self._wake = threading.Event()  # set by each new glove frame (and by stop)
-        self._glove = bus.latest(keys.GLOVE_FRAME, gate=self.check_glove_frame, on_update=self._wake.set)
+        # While run() loops, a new glove frame is commanded on the bus thread that delivered it (no hand-over to
+        # the loop's thread, whose wake-up would wait for the scheduler); `_tick_lock` keeps that and the loop's
+        # filler commands one at a time. A frame that needs the wrist re-anchored is left to the loop (which may
+        # wait for robot state). Outside run() (an in-process chain ticks in its own time) a frame only wakes.
+        self._tick_lock = threading.Lock()
+        self._running = False
+        self._loop_must_tick = False  # the frame that woke the loop was not commanded on the bus thread
+        self._last_tick_t: float | None = None
+        self._was_fresh = False
+        self._glove = bus.latest(keys.GLOVE_FRAME, gate=self.check_glove_frame, on_update=self._on_glove)
         # Robot state comes at 100 Hz: 0.25 s of silence and a lower seq is a restarted robot, to re-anchor on at once.
         self._robot = bus.latest(keys.ROBOT_STATE, restart_after_s=0.25)
         # The console's clutch and finger pause (app_config extra.clutch_engaged / extra.fingers_paused); ordered per
@@ -81,6 +90,7 @@ class RetargeterNode:
         self._glove_t_s = 0.0
         self._glove_rx_ns = 0
         self._frame_command_ns = 0  # when the first command from the current glove frame was built
+        self._retarget_ns = 0  # how long retarget() took in this tick (0: no new frame)
         self._robot_sim_s: float | None = None  # the robot's sim time in its last state (it goes back on a restart)
         self._reanchor_pending = False
         self._robot_resets: int | None = None  # robot/state scene.reset_count last seen
@@ -138,9 +148,13 @@ class RetargeterNode:
         prev = self._last_good
         if prev is None or time.monotonic() - self._last_good_wall > self.cfg.reanchor_after_s:
             return None
-        if np.linalg.norm(frame["wrist_pos"] - prev["wrist_pos"]) > self.cfg.max_jump_m:
+        # Squared distances against the squared limit: the same test as a norm, without numpy's norm per call.
+        limit_sq = self.cfg.max_jump_m ** 2
+        d = frame["wrist_pos"] - prev["wrist_pos"]
+        if float(d @ d) > limit_sq:
             return "jump.wrist"
-        if np.max(np.linalg.norm(frame["keypoints"] - prev["keypoints"], axis=1)) > self.cfg.max_jump_m:
+        d = frame["keypoints"] - prev["keypoints"]
+        if float(np.einsum("ij,ij->i", d, d).max()) > limit_sq:
             return "jump.keypoints"
         return None
 
@@ -208,8 +222,10 @@ class RetargeterNode:
         engaged, paused = self.operator_switches()
         try:
             # The glove's frame time: the retargeter's filter and speed cap work in seconds, at any glove rate.
+            t0 = time.perf_counter_ns()
             hand = (self._hand if (paused and self._hand is not None)
                     else self.retargeter.retarget(frame["keypoints"], t_s=float(frame["t_s"])))
+            self._retarget_ns = time.perf_counter_ns() - t0
         except ValueError as exc:
             log.warning("retargeter: frame %d not retargeted: %s", frame["seq"], exc)
             return
@@ -268,10 +284,12 @@ class RetargeterNode:
         Returns:
             the teleop_command message sent, or None when the glove is stale (or the message was refused).
         """
+        loop_ns = time.monotonic_ns()
         self._watch_robot()
         frame, rx_ns = self._glove.get_stamped(self.cfg.stale_after_s)
         if frame is None:
             return None
+        self._retarget_ns = 0
         if int(frame["seq"]) != self._glove_seq or float(frame["t_s"]) != self._glove_t_s:
             self._on_frame(frame)
             self._glove_rx_ns, self._frame_command_ns = rx_ns, 0
@@ -284,8 +302,11 @@ class RetargeterNode:
             hand_q_target=self._hand.q, keypoints=self._hand.robot_keypoints,
             wrist_pos=self._wrist[0], wrist_quat=self._wrist[1],
         )
+        ik_ns = 0
         if self.ik is not None and self._arm_q is not None:
+            t0 = time.perf_counter_ns()
             result = self.ik.solve(self._wrist[0], self._wrist[1], self._arm_q, dt_s)
+            ik_ns = time.perf_counter_ns() - t0
             self._arm_q = result.q
             fields["arm_q_target"] = result.q
         # Provenance for latency measurement (dexgen bench e2e): monotonic clock, comparable across processes on a host.
@@ -293,33 +314,59 @@ class RetargeterNode:
         # How old the operator's frame is: the robot holds 200 ms after the frame, not after this command.
         fields["glove_age_s"] = max(0, now_ns - self._glove_rx_ns) / 1e9
         self._frame_command_ns = self._frame_command_ns or now_ns
+        # loop_ns: this tick began (the frame's wake-up ends); work_ns: what retarget() and the wrist IK took in it.
         fields["trace"] = {"glove_rx_ns": self._glove_rx_ns, "frame_command_ns": self._frame_command_ns,
-                           "command_ns": now_ns}
+                           "command_ns": now_ns, "loop_ns": loop_ns, "work_ns": self._retarget_ns + ik_ns}
         msg = self._pub.publish(**fields)
         if msg is not None:
             self.published += 1
         return msg
 
-    def run(self) -> None:
-        """tick() at `rate_hz` until stop() (or a signal), with a heartbeat."""
+    def _needs_reanchor(self) -> bool:
+        return (self._reanchor_pending or self._last_good is None
+                or time.monotonic() - self._last_good_wall > self.cfg.reanchor_after_s)
+
+    def _on_glove(self) -> None:
+        """A new glove frame stored (on the bus thread): command it here while run() loops, else wake the loop."""
+        if self._running and not self._stop.is_set() and not self._needs_reanchor():
+            self._timed_tick()
+        else:
+            self._loop_must_tick = True
+        self._wake.set()  # the loop's next filler command comes a period after this one
+
+    def _timed_tick(self) -> dict[str, Any] | None:
+        """tick() with the IK stepped by the real time since the last command, one caller at a time."""
         period = 1.0 / self.cfg.rate_hz
+        with self._tick_lock:
+            now = time.monotonic()
+            last = self._last_tick_t
+            dt = period if last is None else min(max(now - last, 1e-4), 2 * period)
+            msg = self.tick(dt)
+            self._last_tick_t = now
+            fresh = msg is not None
+            if fresh != self._was_fresh:
+                log.info("retargeter: %s", "commanding" if fresh else "glove stale or absent: not commanding")
+                self._was_fresh = fresh
+        return msg
+
+    def run(self) -> None:
+        """tick() at `rate_hz` until stop() (or a signal), with a heartbeat; each new glove frame at once."""
         log.info("retargeter: running at %.0f Hz (%s, config %s)", self.cfg.rate_hz,
                  "arm IK" if self.ik is not None else "mocap wrist", self.cfg.retarget_config)
-        was_fresh = False
         pacer = Pacer(self.cfg.rate_hz)
-        last_t: float | None = None
-        while not self._stop.is_set():
-            now = time.monotonic()
-            # The IK steps by the real time since the last command (a glove frame may wake the loop early).
-            dt = period if last_t is None else min(max(now - last_t, 1e-4), 2 * period)
-            fresh = self.tick(dt) is not None
-            last_t = now
-            if fresh != was_fresh:
-                log.info("retargeter: %s", "commanding" if fresh else "glove stale or absent: not commanding")
-                was_fresh = fresh
-            if self._wake.wait(pacer.delay()):  # a new glove frame: command it now, the next filler a period later
-                self._wake.clear()
-                pacer.restart()
+        self._running = True
+        try:
+            due = True
+            while not self._stop.is_set():
+                if due:
+                    self._timed_tick()
+                due = True
+                if self._wake.wait(pacer.delay()):  # a glove frame: commanded now; the next filler a period later
+                    self._wake.clear()
+                    pacer.restart()
+                    due, self._loop_must_tick = self._loop_must_tick, False
+        finally:
+            self._running = False
 
 
 def serve(cfg: RetargeterNodeConfig, bus: Bus) -> None:

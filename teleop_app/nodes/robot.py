@@ -148,6 +148,7 @@ class RobotNode:
         self._applied_pub = bus.publisher(keys.ROBOT_APPLIED) if cfg.publish_applied else None
         self._last_applied: tuple[str, int] | None = None
         self._pending_applied: list[dict[str, Any]] = []
+        self._decide_ns = 0  # when the decide_and_apply running now began (robot/applied's decide_ns)
         self._stop = threading.Event()
         self._was_stale = True
         self._source = "hold"
@@ -353,6 +354,7 @@ class RobotNode:
     # ---- loop ---------------------------------------------------------------------------------------
     def decide_and_apply(self) -> CommandDecision:
         """Follow the console's object/reset, choose the command from the freshest messages and apply it."""
+        self._decide_ns = time.monotonic_ns()
         config = self._config.get()
         if self.cfg.follow_config:
             self.follow_config(config)
@@ -413,7 +415,8 @@ class RobotNode:
         if key == self._last_applied:
             return  # the same message again (a later tick): only its first application counts
         self._last_applied = key
-        trace = {**(msg.get("trace") or {}), "rx_ns": rx_ns, "applied_ns": time.monotonic_ns()}
+        trace = {**(msg.get("trace") or {}), "rx_ns": rx_ns, "decide_ns": self._decide_ns,
+                 "applied_ns": time.monotonic_ns()}
         if decision.source == "teleop":
             trace.setdefault("glove_seq", int(msg["glove_seq"]))
         self._pending_applied.append({"source": decision.source, "msg_seq": key[1], "trace": trace})

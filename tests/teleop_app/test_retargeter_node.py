@@ -118,3 +118,58 @@ def test_mocap_wrist_is_anchored_at_the_robots_reported_hand_pose():
     finally:
         for b in (node_bus, glove_bus, robot_bus):
             b.close()
+
+
+class _SleepyWake:
+    """An Event whose wait() always sleeps its whole timeout: a loop thread the scheduler does not run promptly."""
+
+    def __init__(self):
+        import threading
+
+        self._e = threading.Event()
+
+    def set(self):
+        self._e.set()
+
+    def clear(self):
+        self._e.clear()
+
+    def is_set(self):
+        return self._e.is_set()
+
+    def wait(self, timeout=None):
+        time.sleep(min(timeout or 0.0, 0.5))
+        return self._e.is_set()
+
+
+def test_running_node_commands_a_frame_on_the_thread_that_delivered_it(rig):
+    """Issue 26: a new frame is commanded at once on the bus thread, not handed to the loop's thread (whose wake-up
+    waits for the scheduler); the loop's own filler commands run at 2 Hz here and its wake-up is slowed to 0.5 s."""
+    import threading
+
+    node, pub, source = rig
+    node.cfg.rate_hz = 2.0
+    node._wake = _SleepyWake()
+    loop = threading.Thread(target=node.run, daemon=True)
+    loop.start()
+    try:
+        now = time.time()
+        frames = (source.sample(k * 0.02, seq=k, t_s=now + k * 0.02).to_message() for k in range(10_000))
+        for _ in range(50):  # 1 s of frames: the first anchors the wrist (left to the loop), the rest follow
+            pub.put(next(frames))
+            time.sleep(0.02)
+        before, lags_ms = node.published, []
+        for _ in range(50):
+            msg = next(frames)
+            t0 = time.monotonic()
+            pub.put(msg)
+            while node._glove_seq != msg["seq"] and time.monotonic() - t0 < 1.0:
+                time.sleep(0.001)
+            lags_ms.append((time.monotonic() - t0) * 1e3)
+            time.sleep(0.02)
+        # 50 frames in ~1.1 s: (nearly) every one commanded at once; the 2 Hz filler alone would give ~2.
+        assert node.published - before >= 45, node.published - before
+        assert sorted(lags_ms)[len(lags_ms) // 2] < 50.0, lags_ms
+    finally:
+        node.stop()
+        loop.join(timeout=3.0)
