@@ -109,6 +109,8 @@ class World:
         self._tip_geoms = np.array([m.geom(n).id for n in FINGERTIP_GEOM_NAMES])
         self._palm_geom = m.geom(PALM_GEOM).id
         self._table_geom = m.geom(TABLE_TOP_GEOM).id
+        self._tip_geom_ids = self._tip_geoms.tolist()
+        self._geom_is_hand = np.isin(np.arange(m.ngeom), self._hand_geoms).tolist()  # per geom id: a hand geom
         if self.cfg.with_arm:
             self._arm_qadr = np.array([m.joint(n).qposadr[0] for n in ARM_JOINT_NAMES])
             self._arm_dadr = np.array([m.joint(n).dofadr[0] for n in ARM_JOINT_NAMES])
@@ -127,6 +129,7 @@ class World:
         else:
             self.object_spec, self._obj_body = None, None
             self._obj_geoms = np.array([], dtype=int)
+        self._geom_is_object = np.isin(np.arange(m.ngeom), self._obj_geoms).tolist()
         self.randomizer = ModelRandomizer(m, self._obj_body, self._hand_geoms, self._hand_act, self._hand_dadr)
         self.episode: EpisodeParams | None = None
         self.kinematics = HandKinematics()
@@ -397,19 +400,27 @@ class World:
     def contacts_summary(self) -> dict:
         """Counts and flags from the current contacts (object vs fingertips / palm / table, hand vs table)."""
         d = self.data
-        g1 = d.contact.geom1[: d.ncon]
-        g2 = d.contact.geom2[: d.ncon]
-        obj1, obj2 = np.isin(g1, self._obj_geoms), np.isin(g2, self._obj_geoms)
-        other = np.where(obj1, g2, g1)[obj1 | obj2]  # the geom touching the object
-        hand1, hand2 = np.isin(g1, self._hand_geoms), np.isin(g2, self._hand_geoms)
+        n = int(d.ncon)
+        # The robot node publishes this at 100 Hz: a few contacts, looked up in per-geom flags (built once), since
+        # each numpy set operation on them costs more than the whole loop.
+        is_obj, is_hand, table = self._geom_is_object, self._geom_is_hand, self._table_geom
+        others: set[int] = set()
+        n_obj = 0
+        hand_on_table = False
+        for g1, g2 in zip(d.contact.geom1[:n].tolist(), d.contact.geom2[:n].tolist()):
+            if is_obj[g1] or is_obj[g2]:
+                n_obj += 1
+                others.add(g2 if is_obj[g1] else g1)  # the geom touching the object
+            if (is_hand[g1] and g2 == table) or (is_hand[g2] and g1 == table):
+                hand_on_table = True
         return {
-            "n_contacts": int(d.ncon),
-            "n_object_contacts": int(other.size),
-            "fingertip_contact": [bool(np.any(other == t)) for t in self._tip_geoms],
-            "palm_contact": bool(np.any(other == self._palm_geom)),
-            "hand_object_contact": bool(np.any(np.isin(other, self._hand_geoms))),
-            "object_on_table": bool(np.any(other == self._table_geom)),
-            "hand_on_table": bool(np.any((hand1 & (g2 == self._table_geom)) | (hand2 & (g1 == self._table_geom)))),
+            "n_contacts": n,
+            "n_object_contacts": n_obj,
+            "fingertip_contact": [t in others for t in self._tip_geom_ids],
+            "palm_contact": self._palm_geom in others,
+            "hand_object_contact": any(is_hand[g] for g in others),
+            "object_on_table": table in others,
+            "hand_on_table": hand_on_table,
         }
 
     def observation(self) -> dict:

@@ -101,3 +101,37 @@ def test_pytorch_kinematics_chain_matches():
     frames = chain.forward_kinematics(torch.tensor(q, dtype=torch.float64).to(chain.dtype))
     got = np.stack([frames["allegro/" + n].get_matrix()[0, :3, 3].double().numpy() for n in KEYPOINT_NAMES])
     np.testing.assert_allclose(got, HandKinematics().keypoints(q), atol=1e-5)
+
+
+def _contacts_reference(w):
+    """contacts_summary as numpy set operations over the raw contact list (its definition before issue 26)."""
+    d = w.data
+    g1, g2 = d.contact.geom1[: d.ncon], d.contact.geom2[: d.ncon]
+    obj1, obj2 = np.isin(g1, w._obj_geoms), np.isin(g2, w._obj_geoms)
+    other = np.where(obj1, g2, g1)[obj1 | obj2]
+    hand1, hand2 = np.isin(g1, w._hand_geoms), np.isin(g2, w._hand_geoms)
+    table = w._table_geom
+    return {"n_contacts": int(d.ncon), "n_object_contacts": int(other.size),
+            "fingertip_contact": [bool(np.any(other == t)) for t in w._tip_geoms],
+            "palm_contact": bool(np.any(other == w._palm_geom)),
+            "hand_object_contact": bool(np.any(np.isin(other, w._hand_geoms))),
+            "object_on_table": bool(np.any(other == table)),
+            "hand_on_table": bool(np.any((hand1 & (g2 == table)) | (hand2 & (g1 == table))))}
+
+
+def test_contacts_summary_matches_its_definition_with_the_object_in_the_hand():
+    rng = np.random.default_rng(0)
+    w = World(WorldConfig(object_name="cube_large", with_arm=False))
+    seen = set()
+    for ep in range(3):  # the cube dropped onto the palm, fingers closing now and then
+        w.reset(seed=ep)
+        w.reset(seed=ep, object_pose=(w.palm_position() + np.array([0, 0, 0.06 + 0.01 * ep]),
+                                      np.array([1.0, 0, 0, 0])), randomize=False)
+        for k in range(120):
+            if k % 30 == 0:
+                w.set_hand_target(rng.uniform(-0.3, 1.5, 16))
+            w.step(0.01)
+            got = w.contacts_summary()
+            assert got == _contacts_reference(w)
+            seen |= {key for key, v in got.items() if v is True or (isinstance(v, list) and any(v))}
+    assert {"palm_contact", "hand_object_contact", "fingertip_contact"} <= seen  # the states covered grasping
