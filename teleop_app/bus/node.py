@@ -182,7 +182,9 @@ class Subscription:
     def _on_sample(self, sample: zenoh.Sample) -> None:
         # Everything here is guarded: an exception escaping into zenoh's thread would lose the sample silently.
         try:
-            topic = keys.topic_of(str(sample.key_expr), self._rig) or str(sample.key_expr)
+            # A fixed topic is its own key: only a pattern's samples need their key expression read and parsed.
+            topic = self.topic if self._fixed_schema is not None else (
+                keys.topic_of(str(sample.key_expr), self._rig) or str(sample.key_expr))
             c = self._counter(topic)
             c.count_received()
             if sample.kind != zenoh.SampleKind.PUT:
