@@ -20,6 +20,7 @@ from __future__ import annotations
 import logging
 import os
 import shutil
+import sys
 import tempfile
 import threading
 import time
@@ -33,7 +34,7 @@ from teleop_app.benchmarks import at_most, format_targets, with_targets
 from teleop_app.benchmarks.zenoh_floor import ZenohFloor, check_secure
 from teleop_app.bus import Bus, find_free_base_port, keys
 from teleop_app.launcher import LaunchConfig, Launcher, NodeSpec
-from teleop_app.nodes.lifecycle import Pacer
+from teleop_app.nodes.lifecycle import NODE_SWITCH_INTERVAL_S, Pacer
 from teleop_app.topology import NODE_TABLE, TopologyConfig
 
 log = logging.getLogger(__name__)
@@ -184,6 +185,8 @@ def run(cfg: Config) -> dict[str, Any]:
             applied.append((msg["source"], msg["trace"]))
 
     launcher.start()
+    switch_interval = sys.getswitchinterval()
+    sys.setswitchinterval(NODE_SWITCH_INTERVAL_S)  # this process is the input node: it runs as a node process does
     bus = Bus(topo.bus_for("input"), node="input")  # the glove program's slot in the rig's table
     glove = _CameraGlove(bus, camera_video) if camera_video else _Glove(bus, rate_hz)
     floor = ZenohFloor(cfg.secure)  # plain Zenoh one way, sampled during the raw phase
@@ -236,6 +239,7 @@ def run(cfg: Config) -> dict[str, Any]:
             floor_result = floor.stop()
         bus.close()
         launcher.shutdown()
+        sys.setswitchinterval(switch_interval)
         if creds is not None:
             shutil.rmtree(creds, ignore_errors=True)
     with lock:

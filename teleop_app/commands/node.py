@@ -9,10 +9,6 @@ from teleop_app.topology import NODE_TABLE, TopologyConfig, parse_hosts
 log = logging.getLogger(__name__)
 
 NODES = ("robot", "input", "retargeter", "guidance", "recorder", "console", "driver")
-# A thread that wants the GIL waits up to this long for a thread running Python to give it up (CPython's default is
-# 5 ms). A node's bus callbacks (Zenoh's threads) and its loop share one GIL: a command arriving while the loop
-# computes would wait that long, so nodes ask for 0.5 ms.
-NODE_SWITCH_INTERVAL_S = 0.0005
 
 
 def add_topology_arguments(p: argparse.ArgumentParser) -> None:
@@ -93,6 +89,7 @@ def run_node(name: str, topo: TopologyConfig, overrides: list[str], standby: boo
 
     from teleop_app import profiling
     from teleop_app.bus import Bus
+    from teleop_app.nodes.lifecycle import NODE_SWITCH_INTERVAL_S
     from teleop_app.overrides import apply_overrides
     from teleop_app.topology import NODE_SERVERS, load_symbol
 

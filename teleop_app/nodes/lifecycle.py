@@ -8,6 +8,11 @@ import time
 from collections.abc import Callable
 from typing import Any, Protocol
 
+# A thread that wants the GIL waits up to this long for a thread running Python to give it up (CPython's default is
+# 5 ms). A node's bus callbacks (Zenoh's threads) and its loop share one GIL: a command arriving while the loop
+# computes would wait that long, so node processes (`dexgen node`) ask for 0.5 ms.
+NODE_SWITCH_INTERVAL_S = 0.0005
+
 
 class Node(Protocol):
     """What every node class offers (robot, input, retargeter, guidance, recorder, console, driver).

@@ -6,6 +6,7 @@ import os
 import queue
 import threading
 import time
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -269,3 +270,24 @@ def test_bench_smoke() -> None:
     r = run(Config(n_rtt=200, burst=2000))
     assert r["lost"] == 0 and r["received"] == 2000
     assert 0 < r["rtt_p50_us"] <= r["rtt_p99_us"] and r["burst_msgs_per_s"] > 0
+
+
+def test_bench_states_the_round_trip_over_plain_zenoh_and_profiles_both_processes(tmp_path, monkeypatch) -> None:
+    """Issue 26: the round trip p99 over plain Zenoh's (same sessions, same run) is a target; profile=true writes
+    one cProfile file per process whose callbacks (Zenoh's threads) show the codec and the schema checks."""
+    import pstats
+
+    from teleop_app import profiling
+    from teleop_app.benchmarks.bus import Config, run
+
+    monkeypatch.delenv(profiling.ENV, raising=False)
+    r = run(Config(n_rtt=200, burst=500, profile=True, profile_dir=str(tmp_path)))
+    monkeypatch.delenv(profiling.ENV, raising=False)  # activate() set it for this process and its children
+    assert r["rtt_p99_over_raw"] == round(r["rtt_p99_us"] / r["raw_rtt_p99_us"], 2)
+    assert r["targets"]["rtt_p99_over_raw"]["target"] == "<= 2.0"
+    files = sorted(p.name.split("-")[0] for p in tmp_path.glob("*.pstats"))
+    assert files == ["bench", "echo"], files
+    for path in tmp_path.glob("*.pstats"):
+        funcs = {f"{Path(f).name}:{name}" for f, _line, name in pstats.Stats(str(path)).stats}
+        assert {"codec.py:decode", "schemas.py:_validate", "node.py:_on_sample"} <= funcs, (path.name, funcs)
+    assert set(r["profile"]["files"]) == {p.name for p in tmp_path.glob("*.pstats")}

@@ -5,8 +5,8 @@ from teleop_app import cli
 from teleop_app.commands import bench
 
 STAGES = {
-    "raw": ("total", "glove_to_command", "glove_transit", "retarget", "command_to_applied", "command_transit",
-            "applied_to_step"),
+    "raw": ("total", "glove_to_command", "glove_transit", "retarget", "retarget_wake", "retarget_work",
+            "command_to_applied", "command_transit", "robot_wake", "robot_apply", "applied_to_step"),
     "assisted": ("total", "total_with_tick_wait", "from_tick", "glove_to_command", "command_transit", "tick_wait",
                  "command_to_action", "action_to_applied", "applied_to_step"),
 }
@@ -15,7 +15,8 @@ STAGES = {
 def test_e2e_bench_json_has_both_paths(capfd):
     rc = cli.main(["--log-level", "WARNING", "bench", "e2e", "--json",
                    "--set", "seconds_raw=2", "--set", "seconds_assisted=3"])
-    out = capfd.readouterr().out
+    captured = capfd.readouterr()
+    out, err = captured.out, captured.err
     result = json.loads(out)  # stdout is exactly one JSON object
     assert rc == (1 if result["missed"] else 0)  # a missed latency target is exit status 1
     assert result["raw"]["frames_applied"] > 30
@@ -28,8 +29,21 @@ def test_e2e_bench_json_has_both_paths(capfd):
         assert 0 < total["p50_ms"] <= total["p99_ms"] <= total["max_ms"] < 1000, (path, total)
     a = result["assisted"]
     assert a["total"]["p50_ms"] < a["total_with_tick_wait"]["p50_ms"]  # the tick wait is taken out
-    assert set(result["targets"]) == {"raw_p99_ms", "assisted_p99_ms"} and isinstance(result["ok"], bool)
+    # Issue 26: each raw stage over the work it must do, in the same run, beside its target of 2.
+    ratios = {"retarget_over_work", "glove_transit_over_zenoh", "command_transit_over_zenoh"}
+    assert set(result["targets"]) == {"raw_p99_ms", "assisted_p99_ms"} | ratios and isinstance(result["ok"], bool)
     assert result["missed"] == [k for k, t in result["targets"].items() if not t["met"]]
+    raw, zenoh = result["raw"], result["zenoh"]
+    assert zenoh["rtt"]["n"] > 100 and zenoh["one_way_p50_us"] == round(zenoh["rtt"]["p50_us"] / 2, 1)
+    assert result["ratios"]["retarget_over_work"] == round(raw["retarget"]["p50_ms"] / raw["retarget_work"]["p50_ms"], 2)
+    assert result["ratios"]["command_transit_over_zenoh"] == round(
+        raw["command_transit"]["p50_ms"] / (zenoh["one_way_p50_us"] / 1e3), 2)
+    for name in ratios:
+        assert result["targets"][name] == {"value": result["ratios"][name], "target": "<= 2.0",
+                                           "met": result["ratios"][name] <= 2.0}
+    # The retargeter's own work is inside its stage; the wake-up is what is left.
+    assert 0 < raw["retarget_work"]["p50_ms"] <= raw["retarget"]["p50_ms"]
+    assert "[e2e] targets:" in err and "retarget_over_work" in err  # the figures beside their targets, on stderr
 
 
 def test_bench_all_takes_the_short_settings():
