@@ -73,6 +73,8 @@ class RetargeterNode:
         self._running = False
         self._loop_must_tick = False  # the frame that woke the loop was not commanded on the bus thread
         self._last_tick_t: float | None = None
+        self._prev_delivery: tuple[float, int] = (0.0, 0)  # (t_s, arrival ns) of the glove frame stored before
+        self._direct_tick_s = 0.0  # how long the last command built on the bus thread took
         self._was_fresh = False
         self._glove = bus.latest(keys.GLOVE_FRAME, gate=self.check_glove_frame, on_update=self._on_glove)
         # Robot state comes at 100 Hz: 0.25 s of silence and a lower seq is a restarted robot, to re-anchor on at once.
@@ -326,10 +328,30 @@ class RetargeterNode:
         return (self._reanchor_pending or self._last_good is None
                 or time.monotonic() - self._last_good_wall > self.cfg.reanchor_after_s)
 
+    def _behind(self) -> bool:
+        """Whether the bus thread is behind its glove: the frame just stored came much sooner after the previous one
+        than the glove made them (they queued while this thread was commanding), or the last command built here took
+        longer than the glove's frame interval. Then frames are only stored, so the loop commands the newest and the
+        queue drains, instead of every queued frame being commanded in turn. Both compare the glove's own t_s
+        differences with this host's clock differences: no clock agreement needed."""
+        frame, rx_ns = self._glove.get_stamped()
+        if frame is None:
+            return True
+        t_s = float(frame["t_s"])
+        prev_t_s, prev_rx_ns = self._prev_delivery
+        self._prev_delivery = (t_s, rx_ns)
+        made_apart_s = t_s - prev_t_s
+        if prev_rx_ns == 0 or made_apart_s <= 0:
+            return False
+        return (rx_ns - prev_rx_ns) / 1e9 < 0.5 * made_apart_s or self._direct_tick_s > made_apart_s
+
     def _on_glove(self) -> None:
         """A new glove frame stored (on the bus thread): command it here while run() loops, else wake the loop."""
-        if self._running and not self._stop.is_set() and not self._needs_reanchor():
+        behind = self._behind()
+        if self._running and not self._stop.is_set() and not behind and not self._needs_reanchor():
+            t0 = time.monotonic()
             self._timed_tick()
+            self._direct_tick_s = time.monotonic() - t0
         else:
             self._loop_must_tick = True
         self._wake.set()  # the loop's next filler command comes a period after this one

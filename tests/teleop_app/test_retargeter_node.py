@@ -173,3 +173,36 @@ def test_running_node_commands_a_frame_on_the_thread_that_delivered_it(rig):
     finally:
         node.stop()
         loop.join(timeout=3.0)
+
+
+def test_a_bus_thread_behind_its_glove_lets_the_loop_command_the_newest_frame(rig):
+    """Commanding on the bus thread must not queue frames behind it: with retarget() slower than the glove's frame
+    interval, the newest frame is commanded soon after it is sent (not after every frame queued before it)."""
+    import threading
+
+    node, pub, source = rig
+    slow = node.retargeter.retarget
+
+    def retarget_slowly(*args, **kwargs):
+        time.sleep(0.03)  # 30 ms per frame, frames every 10 ms
+        return slow(*args, **kwargs)
+
+    node.retargeter.retarget = retarget_slowly
+    loop = threading.Thread(target=node.run, daemon=True)
+    loop.start()
+    try:
+        now = time.time()
+        last = None
+        for k in range(100):  # 1 s of frames at 100 Hz
+            last = source.sample(k * 0.01, seq=k, t_s=now + k * 0.01).to_message()
+            pub.put(last)
+            time.sleep(0.01)
+        t0 = time.monotonic()
+        while node._glove_seq != last["seq"] and time.monotonic() - t0 < 5.0:
+            time.sleep(0.002)
+        lag_s = time.monotonic() - t0
+        # Every frame commanded in turn would take 3 s and end ~2 s late; the newest comes within a few commands.
+        assert node._glove_seq == last["seq"] and lag_s < 0.4, lag_s
+    finally:
+        node.stop()
+        loop.join(timeout=3.0)
