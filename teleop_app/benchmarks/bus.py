@@ -11,82 +11,15 @@ from importlib import metadata
 from typing import Any, ClassVar
 
 import numpy as np
-import zenoh
 
 from teleop_app import profiling
 from teleop_app.benchmarks import at_most, with_targets
-from teleop_app.benchmarks.zenoh_floor import bench_pair, check_secure
-from teleop_app.bus import Bus, BusConfig, decode, encode, keys, make
+from teleop_app.benchmarks.echo import BLOCK, bench_pair, check_secure, echo_main, robot_state_msg
+from teleop_app.bus import Bus, decode, encode, keys
 
 RTT_P99_TARGET_US = 1000.0
 RTT_OVER_RAW_TARGET = 2.0  # our round trip p99 over plain Zenoh's, the same sessions in the same run
 _WARMUP = 100
-
-
-def robot_state_msg(seq: int) -> dict[str, Any]:
-    """A realistic robot/state message (float32 arrays, as the robot node sends them)."""
-    f32 = np.float32
-    q = np.linspace(-0.5, 0.5, 16, dtype=f32)
-    return make(
-        "robot_state", t_s=time.time(), seq=seq, sim_time_s=seq * 0.01,
-        hand_q=q, hand_qd=q * 0.1, hand_q_target=q + 0.01,
-        keypoints=np.full((8, 3), 0.05, f32), arm_q=np.zeros(7, f32), arm_q_target=np.zeros(7, f32),
-        object_name="cube", object_pos=np.array([0.0, 0.0, 0.1], f32), object_quat=np.array([1, 0, 0, 0], f32),
-        contacts={"thumb": 0.0, "index": 0.2}, command_source="controller", stale=False,
-    )
-
-
-def _echo_main(cfg: dict[str, Any]) -> None:
-    """Echo side: pings come back as pongs (decoded, validated, re-encoded); burst messages are decoded, validated, counted."""
-    bus = Bus(BusConfig.from_dict(cfg), node="echo")
-    ctl_key, report_key = keys.key(keys.BENCH_CTL, bus.rig), keys.key(keys.BENCH_REPORT, bus.rig)
-    pong = bus.publisher(keys.BENCH_PONG, reliable_block=True)
-    report = bus.session.declare_publisher(report_key, congestion_control=_block())
-    state = {"expected": -1, "count": 0, "t_first": 0.0, "t_last": 0.0}
-    lock, done = threading.Lock(), threading.Event()
-
-    def send_report(kind: str) -> None:
-        with lock:
-            body = {"kind": kind, "count": state["count"], "span_s": state["t_last"] - state["t_first"]}
-        report.put(encode(body))
-
-    def on_burst(_msg: dict[str, Any]) -> None:
-        now = time.perf_counter()
-        with lock:
-            if state["count"] == 0:
-                state["t_first"] = now
-            state["count"] += 1
-            state["t_last"] = now
-            complete = state["count"] == state["expected"]
-        if complete:
-            send_report("complete")
-
-    def on_ctl(sample: Any) -> None:
-        cmd = decode(sample.payload.to_bytes())
-        if cmd.get("cmd") == "arm":
-            with lock:
-                state.update(expected=int(cmd["n"]), count=0, t_first=0.0, t_last=0.0)
-            send_report("armed")
-        elif cmd.get("cmd") == "report":
-            send_report("partial")
-        elif cmd.get("cmd") == "quit":
-            done.set()
-
-    # The subscription already decoded and validated the ping; a node would now act on it and encode its answer.
-    bus.subscribe(keys.BENCH_PING, lambda msg: pong.put_raw(encode(msg)))
-    bus.subscribe(keys.BENCH_BURST, on_burst)
-    raw_pong = bus.session.declare_publisher(keys.key(keys.BENCH_RAW_PONG, bus.rig), congestion_control=_block())
-    raw_sub = bus.session.declare_subscriber(keys.key(keys.BENCH_RAW_PING, bus.rig), lambda s: raw_pong.put(s.payload))
-    ctl_sub = bus.session.declare_subscriber(ctl_key, on_ctl)
-    done.wait(120.0)
-    for h in (ctl_sub, raw_sub, raw_pong, report):
-        h.undeclare()
-    bus.close()
-    profiling.dump_if_active("echo")
-
-
-def _block() -> zenoh.CongestionControl:
-    return zenoh.CongestionControl.BLOCK
 
 
 def _percentile_us(ns: list[int], q: float) -> float:
@@ -118,7 +51,7 @@ def run(cfg: Config) -> dict[str, Any]:
     profile_dir = profiling.activate(cfg.profile_dir) if cfg.profile else None
     bench_cfg, echo_cfg, creds = bench_pair(rig, cfg.secure)
     ctx = mp.get_context("spawn")
-    echo = ctx.Process(target=_echo_main, args=(echo_cfg.to_dict(),), daemon=True)
+    echo = ctx.Process(target=echo_main, args=(echo_cfg.to_dict(),), daemon=True)
     echo.start()
     bus = Bus(bench_cfg, node="bench")
     try:
@@ -130,7 +63,7 @@ def run(cfg: Config) -> dict[str, Any]:
                    "lost": at_most(result["lost"], 0)}
     finally:
         try:
-            bus.session.put(keys.key(keys.BENCH_CTL, rig), encode({"cmd": "quit"}), congestion_control=_block())
+            bus.session.put(keys.key(keys.BENCH_CTL, rig), encode({"cmd": "quit"}), congestion_control=BLOCK)
         finally:
             bus.close()
             echo.join(timeout=5.0)
@@ -148,7 +81,7 @@ def _raw_rtts(bus: Bus, n: int, payload: bytes, deadline: float) -> list[int]:
     """Ping/pong of opaque bytes on the same session and peer: what Zenoh and Python callbacks cost without our codec."""
     evt = threading.Event()
     sub = bus.session.declare_subscriber(keys.key(keys.BENCH_RAW_PONG, bus.rig), lambda _s: evt.set())
-    pub = bus.session.declare_publisher(keys.key(keys.BENCH_RAW_PING, bus.rig), congestion_control=_block())
+    pub = bus.session.declare_publisher(keys.key(keys.BENCH_RAW_PING, bus.rig), congestion_control=BLOCK)
     out: list[int] = []
     try:
         while True:  # first pong proves both directions are matched
@@ -266,7 +199,7 @@ def _measure(bus: Bus, n_rtt: int, burst: int, timeout_s: float) -> dict[str, An
 
     raw = _raw_rtts(bus, n_rtt, encode(robot_state_msg(0)), deadline)
 
-    ctl = bus.session.declare_publisher(keys.key(keys.BENCH_CTL, bus.rig), congestion_control=_block())
+    ctl = bus.session.declare_publisher(keys.key(keys.BENCH_CTL, bus.rig), congestion_control=BLOCK)
     msgs = [encode(robot_state_msg(i)) for i in range(burst)]  # pre-encoded: the burst measures the bus
     block_pub = bus.publisher(keys.BENCH_BURST, reliable_block=True)
     drop_pub = bus.publisher(keys.BENCH_BURST, reliable_block=False)

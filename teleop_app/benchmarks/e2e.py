@@ -31,7 +31,8 @@ import numpy as np
 
 from teleop_app import profiling
 from teleop_app.benchmarks import at_most, format_targets, with_targets
-from teleop_app.benchmarks.zenoh_floor import ZenohFloor, check_secure
+from teleop_app.benchmarks.echo import check_secure
+from teleop_app.benchmarks.zenoh_floor import ZenohFloor
 from teleop_app.bus import Bus, find_free_base_port, keys
 from teleop_app.launcher import LaunchConfig, Launcher, NodeSpec
 from teleop_app.nodes.lifecycle import NODE_SWITCH_INTERVAL_S, Pacer

@@ -10,41 +10,15 @@ from __future__ import annotations
 import multiprocessing as mp
 import os
 import shutil
-import tempfile
 import threading
 import time
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 import zenoh
 
-from teleop_app.bus import Bus, BusConfig, encode, find_free_base_port, keys
-
-NODES = ("bench", "echo")
-SECURE_MODES = ("off", "usrpwd", "tls")
-
-
-def check_secure(mode: str) -> None:
-    if mode not in SECURE_MODES:
-        raise ValueError(f"secure={mode!r}: one of {', '.join(SECURE_MODES)}")
-
-
-def bench_pair(rig: str, secure: str) -> tuple[BusConfig, BusConfig, str | None]:
-    """(this process's, the echo's) bus configs on free ports, and the credentials folder to delete after (or None).
-    secure: "off", "usrpwd" (Zenoh user-password + ACL) or "tls" (usrpwd + TLS + ACL, the CLI's default), both ends
-    as the admin role with credentials of their own."""
-    check_secure(secure)
-    base = find_free_base_port(len(NODES))
-    bench_cfg = BusConfig.for_node("bench", NODES, base_port=base, rig=rig)
-    echo_cfg = BusConfig.for_node("echo", NODES, base_port=base, rig=rig)
-    if secure == "off":
-        return bench_cfg, echo_cfg, None
-    from teleop_app.bus.security import role_auth
-
-    creds = tempfile.mkdtemp(prefix="dexgen-bench-")
-    auth = role_auth(rig, "admin", Path(creds), tls=secure == "tls")
-    return bench_cfg.secured(auth), echo_cfg.secured(auth), creds
+from teleop_app.benchmarks.echo import bench_pair, echo_main, robot_state_msg
+from teleop_app.bus import Bus, encode, keys
 
 
 def percentiles_us(ns: list[int]) -> dict[str, float | int | None]:
@@ -58,13 +32,11 @@ class ZenohFloor:
     """Paced raw ping/pong against an echo process; `start()`, then `stop()` returns the round trips' figures."""
 
     def __init__(self, secure: str = "off", interval_s: float = 0.005) -> None:
-        from teleop_app.benchmarks.bus import _echo_main, robot_state_msg
-
         self.secure = secure
         self.interval_s = interval_s
         self._rig = f"floor{os.getpid()}"
         bench_cfg, echo_cfg, self._creds = bench_pair(self._rig, secure)
-        self._echo = mp.get_context("spawn").Process(target=_echo_main, args=(echo_cfg.to_dict(),), daemon=True)
+        self._echo = mp.get_context("spawn").Process(target=echo_main, args=(echo_cfg.to_dict(),), daemon=True)
         self._echo.start()
         self._bus = Bus(bench_cfg, node="bench")
         self._payload = encode(robot_state_msg(0))
