@@ -368,8 +368,9 @@ class World:
         """World pose of the hand base frame: pos (3,), quat_wxyz (4,)."""
         return self.data.xpos[self._hand_base].copy(), self.data.xquat[self._hand_base].copy()
 
-    def hand_clearance_m(self, hand_q, arm_q=None) -> float:
-        """Height of the hand's lowest point above the table top if the joints stood at `hand_q` (and `arm_q`).
+    def hand_clearance_m(self, hand_q, arm_q=None, wrist_pose=None) -> float:
+        """Height of the hand's lowest point above the table top if the joints stood at `hand_q` (and `arm_q`, or
+        with a mocap wrist the hand base at `wrist_pose` = (pos, quat_wxyz)).
 
         Kinematics on a scratch copy of the state, so the physics is untouched; the lowest point of each hand geom
         (sphere, capsule, box; any other shape by its bounding sphere) is exact. The robot node keeps its targets
@@ -383,6 +384,11 @@ class World:
         if arm_q is not None:
             self._require_arm()
             d.qpos[self._arm_qadr] = arm_q
+        if wrist_pose is not None:
+            if self.cfg.with_arm:
+                raise RuntimeError("this World has an arm (with_arm=True); pass arm_q")
+            d.qpos[self._wrist_qadr : self._wrist_qadr + 3] = wrist_pose[0]
+            d.qpos[self._wrist_qadr + 3 : self._wrist_qadr + 7] = wrist_pose[1]
         mujoco.mj_kinematics(self.model, d)
         g = self._hand_geoms
         # Lowest point of a geom: its centre minus Σ |world z of local axis i| · w_i, minus r.

@@ -27,7 +27,7 @@ from controller.world import (
     HAND_QDD_MAX,
     World,
 )
-from controller.world.transforms import quat_conjugate, quat_multiply, quat_slerp
+from controller.world.transforms import axis_angle_to_quat, quat_conjugate, quat_multiply, quat_to_rotvec
 from teleop_app.bus import publisher_session
 from teleop_app.nodes.estop_state import EstopState, load_estop_state, save_estop_state
 
@@ -48,6 +48,8 @@ class SafetyConfig:
     wrist_max_m: tuple[float, float, float] = (0.9, 0.6, 1.0)
     wrist_speed_m_s: float = 1.7
     wrist_turn_speed_rad_s: float = 2.5
+    wrist_accel_m_s2: float = 13.0  # the Panda's Cartesian acceleration limits (same Franka page)
+    wrist_turn_accel_rad_s2: float = 25.0
     # After any hold (stale stream, e-stop, no config, reset) the speed limits start at resume_min_fraction of the
     # rated speed and grow linearly to it over resume_ramp_s: a resumed stream eases back instead of jumping.
     resume_ramp_s: float = 0.5
@@ -56,8 +58,8 @@ class SafetyConfig:
     # than their targets (servo overshoot, coupled links, finger-finger impacts; `dexgen bench limits`), and must
     # stay within the rated speeds themselves.
     target_speed_fraction: float = 0.9
-    # On the arm, the hand's lowest point stays this far above the table top wherever its targets would stop if
-    # they braked now (a hand driven into the table is struck back far past its rated joint speeds).
+    # The hand's lowest point stays this far above the table top wherever its targets would stop if they braked
+    # now (a hand driven into the table is struck back far past its rated joint speeds).
     table_clearance_m: float = 0.01
 
 
@@ -138,17 +140,35 @@ class JointLimiter:
 
 
 class WristLimiter:
-    """Workspace box and linear/angular speed limits on the mocap wrist's target pose, per physics step."""
+    """Workspace box, linear/angular speed and acceleration limits on the mocap wrist's target pose, per step.
+
+    The mocap wrist moves kinematically and the hand's weld follows it within milliseconds, so a speed that flips
+    at once would shake the fingers far past their rated speeds: it changes at the Panda's Cartesian acceleration
+    limits at most, and slows in time to stop at its goal (v ≤ sqrt(2 a d)), as the arm's joint targets do.
+    """
 
     def __init__(self, cfg: SafetyConfig) -> None:
         self.lo, self.hi = np.asarray(cfg.wrist_min_m, float), np.asarray(cfg.wrist_max_m, float)
         self.speed, self.turn_speed = cfg.wrist_speed_m_s, cfg.wrist_turn_speed_rad_s
-        self.base_pos, self.base_quat = np.zeros(3), np.array([1.0, 0, 0, 0])
-        self.pos, self.quat = self.base_pos.copy(), self.base_quat.copy()
+        self.accel, self.turn_accel = cfg.wrist_accel_m_s2, cfg.wrist_turn_accel_rad_s2
+        self.reset(np.zeros(3), np.array([1.0, 0, 0, 0]))
 
     def reset(self, pos: np.ndarray, quat: np.ndarray) -> None:
         self.base_pos, self.base_quat = np.asarray(pos, float).copy(), np.asarray(quat, float).copy()
         self.pos, self.quat = self.base_pos.copy(), self.base_quat.copy()
+        self.velocity, self.turn_velocity = np.zeros(3), np.zeros(3)  # of the target over the last step (rotvec/s)
+
+    @staticmethod
+    def _limit_rate(delta: np.ndarray, previous: np.ndarray, v_max: float, a_max: float, dt: float) -> np.ndarray:
+        """The velocity toward `delta` (a displacement or rotation vector) within speed, braking and acceleration."""
+        distance = float(np.linalg.norm(delta))
+        v = delta / dt
+        speed = min(v_max, float(np.sqrt(2.0 * a_max * distance)))
+        if distance / dt > speed:
+            v *= speed * dt / distance
+        dv = v - previous
+        dv_norm, dv_max = float(np.linalg.norm(dv)), a_max * dt
+        return previous + dv * (dv_max / dv_norm) if dv_norm > dv_max else v
 
     def limit(self, pos: np.ndarray, quat: np.ndarray, dt: float,
               speed_fraction: float = 1.0) -> tuple[tuple[np.ndarray, np.ndarray], set[str]]:
@@ -160,30 +180,28 @@ class WristLimiter:
         if not np.array_equal(want, pos):
             acted.add("wrist_workspace")
         step = want - self.base_pos
-        dist, max_dist = float(np.linalg.norm(step)), self.speed * speed_fraction * dt
-        if dist > max_dist:
+        if float(np.linalg.norm(step)) > self.speed * speed_fraction * dt:
             acted.add("wrist_speed")
-            step *= max_dist / dist
+        v = self._limit_rate(step, self.velocity, self.speed * speed_fraction, self.accel, dt)
         q = np.asarray(quat, float)
         norm = float(np.linalg.norm(q))
-        if norm < 1e-9:  # no orientation to go to: keep the current one (the world would refuse it)
-            q = self.base_quat
-        else:
-            q = q / norm
-        rel = quat_multiply(quat_conjugate(self.base_quat), q)
-        angle = 2.0 * np.arccos(min(1.0, abs(float(rel[0]))))
-        max_angle = self.turn_speed * speed_fraction * dt
-        if angle > max_angle:
+        q = self.base_quat if norm < 1e-9 else q / norm  # no orientation to go to: keep the current one
+        rel = quat_to_rotvec(quat_multiply(quat_conjugate(self.base_quat), q))  # in the base's frame
+        if float(np.linalg.norm(rel)) > self.turn_speed * speed_fraction * dt:
             acted.add("wrist_turn_speed")
-            q = quat_slerp(self.base_quat, q, max_angle / angle)
-        self.pos, self.quat = self.base_pos + step, q
+        w = self._limit_rate(rel, self.turn_velocity, self.turn_speed * speed_fraction, self.turn_accel, dt)
+        turn = float(np.linalg.norm(w)) * dt
+        rot = axis_angle_to_quat(w / np.linalg.norm(w), turn) if turn > 1e-12 else np.array([1.0, 0, 0, 0])
+        self.pos, self.quat = self.base_pos + v * dt, quat_multiply(self.base_quat, rot)
         return (self.pos.copy(), self.quat.copy()), acted
 
     def hold(self) -> tuple[np.ndarray, np.ndarray]:
         self.pos, self.quat = self.base_pos.copy(), self.base_quat.copy()
         return self.pos.copy(), self.quat.copy()
 
-    def commit(self) -> None:
+    def commit(self, dt: float) -> None:
+        self.velocity = (self.pos - self.base_pos) / dt
+        self.turn_velocity = quat_to_rotvec(quat_multiply(quat_conjugate(self.base_quat), self.quat)) / dt
         self.base_pos, self.base_quat = self.pos.copy(), self.quat.copy()
 
 
@@ -259,6 +277,7 @@ class RobotLimits:
             else:
                 wrist, a = self.wrist.limit(*wrist_pose, self.dt, frac)
                 acted |= a
+                hand, wrist = self._wrist_above_table(hand, wrist, acted)
         self.acted = acted
         return SafeTargets(hand, arm, wrist, acted)
 
@@ -276,11 +295,24 @@ class RobotLimits:
         acted.add("table_clearance")
         return self.hand.brake(self.dt), self.arm.brake(self.dt)
 
+    def _wrist_above_table(self, hand: np.ndarray, wrist: tuple[np.ndarray, np.ndarray],
+                           acted: set[str]) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray]]:
+        """The mocap wrist's version of `_above_table`: the wrist moves kinematically (its weld follows within
+        milliseconds), so a wrist step that would take the hand within the margin is held; the fingers brake."""
+        clearance = self.world.hand_clearance_m
+        hands = self.hand.stopping_path(self.dt) or [hand]
+        lowest = min(clearance(h, wrist_pose=wrist) for h in [hand, *hands])
+        base = (self.wrist.base_pos, self.wrist.base_quat)
+        if lowest >= self.cfg.table_clearance_m or lowest >= clearance(self.hand.base, wrist_pose=base):
+            return hand, wrist
+        acted.add("table_clearance")
+        return self.hand.brake(self.dt), self.wrist.hold()
+
     def commit(self) -> set[str]:
         """After the physics step: the applied targets become the base of the next; returns the limits that acted."""
         self.hand.commit(self.dt)
         self.arm.commit(self.dt)
-        self.wrist.commit()
+        self.wrist.commit(self.dt)
         for name in self.acted:
             self.counts[name] += 1
         acted, self.acted = self.acted, set()

@@ -169,12 +169,13 @@ def test_the_stale_hold_counts_from_the_glove_frames_stamp_and_comes_at_that_mom
     assert sorted(late)[1] <= 215.0, f"hold {late} ms after the frame's stamp (200 ms promised)"
 
 
-@pytest.mark.parametrize("sequence", ["random_every_0.2s", "hand_flip_1s", "flip_0.3s"])
+@pytest.mark.parametrize("sequence", ["random_every_0.2s", "hand_flip_1s", "flip_0.3s", "wrist_low_every_0.5s"])
 def test_the_worst_target_sequences_keep_the_simulated_joints_within_rated_speed_and_off_the_table(sequence):
     """Through the robot's own limits, read after every physics step: joints ≤ 1.05× rated and ≤ 0.01 rad past
     their ranges, and the hand never touches the table (before: 6.2× and 0.12 rad with the hand struck on it)."""
     cfg = limits_bench.Config()
-    worst = limits_bench.run_sequence(limits_bench.sequences(cfg)[sequence], 3.0, 0, cfg.safety)
+    targets, with_arm = limits_bench.sequences(cfg)[sequence]
+    worst = limits_bench.run_sequence(targets, 3.0, 0, cfg.safety, with_arm)
     assert worst["hand_speed_over_rated"] <= 1.05, worst
     assert worst["arm_speed_over_rated"] <= 1.05, worst
     assert worst["past_range_rad"] <= 0.01, worst
@@ -201,3 +202,29 @@ def test_the_robot_node_keeps_the_hand_above_the_table(robot_rig):
     assert touched == 0
     qd = _steps(states, "arm_q") / DT
     assert np.all(qd <= world.ARM_QD_MAX * 1.05), f"simulated arm speed {np.max(qd / world.ARM_QD_MAX):.2f}x rated"
+
+
+def test_the_mocap_wrist_target_changes_speed_at_the_pandas_cartesian_accelerations():
+    """Random wrist poses every tick: the target's linear and angular speed change by ≤ 13 m/s² and 25 rad/s² (a
+    speed that flipped at once shook the fingers to 2.4× their rated speed)."""
+    from controller.world.transforms import quat_conjugate, quat_multiply, quat_to_rotvec
+    from teleop_app.nodes.robot_safety import SafetyConfig, WristLimiter
+
+    cfg, dt = SafetyConfig(), 0.01
+    wrist = WristLimiter(cfg)
+    wrist.reset(np.array([0.5, 0.0, 0.6]), np.array([1.0, 0, 0, 0]))
+    rng = np.random.default_rng(0)
+    v_prev = w_prev = np.zeros(3)
+    for _ in range(300):
+        quat = rng.normal(size=4)
+        base_pos, base_quat = wrist.base_pos.copy(), wrist.base_quat.copy()
+        (pos, q), _ = wrist.limit(rng.uniform(-1, 2, size=3), quat / np.linalg.norm(quat), dt)
+        wrist.commit(dt)
+        v = (pos - base_pos) / dt
+        w = quat_to_rotvec(quat_multiply(quat_conjugate(base_quat), q)) / dt
+        assert np.linalg.norm(v) <= cfg.wrist_speed_m_s + 1e-9 and np.linalg.norm(w) <= cfg.wrist_turn_speed_rad_s + 1e-9
+        assert np.linalg.norm(v - v_prev) <= cfg.wrist_accel_m_s2 * dt + 1e-9
+        # w is in each step's own base frame; consecutive frames differ by ≤ 0.025 rad: ≤ 0.07 rad/s of slack.
+        assert np.linalg.norm(w - w_prev) <= cfg.wrist_turn_accel_rad_s2 * dt + 0.07
+        assert np.all(pos >= np.asarray(cfg.wrist_min_m) - 1e-9) and np.all(pos <= np.asarray(cfg.wrist_max_m) + 1e-9)
+        v_prev, w_prev = v, w
