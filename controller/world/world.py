@@ -37,6 +37,9 @@ PALM_UP_QUAT = matrix_to_quat(np.array([[0, 0, 1], [0, -1, 0], [1, 0, 0]], dtype
 DEFAULT_WRIST_POS = np.array([0.45, 0.0, 0.50])
 _PALM_SURFACE_X = PALM_CENTER_M[0] + PALM_SIZE_M[0] / 2  # palm face (base frame x) the fingers close towards
 
+_BOX, _CAPSULE, _SPHERE = (int(t) for t in (mujoco.mjtGeom.mjGEOM_BOX, mujoco.mjtGeom.mjGEOM_CAPSULE,
+                                            mujoco.mjtGeom.mjGEOM_SPHERE))
+
 
 @dataclass
 class WorldConfig:
@@ -109,6 +112,8 @@ class World:
         self._tip_geoms = np.array([m.geom(n).id for n in FINGERTIP_GEOM_NAMES])
         self._palm_geom = m.geom(PALM_GEOM).id
         self._table_geom = m.geom(TABLE_TOP_GEOM).id
+        self._tip_geom_ids = self._tip_geoms.tolist()
+        self._geom_is_hand = np.isin(np.arange(m.ngeom), self._hand_geoms).tolist()  # per geom id: a hand geom
         if self.cfg.with_arm:
             self._arm_qadr = np.array([m.joint(n).qposadr[0] for n in ARM_JOINT_NAMES])
             self._arm_dadr = np.array([m.joint(n).dofadr[0] for n in ARM_JOINT_NAMES])
@@ -127,12 +132,14 @@ class World:
         else:
             self.object_spec, self._obj_body = None, None
             self._obj_geoms = np.array([], dtype=int)
+        self._geom_is_object = np.isin(np.arange(m.ngeom), self._obj_geoms).tolist()
         self.randomizer = ModelRandomizer(m, self._obj_body, self._hand_geoms, self._hand_act, self._hand_dadr)
         self.episode: EpisodeParams | None = None
         self.kinematics = HandKinematics()
         self.history = ProprioHistory(self.cfg.history_len)
         self._random_force = RandomForce()
         self._wrist_path: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._scratch: tuple | None = None  # hand_clearance_m's scratch state and geometry
         self.rng = np.random.default_rng(self.cfg.seed)
         self.reset()
 
@@ -361,6 +368,45 @@ class World:
         """World pose of the hand base frame: pos (3,), quat_wxyz (4,)."""
         return self.data.xpos[self._hand_base].copy(), self.data.xquat[self._hand_base].copy()
 
+    def hand_clearance_m(self, hand_q, arm_q=None, wrist_pose=None) -> float:
+        """Height of the hand's lowest point above the table top if the joints stood at `hand_q` (and `arm_q`, or
+        with a mocap wrist the hand base at `wrist_pose` = (pos, quat_wxyz)).
+
+        Kinematics on a scratch copy of the state, so the physics is untouched; the lowest point of each hand geom
+        (sphere, capsule, box; any other shape by its bounding sphere) is exact. The robot node keeps its targets
+        above the table with it (~20 µs a call).
+        """
+        if self._scratch is None:
+            self._scratch = self._clearance_setup()
+        d, weights, radius, top = self._scratch
+        d.qpos[:] = self.data.qpos
+        d.qpos[self._hand_qadr] = hand_q
+        if arm_q is not None:
+            self._require_arm()
+            d.qpos[self._arm_qadr] = arm_q
+        if wrist_pose is not None:
+            if self.cfg.with_arm:
+                raise RuntimeError("this World has an arm (with_arm=True); pass arm_q")
+            d.qpos[self._wrist_qadr : self._wrist_qadr + 3] = wrist_pose[0]
+            d.qpos[self._wrist_qadr + 3 : self._wrist_qadr + 7] = wrist_pose[1]
+        mujoco.mj_kinematics(self.model, d)
+        g = self._hand_geoms
+        # Lowest point of a geom: its centre minus Σ |world z of local axis i| · w_i, minus r.
+        low = d.geom_xpos[g, 2] - (np.abs(d.geom_xmat[g, 6:9]) * weights).sum(axis=1) - radius
+        return float(low.min() - top)
+
+    def _clearance_setup(self) -> tuple[mujoco.MjData, np.ndarray, np.ndarray, float]:
+        m, g = self.model, self._hand_geoms
+        kind, size = m.geom_type[g], m.geom_size[g]
+        weights, radius = np.zeros((len(g), 3)), m.geom_rbound[g].copy()
+        box, capsule, sphere = kind == _BOX, kind == _CAPSULE, kind == _SPHERE
+        weights[box], radius[box] = size[box], 0.0
+        weights[capsule, 2], radius[capsule] = size[capsule, 1], size[capsule, 0]
+        radius[sphere] = size[sphere, 0]
+        t = self._table_geom  # static: its pose does not depend on qpos
+        top = float(self.data.geom_xpos[t, 2] + m.geom_size[t, 2])
+        return mujoco.MjData(m), weights, radius, top
+
     def flange_pose(self) -> tuple[np.ndarray, np.ndarray]:
         """World pose of the Panda flange (arm variant)."""
         self._require_arm()
@@ -397,19 +443,27 @@ class World:
     def contacts_summary(self) -> dict:
         """Counts and flags from the current contacts (object vs fingertips / palm / table, hand vs table)."""
         d = self.data
-        g1 = d.contact.geom1[: d.ncon]
-        g2 = d.contact.geom2[: d.ncon]
-        obj1, obj2 = np.isin(g1, self._obj_geoms), np.isin(g2, self._obj_geoms)
-        other = np.where(obj1, g2, g1)[obj1 | obj2]  # the geom touching the object
-        hand1, hand2 = np.isin(g1, self._hand_geoms), np.isin(g2, self._hand_geoms)
+        n = int(d.ncon)
+        # The robot node publishes this at 100 Hz: a few contacts, looked up in per-geom flags (built once), since
+        # each numpy set operation on them costs more than the whole loop.
+        is_obj, is_hand, table = self._geom_is_object, self._geom_is_hand, self._table_geom
+        others: set[int] = set()
+        n_obj = 0
+        hand_on_table = False
+        for g1, g2 in zip(d.contact.geom1[:n].tolist(), d.contact.geom2[:n].tolist()):
+            if is_obj[g1] or is_obj[g2]:
+                n_obj += 1
+                others.add(g2 if is_obj[g1] else g1)  # the geom touching the object
+            if (is_hand[g1] and g2 == table) or (is_hand[g2] and g1 == table):
+                hand_on_table = True
         return {
-            "n_contacts": int(d.ncon),
-            "n_object_contacts": int(other.size),
-            "fingertip_contact": [bool(np.any(other == t)) for t in self._tip_geoms],
-            "palm_contact": bool(np.any(other == self._palm_geom)),
-            "hand_object_contact": bool(np.any(np.isin(other, self._hand_geoms))),
-            "object_on_table": bool(np.any(other == self._table_geom)),
-            "hand_on_table": bool(np.any((hand1 & (g2 == self._table_geom)) | (hand2 & (g1 == self._table_geom)))),
+            "n_contacts": n,
+            "n_object_contacts": n_obj,
+            "fingertip_contact": [t in others for t in self._tip_geom_ids],
+            "palm_contact": self._palm_geom in others,
+            "hand_object_contact": any(is_hand[g] for g in others),
+            "object_on_table": table in others,
+            "hand_on_table": hand_on_table,
         }
 
     def observation(self) -> dict:

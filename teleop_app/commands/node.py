@@ -87,7 +87,9 @@ def run_node(name: str, topo: TopologyConfig, overrides: list[str], standby: boo
     import signal
     import sys
 
+    from teleop_app import profiling
     from teleop_app.bus import Bus
+    from teleop_app.nodes.lifecycle import NODE_SWITCH_INTERVAL_S
     from teleop_app.overrides import apply_overrides
     from teleop_app.topology import NODE_SERVERS, load_symbol
 
@@ -102,8 +104,12 @@ def run_node(name: str, topo: TopologyConfig, overrides: list[str], standby: boo
             return
         signal.signal(signal.SIGINT, previous)
         log.info("node %s: standby taking over", name)
-    with Bus(topo.bus_for(name), node=name) as bus:
-        serve(cfg, bus)
+    sys.setswitchinterval(NODE_SWITCH_INTERVAL_S)
+    try:
+        with Bus(topo.bus_for(name), node=name) as bus:
+            profiling.wrap(serve)(cfg, bus)
+    finally:
+        profiling.dump_if_active(name)
 
 
 def open_tool_bus(topo: TopologyConfig, node: str, join: bool, joined_hint: str, join_role: str = "monitor"):
