@@ -11,13 +11,15 @@ import socket
 import time
 from typing import Callable, Iterable, Iterator
 
+from .process_local import ProcessLocal
+
 log = logging.getLogger(__name__)
 
 ENGINES = ("local", "ray")
 DEFAULT_MAX_RETRIES = 3  # re-runs of a unit whose worker died (Ray's own default for tasks)
 PROBE_TIMEOUT_S = 5.0  # TCP probe of the cluster's address: ray.init itself waits minutes on a dead address
 
-_remote_call = None  # the Ray task wrapping `call` (made on first use: ray is imported only then)
+_REMOTE_CALL: ProcessLocal = ProcessLocal("the Ray task wrapping call")  # made on first use: ray is imported only then
 
 
 def check_engine(engine: str) -> None:
@@ -61,12 +63,10 @@ def call(fn: Callable, args: tuple):
 
 def submit(fn: Callable, args: tuple, max_retries: int = DEFAULT_MAX_RETRIES):
     """Start `fn(*args)` as a 1-CPU Ray task with retries on worker death; returns its ObjectRef."""
-    global _remote_call
     import ray
 
-    if _remote_call is None:
-        _remote_call = ray.remote(num_cpus=1)(call)
-    return _remote_call.options(max_retries=max_retries, retry_exceptions=False).remote(fn, args)
+    remote_call = _REMOTE_CALL.get(None, lambda: ray.remote(num_cpus=1)(call))
+    return remote_call.options(max_retries=max_retries, retry_exceptions=False).remote(fn, args)
 
 
 def run_unordered(fn: Callable, arg_list: Iterable[tuple], max_retries: int = DEFAULT_MAX_RETRIES) -> Iterator:

@@ -70,6 +70,27 @@ class Retargeter:
     def last_result(self) -> RetargetResult | None:
         return self._last
 
+    @property
+    def warm_start(self) -> np.ndarray:
+        """The solver's last solution (before the filter): the next frame's warm start and regularisation target."""
+        return self._q_solved.copy()
+
+    def keypoint_positions(self, q: np.ndarray) -> np.ndarray:
+        """(K, 3) robot keypoints (config.keypoint_sites) at joints q, in the base frame."""
+        return self.kinematics.forward(q)[self._keypoint_rows]
+
+    def tip_positions(self, q: np.ndarray) -> np.ndarray:
+        """(F, 3) robot fingertips (config.tip_sites) at joints q, in the base frame."""
+        return self.kinematics.forward(q)[self._tip_rows]
+
+    def tip_error(self, human_keypoints: np.ndarray, q: np.ndarray) -> np.ndarray:
+        """(F,) ‖robot tip at q − (wrist + s·human tip)‖, the figure RetargetResult.tip_error_m reports."""
+        return self._tip_error(self.kinematics.forward(q)[self._tip_rows], np.asarray(human_keypoints))
+
+    def _tip_error(self, tips: np.ndarray, kp: np.ndarray) -> np.ndarray:
+        wanted = self._wrist + self.config.scale * (kp[self._human_tips] - kp[0])
+        return np.sqrt(((tips - wanted) ** 2).sum(1))
+
     def reset(self, q0: np.ndarray | None = None) -> None:
         """Start a new stream: warm start (and regularise toward) q0, default the zero pose clipped into the limits;
         the low-pass filter forgets its history so the first command is the first solution."""
@@ -135,9 +156,7 @@ class Retargeter:
             q = self._filter(q_solved, alpha=alpha_for_interval(cfg.lowpass_alpha, dt, 1.0 / cfg.lowpass_reference_hz),
                              max_step=None if vmax is None else vmax * dt)
         X = self.kinematics.forward(q)
-        tips = X[self._tip_rows]
-        wanted = self._wrist + self.config.scale * (kp[self._human_tips] - kp[0])
-        tip_error = np.sqrt(((tips - wanted) ** 2).sum(1))
+        tip_error = self._tip_error(X[self._tip_rows], kp)
         result = RetargetResult(
             q=q, robot_keypoints=X[self._keypoint_rows], tip_error_m=tip_error, iterations=iterations,
             solve_ms=(time.perf_counter() - t0) * 1e3, q_solved=q_solved.copy(),

@@ -42,7 +42,7 @@ def build_parser() -> argparse.ArgumentParser:
         p = sub.add_parser(name, help=help_text)
         module = importlib.import_module(module_name)
         module.add_arguments(p)
-        p.set_defaults(_module=module)
+        p.set_defaults(command_module=module)
     return parser
 
 
@@ -53,7 +53,7 @@ def main(argv: list[str] | None = None) -> int:
         level=getattr(logging, str(args.log_level).upper(), logging.INFO),
         format=LOG_FORMAT,
     )
-    return int(args._module.main(args) or 0)
+    return int(args.command_module.main(args) or 0)
 
 
 def run_standalone(name: str, description: str | None, add_arguments: Callable[[argparse.ArgumentParser], None],

@@ -1,5 +1,6 @@
-"""The house rules the code must keep (issue 13): layers point one way, no import cycle between modules, no private
-name imported from another module. `pytest tests/test_architecture.py -q` is the check."""
+"""The house rules the code must keep (issues 13, 27): layers point one way, no import cycle between modules, no private
+name imported from another module, and no private attribute reached across modules (`world._obj_geoms`, a test
+patching `ex._sample_action`). `pytest tests/test_architecture.py -q` is the check."""
 import ast
 from pathlib import Path
 
@@ -77,6 +78,75 @@ def test_no_private_name_is_imported_from_another_module():
                 if n.startswith("_") and not n.startswith("__"):
                     bad.append(f"{path.relative_to(REPO)}:{line} imports {n} from {mod}")
     assert not bad, "\n".join(bad)
+
+
+# Private attributes of other libraries the project needs, where they are used and why; viser's are all in one module.
+THIRD_PARTY_PRIVATE = {
+    "web/viser_private.py": {"_websock_interface", "_impl", "_submit_cb"},  # each function there says why
+    "controller/model/fast_unet.py": {"_packed_params"},  # a dynamic-int8 Linear's prepacked weight: torch has no getter
+    "controller/model/train.py": {"_foreach_lerp_"},  # the fused multi-tensor EMA update (one kernel, not one per tensor)
+}
+
+
+def _private(name: str) -> bool:
+    return name.startswith("_") and not name.startswith("__")
+
+
+def defined_names(tree: ast.AST) -> set[str]:
+    """Names a module defines: functions, classes, variables, and attributes it sets on self/cls."""
+    out: set[str] = set()
+    for n in ast.walk(tree):
+        if isinstance(n, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)):
+            out.add(n.name)
+        elif isinstance(n, ast.Name) and isinstance(n.ctx, ast.Store):
+            out.add(n.id)
+        elif (isinstance(n, ast.Attribute) and isinstance(n.ctx, ast.Store) and isinstance(n.value, ast.Name)
+              and n.value.id in ("self", "cls")):
+            out.add(n.attr)
+    return out
+
+
+def private_attribute_uses(source: str) -> list[tuple[int, str]]:
+    """(line, what) for each private attribute this module reaches that it does not define itself: `x._name` with x
+    not self/cls, `setattr(x, "_name", …)` / `getattr` / `monkeypatch.setattr`, and `patch("pkg.mod._name")`."""
+    tree = ast.parse(source)
+    mine = defined_names(tree)
+    found = []
+    for n in ast.walk(tree):
+        if isinstance(n, ast.Attribute) and _private(n.attr) and n.attr not in mine:
+            if not (isinstance(n.value, ast.Name) and n.value.id in ("self", "cls")):
+                found.append((n.lineno, ast.unparse(n)))
+        elif isinstance(n, ast.Call):
+            func = ast.unparse(n.func)
+            strings = [a.value for a in n.args[:2] if isinstance(a, ast.Constant) and isinstance(a.value, str)]
+            if func.split(".")[-1] in ("setattr", "getattr", "hasattr", "delattr") and len(n.args) >= 2:
+                names = strings[-1:] if isinstance(n.args[1], ast.Constant) else []
+            elif func.split(".")[-1] in ("patch", "setattr", "object"):
+                names = [part for text in strings for part in text.split(".")]  # "pkg.mod._name"
+            else:
+                names = []
+            found += [(n.lineno, f"{func}(… {name!r} …)") for name in names if _private(name) and name not in mine]
+    return found
+
+
+@pytest.mark.parametrize("source, reaches", [
+    ("world._obj_geoms", True), ("self._x", False), ("class A:\n    def f(self):\n        self._x = 1\n"
+                                                      "a = A()\na._x", False),
+    ("monkeypatch.setattr(ex, '_sample_action', None)", True), ("patch('pkg.mod._helper')", True),
+    ("getattr(node, '_status')", True), ("setattr(node, 'status', 1)", False), ("x.__dict__", False)])
+def test_the_private_attribute_check_finds_a_reach(source, reaches):
+    assert bool(private_attribute_uses(source)) == reaches
+
+
+def test_no_private_attribute_is_reached_across_modules():
+    bad = []
+    for path in sorted(p for d in (*PACKAGES, "tests") for p in (REPO / d).rglob("*.py")):
+        rel = str(path.relative_to(REPO))
+        allowed = THIRD_PARTY_PRIVATE.get(rel, set())
+        for line, what in private_attribute_uses(path.read_text()):
+            if not any(f".{name}" in what or f"'{name}'" in what for name in allowed):
+                bad.append(f"{rel}:{line} reaches {what}")
+    assert not bad, "give the owner a public property or method instead:\n" + "\n".join(bad)
 
 
 def find_cycle(g: dict[str, set[str]]) -> list[str] | None:

@@ -12,6 +12,7 @@ import numpy as np
 import viser
 
 from web.settings import ConsoleSettings
+from web.viser_private import run_javascript
 
 log = logging.getLogger(__name__)
 
@@ -42,9 +43,7 @@ STATE_TEXT = {"tracked": "🟢 tracking", "no_hand": "⚪ no hand in view", "low
 
 def _install_keys(server: viser.ViserServer) -> None:
     """Send the key listener to every page (kept in the scene state, so tabs opened later get it too)."""
-    from viser import _messages  # viser's own route for page scripts (it sends plotly.js this way)
-
-    server.gui._websock_interface.queue_message(_messages.RunJavascriptMessage(source=_KEYS_JS))
+    run_javascript(server, _KEYS_JS)
 
 
 def decode_jpeg(data: bytes) -> np.ndarray:

@@ -134,6 +134,11 @@ class ControlArbiter:
             self.other_consoles = tuple(origins)
             self._show_all()
 
+    def tab(self, client_id: int) -> _Tab:
+        """One connected tab's control widgets (its banner, its take-control button); KeyError if not connected."""
+        with self._lock:
+            return self._tabs[client_id]
+
     @property
     def tabs(self) -> list[int]:
         with self._lock:

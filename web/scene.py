@@ -421,13 +421,20 @@ class SceneView:
     def label(self, ghost: str) -> str:
         return str(self._labels[ghost].text)
 
+    def has_ghost(self, ghost: str) -> bool:
+        """The ghost's layer exists (the target ghost: once the scene has an object)."""
+        return ghost in self._layers
+
     def ghost_visible(self, ghost: str) -> bool:
         return self._layers[ghost].visible
 
-    def ghost_geom_positions(self, ghost: str) -> np.ndarray:
-        """World positions of a ghost's geoms as last posed (tests measure label-to-ghost distances with it)."""
+    def ghost_geom_positions(self, ghost: str, posed_as: str | None = None) -> np.ndarray:
+        """World positions of a ghost's geoms as last posed (tests measure label-to-ghost distances with it);
+        `posed_as` another layer ("robot"): where those geoms are on that layer's pose (a hidden ghost's label
+        hangs from the robot hand)."""
         layer = self._layers[ghost]
-        return np.concatenate([self._data[ghost].geom_xpos[inst.geom] for inst in layer.instances.values()])
+        data = self._data[posed_as or ghost]
+        return np.concatenate([data.geom_xpos[inst.geom] for inst in layer.instances.values()])
 
     def legend_html(self) -> str:
         """HTML for the GUI legend: which colour is which."""

@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from controller.grasps.cache import SHIPPED_GRASP_DIR
+from controller.process_local import ProcessLocal
 from controller.world import OBJECTS, TRAIN_OBJECTS
 
 from .expert_rollouts import ExpertDataConfig, ExpertRecorder
@@ -312,14 +313,14 @@ def _job_summary(cfg: DatagenConfig, results: list[UnitResult], wall: float, cpu
 
 
 # ---- the Ray engine: one task per unit; the unit runner, resume and manifest are the ones above ----------------
-_ray_worker_state: tuple | None = None  # (cfg, explorers, seeds) of this Ray worker process, reused across its units
+# (explorers, seeds) of this Ray worker process, reused across its units of one config.
+_RAY_UNITS: ProcessLocal[tuple[dict, SeedProvider]] = ProcessLocal("the datagen Ray worker's explorers")
 
 
 def ray_unit_task(cfg: DatagenConfig, index: int, worker_index: int,
                   deadline_epoch: float | None) -> tuple[UnitResult | None, float]:
     """One unit as a Ray task: (its result, CPU seconds), or (None, 0) if skipped. A retry of a unit whose shard got
     written before its worker died finds the shard and writes nothing (shards are atomic: present means complete)."""
-    global _ray_worker_state
     deadline = None
     if deadline_epoch is not None:
         deadline = time.monotonic() + (deadline_epoch - time.time())  # wall clock crosses machines; monotonic doesn't
@@ -328,9 +329,7 @@ def ray_unit_task(cfg: DatagenConfig, index: int, worker_index: int,
     if (Path(cfg.out_dir) / shard_name(cfg.job, worker_index, index)).exists():
         return None, 0.0
     cpu0 = time.process_time()
-    if _ray_worker_state is None or _ray_worker_state[0] != cfg:
-        _ray_worker_state = (cfg, {}, SeedProvider(cfg))
-    _, explorers, seeds = _ray_worker_state
+    explorers, seeds = _RAY_UNITS.get(cfg, lambda: ({}, SeedProvider(cfg)))
     result = run_unit(cfg, work_unit(cfg, index), worker_index, explorers, seeds, deadline=deadline)
     return result, time.process_time() - cpu0
 
@@ -409,15 +408,14 @@ def summarize(results: list[UnitResult], wall_s: float) -> dict:
     }
 
 
-_overhead_state: dict = {}  # measure_ray_overhead's process-local explorers and seeds (one set per process)
+# measure_ray_overhead's explorers and seeds (one set per process and config).
+_OVERHEAD_UNITS: ProcessLocal[tuple[dict, SeedProvider]] = ProcessLocal("the Ray overhead probe's explorers")
 
 
 def _unit_unwritten(cfg: DatagenConfig, index: int) -> int:
     """One real unit, its shard not written (the overhead figure's unit); returns its rows."""
-    if _overhead_state.get("cfg") != cfg:
-        _overhead_state.update(cfg=cfg, explorers={}, seeds=SeedProvider(cfg))
-    return run_unit(cfg, work_unit(cfg, index), 0, _overhead_state["explorers"], _overhead_state["seeds"],
-                    write=False).rows
+    explorers, seeds = _OVERHEAD_UNITS.get(cfg, lambda: ({}, SeedProvider(cfg)))
+    return run_unit(cfg, work_unit(cfg, index), 0, explorers, seeds, write=False).rows
 
 
 def measure_ray_overhead(out_dir: str, nodes_per_tree: int = 2000, tasks: int = 200) -> dict:

@@ -181,7 +181,7 @@ class ExpertRecorder:
             stats["episodes"] += 1
             stats["drops"] += int(dropped)
             stats["goals"] += task.goals_reached
-            rows = self._rows(np.array(hist), np.array(kp), np.array(tgt), np.array(wrist), np.array(obj),
+            rows = self.episode_rows(np.array(hist), np.array(kp), np.array(tgt), np.array(wrist), np.array(obj),
                               dropped, tree_id, object_id, stats["episodes"], MODE_DEFAULT)
             clean_row = np.array(learn[:-1], bool) & np.array(learn[1:], bool)  # row t executes steps t and t+1
             stats["recover_noisy_rows"] = stats.get("recover_noisy_rows", 0) + int((~clean_row).sum())
@@ -189,7 +189,7 @@ class ExpertRecorder:
         rows = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]} if parts else _empty()
         return rows, stats
 
-    def _rows(self, hist, kp, tgt, wrist, obj, dropped, tree_id, object_id, episode, mode) -> dict:
+    def episode_rows(self, hist, kp, tgt, wrist, obj, dropped, tree_id, object_id, episode, mode) -> dict:
         """Rows t = 0..n−2 of one episode of n steps (hist/kp have n + 1 entries, tgt/wrist/obj n)."""
         n = len(tgt)
         t = np.arange(max(n - 1, 0))

@@ -301,7 +301,8 @@ class Explorer:
             target = _random_quat(rng)
         return int(alive[np.argmax(np.abs(tree.obj_quat[alive] @ target))])
 
-    def _sample_action(self, tree: Tree, node: int) -> np.ndarray:
+    def sample_action(self, tree: Tree, node: int) -> np.ndarray:
+        """The next hand target from `node`: a uniform step (shrunk by the node's failures), biased toward a seed grasp."""
         cfg, rng = self.cfg, self.rng
         base = tree.target[node]
         scale = cfg.action_scale_rad * cfg.failure_scale_decay ** tree.failures[node]
@@ -344,7 +345,7 @@ class Explorer:
         """One physics-verified step from `node`: returns (child index, HELD) or (-1, the failed verdict)."""
         m, d, p, cfg, rng = self.model, self.data, self.probe, self.cfg, self.rng
         mujoco.mj_setState(m, d, tree.state[node], STATE_SPEC)
-        target = self._sample_action(tree, node)
+        target = self.sample_action(tree, node)
         dr = self.world.cfg.randomization
         if cfg.randomize:
             ctrl = np.clip(target + rng.normal(0.0, dr.action_noise_std, size=16), HAND_Q_LOWER, HAND_Q_UPPER)

@@ -158,6 +158,10 @@ class PPO:
         self._obs: tuple[np.ndarray, np.ndarray] | None = None
 
     # ---- rollout -------------------------------------------------------------------------------
+    def continue_from(self, observations: tuple[np.ndarray, np.ndarray]) -> None:
+        """Start the next `collect` from these (actor, critic) observations of an env already reset, not a new reset."""
+        self._obs = observations
+
     @torch.no_grad()
     def collect(self, env: AnygraspEnv, steps: int | None = None) -> Rollout:
         """Run `steps` (default cfg.rollout_steps) batched steps; time-limit ends bootstrap with gamma V(s_final)."""

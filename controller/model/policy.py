@@ -58,6 +58,11 @@ class DexGenPolicy:
         self._q_upper = torch.as_tensor(HAND_Q_UPPER, dtype=torch.float32)
 
     @property
+    def offset_clip_bounds(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """(low, high) of the normalized keypoint offsets that sampling clips to (the model's clip_margin)."""
+        return self._clip_lo, self._clip_hi
+
+    @property
     def modes(self) -> tuple[str, ...]:
         return self.config.modes
 

@@ -81,6 +81,11 @@ class StateLayout:
     wrist_dof: int | None
     mocap: int | None
     palm_geom: int
+    object_body: int | None  # the object's body id (its mass, the random force's point)
+    object_geoms: np.ndarray  # the object's geom ids, ascending (ObjectSpec.geoms order); empty without an object
+    hand_geoms: np.ndarray  # every geom of the hand (contact summaries, randomized friction)
+    fingertip_geoms: np.ndarray  # index, middle, ring, thumb tip geoms
+    arm_qpos: np.ndarray | None  # the Panda's 7 joint addresses, with_arm=True only
 
 
 class World:
@@ -140,10 +145,13 @@ class World:
     def layout(self) -> StateLayout:
         mocap = self._mocap is not None
         obj = self._obj_body is not None
+        obj_body = int(self._obj_body) if obj else None
         return StateLayout(self._hand_qadr.copy(), self._hand_dadr.copy(), self._hand_act.copy(),
                            int(self._obj_qadr) if obj else None, int(self._obj_dadr) if obj else None,
                            int(self._wrist_qadr) if mocap else None, int(self._wrist_dadr) if mocap else None,
-                           self._mocap, int(self._palm_geom))
+                           self._mocap, int(self._palm_geom), obj_body, self._obj_geoms.copy(),
+                           self._hand_geoms.copy(), self._tip_geoms.copy(),
+                           self._arm_qadr.copy() if self.cfg.with_arm else None)
 
     # ---- episode -------------------------------------------------------------------------------
     def reset(self, seed: int | None = None, hand_q=None, object_pose=None, wrist_pose=None,

@@ -99,7 +99,7 @@ def measure(frames: np.ndarray | Sequence[np.ndarray] | Sequence[Sequence[np.nda
         rt.reset()
         rk = np.empty((len(kps), len(rt.config.keypoint_sites), 3))
         for i, k in enumerate(kps):
-            q_prev = rt._q_solved
+            q_prev = rt.warm_start
             res = rt.retarget(k, t_s=None if rate is None else i / rate)
             times.append(res.solve_ms)
             iters.append(res.iterations)
@@ -107,7 +107,7 @@ def measure(frames: np.ndarray | Sequence[np.ndarray] | Sequence[Sequence[np.nda
             rk[i] = res.robot_keypoints
             if i < baseline_max_frames:
                 losses.append(rt.loss(k, res.q_solved, q_prev))
-                tip_err_solved.append(_tip_error(rt, k, res.q_solved))
+                tip_err_solved.append(rt.tip_error(k, res.q_solved))
         robot_kps.append(rk)
     ms = np.asarray(times)
     te = np.asarray(tip_err) * 1e3
@@ -134,12 +134,6 @@ def measure(frames: np.ndarray | Sequence[np.ndarray] | Sequence[Sequence[np.nda
     return out
 
 
-def _tip_error(rt: Retargeter, kp: np.ndarray, q: np.ndarray) -> np.ndarray:
-    X = rt.kinematics.forward(q)
-    wanted = np.asarray(rt.config.robot_wrist_m) + rt.config.scale * (kp[list(rt.config.human_tips)] - kp[0])
-    return np.linalg.norm(X[rt._tip_rows] - wanted, axis=1)
-
-
 def _slsqp_baseline(rt: Retargeter, streams: list[np.ndarray], max_frames: int) -> dict[str, Any] | None:
     """SLSQP (scipy) on the identical objective: the speed and loss a generic NLP solver reaches."""
     try:
@@ -161,7 +155,7 @@ def _slsqp_baseline(rt: Retargeter, streams: list[np.ndarray], max_frames: int) 
             q = np.clip(res.x, rt.q_lower, rt.q_upper)
             times.append((time.perf_counter() - t0) * 1e3)
             losses.append(vector_loss(kin, A, t, w, q, q_prev, spec, lengths))
-            tip_err.append(_tip_error(rt, k, q))
+            tip_err.append(rt.tip_error(k, q))
             q_prev = q
     ms = np.asarray(times)
     return {
@@ -252,12 +246,12 @@ def quality_figures(frames: np.ndarray, rate_hz: float, config: str | Path | Ret
         q.append(res.q)
         q_raw.append(res.q_solved)
         err.append(res.tip_error_m)
-        err_raw.append(_tip_error(rt, k, res.q_solved))
+        err_raw.append(rt.tip_error(k, res.q_solved))
         iters.append(res.iterations)
     q, q_raw = np.asarray(q), np.asarray(q_raw)
     err_mm, err_raw_mm = np.asarray(err) * 1e3, np.asarray(err_raw) * 1e3
     tips = [n.rsplit("/", 1)[-1] for n in rt.config.tip_sites]
-    X = np.stack([rt.kinematics.forward(qi)[rt._tip_rows] for qi in q])  # (N, 4, 3): index, middle, ring, thumb
+    X = np.stack([rt.tip_positions(qi) for qi in q])  # (N, 4, 3): index, middle, ring, thumb
     human = kps[:, list(rt.config.human_tips)]
     pinch = {}
     for i, name in enumerate(tips[:3]):

@@ -88,6 +88,11 @@ class MemoryBus:
         """Deliver msg to the node(s) reading `topic`."""
         self.latest(topic).value = msg
 
+    def last_received(self, topic: str, max_age_s: float | None = None) -> dict[str, Any] | None:
+        """The newest message put on topic (as `Bus.last_received`; ages are ignored)."""
+        reader = self.readers.get(topic)
+        return None if reader is None else reader.value
+
     def last_published(self, topic: str) -> dict[str, Any] | None:
         pub = self.publishers.get(topic)
         return None if pub is None else pub.last

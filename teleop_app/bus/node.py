@@ -253,6 +253,7 @@ class LatestValue:
                  on_message: Callable[[dict[str, Any]], None] | None = None) -> None:
         # After restart_after_s of silence from a session a lower seq is taken as a restarted publisher (one that
         # names no session of its own), not a stale message.
+        self.topic = topic
         self.restart_after_s = restart_after_s
         self._extra_gate = gate  # a node's own plausibility check, run after the freshness check
         self._on_update = on_update  # called (no arguments, on the Zenoh thread) after each new message is stored
@@ -422,6 +423,13 @@ class Bus:
         lv = LatestValue(self, topic, restart_after_s, gate, on_update, overrides_order, on_message)
         self._subs.append(lv)
         return lv
+
+    def last_received(self, topic: str, max_age_s: float | None = None) -> dict[str, Any] | None:
+        """The newest message this bus's `latest` readers of topic hold (what the node's next tick acts on; a test
+        waits on it to know a message got in), None when there is none, or it is older than max_age_s."""
+        held = [s.get_stamped(max_age_s) for s in self._subs if isinstance(s, LatestValue) and s.topic == topic]
+        held = [h for h in held if h[0] is not None]
+        return max(held, key=lambda h: h[1])[0] if held else None
 
     def start_heartbeat(self, rate_hz: float = 2.0, status: Callable[[], str] | None = None) -> Heartbeat:
         """Start publishing this node's heartbeat (once per Bus)."""

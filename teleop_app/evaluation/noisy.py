@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from controller.experts.loading import check_expert, grasp_cache, load_expert, task_config
+from controller.process_local import ProcessLocal
 from controller.ray_engine import check_engine
 from controller.vocabulary import DEFAULT_GUIDANCE_STRENGTH
 
@@ -43,15 +44,13 @@ class NoisyEvalConfig(RolloutSettings):
     references: tuple[str, ...] = ("expert", "noisy", "hold", "filtered")
 
 
-_WORKER: dict = {}
+WORKER: ProcessLocal[dict] = ProcessLocal("the eval noisy worker")  # cfg, policy, expert, cache
 
 
 def init_worker(cfg: NoisyEvalConfig) -> None:
     init_torch_worker()
-    _WORKER["cfg"] = cfg
-    _WORKER["policy"] = rollout_policy(cfg, cfg.seed)
-    _WORKER["expert"] = load_expert(cfg.expert, cfg.object_name)
-    _WORKER["cache"] = _grasp_cache(cfg)
+    WORKER.set({"cfg": cfg, "policy": rollout_policy(cfg, cfg.seed), "expert": load_expert(cfg.expert, cfg.object_name),
+                "cache": _grasp_cache(cfg)})
 
 
 def _grasp_cache(cfg: NoisyEvalConfig):
@@ -70,9 +69,9 @@ REFERENCES: tuple[str, ...] = ("expert", "noisy", "hold", "filtered")
 def _command(kind: str, cfg: NoisyEvalConfig, episode: int):
     """The command of a condition: the noisy expert (also what DexGen is guided by), the clean one, or hold still."""
     if kind in ("noisy", "filtered"):
-        return NoisyExpert(_WORKER["expert"], cfg.noise_rad, np.random.default_rng([cfg.seed, episode, 7]))
+        return NoisyExpert(WORKER.value["expert"], cfg.noise_rad, np.random.default_rng([cfg.seed, episode, 7]))
     if kind == "expert":
-        return PlainExpert(_WORKER["expert"])
+        return PlainExpert(WORKER.value["expert"])
     if kind == "hold":
         return HoldStill()
     raise ValueError(f"unknown reference {kind!r}; known: {REFERENCES}")
@@ -82,14 +81,15 @@ def run_episode(episode: int, alpha: float | None, kind: str = "noisy") -> dict:
     """One episode; alpha None = the raw command of `kind`, else the noisy expert through DexGen at strength alpha."""
     from controller.experts.anygrasp_env import AnygraspTask
 
-    cfg, policy = _WORKER["cfg"], _WORKER["policy"]
-    task = AnygraspTask(_task_config(cfg, episode), _WORKER["cache"], seed=cfg.seed + episode)
-    _WORKER["expert"].attach(task, seed=cfg.seed + episode)
+    w = WORKER.value
+    cfg, policy = w["cfg"], w["policy"]
+    task = AnygraspTask(_task_config(cfg, episode), w["cache"], seed=cfg.seed + episode)
+    w["expert"].attach(task, seed=cfg.seed + episode)
     command = _command("noisy" if alpha is not None else kind, cfg, episode)
     policy.reseed(cfg.seed + episode)
     r = run_trial(task, command, policy, alpha, cfg, filter_raw=kind == "filtered")
     # A planning expert (MPC) reports its cost per control step; the others plan nothing.
-    stats = getattr(_WORKER["expert"], "planning_stats", lambda: {"calls": 0})()
+    stats = getattr(w["expert"], "planning_stats", lambda: {"calls": 0})()
     r["expert_plan_ms"] = stats["plan_ms_p50"] if stats["calls"] else None
     return {"episode": episode, "alpha": alpha, "condition": kind if alpha is None else "assisted",
             "duration_s": r["duration_s"], "dropped": r["dropped"], "goals": r["goals"], "wall_s": r["wall_s"],
@@ -97,7 +97,7 @@ def run_episode(episode: int, alpha: float | None, kind: str = "noisy") -> dict:
             "correction_m": r["correction_m"], "id_error_m": r["id_error_m"], "sampled_motion_m": r["sampled_motion_m"]}
 
 
-def _run_job(job: tuple[int, float | None, str]) -> dict:
+def run_job(job: tuple[int, float | None, str]) -> dict:
     return run_episode(*job)
 
 
@@ -132,7 +132,7 @@ def run_noisy_eval(cfg: NoisyEvalConfig, progress: bool = True) -> dict:
     jobs = [(e, None, k) for k in kinds for e in range(cfg.episodes)]
     jobs += [(e, a, "assisted") for a in cfg.guidance_strengths for e in range(cfg.episodes)]
     t0 = time.perf_counter()
-    results = run_pool(init_worker, (cfg,), _run_job, jobs, cfg.workers, "eval noisy", progress, cfg.engine, cfg.ray_address)
+    results = run_pool(init_worker, (cfg,), run_job, jobs, cfg.workers, "eval noisy", progress, cfg.engine, cfg.ray_address)
     references = {k: _condition_summary([r for r in results if r["condition"] == k]) for k in kinds}
     raw = sorted((r for r in results if r["condition"] == "noisy"), key=lambda r: r["episode"])
     raw_d = np.array([r["duration_s"] for r in raw])

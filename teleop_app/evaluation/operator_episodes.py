@@ -10,6 +10,7 @@ import numpy as np
 from controller.experts.loading import grasp_cache
 from controller.grasps.cache import SHIPPED_GRASP_DIR
 from controller.model.guidance import GuidanceSettings
+from controller.process_local import ProcessLocal
 from teleop_app.bus import MemoryBus
 from teleop_app.tasks.catalog import DEFAULT_TASKS
 from teleop_app.tasks.operator import InverseRetargeter, OperatorConfig, intent_path
@@ -51,8 +52,6 @@ class EpisodeWorker:
     """One process's state for the operator-task episodes: the config, the inverse retargeter, and per object a grasp
     cache, a world and its grasp kinematics; the guidance node (one per process, reseeded per episode)."""
 
-    current: "EpisodeWorker | None" = None  # the worker of this process (set by init_worker)
-
     def __init__(self, cfg: TasksEvalConfig) -> None:
         self.cfg = cfg
         self.inverse = InverseRetargeter()
@@ -93,15 +92,16 @@ class EpisodeWorker:
         return self._guidance
 
 
+_WORKER: ProcessLocal[EpisodeWorker] = ProcessLocal("the operator-task episode worker")
+
+
 def init_worker(cfg: TasksEvalConfig) -> None:
     init_torch_worker()
-    EpisodeWorker.current = EpisodeWorker(cfg)
+    _WORKER.set(EpisodeWorker(cfg))
 
 
 def current_worker() -> EpisodeWorker:
-    if EpisodeWorker.current is None:
-        raise RuntimeError("no episode worker in this process: call init_worker(cfg) first")
-    return EpisodeWorker.current
+    return _WORKER.value
 
 
 def operator_intent(q_start: np.ndarray, q_goal: np.ndarray, cfg: TasksEvalConfig) -> tuple[np.ndarray, np.ndarray]:

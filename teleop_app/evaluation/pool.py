@@ -5,6 +5,7 @@ import multiprocessing as mp
 from functools import partial
 from typing import Callable, Iterable
 
+from controller.process_local import ProcessLocal
 from controller.ray_engine import check_engine
 
 
@@ -38,32 +39,28 @@ class WorkerStartError(RuntimeError):
     """A pool worker could not be set up (its initializer raised): the run ends with this one-line reason."""
 
 
-_start_error: str | None = None  # why this pool worker process could not be set up (None: it could)
+_START_ERROR: ProcessLocal[str] = ProcessLocal("why this pool worker could not start")  # unset: it could
 
 
 def _guarded_init(init: Callable, initargs: tuple) -> None:
-    global _start_error
     try:
         init(*initargs)
     except Exception as exc:  # noqa: BLE001 - any failure: reported by the worker's first job
-        _start_error = f"a worker could not start: {type(exc).__name__}: {exc}".splitlines()[0]
+        _START_ERROR.set(f"a worker could not start: {type(exc).__name__}: {exc}".splitlines()[0])
 
 
 def _guarded_job(job: Callable, item):
-    if _start_error is not None:
-        raise WorkerStartError(_start_error)
+    if _START_ERROR.is_set:
+        raise WorkerStartError(_START_ERROR.value)
     return job(item)
 
 
-_ray_initialized: tuple | None = None  # (init, initargs) this Ray worker process was set up with
+_RAY_SETUP: ProcessLocal[None] = ProcessLocal("this Ray worker's setup")  # keyed by (init, initargs)
 
 
 def _ray_job(init: Callable, initargs: tuple, job: Callable, item):
     """One job in a Ray worker: set the process up once per (init, initargs), as a pool's initializer would."""
-    global _ray_initialized
-    if _ray_initialized is None or _ray_initialized[0] is not init or _ray_initialized[1] != initargs:
-        init(*initargs)
-        _ray_initialized = (init, initargs)
+    _RAY_SETUP.get((init, initargs), lambda: init(*initargs))
     return job(item)
 
 

@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from controller.experts.loading import check_expert, grasp_cache, load_expert, task_config
+from controller.process_local import ProcessLocal
 
 from .anygrasp_trial import RolloutSettings, check_settings, rollout_policy, run_trial
 from .pool import init_torch_worker, run_pool
@@ -93,33 +94,32 @@ def validate(cfg: SimEvalConfig) -> None:
 
 
 # ---- one lane of one setting, in a worker ------------------------------------------------------
-_WORKER: dict = {}
+WORKER: ProcessLocal[dict] = ProcessLocal("the eval sim worker")  # cfg, policy, objects: name -> (task, expert)
 
 
 def init_worker(cfg: SimEvalConfig) -> None:
     init_torch_worker()
-    _WORKER.clear()
-    _WORKER.update(cfg=cfg, policy=rollout_policy(cfg, cfg.seed), objects={})
+    WORKER.set({"cfg": cfg, "policy": rollout_policy(cfg, cfg.seed), "objects": {}})
 
 
 def _object(name: str) -> tuple:
     """(task, expert) for an object, built once per worker; the task is re-seeded per trial, so reuse is exact."""
     from controller.experts.anygrasp_env import AnygraspTask
 
-    cfg = _WORKER["cfg"]
-    if name not in _WORKER["objects"]:
+    cfg, objects = WORKER.value["cfg"], WORKER.value["objects"]
+    if name not in objects:
         cap = cfg.trial_cap_s if cfg.trial_cap_s > 0 else cfg.budget_s
         task = AnygraspTask(task_config(name, cap, cfg.domain_randomization, cfg.wrist_orientation, cfg.seed),
                             grasp_cache(name, cfg.grasp_cache_dir, cfg.seed), seed=cfg.seed)
         expert = load_expert(cfg.expert, name)
         expert.attach(task, seed=cfg.seed)  # a privileged expert (MPC) plans on this task's simulator state
-        _WORKER["objects"][name] = (task, expert)
-    return _WORKER["objects"][name]
+        objects[name] = (task, expert)
+    return objects[name]
 
 
 def run_lane(object_name: str, kind: str, a: float | None, alpha: float | None, lane: int) -> dict:
     """Trials back to back for budget_s / lanes simulated seconds. kind "prior" (α = 0): the command is π_exp's."""
-    cfg, policy = _WORKER["cfg"], _WORKER["policy"]
+    cfg, policy = WORKER.value["cfg"], WORKER.value["policy"]
     task, expert = _object(object_name)
     lane_steps = max(1, round(cfg.budget_s / cfg.lanes / CONTROL_DT_S))
     used, k, trials = 0, 0, []
@@ -142,7 +142,7 @@ def run_lane(object_name: str, kind: str, a: float | None, alpha: float | None, 
     return {"key": (object_name, kind, a, alpha), "lane": lane, "trials": trials}
 
 
-def _run_job(job: tuple) -> dict:
+def run_job(job: tuple) -> dict:
     return run_lane(*job)
 
 
@@ -259,7 +259,7 @@ def run_sim_eval(cfg: SimEvalConfig, out_dir: str | Path | None = None, progress
     for obj in cfg.objects:
         grasp_cache(obj, cfg.grasp_cache_dir, cfg.seed)  # build the caches once here, not in every worker
     t0 = time.perf_counter()
-    lanes = run_pool(init_worker, (cfg,), _run_job, _jobs(cfg), cfg.workers, "eval sim", progress, cfg.engine, cfg.ray_address)
+    lanes = run_pool(init_worker, (cfg,), run_job, _jobs(cfg), cfg.workers, "eval sim", progress, cfg.engine, cfg.ray_address)
     rows = _rows(cfg, lanes)
     result = {**summarize(rows, cfg.guidance_strengths), "wall_s": time.perf_counter() - t0,
               "config": dataclasses.asdict(cfg), "grasp_caches": grasp_cache_digests(cfg.grasp_cache_dir, cfg.objects),

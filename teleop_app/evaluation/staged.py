@@ -216,9 +216,10 @@ def tip_geom_contacts(world) -> list[set[int]]:
     """Per fingertip (index, middle, ring, thumb): the object geoms (ObjectSpec.geoms indices) it touches."""
     d = world.data
     g1, g2 = d.contact.geom1[: d.ncon], d.contact.geom2[: d.ncon]
-    obj = np.asarray(world._obj_geoms)
+    layout = world.layout
+    obj = layout.object_geoms
     out: list[set[int]] = []
-    for tip in world._tip_geoms:
+    for tip in layout.fingertip_geoms:
         touched = set()
         for a, b in ((g1, g2), (g2, g1)):
             m = (a == tip) & np.isin(b, obj)

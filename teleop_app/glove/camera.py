@@ -536,6 +536,11 @@ class CameraSource:
         return (f"{state}, {self.tracking_hz(now):.0f} Hz; {st.tracked}/{st.captured} tracked, lost {st.no_hand}, "
                 f"low confidence {st.low_confidence}, wrong hand {st.wrong_hand}, two hands {st.two_hands}")
 
+    @property
+    def reading(self) -> bool:
+        """True while the capture thread runs (it keeps retrying a camera that delivers nothing)."""
+        return self._thread.is_alive()
+
     def close(self) -> None:
         self._stop.set()
         if self._thread.is_alive() and threading.current_thread() is not self._thread:

@@ -80,7 +80,7 @@ class ConsoleNodeConfig:
     settings: ConsoleSettings = field(default_factory=ConsoleSettings)
 
 
-class _HeartbeatTracker:
+class HeartbeatTracker:
     """Newest heartbeat per node, its arrival time, and the accepted-message rate between the last two."""
 
     def __init__(self) -> None:
@@ -181,14 +181,14 @@ class ConsoleNode:
         self.bus = bus
         self.origin = f"console:{os.getpid()}:{uuid.uuid4().hex[:8]}"
         self._stop = threading.Event()
-        self._pub_lock = threading.Lock()
+        self.publish_lock = threading.Lock()
         self._state = bus.latest(keys.ROBOT_STATE)
         self._teleop = bus.latest(keys.TELEOP_COMMAND)
         self._action = bus.latest(keys.CONTROLLER_ACTION)
         self._glove = bus.latest(keys.GLOVE_FRAME)  # a replay's position (replay_t_s) for the Seek slider
         self._camera_view = bus.latest(keys.CAMERA_VIEW)
-        self._config_pub = bus.publisher(keys.APP_CONFIG)  # BLOCK: a lost e-stop is not an option
-        self._heartbeats = _HeartbeatTracker()
+        self.config_pub = bus.publisher(keys.APP_CONFIG)  # BLOCK: a lost e-stop is not an option
+        self._heartbeats = HeartbeatTracker()
         self._live_rate = FrameRate()
         self._other_consoles: dict[str, float] = {}  # origin -> when its app_config last arrived
         self._had_clients = False
@@ -207,7 +207,7 @@ class ConsoleNode:
         self.app = ConsoleApp(
             app_cfg, self._model_for, self._on_settings, object_name=cfg.object_name,
             list_recordings=lambda: list_recordings(root), initial_settings=initial,
-            on_clients_changed=self._on_clients,
+            on_clients_changed=self.on_tab_count,
         )
         # Subscribe to app_config only now: what arrives from here on is shown in the page.
         self._subs = [bus.subscribe(keys.APP_CONFIG, self._on_app_config),
@@ -242,11 +242,11 @@ class ConsoleNode:
 
     def publish(self) -> dict[str, Any] | None:
         """Send the current settings as app_config (None if it could not be sent: counted and logged by the bus)."""
-        with self._pub_lock:
+        with self.publish_lock:
             # Read under the lock: a republish that read the settings before a release and sent after it would
             # engage the e-stop again.
             s = self.app.panel.settings
-            msg = self._config_pub.publish(**s.app_config_fields(self.origin))
+            msg = self.config_pub.publish(**s.app_config_fields(self.origin))
             self.published += 1
             if msg is not None:
                 self._last_sent_seq, self._last_sent_estop = int(msg["seq"]), bool(s.estop)
@@ -263,7 +263,7 @@ class ConsoleNode:
         if origin == self.origin:
             return  # our own message coming back
         if origin.startswith("console:"):
-            with self._pub_lock:
+            with self.publish_lock:
                 self._other_consoles[origin] = time.monotonic()  # another console: every tab is told
         s = ConsoleSettings.from_app_config(msg, base=self.app.panel.settings)
         self.app.apply_settings(s)
@@ -272,10 +272,10 @@ class ConsoleNode:
     def other_consoles(self) -> list[str]:
         """Consoles other than this one heard on app/config lately (they republish every second while running)."""
         now = time.monotonic()
-        with self._pub_lock:
+        with self.publish_lock:
             return sorted(o for o, t in self._other_consoles.items() if now - t <= self.cfg.heartbeat_stale_s)
 
-    def _on_clients(self, n: int) -> None:
+    def on_tab_count(self, n: int) -> None:
         if n > 0:
             self._had_clients = True
             return
@@ -340,18 +340,18 @@ class ConsoleNode:
         """
         self.camera_panel.update(self._camera_view.get(self.cfg.camera_view_fresh_s), self.app.panel.settings)
         state = self._state.get(self.cfg.state_fresh_s)
-        self._follow_robot_estop(state)
+        self.follow_robot_estop(state)
         return self.app.frame(state, self._teleop.get(self.cfg.state_fresh_s),
                               self._action.get(self.cfg.controller_fresh_s))
 
-    def _follow_robot_estop(self, state: dict[str, Any] | None) -> None:
+    def follow_robot_estop(self, state: dict[str, Any] | None) -> None:
         """The robot has taken our newest settings and still holds an e-stop (set by another publisher, or before this
         console started): show it engaged here and send it, which the robot takes as acknowledged, so one RELEASE
         from this console releases it."""
         safety = (state or {}).get("safety") or {}
         if not safety.get("estop") or self.app.panel.settings.estop:
             return
-        with self._pub_lock:
+        with self.publish_lock:
             if self._last_sent_estop:
                 return  # a release set on the page and not yet sent
             if safety.get("config_origin") != self.origin or int(safety.get("config_seq", -1)) < self._last_sent_seq:

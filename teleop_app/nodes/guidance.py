@@ -105,6 +105,11 @@ class GuidanceNode:
         self._status = "ok"
         log.info("guidance: loaded %s (%s)", path, self.cfg.guidance.precision)
 
+    @property
+    def status(self) -> str:
+        """The heartbeat's status line: ok, no checkpoint (and why), degraded (and why), non-finite output."""
+        return self._status
+
     def stop(self) -> None:
         self._stop.set()
 

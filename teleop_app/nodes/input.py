@@ -173,10 +173,15 @@ class InputNode:
         if isinstance(self.source, CameraSource) and self._status.startswith("ok"):
             # The camera's tracking state changes frame to frame; a camera that stopped delivering is an error.
             line = self.source.status()
-            return line if line.startswith("error") else f"ok: {self._describe()}"
+            return line if line.startswith("error") else f"ok: {self.describe()}"
         return self._status
 
     # ---- the source -------------------------------------------------------------------------------------
+    @property
+    def scene_count(self) -> int | None:
+        """The robot scene's reset_count the current stream was (re)started on; None before the first."""
+        return self._scene_count
+
     def _use(self, source: GloveSource, rate_hz: float) -> None:
         if self.source is not None:
             self.source.close()
@@ -186,7 +191,7 @@ class InputNode:
         self.error = ""
         recording = getattr(source, "recording", None)
         self.stats.recording_issues = [str(i) for i in recording.issues] if recording is not None else []
-        self._status = f"ok: {self._describe()}"
+        self._status = f"ok: {self.describe()}"
 
     def _idle(self, kind: str, status: str) -> None:
         if self.source is not None:
@@ -224,7 +229,7 @@ class InputNode:
         issues = self.stats.recording_issues
         if issues:
             self._status += f" (damaged: {issues[0]})"
-        log.info("input: now playing %s", self._describe())
+        log.info("input: now playing %s", self.describe())
 
     # ---- live: relay a device program's frames --------------------------------------------------------------
     def _relay(self, msg: dict[str, Any]) -> None:
@@ -352,7 +357,7 @@ class InputNode:
                     log.info("input: replay seek to %.2f s", float(target))
             self._seek_seq = seek_seq
         state = "paused" if src.paused else "playing"
-        self._status = f"ok: {self._describe()}, {state}" + (
+        self._status = f"ok: {self.describe()}, {state}" + (
             f" (damaged: {self.stats.recording_issues[0]})" if self.stats.recording_issues else "")
 
     # ---- publishing -------------------------------------------------------------------------------------
@@ -423,7 +428,7 @@ class InputNode:
         # Sources run on the monotonic clock (it never jumps); bus stamps are wall-clock, like Publisher.publish.
         wall_offset_s = time.time() - clock()
         start = next_poll = clock()
-        log.info("input: publishing %s on %s (%.1f Hz)", self._describe(), keys.GLOVE_FRAME, self.rate_hz)
+        log.info("input: publishing %s on %s (%.1f Hz)", self.describe(), keys.GLOVE_FRAME, self.rate_hz)
         while not self._stop.is_set():
             now = clock()
             if cfg.duration_s and now - start >= cfg.duration_s:
@@ -454,8 +459,8 @@ class InputNode:
                     self._status = "finished"
                     break
                 if not self._status.startswith("finished"):
-                    log.info("input: end of %s; waiting for a seek or another input", self._describe())
-                    self._status = f"finished: {self._describe()}"
+                    log.info("input: end of %s; waiting for a seek or another input", self.describe())
+                    self._status = f"finished: {self.describe()}"
             next_poll += self._poll_period_s()
             delay = next_poll - clock()
             if delay < -1.0:  # far behind (a stalled machine): skip the missed polls instead of racing
@@ -469,7 +474,7 @@ class InputNode:
                  f", {self.stats.invalid} refused by the schema" if self.stats.invalid else "")
         return self.stats
 
-    def _describe(self) -> str:
+    def describe(self) -> str:
         src = self.source
         if isinstance(src, ReplaySource):
             return f"replay of {self.name} (speed {src.speed:g}{', loop' if src.config.loop else ''})"

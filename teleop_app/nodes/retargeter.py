@@ -103,6 +103,11 @@ class RetargeterNode:
             return f"degraded: glove frames refused ({reasons})"
         return "waiting for glove"
 
+    @property
+    def hand_result(self):
+        """The RetargetResult the hand command is made from (the last good frame's, held while fingers are paused)."""
+        return self._hand
+
     def stop(self) -> None:
         self._stop.set()
         self._wake.set()
@@ -196,7 +201,7 @@ class RetargeterNode:
         engaged, paused = extra.get("clutch_engaged", True), extra.get("fingers_paused", False)
         return (engaged if isinstance(engaged, bool) else True), (paused if isinstance(paused, bool) else False)
 
-    def _on_frame(self, frame: dict[str, Any]) -> None:
+    def on_frame(self, frame: dict[str, Any]) -> None:
         """A new good glove frame: retarget the hand, update the wrist target (calibrating first if needed).
 
         Clutch out: the wrist target holds (so does the arm) while the operator repositions; clutch in again
@@ -273,7 +278,7 @@ class RetargeterNode:
         if frame is None:
             return None
         if int(frame["seq"]) != self._glove_seq or float(frame["t_s"]) != self._glove_t_s:
-            self._on_frame(frame)
+            self.on_frame(frame)
             self._glove_rx_ns, self._frame_command_ns = rx_ns, 0
         if self._reanchor_pending:
             self._reanchor_on_robot()

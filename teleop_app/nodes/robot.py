@@ -172,7 +172,12 @@ class RobotNode:
         self.stale_causes: dict[str, int] = {}  # holds per reason code (stale_causes.STALE_CAUSES), published
         self._stale_cause = ("", "")  # (code, log text) of the hold now or last
         self.ticks = 0
-        bus.start_heartbeat(cfg.heartbeat_hz, status=self._status)
+        bus.start_heartbeat(cfg.heartbeat_hz, status=self.status)
+
+    @property
+    def command_source(self) -> str:
+        """Where the hand's last target came from (hold | teleop | controller | estop | reset | no_config)."""
+        return self._source
 
     @staticmethod
     def _estop_path(setting: str, rig: str | None) -> Path | None:
@@ -180,7 +185,7 @@ class RobotNode:
             return default_estop_file(rig) if rig else None
         return Path(setting) if setting else None
 
-    def _status(self) -> str:
+    def status(self) -> str:
         obj = self.world.cfg.object_name or "no object"
         task = ""
         if self._task_pending:

@@ -197,6 +197,11 @@ class TrialSession:
     # --- queries --------------------------------------------------------------------------------------------
 
     @property
+    def has_robot_and_settings(self) -> bool:
+        """A robot_state and an app_config have come in: a trial started now logs both."""
+        return self._latest_state is not None and self._app_config is not None
+
+    @property
     def running(self) -> bool:
         return self._trial is not None
 

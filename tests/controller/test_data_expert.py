@@ -142,10 +142,10 @@ def test_drop_filter_flags_the_last_two_seconds(tmp_path, grasp_dir):
     n = 12
     hist, kp = np.zeros((n + 1, 288)), np.zeros((n + 1, 8, 3))
     tgt, wrist, obj = np.zeros((n, 16)), np.tile(np.r_[0, 0, 0, PALM_UP_QUAT], (n, 1)), np.zeros((n, 7))
-    rows = rec._rows(hist, kp, tgt, wrist, obj, True, 0, 0, 1, 0)
+    rows = rec.episode_rows(hist, kp, tgt, wrist, obj, True, 0, 0, 1, 0)
     # states n−4..n are flagged; a row touches states t..t+2, so rows from t = n−6 on are flagged
     assert rows["drop_flag"].tolist() == [0] * (n - 1 - 5) + [1] * 5
-    kept = rec._rows(hist, kp, tgt, wrist, obj, False, 0, 0, 1, 0)
+    kept = rec.episode_rows(hist, kp, tgt, wrist, obj, False, 0, 0, 1, 0)
     assert kept["drop_flag"].sum() == 0
 
 

@@ -40,15 +40,11 @@ def test_kept_transitions_replay_to_the_saved_state_and_are_held(grown):
         assert np.linalg.norm(pos - tree.obj_pos[tree.parent[child]]) <= cfg.max_step_translation_m
 
 
-def test_open_hand_is_rejected_during_the_step(grown):
+def test_open_hand_is_rejected_during_the_step(grown, monkeypatch):
     ex, tree = grown
-    ex._sample_action_orig = ex._sample_action
-    ex._sample_action = lambda t, node: HAND_Q_LOWER.copy()  # fling the fingers open: no fingertip holds the cube
-    try:
-        n_before = tree.n
-        child, verdict = ex.expand(tree, 0)
-    finally:
-        ex._sample_action = ex._sample_action_orig
+    monkeypatch.setattr(ex, "sample_action", lambda t, node: HAND_Q_LOWER.copy())  # fling the fingers open
+    n_before = tree.n
+    child, verdict = ex.expand(tree, 0)  # no fingertip holds the cube
     assert child == -1 and verdict != Verdict.HELD
     assert tree.n == n_before
 

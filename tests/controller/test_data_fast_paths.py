@@ -8,6 +8,7 @@ import pytest
 from controller.data.exploration import STATE_SPEC, ExplorationConfig, Explorer
 from controller.data.held import PALM_BIT, HeldTestConfig, Verdict, check_held
 from controller.data.seeds import build_fallback_seeds
+from controller.world.allegro import PALM_CENTER_M
 
 _TIP_BITS = np.array([2 << i for i in range(4)])
 
@@ -49,7 +50,7 @@ def _ref_angle(q0, q1):
 def _ref_check_held(probe, cfg, start_pos, start_quat, prev_pos, prev_quat, dt_s, final):
     pos, quat = _ref_object_in_hand(probe)
     bits, touching = _ref_contact_bits(probe)
-    if not touching or float(np.linalg.norm(pos - probe._palm_center)) > cfg.max_palm_distance_m:
+    if not touching or float(np.linalg.norm(pos - np.asarray(PALM_CENTER_M))) > cfg.max_palm_distance_m:
         return Verdict.DROPPED, pos, quat, bits
     moved = float(np.linalg.norm(pos - start_pos))
     if moved > cfg.max_step_translation_m or _ref_angle(quat, start_quat) > cfg.max_step_rotation_rad:

@@ -78,6 +78,6 @@ def test_failed_nodes_take_smaller_actions(explorer):
     scale = ex.cfg.action_scale_rad
     for failures, bound in [(0, scale), (1, scale / 2), (3, scale / 8)]:
         tree.failures[0] = failures
-        steps = np.array([ex._sample_action(tree, 0) - base for _ in range(200)])
+        steps = np.array([ex.sample_action(tree, 0) - base for _ in range(200)])
         assert np.abs(steps).max() <= bound + 1e-12
         assert np.abs(steps).max() > 0.8 * bound  # the whole (shrunk) range is used, bar the joint limits

@@ -44,7 +44,7 @@ def _run(cache, seed_env: int = 0):
     env = AnygraspEnv(AnygraspConfig(seed=seed_env, wrist=WristConfig(moving=False)), cache, n_envs=2)
     actor, critic = env.reset()
     ppo = PPO(actor.shape[1], critic.shape[1], tiny_config())
-    ppo._obs = (actor, critic)
+    ppo.continue_from((actor, critic))
     rollout = ppo.collect(env)
     return ppo, rollout
 

@@ -166,7 +166,7 @@ def test_fast_unet_matches_module_path():
         cond = fresh.net.encode_condition(fresh.normalizer.normalize("state", state), mode)
         mods = fresh.fast_unet.modulation(cond, table)
         kw = dict(offset_mean=fresh.normalizer.mean["keypoint_offsets"], offset_std=fresh.normalizer.std["keypoint_offsets"],
-                  clip_lo=fresh._clip_lo, clip_hi=fresh._clip_hi, input_offsets=torch.full((3, 48), 0.01),
+                  clip_lo=fresh.offset_clip_bounds[0], clip_hi=fresh.offset_clip_bounds[1], input_offsets=torch.full((3, 48), 0.01),
                   guidance_strength=0.7)
         fast = guided_ddim(lambda xk, k: fresh.fast_unet(xk, mods[k]), plan, x, **kw)
         ref = guided_ddim(reference_denoiser(fresh.net.unet, cond, plan), plan, x, **kw)

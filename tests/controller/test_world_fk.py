@@ -118,7 +118,7 @@ def test_world_keypoints_are_in_hand_base_frame():
     rng = np.random.default_rng(3)
     for q in random_configs(LIMITS, 5, seed=2):
         world.reset(hand_q=q)
-        world.data.qpos[world._arm_qadr] = world.arm_q + rng.uniform(-0.3, 0.3, 7)
+        world.data.qpos[world.layout.arm_qpos] = world.arm_q + rng.uniform(-0.3, 0.3, 7)
         mujoco.mj_forward(world.model, world.data)
         np.testing.assert_allclose(world.keypoints(), reference_keypoints(q), atol=1e-6)
 

@@ -34,13 +34,13 @@ def grasp(world: World) -> np.ndarray:
 
 
 def hand_bodies_touching_object(world: World) -> set[int]:
-    m, d = world.model, world.data
+    m, d, obj, hand = world.model, world.data, world.layout.object_body, world.layout.hand_geoms
     bodies = set()
     for i in range(d.ncon):
         g1, g2 = d.contact.geom1[i], d.contact.geom2[i]
-        if m.geom_bodyid[g1] == world._obj_body or m.geom_bodyid[g2] == world._obj_body:
-            other = g2 if m.geom_bodyid[g1] == world._obj_body else g1
-            if other in world._hand_geoms:
+        if m.geom_bodyid[g1] == obj or m.geom_bodyid[g2] == obj:
+            other = g2 if m.geom_bodyid[g1] == obj else g1
+            if other in hand:
                 bodies.add(int(m.geom_bodyid[other]))
     return bodies
 

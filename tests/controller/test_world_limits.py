@@ -27,7 +27,7 @@ def test_saturated_targets_respect_limits_and_torque(arm_world):
     """±10 rad square-wave targets: joints stay in range, torque within effort, nothing blows up."""
     w = arm_world
     w.reset()
-    hand_act = w._hand_act
+    hand_act = w.layout.hand_actuators
     lim_tol = 0.01  # rad: MuJoCo joint limits are soft constraints
     for k in range(10):
         sign = 1.0 if k % 2 == 0 else -1.0
@@ -53,7 +53,7 @@ def test_non_finite_target_rejected(arm_world):
         with pytest.raises(ValueError):
             w.set_hand_target(bad)
         np.testing.assert_array_equal(w.hand_target, good)
-        np.testing.assert_array_equal(w.data.ctrl[w._hand_act], good)
+        np.testing.assert_array_equal(w.data.ctrl[w.layout.hand_actuators], good)
     with pytest.raises(ValueError):
         w.set_hand_target(np.zeros(15))
     arm_good = w.set_arm_target(ARM_HOME_Q + 10.0)
@@ -97,8 +97,8 @@ def test_randomization_is_seeded_and_restores_nominal():
     assert not np.array_equal(_dr_fields(c)["body_mass"], _dr_fields(a)["body_mass"])
 
     # Values stay within the table's ranges around nominal, however many resets (no accumulation).
-    obj = a._obj_body
-    geoms = a._obj_geoms
+    obj, geoms = a.layout.object_body, a.layout.object_geoms
+    act, dof = a.layout.hand_actuators, a.layout.hand_dof
     for _ in range(20):
         a.reset()
         ep = a.episode
@@ -106,10 +106,10 @@ def test_randomization_is_seeded_and_restores_nominal():
         assert 0.5 <= a.model.geom_friction[geoms[0], 0] <= 1.2
         np.testing.assert_allclose(a.model.geom_size[geoms], nominal["geom_size"][geoms] * ep.object_scale)
         assert 0.95 <= ep.object_scale <= 1.05
-        kp = a.model.actuator_gainprm[a._hand_act, 0] / nominal["actuator_gainprm"][a._hand_act, 0]
-        kd = a.model.dof_damping[a._hand_dadr] / nominal["dof_damping"][a._hand_dadr]
+        kp = a.model.actuator_gainprm[act, 0] / nominal["actuator_gainprm"][act, 0]
+        kd = a.model.dof_damping[dof] / nominal["dof_damping"][dof]
         assert np.all((kp >= 0.8) & (kp <= 1.1)) and np.all((kd >= 0.7) & (kd <= 1.2))
-        np.testing.assert_allclose(a.model.actuator_biasprm[a._hand_act, 1], -a.model.actuator_gainprm[a._hand_act, 0])
+        np.testing.assert_allclose(a.model.actuator_biasprm[act, 1], -a.model.actuator_gainprm[act, 0])
 
     # Turning randomization off restores the nominal model exactly.
     a.cfg.randomization.enabled = False
@@ -129,7 +129,7 @@ def test_random_force_and_noise_only_when_enabled():
     forces = []
     for _ in range(30):
         noisy.step()
-        forces.append(np.linalg.norm(noisy.data.xfrc_applied[noisy._obj_body, :3]))
+        forces.append(np.linalg.norm(noisy.data.xfrc_applied[noisy.layout.object_body, :3]))
     assert max(forces) > 0.0
     assert max(forces) < 10 * 2.0 * 0.25  # scale ≤ 2, mass ≤ 0.25 kg, |N(0, I3)| < 10
     err = np.stack([noisy.observation()["hand_q"] - noisy.hand_q for _ in range(200)])

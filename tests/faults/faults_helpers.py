@@ -42,12 +42,12 @@ class RobotRig:
 
     def send_config(self, **kw):
         sent = self.config.publish(**config_fields(**kw))
-        assert wait_for(lambda: (m := self.node._config.get()) is not None and m["seq"] == sent["seq"], 5.0)
+        assert wait_for(lambda: (m := self.node.bus.last_received(keys.APP_CONFIG)) is not None and m["seq"] == sent["seq"], 5.0)
         return sent
 
     def send_teleop(self, *args, **kw):
         sent = self.teleop.publish(**command_fields(*args, **kw))
-        assert wait_for(lambda: (m := self.node._teleop.get()) is not None and m["seq"] == sent["seq"], 5.0)
+        assert wait_for(lambda: (m := self.node.bus.last_received(keys.TELEOP_COMMAND)) is not None and m["seq"] == sent["seq"], 5.0)
         return sent
 
 

@@ -230,13 +230,13 @@ def test_guidance_refuses_ddim_1000_and_reports_degraded_when_it_cannot_act(chec
         assert acts and all(a["ddim_steps"] == 8 for a in acts)
         # A valid message the model cannot follow (an unknown mode): no action, and health says why.
         cfg_pub.put(_app_config(2, mode="no_such_mode"))
-        assert wait_for(lambda: (node._config.get() or {}).get("mode") == "no_such_mode", 5.0)
+        assert wait_for(lambda: (node.bus.last_received(keys.APP_CONFIG) or {}).get("mode") == "no_such_mode", 5.0)
         assert not ticks()
         assert wait_for(lambda: str((beats.get() or {}).get("status", "")).startswith("degraded"), 5.0), beats.get()
         assert "no_such_mode" in beats.get()["status"]
         # Fixed: actions again and health back to ok.
         cfg_pub.put(_app_config(3))
-        assert wait_for(lambda: (node._config.get() or {}).get("seq") == 3, 5.0)
+        assert wait_for(lambda: (node.bus.last_received(keys.APP_CONFIG) or {}).get("seq") == 3, 5.0)
         assert ticks()
         assert wait_for(lambda: (beats.get() or {}).get("status") == "ok", 5.0), beats.get()
     finally:

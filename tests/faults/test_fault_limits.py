@@ -54,7 +54,8 @@ def test_controller_actions_are_limited_too(robot_rig):
             keypoint_offsets=np.zeros((2, 8, 3)), input_offsets=np.zeros((2, 8, 3)), assist=True,
             guidance_strength=1.0, ddim_steps=10, latency_ms=1.0)
         # noqa below: the lambda runs inside this iteration (wait_for), so it sees this `sent`.
-        assert wait_for(lambda: (m := rig.node._action.get()) is not None and m["seq"] == sent["seq"], 5.0)  # noqa: B023
+        assert wait_for(lambda: (m := rig.node.bus.last_received(rig.action.topic)) is not None  # noqa: B023
+                        and m["seq"] == sent["seq"], 5.0)  # noqa: B023
         states.append(rig.node.tick())
     assert {s["command_source"] for s in states} == {"controller"}
     assert np.all(_steps(states, "hand_q_target") <= world.HAND_QD_MAX * DT + 1e-9)

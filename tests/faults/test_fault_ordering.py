@@ -17,7 +17,7 @@ def test_estop_from_a_relaunched_console_is_honoured(robot_rig):
     assert before.wait_matched(5.0)
     for _ in range(30):
         before.publish(**config_fields(origin="console:111:aaaa"))
-    assert wait_for(lambda: (m := rig.node._config.get()) is not None and m["seq"] == 29, 5.0)
+    assert wait_for(lambda: (m := rig.node.bus.last_received(keys.APP_CONFIG)) is not None and m["seq"] == 29, 5.0)
     relaunched = rig.bus.publisher(keys.APP_CONFIG)  # a new process: a new origin, seq from 0
     assert relaunched.wait_matched(5.0)
     relaunched.publish(**config_fields(estop=True, origin="console:222:bbbb"))
@@ -33,7 +33,7 @@ def test_a_peer_with_a_huge_seq_and_future_time_locks_nobody_out(robot_rig):
     assert console.wait_matched(5.0) and peer.wait_matched(5.0)
     console.publish(**config_fields(origin="console:1:c"))
     peer.publish(**config_fields(), seq=2**40, t_s=time.time() + 1e6)  # no origin of its own
-    assert wait_for(lambda: (m := rig.node._config.get()) is not None and m["seq"] == 2**40, 5.0)
+    assert wait_for(lambda: (m := rig.node.bus.last_received(keys.APP_CONFIG)) is not None and m["seq"] == 2**40, 5.0)
     console.publish(**config_fields(estop=True, origin="console:1:c"))
     assert _estop_within(rig)
     console.publish(**config_fields(estop=False, origin="console:1:c"))  # and the console can release it again
@@ -45,7 +45,7 @@ def test_an_estop_out_of_order_is_still_honoured(robot_rig):
     console = rig.bus.publisher(keys.APP_CONFIG)
     assert console.wait_matched(5.0)
     console.publish(**config_fields(origin="console:1:c"), seq=100)
-    assert wait_for(lambda: (m := rig.node._config.get()) is not None and m["seq"] == 100, 5.0)
+    assert wait_for(lambda: (m := rig.node.bus.last_received(keys.APP_CONFIG)) is not None and m["seq"] == 100, 5.0)
     console.publish(**config_fields(estop=True, origin="console:1:c"), seq=50)
     assert _estop_within(rig)
 
@@ -57,7 +57,7 @@ def test_a_console_that_never_saw_the_estop_cannot_release_it(robot_rig):
     a.publish(**config_fields(estop=True, origin="console:1:a"))
     assert _estop_within(rig)
     sent = b.publish(**config_fields(estop=False, origin="console:2:b"))  # e.g. a stale 1 Hz republish
-    assert wait_for(lambda: (m := rig.node._config.get()) is not None and m["seq"] == sent["seq"]
+    assert wait_for(lambda: (m := rig.node.bus.last_received(keys.APP_CONFIG)) is not None and m["seq"] == sent["seq"]
                     and m["extra"]["origin"] == "console:2:b", 5.0)
     states = [rig.node.tick() for _ in range(20)]
     assert {s["command_source"] for s in states} == {"estop"}
@@ -76,7 +76,7 @@ def test_two_estops_between_ticks_are_both_seen(robot_rig):
     b.publish(**config_fields(origin="console:2:b"))
     a.publish(**config_fields(estop=True, origin="console:1:a"))
     sent = b.publish(**config_fields(estop=False, origin="console:2:b"))
-    assert wait_for(lambda: (m := rig.node._config.get()) is not None and m["seq"] == sent["seq"], 5.0)
+    assert wait_for(lambda: (m := rig.node.bus.last_received(keys.APP_CONFIG)) is not None and m["seq"] == sent["seq"], 5.0)
     assert rig.node.tick()["command_source"] == "estop"
 
 
@@ -107,10 +107,10 @@ def test_one_teleop_command_with_an_absurd_seq_holds_nothing(robot_rig):
     odd = rig.bus.publisher(keys.TELEOP_COMMAND)  # another publisher (before issue 24's ACL: any peer)
     assert odd.wait_matched(5.0)
     odd.publish(seq=2**63 - 1, **command_fields(hand))
-    assert wait_for(lambda: (m := rig.node._teleop.get()) is not None and m["seq"] == 2**63 - 1, 5.0)
+    assert wait_for(lambda: (m := rig.node.bus.last_received(keys.TELEOP_COMMAND)) is not None and m["seq"] == 2**63 - 1, 5.0)
     t0 = time.monotonic()
     sent = rig.send_teleop(hand)  # the real retargeter's next command (seq 5) is taken at once ...
-    assert time.monotonic() - t0 < 0.5 and rig.node._teleop.get()["seq"] == sent["seq"]
+    assert time.monotonic() - t0 < 0.5 and rig.node.bus.last_received(keys.TELEOP_COMMAND)["seq"] == sent["seq"]
     assert rig.node.tick()["command_source"] == "teleop"
     rejected = rig.robot_bus.counters()[keys.TELEOP_COMMAND].get("rejected", {})
     assert rejected.get("stale.seq", 0) == 0, rejected  # ... and none is refused
@@ -126,7 +126,7 @@ def test_a_release_older_than_its_consoles_estop_is_refused_whatever_the_delay(r
     assert _estop_within(rig)
     time.sleep(1.2)  # longer than LatestValue's restart_after_s: seq 8 now passes as a "restarted publisher"
     console.publish(**config_fields(estop=False, origin="console:1:c"), seq=8)
-    assert wait_for(lambda: (m := rig.node._config.get()) is not None and m["seq"] == 8, 5.0)
+    assert wait_for(lambda: (m := rig.node.bus.last_received(keys.APP_CONFIG)) is not None and m["seq"] == 8, 5.0)
     states = [rig.node.tick() for _ in range(20)]
     assert {s["command_source"] for s in states} == {"estop"}, "a release older than the e-stop released it"
     assert states[-1]["safety"]["estop_releases_refused"] >= 1

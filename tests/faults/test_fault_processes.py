@@ -60,13 +60,13 @@ def test_console_killed_and_relaunched_estop_is_honoured(rig, tmp_path):
     cfg = ConsoleNodeConfig(port=0, state_file=str(state_file), adopt_wait_s=0.0, study="")
     node = ConsoleNode(cfg, Bus(topo.bus_for("console"), node="console"))
     try:
-        assert node._config_pub.wait_matched(10.0)  # connected to the robot (a click before that is republished)
-        node.app.panel._edit(estop=True)  # what the E-STOP button's click does
+        assert node.config_pub.wait_matched(10.0)  # connected to the robot (a click before that is republished)
+        node.app.panel.edit(estop=True)  # what the E-STOP button's click does
         assert wait_for(lambda: (s := rig.log.latest()) is not None and s["command_source"] == "estop", 2.0), \
             "the relaunched console's E-STOP was refused"
         # The console's banner follows the robot's own report (its state reader gets it a moment later).
         assert wait_for(lambda: node.tick() is not None and "robot reports" in node.app.panel.estop_banner.content, 2.0)
-        node.app.panel._edit(estop=False)
+        node.app.panel.edit(estop=False)
         assert wait_for(lambda: rig.log.latest()["command_source"] != "estop", 2.0)
     finally:
         node.close()

@@ -74,7 +74,7 @@ def test_configured_source_name_and_takeover_after_silence():
         # A restarted glove program (a new session) is followed once the old one has been silent long enough.
         time.sleep(0.4)
         stranger.put(frame(100, "live_glove"))
-        assert wait_for(lambda: (node._glove.get() or {}).get("session") == stranger._session, 3.0)
+        assert wait_for(lambda: (node.bus.last_received(keys.GLOVE_FRAME) or {}).get("session") == buses[2].session_id, 3.0)
     finally:
         for b in buses:
             b.close()

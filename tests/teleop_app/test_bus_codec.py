@@ -295,7 +295,7 @@ def test_thousand_garbled_payloads_per_topic(schema_name: str, caplog: pytest.Lo
     bus = Bus(BusConfig(), node="fuzz", session=session)  # type: ignore[arg-type]
     topic = TOPIC_OF_SCHEMA[schema_name]
     got: list[dict[str, Any]] = []
-    bus.subscribe(topic, got.append)
+    sub = bus.subscribe(topic, got.append)
     lv = bus.latest(topic)
     rng = np.random.default_rng(1234)
     must_reject = 0
@@ -308,7 +308,7 @@ def test_thousand_garbled_payloads_per_topic(schema_name: str, caplog: pytest.Lo
         good = example(schema_name, seed=99999, t_s=2e9, **({"seq": 10**9} if SCHEMAS[schema_name].field("seq") else {}))
         for cb in session.callbacks:
             cb(_FakeSample(keys.key(topic), encode(good)))
-    c = bus._subs[0].counters()[topic]
+    c = sub.counters()[topic]
     assert c["received"] == 1001
     assert c["accepted"] + c["rejected_total"] == 1001
     assert c["rejected_total"] >= must_reject

@@ -201,14 +201,14 @@ def test_malformed_wire_messages_counted_and_subscriber_survives() -> None:
     nodes, base, rig = ["robot", "vandal"], find_free_base_port(2), _rig()
     bus = Bus(BusConfig.from_dict(_cfg("robot", nodes, base, rig)), node="robot")
     good: list[int] = []
-    bus.subscribe(keys.ROBOT_STATE, lambda m: good.append(m["seq"]))
+    sub = bus.subscribe(keys.ROBOT_STATE, lambda m: good.append(m["seq"]))
     lv = bus.latest(keys.ROBOT_STATE)
     child = _Child(_garbage_child, _cfg("vandal", nodes, base, rig))
     try:
         assert child.get() == "sent"
         assert wait_for(lambda: len(good) == 10, 10.0), good
         assert good == list(range(100, 110))
-        sub_counts = bus._subs[0].counters()[keys.ROBOT_STATE]
+        sub_counts = sub.counters()[keys.ROBOT_STATE]
         assert sub_counts["received"] == 60 and sub_counts["accepted"] == 10 and sub_counts["rejected_total"] == 50
         rej = sub_counts["rejected"]
         assert rej["schema.wrong_version"] == 10 and rej["schema.non_finite"] == 10 and rej["schema.wrong_shape"] == 10

@@ -14,6 +14,7 @@ from teleop_app.bus import Bus, find_free_base_port, keys
 from teleop_app.nodes.console import ConsoleNode, ConsoleNodeConfig, list_recordings
 from teleop_app.topology import NODE_TABLE, TopologyConfig
 from web import ConsoleSettings
+from web.viser_private import page_clicks
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -116,21 +117,21 @@ def test_disconnect_policy(rig):
     test_bus.subscribe(keys.APP_CONFIG, got)
     node = make_node(console_bus, on_disconnect="hold")
     try:
-        node._on_clients(0)  # no tab ever opened: nothing happens
+        node.on_tab_count(0)  # no tab ever opened: nothing happens
         assert node.app.panel.settings.estop is False
-        node._on_clients(1)
-        node._on_clients(2)
-        node._on_clients(1)  # one of two tabs closed: still nothing
+        node.on_tab_count(1)
+        node.on_tab_count(2)
+        node.on_tab_count(1)  # one of two tabs closed: still nothing
         assert node.app.panel.settings.estop is False
-        node._on_clients(0)
+        node.on_tab_count(0)
         assert node.app.panel.settings.estop is True
         assert wait_for(lambda: any(m["estop"] for m in got.snapshot()), 3.0), "estop was not published"
     finally:
         node.close()
     node = make_node(console_bus, on_disconnect="continue")
     try:
-        node._on_clients(1)
-        node._on_clients(0)
+        node.on_tab_count(1)
+        node.on_tab_count(0)
         assert node.app.panel.settings.estop is False
     finally:
         node.close()
@@ -218,7 +219,7 @@ def test_trial_panel_sets_assist_for_the_blinded_label_and_refuses_a_second_star
             panel.condition.value = label
             panel.task.value = "screwdriver_use"
             n = len(got.snapshot())
-            panel._do(None, "start", panel._start)
+            page_clicks(panel.start_button)
             assert node.trials.running, panel.message
             want = label == dexgen
             assert node.app.panel.settings.assist is want and node.app.panel.settings.task == "screwdriver_use"
@@ -226,10 +227,10 @@ def test_trial_panel_sets_assist_for_the_blinded_label_and_refuses_a_second_star
             # A second start (another tab: the GUI is shared) is refused with the running trial's name.
             running = node.trials.status().trial_id
             panel.condition.value = "B" if label == "A" else "A"
-            panel._do(None, "start", panel._start)
+            page_clicks(panel.start_button)
             assert "refused" in panel.message and running in panel.message
             assert node.app.panel.settings.assist is want, "a refused start changed assist"
-            panel._do(None, "mark", lambda: node.trial_panel.cb.mark("success"))
+            page_clicks(panel.success_button)
             assert not node.trials.running
         node.trial_controls.refresh_panel()
         assert "success" in panel.status_box.content and "teleop" not in panel.status_box.content
@@ -249,7 +250,7 @@ def test_a_one_off_node_leaves_the_status_table_once_it_is_gone(monkeypatch):
 
     now = [1000.0]
     monkeypatch.setattr(console_mod.time, "monotonic", lambda: now[0])
-    tracker = console_mod._HeartbeatTracker()
+    tracker = console_mod.HeartbeatTracker()
     for node in ("robot", "record-cli"):
         tracker.on_heartbeat({"node": node, "t_s": time.time(), "status": "ok", "rate_hz": 2.0, "pid": 1})
     now[0] += 5.0
@@ -296,7 +297,7 @@ def test_a_republish_racing_a_release_sends_the_release(rig):
     node.app.apply_settings(dataclasses.replace(node.app.panel.settings, estop=True))
     node.publish()
     sent: list[dict] = []
-    with node._pub_lock:  # the republish thread waits here, as when a release is being sent
+    with node.publish_lock:  # the republish thread waits here, as when a release is being sent
         racer = threading.Thread(target=lambda: sent.append(node.publish()))
         racer.start()
         time.sleep(0.2)
@@ -316,10 +317,10 @@ def test_a_release_set_but_not_yet_sent_is_not_undone_by_the_robot_report(rig):
     sent = node.publish()
     node.app.apply_settings(dataclasses.replace(node.app.panel.settings, estop=False))  # the click, before its send
     report = {"safety": {"estop": True, "config_origin": node.origin, "config_seq": int(sent["seq"])}}
-    node._follow_robot_estop(report)
+    node.follow_robot_estop(report)
     assert node.app.panel.settings.estop is False, "the robot's report of the old e-stop undid the release"
     # Once the release is sent and the robot has seen it but still holds (another console's e-stop), show it.
     sent = node.publish()
-    node._follow_robot_estop({"safety": {"estop": True, "config_origin": node.origin,
+    node.follow_robot_estop({"safety": {"estop": True, "config_origin": node.origin,
                                          "config_seq": int(sent["seq"])}})
     assert node.app.panel.settings.estop is True

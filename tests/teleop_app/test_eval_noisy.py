@@ -111,11 +111,11 @@ def test_precision_reaches_the_policy_and_int8_is_refused_where_it_has_no_gradie
                                              grasp_cache_dir=str(tmp_path / "grasps"))))
     noisy.init_worker(cfg)  # what each worker process runs first
     try:
-        assert noisy._WORKER["policy"].precision == "int8"
+        assert noisy.WORKER.value["policy"].precision == "int8"
         row = noisy.run_episode(0, 0.05)
         assert row["condition"] == "assisted" and row["sampled_motion_m"] > 0
     finally:
-        noisy._WORKER.clear()
+        noisy.WORKER.clear()
     assert run_noisy_eval(cfg, progress=False)["config"]["guidance"]["precision"] == "int8"
     with pytest.raises(ValueError, match="int8"):  # the chosen target needs gradients through the policy
         run_noisy_eval(noisy_config(precision="int8"), progress=False)
@@ -419,6 +419,6 @@ def test_a_worker_that_cannot_start_ends_the_pool_with_its_reason(tmp_path):
     cfg = noisy_config(episodes=1, checkpoint=str(tmp_path / "missing"), grasp_cache_dir=str(tmp_path / "grasps"))
     t0 = time.monotonic()
     with pytest.raises(WorkerStartError, match="a worker could not start: ValueError: no checkpoint.json"):
-        run_pool(noisy.init_worker, (cfg,), noisy._run_job, [(0, None, "noisy"), (0, 0.2, "assisted")], 2,
+        run_pool(noisy.init_worker, (cfg,), noisy.run_job, [(0, None, "noisy"), (0, 0.2, "assisted")], 2,
                  "test", progress=False)
     assert time.monotonic() - t0 < 60

@@ -101,7 +101,7 @@ def test_seeds_make_runs_identical(assets):
                 for kind, a, alpha in (("noisy", 0.2, 0.05), ("slow", 0.5, None), ("noisy", 0.2, 0.05),
                                        ("slow", 0.5, None))]
     finally:
-        sim._WORKER.clear()
+        sim.WORKER.clear()
 
     def strip(run):
         return [{k: v for k, v in t.items() if k != "wall_s"} for t in run["trials"]]

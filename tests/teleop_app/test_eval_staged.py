@@ -98,9 +98,10 @@ def test_thumb_on_the_syringe_pad_is_seen():
     world = World(WorldConfig(object_name="syringe", with_arm=False))
     world.step(0.05)
     # Put the pad right on the thumb tip: object x along the world x, pad centre at the tip.
-    tip = world.data.geom_xpos[world._tip_geoms[3]].copy()
+    tip = world.data.geom_xpos[world.layout.fingertip_geoms[3]].copy()
     centre = tip + np.array([0.097 + 0.002 + 0.011, 0, 0])  # pad (x = -0.097) 1 mm into the tip sphere
-    world.data.qpos[world._obj_qadr:world._obj_qadr + 7] = np.r_[centre, 1, 0, 0, 0]
+    o = world.layout.object_qpos
+    world.data.qpos[o:o + 7] = np.r_[centre, 1, 0, 0, 0]
     import mujoco
     mujoco.mj_forward(world.model, world.data)
     contacts = tip_geom_contacts(world)

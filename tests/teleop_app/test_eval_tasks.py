@@ -48,13 +48,13 @@ def test_noise_free_operator_retargets_near_the_intended_grasp(intended):
         rt.reset()  # a cold start, as the retargeter node has
         for k in range(50):
             res = rt.retarget(glove.sample(k / 50.0, seq=k).keypoints)
-        want = rt.kinematics.forward(q_star)[rt._keypoint_rows]
+        want = rt.keypoint_positions(q_star)
         kp_err.append(np.linalg.norm(res.robot_keypoints - want, axis=1))
         q_out.append(res.robot_keypoints)
     kp_err = np.array(kp_err)
     assert kp_err.mean() < 0.015, f"keypoints {1e3 * kp_err.mean(0)} mm from the intent"
     assert np.median(kp_err[:, LONG_FINGER_TIPS]) < 0.015
-    intents = np.array([rt.kinematics.forward(q)[rt._keypoint_rows] for q in intended])
+    intents = np.array([rt.keypoint_positions(q) for q in intended])
     for i, kp in enumerate(q_out):
         d = np.linalg.norm(intents - kp, axis=2).mean(1)
         assert np.argmin(d) == i, (i, d)
@@ -142,7 +142,7 @@ def test_the_same_chain_over_zenoh(intended):
     mem = RetargeterNode(RetargeterNodeConfig(with_arm=False), MemoryBus())
     expected = []
     for f in frames:
-        mem._glove.value = f
+        mem.bus.put(keys.GLOVE_FRAME, f)
         expected.append(mem.tick(0.02)["hand_q_target"])
 
     topo = TopologyConfig(base_port=find_free_base_port(len(NODE_TABLE)))

@@ -145,7 +145,7 @@ def test_a_device_that_gives_no_frames_is_reported_and_the_source_keeps_running(
         assert "camera 3 opened but delivered no frame" in src.error
         assert src.status().startswith("error:")
         assert src.next_frame(time.monotonic()) is None
-        assert src._thread.is_alive() and not src.finished  # still trying: frames may come back
+        assert src.reading and not src.finished  # still trying: frames may come back
         assert src.stats.read_failures > 3
     finally:
         src.close()

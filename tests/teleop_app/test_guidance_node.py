@@ -98,7 +98,7 @@ def test_inverse_dynamics_command_motion_guides_by_the_motion_the_command_causes
                       (dict(command_motion="fk", command_squeeze=0.5), "command_squeeze")):  # FK carries it already
         refused = GuidanceNode(GuidanceNodeConfig(guidance=GuidanceSettings(checkpoint=str(checkpoint), **bad)),
                                MemoryBus())
-        assert refused.policy is None and name in refused._status  # up, silent, saying why
+        assert refused.policy is None and name in refused.status  # up, silent, saying why
 
 
 def test_missing_checkpoint_stays_up_and_silent(tmp_path):
@@ -106,7 +106,7 @@ def test_missing_checkpoint_stays_up_and_silent(tmp_path):
     try:
         assert node.policy is None
         assert feed(other, node, n=10) == []
-        assert node._status.startswith("no checkpoint")
+        assert node.status.startswith("no checkpoint")
     finally:
         node_bus.close()
         other.close()
@@ -130,7 +130,7 @@ def test_assist_off_passes_raw_and_nonfinite_output_is_withheld(checkpoint):
         time.sleep(0.2)
         node.policy.act = lambda *a, **k: (np.full(16, np.nan), np.zeros((2, 8, 3)))
         assert feed(other, node, n=5) == []
-        assert node.nonfinite > 0 and node._status.startswith("non-finite")
+        assert node.nonfinite > 0 and node.status.startswith("non-finite")
     finally:
         node_bus.close()
         other.close()

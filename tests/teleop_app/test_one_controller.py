@@ -90,7 +90,7 @@ def app_actions(guidance: GuidanceSettings, rec: Recorded, live: dict | None = N
         bus.put(keys.ROBOT_STATE, state)
         bus.put(keys.TELEOP_COMMAND, {"seq": k, "glove_seq": k, "hand_q_target": command})
         action = node.tick()
-        assert action is not None, node._status
+        assert action is not None, node.status
         assert action["guidance"] == evaluated
         out.append(action["hand_q_target"])
     return out

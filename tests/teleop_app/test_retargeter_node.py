@@ -84,12 +84,12 @@ def test_hand_command_follows_the_glove_frame_times(rig):
     node, _, _ = rig
     open_hand, fist = SyntheticSource(named_script("open")), SyntheticSource(named_script("power_grasp"))
     now = time.time()
-    node._on_frame(open_hand.sample(1.0, seq=1, t_s=now).to_message())
-    q0 = node._hand.q.copy()
-    node._on_frame(fist.sample(1.0, seq=2, t_s=now + 1 / 60).to_message())
+    node.on_frame(open_hand.sample(1.0, seq=1, t_s=now).to_message())
+    q0 = node.hand_result.q.copy()
+    node.on_frame(fist.sample(1.0, seq=2, t_s=now + 1 / 60).to_message())
     vmax = node.retargeter.config.max_joint_speed_rad_s
-    assert np.abs(node._hand.q - q0).max() <= vmax / 60 + 1e-9
-    assert np.abs(node._hand.q_solved - q0).max() > vmax / 60  # the solution itself jumped
+    assert np.abs(node.hand_result.q - q0).max() <= vmax / 60 + 1e-9
+    assert np.abs(node.hand_result.q_solved - q0).max() > vmax / 60  # the solution itself jumped
 
 
 def test_mocap_wrist_is_anchored_at_the_robots_reported_hand_pose():
@@ -105,7 +105,7 @@ def test_mocap_wrist_is_anchored_at_the_robots_reported_hand_pose():
         assert pub.wait_matched(5.0) and state_pub.wait_matched(5.0)
         base_pos, palm_down = np.array([0.5, 0.1, 0.7]), np.array([0.0, 1.0, 0.0, 0.0])  # 180° about x
         deadline = time.monotonic() + 5.0
-        while node._robot.get(0.5) is None and time.monotonic() < deadline:
+        while node.bus.last_received(keys.ROBOT_STATE, 0.5) is None and time.monotonic() < deadline:
             msg = dict(example("robot_state"), seq=int(time.monotonic() * 1e3), t_s=time.time(),
                        hand_base_pos=base_pos, hand_base_quat=palm_down)
             state_pub.put(msg)

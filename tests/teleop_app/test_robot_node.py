@@ -150,7 +150,7 @@ def test_follows_the_consoles_object_and_reset_without_jumping_the_hand():
 
         def send(object_name, reset_seq):
             sent = config.publish(**CONSOLE_FIELDS, object_name=object_name, extra={"reset_seq": reset_seq})
-            assert wait_for(lambda: (m := node._config.get()) is not None and m["seq"] == sent["seq"], 5.0)
+            assert wait_for(lambda: (m := node.bus.last_received(keys.APP_CONFIG)) is not None and m["seq"] == sent["seq"], 5.0)
 
         send("cube_large", 3)  # the first config is the baseline: no reset
         s = node.tick()
@@ -160,7 +160,7 @@ def test_follows_the_consoles_object_and_reset_without_jumping_the_hand():
         assert s["hand_base_quat"].shape == (4,)
         curled = np.clip(DEFAULT_HAND_Q + 0.6, HAND_Q_LOWER, HAND_Q_UPPER)
         teleop.publish(**command(curled))
-        assert wait_for(lambda: node._teleop.get(0.2) is not None, 5.0)
+        assert wait_for(lambda: node.bus.last_received(keys.TELEOP_COMMAND, 0.2) is not None, 5.0)
         for _ in range(60):  # the target eases there at the hand's rated speed (tests/faults/test_limits.py)
             teleop.publish(**command(curled))
             s = node.tick()
@@ -260,7 +260,7 @@ def test_each_hold_names_its_cause_and_the_late_node():
         teleop = bus.publisher(keys.TELEOP_COMMAND)
         assert teleop.wait_matched(5.0)
         sent = config.publish(**CONSOLE_FIELDS, object_name="cube_large")
-        assert wait_for(lambda: (m := node._config.get()) is not None and m["seq"] == sent["seq"], 5.0)
+        assert wait_for(lambda: (m := node.bus.last_received(keys.APP_CONFIG)) is not None and m["seq"] == sent["seq"], 5.0)
         q = np.clip(DEFAULT_HAND_Q, HAND_Q_LOWER, HAND_Q_UPPER)
 
         def follow():
@@ -294,7 +294,7 @@ def test_each_hold_names_its_cause_and_the_late_node():
         action = bus.publisher(keys.CONTROLLER_ACTION)
         assert action.wait_matched(5.0)
         sent = config.publish(**{**CONSOLE_FIELDS, "assist": True}, object_name="cube_large")
-        assert wait_for(lambda: (m := node._config.get()) is not None and m["seq"] == sent["seq"], 5.0)
+        assert wait_for(lambda: (m := node.bus.last_received(keys.APP_CONFIG)) is not None and m["seq"] == sent["seq"], 5.0)
         for _ in range(100):
             teleop.publish(**command(q))
             action.publish(command_seq=0, hand_q_target=q, keypoint_offsets=np.zeros((2, 8, 3)), input_offsets=np.zeros((2, 8, 3)),

@@ -83,7 +83,7 @@ def test_unknown_task_or_missing_grasps_keep_the_scene_and_say_so(scenes, tmp_pa
     node.scenes.wait("regrasp_ball", 30.0)
     s = node.tick()
     assert s["object_name"] == "cube_large" and node.scenes.status("regrasp_ball").startswith("error")
-    assert "regrasp_ball: error" in node._status()
+    assert "regrasp_ball: error" in node.status()
 
 
 def test_the_task_demo_manipulates_the_object_in_the_hand(scenes):
@@ -108,7 +108,7 @@ def test_the_task_demo_manipulates_the_object_in_the_hand(scenes):
         assert wait_until(lambda: ((states.get(0.5) or {}).get("scene") or {}).get("task") == "reorient_small_up",
                           10.0)
         seen = watch_in_hand(states, 10.0)
-        described = glove._describe()
+        described = glove.describe()
     assert "teleop" in seen["sources"], (f"the glove never drove the hand ({set(seen['sources'])}, "
                                          f"{glove.stats.published} frames, {retarget.published} commands, "
                                          f"{glove.status})")

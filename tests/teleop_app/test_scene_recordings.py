@@ -85,7 +85,7 @@ def test_replaying_a_scene_sample_starts_its_scene_and_turns_the_object_in_the_h
             scene = states.get(0.5)["scene"]
             assert (scene["start_index"], scene["target_index"]) == (start["start_index"], start["target_index"])
             np.testing.assert_allclose(scene["start_hand_q_target"], start["hand_q_target"], atol=1e-9)
-            assert wait_for(lambda: glove._scene_count == scene["reset_count"], 10.0), "the replay did not restart"
+            assert wait_for(lambda: glove.scene_count == scene["reset_count"], 10.0), "the replay did not restart"
             seen = watch_in_hand(states, 12.0)
         finally:
             stop.set()

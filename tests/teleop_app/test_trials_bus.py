@@ -53,7 +53,7 @@ def test_a_trial_over_zenoh_logs_a_row_and_a_recording_that_reads_back(topology,
         thread = threading.Thread(target=robot, daemon=True)
         thread.start()
         try:
-            assert wait_for(lambda: session._latest_state is not None and session._app_config is not None, 5.0)
+            assert wait_for(lambda: session.has_robot_and_settings, 5.0)
             tid = session.start("P1", "reorient", label)
             with pytest.raises(TrialError, match="stop it before starting another"):
                 session.start("P1", "reorient", label)  # the console's second tab

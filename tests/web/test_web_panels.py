@@ -21,6 +21,7 @@ from web import (
     status_markdown,
 )
 from web.scene import GHOST_GUIDED
+from web.viser_private import page_clicks, page_sets, page_submits, page_types
 
 
 def test_settings_round_trip_through_app_config():
@@ -307,32 +308,24 @@ def test_one_tab_controls_the_settings_and_a_second_is_read_only_until_it_takes_
     arbiter.connect(first)
     arbiter.connect(second)
     assert arbiter.holder == 1 and arbiter.may_edit(1) and not arbiter.may_edit(2) and arbiter.may_edit(None)
-    banners = {t: arbiter._tabs[t].banner for t in (1, 2)}
+    banners = {t: arbiter.tab(t).banner for t in (1, 2)}
     assert 'data-role="control"' in banners[1].content and "tab #2" in banners[1].content
-    assert 'data-role="read-only"' in banners[2].content and arbiter._tabs[2].take.visible
+    assert 'data-role="read-only"' in banners[2].content and arbiter.tab(2).take.visible
 
-    def as_tab(client_id, cb_widget, value):
-        """A widget change from one tab: what Viser does (value set, then the callbacks with that client id)."""
-        cb_widget._impl.value = value  # what the page sent (a server-side write would run the callbacks)
-        for cb in cb_widget._impl.update_cb:
-            cb(SimpleNamespace(client_id=client_id, client=None, target=cb_widget))
-
-    as_tab(2, panel.assist, True)  # the read-only tab ticks assist: refused, put back, that tab told
+    page_sets(panel.assist, True, client_id=2)  # the read-only tab ticks assist: refused, put back, that tab told
     assert panel.settings.assist is False and panel.assist.value is False and not changes
     assert "not applied" in banners[2].content and arbiter.refusals == 1
-    for cb in panel.estop_button._impl.update_cb:  # the E-STOP engages from any tab, and the others are told
-        cb(SimpleNamespace(client_id=2, client=None, target=panel.estop_button))
+    page_clicks(panel.estop_button, client_id=2)  # the E-STOP engages from any tab, and the others are told
     assert panel.settings.estop is True and "E-STOP engaged from tab #2" in banners[1].content
-    for cb in panel.release_button._impl.update_cb:  # ... but releasing it needs control
-        cb(SimpleNamespace(client_id=2, client=None, target=panel.release_button))
+    page_clicks(panel.release_button, client_id=2)  # ... but releasing it needs control
     assert panel.settings.estop is True
     panel.edit(client_id=2, clutch_engaged=False)  # other panels' edits go through the same gate
     assert panel.settings.clutch_engaged is True
     arbiter.take(2)  # the second tab takes control: the first is told who took it
     assert arbiter.holder == 2 and "control taken by tab #2" in banners[1].content
-    as_tab(2, panel.assist, True)
+    page_sets(panel.assist, True, client_id=2)
     assert panel.settings.assist is True
-    as_tab(1, panel.assist, False)
+    page_sets(panel.assist, False, client_id=1)
     assert panel.settings.assist is True
     arbiter.disconnect(2)  # the holder closes: the tab left takes over
     assert arbiter.holder == 1 and arbiter.may_edit(1) and "closed" in banners[1].content
@@ -371,9 +364,8 @@ def test_two_tabs_setting_alpha_at_5_hz_never_flip_the_value_in_force(server):
         arbiter.connect(SimpleNamespace(client_id=i, gui=server.gui))
 
     def submit(client_id, text):
-        panel.guidance._impl.value = text  # the tab's typed text, as it arrives
-        for cb in panel.guidance_form._submit_cb:
-            cb(SimpleNamespace(client_id=client_id, client=None, target=panel.guidance_form))
+        page_types(panel.guidance, text)  # the tab's typed text, as it arrives
+        page_submits(panel.guidance_form, client_id=client_id)
 
     for _ in range(35):  # 7 s of both tabs at 5 Hz
         submit(1, "0.1")

@@ -27,6 +27,7 @@ from teleop_app.tasks.scenes import TaskScenesConfig  # noqa: E402
 from teleop_app.topology import NODE_TABLE, TopologyConfig  # noqa: E402
 from teleop_app.trials import Study, StudyConfig, export_csv, format_table, read_log, summarize  # noqa: E402
 from web.scene import GHOST_GUIDED, GHOST_TARGET, GHOST_TELEOP  # noqa: E402
+from web.viser_private import widget_dom_id  # noqa: E402
 
 TASKS = ["reorient_small_up", "reorient_small_down", "regrasp_ball"]
 EPISODE_S = 3.0
@@ -107,7 +108,7 @@ def choose(page, label: str, option: str) -> None:
 
 
 def state_of(robot_or_console):
-    return robot_or_console._state.get(0.5)
+    return robot_or_console.bus.last_received(keys.ROBOT_STATE, 0.5)
 
 
 def test_choosing_a_task_in_the_page_sets_object_palm_and_target_ghost(rig):
@@ -122,13 +123,13 @@ def test_choosing_a_task_in_the_page_sets_object_palm_and_target_ghost(rig):
     # The console rebuilds its scene for the new object on its own thread: look once that is done.
     assert wait_for(lambda: console.app.object_name == "cube_small", 20.0)
     time.sleep(0.5)
-    assert wait_for(lambda: GHOST_TARGET in scene._layers and scene.ghost_visible(GHOST_TARGET), 10.0), \
+    assert wait_for(lambda: scene.has_ghost(GHOST_TARGET) and scene.ghost_visible(GHOST_TARGET), 10.0), \
         "no target-grasp ghost"
     # Each label hangs from its own ghost hand on a leader line (it starts on the ghost's geometry), and sits near it.
     for ghost, label in ((GHOST_TELEOP, "labels/teleop"), (GHOST_GUIDED, "labels/guided")):
         start = np.asarray(scene.nodes[f"{label}_leader"].points)[0, 0]
         data_of = ghost if scene.ghost_visible(ghost) else "robot"
-        geoms = scene._data[data_of].geom_xpos[np.concatenate([i.geom for i in scene._layers[ghost].instances.values()])]
+        geoms = scene.ghost_geom_positions(ghost, posed_as=data_of)
         assert np.min(np.linalg.norm(geoms - start, axis=1)) < 0.01, f"{label}'s leader does not start on its hand"
         assert np.linalg.norm(np.asarray(scene.nodes[label].position) - start) < 0.12, f"{label} floats away"
 
@@ -212,7 +213,7 @@ def test_space_engages_the_e_stop_and_the_button_releases_it(rig):
     page.evaluate("document.activeElement && document.activeElement.blur()")
     page.keyboard.press("Space")
     assert wait_for(lambda: console.app.panel.settings.estop, 5.0), "Space did not engage the e-stop"
-    assert wait_for(lambda: robot._source == "estop", 5.0)
+    assert wait_for(lambda: robot.command_source == "estop", 5.0)
     page.keyboard.press("Space")  # a second press never releases it
     time.sleep(0.5)
     assert console.app.panel.settings.estop
@@ -237,7 +238,7 @@ def test_live_says_what_to_run_and_the_seek_slider_follows_a_replay(rig):
     assert "--base-port" in console.app.panel.live_status.content
     choose(page, "Recording", "cube.dgrec (32 s)")
     assert wait_for(lambda: console.app.panel.settings.input_source == "replay", 10.0)
-    seek_id = console.app.panel.seek._impl.uuid
+    seek_id = widget_dom_id(console.app.panel.seek)
     thumb = page.locator(f'[id="{seek_id}"] [role=slider]')
     end_label = page.locator(f'[id="{seek_id}"] .mantine-Slider-markLabel').last
     assert wait_for(lambda: end_label.inner_text() == "32", 20.0), end_label.inner_text()

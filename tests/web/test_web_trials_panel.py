@@ -3,6 +3,7 @@ import numpy as np
 
 from controller.world import DEFAULT_HAND_Q, SceneConfig, build_scene
 from web import ConsoleApp, ConsoleAppConfig, TrialCallbacks, TrialChoices, TrialPanel, status_html
+from web.viser_private import page_clicks
 
 
 def test_status_html_shows_running_fall_and_last_result():
@@ -33,17 +34,17 @@ def test_panel_calls_back_and_shows_refusals(server):
                         add_participant=lambda pid: ["P01", pid], next_slot=lambda p: ("screwdriver_use", "B"))
     panel = TrialPanel(server, TrialChoices("pilot", ("P01",), ("A", "B"), ("regrasp_ball", "screwdriver_use"),
                                             blinded=True), cb)
-    panel._do(None, "next slot", panel._suggest)
+    page_clicks(panel.next_button)
     assert panel.task.value == "screwdriver_use" and panel.condition.value == "B"
-    panel._do(None, "start", panel._start)
+    page_clicks(panel.start_button)
     assert calls == [("P01", "screwdriver_use", "B")] and panel.message == "started t1"
-    panel._do(None, "start", panel._start)  # refused: shown in the panel, not raised
+    page_clicks(panel.start_button)  # refused: shown in the panel, not raised
     assert panel.message.startswith("start refused: trial t1 is running") and 'data-error="true"' in \
         panel.message_box.content
-    panel._do(None, "note", panel._note)  # an empty note is refused too
+    page_clicks(panel.note_button)  # an empty note is refused too
     assert "empty" in panel.message
     panel.new_participant.value = "P02"
-    panel._do(None, "add participant", panel._add_participant)
+    page_clicks(panel.add_button)
     assert tuple(panel.participant.options) == ("P01", "P02") and panel.participant.value == "P02"
 
 
