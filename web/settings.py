@@ -2,7 +2,7 @@
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -58,10 +58,21 @@ class ConsoleSettings:
     clutch_engaged: bool = True
     fingers_paused: bool = False  # the hand holds its last targets while the wrist (if engaged) still drives
 
-    def app_config_fields(self, origin: str = "") -> dict[str, Any]:
-        """Fields for bus.publisher(APP_CONFIG).publish(**fields); `origin` lets a console skip its own echo."""
+    def app_config_fields(self, origin: str = "", extra_fields: Iterable[str] | None = None) -> dict[str, Any]:
+        """The app_config message's fields, for bus.publisher(APP_CONFIG).publish(**fields): the one builder of it.
+
+        Args:
+            origin: the sender's session name, in `extra` (a console skips its own echo by it).
+            extra_fields: which of the settings beyond the core ones go in `extra`; None (a console): all. A sender
+                that is not a console names only those it means (an evaluation: the command target; a fault rig:
+                none), so a node keeps its own choice of the rest (the robot its task).
+        """
         d = dataclasses.asdict(self)
-        extra = {k: v for k, v in d.items() if k not in _CORE_FIELDS}
+        keep = set(d) if extra_fields is None else set(extra_fields)
+        unknown = keep - set(d)
+        if unknown:
+            raise ValueError(f"app_config has no setting(s) {sorted(unknown)}")
+        extra = {k: v for k, v in d.items() if k not in _CORE_FIELDS and k in keep}
         if origin:
             extra["origin"] = origin
         return {**{k: d[k] for k in _CORE_FIELDS}, "extra": extra}

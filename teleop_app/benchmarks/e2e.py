@@ -31,6 +31,7 @@ from teleop_app.bus import Bus, find_free_base_port, keys
 from teleop_app.launcher import LaunchConfig, Launcher, NodeSpec
 from teleop_app.nodes.lifecycle import Pacer
 from teleop_app.topology import NODE_TABLE, TopologyConfig
+from web.settings import ConsoleSettings
 
 log = logging.getLogger(__name__)
 
@@ -173,8 +174,8 @@ def run(cfg: Config) -> dict[str, Any]:
         cfg_pub = bus.publisher(keys.APP_CONFIG)
 
         def config(assist: bool) -> None:
-            cfg_pub.publish(assist=assist, guidance_strength=1.0, ddim_steps=10, mode="default",
-                            input_source="live", object_name=OBJECT, estop=False)
+            cfg_pub.publish(**ConsoleSettings(assist=assist, guidance_strength=1.0, input_source="live",
+                                              object_name=OBJECT).app_config_fields(extra_fields=()))
 
         def wait_for(source: str, what: str) -> None:
             deadline = time.monotonic() + start_timeout_s

@@ -31,6 +31,7 @@ from teleop_app.launcher import LaunchConfig, Launcher, NodeSpec
 from teleop_app.nodes.lifecycle import Pacer
 from teleop_app.nodes.robot_safety import SafetyConfig
 from teleop_app.topology import NODE_TABLE, TopologyConfig
+from web.settings import ConsoleSettings
 
 log = logging.getLogger(__name__)
 
@@ -49,11 +50,9 @@ WRIST_SPEED_M_S = SafetyConfig().wrist_speed_m_s
 
 
 def config_fields(estop: bool = False, assist: bool = False, origin: str = "") -> dict[str, Any]:
-    fields: dict[str, Any] = dict(assist=assist, guidance_strength=1.0, ddim_steps=10, mode="default",
-                                  input_source="live", object_name="cube_large", estop=estop)
-    if origin:
-        fields["extra"] = {"origin": origin}
-    return fields
+    """A fault rig's app_config: the core settings only, so the robot keeps its own task."""
+    return ConsoleSettings(assist=assist, guidance_strength=1.0, input_source="live",
+                           estop=estop).app_config_fields(origin, extra_fields=())
 
 
 class Console:

@@ -1,34 +1,18 @@
 """The teleop chain after the glove, in one process and in simulated time: the real node classes (retargeter,
-guidance, the robot node's decision) on MemoryBuses, fed through their public calls."""
+guidance, the robot node's decision, limits and state) on MemoryBuses, fed through their public calls."""
 from __future__ import annotations
 
 import math
-from typing import Any
 
 import numpy as np
 
 from teleop_app.bus import MemoryBus, keys
 from teleop_app.nodes.retargeter import RetargeterNode, RetargeterNodeConfig
-from teleop_app.nodes.robot import decide
+from teleop_app.nodes.robot import decide, world_state_fields
+from teleop_app.nodes.robot_safety import RobotLimits, SafetyConfig
+from web.settings import ConsoleSettings
 
 from .operator_episodes import TasksEvalConfig, current_worker
-
-
-def robot_state(world) -> dict[str, Any]:
-    """The fields of the robot node's robot/state message that the guidance node and the fall detector read."""
-    contacts = world.contacts_summary()
-    contacts["palm_pos"] = world.palm_position().tolist()
-    pos, quat = world.object_pose()
-    return {"keypoints": world.keypoints(), "hand_q": world.hand_q, "hand_q_target": world.hand_target,
-            "hand_qd": world.hand_qd, "object_pos": pos, "object_quat": quat, "contacts": contacts,
-            "sim_time_s": world.sim_time_s}
-
-
-def fall_state(world) -> dict[str, Any]:
-    """What the fall detector reads of robot/state."""
-    contacts = world.contacts_summary()
-    contacts["palm_pos"] = world.palm_position().tolist()
-    return {"object_pos": world.object_pose()[0], "contacts": contacts}
 
 
 class OperatorChain:
@@ -44,9 +28,11 @@ class OperatorChain:
         self.node.set_hand_base(*hand_base)  # what robot/state would say at start
         g = cfg.guidance
         # As the console sends it: α, steps and mode, and the command target and filter in `extra`.
-        self.app_config = {"assist": assisted, "guidance_strength": g.guidance_strength, "ddim_steps": g.ddim_steps,
-                           "mode": g.mode, "estop": False,
-                           "extra": {"command_motion": g.command_motion, "command_filter": g.command_filter}}
+        self.app_config = ConsoleSettings(
+            assist=assisted, guidance_strength=g.guidance_strength, ddim_steps=g.ddim_steps, mode=g.mode,
+            command_motion=g.command_motion, command_filter=g.command_filter,
+        ).app_config_fields(extra_fields=("command_motion", "command_filter"))
+        self.limits: RobotLimits | None = None  # the robot node's limits, from the world's targets at the first frame
         self.gnode = None
         if assisted:
             self.gnode, self.gbus = current_worker().guidance()
@@ -82,7 +68,7 @@ class OperatorChain:
         self.deliver(self.warm + f)
         command = self.node.tick(self.dt)
         if self.gnode is not None and f % self.guidance_every == 0:
-            self.gbus.put(keys.ROBOT_STATE, robot_state(world))
+            self.gbus.put(keys.ROBOT_STATE, world_state_fields(world))  # as the robot publishes it
             self.gbus.put(keys.TELEOP_COMMAND, command)
             out = self.gnode.tick()
             if out is not None:
@@ -92,12 +78,23 @@ class OperatorChain:
         return decide(command, self.action, self.app_config, default_assist=self.assisted)
 
     def apply(self, world, decision) -> None:
-        """The decision into the world, then one physics step of a frame."""
-        if decision.hand_q is not None:
-            world.set_hand_target(decision.hand_q)
-        if decision.wrist_pose is not None:
-            world.set_wrist_pose(*decision.wrist_pose, interpolate=True)
+        """The decision through the robot node's limits (joint range, rated speed, wrist box and speed, the resume
+        ramp) into the world, then one physics step of a frame."""
+        if self.limits is None:
+            self.limits = RobotLimits(SafetyConfig(), world, self.dt)
+        safe = self.limits.apply(decision.hand_q, decision.arm_q, decision.wrist_pose, world.cfg.with_arm,
+                                 world.sim_time_s)
+        world.set_hand_target(safe.hand_q)
+        if safe.arm_q is not None:
+            world.set_arm_target(safe.arm_q)
+        if safe.wrist_pose is not None:
+            world.set_wrist_pose(*safe.wrist_pose, interpolate=True)
         world.step(self.dt)
+        self.limits.commit()
+
+    def limit_counts(self) -> dict[str, int]:
+        """Frames on which each robot limit changed a target (RobotLimits.counts), none before the first frame."""
+        return {} if self.limits is None else {k: v for k, v in self.limits.counts.items() if v}
 
     def correction_mm(self) -> float:
         return 1e3 * float(np.mean(self.corrections)) if self.corrections else 0.0

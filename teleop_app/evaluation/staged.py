@@ -27,6 +27,7 @@ import numpy as np
 
 from controller.grasps import GraspCache
 from controller.world.transforms import quat_conjugate, quat_multiply, quat_to_matrix
+from teleop_app.nodes.robot import world_state_fields
 from teleop_app.tasks.catalog import (
     PALM_CENTER,
     REORIENT_POS_M,
@@ -37,7 +38,7 @@ from teleop_app.tasks.catalog import (
 )
 from teleop_app.tasks.operator import OperatorGlove, expert_segment
 
-from .chain import OperatorChain, fall_state
+from .chain import OperatorChain
 from .operator_episodes import CONDITIONS, current_worker, run_episodes, trial_seed
 from .records import grasp_cache_digests, json_default, write_csv
 
@@ -429,7 +430,7 @@ def run_staged_episode(task_name: str, trial: int, condition: str, max_frames: i
             decision = dataclasses.replace(decision, hand_q=q_int, wrist_pose=(base_pos + off, base_quat))
         chain.apply(world, decision)
         t = (f + 1) * chain.dt
-        if fall.update(fall_state(world), t) is not None:
+        if fall.update(world_state_fields(world), t) is not None:
             fall_t = fall.fall.t_s
             results[stage_i]["ended"] = "fall"
             break

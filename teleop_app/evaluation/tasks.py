@@ -26,10 +26,11 @@ import numpy as np
 
 from controller.model.guidance import check_settings_and_checkpoint
 from controller.ray_engine import check_engine
+from teleop_app.nodes.robot import world_state_fields
 from teleop_app.tasks.catalog import NOT_IMPLEMENTED, PAPER_TABLE, TASKS, get_task, snapshot, task_start
 from teleop_app.tasks.operator import OperatorGlove
 
-from .chain import OperatorChain, fall_state
+from .chain import OperatorChain
 from .operator_episodes import CONDITIONS, TasksEvalConfig, current_worker, operator_intent, run_episodes, trial_seed
 from .records import grasp_cache_digests, json_default, write_csv
 from .staged import STAGED_TASKS, run_staged_eval
@@ -109,7 +110,7 @@ def run_episode(task_name: str, trial: int, condition: str, max_frames: int | No
         streak = streak + 1 if task.success(snap) else 0
         if success_t is None and streak >= hold_needed:
             success_t = t
-        if fall.update(fall_state(world), t) is not None:
+        if fall.update(world_state_fields(world), t) is not None:
             fall_t = fall.fall.t_s
             break
     episode_len = cfg.episode_s

@@ -88,6 +88,28 @@ class CommandDecision:
             self.arm_source = self.source if self.hand_q is None else "hold"
 
 
+def world_state_fields(w: World) -> dict[str, Any]:
+    """robot/state's fields that come from the world (joints, keypoints, contacts, object, hand base), as the robot
+    node publishes them; the node adds its own (command source, scene, safety). The task evaluation's in-process
+    chain builds its state with this too."""
+    fields: dict[str, Any] = dict(sim_time_s=w.sim_time_s, hand_q=w.hand_q, hand_qd=w.hand_qd,
+                                  hand_q_target=w.hand_target, keypoints=w.keypoints(), contacts=w.contacts_summary())
+    if w.cfg.with_arm:
+        fields.update(arm_q=w.arm_q, arm_q_target=w.arm_target)
+    else:  # the schema always carries the arm; a mocap wrist has none, so it reports zeros
+        fields.update(arm_q=np.zeros(7), arm_q_target=np.zeros(7))
+    if w.object_spec is not None:
+        pos, quat = w.object_pose()
+        fields.update(object_name=w.object_spec.name, object_pos=pos, object_quat=quat)
+    else:
+        fields.update(object_name="", object_pos=np.zeros(3), object_quat=np.array([1.0, 0, 0, 0]))
+    fields["contacts"]["grasped"] = grasped(fields["contacts"])  # the fall detector's grasp test, for the page
+    fields["contacts"]["palm_pos"] = w.palm_position().tolist()  # lets a fall detector measure object-to-palm
+    # The console draws a mocap-wrist hand where it really is, not where the operator's command wants it.
+    fields["hand_base_pos"], fields["hand_base_quat"] = w.hand_base_pose()
+    return fields
+
+
 def decide(
     teleop: dict[str, Any] | None,
     action: dict[str, Any] | None,
@@ -462,31 +484,10 @@ class RobotNode:
         return report
 
     def _publish_state(self, decision: CommandDecision, acted: set[str] = frozenset()) -> dict[str, Any]:
-        w = self.world
-        fields: dict[str, Any] = dict(
-            sim_time_s=w.sim_time_s,
-            hand_q=w.hand_q, hand_qd=w.hand_qd, hand_q_target=w.hand_target,
-            keypoints=w.keypoints(),
-            command_source=decision.source, stale=decision.stale,
-            contacts=w.contacts_summary(),
-        )
-        if w.cfg.with_arm:
-            fields.update(arm_q=w.arm_q, arm_q_target=w.arm_target)
-        else:  # the schema always carries the arm; a mocap wrist has none, so it reports zeros
-            fields.update(arm_q=np.zeros(7), arm_q_target=np.zeros(7))
-        if w.object_spec is not None:
-            pos, quat = w.object_pose()
-            fields.update(object_name=w.object_spec.name, object_pos=pos, object_quat=quat)
-        else:
-            fields.update(object_name="", object_pos=np.zeros(3), object_quat=np.array([1.0, 0, 0, 0]))
-        fields["scene"] = self._scene_fields()
-        fields["stale_holds"] = self.stale_holds
+        fields = world_state_fields(self.world)
+        fields.update(command_source=decision.source, stale=decision.stale, scene=self._scene_fields(),
+                      stale_holds=self.stale_holds, safety=self._safety_report(decision, set(acted)))
         fields["contacts"]["rejected_commands"] = self._rejected_commands
-        fields["contacts"]["grasped"] = grasped(fields["contacts"])  # the fall detector's grasp test, for the page
-        fields["contacts"]["palm_pos"] = w.palm_position().tolist()  # lets a fall detector measure object-to-palm
-        # The console draws a mocap-wrist hand where it really is, not where the operator's command wants it.
-        fields["hand_base_pos"], fields["hand_base_quat"] = w.hand_base_pose()
-        fields["safety"] = self._safety_report(decision, set(acted))
         return self._state_pub.publish(**fields)
 
     def _scene_fields(self) -> dict[str, Any]:

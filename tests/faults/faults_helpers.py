@@ -6,18 +6,11 @@ import numpy as np
 
 import helpers
 from controller.world import HAND_Q_LOWER, HAND_Q_UPPER, HandKinematics
+from teleop_app.benchmarks.faults import config_fields  # noqa: F401 - the rig's app_config, shared with the bench
 from teleop_app.bus import keys
 
 # The fault tests tick the node inside the predicate: poll at 200 Hz, so a few ticks take milliseconds.
 wait_for = functools.partial(helpers.wait_for, period_s=0.005)
-
-
-def config_fields(estop=False, assist=False, origin=""):
-    fields = dict(assist=assist, guidance_strength=1.0, ddim_steps=10, mode="default", input_source="live",
-                  object_name="cube_large", estop=estop)
-    if origin:
-        fields["extra"] = {"origin": origin}
-    return fields
 
 
 def command_fields(hand_q, arm_q=None, wrist_pos=(0.45, 0.0, 0.5), wrist_quat=(1.0, 0.0, 0.0, 0.0), **extra):

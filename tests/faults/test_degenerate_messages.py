@@ -18,6 +18,7 @@ from teleop_app.glove.scripts import named_script
 from teleop_app.glove.synthetic import SyntheticSource
 from teleop_app.nodes.guidance import GuidanceNode, GuidanceNodeConfig
 from teleop_app.topology import NODE_TABLE, TopologyConfig
+from web.settings import ConsoleSettings
 
 DEGENERATE_QUATS = {
     "zero": [0.0, 0.0, 0.0, 0.0],
@@ -119,10 +120,8 @@ def _command(q, seq, trace=None):
 
 
 def _app_config(seq, **kw):
-    fields = dict(assist=True, guidance_strength=0.5, ddim_steps=8, mode="default", input_source="synthetic",
-                  object_name="cube_large", estop=False)
-    fields.update(kw)
-    return dict(schema="app_config", v=1, seq=seq, t_s=time.time(), **fields)
+    fields = ConsoleSettings(assist=True, guidance_strength=0.5, ddim_steps=8).app_config_fields(extra_fields=())
+    return dict(schema="app_config", v=1, seq=seq, t_s=time.time(), **{**fields, **kw})
 
 
 def _command_just_under_the_limit(q) -> bytes:

@@ -13,9 +13,9 @@ from controller.model import GuidanceSettings
 from helpers import save_toy_checkpoint
 from teleop_app.bus import MemoryBus, keys
 from teleop_app.evaluation.anygrasp_trial import RolloutSettings, rollout_policy, run_trial
-from teleop_app.evaluation.chain import robot_state
 from teleop_app.evaluation.suboptimal import NoisyExpert, PlainExpert
 from teleop_app.nodes.guidance import GuidanceNode, GuidanceNodeConfig
+from teleop_app.nodes.robot import world_state_fields
 
 SEED = 3
 ALPHA = 0.2
@@ -50,7 +50,7 @@ class Recorded:
 
     def act(self, obs, goal, current):  # the expert's command, with the state it was given in
         self.states.append({k: np.copy(v) if isinstance(v, np.ndarray) else v
-                            for k, v in robot_state(self.task.world).items()})
+                            for k, v in world_state_fields(self.task.world).items()})
         command = np.array(self.expert.act(obs, goal, current), dtype=float)
         self.commands.append(command)
         return command
