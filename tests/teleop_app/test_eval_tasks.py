@@ -205,3 +205,23 @@ def test_the_guidance_node_of_the_task_episodes_takes_the_guidance_settings(tmp_
         validate(TasksEvalConfig(tasks=("regrasp_ball",), guidance=bad))
     with pytest.raises(ValueError, match="checkpoint"):
         validate(TasksEvalConfig(tasks=("regrasp_ball",), guidance=GuidanceSettings(checkpoint=str(tmp_path / "no"))))
+
+
+def test_the_chain_applies_targets_through_the_robot_limits():
+    """Issue 27: the task evaluation's chain applies a decision as the robot node does: a target jump moves the hand
+    at most the rated speed (times the resume ramp after the start), the wrist stays in the robot's box."""
+    from controller.world import HAND_QD_MAX, World, WorldConfig
+    from teleop_app.evaluation.chain import OperatorChain
+    from teleop_app.nodes.robot import CommandDecision
+    from teleop_app.nodes.robot_safety import SafetyConfig
+
+    world = World(WorldConfig(object_name=None, with_arm=False))
+    chain = OperatorChain(TasksEvalConfig(), glove=None, assisted=False, seed=0, hand_base=world.hand_base_pose())
+    q0, far = world.hand_target.copy(), np.full(16, 1.2)
+    pos, quat = world.hand_base_pose()
+    decision = CommandDecision(far, None, (pos + np.array([5.0, 0.0, 0.0]), quat), "teleop", False)
+    chain.apply(world, decision)
+    step = np.abs(world.hand_target - q0)
+    assert np.all(step <= HAND_QD_MAX * chain.dt * SafetyConfig().resume_min_fraction + 1e-9) and step.max() > 0
+    assert world.hand_base_pose()[0][0] <= SafetyConfig().wrist_max_m[0] + 1e-6  # the box, not 5 m out
+    assert chain.limit_counts()["hand_speed"] == 1

@@ -397,3 +397,15 @@ def test_the_command_target_and_filter_switch_live_and_the_settings_in_force_are
                                    "fp32", "shipped"))
     fk = GuidanceSettings().with_command_target("fk")
     assert "FK offset from the keypoints" in guidance_in_force_markdown(fk.to_dict())
+
+
+def test_a_sender_that_is_not_a_console_names_the_extras_it_means():
+    """Issue 27: one app_config builder. A fault rig or an evaluation sends only the extras it names, so the robot
+    keeps its own task (a console's full extra would set task "free")."""
+    s = ConsoleSettings(assist=True, command_filter=0.5, task="regrasp_ball")
+    assert s.app_config_fields(extra_fields=())["extra"] == {}
+    assert s.app_config_fields("rig", extra_fields=("command_filter",))["extra"] == {"command_filter": 0.5,
+                                                                                  "origin": "rig"}
+    assert s.app_config_fields()["extra"]["task"] == "regrasp_ball"  # the console: every setting
+    with pytest.raises(ValueError, match="no_such"):
+        s.app_config_fields(extra_fields=("no_such",))
