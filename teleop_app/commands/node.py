@@ -4,6 +4,7 @@ from __future__ import annotations
 import argparse
 import logging
 
+from teleop_app.glove_sources import played_sources
 from teleop_app.topology import NODE_TABLE, TopologyConfig, parse_hosts
 
 log = logging.getLogger(__name__)
@@ -39,7 +40,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                      "sender's role does not own. Every machine of a --host rig needs the same credentials folder; "
                      "a program outside the table gets one role's files from `dexgen credentials --export ROLE`.")
     p.add_argument("name", choices=NODES, help="which node")
-    p.add_argument("--input", choices=("synthetic", "replay", "camera"), default=None,
+    p.add_argument("--input", choices=played_sources(), default=None,
                    help="input node: its source (the same as --set source=...)")
     add_topology_arguments(p)
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",

@@ -9,6 +9,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from teleop_app.commands.node import add_camera_arguments, add_topology_arguments, camera_overrides, topology_from_args
+from teleop_app.glove_sources import GLOVE_SOURCES
 
 log = logging.getLogger(__name__)
 
@@ -31,9 +32,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                      "or replayed glove), retargeter, guidance (DexGen), console (the web page; not with --headless) "
                      "and, with --record, the recorder. The console's address is logged once it is listening.")
     add_topology_arguments(p)
-    p.add_argument("--input", choices=("synthetic", "replay", "camera", "live", "scripted"), default="synthetic",
-                   help="glove input: a synthetic operator, a recording, hand tracking on a camera or video, "
-                        "an external live publisher, or the scripted joint-target driver (no retargeting)")
+    p.add_argument("--input", choices=(*GLOVE_SOURCES, "scripted"), default="synthetic",
+                   help="glove input: " + "; ".join(f"{n}: {k.summary}" for n, k in GLOVE_SOURCES.items())
+                        + "; scripted: the scripted joint-target driver (no retargeting)")
     p.add_argument("input_file", nargs="?", default="", help="recording to replay (with --input replay)")
     add_camera_arguments(p)
     p.add_argument("--script", default="task",

@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from teleop_app.glove.base import GloveSource
 from teleop_app.glove.frame import GloveFrame
 from teleop_app.glove.hand_pose import (
     WristPoseEstimator,
@@ -401,12 +402,14 @@ class CameraView:
     seq: int
 
 
-class CameraSource:
+class CameraSource(GloveSource):
     """A GloveSource that tracks a camera or video on its own thread and serves the newest frame.
 
     `t_s` is the capture time on `clock` (the input node's monotonic clock), `seq` counts captured images, so a
     frame without a hand leaves a gap. A device that stops delivering, or a video's end, is reported in `status`.
     """
+
+    shows_view = True  # the console's camera picture (camera/view)
 
     def __init__(self, cfg: CameraConfig, clock: Callable[[], float] = time.monotonic,
                  capture_factory: Callable[[Any], Any] | None = None) -> None:
@@ -535,6 +538,9 @@ class CameraSource:
             state = "end of video"
         return (f"{state}, {self.tracking_hz(now):.0f} Hz; {st.tracked}/{st.captured} tracked, lost {st.no_hand}, "
                 f"low confidence {st.low_confidence}, wrong hand {st.wrong_hand}, two hands {st.two_hands}")
+
+    def describe(self) -> str:
+        return f"{self.cfg.describe()}{' (mirrored)' if self.cfg.mirror else ''}: {self.status()}"
 
     @property
     def reading(self) -> bool:

@@ -7,6 +7,7 @@ import threading
 import time
 from typing import Any, Callable, Mapping
 
+from teleop_app.glove.base import GloveSource
 from teleop_app.glove.frame import GloveFrame
 
 log = logging.getLogger(__name__)
@@ -26,7 +27,7 @@ class LiveCounters:
     malformed: int = 0  # messages that did not parse as glove_frame v1
 
 
-class LiveSource:
+class LiveSource(GloveSource):
     """A GloveSource fed by `push`/`push_message` from another thread; receive times use `clock` (the poller's clock)."""
 
     def __init__(self, config: LiveSourceConfig | None = None, clock: Callable[[], float] = time.monotonic) -> None:
@@ -84,6 +85,9 @@ class LiveSource:
             self._served_seq = (frame.source, frame.seq)
             self.counters.served += 1
             return frame
+
+    def describe(self) -> str:
+        return "live glove frames pushed by a device program"
 
     def close(self) -> None:
         with self._lock:

@@ -5,11 +5,12 @@ import bisect
 import dataclasses
 import logging
 from pathlib import Path
-from typing import Sequence
+from typing import Any, Sequence
 
 import numpy as np
 
 from teleop_app.bus import keys, validate
+from teleop_app.glove.base import GloveSource
 from teleop_app.glove.frame import SCHEMA, GloveFrame
 from teleop_app.recording import Recording, read_recording, resolve_recording_path
 
@@ -53,7 +54,7 @@ def load_glove_recording(path: str | Path, root: str | Path | None = None, *,
     return frames, recv, rec
 
 
-class ReplaySource:
+class ReplaySource(GloveSource):
     """A GloveSource over recorded frames; the playback position advances with the consumer's clock × speed."""
 
     def __init__(self, frames: Sequence[GloveFrame], config: ReplayConfig | None = None,
@@ -85,11 +86,45 @@ class ReplaySource:
         self._epoch = 0  # bumps whenever playback jumps back, so restamped seq never repeats
         self._closed = False
         self.recording: Recording | None = None  # set by from_file: header, issues
+        self.name = "frames"  # what plays, for describe(): the recording's path once from_file made it
+        self._console_seek_seq: int | None = None  # the console's last seek counter seen (follow_transport)
 
     @property
     def rate_hz(self) -> float:
         """Nominal frame rate of the recording (from the median frame spacing); 0 for a single frame."""
         return 1.0 / self.frame_period_s if self.frame_period_s > 0 else 0.0
+
+    def played_rate_hz(self) -> float:
+        """Frames per second as played: the recorded rate (60 for a single frame) times the speed."""
+        return (self.rate_hz or 60.0) * self.speed
+
+    def describe(self) -> str:
+        return f"replay of {self.name} (speed {self.speed:g}{', loop' if self.config.loop else ''})"
+
+    def follow_transport(self, extra: dict[str, Any], now_s: float) -> str:
+        """The console's replay controls (extra.replay_playing / _speed / _loop / _seek_seq + _seek_s); a bad value
+        is ignored. The first seek counter seen is only the baseline: an old seek does not apply to a new file."""
+        playing = extra.get("replay_playing")
+        if isinstance(playing, bool) and playing == self.paused:
+            (self.resume if playing else self.pause)(now_s)
+        speed = extra.get("replay_speed")
+        if isinstance(speed, (int, float)) and not isinstance(speed, bool) and speed > 0 and speed != self.speed:
+            self.set_speed(float(speed), now_s)
+        loop = extra.get("replay_loop")
+        if isinstance(loop, bool) and loop != self.config.loop:
+            # Re-anchor at the current position, since a looping position counts loops and a single pass does not.
+            pos = self.position_s(now_s)
+            self.config.loop = loop
+            self.seek(pos, now_s)
+        seek_seq = extra.get("replay_seek_seq")
+        if isinstance(seek_seq, int) and not isinstance(seek_seq, bool):
+            if self._console_seek_seq is not None and seek_seq != self._console_seek_seq:
+                target = extra.get("replay_seek_s")
+                if isinstance(target, (int, float)) and not isinstance(target, bool):
+                    self.seek(float(target), now_s)
+                    log.info("input: replay seek to %.2f s", float(target))
+            self._console_seek_seq = seek_seq
+        return "paused" if self.paused else "playing"
 
     @classmethod
     def from_file(cls, path: str | Path, root: str | Path | None = None, config: ReplayConfig | None = None) -> ReplaySource:
@@ -98,6 +133,7 @@ class ReplaySource:
         cfg = config or ReplayConfig()
         src = cls(frames, cfg, times_s=recv if cfg.clock == "recv" else None)
         src.recording = rec
+        src.name = str(path)
         return src
 
     # -- the timeline -------------------------------------------------------------------------------------

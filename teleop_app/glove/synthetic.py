@@ -8,6 +8,7 @@ from typing import Iterator
 import numpy as np
 
 from controller.world.transforms import matrix_to_quat, rotation_exp
+from teleop_app.glove.base import GloveSource
 from teleop_app.glove.frame import GloveFrame
 from teleop_app.glove.gestures import GESTURES
 from teleop_app.glove.hand_model import FINGER_KEYPOINTS, FINGERS, HandModel
@@ -86,7 +87,7 @@ class _SumOfSines:
         return np.sin(2 * np.pi * self.freq * t + self.phase).sum(-1) * self.amp - self.offset
 
 
-class SyntheticSource:
+class SyntheticSource(GloveSource):
     """A GloveSource that performs a script; frame k is captured at k / rate_hz after the first `next_frame` call."""
 
     def __init__(self, script: GloveScript, config: SyntheticGloveConfig | None = None) -> None:
@@ -180,6 +181,10 @@ class SyntheticSource:
             return None
         t = k / self.config.rate_hz
         return self.sample(t, seq=k, t_s=self._t0 + t)
+
+    def describe(self) -> str:
+        script = self.config.source.partition(":")[2] or self.config.source
+        return f"synthetic script {script!r}{' (loop)' if self.script.loop else ''}"
 
     def close(self) -> None:
         pass

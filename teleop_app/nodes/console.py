@@ -14,6 +14,7 @@ from typing import Any
 
 from controller.world import OBJECTS, SceneConfig, build_scene
 from teleop_app.bus import Bus, keys
+from teleop_app.glove_sources import console_sources
 from teleop_app.nodes.console_settings import SettingsStore
 from teleop_app.nodes.console_trials import ConsoleTrials
 from teleop_app.nodes.lifecycle import run_until_stopped
@@ -200,6 +201,7 @@ class ConsoleNode:
         self.settings_store = SettingsStore(cfg.state_file, cfg.restore_within_s, cfg.settings)
         initial = self.settings_store.initial(bus, cfg.adopt_wait_s)
         panel = PanelConfig(gestures=tuple(gestures), objects=tuple(OBJECTS), tasks=(FREE_TASK, *TASKS),
+                            input_sources=console_sources(),
                             task_objects={name: t.object_name for name, t in TASKS.items()})
         panel.live_hint = live_hint(bus)
         app_cfg = ConsoleAppConfig(host=cfg.host, port=cfg.port, panel=panel, token=_access_token(cfg),

@@ -13,30 +13,20 @@ import numpy as np
 
 from teleop_app.bus import Bus, SchemaError, keys
 from teleop_app.glove.base import GloveSource
-from teleop_app.glove.camera import CameraConfig, CameraSource
+from teleop_app.glove.camera import CameraConfig
 from teleop_app.glove.frame import GloveFrame
-from teleop_app.glove.replay import ReplayConfig, ReplaySource
-from teleop_app.glove.scripts import named_script
-from teleop_app.glove.synthetic import SyntheticGloveConfig, SyntheticSource
+from teleop_app.glove_sources import GLOVE_SOURCES, LIVE_HINT, TASK_SCRIPT, played_sources, source_kind
 from teleop_app.nodes.lifecycle import run_until_stopped
 from teleop_app.recording import RecordingFormatError
 
 log = logging.getLogger(__name__)
 
-SOURCES = ("synthetic", "replay", "camera")
+SOURCES = played_sources()
 # What a source that cannot be loaded may raise: a bad name, a missing, unsafe or corrupt file.
 LOAD_ERRORS = (ValueError, OSError, RecordingFormatError)
 IDLE_POLL_HZ = 20.0  # with nothing to play, the loop still reads app_config this often
 # Polls per frame period: a replayed frame (recorded with jitter) waits at most a quarter period to go out.
 POLLS_PER_FRAME = 4
-# The synthetic script that operates on the robot's task scene: the evaluation's synthetic operator from the start
-# grasp to the target grasp and back (teleop_app.tasks.operator.task_demo_glove), rebuilt at every reset.
-TASK_SCRIPT = "task"
-LIVE_HINT = (
-    "a live glove is a device program: with this input node running it joins the rig and publishes on glove/live, "
-    "which the input node relays while the console's source is live (run `python -m "
-    "teleop_app.glove.example_client --seconds 0`; see recordings/FORMAT.md, 'Plugging in a real glove')"
-)
 
 
 @dataclass
@@ -83,27 +73,9 @@ class InputNodeStats:
 
 
 def make_source(cfg: InputNodeConfig) -> tuple[GloveSource, float]:
-    """The configured glove source and its frame rate as played (Hz); raises ValueError on a bad config."""
-    if cfg.source == "synthetic":
-        if cfg.script == TASK_SCRIPT:  # until the robot reports a task scene, the demo plays
-            synth = SyntheticGloveConfig(seed=cfg.seed, rate_hz=cfg.rate_hz, source="synthetic:demo")
-            return SyntheticSource(named_script("demo", loop=True), synth), cfg.rate_hz
-        script = named_script(cfg.script, loop=cfg.loop, wrist_motion=cfg.wrist_motion or None)
-        synth = SyntheticGloveConfig(seed=cfg.seed, rate_hz=cfg.rate_hz, source=f"synthetic:{cfg.script}")
-        return SyntheticSource(script, synth), cfg.rate_hz
-    if cfg.source == "replay":
-        if not cfg.recording:
-            raise ValueError("input source 'replay' needs a recording path (recording=...)")
-        replay = ReplaySource.from_file(cfg.recording, cfg.root or None, ReplayConfig(speed=cfg.speed, loop=cfg.loop))
-        if cfg.start_s:
-            replay.seek(cfg.start_s)
-        return replay, (replay.rate_hz or 60.0) * cfg.speed
-    if cfg.source == "camera":
-        camera = CameraSource(cfg.camera)  # CameraError (an OSError) when the camera or video cannot be used
-        return camera, camera.rate_hz
-    if cfg.source == "live":
-        raise ValueError(LIVE_HINT)
-    raise ValueError(f"unknown input source {cfg.source!r}; choose one of {SOURCES}")
+    """The configured glove source and its frame rate as played (Hz), from the registry of glove sources; raises
+    ValueError on a bad config (OSError when a file or camera cannot be used)."""
+    return source_kind(cfg.source).make(cfg)
 
 
 class InputNode:
@@ -128,14 +100,15 @@ class InputNode:
         self.stats = InputNodeStats()
         self.source: GloveSource | None = None
         self.kind = cfg.source  # synthetic | replay | live | none
-        self.name = {"synthetic": cfg.script, "camera": camera_choice_name(cfg.camera)}.get(cfg.source, cfg.recording)
+        kind = GLOVE_SOURCES.get(cfg.source)
+        self.name = kind.choice(cfg) if kind is not None else cfg.source  # the choice within the kind
         self.rate_hz = float(cfg.rate_hz)
         self.error = ""
-        self._status = "starting"
+        self._status = "starting"  # "ok" while a source plays (status then says what), else the state and why
+        self._ok_note = ""  # appended to an ok status: the replay's state, a damaged recording
         self._seq_offset = 0
         self._rebase_seq = False
         self._wanted: tuple[str, str] | None = None  # the (source, name) app_config asked for last
-        self._seek_seq: int | None = None
         self._seen_config: dict[str, Any] | None = None
         self._console_seen = False
         if source is not None:
@@ -170,11 +143,11 @@ class InputNode:
     @property
     def status(self) -> str:
         """What the heartbeat reports: ok (what plays), live, finished, or error (why nothing plays)."""
-        if isinstance(self.source, CameraSource) and self._status.startswith("ok"):
-            # The camera's tracking state changes frame to frame; a camera that stopped delivering is an error.
-            line = self.source.status()
-            return line if line.startswith("error") else f"ok: {self.describe()}"
-        return self._status
+        if self._status != "ok" or self.source is None:
+            return self._status
+        if self.source.error:  # a camera that stopped delivering
+            return f"error: {self.source.error}"
+        return f"ok: {self.describe()}{self._ok_note}"  # described now: a camera's tracking changes frame to frame
 
     # ---- the source -------------------------------------------------------------------------------------
     @property
@@ -189,9 +162,9 @@ class InputNode:
         self.source = source
         self.rate_hz = float(rate_hz)
         self.error = ""
-        recording = getattr(source, "recording", None)
+        recording = source.recording
         self.stats.recording_issues = [str(i) for i in recording.issues] if recording is not None else []
-        self._status = f"ok: {self.describe()}"
+        self._status, self._ok_note = "ok", ""
 
     def _idle(self, kind: str, status: str) -> None:
         if self.source is not None:
@@ -212,23 +185,17 @@ class InputNode:
 
     def _switch(self, kind: str, name: str) -> None:
         """Load another source; on failure the old one stops too (the operator chose something else)."""
-        if kind == "camera":
-            cfg = dataclasses.replace(self.cfg, source=kind, camera=camera_from_choice(self.cfg.camera, name))
-        else:
-            cfg = dataclasses.replace(self.cfg, source=kind, start_s=0.0,
-                                      **({"script": name} if kind == "synthetic" else {"recording": name}))
         try:
-            source, rate_hz = make_source(cfg)
+            source, rate_hz = make_source(source_kind(kind).with_choice(self.cfg, name))
         except LOAD_ERRORS as exc:
             self._fail(kind, name, exc)
             return
         self.kind, self.name = kind, name
         self._use(source, rate_hz)
-        self._seek_seq = None
         self._scene_count = None  # the "task" script starts on the current scene
         issues = self.stats.recording_issues
         if issues:
-            self._status += f" (damaged: {issues[0]})"
+            self._ok_note = f" (damaged: {issues[0]})"
         log.info("input: now playing %s", self.describe())
 
     # ---- live: relay a device program's frames --------------------------------------------------------------
@@ -283,7 +250,7 @@ class InputNode:
         start, play the recording from its beginning, so the recorded hand meets the object where it is. True when
         it restarted the replay."""
         src = self.source
-        if not isinstance(src, ReplaySource) or src.recording is None:
+        if src is None or src.recording is None:
             return False
         meta = src.recording.header.meta
         start = meta.get("task_start") if isinstance(meta, dict) else None
@@ -307,73 +274,35 @@ class InputNode:
         self._console_seen = True
         extra = msg.get("extra") or {}
         src = str(msg.get("input_source", ""))
-        if src == "live":
-            wanted = ("live", "")
-        elif src == "synthetic":
-            wanted = ("synthetic", str(extra.get("gesture") or self.cfg.script))
-        elif src == "replay":
-            wanted = ("replay", str(extra.get("recording") or ""))
-        elif src == "camera":
-            wanted = ("camera", camera_choice_from_extra(extra, self.cfg.camera))
-        else:
-            wanted = ("unknown", src)
+        kind = GLOVE_SOURCES.get(src)
+        wanted = (src, kind.choice_from_extra(extra, self.cfg)) if kind is not None else ("unknown", src)
         if wanted != self._wanted:
             # Act on a change of choice only, so a file that failed to load is not retried 20 times a second.
             self._wanted = wanted
             kind, name = wanted
-            if kind == "live":
-                log.info("input: source live: stopping (%s)", LIVE_HINT)
-                self._idle("live", "live: waiting for a device program on glove/live (see the console)")
+            if kind in GLOVE_SOURCES and not GLOVE_SOURCES[kind].played:
+                log.info("input: source %s: stopping (%s)", kind, LIVE_HINT)
+                self._idle(kind, "live: waiting for a device program on glove/live (see the console)")
             elif kind == "unknown":
-                self._fail("source", name, ValueError(f"unknown input source; choose one of {SOURCES} or live"))
+                self._fail("source", name, ValueError(f"unknown input source; choose one of {tuple(GLOVE_SOURCES)}"))
             elif kind == "replay" and not name:
                 self._idle("none", "replay: no recording chosen")
             elif (kind, name) != (self.kind, self.name) or self.source is None:
                 self._switch(kind, name)
-        if self.kind == "replay" and isinstance(self.source, ReplaySource):
-            self._transport(self.source, extra, now_s)
-
-    def _transport(self, src: ReplaySource, extra: dict[str, Any], now_s: float) -> None:
-        playing = extra.get("replay_playing")
-        if isinstance(playing, bool) and playing == src.paused:
-            (src.resume if playing else src.pause)(now_s)
-        speed = extra.get("replay_speed")
-        if isinstance(speed, (int, float)) and not isinstance(speed, bool) and speed > 0 and speed != src.speed:
-            src.set_speed(float(speed), now_s)
-            self.rate_hz = (src.rate_hz or 60.0) * float(speed)
-        loop = extra.get("replay_loop")
-        if isinstance(loop, bool) and loop != src.config.loop:
-            # Re-anchor at the current position, since a looping position counts loops and a single pass does not.
-            pos = src.position_s(now_s)
-            src.config.loop = loop
-            src.seek(pos, now_s)
-        seek_seq = extra.get("replay_seek_seq")
-        if isinstance(seek_seq, int) and not isinstance(seek_seq, bool):
-            # The first seq seen for a source is only the baseline: an old seek does not apply to a new file.
-            if self._seek_seq is not None and seek_seq != self._seek_seq:
-                target = extra.get("replay_seek_s")
-                if isinstance(target, (int, float)) and not isinstance(target, bool):
-                    src.seek(float(target), now_s)
-                    log.info("input: replay seek to %.2f s", float(target))
-            self._seek_seq = seek_seq
-        state = "paused" if src.paused else "playing"
-        self._status = f"ok: {self.describe()}, {state}" + (
-            f" (damaged: {self.stats.recording_issues[0]})" if self.stats.recording_issues else "")
+        state = self.source.follow_transport(extra, now_s) if self.source is not None else None
+        if state is not None:  # a replay: the console drives its transport
+            self.rate_hz = self.source.played_rate_hz() or self.rate_hz
+            issues = self.stats.recording_issues
+            self._ok_note = f", {state}" + (f" (damaged: {issues[0]})" if issues else "")
 
     # ---- publishing -------------------------------------------------------------------------------------
     def _finished(self) -> bool:
-        return bool(getattr(self.source, "finished", False))
+        return self.source is not None and bool(self.source.finished)
 
     def _poll(self, now_s: float) -> list[GloveFrame]:
-        if self.source is None:
-            return []
         # A replay hands over every due frame (two recorded frames may fall between polls); a live-like source
         # only its newest one, by the GloveSource contract.
-        frames_due = getattr(self.source, "frames_due", None)
-        if frames_due is not None:
-            return frames_due(now_s)
-        frame = self.source.next_frame(now_s)
-        return [] if frame is None else [frame]
+        return [] if self.source is None else self.source.frames_due(now_s)
 
     def _publish(self, frame: GloveFrame, wall_offset_s: float, replay_t_s: float | None = None) -> None:
         with self._pub_lock:
@@ -443,16 +372,17 @@ class InputNode:
                     self.follow_scene(now)
                 except Exception:  # noqa: BLE001 - the demo keeps playing
                     log.exception("input: following the robot's task scene failed")
-            elif isinstance(self.source, ReplaySource):
+            elif self.source is not None and self.source.recording is not None:
                 try:
                     self.follow_recorded_scene(now)
                 except Exception:  # noqa: BLE001 - the replay keeps playing
                     log.exception("input: following the robot's task scene failed")
             frames = self._poll(now)
-            position = self.source.position_s(now) if isinstance(self.source, ReplaySource) else None
+            position = self.source.position_s(now) if self.source is not None else None
             for frame in frames:
                 self._publish(frame, wall_offset_s, position)
-            if self._view_pub is not None and isinstance(self.source, CameraSource) and now >= self._next_view_s:
+            if (self._view_pub is not None and self.source is not None and self.source.shows_view
+                    and now >= self._next_view_s):
                 self._publish_view(now)
             if not frames and self.source is not None and self._finished():
                 if not self._console_seen:
@@ -475,18 +405,12 @@ class InputNode:
         return self.stats
 
     def describe(self) -> str:
-        src = self.source
-        if isinstance(src, ReplaySource):
-            return f"replay of {self.name} (speed {src.speed:g}{', loop' if src.config.loop else ''})"
-        if isinstance(src, SyntheticSource) and self.name == TASK_SCRIPT:
-            return f"synthetic operator on the robot's task ({src.config.source})"
-        if isinstance(src, SyntheticSource):
-            return f"synthetic script {self.name!r}{' (loop)' if src.script.loop else ''}"
-        if isinstance(src, CameraSource):
-            return f"{src.cfg.describe()}{' (mirrored)' if src.cfg.mirror else ''}: {src.status()}"
-        if src is None:
+        """What plays, in one line (the heartbeat's ok status and the log)."""
+        if self.source is None:
             return f"nothing ({self.kind})"
-        return type(src).__name__
+        if self.kind == "synthetic" and self.name == TASK_SCRIPT:
+            return f"synthetic operator on the robot's task ({self.source.describe()})"
+        return self.source.describe()
 
     def close(self) -> None:
         if self._live_sub is not None:
@@ -507,31 +431,6 @@ def _same_start(scene: dict[str, Any], start: dict[str, Any]) -> bool:
                 and np.allclose(scene.get("start_hand_q_target"), start.get("hand_q_target"), atol=1e-6))
     except (TypeError, ValueError):  # a malformed field: not the same start
         return False
-
-
-def camera_choice_name(cam: CameraConfig) -> str:
-    """The camera part of a source choice as one comparable name: `video=PATH` or `device=N`, then `,mirror`."""
-    return (f"video={cam.video}" if cam.video else f"device={cam.device}") + (",mirror" if cam.mirror else "")
-
-
-def camera_choice_from_extra(extra: dict[str, Any], base: CameraConfig) -> str:
-    """The console's camera choice (extra.camera_video / camera_device / camera_mirror), defaults from `base`."""
-    video, device, mirror = extra.get("camera_video"), extra.get("camera_device"), extra.get("camera_mirror")
-    cam = dataclasses.replace(
-        base,
-        video=video if isinstance(video, str) else base.video,
-        device=device if isinstance(device, int) and not isinstance(device, bool) and device >= 0 else base.device,
-        mirror=mirror if isinstance(mirror, bool) else base.mirror)
-    return camera_choice_name(cam)
-
-
-def camera_from_choice(base: CameraConfig, name: str) -> CameraConfig:
-    """Inverse of camera_choice_name on top of `base` (tracking settings stay as configured)."""
-    what, _, rest = name.partition("=")
-    target, mirror = (rest[:-len(",mirror")], True) if rest.endswith(",mirror") else (rest, False)
-    if what == "video":
-        return dataclasses.replace(base, video=target, mirror=mirror)
-    return dataclasses.replace(base, video="", device=int(target), mirror=mirror)
 
 
 def serve(cfg: InputNodeConfig, bus: Bus) -> InputNodeStats:
