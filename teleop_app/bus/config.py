@@ -9,6 +9,8 @@ from dataclasses import dataclass, field
 
 import zenoh
 
+from controller.process_local import ProcessLocal
+
 from .security import BusAuth
 
 DEFAULT_RIG = "default"
@@ -165,7 +167,7 @@ def _check_table(nodes: Sequence[str], base_port: int) -> None:
         raise ValueError(f"ports {base_port}..{base_port + len(nodes) - 1} out of range")
 
 
-_zenoh_log_started = False
+_ZENOH_LOG: ProcessLocal[None] = ProcessLocal("Zenoh's log")  # started once per process
 
 
 def open_session(cfg: BusConfig) -> zenoh.Session:
@@ -173,10 +175,7 @@ def open_session(cfg: BusConfig) -> zenoh.Session:
 
     With RUST_LOG set, Zenoh's own log goes to stdout: that is where its refusals are written (docs/bus.md, "Identity
     on the bus"), since zenoh-python exposes no counter of them."""
-    global _zenoh_log_started
-    if not _zenoh_log_started:
-        _zenoh_log_started = True
-        zenoh.try_init_log_from_env()
+    _ZENOH_LOG.get(None, zenoh.try_init_log_from_env)
     return zenoh.open(cfg.to_zenoh())
 
 

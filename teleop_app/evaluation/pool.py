@@ -23,7 +23,7 @@ def run_pool(init: Callable, initargs: tuple, job: Callable, jobs: Iterable, wor
 
         started = ray_engine.connect(address)
         try:
-            results = ray_engine.run_unordered(_ray_job, [(init, initargs, job, j) for j in jobs])
+            results = ray_engine.run_unordered(ray_job, [(init, initargs, job, j) for j in jobs])
             return list(tqdm(results, total=len(jobs), desc=f"{desc} (ray)", disable=not progress))
         finally:
             ray_engine.shutdown_if(started)
@@ -58,7 +58,7 @@ def _guarded_job(job: Callable, item):
 _RAY_SETUP: ProcessLocal[None] = ProcessLocal("this Ray worker's setup")  # keyed by (init, initargs)
 
 
-def _ray_job(init: Callable, initargs: tuple, job: Callable, item):
+def ray_job(init: Callable, initargs: tuple, job: Callable, item):
     """One job in a Ray worker: set the process up once per (init, initargs), as a pool's initializer would."""
     _RAY_SETUP.get((init, initargs), lambda: init(*initargs))
     return job(item)
