@@ -8,6 +8,7 @@ from collections.abc import Sequence
 import mujoco
 import numpy as np
 
+from controller.world import ARM_HOME_Q, ARM_JOINT_NAMES, HAND_BASE_BODY, SceneConfig, build_scene
 from controller.world.transforms import matrix_to_quat
 
 log = logging.getLogger(__name__)
@@ -73,8 +74,6 @@ class ArmModel:
     @classmethod
     def panda_allegro(cls) -> ArmModel:
         """Our Franka Panda with the Allegro hand; the end effector is the hand base body (`allegro/hand_base`)."""
-        from controller.world import ARM_HOME_Q, ARM_JOINT_NAMES, HAND_BASE_BODY, SceneConfig, build_scene
-
         model = build_scene(SceneConfig(with_arm=True, object_name=None))
         return cls(model, ARM_JOINT_NAMES, HAND_BASE_BODY, "body", ARM_HOME_Q, PANDA_VELOCITY_LIMIT_RAD_S)
 

@@ -10,6 +10,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from teleop_app.bus.security import ensure_certificates, ensure_credentials
 from teleop_app.topology import TopologyConfig
 
 log = logging.getLogger(__name__)
@@ -105,7 +106,6 @@ class Launcher:
     def start(self) -> None:
         topo = self.cfg.topology
         if topo.secure:  # made once here, before the nodes start, rather than raced for by all of them
-            from teleop_app.bus.security import ensure_certificates, ensure_credentials
 
             home_dir = Path(topo.credentials_home) if topo.credentials_home else None
             home = (ensure_certificates if topo.tls else ensure_credentials)(topo.rig, home_dir)

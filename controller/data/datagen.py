@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
+from controller import ray_engine
 from controller.grasps.cache import SHIPPED_GRASP_DIR
 from controller.process_local import ProcessLocal
 from controller.world import OBJECTS, TRAIN_OBJECTS
@@ -214,6 +215,7 @@ def prepare_expert_caches(cfg: DatagenConfig) -> None:
     """Build missing grasp caches once, before workers start (two workers must not write the same cache)."""
     if cfg.source != "expert":
         return
+    # deferred: it pulls in torch, which importing this module does not need
     from controller.experts.loading import grasp_cache
 
     for name in cfg.objects:
@@ -264,6 +266,7 @@ def run_local(cfg: DatagenConfig, workers: int = 2, deadline: float | None = Non
         raise ValueError(f"source must be explore or expert, got {cfg.source!r}")
     prepare_job(cfg)
     if cfg.source == "expert":
+        # deferred: it pulls in torch, which importing this module does not need
         from controller.experts.loading import check_expert
 
         check_expert(cfg.expert.expert)  # a typo ends the run here, not in every worker
@@ -343,7 +346,6 @@ def run_ray(cfg: DatagenConfig, address: str = "", workers: int = 2, deadline: f
     """
     from tqdm import tqdm
 
-    from controller import ray_engine
 
     if cfg.source not in ("explore", "expert"):
         raise ValueError(f"source must be explore or expert, got {cfg.source!r}")
@@ -421,8 +423,6 @@ def _unit_unwritten(cfg: DatagenConfig, index: int) -> int:
 def measure_ray_overhead(out_dir: str, nodes_per_tree: int = 2000, tasks: int = 200) -> dict:
     """controller.ray_engine.measure_task_overhead with unit 0 of a default job (`nodes_per_tree` nodes; fallback
     seeds saved under out_dir) as the unit, on a local Ray of this machine's cores (docs/data.md: command, figures)."""
-    from controller import ray_engine
-
     cfg = DatagenConfig(out_dir=out_dir, nodes_per_tree=nodes_per_tree)
     started = ray_engine.connect("")
     try:

@@ -25,8 +25,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from controller.vocabulary import MODE_DEFAULT
 from controller.world import HAND_Q_LOWER, HAND_Q_UPPER
 from controller.world.transforms import quat_to_matrix
+
+from .shards import FIELDS
 
 log = logging.getLogger(__name__)
 
@@ -127,6 +130,7 @@ class ExpertRecorder:
     """Runs expert episodes on one object and turns them into shard rows."""
 
     def __init__(self, object_name: str, cfg: ExpertDataConfig, grasp_cache_dir: str, seed: int = 0) -> None:
+        # deferred: they pull in torch, which importing this module does not need
         from controller.experts.anygrasp_env import AnygraspTask
         from controller.experts.loading import grasp_cache, load_expert, task_config
 
@@ -141,8 +145,8 @@ class ExpertRecorder:
         """Episodes until `rows_per_unit` steps are simulated (or the deadline): (rows, stats)."""
         import time
 
+        # deferred: it pulls in torch, which importing this module does not need
         from controller.experts.anygrasp_env import goal_features
-        from controller.vocabulary import MODE_DEFAULT
 
         cfg = self.cfg
         rng = np.random.default_rng([seed, 11])
@@ -209,6 +213,4 @@ class ExpertRecorder:
 
 
 def _empty() -> dict:
-    from .shards import FIELDS
-
     return {k: np.zeros((0, *shape), dtype) for k, (dtype, shape) in FIELDS.items()}

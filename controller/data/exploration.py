@@ -30,6 +30,7 @@ from controller.world.transforms import (
 
 from .held import HandObjectProbe, HeldTestConfig, Verdict, check_held, grasp_ok, vec_norm
 from .seeds import GraspSeed
+from .shards import FIELDS
 
 log = logging.getLogger(__name__)
 
@@ -459,8 +460,6 @@ class Explorer:
 
     def empty_samples(self) -> dict[str, np.ndarray]:
         """Zero rows with the shard schema (a unit whose tree could not start)."""
-        from .shards import FIELDS
-
         return {k: np.zeros((0, *shape), dtype) for k, (dtype, shape) in FIELDS.items()}
 
     def _modes(self, tree: Tree, g: np.ndarray, c: np.ndarray) -> np.ndarray:

@@ -70,6 +70,7 @@ def refilter_expert_dataset(src: str | Path, dst: str | Path, drop_filter_steps:
                               "it removed (only a larger value can be applied)")
     if dst.exists() and shard_files(dst):
         raise FileExistsError(f"{dst} already holds shards; write the refiltered dataset to a new folder")
+    # deferred: it pulls in torch, which importing this module does not need
     from controller.experts.anygrasp_env import AnygraspConfig
 
     max_steps = round(float(expert.get("episode_len_s", 60.0)) / AnygraspConfig().control_dt_s)

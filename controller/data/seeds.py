@@ -8,7 +8,11 @@ from pathlib import Path
 
 import numpy as np
 
-from controller.world import World
+from controller.world import HAND_Q_LOWER, HAND_Q_UPPER, World
+from controller.world.allegro import PALM_CENTER_M, PALM_SIZE_M
+from controller.world.transforms import axis_angle_to_quat, matrix_to_quat, quat_multiply, quat_to_matrix
+
+from .held import HandObjectProbe, HeldTestConfig, grasp_ok
 
 log = logging.getLogger(__name__)
 
@@ -79,8 +83,6 @@ _PINCH_HIGH = np.array([0.2, 1.3, 1.0, 0.9] * 3 + [1.45, 1.0, 1.0, 1.0])
 
 def _wrap_try(world: World, rng: np.random.Generator, palm_face: float, radius: float) -> np.ndarray:
     """Object across the palm in front of it; a jittered, scaled power grasp closes over it."""
-    from controller.world.transforms import axis_angle_to_quat, quat_multiply, quat_to_matrix
-
     world.reset(seed=int(rng.integers(2**31)))
     hand_pos, hand_quat = world.hand_base_pose()
     quat_in = quat_multiply(axis_angle_to_quat([1, 0, 0], rng.uniform(-0.5, 0.5)),
@@ -96,9 +98,6 @@ def _wrap_try(world: World, rng: np.random.Generator, palm_face: float, radius: 
 
 def _pinch_try(world: World, rng: np.random.Generator, radius: float) -> np.ndarray | None:
     """Object centred between the thumb tip and the index/middle tips of a random precision grasp (by FK)."""
-    from controller.world import HAND_Q_LOWER, HAND_Q_UPPER
-    from controller.world.transforms import matrix_to_quat, quat_multiply, quat_to_matrix
-
     for _ in range(50):  # rejection-sample a grasp whose tip gap fits the object
         q = rng.uniform(_PINCH_LOW, _PINCH_HIGH)
         tips = world.kinematics.keypoints(q)[4:]
@@ -134,9 +133,7 @@ def build_fallback_seeds(world: World, count: int, rng: np.random.Generator, max
     fingertip and the palm, touch the object. Its pose is in the hand frame, so it serves any wrist orientation (the
     tree start checks that it holds there).
     """
-    from controller.world.allegro import PALM_CENTER_M, PALM_SIZE_M
 
-    from .held import HandObjectProbe, HeldTestConfig, grasp_ok
 
     probe = HandObjectProbe(world.model, world.data)
     held_cfg = HeldTestConfig()

@@ -12,6 +12,7 @@ EXPERT_NAMES: tuple[str, ...] = ("scripted", "mpc")  # besides a folder with a t
 def check_expert(expert: str) -> None:
     """ValueError unless `expert` is a known expert name or a folder that holds a trained ExpertPolicy: callers check
     before any worker starts, so a typo ends the run at once with this line."""
+    # deferred: it pulls in mujoco, torch, which importing this module does not need
     from controller.experts.policy import CONFIG_FILE
 
     if expert in EXPERT_NAMES or (Path(expert) / CONFIG_FILE).is_file():
@@ -23,6 +24,7 @@ def check_expert(expert: str) -> None:
 def load_expert(expert: str, object_name: str):
     """"scripted" -> ScriptedExpert(object_name); "mpc" -> MPCExpert(object_name) (privileged: `attach(task)` before
     acting); else a folder with a trained ExpertPolicy (dexgen expert train)."""
+    # deferred: they pull in mujoco, torch, which importing this module does not need
     from controller.experts.mpc import MPCExpert
     from controller.experts.policy import ExpertPolicy, ScriptedExpert
 
@@ -36,6 +38,7 @@ def load_expert(expert: str, object_name: str):
 
 def grasp_cache(object_name: str, cache_dir: str | Path, seed: int):
     """`<cache_dir>/<object>.npz`, generated, hold-filtered and saved there on first use."""
+    # deferred: they pull in mujoco, torch, which importing this module does not need
     from controller.experts.policy import default_cache
     from controller.grasps import GraspCache
 
@@ -47,6 +50,7 @@ def grasp_cache(object_name: str, cache_dir: str | Path, seed: int):
 
 def task_config(object_name: str, episode_len_s: float, domain_randomization: bool, wrist_orientation: str,
                 seed: int):
+    # deferred: it pulls in mujoco, which importing this module does not need
     from controller.experts.anygrasp_env import AnygraspConfig, WristConfig
 
     return AnygraspConfig(object_name=object_name, episode_len_s=episode_len_s,

@@ -245,6 +245,7 @@ def default_cache(object_name: str, seed: int = 0, n: int = 1500, save_dir: str 
     path = Path(SHIPPED_GRASP_DIR) / f"{object_name}.npz"
     if path.is_file():
         return GraspCache.load(path)
+    # looked up at call time: tests patch it where it is defined
     from controller.grasps import GraspGenConfig, filter_by_hold, generate_grasps
 
     log.info("no %s; generating %d grasps of %s", path, n, object_name)

@@ -11,7 +11,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from .anygrasp_env import AnygraspEnv
+from .anygrasp_env import LAST_HAND_TARGET, PROPRIO_DIM, AnygraspEnv
 
 log = logging.getLogger(__name__)
 
@@ -273,8 +273,6 @@ def behavior_clone(ppo: PPO, env: AnygraspEnv, expert, steps: int, epochs: int =
     Why: 5 minutes of CPU PPO (~5e4 steps) barely moves a policy from scratch; starting from a scripted expert
     lets PPO fine-tune something that already reaches goals.
     """
-    from .anygrasp_env import LAST_HAND_TARGET, PROPRIO_DIM
-
     if ppo._obs is None:
         ppo._obs = env.reset()
     scale = env.cfg.action_scale_rad

@@ -14,6 +14,7 @@ from safetensors.torch import load_file, save_file
 from .config import DexGenConfig
 from .network import DexGenNetwork
 from .normalizer import Normalizer
+from .policy import DexGenPolicy
 
 log = logging.getLogger(__name__)
 
@@ -110,8 +111,6 @@ def load_policy(directory: str | os.PathLike, *, use_ema: bool = True, precision
                 command_horizon: int = 0):
     """The deployable DexGenPolicy from a checkpoint directory (EMA weights by default); the guidance settings are
     DexGenPolicy's."""
-    from .policy import DexGenPolicy  # policy imports the world constants; keep checkpoint I/O import-light
-
     ckpt = load_checkpoint(directory)
     return DexGenPolicy(ckpt.network(use_ema=use_ema), ckpt.normalizer, precision=precision, seed=seed,
                         guidance_schedule=guidance_schedule, guidance_norm=guidance_norm,

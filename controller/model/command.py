@@ -7,7 +7,7 @@ from functools import lru_cache
 import numpy as np
 
 from controller.vocabulary import COMMAND_MOTIONS
-from controller.world import NUM_KEYPOINTS, PROPRIO_STEP_DIM, HandKinematics
+from controller.world import HAND_Q_LOWER, HAND_Q_UPPER, NUM_KEYPOINTS, PROPRIO_STEP_DIM, HandKinematics
 
 
 def check_command_motion(motion: str, squeeze: float = 0.0) -> None:
@@ -76,7 +76,6 @@ def command_motion(policy, state: np.ndarray, hand_q_command: np.ndarray, keypoi
     Raises:
         ValueError: an unknown motion, squeeze without "inverse_dynamics", or what the parts refuse.
     """
-    from controller.world import HAND_Q_LOWER, HAND_Q_UPPER
 
     check_command_motion(motion, squeeze)
     horizon = policy.config.horizon

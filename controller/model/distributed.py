@@ -13,6 +13,8 @@ import numpy as np
 import torch
 import torch.distributed as dist
 
+from controller.data import ShardDataset, shards
+from controller.data.loader import dataset_roots
 from controller.vocabulary import BATCH_KEYS
 
 from .data import InMemoryDataset
@@ -142,12 +144,10 @@ def manifest_hash(root: str | os.PathLike) -> str:
 
     Hook: if controller.data grows its own manifest hash function, that one is used.
     """
-    from controller.data import shards
 
     own = getattr(shards, "manifest_hash", None)
     if callable(own):
         return str(own(root))
-    from controller.data.loader import dataset_roots
 
     roots = dataset_roots(root)
     if len(roots) > 1:  # several folders: a hash of their manifests' hashes, in the order given
@@ -183,7 +183,6 @@ def folder_datasets(root: str | os.PathLike, ctx: DistContext, *, batch_size: in
     k-th shard is held out, training shard i goes to rank i mod world_size — so memory stays at `buffer_shards`
     shards whatever the size. Smaller datasets are loaded into memory and split by rows the same way.
     """
-    from controller.data import ShardDataset
 
     digest = manifest_hash(root)
     probe = ShardDataset(root, batch_size=batch_size, verify=False)

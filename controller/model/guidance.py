@@ -14,7 +14,7 @@ import numpy as np
 
 from controller.vocabulary import DEFAULT_COMMAND_FILTER, DEFAULT_COMMAND_MOTION, DEFAULT_GUIDANCE_STRENGTH, MODES
 
-from .checkpoint import DEFAULT_CHECKPOINT_DIR, META_FILE, SCHEMA_VERSION
+from .checkpoint import DEFAULT_CHECKPOINT_DIR, META_FILE, SCHEMA_VERSION, load_policy
 from .command import COMMAND_MOTIONS, check_command_motion, command_keypoint_offsets, command_motion, fk_keypoints
 from .policy import PRECISIONS
 from .sampling import check_guidance
@@ -147,8 +147,6 @@ def check_settings_and_checkpoint(s: GuidanceSettings) -> None:
 
 def load_guidance_policy(s: GuidanceSettings, seed: int | None):
     """The DexGenPolicy of these settings: checkpoint, precision, guidance schedule / norm / command horizon."""
-    from .checkpoint import load_policy
-
     return load_policy(s.checkpoint_dir(), seed=seed, precision=s.precision, guidance_schedule=s.guidance_schedule,
                        guidance_norm=s.guidance_norm, command_horizon=s.command_horizon)
 

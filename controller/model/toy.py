@@ -72,6 +72,7 @@ def train_toy_policy(steps: int = 800, batch_size: int = 256, lr: float = 3e-3, 
 
 @lru_cache(maxsize=4)
 def _train_toy_cached(steps: int, batch_size: int, lr: float, num_samples: int, seed: int, precision: str):
+    # deferred: they pull in torch, tqdm, which importing this module does not need
     from .data import InMemoryDataset
     from .train import TrainConfig, train
 

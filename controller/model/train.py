@@ -31,6 +31,7 @@ from .distributed import (
 )
 from .network import DexGenNetwork, count_parameters
 from .normalizer import Normalizer
+from .policy import DexGenPolicy
 
 log = logging.getLogger(__name__)
 
@@ -89,8 +90,6 @@ class TrainResult:
     world_size: int = 1
 
     def policy(self, *, use_ema: bool = True, precision: str = "fp32", seed: int | None = None):
-        from .policy import DexGenPolicy
-
         return DexGenPolicy(self.ema_network if use_ema else self.network, self.normalizer,
                             precision=precision, seed=seed)
 

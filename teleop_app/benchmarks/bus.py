@@ -14,6 +14,7 @@ import zenoh
 
 from teleop_app.benchmarks import at_most, with_targets
 from teleop_app.bus import Bus, BusConfig, decode, encode, find_free_base_port, keys, make
+from teleop_app.bus.security import role_auth
 
 RTT_P99_TARGET_US = 1000.0
 NODES = ("bench", "echo")
@@ -117,7 +118,6 @@ def run(cfg: Config) -> dict[str, Any]:
         import tempfile
         from pathlib import Path
 
-        from teleop_app.bus.security import role_auth
 
         creds = tempfile.mkdtemp(prefix="dexgen-bench-bus-")
         auth = role_auth(rig, "admin", Path(creds), tls=cfg.secure == "tls")

@@ -8,6 +8,8 @@ import time
 from dataclasses import dataclass
 from typing import ClassVar
 
+from controller.data.datagen import DatagenConfig, SeedProvider, prepare_job, run_local
+from controller.data.exploration import Explorer
 from controller.world import TRAIN_OBJECTS
 from teleop_app.benchmarks import at_least, with_targets
 
@@ -32,9 +34,6 @@ def run(cfg: Config) -> dict:
     `transitions_per_s` = rows written / wall time of the worker phase (process start, world builds, exploration,
     drop filter, shard writes). Also logged.
     """
-    from controller.data.datagen import DatagenConfig, SeedProvider, prepare_job, run_local
-    from controller.data.exploration import Explorer
-
     seconds, workers, nodes_per_tree = cfg.seconds, cfg.workers, cfg.nodes_per_tree
 
     with tempfile.TemporaryDirectory(prefix="dexgen-bench-") as out:

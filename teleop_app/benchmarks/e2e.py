@@ -58,6 +58,7 @@ def _stats(values_ns: list[int] | np.ndarray) -> dict[str, float]:
 
 def _glove_frames(rate_hz: float):
     """Synthetic operator frames (the demo script, looping) as bus messages without t_s/seq."""
+    # deferred: they pull in mujoco, which importing this module does not need
     from teleop_app.glove.scripts import named_script
     from teleop_app.glove.synthetic import SyntheticGloveConfig, SyntheticSource
 
@@ -108,6 +109,7 @@ class _CameraGlove(_Glove):
     figures include tracking. The input node polls at 4x the frame rate, which can add up to a quarter frame."""
 
     def __init__(self, bus: Bus, video: str) -> None:
+        # deferred: it pulls in mujoco, which importing this module does not need
         from teleop_app.glove.camera import CameraConfig, CameraSource
 
         self.source = CameraSource(CameraConfig(video=video, loop=True))

@@ -7,6 +7,7 @@ def glove_streams(real: bool = False) -> dict:
     the ones tracked from a real hand (header source `camera:...`)."""
     import numpy as np
 
+    # deferred: they pull in mujoco, which importing this module does not need
     from teleop_app.glove.replay import load_glove_recording
     from teleop_app.recording import DEFAULT_RECORDINGS_ROOT
 
@@ -22,6 +23,7 @@ def sample_glove_streams() -> list:
     """Keypoint streams (N, 21, 3) of every synthetic sample recording in recordings/."""
     streams = [kps for kps, _ in glove_streams().values()]
     if not streams:
+        # looked up at call time: tests patch it where it is defined
         from teleop_app.recording import DEFAULT_RECORDINGS_ROOT
 
         raise SystemExit(f"no sample recordings in {DEFAULT_RECORDINGS_ROOT}")

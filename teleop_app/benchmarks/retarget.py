@@ -12,6 +12,7 @@ import numpy as np
 
 from retarget.config import RetargetConfig
 from retarget.kinematics import ChainKinematics, MujocoKinematics
+from retarget.pk_chain import build_pk_chain
 from retarget.retargeter import Retargeter
 from retarget.solver import vector_loss, vector_loss_grad
 from teleop_app.benchmarks import at_least, at_most, with_targets
@@ -206,7 +207,6 @@ def fk_timings(n_calls: int = 2000, seed: int = 0) -> dict[str, float]:
     try:
         import torch
 
-        from retarget.pk_chain import build_pk_chain
     except ImportError:
         return out
     torch.set_num_threads(1)

@@ -25,6 +25,7 @@ TIP_SLICE = slice(4, 8)  # fingertip keypoints in KEYPOINT_NAMES order (the firs
 
 def tip_errors_mm(poses: np.ndarray) -> np.ndarray:
     """(N, 4) fingertip errors in mm of the round trip of each robot pose."""
+    # deferred: they pull in mujoco, which importing this module does not need
     from controller.world import HandKinematics
     from retarget import RetargetConfig, Retargeter
     from teleop_app.tasks.operator import InverseConfig, InverseRetargeter
@@ -50,6 +51,7 @@ def _summary(errors_mm: np.ndarray) -> dict:
 
 def stream_poses(streams: list[np.ndarray], every: int = 40) -> np.ndarray:
     """Robot poses the retargeter makes of every `every`-th frame of each glove keypoint stream (N, 21, 3)."""
+    # deferred: it pulls in mujoco, which importing this module does not need
     from retarget import RetargetConfig, Retargeter
 
     cfg = RetargetConfig.load("allegro_right").replace(lowpass_alpha=1.0)
@@ -77,6 +79,7 @@ def run(cfg: Config) -> dict:
 
 def measure(streams: list[np.ndarray], n_random: int = 100, every: int = 40, seed: int = 0) -> dict:
     """Round-trip fingertip errors on the sample streams' poses and on `n_random` random poses."""
+    # deferred: it pulls in mujoco, which importing this module does not need
     from controller.world import HAND_Q_LOWER, HAND_Q_UPPER
 
     t0 = time.perf_counter()

@@ -38,6 +38,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def configs(what: str, overrides: list[str]) -> dict[str, object]:
     """{bench name: its Config} for `what` (one bench, or `all` with each bench's SHORT settings), overridden.
     Raises ValueError for an unknown key."""
+    # deferred: `dexgen --help` builds every subcommand's parser without loading its engine
     from teleop_app.overrides import apply_overrides
 
     if what != "all":

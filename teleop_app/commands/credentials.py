@@ -10,6 +10,7 @@ log = logging.getLogger(__name__)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    # deferred: `dexgen --help` builds every subcommand's parser without loading its engine
     from teleop_app.bus.security import ROLES
 
     p.description = ("Make (on first use) and show a rig's bus credentials: a password per role, a CA and a TLS "
@@ -26,6 +27,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def export_role(src: Path, role: str, dest: Path) -> list[Path]:
     """Copy one role's files and the rig's CA certificate (never the CA key or the dictionary) to dest, 0600/0700."""
+    # deferred: `dexgen --help` builds every subcommand's parser without loading its engine
     from teleop_app.bus.security import CA_CERT
 
     if dest.exists() and any(dest.iterdir()):
@@ -42,6 +44,7 @@ def export_role(src: Path, role: str, dest: Path) -> list[Path]:
 
 
 def main(args: argparse.Namespace) -> int:
+    # deferred: `dexgen --help` builds every subcommand's parser without loading its engine
     from teleop_app.bus.security import ensure_certificates
 
     home = Path(args.credentials) if args.credentials else None

@@ -35,6 +35,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def main(args: argparse.Namespace) -> int:
     import time
 
+    # deferred: they pull in mujoco, which importing this module does not need
     from controller.data.datagen import DatagenConfig, run_local, run_ray, run_worker, summarize
     from controller.data.shards import DataFormatError, build_manifest
     from teleop_app.overrides import apply_overrides
@@ -47,6 +48,7 @@ def main(args: argparse.Namespace) -> int:
     deadline = time.monotonic() + args.minutes * 60 if args.minutes else None
     try:
         if args.refilter:
+            # deferred: it pulls in mujoco, which importing this module does not need
             from controller.data.refilter import refilter_expert_dataset
 
             if not args.out:

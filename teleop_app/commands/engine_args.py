@@ -19,6 +19,7 @@ def add_engine_arguments(p: argparse.ArgumentParser, default=None) -> None:
 def connect_engine(cfg) -> None:
     """Engine ray: join (or start) Ray before any grasp cache or output is written; ConnectionError names the address."""
     if cfg.engine == "ray":
+        # deferred: `dexgen --help` builds every subcommand's parser without loading its engine
         from controller.ray_engine import connect
 
         connect(cfg.ray_address)

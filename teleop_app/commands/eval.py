@@ -26,6 +26,7 @@ def add_noisy_arguments(p: argparse.ArgumentParser, default=None) -> None:
 
 
 def main_noisy(args: argparse.Namespace) -> int:
+    # deferred: they pull in mujoco, torch, tqdm, which importing this module does not need
     from teleop_app.evaluation.noisy import NoisyEvalConfig, run_noisy_eval
     from teleop_app.overrides import apply_overrides
 
@@ -97,6 +98,7 @@ def add_sim_arguments(p: argparse.ArgumentParser, default=None) -> None:
 
 
 def main_sim(args: argparse.Namespace) -> int:
+    # deferred: they pull in mujoco, torch, tqdm, which importing this module does not need
     from teleop_app.evaluation.sim import SimEvalConfig, run_sim_eval
     from teleop_app.overrides import apply_overrides
 
@@ -114,6 +116,7 @@ def main_sim(args: argparse.Namespace) -> int:
         for k in ("noisy_levels", "slow_levels", "guidance_strengths"):
             setattr(cfg, k, tuple(float(a) for a in getattr(cfg, k)))
         cfg.objects = tuple(cfg.objects)
+        # deferred: it pulls in mujoco, torch, tqdm, which importing this module does not need
         from teleop_app.evaluation.sim import validate
 
         validate(cfg)
@@ -155,6 +158,7 @@ def add_prior_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def main_prior(args: argparse.Namespace) -> int:
+    # deferred: they pull in mujoco, which importing this module does not need
     from controller.data import DataFormatError
     from teleop_app.evaluation.prior import DiagnosticsConfig, run_diagnostics
     from teleop_app.overrides import apply_overrides
@@ -187,6 +191,7 @@ def add_compare_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def main_compare(args: argparse.Namespace) -> int:
+    # deferred: `dexgen --help` builds every subcommand's parser without loading its engine
     from teleop_app.evaluation.compare import Condition, compare_results, load_result
 
     try:

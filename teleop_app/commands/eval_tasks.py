@@ -41,6 +41,7 @@ def add_tasks_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def main_tasks(args: argparse.Namespace) -> int:
+    # deferred: they pull in mujoco, torch, tqdm, which importing this module does not need
     from teleop_app.evaluation.operator_episodes import TasksEvalConfig
     from teleop_app.evaluation.staged import STAGED_TASKS
     from teleop_app.evaluation.tasks import run_tasks_eval, validate

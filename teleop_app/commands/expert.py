@@ -14,12 +14,14 @@ log = logging.getLogger("dexgen.expert")
 
 
 def _task_config():
+    # deferred: it pulls in mujoco, torch, which importing this module does not need
     from controller.experts import AnygraspConfig
 
     return AnygraspConfig()
 
 
 def _ppo_config():
+    # deferred: it pulls in mujoco, torch, which importing this module does not need
     from controller.experts import cpu_config
 
     return cpu_config()
@@ -77,6 +79,7 @@ def main(args: argparse.Namespace) -> int:
 
 
 def _cache(args: argparse.Namespace, object_name: str, save_dir: Path | None):
+    # deferred: they pull in mujoco, torch, which importing this module does not need
     from controller.experts import default_cache
     from controller.grasps import GraspCache
 
@@ -86,6 +89,7 @@ def _cache(args: argparse.Namespace, object_name: str, save_dir: Path | None):
 
 
 def _train(args: argparse.Namespace) -> int:
+    # deferred: they pull in mujoco, torch, which importing this module does not need
     from controller.experts import PPO_CONFIGS, AnygraspEnv, ExpertPolicy, ScriptedExpert, evaluate, get_style, train
     from controller.experts.styles import apply_style
     from controller.world import get_object
@@ -129,6 +133,7 @@ def _train(args: argparse.Namespace) -> int:
 
 
 def _eval(args: argparse.Namespace) -> int:
+    # deferred: they pull in mujoco, torch, which importing this module does not need
     from controller.experts import ExpertPolicy, ScriptedExpert, evaluate
     from controller.world import get_object
     from teleop_app.overrides import apply_overrides

@@ -14,6 +14,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
+    # deferred: it pulls in mujoco, torch, tqdm, which importing this module does not need
     from controller.model import export_checkpoint
 
     try:

@@ -27,6 +27,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
+    # deferred: they pull in mujoco, which importing this module does not need
     from controller.grasps import GraspPipelineConfig, check_hold, filter_by_hold, generate_grasps
     from controller.world import get_object
     from teleop_app.overrides import apply_overrides

@@ -11,6 +11,7 @@ log = logging.getLogger(__name__)
 def launch(nodes: list, topo, duration_s: float | None, on_tick: Callable[[], None] | None = None) -> int:
     """Start `nodes` under the Launcher, report the robot state while they run (and call `on_tick` as often, about
     5 times a second), stop them on a signal."""
+    # deferred: `dexgen --help` builds every subcommand's parser without loading its engine
     from teleop_app.launcher import LaunchConfig, Launcher
     from teleop_app.nodes.lifecycle import stop_on_signals
 
@@ -37,6 +38,7 @@ class StateMonitor:
     def __init__(self, topo) -> None:
         import time
 
+        # deferred: `dexgen --help` builds every subcommand's parser without loading its engine
         from teleop_app.bus import Bus, keys
 
         self._time = time.monotonic

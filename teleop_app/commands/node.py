@@ -88,6 +88,7 @@ def run_node(name: str, topo: TopologyConfig, overrides: list[str], standby: boo
     import signal
     import sys
 
+    # deferred: `dexgen --help` builds every subcommand's parser without loading its engine
     from teleop_app.bus import Bus
     from teleop_app.overrides import apply_overrides
     from teleop_app.topology import NODE_SERVERS, load_symbol
@@ -113,6 +114,7 @@ def open_tool_bus(topo: TopologyConfig, node: str, join: bool, joined_hint: str,
     taken."""
     import zenoh
 
+    # deferred: `dexgen --help` builds every subcommand's parser without loading its engine
     from teleop_app.bus import Bus
 
     try:

@@ -30,6 +30,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _record_synthetic(args: argparse.Namespace) -> int:
+    # deferred: they pull in mujoco, tqdm, which importing this module does not need
     from teleop_app.glove.samples import write_synthetic_recording
     from teleop_app.glove.scripts import named_script
     from teleop_app.glove.synthetic import SyntheticGloveConfig
@@ -53,6 +54,7 @@ def _record_synthetic(args: argparse.Namespace) -> int:
 
 
 def _record_bus(args: argparse.Namespace) -> int:
+    # deferred: `dexgen --help` builds every subcommand's parser without loading its engine
     from teleop_app.nodes.recorder import RecorderNodeConfig, check_patterns, serve
     from teleop_app.overrides import apply_overrides
     from teleop_app.recording import resolve_recording_path
@@ -75,6 +77,7 @@ def _record_bus(args: argparse.Namespace) -> int:
 
 
 def main(args: argparse.Namespace) -> int:
+    # deferred: `dexgen --help` builds every subcommand's parser without loading its engine
     from teleop_app.recording import UnsafePathError
 
     try:

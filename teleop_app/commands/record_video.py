@@ -21,6 +21,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
+    # deferred: they pull in mujoco, tqdm, which importing this module does not need
     from teleop_app.glove.camera import CameraConfig, CameraError
     from teleop_app.glove.video_recording import summary, write_video_recording
     from teleop_app.overrides import apply_overrides

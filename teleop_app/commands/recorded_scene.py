@@ -11,6 +11,7 @@ log = logging.getLogger("dexgen.replay")  # the replay's messages, from whicheve
 def recorded_scene_start(recording: str, root: str | None) -> dict:
     """The task start a recording's header carries; {} for none, for a file that cannot be read (the input node says
     what is wrong with it) and for an unusable start, which is warned about: the file then plays without it."""
+    # deferred: they pull in mujoco, which importing this module does not need
     from teleop_app.recording import RecordingFormatError, RecordingReader, resolve_recording_path
     from teleop_app.recording.catalog import recorded_task_start
 
@@ -35,6 +36,7 @@ class RecordedScene:
     or the defaults without a console."""
 
     def __init__(self, bus, recording: str, start: dict, *, speed: float, loop: bool, join: bool = False) -> None:
+        # deferred: `dexgen --help` builds every subcommand's parser without loading its engine
         from teleop_app.bus import keys
 
         self.bus, self.recording, self.start = bus, recording, start
@@ -59,6 +61,7 @@ class RecordedScene:
         import os
         import uuid
 
+        # deferred: `dexgen --help` builds every subcommand's parser without loading its engine
         from teleop_app.bus import keys
         from web.settings import ConsoleSettings
 

@@ -32,6 +32,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
+    # deferred: they pull in mujoco, which importing this module does not need
     from teleop_app.nodes.input import InputNode, InputNodeConfig
     from teleop_app.nodes.lifecycle import stop_on_signals
     from teleop_app.overrides import apply_overrides
@@ -87,6 +88,7 @@ def _start_recorded_scene(bus, cfg, join: bool, topology=None, stack=None, liste
     Sent before the node subscribes to app_config: its own message is not a console taking charge of it (with
     one, the end of the replay would no longer end the command). On a secured rig only a console may put
     app/config, so the settings go out on a bus of the console's role, opened for them (closed with `stack`)."""
+    # deferred: `dexgen --help` builds every subcommand's parser without loading its engine
     from teleop_app.bus import Bus
     from teleop_app.commands.recorded_scene import RecordedScene, recorded_scene_start
 
@@ -108,6 +110,7 @@ def _join_plan(bus, cfg, listen_s: float = 1.5) -> str:
     """
     import time
 
+    # deferred: `dexgen --help` builds every subcommand's parser without loading its engine
     from teleop_app.bus import keys
 
     cfg.follow_config = False  # a tool plays its file; the console drives the rig's input node, not this one

@@ -62,6 +62,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def build_nodes(args: argparse.Namespace) -> list:
+    # deferred: `dexgen --help` builds every subcommand's parser without loading its engine
     from teleop_app.launcher import NodeSpec
 
     arm = not args.no_arm
@@ -123,6 +124,7 @@ CONSOLE_GUIDANCE_KEYS = ("guidance_strength", "ddim_steps", "mode", "command_mot
 
 def guidance_overrides_problem(overrides: list[str], checkpoint: str) -> str:
     """Why `--set` (and --checkpoint) cannot configure the controller (checked before any node starts), or ""."""
+    # deferred: they pull in mujoco, torch, tqdm, which importing this module does not need
     from controller.model.guidance import check_settings_and_checkpoint
     from teleop_app.nodes.guidance import GuidanceNodeConfig
     from teleop_app.overrides import apply_overrides
@@ -151,6 +153,7 @@ def console_guidance_overrides(overrides: list[str]) -> list[str]:
 
 
 def _recording_name(path: str, must_exist: bool) -> str:
+    # deferred: `dexgen --help` builds every subcommand's parser without loading its engine
     from teleop_app.recording.paths import UnsafePathError, recording_name
 
     if not path:
@@ -166,6 +169,7 @@ def record_path_problem(path: str) -> str:
     import os
     from pathlib import Path
 
+    # deferred: `dexgen --help` builds every subcommand's parser without loading its engine
     from teleop_app.recording import resolve_recording_path
     from teleop_app.recording.paths import DEFAULT_RECORDINGS_ROOT, UnsafePathError
 
@@ -183,6 +187,7 @@ def record_path_problem(path: str) -> str:
 
 
 def main(args: argparse.Namespace) -> int:
+    # deferred: `dexgen --help` builds every subcommand's parser without loading its engine
     from teleop_app.bus import Bus
     from teleop_app.commands.launch import launch
     from teleop_app.commands.recorded_scene import RecordedScene, recorded_scene_start

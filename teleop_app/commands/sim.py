@@ -19,6 +19,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
+    # deferred: `dexgen --help` builds every subcommand's parser without loading its engine
     from teleop_app.commands.launch import launch
     from teleop_app.launcher import NodeSpec
 

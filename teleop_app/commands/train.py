@@ -39,6 +39,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def build_run_config(args: argparse.Namespace) -> "TrainRunConfig":
     """The run config from defaults, --config/--steps/--batch-size and --set (the flags win over --set)."""
+    # deferred: they pull in mujoco, torch, tqdm, which importing this module does not need
     from controller.model.train import TrainRunConfig
     from teleop_app.overrides import apply_overrides
 
@@ -64,6 +65,7 @@ def main(args: argparse.Namespace) -> int:
     import time
     from dataclasses import asdict
 
+    # deferred: they pull in mujoco, torch, tqdm, which importing this module does not need
     from controller.data import DataFormatError
     from controller.model.config import config_by_name
     from controller.model.distributed import folder_datasets, init_distributed, shutdown_distributed
@@ -115,6 +117,7 @@ def _checkpoint_step(out: str) -> int:
     import json
     from pathlib import Path
 
+    # deferred: it pulls in mujoco, torch, tqdm, which importing this module does not need
     from controller.model.checkpoint import META_FILE
 
     path = Path(out) / META_FILE

@@ -50,6 +50,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _new(args: argparse.Namespace) -> int:
+    # deferred: `dexgen --help` builds every subcommand's parser without loading its engine
     from teleop_app.trials import DEFAULT_CONDITIONS, Study, StudyConfig, resolve_study_dir
 
     directory = resolve_study_dir(args.study)
@@ -65,6 +66,7 @@ def _new(args: argparse.Namespace) -> int:
 
 
 def _order(args: argparse.Namespace) -> int:
+    # deferred: `dexgen --help` builds every subcommand's parser without loading its engine
     from teleop_app.trials import Study, resolve_study_dir
 
     study = Study.load(resolve_study_dir(args.study))
@@ -82,6 +84,7 @@ def _order(args: argparse.Namespace) -> int:
 
 
 def main(args: argparse.Namespace) -> int:
+    # deferred: `dexgen --help` builds every subcommand's parser without loading its engine
     from teleop_app.trials import Study, StudyError, export_csv, format_table, resolve_study_dir, summarize
     from teleop_app.trials.summary import summary_path_for
 

@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from controller.experts.anygrasp_env import goal_features
 from controller.grasps.cache import SHIPPED_GRASP_DIR
 from controller.model.guidance import (
     CommandShaper,
@@ -69,8 +70,6 @@ def run_trial(task, expert: SuboptimalExpert, policy, alpha: float | None, setti
         duration_s, steps, dropped, goals, wall_s, start_redraws (start grasps that dropped while held still and were
         redrawn) and the per-step means correction_m, id_error_m, sampled_motion_m.
     """
-    from controller.experts.anygrasp_env import goal_features
-
     guidance = settings.guidance if alpha is None else dataclasses.replace(settings.guidance, guidance_strength=alpha)
     check_guidance_settings(guidance)
     shaper = CommandShaper()

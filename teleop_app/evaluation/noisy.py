@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from controller.experts.anygrasp_env import AnygraspTask
 from controller.experts.loading import check_expert, grasp_cache, load_expert, task_config
 from controller.process_local import ProcessLocal
 from controller.ray_engine import check_engine
@@ -79,8 +80,6 @@ def _command(kind: str, cfg: NoisyEvalConfig, episode: int):
 
 def run_episode(episode: int, alpha: float | None, kind: str = "noisy") -> dict:
     """One episode; alpha None = the raw command of `kind`, else the noisy expert through DexGen at strength alpha."""
-    from controller.experts.anygrasp_env import AnygraspTask
-
     w = WORKER.value
     cfg, policy = w["cfg"], w["policy"]
     task = AnygraspTask(_task_config(cfg, episode), w["cache"], seed=cfg.seed + episode)

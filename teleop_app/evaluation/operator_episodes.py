@@ -8,10 +8,14 @@ from typing import Any
 import numpy as np
 
 from controller.experts.loading import grasp_cache
+from controller.grasps import GraspKinematics
 from controller.grasps.cache import SHIPPED_GRASP_DIR
 from controller.model.guidance import GuidanceSettings
 from controller.process_local import ProcessLocal
+from controller.world import World, WorldConfig, get_object
+from controller.world.randomization import RandomizationConfig
 from teleop_app.bus import MemoryBus
+from teleop_app.nodes.guidance import GuidanceNode, GuidanceNodeConfig
 from teleop_app.tasks.catalog import DEFAULT_TASKS
 from teleop_app.tasks.operator import InverseRetargeter, OperatorConfig, intent_path
 
@@ -67,10 +71,6 @@ class EpisodeWorker:
 
     def world(self, name: str):
         """The object's world (made once per process, reset per episode) and its grasp kinematics."""
-        from controller.grasps import GraspKinematics
-        from controller.world import World, WorldConfig, get_object
-        from controller.world.randomization import RandomizationConfig
-
         if name not in self._worlds:
             self._worlds[name] = World(WorldConfig(object_name=name, with_arm=False, control_dt_s=0.1,
                                                    randomization=RandomizationConfig(
@@ -80,8 +80,6 @@ class EpisodeWorker:
 
     def guidance(self):
         """(GuidanceNode, its MemoryBus), loaded once."""
-        from teleop_app.nodes.guidance import GuidanceNode, GuidanceNodeConfig
-
         if self._guidance is None:
             gcfg = GuidanceNodeConfig(guidance=self.cfg.guidance, threads=1, seed=self.cfg.seed)
             bus = MemoryBus()

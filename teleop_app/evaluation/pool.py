@@ -5,6 +5,7 @@ import multiprocessing as mp
 from functools import partial
 from typing import Callable, Iterable
 
+from controller import ray_engine
 from controller.process_local import ProcessLocal
 from controller.ray_engine import check_engine
 
@@ -19,7 +20,6 @@ def run_pool(init: Callable, initargs: tuple, job: Callable, jobs: Iterable, wor
     check_engine(engine)
     jobs = list(jobs)
     if engine == "ray":
-        from controller import ray_engine
 
         started = ray_engine.connect(address)
         try:

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from controller.data import ShardDataset
 from controller.grasps.cache import SHIPPED_GRASP_DIR
 
 
@@ -33,8 +34,6 @@ class DiagnosticsConfig:
 
 
 def _rows(data: str, n: int, seed: int) -> dict[str, np.ndarray]:
-    from controller.data import ShardDataset
-
     ds = ShardDataset(data, batch_size=n, shuffle=True, seed=seed, buffer_shards=8)
     batch = next(iter(ds))
     return {k: v[:n] for k, v in batch.items()}
@@ -44,6 +43,7 @@ def run_diagnostics(cfg: DiagnosticsConfig) -> dict:
     """{"data_motion_mm", "per_alpha": {α: {"sample_motion_mm", "to_command_mm", "q_error_rad"}}} on `rows` rows."""
     import torch
 
+    # deferred: they pull in torch, tqdm, which importing this module does not need
     from controller.model import load_policy
     from controller.model.checkpoint import DEFAULT_CHECKPOINT_DIR
 
@@ -80,6 +80,7 @@ def inverse_dynamics_on_expert(policy, cfg: DiagnosticsConfig) -> dict:
     the expert's targets (mean and p90 of the per-step mean |error|, rad) and the realized motion (mm)."""
     import torch
 
+    # deferred: they pull in torch, which importing this module does not need
     from controller.experts.anygrasp_env import AnygraspTask, goal_features
     from controller.experts.loading import grasp_cache, load_expert, task_config
 

@@ -24,8 +24,11 @@ from pathlib import Path
 
 import numpy as np
 
+from controller.experts.anygrasp_env import AnygraspTask
 from controller.experts.loading import check_expert, grasp_cache, load_expert, task_config
 from controller.process_local import ProcessLocal
+from controller.ray_engine import check_engine
+from controller.world import HELD_OUT_OBJECTS, get_object
 
 from .anygrasp_trial import RolloutSettings, check_settings, rollout_policy, run_trial
 from .pool import init_torch_worker, run_pool
@@ -59,16 +62,11 @@ class SimEvalConfig(RolloutSettings):
 
 
 def split_of(object_name: str) -> str:
-    from controller.world import HELD_OUT_OBJECTS
-
     return "held_out" if object_name in HELD_OUT_OBJECTS else "train"
 
 
 def validate(cfg: SimEvalConfig) -> None:
     """ValueError naming what is wrong: unknown object, negative a or α, no budget, ..."""
-    from controller.ray_engine import check_engine
-    from controller.world import get_object
-
     check_engine(cfg.engine)
     check_settings(cfg)
     check_expert(cfg.expert)  # a typo ends the run here, not in every worker
@@ -104,8 +102,6 @@ def init_worker(cfg: SimEvalConfig) -> None:
 
 def _object(name: str) -> tuple:
     """(task, expert) for an object, built once per worker; the task is re-seeded per trial, so reuse is exact."""
-    from controller.experts.anygrasp_env import AnygraspTask
-
     cfg, objects = WORKER.value["cfg"], WORKER.value["objects"]
     if name not in objects:
         cap = cfg.trial_cap_s if cfg.trial_cap_s > 0 else cfg.budget_s

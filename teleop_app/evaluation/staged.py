@@ -25,8 +25,9 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from controller.grasps import GraspCache
-from controller.world.transforms import quat_conjugate, quat_multiply, quat_to_matrix
+from controller.grasps import GraspCache, HoldCheckConfig, squeeze_targets
+from controller.world.transforms import quat_angle, quat_conjugate, quat_multiply, quat_to_matrix
+from controller.world.transforms import quat_multiply as qmul
 from teleop_app.nodes.robot import world_state_fields
 from teleop_app.tasks.catalog import (
     PALM_CENTER,
@@ -37,6 +38,7 @@ from teleop_app.tasks.catalog import (
     grasp_metric,
 )
 from teleop_app.tasks.operator import OperatorGlove, expert_segment
+from teleop_app.trials.fall import FallDetector, FallDetectorConfig
 
 from .chain import OperatorChain
 from .operator_episodes import CONDITIONS, current_worker, run_episodes, trial_seed
@@ -241,8 +243,6 @@ class StageTarget:
 
 
 def stage_snapshot(world, task: StagedTaskSpec, target: StageTarget) -> dict[str, Any]:
-    from controller.world.transforms import quat_angle
-
     pos, quat = world.object_pose_in_hand()
     wpos, wquat = world.object_pose()
     rot_w = quat_to_matrix(wquat)
@@ -319,10 +319,6 @@ def run_staged_episode(task_name: str, trial: int, condition: str, max_frames: i
 
     direct_intent (a diagnostic, teleop condition only): the intent's joint targets go straight to the hand, no
     glove, no retargeting (the wrist stays at the start pose but for the align move) — is the chain feasible at all?"""
-    from controller.grasps import HoldCheckConfig, squeeze_targets
-    from controller.world.transforms import quat_multiply as qmul
-    from teleop_app.trials.fall import FallDetector, FallDetectorConfig
-
     worker = current_worker()
     cfg = worker.cfg
     task = STAGED_TASKS[task_name]

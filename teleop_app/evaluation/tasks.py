@@ -29,6 +29,8 @@ from controller.ray_engine import check_engine
 from teleop_app.nodes.robot import world_state_fields
 from teleop_app.tasks.catalog import NOT_IMPLEMENTED, PAPER_TABLE, TASKS, get_task, snapshot, task_start
 from teleop_app.tasks.operator import OperatorGlove
+from teleop_app.trials.fall import FallDetector, FallDetectorConfig
+from teleop_app.trials.summary import CellSummary, StudySummary, format_table
 
 from .chain import OperatorChain
 from .operator_episodes import CONDITIONS, TasksEvalConfig, current_worker, operator_intent, run_episodes, trial_seed
@@ -59,8 +61,6 @@ def validate(cfg: TasksEvalConfig) -> None:
 
 def run_episode(task_name: str, trial: int, condition: str, max_frames: int | None = None) -> dict[str, Any]:
     """One trial of one task under one condition (in a worker set up by `operator_episodes.init_worker`)."""
-    from teleop_app.trials.fall import FallDetector, FallDetectorConfig
-
     worker = current_worker()
     cfg: TasksEvalConfig = worker.cfg
     task = get_task(task_name)
@@ -132,8 +132,6 @@ def _job(job: tuple[str, int, str]) -> dict[str, Any]:
 # ---- the table --------------------------------------------------------------------------------------------------
 def summarize(cfg: TasksEvalConfig, episodes: list[dict[str, Any]]):
     """A teleop_app.trials StudySummary (cells per task × condition) from the episode records."""
-    from teleop_app.trials.summary import CellSummary, StudySummary
-
     cells = []
     for t in cfg.tasks:
         for c in CONDITIONS:
@@ -196,8 +194,6 @@ def run_tasks_eval(cfg: TasksEvalConfig, out_dir: str | Path, progress: bool = T
 
     Staged tasks (screwdriver, syringe: teleop_app.evaluation.staged) among cfg.tasks run first (their own pool) and
     write eval_staged.{csv,md,json}; their result is under "staged" (or is the whole result when only they ran)."""
-    from teleop_app.trials.summary import format_table
-
     validate(cfg)
     staged = tuple(t for t in cfg.tasks if t in STAGED_TASKS)
     if staged:

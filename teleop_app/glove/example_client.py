@@ -32,9 +32,11 @@ import logging
 import sys
 import time
 
+from teleop_app.bus import Bus, keys
 from teleop_app.glove.frame import GloveFrame
 from teleop_app.glove.scripts import DEMO
 from teleop_app.glove.synthetic import SyntheticGloveConfig, SyntheticSource
+from teleop_app.topology import TopologyConfig, parse_hosts
 
 log = logging.getLogger("glove.example_client")
 
@@ -71,8 +73,6 @@ def main(argv: list[str] | None = None) -> int:
     bus = publisher = None
     if not args.dry_run:
         # ---- PLUG-IN POINT: the bus. Imported here so the dry run needs no Zenoh session.
-        from teleop_app.bus import Bus, keys  # noqa: PLC0415
-        from teleop_app.topology import TopologyConfig, parse_hosts  # noqa: PLC0415
 
         # A secured rig (the default) admits only peers with its credentials: the input slot as role `input`,
         # a joiner as role `device`, which may put glove/live and nothing that drives the robot.

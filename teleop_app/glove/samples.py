@@ -15,6 +15,9 @@ from teleop_app.bus import keys
 from teleop_app.glove.synthetic import GloveScript, SyntheticGloveConfig, SyntheticSource
 from teleop_app.recording import SUFFIX, RecordingHeader, RecordingWriter
 from teleop_app.recording.paths import DEFAULT_RECORDINGS_ROOT
+from teleop_app.tasks.catalog import TaskStart
+from teleop_app.tasks.operator import task_demo_glove
+from teleop_app.tasks.scenes import TaskScenes, TaskScenesConfig
 
 log = logging.getLogger(__name__)
 
@@ -72,9 +75,6 @@ def write_scene_recording(path: str | Path, start: dict, seed: int, description:
                           progress: bool = False) -> int:
     """Record the task operator working from `start` (`TaskStart.to_dict()`): start grasp -> target grasp and back,
     a whole number of times (>= SCENE_MIN_S); the header's `meta.task_start` is `start`. Returns the frame count."""
-    from teleop_app.tasks.catalog import TaskStart
-    from teleop_app.tasks.operator import task_demo_glove
-
     scene = TaskStart.from_dict(start)  # ValueError on a bad start, before anything is written
     glove = task_demo_glove(scene.hand_q_target, scene.target_hand_q_target, seed=seed)
     period = glove.cycle_s
@@ -112,8 +112,6 @@ def _write_source(path: str | Path, source: SyntheticSource, duration: float, me
 def scene_start(task: str, seed: int, grasp_cache_dir: str = SHIPPED_GRASP_DIR,
                 app_cache_dir: str = "runs/grasps") -> dict:
     """A start of `task` drawn as the robot node draws one (its grasp cache loaded, or generated once)."""
-    from teleop_app.tasks.scenes import TaskScenes, TaskScenesConfig
-
     scenes = TaskScenes(TaskScenesConfig(grasp_cache_dir=grasp_cache_dir, app_cache_dir=app_cache_dir))
     if not scenes.wait(task, 600.0):
         raise RuntimeError(f"no grasps for task {task}: {scenes.status(task)}")

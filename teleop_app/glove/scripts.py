@@ -22,6 +22,7 @@ def script_names() -> list[str]:
 
 def named_script(name: str, *, loop: bool | None = None, wrist_motion: str | None = None) -> GloveScript:
     """The script called `name`; `loop` and `wrist_motion` replace the script's own when given."""
+    # here, not at the top: teleop_app.glove.samples imports this module (a cycle)
     from teleop_app.glove.samples import SAMPLES
 
     if name == "demo":

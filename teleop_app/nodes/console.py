@@ -14,13 +14,16 @@ from typing import Any
 
 from controller.world import OBJECTS, SceneConfig, build_scene
 from teleop_app.bus import Bus, keys
+from teleop_app.glove.scripts import script_names
 from teleop_app.glove_sources import console_sources
 from teleop_app.nodes.console_settings import SettingsStore
 from teleop_app.nodes.console_trials import ConsoleTrials
 from teleop_app.nodes.lifecycle import run_until_stopped
+from teleop_app.nodes.recorder import RecorderNode, RecorderNodeConfig
 from teleop_app.recording import DEFAULT_RECORDINGS_ROOT
 from teleop_app.recording.catalog import list_recordings
 from teleop_app.tasks.catalog import TASKS
+from teleop_app.topology import NODE_TABLE
 from teleop_app.trials import TrialSession
 from web import ConsoleApp, ConsoleAppConfig, ConsoleSettings, NodeStatusRow, PanelConfig, TrialPanel
 from web.access import is_loopback, load_or_create_token, new_token
@@ -305,8 +308,6 @@ class ConsoleNode:
 
     # ---- session recording ----------------------------------------------------------------------
     def _start_session_recording(self) -> str:
-        from teleop_app.nodes.recorder import RecorderNode, RecorderNodeConfig
-
         # The settings in force go first, so the recording alone replays the session as it was run.
         action = self._action.get(self.cfg.controller_fresh_s)
         rec = RecorderNode(RecorderNodeConfig(root=str(self._recordings_root), heartbeat_hz=0.0), self.bus,
@@ -422,8 +423,6 @@ class ConsoleNode:
 
 def live_hint(bus: Bus) -> str:
     """What the page says to run for the live input: the device program, joining this rig."""
-    from teleop_app.topology import NODE_TABLE
-
     args = [] if bus.rig == "default" else [f"--rig {bus.rig}"]
     try:
         port = int(str(bus.cfg.listen[0]).rsplit(":", 1)[1])
@@ -439,7 +438,6 @@ def live_hint(bus: Bus) -> str:
 
 def _gesture_names() -> list[str]:
     try:
-        from teleop_app.glove.scripts import script_names
 
         return ["task", *script_names()]  # "task": operate on the robot's task (the input node's TASK_SCRIPT)
     except Exception as exc:  # noqa: BLE001 - the picker can live without the list

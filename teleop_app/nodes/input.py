@@ -14,10 +14,12 @@ import numpy as np
 from teleop_app.bus import Bus, SchemaError, keys
 from teleop_app.glove.base import GloveSource
 from teleop_app.glove.camera import CameraConfig
+from teleop_app.glove.camera_view import view_message
 from teleop_app.glove.frame import GloveFrame
 from teleop_app.glove_sources import GLOVE_SOURCES, LIVE_HINT, TASK_SCRIPT, played_sources, source_kind
 from teleop_app.nodes.lifecycle import run_until_stopped
 from teleop_app.recording import RecordingFormatError
+from teleop_app.tasks.operator import InverseRetargeter, task_demo_glove
 
 log = logging.getLogger(__name__)
 
@@ -235,7 +237,6 @@ class InputNode:
             source, _ = make_source(dataclasses.replace(self.cfg, source="synthetic", script=TASK_SCRIPT))
             self._use(source, self.cfg.rate_hz)
             return True
-        from teleop_app.tasks.operator import InverseRetargeter, task_demo_glove
 
         self._inverse = self._inverse or InverseRetargeter()
         glove = task_demo_glove(np.asarray(start, float), np.asarray(goal, float), seed=self.cfg.seed + count,
@@ -329,8 +330,6 @@ class InputNode:
         self.stats.last_seq = msg["seq"]
 
     def _publish_view(self, now_s: float) -> None:
-        from teleop_app.glove.camera_view import view_message  # OpenCV drawing: only with a camera
-
         self._next_view_s = now_s + 1.0 / self.cfg.camera_view_hz
         try:
             self._view_pub.publish(**view_message(self.source, now_s))

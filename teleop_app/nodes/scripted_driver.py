@@ -11,6 +11,7 @@ from controller.world import ARM_HOME_Q, DEFAULT_HAND_Q, PALM_UP_QUAT, HandKinem
 from controller.world.transforms import axis_angle_to_quat, quat_multiply
 from controller.world.world import DEFAULT_WRIST_POS
 from teleop_app.bus import Bus, keys
+from teleop_app.nodes.lifecycle import run_until_stopped
 
 log = logging.getLogger(__name__)
 
@@ -89,6 +90,4 @@ class ScriptedDriver:
 
 def serve(cfg: ScriptedDriverConfig, bus: Bus) -> None:
     """Run the scripted driver until SIGINT/SIGTERM."""
-    from teleop_app.nodes.lifecycle import run_until_stopped
-
     run_until_stopped(ScriptedDriver(cfg, bus))

@@ -18,6 +18,7 @@ from teleop_app.recording.format import (
     frame_record,
     pack,
 )
+from teleop_app.recording.reader import RecordingReader
 
 log = logging.getLogger(__name__)
 
@@ -70,8 +71,6 @@ class RecordingWriter:
         self._flusher.start()
 
     def _prepare_append(self) -> tuple[RecordingHeader, int]:
-        from teleop_app.recording.reader import RecordingReader  # the reader decides where the good data ends
-
         with RecordingReader(self.path) as reader:
             header, tail = reader.header, reader.tail()
         if tail is None:  # the tail is not a torn record: read it through (old files, damage)
@@ -89,8 +88,6 @@ class RecordingWriter:
         return header, tail.good_end
 
     def _prepare_append_by_reading(self) -> int:
-        from teleop_app.recording.reader import RecordingReader
-
         with RecordingReader(self.path) as reader:
             self._records_before = sum(1 for _ in reader)
             issues, good_end = reader.issues, reader.good_end
@@ -109,8 +106,6 @@ class RecordingWriter:
         self._records_before = None
 
         def count() -> None:
-            from teleop_app.recording.reader import RecordingReader
-
             with RecordingReader(self.path) as reader:
                 n, bad = reader.count_records(end)
             if bad is not None:

@@ -15,10 +15,10 @@ from typing import Callable, Mapping
 
 import numpy as np
 
-from controller.grasps import GraspCache, GraspGenConfig
+from controller.grasps import GraspCache, GraspGenConfig, HoldCheckConfig, squeeze_targets
 from controller.world import HELD_OUT_OBJECTS, PALM_UP_QUAT
 from controller.world.allegro import PALM_CENTER_M
-from controller.world.transforms import matrix_to_quat, quat_angle
+from controller.world.transforms import matrix_to_quat, quat_angle, quat_multiply, quat_to_matrix
 
 # Wrist orientations of the robot hand (columns: hand x = palm normal, y = thumb side, z = fingers, in the world).
 _PALM_DOWN = np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]])
@@ -223,8 +223,6 @@ class TaskStart:
     def object_pose_world(self, wrist_pos: np.ndarray | None = None, wrist_quat: np.ndarray | None = None
                           ) -> tuple[np.ndarray, np.ndarray]:
         """The start object pose in the world for a hand base at (wrist_pos, wrist_quat) (default: the task's)."""
-        from controller.world.transforms import quat_multiply, quat_to_matrix
-
         p = self.wrist_pos if wrist_pos is None else np.asarray(wrist_pos, dtype=float)
         q = self.wrist_quat if wrist_quat is None else np.asarray(wrist_quat, dtype=float)
         return p + quat_to_matrix(q) @ self.object_pos_hand, quat_multiply(q, self.object_quat_hand)
@@ -291,8 +289,6 @@ class TaskStart:
 
 def task_start(task: TaskSpec, cache: GraspCache, kin, rng: np.random.Generator) -> TaskStart:
     """Choose a trial's start and target grasps (`select_grasps`) and the start's squeezed targets."""
-    from controller.grasps import HoldCheckConfig, squeeze_targets
-
     i, j = select_grasps(task, cache, rng)
     start, goal = cache.grasp(i), cache.grasp(j)
     squeeze = HoldCheckConfig(tip_squeeze_m=0.02)

@@ -25,6 +25,7 @@ import dataclasses
 
 import numpy as np
 
+from controller.world import HAND_Q_LOWER, HAND_Q_UPPER
 from retarget import Retargeter
 from retarget.solver import residuals, solve
 from teleop_app.glove.hand_model import NUM_JOINTS, HandModel
@@ -226,8 +227,6 @@ def expert_segment(q_from: np.ndarray, q_goal: np.ndarray, t0: float, t_end: flo
                    max_step_rad: float = 0.1, dt: float = 0.1) -> tuple[np.ndarray, np.ndarray]:
     """The ScriptedExpert's update rule, open loop: q <- q + clip(gain (q_goal - q), ±max_step) each dt from t0,
     until it settles (2 mrad) or t_end. Times (N,) after t0 and targets (N, 16); N = 0 when already settled."""
-    from controller.world import HAND_Q_LOWER, HAND_Q_UPPER
-
     times, path, q, t = [], [], np.asarray(q_from, dtype=float).copy(), t0
     while np.abs(q_goal - q).max() > 2e-3 and t < t_end:
         q = np.clip(q + np.clip(gain * (q_goal - q), -max_step_rad, max_step_rad), HAND_Q_LOWER, HAND_Q_UPPER)

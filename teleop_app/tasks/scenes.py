@@ -13,6 +13,8 @@ from pathlib import Path
 import numpy as np
 
 from controller.grasps.cache import SHIPPED_GRASP_DIR
+from controller.world import ARM_HOME_Q, get_object
+from retarget.wrist_ik import DifferentialIK
 
 from .catalog import TASKS, WRIST_POS, WRIST_QUATS, TaskStart, get_task, task_start
 
@@ -90,8 +92,6 @@ class TaskScenes:
         """Panda joints that put the hand base at the tasks' wrist position with this palm orientation (wrist IK
         from the home pose, converged to < 1 mm / 0.01 rad: all three orientations are reachable there)."""
         if wrist not in self._arm_q:
-            from controller.world import ARM_HOME_Q
-            from retarget.wrist_ik import DifferentialIK
 
             ik = DifferentialIK.panda_allegro()
             q = ARM_HOME_Q.copy()
@@ -107,8 +107,8 @@ class TaskScenes:
         return self._arm_q[wrist].copy()
 
     def _load(self, name: str) -> None:
+        # looked up at call time: tests patch it where it is defined
         from controller.grasps import GraspCache, GraspGenConfig, GraspKinematics, filter_by_hold, generate_grasps
-        from controller.world import get_object
 
         try:
             cfg = self.cfg

@@ -14,6 +14,7 @@ from dataclasses import asdict, dataclass, field
 from typing import TYPE_CHECKING, Any
 
 from teleop_app.bus import keys
+from teleop_app.nodes.recorder import RecorderNode, RecorderNodeConfig
 from teleop_app.trials.fall import FallDetector, FallDetectorConfig, FallEvent
 from teleop_app.trials.log import KIND_EVENT, KIND_TRIAL, LOG_FORMAT, LOG_VERSION, TrialLogWriter, read_log, to_jsonable
 from teleop_app.trials.provenance import software_info
@@ -502,7 +503,6 @@ class TrialSession:
         }
         recorder = None
         if self.bus is not None and self.cfg.record:
-            from teleop_app.nodes.recorder import RecorderNode, RecorderNodeConfig
 
             self.study.recordings_dir.mkdir(parents=True, exist_ok=True)
             # The settings in force were published before the recording began: put them at its head (before
