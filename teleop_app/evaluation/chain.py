@@ -8,7 +8,7 @@ import numpy as np
 
 from teleop_app.bus import MemoryBus, keys
 from teleop_app.nodes.retargeter import RetargeterNode, RetargeterNodeConfig
-from teleop_app.nodes.robot import decide, world_state_fields
+from teleop_app.nodes.robot import apply_safe_targets, decide, world_state_fields
 from teleop_app.nodes.robot_safety import RobotLimits, SafetyConfig
 from web.settings import ConsoleSettings
 
@@ -84,11 +84,7 @@ class OperatorChain:
             self.limits = RobotLimits(SafetyConfig(), world, self.dt)
         safe = self.limits.apply(decision.hand_q, decision.arm_q, decision.wrist_pose, world.cfg.with_arm,
                                  world.sim_time_s)
-        world.set_hand_target(safe.hand_q)
-        if safe.arm_q is not None:
-            world.set_arm_target(safe.arm_q)
-        if safe.wrist_pose is not None:
-            world.set_wrist_pose(*safe.wrist_pose, interpolate=True)
+        apply_safe_targets(world, safe)
         world.step(self.dt)
         self.limits.commit()
 

@@ -85,14 +85,8 @@ def run_episode(task_name: str, trial: int, condition: str, max_frames: int | No
 
     # The operator: intent -> human hand -> glove (imperfections from the synthetic adapter).
     times, path = operator_intent(q_start, q_goal, cfg)
-    inverse = worker.inverse
-    angles, h = [], None
-    for k, q in enumerate(path):
-        if h is None or np.abs(q - path[k - 1]).max() > 1e-9:
-            h = inverse.solve(q, h)
-        angles.append(h)
     op = cfg.operator
-    glove = OperatorGlove(times, np.array(angles), op.glove_config(seed), wrist_motion="palm_up")
+    glove = OperatorGlove(times, worker.inverse.trajectory(path), op.glove_config(seed), wrist_motion="palm_up")
 
     # The chain after the glove; the retargeter (mocap wrist) is calibrated against the robot hand's start pose.
     chain = OperatorChain(cfg, glove, assisted, seed, world.hand_base_pose())

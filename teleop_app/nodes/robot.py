@@ -16,7 +16,7 @@ from controller.world import OBJECTS, World, WorldConfig
 from teleop_app.bus import Bus, keys, publisher_session
 from teleop_app.nodes.estop_state import default_estop_file
 from teleop_app.nodes.lifecycle import stop_on_signals
-from teleop_app.nodes.robot_safety import EstopLatch, RobotLimits, SafetyConfig, stream_age_s
+from teleop_app.nodes.robot_safety import EstopLatch, RobotLimits, SafeTargets, SafetyConfig, stream_age_s
 from teleop_app.nodes.stale_causes import causes_report, check_stream, describe, stale_cause
 from teleop_app.tasks.catalog import TaskStart
 from teleop_app.tasks.scenes import TaskScenes, TaskScenesConfig
@@ -108,6 +108,15 @@ def world_state_fields(w: World) -> dict[str, Any]:
     # The console draws a mocap-wrist hand where it really is, not where the operator's command wants it.
     fields["hand_base_pos"], fields["hand_base_quat"] = w.hand_base_pose()
     return fields
+
+
+def apply_safe_targets(world: World, safe: SafeTargets) -> None:
+    """Limited targets into the world, as the robot applies them (the mocap wrist eased over the step)."""
+    world.set_hand_target(safe.hand_q)
+    if safe.arm_q is not None:
+        world.set_arm_target(safe.arm_q)
+    if safe.wrist_pose is not None:
+        world.set_wrist_pose(*safe.wrist_pose, interpolate=True)
 
 
 def decide(
@@ -238,11 +247,7 @@ class RobotNode:
             log.warning("robot: command rejected (%s); holding the last safe target", exc)
             decision.source = decision.arm_source = "hold"
             safe = self._limits.apply(None, None, None, w.cfg.with_arm, w.sim_time_s)
-        w.set_hand_target(safe.hand_q)
-        if safe.arm_q is not None:
-            w.set_arm_target(safe.arm_q)
-        if safe.wrist_pose is not None:
-            w.set_wrist_pose(*safe.wrist_pose, interpolate=True)
+        apply_safe_targets(w, safe)
         if decision.stale != self._was_stale and (decision.stale or decision.hand_q is not None):
             if decision.stale:
                 self.stale_holds += 1  # published: the console counts them and warns when they keep happening

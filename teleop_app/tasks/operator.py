@@ -140,11 +140,14 @@ class InverseRetargeter:
         return best
 
     def trajectory(self, q_path: np.ndarray, h0: np.ndarray | None = None) -> np.ndarray:
-        """h* (N, 20) for a path of intended poses (N, 16), each solve warm-started at the previous one."""
-        out, h = [], h0
+        """h* (N, 20) for a path of intended poses (N, 16), each solve warm-started at the previous one; a pose equal
+        to the one before (a hold) keeps its solution (no solve)."""
+        out, h, prev = [], h0, None
         for q in np.asarray(q_path, dtype=np.float64):
-            h = self.solve(q, h)
+            if h is None or prev is None or np.abs(q - prev).max() > 1e-9:
+                h = self.solve(q, h)
             out.append(h)
+            prev = q
         return np.array(out)
 
 
@@ -246,13 +249,7 @@ def task_demo_glove(q_start: np.ndarray, q_goal: np.ndarray, seed: int = 0, rate
     times, path = intent_path(np.asarray(q_start, float), np.asarray(q_goal, float), hold_s, episode_s=8.0)
     keep = np.unique(np.round(np.linspace(0, len(path) - 1, min(keyframes, len(path)))).astype(int))
     times, path = times[keep], path[keep]
-    inverse = inverse or InverseRetargeter()
-    angles, h = [], None
-    for k, q in enumerate(path):
-        if h is None or np.abs(q - path[k - 1]).max() > 1e-9:
-            h = inverse.solve(q, h)
-        angles.append(h)
-    there = np.array(angles)
+    there = (inverse or InverseRetargeter()).trajectory(path)
     end = times[-1] + hold_s  # hold the target grasp, then retrace the way back and hold the start again
     times = np.concatenate([times, end + (times[-1] - times[::-1])])
     angles = np.concatenate([there, there[::-1]])
