@@ -23,6 +23,7 @@ BENCHES: dict[str, str] = {
     "console": "console frames per second (scene, labels, plots), optionally with a Chromium tab",
     "e2e": "glove frame on the bus -> hand target applied, real node processes",
     "faults": "issue 16's faults replayed against node processes: reaction and whether each promise held",
+    "limits": "joint speeds and ranges in the physics under the worst target sequences, through the robot's limits",
     "mpc": "MPC expert planning: ms per control step on one core, real-time factor, planner over bare physics",
 }
 # Not in `all`: needs a hand video (--set video=FILE).
@@ -50,6 +51,13 @@ def with_targets(result: dict[str, Any], targets: dict[str, dict[str, Any]]) -> 
     result["missed"] = [name for name, t in targets.items() if not t["met"]]
     result["ok"] = not result["missed"]
     return result
+
+
+def format_targets(result: dict[str, Any]) -> str:
+    """One line per target: its name, the value measured beside the target, and whether it was met."""
+    lines = [f"  {name:28s} {t['value']!s:>10}  target {t['target']:10s} {'met' if t['met'] else 'MISSED'}"
+             for name, t in result.get("targets", {}).items()]
+    return "\n".join(["targets:", *lines] if lines else ["targets: none"])
 
 
 class UsageError(ValueError):
