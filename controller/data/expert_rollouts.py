@@ -25,8 +25,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from controller.vocabulary import MODE_DEFAULT
 from controller.world import HAND_Q_LOWER, HAND_Q_UPPER
 from controller.world.transforms import quat_to_matrix
+
+from .shards import FIELDS
 
 log = logging.getLogger(__name__)
 
@@ -127,6 +130,7 @@ class ExpertRecorder:
     """Runs expert episodes on one object and turns them into shard rows."""
 
     def __init__(self, object_name: str, cfg: ExpertDataConfig, grasp_cache_dir: str, seed: int = 0) -> None:
+        # deferred: they pull in torch, which importing this module does not need
         from controller.experts.anygrasp_env import AnygraspTask
         from controller.experts.loading import grasp_cache, load_expert, task_config
 
@@ -141,8 +145,8 @@ class ExpertRecorder:
         """Episodes until `rows_per_unit` steps are simulated (or the deadline): (rows, stats)."""
         import time
 
+        # deferred: it pulls in torch, which importing this module does not need
         from controller.experts.anygrasp_env import goal_features
-        from controller.vocabulary import MODE_DEFAULT
 
         cfg = self.cfg
         rng = np.random.default_rng([seed, 11])
@@ -181,7 +185,7 @@ class ExpertRecorder:
             stats["episodes"] += 1
             stats["drops"] += int(dropped)
             stats["goals"] += task.goals_reached
-            rows = self._rows(np.array(hist), np.array(kp), np.array(tgt), np.array(wrist), np.array(obj),
+            rows = self.episode_rows(np.array(hist), np.array(kp), np.array(tgt), np.array(wrist), np.array(obj),
                               dropped, tree_id, object_id, stats["episodes"], MODE_DEFAULT)
             clean_row = np.array(learn[:-1], bool) & np.array(learn[1:], bool)  # row t executes steps t and t+1
             stats["recover_noisy_rows"] = stats.get("recover_noisy_rows", 0) + int((~clean_row).sum())
@@ -189,7 +193,7 @@ class ExpertRecorder:
         rows = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]} if parts else _empty()
         return rows, stats
 
-    def _rows(self, hist, kp, tgt, wrist, obj, dropped, tree_id, object_id, episode, mode) -> dict:
+    def episode_rows(self, hist, kp, tgt, wrist, obj, dropped, tree_id, object_id, episode, mode) -> dict:
         """Rows t = 0..n−2 of one episode of n steps (hist/kp have n + 1 entries, tgt/wrist/obj n)."""
         n = len(tgt)
         t = np.arange(max(n - 1, 0))
@@ -209,6 +213,4 @@ class ExpertRecorder:
 
 
 def _empty() -> dict:
-    from .shards import FIELDS
-
     return {k: np.zeros((0, *shape), dtype) for k, (dtype, shape) in FIELDS.items()}

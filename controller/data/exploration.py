@@ -30,6 +30,7 @@ from controller.world.transforms import (
 
 from .held import HandObjectProbe, HeldTestConfig, Verdict, check_held, grasp_ok, vec_norm
 from .seeds import GraspSeed
+from .shards import FIELDS
 
 log = logging.getLogger(__name__)
 
@@ -301,7 +302,8 @@ class Explorer:
             target = _random_quat(rng)
         return int(alive[np.argmax(np.abs(tree.obj_quat[alive] @ target))])
 
-    def _sample_action(self, tree: Tree, node: int) -> np.ndarray:
+    def sample_action(self, tree: Tree, node: int) -> np.ndarray:
+        """The next hand target from `node`: a uniform step (shrunk by the node's failures), biased toward a seed grasp."""
         cfg, rng = self.cfg, self.rng
         base = tree.target[node]
         scale = cfg.action_scale_rad * cfg.failure_scale_decay ** tree.failures[node]
@@ -344,7 +346,7 @@ class Explorer:
         """One physics-verified step from `node`: returns (child index, HELD) or (-1, the failed verdict)."""
         m, d, p, cfg, rng = self.model, self.data, self.probe, self.cfg, self.rng
         mujoco.mj_setState(m, d, tree.state[node], STATE_SPEC)
-        target = self._sample_action(tree, node)
+        target = self.sample_action(tree, node)
         dr = self.world.cfg.randomization
         if cfg.randomize:
             ctrl = np.clip(target + rng.normal(0.0, dr.action_noise_std, size=16), HAND_Q_LOWER, HAND_Q_UPPER)
@@ -458,8 +460,6 @@ class Explorer:
 
     def empty_samples(self) -> dict[str, np.ndarray]:
         """Zero rows with the shard schema (a unit whose tree could not start)."""
-        from .shards import FIELDS
-
         return {k: np.zeros((0, *shape), dtype) for k, (dtype, shape) in FIELDS.items()}
 
     def _modes(self, tree: Tree, g: np.ndarray, c: np.ndarray) -> np.ndarray:

@@ -11,7 +11,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from .anygrasp_env import AnygraspEnv
+from .anygrasp_env import LAST_HAND_TARGET, PROPRIO_DIM, AnygraspEnv
 
 log = logging.getLogger(__name__)
 
@@ -158,6 +158,10 @@ class PPO:
         self._obs: tuple[np.ndarray, np.ndarray] | None = None
 
     # ---- rollout -------------------------------------------------------------------------------
+    def continue_from(self, observations: tuple[np.ndarray, np.ndarray]) -> None:
+        """Start the next `collect` from these (actor, critic) observations of an env already reset, not a new reset."""
+        self._obs = observations
+
     @torch.no_grad()
     def collect(self, env: AnygraspEnv, steps: int | None = None) -> Rollout:
         """Run `steps` (default cfg.rollout_steps) batched steps; time-limit ends bootstrap with gamma V(s_final)."""
@@ -269,8 +273,6 @@ def behavior_clone(ppo: PPO, env: AnygraspEnv, expert, steps: int, epochs: int =
     Why: 5 minutes of CPU PPO (~5e4 steps) barely moves a policy from scratch; starting from a scripted expert
     lets PPO fine-tune something that already reaches goals.
     """
-    from .anygrasp_env import LAST_HAND_TARGET, PROPRIO_DIM
-
     if ppo._obs is None:
         ppo._obs = env.reset()
     scale = env.cfg.action_scale_rad

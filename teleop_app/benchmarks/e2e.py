@@ -37,6 +37,7 @@ from teleop_app.bus import Bus, find_free_base_port, keys
 from teleop_app.launcher import LaunchConfig, Launcher, NodeSpec
 from teleop_app.nodes.lifecycle import NODE_SWITCH_INTERVAL_S, Pacer
 from teleop_app.topology import NODE_TABLE, TopologyConfig
+from web.settings import ConsoleSettings
 
 log = logging.getLogger(__name__)
 
@@ -66,6 +67,7 @@ def _stats(values_ns: list[int] | np.ndarray) -> dict[str, float]:
 
 def _glove_frames(rate_hz: float):
     """Synthetic operator frames (the demo script, looping) as bus messages without t_s/seq."""
+    # deferred: they pull in mujoco, which importing this module does not need
     from teleop_app.glove.scripts import named_script
     from teleop_app.glove.synthetic import SyntheticGloveConfig, SyntheticSource
 
@@ -116,6 +118,7 @@ class _CameraGlove(_Glove):
     figures include tracking. The input node polls at 4x the frame rate, which can add up to a quarter frame."""
 
     def __init__(self, bus: Bus, video: str) -> None:
+        # deferred: it pulls in mujoco, which importing this module does not need
         from teleop_app.glove.camera import CameraConfig, CameraSource
 
         self.source = CameraSource(CameraConfig(video=video, loop=True))
@@ -198,8 +201,8 @@ def run(cfg: Config) -> dict[str, Any]:
         cfg_pub = bus.publisher(keys.APP_CONFIG)
 
         def config(assist: bool) -> None:
-            cfg_pub.publish(assist=assist, guidance_strength=1.0, ddim_steps=10, mode="default",
-                            input_source="live", object_name=OBJECT, estop=False)
+            cfg_pub.publish(**ConsoleSettings(assist=assist, guidance_strength=1.0, input_source="live",
+                                              object_name=OBJECT).app_config_fields(extra_fields=()))
 
         def wait_for(source: str, what: str) -> None:
             deadline = time.monotonic() + start_timeout_s

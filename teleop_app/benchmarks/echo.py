@@ -13,6 +13,7 @@ import zenoh
 
 from teleop_app import profiling
 from teleop_app.bus import Bus, BusConfig, decode, encode, find_free_base_port, keys, make
+from teleop_app.bus.security import role_auth
 
 BLOCK = zenoh.CongestionControl.BLOCK
 NODES = ("bench", "echo")
@@ -34,8 +35,6 @@ def bench_pair(rig: str, secure: str) -> tuple[BusConfig, BusConfig, str | None]
     echo_cfg = BusConfig.for_node("echo", NODES, base_port=base, rig=rig)
     if secure == "off":
         return bench_cfg, echo_cfg, None
-    from teleop_app.bus.security import role_auth
-
     creds = tempfile.mkdtemp(prefix="dexgen-bench-")
     auth = role_auth(rig, "admin", Path(creds), tls=secure == "tls")
     return bench_cfg.secured(auth), echo_cfg.secured(auth), creds

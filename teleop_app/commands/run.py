@@ -9,6 +9,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from teleop_app.commands.node import add_camera_arguments, add_topology_arguments, camera_overrides, topology_from_args
+from teleop_app.glove_sources import GLOVE_SOURCES
 
 log = logging.getLogger(__name__)
 
@@ -31,9 +32,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                      "or replayed glove), retargeter, guidance (DexGen), console (the web page; not with --headless) "
                      "and, with --record, the recorder. The console's address is logged once it is listening.")
     add_topology_arguments(p)
-    p.add_argument("--input", choices=("synthetic", "replay", "camera", "live", "scripted"), default="synthetic",
-                   help="glove input: a synthetic operator, a recording, hand tracking on a camera or video, "
-                        "an external live publisher, or the scripted joint-target driver (no retargeting)")
+    p.add_argument("--input", choices=(*GLOVE_SOURCES, "scripted"), default="synthetic",
+                   help="glove input: " + "; ".join(f"{n}: {k.summary}" for n, k in GLOVE_SOURCES.items())
+                        + "; scripted: the scripted joint-target driver (no retargeting)")
     p.add_argument("input_file", nargs="?", default="", help="recording to replay (with --input replay)")
     add_camera_arguments(p)
     p.add_argument("--script", default="task",
@@ -61,6 +62,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def build_nodes(args: argparse.Namespace) -> list:
+    # deferred: `dexgen --help` builds every subcommand's parser without loading its engine
     from teleop_app.launcher import NodeSpec
 
     arm = not args.no_arm
@@ -122,6 +124,7 @@ CONSOLE_GUIDANCE_KEYS = ("guidance_strength", "ddim_steps", "mode", "command_mot
 
 def guidance_overrides_problem(overrides: list[str], checkpoint: str) -> str:
     """Why `--set` (and --checkpoint) cannot configure the controller (checked before any node starts), or ""."""
+    # deferred: they pull in mujoco, torch, tqdm, which importing this module does not need
     from controller.model.guidance import check_settings_and_checkpoint
     from teleop_app.nodes.guidance import GuidanceNodeConfig
     from teleop_app.overrides import apply_overrides
@@ -150,6 +153,7 @@ def console_guidance_overrides(overrides: list[str]) -> list[str]:
 
 
 def _recording_name(path: str, must_exist: bool) -> str:
+    # deferred: `dexgen --help` builds every subcommand's parser without loading its engine
     from teleop_app.recording.paths import UnsafePathError, recording_name
 
     if not path:
@@ -165,6 +169,7 @@ def record_path_problem(path: str) -> str:
     import os
     from pathlib import Path
 
+    # deferred: `dexgen --help` builds every subcommand's parser without loading its engine
     from teleop_app.recording import resolve_recording_path
     from teleop_app.recording.paths import DEFAULT_RECORDINGS_ROOT, UnsafePathError
 
@@ -182,6 +187,7 @@ def record_path_problem(path: str) -> str:
 
 
 def main(args: argparse.Namespace) -> int:
+    # deferred: `dexgen --help` builds every subcommand's parser without loading its engine
     from teleop_app.bus import Bus
     from teleop_app.commands.launch import launch
     from teleop_app.commands.recorded_scene import RecordedScene, recorded_scene_start

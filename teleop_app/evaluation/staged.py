@@ -25,8 +25,10 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from controller.grasps import GraspCache
-from controller.world.transforms import quat_conjugate, quat_multiply, quat_to_matrix
+from controller.grasps import GraspCache, HoldCheckConfig, squeeze_targets
+from controller.world.transforms import quat_angle, quat_conjugate, quat_multiply, quat_to_matrix
+from controller.world.transforms import quat_multiply as qmul
+from teleop_app.nodes.robot import world_state_fields
 from teleop_app.tasks.catalog import (
     PALM_CENTER,
     REORIENT_POS_M,
@@ -36,8 +38,9 @@ from teleop_app.tasks.catalog import (
     grasp_metric,
 )
 from teleop_app.tasks.operator import OperatorGlove, expert_segment
+from teleop_app.trials.fall import FallDetector, FallDetectorConfig
 
-from .chain import OperatorChain, fall_state
+from .chain import OperatorChain
 from .operator_episodes import CONDITIONS, current_worker, run_episodes, trial_seed
 from .records import grasp_cache_digests, json_default, write_csv
 
@@ -216,9 +219,10 @@ def tip_geom_contacts(world) -> list[set[int]]:
     """Per fingertip (index, middle, ring, thumb): the object geoms (ObjectSpec.geoms indices) it touches."""
     d = world.data
     g1, g2 = d.contact.geom1[: d.ncon], d.contact.geom2[: d.ncon]
-    obj = np.asarray(world._obj_geoms)
+    layout = world.layout
+    obj = layout.object_geoms
     out: list[set[int]] = []
-    for tip in world._tip_geoms:
+    for tip in layout.fingertip_geoms:
         touched = set()
         for a, b in ((g1, g2), (g2, g1)):
             m = (a == tip) & np.isin(b, obj)
@@ -239,8 +243,6 @@ class StageTarget:
 
 
 def stage_snapshot(world, task: StagedTaskSpec, target: StageTarget) -> dict[str, Any]:
-    from controller.world.transforms import quat_angle
-
     pos, quat = world.object_pose_in_hand()
     wpos, wquat = world.object_pose()
     rot_w = quat_to_matrix(wquat)
@@ -317,10 +319,6 @@ def run_staged_episode(task_name: str, trial: int, condition: str, max_frames: i
 
     direct_intent (a diagnostic, teleop condition only): the intent's joint targets go straight to the hand, no
     glove, no retargeting (the wrist stays at the start pose but for the align move) — is the chain feasible at all?"""
-    from controller.grasps import HoldCheckConfig, squeeze_targets
-    from controller.world.transforms import quat_multiply as qmul
-    from teleop_app.trials.fall import FallDetector, FallDetectorConfig
-
     worker = current_worker()
     cfg = worker.cfg
     task = STAGED_TASKS[task_name]
@@ -428,7 +426,7 @@ def run_staged_episode(task_name: str, trial: int, condition: str, max_frames: i
             decision = dataclasses.replace(decision, hand_q=q_int, wrist_pose=(base_pos + off, base_quat))
         chain.apply(world, decision)
         t = (f + 1) * chain.dt
-        if fall.update(fall_state(world), t) is not None:
+        if fall.update(world_state_fields(world), t) is not None:
             fall_t = fall.fall.t_s
             results[stage_i]["ended"] = "fall"
             break

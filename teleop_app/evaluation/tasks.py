@@ -26,10 +26,13 @@ import numpy as np
 
 from controller.model.guidance import check_settings_and_checkpoint
 from controller.ray_engine import check_engine
+from teleop_app.nodes.robot import world_state_fields
 from teleop_app.tasks.catalog import NOT_IMPLEMENTED, PAPER_TABLE, TASKS, get_task, snapshot, task_start
 from teleop_app.tasks.operator import OperatorGlove
+from teleop_app.trials.fall import FallDetector, FallDetectorConfig
+from teleop_app.trials.summary import CellSummary, StudySummary, format_table
 
-from .chain import OperatorChain, fall_state
+from .chain import OperatorChain
 from .operator_episodes import CONDITIONS, TasksEvalConfig, current_worker, operator_intent, run_episodes, trial_seed
 from .records import grasp_cache_digests, json_default, write_csv
 from .staged import STAGED_TASKS, run_staged_eval
@@ -58,8 +61,6 @@ def validate(cfg: TasksEvalConfig) -> None:
 
 def run_episode(task_name: str, trial: int, condition: str, max_frames: int | None = None) -> dict[str, Any]:
     """One trial of one task under one condition (in a worker set up by `operator_episodes.init_worker`)."""
-    from teleop_app.trials.fall import FallDetector, FallDetectorConfig
-
     worker = current_worker()
     cfg: TasksEvalConfig = worker.cfg
     task = get_task(task_name)
@@ -84,14 +85,8 @@ def run_episode(task_name: str, trial: int, condition: str, max_frames: int | No
 
     # The operator: intent -> human hand -> glove (imperfections from the synthetic adapter).
     times, path = operator_intent(q_start, q_goal, cfg)
-    inverse = worker.inverse
-    angles, h = [], None
-    for k, q in enumerate(path):
-        if h is None or np.abs(q - path[k - 1]).max() > 1e-9:
-            h = inverse.solve(q, h)
-        angles.append(h)
     op = cfg.operator
-    glove = OperatorGlove(times, np.array(angles), op.glove_config(seed), wrist_motion="palm_up")
+    glove = OperatorGlove(times, worker.inverse.trajectory(path), op.glove_config(seed), wrist_motion="palm_up")
 
     # The chain after the glove; the retargeter (mocap wrist) is calibrated against the robot hand's start pose.
     chain = OperatorChain(cfg, glove, assisted, seed, world.hand_base_pose())
@@ -109,7 +104,7 @@ def run_episode(task_name: str, trial: int, condition: str, max_frames: int | No
         streak = streak + 1 if task.success(snap) else 0
         if success_t is None and streak >= hold_needed:
             success_t = t
-        if fall.update(fall_state(world), t) is not None:
+        if fall.update(world_state_fields(world), t) is not None:
             fall_t = fall.fall.t_s
             break
     episode_len = cfg.episode_s
@@ -131,8 +126,6 @@ def _job(job: tuple[str, int, str]) -> dict[str, Any]:
 # ---- the table --------------------------------------------------------------------------------------------------
 def summarize(cfg: TasksEvalConfig, episodes: list[dict[str, Any]]):
     """A teleop_app.trials StudySummary (cells per task × condition) from the episode records."""
-    from teleop_app.trials.summary import CellSummary, StudySummary
-
     cells = []
     for t in cfg.tasks:
         for c in CONDITIONS:
@@ -195,8 +188,6 @@ def run_tasks_eval(cfg: TasksEvalConfig, out_dir: str | Path, progress: bool = T
 
     Staged tasks (screwdriver, syringe: teleop_app.evaluation.staged) among cfg.tasks run first (their own pool) and
     write eval_staged.{csv,md,json}; their result is under "staged" (or is the whole result when only they ran)."""
-    from teleop_app.trials.summary import format_table
-
     validate(cfg)
     staged = tuple(t for t in cfg.tasks if t in STAGED_TASKS)
     if staged:

@@ -14,12 +14,16 @@ from typing import Any
 
 from controller.world import OBJECTS, SceneConfig, build_scene
 from teleop_app.bus import Bus, keys
+from teleop_app.glove.scripts import script_names
+from teleop_app.glove_sources import console_sources
 from teleop_app.nodes.console_settings import SettingsStore
 from teleop_app.nodes.console_trials import ConsoleTrials
 from teleop_app.nodes.lifecycle import run_until_stopped
+from teleop_app.nodes.recorder import RecorderNode, RecorderNodeConfig
 from teleop_app.recording import DEFAULT_RECORDINGS_ROOT
 from teleop_app.recording.catalog import list_recordings
 from teleop_app.tasks.catalog import TASKS
+from teleop_app.topology import NODE_TABLE
 from teleop_app.trials import TrialSession
 from web import ConsoleApp, ConsoleAppConfig, ConsoleSettings, NodeStatusRow, PanelConfig, TrialPanel
 from web.access import is_loopback, load_or_create_token, new_token
@@ -80,7 +84,7 @@ class ConsoleNodeConfig:
     settings: ConsoleSettings = field(default_factory=ConsoleSettings)
 
 
-class _HeartbeatTracker:
+class HeartbeatTracker:
     """Newest heartbeat per node, its arrival time, and the accepted-message rate between the last two."""
 
     def __init__(self) -> None:
@@ -181,14 +185,14 @@ class ConsoleNode:
         self.bus = bus
         self.origin = f"console:{os.getpid()}:{uuid.uuid4().hex[:8]}"
         self._stop = threading.Event()
-        self._pub_lock = threading.Lock()
+        self.publish_lock = threading.Lock()
         self._state = bus.latest(keys.ROBOT_STATE)
         self._teleop = bus.latest(keys.TELEOP_COMMAND)
         self._action = bus.latest(keys.CONTROLLER_ACTION)
         self._glove = bus.latest(keys.GLOVE_FRAME)  # a replay's position (replay_t_s) for the Seek slider
         self._camera_view = bus.latest(keys.CAMERA_VIEW)
-        self._config_pub = bus.publisher(keys.APP_CONFIG)  # BLOCK: a lost e-stop is not an option
-        self._heartbeats = _HeartbeatTracker()
+        self.config_pub = bus.publisher(keys.APP_CONFIG)  # BLOCK: a lost e-stop is not an option
+        self._heartbeats = HeartbeatTracker()
         self._live_rate = FrameRate()
         self._other_consoles: dict[str, float] = {}  # origin -> when its app_config last arrived
         self._had_clients = False
@@ -200,6 +204,7 @@ class ConsoleNode:
         self.settings_store = SettingsStore(cfg.state_file, cfg.restore_within_s, cfg.settings)
         initial = self.settings_store.initial(bus, cfg.adopt_wait_s)
         panel = PanelConfig(gestures=tuple(gestures), objects=tuple(OBJECTS), tasks=(FREE_TASK, *TASKS),
+                            input_sources=console_sources(),
                             task_objects={name: t.object_name for name, t in TASKS.items()})
         panel.live_hint = live_hint(bus)
         app_cfg = ConsoleAppConfig(host=cfg.host, port=cfg.port, panel=panel, token=_access_token(cfg),
@@ -207,7 +212,7 @@ class ConsoleNode:
         self.app = ConsoleApp(
             app_cfg, self._model_for, self._on_settings, object_name=cfg.object_name,
             list_recordings=lambda: list_recordings(root), initial_settings=initial,
-            on_clients_changed=self._on_clients,
+            on_clients_changed=self.on_tab_count,
         )
         # Subscribe to app_config only now: what arrives from here on is shown in the page.
         self._subs = [bus.subscribe(keys.APP_CONFIG, self._on_app_config),
@@ -242,11 +247,11 @@ class ConsoleNode:
 
     def publish(self) -> dict[str, Any] | None:
         """Send the current settings as app_config (None if it could not be sent: counted and logged by the bus)."""
-        with self._pub_lock:
+        with self.publish_lock:
             # Read under the lock: a republish that read the settings before a release and sent after it would
             # engage the e-stop again.
             s = self.app.panel.settings
-            msg = self._config_pub.publish(**s.app_config_fields(self.origin))
+            msg = self.config_pub.publish(**s.app_config_fields(self.origin))
             self.published += 1
             if msg is not None:
                 self._last_sent_seq, self._last_sent_estop = int(msg["seq"]), bool(s.estop)
@@ -263,7 +268,7 @@ class ConsoleNode:
         if origin == self.origin:
             return  # our own message coming back
         if origin.startswith("console:"):
-            with self._pub_lock:
+            with self.publish_lock:
                 self._other_consoles[origin] = time.monotonic()  # another console: every tab is told
         s = ConsoleSettings.from_app_config(msg, base=self.app.panel.settings)
         self.app.apply_settings(s)
@@ -272,10 +277,10 @@ class ConsoleNode:
     def other_consoles(self) -> list[str]:
         """Consoles other than this one heard on app/config lately (they republish every second while running)."""
         now = time.monotonic()
-        with self._pub_lock:
+        with self.publish_lock:
             return sorted(o for o, t in self._other_consoles.items() if now - t <= self.cfg.heartbeat_stale_s)
 
-    def _on_clients(self, n: int) -> None:
+    def on_tab_count(self, n: int) -> None:
         if n > 0:
             self._had_clients = True
             return
@@ -303,8 +308,6 @@ class ConsoleNode:
 
     # ---- session recording ----------------------------------------------------------------------
     def _start_session_recording(self) -> str:
-        from teleop_app.nodes.recorder import RecorderNode, RecorderNodeConfig
-
         # The settings in force go first, so the recording alone replays the session as it was run.
         action = self._action.get(self.cfg.controller_fresh_s)
         rec = RecorderNode(RecorderNodeConfig(root=str(self._recordings_root), heartbeat_hz=0.0), self.bus,
@@ -340,18 +343,18 @@ class ConsoleNode:
         """
         self.camera_panel.update(self._camera_view.get(self.cfg.camera_view_fresh_s), self.app.panel.settings)
         state = self._state.get(self.cfg.state_fresh_s)
-        self._follow_robot_estop(state)
+        self.follow_robot_estop(state)
         return self.app.frame(state, self._teleop.get(self.cfg.state_fresh_s),
                               self._action.get(self.cfg.controller_fresh_s))
 
-    def _follow_robot_estop(self, state: dict[str, Any] | None) -> None:
+    def follow_robot_estop(self, state: dict[str, Any] | None) -> None:
         """The robot has taken our newest settings and still holds an e-stop (set by another publisher, or before this
         console started): show it engaged here and send it, which the robot takes as acknowledged, so one RELEASE
         from this console releases it."""
         safety = (state or {}).get("safety") or {}
         if not safety.get("estop") or self.app.panel.settings.estop:
             return
-        with self._pub_lock:
+        with self.publish_lock:
             if self._last_sent_estop:
                 return  # a release set on the page and not yet sent
             if safety.get("config_origin") != self.origin or int(safety.get("config_seq", -1)) < self._last_sent_seq:
@@ -420,8 +423,6 @@ class ConsoleNode:
 
 def live_hint(bus: Bus) -> str:
     """What the page says to run for the live input: the device program, joining this rig."""
-    from teleop_app.topology import NODE_TABLE
-
     args = [] if bus.rig == "default" else [f"--rig {bus.rig}"]
     try:
         port = int(str(bus.cfg.listen[0]).rsplit(":", 1)[1])
@@ -437,7 +438,6 @@ def live_hint(bus: Bus) -> str:
 
 def _gesture_names() -> list[str]:
     try:
-        from teleop_app.glove.scripts import script_names
 
         return ["task", *script_names()]  # "task": operate on the robot's task (the input node's TASK_SCRIPT)
     except Exception as exc:  # noqa: BLE001 - the picker can live without the list

@@ -64,7 +64,7 @@ class RetargeterNode:
         self._glove_session: str | None = None  # the glove publisher followed (its frames' `session`)
         self._glove_session_seen = 0.0
         self._source_lock = threading.Lock()
-        self._wake = threading.Event()  # set by each new glove frame (and by stop)
+        self.wake = threading.Event()  # set by each new glove frame (and by stop)
         # While run() loops, a new glove frame is commanded on the bus thread that delivered it (no hand-over to
         # the loop's thread, whose wake-up would wait for the scheduler); `_tick_lock` keeps that and the loop's
         # filler commands one at a time. A frame that needs the wrist re-anchored is left to the loop (which may
@@ -115,9 +115,19 @@ class RetargeterNode:
             return f"degraded: glove frames refused ({reasons})"
         return "waiting for glove"
 
+    @property
+    def commanded_glove_seq(self) -> int:
+        """The seq of the glove frame the newest hand command is made from; -1 before the first."""
+        return self._glove_seq
+
+    @property
+    def hand_result(self):
+        """The RetargetResult the hand command is made from (the last good frame's, held while fingers are paused)."""
+        return self._hand
+
     def stop(self) -> None:
         self._stop.set()
-        self._wake.set()
+        self.wake.set()
 
     def close(self) -> None:
         """Stop the loop; the node owns nothing else (the bus is its caller's)."""
@@ -212,7 +222,7 @@ class RetargeterNode:
         engaged, paused = extra.get("clutch_engaged", True), extra.get("fingers_paused", False)
         return (engaged if isinstance(engaged, bool) else True), (paused if isinstance(paused, bool) else False)
 
-    def _on_frame(self, frame: dict[str, Any]) -> None:
+    def on_frame(self, frame: dict[str, Any]) -> None:
         """A new good glove frame: retarget the hand, update the wrist target (calibrating first if needed).
 
         Clutch out: the wrist target holds (so does the arm) while the operator repositions; clutch in again
@@ -293,7 +303,7 @@ class RetargeterNode:
             return None
         self._retarget_ns = 0
         if int(frame["seq"]) != self._glove_seq or float(frame["t_s"]) != self._glove_t_s:
-            self._on_frame(frame)
+            self.on_frame(frame)
             self._glove_rx_ns, self._frame_command_ns = rx_ns, 0
         if self._reanchor_pending:
             self._reanchor_on_robot()
@@ -354,7 +364,7 @@ class RetargeterNode:
             self._direct_tick_s = time.monotonic() - t0
         else:
             self._loop_must_tick = True
-        self._wake.set()  # the loop's next filler command comes a period after this one
+        self.wake.set()  # the loop's next filler command comes a period after this one
 
     def _timed_tick(self) -> dict[str, Any] | None:
         """tick() with the IK stepped by the real time since the last command, one caller at a time."""
@@ -383,8 +393,8 @@ class RetargeterNode:
                 if due:
                     self._timed_tick()
                 due = True
-                if self._wake.wait(pacer.delay()):  # a glove frame: commanded now; the next filler a period later
-                    self._wake.clear()
+                if self.wake.wait(pacer.delay()):  # a glove frame: commanded now; the next filler a period later
+                    self.wake.clear()
                     pacer.restart()
                     due, self._loop_must_tick = self._loop_must_tick, False
         finally:

@@ -16,7 +16,7 @@ from controller.world import OBJECTS, World, WorldConfig
 from teleop_app.bus import Bus, keys, publisher_session
 from teleop_app.nodes.estop_state import default_estop_file
 from teleop_app.nodes.lifecycle import stop_on_signals
-from teleop_app.nodes.robot_safety import EstopLatch, RobotLimits, SafetyConfig, stream_age_s
+from teleop_app.nodes.robot_safety import EstopLatch, RobotLimits, SafeTargets, SafetyConfig, stream_age_s
 from teleop_app.nodes.stale_causes import causes_report, check_stream, describe, stale_cause
 from teleop_app.tasks.catalog import TaskStart
 from teleop_app.tasks.scenes import TaskScenes, TaskScenesConfig
@@ -86,6 +86,37 @@ class CommandDecision:
     def __post_init__(self) -> None:
         if not self.arm_source:
             self.arm_source = self.source if self.hand_q is None else "hold"
+
+
+def world_state_fields(w: World) -> dict[str, Any]:
+    """robot/state's fields that come from the world (joints, keypoints, contacts, object, hand base), as the robot
+    node publishes them; the node adds its own (command source, scene, safety). The task evaluation's in-process
+    chain builds its state with this too."""
+    fields: dict[str, Any] = dict(sim_time_s=w.sim_time_s, hand_q=w.hand_q, hand_qd=w.hand_qd,
+                                  hand_q_target=w.hand_target, keypoints=w.keypoints(), contacts=w.contacts_summary())
+    if w.cfg.with_arm:
+        fields.update(arm_q=w.arm_q, arm_q_target=w.arm_target)
+    else:  # the schema always carries the arm; a mocap wrist has none, so it reports zeros
+        fields.update(arm_q=np.zeros(7), arm_q_target=np.zeros(7))
+    if w.object_spec is not None:
+        pos, quat = w.object_pose()
+        fields.update(object_name=w.object_spec.name, object_pos=pos, object_quat=quat)
+    else:
+        fields.update(object_name="", object_pos=np.zeros(3), object_quat=np.array([1.0, 0, 0, 0]))
+    fields["contacts"]["grasped"] = grasped(fields["contacts"])  # the fall detector's grasp test, for the page
+    fields["contacts"]["palm_pos"] = w.palm_position().tolist()  # lets a fall detector measure object-to-palm
+    # The console draws a mocap-wrist hand where it really is, not where the operator's command wants it.
+    fields["hand_base_pos"], fields["hand_base_quat"] = w.hand_base_pose()
+    return fields
+
+
+def apply_safe_targets(world: World, safe: SafeTargets) -> None:
+    """Limited targets into the world, as the robot applies them (the mocap wrist eased over the step)."""
+    world.set_hand_target(safe.hand_q)
+    if safe.arm_q is not None:
+        world.set_arm_target(safe.arm_q)
+    if safe.wrist_pose is not None:
+        world.set_wrist_pose(*safe.wrist_pose, interpolate=True)
 
 
 def decide(
@@ -173,7 +204,12 @@ class RobotNode:
         self.stale_causes: dict[str, int] = {}  # holds per reason code (stale_causes.STALE_CAUSES), published
         self._stale_cause = ("", "")  # (code, log text) of the hold now or last
         self.ticks = 0
-        bus.start_heartbeat(cfg.heartbeat_hz, status=self._status)
+        bus.start_heartbeat(cfg.heartbeat_hz, status=self.status)
+
+    @property
+    def command_source(self) -> str:
+        """Where the hand's last target came from (hold | teleop | controller | estop | reset | no_config)."""
+        return self._source
 
     @staticmethod
     def _estop_path(setting: str, rig: str | None) -> Path | None:
@@ -181,7 +217,7 @@ class RobotNode:
             return default_estop_file(rig) if rig else None
         return Path(setting) if setting else None
 
-    def _status(self) -> str:
+    def status(self) -> str:
         obj = self.world.cfg.object_name or "no object"
         task = ""
         if self._task_pending:
@@ -212,11 +248,7 @@ class RobotNode:
             log.warning("robot: command rejected (%s); holding the last safe target", exc)
             decision.source = decision.arm_source = "hold"
             safe = self._limits.apply(None, None, None, w.cfg.with_arm, w.sim_time_s)
-        w.set_hand_target(safe.hand_q)
-        if safe.arm_q is not None:
-            w.set_arm_target(safe.arm_q)
-        if safe.wrist_pose is not None:
-            w.set_wrist_pose(*safe.wrist_pose, interpolate=True)
+        apply_safe_targets(w, safe)
         if decision.stale != self._was_stale and (decision.stale or decision.hand_q is not None):
             if decision.stale:
                 self.stale_holds += 1  # published: the console counts them and warns when they keep happening
@@ -460,31 +492,10 @@ class RobotNode:
         return report
 
     def _publish_state(self, decision: CommandDecision, acted: set[str] = frozenset()) -> dict[str, Any]:
-        w = self.world
-        fields: dict[str, Any] = dict(
-            sim_time_s=w.sim_time_s,
-            hand_q=w.hand_q, hand_qd=w.hand_qd, hand_q_target=w.hand_target,
-            keypoints=w.keypoints(),
-            command_source=decision.source, stale=decision.stale,
-            contacts=w.contacts_summary(),
-        )
-        if w.cfg.with_arm:
-            fields.update(arm_q=w.arm_q, arm_q_target=w.arm_target)
-        else:  # the schema always carries the arm; a mocap wrist has none, so it reports zeros
-            fields.update(arm_q=np.zeros(7), arm_q_target=np.zeros(7))
-        if w.object_spec is not None:
-            pos, quat = w.object_pose()
-            fields.update(object_name=w.object_spec.name, object_pos=pos, object_quat=quat)
-        else:
-            fields.update(object_name="", object_pos=np.zeros(3), object_quat=np.array([1.0, 0, 0, 0]))
-        fields["scene"] = self._scene_fields()
-        fields["stale_holds"] = self.stale_holds
+        fields = world_state_fields(self.world)
+        fields.update(command_source=decision.source, stale=decision.stale, scene=self._scene_fields(),
+                      stale_holds=self.stale_holds, safety=self._safety_report(decision, set(acted)))
         fields["contacts"]["rejected_commands"] = self._rejected_commands
-        fields["contacts"]["grasped"] = grasped(fields["contacts"])  # the fall detector's grasp test, for the page
-        fields["contacts"]["palm_pos"] = w.palm_position().tolist()  # lets a fall detector measure object-to-palm
-        # The console draws a mocap-wrist hand where it really is, not where the operator's command wants it.
-        fields["hand_base_pos"], fields["hand_base_quat"] = w.hand_base_pose()
-        fields["safety"] = self._safety_report(decision, set(acted))
         return self._state_pub.publish(**fields)
 
     def _scene_fields(self) -> dict[str, Any]:

@@ -25,6 +25,7 @@ import dataclasses
 
 import numpy as np
 
+from controller.world import HAND_Q_LOWER, HAND_Q_UPPER
 from retarget import Retargeter
 from retarget.solver import residuals, solve
 from teleop_app.glove.hand_model import NUM_JOINTS, HandModel
@@ -139,11 +140,14 @@ class InverseRetargeter:
         return best
 
     def trajectory(self, q_path: np.ndarray, h0: np.ndarray | None = None) -> np.ndarray:
-        """h* (N, 20) for a path of intended poses (N, 16), each solve warm-started at the previous one."""
-        out, h = [], h0
+        """h* (N, 20) for a path of intended poses (N, 16), each solve warm-started at the previous one; a pose equal
+        to the one before (a hold) keeps its solution (no solve)."""
+        out, h, prev = [], h0, None
         for q in np.asarray(q_path, dtype=np.float64):
-            h = self.solve(q, h)
+            if h is None or prev is None or np.abs(q - prev).max() > 1e-9:
+                h = self.solve(q, h)
             out.append(h)
+            prev = q
         return np.array(out)
 
 
@@ -226,8 +230,6 @@ def expert_segment(q_from: np.ndarray, q_goal: np.ndarray, t0: float, t_end: flo
                    max_step_rad: float = 0.1, dt: float = 0.1) -> tuple[np.ndarray, np.ndarray]:
     """The ScriptedExpert's update rule, open loop: q <- q + clip(gain (q_goal - q), ±max_step) each dt from t0,
     until it settles (2 mrad) or t_end. Times (N,) after t0 and targets (N, 16); N = 0 when already settled."""
-    from controller.world import HAND_Q_LOWER, HAND_Q_UPPER
-
     times, path, q, t = [], [], np.asarray(q_from, dtype=float).copy(), t0
     while np.abs(q_goal - q).max() > 2e-3 and t < t_end:
         q = np.clip(q + np.clip(gain * (q_goal - q), -max_step_rad, max_step_rad), HAND_Q_LOWER, HAND_Q_UPPER)
@@ -247,13 +249,7 @@ def task_demo_glove(q_start: np.ndarray, q_goal: np.ndarray, seed: int = 0, rate
     times, path = intent_path(np.asarray(q_start, float), np.asarray(q_goal, float), hold_s, episode_s=8.0)
     keep = np.unique(np.round(np.linspace(0, len(path) - 1, min(keyframes, len(path)))).astype(int))
     times, path = times[keep], path[keep]
-    inverse = inverse or InverseRetargeter()
-    angles, h = [], None
-    for k, q in enumerate(path):
-        if h is None or np.abs(q - path[k - 1]).max() > 1e-9:
-            h = inverse.solve(q, h)
-        angles.append(h)
-    there = np.array(angles)
+    there = (inverse or InverseRetargeter()).trajectory(path)
     end = times[-1] + hold_s  # hold the target grasp, then retrace the way back and hold the start again
     times = np.concatenate([times, end + (times[-1] - times[::-1])])
     angles = np.concatenate([there, there[::-1]])

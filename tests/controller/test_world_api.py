@@ -105,16 +105,16 @@ def test_pytorch_kinematics_chain_matches():
 
 def _contacts_reference(w):
     """contacts_summary as numpy set operations over the raw contact list (its definition before issue 26)."""
-    d = w.data
+    d, lay = w.data, w.layout
     g1, g2 = d.contact.geom1[: d.ncon], d.contact.geom2[: d.ncon]
-    obj1, obj2 = np.isin(g1, w._obj_geoms), np.isin(g2, w._obj_geoms)
+    obj1, obj2 = np.isin(g1, lay.object_geoms), np.isin(g2, lay.object_geoms)
     other = np.where(obj1, g2, g1)[obj1 | obj2]
-    hand1, hand2 = np.isin(g1, w._hand_geoms), np.isin(g2, w._hand_geoms)
-    table = w._table_geom
+    hand1, hand2 = np.isin(g1, lay.hand_geoms), np.isin(g2, lay.hand_geoms)
+    table = lay.table_geom
     return {"n_contacts": int(d.ncon), "n_object_contacts": int(other.size),
-            "fingertip_contact": [bool(np.any(other == t)) for t in w._tip_geoms],
-            "palm_contact": bool(np.any(other == w._palm_geom)),
-            "hand_object_contact": bool(np.any(np.isin(other, w._hand_geoms))),
+            "fingertip_contact": [bool(np.any(other == t)) for t in lay.fingertip_geoms],
+            "palm_contact": bool(np.any(other == lay.palm_geom)),
+            "hand_object_contact": bool(np.any(np.isin(other, lay.hand_geoms))),
             "object_on_table": bool(np.any(other == table)),
             "hand_on_table": bool(np.any((hand1 & (g2 == table)) | (hand2 & (g1 == table))))}
 

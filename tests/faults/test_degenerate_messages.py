@@ -18,6 +18,7 @@ from teleop_app.glove.scripts import named_script
 from teleop_app.glove.synthetic import SyntheticSource
 from teleop_app.nodes.guidance import GuidanceNode, GuidanceNodeConfig
 from teleop_app.topology import NODE_TABLE, TopologyConfig
+from web.settings import ConsoleSettings
 
 DEGENERATE_QUATS = {
     "zero": [0.0, 0.0, 0.0, 0.0],
@@ -119,10 +120,8 @@ def _command(q, seq, trace=None):
 
 
 def _app_config(seq, **kw):
-    fields = dict(assist=True, guidance_strength=0.5, ddim_steps=8, mode="default", input_source="synthetic",
-                  object_name="cube_large", estop=False)
-    fields.update(kw)
-    return dict(schema="app_config", v=1, seq=seq, t_s=time.time(), **fields)
+    fields = ConsoleSettings(assist=True, guidance_strength=0.5, ddim_steps=8).app_config_fields(extra_fields=())
+    return dict(schema="app_config", v=1, seq=seq, t_s=time.time(), **{**fields, **kw})
 
 
 def _command_just_under_the_limit(q) -> bytes:
@@ -230,13 +229,13 @@ def test_guidance_refuses_ddim_1000_and_reports_degraded_when_it_cannot_act(chec
         assert acts and all(a["ddim_steps"] == 8 for a in acts)
         # A valid message the model cannot follow (an unknown mode): no action, and health says why.
         cfg_pub.put(_app_config(2, mode="no_such_mode"))
-        assert wait_for(lambda: (node._config.get() or {}).get("mode") == "no_such_mode", 5.0)
+        assert wait_for(lambda: (node.bus.last_received(keys.APP_CONFIG) or {}).get("mode") == "no_such_mode", 5.0)
         assert not ticks()
         assert wait_for(lambda: str((beats.get() or {}).get("status", "")).startswith("degraded"), 5.0), beats.get()
         assert "no_such_mode" in beats.get()["status"]
         # Fixed: actions again and health back to ok.
         cfg_pub.put(_app_config(3))
-        assert wait_for(lambda: (node._config.get() or {}).get("seq") == 3, 5.0)
+        assert wait_for(lambda: (node.bus.last_received(keys.APP_CONFIG) or {}).get("seq") == 3, 5.0)
         assert ticks()
         assert wait_for(lambda: (beats.get() or {}).get("status") == "ok", 5.0), beats.get()
     finally:
