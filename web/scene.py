@@ -1,4 +1,6 @@
-"""The 3D scene: the MuJoCo model's geoms as batched Viser meshes created once, re-posed each frame from mj_kinematics, plus the ghost hands (teleop, guided, the task's target grasp with its object) and fingertip arrows."""
+"""The 3D scene: the robot's own link meshes (example-robot-data's URDFs, web.robot_meshes) and the MuJoCo model's
+other geoms (table, object, mount) as batched Viser meshes created once, re-posed each frame from mj_kinematics, plus
+the ghost hands (teleop, guided, the task's target grasp with its object) and fingertip arrows."""
 from __future__ import annotations
 
 import logging
@@ -13,6 +15,8 @@ from controller.world import ARM_JOINT_NAMES, HAND_JOINT_NAMES
 from controller.world.allegro import FINGERTIP_GEOM_NAMES
 from controller.world.transforms import matrix_to_quat, quat_to_matrix
 from web.geometry import TriMesh, unit_box, unit_cylinder, unit_sphere
+from web.link_meshes import GhostStyle, LinkMeshes
+from web.robot_meshes import robot_mesh_parts
 
 log = logging.getLogger(__name__)
 
@@ -33,6 +37,10 @@ class SceneViewConfig:
     """How the scene looks and which model names it reads (defaults: the controller.world model)."""
 
     ghost_opacity: float = 0.35
+    # The robot's own meshes (example-robot-data) where the model has its bodies; False: the MJCF's primitives.
+    robot_meshes: bool = True
+    mesh_max_faces: int = 1500  # per link, after decimation: SwiftShader (a browser without a GPU) draws every one
+    mesh_cache_dir: str | None = "runs/mesh_cache"
     # Shadow maps double the rendering cost; a software-rendered browser (or a weak laptop) can't spare it.
     shadows: bool = False
     teleop_color: Rgb = (255, 140, 0)  # raw teleop command: orange
@@ -238,8 +246,15 @@ class SceneView:
         static = [g for g in range(model.ngeom) if model.body_weldid[body_of[g]] == 0]
         moving = [g for g in range(model.ngeom) if model.body_weldid[body_of[g]] != 0]
         hand = [g for g in moving if model.body(int(body_of[g])).name.startswith(cfg.hand_body_prefix)]
+        self._hand_geoms = np.array(hand, int)
         r = cfg.root
         rd = self._data[ROBOT]
+        self.meshes = self._link_meshes(model)
+        if self.meshes is not None:  # a link drawn as its mesh is not drawn again as the MJCF's primitives
+            meshed = {mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, b) for b in self.meshes.bodies}
+            moving = [g for g in moving if int(body_of[g]) not in meshed]
+            hand = [g for g in hand if int(body_of[g]) not in meshed]
+            self.meshes.pose(self._data)
         self._static = _Layer(self.server, f"{r}/static", model, static, rd, None, None, self.stats, cfg.shadows)
         self._layers[ROBOT] = _Layer(self.server, f"{r}/robot", model, moving, rd, None, None, self.stats,
                                      cfg.shadows)
@@ -250,6 +265,9 @@ class SceneView:
         self._layers[GHOST_TARGET] = _Layer(self.server, f"{r}/{GHOST_TARGET}", model, hand + obj,
                                             self._data[GHOST_TARGET], cfg.target_color, cfg.target_opacity, self.stats)
         self._layers[GHOST_TARGET].visible = False
+        self._shown = {GHOST_TELEOP: True, GHOST_GUIDED: True, GHOST_TARGET: False}
+        for ghost, shown in self._shown.items():
+            self._set_shown(ghost, shown)
         self._label_geoms = {ghost: mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, n)
                              for ghost, n in zip(GHOSTS, cfg.label_tips)}
         empty = np.zeros((1, 2, 3), np.float32)
@@ -274,12 +292,40 @@ class SceneView:
         self.nodes = {f"static/{p}": h for p, h in self._static.handles.items()}
         for name, layer in self._layers.items():
             self.nodes.update({f"{name}/{p}": h for p, h in layer.handles.items()})
+        if self.meshes is not None:
+            self.nodes.update({f"mesh/{k}": h for k, h in self.meshes.handles.items()})
         self.nodes.update({"arrows/commanded": self._arrows[GHOST_TELEOP], "arrows/guided": self._arrows[GHOST_GUIDED],
                            "labels/teleop": self._labels[GHOST_TELEOP], "labels/guided": self._labels[GHOST_GUIDED],
                            "labels/teleop_leader": self._leaders[GHOST_TELEOP],
                            "labels/guided_leader": self._leaders[GHOST_GUIDED]})
         log.info("scene: %d geoms (%d static, %d moving, %d hand) as %d batched meshes", model.ngeom, len(static),
                  len(moving), len(hand), sum(len(layer.handles) for layer in (self._static, *self._layers.values())))
+
+    def _link_meshes(self, model: mujoco.MjModel) -> LinkMeshes | None:
+        cfg = self.cfg
+        if not cfg.robot_meshes:
+            return None
+        try:
+            parts = robot_mesh_parts(model, cfg.mesh_max_faces, cfg.mesh_cache_dir)
+        except (FileNotFoundError, ValueError, OSError) as exc:
+            log.warning("scene: the robot's meshes are unavailable (%s); drawing the MJCF's primitives", exc)
+            return None
+        if not parts:
+            return None
+        ghosts = {GHOST_TELEOP: GhostStyle(cfg.teleop_color, cfg.ghost_opacity),
+                  GHOST_GUIDED: GhostStyle(cfg.guided_color, cfg.ghost_opacity),
+                  GHOST_TARGET: GhostStyle(cfg.target_color, cfg.target_opacity)}
+        meshes = LinkMeshes(self.server, cfg.root, model, parts, ROBOT, ghosts, cfg.hand_body_prefix, cfg.shadows)
+        self.stats.meshes_created += len(meshes.batches)
+        log.info("scene: robot meshes %d parts, %d vertices, %d triangles per robot, %d batched handles", len(parts),
+                 sum(len(p.vertices) for p in parts), sum(len(p.faces) for p in parts), len(meshes.batches))
+        return meshes
+
+    def _set_shown(self, ghost: str, shown: bool) -> None:
+        self._shown[ghost] = shown
+        self._layers[ghost].visible = shown
+        if self.meshes is not None:
+            self.meshes.set_visible(ghost, shown)
 
     def set_model(self, model: mujoco.MjModel) -> None:
         """Replace the model (another object was loaded): the only time meshes are created again."""
@@ -291,6 +337,8 @@ class SceneView:
             layer.remove()
         for h in (*self._arrows.values(), *self._labels.values(), *self._leaders.values()):
             h.remove()
+        if self.meshes is not None:
+            self.meshes.remove()
         self._layers.clear()
         self.nodes = {}
 
@@ -340,15 +388,17 @@ class SceneView:
             for name, q in ((GHOST_TELEOP, teleop_q), (GHOST_GUIDED, guided_q)):
                 layer = self._layers[name]
                 if q is None:
-                    layer.visible = False
+                    self._set_shown(name, False)
                     continue
                 d = self._data[name]
                 d.qpos[:] = rd.qpos
                 d.qpos[self._hand_adr] = np.asarray(q, float).reshape(-1)[: len(self._hand_adr)]
                 mujoco.mj_kinematics(m, d)
                 layer.pose(d)
-                layer.visible = True
+                self._set_shown(name, True)
             self._pose_target(target, rd, base_pos, base_R)
+            if self.meshes is not None:
+                self.meshes.pose(self._data)
             for name, offsets in ((GHOST_TELEOP, input_offsets), (GHOST_GUIDED, guided_offsets)):
                 self._pose_arrows(name, keypoints, offsets, base_pos, base_R)
             tips = {name: self.label_tip(name if q is not None else ROBOT, name)
@@ -381,7 +431,7 @@ class SceneView:
     def _pose_target(self, target, rd: mujoco.MjData, base_pos: np.ndarray, base_R: np.ndarray) -> None:
         layer = self._layers[GHOST_TARGET]
         if target is None:
-            layer.visible = False
+            self._set_shown(GHOST_TARGET, False)
             return
         obj_pos, obj_quat, hand_q = (np.asarray(x, float).reshape(-1) for x in target)
         d = self._data[GHOST_TARGET]
@@ -393,7 +443,7 @@ class SceneView:
             d.qpos[self._object_adr + 3: self._object_adr + 7] = matrix_to_quat(R)
         mujoco.mj_kinematics(self.model, d)
         layer.pose(d)
-        layer.visible = True
+        self._set_shown(GHOST_TARGET, True)
 
     def _pose_arrows(self, name: str, keypoints: np.ndarray | None, offsets: np.ndarray | None,
                      base_pos: np.ndarray, base_R: np.ndarray) -> None:
@@ -422,12 +472,11 @@ class SceneView:
         return str(self._labels[ghost].text)
 
     def ghost_visible(self, ghost: str) -> bool:
-        return self._layers[ghost].visible
+        return self._shown[ghost]
 
     def ghost_geom_positions(self, ghost: str) -> np.ndarray:
-        """World positions of a ghost's geoms as last posed (tests measure label-to-ghost distances with it)."""
-        layer = self._layers[ghost]
-        return np.concatenate([self._data[ghost].geom_xpos[inst.geom] for inst in layer.instances.values()])
+        """World positions of a ghost's hand geoms as last posed (tests measure label-to-ghost distances with it)."""
+        return self._data[ghost].geom_xpos[self._hand_geoms].copy()
 
     def legend_html(self) -> str:
         """HTML for the GUI legend: which colour is which."""

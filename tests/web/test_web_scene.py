@@ -9,7 +9,9 @@ import viser
 
 from controller.world import ARM_HOME_Q, DEFAULT_HAND_Q, SceneConfig, build_scene
 from web.geometry import unit_box, unit_cylinder, unit_sphere
-from web.scene import GHOST_GUIDED, GHOST_TELEOP, RobotPose, SceneView
+from web.scene import GHOST_GUIDED, GHOST_TELEOP, RobotPose, SceneView, SceneViewConfig
+
+PRIMITIVES_ONLY = SceneViewConfig(robot_meshes=False)  # the MJCF's own geoms for every body (tests of that path)
 
 log = logging.getLogger(__name__)
 
@@ -49,7 +51,7 @@ def test_unit_meshes_are_closed_and_face_outward(mesh):
 
 
 def test_scene_holds_robot_object_table_and_both_ghosts(server, model):
-    view = SceneView(server, model)
+    view = SceneView(server, model, PRIMITIVES_ONLY)
     try:
         for name in ("robot/box", "robot/sphere", "robot/cylinder", "static/box",
                      "ghost_teleop/sphere", "ghost_guided/sphere", "arrows/commanded", "arrows/guided"):
@@ -70,7 +72,7 @@ def test_scene_holds_robot_object_table_and_both_ghosts(server, model):
 
 
 def test_meshes_created_once_and_poses_follow_mujoco(server, model):
-    view = SceneView(server, model)
+    view = SceneView(server, model, PRIMITIVES_ONLY)
     try:
         created = view.stats.meshes_created
         handles = dict(view.nodes)
@@ -185,7 +187,6 @@ def test_ghost_labels_do_not_overlap_in_the_default_view_or_any_orbit(server, mo
     """Issue 25.2: the two ghost labels read "raw teleop cocontroller passthrough…" at the default view: they sat at
     nearly the same spot. Now one hangs above the hand, one below, each on a leader line from its ghost's tip."""
     from web import ConsoleAppConfig
-    from web.scene import SceneViewConfig
 
     app_cfg = ConsoleAppConfig()
     texts = {GHOST_TELEOP: "raw teleop command", GHOST_GUIDED: "controller passthrough (assist OFF)"}
