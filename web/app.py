@@ -17,6 +17,7 @@ from controller.world import PALM_UP_QUAT
 from controller.world.world import DEFAULT_WRIST_POS
 from web.access import TOKEN_PARAM, AccessPolicy, guarded_viser_server
 from web.control import ControlArbiter, ControlConfig
+from web.loading import LoadingBanner, loading_text
 from web.panels import ControlPanel, NodeStatusRow, PanelConfig, RecordingEntry, StatusPanel, estop_banner_text
 from web.plots import HoldTimer, LivePlots, PlotConfig, correction_size_mm
 from web.scene import GHOST_GUIDED, GHOST_TELEOP, RobotPose, SceneView, SceneViewConfig
@@ -43,8 +44,18 @@ class ConsoleAppConfig:
     # Hand base pose for a model whose hand floats (mocap wrist) when no teleop command says where the wrist is.
     default_hand_base_pos: tuple[float, ...] = tuple(DEFAULT_WRIST_POS)
     default_hand_base_quat: tuple[float, ...] = tuple(PALM_UP_QUAT)
-    camera_position: tuple[float, float, float] = (1.0, -0.6, 0.75)
-    camera_look_at: tuple[float, float, float] = (0.55, 0.0, 0.42)
+    # Framed on the hand and its object as the default task starts them (palm up at ≈ (0.45, 0, 0.6), the cube on
+    # it), 0.5 m away from the front right and above; the look-at point sits a few cm to the right of the hand, so
+    # the hand shows left of the centre, clear of the control panel on the page's right.
+    camera_position: tuple[float, float, float] = (0.78, -0.27, 0.78)
+    camera_look_at: tuple[float, float, float] = (0.49, 0.03, 0.62)
+    # Lighting: Viser's default lights plus a dim studio environment, also as a blurred grey background so the white
+    # Panda stands out from it. (The washed-out first view of issue 25.1 was mostly the instance colours: see
+    # web.geometry.instance_rgb.)
+    environment_map: str | None = "studio"
+    environment_intensity: float = 0.35
+    background_intensity: float = 0.3  # 0: Viser's white background
+    background_blurriness: float = 0.8
 
 
 def ghost_labels(settings: ConsoleSettings, teleop: Message | None, action: Message | None) -> tuple[str, str]:
@@ -98,7 +109,11 @@ class ConsoleApp:
             self.server = viser.ViserServer(host=cfg.host, port=cfg.port, label="DexGen Teleop", verbose=False)
         if cfg.port and self.server.get_port() != cfg.port:
             log.warning("console: port %d is taken; serving on %d instead", cfg.port, self.server.get_port())
+        self.loading = LoadingBanner(self.server)  # first in the panel: a page opened while meshes load says so
         self.server.scene.configure_default_lights(enabled=True, cast_shadow=cfg.scene.shadows)
+        self.server.scene.configure_environment_map(
+            cfg.environment_map, background=cfg.background_intensity > 0, background_intensity=cfg.background_intensity,
+            background_blurriness=cfg.background_blurriness, environment_intensity=cfg.environment_intensity)
         self.server.scene.configure_fog(near=10.0, far=50.0, enabled=False)
         self.server.initial_camera.up = (0.0, 0.0, 1.0)
         self.server.initial_camera.position = cfg.camera_position
@@ -106,6 +121,7 @@ class ConsoleApp:
         self.object_name = object_name
         self._bad_objects: set[str] = set()
         self.scene = SceneView(self.server, model_factory(object_name), cfg.scene)
+        self.loading.show(loading_text(None))
         self.server.gui.add_markdown("## DexGen Teleop")
         self.control = ControlArbiter(cfg.control)
         self.panel = ControlPanel(self.server, cfg.panel, on_settings, list_recordings, initial_settings,
@@ -209,6 +225,7 @@ class ConsoleApp:
             f"**Guided ghost:** {guided_label}  \n**Teleop ghost:** {teleop_label}  \n"
             f"**Robot executes:** {executing} · assist setting {'ON' if settings.assist else 'OFF'}")
         self._plot(state, action, now_s)
+        self.loading.show(loading_text(state))
         if state is None:
             return False
         self._count_holds(state.get("stale_holds"), (state.get("safety") or {}).get("stale_causes"), now_s)

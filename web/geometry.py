@@ -62,3 +62,15 @@ def unit_cylinder(segments: int = 20) -> TriMesh:
         faces += [[j, segments + j, segments + j1], [j, segments + j1, j1]]  # side
         faces += [[ct, j, j1], [cb, segments + j1, segments + j]]  # caps
     return TriMesh(verts, np.asarray(faces, dtype=np.uint32))
+
+
+def instance_rgb(rgb: np.ndarray) -> np.ndarray:
+    """Per-instance colours for Viser's batched meshes: (N, 3) uint8 sRGB → the values that display as that sRGB.
+
+    three.js takes an instance colour as linear light and encodes it to sRGB on output, where a mesh's single
+    colour is decoded from sRGB first; sent as they are, instance colours come out far paler (the table's brown
+    (140, 115, 89) showed as (220, 215, 209)): the washed-out view of issue 25.1.
+    """
+    c = np.asarray(rgb, np.float64) / 255.0
+    lin = np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
+    return np.clip(np.round(lin * 255.0), 0, 255).astype(np.uint8)

@@ -13,6 +13,7 @@ import numpy as np
 import viser
 
 from controller.world.transforms import matrix_to_quat
+from web.geometry import instance_rgb
 from web.robot_meshes import MeshPart
 
 
@@ -73,7 +74,7 @@ class LinkMeshes:
         n = len(layers)
         handle = server.scene.add_batched_meshes_simple(
             name, g.vertices, g.faces, batched_wxyzs=np.tile([1.0, 0, 0, 0], (n, 1)).astype(np.float32),
-            batched_positions=np.zeros((n, 3), np.float32), batched_colors=colors,
+            batched_positions=np.zeros((n, 3), np.float32), batched_colors=instance_rgb(colors),
             batched_opacities=opacities, opacity=None if opacities is None else 1.0, lod="off",
             cast_shadow=shadows, receive_shadow=shadows)
         self.batches[key] = _Batch(handle, list(layers), np.asarray(bodies, int), np.asarray(offsets, float))

@@ -14,7 +14,7 @@ import viser
 from controller.world import ARM_JOINT_NAMES, HAND_JOINT_NAMES
 from controller.world.allegro import FINGERTIP_GEOM_NAMES
 from controller.world.transforms import matrix_to_quat, quat_to_matrix
-from web.geometry import TriMesh, unit_box, unit_cylinder, unit_sphere
+from web.geometry import TriMesh, instance_rgb, unit_box, unit_cylinder, unit_sphere
 from web.link_meshes import GhostStyle, LinkMeshes
 from web.robot_meshes import robot_mesh_parts
 
@@ -161,7 +161,7 @@ class _Layer:
             self.handles[p] = server.scene.add_batched_meshes_simple(
                 f"{name}/{p}", mesh.vertices, mesh.faces,
                 batched_wxyzs=wxyzs[p], batched_positions=positions[p], batched_scales=inst.scale.astype(np.float32),
-                batched_colors=inst.color if color is None else np.asarray(color, np.uint8),
+                batched_colors=instance_rgb(inst.color if color is None else np.tile(color, (len(inst.geom), 1))),
                 opacity=opacity, lod="off", cast_shadow=shadows and opacity is None,
                 receive_shadow=shadows and opacity is None,
                 flat_shading=p == "box",

@@ -194,8 +194,9 @@ def test_ghost_labels_do_not_overlap_in_the_default_view_or_any_orbit(server, mo
     def boxes(view, cam_pos, look_at=app_cfg.camera_look_at, size=(760, 540)):
         return [_label_box(view, g, cam_pos, look_at, size) for g in (GHOST_TELEOP, GHOST_GUIDED)]
 
-    def orbits():
-        look = np.asarray(app_cfg.camera_look_at)
+    def orbits(look):
+        # About the hand (this test's arm pose puts it 15 cm below the app's look-at point, framed on the task's
+        # palm-up hand: orbiting that point from above would look straight down on this hand).
         for az in np.radians(np.arange(0, 360, 30)):
             for el in np.radians((5, 20, 35, 50, 65)):  # side to steeply above (straight down they can meet)
                 for dist in (0.25, 0.6, 1.5):  # zoomed in to zoomed out
@@ -213,8 +214,9 @@ def test_ghost_labels_do_not_overlap_in_the_default_view_or_any_orbit(server, mo
             for size in ((760, 540), (1280, 720)):
                 a, b = boxes(view, app_cfg.camera_position, size=size)
                 assert not _overlap(a, b), f"labels overlap in the default view {size}: {a} {b}"
-            for cam in orbits():
-                a, b = boxes(view, cam)
+            hand = view.hand_base_pose()[0]
+            for cam in orbits(hand):
+                a, b = boxes(view, cam, look_at=hand)
                 assert not _overlap(a, b), f"labels overlap seen from {cam}: {a} {b}"
             # Each label hangs from its own ghost's fingertip (the leader line starts on the ghost).
             for g, short in ((GHOST_TELEOP, "teleop"), (GHOST_GUIDED, "guided")):
