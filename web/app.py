@@ -49,12 +49,17 @@ class ConsoleAppConfig:
     # the hand shows left of the centre, clear of the control panel on the page's right.
     camera_position: tuple[float, float, float] = (0.78, -0.27, 0.78)
     camera_look_at: tuple[float, float, float] = (0.49, 0.03, 0.62)
-    # Lighting: Viser's default lights plus a dim studio environment, also as a blurred grey background so the white
-    # Panda stands out from it. (The washed-out first view of issue 25.1 was mostly the instance colours: see
+    # On the robot's first state the view is aimed at wherever its hand and object really are: the look-at point
+    # `camera_look_shift` from their centre, the camera `camera_position − camera_look_at` from it (as above).
+    camera_look_shift: tuple[float, float, float] = (0.025, 0.045, 0.0)
+    # Lighting: Viser's default lights plus a hemisphere light (sky white, ground grey) that lifts the shadowed sides.
+    # An environment map lights more evenly but costs a browser without a GPU (SwiftShader) 8× the CPU per frame
+    # (measured: docs/console.md), so it is opt-in. (The washed-out first view of issue 25.1 was the instance colours:
     # web.geometry.instance_rgb.)
-    environment_map: str | None = "studio"
+    hemisphere_intensity: float = 1.2
+    environment_map: str | None = None  # e.g. "studio"
     environment_intensity: float = 0.35
-    background_intensity: float = 0.3  # 0: Viser's white background
+    background_intensity: float = 0.0  # > 0 (with an environment map): it as the background, this bright
     background_blurriness: float = 0.8
 
 
@@ -114,6 +119,9 @@ class ConsoleApp:
         self.server.scene.configure_environment_map(
             cfg.environment_map, background=cfg.background_intensity > 0, background_intensity=cfg.background_intensity,
             background_blurriness=cfg.background_blurriness, environment_intensity=cfg.environment_intensity)
+        if cfg.hemisphere_intensity > 0:
+            self.server.scene.add_light_hemisphere("/lights/hemisphere", sky_color=(255, 255, 255),
+                                                   ground_color=(90, 90, 96), intensity=cfg.hemisphere_intensity)
         self.server.scene.configure_fog(near=10.0, far=50.0, enabled=False)
         self.server.initial_camera.up = (0.0, 0.0, 1.0)
         self.server.initial_camera.position = cfg.camera_position
@@ -139,6 +147,8 @@ class ConsoleApp:
         self._holds: deque[tuple[float, int, dict[str, int]]] = deque()
         self._lock = threading.Lock()
         self._clients = 0
+        self._camera_framed = False
+        self.camera_aim = (np.asarray(cfg.camera_position), np.asarray(cfg.camera_look_at))  # position, look-at
         self.server.on_client_connect(self._client_connected)
         self.server.on_client_disconnect(self._client_disconnected)
 
@@ -240,8 +250,26 @@ class ConsoleApp:
             guided_offsets=None if action is None else action["keypoint_offsets"],
             target=task_target(state),
         )
+        if not self._camera_framed:
+            self._frame_camera(state)
         self._frame_times.append(time.monotonic())
         return True
+
+    def _frame_camera(self, state: Message) -> None:
+        """Once, on the first robot state: aim the default view, and every tab already open, at the hand and its
+        object (when the object is within 30 cm of the hand), so the first view shows them, not the table. Later
+        the operator's own camera is left alone."""
+        self._camera_framed = True
+        centre = self.scene.hand_centre()
+        obj = state.get("object_pos")
+        if obj is not None and np.isfinite(obj).all() and np.linalg.norm(np.asarray(obj) - centre) < 0.3:
+            centre = (centre + np.asarray(obj, float)) / 2
+        look = centre + np.asarray(self.cfg.camera_look_shift)
+        pos = look + np.asarray(self.cfg.camera_position) - np.asarray(self.cfg.camera_look_at)
+        self.camera_aim = (pos, look)
+        self.server.initial_camera.position, self.server.initial_camera.look_at = pos, look
+        for client in self.server.get_clients().values():
+            client.camera.position, client.camera.look_at = pos, look
 
     def _count_holds(self, total: Any, causes: Any, now_s: float) -> None:
         """Samples of the robot's stale-hold counters (all, and per reason code) over the last minute, shown (and

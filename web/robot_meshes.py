@@ -30,6 +30,7 @@ ALLEGRO_LEFT_URDF = "robots/allegro_hand_description/urdf/allegro_left_hand.urdf
 # one of these (the Allegro tips) ride on its body; links not reached (the Panda gripper: we mount the Allegro there
 # instead) are not drawn.
 PANDA_BODIES = {f"panda_link{i}": f"panda/link{i}" for i in range(8)}
+NOT_DRAWN = ("panda_hand",)  # the Panda's gripper, fixed to its flange: our Allegro is mounted there instead
 ALLEGRO_BODIES = {"palm_link": "allegro/hand_base"} | {
     f"link_{4 * f + k}.0": f"allegro/{finger}_link{k}" for f, finger in enumerate(FINGERS) for k in range(4)}
 # URDF joint → our joint name, in the same order as HAND_JOINT_NAMES / ARM_JOINT_NAMES.
@@ -234,7 +235,7 @@ def _urdf(rel: str) -> Urdf:
     return parse_urdf(erd_root() / rel)
 
 
-def robot_mesh_parts(model: mujoco.MjModel, max_faces_per_link: int = 1500,
+def robot_mesh_parts(model: mujoco.MjModel, arm_max_faces: int = 1500, hand_max_faces: int = 600,
                      cache_dir: str | Path | None = None) -> list[MeshPart]:
     """Every drawn link of the robot in `model` (the Allegro, and the Panda where the model has it) as MeshParts.
 
@@ -242,29 +243,29 @@ def robot_mesh_parts(model: mujoco.MjModel, max_faces_per_link: int = 1500,
     them back in milliseconds instead of parsing collada and decimating (≈ 2 s). Raises FileNotFoundError without
     example-robot-data; a model without the Allegro bodies gets no parts.
     """
-    robots = [(rel, bodies) for rel, bodies in ((ALLEGRO_RIGHT_URDF, ALLEGRO_BODIES), (PANDA_URDF, PANDA_BODIES))
+    robots = [(rel, bodies, budget) for rel, bodies, budget in ((ALLEGRO_RIGHT_URDF, ALLEGRO_BODIES, hand_max_faces),
+                                                                (PANDA_URDF, PANDA_BODIES, arm_max_faces))
               if all(mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, b) >= 0 for b in bodies.values())]
     if not robots:
         return []
     version = importlib.metadata.version(ERD_DIST)
-    tag = "+".join(Path(rel).stem for rel, _ in robots)
-    cache = None if cache_dir is None else \
-        Path(cache_dir) / f"{tag}-erd{version}-f{max_faces_per_link}-v{_CACHE_FORMAT}.npz"
+    tag = "+".join(f"{Path(rel).stem}-f{budget}" for rel, _, budget in robots)
+    cache = None if cache_dir is None else Path(cache_dir) / f"{tag}-erd{version}-v{_CACHE_FORMAT}.npz"
     if cache is not None and cache.is_file():
         try:
             return _read_parts(cache)
         except (OSError, ValueError, KeyError) as exc:
             log.warning("scene: mesh cache %s unreadable (%s); rebuilding it", cache, exc)
     parts: list[MeshPart] = []
-    for rel, bodies in robots:
+    for rel, bodies, budget in robots:
         urdf = _urdf(rel)
         for vis in urdf.visuals:
-            anchor = anchor_link(urdf, vis.link, bodies)
+            anchor = None if vis.link in NOT_DRAWN else anchor_link(urdf, vis.link, bodies)
             if anchor is None:
                 continue
             link, fixed = anchor
             offset = fixed @ vis.origin
-            for v, f, rgb in load_mesh_parts(vis.mesh, max_faces_per_link, vis.rgb):
+            for v, f, rgb in load_mesh_parts(vis.mesh, budget, vis.rgb):
                 parts.append(MeshPart(f"{vis.mesh.name}:{rgb}", bodies[link], offset,
                                       (v * vis.scale).astype(np.float32), f, rgb))
     if cache is not None:
@@ -275,7 +276,7 @@ def robot_mesh_parts(model: mujoco.MjModel, max_faces_per_link: int = 1500,
     return parts
 
 
-_CACHE_FORMAT = 1
+_CACHE_FORMAT = 2
 
 
 def _write_parts(path: Path, parts: list[MeshPart]) -> None:

@@ -39,7 +39,10 @@ class SceneViewConfig:
     ghost_opacity: float = 0.35
     # The robot's own meshes (example-robot-data) where the model has its bodies; False: the MJCF's primitives.
     robot_meshes: bool = True
-    mesh_max_faces: int = 1500  # per link, after decimation: SwiftShader (a browser without a GPU) draws every one
+    # Triangles per link after decimation: a browser without a GPU (SwiftShader) draws every one, the hand's four
+    # times (robot and ghosts). Below ~1000 the Panda's decimated shells shade in dark blotches.
+    arm_mesh_max_faces: int = 1500
+    hand_mesh_max_faces: int = 600
     mesh_cache_dir: str | None = "runs/mesh_cache"
     # Shadow maps double the rendering cost; a software-rendered browser (or a weak laptop) can't spare it.
     shadows: bool = False
@@ -306,7 +309,7 @@ class SceneView:
         if not cfg.robot_meshes:
             return None
         try:
-            parts = robot_mesh_parts(model, cfg.mesh_max_faces, cfg.mesh_cache_dir)
+            parts = robot_mesh_parts(model, cfg.arm_mesh_max_faces, cfg.hand_mesh_max_faces, cfg.mesh_cache_dir)
         except (FileNotFoundError, ValueError, OSError) as exc:
             log.warning("scene: the robot's meshes are unavailable (%s); drawing the MJCF's primitives", exc)
             return None
@@ -353,6 +356,10 @@ class SceneView:
         if self._object_adr is not None and pose.object_pos is not None and pose.object_quat is not None:
             d.qpos[self._object_adr: self._object_adr + 3] = pose.object_pos
             d.qpos[self._object_adr + 3: self._object_adr + 7] = _unit_quat(pose.object_quat)
+
+    def hand_centre(self) -> np.ndarray:
+        """The mean of the robot hand's geom positions, as last posed (the console aims its first view there)."""
+        return self._data[ROBOT].geom_xpos[self._hand_geoms].mean(axis=0)
 
     def hand_base_pose(self) -> tuple[np.ndarray, np.ndarray]:
         """World position and rotation matrix of the robot's hand base, as last posed."""

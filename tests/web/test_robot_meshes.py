@@ -7,10 +7,31 @@ import numpy as np
 import pytest
 import viser
 
-from controller.world import (ARM_HOME_Q, ARM_JOINT_NAMES, ARM_Q_LOWER, ARM_Q_UPPER, DEFAULT_HAND_Q,
-                              HAND_JOINT_NAMES, HAND_Q_LOWER, HAND_Q_UPPER, SceneConfig, build_scene)
-from web.robot_meshes import (ALLEGRO_BODIES, ALLEGRO_JOINTS, ALLEGRO_LEFT_URDF, ALLEGRO_RIGHT_URDF, PANDA_BODIES,
-                              PANDA_JOINTS, PANDA_URDF, erd_root, parse_urdf, robot_mesh_parts, urdf_link_poses)
+from controller.world import (
+    ARM_HOME_Q,
+    ARM_JOINT_NAMES,
+    ARM_Q_LOWER,
+    ARM_Q_UPPER,
+    DEFAULT_HAND_Q,
+    HAND_JOINT_NAMES,
+    HAND_Q_LOWER,
+    HAND_Q_UPPER,
+    SceneConfig,
+    build_scene,
+)
+from web.robot_meshes import (
+    ALLEGRO_BODIES,
+    ALLEGRO_JOINTS,
+    ALLEGRO_LEFT_URDF,
+    ALLEGRO_RIGHT_URDF,
+    PANDA_BODIES,
+    PANDA_JOINTS,
+    PANDA_URDF,
+    erd_root,
+    parse_urdf,
+    robot_mesh_parts,
+    urdf_link_poses,
+)
 from web.scene import GHOST_GUIDED, GHOST_TARGET, GHOST_TELEOP, ROBOT, RobotPose, SceneView, SceneViewConfig
 
 # tests/controller/test_world_fk.py checks our MJCF against the robot-facts tables to 1e-6 m; the tables round the
@@ -69,7 +90,7 @@ def test_panda_urdf_frames_are_our_arm_bodies(arm_model):
 
 def test_every_link_has_its_mesh_decimated_and_the_cache_gives_the_same(arm_model, tmp_path):
     t0 = time.perf_counter()
-    parts = robot_mesh_parts(arm_model, 1500, tmp_path)
+    parts = robot_mesh_parts(arm_model, 1500, 600, tmp_path)
     made_s = time.perf_counter() - t0
     bodies = {p.body for p in parts}
     assert bodies == set(ALLEGRO_BODIES.values()) | set(PANDA_BODIES.values())
@@ -77,12 +98,16 @@ def test_every_link_has_its_mesh_decimated_and_the_cache_gives_the_same(arm_mode
     for p in parts:
         assert p.faces.max() < len(p.vertices) and np.isfinite(p.vertices).all()
         faces[(p.body, p.key.split(":")[0])] = faces.get((p.body, p.key.split(":")[0]), 0) + len(p.faces)
-    assert max(faces.values()) <= 1500 + 64, "a link kept more faces than its budget"
+    # Decimation stops short where a mesh's boundary does not let it go further (the Allegro's palm: 986 of 600).
+    for prefix, budget in (("panda/", 1500), ("allegro/", 600)):
+        counts = [n for (b, _), n in faces.items() if b.startswith(prefix)]
+        assert max(counts) <= 2 * budget and sum(counts) <= 1.1 * budget * len(counts), (prefix, counts)
+    assert not any(f.startswith("hand.dae") for _, f in faces), "the Panda's gripper is drawn under the Allegro"
     # The Panda's shells are white, its joint caps dark; the Allegro's links dark and its tips white (its URDF).
     assert {p.rgb for p in parts if p.body == "panda/link4"} == {(232, 234, 236), (60, 60, 64)}
     assert {p.rgb for p in parts if p.body == "allegro/index_link1"} == {(51, 51, 51)}
     t0 = time.perf_counter()
-    again = robot_mesh_parts(arm_model, 1500, tmp_path)
+    again = robot_mesh_parts(arm_model, 1500, 600, tmp_path)
     read_s = time.perf_counter() - t0
     assert len(list(tmp_path.iterdir())) == 1
     assert [(p.key, p.body) for p in again] == [(p.key, p.body) for p in parts]
@@ -113,7 +138,7 @@ def test_scene_draws_links_as_meshes_posed_from_mujoco(arm_model, tmp_path):
         view.update(RobotPose(hand_q=DEFAULT_HAND_Q, arm_q=ARM_HOME_Q + 0.1), teleop_q=q_teleop, guided_q=None)
         # The robot's instances sit where MuJoCo puts their bodies; the teleop ghost's follow its own joints.
         d = view._data[ROBOT]
-        for key, b in view.meshes.batches.items():
+        for b in view.meshes.batches.values():
             for i, layer in enumerate(b.layers):
                 data = view._data[layer]
                 if layer in view.meshes.hidden:

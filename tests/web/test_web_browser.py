@@ -153,7 +153,7 @@ def take_control(tab) -> None:
 
 
 def canvas_png(page) -> bytes:
-    return page.locator("canvas").first.screenshot()
+    return page.locator("canvas").first.screenshot(timeout=90000)  # SwiftShader on a loaded machine: seconds a frame
 
 
 def test_page_connects_and_draws_hand_and_both_ghosts(rig, page):
@@ -162,8 +162,8 @@ def test_page_connects_and_draws_hand_and_both_ghosts(rig, page):
     assert wait_for(lambda: node.app.clients >= 1, 10.0), "the server never saw the browser connect"
     # Server side: the hand and both ghosts exist and are shown.
     scene = node.app.scene
-    for name in ("robot/sphere", "robot/cylinder", "robot/box", "ghost_teleop/sphere", "ghost_guided/sphere"):
-        assert name in scene.nodes, name
+    assert "robot/box" in scene.nodes  # the object (the robot's links are meshes: the next test)
+    assert any(k.startswith("mesh/ghosts:") for k in scene.nodes), "no ghost hand meshes"
     assert wait_for(lambda: scene.ghost_visible(GHOST_TELEOP) and scene.ghost_visible(GHOST_GUIDED), 10.0)
     assert wait_for(lambda: node.app.fps >= 30, 10.0), f"scene fps {node.app.fps:.0f} < 30"
     # Page side: the canvas is not blank (many colours, real contrast) once the scene has faded in.
@@ -180,6 +180,57 @@ def test_page_connects_and_draws_hand_and_both_ghosts(rig, page):
     page.get_by_text("Guided ghost:").wait_for(timeout=10000)
     ARTIFACTS.mkdir(exist_ok=True)
     page.screenshot(path=str(ARTIFACTS / "console.png"))
+
+
+def _project(cam_pos, look_at, fov_rad, point, size):
+    """Pixel (x, y) of a world point through a pinhole camera with up +z (Viser's fov is vertical)."""
+    cam_pos, look_at = np.asarray(cam_pos, float), np.asarray(look_at, float)
+    fwd = (look_at - cam_pos) / np.linalg.norm(look_at - cam_pos)
+    right = np.cross(fwd, [0.0, 0.0, 1.0])
+    right /= np.linalg.norm(right)
+    up = np.cross(right, fwd)
+    rel = np.asarray(point, float) - cam_pos
+    f = 0.5 * size[1] / np.tan(fov_rad / 2)
+    return size[0] / 2 + f * (rel @ right) / (rel @ fwd), size[1] / 2 - f * (rel @ up) / (rel @ fwd)
+
+
+def test_robot_is_drawn_with_its_meshes_and_the_first_view_is_on_the_hand(rig, page):
+    """Issue 25.1: the arm was white capsules and the hand dark primitives, small in a default view the table
+    filled. Now every Panda and Allegro link is a mesh of the robot's own (example-robot-data), and the first view
+    is aimed at the hand and its object, from close enough that the hand fills part of it."""
+    from PIL import Image
+
+    from web.robot_meshes import ALLEGRO_BODIES, PANDA_BODIES
+
+    node, _, _ = rig
+    page.wait_for_selector("#dexgen-assist-banner", timeout=30000)
+    scene = node.app.scene
+    # Server side: the scene tree holds mesh nodes for every link of the robot, and no primitive draws them.
+    assert scene.meshes is not None, "the robot is drawn with the MJCF's primitives"
+    assert scene.meshes.bodies == set(ALLEGRO_BODIES.values()) | set(PANDA_BODIES.values())
+    mesh_nodes = {k: h for k, h in scene.nodes.items() if k.startswith("mesh/")}
+    assert len(mesh_nodes) >= 20 and all(h.name.startswith("/dexgen/") for h in mesh_nodes.values())
+    assert {"robot/sphere", "robot/cylinder"}.isdisjoint(scene.nodes), "the hand's capsules are still drawn"
+    # The first view: aimed at the hand, within half a metre (the old default sat 0.8 m off, the table filling it).
+    assert wait_for(lambda: node.app._camera_framed, 10.0)
+    pos, look = node.app.camera_aim
+    hand = scene.hand_centre()
+    assert np.linalg.norm(pos - hand) < 0.55, f"the camera is {np.linalg.norm(pos - hand):.2f} m from the hand"
+    client = next(iter(node.app.server.get_clients().values()))
+    assert wait_for(lambda: np.linalg.norm(client.camera.look_at - look) < 0.01, 20.0), "the tab was not re-aimed"
+    time.sleep(2.0)  # the client fades the scene in
+    img = np.asarray(Image.open(io.BytesIO(canvas_png(page))).convert("RGB")).astype(float)
+    h, w = img.shape[:2]
+    x, y = _project(client.camera.position, client.camera.look_at, client.camera.fov, hand, (w, h))
+    assert 0.1 * w < x < 0.75 * w and 0.1 * h < y < 0.9 * h, f"the hand projects to ({x:.0f}, {y:.0f}) of {w}×{h}"
+    r = max(6, int(0.04 * h))
+    patch = img[int(y) - r:int(y) + r, int(x) - r:int(x) + r].reshape(-1, 3)
+    table = np.array([140, 115, 89], float)  # the MJCF's table top
+    dark = patch.mean(axis=1) < 110  # the Allegro's links are dark grey (0.2 0.2 0.2 in its URDF)
+    assert dark.mean() > 0.1, f"no dark hand pixels where the hand is: mean colour {patch.mean(axis=0).round()}"
+    assert np.linalg.norm(patch.mean(axis=0) - table) > 30, "the hand's region has the table's colour"
+    ARTIFACTS.mkdir(exist_ok=True)
+    page.screenshot(path=str(ARTIFACTS / "console_meshes.png"))
 
 
 def test_assist_toggle_goes_over_the_bus_and_changes_the_guided_source(rig, page):
