@@ -25,8 +25,11 @@ BENCHES: dict[str, str] = {
     "faults": "issue 16's faults replayed against node processes: reaction and whether each promise held",
     "mpc": "MPC expert planning: ms per control step on one core, real-time factor, planner over bare physics",
 }
-# Not in `all`: needs a hand video (--set video=FILE).
-ALONE: dict[str, str] = {"camera": "MediaPipe tracking + glove-frame publishing per frame of a hand video"}
+# Not in `all`: camera needs a hand video (--set video=FILE); holds runs the whole app with Chromium for minutes.
+ALONE: dict[str, str] = {
+    "camera": "MediaPipe tracking + glove-frame publishing per frame of a hand video",
+    "holds": "robot holds per minute by reason, the app with its console in Chromium + one CPU-bound process",
+}
 
 
 def module(name: str) -> ModuleType:

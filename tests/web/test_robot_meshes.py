@@ -183,3 +183,34 @@ def test_without_example_robot_data_the_scene_falls_back_to_primitives(arm_model
     finally:
         view.remove()
         server.stop()
+
+
+def test_instance_colours_are_sent_linear_so_the_table_shows_its_own_colour(arm_model, tmp_path):
+    """Issue 25.1's washed-out view: three.js reads a batched mesh's instance colours as linear light, so the MJCF's
+    sRGB colours sent as they were came out pale (the table's brown as (220, 215, 209)). They go out decoded."""
+    from web.geometry import instance_rgb
+
+    brown = np.array([[140, 115, 89]])
+    assert instance_rgb(brown).tolist() == [[67, 44, 25]]  # the sRGB transfer function, decoded
+    assert instance_rgb(np.array([[0, 0, 0], [255, 255, 255]])).tolist() == [[0, 0, 0], [255, 255, 255]]
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    view = SceneView(server, arm_model, SceneViewConfig(mesh_cache_dir=str(tmp_path)))
+    try:
+        table = arm_model.geom("table/top").id
+        boxes = view._static.instances["box"]
+        sent = np.asarray(view.nodes["static/box"].batched_colors)[list(boxes.geom).index(table)]
+        assert sent.tolist() == instance_rgb(np.round(arm_model.geom_rgba[[table], :3] * 255)).tolist()[0]
+        robot_hand = next(b for k, b in view.meshes.batches.items() if k.startswith("link_1.0"))
+        assert np.asarray(robot_hand.handle.batched_colors).tolist()[0] == instance_rgb(np.array([[51, 51, 51]]))[0].tolist()
+    finally:
+        view.remove()
+        server.stop()
+
+
+def test_loading_banner_says_what_the_page_waits_for():
+    from web.loading import NO_STATE, loading_text
+
+    assert loading_text(None) == NO_STATE
+    assert "regrasp_ball" in loading_text({"scene": {"task": "regrasp_ball", "pending": True}})
+    assert loading_text({"scene": {"task": "regrasp_ball", "pending": False}}) == ""
+    assert loading_text({"command_source": "teleop"}) == ""

@@ -380,3 +380,30 @@ def test_two_tabs_setting_alpha_at_5_hz_never_flip_the_value_in_force(server):
         submit(2, "5.0")
     assert [c.guidance_strength for c in changes] == [0.1], "a read-only tab changed α"
     assert panel.settings.guidance_strength == 0.1 and arbiter.refusals == 35
+
+
+def test_loading_banner_and_first_view_on_the_hand(server):
+    """Issue 25.1: the page says what it waits for, and the first robot state aims the view at the hand."""
+    from controller.world import ARM_HOME_Q, DEFAULT_HAND_Q
+    from web.loading import NO_STATE
+
+    app = ConsoleApp(ConsoleAppConfig(port=0), lambda name: build_scene(SceneConfig(object_name=name)),
+                     lambda s: None, object_name="cube_large")
+    try:
+        assert app.loading.showing == NO_STATE and app.loading.text.visible
+        state = dict(seq=1, sim_time_s=1.0, hand_q=DEFAULT_HAND_Q, arm_q=ARM_HOME_Q, object_name="cube_large",
+                     object_pos=np.array([0.55, 0, 0.3]), object_quat=np.array([1.0, 0, 0, 0]),
+                     keypoints=np.zeros((8, 3)), command_source="hold", contacts={},
+                     scene={"task": "regrasp_ball", "pending": True})
+        app.frame(state, None, None)
+        assert "regrasp_ball" in app.loading.showing and app.loading.bar.visible
+        pos, look = app.camera_aim
+        hand = app.scene.hand_centre()
+        assert np.linalg.norm(look - hand) < 0.15 and np.linalg.norm(pos - hand) < 0.55
+        np.testing.assert_allclose(app.server.initial_camera.look_at, look)
+        app.frame({**state, "seq": 2, "scene": {"task": "regrasp_ball", "pending": False}}, None, None)
+        assert app.loading.showing == "" and not app.loading.text.visible and not app.loading.bar.visible
+        app.frame({**state, "seq": 3, "arm_q": ARM_HOME_Q + 0.3}, None, None)
+        assert app.camera_aim[1] is look  # aimed once: later the operator's camera is left alone
+    finally:
+        app.close()

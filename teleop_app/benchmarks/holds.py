@@ -1,0 +1,247 @@
+"""Holds under load: the app as `dexgen run` starts it, the console open in Chromium and one CPU-bound process beside
+it; how often the robot holds for want of a fresh hand command, per reason, assist off and then on.
+
+The rig is this bench's own (rig `bench-holds`, free ports, a console port of its own), secured like `dexgen run`'s.
+This process starts the load itself: headless Chromium (SwiftShader, as the browser tests run it) on the console's
+page, and one Python busy loop. It reads robot/state's `stale_holds` and `safety.stale_causes` at the start and end
+of each phase (assist set through the page's own checkbox, as an operator would), the load average every second, the
+robot's simulated time (how far it fell behind real time) and each process's CPU time from /proc.
+"""
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, ClassVar
+
+import numpy as np
+
+from teleop_app.benchmarks import UsageError, at_least, at_most, with_targets
+from teleop_app.benchmarks.console import CHROMIUM, CHROMIUM_ARGS
+from teleop_app.bus import Bus, find_free_base_port, keys
+from teleop_app.launcher import LaunchConfig, Launcher
+from teleop_app.topology import NODE_TABLE, TopologyConfig
+
+log = logging.getLogger(__name__)
+
+ASSIST_OFF_TARGET_PER_MIN = 1.0
+ASSIST_ON_TARGET_PER_MIN = 5.0
+# A phase the robot spends holding has few hold *onsets*: it must also have followed the operator most of the time.
+FOLLOWED_TARGET = 0.9
+_BUSY_LOOP = "while True: pass"
+
+
+@dataclass
+class Config:
+    seconds: float = 120.0  # measured seconds per phase (assist off, then assist on)
+    settle_s: float = 10.0  # after each assist switch, before counting
+    start_timeout_s: float = 180.0  # app up, task set up, page drawn
+    busy_processes: int = 1  # CPU-bound processes started beside the app (the issue's "one CPU-bound process")
+    browser: bool = True  # the console open in headless Chromium
+    viewport: tuple[int, int] = (960, 600)
+    rig: str = "bench-holds"
+    SHORT: ClassVar[dict] = {"seconds": 60.0}
+
+
+def _cpu_s(pid: int) -> float:
+    """User + system CPU seconds of a process and its children that were waited for (/proc/PID/stat)."""
+    try:
+        f = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return 0.0
+    return (int(f[11]) + int(f[12]) + int(f[13]) + int(f[14])) / os.sysconf("SC_CLK_TCK")
+
+
+def _descendants(pid: int) -> list[int]:
+    children: dict[int, list[int]] = {}
+    for p in os.listdir("/proc"):
+        if p.isdigit():
+            try:
+                ppid = int(Path(f"/proc/{p}/stat").read_text().rsplit(")", 1)[1].split()[1])
+            except (OSError, ValueError, IndexError):
+                continue
+            children.setdefault(ppid, []).append(int(p))
+    out, todo = [], list(children.get(pid, []))
+    while todo:
+        q = todo.pop()
+        out.append(q)
+        todo += children.get(q, [])
+    return out
+
+
+def _counts(state: dict[str, Any]) -> tuple[int, dict[str, int]]:
+    causes = (state.get("safety") or {}).get("stale_causes") or {}
+    return int(state.get("stale_holds") or 0), {c: int(v.get("holds", 0)) for c, v in causes.items()}
+
+
+class _Processes:
+    """CPU seconds per named process group (each node, the browser, the busy loops) between two snapshots."""
+
+    def __init__(self, groups: dict[str, list[int]]) -> None:
+        self.groups = groups
+
+    def snapshot(self) -> dict[str, float]:
+        return {name: sum(_cpu_s(p) for p in pids) for name, pids in self.groups.items()}
+
+
+def _app_args(port: int, base_port: int, rig: str) -> argparse.Namespace:
+    from teleop_app.commands.run import add_arguments
+
+    p = argparse.ArgumentParser()
+    add_arguments(p)
+    return p.parse_args(["--port", str(port), "--base-port", str(base_port), "--rig", rig])
+
+
+def run(cfg: Config) -> dict[str, Any]:
+    """Start the app, the browser and the busy loop; count holds per minute assist off, then on."""
+    if cfg.browser and not Path(CHROMIUM).exists():
+        raise UsageError(f"{CHROMIUM} is missing (make browser-deps)")
+    from teleop_app.commands.run import build_nodes
+
+    topo = TopologyConfig(rig=cfg.rig, base_port=find_free_base_port(len(NODE_TABLE)))
+    port = find_free_base_port(1)  # the console's page
+    nodes = build_nodes(_app_args(port, topo.base_port, cfg.rig))
+    launcher = Launcher(LaunchConfig(nodes=nodes, topology=topo, restart=False, log_level="WARNING"))
+    busy: list[subprocess.Popen] = []
+    t_start = time.monotonic()
+    launcher.start()
+    bus = Bus(topo.bus_for("recorder"), node="recorder")  # a listener in the slot no node of the app takes
+    states = bus.latest(keys.ROBOT_STATE)
+    pw = browser = None
+    try:
+        page = None
+        if cfg.browser:
+            from playwright.sync_api import sync_playwright
+
+            pw = sync_playwright().start()
+            browser = pw.chromium.launch(executable_path=CHROMIUM, headless=True, args=CHROMIUM_ARGS)
+            page = browser.new_page(viewport={"width": cfg.viewport[0], "height": cfg.viewport[1]})
+            _open(page, f"http://127.0.0.1:{port}/", t_start + cfg.start_timeout_s, launcher)
+        _wait_task_ready(states, t_start + cfg.start_timeout_s, launcher)
+        startup_s = time.monotonic() - t_start
+        for _ in range(cfg.busy_processes):
+            busy.append(subprocess.Popen([sys.executable, "-c", _BUSY_LOOP]))
+        groups = {name: [p.pid] for name, p in launcher.procs.items()}
+        if browser is not None:
+            groups["chromium"] = [p for p in _descendants(os.getpid()) if p not in {b.pid for b in busy}
+                                  and p not in {q.pid for q in launcher.procs.values()}]
+        groups["busy_loop"] = [b.pid for b in busy]
+        procs = _Processes(groups)
+        phases = {}
+        for name, assist in (("assist_off", False), ("assist_on", True)):
+            _set_assist(page, assist, states, time.monotonic() + 60.0)
+            time.sleep(cfg.settle_s)
+            phases[name] = _measure(states, procs, cfg.seconds)
+            log.info("bench holds: %s: %s", name, phases[name])
+    finally:
+        for b in busy:
+            b.kill()
+            b.wait()
+        if browser is not None:
+            browser.close()
+        if pw is not None:
+            pw.stop()
+        bus.close()
+        launcher.shutdown()
+    result = {
+        "load": f"the app (robot, input, retargeter, guidance, console), console open in headless Chromium: "
+                f"{cfg.browser}, {cfg.busy_processes} CPU-bound process(es); {os.cpu_count()} CPUs",
+        "seconds_per_phase": cfg.seconds,
+        "startup_s": round(startup_s, 1),
+        **phases,
+    }
+    return with_targets(result, {
+        "assist_off_holds_per_min": at_most(phases["assist_off"]["holds_per_min"], ASSIST_OFF_TARGET_PER_MIN),
+        "assist_on_holds_per_min": at_most(phases["assist_on"]["holds_per_min"], ASSIST_ON_TARGET_PER_MIN),
+        **{f"{name}_followed_fraction": at_least(phases[name]["followed_fraction"], FOLLOWED_TARGET)
+           for name in phases},
+    })
+
+
+def _open(page, url: str, deadline: float, launcher: Launcher) -> None:
+    while True:
+        try:
+            page.goto(url, timeout=10000)
+            page.wait_for_selector("#dexgen-assist-banner", timeout=max(1000, (deadline - time.monotonic()) * 1e3))
+            return
+        except Exception as exc:  # noqa: BLE001 - the console may not listen yet: try again until the deadline
+            if time.monotonic() > deadline or not launcher.poll():
+                raise RuntimeError(f"the console page did not come up ({exc})") from exc
+            time.sleep(1.0)
+
+
+def _wait_task_ready(states, deadline: float, launcher: Launcher) -> None:
+    """Until the robot reports its task set up and follows the operator's commands (not holding)."""
+    while time.monotonic() < deadline:
+        s = states.get(1.0)
+        if s is not None and not (s.get("scene") or {}).get("pending") and s.get("command_source") == "teleop":
+            return
+        if not launcher.poll():
+            raise RuntimeError("the app's node processes exited")
+        time.sleep(0.5)
+    raise RuntimeError("the robot did not follow teleop commands within the start timeout")
+
+
+def _set_assist(page, assist: bool, states, deadline: float) -> None:
+    """The page's "DexGen assist" checkbox, as an operator sets it; then until the robot has taken that app_config
+    (its config_seq moved on) and, while the deadline allows, executes that source (assist on: the controller)."""
+    before = ((states.get(1.0) or {}).get("safety") or {}).get("config_seq", -1)
+    if page is not None:
+        box = page.get_by_label("DexGen assist")
+        if box.is_checked() != assist:
+            (box.check if assist else box.uncheck)(timeout=60000)
+    taken = False
+    want = "controller" if assist else "teleop"
+    while time.monotonic() < deadline:
+        s = states.get(1.0) or {}
+        taken = taken or (s.get("safety") or {}).get("config_seq", -1) > before or page is None
+        if taken and s.get("command_source") == want:
+            return
+        time.sleep(0.25)
+    if not taken:
+        raise RuntimeError(f"the robot never took the assist {'on' if assist else 'off'} setting from the page")
+    log.warning("bench holds: assist %s taken, but the robot does not execute %r commands yet; measuring anyway",
+                "on" if assist else "off", want)
+
+
+def _measure(states, procs: _Processes, seconds: float) -> dict[str, Any]:
+    s0 = states.get(1.0)
+    if s0 is None:
+        raise RuntimeError("no robot state at the start of a phase")
+    t0, cpu0, (holds0, causes0) = time.monotonic(), procs.snapshot(), _counts(s0)
+    loads, sources, next_load = [], {}, t0
+    while time.monotonic() - t0 < seconds:
+        time.sleep(0.1)
+        if time.monotonic() >= next_load:
+            loads.append(os.getloadavg()[0])
+            next_load += 1.0
+        s = states.get(1.0)
+        src = "no state" if s is None else str(s.get("command_source"))
+        sources[src] = sources.get(src, 0) + 1
+    s1 = states.get(1.0)
+    if s1 is None:
+        raise RuntimeError("no robot state at the end of a phase")
+    wall = time.monotonic() - t0
+    cpu1, (holds1, causes1) = procs.snapshot(), _counts(s1)
+    minutes = wall / 60.0
+    by_reason = {c: round((n - causes0.get(c, 0)) / minutes, 2) for c, n in causes1.items() if n > causes0.get(c, 0)}
+    late = {c: v.get("late") for c, v in ((s1.get("safety") or {}).get("stale_causes") or {}).items()}
+    cores = {k: round((cpu1[k] - cpu0[k]) / wall, 2) for k in cpu1}
+    return {
+        "holds": holds1 - holds0,
+        "holds_per_min": round((holds1 - holds0) / minutes, 2),
+        "per_min_by_reason": by_reason,
+        "late_node_by_reason": {c: late.get(c) for c in by_reason},
+        "load_avg_1min": {"median": round(float(np.median(loads)), 2), "max": round(float(max(loads)), 2)},
+        "robot_sim_per_wall": round((float(s1["sim_time_s"]) - float(s0["sim_time_s"])) / wall, 3),
+        "cpu_cores": cores,
+        "cpu_cores_ours": round(sum(cores.values()), 2),  # the rest of the machine's cores went to other jobs
+        "robot_state_source_samples": sources,  # robot/state's command_source, sampled at 10 Hz
+        "followed_fraction": round(sum(n for k, n in sources.items() if k != "hold" and k != "no state")
+                                   / max(1, sum(sources.values())), 3),
+    }
