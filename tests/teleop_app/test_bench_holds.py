@@ -1,0 +1,52 @@
+"""`dexgen bench holds`' counting (the whole bench starts the app and Chromium: docs/benchmarks.md): holds per minute
+per reason from robot/state's counters, and a phase spent holding is not a phase without holds."""
+import itertools
+
+from teleop_app.benchmarks import holds
+
+
+class States:
+    """robot/state as a LatestValue reader would give it: holds counted up, then a continuous hold."""
+
+    def __init__(self, script):
+        self.script = script
+
+    def get(self, _max_age_s=None):
+        return next(self.script)
+
+
+def state(t, holds_input_old, holds_missing, source="teleop"):
+    causes = {"teleop_input_old": {"holds": holds_input_old, "late": "input"},
+              "teleop_missing": {"holds": holds_missing, "late": "input or retargeter"}}
+    return {"sim_time_s": t, "stale_holds": holds_input_old + holds_missing, "command_source": source,
+            "safety": {"stale_causes": {k: v for k, v in causes.items() if v["holds"]}}}
+
+
+class Procs:
+    def snapshot(self):
+        return {"robot": 0.0}
+
+
+def test_holds_per_minute_by_reason_and_the_late_node(monkeypatch):
+    clock = itertools.count(0.0, 0.05)  # each call of time.monotonic 50 ms later
+    monkeypatch.setattr(holds.time, "monotonic", lambda: next(clock))
+    monkeypatch.setattr(holds.time, "sleep", lambda s: None)
+    first = state(0.0, 2, 1)
+    samples = itertools.chain([first], itertools.repeat(state(1.0, 2, 1)))
+    out = holds._measure(States(itertools.chain(samples)), Procs(), seconds=3.0)
+    assert out["holds"] == 0 and out["followed_fraction"] == 1.0
+    later = itertools.chain([first], itertools.repeat(state(30.0, 5, 2)))
+    out = holds._measure(States(later), Procs(), seconds=3.0)
+    minutes = out["holds"] / out["holds_per_min"]
+    assert out["holds"] == 4 and out["per_min_by_reason"]["teleop_input_old"] == round(3 / minutes, 2)
+    assert out["late_node_by_reason"] == {"teleop_input_old": "input", "teleop_missing": "input or retargeter"}
+
+
+def test_a_phase_spent_holding_misses_the_followed_target(monkeypatch):
+    clock = itertools.count(0.0, 0.05)
+    monkeypatch.setattr(holds.time, "monotonic", lambda: next(clock))
+    monkeypatch.setattr(holds.time, "sleep", lambda s: None)
+    held = itertools.repeat(state(0.0, 1, 0, source="hold"))
+    out = holds._measure(States(held), Procs(), seconds=3.0)
+    assert out["holds"] == 0 and out["followed_fraction"] == 0.0  # no new hold onset, yet nothing followed
+    assert not holds.at_least(out["followed_fraction"], holds.FOLLOWED_TARGET)["met"]
