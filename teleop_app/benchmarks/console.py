@@ -34,20 +34,39 @@ def _messages(i: int, rng: np.random.Generator) -> tuple[dict, dict, dict]:
     return state, teleop, action
 
 
+def _first_frame_s(page, timeout_s: float = 240.0) -> float:
+    """Seconds until the canvas shows a drawn scene (over 200 colours), polling screenshots from now."""
+    import io
+
+    from PIL import Image
+
+    t0 = time.perf_counter()
+    while time.perf_counter() - t0 < timeout_s:
+        png = page.locator("canvas").first.screenshot(timeout=timeout_s * 1e3)
+        img = np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).reshape(-1, 3)
+        if len(np.unique(img[::7], axis=0)) > 200:
+            return time.perf_counter() - t0
+    return float("nan")
+
+
 FRAMES_PER_S_TARGET = 30.0  # what the page must be sent (README); the running app renders at render_hz, 40 Hz
 
 
 @dataclass
 class Config:
     seconds: float = 5.0
-    browser: bool = False  # connect a headless Chromium tab while measuring
+    browser: bool = False  # connect a headless Chromium tab while measuring (and time its first frame)
+    robot_meshes: bool = True  # the robot's own meshes; false: the MJCF's primitives (SceneViewConfig.robot_meshes)
     SHORT: ClassVar[dict] = {"seconds": 2.0}  # under `dexgen bench all`
 
 
 def run(cfg: Config) -> dict:
     """Frames/s of ConsoleApp.frame with fresh messages every frame; with `browser`, one Chromium tab is connected."""
     seconds, browser = cfg.seconds, cfg.browser
-    app = ConsoleApp(ConsoleAppConfig(port=0), lambda name: build_scene(SceneConfig(object_name=name)), lambda s: None)
+    from web.scene import SceneViewConfig
+
+    app = ConsoleApp(ConsoleAppConfig(port=0, scene=SceneViewConfig(robot_meshes=cfg.robot_meshes)),
+                     lambda name: build_scene(SceneConfig(object_name=name)), lambda s: None)
     rng = np.random.default_rng(0)
     result: dict = {"browser": browser, "seconds": seconds}
     try:
@@ -69,8 +88,11 @@ def run(cfg: Config) -> dict:
         with sync_playwright() as pw:
             b = pw.chromium.launch(executable_path=CHROMIUM, headless=True, args=CHROMIUM_ARGS)
             page = b.new_page(viewport={"width": 760, "height": 540})
+            t0 = time.perf_counter()
             page.goto(app.url)
-            page.wait_for_selector("#dexgen-assist-banner", timeout=60000)
+            page.wait_for_selector("#dexgen-assist-banner", timeout=240000)
+            result["panel_s"] = round(time.perf_counter() - t0, 2)
+            result["first_frame_s"] = round(_first_frame_s(page) + result["panel_s"], 2)
             measure()
             result["clients"] = app.clients
             b.close()
