@@ -148,6 +148,7 @@ class ConsoleApp:
         self._lock = threading.Lock()
         self._clients = 0
         self._camera_framed = False
+        self._aimed: set[int] = set()  # tabs whose camera has been aimed at the hand
         self.camera_aim = (np.asarray(cfg.camera_position), np.asarray(cfg.camera_look_at))  # position, look-at
         self.server.on_client_connect(self._client_connected)
         self.server.on_client_disconnect(self._client_disconnected)
@@ -164,6 +165,8 @@ class ConsoleApp:
         with self._lock:
             self._clients += 1
             n = self._clients
+        if self._camera_framed:
+            self._aimed.add(client.client_id)  # it starts from the aimed initial view
         log.info("console: browser connected (client %d, %d open)", client.client_id, n)
         if self._on_clients_changed is not None:
             self._on_clients_changed(n)
@@ -252,6 +255,7 @@ class ConsoleApp:
         )
         if not self._camera_framed:
             self._frame_camera(state)
+        self._aim_tabs()
         self._frame_times.append(time.monotonic())
         return True
 
@@ -268,8 +272,22 @@ class ConsoleApp:
         pos = look + np.asarray(self.cfg.camera_position) - np.asarray(self.cfg.camera_look_at)
         self.camera_aim = (pos, look)
         self.server.initial_camera.position, self.server.initial_camera.look_at = pos, look
-        for client in self.server.get_clients().values():
-            client.camera.position, client.camera.look_at = pos, look
+
+    def _aim_tabs(self) -> None:
+        """Aim each tab opened before the first robot state (it got the old initial view) once, as soon as it has
+        reported its camera (Viser's camera handle asserts before that); tabs opened later start aimed."""
+        if not self._camera_framed:
+            return
+        pos, look = self.camera_aim
+        for cid, client in self.server.get_clients().items():
+            if cid in self._aimed:
+                continue
+            try:
+                client.camera.position = pos  # moves look_at along; set look_at after it (Viser's rule)
+                client.camera.look_at = look
+            except AssertionError:
+                continue  # no camera report from this tab yet: next frame
+            self._aimed.add(cid)
 
     def _count_holds(self, total: Any, causes: Any, now_s: float) -> None:
         """Samples of the robot's stale-hold counters (all, and per reason code) over the last minute, shown (and

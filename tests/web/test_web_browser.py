@@ -210,7 +210,10 @@ def test_robot_is_drawn_with_its_meshes_and_the_first_view_is_on_the_hand(rig, p
     assert scene.meshes.bodies == set(ALLEGRO_BODIES.values()) | set(PANDA_BODIES.values())
     mesh_nodes = {k: h for k, h in scene.nodes.items() if k.startswith("mesh/")}
     assert len(mesh_nodes) >= 20 and all(h.name.startswith("/dexgen/") for h in mesh_nodes.values())
-    assert {"robot/sphere", "robot/cylinder"}.isdisjoint(scene.nodes), "the hand's capsules are still drawn"
+    m = scene.model
+    drawn = {m.body(int(m.geom_bodyid[g])).name for layer in scene._layers.values()
+             for inst in layer.instances.values() for g in inst.geom}
+    assert drawn.isdisjoint(scene.meshes.bodies), f"links still drawn as primitives: {drawn & scene.meshes.bodies}"
     # The first view: aimed at the hand, within half a metre (the old default sat 0.8 m off, the table filling it).
     assert wait_for(lambda: node.app._camera_framed, 10.0)
     pos, look = node.app.camera_aim

@@ -128,7 +128,7 @@ def test_choosing_a_task_in_the_page_sets_object_palm_and_target_ghost(rig):
     for ghost, label in ((GHOST_TELEOP, "labels/teleop"), (GHOST_GUIDED, "labels/guided")):
         start = np.asarray(scene.nodes[f"{label}_leader"].points)[0, 0]
         data_of = ghost if scene.ghost_visible(ghost) else "robot"
-        geoms = scene._data[data_of].geom_xpos[np.concatenate([i.geom for i in scene._layers[ghost].instances.values()])]
+        geoms = scene._data[data_of].geom_xpos[scene._hand_geoms]  # the hand's geoms (drawn as its meshes)
         assert np.min(np.linalg.norm(geoms - start, axis=1)) < 0.01, f"{label}'s leader does not start on its hand"
         assert np.linalg.norm(np.asarray(scene.nodes[label].position) - start) < 0.12, f"{label} floats away"
 
