@@ -17,6 +17,7 @@ from controller.world import PALM_UP_QUAT
 from controller.world.world import DEFAULT_WRIST_POS
 from web.access import TOKEN_PARAM, AccessPolicy, guarded_viser_server
 from web.control import ControlArbiter, ControlConfig
+from web.loading import LoadingBanner, loading_text
 from web.panels import ControlPanel, NodeStatusRow, PanelConfig, RecordingEntry, StatusPanel, estop_banner_text
 from web.plots import HoldTimer, LivePlots, PlotConfig, correction_size_mm
 from web.scene import GHOST_GUIDED, GHOST_TELEOP, RobotPose, SceneView, SceneViewConfig
@@ -43,8 +44,23 @@ class ConsoleAppConfig:
     # Hand base pose for a model whose hand floats (mocap wrist) when no teleop command says where the wrist is.
     default_hand_base_pos: tuple[float, ...] = tuple(DEFAULT_WRIST_POS)
     default_hand_base_quat: tuple[float, ...] = tuple(PALM_UP_QUAT)
-    camera_position: tuple[float, float, float] = (1.0, -0.6, 0.75)
-    camera_look_at: tuple[float, float, float] = (0.55, 0.0, 0.42)
+    # Framed on the hand and its object as the default task starts them (palm up at ≈ (0.45, 0, 0.6), the cube on
+    # it), 0.5 m away from the front right and above; the look-at point sits a few cm to the right of the hand, so
+    # the hand shows left of the centre, clear of the control panel on the page's right.
+    camera_position: tuple[float, float, float] = (0.78, -0.27, 0.78)
+    camera_look_at: tuple[float, float, float] = (0.49, 0.03, 0.62)
+    # On the robot's first state the view is aimed at wherever its hand and object really are: the look-at point
+    # `camera_look_shift` from their centre, the camera `camera_position − camera_look_at` from it (as above).
+    camera_look_shift: tuple[float, float, float] = (0.025, 0.045, 0.0)
+    # Lighting: Viser's default lights plus a hemisphere light (sky white, ground grey) that lifts the shadowed sides.
+    # An environment map lights more evenly but costs a browser without a GPU (SwiftShader) 8× the CPU per frame
+    # (measured: docs/console.md), so it is opt-in. (The washed-out first view of issue 25.1 was the instance colours:
+    # web.geometry.instance_rgb.)
+    hemisphere_intensity: float = 1.2
+    environment_map: str | None = None  # e.g. "studio"
+    environment_intensity: float = 0.35
+    background_intensity: float = 0.0  # > 0 (with an environment map): it as the background, this bright
+    background_blurriness: float = 0.8
 
 
 def ghost_labels(settings: ConsoleSettings, teleop: Message | None, action: Message | None) -> tuple[str, str]:
@@ -98,7 +114,14 @@ class ConsoleApp:
             self.server = viser.ViserServer(host=cfg.host, port=cfg.port, label="DexGen Teleop", verbose=False)
         if cfg.port and self.server.get_port() != cfg.port:
             log.warning("console: port %d is taken; serving on %d instead", cfg.port, self.server.get_port())
+        self.loading = LoadingBanner(self.server)  # first in the panel: a page opened while meshes load says so
         self.server.scene.configure_default_lights(enabled=True, cast_shadow=cfg.scene.shadows)
+        self.server.scene.configure_environment_map(
+            cfg.environment_map, background=cfg.background_intensity > 0, background_intensity=cfg.background_intensity,
+            background_blurriness=cfg.background_blurriness, environment_intensity=cfg.environment_intensity)
+        if cfg.hemisphere_intensity > 0:
+            self.server.scene.add_light_hemisphere("/lights/hemisphere", sky_color=(255, 255, 255),
+                                                   ground_color=(90, 90, 96), intensity=cfg.hemisphere_intensity)
         self.server.scene.configure_fog(near=10.0, far=50.0, enabled=False)
         self.server.initial_camera.up = (0.0, 0.0, 1.0)
         self.server.initial_camera.position = cfg.camera_position
@@ -106,6 +129,7 @@ class ConsoleApp:
         self.object_name = object_name
         self._bad_objects: set[str] = set()
         self.scene = SceneView(self.server, model_factory(object_name), cfg.scene)
+        self.loading.show(loading_text(None))
         self.server.gui.add_markdown("## DexGen Teleop")
         self.control = ControlArbiter(cfg.control)
         self.panel = ControlPanel(self.server, cfg.panel, on_settings, list_recordings, initial_settings,
@@ -123,6 +147,9 @@ class ConsoleApp:
         self._holds: deque[tuple[float, int, dict[str, int]]] = deque()
         self._lock = threading.Lock()
         self._clients = 0
+        self._camera_framed = False
+        self._aimed: set[int] = set()  # tabs whose camera has been aimed at the hand
+        self.camera_aim = (np.asarray(cfg.camera_position), np.asarray(cfg.camera_look_at))  # position, look-at
         self.server.on_client_connect(self._client_connected)
         self.server.on_client_disconnect(self._client_disconnected)
 
@@ -138,6 +165,8 @@ class ConsoleApp:
         with self._lock:
             self._clients += 1
             n = self._clients
+        if self._camera_framed:
+            self._aimed.add(client.client_id)  # it starts from the aimed initial view
         log.info("console: browser connected (client %d, %d open)", client.client_id, n)
         if self._on_clients_changed is not None:
             self._on_clients_changed(n)
@@ -209,6 +238,7 @@ class ConsoleApp:
             f"**Guided ghost:** {guided_label}  \n**Teleop ghost:** {teleop_label}  \n"
             f"**Robot executes:** {executing} · assist setting {'ON' if settings.assist else 'OFF'}")
         self._plot(state, action, now_s)
+        self.loading.show(loading_text(state))
         if state is None:
             return False
         self._count_holds(state.get("stale_holds"), (state.get("safety") or {}).get("stale_causes"), now_s)
@@ -223,8 +253,46 @@ class ConsoleApp:
             guided_offsets=None if action is None else action["keypoint_offsets"],
             target=task_target(state),
         )
+        if not self._camera_framed:
+            self._frame_camera(state)
+        self._aim_tabs()
         self._frame_times.append(time.monotonic())
         return True
+
+    @property
+    def camera_framed(self) -> bool:
+        """The default view has been aimed at the hand (on the first robot state)."""
+        return self._camera_framed
+
+    def _frame_camera(self, state: Message) -> None:
+        """Once, on the first robot state: aim the default view, and every tab already open, at the hand and its
+        object (when the object is within 30 cm of the hand), so the first view shows them, not the table. Later
+        the operator's own camera is left alone."""
+        self._camera_framed = True
+        centre = self.scene.hand_centre()
+        obj = state.get("object_pos")
+        if obj is not None and np.isfinite(obj).all() and np.linalg.norm(np.asarray(obj) - centre) < 0.3:
+            centre = (centre + np.asarray(obj, float)) / 2
+        look = centre + np.asarray(self.cfg.camera_look_shift)
+        pos = look + np.asarray(self.cfg.camera_position) - np.asarray(self.cfg.camera_look_at)
+        self.camera_aim = (pos, look)
+        self.server.initial_camera.position, self.server.initial_camera.look_at = pos, look
+
+    def _aim_tabs(self) -> None:
+        """Aim each tab opened before the first robot state (it got the old initial view) once, as soon as it has
+        reported its camera (Viser's camera handle asserts before that); tabs opened later start aimed."""
+        if not self._camera_framed:
+            return
+        pos, look = self.camera_aim
+        for cid, client in self.server.get_clients().items():
+            if cid in self._aimed:
+                continue
+            try:
+                client.camera.position = pos  # moves look_at along; set look_at after it (Viser's rule)
+                client.camera.look_at = look
+            except AssertionError:
+                continue  # no camera report from this tab yet: next frame
+            self._aimed.add(cid)
 
     def _count_holds(self, total: Any, causes: Any, now_s: float) -> None:
         """Samples of the robot's stale-hold counters (all, and per reason code) over the last minute, shown (and

@@ -27,8 +27,11 @@ BENCHES: dict[str, str] = {
     "mpc": "MPC expert planning: ms per control step on one core, real-time factor, planner over bare physics",
     "mpc_physics": "MPC rollout physics per planning timestep and solver option: ms per rollout, object deviation",
 }
-# Not in `all`: needs a hand video (--set video=FILE).
-ALONE: dict[str, str] = {"camera": "MediaPipe tracking + glove-frame publishing per frame of a hand video"}
+# Not in `all`: camera needs a hand video (--set video=FILE); holds runs the whole app with Chromium for minutes.
+ALONE: dict[str, str] = {
+    "camera": "MediaPipe tracking + glove-frame publishing per frame of a hand video",
+    "holds": "robot holds per minute by reason, the app with its console in Chromium + one CPU-bound process",
+}
 
 
 def module(name: str) -> ModuleType:

@@ -9,7 +9,9 @@ import viser
 
 from controller.world import ARM_HOME_Q, DEFAULT_HAND_Q, SceneConfig, build_scene
 from web.geometry import unit_box, unit_cylinder, unit_sphere
-from web.scene import GHOST_GUIDED, GHOST_TELEOP, RobotPose, SceneView
+from web.scene import GHOST_GUIDED, GHOST_TELEOP, RobotPose, SceneView, SceneViewConfig
+
+PRIMITIVES_ONLY = SceneViewConfig(robot_meshes=False)  # the MJCF's own geoms for every body (tests of that path)
 
 log = logging.getLogger(__name__)
 
@@ -49,7 +51,7 @@ def test_unit_meshes_are_closed_and_face_outward(mesh):
 
 
 def test_scene_holds_robot_object_table_and_both_ghosts(server, model):
-    view = SceneView(server, model)
+    view = SceneView(server, model, PRIMITIVES_ONLY)
     try:
         for name in ("robot/box", "robot/sphere", "robot/cylinder", "static/box",
                      "ghost_teleop/sphere", "ghost_guided/sphere", "arrows/commanded", "arrows/guided"):
@@ -70,7 +72,7 @@ def test_scene_holds_robot_object_table_and_both_ghosts(server, model):
 
 
 def test_meshes_created_once_and_poses_follow_mujoco(server, model):
-    view = SceneView(server, model)
+    view = SceneView(server, model, PRIMITIVES_ONLY)
     try:
         created = view.stats.meshes_created
         handles = dict(view.nodes)
@@ -185,7 +187,6 @@ def test_ghost_labels_do_not_overlap_in_the_default_view_or_any_orbit(server, mo
     """Issue 25.2: the two ghost labels read "raw teleop cocontroller passthrough…" at the default view: they sat at
     nearly the same spot. Now one hangs above the hand, one below, each on a leader line from its ghost's tip."""
     from web import ConsoleAppConfig
-    from web.scene import SceneViewConfig
 
     app_cfg = ConsoleAppConfig()
     texts = {GHOST_TELEOP: "raw teleop command", GHOST_GUIDED: "controller passthrough (assist OFF)"}
@@ -193,8 +194,9 @@ def test_ghost_labels_do_not_overlap_in_the_default_view_or_any_orbit(server, mo
     def boxes(view, cam_pos, look_at=app_cfg.camera_look_at, size=(760, 540)):
         return [_label_box(view, g, cam_pos, look_at, size) for g in (GHOST_TELEOP, GHOST_GUIDED)]
 
-    def orbits():
-        look = np.asarray(app_cfg.camera_look_at)
+    def orbits(look):
+        # About the hand (this test's arm pose puts it 15 cm below the app's look-at point, framed on the task's
+        # palm-up hand: orbiting that point from above would look straight down on this hand).
         for az in np.radians(np.arange(0, 360, 30)):
             for el in np.radians((5, 20, 35, 50, 65)):  # side to steeply above (straight down they can meet)
                 for dist in (0.25, 0.6, 1.5):  # zoomed in to zoomed out
@@ -212,8 +214,9 @@ def test_ghost_labels_do_not_overlap_in_the_default_view_or_any_orbit(server, mo
             for size in ((760, 540), (1280, 720)):
                 a, b = boxes(view, app_cfg.camera_position, size=size)
                 assert not _overlap(a, b), f"labels overlap in the default view {size}: {a} {b}"
-            for cam in orbits():
-                a, b = boxes(view, cam)
+            hand = view.hand_base_pose()[0]
+            for cam in orbits(hand):
+                a, b = boxes(view, cam, look_at=hand)
                 assert not _overlap(a, b), f"labels overlap seen from {cam}: {a} {b}"
             # Each label hangs from its own ghost's fingertip (the leader line starts on the ghost).
             for g, short in ((GHOST_TELEOP, "teleop"), (GHOST_GUIDED, "guided")):
