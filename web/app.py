@@ -165,8 +165,6 @@ class ConsoleApp:
         with self._lock:
             self._clients += 1
             n = self._clients
-        if self._camera_framed:
-            self._aimed.add(client.client_id)  # it starts from the aimed initial view
         log.info("console: browser connected (client %d, %d open)", client.client_id, n)
         if self._on_clients_changed is not None:
             self._on_clients_changed(n)
@@ -279,8 +277,9 @@ class ConsoleApp:
         self.server.initial_camera.position, self.server.initial_camera.look_at = pos, look
 
     def _aim_tabs(self) -> None:
-        """Aim each tab opened before the first robot state (it got the old initial view) once, as soon as it has
-        reported its camera (Viser's camera handle asserts before that); tabs opened later start aimed."""
+        """Aim each tab once, as soon as it has reported its camera (Viser's camera handle asserts before that): a
+        tab opened before the first robot state got the old initial view, and one opened later may have reported
+        its camera before the aimed initial view reached it."""
         if not self._camera_framed:
             return
         pos, look = self.camera_aim

@@ -220,7 +220,7 @@ def test_robot_is_drawn_with_its_meshes_and_the_first_view_is_on_the_hand(rig, p
     hand = scene.hand_centre()
     assert np.linalg.norm(pos - hand) < 0.55, f"the camera is {np.linalg.norm(pos - hand):.2f} m from the hand"
     client = next(iter(node.app.server.get_clients().values()))
-    assert wait_for(lambda: np.linalg.norm(client.camera.look_at - look) < 0.01, 20.0), "the tab was not re-aimed"
+    assert wait_for(lambda: np.linalg.norm(client.camera.look_at - look) < 0.01, 20.0), f"the tab was not re-aimed: {client.camera.look_at} vs {look}, initial {node.app.server.initial_camera.look_at}"
     time.sleep(2.0)  # the client fades the scene in
     img = np.asarray(Image.open(io.BytesIO(canvas_png(page))).convert("RGB")).astype(float)
     h, w = img.shape[:2]
