@@ -290,10 +290,15 @@ class RobotLimits:
         hands += [hand] * (len(arms) - len(hands))
         arms += [arm] * (len(hands) - len(arms))
         lowest = min(clearance(h, a) for h, a in [(hand, arm), *zip(hands, arms)])
-        if lowest >= self.cfg.table_clearance_m or lowest >= clearance(self.hand.base, self.arm.base):
+        if self._keeps_clear(lowest, lambda: clearance(self.hand.base, self.arm.base)):
             return hand, arm
         acted.add("table_clearance")
         return self.hand.brake(self.dt), self.arm.brake(self.dt)
+
+    def _keeps_clear(self, lowest: float, clearance_now) -> bool:
+        """The rule of both checks: the stopping path stays outside the margin, or (a hand already inside it, e.g.
+        a start there) it comes no closer than the hand's present targets (`clearance_now()`, only then computed)."""
+        return lowest >= self.cfg.table_clearance_m or lowest >= clearance_now()
 
     def _wrist_above_table(self, hand: np.ndarray, wrist: tuple[np.ndarray, np.ndarray],
                            acted: set[str]) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray]]:
@@ -303,7 +308,7 @@ class RobotLimits:
         hands = self.hand.stopping_path(self.dt) or [hand]
         lowest = min(clearance(h, wrist_pose=wrist) for h in [hand, *hands])
         base = (self.wrist.base_pos, self.wrist.base_quat)
-        if lowest >= self.cfg.table_clearance_m or lowest >= clearance(self.hand.base, wrist_pose=base):
+        if self._keeps_clear(lowest, lambda: clearance(self.hand.base, wrist_pose=base)):
             return hand, wrist
         acted.add("table_clearance")
         return self.hand.brake(self.dt), self.wrist.hold()
