@@ -6,7 +6,7 @@ import logging
 import math
 import threading
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import viser
@@ -129,6 +129,7 @@ class NodeStatusRow:
     delay_ms: float | None = None  # arrival minus the heartbeat's t_s (clock offset + transport)
     stale: bool = True
     rejected: int = 0
+    refused: dict[str, int] = field(default_factory=dict)  # what its Zenoh refused: "<topic> from <role>" -> n
     pid: int = 0
 
 
@@ -143,6 +144,9 @@ def status_markdown(rows: Sequence[NodeStatusRow]) -> str:
         state = "**STALE**" if r.stale else "ok"
         lines.append(f"| {r.node} | {state} | {r.in_rate_hz:.0f} | {r.rate_hz:.1f}Hz | {age} | {delay} | {r.rejected} |")
         notes.append(f"- **{r.node}**: {r.status}")
+        if r.refused:  # someone without the right role tried: say who, and how often
+            notes.append(f"  - <span style='color:#c62828'>Zenoh refused: "
+                         f"{', '.join(f'{what} ×{n}' for what, n in sorted(r.refused.items()))}</span>")
     return "\n".join(lines) + "\n\n" + "\n".join(notes)
 
 

@@ -192,13 +192,15 @@ def run(cfg: Config) -> dict[str, Any]:
     switch_interval = sys.getswitchinterval()
     sys.setswitchinterval(NODE_SWITCH_INTERVAL_S)  # this process is the input node: it runs as a node process does
     bus = Bus(topo.bus_for("input"), node="input")  # the glove program's slot in the rig's table
+    # The settings come from a console: on a secured rig only that role may put app/config.
+    console_bus = Bus(topo.bus_joining("console"), node="bench-console") if topo.secure else bus
     glove = _CameraGlove(bus, camera_video) if camera_video else _Glove(bus, rate_hz)
     floor = ZenohFloor(cfg.secure)  # plain Zenoh one way, sampled during the raw phase
     floor_result: dict[str, Any] = {}
     t_start = time.monotonic()
     try:
         bus.subscribe(keys.ROBOT_APPLIED, on_applied)
-        cfg_pub = bus.publisher(keys.APP_CONFIG)
+        cfg_pub = console_bus.publisher(keys.APP_CONFIG)
 
         def config(assist: bool) -> None:
             cfg_pub.publish(**ConsoleSettings(assist=assist, guidance_strength=1.0, input_source="live",
@@ -241,6 +243,8 @@ def run(cfg: Config) -> dict[str, Any]:
         glove.stop()
         if not floor_result:
             floor_result = floor.stop()
+        if console_bus is not bus:
+            console_bus.close()
         bus.close()
         launcher.shutdown()
         sys.setswitchinterval(switch_interval)

@@ -12,7 +12,7 @@ from typing import Any
 import zenoh
 
 from .. import profiling
-from . import keys, security
+from . import keys, security, zenoh_refusals
 from .codec import CodecError, decode, encode
 from .config import BusConfig, open_session
 from .counters import Counters, RateLimitedLog, merge_counts
@@ -24,6 +24,7 @@ log = logging.getLogger(__name__)
 # so their publishers BLOCK. Streams where only the newest value matters DROP under congestion instead of
 # stalling the producer: a late command is worse than a missing one.
 DEFAULT_BLOCK_TOPICS: frozenset[str] = frozenset({keys.APP_CONFIG, keys.TRIAL_EVENT})
+ZENOH_LINKS = "zenoh_links"  # the counters' entry for links Zenoh refused (a handshake), beside the topics
 
 Callback = Callable[[dict[str, Any]], None]
 TopicCallback = Callable[[str, dict[str, Any]], None]
@@ -459,6 +460,15 @@ class Bus:
                     mine[k] = merged
                 else:
                     mine[k] = int(mine.get(k, 0)) + int(v)  # type: ignore[call-overload]
+        # What this process's Zenoh refused, where it watches (`dexgen node` on a secured rig): messages per topic
+        # and sending role, links per reason.
+        acl, links = zenoh_refusals.counters_for(f"{keys.PREFIX}/{self.rig}/")
+        for topic, by_role in acl.items():
+            mine = out.setdefault(topic, {})
+            mine["zenoh_refused"] = by_role
+            mine["zenoh_refused_total"] = sum(by_role.values())
+        if links:
+            out[ZENOH_LINKS] = {"refused": links, "refused_total": sum(links.values())}
         return out
 
     def close(self) -> None:

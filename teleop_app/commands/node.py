@@ -90,7 +90,7 @@ def run_node(name: str, topo: TopologyConfig, overrides: list[str], standby: boo
 
     # deferred: `dexgen --help` builds every subcommand's parser without loading its engine
     from teleop_app import profiling
-    from teleop_app.bus import Bus
+    from teleop_app.bus import Bus, zenoh_refusals
     from teleop_app.nodes.lifecycle import NODE_SWITCH_INTERVAL_S
     from teleop_app.overrides import apply_overrides
     from teleop_app.topology import NODE_SERVERS, load_symbol
@@ -107,6 +107,8 @@ def run_node(name: str, topo: TopologyConfig, overrides: list[str], standby: boo
         signal.signal(signal.SIGINT, previous)
         log.info("node %s: standby taking over", name)
     sys.setswitchinterval(NODE_SWITCH_INTERVAL_S)
+    if topo.secure:  # count what this node's Zenoh refuses (zenoh-python has no counter of it): in the heartbeat
+        zenoh_refusals.watch()
     try:
         with Bus(topo.bus_for(name), node=name) as bus:
             profiling.wrap(serve)(cfg, bus)

@@ -14,6 +14,7 @@ from typing import Any
 
 from controller.world import OBJECTS, SceneConfig, build_scene
 from teleop_app.bus import Bus, keys
+from teleop_app.bus.node import ZENOH_LINKS
 from teleop_app.glove.scripts import script_names
 from teleop_app.glove_sources import console_sources
 from teleop_app.nodes.console_settings import SettingsStore
@@ -84,6 +85,20 @@ class ConsoleNodeConfig:
     settings: ConsoleSettings = field(default_factory=ConsoleSettings)
 
 
+def zenoh_refusals_of(counters: dict[str, Any]) -> dict[str, int]:
+    """What a node's Zenoh refused, from its heartbeat counters: "<topic> from <role>" -> messages, "link: <reason>"
+    -> links (`teleop_app.bus.zenoh_refusals`)."""
+    out: dict[str, int] = {}
+    for topic, c in counters.items():
+        if not isinstance(c, dict):
+            continue
+        if topic == ZENOH_LINKS:
+            out.update({f"link: {r}": int(n) for r, n in (c.get("refused") or {}).items()})
+        else:
+            out.update({f"{topic} from {role}": int(n) for role, n in (c.get("zenoh_refused") or {}).items()})
+    return out
+
+
 class HeartbeatTracker:
     """Newest heartbeat per node, its arrival time, and the accepted-message rate between the last two."""
 
@@ -96,13 +111,14 @@ class HeartbeatTracker:
         counters = msg.get("counters") or {}
         accepted = sum(int(c.get("accepted", 0)) for c in counters.values() if isinstance(c, dict))
         rejected = sum(int(c.get("rejected_total", 0)) for c in counters.values() if isinstance(c, dict))
+        refused = zenoh_refusals_of(counters)
         with self._lock:
             prev = self._nodes.get(msg["node"])
             rate = 0.0
             if prev is not None and now_mono > prev["arrival"] and accepted >= prev["accepted"]:
                 rate = (accepted - prev["accepted"]) / (now_mono - prev["arrival"])
             self._nodes[msg["node"]] = dict(msg=msg, arrival=now_mono, accepted=accepted, rejected=rejected,
-                                            in_rate=rate, delay_ms=(now_wall - float(msg["t_s"])) * 1e3)
+                                            refused=refused, in_rate=rate, delay_ms=(now_wall - float(msg["t_s"])) * 1e3)
 
     def rows(self, stale_s: float, always: tuple[str, ...] = CORE_NODES,
              forget_after_s: float = 30.0) -> list[NodeStatusRow]:
@@ -123,7 +139,7 @@ class HeartbeatTracker:
             rows.append(NodeStatusRow(
                 node=name, status=str(n["msg"]["status"]), rate_hz=float(n["msg"]["rate_hz"]),
                 in_rate_hz=n["in_rate"], age_s=age, delay_ms=n["delay_ms"], stale=age > stale_s,
-                rejected=n["rejected"], pid=int(n["msg"]["pid"])))
+                rejected=n["rejected"], refused=n["refused"], pid=int(n["msg"]["pid"])))
         return rows
 
 

@@ -24,6 +24,7 @@ from helpers import wait_for
 from node_process import REPO, Heartbeats, stop_node
 from teleop_app.bus import Bus, BusConfig, encode, find_free_base_port, keys
 from teleop_app.bus.examples import example
+from teleop_app.bus.node import ZENOH_LINKS
 from teleop_app.bus.security import ADMIN, PUT_OWNERS, ROLES, acl_config, ensure_credentials, may_put
 from teleop_app.glove.scripts import named_script
 from teleop_app.glove.synthetic import SyntheticSource
@@ -109,7 +110,7 @@ def secure_rig(tmp_path_factory):
     try:
         assert wait_for(lambda: robot_beats.latest is not None and ret_beats.latest is not None, START_S), (
             f"nodes not heard; logs in {logs}")
-        yield topo, robot_beats, ret_beats, state
+        yield topo, robot_beats, ret_beats, state, logs
     finally:
         monitor.close()
         for p in procs:
@@ -152,7 +153,7 @@ def test_our_publisher_refuses_another_roles_key_visibly(tmp_path, caplog):
 
 
 def test_strangers_are_refused_and_the_chain_still_works(secure_rig):
-    topo, robot_beats, ret_beats, state = secure_rig
+    topo, robot_beats, ret_beats, state, logs = secure_rig
     unsecured = BusConfig.joining(NODE_TABLE, base_port=topo.base_port, rig=topo.rig)
     wrong_password = topo.bus_joining("retargeter")
     wrong_password.auth.password = "guessed"  # the retargeter's name, not its password
@@ -173,6 +174,18 @@ def test_strangers_are_refused_and_the_chain_still_works(secure_rig):
     # ... and Zenoh dropped every one of its commands and frames before our subscriptions saw them.
     assert _topic_counts(robot_beats, keys.TELEOP_COMMAND).get("received", 0) == 0, robot_beats.latest
     assert _topic_counts(ret_beats, keys.GLOVE_FRAME).get("received", 0) == 0, ret_beats.latest
+    # The refusals are visible where they happened: the refusing node's heartbeat counts them by topic and role,
+    # and the links it refused by reason (zenoh-python has no counter: `zenoh_refusals` reads Zenoh's log).
+    assert _topic_counts(robot_beats, keys.TELEOP_COMMAND).get("zenoh_refused", {}).get("console", 0) > 50, (
+        robot_beats.latest)
+    assert _topic_counts(ret_beats, keys.GLOVE_FRAME).get("zenoh_refused", {}).get("console", 0) > 50, (
+        ret_beats.latest)
+    links = (robot_beats.latest["counters"].get(ZENOH_LINKS) or {}).get("refused", {})
+    assert links.get("invalid_password", 0) > 0 and links.get("not_tls" if topo.tls else "no_credentials", 0) > 0, (
+        links)
+    robot_log = (logs / "robot.log").read_text(errors="replace")
+    assert f"Zenoh refused a Put on {keys.key(keys.TELEOP_COMMAND, topo.rig)} from role console" in robot_log
+    assert "is authorized to" not in robot_log  # Zenoh's own trace lines are counted, not printed
     s = state.get()
     assert s is not None and s["command_source"] != "teleop"
 

@@ -1,6 +1,8 @@
 """`dexgen bench e2e --json`: robot, retargeter and guidance as processes; both paths give positive latencies."""
 import json
 
+import pytest
+
 from teleop_app import cli
 from teleop_app.commands import bench
 
@@ -12,8 +14,9 @@ STAGES = {
 }
 
 
-def test_e2e_bench_json_has_both_paths(capfd):
-    rc = cli.main(["--log-level", "WARNING", "bench", "e2e", "--json",
+@pytest.mark.parametrize("secure", ["off", "tls"])  # tls: what `dexgen run` uses (the settings from a console role)
+def test_e2e_bench_json_has_both_paths(capfd, secure):
+    rc = cli.main(["--log-level", "WARNING", "bench", "e2e", "--json", "--set", f"secure={secure}",
                    "--set", "seconds_raw=2", "--set", "seconds_assisted=3"])
     captured = capfd.readouterr()
     out, err = captured.out, captured.err
