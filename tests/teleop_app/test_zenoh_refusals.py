@@ -5,8 +5,8 @@ from __future__ import annotations
 
 import subprocess
 import sys
-
 from pathlib import Path
+
 from teleop_app.bus.node import ZENOH_LINKS
 from teleop_app.bus.zenoh_refusals import Refusal, RefusalCounts, parse_line
 from teleop_app.nodes.console import zenoh_refusals_of
