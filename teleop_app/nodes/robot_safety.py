@@ -4,7 +4,8 @@ whatever its source.
 
 Numbers (public sources in docs/world.md, "Limits the robot node enforces"): Panda rated joint speeds and
 accelerations (`ARM_QD_MAX`, `ARM_QDD_MAX`), the Allegro's rated joint speed (`HAND_QD_MAX`) and our acceleration
-limit for its targets (`HAND_QDD_MAX`), and for the mocap wrist the Panda's Cartesian limits (1.7 m/s, 2.5 rad/s).
+limit for its targets (`HAND_QDD_MAX`); the mocap wrist's speed and acceleration are ours, below the Panda's
+Cartesian limits (1.7 m/s, 2.5 rad/s; 13 m/s², 25 rad/s²), where its fingers stay within their rated speed.
 """
 from __future__ import annotations
 
@@ -43,13 +44,15 @@ class SafetyConfig:
     """Limits the robot node enforces beyond the robot's rated ones, and the resume ramp."""
 
     # Mocap wrist (hand base) workspace, world frame, metres: above the table top (z 0.25) and within the Panda's
-    # reach around the table; and the Panda's rated Cartesian speeds.
+    # reach around the table. Its speed and acceleration: a floating wrist thrown about at the Panda's Cartesian
+    # limits (1.7 m/s, 13 m/s², 25 rad/s²) shakes fingers that follow random targets to 1.3-1.5x their rated speed
+    # (`dexgen bench limits`, seeds 0-3); at 0.7 m/s, 4 m/s² and 8 rad/s² they stay at <= 0.94x (docs/world.md).
     wrist_min_m: tuple[float, float, float] = (0.0, -0.6, 0.3)
     wrist_max_m: tuple[float, float, float] = (0.9, 0.6, 1.0)
-    wrist_speed_m_s: float = 1.7
-    wrist_turn_speed_rad_s: float = 2.5
-    wrist_accel_m_s2: float = 13.0  # the Panda's Cartesian acceleration limits (same Franka page)
-    wrist_turn_accel_rad_s2: float = 25.0
+    wrist_speed_m_s: float = 0.7
+    wrist_turn_speed_rad_s: float = 2.5  # the Panda's
+    wrist_accel_m_s2: float = 4.0
+    wrist_turn_accel_rad_s2: float = 8.0
     # After any hold (stale stream, e-stop, no config, reset) the speed limits start at resume_min_fraction of the
     # rated speed and grow linearly to it over resume_ramp_s: a resumed stream eases back instead of jumping.
     resume_ramp_s: float = 0.5

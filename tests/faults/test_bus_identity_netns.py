@@ -14,6 +14,7 @@ import pytest
 
 from node_process import REPO, stop_node
 from teleop_app.bus import BusConfig, find_free_base_port, keys
+from teleop_app.bus.node import ZENOH_LINKS
 from teleop_app.bus.security import ensure_credentials
 from teleop_app.topology import NODE_TABLE, TopologyConfig
 
@@ -126,3 +127,9 @@ def test_strangers_in_another_namespace_and_on_the_robots_host_are_refused(rig):
     ret_counts = (out["before"]["retargeter"] or {}).get(keys.GLOVE_FRAME, {})
     assert robot_counts.get("received", 0) == 0, robot_counts  # nothing of the strangers' reached the robot
     assert ret_counts.get("received", 0) == 0, ret_counts  # nor the retargeter
+    # ... and each refusal is counted where it happened: the console role's puts, and the strangers' links
+    # (they dial without TLS), in the robot's and the retargeter's heartbeats.
+    assert robot_counts.get("zenoh_refused", {}).get("console", 0) > 0, robot_counts
+    assert ret_counts.get("zenoh_refused", {}).get("console", 0) > 0, ret_counts
+    links = (out["before"]["robot"] or {}).get(ZENOH_LINKS, {}).get("refused", {})
+    assert links.get("not_tls", 0) > 0, out["before"]["robot"]

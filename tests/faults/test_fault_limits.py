@@ -170,7 +170,8 @@ def test_the_stale_hold_counts_from_the_glove_frames_stamp_and_comes_at_that_mom
     assert sorted(late)[1] <= 215.0, f"hold {late} ms after the frame's stamp (200 ms promised)"
 
 
-@pytest.mark.parametrize("sequence", ["random_every_0.2s", "hand_flip_1s", "flip_0.3s", "wrist_low_every_0.5s"])
+@pytest.mark.parametrize("sequence", ["random_every_0.2s", "hand_flip_1s", "flip_0.3s", "wrist_low_every_0.5s",
+                                      "wrist_random_every_0.2s"])
 def test_the_worst_target_sequences_keep_the_simulated_joints_within_rated_speed_and_off_the_table(sequence):
     """Through the robot's own limits, read after every physics step: joints ≤ 1.05× rated and ≤ 0.01 rad past
     their ranges, and the hand never touches the table (before: 6.2× and 0.12 rad with the hand struck on it)."""
@@ -205,8 +206,8 @@ def test_the_robot_node_keeps_the_hand_above_the_table(robot_rig):
     assert np.all(qd <= world.ARM_QD_MAX * 1.05), f"simulated arm speed {np.max(qd / world.ARM_QD_MAX):.2f}x rated"
 
 
-def test_the_mocap_wrist_target_changes_speed_at_the_pandas_cartesian_accelerations():
-    """Random wrist poses every tick: the target's linear and angular speed change by ≤ 13 m/s² and 25 rad/s² (a
+def test_the_mocap_wrist_target_changes_speed_within_its_acceleration_limits():
+    """Random wrist poses every tick: the target's linear and angular speed change by ≤ the wrist's acceleration limits (4 m/s², 8 rad/s²) (a
     speed that flipped at once shook the fingers to 2.4× their rated speed)."""
     from controller.world.transforms import quat_conjugate, quat_multiply, quat_to_rotvec
     from teleop_app.nodes.robot_safety import SafetyConfig, WristLimiter
