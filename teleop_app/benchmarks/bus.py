@@ -35,6 +35,9 @@ class Config:
     # + ACL, what the CLI's rigs use): what the security costs a round trip. The plain-Zenoh round trip runs on the
     # same sessions, so it is always in the same mode.
     secure: str = "off"
+    # The echo reads Zenoh's log for refusals as the nodes of a secured rig do (teleop_app.bus.zenoh_refusals):
+    # what that costs a round trip.
+    count_refusals: bool = False
     # cProfile both processes (this one's bus callbacks and the echo's) into profile_dir (teleop_app/profiling.py).
     profile: bool = False
     profile_dir: str = "bench-profile"
@@ -51,12 +54,13 @@ def run(cfg: Config) -> dict[str, Any]:
     profile_dir = profiling.activate(cfg.profile_dir) if cfg.profile else None
     bench_cfg, echo_cfg, creds = bench_pair(rig, cfg.secure)
     ctx = mp.get_context("spawn")
-    echo = ctx.Process(target=echo_main, args=(echo_cfg.to_dict(),), daemon=True)
+    echo = ctx.Process(target=echo_main, args=(echo_cfg.to_dict(), cfg.count_refusals), daemon=True)
     echo.start()
     bus = Bus(bench_cfg, node="bench")
     try:
         result = profiling.wrap(_measure)(bus, n_rtt, burst, timeout_s)
         result["secure"] = cfg.secure
+        result["count_refusals"] = cfg.count_refusals
         result["rtt_p99_over_raw"] = round(result["rtt_p99_us"] / result["raw_rtt_p99_us"], 2)
         targets = {"rtt_p99_us": at_most(result["rtt_p99_us"], RTT_P99_TARGET_US),
                    "rtt_p99_over_raw": at_most(result["rtt_p99_over_raw"], RTT_OVER_RAW_TARGET),

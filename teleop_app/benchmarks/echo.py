@@ -12,7 +12,7 @@ import numpy as np
 import zenoh
 
 from teleop_app import profiling
-from teleop_app.bus import Bus, BusConfig, decode, encode, find_free_base_port, keys, make
+from teleop_app.bus import Bus, BusConfig, decode, encode, find_free_base_port, keys, make, zenoh_refusals
 from teleop_app.bus.security import role_auth
 
 BLOCK = zenoh.CongestionControl.BLOCK
@@ -53,8 +53,11 @@ def robot_state_msg(seq: int) -> dict[str, Any]:
     )
 
 
-def echo_main(cfg: dict[str, Any]) -> None:
-    """Echo side: pings come back as pongs (decoded, validated, re-encoded); burst messages are decoded, validated, counted."""
+def echo_main(cfg: dict[str, Any], count_refusals: bool = False) -> None:
+    """Echo side: pings come back as pongs (decoded, validated, re-encoded); burst messages are decoded, validated, counted.
+    With count_refusals it reads Zenoh's log for refusals, as a node of a secured rig does (what that costs)."""
+    if count_refusals:
+        zenoh_refusals.watch()
     bus = Bus(BusConfig.from_dict(cfg), node="echo")
     ctl_key, report_key = keys.key(keys.BENCH_CTL, bus.rig), keys.key(keys.BENCH_REPORT, bus.rig)
     pong = bus.publisher(keys.BENCH_PONG, reliable_block=True)
