@@ -426,8 +426,9 @@ class RobotNode:
 
     def _note_stale_cause(self, config: dict[str, Any] | None, now_ns: int) -> None:
         assist = bool(config["assist"]) if config is not None else self.cfg.assist
-        checks = (check_stream(self._teleop, self.cfg.stale_after_s, now_ns),
-                  check_stream(self._action, self.cfg.stale_after_s, now_ns))
+        now_wall, agree = time.time(), self.cfg.clocks_agree_s  # the clocks `_fresh` judged by
+        checks = (check_stream(self._teleop, self.cfg.stale_after_s, now_ns, now_wall, agree),
+                  check_stream(self._action, self.cfg.stale_after_s, now_ns, now_wall, agree))
         code = stale_cause(assist, *checks)
         self._stale_cause = (code, describe(code, self.cfg.stale_after_s, checks[code.startswith("action")]))
 

@@ -33,12 +33,14 @@ class StreamCheck:
     age_ms: float | None = None
 
 
-def check_stream(reader: Any, stale_after_s: float, now_ns: int) -> StreamCheck:
-    """Judge a LatestValue reader as the robot's freshness rule does, saying which way it failed."""
+def check_stream(reader: Any, stale_after_s: float, now_ns: int, now_wall_s: float | None = None,
+                 clocks_agree_s: float = 0.0) -> StreamCheck:
+    """Judge a LatestValue reader as the robot's freshness rule does (the same `stream_age_s`, with the same clocks),
+    saying which way it failed."""
     msg, rx_ns = reader.get_stamped(stale_after_s)
     if msg is None:
         return StreamCheck("missing")
-    age = stream_age_s(msg, rx_ns, now_ns)
+    age = stream_age_s(msg, rx_ns, now_ns, now_wall_s, clocks_agree_s)
     return StreamCheck("fresh" if age <= stale_after_s else "input_old", round(age * 1e3, 1))
 
 

@@ -313,3 +313,26 @@ def test_each_hold_names_its_cause_and_the_late_node():
         causes = s["safety"]["stale_causes"]
         assert causes["action_missing"]["late"] == "guidance" and sum(c["holds"] for c in causes.values()) == 3
         assert "late: guidance" in causes["action_missing"]["why"]
+
+
+def test_a_holds_reason_judges_the_input_age_as_the_decision_does():
+    """The hold's reason (and its log line's input age) uses the frame's own stamp where the clocks agree, as the
+    freshness rule that made the robot hold: before, it counted the chained age only, and said "120 ms old" of a
+    command the robot had refused as older than 200 ms."""
+    from teleop_app.nodes.robot import RobotNodeConfig
+    from teleop_app.nodes.robot_safety import stream_age_s
+    from teleop_app.nodes.stale_causes import check_stream, describe
+
+    agree = RobotNodeConfig().clocks_agree_s
+    now_ns, now_wall = time.monotonic_ns(), time.time()
+    msg = {"glove_age_s": 0.15, "glove_t_s": now_wall - 0.24}  # the stamp says 240 ms; the hops' sum says 150 ms
+
+    class Reader:
+        def get_stamped(self, _max_age_s):
+            return msg, now_ns
+
+    decided = stream_age_s(msg, now_ns, now_ns, now_wall, agree)
+    assert decided == pytest.approx(0.24, abs=0.005)  # over the 200 ms limit: what the robot held for
+    check = check_stream(Reader(), 0.2, now_ns, now_wall, agree)
+    assert check.state == "input_old" and check.age_ms == pytest.approx(240.0, abs=5.0)
+    assert "input 240 ms old" in describe("teleop_input_old", 0.2, check)
