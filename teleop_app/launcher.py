@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import logging
+import os
 import signal
 import subprocess
 import sys
@@ -11,6 +12,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from teleop_app.bus.security import ensure_certificates, ensure_credentials
+from teleop_app.nodes.lifecycle import SUPERVISOR_ENV
 from teleop_app.topology import TopologyConfig
 
 log = logging.getLogger(__name__)
@@ -39,6 +41,10 @@ class LaunchConfig:
     max_restarts: int = 5
     restart_window_s: float = 60.0
     log_level: str = "INFO"
+    # Each node in a session of its own: Linux's autogroup scheduler then gives every node a CPU share of its own
+    # beside a browser or a busy program, instead of one share for all of them and every thread of the terminal's
+    # session (`dexgen bench holds`). The nodes then end with the launcher (SUPERVISOR_ENV), not with the terminal.
+    own_sessions: bool = True
 
 
 class Launcher:
@@ -68,14 +74,18 @@ class Launcher:
             cmd += ["--set", item]
         return cmd
 
+    def _popen(self, cmd: list[str], **kw) -> subprocess.Popen:
+        env = {**os.environ, SUPERVISOR_ENV: str(os.getpid())}
+        return subprocess.Popen(cmd, env=env, start_new_session=self.cfg.own_sessions, **kw)
+
     def _spawn(self, spec: NodeSpec, restart: bool = False) -> None:
-        self.procs[spec.name] = subprocess.Popen(self._command(spec, restart))
+        self.procs[spec.name] = self._popen(self._command(spec, restart))
         log.info("launcher: started %s (pid %d)", spec.name, self.procs[spec.name].pid)
 
     def _spawn_standby(self, spec: NodeSpec) -> None:
         if spec.standby and self.cfg.restart:
-            self.standbys[spec.name] = subprocess.Popen([*self._command(spec, restart=True), "--standby"],
-                                                        stdin=subprocess.PIPE)
+            self.standbys[spec.name] = self._popen([*self._command(spec, restart=True), "--standby"],
+                                                   stdin=subprocess.PIPE)
 
     def _restart(self, spec: NodeSpec) -> None:
         """Hand over to the node's standby if it has a live one (then start the next), else start a new process."""

@@ -45,6 +45,9 @@ class Config:
     browser: bool = True  # the console open in headless Chromium
     viewport: tuple[int, int] = (960, 600)
     rig: str = "bench-holds"
+    # The app's nodes each in a session of their own (LaunchConfig.own_sessions, the default): false measures them
+    # sharing the launcher's, as before 2026-12-22. The busy loop is a program of another terminal: its own session.
+    own_sessions: bool = True
     SHORT: ClassVar[dict] = {"seconds": 60.0}
 
 
@@ -106,7 +109,8 @@ def run(cfg: Config) -> dict[str, Any]:
     topo = TopologyConfig(rig=cfg.rig, base_port=find_free_base_port(len(NODE_TABLE)))
     port = find_free_base_port(1)  # the console's page
     nodes = build_nodes(_app_args(port, topo.base_port, cfg.rig))
-    launcher = Launcher(LaunchConfig(nodes=nodes, topology=topo, restart=False, log_level="WARNING"))
+    launcher = Launcher(LaunchConfig(nodes=nodes, topology=topo, restart=False, log_level="WARNING",
+                                     own_sessions=cfg.own_sessions))
     busy: list[subprocess.Popen] = []
     t_start = time.monotonic()
     launcher.start()
@@ -125,7 +129,7 @@ def run(cfg: Config) -> dict[str, Any]:
         _wait_task_ready(states, t_start + cfg.start_timeout_s, launcher)
         startup_s = time.monotonic() - t_start
         for _ in range(cfg.busy_processes):
-            busy.append(subprocess.Popen([sys.executable, "-c", _BUSY_LOOP]))
+            busy.append(subprocess.Popen([sys.executable, "-c", _BUSY_LOOP], start_new_session=True))
         groups = {name: [p.pid] for name, p in launcher.procs.items()}
         if browser is not None:
             groups["chromium"] = [p for p in _descendants(os.getpid()) if p not in {b.pid for b in busy}
@@ -151,6 +155,7 @@ def run(cfg: Config) -> dict[str, Any]:
     result = {
         "load": f"the app (robot, input, retargeter, guidance, console), console open in headless Chromium: "
                 f"{cfg.browser}, {cfg.busy_processes} CPU-bound process(es); {os.cpu_count()} CPUs",
+        "own_sessions": cfg.own_sessions,
         "seconds_per_phase": cfg.seconds,
         "startup_s": round(startup_s, 1),
         **phases,

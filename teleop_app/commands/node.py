@@ -91,12 +91,13 @@ def run_node(name: str, topo: TopologyConfig, overrides: list[str], standby: boo
     # deferred: `dexgen --help` builds every subcommand's parser without loading its engine
     from teleop_app import profiling
     from teleop_app.bus import Bus, zenoh_refusals
-    from teleop_app.nodes.lifecycle import NODE_SWITCH_INTERVAL_S
+    from teleop_app.nodes.lifecycle import NODE_SWITCH_INTERVAL_S, end_with_supervisor
     from teleop_app.overrides import apply_overrides
     from teleop_app.topology import NODE_SERVERS, load_symbol
 
     if name not in NODE_SERVERS:  # argparse choices keep us from here
         raise ValueError(f"unknown node {name!r}; known: {sorted(NODE_SERVERS)}")
+    end_with_supervisor()  # a launcher's node in a session of its own: it still ends with the launcher
     config_cls, serve = (load_symbol(spec) for spec in NODE_SERVERS[name])
     cfg = apply_overrides(config_cls(), overrides)
     if standby:

@@ -2,7 +2,11 @@
 fixed-rate loop."""
 from __future__ import annotations
 
+import ctypes
+import logging
+import os
 import signal
+import sys
 import threading
 import time
 from collections.abc import Callable
@@ -51,6 +55,24 @@ class Pacer:
     def restart(self) -> None:
         """The next tick is a period from now (e.g. after an event woke the loop early)."""
         self._next = time.monotonic()
+
+
+# A node started by the Launcher finds the launcher's pid here: it ends when that process is gone (a Ctrl-C, a closed
+# terminal or a SIGKILL of the launcher), since it runs in a session of its own (LaunchConfig.own_sessions).
+SUPERVISOR_ENV = "DEXGEN_SUPERVISOR_PID"
+_PR_SET_PDEATHSIG = 1
+
+
+def end_with_supervisor() -> None:
+    """Under a Launcher: have the kernel send this process SIGTERM when the launcher dies (PR_SET_PDEATHSIG, Linux),
+    which the node's own handler turns into a stop; if it is gone already, stop now. Elsewhere: nothing."""
+    pid = os.environ.get(SUPERVISOR_ENV)
+    if not pid or not sys.platform.startswith("linux"):
+        return
+    if ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0) != 0:
+        logging.getLogger(__name__).warning("node: cannot ask to end with the launcher (errno %d)", ctypes.get_errno())
+    if os.getppid() != int(pid):  # it died before the request was in place
+        os.kill(os.getpid(), signal.SIGTERM)
 
 
 def stop_on_signals(stop: Callable[[], None]) -> None:

@@ -96,3 +96,51 @@ def test_killed_recorder_is_restarted_onto_its_file_and_continues_it(tmp_path):
     assert seqs == sorted(seqs)
     assert set(range(0, 45)) <= set(seqs), "records from before the kill were lost"
     assert max(seqs) >= 90, "nothing was recorded after the restart"
+
+
+_LAUNCH_AND_REPORT = """
+import json, sys, time
+from teleop_app.launcher import LaunchConfig, Launcher, NodeSpec
+from teleop_app.topology import TopologyConfig
+root, base_port, out = sys.argv[1], int(sys.argv[2]), sys.argv[3]
+launcher = Launcher(LaunchConfig(nodes=[NodeSpec("recorder", [f"root={root}", "out=x.dgrec"])],
+                                 topology=TopologyConfig(base_port=base_port), restart=False))
+launcher.start()
+open(out, "w").write(json.dumps({"node": launcher.procs["recorder"].pid}))
+time.sleep(600)
+"""
+
+
+def test_each_node_runs_in_a_session_of_its_own_and_ends_with_a_killed_launcher(tmp_path):
+    """Own sessions (so the kernel's autogroup scheduler gives each node a CPU share of its own, beside a browser or
+    a busy program) must not leave orphans: a SIGKILLed launcher, which cannot stop anything, still takes its nodes
+    along (PR_SET_PDEATHSIG), as a closed terminal did when they shared its session."""
+    import json
+    import subprocess
+    import sys
+
+    from node_process import REPO
+
+    report = tmp_path / "pids.json"
+    launcher = subprocess.Popen([sys.executable, "-c", _LAUNCH_AND_REPORT, str(tmp_path), str(find_free_base_port(
+        len(NODE_TABLE))), str(report)], cwd=REPO, env={**os.environ, "PYTHONPATH": str(REPO)})
+    try:
+        assert wait_for(report.exists, 60.0), "the launcher never started its node"
+        node = json.loads(report.read_text())["node"]
+        assert wait_for(lambda: (tmp_path / "x.dgrec").exists(), 60.0), "the node never ran"
+        assert os.getsid(node) == node != os.getsid(launcher.pid)  # a session (and autogroup) of its own
+        with open(f"/proc/{node}/autogroup") as f, open(f"/proc/{launcher.pid}/autogroup") as g:
+            assert f.read().split()[0] != g.read().split()[0]
+        launcher.kill()  # SIGKILL: no shutdown runs
+        launcher.wait(10.0)
+
+        def gone() -> bool:
+            try:
+                os.kill(node, 0)
+            except ProcessLookupError:
+                return True
+            return open(f"/proc/{node}/stat").read().split(")")[1].split()[0] == "Z"
+        assert wait_for(gone, 15.0), "the node outlived its launcher"
+    finally:
+        if launcher.poll() is None:
+            launcher.kill()
