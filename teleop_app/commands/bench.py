@@ -11,19 +11,26 @@ import contextlib
 import json
 import os
 import sys
+from pathlib import Path
 
+from teleop_app import benchmarks
 from teleop_app.benchmarks import ALONE, BENCHES, UsageError, format_targets, module
 
 TARGET_MISSED, USAGE_ERROR = 1, 2
 
 
+def config_file(name: str) -> str:
+    """Where bench `name`'s Config is written, under teleop_app/benchmarks/: its module, or its package's __init__."""
+    return f"{name}/__init__.py" if (Path(benchmarks.__file__).parent / name).is_dir() else f"{name}.py"
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
     sub = p.add_subparsers(dest="what", required=True, metavar="NAME")
     for name, what in {**BENCHES, **ALONE}.items():
-        # The keys are the fields of Config in teleop_app/benchmarks/NAME.py (not imported here: every `dexgen`
-        # command builds this parser); an unknown key's error lists them.
+        # The keys are the fields of Config in teleop_app/benchmarks/NAME.py (or NAME/__init__.py); not imported here:
+        # every `dexgen` command builds this parser. An unknown key's error lists them.
         b = sub.add_parser(name, help=what, description=what,
-                           epilog=f"--set keys: the fields of Config in teleop_app/benchmarks/{name}.py "
+                           epilog=f"--set keys: the fields of Config in teleop_app/benchmarks/{config_file(name)} "
                                   "(docs/benchmarks.md)")
         b.add_argument("--json", action="store_true", help="print one JSON object")
         b.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="overrides",

@@ -1,4 +1,5 @@
-"""Helpers of the fault suite (issue 16): waiting, app/config and teleop command fields, a robot node rig, the bench rig."""
+"""Helpers of the fault suite (issue 16): waiting, app/config and teleop command fields, a robot node rig, the bench rig
+(teleop_app/benchmarks/faults/rig.py, shared with `dexgen bench faults`)."""
 import functools
 from contextlib import contextmanager
 
@@ -6,7 +7,8 @@ import numpy as np
 
 import helpers
 from controller.world import HAND_Q_LOWER, HAND_Q_UPPER, HandKinematics
-from teleop_app.benchmarks.faults import config_fields  # noqa: F401 - the rig's app_config, shared with the bench
+from teleop_app.benchmarks.faults.rig import Rig, config_fields  # noqa: F401 - config_fields: the rig's app_config
+from teleop_app.benchmarks.faults.rig import command_fields as rig_command_fields
 from teleop_app.bus import keys
 
 # The fault tests tick the node inside the predicate: poll at 200 Hz, so a few ticks take milliseconds.
@@ -14,13 +16,9 @@ wait_for = functools.partial(helpers.wait_for, period_s=0.005)
 
 
 def command_fields(hand_q, arm_q=None, wrist_pos=(0.45, 0.0, 0.5), wrist_quat=(1.0, 0.0, 0.0, 0.0), **extra):
-    kin = HandKinematics()
-    fields = dict(glove_seq=0, hand_q_target=np.asarray(hand_q, float),
-                  keypoints=kin.keypoints(np.clip(hand_q, HAND_Q_LOWER, HAND_Q_UPPER)),
-                  wrist_pos=np.asarray(wrist_pos, float), wrist_quat=np.asarray(wrist_quat, float), **extra)
-    if arm_q is not None:
-        fields["arm_q_target"] = np.asarray(arm_q, float)
-    return fields
+    """The rig's teleop command, with the keypoints of the (clipped) hand pose."""
+    keypoints = HandKinematics().keypoints(np.clip(hand_q, HAND_Q_LOWER, HAND_Q_UPPER))
+    return rig_command_fields(hand_q, arm_q, wrist_pos, wrist_quat, keypoints=keypoints, **extra)
 
 
 class RobotRig:
@@ -47,8 +45,6 @@ class RobotRig:
 @contextmanager
 def faults_rig(**kw):
     """The fault bench's rig (robot and retargeter processes under a Launcher); closed on exit."""
-    from teleop_app.benchmarks.faults import Rig
-
     rig = Rig(**kw)
     try:
         yield rig

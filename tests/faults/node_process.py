@@ -2,11 +2,11 @@
 from __future__ import annotations
 
 import subprocess
-import sys
 import threading
 from pathlib import Path
 from typing import Any
 
+from teleop_app.benchmarks.faults.rig import node_command, rejected
 from teleop_app.bus import Bus, keys
 
 REPO = Path(__file__).resolve().parents[2]
@@ -14,12 +14,8 @@ REPO = Path(__file__).resolve().parents[2]
 
 def start_node(name: str, base_port: int, overrides: list[str], log_path: Path) -> subprocess.Popen:
     """`python -m teleop_app.cli node NAME` on the node table at base_port, its output in log_path."""
-    cmd = [sys.executable, "-m", "teleop_app.cli", "--log-level", "INFO", "node", name, "--base-port", str(base_port),
-           "--insecure"]  # the test joins with unsecured buses; tests/faults/test_bus_identity.py runs secured
-    for item in overrides:
-        cmd += ["--set", item]
     out = open(log_path, "wb")
-    return subprocess.Popen(cmd, cwd=REPO, stdout=out, stderr=subprocess.STDOUT)
+    return subprocess.Popen(node_command(name, base_port, overrides), cwd=REPO, stdout=out, stderr=subprocess.STDOUT)
 
 
 def stop_node(proc: subprocess.Popen, timeout_s: float = 10.0) -> None:
@@ -49,5 +45,4 @@ class Heartbeats:
             return self.latest
 
     def rejected(self, topic: str, reason: str) -> int:
-        beat = self.get() or {}
-        return int(((beat.get("counters") or {}).get(topic) or {}).get("rejected", {}).get(reason, 0))
+        return rejected(self.get() or {}, topic, reason)

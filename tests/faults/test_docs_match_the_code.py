@@ -7,7 +7,7 @@ import re
 import pytest
 
 from node_process import REPO
-from teleop_app.benchmarks.faults import doc_table
+from teleop_app.benchmarks.faults.docs_match import doc_table
 from teleop_app.bus import SCHEMAS, Bus, find_free_base_port
 from teleop_app.topology import NODE_TABLE, TopologyConfig
 

@@ -9,7 +9,7 @@ import time
 
 from helpers import wait_for
 from node_process import Heartbeats, start_node, stop_node
-from teleop_app.benchmarks.faults import start_recorder_with_file_limit
+from teleop_app.benchmarks.faults.recorder import start_recorder_with_file_limit
 from teleop_app.bus import Bus, find_free_base_port, keys
 from teleop_app.bus.examples import example
 from teleop_app.nodes.console import ConsoleNode, ConsoleNodeConfig
