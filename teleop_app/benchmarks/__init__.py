@@ -8,6 +8,7 @@ target it states, `missed` (the names of those not met) and `ok`. `dexgen bench`
 from __future__ import annotations
 
 import importlib
+from dataclasses import dataclass
 from types import ModuleType
 from typing import Any
 
@@ -62,6 +63,31 @@ def format_targets(result: dict[str, Any]) -> str:
     lines = [f"  {name:28s} {t['value']!s:>10}  target {t['target']:10s} {'met' if t['met'] else 'MISSED'}"
              for name, t in result.get("targets", {}).items()]
     return "\n".join(["targets:", *lines] if lines else ["targets: none"])
+
+
+SECURE_MODES = ("off", "usrpwd", "tls")
+
+
+def check_secure(mode: str) -> None:
+    if mode not in SECURE_MODES:
+        raise ValueError(f"secure={mode!r}: one of {', '.join(SECURE_MODES)}")
+
+
+@dataclass(kw_only=True)
+class ProcessBenchConfig:
+    """The options of a bench that runs processes of its own (bus, e2e): their bus identity and profiling. Keyword-only,
+    so a bench's own fields keep their places."""
+    # Bus identity of the bench's processes (docs/bus.md, "Identity on the bus"): "off" (the library default),
+    # "usrpwd" (+ ACL) or "tls" (usrpwd + TLS + ACL, what `dexgen run` uses); the plain Zenoh measured beside it runs
+    # in the same mode.
+    secure: str = "off"
+    # cProfile this process and the ones it starts (main thread and bus callbacks) into profile_dir
+    # (teleop_app/profiling.py).
+    profile: bool = False
+    profile_dir: str = "bench-profile"
+
+    def __post_init__(self) -> None:
+        check_secure(self.secure)
 
 
 class UsageError(ValueError):

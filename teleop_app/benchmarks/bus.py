@@ -13,8 +13,8 @@ from typing import Any, ClassVar
 import numpy as np
 
 from teleop_app import profiling
-from teleop_app.benchmarks import at_most, with_targets
-from teleop_app.benchmarks.echo import BLOCK, bench_pair, check_secure, echo_main, robot_state_msg
+from teleop_app.benchmarks import ProcessBenchConfig, at_most, with_targets
+from teleop_app.benchmarks.echo import BLOCK, bench_pair, echo_main, robot_state_msg
 from teleop_app.bus import Bus, decode, encode, keys
 
 RTT_P99_TARGET_US = 1000.0
@@ -27,21 +27,14 @@ def _percentile_us(ns: list[int], q: float) -> float:
 
 
 @dataclass
-class Config:
+class Config(ProcessBenchConfig):
+    """`secure`: both ends' bus identity, what the security costs a round trip (the plain-Zenoh round trip runs on the
+    same sessions, so it is always in the same mode); `profile`: both processes, this one's bus callbacks and the
+    echo's."""
     n_rtt: int = 2000  # round trips to time
     burst: int = 10000  # messages in the BLOCK burst
     timeout_s: float = 60.0
-    # Bus identity of both ends (docs/bus.md, "Identity on the bus"): "off", "usrpwd" (+ ACL) or "tls" (usrpwd + TLS
-    # + ACL, what the CLI's rigs use): what the security costs a round trip. The plain-Zenoh round trip runs on the
-    # same sessions, so it is always in the same mode.
-    secure: str = "off"
-    # cProfile both processes (this one's bus callbacks and the echo's) into profile_dir (teleop_app/profiling.py).
-    profile: bool = False
-    profile_dir: str = "bench-profile"
     SHORT: ClassVar[dict] = {"n_rtt": 1000, "burst": 5000}  # under `dexgen bench all`
-
-    def __post_init__(self) -> None:
-        check_secure(self.secure)
 
 
 def run(cfg: Config) -> dict[str, Any]:

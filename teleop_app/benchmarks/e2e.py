@@ -30,8 +30,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from teleop_app import profiling
-from teleop_app.benchmarks import at_most, format_targets, with_targets
-from teleop_app.benchmarks.echo import check_secure
+from teleop_app.benchmarks import ProcessBenchConfig, at_most, format_targets, with_targets
 from teleop_app.benchmarks.zenoh_floor import ZenohFloor
 from teleop_app.bus import Bus, find_free_base_port, keys
 from teleop_app.launcher import LaunchConfig, Launcher, NodeSpec
@@ -143,7 +142,8 @@ class _CameraGlove(_Glove):
 
 
 @dataclass
-class Config:
+class Config(ProcessBenchConfig):
+    """`secure`: the rig's bus identity; `profile`: the bench and every node process."""
     seconds_raw: float = 20.0  # measured seconds, assist off
     seconds_assisted: float = 30.0  # measured seconds, assist on (0 skips the path and the guidance process)
     warmup_s: float = 2.0
@@ -152,16 +152,7 @@ class Config:
     with_arm: bool = True  # False: mocap wrist instead of the Panda
     checkpoint: str = ""  # guidance checkpoint folder ("" = the shipped one)
     camera_video: str = ""  # glove frames from this hand video, tracked in real time (capture -> applied)
-    # Bus identity of the rig (docs/bus.md): "off" (the library default), "usrpwd" (+ ACL) or "tls" (usrpwd + TLS +
-    # ACL, what `dexgen run` uses); plain Zenoh, measured beside it, runs in the same mode.
-    secure: str = "off"
-    # cProfile the bench and every node process (main thread and bus callbacks) into profile_dir.
-    profile: bool = False
-    profile_dir: str = "bench-profile"
     SHORT: ClassVar[dict] = {"seconds_raw": 10.0, "seconds_assisted": 20.0}  # under `dexgen bench all`
-
-    def __post_init__(self) -> None:
-        check_secure(self.secure)
 
 
 def run(cfg: Config) -> dict[str, Any]:

@@ -12,18 +12,12 @@ import numpy as np
 import zenoh
 
 from teleop_app import profiling
+from teleop_app.benchmarks import check_secure
 from teleop_app.bus import Bus, BusConfig, decode, encode, find_free_base_port, keys, make
 from teleop_app.bus.security import role_auth
 
 BLOCK = zenoh.CongestionControl.BLOCK
 NODES = ("bench", "echo")
-SECURE_MODES = ("off", "usrpwd", "tls")
-
-
-def check_secure(mode: str) -> None:
-    if mode not in SECURE_MODES:
-        raise ValueError(f"secure={mode!r}: one of {', '.join(SECURE_MODES)}")
-
 
 def bench_pair(rig: str, secure: str) -> tuple[BusConfig, BusConfig, str | None]:
     """(this process's, the echo's) bus configs on free ports, and the credentials folder to delete after (or None).
