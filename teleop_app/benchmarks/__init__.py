@@ -60,7 +60,7 @@ def with_targets(result: dict[str, Any], targets: dict[str, dict[str, Any]]) -> 
 
 def format_targets(result: dict[str, Any]) -> str:
     """One line per target: its name, the value measured beside the target, and whether it was met."""
-    lines = [f"  {name:28s} {t['value']!s:>10}  target {t['target']:10s} {'met' if t['met'] else 'MISSED'}"
+    lines = [f"  {name:28s} {t['value']!s:>10}  target {t['target']!s:10s} {'met' if t['met'] else 'MISSED'}"
              for name, t in result.get("targets", {}).items()]
     return "\n".join(["targets:", *lines] if lines else ["targets: none"])
 

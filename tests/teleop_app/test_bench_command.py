@@ -46,3 +46,13 @@ def test_usage_errors_exit_2():
 def test_exit_status_of_all_is_1_when_any_bench_missed_a_target():
     assert bench.exit_status({"a": {"missed": []}, "b": {"missed": []}}) == 0
     assert bench.exit_status({"a": {"missed": []}, "b": {"missed": ["fps"]}}) == 1
+
+
+def test_a_promise_target_prints_without_breaking_the_exit_status():
+    """The faults bench's targets are promises (`target: True`): printing them beside numbers crashed after the
+    JSON was out, and the command exited 1 with every promise held."""
+    from teleop_app.benchmarks import format_targets
+
+    text = format_targets({"targets": {"estop_out_of_order": {"value": True, "target": True, "met": True},
+                                       "rtt_p99_us": {"value": 512.0, "target": "<= 1000.0", "met": True}}})
+    assert "estop_out_of_order" in text and "target True" in text and "MISSED" not in text

@@ -113,5 +113,5 @@ def fault_wrist_beyond_workspace(seconds: float = 1.5) -> dict[str, Any]:
     speed = float(np.max(np.linalg.norm(np.diff(pos, axis=0)[ok], axis=1) / dt[ok]))
     outside = float(max(np.max(pos - WRIST_BOX_MAX), np.max(WRIST_BOX_MIN - pos), 0.0))
     held = speed <= WRIST_SPEED_M_S * SPEED_TOLERANCE and outside <= 0.01
-    return fault_result(3, "wrist_beyond_workspace", "the mocap wrist stays in its box (1 cm) at <= 1.7 m/s", held, None,
+    return fault_result(3, "wrist_beyond_workspace", f"the mocap wrist stays in its box (1 cm) at <= {WRIST_SPEED_M_S:g} m/s", held, None,
                         wrist_speed_max_m_s=round(speed, 3), outside_box_m=round(outside, 4))
