@@ -109,6 +109,9 @@ def run(cfg: Config) -> dict[str, Any]:
     topo = TopologyConfig(rig=cfg.rig, base_port=find_free_base_port(len(NODE_TABLE)))
     port = find_free_base_port(1)  # the console's page
     nodes = build_nodes(_app_args(port, topo.base_port, cfg.rig))
+    for spec in nodes:  # each run from the app's defaults: not the settings (assist on) a previous run's console saved
+        if spec.name == "console":
+            spec.overrides.append("state_file=")
     launcher = Launcher(LaunchConfig(nodes=nodes, topology=topo, restart=False, log_level="WARNING",
                                      own_sessions=cfg.own_sessions))
     busy: list[subprocess.Popen] = []
