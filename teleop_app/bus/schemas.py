@@ -300,31 +300,22 @@ def _range_check(f: Field) -> Callable[[Any], None] | None:
     return check
 
 
-def _float_check(f: Field) -> FieldCheck:
+def _number_check(f: Field, integer: bool) -> FieldCheck:
+    """A float field takes ints and floats (as float, finite); an int field ints only (numpy ints as int, no bools)."""
     where, in_range = f.name, _range_check(f)
+    want = int if integer else float
 
-    def check(value: Any, _coerce: bool) -> float:
-        if type(value) is not float:
-            if not _is_num(value):
-                raise SchemaError("wrong_type", f"{where} must be a number, got {type(value).__name__}")
-            value = float(value)
-        if not math.isfinite(value):
-            raise SchemaError("non_finite", f"{where} is {value}")
-        if in_range is not None:
-            in_range(value)
-        return value
-    return check
-
-
-def _int_check(f: Field) -> FieldCheck:
-    where, in_range = f.name, _range_check(f)
-
-    def check(value: Any, _coerce: bool) -> int:
-        if type(value) is not int:
-            if isinstance(value, np.integer) and not isinstance(value, np.bool_):
+    def check(value: Any, _coerce: bool) -> Any:
+        if type(value) is not want:
+            if integer and isinstance(value, np.integer) and not isinstance(value, np.bool_):
                 value = int(value)
-            if type(value) is not int:
-                raise SchemaError("wrong_type", f"{where} must be an int, got {type(value).__name__}")
+            elif not integer and _is_num(value):
+                value = float(value)
+            else:
+                kind = "an int" if integer else "a number"
+                raise SchemaError("wrong_type", f"{where} must be {kind}, got {type(value).__name__}")
+        if not integer and not math.isfinite(value):
+            raise SchemaError("non_finite", f"{where} is {value}")
         if in_range is not None:
             in_range(value)
         return value
@@ -396,7 +387,7 @@ def _array_check(f: Field) -> FieldCheck:
 
 
 _CHECKS: dict[str, Callable[[Field], FieldCheck]] = {
-    "float": _float_check, "int": _int_check, "bool": _bool_check, "str": _str_check, "map": _map_check,
+    "float": lambda f: _number_check(f, integer=False), "int": lambda f: _number_check(f, integer=True), "bool": _bool_check, "str": _str_check, "map": _map_check,
     "array": _array_check,
 }
 
