@@ -8,9 +8,18 @@ cost on the object's pose against the goal grasp, the object's velocity against 
 goal's joints and the size of the steps, and the first step of the cheapest plan is applied. The candidates always
 include holding the targets, the previous best plan shifted by one step, a scripted step toward the goal's joints and a
 tightening of the grasp, so within its model the plan is never worse than holding still or the scripted expert.
+
+Robust mode (`noise_draws` K >= 1): every candidate is rolled out under the same K draws of the task's own action
+noise (its std and redraw period read from the world's randomization config; common random numbers, so candidates
+are compared on equal luck), and scored by the mean cost over the draws plus `risk_lambda` x the std of the safety
+terms (velocity, slip, grip, drop). The grip is a constraint too: a plan whose grip falls below a floor (a fraction of
+the start grasp's), that loses a fingertip contact the present state has or that drops the object is ranked after
+every plan that keeps all three (among such plans only the size of the violation counts), so goal progress only
+counts among plans that keep the grasp.
 """
 from __future__ import annotations
 
+import copy
 import logging
 import time
 from dataclasses import dataclass
@@ -56,6 +65,19 @@ class MPCConfig:
     scripted_gain: float = 0.5
     scripted_squeeze_rad: float = 0.15
     tighten_rad: float = 0.05  # the tighten candidate's step along the fingers' closing direction
+    # robust planning: K draws of the task's action noise per plan (0: the mean target only, as before)
+    noise_draws: int = 0
+    risk_lambda: float = 0.0  # + lambda x std over the draws of the safety terms (velocity, slip, grip, drop)
+    # slip: (object displacement in the hand frame since now / slip_scale_m)^2 per period; sees a slip as it starts
+    w_slip: float = 0.0
+    slip_scale_m: float = 0.005
+    # the grip constraint: a plan is infeasible if its grip (mean over draws) falls below
+    # max(grip_floor_frac x the start grasp's grip, grip_floor_rad) in any period, ...
+    grip_floor_frac: float = 0.0
+    grip_floor_rad: float = 0.0
+    keep_contacts: bool = False  # ... or if it loses a fingertip contact the present state has (at the horizon's end)
+    # the planning model's physics timestep (0: the world's own); 0.004 costs ~1/1.5 of 0.002 (bench mpc_physics)
+    plan_timestep_s: float = 0.0
 
 
 _CONTROL_SPEC = int(mujoco.mjtState.mjSTATE_CTRL.value | mujoco.mjtState.mjSTATE_MOCAP_POS.value
@@ -66,6 +88,13 @@ _FULLPHYSICS = mujoco.mjtState.mjSTATE_FULLPHYSICS.value
 def _offset(m: mujoco.MjModel, spec: int, part: mujoco.mjtState) -> int:
     """Where `part` starts in a state vector of `spec`: components are laid out in the order of their bits."""
     return mujoco.mj_stateSize(m, spec & (part.value - 1))
+
+
+def action_noise_model(world) -> tuple[float, float]:
+    """(std in rad, redraw period in s) of the action noise the world adds to its hand targets: World.step draws
+    N(0, std) per joint once per call, and a task steps its world once per control period."""
+    dr = world.cfg.randomization
+    return (float(dr.action_noise_std) if dr.enabled else 0.0), float(world.cfg.control_dt_s)
 
 
 def _quat_from_rotvec(v: np.ndarray) -> np.ndarray:
@@ -104,13 +133,21 @@ class MPCExpert:
         if self.cfg.rollouts < 4 or self.cfg.horizon_steps < 1:
             raise ValueError(f"MPC needs rollouts >= 4 and horizon_steps >= 1, got {self.cfg.rollouts}, "
                              f"{self.cfg.horizon_steps}")
+        if self.cfg.noise_draws < 0 or self.cfg.risk_lambda < 0 or self.cfg.plan_timestep_s < 0:
+            raise ValueError(f"MPC needs noise_draws, risk_lambda and plan_timestep_s >= 0, got "
+                             f"{self.cfg.noise_draws}, {self.cfg.risk_lambda}, {self.cfg.plan_timestep_s}")
         self.rng = np.random.default_rng(seed)
         self.task = None
         self._runner = mj_rollout.Rollout(nthread=self.cfg.threads if self.cfg.threads > 1 else 0)
         self._datas: list[mujoco.MjData] = []
         self._plan: np.ndarray | None = None
         self._model_id = None
+        self._plan_model: mujoco.MjModel | None = None
+        self._contact_data: mujoco.MjData | None = None
+        self._contact_model_id = None
+        self._start_grip: float | None = None
         self.last_plan_ms = 0.0
+        self.last_violation = 0.0  # the chosen plan's (0: it keeps the grasp constraint)
         self.plan_ms: list[float] = []
 
     def attach(self, task, seed: int | None = None) -> None:
@@ -121,10 +158,21 @@ class MPCExpert:
         self.plan_ms = []
         if seed is not None:
             self.rng = np.random.default_rng([seed, 23])
+        self._start_grip = None  # measured at the first plan
         w = task.world
-        if self._model_id != id(w.model):
+        if self.cfg.plan_timestep_s > 0:
+            # a copy, refreshed every attach: the world re-randomizes its model in place at each reset
+            self._plan_model = copy.copy(w.model)
+            self._plan_model.opt.timestep = self.cfg.plan_timestep_s
+            self._datas = [mujoco.MjData(self._plan_model) for _ in range(max(1, self.cfg.threads))]
+            self._model_id = None
+        elif self._model_id != id(w.model):
+            self._plan_model = None
             self._datas = [mujoco.MjData(w.model) for _ in range(max(1, self.cfg.threads))]
             self._model_id = id(w.model)
+        if self._contact_model_id != id(w.model):
+            self._contact_data = mujoco.MjData(w.model)
+            self._contact_model_id = id(w.model)
 
     def close(self) -> None:
         self._runner.close()
@@ -172,27 +220,66 @@ class MPCExpert:
         # the hand will really be asked for are what the action cost sees.
         targets = np.clip(current + np.cumsum(plans, axis=1), HAND_Q_LOWER, HAND_Q_UPPER)  # (N, H, 16)
         plans = np.diff(np.concatenate([np.broadcast_to(current, (len(plans), 1, 16)), targets], axis=1), axis=1)
-        qpos, qvel = self.predict(targets)
-        cost = self.cost(qpos, qvel, plans, (goal_pos, goal_quat, goal_q), targets)
-        best = int(np.argmin(cost))
+        noise = self.noise_draws()
+        qpos, qvel = self.predict(targets, noise)  # (N·K, H, ·), plan-major
+        n, k = len(plans), 1 if noise is None else len(noise)
+        now = self._now()
+        terms = self.terms(qpos, qvel, np.repeat(targets, k, axis=0), (goal_pos, goal_quat, goal_q), start=now)
+        cost = self.robust_cost(terms, plans, k)
+        violation = self.violation(terms, qpos, k, now) if self.constrained else np.zeros(n)
+        best = int(np.lexsort((cost, violation))[0])  # plans that keep the grasp first, then by cost
+        self.last_violation = float(violation[best])
         self._plan = plans[best]
         return targets[best, 0]
 
-    def predict(self, targets: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Roll the attached task's world out from its present state under hand targets (N, H, 16), one row per
-        control period: qpos (N, H, nq) and qvel (N, H, nv) at the end of each period.
+    @property
+    def constrained(self) -> bool:
+        c = self.cfg
+        return c.grip_floor_frac > 0 or c.grip_floor_rad > 0 or c.keep_contacts
 
-        The wrist's mocap pose moves on at its present velocity (linearly over each period, as the task moves it);
-        the random force on the object stays as it is now; action noise is not modelled (its mean is zero)."""
+    def noise_draws(self) -> np.ndarray | None:
+        """(K, H, 16) draws of the task's action noise for this control step, one per control period of the
+        horizon (the world redraws once per period), the same for every candidate; None without robust planning
+        or without action noise in the task."""
+        c = self.cfg
+        std, period = action_noise_model(self.task.world)
+        if c.noise_draws == 0 or std == 0.0:
+            return None
+        if abs(period - self.task.world.cfg.control_dt_s) > 1e-9:
+            raise RuntimeError(f"action noise redrawn every {period} s, the planner's periods are control periods")
+        return self.rng.normal(0.0, std, size=(c.noise_draws, c.horizon_steps, 16))
+
+    def _now(self) -> dict:
+        """The present state's object position in the hand frame, grip and fingertip contacts."""
+        w = self.task.world
+        lay = w.layout
+        p_h, _ = w.object_pose_in_hand()
+        grip = float((w.hand_target - w.hand_q) @ CLOSING_DIRECTION)
+        if self._start_grip is None:
+            self._start_grip = grip
+        tips = np.array(w.contacts_summary()["fingertip_contact"], dtype=bool)
+        return {"pos_in_hand": p_h, "grip": grip, "tips": tips, "n_tips": len(lay.fingertip_geoms)}
+
+    def predict(self, targets: np.ndarray, noise: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Roll the attached task's world out from its present state under hand targets (N, H, 16), one row per
+        control period: qpos (N·K, H, nq) and qvel (N·K, H, nv) at the end of each period, plan-major (row
+        n·K + k is plan n under noise draw k; K = 1 without `noise`).
+
+        `noise` (K, H, 16): action noise added to every plan's targets (then clipped to the joint range, as the
+        world does), the same draws for every plan. The wrist's mocap pose moves on at its present velocity
+        (linearly over each period, as the task moves it); the random force on the object stays as it is now."""
         task = self.task
         w = task.world
-        m, d, lay = w.model, w.data, w.layout
+        m = self._plan_model if self._plan_model is not None else w.model
+        d, lay = w.data, w.layout
+        if noise is not None:
+            targets = np.clip(targets[:, None] + noise[None], HAND_Q_LOWER, HAND_Q_UPPER).reshape(-1, *targets.shape[1:])
         n, h = targets.shape[:2]
-        sub = w.substeps_per_control
+        sub = max(1, round(w.cfg.control_dt_s / m.opt.timestep))
         nstep = h * sub
         control = np.empty((n, nstep, mujoco.mj_stateSize(m, _CONTROL_SPEC)))
         base = np.empty(control.shape[-1])
-        mujoco.mj_getState(m, d, base, _CONTROL_SPEC)
+        mujoco.mj_getState(w.model, d, base, _CONTROL_SPEC)
         control[:] = base
         ctrl0 = _offset(m, _CONTROL_SPEC, mujoco.mjtState.mjSTATE_CTRL)
         control[:, :, ctrl0 + lay.hand_actuators] = np.repeat(targets, sub, axis=1)
@@ -206,7 +293,7 @@ class MPCExpert:
             offq = _offset(m, _CONTROL_SPEC, mujoco.mjtState.mjSTATE_MOCAP_QUAT) + 4 * lay.mocap
             control[:, :, offq:offq + 4] = np.stack([quat_multiply(_quat_from_rotvec(ang * t), q0) for t in k[:, 0]])
         state0 = np.empty(mujoco.mj_stateSize(m, _FULLPHYSICS))
-        mujoco.mj_getState(m, d, state0, _FULLPHYSICS)
+        mujoco.mj_getState(w.model, d, state0, _FULLPHYSICS)
         states, _ = self._runner.rollout(m, self._datas, state0[None], control, control_spec=_CONTROL_SPEC,
                                          initial_warmstart=d.qacc_warmstart[None].copy())
         s = states[:, sub - 1::sub]  # the state at the end of each control period: (N, H, nstate)
@@ -214,10 +301,10 @@ class MPCExpert:
         v0 = _offset(m, _FULLPHYSICS, mujoco.mjtState.mjSTATE_QVEL)
         return s[..., q0:q0 + m.nq], s[..., v0:v0 + m.nv]
 
-    def cost(self, qpos: np.ndarray, qvel: np.ndarray, plans: np.ndarray, goal, targets: np.ndarray) -> np.ndarray:
-        """(N,) cost of N plans from their states at the end of each control period, qpos (N, H, nq) and qvel
-        (N, H, nv) of the attached world, their target steps and absolute targets (N, H, 16) and the goal (pos,
-        quat, hand q)."""
+    def terms(self, qpos: np.ndarray, qvel: np.ndarray, targets: np.ndarray, goal, start: dict | None = None) -> dict:
+        """The weighted cost terms (M, H) of M rolled-out trajectories, split into 'goal' (pose, fingers, reach
+        bonus) and 'safety' (object velocity against the hand, slip since `start`, grip, drop), plus the raw
+        'grip' (rad) and 'far' (the object near the drop distance) they come from."""
         c, lay = self.cfg, self.task.world.layout
         goal_pos, goal_quat, goal_q = goal
         wq = lay.wrist_qpos
@@ -245,14 +332,72 @@ class MPCExpert:
         far = np.linalg.norm(p_o - palm, axis=-1) > self.task.cfg.drop_distance_m - c.drop_margin_m
         g = self.task.cfg.goal
         reached = (pos_err < g.reach_pos_m) & (rot_err < g.reach_rot_rad) & (hand_err < g.reach_hand_q_rad)
-        step_cost = (c.w_pos * (pos_err / g.reach_pos_m) ** 2 + c.w_rot * (rot_err / g.reach_rot_rad) ** 2
-                     + c.w_hand * (hand_err / g.reach_hand_q_rad) ** 2 - c.w_reach * reached
-                     + c.w_vel * ((np.linalg.norm(v_rel, axis=-1) / 0.1) ** 2 + (spin / 2.0) ** 2)
-                     + c.w_drop * far + c.w_grip * np.maximum(0.0, 1.0 - grip / c.grip_min_rad) ** 2)
-        weights = np.ones(step_cost.shape[1])
-        weights[-1] = c.terminal_weight
-        action = c.w_action * np.mean((plans / c.max_step_rad) ** 2, axis=-1)
-        return (step_cost * weights).sum(axis=1) + action.sum(axis=1)
+        goal_cost = (c.w_pos * (pos_err / g.reach_pos_m) ** 2 + c.w_rot * (rot_err / g.reach_rot_rad) ** 2
+                     + c.w_hand * (hand_err / g.reach_hand_q_rad) ** 2 - c.w_reach * reached)
+        safety = (c.w_vel * ((np.linalg.norm(v_rel, axis=-1) / 0.1) ** 2 + (spin / 2.0) ** 2)
+                  + c.w_drop * far + c.w_grip * np.maximum(0.0, 1.0 - grip / c.grip_min_rad) ** 2)
+        if start is not None and c.w_slip > 0:
+            drift = np.linalg.norm(p_h - start["pos_in_hand"], axis=-1)
+            safety = safety + c.w_slip * (drift / c.slip_scale_m) ** 2
+        return {"goal": goal_cost, "safety": safety, "grip": grip, "far": far}
+
+    def _weighted(self, per_step: np.ndarray) -> np.ndarray:
+        weights = np.ones(per_step.shape[-1])
+        weights[-1] = self.cfg.terminal_weight
+        return per_step @ weights
+
+    def robust_cost(self, terms: dict, plans: np.ndarray, k: int) -> np.ndarray:
+        """(N,) cost of N plans from terms of their N·K rollouts (plan-major): the mean over the K draws of the
+        horizon's cost, plus risk_lambda x the std over the draws of the safety part, plus the action cost."""
+        n = len(plans)
+        goal = self._weighted(terms["goal"]).reshape(n, k)
+        safety = self._weighted(terms["safety"]).reshape(n, k)
+        action = self.cfg.w_action * np.mean((plans / self.cfg.max_step_rad) ** 2, axis=-1).sum(axis=1)
+        return (goal + safety).mean(axis=1) + self.cfg.risk_lambda * safety.std(axis=1) + action
+
+    def violation(self, terms: dict, qpos: np.ndarray, k: int, now: dict) -> np.ndarray:
+        """(N,) how far each plan breaks the grasp constraint (0: it keeps it): the grip's shortfall below the floor
+        (mean over draws, worst period; in units of the floor) + the fingertip contacts of the present state it
+        loses by the horizon's end + the fraction of draws in which the object nears the drop distance. `now`:
+        the present state (`_now()`)."""
+        c = self.cfg
+        n = len(terms["grip"]) // k
+        out = terms["far"].any(axis=1).reshape(n, k).mean(axis=1)
+        floor = max(c.grip_floor_frac * max(self._start_grip, 0.0), c.grip_floor_rad)
+        if floor > 0:
+            grip = terms["grip"].reshape(n, k, -1).mean(axis=1).min(axis=1)
+            out = out + np.maximum(0.0, floor - grip) / floor
+        if c.keep_contacts and now["tips"].any():
+            tips = self.tip_contacts(qpos[:, -1])[:, now["tips"]]
+            out = out + (~tips).sum(axis=1).reshape(n, k).mean(axis=1)
+        return out
+
+    def tip_contacts(self, qpos: np.ndarray) -> np.ndarray:
+        """(M, 4) whether each fingertip touches the object in each of M configurations (the world's model, its
+        contact margins: what World.contacts_summary reports)."""
+        w = self.task.world
+        m, d, lay = w.model, self._contact_data, w.layout
+        is_obj = np.zeros(m.ngeom, dtype=bool)
+        is_obj[lay.object_geoms] = True
+        tips = lay.fingertip_geoms.tolist()
+        d.mocap_pos[:] = w.data.mocap_pos
+        d.mocap_quat[:] = w.data.mocap_quat
+        out = np.zeros((len(qpos), len(tips)), dtype=bool)
+        for i, q in enumerate(qpos):
+            d.qpos[:] = q
+            mujoco.mj_kinematics(m, d)
+            mujoco.mj_collision(m, d)
+            nc = int(d.ncon)
+            g1, g2 = d.contact.geom1[:nc], d.contact.geom2[:nc]
+            other = np.concatenate([g2[is_obj[g1]], g1[is_obj[g2]]])
+            out[i] = np.isin(tips, other)
+        return out
+
+    def cost(self, qpos: np.ndarray, qvel: np.ndarray, plans: np.ndarray, goal, targets: np.ndarray) -> np.ndarray:
+        """(N,) cost of N plans from their states at the end of each control period, qpos (N, H, nq) and qvel
+        (N, H, nv) of the attached world, their target steps and absolute targets (N, H, 16) and the goal (pos,
+        quat, hand q): the non-robust cost of one rollout per plan (no slip term: it needs the plan's start)."""
+        return self.robust_cost(self.terms(qpos, qvel, targets, goal), plans, 1)
 
     def planning_stats(self) -> dict:
         """Planning cost since attach(): ms per control step (median, p99), the real-time factor on this thread."""

@@ -19,6 +19,7 @@ from controller.experts.loading import check_expert, grasp_cache, load_expert, t
 from controller.process_local import ProcessLocal
 from controller.ray_engine import check_engine
 from controller.vocabulary import DEFAULT_GUIDANCE_STRENGTH
+from teleop_app.overrides import apply_overrides
 
 from .anygrasp_trial import RolloutSettings, check_settings, rollout_policy, run_trial
 from .pool import init_torch_worker, run_pool
@@ -43,6 +44,9 @@ class NoisyEvalConfig(RolloutSettings):
     # Raw reference conditions run beside the assisted ones: the clean expert, the noisy expert, hold still, and the
     # noisy expert through the command filter alone (what the filter gives without DexGen).
     references: tuple[str, ...] = ("expert", "noisy", "hold", "filtered")
+    # AnygraspConfig overrides for every episode, as `eval diagnose` has them: the yardstick's randomization, e.g.
+    # ["randomization.action_noise_std=0.005"] (the defaults are the yardstick's; a figure with any is another one)
+    task: tuple[str, ...] = ()
 
 
 WORKER: ProcessLocal[dict] = ProcessLocal("the eval noisy worker")  # cfg, policy, expert, cache
@@ -59,8 +63,9 @@ def _grasp_cache(cfg: NoisyEvalConfig):
 
 
 def _task_config(cfg: NoisyEvalConfig, episode: int):
-    return task_config(cfg.object_name, cfg.episode_len_s, cfg.domain_randomization, cfg.wrist_orientation,
+    base = task_config(cfg.object_name, cfg.episode_len_s, cfg.domain_randomization, cfg.wrist_orientation,
                        cfg.seed + episode)
+    return apply_overrides(base, list(cfg.task))
 
 
 # filtered: the noisy expert through command_filter alone (what the filter does without DexGen).
@@ -126,6 +131,10 @@ def run_noisy_eval(cfg: NoisyEvalConfig, progress: bool = True) -> dict:
         raise ValueError(f"unknown references {unknown}; known: {REFERENCES}")
     if cfg.headline_alpha is not None and float(cfg.headline_alpha) not in [float(a) for a in cfg.guidance_strengths]:
         raise ValueError(f"headline_alpha {cfg.headline_alpha} is not among guidance_strengths {cfg.guidance_strengths}")
+    try:
+        _task_config(cfg, 0)
+    except ValueError as exc:
+        raise ValueError(f"task override: {exc}") from None
     _grasp_cache(cfg)  # build the cache once here, not in every worker
     kinds = ("noisy",) + tuple(k for k in cfg.references if k != "noisy")  # the noisy raw runs are the baseline
     jobs = [(e, None, k) for k in kinds for e in range(cfg.episodes)]

@@ -422,3 +422,26 @@ def test_a_worker_that_cannot_start_ends_the_pool_with_its_reason(tmp_path):
         run_pool(noisy.init_worker, (cfg,), noisy.run_job, [(0, None, "noisy"), (0, 0.2, "assisted")], 2,
                  "test", progress=False)
     assert time.monotonic() - t0 < 60
+
+
+def test_the_yardstick_randomization_is_set_from_the_command_line(tmp_path, capsys):
+    """`--set 'task=["randomization.action_noise_std=0.005"]'` reaches every episode's task; a wrong key is refused
+    before any episode runs."""
+    from teleop_app.commands.eval import main_noisy
+    from teleop_app.evaluation.noisy import _task_config
+
+    generate_grasps("cube_large", 12, seed=0).save(tmp_path / "grasps" / "cube_large.npz")
+    common = ["episodes=1", "episode_len_s=0.3", "workers=1", "guidance_strengths=[]", 'references=["hold"]',
+              f"grasp_cache_dir={tmp_path / 'grasps'}"]
+    args = SimpleNamespace(set=common + ['task=["randomization.action_noise_std=0.005"]'], json=False,
+                           out=str(tmp_path / "r.json"), engine=None, address=None)
+    assert main_noisy(args) == 0
+    import json
+
+    cfg = json.loads((tmp_path / "r.json").read_text())["config"]
+    assert cfg["task"] == ["randomization.action_noise_std=0.005"]
+    task_cfg = _task_config(NoisyEvalConfig(task=tuple(cfg["task"])), 3)
+    assert task_cfg.randomization.action_noise_std == 0.005 and task_cfg.domain_randomization
+    assert _task_config(NoisyEvalConfig(), 3).randomization.action_noise_std == 0.05  # the default stays
+    with pytest.raises(ValueError, match="task override.*nosuch"):
+        run_noisy_eval(NoisyEvalConfig(task=("randomization.nosuch=1",), episodes=1, workers=1), progress=False)
