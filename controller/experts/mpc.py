@@ -148,6 +148,7 @@ class MPCExpert:
         self._start_grip: float | None = None
         self.last_plan_ms = 0.0
         self.last_violation = 0.0  # the chosen plan's (0: it keeps the grasp constraint)
+        self.last_noise: np.ndarray | None = None  # the action-noise draws the last plan was scored under
         self.plan_ms: list[float] = []
 
     def attach(self, task, seed: int | None = None) -> None:
@@ -158,7 +159,7 @@ class MPCExpert:
         self.plan_ms = []
         if seed is not None:
             self.rng = np.random.default_rng([seed, 23])
-        self._start_grip = None  # measured at the first plan
+        self._start_grip = None  # the start grasp's, settled: set at the first plan
         w = task.world
         if self.cfg.plan_timestep_s > 0:
             # a copy, refreshed every attach: the world re-randomizes its model in place at each reset
@@ -220,7 +221,7 @@ class MPCExpert:
         # the hand will really be asked for are what the action cost sees.
         targets = np.clip(current + np.cumsum(plans, axis=1), HAND_Q_LOWER, HAND_Q_UPPER)  # (N, H, 16)
         plans = np.diff(np.concatenate([np.broadcast_to(current, (len(plans), 1, 16)), targets], axis=1), axis=1)
-        noise = self.noise_draws()
+        noise = self.last_noise = self.noise_draws()
         qpos, qvel = self.predict(targets, noise)  # (N·K, H, ·), plan-major
         n, k = len(plans), 1 if noise is None else len(noise)
         now = self._now()
@@ -255,8 +256,6 @@ class MPCExpert:
         lay = w.layout
         p_h, _ = w.object_pose_in_hand()
         grip = float((w.hand_target - w.hand_q) @ CLOSING_DIRECTION)
-        if self._start_grip is None:
-            self._start_grip = grip
         tips = np.array(w.contacts_summary()["fingertip_contact"], dtype=bool)
         return {"pos_in_hand": p_h, "grip": grip, "tips": tips, "n_tips": len(lay.fingertip_geoms)}
 
@@ -362,6 +361,10 @@ class MPCExpert:
         the present state (`_now()`)."""
         c = self.cfg
         n = len(terms["grip"]) // k
+        if self._start_grip is None:
+            # the start grasp's grip as its held targets settle it: the hold candidate's (plan 0) at the horizon's
+            # end, not the first instant's (a squeezed start presses hard until the fingers reach the object)
+            self._start_grip = float(terms["grip"][:k, -1].mean())
         out = terms["far"].any(axis=1).reshape(n, k).mean(axis=1)
         floor = max(c.grip_floor_frac * max(self._start_grip, 0.0), c.grip_floor_rad)
         if floor > 0:

@@ -100,3 +100,90 @@ def test_the_mpc_expert_is_a_data_source(tmp_path):
     with pytest.raises(ValueError, match="nosuch"):
         run_local(DatagenConfig(job="bad", source="expert", out_dir=str(tmp_path / "bad"), objects=("cube_large",),
                                 expert=ExpertDataConfig(expert="nosuch")), workers=1, show_progress=False)
+
+
+def noisy_task(seed: int = 0) -> AnygraspTask:
+    """The toy setting with the yardstick's action noise (0.05 rad) and its model randomization, no random force."""
+    from controller.world.randomization import RandomizationConfig
+
+    cache = GraspCache.load(Path(SHIPPED_GRASP_DIR) / "cube_large.npz")
+    cfg = AnygraspConfig(domain_randomization=True, validate_start_s=0.0, episode_len_s=5.0,
+                         randomization=RandomizationConfig(random_force_scales=(0.0,)),
+                         wrist=WristConfig(orientation="palm_up", moving=False))
+    return AnygraspTask(cfg, cache, seed=seed)
+
+
+def safety_cost(mpc: MPCExpert, plan: np.ndarray, noise: np.ndarray) -> float:
+    """Mean over the noise draws of a plan's safety cost (object velocity, slip, grip, drop) from the present state."""
+    from controller.world import HAND_Q_LOWER, HAND_Q_UPPER
+
+    current = mpc.task.world.hand_target
+    targets = np.clip(current + np.cumsum(plan, axis=0), HAND_Q_LOWER, HAND_Q_UPPER)[None]
+    qpos, qvel = mpc.predict(targets, noise)
+    terms = mpc.terms(qpos, qvel, np.repeat(targets, len(noise), axis=0), mpc.task.goal, start=mpc._now())
+    return float(mpc._weighted(terms["safety"]).mean())
+
+
+def test_plans_scored_under_the_action_noise_are_safer_under_it():
+    """Safety terms only: the robust planner (8 draws of the task's own noise, the same for every candidate) picks
+    plans with a lower expected drop/slip cost than the planner that sees the mean target, on its own draws and on
+    fresh ones."""
+    task = noisy_task(seed=0)
+    task.reset()
+    only_safety = dict(rollouts=8, w_pos=0, w_rot=0, w_hand=0, w_reach=0, w_action=0, w_slip=1.0)
+    plain = MPCExpert(cfg=MPCConfig(**only_safety))
+    robust = MPCExpert(cfg=MPCConfig(noise_draws=8, **only_safety))
+    plain.attach(task, seed=1)
+    robust.attach(task, seed=1)
+    judge = np.random.default_rng(99)
+    fresh = np.zeros(2)
+    for _ in range(3):
+        act(plain, task)
+        act(robust, task)
+        own = robust.last_noise
+        assert own.shape == (8, 2, 16) and np.std(own) == pytest.approx(0.05, rel=0.2)  # the task's std
+        assert safety_cost(plain, robust._plan, own) <= safety_cost(plain, plain._plan, own) + 1e-9
+        noise = judge.normal(0.0, 0.05, size=(16, 2, 16))
+        fresh += [safety_cost(plain, plain._plan, noise), safety_cost(plain, robust._plan, noise)]
+        task.step_targets(task.world.hand_target)
+    assert fresh[1] < 0.85 * fresh[0]
+    # the noise model is the task's: without action noise the robust planner is the plain one
+    quiet = toy_task()
+    quiet.reset()
+    robust.attach(quiet, seed=1)
+    act(robust, quiet)
+    assert robust.last_noise is None
+
+
+def test_the_grip_constraint_ranks_a_grip_losing_plan_after_a_grip_keeping_one():
+    """Two candidates, holding and opening the hand, the opening one made the cheaper: the plain planner takes it,
+    the constrained one (grip floor, fingertip contacts kept) holds."""
+    from controller.grasps.hold import CLOSING_DIRECTION
+
+    task = toy_task()
+    task.reset()
+    h = 2
+    hold, opening = np.zeros((h, 16)), np.broadcast_to(-0.1 * CLOSING_DIRECTION, (h, 16)).copy()
+    chosen = {}
+    for name, extra in {"plain": {}, "floor": {"grip_floor_frac": 0.8}, "contacts": {"keep_contacts": True}}.items():
+        mpc = MPCExpert(cfg=MPCConfig(rollouts=4, horizon_steps=h, **extra))
+        mpc.attach(task, seed=0)
+        mpc._candidates = lambda current, goal_q: np.stack([hold, opening])
+        mpc.robust_cost = lambda terms, plans, k: np.array([10.0, 1.0])  # opening is the cheaper
+        targets = act(mpc, task)
+        chosen[name] = "hold" if np.allclose(targets, task.world.hand_target) else "opening"
+        if name != "plain":
+            assert mpc.last_violation == 0.0
+    assert chosen == {"plain": "opening", "floor": "hold", "contacts": "hold"}
+
+
+def test_bench_mpc_times_the_robust_planner_beside_the_plain_one_on_the_same_states():
+    from teleop_app.benchmarks import UsageError
+    from teleop_app.benchmarks.mpc import Config, run
+
+    r = run(Config(seconds=0.5, rollouts=4, horizon_steps=1, mpc=("noise_draws=3", "plan_timestep_s=0.004"),
+                   compare=("noise_draws=0",)))
+    assert r["physics_steps_per_plan"] == 4 * 3 * 25 and r["noise_draws"] == 3 and r["plan_timestep_s"] == 0.004
+    assert r["compare_plan_ms_p50"] > 0 and r["plan_over_compare"] > 1.0  # 3 draws of half the steps: ~1.5x
+    with pytest.raises(UsageError, match="no_such"):
+        run(Config(seconds=0.2, compare=("no_such=1",)))
