@@ -91,11 +91,15 @@ def compare_results(result_a: dict, result_b: dict, cond_a: Condition | None = N
                     cond_b: Condition | None = None) -> dict:
     """B against A on their shared episode indices: paired differences of hold (s) and goals, and win counts.
 
-    Raises ValueError if the files are not the same episodes (seed, object, noise, cap, wrist, DR, expert differ)
+    Raises ValueError if the files are not the same episodes (seed, object, noise, cap, wrist, DR, task overrides,
+    expert differ)
     or share none.
     """
     ca, cb = result_a["config"], result_b["config"]
     differ = [k for k in SAME_TASK_KEYS if ca.get(k) != cb.get(k)]
+    # the task overrides (the yardstick's randomization); results before they existed had none
+    if list(ca.get("task") or []) != list(cb.get("task") or []):
+        differ.append("task")
     if differ:
         raise ValueError("not the same episodes: " + ", ".join(f"{k} {ca.get(k)!r} vs {cb.get(k)!r}" for k in differ))
     caches_a, caches_b = result_a.get("grasp_caches") or {}, result_b.get("grasp_caches") or {}

@@ -41,6 +41,10 @@ def test_only_shared_episodes_of_the_same_task_are_paired():
         compare_results(a, _result([1.0], [0], seed=100))
     with pytest.raises(ValueError, match="noise_rad"):
         compare_results(a, _result([1.0], [0], noise_rad=0.1))
+    quiet = _result([1.0], [0], task=["randomization.action_noise_std=0.005"])
+    with pytest.raises(ValueError, match="task"):
+        compare_results(a, quiet)
+    assert compare_results(a, _result([1.0], [0], task=[]))["episodes"] == 1  # none given = none
     with pytest.raises(ValueError, match="no assisted@0.3"):
         compare_results(a, b, Condition.parse("0.3"))
     with pytest.raises(ValueError, match="condition"):
