@@ -407,7 +407,8 @@ class MPCExpert:
         ms = np.asarray(self.plan_ms or [0.0])
         return {"plan_ms_p50": float(np.median(ms)), "plan_ms_p99": float(np.percentile(ms, 99)),
                 "real_time_factor": float(100.0 / max(np.median(ms), 1e-9)), "calls": len(self.plan_ms),
-                "rollouts": self.cfg.rollouts, "horizon_s": 0.1 * self.cfg.horizon_steps}
+                "rollouts": self.cfg.rollouts, "horizon_s": 0.1 * self.cfg.horizon_steps,
+                "noise_draws": self.cfg.noise_draws}
 
 
 def _batch_matrix(q: np.ndarray) -> np.ndarray:
