@@ -7,7 +7,7 @@ import pytest
 
 from controller.experts.anygrasp_env import AnygraspConfig, AnygraspTask, WristConfig, goal_features
 from controller.experts.loading import check_expert, load_expert
-from controller.experts.mpc import MPCConfig, MPCExpert
+from controller.experts.mpc import PLAIN_MPC, MPCConfig, MPCExpert
 from controller.grasps import SHIPPED_GRASP_DIR, GraspCache
 
 
@@ -16,6 +16,15 @@ def toy_task(seed: int = 0) -> AnygraspTask:
     cfg = AnygraspConfig(domain_randomization=False, validate_start_s=0.0, episode_len_s=2.0,
                          wrist=WristConfig(orientation="palm_up", moving=False))
     return AnygraspTask(cfg, cache, seed=seed)
+
+
+def plain_config(**kw) -> MPCConfig:
+    """The planner before robust planning (the mean target only, no grasp constraint), with `kw` on top."""
+    import dataclasses
+
+    from teleop_app.overrides import apply_overrides
+
+    return dataclasses.replace(apply_overrides(MPCConfig(), list(PLAIN_MPC)), **kw)
 
 
 def act(expert, task):
@@ -27,7 +36,7 @@ def act(expert, task):
 def test_predictions_match_the_simulator_without_randomization():
     task = toy_task()
     task.reset()
-    mpc = MPCExpert(cfg=MPCConfig(rollouts=4, horizon_steps=1))
+    mpc = MPCExpert(cfg=MPCConfig(rollouts=4, horizon_steps=1, plan_timestep_s=0.0))  # the world's own physics
     mpc.attach(task, seed=0)
     o = task.world.layout.object_qpos
     for _ in range(5):
@@ -131,8 +140,8 @@ def test_plans_scored_under_the_action_noise_are_safer_under_it():
     task = noisy_task(seed=0)
     task.reset()
     only_safety = dict(rollouts=8, w_pos=0, w_rot=0, w_hand=0, w_reach=0, w_action=0, w_slip=1.0)
-    plain = MPCExpert(cfg=MPCConfig(**only_safety))
-    robust = MPCExpert(cfg=MPCConfig(noise_draws=8, **only_safety))
+    plain = MPCExpert(cfg=plain_config(**only_safety))
+    robust = MPCExpert(cfg=plain_config(noise_draws=8, **only_safety))
     plain.attach(task, seed=1)
     robust.attach(task, seed=1)
     judge = np.random.default_rng(99)
@@ -166,7 +175,7 @@ def test_the_grip_constraint_ranks_a_grip_losing_plan_after_a_grip_keeping_one()
     hold, opening = np.zeros((h, 16)), np.broadcast_to(-0.1 * CLOSING_DIRECTION, (h, 16)).copy()
     chosen = {}
     for name, extra in {"plain": {}, "floor": {"grip_floor_frac": 0.8}, "contacts": {"keep_contacts": True}}.items():
-        mpc = MPCExpert(cfg=MPCConfig(rollouts=4, horizon_steps=h, **extra))
+        mpc = MPCExpert(cfg=plain_config(rollouts=4, horizon_steps=h, **extra))
         mpc.attach(task, seed=0)
         mpc._candidates = lambda current, goal_q: np.stack([hold, opening])
         mpc.robust_cost = lambda terms, plans, k: np.array([10.0, 1.0])  # opening is the cheaper
