@@ -155,6 +155,8 @@ class MPCExpert:
         self.last_violation = 0.0  # the chosen plan's (0: it keeps the grasp constraint)
         self.last_noise: np.ndarray | None = None  # the action-noise draws the last plan was scored under
         self.plan_ms: list[float] = []
+        self.last_plan_cpu_ms = 0.0
+        self.plan_cpu_ms: list[float] = []
 
     def attach(self, task, seed: int | None = None) -> None:
         """Plan for this AnygraspTask (its world's model, state, wrist motion and goal) from now on; `seed` reseeds
@@ -162,6 +164,7 @@ class MPCExpert:
         self.task = task
         self._plan = None
         self.plan_ms = []
+        self.plan_cpu_ms = []
         if seed is not None:
             self.rng = np.random.default_rng([seed, 23])
         self._start_grip = None  # the start grasp's, settled: set at the first plan
@@ -189,10 +192,14 @@ class MPCExpert:
             raise RuntimeError("MPCExpert.act before attach(task): the MPC expert plans on a task's simulator state")
         if np.asarray(obs).ndim != 1:
             raise ValueError("MPCExpert plans for one task: obs must be one proprioception history (288,)")
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         targets = self._plan_step()
         self.last_plan_ms = 1e3 * (time.perf_counter() - t0)
+        # CPU time of this thread (mujoco.rollout runs in it with threads=1): what the plan costs one core, whatever
+        # else the machine runs
+        self.last_plan_cpu_ms = 1e3 * (time.thread_time() - c0)
         self.plan_ms.append(self.last_plan_ms)
+        self.plan_cpu_ms.append(self.last_plan_cpu_ms)
         return targets
 
     # ---- planning ------------------------------------------------------------------------------------------------
@@ -408,9 +415,12 @@ class MPCExpert:
         return self.robust_cost(self.terms(qpos, qvel, targets, goal), plans, 1)
 
     def planning_stats(self) -> dict:
-        """Planning cost since attach(): ms per control step (median, p99), the real-time factor on this thread."""
+        """Planning cost since attach(): wall ms per control step (median, p99), the real-time factor on this thread,
+        and the thread's CPU ms per step (the cost on one core when the machine is loaded)."""
         ms = np.asarray(self.plan_ms or [0.0])
+        cpu = np.asarray(self.plan_cpu_ms or [0.0])
         return {"plan_ms_p50": float(np.median(ms)), "plan_ms_p99": float(np.percentile(ms, 99)),
+                "plan_cpu_ms_p50": float(np.median(cpu)), "plan_cpu_ms_p99": float(np.percentile(cpu, 99)),
                 "real_time_factor": float(100.0 / max(np.median(ms), 1e-9)), "calls": len(self.plan_ms),
                 "rollouts": self.cfg.rollouts, "horizon_s": 0.1 * self.cfg.horizon_steps,
                 "noise_draws": self.cfg.noise_draws}

@@ -1,7 +1,8 @@
 """MPC expert planning cost: ms per control step on one core, the real-time factor, and the overhead of the planner
 over the physics it rolls out (both measured in the same run, so the ratio holds on any CPU). With `compare`, a second
 planner (MPCConfig overrides, e.g. the non-robust one: ["noise_draws=0"]) plans from the same states every 5th
-step, so the two planners' ms are paired under the same load."""
+step, so the two planners' costs are paired. The ratios and `plan_cpu_ms_*` are the planning thread's CPU time (one
+core's cost even on a loaded machine); `plan_ms_*` and `real_time_factor` are wall time."""
 
 from __future__ import annotations
 
@@ -47,11 +48,11 @@ def _bare_physics_ms(task: AnygraspTask, model: mujoco.MjModel, rollouts: int, n
     spec = mujoco.mjtState.mjSTATE_INTEGRATION.value
     state = np.empty(mujoco.mj_stateSize(m, spec))
     mujoco.mj_getState(m, d, state, spec)
-    t0 = time.perf_counter()
+    t0 = time.thread_time()  # CPU time: the same clock as the planner's plan_cpu_ms
     for _ in range(rollouts):
         mujoco.mj_setState(m, scratch, state, spec)
         mujoco.mj_step(m, scratch, nstep=nstep)
-    return 1e3 * (time.perf_counter() - t0)
+    return 1e3 * (time.thread_time() - t0)
 
 
 def run(cfg: Config) -> dict:
@@ -84,10 +85,10 @@ def run(cfg: Config) -> dict:
             bare.append(_bare_physics_ms(task, plan_model, trajectories, nstep))
             g = goal_features(obs, pos, quat, *task.goal)
             q = mpc.act(obs, g)
-            plan.append(mpc.last_plan_ms)
+            plan.append(mpc.last_plan_cpu_ms)
             if second is not None:  # plans from the same state; its targets are not applied
                 second.act(obs, g)
-                compared.append(second.last_plan_ms)
+                compared.append(second.last_plan_cpu_ms)
         else:
             q = mpc.act(obs, goal_features(obs, pos, quat, *task.goal))
         info = task.step_targets(q)
@@ -97,7 +98,9 @@ def run(cfg: Config) -> dict:
     overhead = float(np.median(np.asarray(plan) / np.asarray(bare)))  # paired: each plan against its own physics
     result = {
         "plan_ms_p50": stats["plan_ms_p50"], "plan_ms_p99": stats["plan_ms_p99"],
+        "plan_cpu_ms_p50": stats["plan_cpu_ms_p50"], "plan_cpu_ms_p99": stats["plan_cpu_ms_p99"],
         "real_time_factor": stats["real_time_factor"],
+        "cpu_real_time_factor": float(100.0 / max(stats["plan_cpu_ms_p50"], 1e-9)),
         "bare_physics_ms_p50": float(np.median(bare)), "planner_over_physics": overhead,
         "physics_steps_per_plan": nstep * trajectories, "rollouts": cfg.rollouts, "horizon_s": stats["horizon_s"],
         "control_steps": stats["calls"], "dropped": bool(info.dropped),
@@ -105,7 +108,7 @@ def run(cfg: Config) -> dict:
         "noise_draws": acting.noise_draws, "plan_timestep_s": acting.plan_timestep_s or float(task.world.model.opt.timestep),
     }
     if second is not None:
-        result["compare_plan_ms_p50"] = float(np.median(compared))
+        result["compare_plan_cpu_ms_p50"] = float(np.median(compared))
         result["plan_over_compare"] = float(np.median(np.asarray(plan) / np.asarray(compared)))  # paired
     log.info("mpc bench: %.1f ms per plan (p99 %.1f), real-time factor %.2f, %.2fx the bare physics",
              result["plan_ms_p50"], result["plan_ms_p99"], result["real_time_factor"], overhead)

@@ -193,6 +193,6 @@ def test_bench_mpc_times_the_robust_planner_beside_the_plain_one_on_the_same_sta
     r = run(Config(seconds=0.5, rollouts=4, horizon_steps=1, mpc=("noise_draws=3", "plan_timestep_s=0.004"),
                    compare=("noise_draws=0",)))
     assert r["physics_steps_per_plan"] == 4 * 3 * 25 and r["noise_draws"] == 3 and r["plan_timestep_s"] == 0.004
-    assert r["compare_plan_ms_p50"] > 0 and r["plan_over_compare"] > 1.0  # 3 draws of half the steps: ~1.5x
+    assert r["compare_plan_cpu_ms_p50"] > 0 and r["plan_cpu_ms_p50"] > 0 and r["plan_over_compare"] > 1.0  # 3 draws of half the steps: ~1.5x
     with pytest.raises(UsageError, match="no_such"):
         run(Config(seconds=0.2, compare=("no_such=1",)))
