@@ -57,7 +57,7 @@ class MPCConfig:
     # grip: how hard the fingers press, sum over joints of (target - q) along the closing direction. A finger that
     # moves freely reaches its target (no press); one stopped by the object presses. Below grip_min_rad it costs.
     w_grip: float = 4.0
-    grip_min_rad: float = 0.6  # 2 rad (before the robust planner) squeezed grasps out: docs/dexgen-diagnostics.md
+    grip_min_rad: float = 2.0  # ROBUST_MPC asks 0.6 (2 rad squeezed grasps out without perturbations: diagnostics)
     w_reach: float = 5.0  # bonus (negative cost) for a state that passes the task's reach test of the goal
     w_action: float = 0.1  # (target step / max_step_rad)^2 per joint, mean over joints
     terminal_weight: float = 3.0  # the last state of the horizon counts this many times
@@ -65,25 +65,27 @@ class MPCConfig:
     scripted_gain: float = 0.5
     scripted_squeeze_rad: float = 0.15
     tighten_rad: float = 0.05  # the tighten candidate's step along the fingers' closing direction
-    # robust planning: K draws of the task's action noise per plan (0: the mean target only, the planner before
-    # 2026-12-22's second session; its settings: PLAIN_MPC)
-    noise_draws: int = 4
-    risk_lambda: float = 1.0  # + lambda x std over the draws of the safety terms (velocity, slip, grip, drop)
+    # robust planning: K draws of the task's action noise per plan (0: the mean target only). Off by default: the
+    # robust settings (ROBUST_MPC) held longer on seeds 0-5 but failed their confirmation on 100-107 (diagnostics)
+    noise_draws: int = 0
+    risk_lambda: float = 0.0  # + lambda x std over the draws of the safety terms (velocity, slip, grip, drop)
     # slip: (object displacement in the hand frame since now / slip_scale_m)^2 per period; sees a slip as it starts
-    w_slip: float = 1.0
+    w_slip: float = 0.0
     slip_scale_m: float = 0.005
     # the grip constraint: a plan is infeasible if its grip (mean over draws) falls below
     # max(grip_floor_frac x the start grasp's grip, grip_floor_rad) in any period, ...
-    grip_floor_frac: float = 0.8
+    grip_floor_frac: float = 0.0
     grip_floor_rad: float = 0.0
-    keep_contacts: bool = True  # ... or if it loses a fingertip contact the present state has (at the horizon's end)
+    keep_contacts: bool = False  # ... or if it loses a fingertip contact the present state has (at the horizon's end)
     # the planning model's physics timestep (0: the world's own); 0.004 costs ~1/1.5 of 0.002 (bench mpc_physics)
-    plan_timestep_s: float = 0.004
+    plan_timestep_s: float = 0.0
 
 
-# The planner before robust planning (MPCConfig overrides): the mean target only, the grip a cost asking 2 rad.
-PLAIN_MPC: tuple[str, ...] = ("noise_draws=0", "risk_lambda=0", "w_slip=0", "grip_floor_frac=0", "grip_floor_rad=0",
-                              "keep_contacts=false", "plan_timestep_s=0", "grip_min_rad=2")
+# The robust planner of docs/dexgen-diagnostics.md as MPCConfig overrides (`eval diagnose`'s `mpc` and `variants`,
+# `bench mpc`'s `mpc` and `compare`): 4 draws of the task's action noise, risk 1, a 4 ms planning step, the
+# grip floor at 0.8 x the start grasp's, fingertip contacts kept, the grip term asking 0.6 rad, the slip term.
+ROBUST_MPC: tuple[str, ...] = ("noise_draws=4", "risk_lambda=1", "plan_timestep_s=0.004", "grip_floor_frac=0.8",
+                               "keep_contacts=true", "grip_min_rad=0.6", "w_slip=1")
 
 _CONTROL_SPEC = int(mujoco.mjtState.mjSTATE_CTRL.value | mujoco.mjtState.mjSTATE_MOCAP_POS.value
                     | mujoco.mjtState.mjSTATE_MOCAP_QUAT.value | mujoco.mjtState.mjSTATE_XFRC_APPLIED.value)

@@ -7,7 +7,7 @@ import pytest
 
 from controller.experts.anygrasp_env import AnygraspConfig, AnygraspTask, WristConfig, goal_features
 from controller.experts.loading import check_expert, load_expert
-from controller.experts.mpc import PLAIN_MPC, MPCConfig, MPCExpert
+from controller.experts.mpc import ROBUST_MPC, MPCConfig, MPCExpert
 from controller.grasps import SHIPPED_GRASP_DIR, GraspCache
 
 
@@ -19,12 +19,8 @@ def toy_task(seed: int = 0) -> AnygraspTask:
 
 
 def plain_config(**kw) -> MPCConfig:
-    """The planner before robust planning (the mean target only, no grasp constraint), with `kw` on top."""
-    import dataclasses
-
-    from teleop_app.overrides import apply_overrides
-
-    return dataclasses.replace(apply_overrides(MPCConfig(), list(PLAIN_MPC)), **kw)
+    """The default planner (the mean target only, no grasp constraint), with `kw` on top."""
+    return MPCConfig(**kw)
 
 
 def act(expert, task):
@@ -184,6 +180,14 @@ def test_the_grip_constraint_ranks_a_grip_losing_plan_after_a_grip_keeping_one()
         if name != "plain":
             assert mpc.last_violation == 0.0
     assert chosen == {"plain": "opening", "floor": "hold", "contacts": "hold"}
+
+
+def test_the_robust_settings_are_mpc_config_overrides():
+    from teleop_app.overrides import apply_overrides
+
+    cfg = apply_overrides(MPCConfig(), list(ROBUST_MPC))
+    assert (cfg.noise_draws, cfg.plan_timestep_s, cfg.keep_contacts, cfg.grip_floor_frac) == (4, 0.004, True, 0.8)
+    assert MPCConfig().noise_draws == 0  # the default plans on the mean target
 
 
 def test_bench_mpc_times_the_robust_planner_beside_the_plain_one_on_the_same_states():
