@@ -205,7 +205,17 @@ class MPCExpert:
         return targets
 
     # ---- planning ------------------------------------------------------------------------------------------------
-    def _candidates(self, current: np.ndarray, goal_q: np.ndarray) -> np.ndarray:
+    @property
+    def plan(self) -> np.ndarray | None:
+        """The last chosen plan (horizon × 16 target steps), None before the first."""
+        return self._plan
+
+    @property
+    def plan_model(self) -> mujoco.MjModel:
+        """The model the rollouts run on: the world's, or its copy at the planning timestep."""
+        return self._plan_model if self._plan_model is not None else self.task.world.model
+
+    def candidates(self, current: np.ndarray, goal_q: np.ndarray) -> np.ndarray:
         """(N, H, 16) target steps: hold, the shifted previous plan, the scripted step, and noisy variants."""
         c, h = self.cfg, self.cfg.horizon_steps
         hold = np.zeros((h, 16))
@@ -230,7 +240,7 @@ class MPCExpert:
         task = self.task
         current = task.world.hand_target
         goal_pos, goal_quat, goal_q = task.goal
-        plans = self._candidates(current, goal_q)
+        plans = self.candidates(current, goal_q)
         # Absolute targets per control period, clipped to the joint range as World.set_hand_target does; the steps
         # the hand will really be asked for are what the action cost sees.
         targets = np.clip(current + np.cumsum(plans, axis=1), HAND_Q_LOWER, HAND_Q_UPPER)  # (N, H, 16)
@@ -238,7 +248,7 @@ class MPCExpert:
         noise = self.last_noise = self.noise_draws()
         qpos, qvel = self.predict(targets, noise)  # (N·K, H, ·), plan-major
         n, k = len(plans), 1 if noise is None else len(noise)
-        now = self._now()
+        now = self.state_now()
         terms = self.terms(qpos, qvel, np.repeat(targets, k, axis=0), (goal_pos, goal_quat, goal_q), start=now)
         cost = self.robust_cost(terms, plans, k)
         violation = self.violation(terms, qpos, k, now) if self.constrained else np.zeros(n)
@@ -264,7 +274,7 @@ class MPCExpert:
             raise RuntimeError(f"action noise redrawn every {period} s, the planner's periods are control periods")
         return self.rng.normal(0.0, std, size=(c.noise_draws, c.horizon_steps, 16))
 
-    def _now(self) -> dict:
+    def state_now(self) -> dict:
         """The present state's object position in the hand frame, grip and fingertip contacts."""
         w = self.task.world
         lay = w.layout
@@ -354,7 +364,7 @@ class MPCExpert:
             safety = safety + c.w_slip * (drift / c.slip_scale_m) ** 2
         return {"goal": goal_cost, "safety": safety, "grip": grip, "far": far}
 
-    def _weighted(self, per_step: np.ndarray) -> np.ndarray:
+    def weighted(self, per_step: np.ndarray) -> np.ndarray:
         weights = np.ones(per_step.shape[-1])
         weights[-1] = self.cfg.terminal_weight
         return per_step @ weights
@@ -363,8 +373,8 @@ class MPCExpert:
         """(N,) cost of N plans from terms of their N·K rollouts (plan-major): the mean over the K draws of the
         horizon's cost, plus risk_lambda x the std over the draws of the safety part, plus the action cost."""
         n = len(plans)
-        goal = self._weighted(terms["goal"]).reshape(n, k)
-        safety = self._weighted(terms["safety"]).reshape(n, k)
+        goal = self.weighted(terms["goal"]).reshape(n, k)
+        safety = self.weighted(terms["safety"]).reshape(n, k)
         action = self.cfg.w_action * np.mean((plans / self.cfg.max_step_rad) ** 2, axis=-1).sum(axis=1)
         return (goal + safety).mean(axis=1) + self.cfg.risk_lambda * safety.std(axis=1) + action
 
@@ -372,7 +382,7 @@ class MPCExpert:
         """(N,) how far each plan breaks the grasp constraint (0: it keeps it): the grip's shortfall below the floor
         (mean over draws, worst period; in units of the floor) + the fingertip contacts of the present state it
         loses by the horizon's end + the fraction of draws in which the object nears the drop distance. `now`:
-        the present state (`_now()`)."""
+        the present state (`state_now()`)."""
         c = self.cfg
         n = len(terms["grip"]) // k
         if self._start_grip is None:

@@ -72,7 +72,7 @@ def run(cfg: Config) -> dict:
     if other is not None:
         second = MPCExpert(cfg=other)
         second.attach(task, seed=cfg.seed)
-    plan_model = mpc._plan_model if mpc._plan_model is not None else task.world.model
+    plan_model = mpc.plan_model
     nstep = cfg.horizon_steps * max(1, round(task.world.cfg.control_dt_s / plan_model.opt.timestep))  # per rollout
     noisy = action_noise_model(task.world)[0] > 0 and acting.noise_draws > 0
     trajectories = cfg.rollouts * (acting.noise_draws if noisy else 1)

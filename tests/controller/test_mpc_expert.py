@@ -125,8 +125,8 @@ def safety_cost(mpc: MPCExpert, plan: np.ndarray, noise: np.ndarray) -> float:
     current = mpc.task.world.hand_target
     targets = np.clip(current + np.cumsum(plan, axis=0), HAND_Q_LOWER, HAND_Q_UPPER)[None]
     qpos, qvel = mpc.predict(targets, noise)
-    terms = mpc.terms(qpos, qvel, np.repeat(targets, len(noise), axis=0), mpc.task.goal, start=mpc._now())
-    return float(mpc._weighted(terms["safety"]).mean())
+    terms = mpc.terms(qpos, qvel, np.repeat(targets, len(noise), axis=0), mpc.task.goal, start=mpc.state_now())
+    return float(mpc.weighted(terms["safety"]).mean())
 
 
 def test_plans_scored_under_the_action_noise_are_safer_under_it():
@@ -147,9 +147,9 @@ def test_plans_scored_under_the_action_noise_are_safer_under_it():
         act(robust, task)
         own = robust.last_noise
         assert own.shape == (8, 2, 16) and np.std(own) == pytest.approx(0.05, rel=0.2)  # the task's std
-        assert safety_cost(plain, robust._plan, own) <= safety_cost(plain, plain._plan, own) + 1e-9
+        assert safety_cost(plain, robust.plan, own) <= safety_cost(plain, plain.plan, own) + 1e-9
         noise = judge.normal(0.0, 0.05, size=(16, 2, 16))
-        fresh += [safety_cost(plain, plain._plan, noise), safety_cost(plain, robust._plan, noise)]
+        fresh += [safety_cost(plain, plain.plan, noise), safety_cost(plain, robust.plan, noise)]
         task.step_targets(task.world.hand_target)
     assert fresh[1] < 0.85 * fresh[0]
     # the noise model is the task's: without action noise the robust planner is the plain one
@@ -173,7 +173,7 @@ def test_the_grip_constraint_ranks_a_grip_losing_plan_after_a_grip_keeping_one()
     for name, extra in {"plain": {}, "floor": {"grip_floor_frac": 0.8}, "contacts": {"keep_contacts": True}}.items():
         mpc = MPCExpert(cfg=plain_config(rollouts=4, horizon_steps=h, **extra))
         mpc.attach(task, seed=0)
-        mpc._candidates = lambda current, goal_q: np.stack([hold, opening])
+        mpc.candidates = lambda current, goal_q: np.stack([hold, opening])
         mpc.robust_cost = lambda terms, plans, k: np.array([10.0, 1.0])  # opening is the cheaper
         targets = act(mpc, task)
         chosen[name] = "hold" if np.allclose(targets, task.world.hand_target) else "opening"
