@@ -462,7 +462,7 @@ class Bus:
                     mine[k] = int(mine.get(k, 0)) + int(v)  # type: ignore[call-overload]
         # What this process's Zenoh refused, where it watches (`dexgen node` on a secured rig): messages per topic
         # and sending role, links per reason.
-        acl, links = zenoh_refusals.counters_for(f"{keys.PREFIX}/{self.rig}/")
+        acl, links = zenoh_refusals.counters_for(self.rig)
         for topic, by_role in acl.items():
             mine = out.setdefault(topic, {})
             mine["zenoh_refused"] = by_role

@@ -30,6 +30,7 @@ from dataclasses import dataclass
 
 import zenoh
 
+from . import keys
 from .counters import RateLimitedLog
 
 log = logging.getLogger(__name__)
@@ -200,14 +201,14 @@ def watching() -> RefusalCounts | None:
     return None if _tap is None else _tap.counts
 
 
-def counters_for(rig_prefix: str) -> tuple[dict[str, dict[str, int]], dict[str, int]]:
-    """({topic: {role: messages dropped}} for keys under rig_prefix, {reason: links refused}); empty when not
-    watching. Keys of other rigs (a stranger's guess) count under their full key."""
+def counters_for(rig: str) -> tuple[dict[str, dict[str, int]], dict[str, int]]:
+    """({topic: {role: messages dropped}} for the rig's keys, {reason: links refused}); empty when not watching.
+    Keys of other rigs (a stranger's guess) count under their full key."""
     counts = watching()
     if counts is None:
         return {}, {}
     per_topic: dict[str, dict[str, int]] = {}
     for (key, role), n in counts.acl().items():
-        topic = key[len(rig_prefix):] if key.startswith(rig_prefix) else key
-        per_topic.setdefault(topic, {})[role] = per_topic.get(topic, {}).get(role, 0) + n
+        by_role = per_topic.setdefault(keys.topic_of(key, rig) or key, {})
+        by_role[role] = by_role.get(role, 0) + n
     return per_topic, counts.handshake()
