@@ -189,14 +189,22 @@ def test_dexgen_node_console_starts_and_beats(tmp_path):
          "--set", "port=0", "--set", "state_file=", "--set", "adopt_wait_s=0", "--set", f"study={tmp_path / 'st'}"],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
     )
+    lines: list[str] = []
+    reader = threading.Thread(target=lambda: lines.extend(proc.stdout), daemon=True)  # read while it runs
+    reader.start()
     try:
         hb = wait_for(lambda: health.get(2.0), 40.0)
         assert hb is not None, "the console node never sent a heartbeat"
         assert hb["status"].startswith("ok")
+        # Its heartbeat starts before it serves the page and logs the address: wait for that line (a loaded
+        # machine can take a while between the two), rather than stop it in between.
+        wait_for(lambda: any("console: open http://" in ln for ln in lines), 20.0)
     finally:
         proc.terminate()
-        out, _ = proc.communicate(timeout=15)
+        proc.wait(timeout=15)
+        reader.join(5.0)
         test_bus.close()
+    out = "".join(lines)
     assert "console: open http://127.0.0.1:" in out
     assert proc.returncode == 0, out[-2000:]
     assert (tmp_path / "st" / "study.json").is_file(), "the missing study was not created"
