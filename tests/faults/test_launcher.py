@@ -111,6 +111,16 @@ time.sleep(600)
 """
 
 
+def _autogroup(pid: int) -> str:
+    """The process's autogroup name, or '' where the kernel has none (the file is missing or empty)."""
+    try:
+        with open(f"/proc/{pid}/autogroup") as f:
+            words = f.read().split()
+    except OSError:
+        return ""
+    return words[0] if words else ""
+
+
 def test_each_node_runs_in_a_session_of_its_own_and_ends_with_a_killed_launcher(tmp_path):
     """Own sessions (so the kernel's autogroup scheduler gives each node a CPU share of its own, beside a browser or
     a busy program) must not leave orphans: a SIGKILLed launcher, which cannot stop anything, still takes its nodes
@@ -129,8 +139,9 @@ def test_each_node_runs_in_a_session_of_its_own_and_ends_with_a_killed_launcher(
         node = json.loads(report.read_text())["node"]
         assert wait_for(lambda: (tmp_path / "x.dgrec").exists(), 60.0), "the node never ran"
         assert os.getsid(node) == node != os.getsid(launcher.pid)  # a session (and autogroup) of its own
-        with open(f"/proc/{node}/autogroup") as f, open(f"/proc/{launcher.pid}/autogroup") as g:
-            assert f.read().split()[0] != g.read().split()[0]
+        node_group, launcher_group = _autogroup(node), _autogroup(launcher.pid)
+        if node_group and launcher_group:  # kernels without autogroup scheduling (CONFIG_SCHED_AUTOGROUP) show none
+            assert node_group != launcher_group
         launcher.kill()  # SIGKILL: no shutdown runs
         launcher.wait(10.0)
 
