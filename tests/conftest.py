@@ -32,11 +32,10 @@ def _bus_credentials_home(tmp_path_factory):
 
 
 def find_hand_video() -> Path | None:
-    """$DEXGEN_HAND_VIDEO, else shared/reference/ beside the repository (or beside its parent, for a worktree)."""
+    """$DEXGEN_HAND_VIDEO, else the copy shipped in recordings/video/ (dex-retargeting's MIT-licensed example)."""
     env = os.environ.get("DEXGEN_HAND_VIDEO")
     candidates = [Path(env)] if env else []
-    candidates += [REPO.parent / "shared" / "reference" / VIDEO_NAME,
-                   REPO.parent.parent / "shared" / "reference" / VIDEO_NAME]
+    candidates.append(REPO / "recordings" / "video" / VIDEO_NAME)
     return next((p for p in candidates if p.is_file()), None)
 
 
@@ -53,8 +52,8 @@ def rig_state_dir(tmp_path_factory, monkeypatch):
 def hand_video() -> Path:
     path = find_hand_video()
     if path is None:
-        pytest.skip(f"the real hand video ({VIDEO_NAME}, dex-retargeting's example) is not beside the repository: "
-                    "no ../shared/reference/ and no $DEXGEN_HAND_VIDEO")
+        pytest.fail(f"the real hand video ({VIDEO_NAME}, dex-retargeting's example, shipped in recordings/video/) is "
+                    "missing: neither recordings/video/ nor $DEXGEN_HAND_VIDEO has it")
     return path
 
 

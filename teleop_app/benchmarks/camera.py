@@ -13,6 +13,7 @@ import logging
 import os
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, ClassVar
 
 import numpy as np
@@ -20,6 +21,7 @@ import numpy as np
 from teleop_app.benchmarks import UsageError, at_least, with_targets
 from teleop_app.bus import Bus, find_free_base_port, keys
 from teleop_app.glove.camera import CameraConfig, FrameReader, HandFramer, HandTracker, source_name
+from teleop_app.recording.paths import SHIPPED_HAND_VIDEO
 from teleop_app.topology import NODE_TABLE, TopologyConfig
 
 log = logging.getLogger(__name__)
@@ -36,7 +38,7 @@ def _pin(cores: int) -> list[int]:
 
 @dataclass
 class Config:
-    video: str = ""  # the hand video to track (required), e.g. dex-retargeting's human_hand_video.mp4
+    video: str = SHIPPED_HAND_VIDEO  # the hand video to track (default: dex-retargeting's, shipped in recordings/video)
     cores: int = 1  # pin to this many CPUs (0 = all)
     max_frames: int = 0  # time only the first N frames (0 = all)
     warmup_frames: int = 10
@@ -47,8 +49,9 @@ class Config:
 def run(bench: Config) -> dict[str, Any]:
     """Track `video` (every frame, or the first max_frames) and report fps, per-frame times and tracking counts."""
     if not bench.video:
-        raise UsageError("needs --set video=FILE (a hand video, e.g. dex-retargeting's "
-                         "example/vector_retargeting/data/human_hand_video.mp4)")
+        raise UsageError("needs --set video=FILE (a hand video, e.g. recordings/video/human_hand_video.mp4)")
+    if not Path(bench.video).is_file():
+        raise UsageError(f"no video file {bench.video}")
     video, cores, max_frames, warmup_frames = bench.video, bench.cores, bench.max_frames, bench.warmup_frames
     cfg = dataclasses.replace(bench.camera, video=video, realtime=False, loop=False)
     pinned = _pin(cores)

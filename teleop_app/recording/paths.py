@@ -5,6 +5,8 @@ from pathlib import Path
 
 # The repository's recordings/ folder; a deployment passes its own folder instead.
 DEFAULT_RECORDINGS_ROOT = Path(__file__).resolve().parents[2] / "recordings"
+# A real hand video (dex-retargeting's example, MIT; its licence beside it): the camera bench's and tests' default.
+SHIPPED_HAND_VIDEO = str(DEFAULT_RECORDINGS_ROOT / "video" / "human_hand_video.mp4")
 
 
 class UnsafePathError(ValueError):
