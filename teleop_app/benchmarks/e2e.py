@@ -30,7 +30,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from teleop_app import profiling
-from teleop_app.benchmarks import ProcessBenchConfig, UsageError, at_most, check_secure, format_targets, with_targets
+from teleop_app.benchmarks import ProcessBenchConfig, at_most, format_targets, with_targets
 from teleop_app.benchmarks.zenoh_floor import ZenohFloor
 from teleop_app.bus import Bus, find_free_base_port, keys
 from teleop_app.launcher import LaunchConfig, Launcher, NodeSpec
@@ -157,10 +157,6 @@ class Config(ProcessBenchConfig):
 
 def run(cfg: Config) -> dict[str, Any]:
     """Start robot, retargeter and guidance processes, publish glove frames, time both paths; returns figures."""
-    try:
-        check_secure(cfg.secure)  # again: `--set` overrides land after __post_init__'s check
-    except ValueError as exc:
-        raise UsageError(str(exc)) from None
     seconds_raw, seconds_assisted, warmup_s = cfg.seconds_raw, cfg.seconds_assisted, cfg.warmup_s
     start_timeout_s, rate_hz, with_arm = cfg.start_timeout_s, cfg.rate_hz, cfg.with_arm
     checkpoint, camera_video = cfg.checkpoint, cfg.camera_video

@@ -38,7 +38,10 @@ def test_a_met_target_exits_0_and_a_missed_one_exits_1_naming_it():
 
 def test_usage_errors_exit_2():
     assert run_cli(["bench", "wrist_ik", "--set", "no_such_key=1"], parse=False)[0] == 2
-    assert run_cli(["bench", "camera", "--json"], parse=False)[0] == 2  # needs a video
+    assert run_cli(["bench", "camera", "--json", "--set", "video="], parse=False)[0] == 2  # needs a video
+    # A config's own checks hold for `--set` values too (they ran before the overrides only, once).
+    for what in ("bus", "e2e"):
+        assert run_cli(["bench", what, "--json", "--set", "secure=nope"], parse=False)[0] == 2
     assert run_cli(["bench", "all", "--set", "n_rtt=5"], parse=False)[0] == 2  # `all` needs NAME.KEY
     assert run_cli(["bench", "no_such_bench"], parse=False)[0] == 2  # argparse
 

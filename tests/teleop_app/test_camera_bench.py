@@ -2,6 +2,7 @@
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -21,9 +22,16 @@ def test_bench_camera_prints_its_figures(hand_clips):
 
 
 def test_bench_camera_without_a_video_says_what_it_needs():
-    out = subprocess.run([sys.executable, "-m", "teleop_app.cli", "bench", "camera", "--json"],
-                         capture_output=True, text=True, timeout=60)
-    assert out.returncode == 2 and "needs --set video=FILE" in out.stderr
+    for video, why in (("", "needs --set video=FILE"), ("/no/such.mp4", "no video file /no/such.mp4")):
+        out = subprocess.run([sys.executable, "-m", "teleop_app.cli", "bench", "camera", "--json", "--set",
+                              f"video={video}"], capture_output=True, text=True, timeout=60)
+        assert out.returncode == 2 and why in out.stderr
+
+
+def test_bench_camera_defaults_to_the_shipped_hand_video():
+    from teleop_app.benchmarks.camera import Config
+
+    assert Path(Config().video).is_file() and Path(Config().video).parent.name == "video"
 
 
 @pytest.mark.heavy
