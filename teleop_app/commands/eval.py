@@ -183,27 +183,55 @@ def main_prior(args: argparse.Namespace) -> int:
 
 # ---- compare -------------------------------------------------------------------------------------
 def add_compare_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("a", metavar="A.json", help="a `dexgen eval noisy --out` result: the baseline")
-    p.add_argument("b", metavar="B.json", help="another, on the same seeds: the candidate")
-    p.add_argument("--a", dest="cond_a", metavar="COND", help="A's condition: an α (0.2) or a reference name "
-                   "(expert, noisy, hold, filtered); default: A's headline α")
-    p.add_argument("--b", dest="cond_b", metavar="COND", help="B's condition, as --a (default: B's headline α)")
+    p.add_argument("a", metavar="A", help="a `dexgen eval noisy --out` result, or an `eval tasks` result "
+                   "(DIR/eval_tasks.json or DIR): the baseline")
+    p.add_argument("b", metavar="B", help="another of the same kind, on the same seeds: the candidate")
+    p.add_argument("--a", dest="cond_a", metavar="COND", help="noisy: A's condition, an α (0.2) or a reference name "
+                   "(expert, noisy, hold, filtered); default: A's headline α. tasks: the condition both are compared "
+                   "in (teleop+dexgen, the default, or teleop)")
+    p.add_argument("--b", dest="cond_b", metavar="COND", help="noisy: B's condition, as --a (default: B's headline α)")
     p.add_argument("--json", action="store_true", help="print the result as one JSON object")
 
 
 def main_compare(args: argparse.Namespace) -> int:
     # deferred: `dexgen --help` builds every subcommand's parser without loading its engine
-    from teleop_app.evaluation.compare import Condition, compare_results, load_result
+    from teleop_app.evaluation.compare import (
+        Condition,
+        compare_results,
+        compare_tasks_results,
+        is_tasks_result,
+        load_result,
+    )
 
     try:
-        cond_a = Condition.parse(args.cond_a) if args.cond_a else None
-        cond_b = Condition.parse(args.cond_b) if args.cond_b else None
-        out = compare_results(load_result(args.a), load_result(args.b), cond_a, cond_b)
+        result_a, result_b = load_result(args.a), load_result(args.b)
+        if is_tasks_result(result_a) != is_tasks_result(result_b):
+            raise ValueError("one is an eval tasks result and the other an eval noisy result")
+        if is_tasks_result(result_a):
+            if args.cond_b:
+                raise ValueError("eval tasks results are compared in one condition: --a COND only")
+            out = compare_tasks_results(result_a, result_b, args.cond_a or "teleop+dexgen")
+        else:
+            cond_a = Condition.parse(args.cond_a) if args.cond_a else None
+            cond_b = Condition.parse(args.cond_b) if args.cond_b else None
+            out = compare_results(result_a, result_b, cond_a, cond_b)
     except ValueError as e:
         print(f"dexgen eval compare: {e}", file=sys.stderr)
         return 2
     if args.json:
         print(json.dumps(out))
+        return 0
+    if out.get("kind") == "tasks":
+        t = out["ttf"]
+        print(f"B against A in {out['condition']}: {out['trials']} paired trials of {len(out['tasks'])} tasks "
+              f"(seed {out['seed']})")
+        print(f"  successes  {out['successes'][0]} → {out['successes'][1]}")
+        print(f"  time-to-fall fraction {t['a']:.3f} → {t['b']:.3f}: {t['diff']:+.3f} ± {t['se']:.3f} "
+              f"(95% CI {t['ci95'][0]:+.3f} to {t['ci95'][1]:+.3f})")
+        print(f"  B held longer in {out['b_longer']}, shorter in {out['b_shorter']}, as long in {out['ties']}")
+        for task, row in out["per_task"].items():
+            print(f"  {task:24s} {row['successes'][0]}/{row['trials']} {row['ttf'][0]:.2f} → "
+                  f"{row['successes'][1]}/{row['trials']} {row['ttf'][1]:.2f}")
         return 0
     h, g = out["hold_s"], out["goals"]
     print(f"B {out['b']} against A {out['a']}: {out['episodes']} paired episodes "
@@ -228,7 +256,8 @@ EVALUATIONS = {
               add_tasks_arguments, main_tasks),
     "prior": ("open-loop diagnostics on dataset rows: prior motion vs the data's, guidance following per α",
               add_prior_arguments, main_prior),
-    "compare": ("two eval noisy results on the same seeds, episode by episode: paired hold and goals differences",
+    "compare": ("two eval noisy (or two eval tasks) results on the same seeds, paired: hold and goals (tasks: "
+                "successes and time-to-fall) differences",
                 add_compare_arguments, main_compare),
     "diagnose": ("yardstick and MPC diagnostics: goal-draw margin, perturbations switched off, extra squeeze, MPC "
                  "screens, MPC prediction error", add_diagnose_arguments, main_diagnose),

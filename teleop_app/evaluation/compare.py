@@ -1,4 +1,5 @@
-"""Paired comparison of two `dexgen eval noisy --out` results on the episodes they share.
+"""Paired comparison of two `dexgen eval noisy --out` results, or of two `dexgen eval tasks` results
+(`DIR/eval_tasks.json`), on the episodes they share.
 
 Both conditions of an episode index run from the same seed (start grasp, wrist motion, randomization, noise draws),
 so the difference episode by episode removes most of the between-episode spread: a paired difference of goals or
@@ -36,8 +37,11 @@ class Condition:
 
 
 def load_result(path: str | Path) -> dict:
-    """A result written by `dexgen eval noisy --out`; ValueError if missing, not JSON, or without episodes."""
+    """A result written by `dexgen eval noisy --out` or `dexgen eval tasks` (its eval_tasks.json; a run's folder
+    names it too); ValueError if missing, not JSON, or without episodes."""
     p = Path(path)
+    if p.is_dir() and (p / "eval_tasks.json").is_file():
+        p = p / "eval_tasks.json"
     if not p.is_file():
         raise ValueError(f"{p}: no such file (write one with dexgen eval noisy --out FILE)")
     try:
@@ -45,7 +49,7 @@ def load_result(path: str | Path) -> dict:
     except json.JSONDecodeError as exc:
         raise ValueError(f"{p}: not JSON ({exc})") from None
     if not isinstance(result, dict) or not isinstance(result.get("episodes"), list) or "config" not in result:
-        raise ValueError(f"{p}: not a dexgen eval noisy --out result (no episodes/config)")
+        raise ValueError(f"{p}: not a dexgen eval noisy --out or eval tasks result (no episodes/config)")
     return result
 
 
@@ -124,4 +128,62 @@ def compare_results(result_a: dict, result_b: dict, cond_a: Condition | None = N
         "median_hold_s": [float(np.median(hold_a)), float(np.median(hold_b))],
         "b_longer": int(np.sum(hold_b > hold_a + 1e-9)), "b_shorter": int(np.sum(hold_b < hold_a - 1e-9)),
         "ties": int(np.sum(np.abs(hold_b - hold_a) <= 1e-9)),
+    }
+
+
+# ---- eval tasks ------------------------------------------------------------------------------------------------------
+# What must agree for two `eval tasks` runs' (task, trial) to be the same trial (its seed derives from these).
+SAME_TRIAL_KEYS: tuple[str, ...] = ("seed", "episode_s", "stage_s", "hold_start_s", "success_hold_s", "warmup_s",
+                                    "domain_randomization", "operator", "expert_gain", "expert_max_step_rad")
+
+
+def is_tasks_result(result: dict) -> bool:
+    """True for an `eval tasks` result (its records are task x condition x trial)."""
+    first = result["episodes"][0] if result["episodes"] else {}
+    return "task" in first and "trial" in first and "ttf_norm" in first
+
+
+def compare_tasks_results(result_a: dict, result_b: dict, condition: str = "teleop+dexgen") -> dict:
+    """B against A on the single-stage trials both ran in `condition`: successes, and the paired difference of the
+    time-to-fall fraction (each trial's seed, start and target grasps are the same in both runs).
+
+    Raises ValueError if the runs are not the same trials (seed, lengths, operator, ... differ, or a trial's seed
+    does) or share none.
+    """
+    ca, cb = result_a["config"], result_b["config"]
+    differ = [k for k in SAME_TRIAL_KEYS if ca.get(k) != cb.get(k)]
+    if differ:
+        raise ValueError("not the same trials: " + ", ".join(f"{k} {ca.get(k)!r} vs {cb.get(k)!r}" for k in differ))
+
+    def trials(result: dict) -> dict[tuple[str, int], dict]:
+        return {(e["task"], int(e["trial"])): e for e in result["episodes"]
+                if e["condition"] == condition and "stage" not in e}
+
+    ea, eb = trials(result_a), trials(result_b)
+    shared = sorted(set(ea) & set(eb))
+    if not shared:
+        have = sorted({e["condition"] for e in result_a["episodes"]})
+        raise ValueError(f"the two results share no {condition!r} trial (A's conditions: {have})")
+    moved = [k for k in shared if ea[k]["seed"] != eb[k]["seed"] or ea[k]["start"] != eb[k]["start"]
+             or ea[k]["target"] != eb[k]["target"]]
+    if moved:
+        raise ValueError(f"not the same trials: {len(moved)} trials have another seed or start/target grasp "
+                         f"(first: {moved[0]}); the grasp caches differ?")
+    ttf_a = np.array([ea[k]["ttf_norm"] for k in shared], float)
+    ttf_b = np.array([eb[k]["ttf_norm"] for k in shared], float)
+    per_task = {}
+    for task in sorted({t for t, _ in shared}):
+        keys = [k for k in shared if k[0] == task]
+        per_task[task] = {"trials": len(keys), "successes": [sum(bool(ea[k]["success"]) for k in keys),
+                                                             sum(bool(eb[k]["success"]) for k in keys)],
+                          "ttf": [float(np.mean([ea[k]["ttf_norm"] for k in keys])),
+                                  float(np.mean([eb[k]["ttf_norm"] for k in keys]))]}
+    return {
+        "kind": "tasks", "condition": condition, "trials": len(shared), "tasks": sorted(per_task),
+        "seed": ca.get("seed"),
+        "successes": [int(sum(bool(ea[k]["success"]) for k in shared)),
+                      int(sum(bool(eb[k]["success"]) for k in shared))],
+        "ttf": paired(ttf_a, ttf_b), "b_longer": int(np.sum(ttf_b > ttf_a + 1e-9)),
+        "b_shorter": int(np.sum(ttf_b < ttf_a - 1e-9)), "ties": int(np.sum(np.abs(ttf_b - ttf_a) <= 1e-9)),
+        "per_task": per_task,
     }

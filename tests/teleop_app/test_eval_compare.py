@@ -85,3 +85,49 @@ def test_results_on_other_grasp_caches_are_not_paired(tmp_path):
         compare_results(a, b)
     assert compare_results(a, {**b, "grasp_caches": first})["episodes"] == 2
     assert compare_results(a, _result([1.0, 2.0], [0, 0]))["episodes"] == 2  # an older result without digests
+
+
+def _tasks_result(ttfs, successes, seed=0, starts=None):
+    """An `eval tasks` result: trials of two tasks in teleop+dexgen (and teleop, which is never paired here)."""
+    episodes = []
+    for i, (ttf, ok) in enumerate(zip(ttfs, successes)):
+        task, trial = ("regrasp_ball", i // 2) if i % 2 == 0 else ("reorient_large_up", i // 2)
+        for cond in ("teleop", "teleop+dexgen"):
+            episodes.append({"task": task, "trial": trial, "condition": cond, "seed": seed * 1000 + i,
+                             "start": (starts or {}).get(i, i), "target": 100 + i,
+                             "ttf_norm": 0.0 if cond == "teleop" else ttf, "success": ok and cond != "teleop"})
+    cfg = {"seed": seed, "episode_s": 8.0, "stage_s": 4.0, "hold_start_s": 1.0, "success_hold_s": 0.5,
+           "warmup_s": 0.5, "domain_randomization": True, "operator": {"latency_s": 0.05}, "expert_gain": 0.5,
+           "expert_max_step_rad": 0.1}
+    return {"config": cfg, "episodes": episodes, "rows": []}
+
+
+def test_eval_tasks_results_are_paired_trial_by_trial(tmp_path):
+    from teleop_app.evaluation.compare import compare_tasks_results, is_tasks_result
+
+    a = _tasks_result([0.5, 0.2, 1.0, 0.4], [False, False, True, False])
+    b = _tasks_result([0.7, 0.2, 1.0, 0.9], [False, False, False, False])
+    assert is_tasks_result(a) and not is_tasks_result(_result([1.0], [0]))
+    out = compare_tasks_results(a, b)
+    assert (out["trials"], out["successes"], out["tasks"]) == (4, [1, 0], ["regrasp_ball", "reorient_large_up"])
+    assert out["ttf"]["diff"] == pytest.approx((0.2 + 0 + 0 + 0.5) / 4)
+    assert (out["b_longer"], out["b_shorter"], out["ties"]) == (2, 0, 2)
+    assert out["per_task"]["regrasp_ball"] == {"trials": 2, "successes": [1, 0], "ttf": [0.75, 0.85]}
+    assert compare_tasks_results(a, b, "teleop")["ttf"]["diff"] == 0.0
+    with pytest.raises(ValueError, match="seed"):
+        compare_tasks_results(a, _tasks_result([0.5], [False], seed=1))
+    with pytest.raises(ValueError, match="start/target"):  # same seeds, other grasp caches: not the same trials
+        compare_tasks_results(a, _tasks_result([0.5, 0.2], [False, False], starts={1: 7}))
+    # the CLI takes a run's folder or its eval_tasks.json, and refuses a noisy result beside a tasks one
+    for name, result in (("A", a), ("B", b)):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "eval_tasks.json").write_text(json.dumps(result))
+    (tmp_path / "noisy.json").write_text(json.dumps(_result([10.0], [0])))
+    run = [sys.executable, "-m", "teleop_app.cli", "eval", "compare"]
+    done = subprocess.run(run + [str(tmp_path / "A"), str(tmp_path / "B" / "eval_tasks.json"), "--json"],
+                          capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert json.loads(done.stdout)["ttf"]["diff"] == pytest.approx(0.175)
+    mixed = subprocess.run(run + [str(tmp_path / "A"), str(tmp_path / "noisy.json")], capture_output=True, text=True,
+                           timeout=120)
+    assert mixed.returncode == 2 and "eval noisy" in mixed.stderr
