@@ -94,3 +94,7 @@ class OperatorChain:
 
     def correction_mm(self) -> float:
         return 1e3 * float(np.mean(self.corrections)) if self.corrections else 0.0
+
+    def extra_fields(self) -> dict:
+        """Condition-specific fields of the episode record (none for the teleop chain)."""
+        return {}

@@ -16,18 +16,26 @@ from controller.world import World, WorldConfig, get_object
 from controller.world.randomization import RandomizationConfig
 from teleop_app.bus import MemoryBus
 from teleop_app.nodes.guidance import GuidanceNode, GuidanceNodeConfig
+from teleop_app.overrides import apply_overrides
 from teleop_app.tasks.catalog import DEFAULT_TASKS
 from teleop_app.tasks.operator import InverseRetargeter, OperatorConfig, intent_path
 
 from .pool import init_torch_worker, run_pool
 
 CONDITIONS = ("teleop", "teleop+dexgen")
+# The perfect operator (issue 23): the privileged MPC expert sets the hand targets itself, toward the target grasp,
+# from the true simulator state (no glove, no retargeter, no DexGen): the ceiling an operator could reach.
+MPC_CONDITION = "mpc"
+ALL_CONDITIONS = (*CONDITIONS, MPC_CONDITION)
 
 
 @dataclass
 class TasksEvalConfig:
     tasks: tuple[str, ...] = DEFAULT_TASKS
     trials: int = 20  # per task × condition
+    # Which conditions run (ALL_CONDITIONS); "mpc" (the privileged MPC as the operator) runs the single-stage tasks.
+    conditions: tuple[str, ...] = CONDITIONS
+    mpc: tuple[str, ...] = ()  # MPCConfig overrides of the "mpc" condition, e.g. controller.experts.mpc.ROBUST_MPC
     episode_s: float = 8.0  # the episode length L (TTF is normalised by it)
     stage_s: float = 4.0  # staged tasks (screwdriver, syringe): each stage's time share; L = stages x stage_s
     hold_start_s: float = 1.0  # the operator holds the start grasp this long before moving
@@ -63,6 +71,7 @@ class EpisodeWorker:
         self._worlds: dict[str, Any] = {}
         self._kin: dict[str, Any] = {}
         self._guidance: tuple[Any, MemoryBus] | None = None
+        self._mpc = None
 
     def cache(self, name: str):
         if name not in self._caches:
@@ -89,6 +98,14 @@ class EpisodeWorker:
             self._guidance = (node, bus)
         return self._guidance
 
+    def mpc(self):
+        """The MPC expert of the "mpc" condition (cfg.mpc's settings), made once per process."""
+        if self._mpc is None:
+            from controller.experts.mpc import MPCConfig, MPCExpert  # deferred: only the "mpc" condition plans
+
+            self._mpc = MPCExpert(cfg=apply_overrides(MPCConfig(), list(self.cfg.mpc)))
+        return self._mpc
+
 
 _WORKER: ProcessLocal[EpisodeWorker] = ProcessLocal("the operator-task episode worker")
 
@@ -107,12 +124,13 @@ def operator_intent(q_start: np.ndarray, q_goal: np.ndarray, cfg: TasksEvalConfi
     return intent_path(q_start, q_goal, cfg.hold_start_s, cfg.episode_s, cfg.expert_gain, cfg.expert_max_step_rad)
 
 
-def run_episodes(cfg, tasks, object_names, job, label: str, progress: bool) -> list[dict[str, Any]]:
+def run_episodes(cfg, tasks, object_names, job, label: str, progress: bool,
+                 conditions: tuple[str, ...] = CONDITIONS) -> list[dict[str, Any]]:
     """Every task × condition × trial through `job`, in a process pool; episodes sorted by task, condition, trial."""
     for name in dict.fromkeys(object_names):
         grasp_cache(name, cfg.grasp_cache_dir, cfg.seed)  # build missing caches once here, not in every worker
-    # Assisted episodes first: they are the slow ones, so the pool's tail is short.
-    jobs = [(t, k, c) for c in reversed(CONDITIONS) for t in tasks for k in range(cfg.trials)]
+    # Assisted (and MPC) episodes first: they are the slow ones, so the pool's tail is short.
+    jobs = [(t, k, c) for c in reversed(conditions) for t in tasks for k in range(cfg.trials)]
     if cfg.workers <= 1 and cfg.engine == "local":
         init_worker(cfg)
         episodes = [job(j) for j in jobs]

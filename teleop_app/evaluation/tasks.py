@@ -27,13 +27,23 @@ import numpy as np
 from controller.model.guidance import check_settings_and_checkpoint
 from controller.ray_engine import check_engine
 from teleop_app.nodes.robot import world_state_fields
+from teleop_app.overrides import apply_overrides
 from teleop_app.tasks.catalog import NOT_IMPLEMENTED, PAPER_TABLE, TASKS, get_task, snapshot, task_start
 from teleop_app.tasks.operator import OperatorGlove
 from teleop_app.trials.fall import FallDetector, FallDetectorConfig
 from teleop_app.trials.summary import CellSummary, StudySummary, format_table
 
 from .chain import OperatorChain
-from .operator_episodes import CONDITIONS, TasksEvalConfig, current_worker, operator_intent, run_episodes, trial_seed
+from .mpc_operator import MPCOperator
+from .operator_episodes import (
+    ALL_CONDITIONS,
+    MPC_CONDITION,
+    TasksEvalConfig,
+    current_worker,
+    operator_intent,
+    run_episodes,
+    trial_seed,
+)
 from .records import grasp_cache_digests, json_default, write_csv
 from .staged import STAGED_TASKS, run_staged_eval
 
@@ -55,6 +65,15 @@ def validate(cfg: TasksEvalConfig) -> None:
     if cfg.episode_s <= 0 or cfg.operator.rate_hz <= 0:
         raise ValueError("episode_s and operator.rate_hz must be positive")
     check_settings_and_checkpoint(cfg.guidance)  # before any worker starts: a wrong path ends the run here
+    unknown = [c for c in cfg.conditions if c not in ALL_CONDITIONS]
+    if unknown or not cfg.conditions or len(set(cfg.conditions)) != len(cfg.conditions):
+        raise ValueError(f"conditions must be distinct names from {ALL_CONDITIONS}, got {list(cfg.conditions)}")
+    if MPC_CONDITION in cfg.conditions:
+        if any(t in STAGED_TASKS for t in cfg.tasks):
+            raise ValueError("the mpc condition runs the single-stage tasks only (not screwdriver, syringe)")
+        from controller.experts.mpc import MPCConfig  # deferred: mujoco.rollout, for this condition only
+
+        apply_overrides(MPCConfig(), list(cfg.mpc))  # a wrong MPC key ends the run here, not in a worker
     if cfg.stage_s <= 0:
         raise ValueError("stage_s must be positive")
 
@@ -65,7 +84,7 @@ def run_episode(task_name: str, trial: int, condition: str, max_frames: int | No
     cfg: TasksEvalConfig = worker.cfg
     task = get_task(task_name)
     assisted = condition == "teleop+dexgen"
-    if condition not in CONDITIONS:
+    if condition not in ALL_CONDITIONS:
         raise ValueError(f"unknown condition {condition!r}")
     seed = trial_seed(cfg, task_name, trial)
     rng = np.random.default_rng([seed, 1])
@@ -83,13 +102,15 @@ def run_episode(task_name: str, trial: int, condition: str, max_frames: int | No
     world.set_hand_target(q_start)
     target = start.target
 
-    # The operator: intent -> human hand -> glove (imperfections from the synthetic adapter).
-    times, path = operator_intent(q_start, q_goal, cfg)
-    op = cfg.operator
-    glove = OperatorGlove(times, worker.inverse.trajectory(path), op.glove_config(seed), wrist_motion="palm_up")
-
-    # The chain after the glove; the retargeter (mocap wrist) is calibrated against the robot hand's start pose.
-    chain = OperatorChain(cfg, glove, assisted, seed, world.hand_base_pose())
+    if condition == MPC_CONDITION:  # the privileged MPC sets the targets itself (no glove, no chain)
+        chain, glove = MPCOperator(worker.mpc(), world, target, seed, cfg.operator.rate_hz), None
+    else:
+        # The operator: intent -> human hand -> glove (imperfections from the synthetic adapter).
+        times, path = operator_intent(q_start, q_goal, cfg)
+        op = cfg.operator
+        glove = OperatorGlove(times, worker.inverse.trajectory(path), op.glove_config(seed), wrist_motion="palm_up")
+        # The chain after the glove; the retargeter (mocap wrist) is calibrated against the robot hand's start pose.
+        chain = OperatorChain(cfg, glove, assisted, seed, world.hand_base_pose())
     n_frames = int(round(cfg.episode_s * chain.rate)) if max_frames is None else int(max_frames)
     fall = FallDetector(FallDetectorConfig(armed_at_start=True))
     hold_needed = max(1, int(round(cfg.success_hold_s * chain.rate)))
@@ -115,7 +136,8 @@ def run_episode(task_name: str, trial: int, condition: str, max_frames: int | No
         "time_to_fall_s": ttf, "ttf_norm": 1.0 if ttf is None else min(max(ttf / episode_len, 0.0), 1.0),
         "episode_s": episode_len, "best_pos_err_m": float(best["pos_err_m"]), "best_rot_err_rad": float(best["rot_err_rad"]),
         "correction_mm": chain.correction_mm(),
-        "operator_scale": glove.config.scale, "wall_s": time.perf_counter() - t0,
+        "operator_scale": None if glove is None else glove.config.scale, "wall_s": time.perf_counter() - t0,
+        **chain.extra_fields(),
     }
 
 
@@ -128,7 +150,7 @@ def summarize(cfg: TasksEvalConfig, episodes: list[dict[str, Any]]):
     """A teleop_app.trials StudySummary (cells per task × condition) from the episode records."""
     cells = []
     for t in cfg.tasks:
-        for c in CONDITIONS:
+        for c in cfg.conditions:
             eps = [e for e in episodes if e["task"] == t and e["condition"] == c]
             cell = CellSummary(t, c, c, n=len(eps), n_success=sum(e["success"] for e in eps),
                                n_fall=sum(e["fell"] for e in eps), ttf_norm=[e["ttf_norm"] for e in eps])
@@ -137,7 +159,7 @@ def summarize(cfg: TasksEvalConfig, episodes: list[dict[str, Any]]):
                 cell.ttf_norm_mean = float(np.mean(cell.ttf_norm))
                 cell.ttf_norm_std = float(np.std(cell.ttf_norm))
             cells.append(cell)
-    return StudySummary("eval tasks (synthetic operator)", list(cfg.tasks), list(CONDITIONS), cells, len(episodes), [],
+    return StudySummary("eval tasks (synthetic operator)", list(cfg.tasks), list(cfg.conditions), cells, len(episodes), [],
                         [])
 
 
@@ -161,21 +183,23 @@ def markdown_table(cfg: TasksEvalConfig, summary) -> str:
         names = [t for t in cfg.tasks if TASKS[t].split == split]
         if not names:
             continue
+        heads = {"teleop": "teleop", "teleop+dexgen": "teleop + DexGen", MPC_CONDITION: "MPC (privileged)"}
+        shown = [c for c in heads if c in cfg.conditions]
         lines += [f"**{title}**", "",
-                  "| task | object | teleop SR | teleop TTF | teleop + DexGen SR | teleop + DexGen TTF | paper teleop SR / TTF "
-                  "| paper teleop + DexGen SR / TTF |",
-                  "|---|---|---|---|---|---|---|---|"]
+                  "| task | object | " + " | ".join(f"{heads[c]} SR | {heads[c]} TTF" for c in shown)
+                  + " | paper teleop SR / TTF | paper teleop + DexGen SR / TTF |",
+                  "|---|---|" + "---|---|" * len(shown) + "---|---|"]
         for t in names:
             spec = TASKS[t]
-            a, b = summary.cell(t, "teleop"), summary.cell(t, "teleop+dexgen")
             paper = PAPER_TABLE.get(spec.paper or "")
             ptxt = (f"{paper[0]} / {paper[1]}", f"{paper[2]} / {paper[3]}") if paper else ("—", "—")
 
-            def ttf(c) -> str:
-                return "—" if c.ttf_norm_mean is None else f"{100 * c.ttf_norm_mean:.0f}%"
+            def cell(c) -> str:
+                ttf = "—" if c.ttf_norm_mean is None else f"{100 * c.ttf_norm_mean:.0f}%"
+                return f"{c.n_success}/{c.n} | {ttf}"
 
-            lines.append(f"| {t} | {spec.object_name} | {a.n_success}/{a.n} | {ttf(a)} | {b.n_success}/{b.n} | {ttf(b)} "
-                         f"| {ptxt[0]} | {ptxt[1]} |")
+            lines.append(f"| {t} | {spec.object_name} | " + " | ".join(cell(summary.cell(t, c)) for c in shown)
+                         + f" | {ptxt[0]} | {ptxt[1]} |")
         lines.append("")
     lines.append(f"SR: trials whose success criterion held {cfg.success_hold_s:g} s before any fall; TTF: mean of "
                  f"time-to-fall / episode length ({cfg.episode_s:g} s; 1.0 = held to the end). Not implemented: "
@@ -202,7 +226,8 @@ def run_tasks_eval(cfg: TasksEvalConfig, out_dir: str | Path, progress: bool = T
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    episodes = run_episodes(cfg, cfg.tasks, [TASKS[t].object_name for t in cfg.tasks], _job, "eval tasks", progress)
+    episodes = run_episodes(cfg, cfg.tasks, [TASKS[t].object_name for t in cfg.tasks], _job, "eval tasks", progress,
+                            cfg.conditions)
     summary = summarize(cfg, episodes)
     table_rows = rows(cfg, summary)
     write_csv(out / "eval_tasks.csv", CSV_FIELDS, table_rows)

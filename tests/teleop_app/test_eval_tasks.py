@@ -225,3 +225,27 @@ def test_the_chain_applies_targets_through_the_robot_limits():
     assert np.all(step <= HAND_QD_MAX * chain.dt * SafetyConfig().resume_min_fraction + 1e-9) and step.max() > 0
     assert world.hand_base_pose()[0][0] <= SafetyConfig().wrist_max_m[0] + 1e-6  # the box, not 5 m out
     assert chain.limit_counts()["hand_speed"] == 1
+
+
+def test_the_mpc_condition_is_the_privileged_operator_on_the_same_trials(tmp_path):
+    """`--set 'conditions=["teleop","mpc"]'`: the MPC expert sets the targets itself on the teleop trials' seeds,
+    start and target grasps; the teleop records do not change for it; the table gets its columns."""
+    caches = tmp_path / "grasps"
+    generate_grasps("ball", 30, GraspGenConfig(heuristic_fraction=0.1), seed=0, progress=False).save(caches / "ball.npz")
+    base = dict(tasks=("regrasp_ball",), trials=1, episode_s=0.6, hold_start_s=0.2, warmup_s=0.2, workers=1,
+                grasp_cache_dir=str(caches))
+    with_mpc = run_tasks_eval(TasksEvalConfig(**base, conditions=("teleop", "mpc"), mpc=("rollouts=4",)),
+                              tmp_path / "a", progress=False)
+    alone = run_tasks_eval(TasksEvalConfig(**base, conditions=("teleop",)), tmp_path / "b", progress=False)
+    teleop, mpc = (next(e for e in with_mpc["episodes"] if e["condition"] == c) for c in ("teleop", "mpc"))
+    assert (mpc["seed"], mpc["start"], mpc["target"]) == (teleop["seed"], teleop["start"], teleop["target"])
+    assert mpc["plan_ms_p50"] > 0 and mpc["operator_scale"] is None and "plan_ms_p50" not in teleop
+    same = {k: v for k, v in teleop.items() if k != "wall_s"}
+    assert same == {k: v for k, v in alone["episodes"][0].items() if k != "wall_s"}
+    assert [r["condition"] for r in with_mpc["rows"]] == ["teleop", "mpc"]
+    assert "MPC (privileged) SR" in with_mpc["markdown"] and "| teleop + DexGen SR |" not in with_mpc["markdown"]
+    for bad, why in ((dict(conditions=("teleop", "nosuch")), "conditions"), (dict(conditions=()), "conditions"),
+                     (dict(conditions=("mpc",), mpc=("nosuch=1",)), "nosuch"),
+                     (dict(conditions=("mpc",), tasks=("screwdriver",)), "single-stage")):
+        with pytest.raises(ValueError, match=why):
+            validate(TasksEvalConfig(**{**base, **bad}))
