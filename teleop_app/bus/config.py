@@ -175,8 +175,13 @@ def open_session(cfg: BusConfig) -> zenoh.Session:
 
     With RUST_LOG set, Zenoh's own log goes to stdout: that is where its refusals are written (docs/bus.md, "Identity
     on the bus"), since zenoh-python exposes no counter of them."""
-    _ZENOH_LOG.get(None, zenoh.try_init_log_from_env)
+    start_zenoh_log()
     return zenoh.open(cfg.to_zenoh())
+
+
+def start_zenoh_log() -> None:
+    """Start Zenoh's own log from RUST_LOG, once per process (later RUST_LOG changes have no effect)."""
+    _ZENOH_LOG.get(None, zenoh.try_init_log_from_env)
 
 
 def find_free_base_port(n: int, host: str = LOOPBACK, lo: int = 20000, hi: int = 60000, tries: int = 200) -> int:

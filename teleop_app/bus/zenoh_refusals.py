@@ -28,9 +28,8 @@ import sys
 import threading
 from dataclasses import dataclass
 
-import zenoh
-
 from . import keys
+from .config import start_zenoh_log
 from .counters import RateLimitedLog
 
 log = logging.getLogger(__name__)
@@ -192,7 +191,7 @@ def watch() -> RefusalCounts:
             user = os.environ.get("RUST_LOG")
             os.environ["RUST_LOG"] = f"{user},{DIRECTIVES}" if user else DIRECTIVES
             _tap = _Tap(RefusalCounts(), pass_zenoh_lines=bool(user))
-            zenoh.try_init_log_from_env()
+            start_zenoh_log()
         return _tap.counts
 
 
