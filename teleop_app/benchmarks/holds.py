@@ -48,6 +48,9 @@ class Config:
     # The app's nodes each in a session of their own (LaunchConfig.own_sessions, the default): false measures them
     # sharing the launcher's, as before 2026-12-22. The busy loop is a program of another terminal: its own session.
     own_sessions: bool = True
+    # `dexgen run --set` items for the app, e.g. ["guidance.command_motion=fk", "guidance.command_filter=0",
+    # "guidance.command_squeeze=0"] (the FK offset): the holds of another controller setting
+    app_set: tuple[str, ...] = ()
     SHORT: ClassVar[dict] = {"seconds": 60.0}
 
 
@@ -92,23 +95,28 @@ class _Processes:
         return {name: sum(_cpu_s(p) for p in pids) for name, pids in self.groups.items()}
 
 
-def _app_args(port: int, base_port: int, rig: str) -> argparse.Namespace:
+def _app_args(port: int, base_port: int, rig: str, app_set: tuple[str, ...] = ()) -> argparse.Namespace:
     from teleop_app.commands.run import add_arguments
 
     p = argparse.ArgumentParser()
     add_arguments(p)
-    return p.parse_args(["--port", str(port), "--base-port", str(base_port), "--rig", rig])
+    sets = [a for item in app_set for a in ("--set", item)]
+    return p.parse_args(["--port", str(port), "--base-port", str(base_port), "--rig", rig, *sets])
 
 
 def run(cfg: Config) -> dict[str, Any]:
     """Start the app, the browser and the busy loop; count holds per minute assist off, then on."""
     if cfg.browser and not Path(CHROMIUM).exists():
         raise UsageError(f"{CHROMIUM} is missing (make browser-deps)")
-    from teleop_app.commands.run import build_nodes
+    from teleop_app.commands.run import build_nodes, guidance_overrides_problem
+
+    problem = guidance_overrides_problem(list(cfg.app_set), "")
+    if problem:
+        raise UsageError(f"app_set: {problem}")
 
     topo = TopologyConfig(rig=cfg.rig, base_port=find_free_base_port(len(NODE_TABLE)))
     port = find_free_base_port(1)  # the console's page
-    nodes = build_nodes(_app_args(port, topo.base_port, cfg.rig))
+    nodes = build_nodes(_app_args(port, topo.base_port, cfg.rig, cfg.app_set))
     for spec in nodes:  # each run from the app's defaults: not the settings (assist on) a previous run's console saved
         if spec.name == "console":
             spec.overrides.append("state_file=")

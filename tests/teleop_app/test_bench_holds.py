@@ -50,3 +50,20 @@ def test_a_phase_spent_holding_misses_the_followed_target(monkeypatch):
     out = holds.measure(States(held), Procs(), seconds=3.0)
     assert out["holds"] == 0 and out["followed_fraction"] == 0.0  # no new hold onset, yet nothing followed
     assert not holds.at_least(out["followed_fraction"], holds.FOLLOWED_TARGET)["met"]
+
+
+def test_the_app_settings_are_passed_to_dexgen_run_and_checked_before_anything_starts(monkeypatch):
+    import pytest
+
+    from teleop_app.benchmarks import UsageError
+    from teleop_app.commands.run import build_nodes
+
+    fk = ("guidance.command_motion=fk", "guidance.command_filter=0", "guidance.command_squeeze=0")
+    nodes = {n.name: n.overrides for n in build_nodes(holds._app_args(8080, 27000, "bench-holds", fk))}
+    assert set(fk) <= set(nodes["guidance"])
+    monkeypatch.setattr(holds, "CHROMIUM", __file__)  # a file that exists: the check under test comes next
+    started = []
+    monkeypatch.setattr(holds, "Launcher", lambda *a, **k: started.append(1))
+    with pytest.raises(UsageError, match="app_set"):
+        holds.run(holds.Config(app_set=("speed=0",)))
+    assert not started
