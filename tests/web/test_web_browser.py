@@ -221,14 +221,24 @@ def test_robot_is_drawn_with_its_meshes_and_the_first_view_is_on_the_hand(rig, p
     assert np.linalg.norm(pos - hand) < 0.55, f"the camera is {np.linalg.norm(pos - hand):.2f} m from the hand"
     client = next(iter(node.app.server.get_clients().values()))
     assert wait_for(lambda: np.linalg.norm(client.camera.look_at - look) < 0.01, 20.0), f"the tab was not re-aimed: {client.camera.look_at} vs {look}, initial {node.app.server.initial_camera.look_at}"
-    time.sleep(2.0)  # the client fades the scene in
-    img = np.asarray(Image.open(io.BytesIO(canvas_png(page))).convert("RGB")).astype(float)
-    h, w = img.shape[:2]
-    x, y = _project(client.camera.position, client.camera.look_at, client.camera.fov, hand, (w, h))
-    assert 0.1 * w < x < 0.75 * w and 0.1 * h < y < 0.9 * h, f"the hand projects to ({x:.0f}, {y:.0f}) of {w}×{h}"
-    r = max(6, int(0.04 * h))
-    patch = img[int(y) - r:int(y) + r, int(x) - r:int(x) + r].reshape(-1, 3)
     table = np.array([140, 115, 89], float)  # the MJCF's table top
+
+    def hand_patch() -> tuple[np.ndarray, tuple[float, float], tuple[int, int]]:
+        img = np.asarray(Image.open(io.BytesIO(canvas_png(page))).convert("RGB")).astype(float)
+        h, w = img.shape[:2]
+        x, y = _project(client.camera.position, client.camera.look_at, client.camera.fov, hand, (w, h))
+        r = max(6, int(0.04 * h))
+        return img[max(0, int(y) - r):int(y) + r, max(0, int(x) - r):int(x) + r].reshape(-1, 3), (x, y), (w, h)
+
+    # The client fades the scene in, slower on a loaded machine (SwiftShader draws on the CPU): look again until the
+    # hand is opaque there, for up to 20 s; a hand drawn in the table's colour never passes.
+    deadline = time.monotonic() + 20.0
+    while True:
+        patch, (x, y), (w, h) = hand_patch()
+        if np.linalg.norm(patch.mean(axis=0) - table) > 30 or time.monotonic() > deadline:
+            break
+        time.sleep(0.5)
+    assert 0.1 * w < x < 0.75 * w and 0.1 * h < y < 0.9 * h, f"the hand projects to ({x:.0f}, {y:.0f}) of {w}×{h}"
     dark = patch.mean(axis=1) < 110  # the Allegro's links are dark grey (0.2 0.2 0.2 in its URDF)
     assert dark.mean() > 0.1, f"no dark hand pixels where the hand is: mean colour {patch.mean(axis=0).round()}"
     assert np.linalg.norm(patch.mean(axis=0) - table) > 30, "the hand's region has the table's colour"
