@@ -4,6 +4,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
+import os
 import sys
 from collections.abc import Callable
 
@@ -53,7 +54,12 @@ def main(argv: list[str] | None = None) -> int:
         level=getattr(logging, str(args.log_level).upper(), logging.INFO),
         format=LOG_FORMAT,
     )
-    return int(args.command_module.main(args) or 0)
+    try:
+        return int(args.command_module.main(args) or 0)
+    except BrokenPipeError:  # `dexgen eval compare A B | head`: the reader left; not an error of ours
+        # Point stdout at /dev/null so the interpreter's final flush does not raise again.
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
 
 
 def run_standalone(name: str, description: str | None, add_arguments: Callable[[argparse.ArgumentParser], None],
