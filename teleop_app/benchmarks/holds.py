@@ -95,7 +95,7 @@ class _Processes:
         return {name: sum(_cpu_s(p) for p in pids) for name, pids in self.groups.items()}
 
 
-def _app_args(port: int, base_port: int, rig: str, app_set: tuple[str, ...] = ()) -> argparse.Namespace:
+def app_args(port: int, base_port: int, rig: str, app_set: tuple[str, ...] = ()) -> argparse.Namespace:
     from teleop_app.commands.run import add_arguments
 
     p = argparse.ArgumentParser()
@@ -116,7 +116,7 @@ def run(cfg: Config) -> dict[str, Any]:
 
     topo = TopologyConfig(rig=cfg.rig, base_port=find_free_base_port(len(NODE_TABLE)))
     port = find_free_base_port(1)  # the console's page
-    nodes = build_nodes(_app_args(port, topo.base_port, cfg.rig, cfg.app_set))
+    nodes = build_nodes(app_args(port, topo.base_port, cfg.rig, cfg.app_set))
     for spec in nodes:  # each run from the app's defaults: not the settings (assist on) a previous run's console saved
         if spec.name == "console":
             spec.overrides.append("state_file=")

@@ -59,7 +59,7 @@ def test_the_app_settings_are_passed_to_dexgen_run_and_checked_before_anything_s
     from teleop_app.commands.run import build_nodes
 
     fk = ("guidance.command_motion=fk", "guidance.command_filter=0", "guidance.command_squeeze=0")
-    nodes = {n.name: n.overrides for n in build_nodes(holds._app_args(8080, 27000, "bench-holds", fk))}
+    nodes = {n.name: n.overrides for n in build_nodes(holds.app_args(8080, 27000, "bench-holds", fk))}
     assert set(fk) <= set(nodes["guidance"])
     monkeypatch.setattr(holds, "CHROMIUM", __file__)  # a file that exists: the check under test comes next
     started = []

@@ -113,6 +113,8 @@ def test_alpha_typed_slowly_is_applied_only_on_enter_or_blur(console, page):
     assert page.locator("#dexgen-alpha-in-force").get_attribute("data-alpha") == f"{before:g}"
     box.press("Enter")
     assert wait_for(lambda: app.panel.settings.guidance_strength == 0.05, 15.0), app.panel.settings
+    # The panel publishes just after it takes the value (outside its lock): wait for that, then nothing else.
+    assert wait_for(lambda: len(published.since(n)) >= 1, 15.0)
     applied = [s.guidance_strength for s in published.since(n)]
     assert applied == [0.05], f"values in force while typing: {applied}"
     assert wait_for(lambda: in_force(page) == "0.05", 15.0) and box.input_value() == "0.05"
@@ -131,6 +133,7 @@ def test_alpha_typed_slowly_is_applied_only_on_enter_or_blur(console, page):
     type_slowly(box, ["Control+a", "0", ".", "3"], rng)
     box.press("Enter")
     assert wait_for(lambda: app.panel.settings.guidance_strength == 0.3, 15.0)
+    assert wait_for(lambda: len(published.since(n)) >= 1, 15.0)
     assert [s.guidance_strength for s in published.since(n)] == [0.3]
     ARTIFACTS.mkdir(exist_ok=True)
     page.screenshot(path=str(ARTIFACTS / "console_alpha.png"))
