@@ -41,6 +41,9 @@ DIRECTIVES = (f"{ACL_TARGET}=trace,zenoh_transport::unicast::establishment::acce
               "zenoh_link_tls::unicast=warn")
 _MARKERS = (b"zenoh::net::routing::interceptor::access_control", b"zenoh_transport::unicast::establishment::accept",
             b"zenoh_link_tls::unicast")
+# The ACL's line for every message it lets in (one per message received): passed over on bytes, before any decoding
+# or regex, since it is by far the most frequent line and never a refusal.
+_LET_IN = (b"Using cached result: ", b" is authorized to ")
 _PIPE_BYTES = 1 << 20  # room for seconds of trace lines should the reader thread wait for the GIL
 
 _ANSI = re.compile(r"\x1b\[[0-9;]*m")
@@ -155,6 +158,10 @@ class _Tap:
             rest = lines.pop()
             passed = []
             for raw in lines:
+                if _LET_IN[0] in raw and _LET_IN[1] in raw:
+                    if self._pass_zenoh:
+                        passed.append(raw)
+                    continue
                 if any(mk in raw for mk in _MARKERS):
                     try:
                         self.counts.feed(raw.decode("utf-8", "replace"))

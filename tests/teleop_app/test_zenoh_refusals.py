@@ -66,3 +66,15 @@ def test_the_tap_passes_other_output_through_and_drops_zenohs_lines():
                          env={"PYTHONPATH": str(REPO), "PATH": "/usr/bin:/bin"})
     assert out.returncode == 0, out.stderr
     assert out.stdout == "before\nlast line, not flushed"  # Zenoh's line counted, not printed; nothing lost at exit
+
+
+def test_the_tap_passes_over_let_in_lines_and_counts_the_refusals_among_them():
+    lines = "".join(line + "\n" for line in [SUBJECT, LET_IN, DROPPED, LET_IN, DROPPED])
+    code = ("import os, sys, time; from teleop_app.bus import zenoh_refusals as z; c = z.watch(); "
+            "os.write(1, " + repr(lines) + ".encode()); time.sleep(0.5); "
+            "sys.stderr.write(repr(sorted(c.acl().items())))")
+    out = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, timeout=60,
+                         env={"PYTHONPATH": str(REPO), "PATH": "/usr/bin:/bin"})
+    assert out.returncode == 0, out.stderr
+    assert out.stdout == ""  # every line was Zenoh's: counted or passed over, none printed
+    assert out.stderr.strip().endswith("[(('dexgen/r/teleop/command', 'console'), 2)]"), out.stderr
