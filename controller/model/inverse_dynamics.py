@@ -44,3 +44,56 @@ class InverseDynamics(nn.Module):
 
     def mean(self, state: torch.Tensor, keypoint_offsets: torch.Tensor) -> torch.Tensor:
         return self.forward(state, keypoint_offsets)[0]
+
+
+def _layer_norm_backward(g: torch.Tensor, xhat: torch.Tensor, rstd: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
+    """Rows g (R, H) of d(out)/d(LayerNorm output) -> d(out)/d(LayerNorm input), given its normalized input xhat (H,)
+    and 1/σ."""
+    gx = g * weight
+    return rstd * (gx - gx.mean(-1, keepdim=True) - xhat * (gx * xhat).mean(-1, keepdim=True))
+
+
+def _normalized(h: torch.Tensor, eps: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """(x̂, 1/σ) of LayerNorm over the last axis of h (1, H): what its backward needs."""
+    centred = h - h.mean(-1, keepdim=True)
+    rstd = torch.rsqrt((centred * centred).mean(-1, keepdim=True) + eps)
+    return centred * rstd, rstd
+
+
+def _silu_grad(a: torch.Tensor) -> torch.Tensor:
+    s = torch.sigmoid(a)
+    return s * (1.0 + a * (1.0 - s))
+
+
+@torch.no_grad()
+def mean_and_offset_jacobian(model: InverseDynamics, state: torch.Tensor,
+                             keypoint_offsets: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """The mean (action_dim,) at one (state (1, S), Δx (1, D)) and its Jacobian d mean / d Δx (action_dim, D).
+
+    The forward runs the module's own ops in its order, so the mean is `model.mean`'s to the bit; the Jacobian is
+    the chain rule written out (one pass of action_dim rows back through the MLP, in fp32), ~10× cheaper than
+    autograd's batched backward at this size and equal to it to float rounding (tests/controller/test_model_sampling.py).
+    """
+    dtype = model.inp.weight.dtype
+    h = model.inp(torch.cat([state, keypoint_offsets], dim=-1).to(dtype))
+    saved = []
+    for block in model.blocks:
+        a = block.fc1(block.norm(h))
+        saved.append((h, a))
+        h = h + block.fc2(F.silu(a))
+    o = model.out_norm(h)
+    action_dim = model.head.out_features // 2
+    mean = model.head(F.silu(o))[0, :action_dim]
+
+    def f32(t: torch.Tensor) -> torch.Tensor:
+        return t.float()
+
+    g = f32(model.head.weight[:action_dim]) * _silu_grad(f32(o))
+    xhat, rstd = _normalized(f32(h), model.out_norm.eps)
+    g = _layer_norm_backward(g, xhat, rstd, f32(model.out_norm.weight))
+    for block, (h_in, a) in zip(reversed(model.blocks), reversed(saved)):
+        ga = (g @ f32(block.fc2.weight)) * _silu_grad(f32(a))
+        xhat, rstd = _normalized(f32(h_in), block.norm.eps)
+        g = g + _layer_norm_backward(ga @ f32(block.fc1.weight), xhat, rstd, f32(block.norm.weight))
+    jac = g @ f32(model.inp.weight[:, state.shape[-1]:])
+    return mean, jac

@@ -15,6 +15,7 @@ from controller.world import HAND_Q_LOWER, HAND_Q_UPPER
 
 from .config import DexGenConfig
 from .fast_unet import FastUNet
+from .inverse_dynamics import mean_and_offset_jacobian
 from .network import DexGenNetwork
 from .normalizer import Normalizer
 from .sampling import DDIMPlan, build_ddim_plan, check_guidance, guided_ddim
@@ -183,21 +184,16 @@ class DexGenPolicy:
         state_n = norm.normalize("state", torch.from_numpy(state)[None]).to(self._dtype)
         goal_n = norm.normalize("hand_q_target", torch.from_numpy(q_target)[None])[0]
         inverse = self.net.inverse_dynamics
-
-        def q_of(x: torch.Tensor) -> torch.Tensor:
-            return inverse.mean(state_n, x[None].to(self._dtype)).float()[0]
-
-        x = torch.zeros(cfg.offset_dim)
+        x = torch.zeros(1, cfg.offset_dim)
         eye = damping * torch.eye(cfg.action_dim)
-        for _ in range(iterations):
-            # (16, T·K·3); vectorized: one batched backward instead of 16 (8× faster here, same values to 1e-7)
-            jac = torch.autograd.functional.jacobian(q_of, x, vectorize=True)
-            with torch.no_grad():
-                residual = q_of(x) - goal_n
-                x = x - jac.T @ torch.linalg.solve(jac @ jac.T + eye, residual)
+        with torch.no_grad():
+            for _ in range(iterations):
+                q, jac = mean_and_offset_jacobian(inverse, state_n, x)  # (16,), (16, T·K·3)
+                residual = q.float() - goal_n
+                x = x - (jac.T @ torch.linalg.solve(jac @ jac.T + eye, residual))[None]
                 x = torch.maximum(torch.minimum(x, self._clip_hi), self._clip_lo)
         with torch.no_grad():
-            dx = norm.unnormalize("keypoint_offsets", x[None])
+            dx = norm.unnormalize("keypoint_offsets", x)
         return dx.double().numpy().reshape(cfg.horizon, cfg.num_keypoints, 3)
 
     def _check_offsets(self, input_offsets: np.ndarray, b: int) -> torch.Tensor:

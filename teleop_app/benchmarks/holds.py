@@ -33,6 +33,9 @@ ASSIST_OFF_TARGET_PER_MIN = 1.0
 ASSIST_ON_TARGET_PER_MIN = 5.0
 # A phase the robot spends holding has few hold *onsets*: it must also have followed the operator most of the time.
 FOLLOWED_TARGET = 0.9
+# A click on the page's E-STOP -> the robot's first `estop` state, under the same load (the faults bench's promise is
+# 100 ms from the console's publish; this adds the browser and the websocket)
+ESTOP_TARGET_MS = 150.0
 _BUSY_LOOP = "while True: pass"
 
 
@@ -51,6 +54,10 @@ class Config:
     # `dexgen run --set` items for the app, e.g. ["guidance.command_motion=fk", "guidance.command_filter=0",
     # "guidance.command_squeeze=0"] (the FK offset): the holds of another controller setting
     app_set: tuple[str, ...] = ()
+    # After the phases (assist on, the load still running): the page's E-STOP clicked this often, each released
+    # again; the time from the click to the robot's first `estop` state (the console runs at a lower CPU priority:
+    # ConsoleNodeConfig.nice; this says what that costs the e-stop).
+    estop_presses: int = 5
     SHORT: ClassVar[dict] = {"seconds": 60.0}
 
 
@@ -83,6 +90,94 @@ def _descendants(pid: int) -> list[int]:
 def _counts(state: dict[str, Any]) -> tuple[int, dict[str, int]]:
     causes = (state.get("safety") or {}).get("stale_causes") or {}
     return int(state.get("stale_holds") or 0), {c: int(v.get("holds", 0)) for c, v in causes.items()}
+
+
+class ActionAges:
+    """Where an assisted hand command's 200 ms go, from every controller/action this process hears (one host, one
+    monotonic clock): the command's glove-frame age when the guidance tick took it, the tick's work, the transit,
+    the gap until the next action replaces it, and the frame's age just before that (what the robot's stale rule
+    judges: past 200 ms the robot holds)."""
+
+    def __init__(self) -> None:
+        self.rows: list[tuple[int, float, dict[str, Any]]] = []
+
+    def on_action(self, msg: dict[str, Any]) -> None:  # a Zenoh thread: append only
+        self.rows.append((time.monotonic_ns(), float(msg.get("glove_age_s") or 0.0), msg.get("trace") or {}))
+
+    def mark(self) -> int:
+        return len(self.rows)
+
+    def budget(self, start: int) -> dict[str, Any]:
+        """p50 / p99 / max (ms) of each part for the actions since `start`, and the share whose frame passed 200 ms
+        before the next action came."""
+        rows = self.rows[start:]
+        parts: dict[str, list[float]] = {"input_age_at_tick": [], "work": [], "transit": [], "gap": [],
+                                         "age_at_next": []}
+        for (rx, age, tr), nxt in zip(rows, rows[1:] + [None]):
+            if not {"command_rx_ns", "tick_ns", "action_ns"} <= tr.keys():
+                continue
+            work_ms = (tr["action_ns"] - tr["tick_ns"]) / 1e6
+            parts["work"].append(work_ms)
+            parts["input_age_at_tick"].append(age * 1e3 - work_ms)
+            parts["transit"].append((rx - tr["action_ns"]) / 1e6)
+            if nxt is not None:
+                gap_ms = (nxt[0] - rx) / 1e6
+                parts["gap"].append(gap_ms)
+                parts["age_at_next"].append(age * 1e3 + parts["transit"][-1] + gap_ms)
+        out: dict[str, Any] = {"actions": len(rows)}
+        for name, v in parts.items():
+            if v:
+                out[f"{name}_ms"] = {"p50": round(float(np.percentile(v, 50)), 1),
+                                     "p99": round(float(np.percentile(v, 99)), 1), "max": round(float(max(v)), 1)}
+        ages = parts["age_at_next"]
+        out["share_past_200ms"] = round(sum(a > 200.0 for a in ages) / len(ages), 3) if ages else None
+        return out
+
+
+class SourceChanges:
+    """Each change of robot/state's command_source, stamped on arrival (monotonic ns)."""
+
+    def __init__(self) -> None:
+        self.rows: list[tuple[int, str]] = []
+        self._last: str | None = None
+
+    def on_state(self, msg: dict[str, Any]) -> None:  # a Zenoh thread
+        src = str(msg.get("command_source"))
+        if src != self._last:
+            self._last = src
+            self.rows.append((time.monotonic_ns(), src))
+
+    def wait_for(self, pred, since: int, timeout_s: float) -> int | None:
+        """Arrival (ns) of the first change from index `since` on whose source satisfies pred, or None."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            for t, src in self.rows[since:]:
+                if pred(src):
+                    return t
+            time.sleep(0.002)
+        return None
+
+
+def estop_reactions(page, changes: SourceChanges, presses: int) -> dict[str, Any]:
+    """Click the page's E-STOP `presses` times (released in between): click -> first robot `estop` state, ms."""
+    ms: list[float] = []
+    missed = 0
+    for _ in range(presses):
+        mark = len(changes.rows)
+        t0 = time.monotonic_ns()
+        page.get_by_role("button", name="E-STOP (hold hand and arm)").click(timeout=10000)
+        t = changes.wait_for(lambda src: src == "estop", mark, 5.0)
+        if t is None:
+            missed += 1
+        else:
+            ms.append((t - t0) / 1e6)
+        mark = len(changes.rows)
+        page.get_by_role("button", name="Release e-stop").click(timeout=10000)
+        changes.wait_for(lambda src: src != "estop", mark, 10.0)
+        time.sleep(1.0)
+    return {"presses": presses, "missed": missed,
+            "click_to_estop_ms": {"p50": round(float(np.median(ms)), 1), "max": round(float(max(ms)), 1)}
+            if ms else None}
 
 
 class _Processes:
@@ -127,6 +222,10 @@ def run(cfg: Config) -> dict[str, Any]:
     launcher.start()
     bus = Bus(topo.bus_for("recorder"), node="recorder")  # a listener in the slot no node of the app takes
     states = bus.latest(keys.ROBOT_STATE)
+    actions = ActionAges()
+    bus.subscribe(keys.CONTROLLER_ACTION, actions.on_action)
+    changes = SourceChanges()
+    bus.subscribe(keys.ROBOT_STATE, changes.on_state)
     pw = browser = None
     try:
         page = None
@@ -151,8 +250,11 @@ def run(cfg: Config) -> dict[str, Any]:
         for name, assist in (("assist_off", False), ("assist_on", True)):
             _set_assist(page, assist, states, time.monotonic() + 60.0)
             time.sleep(cfg.settle_s)
+            mark = actions.mark()
             phases[name] = measure(states, procs, cfg.seconds)
+            phases[name]["action_age_budget"] = actions.budget(mark)
             log.info("bench holds: %s: %s", name, phases[name])
+        estop = estop_reactions(page, changes, cfg.estop_presses) if page is not None and cfg.estop_presses else None
     finally:
         for b in busy:
             b.kill()
@@ -170,12 +272,16 @@ def run(cfg: Config) -> dict[str, Any]:
         "seconds_per_phase": cfg.seconds,
         "startup_s": round(startup_s, 1),
         **phases,
+        "estop": estop,
     }
+    estop_ms = (estop or {}).get("click_to_estop_ms") or {}
     return with_targets(result, {
         "assist_off_holds_per_min": at_most(phases["assist_off"]["holds_per_min"], ASSIST_OFF_TARGET_PER_MIN),
         "assist_on_holds_per_min": at_most(phases["assist_on"]["holds_per_min"], ASSIST_ON_TARGET_PER_MIN),
         **{f"{name}_followed_fraction": at_least(phases[name]["followed_fraction"], FOLLOWED_TARGET)
            for name in phases},
+        **({"estop_click_to_estop_ms_max": at_most(None if estop["missed"] else estop_ms.get("max"),
+                                                   ESTOP_TARGET_MS)} if estop else {}),
     })
 
 

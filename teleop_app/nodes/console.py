@@ -19,7 +19,7 @@ from teleop_app.glove.scripts import script_names
 from teleop_app.glove_sources import console_sources
 from teleop_app.nodes.console_settings import SettingsStore
 from teleop_app.nodes.console_trials import ConsoleTrials
-from teleop_app.nodes.lifecycle import run_until_stopped
+from teleop_app.nodes.lifecycle import lower_priority, run_until_stopped
 from teleop_app.nodes.recorder import RecorderNode, RecorderNodeConfig
 from teleop_app.recording import DEFAULT_RECORDINGS_ROOT
 from teleop_app.recording.catalog import list_recordings
@@ -54,6 +54,10 @@ class ConsoleNodeConfig:
     with_arm: bool = True  # must match the robot node's world (the console builds the same model to draw it)
     object_name: str = "cube_large"
     render_hz: float = 40.0  # scene frames per second pushed to the page (robot state arrives at 100 Hz)
+    # CPU priority this many steps below the nodes on the command's path (input, retargeter, guidance, robot): on a
+    # loaded machine the page's frames wait, not the hand command's 200 ms deadline (docs/benchmarks.md, "Holds
+    # under load"). 0 = the same priority.
+    nice: int = 10
     # app_config goes out on every change and again at this rate, so a node that starts late still gets it.
     config_republish_hz: float = 1.0
     # "continue": a closed tab changes nothing (the glove, not the browser, drives the robot);
@@ -197,6 +201,8 @@ class ConsoleNode:
             raise ValueError(f"on_disconnect must be one of {ON_DISCONNECT}, got {cfg.on_disconnect!r}")
         if cfg.render_hz <= 0 or cfg.config_republish_hz <= 0:
             raise ValueError("render_hz and config_republish_hz must be > 0")
+        if not 0 <= cfg.nice <= 19:
+            raise ValueError(f"nice must be in 0..19 (steps below the command path's priority), got {cfg.nice}")
         self.cfg = cfg
         self.bus = bus
         self.origin = f"console:{os.getpid()}:{uuid.uuid4().hex[:8]}"
@@ -463,4 +469,6 @@ def _gesture_names() -> list[str]:
 
 def serve(cfg: ConsoleNodeConfig, bus: Bus) -> None:
     """Run a console node until SIGINT/SIGTERM (or duration_s)."""
-    run_until_stopped(ConsoleNode(cfg, bus))
+    node = ConsoleNode(cfg, bus)  # checks the config (nice among it) first
+    lower_priority(cfg.nice)
+    run_until_stopped(node)

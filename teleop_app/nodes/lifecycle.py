@@ -10,6 +10,7 @@ import sys
 import threading
 import time
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any, Protocol
 
 # A thread that wants the GIL waits up to this long for a thread running Python to give it up (CPython's default is
@@ -73,6 +74,31 @@ def end_with_supervisor() -> None:
         logging.getLogger(__name__).warning("node: cannot ask to end with the launcher (errno %d)", ctypes.get_errno())
     if os.getppid() != int(pid):  # it died before the request was in place
         os.kill(os.getpid(), signal.SIGTERM)
+
+
+def lower_priority(nice: int) -> bool:
+    """Run this process `nice` steps lower in CPU priority (0: as it is): every thread it has now (a Bus's Zenoh
+    threads among them) and, when it leads a session of its own (the Launcher's nodes), its autogroup, which is what
+    the kernel weighs against other sessions where autogroup scheduling is on (most desktops). Lowering needs no
+    privilege. Returns whether it was applied; a refusal is logged and the node runs on."""
+    if nice <= 0 or not sys.platform.startswith("linux"):
+        return False
+    log = logging.getLogger(__name__)
+    try:
+        for tid in os.listdir("/proc/self/task"):
+            # PRIO_PROCESS with a thread id sets that thread (Linux); each keeps its own nice
+            os.setpriority(os.PRIO_PROCESS, int(tid), min(19, os.getpriority(os.PRIO_PROCESS, int(tid)) + nice))
+    except OSError as exc:
+        log.warning("node: cannot lower its CPU priority (%s)", exc)
+        return False
+    group = Path("/proc/self/autogroup")
+    if os.getsid(0) == os.getpid() and group.exists():  # never the group of the terminal that started us
+        try:
+            current = int(group.read_text().split("nice")[-1])
+            group.write_text(str(min(19, current + nice)))
+        except (OSError, ValueError) as exc:
+            log.warning("node: cannot lower its session's CPU priority (%s)", exc)
+    return True
 
 
 def stop_on_signals(stop: Callable[[], None]) -> None:

@@ -1,5 +1,7 @@
 """Guided sampling on a toy conditional mixture with known modes: coverage, monotone guidance, magnetic behaviour."""
 
+import copy
+
 import numpy as np
 import pytest
 import torch
@@ -152,6 +154,32 @@ def test_motion_for_targets_is_the_motion_whose_inverse_dynamics_is_the_command(
         # Guided hard toward that motion, DexGen gives back (close to) the command's targets.
         q_guided, _ = policy.act(states[i], "default", motion, guidance_strength=50.0)
         assert np.abs(q_guided - q[i]).mean() < 0.25 * spread
+
+
+@pytest.mark.parametrize("precision", ["fp32", "bf16"])
+def test_inverse_dynamics_jacobian_written_out_is_autograds(toy_setup, precision):
+    """The chain rule written out (what motion_for_targets steps with) gives autograd's Jacobian of the inverse
+    dynamics' mean, and the very mean the module gives; bf16 weights are differentiated in fp32."""
+    from controller.model import DexGenPolicy
+    from controller.model.inverse_dynamics import mean_and_offset_jacobian
+
+    policy, toy, states, centres, noise = toy_setup
+    policy = DexGenPolicy(policy.net, policy.normalizer, precision=precision)
+    inverse = policy.net.inverse_dynamics
+    dtype = torch.bfloat16 if precision == "bf16" else torch.float32
+    fp32 = copy.deepcopy(inverse).float()
+    rng = np.random.default_rng(5)
+    for i in range(4):
+        s = policy.normalizer.normalize("state", torch.as_tensor(states[i:i + 1])).to(dtype)
+        x = torch.as_tensor(rng.standard_normal((1, policy.config.offset_dim)), dtype=torch.float32)
+        mean, jac = mean_and_offset_jacobian(inverse, s, x)
+        assert torch.equal(mean, inverse.mean(s, x.to(dtype))[0])
+        # autograd on an fp32 copy (the bf16 one's weights, exactly): what the written-out fp32 backward computes
+        reference = torch.autograd.functional.jacobian(lambda v: fp32.mean(s.float(), v[None])[0], x[0],
+                                                       vectorize=True)
+        assert jac.shape == (policy.config.action_dim, policy.config.offset_dim)
+        tol = 2e-2 if precision == "bf16" else 1e-5
+        assert float((jac - reference).abs().max()) <= tol * float(reference.abs().max())
 
 
 def test_motion_for_targets_refuses_bad_input(toy_setup):

@@ -155,3 +155,46 @@ def test_each_node_runs_in_a_session_of_its_own_and_ends_with_a_killed_launcher(
     finally:
         if launcher.poll() is None:
             launcher.kill()
+
+
+def _thread_nices(pid: int) -> list[int]:
+    """The nice value of each thread of a process (field 19 of /proc/PID/task/TID/stat)."""
+    out = []
+    for tid in os.listdir(f"/proc/{pid}/task"):
+        try:
+            with open(f"/proc/{pid}/task/{tid}/stat") as f:
+                out.append(int(f.read().rsplit(")", 1)[1].split()[16]))
+        except (OSError, IndexError):  # a thread that ended meanwhile
+            pass
+    return out
+
+
+def test_the_console_runs_below_the_command_path_in_cpu_priority(tmp_path):
+    """The console (the page's frames) runs 10 nice steps below the nodes the hand command passes through, every
+    thread of it and, where the kernel schedules by autogroup, its session: on a loaded machine its frames wait, not
+    the command's deadline (`dexgen bench holds`). The nodes on the path keep the launcher's priority."""
+    from teleop_app.bus import find_free_base_port as free_port
+
+    topo = TopologyConfig(base_port=find_free_base_port(len(NODE_TABLE)))
+    console = ["port=" + str(free_port(1)), "study=", "state_file=", f"token_file={tmp_path / 'token'}",
+               f"recordings_root={tmp_path}"]
+    launcher = Launcher(LaunchConfig(nodes=[NodeSpec("console", console), NodeSpec("guidance", [])], topology=topo,
+                                     restart=False, log_level="WARNING"))
+    launcher.start()
+    try:
+        with Bus(topo.bus_for("recorder"), node="test") as bus:
+            beats = Heartbeats(bus, "console")
+            assert wait_for(lambda: beats.get() is not None, 90.0), "the console never came up"
+        console_pid, guidance_pid = launcher.procs["console"].pid, launcher.procs["guidance"].pid
+        base = os.getpriority(os.PRIO_PROCESS, 0)
+        nices = _thread_nices(console_pid)
+        assert len(nices) > 1 and set(nices) == {min(19, base + 10)}, nices  # the bus's threads too
+        assert set(_thread_nices(guidance_pid)) == {base}
+        group = _autogroup(console_pid)
+        if group:  # kernels without autogroup scheduling have no session weight to lower
+            with open(f"/proc/{console_pid}/autogroup") as f:
+                assert f.read().split()[-1] == "10"
+            with open(f"/proc/{guidance_pid}/autogroup") as f:
+                assert f.read().split()[-1] == "0"
+    finally:
+        launcher.shutdown()

@@ -67,3 +67,23 @@ def test_the_app_settings_are_passed_to_dexgen_run_and_checked_before_anything_s
     with pytest.raises(UsageError, match="app_set"):
         holds.run(holds.Config(app_set=("speed=0",)))
     assert not started
+
+
+def test_the_action_age_budget_adds_up_to_the_age_the_robot_judges(monkeypatch):
+    """Each action: its frame's age at the tick, the tick's work, the transit, the gap to the next action; the age
+    just before the next one replaces it is their sum, and the share past 200 ms counts those the robot held for."""
+    ages = holds.ActionAges()
+    ms = 1_000_000
+    arrivals = iter([1000 * ms, 1100 * ms, 1260 * ms])  # the 2nd action 100 ms after the 1st, the 3rd 160 ms after
+    monkeypatch.setattr(holds.time, "monotonic_ns", lambda: next(arrivals))
+    for tick_ms, work_ms in ((900, 60), (1000, 90), (1180, 70)):
+        age_s = (10 + work_ms) / 1e3  # the command was 10 ms old when the tick took it
+        ages.on_action({"glove_age_s": age_s, "trace": {"command_rx_ns": (tick_ms - 5) * ms, "tick_ns": tick_ms * ms,
+                                                         "action_ns": (tick_ms + work_ms) * ms}})
+    out = ages.budget(0)
+    assert out["actions"] == 3
+    assert out["work_ms"]["max"] == 90.0 and out["input_age_at_tick_ms"]["p50"] == 10.0
+    assert out["transit_ms"]["max"] == 40.0  # 1000 ms arrival of an action sent at 960 ms
+    # ages just before the next action: 70 + 40 + 100 = 210 (past 200), 100 + 10 + 160 = 270 (past 200)
+    assert out["age_at_next_ms"]["max"] == 270.0 and out["share_past_200ms"] == 1.0
+    assert ages.budget(2)["actions"] == 1 and ages.budget(2)["share_past_200ms"] is None
