@@ -21,6 +21,7 @@ BENCHES: dict[str, str] = {
     "wrist_ik": "damped least-squares wrist IK on a figure-eight target",
     "datagen": "kept transitions per second of physics-verified exploration into shards",
     "controller": "DexGen act() (guided DDIM) latency at batch 1",
+    "guidance": "the app's guided action per command target, and the inverse dynamics' Jacobian vs autograd",
     "console": "console frames per second (scene, labels, plots), optionally with a Chromium tab",
     "e2e": "glove frame on the bus -> hand target applied, real node processes",
     "faults": "issue 16's faults replayed against node processes: reaction and whether each promise held",

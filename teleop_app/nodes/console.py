@@ -21,6 +21,7 @@ from teleop_app.nodes.console_settings import SettingsStore
 from teleop_app.nodes.console_trials import ConsoleTrials
 from teleop_app.nodes.lifecycle import lower_priority, run_until_stopped
 from teleop_app.nodes.recorder import RecorderNode, RecorderNodeConfig
+from teleop_app.nodes.render_pacing import RenderPacer
 from teleop_app.recording import DEFAULT_RECORDINGS_ROOT
 from teleop_app.recording.catalog import list_recordings
 from teleop_app.tasks.catalog import TASKS
@@ -54,10 +55,12 @@ class ConsoleNodeConfig:
     with_arm: bool = True  # must match the robot node's world (the console builds the same model to draw it)
     object_name: str = "cube_large"
     render_hz: float = 40.0  # scene frames per second pushed to the page (robot state arrives at 100 Hz)
-    # CPU priority this many steps below the nodes on the command's path (input, retargeter, guidance, robot): on a
-    # loaded machine the page's frames wait, not the hand command's 200 ms deadline (docs/benchmarks.md, "Holds
-    # under load"). 0 = the same priority.
-    nice: int = 10
+    # While the console waits for a CPU (a loaded machine) it draws fewer frames, down to this many per second, so
+    # the nodes on the hand command's path keep its deadline (teleop_app/nodes/render_pacing.py)
+    render_min_hz: float = 5.0
+    # CPU priority this many steps below the command path's (0 = the same). Off by default: it keeps the command's
+    # deadline under load too, but makes the page's E-STOP 200-300 ms slower (docs/benchmarks.md, "Holds under load").
+    nice: int = 0
     # app_config goes out on every change and again at this rate, so a node that starts late still gets it.
     config_republish_hz: float = 1.0
     # "continue": a closed tab changes nothing (the glove, not the browser, drives the robot);
@@ -199,8 +202,8 @@ class ConsoleNode:
     def __init__(self, cfg: ConsoleNodeConfig, bus: Bus) -> None:
         if cfg.on_disconnect not in ON_DISCONNECT:
             raise ValueError(f"on_disconnect must be one of {ON_DISCONNECT}, got {cfg.on_disconnect!r}")
-        if cfg.render_hz <= 0 or cfg.config_republish_hz <= 0:
-            raise ValueError("render_hz and config_republish_hz must be > 0")
+        if cfg.render_hz <= 0 or cfg.config_republish_hz <= 0 or not 0 < cfg.render_min_hz <= cfg.render_hz:
+            raise ValueError("render_hz and config_republish_hz must be > 0, render_min_hz in (0, render_hz]")
         if not 0 <= cfg.nice <= 19:
             raise ValueError(f"nice must be in 0..19 (steps below the command path's priority), got {cfg.nice}")
         self.cfg = cfg
@@ -251,6 +254,7 @@ class ConsoleNode:
             self.trial_controls.open(cfg.study)
         if self.trial_panel is not None:
             self.trial_panel.may_act = self.app.control.may_edit  # trials change settings too: control needed
+        self.render_pacer = RenderPacer(cfg.render_hz, cfg.render_min_hz)
         bus.start_heartbeat(cfg.heartbeat_hz, status=self._status)
         self.publish()
 
@@ -326,7 +330,8 @@ class ConsoleNode:
         trial = ""
         if self.trials is not None and self.trials.running:
             trial = f", trial {self.trials.status().trial_id} running"
-        return f"ok, {self.app.clients} tab(s) ({self.app.control.summary()}), {self.app.fps:.0f} fps{trial}"
+        busy = " (fewer frames: the CPU is busy)" if self.render_pacer.throttled else ""
+        return f"ok, {self.app.clients} tab(s) ({self.app.control.summary()}), {self.app.fps:.0f} fps{busy}{trial}"
 
     # ---- session recording ----------------------------------------------------------------------
     def _start_session_recording(self) -> str:
@@ -389,8 +394,8 @@ class ConsoleNode:
         self.publish()
 
     def run(self) -> None:
-        """Render at `render_hz` and refresh the node table until stop() (or a signal); then close the page."""
-        period = 1.0 / self.cfg.render_hz
+        """Render at `render_hz` (fewer frames while the CPU is busy, `render_pacer`) and refresh the node table
+        until stop() (or a signal); then close the page."""
         start = time.monotonic()
         next_frame = start
         next_status = start
@@ -426,7 +431,8 @@ class ConsoleNode:
             if now >= next_publish:
                 self.publish()
                 next_publish = now + 1.0 / self.cfg.config_republish_hz
-            next_frame += period
+            self.render_pacer.update()
+            next_frame += self.render_pacer.period
             delay = next_frame - time.monotonic()
             if delay > 0:
                 self._stop.wait(delay)

@@ -175,7 +175,7 @@ def test_inverse_dynamics_jacobian_written_out_is_autograds(toy_setup, precision
         mean, jac = mean_and_offset_jacobian(inverse, s, x)
         assert torch.equal(mean, inverse.mean(s, x.to(dtype))[0])
         # autograd on an fp32 copy (the bf16 one's weights, exactly): what the written-out fp32 backward computes
-        reference = torch.autograd.functional.jacobian(lambda v: fp32.mean(s.float(), v[None])[0], x[0],
+        reference = torch.autograd.functional.jacobian(lambda v, s=s: fp32.mean(s.float(), v[None])[0], x[0],
                                                        vectorize=True)
         assert jac.shape == (policy.config.action_dim, policy.config.offset_dim)
         tol = 2e-2 if precision == "bf16" else 1e-5

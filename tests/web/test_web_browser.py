@@ -88,6 +88,7 @@ def rig(tmp_path_factory):
     study = Study.create(tmp_path_factory.mktemp("studies") / "pilot", StudyConfig(
         name="pilot", tasks=["regrasp_ball", "screwdriver_use"], participants=["P01", "P02"], blinded=True))
     node = ConsoleNode(ConsoleNodeConfig(port=0, state_file="", adopt_wait_s=0.1, render_hz=40.0,
+                                         render_min_hz=40.0,  # the full rate: pacing is test_render_pacing's
                                          study=str(study.dir)), console_bus)
     thread = threading.Thread(target=node.run, daemon=True)
     thread.start()

@@ -23,7 +23,7 @@ def test_clutch_key_and_camera_picture_in_the_page():
 
     topo = TopologyConfig(base_port=find_free_base_port(len(NODE_TABLE)))
     console_bus = Bus(topo.bus_for("console"), node="console")
-    node = ConsoleNode(ConsoleNodeConfig(port=0, state_file="", adopt_wait_s=0.1, render_hz=20.0), console_bus)
+    node = ConsoleNode(ConsoleNodeConfig(port=0, state_file="", adopt_wait_s=0.1, render_hz=20.0, render_min_hz=20.0), console_bus)
     thread = threading.Thread(target=node.run, daemon=True)
     thread.start()
     input_bus = Bus(topo.bus_for("input"), node="input")

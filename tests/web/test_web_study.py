@@ -76,7 +76,7 @@ def rig(tmp_path_factory):
     recordings = tmp_path_factory.mktemp("recordings")
     (recordings / "cube.dgrec").write_bytes((DEFAULT_RECORDINGS_ROOT / "cube_rotate_palm_up.dgrec").read_bytes())
     (recordings / "scene.dgrec").write_bytes((DEFAULT_RECORDINGS_ROOT / "cube_reorient_palm_up.dgrec").read_bytes())
-    console = ConsoleNode(ConsoleNodeConfig(port=0, state_file="", adopt_wait_s=0.1, render_hz=20.0, with_arm=False,
+    console = ConsoleNode(ConsoleNodeConfig(port=0, state_file="", adopt_wait_s=0.1, render_hz=20.0, render_min_hz=20.0, with_arm=False,
                                             study=str(study.dir), recordings_root=str(recordings)), buses["console"])
     hand = Hand(buses["driver"])
     threads = [threading.Thread(target=n.run, daemon=True) for n in (robot, console)]
