@@ -169,15 +169,15 @@ def _thread_nices(pid: int) -> list[int]:
     return out
 
 
-def test_the_console_runs_below_the_command_path_in_cpu_priority(tmp_path):
-    """The console (the page's frames) runs 10 nice steps below the nodes the hand command passes through, every
-    thread of it and, where the kernel schedules by autogroup, its session: on a loaded machine its frames wait, not
-    the command's deadline (`dexgen bench holds`). The nodes on the path keep the launcher's priority."""
+def test_a_console_given_a_nice_runs_below_the_command_path_in_cpu_priority(tmp_path):
+    """`console.nice=10` (off by default: it slows the page's E-STOP under load, docs/benchmarks.md) runs the console
+    10 nice steps below the nodes the hand command passes through: every thread of it and, where the kernel
+    schedules by autogroup, its session. The nodes on the path keep the launcher's priority."""
     from teleop_app.bus import find_free_base_port as free_port
 
     topo = TopologyConfig(base_port=find_free_base_port(len(NODE_TABLE)))
     console = ["port=" + str(free_port(1)), "study=", "state_file=", f"token_file={tmp_path / 'token'}",
-               f"recordings_root={tmp_path}"]
+               f"recordings_root={tmp_path}", "nice=10"]
     launcher = Launcher(LaunchConfig(nodes=[NodeSpec("console", console), NodeSpec("guidance", [])], topology=topo,
                                      restart=False, log_level="WARNING"))
     launcher.start()
