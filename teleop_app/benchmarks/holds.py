@@ -5,7 +5,8 @@ The rig is this bench's own (rig `bench-holds`, free ports, a console port of it
 This process starts the load itself: headless Chromium (SwiftShader, as the browser tests run it) on the console's
 page, and one Python busy loop. It reads robot/state's `stale_holds` and `safety.stale_causes` at the start and end
 of each phase (assist set through the page's own checkbox, as an operator would), the load average every second, the
-robot's simulated time (how far it fell behind real time) and each process's CPU time from /proc.
+robot's simulated time (how far it fell behind real time) and each process's CPU time from /proc; per phase the
+action-age budget (`ActionAges`) and the console's status; then the page's E-STOP reaction (`estop_reactions`).
 """
 from __future__ import annotations
 
@@ -52,8 +53,8 @@ class Config:
     # "guidance.command_squeeze=0"] (the FK offset): the holds of another controller setting
     app_set: tuple[str, ...] = ()
     # After the phases (assist on, the load still running): the page's E-STOP clicked this often, each released
-    # again; the time from the click to the robot's first `estop` state (the console runs at a lower CPU priority:
-    # ConsoleNodeConfig.nice; this says what that costs the e-stop).
+    # again; the time from the click to the robot's first `estop` state (what the load, and the console's priority
+    # and frame pacing, cost the page's e-stop).
     estop_presses: int = 5
     # The console's CPU priority below the command path's (ConsoleNodeConfig.nice; 0 = the same, the default)
     console_nice: int = 0
