@@ -71,9 +71,9 @@ def mean_and_offset_jacobian(model: InverseDynamics, state: torch.Tensor,
     """The mean (action_dim,) at one (state (1, S), Δx (1, D)) and its Jacobian d mean / d Δx (action_dim, D).
 
     The forward runs the module's own ops in its order, so the mean is `model.mean`'s to the bit; the Jacobian is
-    the chain rule written out (one pass of action_dim rows back through the MLP, in fp32), ~10× cheaper than
-    autograd's batched backward at this size and equal to it to float rounding (tests/controller/test_model_sampling.py).
-    """
+    the chain rule written out (one pass of action_dim rows back through the MLP, in fp32): with its forward 1.5×
+    cheaper than autograd's batched backward at this size (`dexgen bench guidance`) and equal to it to float rounding
+    (tests/controller/test_model_sampling.py)."""
     dtype = model.inp.weight.dtype
     h = model.inp(torch.cat([state, keypoint_offsets], dim=-1).to(dtype))
     saved = []
@@ -85,15 +85,12 @@ def mean_and_offset_jacobian(model: InverseDynamics, state: torch.Tensor,
     action_dim = model.head.out_features // 2
     mean = model.head(F.silu(o))[0, :action_dim]
 
-    def f32(t: torch.Tensor) -> torch.Tensor:
-        return t.float()
-
-    g = f32(model.head.weight[:action_dim]) * _silu_grad(f32(o))
-    xhat, rstd = _normalized(f32(h), model.out_norm.eps)
-    g = _layer_norm_backward(g, xhat, rstd, f32(model.out_norm.weight))
+    g = model.head.weight[:action_dim].float() * _silu_grad(o.float())
+    xhat, rstd = _normalized(h.float(), model.out_norm.eps)
+    g = _layer_norm_backward(g, xhat, rstd, model.out_norm.weight.float())
     for block, (h_in, a) in zip(reversed(model.blocks), reversed(saved)):
-        ga = (g @ f32(block.fc2.weight)) * _silu_grad(f32(a))
-        xhat, rstd = _normalized(f32(h_in), block.norm.eps)
-        g = g + _layer_norm_backward(ga @ f32(block.fc1.weight), xhat, rstd, f32(block.norm.weight))
-    jac = g @ f32(model.inp.weight[:, state.shape[-1]:])
+        ga = (g @ block.fc2.weight.float()) * _silu_grad(a.float())
+        xhat, rstd = _normalized(h_in.float(), block.norm.eps)
+        g = g + _layer_norm_backward(ga @ block.fc1.weight.float(), xhat, rstd, block.norm.weight.float())
+    jac = g @ model.inp.weight[:, state.shape[-1]:].float()
     return mean, jac

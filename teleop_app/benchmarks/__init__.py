@@ -8,6 +8,7 @@ target it states, `missed` (the names of those not met) and `ok`. `dexgen bench`
 from __future__ import annotations
 
 import importlib
+import platform
 from dataclasses import dataclass
 from types import ModuleType
 from typing import Any
@@ -34,6 +35,29 @@ ALONE: dict[str, str] = {
     "camera": "MediaPipe tracking + glove-frame publishing per frame of a hand video",
     "holds": "robot holds per minute by reason, the app with its console in Chromium + one CPU-bound process",
 }
+
+
+def ms_stats(values_ms) -> dict[str, float | int | None]:
+    """n, p50, p99 and max (ms, 3 decimals) of a latency sample: the one summary the benches print."""
+    import numpy as np  # deferred: `dexgen --help` imports this package
+
+    a = np.asarray(values_ms, dtype=np.float64)
+    if a.size == 0:
+        return {"n": 0, "p50_ms": None, "p99_ms": None, "max_ms": None}
+    return {"n": int(a.size), "p50_ms": round(float(np.percentile(a, 50)), 3),
+            "p99_ms": round(float(np.percentile(a, 99)), 3), "max_ms": round(float(a.max()), 3)}
+
+
+def cpu_model() -> str:
+    """The CPU's model name (Linux), else the platform's word for it: figures are quoted with the CPU."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
 
 
 def module(name: str) -> ModuleType:

@@ -30,7 +30,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from teleop_app import profiling
-from teleop_app.benchmarks import ProcessBenchConfig, at_most, format_targets, with_targets
+from teleop_app.benchmarks import ProcessBenchConfig, at_most, format_targets, ms_stats, with_targets
 from teleop_app.benchmarks.zenoh_floor import ZenohFloor
 from teleop_app.bus import Bus, find_free_base_port, keys
 from teleop_app.launcher import LaunchConfig, Launcher, NodeSpec
@@ -57,11 +57,7 @@ def raw_target_ms(camera_video: str) -> float:
 
 
 def _stats(values_ns: list[int] | np.ndarray) -> dict[str, float]:
-    a = np.asarray(values_ns, dtype=np.float64) / 1e6
-    if a.size == 0:
-        return {"n": 0, "p50_ms": None, "p99_ms": None, "max_ms": None}
-    return {"n": int(a.size), "p50_ms": round(float(np.percentile(a, 50)), 3),
-            "p99_ms": round(float(np.percentile(a, 99)), 3), "max_ms": round(float(a.max()), 3)}
+    return ms_stats(np.asarray(values_ns, dtype=np.float64) / 1e6)
 
 
 def _glove_frames(rate_hz: float):

@@ -5,7 +5,6 @@ Gauss-Newton solve steps with, written out against autograd's (the same maths; t
 from __future__ import annotations
 
 import dataclasses
-import platform
 import time
 from dataclasses import dataclass
 from typing import Any, ClassVar
@@ -16,7 +15,7 @@ import torch
 from controller.model.command import current_keypoints_from_state
 from controller.model.guidance import CommandShaper, GuidanceSettings, guided_action, load_guidance_policy
 from controller.model.inverse_dynamics import mean_and_offset_jacobian
-from teleop_app.benchmarks import at_most, with_targets
+from teleop_app.benchmarks import at_most, cpu_model, ms_stats, with_targets
 
 # The whole app tick (the default target) within a third of the 10 Hz period on one core, leaving the rest of the
 # robot's 200 ms stale rule to the frame's age, the transits and the next tick (docs/benchmarks.md, "Holds under
@@ -36,22 +35,6 @@ class Config:
 
 def _autograd_jacobian(inverse, state_n: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
     return torch.autograd.functional.jacobian(lambda v: inverse.mean(state_n, v[None])[0], x[0], vectorize=True)
-
-
-def cpu_model() -> str:
-    """The CPU's model name (Linux), else the platform's word for it: figures are quoted with the CPU."""
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
-
-
-def _stats(ms: list[float]) -> dict[str, float]:
-    return {"p50_ms": round(float(np.median(ms)), 3), "p99_ms": round(float(np.percentile(ms, 99)), 3)}
 
 
 def run(cfg: Config) -> dict[str, Any]:
@@ -88,7 +71,7 @@ def run(cfg: Config) -> dict[str, Any]:
                 times[name].append((time.perf_counter() - t0) * 1e3)
         ref = out["jacobian_autograd"]
         worst = max(worst, float((out["jacobian_written_out"][1] - ref).abs().max() / ref.abs().max()))
-    result = {name: _stats(ms) for name, ms in times.items()}
+    result = {name: ms_stats(ms) for name, ms in times.items()}
     result.update({
         "n": cfg.n, "threads": cfg.threads, "cpu": cpu_model(),
         "default_over_fk": round(result["tick_default"]["p50_ms"] / result["tick_fk"]["p50_ms"], 2),

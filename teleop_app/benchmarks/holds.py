@@ -56,9 +56,8 @@ class Config:
     # again; the time from the click to the robot's first `estop` state (what the load, and the console's priority
     # and frame pacing, cost the page's e-stop).
     estop_presses: int = 5
-    # The console's CPU priority below the command path's (ConsoleNodeConfig.nice; 0 = the same, the default)
-    console_nice: int = 0
-    console_set: tuple[str, ...] = ()  # console node overrides, e.g. ["render_min_hz=5"]
+    # console node overrides, e.g. ["nice=10"] (a lower CPU priority, ConsoleNodeConfig.nice) or ["render_min_hz=10"]
+    console_set: tuple[str, ...] = ()
     SHORT: ClassVar[dict] = {"seconds": 60.0}
 
 
@@ -226,7 +225,7 @@ def run(cfg: Config) -> dict[str, Any]:
     nodes = build_nodes(app_args(port, topo.base_port, cfg.rig, cfg.app_set))
     for spec in nodes:  # each run from the app's defaults: not the settings (assist on) a previous run's console saved
         if spec.name == "console":
-            spec.overrides += ["state_file=", f"nice={cfg.console_nice}", *cfg.console_set]
+            spec.overrides += ["state_file=", *cfg.console_set]
         if spec.name == "robot":  # nor a previous run's e-stop: this rig's latch is kept in memory only
             spec.overrides.append("estop_state_file=")
     launcher = Launcher(LaunchConfig(nodes=nodes, topology=topo, restart=False, log_level="WARNING",
