@@ -186,7 +186,7 @@ def _measure(bus: Bus, n_rtt: int, burst: int, timeout_s: float) -> dict[str, An
         msg = robot_state_msg(seq)  # built before the clock starts: we time the bus and codec, not make()
         pong_evt.clear()
         t0 = time.perf_counter_ns()
-        ping.put_raw(encode(msg))
+        ping.put_raw(encode(msg, checked=True))  # as a Publisher sends what make() built
         while not (pong_evt.wait(1.0) and pong_seq[0] == seq):
             pong_evt.clear()
             if time.monotonic() > deadline:

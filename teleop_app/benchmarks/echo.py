@@ -87,7 +87,7 @@ def echo_main(cfg: dict[str, Any], count_refusals: bool = False) -> None:
             done.set()
 
     # The subscription already decoded and validated the ping; a node would now act on it and encode its answer.
-    bus.subscribe(keys.BENCH_PING, lambda msg: pong.put_raw(encode(msg)))
+    bus.subscribe(keys.BENCH_PING, lambda msg: pong.put_raw(encode(msg, checked=True)))
     bus.subscribe(keys.BENCH_BURST, on_burst)
     raw_pong = bus.session.declare_publisher(keys.key(keys.BENCH_RAW_PONG, bus.rig), congestion_control=BLOCK)
     raw_sub = bus.session.declare_subscriber(keys.key(keys.BENCH_RAW_PING, bus.rig), lambda s: raw_pong.put(s.payload))

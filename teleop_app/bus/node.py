@@ -13,10 +13,11 @@ import zenoh
 
 from .. import profiling
 from . import keys, security, zenoh_refusals
-from .codec import CodecError, decode, encode
+from .codec import CodecError, encode
 from .config import BusConfig, open_session
 from .counters import Counters, RateLimitedLog, merge_counts
 from .schemas import SchemaError, get_schema, make, validate
+from .typed_decode import decode_validated
 
 log = logging.getLogger(__name__)
 
@@ -97,7 +98,7 @@ class Publisher:
             return None
         try:
             msg = build()
-            self._pub.put(encode(msg))
+            self._pub.put(encode(msg, checked=True))  # make/validate built it: plain values and arrays
         except SchemaError as e:
             self._fail(f"schema.{e.code}", e)
             return None
@@ -196,7 +197,7 @@ class Subscription:
                 self._reject(c, topic, "no_schema", "topic carries no schema")
                 return
             try:
-                msg = validate(schema_name, decode(sample.payload.to_bytes()))
+                msg = decode_validated(schema_name, sample.payload.to_bytes())
             except CodecError as e:
                 self._reject(c, topic, f"codec.{e.code}", e.reason)
                 return

@@ -2,11 +2,14 @@
 from __future__ import annotations
 
 import math
+import sys
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+
+from .codec import MAX_CONTAINER_LEN
 
 ANY = -1  # a dimension that may take any length >= 1, e.g. T in (T, 8, 3)
 ARRAY_DTYPES = (np.dtype("<f4"), np.dtype("<f8"))  # float arrays may travel as float32 or float64
@@ -242,6 +245,8 @@ def _check_plain(value: Any, where: str, depth: int = 0) -> Any:
     if depth > MAX_MAP_DEPTH:
         raise SchemaError("too_deep", f"{where}: nested deeper than {MAX_MAP_DEPTH}")
     t = type(value)
+    if (t is dict or t is list) and len(value) > MAX_CONTAINER_LEN:  # what codec.decode refuses, for typed_decode
+        raise SchemaError("too_large", f"{where} has {len(value)} entries > {MAX_CONTAINER_LEN}")
     if t is dict and depth < MAX_MAP_DEPTH:  # the common case, its plain scalars checked inline (no call, no path)
         out = {}
         for k, v in value.items():
@@ -424,14 +429,54 @@ class _Compiled:
 
     schema: Schema
     known: frozenset[str]
-    fields: tuple[tuple[str, bool, FieldCheck], ...]
+    # (name, required, check, wire shape): the shape of a fixed-shape array field that is not a quaternion, which the
+    # typed fast path (typed_decode) checks finite with the message's other such arrays; else None.
+    fields: tuple[tuple[str, bool, FieldCheck, tuple[int, ...] | None], ...]
+
+
+def _wire_shape(f: Field) -> tuple[int, ...] | None:
+    if f.kind != "array" or f.unit_norm or f.shape is None or ANY in f.shape:
+        return None
+    return f.shape
 
 
 _COMPILED: dict[str, _Compiled] = {
     name: _Compiled(s, frozenset(f.name for f in s.fields) | frozenset(_RESERVED),
-                    tuple((f.name, f.required, _CHECKS[f.kind](f)) for f in s.fields))
+                    tuple((f.name, f.required, _CHECKS[f.kind](f), _wire_shape(f)) for f in s.fields))
     for name, s in SCHEMAS.items()
 }
+
+
+# Float arrays' bytes read as Python floats without numpy (memoryview.cast), on a little-endian host only.
+_CAST_FORMAT: dict[np.dtype, str] = {np.dtype("<f4"): "f", np.dtype("<f8"): "d"} if sys.byteorder == "little" else {}
+
+
+def finite_together(arrays: list[tuple[str, np.ndarray, bytes]]) -> None:
+    """Whether the small float arrays a message carried are all finite: one sum per dtype over all their bytes
+    instead of one numpy call per array (a call costs more than the work). SchemaError names the first that is not."""
+    by_format: dict[str, list[bytes]] = {}
+    for _name, a, data in arrays:
+        fmt = _CAST_FORMAT.get(a.dtype)
+        if fmt is None:
+            if not bool(np.isfinite(a).all()):
+                raise SchemaError("non_finite", f"{_name} has NaN/inf")
+            continue
+        group = by_format.get(fmt)
+        if group is None:
+            by_format[fmt] = [data]
+        else:
+            group.append(data)
+    for fmt, datas in by_format.items():
+        if not math.isfinite(sum(memoryview(b"".join(datas)).cast(fmt))):
+            for name, a, _data in arrays:  # a NaN, an inf, or a sum of huge float64 values that overflowed
+                if not bool(np.isfinite(a).all()):
+                    raise SchemaError("non_finite", f"{name} has NaN/inf")
+
+
+def field_checks(schema_name: str) -> tuple[tuple[str, bool, FieldCheck, tuple[int, ...] | None], ...]:
+    """A schema's compiled checks, one per field in order: (name, required, check(value, coerce), wire shape), the
+    wire shape that of a fixed-shape array field (not a quaternion) `finite_together` may check, else None."""
+    return _COMPILED[schema_name].fields
 
 
 def _validate(schema_name: str, msg: Any, coerce: bool) -> dict[str, Any]:
@@ -453,7 +498,7 @@ def _validate(schema_name: str, msg: Any, coerce: bool) -> dict[str, Any]:
     if not compiled.known.issuperset(msg):
         extra = [k for k in msg if k not in compiled.known]
         raise SchemaError("unknown_field", f"{schema.name} has unknown fields {[str(k)[:30] for k in extra[:5]]}")
-    for name, required, check in compiled.fields:
+    for name, required, check, _wire_shape in compiled.fields:
         value = msg.get(name)
         if value is None:
             if required:

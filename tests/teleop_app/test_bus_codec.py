@@ -409,3 +409,109 @@ def test_latest_value_absurd_seq_holds_nothing() -> None:
     assert lv.get()["seq"] == 2**40
     assert lv.counters()[keys.TELEOP_COMMAND]["rejected"] == {"stale.seq": 2}
     bus.close()
+
+
+# ---------------------------------------------------------------- the msgspec codec and the typed fast path
+
+
+def _wire_reference(obj: Any) -> Any:
+    """obj as the documented wire structure (arrays as their tagged maps), for msgpack-python to pack."""
+    if isinstance(obj, np.ndarray):
+        return {"__nd__": 1, "dtype": obj.dtype.str, "shape": list(obj.shape), "data": obj.tobytes()}
+    if isinstance(obj, dict):
+        return {k: _wire_reference(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_wire_reference(v) for v in obj]
+    return obj
+
+
+@pytest.mark.parametrize("schema_name", sorted(SCHEMAS))
+def test_encode_writes_the_documented_bytes(schema_name: str) -> None:
+    """The wire format is a public interface (docs/bus.md, recordings): msgspec must write what msgpack-python wrote."""
+    for dtype in (np.float32, np.float64):
+        msg = example(schema_name, dtype=dtype, optional=True)
+        want = msgpack.packb(_wire_reference(msg), use_bin_type=True)
+        assert encode(msg) == want
+        assert encode(msg, checked=True) == want
+    big = {"x": np.arange(70_000, dtype=np.float32)}  # a bin32 header
+    assert encode(big) == msgpack.packb(_wire_reference(big), use_bin_type=True)
+
+
+@pytest.mark.parametrize("bad", [{1, 2}, frozenset({1}), __import__("datetime").datetime(2026, 1, 1),
+                                 __import__("uuid").uuid4(), __import__("decimal").Decimal("1.5")])
+def test_encode_refuses_what_msgspec_would_write_by_itself(bad: Any) -> None:
+    with pytest.raises(CodecError) as e:
+        encode({"x": [bad]})
+    assert e.value.code == "bad_type"
+
+
+def test_decode_refuses_the_timestamp_extension() -> None:
+    import datetime
+
+    payload = msgpack.packb({"t": datetime.datetime(2026, 1, 1, tzinfo=datetime.timezone.utc)}, datetime=True)
+    with pytest.raises(CodecError) as e:
+        decode(payload)
+    assert e.value.code == "bad_type"
+
+
+def _outcome(fn: Any) -> Any:
+    try:
+        return ("ok", fn())
+    except (CodecError, SchemaError) as e:
+        return (type(e).__name__, e.code)
+
+
+@pytest.mark.parametrize("schema_name", sorted(SCHEMAS))
+def test_typed_fast_path_matches_the_plain_one(schema_name: str) -> None:
+    """decode_validated must accept exactly what validate(decode()) accepts, with the same result, and refuse the rest
+    with the same error: 1,000 garbled payloads per schema and the valid examples."""
+    from teleop_app.bus.typed_decode import decode_validated
+
+    rng = np.random.default_rng(77)
+    payloads = [garble(schema_name, rng, i)[0] for i in range(1000)]
+    payloads += [encode(example(schema_name, dtype=d, optional=o)) for d in (np.float32, np.float64) for o in (0, 1)]
+    accepted = 0
+    for p in payloads:
+        fast = _outcome(lambda p=p: decode_validated(schema_name, p))
+        plain = _outcome(lambda p=p: validate(schema_name, decode(p)))
+        assert fast[0] == plain[0], (p[:60], fast, plain)
+        if fast[0] == "ok":
+            accepted += 1
+            assert_msg_equal(plain[1], fast[1])
+            assert list(fast[1]) == list(plain[1])
+        else:
+            assert fast[1] == plain[1], (p[:60], fast, plain)
+    assert accepted >= 4
+
+
+def test_typed_fast_path_takes_valid_messages_without_the_plain_one(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A valid message never reaches the plain path (else the fast path would be a no-op that cannot fail)."""
+    from teleop_app.bus import typed_decode
+
+    def plain(*_a: Any) -> Any:
+        raise AssertionError("the plain path ran for a valid message")
+
+    monkeypatch.setattr(typed_decode, "validate", plain)
+    for schema_name in SCHEMAS:
+        for o in (True, False):
+            msg = example(schema_name, optional=o)
+            assert_msg_equal(msg, typed_decode.decode_validated(schema_name, encode(msg)))
+    nan = dict(example("robot_state"))
+    nan["hand_q"] = nan["hand_q"].copy()
+    nan["hand_q"][3] = float("nan")
+    with pytest.raises(AssertionError, match="plain path"):  # a refused one does, for its exact error
+        typed_decode.decode_validated("robot_state", encode(nan))
+
+
+def test_typed_fast_path_refuses_what_the_codec_refuses_inside_maps() -> None:
+    """Free-form map values are decoded by msgspec without msgpack-python's limits: the checks must refuse them."""
+    from teleop_app.bus.codec import MAX_CONTAINER_LEN
+    from teleop_app.bus.typed_decode import decode_validated
+
+    hb = {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in example("heartbeat").items()}
+    for counters in ({"robot/state": {"x": [0] * (MAX_CONTAINER_LEN + 1)}}, {"k": {1: 2}}, {b"k": 1}):
+        payload = msgpack.packb({**hb, "counters": counters}, use_bin_type=True)
+        with pytest.raises((CodecError, SchemaError)):
+            decode_validated("heartbeat", payload)
+        with pytest.raises((CodecError, SchemaError)):
+            validate("heartbeat", decode(payload))

@@ -289,5 +289,5 @@ def test_bench_states_the_round_trip_over_plain_zenoh_and_profiles_both_processe
     assert files == ["bench", "echo"], files
     for path in tmp_path.glob("*.pstats"):
         funcs = {f"{Path(f).name}:{name}" for f, _line, name in pstats.Stats(str(path)).stats}
-        assert {"codec.py:decode", "schemas.py:_validate", "node.py:_on_sample"} <= funcs, (path.name, funcs)
+        assert {"typed_decode.py:decode_validated", "typed_decode.py:_accept", "node.py:_on_sample"} <= funcs, (path.name, funcs)
     assert set(r["profile"]["files"]) == {p.name for p in tmp_path.glob("*.pstats")}
