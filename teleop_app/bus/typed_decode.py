@@ -1,5 +1,5 @@
 """Received payloads checked in C: each schema compiled to a msgspec Struct that accepts only messages `validate`
-accepts; Python then does what C cannot (arrays, free-form maps, quaternion norms).
+accepts, free-form maps included; Python then does what C cannot (arrays, quaternion norms).
 
 A payload the fast path refuses goes through the plain one (`codec.decode` + `schemas.validate`) for its exact error,
 so the errors, their codes and what passes are the plain path's (a test holds the two together on garbled payloads).
@@ -11,8 +11,18 @@ from typing import Annotated, Any, Literal
 import msgspec
 import numpy as np
 
-from .codec import MAX_MESSAGE_BYTES, MAX_NDIM, ND_TAG, CodecError, decode
-from .schemas import SCHEMAS, SMALL_ARRAY, Field, SchemaError, field_checks, finite_together, validate
+from .codec import MAX_CONTAINER_LEN, MAX_MESSAGE_BYTES, MAX_NDIM, ND_TAG, CodecError, decode
+from .schemas import (
+    MAX_BOUNDED_KEY_LEN,
+    MAX_MAP_DEPTH,
+    SCHEMAS,
+    SMALL_ARRAY,
+    Field,
+    SchemaError,
+    field_checks,
+    finite_together,
+    validate,
+)
 
 _DBL_MAX = 1.7976931348623157e308  # a bound NaN and ±inf fail, as the plain path refuses them
 _WIRE_FLOATS: dict[str, np.dtype] = {"<f4": np.dtype("<f4"), "<f8": np.dtype("<f8")}
@@ -27,6 +37,37 @@ class _Array(msgspec.Struct, forbid_unknown_fields=True, rename={"nd": ND_TAG}):
     data: bytes
 
 
+_FiniteFloat = Annotated[float, msgspec.Meta(ge=-_DBL_MAX, le=_DBL_MAX)]
+_Scalar = str | int | bool | None | _FiniteFloat
+
+
+def _plain_value(levels: int) -> Any:
+    """A free-form map's values as `schemas._check_plain` takes them (str keys, finite floats, no bytes), nested up to
+    `levels` containers deep; deeper ones, and arrays inside maps, are left to the plain path."""
+    t: Any = _Scalar
+    for _ in range(levels):
+        t = str | int | bool | None | _FiniteFloat | _bounded(list[t]) | _bounded(dict[str, t])
+    return t
+
+
+def _bounded(container: Any) -> Any:
+    return Annotated[container, msgspec.Meta(max_length=MAX_CONTAINER_LEN)]  # what codec.decode refuses beyond
+
+
+# A map field is depth 0 and the plain check refuses containers past MAX_MAP_DEPTH: one level short of it is a subset.
+_PLAIN_MAP = _bounded(dict[str, _plain_value(MAX_MAP_DEPTH - 2)])
+
+
+def _map_type(f: Field) -> Any:
+    if not f.numeric_values and f.max_items is None:
+        return _PLAIN_MAP
+    key: Any = str if f.max_items is None else Annotated[str, msgspec.Meta(max_length=MAX_BOUNDED_KEY_LEN)]
+    value: Any = (int | _FiniteFloat) if f.numeric_values else _plain_value(MAX_MAP_DEPTH - 2)
+    if f.max_items is None:
+        return _bounded(dict[key, value])
+    return Annotated[dict[key, value], msgspec.Meta(max_length=f.max_items)]
+
+
 def _field_type(f: Field) -> Any:
     if f.kind == "float":
         t: Any = Annotated[float, msgspec.Meta(ge=-_DBL_MAX if f.min is None else f.min,
@@ -39,8 +80,8 @@ def _field_type(f: Field) -> Any:
         t = str if f.choices is None else Literal[f.choices]  # type: ignore[valid-type]
     elif f.kind == "array":
         t = _Array
-    else:  # a free-form map: its own check, in Python
-        t = Any
+    else:
+        t = _map_type(f)
     return t
 
 
@@ -60,10 +101,10 @@ def _reject_ext(code: int, data: memoryview) -> Any:
 
 
 def _post(f: Field, check: Any, wire_shape: tuple[int, ...] | None) -> tuple[str, bool, Any, tuple[int, ...] | None]:
-    """What Python still does with a field the Struct took: arrays built and checked, maps checked; scalars nothing."""
+    """What Python still does with a field the Struct took: arrays built and checked; maps and scalars nothing."""
     if f.kind == "array":
         return f.name, True, check, wire_shape
-    return f.name, False, check if f.kind == "map" else None, None
+    return f.name, False, None, None
 
 
 # schema -> (the decoder of its Struct, its fields as (name, is_array, check, wire shape) in the schema's order)

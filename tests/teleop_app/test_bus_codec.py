@@ -515,3 +515,59 @@ def test_typed_fast_path_refuses_what_the_codec_refuses_inside_maps() -> None:
             decode_validated("heartbeat", payload)
         with pytest.raises((CodecError, SchemaError)):
             validate("heartbeat", decode(payload))
+
+
+def _nested(depth: int, leaf: Any, as_list: bool = False) -> Any:
+    v = leaf
+    for _ in range(depth):
+        v = [v] if as_list else {"k": v}
+    return v
+
+
+def _map_variants() -> list[Any]:
+    import datetime
+
+    nd = {"__nd__": 1, "dtype": "<f4", "shape": [2], "data": np.zeros(2, np.float32).tobytes()}
+    out: list[Any] = [
+        {"a": 1, "b": 2.5, "c": "x", "d": None, "e": True, "f": [1, 2.5, "y", None], "g": {"h": {"i": [1, {"j": 0}]}}},
+        {"a": float("nan")}, {"a": {"b": [1.0, float("inf")]}}, {"a": [float("-inf")]}, {"a": b"bytes"},
+        {"a": {1: 2}}, {"a": {b"k": 2}}, {"a": nd}, {"a": [nd]}, {"t": datetime.datetime(2026, 1, 1, tzinfo=datetime.timezone.utc)},
+        {"a": True, "b": 0}, {"k" * 65: 1.0}, {f"k{i}": float(i) for i in range(40)}, {"a": "text"}, {"a": [1, 2]}, {},
+        {"a": 2**63}, {"a": -(2**63)}, {"a": 1e308}, [1, 2], "not a map", 3,
+    ]
+    for d in range(5, 11):
+        out += [{"a": _nested(d, 1)}, {"a": _nested(d, {})}, {"a": _nested(d, 1, as_list=True)}, {"a": _nested(d, [])}]
+    return out
+
+
+@pytest.mark.parametrize("schema_name", sorted(s for s in SCHEMAS if any(f.kind == "map" for f in SCHEMAS[s].fields)))
+def test_typed_fast_path_matches_the_plain_one_on_maps(schema_name: str) -> None:
+    """Free-form and numeric maps (nesting, NaN deep down, bytes, odd keys, bounds, arrays inside): the msgspec types
+    of typed_decode must take exactly what schemas._check_plain takes."""
+    from teleop_app.bus.typed_decode import decode_validated
+
+    base = _wire_reference(example(schema_name, optional=True))
+    maps = [f.name for f in SCHEMAS[schema_name].fields if f.kind == "map"]
+    accepted = refused = 0
+    for name in maps:
+        for variant in _map_variants():
+            payload = msgpack.packb({**base, name: variant}, use_bin_type=True, datetime=True)
+            fast = _outcome(lambda p=payload: decode_validated(schema_name, p))
+            plain = _outcome(lambda p=payload: validate(schema_name, decode(p)))
+            assert fast[0] == plain[0], (name, str(variant)[:80], fast, plain)
+            if fast[0] == "ok":
+                accepted += 1
+                assert repr(fast[1]) == repr(plain[1])
+            else:
+                refused += 1
+                assert fast[1] == plain[1], (name, str(variant)[:80], fast, plain)
+    assert accepted and refused
+    # A nested map of plain values takes the fast path whole (the plain one is not run for it).
+    with pytest.MonkeyPatch.context() as mp:
+        from teleop_app.bus import typed_decode
+
+        mp.setattr(typed_decode, "validate", lambda *_a: pytest.fail("the plain path ran for a valid map"))
+        rich = _map_variants()[0] if not any(f.numeric_values for f in SCHEMAS[schema_name].fields) else {"a": 1.5}
+        for name in maps:
+            payload = msgpack.packb({**base, name: rich}, use_bin_type=True)
+            assert decode_validated(schema_name, payload)[name] == rich
