@@ -10,6 +10,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
+from .traced import TracedCall
 from .unet import FiLMUNet
 
 Linear = Callable[[torch.Tensor], torch.Tensor]
@@ -67,13 +68,14 @@ class FastUNet:
         self.film_cond = make_linear(fused, precision)
         # Rows of the time table: per step, all blocks' film_time(t_emb) concatenated (built by the DDIM plan).
         self.film_time_weight = torch.cat([b.film_time.weight.detach() for b in blocks]).float()
+        self._traced = TracedCall(self.forward, "fast_unet")
 
     def time_table(self, t_emb: torch.Tensor) -> torch.Tensor:
         """(K, time_dim) timestep embeddings -> (K, nb·2H), fp32."""
         return F.linear(t_emb.float(), self.film_time_weight)
 
-    def modulation(self, cond: torch.Tensor, time_table: torch.Tensor) -> list[list[tuple[torch.Tensor, torch.Tensor]]]:
-        """cond (B, C) and a plan's time table (K, nb·2H) -> [step][block] (gain, offset), each (B, H).
+    def modulation(self, cond: torch.Tensor, time_table: torch.Tensor) -> list[tuple[torch.Tensor, ...]]:
+        """cond (B, C) and a plan's time table (K, nb·2H) -> per step (gain₀, offset₀, gain₁, offset₁, …), each (B, H).
 
         GroupNorm's affine and FiLM compose into one per-sample affine: n·w·(1+s) + (b·(1+s) + shift).
         """
@@ -83,16 +85,21 @@ class FastUNet:
         scale1 = 1.0 + film[:, :, :, 0]
         gain = (scale1 * self.norm1_w).to(self.dtype)
         offset = (scale1 * self.norm1_b + film[:, :, :, 1]).to(self.dtype)      # (K, B, nb, H)
-        return [list(zip(g.unbind(1), o.unbind(1))) for g, o in zip(gain, offset)]
+        return [tuple(t for pair in zip(g.unbind(1), o.unbind(1)) for t in pair) for g, o in zip(gain, offset)]
 
-    def __call__(self, x: torch.Tensor, mods: list[tuple[torch.Tensor, torch.Tensor]]) -> torch.Tensor:
-        """ε̂ for x (B, D) given one step's modulation; returns fp32."""
+    def __call__(self, x: torch.Tensor, mods: tuple[torch.Tensor, ...]) -> torch.Tensor:
+        """ε̂ for x (B, D) given one step's modulation; returns fp32. Replayed from a trace (`traced.TracedCall`):
+        at batch 1 ~0.6× the Python path's time, to the bit."""
+        return self._traced(x, *mods)
+
+    def forward(self, x: torch.Tensor, *mods: torch.Tensor) -> torch.Tensor:
+        """The Python path: ε̂ for x (B, D) given one step's flat modulation (gain₀, offset₀, …)."""
         h = x.to(self.dtype)
         skips = []
         for i in range(self.num_blocks):
             if i > self.num_down:
                 h = torch.cat([h, skips.pop()], dim=-1)
-            gain, offset = mods[i]
+            gain, offset = mods[2 * i], mods[2 * i + 1]
             y = torch.addcmul(offset, F.group_norm(self.fc1[i](h), self.groups), gain)
             y = F.silu(y, inplace=True)
             w2, b2 = self.norm2[i]

@@ -6,6 +6,7 @@ import copy
 import logging
 import warnings
 from collections.abc import Sequence
+from functools import partial
 
 import numpy as np
 import torch
@@ -19,6 +20,7 @@ from .inverse_dynamics import mean_and_offset_jacobian
 from .network import DexGenNetwork
 from .normalizer import Normalizer
 from .sampling import DDIMPlan, build_ddim_plan, check_guidance, guided_ddim
+from .traced import TracedCall
 
 log = logging.getLogger(__name__)
 
@@ -49,6 +51,7 @@ class DexGenPolicy:
         self.precision = precision
         self.net = _prepare(network, precision)
         self.fast_unet = FastUNet(network.unet, precision)
+        self._gauss_newton_calls: dict[tuple[int, float], TracedCall] = {}  # (iterations, damping) -> the solve
         self._dtype = torch.bfloat16 if precision == "bf16" else torch.float32
         self._plans: dict[int, tuple[DDIMPlan, torch.Tensor]] = {}
         self.generator = torch.Generator()
@@ -152,6 +155,16 @@ class DexGenPolicy:
         return (q.double().numpy(),
                 dx.double().numpy().reshape(b, cfg.horizon, cfg.num_keypoints, 3))
 
+    def warm_up(self) -> None:
+        """Record the batch-1 traces (`controller.model.traced`: the U-Net, the Gauss-Newton solve) now rather than in
+        the first real action, which they would delay by ~0.3 s; draws nothing from the policy's generator."""
+        cfg = self.config
+        state = self.normalizer.mean["state"].numpy().astype(np.float32)
+        zeros = np.zeros((1, cfg.horizon, cfg.num_keypoints, 3), np.float32)
+        self.sample(state[None], input_offsets=zeros, guidance_strength=0.1, noise=zeros.reshape(1, -1))
+        if self.precision != "int8":
+            self.motion_for_targets(state, np.zeros(cfg.action_dim, np.float32))
+
     def motion_for_targets(self, state: np.ndarray, q_target: np.ndarray, iterations: int = 4,
                            damping: float = 1e-3) -> np.ndarray:
         """The keypoint motion Δx whose inverse dynamics is q_target: the command as the motion it would cause.
@@ -183,6 +196,19 @@ class DexGenPolicy:
         norm = self.normalizer
         state_n = norm.normalize("state", torch.from_numpy(state)[None]).to(self._dtype)
         goal_n = norm.normalize("hand_q_target", torch.from_numpy(q_target)[None])[0]
+        key = (int(iterations), float(damping))
+        solve = self._gauss_newton_calls.get(key)
+        if solve is None:  # replayed from a trace: the loop is ~40 small ops an iteration at batch 1
+            solve = TracedCall(partial(self._gauss_newton, iterations=key[0], damping=key[1]), "motion_for_targets")
+            self._gauss_newton_calls[key] = solve
+        with torch.no_grad():
+            dx = norm.unnormalize("keypoint_offsets", solve(state_n, goal_n))
+        return dx.double().numpy().reshape(cfg.horizon, cfg.num_keypoints, 3)
+
+    def _gauss_newton(self, state_n: torch.Tensor, goal_n: torch.Tensor, iterations: int, damping: float
+                      ) -> torch.Tensor:
+        """motion_for_targets' solve in normalized units: Δx (1, T·K·3) from the data's mean motion (zero)."""
+        cfg = self.config
         inverse = self.net.inverse_dynamics
         x = torch.zeros(1, cfg.offset_dim)
         eye = damping * torch.eye(cfg.action_dim)
@@ -192,9 +218,7 @@ class DexGenPolicy:
                 residual = q.float() - goal_n
                 x = x - (jac.T @ torch.linalg.solve(jac @ jac.T + eye, residual))[None]
                 x = torch.maximum(torch.minimum(x, self._clip_hi), self._clip_lo)
-        with torch.no_grad():
-            dx = norm.unnormalize("keypoint_offsets", x)
-        return dx.double().numpy().reshape(cfg.horizon, cfg.num_keypoints, 3)
+        return x
 
     def _check_offsets(self, input_offsets: np.ndarray, b: int) -> torch.Tensor:
         cfg = self.config

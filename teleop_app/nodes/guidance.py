@@ -102,6 +102,7 @@ class GuidanceNode:
             log.error("guidance: cannot load checkpoint %s (%s); no actions will be published", path, exc)
             self._status = f"no checkpoint: {exc}"[:200]
             return
+        self.policy.warm_up()  # its traces made before the first action, not during it
         self._status = "ok"
         log.info("guidance: loaded %s (%s)", path, self.cfg.guidance.precision)
 

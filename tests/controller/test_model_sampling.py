@@ -1,6 +1,7 @@
 """Guided sampling on a toy conditional mixture with known modes: coverage, monotone guidance, magnetic behaviour."""
 
 import copy
+import dataclasses
 
 import numpy as np
 import pytest
@@ -239,3 +240,52 @@ def test_command_horizon_one_guides_only_the_first_future_step(toy_setup):
         policy.command_horizon = 0
     assert dist[1][0] < 1.5 * dist[0][0], dist
     assert dist[1][1] > 1.2 * dist[0][1], dist
+
+
+@pytest.mark.parametrize("precision", ["fp32", "bf16", "int8"])
+def test_traced_calls_give_the_python_paths_actions_to_the_bit(monkeypatch, precision):
+    """The U-Net and the Gauss-Newton solve are replayed from traces (controller.model.traced): every action of the
+    shipped checkpoint's default pipeline must be the Python path's, bit for bit, on inputs the traces were not made
+    from, at every precision (a trace that differs is not used; int8's packed layers may not trace at all)."""
+    from controller.model import traced
+    from controller.model.command import current_keypoints_from_state
+    from controller.model.guidance import CommandShaper, GuidanceSettings, guided_action, load_guidance_policy
+
+    settings = GuidanceSettings(precision=precision)
+    if precision == "int8":  # int8 has no gradient for the inverse-dynamics target
+        settings = dataclasses.replace(settings.with_command_target("fk"), precision="int8")
+    replayed, python = load_guidance_policy(settings, 0), load_guidance_policy(settings, 0)
+    rng = np.random.default_rng(5)
+    mean, std = replayed.normalizer.mean["state"].numpy(), replayed.normalizer.std["state"].numpy()
+    calls = []
+    for _ in range(12):
+        state = (mean + 0.3 * rng.standard_normal(mean.size) * std).astype(np.float32)
+        command = 0.05 * rng.standard_normal(replayed.config.action_dim)
+        calls.append((state, current_keypoints_from_state(state), np.zeros(replayed.config.action_dim), command))
+    got = [guided_action(replayed, CommandShaper(), settings, *c) for c in calls]
+    monkeypatch.setattr(traced.TracedCall, "__call__", lambda self, *args: self.fn(*args))  # the Python path only
+    want = [guided_action(python, CommandShaper(), settings, *c) for c in calls]
+    for g, w in zip(got, want):
+        np.testing.assert_array_equal(g.hand_q_target, w.hand_q_target)
+        np.testing.assert_array_equal(g.keypoint_offsets, w.keypoint_offsets)
+    if precision == "fp32":  # the traces were made and used (else this test could not fail)
+        assert any(c is not replayed.fast_unet._traced.fn for c in replayed.fast_unet._traced._calls.values())
+
+
+def test_warm_up_makes_the_traces_and_draws_no_noise():
+    """The guidance node warms the policy at load: the first real action must not pay for tracing (~0.3 s, beyond
+    the robot's 200 ms stale limit) and must be the action an unwarmed policy gives (the generator untouched)."""
+    from controller.model.command import current_keypoints_from_state
+    from controller.model.guidance import CommandShaper, GuidanceSettings, guided_action, load_guidance_policy
+
+    settings = GuidanceSettings()
+    warm, cold = load_guidance_policy(settings, 0), load_guidance_policy(settings, 0)
+    warm.warm_up()
+    assert warm.fast_unet._traced._calls and all(g._calls for g in warm._gauss_newton_calls.values())
+    state = warm.normalizer.mean["state"].numpy().astype(np.float32)
+    args = (settings, state, current_keypoints_from_state(state), np.zeros(16), np.full(16, 0.05))
+    made = dict(warm.fast_unet._traced._calls)
+    a = guided_action(warm, CommandShaper(), *args)
+    assert warm.fast_unet._traced._calls == made  # the first action traced nothing new: warm_up made what it uses
+    b = guided_action(cold, CommandShaper(), *args)
+    np.testing.assert_array_equal(a.hand_q_target, b.hand_q_target)
