@@ -68,7 +68,7 @@ class FastUNet:
         self.film_cond = make_linear(fused, precision)
         # Rows of the time table: per step, all blocks' film_time(t_emb) concatenated (built by the DDIM plan).
         self.film_time_weight = torch.cat([b.film_time.weight.detach() for b in blocks]).float()
-        self._traced = TracedCall(self.forward, "fast_unet")
+        self.traced = TracedCall(self.forward, "fast_unet")  # how __call__ runs forward
 
     def time_table(self, t_emb: torch.Tensor) -> torch.Tensor:
         """(K, time_dim) timestep embeddings -> (K, nb·2H), fp32."""
@@ -90,7 +90,7 @@ class FastUNet:
     def __call__(self, x: torch.Tensor, mods: tuple[torch.Tensor, ...]) -> torch.Tensor:
         """ε̂ for x (B, D) given one step's modulation; returns fp32. Replayed from a trace (`traced.TracedCall`):
         at batch 1 ~0.6× the Python path's time, to the bit."""
-        return self._traced(x, *mods)
+        return self.traced(x, *mods)
 
     def forward(self, x: torch.Tensor, *mods: torch.Tensor) -> torch.Tensor:
         """The Python path: ε̂ for x (B, D) given one step's flat modulation (gain₀, offset₀, …)."""

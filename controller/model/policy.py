@@ -155,6 +155,10 @@ class DexGenPolicy:
         return (q.double().numpy(),
                 dx.double().numpy().reshape(b, cfg.horizon, cfg.num_keypoints, 3))
 
+    def traced_calls(self) -> list[TracedCall]:
+        """The graphs this policy replays from traces: the U-Net, and one Gauss-Newton solve per setting used."""
+        return [self.fast_unet.traced, *self._gauss_newton_calls.values()]
+
     def warm_up(self) -> None:
         """Record the batch-1 traces (`controller.model.traced`: the U-Net, the Gauss-Newton solve) now rather than in
         the first real action, which they would delay by ~0.3 s; draws nothing from the policy's generator."""

@@ -42,6 +42,10 @@ class TracedCall:
             call = self._trace(key, args)
         return call(*args)
 
+    def made(self) -> dict[tuple, bool]:
+        """Each input signature seen so far -> whether a trace serves it (False: the Python path does)."""
+        return {key: call is not self.fn for key, call in self._calls.items()}
+
     def _trace(self, key: tuple, args: tuple[torch.Tensor, ...]) -> Callable[..., torch.Tensor]:
         if len(self._calls) >= MAX_TRACES:
             return self.fn

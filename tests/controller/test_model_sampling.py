@@ -269,7 +269,7 @@ def test_traced_calls_give_the_python_paths_actions_to_the_bit(monkeypatch, prec
         np.testing.assert_array_equal(g.hand_q_target, w.hand_q_target)
         np.testing.assert_array_equal(g.keypoint_offsets, w.keypoint_offsets)
     if precision == "fp32":  # the traces were made and used (else this test could not fail)
-        assert any(c is not replayed.fast_unet._traced.fn for c in replayed.fast_unet._traced._calls.values())
+        assert any(replayed.fast_unet.traced.made().values())
 
 
 def test_warm_up_makes_the_traces_and_draws_no_noise():
@@ -281,11 +281,12 @@ def test_warm_up_makes_the_traces_and_draws_no_noise():
     settings = GuidanceSettings()
     warm, cold = load_guidance_policy(settings, 0), load_guidance_policy(settings, 0)
     warm.warm_up()
-    assert warm.fast_unet._traced._calls and all(g._calls for g in warm._gauss_newton_calls.values())
+    calls = warm.traced_calls()
+    assert len(calls) == 2 and all(any(c.made().values()) for c in calls)  # U-Net and Gauss-Newton
     state = warm.normalizer.mean["state"].numpy().astype(np.float32)
     args = (settings, state, current_keypoints_from_state(state), np.zeros(16), np.full(16, 0.05))
-    made = dict(warm.fast_unet._traced._calls)
+    made = [c.made() for c in calls]
     a = guided_action(warm, CommandShaper(), *args)
-    assert warm.fast_unet._traced._calls == made  # the first action traced nothing new: warm_up made what it uses
+    assert [c.made() for c in warm.traced_calls()] == made  # the first action traced nothing new
     b = guided_action(cold, CommandShaper(), *args)
     np.testing.assert_array_equal(a.hand_q_target, b.hand_q_target)
