@@ -160,11 +160,12 @@ def array_from_map(d: dict[str, Any]) -> np.ndarray:
     return np.ndarray(shape, dt, bytearray(data))
 
 
-def _reject_ext(code: int, data: memoryview) -> Any:
+def reject_extension(code: int, data: memoryview) -> Any:
+    """msgspec's ext_hook for every decoder of the bus: no msgpack extension type is a message value."""
     raise CodecError("bad_type", f"msgpack extension type {code} not allowed")
 
 
-_DECODER = msgspec.msgpack.Decoder(ext_hook=_reject_ext)
+_DECODER = msgspec.msgpack.Decoder(ext_hook=reject_extension)
 
 
 def _decode_msgpack(payload: bytes | bytearray | memoryview) -> Any:

@@ -6,13 +6,15 @@ so the errors, their codes and what passes are the plain path's (a test holds th
 """
 from __future__ import annotations
 
+import sys
 from typing import Annotated, Any, Literal
 
 import msgspec
 import numpy as np
 
-from .codec import MAX_CONTAINER_LEN, MAX_MESSAGE_BYTES, MAX_NDIM, ND_TAG, CodecError, decode
+from .codec import MAX_CONTAINER_LEN, MAX_MESSAGE_BYTES, MAX_NDIM, ND_TAG, CodecError, decode, reject_extension
 from .schemas import (
+    ARRAY_DTYPES,
     MAX_BOUNDED_KEY_LEN,
     MAX_MAP_DEPTH,
     SCHEMAS,
@@ -24,8 +26,8 @@ from .schemas import (
     validate,
 )
 
-_DBL_MAX = 1.7976931348623157e308  # a bound NaN and ±inf fail, as the plain path refuses them
-_WIRE_FLOATS: dict[str, np.dtype] = {"<f4": np.dtype("<f4"), "<f8": np.dtype("<f8")}
+_DBL_MAX = sys.float_info.max  # a bound NaN and ±inf fail, as the plain path refuses them
+_WIRE_FLOATS: dict[str, np.dtype] = {dt.str: dt for dt in ARRAY_DTYPES}  # the schemas' float array dtypes by wire name
 
 
 class _Array(msgspec.Struct, forbid_unknown_fields=True, rename={"nd": ND_TAG}):
@@ -96,10 +98,6 @@ def _struct(schema_name: str) -> type[msgspec.Struct]:
     return msgspec.defstruct(f"Wire_{schema_name}", fields, forbid_unknown_fields=True)
 
 
-def _reject_ext(code: int, data: memoryview) -> Any:
-    raise CodecError("bad_type", f"msgpack extension type {code} not allowed")
-
-
 def _post(f: Field, check: Any, wire_shape: tuple[int, ...] | None) -> tuple[str, bool, Any, tuple[int, ...] | None]:
     """What Python still does with a field the Struct took: arrays built and checked; maps and scalars nothing."""
     if f.kind == "array":
@@ -109,7 +107,7 @@ def _post(f: Field, check: Any, wire_shape: tuple[int, ...] | None) -> tuple[str
 
 # schema -> (the decoder of its Struct, its fields as (name, is_array, check, wire shape) in the schema's order)
 _DECODERS: dict[str, tuple[msgspec.msgpack.Decoder, tuple[tuple[str, bool, Any, tuple[int, ...] | None], ...]]] = {
-    name: (msgspec.msgpack.Decoder(_struct(name), ext_hook=_reject_ext),
+    name: (msgspec.msgpack.Decoder(_struct(name), ext_hook=reject_extension),
            tuple(_post(s.field(fname), check, wire_shape)  # type: ignore[arg-type]
                  for fname, _req, check, wire_shape in field_checks(name)))
     for name, s in SCHEMAS.items()
